@@ -1,0 +1,1 @@
+"""The Typer command-line interface; no physics here."""

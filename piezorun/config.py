@@ -1,0 +1,225 @@
+"""Experiment configuration: TOML -> validated pydantic models -> SI parameters.
+
+Built once at the edge (CLI) and passed down as typed objects. Every field states
+its unit. Table 3's hysteresis parameters are given in the charge unit they were
+identified in (``charge_unit``) and converted to coulombs once, in :func:`load`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+
+class ConfigError(ValueError):
+    """A config that cannot be used; ``str()`` is one line naming file, key and problem."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+def _pos(desc: str, default: float | None = None):
+    if default is None:
+        return Field(..., gt=0, description=desc)
+    return Field(default, gt=0, description=desc)
+
+
+class PlantConfig(_Strict):
+    """Table 1: parameters of models (4), (5) and (6)."""
+
+    b0: float = _pos("input gain of (5) [m/(s^2 V)]")
+    b0bar: float = _pos("input gain of (6), charge input [m/(s^2 C)]")
+    a0: float = _pos("stiffness term of (5) [1/s^2]")
+    a0bar: float = _pos("stiffness term of (6) [1/s^2]")
+    a1: float = _pos("damping term of (5)/(6) [1/s]")
+    Ca: float = _pos("stack capacitance C_a [F]")
+    Ka: float = _pos("stack force/charge coefficient K_a [N/V = C/m]")
+
+
+class HysteresisConfig(_Strict):
+    """Table 3: Coleman-Hodgdon parameters of (8), in ``charge_unit``."""
+
+    charge_unit: Literal["C", "mC", "uC", "nC"] = Field(
+        ..., description="charge unit in which beta and gamma were identified"
+    )
+    alpha: float = _pos("alpha of (8) [1/V]")
+    beta: float = _pos("beta of (8) [charge_unit/V]")
+    gamma: float = Field(..., description="gamma of (8) [charge_unit/V^2]")
+    U_star: float = _pos("coercive voltage U* of the relaxed bound, section 2.3 [V]")
+    qh0: float = Field(0.0, description="initial hysteretic charge q_h(0) [charge_unit]")
+
+    @model_validator(mode="after")
+    def _bounds(self) -> "HysteresisConfig":
+        ratio = self.gamma / self.alpha
+        if not ratio > self.beta:
+            raise ValueError(
+                f"gamma/alpha = {ratio:.6g} must exceed beta = {self.beta:.6g} (section 2.3)"
+            )
+        relaxed = self.beta / (1.0 - math.exp(-2.0 * self.alpha * self.U_star))
+        if not ratio - self.beta < relaxed:
+            raise ValueError(
+                f"gamma/alpha - beta = {ratio - self.beta:.6g} violates the relaxed bound "
+                f"beta/(1-exp(-2 alpha U*)) = {relaxed:.6g} (section 2.3)"
+            )
+        if abs(self.qh0) > (ratio - self.beta) / self.alpha:
+            raise ValueError("|qh0| must not exceed b/a (Proposition 1 / section 4)")
+        return self
+
+
+class AmplifierConfig(_Strict):
+    gain: float = _pos("voltage gain [V/V] (PDL200: 20)")
+    bandwidth_hz: float = Field(
+        0.0, ge=0, description="first-order -3 dB bandwidth with the stack load [Hz]; 0 = ideal"
+    )
+
+
+class ConverterConfig(_Strict):
+    """dSPACE DS1103 DAC/ADC (section 7.1)."""
+
+    bits: int = Field(16, ge=2, le=32, description="resolution [bit]")
+    v_min: float = Field(-10.0, description="lower end of the range [V]")
+    v_max: float = Field(10.0, description="upper end of the range [V]")
+
+    @model_validator(mode="after")
+    def _range(self) -> "ConverterConfig":
+        if not self.v_max > self.v_min:
+            raise ValueError("v_max must exceed v_min")
+        return self
+
+    @property
+    def lsb(self) -> float:
+        """Quantisation step [V]."""
+        return (self.v_max - self.v_min) / 2**self.bits
+
+
+class SensorConfig(_Strict):
+    gain: float = Field(..., description="sensitivity: measured quantity per output volt [m/V or A/V]")
+    noise_density: float = Field(
+        ..., gt=0, description="white noise density of the measured quantity [m/sqrt(Hz) or A/sqrt(Hz)]"
+    )
+    bias: float = Field(0.0, description="constant bias of the measured quantity [m or A]")
+    bias_random_walk: float = Field(
+        0.0, ge=0, description="random-walk intensity of the slow bias [m/sqrt(s) or A/sqrt(s)]"
+    )
+
+    @model_validator(mode="after")
+    def _gain(self) -> "SensorConfig":
+        if self.gain == 0:
+            raise ValueError("gain must be non-zero")
+        return self
+
+
+class FilterConfig(_Strict):
+    """Analog Butterworth filter designed by scipy.signal.butter(analog=True)."""
+
+    order: int = Field(..., ge=0, le=8, description="filter order [-]; 0 = no filter")
+    cutoff_hz: float = _pos("-3 dB cut-off frequency [Hz]")
+
+
+class DaqConfig(_Strict):
+    sample_rate_hz: float = _pos("controller / converter sample rate [Hz]")
+    substeps: int = Field(..., ge=1, le=1000, description="plant integration substeps per sample [-]")
+    dac: ConverterConfig = ConverterConfig()
+    adc: ConverterConfig = ConverterConfig()
+    reconstruction: FilterConfig
+    anti_aliasing: FilterConfig
+
+
+class SensorsConfig(_Strict):
+    interferometer: SensorConfig
+    current: SensorConfig
+
+
+class ReferenceConfig(_Strict):
+    """Triangle reference y_r (section 1: the scanning signal)."""
+
+    amplitude: float = _pos("peak-to-peak / 2 of the triangle [m]")
+    offset: float = Field(..., description="centre of the triangle [m]")
+    frequency_hz: float = _pos("fundamental frequency [Hz]")
+    duration: float = _pos("experiment length [s]")
+
+
+class Config(_Strict):
+    name: str = Field("experiment", description="experiment name (output folder)")
+    seed: int = Field(..., ge=0, description="random seed for all noise [-]")
+    plant: PlantConfig
+    hysteresis: HysteresisConfig
+    amplifier: AmplifierConfig
+    daq: DaqConfig
+    sensors: SensorsConfig
+    reference: ReferenceConfig
+
+    @model_validator(mode="after")
+    def _nyquist(self) -> "Config":
+        nyq = self.daq.sample_rate_hz / 2.0
+        for key, f in (
+            ("daq.reconstruction.cutoff_hz", self.daq.reconstruction.cutoff_hz),
+            ("daq.anti_aliasing.cutoff_hz", self.daq.anti_aliasing.cutoff_hz),
+            ("reference.frequency_hz", self.reference.frequency_hz),
+        ):
+            if not f < nyq:
+                raise ValueError(f"{key} = {f:g} Hz must be below Nyquist {nyq:g} Hz")
+        if self.reference.duration * self.reference.frequency_hz < 1.0:
+            raise ValueError("reference.duration must cover at least one period")
+        if self.amplifier.bandwidth_hz and not self.amplifier.bandwidth_hz < nyq * self.daq.substeps:
+            raise ValueError("amplifier.bandwidth_hz must be below the plant grid's Nyquist")
+        return self
+
+
+_UNIT = {"C": 1.0, "mC": 1e-3, "uC": 1e-6, "nC": 1e-9}
+
+
+def charge_scale(unit: str) -> float:
+    """Coulombs per ``unit``."""
+    return _UNIT[unit]
+
+
+def _loc(err: dict) -> str:
+    return ".".join(str(p) for p in err["loc"] if not isinstance(p, int)) or "(top level)"
+
+
+def _message(err: dict) -> str:
+    kind = err["type"]
+    if kind == "extra_forbidden":
+        return "unknown key"
+    if kind == "missing":
+        return "required key missing"
+    msg = err["msg"]
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
+    return msg
+
+
+def from_dict(data: dict, source: str = "<config>") -> Config:
+    """Validate a parsed TOML table; raise :class:`ConfigError` with file and key."""
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        raise ConfigError(f"{source}: {_loc(err)}: {_message(err)}") from None
+
+
+def load(path: str | Path) -> Config:
+    """Read and validate a TOML experiment config."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    data.setdefault("name", path.stem)
+    return from_dict(data, str(path))
+
+
+def config_hash(cfg: Config) -> str:
+    """Stable short hash of the resolved config (for recordings and sweeps)."""
+    return hashlib.sha256(cfg.model_dump_json().encode()).hexdigest()[:16]

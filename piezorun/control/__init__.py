@@ -1,0 +1,1 @@
+"""What runs on the real-time board: reference, feedforward, compensator, observer, ISS, RLS."""

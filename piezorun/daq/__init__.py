@@ -1,0 +1,1 @@
+"""What is simulated around the stage: converters, filters, amplifier, sensors."""

@@ -1,0 +1,29 @@
+"""DAC and ADC: uniform mid-tread quantisation to the converter's LSB, clipped to range."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def quantize(v: float, v_min: float, v_max: float, bits: int) -> float:
+    """Nearest code of a ``bits``-bit converter on [v_min, v_max) [V]; saturates at the ends."""
+    lsb = (v_max - v_min) / (2.0**bits)
+    code = math.floor((v - v_min) / lsb + 0.5)
+    top = 2.0**bits - 1.0
+    if code < 0.0:
+        code = 0.0
+    elif code > top:
+        code = top
+    return v_min + code * lsb
+
+
+@njit(cache=True)
+def quantize_array(v: np.ndarray, v_min: float, v_max: float, bits: int) -> np.ndarray:
+    out = np.empty_like(v)
+    for k in range(v.shape[0]):
+        out[k] = quantize(v[k], v_min, v_max, bits)
+    return out

@@ -1,0 +1,1 @@
+"""The Table 4 scenarios and the closed-loop runner."""

@@ -1,0 +1,38 @@
+"""Resolved parameters of a config, with units, for ``piezorun check``."""
+
+from __future__ import annotations
+
+from ..config import Config
+from ..plant.mechanics import resonance
+from ..plant.parameters import StageParams, operating_kq
+
+
+def resolved(cfg: Config) -> list[tuple[str, float, str]]:
+    """(name, value, unit) rows: SI parameters and the quantities derived from them."""
+    p = StageParams.from_config(cfg)
+    a, b, c = p.abc
+    r = cfg.reference
+    kq, um, uM = operating_kq(p, r.offset - r.amplitude, r.offset + r.amplitude)
+    f_n, zeta = resonance(p.a0bar, p.a1)
+    dac, adc = cfg.daq.dac, cfg.daq.adc
+    rows = [
+        ("b0", p.b0, "m/(s^2 V)"), ("b0bar", p.b0bar, "m/(s^2 C)"), ("a0", p.a0, "1/s^2"),
+        ("a0bar", p.a0bar, "1/s^2"), ("a1", p.a1, "1/s"), ("Ca", p.Ca, "F"), ("Ka", p.Ka, "C/m"),
+        ("a0bar from (7)", p.a0bar_from_7, "1/s^2"), ("b0bar from (7)", p.b0bar_from_7, "m/(s^2 C)"),
+        ("alpha", p.alpha, "1/V"), ("beta", p.beta, "C/V"), ("gamma", p.gamma, "C/V^2"),
+        ("a (16)", a, "1/V"), ("b (16)", b, "C/V"), ("c (16)", c, "C/V"), ("b/a", b / a, "C"),
+        ("K_q (19) on the reference's loop", kq, "C/V"),
+        ("loop voltage u_min", um, "V"), ("loop voltage u_max", uM, "V"),
+        ("C_a + K_a G(0) (17)", p.charge_gain_linear, "C/V"),
+        ("static gain (5) b0/a0", p.b0 / p.a0, "m/V"),
+        ("static gain (6)+(15) b0bar K_q/a0bar", p.b0bar * kq / p.a0bar, "m/V"),
+        ("resonance frequency", f_n, "Hz"), ("damping ratio", zeta, "-"),
+        ("reduced pole a0bar' = sqrt(a0bar)", p.a0bar_prime, "1/s"),
+        ("DAC LSB", dac.lsb, "V"), ("ADC LSB", adc.lsb, "V"),
+        ("interferometer LSB", adc.lsb * abs(cfg.sensors.interferometer.gain), "m"),
+        ("current LSB", adc.lsb * abs(cfg.sensors.current.gain), "A"),
+        ("actuator voltage LSB", dac.lsb * cfg.amplifier.gain, "V"),
+        ("sample rate", cfg.daq.sample_rate_hz, "Hz"),
+        ("plant step", 1.0 / (cfg.daq.sample_rate_hz * cfg.daq.substeps), "s"),
+    ]
+    return rows

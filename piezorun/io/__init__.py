@@ -1,0 +1,1 @@
+"""Writers: summary tables (atomic), recordings."""

@@ -1,0 +1,1 @@
+"""What is simulated: the piezo stack with hysteresis and the flexure mechanics."""

@@ -1,0 +1,115 @@
+"""Coleman-Hodgdon hysteresis between voltage u [V] and charge q [C].
+
+Original form (8):  dw/dt = beta du/dt - alpha w |du/dt| + gamma |du/dt| u
+Modified form (15): dq_h/dt = -b v - a q_h |v|,  q = c u + q_h,  v = du/dt
+Parameter map (16): a = alpha, b = (gamma - alpha beta)/alpha, c = gamma/alpha.
+
+Both are rate independent, so on a segment where u is monotone they are solved
+exactly in u (closed forms (9)-(10) and (13)-(14)); no time stepping is needed.
+Charge is in coulombs: Table 3 is converted once, at config load.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+def modified_from_original(alpha: float, beta: float, gamma: float) -> tuple[float, float, float]:
+    """Parameter map (16): (alpha, beta, gamma) -> (a [1/V], b [C/V], c [C/V])."""
+    return alpha, (gamma - alpha * beta) / alpha, gamma / alpha
+
+
+def original_from_modified(a: float, b: float, c: float) -> tuple[float, float, float]:
+    """Inverse of (16): (a, b, c) -> (alpha, beta, gamma)."""
+    return a, c - b, a * c
+
+
+@njit(cache=True)
+def ch_original_step(w0: float, u0: float, u1: float, alpha: float, beta: float, gamma: float) -> float:
+    """Exact solution of (8) for u moving monotonically from u0 to u1: (9) or (10) [C]."""
+    k = gamma / alpha
+    if u1 >= u0:
+        # (9): w+ = (gamma/alpha) u + (alpha beta - gamma)/alpha^2 + C1 exp(-alpha u)
+        off = (alpha * beta - gamma) / (alpha * alpha)
+        return k * u1 + off + (w0 - off - k * u0) * math.exp(-alpha * (u1 - u0))
+    # (10): w- = (gamma/alpha) u + (gamma - alpha beta)/alpha^2 + C2 exp(alpha u)
+    off = (gamma - alpha * beta) / (alpha * alpha)
+    return k * u1 + off + (w0 - off - k * u0) * math.exp(alpha * (u1 - u0))
+
+
+@njit(cache=True)
+def qh_step(qh0: float, u0: float, u1: float, a: float, b: float) -> float:
+    """Exact solution of (15) for monotone u from u0 to u1: (13) or (14) [C].
+
+    Written relative to the segment start, q_h(u1) = -+b/a + (q_h0 +- b/a) e^{-+a(u1-u0)},
+    which is (13)/(14) with C3/C4 eliminated and cannot overflow for large |u|.
+    """
+    if u1 >= u0:
+        return -b / a + (qh0 + b / a) * math.exp(-a * (u1 - u0))
+    return b / a + (qh0 - b / a) * math.exp(a * (u1 - u0))
+
+
+@njit(cache=True)
+def qh_path(u: np.ndarray, qh0: float, a: float, b: float) -> np.ndarray:
+    """q_h along a piecewise-linear u (each interval monotone) [C]."""
+    out = np.empty(u.shape[0])
+    out[0] = qh0
+    for k in range(1, u.shape[0]):
+        out[k] = qh_step(out[k - 1], u[k - 1], u[k], a, b)
+    return out
+
+
+@njit(cache=True)
+def w_path(u: np.ndarray, w0: float, alpha: float, beta: float, gamma: float) -> np.ndarray:
+    """w of (8) along a piecewise-linear u [C]."""
+    out = np.empty(u.shape[0])
+    out[0] = w0
+    for k in range(1, u.shape[0]):
+        out[k] = ch_original_step(out[k - 1], u[k - 1], u[k], alpha, beta, gamma)
+    return out
+
+
+def charge(u: np.ndarray, qh: np.ndarray, c: float) -> np.ndarray:
+    """Total charge q = c u + q_h of (15) [C]."""
+    return c * np.asarray(u) + np.asarray(qh)
+
+
+def loop_qh_extremes(u_min: float, u_max: float, a: float, b: float) -> tuple[float, float]:
+    """q_h at (u_min, u_max) on the periodic loop between them [C].
+
+    From q_h+(u_M) = q_h-(u_M), q_h+(u_m) = q_h-(u_m) (section 2.3):
+    q_h(u_m) = (b/a) tanh(a(u_M-u_m)/2) = -q_h(u_M).
+    """
+    q = (b / a) * math.tanh(a * (u_max - u_min) / 2.0)
+    return q, -q
+
+
+def work_per_cycle(u_min: float, u_max: float, a: float, b: float) -> float:
+    """Energy dissipated in one loop [J]: W = 2 b/a^2 (a(uM-um) - 2 tanh(a(uM-um)/2)).
+
+    The paper writes W = -(int q+ du + int q- du); the descending branch runs from
+    u_M to u_m, so the physically right reading is W = int_{u_m}^{u_M} (q- - q+) du,
+    the (positive) loop area. Tested against quadrature of the simulated loop.
+    """
+    d = u_max - u_min
+    return 2.0 * b / a**2 * (a * d - 2.0 * math.tanh(a * d / 2.0))
+
+
+def kq_cycle(u_min: float, u_max: float, a: float, b: float, c: float) -> float:
+    """Linearised sensitivity K_q of (19) on the periodic loop [C/V].
+
+    K_q = c - 2 (b/a) tanh(a(uM-um)/2)/(uM-um); tends to beta = c - b for small loops.
+    """
+    d = u_max - u_min
+    qm, qM = loop_qh_extremes(u_min, u_max, a, b)
+    return (c * u_max + qM - c * u_min - qm) / d
+
+
+def storage(u: np.ndarray, qh: np.ndarray, b: float, c: float) -> np.ndarray:
+    """Storage function of the Remark: V = (c u^2 + q_h^2/b)/2 + u q_h [J]."""
+    u = np.asarray(u)
+    qh = np.asarray(qh)
+    return 0.5 * (c * u**2 + qh**2 / b) + u * qh

@@ -1,0 +1,28 @@
+"""The stage: actuator voltage -> hysteretic charge (15) -> mechanics (6) -> displacement.
+
+On each plant substep the actuator voltage is linear, so q_h follows the exact
+closed form (13)/(14) and the mechanics take q as linear across the substep (FOH,
+exact for that input). The current is the time derivative of charge; over a
+substep its average is exactly (q[j+1] - q[j]) / h.
+"""
+
+from __future__ import annotations
+
+from numba import njit
+
+import numpy as np
+
+from .hysteresis import qh_step
+from .mechanics import foh_step2
+
+
+@njit(cache=True)
+def stage_substep(
+    xm: np.ndarray, qh: float, u0: float, u1: float, q0: float,
+    Phi: np.ndarray, G0: np.ndarray, G1: np.ndarray, a: float, b: float, c: float,
+) -> tuple[float, float]:
+    """Advance mechanics state xm in place over one substep; return (q_h, q) at its end [C]."""
+    qh1 = qh_step(qh, u0, u1, a, b)
+    q1 = c * u1 + qh1
+    foh_step2(xm, Phi, G0, G1, q0, q1)
+    return qh1, q1

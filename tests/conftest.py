@@ -1,0 +1,20 @@
+from pathlib import Path
+
+import pytest
+
+from piezorun import config
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT = ROOT / "configs" / "table4.toml"
+
+
+@pytest.fixture(scope="session")
+def cfg():
+    return config.load(DEFAULT)
+
+
+@pytest.fixture(scope="session")
+def params(cfg):
+    from piezorun.plant.parameters import StageParams
+
+    return StageParams.from_config(cfg)
