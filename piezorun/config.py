@@ -145,6 +145,69 @@ class ReferenceConfig(_Strict):
     duration: float = _pos("experiment length [s]")
 
 
+class ObserverConfig(_Strict):
+    """Process noise of the observer's nominal Kalman design (section 3); R is measured."""
+
+    q_x1: float = Field(..., ge=0, description="process noise intensity on x1 [m^2/s]")
+    q_x2: float = Field(..., gt=0, description="process noise intensity on x2 [(m/s)^2/s]")
+    q_qh: float = Field(..., gt=0, description="process noise intensity on q_h [C^2/s]")
+    q_x1b: float = Field(..., gt=0, description="random-walk intensity of the displacement bias [m^2/s]")
+    q_qb: float = Field(..., ge=0, description="process noise intensity on q_b [C^2/s]")
+    q_ib: float = Field(..., gt=0, description="random-walk intensity of the current bias [A^2/s]")
+
+
+class IssConfig(_Strict):
+    """ISS backstepping controller (25), section 4, on the reduced model of section 4.1."""
+
+    c1: float = _pos("gain c1 [1/s] (section 7.2: 20000)")
+    kappa1: float = _pos("nonlinear damping gain kappa1 [1/(s V^2)] (section 7.2: 10)")
+    disturbance_bandwidth_hz: float = _pos(
+        "bandwidth of the charge-deviation estimate that drives the reduced model [Hz]"
+    )
+    varsigma_ratio: float = _pos(
+        "lower bound varsigma of |beta| as a fraction of the nominal beta [-] (must be <= 1)"
+    )
+
+    @model_validator(mode="after")
+    def _bound(self) -> "IssConfig":
+        if self.varsigma_ratio > 1.0:
+            raise ValueError("varsigma_ratio must be <= 1: varsigma is a lower bound of |beta|")
+        return self
+
+
+class IdentificationConfig(_Strict):
+    """Online identification, section 6 (Table 2), with projection."""
+
+    initial_error: float = Field(
+        ..., gt=-0.5, lt=0.5, description="relative error of every initial estimate [-] (e.g. 0.05 = +5 %)"
+    )
+    forgetting: float = Field(..., ge=0, description="forgetting factor lambda [1/tau]")
+    R0: float = _pos("bound on ||P|| (Frobenius, scaled parameters) [-]")
+    P0: float = _pos("initial covariance P(0) = P0 I (scaled parameters) [-]")
+    rate: float = Field(
+        ..., ge=0, description="time scale of the adaptive laws: Table 2 runs in tau = rate * t [1/s]; 0 = frozen"
+    )
+
+    @model_validator(mode="after")
+    def _p0(self) -> "IdentificationConfig":
+        if self.P0 * math.sqrt(3.0) > self.R0:
+            raise ValueError("P0 must satisfy ||P(0)|| <= R0 (Table 2)")
+        return self
+
+
+class ExperimentConfig(_Strict):
+    """Timeline: quiet segment (u = 0, measures R), warm-up (identification converges), evaluation."""
+
+    quiet: float = _pos("quiet segment with u = 0 before the reference starts [s]")
+    warmup: float = _pos("time after the quiet segment before the RMS window opens [s]")
+    computation_delay: int = Field(
+        1, ge=0, le=4, description="samples between reading the ADC and the DAC output [-]"
+    )
+    parameter_error_study: float = Field(
+        0.01, ge=0, lt=0.5, description="compensator parameter error of the section 9 study [-]"
+    )
+
+
 class Config(_Strict):
     name: str = Field("experiment", description="experiment name (output folder)")
     seed: int = Field(..., ge=0, description="random seed for all noise [-]")
@@ -154,6 +217,10 @@ class Config(_Strict):
     daq: DaqConfig
     sensors: SensorsConfig
     reference: ReferenceConfig
+    observer: ObserverConfig
+    iss: IssConfig
+    identification: IdentificationConfig
+    experiment: ExperimentConfig
 
     @model_validator(mode="after")
     def _nyquist(self) -> "Config":
@@ -167,6 +234,8 @@ class Config(_Strict):
                 raise ValueError(f"{key} = {f:g} Hz must be below Nyquist {nyq:g} Hz")
         if self.reference.duration * self.reference.frequency_hz < 1.0:
             raise ValueError("reference.duration must cover at least one period")
+        if not self.experiment.warmup < self.reference.duration:
+            raise ValueError("experiment.warmup must be shorter than reference.duration")
         if self.amplifier.bandwidth_hz and not self.amplifier.bandwidth_hz < nyq * self.daq.substeps:
             raise ValueError("amplifier.bandwidth_hz must be below the plant grid's Nyquist")
         return self

@@ -77,6 +77,10 @@ class ChainModel:
             amp_gain=cfg.amplifier.gain, dac=conv(cfg.daq.dac), adc=conv(cfg.daq.adc),
         )
 
+    def loop_args(self) -> tuple:
+        """:meth:`args` followed by the DAC range and resolution."""
+        return self.args() + self.dac
+
     def args(self) -> tuple:
         """The constant arguments of :func:`chain_sample`, in order."""
         m, d, ax, ai = self.mech, self.drive, self.aa_x, self.aa_i
@@ -115,16 +119,17 @@ class SensorErrors:
 
     x: np.ndarray
     i: np.ndarray
+    x_bias: np.ndarray
+    i_bias: np.ndarray
 
     @classmethod
     def generate(cls, cfg: Config, n_samples: int, seed: int | None = None) -> "SensorErrors":
         h = 1.0 / (cfg.daq.sample_rate_hz * cfg.daq.substeps)
         n = n_samples * cfg.daq.substeps + 1
         rng = np.random.default_rng(cfg.seed if seed is None else seed)
-        return cls(
-            x=disturbance(cfg.sensors.interferometer, n, h, rng),
-            i=disturbance(cfg.sensors.current, n, h, rng),
-        )
+        xb, x = disturbance(cfg.sensors.interferometer, n, h, rng)
+        ib, i = disturbance(cfg.sensors.current, n, h, rng)
+        return cls(x=x, i=i, x_bias=xb, i_bias=ib)
 
 
 @njit(cache=True)

@@ -25,7 +25,8 @@ def bias_path(cfg: SensorConfig, n: int, h: float, rng: np.random.Generator) -> 
     return cfg.bias + walk
 
 
-def disturbance(cfg: SensorConfig, n: int, h: float, rng: np.random.Generator) -> np.ndarray:
-    """Additive error of a sensor on the plant grid: bias + white noise [unit of the measured quantity]."""
+def disturbance(cfg: SensorConfig, n: int, h: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(bias, bias + white noise) of a sensor on the plant grid [unit of the measured quantity]."""
     noise = rng.standard_normal(n) * white_sigma(cfg.noise_density, h)
-    return bias_path(cfg, n, h, rng) + noise
+    bias = bias_path(cfg, n, h, rng)
+    return bias, bias + noise

@@ -1,0 +1,23 @@
+"""Reference feedforward (section 7.2): u = y_r / g, du/dt = (dy_r/dt) / g.
+
+The paper writes g = beta_0 = b0bar K_q, which has units m/(s^2 V): dividing a
+position by it is not a voltage. The physically right gain is the loop's static
+gain g = b0bar K_q / a0bar [m/V] (equivalently beta / a0bar' of the reduced model,
+section 4.1), which is what this module uses.
+"""
+
+from __future__ import annotations
+
+from numba import njit
+
+
+@njit(cache=True)
+def static_gain(b0bar: float, kq: float, a0bar: float) -> float:
+    """g = b0bar K_q / a0bar [m/V]: DC gain of (6) with q = K_q u."""
+    return b0bar * kq / a0bar
+
+
+@njit(cache=True)
+def feedforward(yr: float, dyr: float, g: float) -> tuple[float, float]:
+    """(u [V], du/dt [V/s]) from the reference and its derivative."""
+    return yr / g, dyr / g

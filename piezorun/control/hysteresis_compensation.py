@@ -1,0 +1,62 @@
+"""Feedforward hysteresis compensation, section 5.
+
+u* = (K_q/c) u - q_h_hat / c                                            (27)
+dq_h_hat/dt = K_q (-+a q_h_hat - b)/(-+a q_h_hat - b + c) du/dt          (29)
+
+(29) is solved exactly by the Lambert W function, (30) for du*/dt >= 0 and (31)
+for du*/dt < 0. Writing Y = (s a q_h_hat + b)/c with s = sign(du*/dt), both become
+
+    Y - ln Y = Y0 - ln Y0 + s a K_q (u - u0) / c,
+    Y = -W0(-Y0 exp(-Y0 - s a K_q (u - u0)/c)),
+
+with (u0, Y0) at the start of the step: this is (30)/(31) with C5/C6 evaluated at
+the previous sample. For fixed parameters it equals restarting C5/C6 only at a change
+of direction (the solution is a semigroup in u); with online estimates it keeps
+q_h_hat continuous when a parameter changes. The principal branch is the right one
+because 0 <= Y <= 2b/c < 1 whenever gamma/alpha < 2 beta (section 2.3); Y is clamped
+to [0, min(2b/c, 1)] so |q_h_hat| <= b/a (Proposition 1) holds even when the
+direction signal disagrees with the increment of u.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from .lambertw import lambertw0
+
+
+@njit(cache=True)
+def qh_hat_step(qh0: float, u0: float, u1: float, direction: float, a: float, b: float, c: float, kq: float) -> float:
+    """q_h_hat at u1 from q_h_hat = qh0 at u0 along the branch of ``direction`` (+1/-1), (30)/(31) [C]."""
+    s = 1.0 if direction >= 0.0 else -1.0
+    ymax = min(2.0 * b / c, 1.0)
+    y0 = (s * a * qh0 + b) / c
+    if y0 < 0.0:
+        y0 = 0.0
+    elif y0 > ymax:
+        y0 = ymax
+    if y0 == 0.0:
+        return -s * b / a
+    arg = -y0 * math.exp(-y0 - s * a * kq * (u1 - u0) / c)
+    y = -lambertw0(arg)
+    if y > ymax:
+        y = ymax
+    return s * (c * y - b) / a
+
+
+@njit(cache=True)
+def qh_hat_rate(qh: float, du: float, direction: float, a: float, b: float, c: float, kq: float) -> float:
+    """Right-hand side of (29): dq_h_hat/dt for du/dt = du [C/s]."""
+    s = 1.0 if direction >= 0.0 else -1.0
+    y = (s * a * qh + b) / c
+    return -kq * y / (1.0 - y) * du
+
+
+@njit(cache=True)
+def compensate(u: float, du: float, qh: float, a: float, b: float, c: float, kq: float) -> tuple[float, float]:
+    """(u* [V], du*/dt [V/s]) of (27) and its derivative, with dq_h_hat/dt from (29)."""
+    u_star = (kq / c) * u - qh / c
+    du_star = (kq / c) * du - qh_hat_rate(qh, du, du, a, b, c, kq) / c
+    return u_star, du_star

@@ -1,0 +1,139 @@
+"""Adaptive Luenberger observer (20) on the 6-state model of section 3.
+
+x = (x1 [m], x2 [m/s], q_h [C], x1b [m], q_b [C], i_b [A]),  u2 = (u [V], du/dt [V/s]),
+y = (x1 + x1b, q_h + q_b + c u) = C x + D u2  (interferometer, integrated current).
+
+L(t) = K + T(t), K = P C^T R^-1 from the continuous algebraic Riccati equation of the
+nominal model (A_check, Q, R).
+
+Readings of the paper stated here:
+- T(t): the paper's third entry is +(a_hat|u'| - a_check|u_check'|); it must be the
+  negative of that for A_hat - L C to be independent of a_hat (A_hat[2,2] = -a_hat|u'|).
+- C has identical columns for q_h and q_b in the charge row, so T(t) C also changes the
+  q_b column. The observer therefore uses A_hat(t) = A_check + T(t) C, which equals the
+  paper's A_hat(t) in the q_h column, and A* = A_check - K C is exactly time invariant.
+- R is a continuous-time intensity: the variance of each measured signal over the quiet
+  segment (u = 0) times the sample period.
+Discretisation: zero-order hold of (B_hat - L D_hat) u2 + L y over one sample with
+exp(A* T) and int_0^T exp(A* s) ds, both precomputed once because A* is constant.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from scipy.linalg import expm, solve_continuous_are
+
+N_STATE = 6
+C_OUT = np.array([[1.0, 0, 0, 1, 0, 0], [0, 0, 1, 0, 1, 0]])
+
+
+def a_matrix(a0bar: float, a1: float, b0bar: float, a: float, du_abs: float) -> np.ndarray:
+    """A of section 3 with |du/dt| = du_abs [V/s]."""
+    A = np.zeros((6, 6))
+    A[0, 1] = 1.0
+    A[1, 0], A[1, 1], A[1, 2] = -a0bar, -a1, b0bar
+    A[2, 2] = -a * du_abs
+    A[4, 5] = 1.0
+    return A
+
+
+def b_matrix(b0bar: float, b: float, c: float) -> np.ndarray:
+    B = np.zeros((6, 2))
+    B[1, 0] = b0bar * c
+    B[2, 1] = -b
+    return B
+
+
+def d_matrix(c: float) -> np.ndarray:
+    return np.array([[0.0, 0.0], [c, 0.0]])
+
+
+def t_matrix(b0bar_hat: float, b0bar_chk: float, a_hat: float, du_abs: float, a_chk: float, du_chk: float) -> np.ndarray:
+    """T(t) (6x2): second column (b0bar_hat - b0bar_chk, -(a_hat|u'| - a_chk|u_chk'|)) in rows 2, 3."""
+    T = np.zeros((6, 2))
+    T[1, 1] = b0bar_hat - b0bar_chk
+    T[2, 1] = -(a_hat * du_abs - a_chk * du_chk)
+    return T
+
+
+@dataclass(frozen=True)
+class ObserverDesign:
+    """Nominal design: K, A*, and its exact discretisation over the sample period T."""
+
+    K: np.ndarray        # 6x2
+    A_star: np.ndarray   # 6x6, A_check - K C
+    Phi: np.ndarray      # exp(A* T)
+    Gam: np.ndarray      # int_0^T exp(A* s) ds
+    a0bar: float
+    a1: float
+    b0bar_chk: float
+    a_chk: float
+    du_chk: float
+    T: float
+
+
+def design(
+    *, a0bar: float, a1: float, b0bar: float, a: float, du_nominal: float,
+    Q: np.ndarray, R: np.ndarray, T: float,
+) -> ObserverDesign:
+    """Steady-state Kalman gain of the nominal model and the discretised A*."""
+    A = a_matrix(a0bar, a1, b0bar, a, du_nominal)
+    # scale states to similar magnitudes: the Riccati solver works on O(1) numbers
+    s = np.array([1e-6, 1e-2, 1e-6, 1e-8, 1e-7, 1e-7])
+    sy = np.array([1e-6, 1e-6])
+    As = A * (1 / s)[:, None] * s[None, :]
+    Cs = C_OUT * (1 / sy)[:, None] * s[None, :]
+    Qs = Q / np.outer(s, s)
+    Rs = R / np.outer(sy, sy)
+    Ps = solve_continuous_are(As.T, Cs.T, Qs, Rs)
+    Ks = Ps @ Cs.T @ np.linalg.inv(Rs)
+    K = Ks * s[:, None] / sy[None, :]
+    A_star = A - K @ C_OUT
+    n = 6
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n] = A_star * T
+    M[:n, n:] = np.eye(n) * T
+    E = expm(M)
+    return ObserverDesign(
+        K=K, A_star=A_star, Phi=E[:n, :n].copy(), Gam=E[:n, n:].copy(), a0bar=a0bar, a1=a1,
+        b0bar_chk=b0bar, a_chk=a, du_chk=du_nominal, T=T,
+    )
+
+
+@njit(cache=True)
+def observer_step(
+    xh: np.ndarray, y1: float, y2: float, u: float, du: float,
+    b0bar_hat: float, a_hat: float, b_hat: float, c_hat: float,
+    K: np.ndarray, Phi: np.ndarray, Gam: np.ndarray,
+    b0bar_chk: float, a_chk: float, du_chk: float,
+) -> None:
+    """One sample of (20) in place: x_hat <- Phi x_hat + Gam ((B_hat - L D_hat) u2 + L y)."""
+    t1 = b0bar_hat - b0bar_chk
+    t2 = -(a_hat * abs(du) - a_chk * du_chk)
+    # L = K + T; only column 1 of T is non-zero (rows 1, 2)
+    v = np.empty(6)
+    for i in range(6):
+        l0 = K[i, 0]
+        l1 = K[i, 1]
+        if i == 1:
+            l1 += t1
+        elif i == 2:
+            l1 += t2
+        # (B_hat - L D_hat) u2: D_hat only has c_hat at (1, 0)
+        bu = -l1 * c_hat * u
+        if i == 1:
+            bu += b0bar_hat * c_hat * u
+        elif i == 2:
+            bu += -b_hat * du
+        v[i] = bu + l0 * y1 + l1 * y2
+    new = np.empty(6)
+    for i in range(6):
+        acc = 0.0
+        for j in range(6):
+            acc += Phi[i, j] * xh[j] + Gam[i, j] * v[j]
+        new[i] = acc
+    for i in range(6):
+        xh[i] = new[i]

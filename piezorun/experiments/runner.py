@@ -1,0 +1,189 @@
+"""Run one scenario: quiet segment, observer design, closed loop, metrics.
+
+Timeline (section 3 and 7): ``experiment.quiet`` s with u = 0 (the measured variances
+give R); then the triangle starts, the scenario's controller and the online
+identification run together; the RMS tracking error is taken over the window after
+``experiment.warmup`` s of that (identification converged), to the end.
+The tracking error is the true stage position minus the reference; the measured
+error (interferometer minus the observer's bias estimate, minus the reference) is
+reported beside it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import Config
+from ..control.observer import ObserverDesign, design
+from ..control.reference import scan
+from ..control.rls import initial_covariance
+from ..daq.chain import SIG_ADCI, SIG_ADCX, N_SIG, ChainModel, ChainState, SensorErrors, _open_loop
+from ..plant.hysteresis import loop_qh_extremes
+from ..plant.mechanics import foh, state_space
+from ..plant.parameters import StageParams, operating_kq
+from .loop import (
+    COL, CP_A0BAR, CP_A0P, CP_A1, CP_ACHK, CP_AMP, CP_B0CHK, CP_C1, CP_DUCHK, CP_GI, CP_GX,
+    CP_KAPPA1, CP_LAMBDA, CP_MARGIN, CP_R0, CP_RATE, CP_T, CP_VARSIGMA, CP_ZS_I, CP_ZS_Q, CP_ZS_X,
+    E_ALPHA, E_B0BAR, E_BETA, E_GAMMA, E_KQ, E_Q0, LOG_SIGNALS, N_CP, N_LOG, closed_loop,
+)
+from .scenarios import Scenario
+
+DIVERGED_VOLTS = 1.0e3  # |u*| beyond 5x the DAC's reach (200 V) means the loop has blown up
+
+
+@dataclass
+class ScenarioResult:
+    scenario: Scenario
+    t: np.ndarray                 # [s], time since the reference started
+    log: np.ndarray               # (n, N_LOG), columns LOG_SIGNALS
+    window: np.ndarray            # bool mask of the evaluation window
+    status: str                   # "ok" or "diverged"
+    message: str = ""
+    truth: dict = field(default_factory=dict)
+    observer: ObserverDesign | None = None
+
+    def signal(self, name: str) -> np.ndarray:
+        return self.log[:, COL[name]]
+
+    @property
+    def rms(self) -> float:
+        """RMS of the true tracking error over the evaluation window [m] (nan if diverged)."""
+        if self.status != "ok":
+            return math.nan
+        e = self.signal("error")[self.window]
+        return float(np.sqrt(np.mean(e**2)))
+
+    @property
+    def rms_measured(self) -> float:
+        if self.status != "ok":
+            return math.nan
+        e = self.signal("error_measured")[self.window]
+        return float(np.sqrt(np.mean(e**2)))
+
+    def final(self, name: str) -> float:
+        return float(self.signal(name)[-1]) if self.status == "ok" else math.nan
+
+
+def truth_of(cfg: Config, p: StageParams) -> dict:
+    """True values of the estimated parameters (SI); K_q of (19) on the reference's loop."""
+    r = cfg.reference
+    kq, um, uM = operating_kq(p, r.offset - r.amplitude, r.offset + r.amplitude)
+    a, b, c = p.abc
+    q_lo, _ = loop_qh_extremes(um, uM, a, b)
+    return {
+        "q0_hat": c * um + q_lo - kq * um,
+        "alpha_hat": p.alpha, "beta_hat": p.beta, "gamma_hat": p.gamma, "kq_hat": kq,
+        "b0bar_hat": p.b0bar, "beta_iss_hat": p.b0bar * kq / p.a0bar_prime,
+    }
+
+
+def _variance_floor(x: np.ndarray, lsb: float) -> float:
+    t = np.arange(len(x))
+    resid = x - np.polyval(np.polyfit(t, x, 1), t)
+    return max(float(np.var(resid)), lsb**2 / 12.0)
+
+
+def run_scenario(cfg: Config, scenario: Scenario) -> ScenarioResult:
+    """Simulate ``scenario`` on the stage and DAQ chain of ``cfg``."""
+    p = StageParams.from_config(cfg)
+    model = ChainModel.from_config(cfg, p)
+    T = model.T
+    S = model.substeps
+    fs = cfg.daq.sample_rate_hz
+    n_q = max(int(round(cfg.experiment.quiet * fs)), 10)
+    n = int(round(cfg.reference.duration * fs))
+    errors = SensorErrors.generate(cfg, n_q + n)
+    state = ChainState.at_rest(model, p.qh0)
+    chain_args = model.args()
+
+    # ---- quiet segment, u = 0 ----
+    rec_q = np.empty((n_q, N_SIG))
+    qm_q = np.empty(n_q)
+    _open_loop(np.zeros(n_q), *state.arrays(), errors.x, errors.i, rec_q, qm_q, T, chain_args)
+    x_q = model.gain_x * rec_q[:, SIG_ADCX]
+    i_q = model.gain_i * rec_q[:, SIG_ADCI]
+    lsb = cfg.daq.adc.lsb
+    R = np.diag([
+        _variance_floor(x_q, lsb * abs(model.gain_x)) * T,
+        _variance_floor(qm_q, lsb * abs(model.gain_i) * T) * T,
+    ])
+
+    # ---- initial estimates ----
+    truth = truth_of(cfg, p)
+    if scenario.parameter_error is None:
+        err, identify = cfg.identification.initial_error, True
+    else:
+        err, identify = scenario.parameter_error, False
+    est = np.zeros(6)
+    est[E_ALPHA] = p.alpha * (1 + err)
+    est[E_BETA] = p.beta * (1 + err)
+    est[E_GAMMA] = p.gamma * (1 + err)
+    est[E_KQ] = truth["kq_hat"] * (1 + err)
+    est[E_B0BAR] = p.b0bar * (1 + err)
+    if not identify:
+        est[E_Q0] = truth["q0_hat"] * (1 + err)
+    r = cfg.reference
+    a_i = est[E_ALPHA]
+    g_i = est[E_B0BAR] * est[E_KQ] / p.a0bar
+    du_nom = 4.0 * r.amplitude * r.frequency_hz / g_i      # |du/dt| of the feedforward
+    u_mid = r.offset / g_i
+    zs_i = est[E_KQ] * du_nom
+    zs_q = est[E_KQ] * u_mid
+    est_nom = est.copy()
+    est_nom[E_Q0] = zs_q
+
+    # ---- observer: steady-state Kalman gain of the nominal model ----
+    o = cfg.observer
+    Q = np.diag([o.q_x1, o.q_x2, o.q_qh, o.q_x1b, o.q_qb, o.q_ib])
+    obs = design(a0bar=p.a0bar, a1=p.a1, b0bar=est[E_B0BAR], a=a_i, du_nominal=du_nom, Q=Q, R=R, T=T)
+    xh = np.array([0.0, 0.0, 0.0, float(np.mean(x_q)), float(qm_q[-1]), float(np.mean(i_q))])
+
+    # ---- identification state (scaled parameters start at 1) ----
+    ic = cfg.identification
+    th_h, th_k, th_b = np.ones(3), np.array([1.0, est[E_Q0] / zs_q]), np.ones(1)
+    P_h, P_k, P_b = (initial_covariance(m, ic.P0) for m in (3, 2, 1))
+    lo_s = np.array([0.5, 0.5, 0.5, 0.5, -np.inf, 0.5])
+    hi_s = np.array([2.0, 2.0, 2.0, 2.0, np.inf, 2.0])
+    Aw, Bw = state_space(p.a0bar, p.a1, 1.0)
+    wd = foh(Aw, Bw, T)
+    xw = np.zeros(2)
+
+    cp = np.zeros(N_CP)
+    cp[CP_A0BAR], cp[CP_A1], cp[CP_A0P] = p.a0bar, p.a1, p.a0bar_prime
+    cp[CP_C1], cp[CP_KAPPA1] = cfg.iss.c1, cfg.iss.kappa1
+    cp[CP_VARSIGMA] = cfg.iss.varsigma_ratio * truth["beta_iss_hat"] * (1 - abs(cfg.identification.initial_error))
+    cp[CP_LAMBDA], cp[CP_R0], cp[CP_RATE] = ic.forgetting, ic.R0, ic.rate
+    cp[CP_ZS_I], cp[CP_ZS_Q], cp[CP_ZS_X] = zs_i, zs_q, r.amplitude
+    cp[CP_T], cp[CP_GX], cp[CP_GI], cp[CP_AMP] = T, model.gain_x, model.gain_i, cfg.amplifier.gain
+    cp[CP_MARGIN] = 0.01
+    cp[CP_DUCHK], cp[CP_ACHK], cp[CP_B0CHK] = du_nom, a_i, est[E_B0BAR]
+
+    t = np.arange(n) * T
+    yr, dyr = scan(t, r.amplitude, r.offset, r.frequency_hz)
+    t_ramp = max(r.offset - r.amplitude, 0.0) / (4 * r.amplitude * r.frequency_hz)
+    soft = np.clip(t / t_ramp, 0.0, 1.0) if t_ramp > 0 else np.ones(n)
+    log = np.full((n, N_LOG), np.nan)
+    log[0, :N_SIG] = rec_q[-1]
+    meas = np.array([qm_q[-1], i_q[-2], x_q[-1], i_q[-1]])
+    w_d = 2 * math.pi * cfg.iss.disturbance_bandwidth_hz
+    red = np.array([0.0, math.exp(-p.a0bar_prime * T), float(qm_q[-1] - xh[4]), 0.0, math.exp(-w_d * T)])
+    base = n_q * S
+    flags = np.array([int(scenario.use_iss), int(scenario.use_hc), int(identify), cfg.experiment.computation_delay])
+    k_fail = closed_loop(
+        flags, cp, est, est_nom, th_h, P_h, th_k, P_k, th_b, P_b, lo_s, hi_s,
+        xh, obs.K, obs.Phi, obs.Gam, wd.Phi, wd.G0, wd.G1, xw, red, yr, dyr, soft,
+        errors.x[base:], errors.i[base:], errors.x_bias[base::S], errors.i_bias[base::S],
+        *state.arrays(), meas, log, model.loop_args(),
+    )
+    window = t >= cfg.experiment.warmup
+    if k_fail >= 0:
+        row = log[k_fail]
+        bad = [name for (name, _, _), v in zip(LOG_SIGNALS, row) if not math.isfinite(v)]
+        what = "u_star" if not bad else bad[0]
+        msg = (f"scenario '{scenario.name}' diverged at t = {t[k_fail]:.6f} s: "
+               f"{what} left the physical range (|u*| > {DIVERGED_VOLTS:g} V or not finite)")
+        return ScenarioResult(scenario, t[:k_fail], log[:k_fail], window[:k_fail], "diverged", msg, truth, obs)
+    return ScenarioResult(scenario, t, log, window, "ok", "", truth, obs)
