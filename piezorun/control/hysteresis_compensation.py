@@ -31,7 +31,7 @@ from .lambertw import lambertw0
 def qh_hat_step(qh0: float, u0: float, u1: float, direction: float, a: float, b: float, c: float, kq: float) -> float:
     """q_h_hat at u1 from q_h_hat = qh0 at u0 along the branch of ``direction`` (+1/-1), (30)/(31) [C]."""
     s = 1.0 if direction >= 0.0 else -1.0
-    ymax = min(2.0 * b / c, 1.0)
+    ymax = min(2.0 * b / c, 1.0 - 1e-9)
     y0 = (s * a * qh0 + b) / c
     if y0 < 0.0:
         y0 = 0.0

@@ -19,6 +19,7 @@ from ..control.observer import observer_step
 from ..control.rls import project_box, project_hysteresis, rls_step
 from ..daq.chain import N_SIG, SIGNALS, chain_sample, integrate_charge
 from ..daq.converter import quantize
+from ..daq.filters import lti_output, lti_step
 from ..plant.mechanics import foh_step2
 
 # (name, unit, entity) of every logged column; the first N_SIG come from the chain.
@@ -85,8 +86,8 @@ L_Z1 = COL["z1"]
 # controller parameter vector indices
 (CP_A0BAR, CP_A1, CP_A0P, CP_C1, CP_KAPPA1, CP_VARSIGMA, CP_LAMBDA, CP_R0, CP_RATE,
  CP_ZS_I, CP_ZS_Q, CP_ZS_X, CP_T, CP_GX, CP_GI, CP_AMP, CP_MARGIN, CP_DUCHK, CP_ACHK,
- CP_B0CHK) = range(20)
-N_CP = 20
+ CP_B0CHK, CP_XB0, CP_IB0, CP_QB0) = range(23)
+N_CP = 23
 
 # estimate vector: alpha, beta, gamma, kq, q0, b0bar (SI)
 E_ALPHA, E_BETA, E_GAMMA, E_KQ, E_Q0, E_B0BAR = range(6)
@@ -105,6 +106,7 @@ def _fro(P):
 def closed_loop(
     flags, cp, est, est_nom, th_h, P_h, th_k, P_k, th_b, P_b, lo_s, hi_s,
     xh, K, oPhi, oGam, wPhi, wG0, wG1, xw, red, yr, dyr, soft, ex, ei, x1b_true, ib_true,
+    xf_s, xf_u, fA, fB, fC, fD, fCA, fCB,
     xm, xd, xax, xai, sc, meas, log, chain_args,
 ):
     """Run the loop over len(yr) samples; returns the sample index where it diverged, or -1.
@@ -125,11 +127,12 @@ def closed_loop(
     hist_dus = np.zeros(8)
     phi3 = np.empty(3)
     phi2 = np.empty(2)
-    phi1 = np.empty(1)
+    phi1 = np.empty(2)
     rec = np.empty(N_SIG)
     m2h = m2k = m2b = 1.0
     u_prev = 0.0
     qh_hat = 0.0
+    us_f_prev = 0.0
     for k in range(n):
         q_m, i_prev, x_m, i_m = meas[0], meas[1], meas[2], meas[3]
         # ---- parameter estimates in use (SI) ----
@@ -144,24 +147,37 @@ def closed_loop(
         ia = (k - 1 - delay) % 8
         u_app = hist_u[ia] if k - 1 - delay >= 0 else 0.0
         us_app = hist_us[ia] if k - 1 - delay >= 0 else 0.0
-        # rate of the applied voltage: the board's own output increments (no estimate involved)
-        us_app_prev = hist_us[(k - 2 - delay) % 8] if k - 2 - delay >= 0 else 0.0
-        dus_app = (us_app - us_app_prev) / T
+        # the voltage the actuator and sensors respond to: the board's own output passed
+        # through its model of the hardware filters (drive + anti-aliasing), so regressors,
+        # observer input and charge deviation line up in time with the measurements
+        lti_step(xf_s, fA, fB, fB, us_app, us_app)
+        lti_step(xf_u, fA, fB, fB, u_app, u_app)
+        if fA.shape[0] > 0:
+            us_f = lti_output(xf_s, fC, fD, us_app)
+            u_f = lti_output(xf_u, fC, fD, u_app)
+            dus_f = lti_output(xf_s, fCA, fCB, us_app)
+        else:
+            us_f = us_app
+            u_f = u_app
+            dus_f = (us_app - us_f_prev) / T
+        us_f_prev = us_app
         # ---- online identification, section 6 ----
-        q_corr = q_m - xh[4]
-        i_corr = i_m - xh[5]
+        # sensor biases for identification: from the quiet segment, extrapolated (the
+        # observer's bias states depend on the very estimates being identified)
+        i_corr = i_m - cp[CP_IB0]
+        q_corr = q_m - (cp[CP_QB0] + cp[CP_IB0] * k * T)
         if identify:
             dt = cp[CP_RATE] * T
             zs = cp[CP_ZS_I]
-            adu = abs(dus_app)
+            adu = abs(dus_f)
             phi3[0] = -q_corr * adu * est_nom[E_ALPHA] / zs
-            phi3[1] = dus_app * est_nom[E_BETA] / zs
-            phi3[2] = adu * us_app * est_nom[E_GAMMA] / zs
+            phi3[1] = dus_f * est_nom[E_BETA] / zs
+            phi3[2] = adu * us_f * est_nom[E_GAMMA] / zs
             eps, m2h = rls_step(th_h, P_h, phi3, i_corr / zs, dt, cp[CP_LAMBDA], cp[CP_R0])
             hit = project_box(th_h, lo_s[:3], hi_s[:3])
             hit = project_hysteresis(th_h, est_nom[:3], cp[CP_MARGIN]) or hit
             zq = cp[CP_ZS_Q]
-            phi2[0] = us_app * est_nom[E_KQ] / zq
+            phi2[0] = us_f * est_nom[E_KQ] / zq
             phi2[1] = est_nom[E_Q0] / zq
             eps, m2k = rls_step(th_k, P_k, phi2, q_corr / zq, dt, cp[CP_LAMBDA], cp[CP_R0])
             hit = project_box(th_k[:1], lo_s[3:4], hi_s[3:4]) or hit
@@ -170,8 +186,9 @@ def closed_loop(
             red[2] = q_corr
             zx = cp[CP_ZS_X]
             phi1[0] = xw[0] * est_nom[E_B0BAR] / zx
-            eps, m2b = rls_step(th_b, P_b, phi1, (x_m - xh[3]) / zx, dt, cp[CP_LAMBDA], cp[CP_R0])
-            hit = project_box(th_b, lo_s[5:6], hi_s[5:6]) or hit
+            phi1[1] = 1.0  # slow displacement offset (bias walk since the quiet segment)
+            eps, m2b = rls_step(th_b, P_b, phi1, (x_m - cp[CP_XB0]) / zx, dt, cp[CP_LAMBDA], cp[CP_R0])
+            hit = project_box(th_b[:1], lo_s[5:6], hi_s[5:6]) or hit
             # beta_hat >= varsigma (section 9): b0bar K_q / a0bar' >= varsigma
             bmin = cp[CP_VARSIGMA] * cp[CP_A0P] / (th_k[0] * est_nom[E_KQ])
             if th_b[0] * est_nom[E_B0BAR] < bmin:
@@ -231,7 +248,7 @@ def closed_loop(
             # charge over the next sample: K_q u plus the observer's deviation from K_q u
             # observer's deviation from K_q u, low-passed: its high-frequency part is mostly
             # the misalignment of u with the filtered, delayed charge, not hysteresis
-            d_hat = c_h * us_app + xh[2] - (kq_h * u_app + q0)
+            d_hat = c_h * us_f + xh[2] - (kq_h * u_f + q0)
             red[3] += (1.0 - red[4]) * (d_hat - red[3])
             q_est = kq_h * u + q0 + red[3]
             red[0] = phi_r * red[0] + (1.0 - phi_r) * (b0_h / cp[CP_A0BAR]) * q_est
@@ -264,7 +281,7 @@ def closed_loop(
         row[L_ERROR] = xm[0] - yr[k]
         row[L_ERROR_MEASURED] = (x_m - xh[3]) - yr[k]
         # ---- observer (20): uses y_k and the voltage applied over the last sample ----
-        observer_step(xh, x_m, q_m, us_app, dus_app, b0_h, a_h, b_h, c_h, K, oPhi, oGam,
+        observer_step(xh, x_m, q_m, us_f, dus_f, b0_h, a_h, b_h, c_h, K, oPhi, oGam,
                       cp[CP_B0CHK], cp[CP_ACHK], cp[CP_DUCHK])
         # ---- DAC output for this sample: the command from `delay` samples ago ----
         idx = k - delay

@@ -16,7 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config import Config
+from ..config import AmplifierConfig, Config
+from ..daq.amplifier import drive
+from ..daq.filters import butterworth, discretize, series
 from ..control.observer import ObserverDesign, design
 from ..control.reference import scan
 from ..control.rls import initial_covariance
@@ -25,7 +27,7 @@ from ..plant.hysteresis import loop_qh_extremes
 from ..plant.mechanics import foh, state_space
 from ..plant.parameters import StageParams, operating_kq
 from .loop import (
-    COL, CP_A0BAR, CP_A0P, CP_A1, CP_ACHK, CP_AMP, CP_B0CHK, CP_C1, CP_DUCHK, CP_GI, CP_GX,
+    COL, CP_A0BAR, CP_A0P, CP_A1, CP_ACHK, CP_AMP, CP_B0CHK, CP_C1, CP_DUCHK, CP_GI, CP_IB0, CP_QB0, CP_XB0, CP_GX,
     CP_KAPPA1, CP_LAMBDA, CP_MARGIN, CP_R0, CP_RATE, CP_T, CP_VARSIGMA, CP_ZS_I, CP_ZS_Q, CP_ZS_X,
     E_ALPHA, E_B0BAR, E_BETA, E_GAMMA, E_KQ, E_Q0, LOG_SIGNALS, N_CP, N_LOG, closed_loop,
 )
@@ -86,6 +88,22 @@ def _variance_floor(x: np.ndarray, lsb: float) -> float:
     return max(float(np.var(resid)), lsb**2 / 12.0)
 
 
+def board_filter(cfg: Config, T: float) -> tuple:
+    """States and matrices of the board's model of drive + anti-aliasing filters (ZOH at T).
+
+    Returns (x for u*, x for u, Ad, B, C, D, C A, C B); the last two give the exact
+    derivative of the filtered voltage.
+    """
+    aa = cfg.daq.anti_aliasing
+    sys = series(drive(cfg.daq.reconstruction, AmplifierConfig(gain=1.0, bandwidth_hz=cfg.amplifier.bandwidth_hz)),
+                 butterworth(aa.order, aa.cutoff_hz))
+    d = discretize(sys, T, "zoh")
+    n = sys.order
+    CA = sys.C @ sys.A if n else np.zeros(0)
+    CB = float(sys.C @ sys.B) if n else 0.0
+    return np.zeros(n), np.zeros(n), d.Ad, d.B0, d.C, d.D, np.ascontiguousarray(CA), CB
+
+
 def run_scenario(cfg: Config, scenario: Scenario) -> ScenarioResult:
     """Simulate ``scenario`` on the stage and DAQ chain of ``cfg``."""
     p = StageParams.from_config(cfg)
@@ -143,8 +161,8 @@ def run_scenario(cfg: Config, scenario: Scenario) -> ScenarioResult:
 
     # ---- identification state (scaled parameters start at 1) ----
     ic = cfg.identification
-    th_h, th_k, th_b = np.ones(3), np.array([1.0, est[E_Q0] / zs_q]), np.ones(1)
-    P_h, P_k, P_b = (initial_covariance(m, ic.P0) for m in (3, 2, 1))
+    th_h, th_k, th_b = np.ones(3), np.array([1.0, est[E_Q0] / zs_q]), np.array([1.0, 0.0])
+    P_h, P_k, P_b = (initial_covariance(m, ic.P0) for m in (3, 2, 2))
     lo_s = np.array([0.5, 0.5, 0.5, 0.5, -np.inf, 0.5])
     hi_s = np.array([2.0, 2.0, 2.0, 2.0, np.inf, 2.0])
     Aw, Bw = state_space(p.a0bar, p.a1, 1.0)
@@ -159,6 +177,7 @@ def run_scenario(cfg: Config, scenario: Scenario) -> ScenarioResult:
     cp[CP_ZS_I], cp[CP_ZS_Q], cp[CP_ZS_X] = zs_i, zs_q, r.amplitude
     cp[CP_T], cp[CP_GX], cp[CP_GI], cp[CP_AMP] = T, model.gain_x, model.gain_i, cfg.amplifier.gain
     cp[CP_MARGIN] = 0.01
+    cp[CP_XB0], cp[CP_IB0], cp[CP_QB0] = xh[3], xh[5], xh[4]
     cp[CP_DUCHK], cp[CP_ACHK], cp[CP_B0CHK] = du_nom, a_i, est[E_B0BAR]
 
     t = np.arange(n) * T
@@ -176,7 +195,7 @@ def run_scenario(cfg: Config, scenario: Scenario) -> ScenarioResult:
         flags, cp, est, est_nom, th_h, P_h, th_k, P_k, th_b, P_b, lo_s, hi_s,
         xh, obs.K, obs.Phi, obs.Gam, wd.Phi, wd.G0, wd.G1, xw, red, yr, dyr, soft,
         errors.x[base:], errors.i[base:], errors.x_bias[base::S], errors.i_bias[base::S],
-        *state.arrays(), meas, log, model.loop_args(),
+        *board_filter(cfg, T), *state.arrays(), meas, log, model.loop_args(),
     )
     window = t >= cfg.experiment.warmup
     if k_fail >= 0:
