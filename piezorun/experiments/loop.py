@@ -89,6 +89,10 @@ L_Z1 = COL["z1"]
  CP_B0CHK, CP_XB0, CP_IB0, CP_QB0) = range(23)
 N_CP = 23
 
+# controller memory layout (after the three rings of 8)
+CT_UPREV, CT_QHHAT, CT_USFPREV, CT_K = 24, 25, 26, 27
+N_CTRL = 28
+
 # estimate vector: alpha, beta, gamma, kq, q0, b0bar (SI)
 E_ALPHA, E_BETA, E_GAMMA, E_KQ, E_Q0, E_B0BAR = range(6)
 
@@ -104,7 +108,7 @@ def _fro(P):
 
 @njit(cache=True)
 def closed_loop(
-    flags, cp, est, est_nom, th_h, P_h, th_k, P_k, th_b, P_b, lo_s, hi_s,
+    flags, cp, ctrl, est, est_nom, th_h, P_h, th_k, P_k, th_b, P_b, lo_s, hi_s,
     xh, K, oPhi, oGam, wPhi, wG0, wG1, xw, red, yr, dyr, soft, ex, ei, x1b_true, ib_true,
     xf_s, xf_u, fA, fB, fC, fD, fCA, fCB,
     xm, xd, xax, xai, sc, meas, log, chain_args,
@@ -122,18 +126,21 @@ def closed_loop(
     use_iss, use_hc, identify, delay = flags[0], flags[1], flags[2], flags[3]
     T = cp[CP_T]
     n = yr.shape[0]
-    hist_u = np.zeros(8)      # applied commands (pre-compensation u, actuator u*, du*) ring
-    hist_us = np.zeros(8)
-    hist_dus = np.zeros(8)
+    # controller memory, in the caller's array so that a run can be continued
+    hist_u = ctrl[0:8]        # ring of commands: pre-compensation u, actuator u*, du*/dt
+    hist_us = ctrl[8:16]
+    hist_dus = ctrl[16:24]
+    k0 = int(ctrl[CT_K])
     phi3 = np.empty(3)
     phi2 = np.empty(2)
     phi1 = np.empty(2)
     rec = np.empty(N_SIG)
     m2h = m2k = m2b = 1.0
-    u_prev = 0.0
-    qh_hat = 0.0
-    us_f_prev = 0.0
-    for k in range(n):
+    u_prev = ctrl[CT_UPREV]
+    qh_hat = ctrl[CT_QHHAT]
+    us_f_prev = ctrl[CT_USFPREV]
+    for kk in range(n):
+        k = k0 + kk
         q_m, i_prev, x_m, i_m = meas[0], meas[1], meas[2], meas[3]
         # ---- parameter estimates in use (SI) ----
         alpha, beta, gamma = est[E_ALPHA], est[E_BETA], est[E_GAMMA]
@@ -200,32 +207,32 @@ def closed_loop(
             est[E_KQ] = th_k[0] * est_nom[E_KQ]
             est[E_Q0] = th_k[1] * est_nom[E_Q0]
             est[E_B0BAR] = th_b[0] * est_nom[E_B0BAR]
-            log[k, L_PROJECTION] = 1.0 if hit else 0.0
-            log[k, L_P_NORM_HYST] = _fro(P_h)
-            log[k, L_P_NORM_KQ] = _fro(P_k)
-            log[k, L_P_NORM_B0BAR] = _fro(P_b)
-            log[k, L_M2_HYST] = m2h
-            log[k, L_M2_KQ] = m2k
-            log[k, L_M2_B0BAR] = m2b
+            log[kk, L_PROJECTION] = 1.0 if hit else 0.0
+            log[kk, L_P_NORM_HYST] = _fro(P_h)
+            log[kk, L_P_NORM_KQ] = _fro(P_k)
+            log[kk, L_P_NORM_B0BAR] = _fro(P_b)
+            log[kk, L_M2_HYST] = m2h
+            log[kk, L_M2_KQ] = m2k
+            log[kk, L_M2_B0BAR] = m2b
         # ---- controller ----
         g = static_gain(b0_h, kq_h, cp[CP_A0BAR])
         # (22) with the identified constant: c u + q_h ~ K_q u + q0. With compensation,
         # (27) makes the charge K_q u through the origin, so q0 is not used there.
         # soft start: the constant is phased in with the reference's ramp from rest, so the
         # first sample does not step the voltage (that current spike would clip the ADC)
-        q0 = 0.0 if use_hc else est[E_Q0] * soft[k]
+        q0 = 0.0 if use_hc else est[E_Q0] * soft[kk]
         if use_iss:
             # reduced model (24) driven by the charge estimate c_hat u* + q_h_hat(observer)
             x_red = red[0]
-            u, du, s1, z1 = iss_law(x_red, xh[1], yr[k], dyr[k], cp[CP_A0P], max(beta_iss, cp[CP_VARSIGMA]),
+            u, du, s1, z1 = iss_law(x_red, xh[1], yr[kk], dyr[kk], cp[CP_A0P], max(beta_iss, cp[CP_VARSIGMA]),
                                     cp[CP_VARSIGMA], cp[CP_C1], cp[CP_KAPPA1])
             u -= q0 / kq_h
         else:
             if use_hc:
-                u, du = feedforward(yr[k], dyr[k], g)
+                u, du = feedforward(yr[kk], dyr[kk], g)
             else:
                 # charge from integrated current has an unknown constant: q = K_q u + q0
-                u, du = feedforward(yr[k] - b0_h / cp[CP_A0BAR] * q0, dyr[k], g)
+                u, du = feedforward(yr[kk] - b0_h / cp[CP_A0BAR] * q0, dyr[kk], g)
             s1 = 0.0
             z1 = 0.0
             x_red = 0.0
@@ -236,8 +243,8 @@ def closed_loop(
         else:
             u_star, du_star = u, du
         if not (math.isfinite(u_star) and abs(u_star) < 1e3):
-            log[k, L_U_STAR] = u_star
-            return k
+            log[kk, L_U_STAR] = u_star
+            return kk
         u_prev = u
         hist_u[k % 8] = u
         hist_us[k % 8] = u_star
@@ -253,16 +260,16 @@ def closed_loop(
             q_est = kq_h * u + q0 + red[3]
             red[0] = phi_r * red[0] + (1.0 - phi_r) * (b0_h / cp[CP_A0BAR]) * q_est
         # ---- log what is known at t_k ----
-        row = log[k]
-        row[L_YR] = yr[k]
-        row[L_DYR] = dyr[k]
+        row = log[kk]
+        row[L_YR] = yr[kk]
+        row[L_DYR] = dyr[kk]
         row[L_X_MEAS] = x_m
         row[L_I_MEAS] = i_m
         row[L_Q_MEAS] = q_m
         for j in range(6):
             row[L_XH_X1 + j] = xh[j]
-        row[L_X1B_TRUE] = x1b_true[k]
-        row[L_IB_TRUE] = ib_true[k]
+        row[L_X1B_TRUE] = x1b_true[kk]
+        row[L_IB_TRUE] = ib_true[kk]
         row[L_U] = u
         row[L_DU] = du
         row[L_U_STAR] = u_star
@@ -278,8 +285,8 @@ def closed_loop(
         row[L_Q0_HAT] = est[E_Q0]
         row[L_B0BAR_HAT] = est[E_B0BAR]
         row[L_BETA_ISS_HAT] = beta_iss
-        row[L_ERROR] = xm[0] - yr[k]
-        row[L_ERROR_MEASURED] = (x_m - xh[3]) - yr[k]
+        row[L_ERROR] = xm[0] - yr[kk]
+        row[L_ERROR_MEASURED] = (x_m - xh[3]) - yr[kk]
         # ---- observer (20): uses y_k and the voltage applied over the last sample ----
         observer_step(xh, x_m, q_m, us_f, dus_f, b0_h, a_h, b_h, c_h, K, oPhi, oGam,
                       cp[CP_B0CHK], cp[CP_ACHK], cp[CP_DUCHK])
@@ -294,14 +301,18 @@ def closed_loop(
             aiA, aiB, aiC, aiD, gx, gi, adc_min, adc_max, adc_bits,
         )
         # the chain's record is the truth at the END of the sample: it belongs to row k+1
-        if k + 1 < n:
+        if kk + 1 < n:
             for j in range(N_SIG):
-                log[k + 1, j] = rec[j]
+                log[kk + 1, j] = rec[j]
         if not math.isfinite(xm[0]):
-            return k
+            return kk
         i_new = gi * ai_
         meas[0] = integrate_charge(q_m, i_m, i_new, T)
         meas[1] = i_m
         meas[2] = gx * ax_
         meas[3] = i_new
+        ctrl[CT_K] = k + 1
+        ctrl[CT_UPREV] = u_prev
+        ctrl[CT_QHHAT] = qh_hat
+        ctrl[CT_USFPREV] = us_f_prev
     return -1

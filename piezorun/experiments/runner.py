@@ -29,7 +29,7 @@ from ..plant.parameters import StageParams, operating_kq
 from .loop import (
     COL, CP_A0BAR, CP_A0P, CP_A1, CP_ACHK, CP_AMP, CP_B0CHK, CP_C1, CP_DUCHK, CP_GI, CP_IB0, CP_QB0, CP_XB0, CP_GX,
     CP_KAPPA1, CP_LAMBDA, CP_MARGIN, CP_R0, CP_RATE, CP_T, CP_VARSIGMA, CP_ZS_I, CP_ZS_Q, CP_ZS_X,
-    E_ALPHA, E_B0BAR, E_BETA, E_GAMMA, E_KQ, E_Q0, LOG_SIGNALS, N_CP, N_LOG, closed_loop,
+    E_ALPHA, E_B0BAR, E_BETA, E_GAMMA, E_KQ, E_Q0, LOG_SIGNALS, N_CP, N_CTRL, N_LOG, CT_K, closed_loop,
 )
 from .scenarios import Scenario
 
@@ -104,8 +104,46 @@ def board_filter(cfg: Config, T: float) -> tuple:
     return np.zeros(n), np.zeros(n), d.Ad, d.B0, d.C, d.D, np.ascontiguousarray(CA), CB
 
 
-def run_scenario(cfg: Config, scenario: Scenario) -> ScenarioResult:
-    """Simulate ``scenario`` on the stage and DAQ chain of ``cfg``."""
+@dataclass
+class Loop:
+    """Everything the closed-loop kernel reads and writes, prepared for one scenario.
+
+    The arrays in ``state_fields`` are the loop's dynamic state; ``advance`` runs the
+    kernel on from sample ``ctrl[CT_K]``.
+    """
+
+    scenario: Scenario
+    args: dict
+    chain: ChainState
+    t: np.ndarray
+    window: np.ndarray
+    truth: dict
+    observer: ObserverDesign
+
+    state_fields = ("xh", "red", "xf_s", "xf_u", "meas", "ctrl")
+
+    def array(self, name: str) -> np.ndarray:
+        if name in ("xm", "xd", "xax", "xai", "sc"):
+            return getattr(self.chain, name)
+        return self.args[name]
+
+    def advance(self, n: int) -> int:
+        """Run n samples; returns the index (from the run start) where it diverged, or -1."""
+        a = self.args
+        k0 = int(a["ctrl"][CT_K])
+        sl = slice(k0, k0 + n)
+        kf = closed_loop(
+            a["flags"], a["cp"], a["ctrl"], a["est"], a["est_nom"], a["th_h"], a["P_h"], a["th_k"], a["P_k"],
+            a["th_b"], a["P_b"], a["lo_s"], a["hi_s"], a["xh"], a["K"], a["oPhi"], a["oGam"],
+            a["wPhi"], a["wG0"], a["wG1"], a["xw"], a["red"], a["yr"][sl], a["dyr"][sl], a["soft"][sl],
+            a["ex"], a["ei"], a["xb"][sl], a["ib"][sl],
+            a["xf_s"], a["xf_u"], *a["bf"], *self.chain.arrays(), a["meas"], a["log"][sl], a["chain_args"],
+        )
+        return -1 if kf < 0 else k0 + kf
+
+
+def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None) -> Loop:
+    """Quiet segment, observer design and initial estimates for ``scenario``: a ready Loop."""
     p = StageParams.from_config(cfg)
     model = ChainModel.from_config(cfg, p)
     T = model.T
@@ -113,7 +151,7 @@ def run_scenario(cfg: Config, scenario: Scenario) -> ScenarioResult:
     fs = cfg.daq.sample_rate_hz
     n_q = max(int(round(cfg.experiment.quiet * fs)), 10)
     n = int(round(cfg.reference.duration * fs))
-    errors = SensorErrors.generate(cfg, n_q + n)
+    errors = errors or SensorErrors.generate(cfg, n_q + n)
     state = ChainState.at_rest(model, p.qh0)
     chain_args = model.args()
 
@@ -191,18 +229,31 @@ def run_scenario(cfg: Config, scenario: Scenario) -> ScenarioResult:
     red = np.array([0.0, math.exp(-p.a0bar_prime * T), float(qm_q[-1] - xh[4]), 0.0, math.exp(-w_d * T)])
     base = n_q * S
     flags = np.array([int(scenario.use_iss), int(scenario.use_hc), int(identify), cfg.experiment.computation_delay])
-    k_fail = closed_loop(
-        flags, cp, est, est_nom, th_h, P_h, th_k, P_k, th_b, P_b, lo_s, hi_s,
-        xh, obs.K, obs.Phi, obs.Gam, wd.Phi, wd.G0, wd.G1, xw, red, yr, dyr, soft,
-        errors.x[base:], errors.i[base:], errors.x_bias[base::S], errors.i_bias[base::S],
-        *board_filter(cfg, T), *state.arrays(), meas, log, model.loop_args(),
+    bf = board_filter(cfg, T)
+    args = dict(
+        flags=flags, cp=cp, ctrl=np.zeros(N_CTRL), est=est, est_nom=est_nom, th_h=th_h, P_h=P_h, th_k=th_k,
+        P_k=P_k, th_b=th_b, P_b=P_b, lo_s=lo_s, hi_s=hi_s, xh=xh, K=obs.K, oPhi=obs.Phi, oGam=obs.Gam,
+        wPhi=wd.Phi, wG0=wd.G0, wG1=wd.G1, xw=xw, red=red, yr=yr, dyr=dyr, soft=soft,
+        ex=errors.x[base:], ei=errors.i[base:], xb=errors.x_bias[base::S], ib=errors.i_bias[base::S],
+        xf_s=bf[0], xf_u=bf[1], bf=bf[2:], meas=meas, log=log, chain_args=model.loop_args(),
     )
     window = t >= cfg.experiment.warmup
+    return Loop(scenario, args, state, t, window, truth, obs)
+
+
+def run_scenario(cfg: Config, scenario: Scenario) -> ScenarioResult:
+    """Simulate ``scenario`` on the stage and DAQ chain of ``cfg``."""
+    loop = prepare(cfg, scenario)
+    t, window, log = loop.t, loop.window, loop.args["log"]
+    try:
+        k_fail = loop.advance(len(t))
+        cause = "u_star"
+    except ZeroDivisionError:
+        k_fail = int(loop.args["ctrl"][CT_K])
+        cause = "a controller signal (division by zero)"
     if k_fail >= 0:
-        row = log[k_fail]
-        bad = [name for (name, _, _), v in zip(LOG_SIGNALS, row) if not math.isfinite(v)]
-        what = "u_star" if not bad else bad[0]
         msg = (f"scenario '{scenario.name}' diverged at t = {t[k_fail]:.6f} s: "
-               f"{what} left the physical range (|u*| > {DIVERGED_VOLTS:g} V or not finite)")
-        return ScenarioResult(scenario, t[:k_fail], log[:k_fail], window[:k_fail], "diverged", msg, truth, obs)
-    return ScenarioResult(scenario, t, log, window, "ok", "", truth, obs)
+               f"{cause} left the physical range (|u*| > {DIVERGED_VOLTS:g} V or not finite)")
+        return ScenarioResult(scenario, t[:k_fail], log[:k_fail], window[:k_fail], "diverged", msg,
+                              loop.truth, loop.observer)
+    return ScenarioResult(scenario, t, log, window, "ok", "", loop.truth, loop.observer)

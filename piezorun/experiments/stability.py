@@ -1,0 +1,99 @@
+"""Linearised discrete closed loop: poles of the sampled chain around an operating point.
+
+The loop (hardware substeps, converters, filters, observer, reduced model, controller,
+compensator) is linearised numerically: the per-sample map of the kernel itself is
+differentiated by finite differences of its state, with noise, biases and quantisation
+removed (the observer keeps the design measured on the noisy quiet segment) and the estimates frozen at their true values. The command rings in the
+controller memory are indexed modulo 8, so the map over 8 samples is the one with a
+fixed state layout; its eigenvalues mu give the per-sample poles mu^(1/8).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from ..config import Config
+from .loop import CT_K
+from .runner import prepare
+from .scenarios import Scenario
+
+_PERIOD = 8  # ring length in the controller memory
+_CHAIN = ("xm", "xd", "xax", "xai", "sc")
+
+
+def _noiseless(loop) -> None:
+    """Remove sensor noise, biases and quantisation from a prepared loop (its design stays)."""
+    a = loop.args
+    for k in ("ex", "ei", "xb", "ib"):
+        a[k] = np.zeros_like(a[k])
+    ca = a["chain_args"]
+    # (..., adc_min, adc_max, adc_bits, dac_min, dac_max, dac_bits): wide converters whose
+    # LSB (2e3 V / 2^52) is far below the finite-difference steps
+    a["chain_args"] = ca[:-6] + (-1e3, 1e3, 52, -1e3, 1e3, 52)
+
+
+def _fields(loop):
+    names = loop.state_fields + _CHAIN
+    out = []
+    for name in names:
+        arr = loop.array(name)
+        idx = range(CT_K) if name == "ctrl" else range(arr.shape[0])
+        if name == "red":
+            idx = (0, 3)  # reduced-model state and the filtered charge deviation; the rest are constants
+        out.extend((name, arr, i) for i in idx)
+    return out
+
+
+def _snapshot(loop):
+    return {n: loop.array(n).copy() for n in loop.state_fields + _CHAIN}
+
+
+def _restore(loop, snap):
+    for n, v in snap.items():
+        loop.array(n)[:] = v
+
+
+def loop_poles(cfg: Config, scenario: Scenario, t_op: float | None = None, rel: float = 1e-6) -> np.ndarray:
+    """Per-sample poles of the linearised closed loop of ``scenario`` at time t_op [s].
+
+    t_op defaults to the middle of a rising ramp after the warm-up.
+    """
+    loop = prepare(cfg, replace(scenario, parameter_error=0.0))
+    _noiseless(loop)
+    yr, dyr = loop.args["yr"], loop.args["dyr"]
+    if t_op is None:
+        r = cfg.reference
+        k_start = np.searchsorted(loop.t, cfg.experiment.warmup)
+        cand = np.nonzero((dyr[k_start:] > 0) & (np.abs(yr[k_start:] - r.offset) < 0.05 * r.amplitude))[0]
+        k_op = int(k_start + cand[0])
+    else:
+        k_op = int(np.searchsorted(loop.t, t_op))
+    k_scale = max(k_op - 500, 0)
+    if loop.advance(k_scale) >= 0:
+        raise RuntimeError("loop diverged before the operating point")
+    fields = _fields(loop)
+    hist = []
+    for _ in range(k_op - k_scale):
+        loop.advance(1)
+        hist.append([arr[i] for _, arr, i in fields])
+    scale = np.sqrt(np.mean(np.square(hist), axis=0))
+    scale = np.where(scale > 0, scale, 1.0)
+    base = _snapshot(loop)
+    s0 = np.array([arr[i] for _, arr, i in fields])
+    loop.advance(_PERIOD)
+    f0 = np.array([arr[i] for _, arr, i in fields])
+    n = len(fields)
+    J = np.empty((n, n))
+    for j, (_, arr, i) in enumerate(fields):
+        _restore(loop, base)
+        d = rel * max(abs(s0[j]), scale[j])
+        arr[i] += d
+        loop.advance(_PERIOD)
+        f = np.array([a[ii] for _, a, ii in fields])
+        J[:, j] = (f - f0) / scale / (d / scale[j])
+    _restore(loop, base)
+    mu = np.linalg.eigvals(J)
+    # per-sample poles with the phase of the 8-sample map spread evenly
+    return np.abs(mu) ** (1.0 / _PERIOD) * np.exp(1j * np.angle(mu) / _PERIOD)
