@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Optional
 
 import typer
 
@@ -47,6 +47,50 @@ def check(config: Annotated[Path, typer.Argument(help="experiment config (TOML)"
     width = max(len(n) for n, _, _ in resolved(cfg))
     for name, value, unit in resolved(cfg):
         typer.echo(f"  {name:<{width}}  {value:>14.6g}  {unit}")
+
+
+@app.command()
+def run(
+    config: Annotated[Path, typer.Argument(help="experiment config (TOML)")],
+    scenario: Annotated[
+        Optional[list[str]], typer.Option("--scenario", "-s", help="run only this scenario (repeatable): ff, ff_hc, iss, iss_hc")
+    ] = None,
+    out: Annotated[Optional[Path], typer.Option(help="output folder [default: results/<config name>/]")] = None,
+    study: Annotated[bool, typer.Option(help="also run the section 9 parameter-error study")] = True,
+) -> None:
+    """Run the Table 4 scenarios of CONFIG and write summary tables."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ..experiments.scenarios import NAMES, TABLE4, by_name
+    from ..experiments.table4 import run_table4
+
+    cfg = load_config(config)
+    if scenario:
+        unknown = [s for s in scenario if s not in NAMES]
+        if unknown:
+            fail(f"--scenario: unknown scenario {unknown[0]!r} (choose from {', '.join(NAMES)})")
+        chosen = [by_name(s) for s in scenario]
+    else:
+        chosen = list(TABLE4)
+    do_study = study and not scenario
+    out_dir = out or Path("results") / cfg.name
+    total = len(chosen) + (4 if do_study else 0)
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  transient=True) as bar:
+        task = bar.add_task("scenarios", total=total)
+
+        def step(name, res):
+            bar.update(task, advance=1, description=f"{name}: {res.status}")
+            if res.status != "ok":
+                bar.console.print(f"warning: {res.message}", style="yellow")
+
+        result = run_table4(cfg, out_dir, chosen, do_study, step)
+    for r in result.results:
+        rms = f"{r.rms * 1e6:.4g} um" if r.status == "ok" else r.status
+        typer.echo(f"  {r.scenario.name:8s} RMS {rms}")
+    for name, ok, detail in result.checks:
+        typer.echo(f"  {'PASS' if ok else 'FAIL'}  {name}: {detail}")
+    typer.echo(f"wrote {out_dir / 'summary.csv'} and summary.md" + (" and parameter_error.*" if do_study else ""))
 
 
 def main() -> None:
