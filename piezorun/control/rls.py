@@ -65,20 +65,28 @@ def project_box(theta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
 
 
 @njit(cache=True)
-def project_hysteresis(theta: np.ndarray, scale: np.ndarray, margin: float) -> bool:
-    """Keep gamma/alpha >= (1 + margin) beta for scaled theta = (alpha, beta, gamma)/scale.
+def project_hysteresis(theta: np.ndarray, scale: np.ndarray, margin: float, lo: np.ndarray, hi: np.ndarray) -> bool:
+    """Keep gamma/alpha >= (1 + margin) beta for scaled theta = (alpha, beta, gamma)/scale, inside the box.
 
-    gamma - (1+margin) alpha beta >= 0 is not convex in (alpha, beta); beta is the
-    parameter the constraint acts on most directly, so it is reduced to the bound.
+    The set is not convex in (alpha, beta, gamma); beta is the parameter the constraint
+    acts on most directly, so it is lowered first (not below its box bound), then gamma
+    raised, then alpha lowered.
     """
     al = theta[0] * scale[0]
     be = theta[1] * scale[1]
     ga = theta[2] * scale[2]
-    bmax = ga / (al * (1.0 + margin))
-    if be > bmax:
-        theta[1] = bmax / scale[1]
-        return True
-    return False
+    k = 1.0 + margin
+    if ga >= k * al * be:
+        return False
+    be = max(ga / (k * al), lo[1] * scale[1])
+    if ga < k * al * be:
+        ga = min(k * al * be, hi[2] * scale[2])
+        if ga < k * al * be:
+            al = ga / (k * be)
+    theta[0] = al / scale[0]
+    theta[1] = be / scale[1]
+    theta[2] = ga / scale[2]
+    return True
 
 
 def initial_covariance(n: int, p0: float) -> np.ndarray:

@@ -182,7 +182,7 @@ def closed_loop(
             phi3[2] = adu * us_f * est_nom[E_GAMMA] / zs
             eps, m2h = rls_step(th_h, P_h, phi3, i_corr / zs, dt, cp[CP_LAMBDA], cp[CP_R0])
             hit = project_box(th_h, lo_s[:3], hi_s[:3])
-            hit = project_hysteresis(th_h, est_nom[:3], cp[CP_MARGIN]) or hit
+            hit = project_hysteresis(th_h, est_nom[:3], cp[CP_MARGIN], lo_s[:3], hi_s[:3]) or hit
             zq = cp[CP_ZS_Q]
             phi2[0] = us_f * est_nom[E_KQ] / zq
             phi2[1] = est_nom[E_Q0] / zq

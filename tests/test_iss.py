@@ -1,0 +1,56 @@
+"""ISS controller (25) on the reduced model (24): error dynamics, du/dt approximation, loop poles."""
+
+import numpy as np
+import pytest
+
+from piezorun.control.iss import effective_gain, iss_law
+from piezorun.experiments.scenarios import TABLE4
+from piezorun.experiments.stability import loop_poles
+
+A0P = np.sqrt(1.17e8)
+BETA = 6.24e6 * 4.48e-7 / A0P
+
+
+@pytest.mark.parametrize("x1,yr,dyr", [(0.7e-6, 0.69e-6, 2e-5), (0.2e-6, 0.25e-6, -2e-5), (1.1e-6, 1.1e-6, 0.0)])
+def test_error_dynamics_26_without_disturbance(x1, yr, dyr):
+    """With beta_hat = beta: z1' = x1' - yr' = -(beta/varsigma)(c1 + s1) z1 on x1' = -a0' x1 + beta u."""
+    vs = BETA / 2
+    u, _, s1, z1 = iss_law(x1, 0.0, yr, dyr, A0P, BETA, vs, 2e4, 10.0)
+    dz = -A0P * x1 + BETA * u - dyr
+    assert dz == pytest.approx(-effective_gain(BETA, vs, 2e4, s1) * z1, rel=1e-9, abs=1e-18)
+    assert s1 == pytest.approx(10.0 * (x1**2 + ((A0P * x1 + dyr) / BETA) ** 2))
+
+
+def test_du_approximation_is_the_derivative_along_a_trajectory():
+    """Section 4 du/dt approximation vs a central difference of u(t) (beta_hat' = 0, y_r'' = 0)."""
+    vs = BETA / 2
+    x = lambda t: 0.7e-6 + 1e-8 * np.sin(2e3 * t)  # noqa: E731
+    v = lambda t: 1e-8 * 2e3 * np.cos(2e3 * t)     # noqa: E731
+    yr = lambda t: 0.69e-6 + 2e-5 * t              # noqa: E731
+    for t in (1e-4, 3e-4, 7e-4):
+        h = 1e-8
+        up = iss_law(x(t + h), v(t + h), yr(t + h), 2e-5, A0P, BETA, vs, 2e4, 10.0)[0]
+        um = iss_law(x(t - h), v(t - h), yr(t - h), 2e-5, A0P, BETA, vs, 2e4, 10.0)[0]
+        du = iss_law(x(t), v(t), yr(t), 2e-5, A0P, BETA, vs, 2e4, 10.0)[1]
+        assert du == pytest.approx((up - um) / (2 * h), rel=1e-5)
+
+
+@pytest.fixture(scope="module")
+def poles(cfg):
+    return {s.name: loop_poles(cfg, s) for s in TABLE4}
+
+
+def test_linearised_loop_is_stable_at_the_configured_rate(poles):
+    """No pole outside the unit circle; the marginal ones (|p| = 1: absolute charge offset,
+    unused compensator state) are common to every scenario."""
+    for name, p in poles.items():
+        assert np.max(np.abs(p)) < 1 + 1e-6, name
+
+
+def test_iss_poles_have_margin(poles):
+    """Poles the ISS loop adds to the feedforward loop lie well inside the unit circle."""
+    ff = poles["ff"]
+    for name in ("iss", "iss_hc"):
+        extra = [p for p in poles[name] if np.min(np.abs(ff - p)) > 2e-3]
+        assert extra, "the ISS loop must add poles"
+        assert max(abs(p) for p in extra) < 0.97, name

@@ -1,0 +1,34 @@
+"""Fast Lambert W0 (Halley) against scipy.special.lambertw on the compensator's domain."""
+
+import numpy as np
+from scipy.special import lambertw
+
+from piezorun.control.lambertw import lambertw0
+
+
+def test_matches_scipy_on_minus_inv_e_to_zero():
+    z = np.concatenate([
+        np.linspace(-np.exp(-1), 0, 20001),
+        -np.exp(-1) + np.logspace(-16, -1, 400),
+        -np.logspace(-300, -1, 400),
+    ])
+    ours = np.array([lambertw0(x) for x in z])
+    ref = lambertw(z, 0)
+    # float(-exp(-1)) lies just below -1/e: scipy gives nan there, lambertw0 clamps to -1
+    outside = ~np.isfinite(ref)
+    assert np.all(ours[outside] == -1.0)
+    z, ours, ref = z[~outside], ours[~outside], ref[~outside].real
+    err = np.abs(ours - ref) / np.maximum(np.abs(ref), 1e-300)
+    # condition number of W at z: |z W'/W| = 1/|1 + W|, unbounded at the branch point;
+    # the error allowed is a few ulps times it
+    cond = 1.0 + 1.0 / np.maximum(np.abs(1.0 + ref), 1e-300)
+    near = z < -np.exp(-1) + 1e-12
+    assert np.all(err[~near] < 4e-15 * cond[~near] + 1e-15)
+    assert np.max(np.abs(ours - ref)[near]) < 5e-6
+    assert np.all(ours * np.exp(ours) - z <= 1e-15 + 1e-15 * np.abs(z))
+
+
+def test_branch_point_and_clamp():
+    assert lambertw0(-np.exp(-1)) == -1.0
+    assert lambertw0(-1.0) == -1.0   # outside the domain: clamped to the branch point
+    assert lambertw0(0.0) == 0.0
