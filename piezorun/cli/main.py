@@ -57,6 +57,8 @@ def run(
     ] = None,
     out: Annotated[Optional[Path], typer.Option(help="output folder [default: results/<config name>/]")] = None,
     study: Annotated[bool, typer.Option(help="also run the section 9 parameter-error study")] = True,
+    record: Annotated[bool, typer.Option(help="write <scenario>.rrd and .mcap recordings")] = True,
+    record_every: Annotated[int, typer.Option(min=1, help="keep every N-th sample in the recordings (tables use all)")] = 1,
 ) -> None:
     """Run the Table 4 scenarios of CONFIG and write summary tables."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -84,13 +86,82 @@ def run(
             if res.status != "ok":
                 bar.console.print(f"warning: {res.message}", style="yellow")
 
-        result = run_table4(cfg, out_dir, chosen, do_study, step)
+        try:
+            result = run_table4(cfg, out_dir, chosen, do_study, step, record=record, record_every=record_every)
+        except KeyboardInterrupt:
+            bar.stop()
+            typer.echo(f"interrupted: recordings so far kept as {out_dir}/<scenario>.interrupted.*; "
+                       "no summary table written", err=True)
+            raise typer.Exit(130)
     for r in result.results:
         rms = f"{r.rms * 1e6:.4g} um" if r.status == "ok" else r.status
         typer.echo(f"  {r.scenario.name:8s} RMS {rms}")
     for name, ok, detail in result.checks:
         typer.echo(f"  {'PASS' if ok else 'FAIL'}  {name}: {detail}")
     typer.echo(f"wrote {out_dir / 'summary.csv'} and summary.md" + (" and parameter_error.*" if do_study else ""))
+
+
+@app.command()
+def compare(
+    a: Annotated[Path, typer.Argument(help="reference summary.csv")],
+    b: Annotated[Path, typer.Argument(help="summary.csv to check")],
+    rtol: Annotated[float, typer.Option(min=0.0, help="relative tolerance on the RMS columns")] = 0.05,
+) -> None:
+    """Side-by-side RMS of two summary tables; exit 1 if they differ beyond RTOL or scenarios differ."""
+    from ..io.compare import CompareError, compare_tables
+
+    try:
+        lines, same = compare_tables(a, b, rtol)
+    except CompareError as exc:
+        fail(str(exc))
+    for line in lines:
+        typer.echo(line)
+    raise typer.Exit(0 if same else 1)
+
+
+@app.command("inspect")
+def inspect_cmd(file: Annotated[Path, typer.Argument(help="recording (.rrd or .mcap)")]) -> None:
+    """List a recording's signals with units, its sample count and duration."""
+    from ..io.inspect import RecordingError, inspect
+
+    try:
+        info = inspect(file)
+    except RecordingError as exc:
+        fail(str(exc))
+    typer.echo(f"{info.path}: {info.kind}, {info.samples} samples, {info.duration:.6g} s, {len(info.signals)} signals"
+               + ("" if info.complete else " (incomplete)"))
+    for note in info.notes:
+        typer.echo(f"  note: {note}")
+    width = max((len(n) for n, _ in info.signals), default=0)
+    for name, unit in info.signals:
+        typer.echo(f"  {name:<{width}}  [{unit}]")
+
+
+@app.command()
+def view(
+    run_dir: Annotated[Path, typer.Argument(help="run folder with <scenario>.rrd files")],
+    scenario: Annotated[Optional[str], typer.Option(help="open only this scenario")] = None,
+) -> None:
+    """Open a run's recordings in the Rerun viewer (or say how, without a display)."""
+    import os
+    import shutil
+    import subprocess
+
+    files = sorted(run_dir.glob(f"{scenario}.rrd" if scenario else "*.rrd"))
+    files = [f for f in files if not f.name.startswith(".")]
+    if not files:
+        fail(f"{run_dir}: no {'recording ' + scenario + '.rrd' if scenario else '.rrd recordings'} "
+             "(run `piezorun run CONFIG` with recording on)")
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    cmd = [exe, *map(str, files)]
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) and sys.platform.startswith("linux"):
+        typer.echo("no display here. Open the recordings on a machine with one:")
+        typer.echo("  " + " ".join(["rerun", *map(str, files)]))
+        typer.echo("or in a browser: rerun --web-viewer " + " ".join(map(str, files)))
+        typer.echo("MCAP files (same signals) open in Foxglove: " + " ".join(str(f.with_suffix('.mcap')) for f in files))
+        return
+    subprocess.Popen(cmd)
+    typer.echo(f"opened {len(files)} recording(s) in the Rerun viewer")
 
 
 def main() -> None:

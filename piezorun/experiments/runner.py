@@ -241,16 +241,33 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None)
     return Loop(scenario, args, state, t, window, truth, obs)
 
 
-def run_scenario(cfg: Config, scenario: Scenario) -> ScenarioResult:
-    """Simulate ``scenario`` on the stage and DAQ chain of ``cfg``."""
+def run_scenario(cfg: Config, scenario: Scenario, sink=None, chunk: float = 0.1) -> ScenarioResult:
+    """Simulate ``scenario`` on the stage and DAQ chain of ``cfg``.
+
+    With a ``sink`` (``write(t, log_rows, truth)``), the loop runs in chunks of ``chunk``
+    seconds of simulated time and every finished chunk is handed over at once, so
+    recordings grow while the run goes and an interruption loses at most one chunk.
+    """
     loop = prepare(cfg, scenario)
     t, window, log = loop.t, loop.window, loop.args["log"]
-    try:
-        k_fail = loop.advance(len(t))
-        cause = "u_star"
-    except ZeroDivisionError:
-        k_fail = int(loop.args["ctrl"][CT_K])
-        cause = "a controller signal (division by zero)"
+    n = len(t)
+    step = n if sink is None else max(int(round(chunk * cfg.daq.sample_rate_hz)), 1)
+    k = 0
+    k_fail = -1
+    cause = "u_star"
+    while k < n:
+        m = min(step, n - k)
+        try:
+            k_fail = loop.advance(m)
+        except ZeroDivisionError:
+            k_fail = int(loop.args["ctrl"][CT_K])
+            cause = "a controller signal (division by zero)"
+        end = k + m if k_fail < 0 else k_fail
+        if sink is not None:
+            sink.write(t[k:end], log[k:end], loop.truth)
+        if k_fail >= 0:
+            break
+        k += m
     if k_fail >= 0:
         msg = (f"scenario '{scenario.name}' diverged at t = {t[k_fail]:.6f} s: "
                f"{cause} left the physical range (|u*| > {DIVERGED_VOLTS:g} V or not finite)")

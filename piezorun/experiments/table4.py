@@ -103,11 +103,29 @@ def checks(results: list[ScenarioResult]) -> list[tuple[str, bool, str]]:
 def run_table4(
     cfg: Config, out: Path, scenarios: Iterable[Scenario] = TABLE4, study: bool = True,
     progress: Callable[[str, ScenarioResult], None] | None = None,
+    record: bool = True, record_every: int = 1, figures: bool = True,
 ) -> Table4Run:
-    """Run the scenarios (and the section 9 study), write summary.csv/.md (and parameter_error.*) to ``out``."""
+    """Run the scenarios (and the section 9 study); write recordings, figures and tables to ``out``.
+
+    Per Table 4 scenario: ``<name>.rrd`` and ``<name>.mcap`` (every ``record_every``-th
+    sample; tables always use every sample). Then summary.csv/.md, parameter_error.*,
+    fig_time_series.png and fig3_loop.png. Tables are written last, so an interrupted
+    run never leaves a new table beside unfinished recordings.
+    """
+    from ..io.recorder import ScenarioRecorder
+
+    out = Path(out)
     results = []
     for s in scenarios:
-        r = run_scenario(cfg, s)
+        rec = ScenarioRecorder(out, cfg, s.name, every=record_every) if record else None
+        try:
+            r = run_scenario(cfg, s, sink=rec)
+        except BaseException:
+            if rec is not None:
+                rec.abort()
+            raise
+        if rec is not None:
+            rec.finish(r)
         results.append(r)
         if progress:
             progress(s.name, r)
@@ -118,6 +136,13 @@ def run_table4(
             study_res.append(r)
             if progress:
                 progress(s.name, r)
+    if figures:
+        from ..io.figures import hysteresis_loop, time_series
+
+        time_series(results, out / "fig_time_series.png", frequency_hz=cfg.reference.frequency_hz)
+        ff = next((r for r in results if r.scenario.name == "ff"), results[0] if results else None)
+        if ff is not None:
+            hysteresis_loop(ff, out / "fig3_loop.png", cfg.reference.frequency_hz)
     chk = checks(results)
     cols, rows = summary_rows(cfg, results)
     atomic_write(out / "summary.csv", to_csv(cols, rows))

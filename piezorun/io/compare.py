@@ -1,0 +1,62 @@
+"""Compare two summary tables (CI gate): RMS per scenario within a relative tolerance."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from .tables import read_csv
+
+RMS_COLUMNS = ("rms_um", "rms_measured_um")
+
+
+class CompareError(ValueError):
+    """Unreadable input; one line naming the file."""
+
+
+def _load(path: Path) -> dict[str, dict[str, str]]:
+    try:
+        cols, rows = read_csv(path)
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CompareError(f"{path}: cannot read: {exc}") from None
+    for c in ("scenario", *RMS_COLUMNS):
+        if c not in cols:
+            raise CompareError(f"{path}: not a piezorun summary table (no column '{c}')")
+    return {r["scenario"]: r for r in rows}
+
+
+def _num(path: Path, scenario: str, col: str, text: str) -> float:
+    if text == "":
+        return math.nan
+    try:
+        return float(text)
+    except ValueError:
+        raise CompareError(f"{path}: scenario {scenario}, column {col}: not a number: {text!r}") from None
+
+
+def compare_tables(a: str | Path, b: str | Path, rtol: float) -> tuple[list[str], bool]:
+    """Printable lines and whether every RMS agrees within rtol and the scenario sets match."""
+    a, b = Path(a), Path(b)
+    ta, tb = _load(a), _load(b)
+    lines = [f"{'scenario':<14}" + "".join(f"{c + ' A':>18}{c + ' B':>18}{'rel diff':>10}" for c in RMS_COLUMNS)]
+    same = True
+    for sc in sorted(set(ta) | set(tb), key=lambda s: (s not in ta, s)):
+        if sc not in ta or sc not in tb:
+            same = False
+            lines.append(f"{sc:<14} only in {'A' if sc in ta else 'B'}")
+            continue
+        line = f"{sc:<14}"
+        for c in RMS_COLUMNS:
+            va, vb = _num(a, sc, c, ta[sc][c]), _num(b, sc, c, tb[sc][c])
+            if math.isnan(va) and math.isnan(vb):
+                rel, ok = 0.0, True
+            elif math.isnan(va) or math.isnan(vb):
+                rel, ok = math.inf, False
+            else:
+                rel = abs(vb - va) / max(abs(va), 1e-300)
+                ok = rel <= rtol
+            same &= ok
+            line += f"{va:>18.6g}{vb:>18.6g}{rel:>9.2%}{'' if ok else '!'}"
+        lines.append(line)
+    lines.append("same within rtol" if same else f"DIFFERENT (rtol {rtol:g})")
+    return lines, same

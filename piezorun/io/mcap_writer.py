@@ -1,0 +1,153 @@
+"""MCAP recording of a scenario: one protobuf message per sample on one topic.
+
+The schema (``piezorun.Sample``: ``t`` and one double per signal) is built in Python
+as a FileDescriptorSet, so no protoc is needed. Messages are encoded with numpy,
+every field present (valid proto3 wire format, fixed length, fast), written in
+zstd-compressed chunks with log_time = publish_time = simulation time [ns].
+The resolved config and the run metadata are MCAP metadata records.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+import numpy as np
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Message, Metadata, Schema
+from mcap.writer import CompressionType, Writer
+
+from . import signals as sig
+
+TOPIC = "/piezorun/signals"
+SCHEMA_NAME = "piezorun.Sample"
+FIELDS = ("t",) + sig.NAMES
+
+
+def file_descriptor_set(fields=FIELDS) -> descriptor_pb2.FileDescriptorSet:
+    fdp = descriptor_pb2.FileDescriptorProto(name="piezorun_sample.proto", package="piezorun", syntax="proto3")
+    msg = fdp.message_type.add(name="Sample")
+    for i, name in enumerate(fields, start=1):
+        msg.field.add(name=name, number=i, type=descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE,
+                      label=descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL)
+    return descriptor_pb2.FileDescriptorSet(file=[fdp])
+
+
+def message_class(schema_data: bytes):
+    """Python message class from a serialised FileDescriptorSet (for reading back)."""
+    fds = descriptor_pb2.FileDescriptorSet.FromString(schema_data)
+    pool = descriptor_pool.DescriptorPool()
+    for f in fds.file:
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(SCHEMA_NAME))
+
+
+def _varint(v: int) -> bytes:
+    out = bytearray()
+    while True:
+        b = v & 0x7F
+        v >>= 7
+        if v:
+            out.append(b | 0x80)
+        else:
+            out.append(b)
+            return bytes(out)
+
+
+def _layout(n_fields: int) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """Tag bytes of every field (wire type 1, fixed 64-bit) and the offsets of their payloads."""
+    row = bytearray()
+    spans = []
+    for i in range(1, n_fields + 1):
+        row += _varint((i << 3) | 1)
+        spans.append((len(row), len(row) + 8))
+        row += b"\0" * 8
+    return np.frombuffer(bytes(row), dtype=np.uint8), spans
+
+
+def encode(values: np.ndarray) -> np.ndarray:
+    """(n, fields) doubles -> (n, bytes) uint8: one serialised Sample per row."""
+    values = np.ascontiguousarray(values, dtype="<f8")
+    tmpl, spans = _layout(values.shape[1])
+    out = np.tile(tmpl, (values.shape[0], 1))
+    raw = values.view(np.uint8).reshape(values.shape[0], values.shape[1], 8)
+    for j, (a, b) in enumerate(spans):
+        out[:, a:b] = raw[:, j, :]
+    return out
+
+
+class McapWriter:
+    """Streams chunks of the signal table into an .mcap file."""
+
+    def __init__(self, path: str | Path, *, metadata: dict[str, dict[str, str]]):
+        self._fh = open(path, "wb")
+        self.w = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=1 << 20)
+        self.w.start(profile="", library="piezorun")
+        schema = file_descriptor_set().SerializeToString()
+        sid = self.w.register_schema(name=SCHEMA_NAME, encoding="protobuf", data=schema)
+        self.cid = self.w.register_channel(topic=TOPIC, message_encoding="protobuf", schema_id=sid)
+        for name, record in metadata.items():
+            self.w.add_metadata(name, {k: str(v) for k, v in record.items()})
+        self.seq = 0
+
+    def write(self, t: np.ndarray, tab: np.ndarray) -> None:
+        if len(t) == 0:
+            return
+        ns = sig.time_ns(t)
+        rows = encode(np.c_[t, tab])
+        add = self.w.add_message
+        cid = self.cid
+        for k in range(rows.shape[0]):
+            add(channel_id=cid, log_time=int(ns[k]), publish_time=int(ns[k]), data=rows[k].tobytes(), sequence=self.seq)
+            self.seq += 1
+
+    def close(self) -> None:
+        self.w.finish()
+        self._fh.close()
+
+
+def read(path: str | Path) -> tuple[list[str], np.ndarray, dict[str, dict[str, str]]]:
+    """(field names, (n, fields) values, metadata) of a complete file, CRCs validated."""
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, validate_crcs=True)
+        cls = None
+        names: list[str] = []
+        rows = []
+        for schema, _, msg in reader.iter_messages(topics=[TOPIC]):
+            if cls is None:
+                cls = message_class(schema.data)
+                names = [f.name for f in cls.DESCRIPTOR.fields]
+            m = cls.FromString(msg.data)
+            rows.append([getattr(m, n) for n in names])
+        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    return names, np.array(rows), meta
+
+
+def recover(path: str | Path) -> tuple[list[str], np.ndarray, bool, dict[str, dict[str, str]]]:
+    """Every complete message of a possibly truncated file: (names, values, complete?, metadata)."""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    rows = []
+    names: list[str] = []
+    cls = None
+    complete = False
+    meta: dict[str, dict[str, str]] = {}
+    with open(path, "rb") as fh:
+        try:
+            for rec in StreamReader(fh, skip_magic=False, emit_chunks=False, validate_crcs=True).records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Metadata):
+                    meta[rec.name] = dict(rec.metadata)
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Message) and rec.channel_id in channels:
+                    if cls is None:
+                        cls = message_class(schemas[channels[rec.channel_id].schema_id].data)
+                        names = [f.name for f in cls.DESCRIPTOR.fields]
+                    m = cls.FromString(rec.data)
+                    rows.append([getattr(m, n) for n in names])
+            complete = True
+        except Exception:  # noqa: BLE001 - truncation surfaces as any decoding error
+            complete = False
+    return names, np.array(rows), complete, meta

@@ -1,0 +1,78 @@
+"""Per-scenario recordings (Rerun and MCAP) written while the loop runs.
+
+Files are written as ``.<scenario>.<ext>.partial`` and renamed to ``<scenario>.<ext>``
+when the scenario completes; an interrupted run closes them properly (footer,
+MCAP summary) and leaves them as ``<scenario>.interrupted.<ext>``, readable up to
+the interruption. A crash leaves the ``.partial`` files, from which
+``piezorun inspect`` recovers every complete chunk.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..analysis.fig3 import voltage_charge_loop
+from ..config import Config, config_hash
+from . import signals as sig
+from .mcap_writer import McapWriter
+from .rerun_writer import RerunWriter
+
+
+class ScenarioRecorder:
+    def __init__(self, out: Path, cfg: Config, scenario: str, *, every: int = 1):
+        self.out = Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.name = scenario
+        self.every = max(int(every), 1)
+        self.frequency_hz = cfg.reference.frequency_hz
+        self.k = 0
+        chash = config_hash(cfg)
+        props = {"config_hash": chash, "seed": cfg.seed, "version": __version__, "scenario": scenario,
+                 "config_name": cfg.name, "record_every": self.every}
+        self.paths = {ext: self.out / f".{scenario}.{ext}.partial" for ext in ("rrd", "mcap")}
+        self.rerun = RerunWriter(self.paths["rrd"], config_hash=chash, scenario=scenario, properties=props)
+        self.mcap = McapWriter(self.paths["mcap"], metadata={
+            "piezorun": props, "config": {"toml_json": cfg.model_dump_json()},
+            "units": {s.name: s.unit for s in sig.SPECS},
+        })
+
+    def write(self, t: np.ndarray, log: np.ndarray, truth: dict) -> None:
+        idx = np.nonzero((np.arange(self.k, self.k + len(t)) % self.every) == 0)[0]
+        self.k += len(t)
+        if len(idx) == 0:
+            return
+        tab = sig.table(log[idx], truth)
+        self.rerun.write(t[idx], tab)
+        self.mcap.write(t[idx], tab)
+
+    def _close(self) -> None:
+        self.rerun.close()
+        self.mcap.close()
+
+    def finish(self, result) -> dict[str, Path]:
+        """Add the Fig. 3 loop, close both files and give them their final names."""
+        if result.status == "ok":
+            u, measured, model = voltage_charge_loop(result, self.frequency_hz)
+            step = max(1, len(u) // 4000)
+            self.rerun.loop(u[::step], measured[::step], model[::step])
+        self._close()
+        final = {}
+        for ext, p in self.paths.items():
+            dst = self.out / f"{self.name}.{ext}"
+            os.replace(p, dst)
+            final[ext] = dst
+        return final
+
+    def abort(self) -> dict[str, Path]:
+        """Close what was written and keep it as ``<scenario>.interrupted.<ext>``."""
+        self._close()
+        final = {}
+        for ext, p in self.paths.items():
+            dst = self.out / f"{self.name}.interrupted.{ext}"
+            os.replace(p, dst)
+            final[ext] = dst
+        return final

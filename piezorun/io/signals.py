@@ -1,0 +1,81 @@
+"""The recorded signal table: every column of the loop log plus true parameter values.
+
+Both recording writers consume this one table, so Rerun and MCAP carry the same
+signals with the same names and units. Entities group signals by subsystem and
+quantity, e.g. ``/plant/position`` or ``/estimates/alpha``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..experiments.loop import COL, LOG_SIGNALS
+
+_QUANTITY = {
+    "m": "position", "m/s": "velocity", "C": "charge", "A": "current", "V": "voltage", "V/s": "voltage_rate",
+    "1/s": "rate", "-": "value",
+}
+# estimate column -> (parameter entity, true-value name)
+ESTIMATES = {
+    "alpha_hat": "alpha", "beta_hat": "beta", "gamma_hat": "gamma", "kq_hat": "kq",
+    "q0_hat": "q0", "b0bar_hat": "b0bar", "beta_iss_hat": "beta_iss",
+}
+
+
+@dataclass(frozen=True)
+class Signal:
+    name: str
+    unit: str
+    entity: str      # e.g. /plant/position
+    column: int      # column of the loop log, or -1 for a true value
+
+
+def _entity(name: str, unit: str, group: str) -> str:
+    if group == "estimates":
+        if name in ESTIMATES:
+            return f"/estimates/{ESTIMATES[name]}"
+        return "/estimates/rls"
+    if group == "observer" and name in ("x1b_true", "ib_true"):
+        return f"/observer/{_QUANTITY[unit]}"
+    return f"/{group}/{_QUANTITY.get(unit, 'value')}"
+
+
+def signal_specs() -> tuple[Signal, ...]:
+    """Every recorded signal, in table order: the loop log, then the true parameter values."""
+    out = [Signal(n, u, _entity(n, u, g), COL[n]) for n, u, g in LOG_SIGNALS]
+    for est, par in ESTIMATES.items():
+        unit = next(u for n, u, _ in LOG_SIGNALS if n == est)
+        out.append(Signal(f"{par}_true", unit, f"/estimates/{par}", -1))
+    return tuple(out)
+
+
+SPECS = signal_specs()
+NAMES = tuple(s.name for s in SPECS)
+
+
+def table(log: np.ndarray, truth: dict) -> np.ndarray:
+    """(n, len(SPECS)) array: the log's columns followed by constant true-value columns."""
+    n = log.shape[0]
+    out = np.empty((n, len(SPECS)))
+    m = log.shape[1]
+    out[:, :m] = log
+    for j, s in enumerate(SPECS[m:], start=m):
+        par = s.name[: -len("_true")]
+        est = next(k for k, v in ESTIMATES.items() if v == par)
+        out[:, j] = truth.get(est, np.nan)
+    return out
+
+
+def entities() -> dict[str, list[int]]:
+    """Entity path -> indices into SPECS, in table order."""
+    groups: dict[str, list[int]] = {}
+    for j, s in enumerate(SPECS):
+        groups.setdefault(s.entity, []).append(j)
+    return groups
+
+
+def time_ns(t: np.ndarray) -> np.ndarray:
+    """Simulation time as int64 nanoseconds."""
+    return np.round(np.asarray(t) * 1e9).astype(np.int64)

@@ -1,0 +1,49 @@
+"""piezorun compare: the CI gate on summary tables."""
+
+from typer.testing import CliRunner
+
+from piezorun.cli.main import app
+
+from .conftest import ROOT
+
+COMMITTED = ROOT / "results" / "ci_short" / "summary.csv"
+
+
+def _edit(tmp_path, fn, name="b.csv"):
+    lines = COMMITTED.read_text().splitlines()
+    p = tmp_path / name
+    p.write_text("\n".join(fn(lines)) + "\n")
+    return p
+
+
+def test_identical_tables_pass():
+    r = CliRunner().invoke(app, ["compare", str(COMMITTED), str(COMMITTED)])
+    assert r.exit_code == 0 and "same within rtol" in r.output
+
+
+def test_changed_rms_fails_beyond_rtol(tmp_path):
+    def scale(lines):
+        cols = lines[0].split(",")
+        k = cols.index("rms_um")
+        row = lines[1].split(",")
+        row[k] = repr(float(row[k]) * 1.10)
+        return [lines[0], ",".join(row), *lines[2:]]
+
+    b = _edit(tmp_path, scale)
+    assert CliRunner().invoke(app, ["compare", str(COMMITTED), str(b)]).exit_code == 1
+    assert CliRunner().invoke(app, ["compare", str(COMMITTED), str(b), "--rtol", "0.2"]).exit_code == 0
+
+
+def test_missing_or_added_scenario_fails(tmp_path):
+    b = _edit(tmp_path, lambda lines: lines[:-1])
+    r = CliRunner().invoke(app, ["compare", str(COMMITTED), str(b)])
+    assert r.exit_code == 1 and "only in A" in r.output
+
+
+def test_unreadable_input_exits_2(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("a,b\n1,2\n")
+    r = CliRunner().invoke(app, ["compare", str(COMMITTED), str(bad)])
+    assert r.exit_code == 2 and "not a piezorun summary table" in r.output
+    r = CliRunner().invoke(app, ["compare", str(COMMITTED), str(tmp_path / "nope.csv")])
+    assert r.exit_code == 2 and "cannot read" in r.output

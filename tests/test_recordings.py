@@ -1,0 +1,221 @@
+"""Recordings: every signal in Rerun and MCAP, read back equal; decimation; determinism; interruption."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import warnings
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from piezorun import config
+from piezorun.cli.main import app
+from piezorun.experiments.loop import LOG_SIGNALS
+from piezorun.experiments.runner import run_scenario
+from piezorun.experiments.scenarios import by_name
+from piezorun.experiments.table4 import run_table4
+from piezorun.io import signals as sig
+from piezorun.io.inspect import inspect
+from piezorun.io.mcap_writer import FIELDS, read, recover
+from piezorun.io.recorder import ScenarioRecorder
+
+from .conftest import ROOT
+
+SHORT = ROOT / "configs" / "ci_short.toml"
+RERUN = os.path.join(os.path.dirname(sys.executable), "rerun")
+
+
+def _tiny(duration=0.2, **extra):
+    d = config.load(SHORT).model_dump()
+    d["reference"]["duration"] = duration
+    d["experiment"]["warmup"] = duration / 2
+    for k, v in extra.items():
+        d[k].update(v)
+    return config.from_dict(d)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rec")
+    cfg = _tiny()
+    rec = ScenarioRecorder(out, cfg, "iss_hc")
+    res = run_scenario(cfg, by_name("iss_hc"), sink=rec, chunk=0.03)
+    paths = rec.finish(res)
+    return cfg, res, paths
+
+
+def _rrd_scalars(path):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        from rerun.chunk import RrdReader
+
+        chunks = list(RrdReader(str(path)).stream().to_chunks())
+    names, data = {}, {}
+    for c in chunks:
+        rb = c.to_record_batch()
+        cols = rb.schema.names
+        if "SeriesLines:names" in cols:
+            names[c.entity_path] = [s.split(" [")[0] for s in rb.column(cols.index("SeriesLines:names"))[0].as_py()]
+        if "Scalars:scalars" in cols:
+            t = rb.column(cols.index("time")).cast("int64").to_numpy()
+            v = np.array(rb.column(cols.index("Scalars:scalars")).to_pylist())
+            data.setdefault(c.entity_path, []).append((t, v))
+    return names, data
+
+
+def test_every_signal_of_the_loop_is_recorded():
+    loop_names = {n for n, _, _ in LOG_SIGNALS}
+    assert loop_names <= set(sig.NAMES)
+    assert set(sig.NAMES) - loop_names == {f"{p}_true" for p in sig.ESTIMATES.values()}
+    assert FIELDS == ("t",) + sig.NAMES
+    assert len(set(sig.NAMES)) == len(sig.NAMES)
+
+
+def test_rrd_holds_every_signal_and_reads_back_equal(recorded):
+    cfg, res, paths = recorded
+    names, data = _rrd_scalars(paths["rrd"])
+    assert sorted(n for v in names.values() for n in v) == sorted(sig.NAMES)
+    tab = sig.table(res.log, res.truth)
+    tns = sig.time_ns(res.t)
+    for entity, idx in sig.entities().items():
+        t = np.concatenate([x[0] for x in data[entity]])
+        v = np.concatenate([x[1] for x in data[entity]])
+        order = np.argsort(t, kind="stable")
+        np.testing.assert_array_equal(t[order], tns)
+        np.testing.assert_array_equal(v[order], tab[:, idx])
+        assert names[entity] == [sig.SPECS[j].name for j in idx]
+
+
+def test_rrd_verifies(recorded):
+    _, _, paths = recorded
+    out = subprocess.run([RERUN, "rrd", "verify", str(paths["rrd"])], capture_output=True, text=True,
+                         env={**os.environ, "RERUN_ANALYTICS": "0"})
+    assert out.returncode == 0, out.stderr
+
+
+def test_mcap_reads_back_equal_with_crcs_and_metadata(recorded):
+    cfg, res, paths = recorded
+    names, values, meta = read(paths["mcap"])
+    assert tuple(names) == FIELDS
+    np.testing.assert_array_equal(values[:, 0], res.t)
+    np.testing.assert_array_equal(values[:, 1:], sig.table(res.log, res.truth))
+    assert meta["piezorun"]["scenario"] == "iss_hc"
+    assert config.Config.model_validate_json(meta["config"]["toml_json"]) == cfg
+    assert meta["units"]["x1"] == "m"
+
+
+def test_truncated_mcap_recovers_complete_chunks(recorded, tmp_path):
+    _, res, paths = recorded
+    raw = paths["mcap"].read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(raw[: len(raw) * 2 // 3])
+    names, values, complete, _ = recover(cut)
+    assert not complete
+    assert 0 < len(values) < len(res.t)
+    np.testing.assert_array_equal(values[:, 0], res.t[: len(values)])
+    info = inspect(cut)
+    assert not info.complete and "recovered" in info.notes[0]
+
+
+def test_record_every_decimates_recordings_not_tables(tmp_path):
+    cfg = _tiny()
+    run = run_table4(cfg, tmp_path, scenarios=[by_name("ff")], study=False, record_every=7, figures=False)
+    n = len(run.results[0].t)
+    info = inspect(tmp_path / "ff.mcap")
+    assert info.samples == -(-n // 7)
+    assert inspect(tmp_path / "ff.rrd").samples == -(-n // 7)
+    run2 = run_table4(cfg, tmp_path / "b", scenarios=[by_name("ff")], study=False, record=False, figures=False)
+    assert run2.results[0].rms == run.results[0].rms
+    assert not list((tmp_path / "b").glob("*.mcap"))
+
+
+def test_same_config_and_seed_give_identical_tables_and_mcap(tmp_path):
+    cfg = _tiny()
+    for d in ("a", "b"):
+        run_table4(cfg, tmp_path / d, scenarios=[by_name("ff_hc")], study=False, figures=False)
+    for f in ("summary.csv", "ff_hc.mcap"):
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
+
+
+def test_inspect_and_view_commands(recorded):
+    _, _, paths = recorded
+    runner = CliRunner()
+    r = runner.invoke(app, ["inspect", str(paths["mcap"])])
+    assert r.exit_code == 0 and "x1" in r.output and "[m]" in r.output
+    r = runner.invoke(app, ["inspect", str(paths["rrd"])])
+    assert r.exit_code == 0 and "/plant/position:x1" in r.output
+    r = runner.invoke(app, ["inspect", str(paths["rrd"].with_suffix(".txt"))])
+    assert r.exit_code == 2
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    r = runner.invoke(app, ["view", str(paths["rrd"].parent)], env=env)
+    assert r.exit_code == 0 and "no display" in r.output and "iss_hc.rrd" in r.output
+
+
+def test_interrupted_run_keeps_readable_recordings_and_no_table(tmp_path):
+    """SIGINT mid-run: recordings closed and kept as *.interrupted.*, no summary table."""
+    d = config.load(SHORT).model_dump()
+    d["reference"]["duration"] = 30.0
+    d["experiment"]["warmup"] = 1.0
+    cfg_path = tmp_path / "long.toml"
+    cfg_path.write_text(_toml(d))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "piezorun.cli", "run", str(cfg_path), "--out", str(out),
+                             "--scenario", "ff"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    _wait_for_data(out / ".ff.mcap.partial")
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert not (out / "summary.csv").exists()
+    info = inspect(out / "ff.interrupted.mcap")
+    assert info.complete and 0 < info.duration < 30.0
+    v = subprocess.run([RERUN, "rrd", "verify", str(out / "ff.interrupted.rrd")], capture_output=True, text=True)
+    assert v.returncode == 0, v.stderr
+
+
+def test_killed_run_leaves_recoverable_partial_mcap(tmp_path):
+    d = config.load(SHORT).model_dump()
+    d["reference"]["duration"] = 30.0
+    d["experiment"]["warmup"] = 1.0
+    cfg_path = tmp_path / "long.toml"
+    cfg_path.write_text(_toml(d))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "piezorun.cli", "run", str(cfg_path), "--out", str(out),
+                             "--scenario", "ff"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _wait_for_data(out / ".ff.mcap.partial")
+    proc.kill()
+    proc.wait()
+    assert not (out / "summary.csv").exists()
+    info = inspect(out / ".ff.mcap.partial")
+    assert not info.complete and info.samples > 0
+
+
+def _wait_for_data(path, size=3 << 20, timeout=180):
+    """Until the partial recording holds a few complete 1 MiB chunks."""
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if path.exists() and path.stat().st_size > size:
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"{path} never grew past {size} bytes")
+
+
+def _toml(d, prefix=""):
+    """Minimal TOML writer for nested dicts of scalars (test helper)."""
+    lines, tables = [], []
+    for k, v in d.items():
+        if isinstance(v, dict):
+            tables.append((k, v))
+        elif isinstance(v, str):
+            lines.append(f'{k} = "{v}"')
+        elif isinstance(v, bool):
+            lines.append(f"{k} = {'true' if v else 'false'}")
+        else:
+            lines.append(f"{k} = {v!r}")
+    out = "\n".join(lines) + "\n"
+    for k, v in tables:
+        name = f"{prefix}{k}"
+        out += f"\n[{name}]\n" + _toml(v, name + ".")
+    return out
