@@ -219,3 +219,16 @@ def _toml(d, prefix=""):
         name = f"{prefix}{k}"
         out += f"\n[{name}]\n" + _toml(v, name + ".")
     return out
+
+
+def test_mcap_opens_in_rerun(recorded, tmp_path):
+    """Rerun's own MCAP tools: structural check, and conversion (protobuf decoder) to a valid .rrd."""
+    _, _, paths = recorded
+    env = {**os.environ, "RERUN_ANALYTICS": "0"}
+    chk = subprocess.run([RERUN, "mcap", "check", str(paths["mcap"])], capture_output=True, text=True, env=env)
+    assert chk.returncode == 0 and "/piezorun/signals" in chk.stdout + chk.stderr
+    conv = tmp_path / "conv.rrd"
+    c = subprocess.run([RERUN, "mcap", "convert", str(paths["mcap"]), "-o", str(conv)], capture_output=True, text=True, env=env)
+    assert c.returncode == 0, c.stderr
+    v = subprocess.run([RERUN, "rrd", "verify", str(conv)], capture_output=True, text=True, env=env)
+    assert v.returncode == 0, v.stderr
