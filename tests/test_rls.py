@@ -13,7 +13,7 @@ def test_converges_on_noiseless_data():
     P = np.eye(3) * 100.0
     for _ in range(20000):
         phi = rng.standard_normal(3)
-        rls_step(th, P, phi, float(true @ phi), 1e-2, 0.1, 1e4)
+        rls_step(th, P, phi, float(true @ phi), 1e-2, 0.1, 1e4, np.empty(3))
     np.testing.assert_allclose(th, true, rtol=1e-6)
 
 
@@ -21,7 +21,7 @@ def test_covariance_bound_stops_growth():
     th = np.zeros(2)
     P = np.eye(2) * 10.0
     for _ in range(5000):
-        rls_step(th, P, np.zeros(2), 0.0, 1e-2, 5.0, 50.0)  # no excitation: P grows by forgetting
+        rls_step(th, P, np.zeros(2), 0.0, 1e-2, 5.0, 50.0, np.empty(2))  # no excitation: P grows by forgetting
     assert np.linalg.norm(P) <= 50.0 * (1 + 5.0 * 1e-2) + 1e-9
 
 
@@ -36,7 +36,7 @@ def test_projection_engages_when_noise_pushes_out_of_bounds():
     for _ in range(5000):
         phi = rng.standard_normal(3)
         z = float(np.ones(3) @ phi) + 20.0 * rng.standard_normal()
-        rls_step(th, P, phi, z, 1e-1, 0.5, 1e4)
+        rls_step(th, P, phi, z, 1e-1, 0.5, 1e4, np.empty(3))
         hit = project_box(th, lo, hi)
         hit = project_hysteresis(th, scale, 0.01, lo, hi) or hit
         hits += hit

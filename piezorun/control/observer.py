@@ -108,13 +108,15 @@ def observer_step(
     xh: np.ndarray, y1: float, y2: float, u: float, du: float,
     b0bar_hat: float, a_hat: float, b_hat: float, c_hat: float,
     K: np.ndarray, Phi: np.ndarray, Gam: np.ndarray,
-    b0bar_chk: float, a_chk: float, du_chk: float,
+    b0bar_chk: float, a_chk: float, du_chk: float, v: np.ndarray, new: np.ndarray,
 ) -> None:
-    """One sample of (20) in place: x_hat <- Phi x_hat + Gam ((B_hat - L D_hat) u2 + L y)."""
+    """One sample of (20) in place: x_hat <- Phi x_hat + Gam ((B_hat - L D_hat) u2 + L y).
+
+    v, new: scratch arrays of length 6.
+    """
     t1 = b0bar_hat - b0bar_chk
     t2 = -(a_hat * abs(du) - a_chk * du_chk)
     # L = K + T; only column 1 of T is non-zero (rows 1, 2)
-    v = np.empty(6)
     for i in range(6):
         l0 = K[i, 0]
         l1 = K[i, 1]
@@ -129,7 +131,6 @@ def observer_step(
         elif i == 2:
             bu += -b_hat * du
         v[i] = bu + l0 * y1 + l1 * y2
-    new = np.empty(6)
     for i in range(6):
         acc = 0.0
         for j in range(6):

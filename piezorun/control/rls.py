@@ -21,10 +21,10 @@ from numba import njit
 @njit(cache=True)
 def rls_step(
     theta: np.ndarray, P: np.ndarray, phi: np.ndarray, z: float, dt: float, lam: float, r0: float,
+    Pphi: np.ndarray,
 ) -> tuple[float, float]:
-    """One Euler step of Table 2 in place on scaled theta, P; returns (eps, m^2)."""
+    """One Euler step of Table 2 in place on scaled theta, P; returns (eps, m^2). Pphi: scratch, len n."""
     n = theta.shape[0]
-    Pphi = np.empty(n)
     ns2 = 0.0
     zhat = 0.0
     for i in range(n):

@@ -134,29 +134,30 @@ class SensorErrors:
 
 @njit(cache=True)
 def chain_sample(
-    k, v_dac, xm, xd, xax, xai, sc, ex, ei, rec,
+    k, v_dac, xm, xd, xax, xai, sc, ex, ei, rec, tmp,
     S, h, Phi, G0, G1, a, b, c, dA, dB, dC, dD, axA, axB0, axB1, axC, axD, aiA, aiB, aiC, aiD,
     gx, gi, adc_min, adc_max, adc_bits,
 ):
     """Advance the hardware over sample k with DAC output v_dac [V]; fill rec[:N_SIG].
 
     Returns the ADC readings (interferometer [V], current sensor [V]) at the end of the sample.
+    tmp: scratch array at least as long as the longest filter state.
     """
     qh, u, q, vx, vi = sc[0], sc[1], sc[2], sc[3], sc[4]
     base = k * S
     q_start = q
     for j in range(S):
-        lti_step(xd, dA, dB, dB, v_dac, v_dac)  # ZOH: B1 unused (u0 == u1)
+        lti_step(xd, dA, dB, dB, v_dac, v_dac, tmp)  # ZOH: B1 unused (u0 == u1)
         u1 = lti_output(xd, dC, dD, v_dac)
         q0 = q
         qh, q = stage_substep(xm, qh, u, u1, q0, Phi, G0, G1, a, b, c)
         u = u1
         i_avg = (q - q0) / h
         vx1 = (xm[0] + ex[base + j + 1]) / gx
-        lti_step(xax, axA, axB0, axB1, vx, vx1)
+        lti_step(xax, axA, axB0, axB1, vx, vx1, tmp)
         vx = vx1
         vi = (i_avg + ei[base + j]) / gi
-        lti_step(xai, aiA, aiB, aiB, vi, vi)
+        lti_step(xai, aiA, aiB, aiB, vi, vi, tmp)
     yx = lti_output(xax, axC, axD, vx)
     yi = lti_output(xai, aiC, aiD, vi)
     adc_x = quantize(yx, adc_min, adc_max, adc_bits)
@@ -189,9 +190,10 @@ def _open_loop(v_dac, xm, xd, xax, xai, sc, ex, ei, rec, qmeas, T, args):
      aiA, aiB, aiC, aiD, gx, gi, adc_min, adc_max, adc_bits) = args
     i_prev = 0.0
     q_m = 0.0
+    tmp = np.empty(max(xd.shape[0], xax.shape[0], xai.shape[0], 1))
     for k in range(v_dac.shape[0]):
         ax_, ai_ = chain_sample(
-            k, v_dac[k], xm, xd, xax, xai, sc, ex, ei, rec[k],
+            k, v_dac[k], xm, xd, xax, xai, sc, ex, ei, rec[k], tmp,
             S, h, Phi, G0, G1, a, b, c, dA, dB, dC, dD, axA, axB0, axB1, axC, axD,
             aiA, aiB, aiC, aiD, gx, gi, adc_min, adc_max, adc_bits,
         )

@@ -90,13 +90,13 @@ def discretize(sys: ContinuousLTI, h: float, hold: str = "foh") -> DiscreteLTI:
 
 
 @njit(cache=True)
-def lti_step(x: np.ndarray, Ad: np.ndarray, B0: np.ndarray, B1: np.ndarray, u0: float, u1: float) -> None:
-    """Advance a discretised filter one substep in place (input u0 -> u1)."""
+def lti_step(x: np.ndarray, Ad: np.ndarray, B0: np.ndarray, B1: np.ndarray, u0: float, u1: float,
+             tmp: np.ndarray) -> None:
+    """Advance a discretised filter one substep in place (input u0 -> u1); tmp: scratch, len >= len(x)."""
     n = x.shape[0]
     if n == 0:
         return
     d = u1 - u0
-    tmp = np.empty(n)
     for i in range(n):
         acc = B0[i] * u0 + B1[i] * d
         for j in range(n):
@@ -122,9 +122,10 @@ def lti_simulate(sys: DiscreteLTI, u: np.ndarray) -> np.ndarray:
 @njit(cache=True)
 def _lti_sim(Ad, B0, B1, C, D, u):
     x = np.zeros(Ad.shape[0])
+    tmp = np.empty(Ad.shape[0])
     y = np.empty(u.shape[0])
     y[0] = lti_output(x, C, D, u[0])
     for k in range(1, u.shape[0]):
-        lti_step(x, Ad, B0, B1, u[k - 1], u[k])
+        lti_step(x, Ad, B0, B1, u[k - 1], u[k], tmp)
         y[k] = lti_output(x, C, D, u[k])
     return y

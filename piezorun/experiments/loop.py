@@ -135,6 +135,11 @@ def closed_loop(
     phi2 = np.empty(2)
     phi1 = np.empty(2)
     rec = np.empty(N_SIG)
+    # scratch for the blocks (allocated once: no allocation inside the per-sample loop)
+    tmp = np.empty(max(xd.shape[0], xax.shape[0], xai.shape[0], xf_s.shape[0], 1))
+    sc3 = np.empty(3)
+    sc6a = np.empty(6)
+    sc6b = np.empty(6)
     m2h = m2k = m2b = 1.0
     u_prev = ctrl[CT_UPREV]
     qh_hat = ctrl[CT_QHHAT]
@@ -157,8 +162,8 @@ def closed_loop(
         # the voltage the actuator and sensors respond to: the board's own output passed
         # through its model of the hardware filters (drive + anti-aliasing), so regressors,
         # observer input and charge deviation line up in time with the measurements
-        lti_step(xf_s, fA, fB, fB, us_app, us_app)
-        lti_step(xf_u, fA, fB, fB, u_app, u_app)
+        lti_step(xf_s, fA, fB, fB, us_app, us_app, tmp)
+        lti_step(xf_u, fA, fB, fB, u_app, u_app, tmp)
         if fA.shape[0] > 0:
             us_f = lti_output(xf_s, fC, fD, us_app)
             u_f = lti_output(xf_u, fC, fD, u_app)
@@ -180,13 +185,13 @@ def closed_loop(
             phi3[0] = -q_corr * adu * est_nom[E_ALPHA] / zs
             phi3[1] = dus_f * est_nom[E_BETA] / zs
             phi3[2] = adu * us_f * est_nom[E_GAMMA] / zs
-            eps, m2h = rls_step(th_h, P_h, phi3, i_corr / zs, dt, cp[CP_LAMBDA], cp[CP_R0])
+            eps, m2h = rls_step(th_h, P_h, phi3, i_corr / zs, dt, cp[CP_LAMBDA], cp[CP_R0], sc3)
             hit = project_box(th_h, lo_s[:3], hi_s[:3])
             hit = project_hysteresis(th_h, est_nom[:3], cp[CP_MARGIN], lo_s[:3], hi_s[:3]) or hit
             zq = cp[CP_ZS_Q]
             phi2[0] = us_f * est_nom[E_KQ] / zq
             phi2[1] = est_nom[E_Q0] / zq
-            eps, m2k = rls_step(th_k, P_k, phi2, q_corr / zq, dt, cp[CP_LAMBDA], cp[CP_R0])
+            eps, m2k = rls_step(th_k, P_k, phi2, q_corr / zq, dt, cp[CP_LAMBDA], cp[CP_R0], sc3[:2])
             hit = project_box(th_k[:1], lo_s[3:4], hi_s[3:4]) or hit
             # b0bar from x1 = b0bar W(s) q: W(s) q by exact FOH of the nominal mechanics
             foh_step2(xw, wPhi, wG0, wG1, red[2], q_corr)
@@ -194,7 +199,7 @@ def closed_loop(
             zx = cp[CP_ZS_X]
             phi1[0] = xw[0] * est_nom[E_B0BAR] / zx
             phi1[1] = 1.0  # slow displacement offset (bias walk since the quiet segment)
-            eps, m2b = rls_step(th_b, P_b, phi1, (x_m - cp[CP_XB0]) / zx, dt, cp[CP_LAMBDA], cp[CP_R0])
+            eps, m2b = rls_step(th_b, P_b, phi1, (x_m - cp[CP_XB0]) / zx, dt, cp[CP_LAMBDA], cp[CP_R0], sc3[:2])
             hit = project_box(th_b[:1], lo_s[5:6], hi_s[5:6]) or hit
             # beta_hat >= varsigma (section 9): b0bar K_q / a0bar' >= varsigma
             bmin = cp[CP_VARSIGMA] * cp[CP_A0P] / (th_k[0] * est_nom[E_KQ])
@@ -289,14 +294,14 @@ def closed_loop(
         row[L_ERROR_MEASURED] = (x_m - xh[3]) - yr[kk]
         # ---- observer (20): uses y_k and the voltage applied over the last sample ----
         observer_step(xh, x_m, q_m, us_f, dus_f, b0_h, a_h, b_h, c_h, K, oPhi, oGam,
-                      cp[CP_B0CHK], cp[CP_ACHK], cp[CP_DUCHK])
+                      cp[CP_B0CHK], cp[CP_ACHK], cp[CP_DUCHK], sc6a, sc6b)
         # ---- DAC output for this sample: the command from `delay` samples ago ----
         idx = k - delay
         v_cmd = hist_us[idx % 8] / cp[CP_AMP] if idx >= 0 else 0.0
         v_dac = quantize(v_cmd, dac_min, dac_max, dac_bits)
         row[L_V_DAC] = v_dac
         ax_, ai_ = chain_sample(
-            k, v_dac, xm, xd, xax, xai, sc, ex, ei, rec,
+            k, v_dac, xm, xd, xax, xai, sc, ex, ei, rec, tmp,
             S, h, Phi, G0, G1, a_t, b_t, c_t, dA, dB, dC, dD, axA, axB0, axB1, axC, axD,
             aiA, aiB, aiC, aiD, gx, gi, adc_min, adc_max, adc_bits,
         )
