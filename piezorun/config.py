@@ -208,6 +208,67 @@ class ExperimentConfig(_Strict):
     )
 
 
+class ExcitationConfig(_Strict):
+    """One segment of a measured run's commanded voltage."""
+
+    kind: Literal["triangle", "steps", "multisine"] = Field(..., description="segment type")
+    duration: float = _pos("segment length [s] (steps: hold time per level)")
+    amplitude_v: float = Field(0.0, ge=0, description="triangle/multisine amplitude [V]")
+    offset_v: float = Field(0.0, description="triangle/multisine centre [V]")
+    frequency_hz: float = Field(0.0, ge=0, description="triangle frequency [Hz]")
+    levels_v: list[float] = Field(default_factory=list, description="step levels [V], each held `duration` s")
+    ramp: float = Field(5e-3, gt=0, description="rise time of a step [s]")
+    f_min_hz: float = Field(5.0, gt=0, description="multisine lowest frequency [Hz]")
+    f_max_hz: float = Field(2000.0, gt=0, description="multisine highest frequency [Hz]")
+
+    @model_validator(mode="after")
+    def _kind(self) -> "ExcitationConfig":
+        if self.kind == "triangle" and not (self.frequency_hz > 0 and self.amplitude_v > 0):
+            raise ValueError("a triangle needs frequency_hz > 0 and amplitude_v > 0")
+        if self.kind == "steps" and not self.levels_v:
+            raise ValueError("steps need levels_v")
+        if self.kind == "multisine" and not (self.amplitude_v > 0 and self.f_max_hz > self.f_min_hz):
+            raise ValueError("a multisine needs amplitude_v > 0 and f_max_hz > f_min_hz")
+        return self
+
+
+class TruthEffectConfig(_Strict):
+    """An effect in the simulated truth plant (piezorun/plant/effects.py); the file does not say which."""
+
+    name: Literal["none", "creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance",
+                  "sensor_quadratic"] = Field("none", description="effect in the truth plant")
+    creep_gains: list[float] = Field(default_factory=list, description="creep element gains, fraction of the static gain [-]")
+    creep_taus: list[float] = Field(default_factory=list, description="creep time constants [s]")
+    resonance_hz: float = Field(3500.0, gt=0, description="second mode frequency [Hz]")
+    resonance_zeta: float = Field(0.02, gt=0, lt=1, description="second mode damping ratio [-]")
+    resonance_gain: float = Field(0.03, description="second mode gain, fraction of the first [-]")
+    actuator_bandwidth_hz: float = Field(0.0, ge=0, description="amplifier bandwidth with the load [Hz]; 0 = ideal")
+    actuator_delay: int = Field(0, ge=0, le=10, description="loop delay [samples]")
+    drift_walk: float = Field(0.0, ge=0, description="random-walk drift intensity [m/sqrt(s)]")
+    drift_quadratic: float = Field(0.0, description="quadratic thermal drift reached at the end [m]")
+    pickup_hz: float = Field(50.0, gt=0, description="mains frequency [Hz]")
+    pickup_amplitudes: list[float] = Field(default_factory=list, description="pickup amplitude per harmonic [m]")
+    quadratic: float = Field(0.0, description="sensor nonlinearity x + quadratic * x^2 / 1 um [-] (not in the library)")
+
+
+class MeasurementConfig(_Strict):
+    """`piezorun simulate`: a measured run of the simulated stage and sensors."""
+
+    sample_rate_hz: float = _pos("sample rate of the recording [Hz] (>= 1 kHz)")
+    spread: float = Field(0.03, ge=0, lt=0.3, description="relative spread of the unit vs Tables 1/3 [-]")
+    qh0_fraction: float = Field(0.3, ge=0, le=1, description="max |q_h(0)| as a fraction of b/a [-]")
+    record_current: bool = Field(True, description="write the current column i")
+    fine: int = Field(16, ge=1, le=64, description="integration substeps per sample of the truth [-]")
+    excitation: list[ExcitationConfig] = Field(..., min_length=1)
+    effect: TruthEffectConfig = TruthEffectConfig()
+
+    @model_validator(mode="after")
+    def _rate(self) -> "MeasurementConfig":
+        if self.sample_rate_hz < 1000:
+            raise ValueError("sample_rate_hz must be at least 1 kHz")
+        return self
+
+
 class Config(_Strict):
     name: str = Field("experiment", description="experiment name (output folder)")
     seed: int = Field(..., ge=0, description="random seed for all noise [-]")
@@ -221,6 +282,7 @@ class Config(_Strict):
     iss: IssConfig
     identification: IdentificationConfig
     experiment: ExperimentConfig
+    measurement: MeasurementConfig | None = None
 
     @model_validator(mode="after")
     def _nyquist(self) -> "Config":
