@@ -164,6 +164,52 @@ def view(
     typer.echo(f"opened {len(files)} recording(s) in the Rerun viewer")
 
 
+@app.command()
+def simulate(
+    config: Annotated[Path, typer.Argument(help="config with a [measurement] section")],
+    out: Annotated[Path, typer.Option(help="measured-run CSV to write (.csv or .csv.gz)")],
+    seed: Annotated[Optional[int], typer.Option(help="override the config's seed")] = None,
+) -> None:
+    """Write a measured run (t, u, x, i) of the simulated stage and sensors."""
+    from ..analysis.measured import write_csv
+    from ..experiments.simulate import simulate_run
+
+    cfg = load_config(config)
+    if cfg.measurement is None:
+        fail(f"{config}: measurement: required for simulate (see configs/measured_run.toml)")
+    cols, _ = simulate_run(cfg, seed)
+    write_csv(out, cols, comment=f"piezorun simulate {config.name}: t [s], u [V], x [m]" +
+              (", i [A]" if "i" in cols else ""))
+    typer.echo(f"wrote {out}: {len(cols['t'])} samples at {cfg.measurement.sample_rate_hz:g} Hz")
+
+
+@app.command()
+def diagnose(
+    file: Annotated[Path, typer.Argument(help="measured run: CSV(.gz) with t, u, x[, i], or a piezorun .mcap")],
+    out: Annotated[Path, typer.Option(help="output folder")],
+    record: Annotated[bool, typer.Option(help="write diagnosis.rrd")] = True,
+) -> None:
+    """Fit the paper's model, test the residual, name the missing effect, and report before/after."""
+    from ..analysis.diagnose import diagnose as run_diagnosis
+    from ..analysis.measured import MeasuredError, read_run
+    from ..analysis.report import write_outputs
+
+    try:
+        run = read_run(file)
+    except MeasuredError as exc:
+        fail(str(exc))
+    for w in run.warnings:
+        typer.echo(f"warning: {w}", err=True)
+    result = run_diagnosis(run)
+    write_outputs(result, out, record=record)
+    nm = 1e9
+    typer.echo(f"effect: {result['effect']}")
+    typer.echo(f"  {result['reason']}")
+    typer.echo(f"  residual RMS before {result['residual_rms_before'] * nm:.4g} nm, after "
+               f"{result['residual_rms_after'] * nm:.4g} nm, noise floor {result['noise_rms'] * nm:.4g} nm")
+    typer.echo(f"wrote {out / 'diagnosis.json'}, report.md, plots" + (" and diagnosis.rrd" if record else ""))
+
+
 def main() -> None:
     try:
         app()

@@ -140,8 +140,9 @@ def random_effect(name: str, rng: np.random.Generator) -> dict:
         return {"name": name, "actuator_bandwidth_hz": float(rng.uniform(300, 2000)),
                 "actuator_delay": int(rng.integers(0, 3))}
     if name == "drift":
-        return {"name": name, "drift_walk": float(rng.uniform(3e-9, 10e-9)),
-                "drift_quadratic": float(rng.uniform(-30e-9, 30e-9))}
+        # thermal drift: smooth (tens of nm over the record) plus a slow random walk
+        return {"name": name, "drift_walk": float(rng.uniform(0.5e-9, 2e-9)),
+                "drift_quadratic": float(rng.choice([-1, 1]) * rng.uniform(10e-9, 50e-9))}
     if name == "periodic_disturbance":
         return {"name": name, "pickup_hz": float(rng.choice([50.0, 60.0]) + rng.uniform(-0.3, 0.3)),
                 "pickup_amplitudes": [float(rng.uniform(1e-9, 4e-9)), float(rng.uniform(0, 1.5e-9)),
