@@ -187,6 +187,9 @@ class IdentificationConfig(_Strict):
     rate: float = Field(
         ..., ge=0, description="time scale of the adaptive laws: Table 2 runs in tau = rate * t [1/s]; 0 = frozen"
     )
+    enabled: bool = Field(
+        True, description="identify online; false: estimates stay at truth * (1 + initial_error) (section 9)"
+    )
 
     @model_validator(mode="after")
     def _p0(self) -> "IdentificationConfig":

@@ -210,6 +210,37 @@ def diagnose(
     typer.echo(f"wrote {out / 'diagnosis.json'}, report.md, plots" + (" and diagnosis.rrd" if record else ""))
 
 
+@app.command()
+def sweep(
+    config: Annotated[Path, typer.Argument(help="sweep config (TOML): base config, axes, seeds, mode")],
+    scheduler: Annotated[Optional[str], typer.Option(help="address of a running Dask scheduler, tcp://HOST:PORT")] = None,
+    workers: Annotated[int, typer.Option(min=1, help="worker processes of the local cluster")] = 2,
+    out: Annotated[Optional[Path], typer.Option(help="output folder [default: results/sweep_<name>/]")] = None,
+) -> None:
+    """Run a sweep / Monte Carlo of the Table 4 scenarios on Dask; resumes where it stopped."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ..experiments.sweep import SweepError, load_sweep, run_sweep
+
+    try:
+        load_sweep(config)  # every axis checked before anything is submitted
+    except SweepError as exc:
+        fail(str(exc))
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  transient=True) as bar:
+        task = bar.add_task("cases", total=None)
+
+        def step(done, total, failed):
+            bar.update(task, completed=done, total=total, description=f"cases ({failed} failed)")
+
+        try:
+            out_dir, ran, skipped = run_sweep(config, out, scheduler, workers, step)
+        except KeyboardInterrupt:
+            typer.echo("interrupted: finished cases are in cases.parquet; rerun to resume", err=True)
+            raise typer.Exit(130)
+    typer.echo(f"{ran} cases run, {skipped} already done; wrote {out_dir / 'cases.parquet'} and summary.csv/.md")
+
+
 def main() -> None:
     try:
         app()

@@ -170,7 +170,7 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None)
     # ---- initial estimates ----
     truth = truth_of(cfg, p)
     if scenario.parameter_error is None:
-        err, identify = cfg.identification.initial_error, True
+        err, identify = cfg.identification.initial_error, cfg.identification.enabled
     else:
         err, identify = scenario.parameter_error, False
     est = np.zeros(6)

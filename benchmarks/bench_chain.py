@@ -1,0 +1,260 @@
+"""Speed and memory of the simulation core, as ratios measured in one process on this machine.
+
+    python benchmarks/bench_chain.py [--write]
+
+1. Closed-loop controller samples per second for each scenario (plant substeps included, the
+   in-memory signal log included, recordings excluded), against the same kernels run as plain
+   Python (numba's ``py_func`` of every kernel, swapped in for the run) over a shorter horizon.
+2. The full default `piezorun run configs/table4.toml` split into simulation, Rerun, MCAP and
+   tables + figures.
+3. `piezorun diagnose` of a 30 s, 10 kHz measured run split into nominal fit, effect fits, report.
+4. Peak resident memory of a 10 s run at the default sample rate (a child process).
+5. First-run JIT compilation (empty cache) against a cached start (child processes).
+
+--write puts the report into benchmarks/README.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from piezorun import config  # noqa: E402
+from piezorun.experiments.runner import prepare  # noqa: E402
+from piezorun.experiments.scenarios import TABLE4  # noqa: E402
+
+DEFAULT = ROOT / "configs" / "table4.toml"
+
+
+@contextlib.contextmanager
+def plain_python():
+    """Every numba kernel of piezorun replaced by its Python function (the same source) for the block."""
+    from numba.core.registry import CPUDispatcher
+
+    swapped = []
+    for name, mod in list(sys.modules.items()):
+        if not name.startswith("piezorun") or mod is None:
+            continue
+        for attr, val in list(vars(mod).items()):
+            if isinstance(val, CPUDispatcher):
+                swapped.append((mod, attr, val))
+                setattr(mod, attr, val.py_func)
+    try:
+        yield
+    finally:
+        for mod, attr, val in swapped:
+            setattr(mod, attr, val)
+
+
+def loop_rate(cfg, scenario, n: int | None = None, python: bool = False) -> float:
+    """Controller samples per second of the closed loop (median of 3 runs)."""
+    rates = []
+    for _ in range(1 if python else 3):
+        loop = prepare(cfg, scenario)
+        total = len(loop.t) if n is None else n
+        loop.advance(10)
+        ctx = plain_python() if python else contextlib.nullcontext()
+        with ctx:
+            t0 = time.perf_counter()
+            loop.advance(total - 10)
+            dt = time.perf_counter() - t0
+        rates.append((total - 10) / dt)
+    return float(np.median(rates))
+
+
+class TimedSink:
+    """Wraps a ScenarioRecorder and times its Rerun and MCAP writers."""
+
+    def __init__(self, rec):
+        self.rec = rec
+        self.t_rrd = 0.0
+        self.t_mcap = 0.0
+        self.t_table = 0.0
+
+    def write(self, t, log, truth):
+        from piezorun.io import signals as sig
+
+        idx = np.nonzero((np.arange(self.rec.k, self.rec.k + len(t)) % self.rec.every) == 0)[0]
+        self.rec.k += len(t)
+        t0 = time.perf_counter()
+        tab = sig.table(log[idx], truth)
+        t1 = time.perf_counter()
+        self.rec.rerun.write(t[idx], tab)
+        t2 = time.perf_counter()
+        self.rec.mcap.write(t[idx], tab)
+        t3 = time.perf_counter()
+        self.t_table += t1 - t0
+        self.t_rrd += t2 - t1
+        self.t_mcap += t3 - t2
+
+
+def full_run_split(cfg) -> dict[str, float]:
+    from piezorun.experiments import table4 as t4
+    from piezorun.experiments.runner import run_scenario
+    from piezorun.io.recorder import ScenarioRecorder
+
+    out = Path(tempfile.mkdtemp())
+    sinks = []
+    t_sim = 0.0
+    orig = t4.run_scenario
+
+    def timed_run(cfg_, s, sink=None, chunk=0.1):
+        nonlocal t_sim
+        if sink is None:
+            t0 = time.perf_counter()
+            r = orig(cfg_, s)
+            t_sim += time.perf_counter() - t0
+            return r
+        ts = TimedSink(sink)
+        sinks.append(ts)
+        t0 = time.perf_counter()
+        r = run_scenario(cfg_, s, sink=ts, chunk=chunk)
+        t_sim += time.perf_counter() - t0 - ts.t_rrd - ts.t_mcap - ts.t_table
+        return r
+
+    t4.run_scenario = timed_run
+    try:
+        t0 = time.perf_counter()
+        t4.run_table4(cfg, out)
+        wall = time.perf_counter() - t0
+    finally:
+        t4.run_scenario = orig
+    rrd = sum(s.t_rrd for s in sinks)
+    mcap = sum(s.t_mcap for s in sinks)
+    tab = sum(s.t_table for s in sinks)
+    _ = ScenarioRecorder
+    return {"wall": wall, "simulation": t_sim, "rerun": rrd, "mcap": mcap, "signal table": tab,
+            "tables, figures, closing files": wall - t_sim - rrd - mcap - tab}
+
+
+def diagnose_split() -> dict[str, float]:
+    import piezorun.analysis.diagnose as D
+    from piezorun.analysis.measured import read_run, write_csv
+    from piezorun.analysis.report import write_outputs
+    from piezorun.experiments.simulate import random_effect, simulate_run, with_effect
+
+    base = config.load(ROOT / "configs" / "measured_run.toml")
+    d = base.model_dump()
+    seg = d["measurement"]["excitation"]
+    scale = 30.0 / sum(s["duration"] * (len(s["levels_v"]) if s["kind"] == "steps" else 1) for s in seg)
+    for s in seg:
+        s["duration"] *= scale
+    cfg = with_effect(config.from_dict(d), random_effect("creep", np.random.default_rng(1)), 1)
+    cols, _ = simulate_run(cfg)
+    tmp = Path(tempfile.mkdtemp())
+    write_csv(tmp / "run.csv", cols)
+    t0 = time.perf_counter()
+    run = read_run(tmp / "run.csv")
+    t_read = time.perf_counter() - t0
+    timings = {"nominal": 0.0, "effects": 0.0}
+    orig_fit, orig_cands = D.Problem.fit, D.fit_candidates
+
+    def fit(self, effect, *a, **k):
+        t = time.perf_counter()
+        r = orig_fit(self, effect, *a, **k)
+        timings["nominal" if effect == D.NOMINAL else "effects"] += time.perf_counter() - t
+        return r
+
+    D.Problem.fit = fit
+    try:
+        t0 = time.perf_counter()
+        res = D.diagnose(run)
+        t_diag = time.perf_counter() - t0
+    finally:
+        D.Problem.fit = orig_fit
+    t0 = time.perf_counter()
+    write_outputs(res, tmp / "out")
+    t_rep = time.perf_counter() - t0
+    return {"samples": len(run.t), "read file": t_read, "nominal fit": timings["nominal"],
+            "effect fits (incl. screening)": t_diag - timings["nominal"], "report": t_rep,
+            "total": t_read + t_diag + t_rep, "effect": res["effect"]}
+
+
+_CHILD_RUN = """
+import resource, sys, time
+sys.path.insert(0, {root!r})
+from piezorun import config
+from piezorun.experiments.runner import run_scenario
+from piezorun.experiments.scenarios import TABLE4
+d = config.load({cfg!r}).model_dump()
+d["reference"]["duration"] = {dur}
+c = config.from_dict(d)
+t0 = time.perf_counter()
+run_scenario(c, TABLE4[3])
+print(time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+"""
+
+
+def child(dur: float, cache_dir: str | None) -> tuple[float, float]:
+    env = dict(os.environ)
+    if cache_dir:
+        env["NUMBA_CACHE_DIR"] = cache_dir
+    code = _CHILD_RUN.format(root=str(ROOT), cfg=str(DEFAULT), dur=dur)
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    wall = time.perf_counter() - t0
+    _, rss_kb = out.stdout.split()
+    return wall, float(rss_kb) / 1024.0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--write", action="store_true")
+    args = ap.parse_args()
+    cfg = config.load(DEFAULT)
+    lines = [f"# Benchmarks\n", f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}. "
+             "Command: `python benchmarks/bench_chain.py --write`.\n"]
+    lines.append("## Closed loop (controller samples per second, one core)\n")
+    lines.append(f"Default config: {cfg.daq.sample_rate_hz:g} Hz, {cfg.daq.substeps} plant substeps per sample.\n")
+    lines.append("| scenario | compiled [samples/s] | plain Python [samples/s] | ratio | target >= 2e6 and >= 100x |")
+    lines.append("|---|---|---|---|---|")
+    for s in TABLE4:
+        fast = loop_rate(cfg, s)
+        slow = loop_rate(cfg, s, n=3000, python=True)
+        ok = fast >= 2e6 and fast / slow >= 100
+        lines.append(f"| {s.name} | {fast:.3g} | {slow:.3g} | {fast / slow:.0f}x | {'met' if ok else 'missed'} |")
+        print(lines[-1], flush=True)
+    sp = full_run_split(cfg)
+    lines.append("\n## Full `piezorun run configs/table4.toml` (4 scenarios with recordings, section 9 study, tables, figures)\n")
+    lines.append("| part | seconds |")
+    lines.append("|---|---|")
+    for k, v in sp.items():
+        lines.append(f"| {k} | {v:.2f} |")
+    lines.append(f"\nTarget <= 10 s wall: {'met' if sp['wall'] <= 10 else 'missed by %.1f s' % (sp['wall'] - 10)}.")
+    print("\n".join(lines[-len(sp) - 4:]), flush=True)
+    dg = diagnose_split()
+    lines.append(f"\n## `piezorun diagnose` of a 30 s, 10 kHz measured run ({dg.pop('samples')} samples, found `{dg.pop('effect')}`)\n")
+    lines.append("| part | seconds |")
+    lines.append("|---|---|")
+    for k, v in dg.items():
+        lines.append(f"| {k} | {v:.2f} |")
+    lines.append(f"\nTarget <= 30 s: {'met' if dg['total'] <= 30 else 'missed by %.1f s' % (dg['total'] - 30)}.")
+    print("\n".join(lines[-len(dg) - 4:]), flush=True)
+    with tempfile.TemporaryDirectory() as cold:
+        t_cold, _ = child(0.05, cold)
+        t_warm, _ = child(0.05, cold)
+    t10, rss = child(10.0, None)
+    lines.append("\n## Memory and compilation\n")
+    lines.append(f"- peak resident memory of a 10 s run (ISS + HC, {int(10 * cfg.daq.sample_rate_hz)} samples, signal log "
+                 f"in memory): {rss:.0f} MB (target <= 1024 MB: {'met' if rss <= 1024 else 'missed'}); wall {t10:.1f} s")
+    lines.append(f"- start-up and a 0.05 s run with an empty numba cache (JIT compilation): {t_cold:.1f} s; "
+                 f"with the cache on disk: {t_warm:.1f} s")
+    print("\n".join(lines[-3:]))
+    if args.write:
+        (ROOT / "benchmarks" / "README.md").write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,285 @@
+"""`piezorun sweep`: grids or random samples of config fields x seeds, one Dask task per case.
+
+A sweep config (TOML) names a base experiment config and the axes (dotted config paths).
+Every case is validated against the experiment schema before anything is submitted; an
+unknown field stops the sweep at once, an impossible value is recorded as a failed case.
+Each case is keyed by a hash of its resolved config, so rerunning a sweep skips the cases
+already in ``cases.parquet``; the table is rewritten (atomically) after every finished case,
+so an interruption loses at most the cases in flight.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import math
+import os
+import tempfile
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from ..config import Config, ConfigError, config_hash, from_dict, load
+
+UM = 1e6
+
+
+class RangeSpec(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    start: float | None = Field(None, description="grid: first value")
+    stop: float | None = Field(None, description="grid: last value (inclusive)")
+    num: int | None = Field(None, ge=1, description="grid: number of values")
+    low: float | None = Field(None, description="random: lower bound")
+    high: float | None = Field(None, description="random: upper bound")
+    log: bool = Field(False, description="space values logarithmically")
+
+
+class SweepConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    base: str = Field(..., description="experiment config, relative to the sweep file")
+    mode: Literal["grid", "random"] = Field("grid", description="full grid of the axes, or random sampling")
+    samples: int = Field(0, ge=0, description="random mode: number of sampled points [-]")
+    sample_seed: int = Field(0, ge=0, description="random mode: seed of the sampler [-]")
+    seeds: int = Field(1, ge=1, description="noise seeds per point [-] (base seed + 0..seeds-1)")
+    scenarios: list[str] = Field(default_factory=lambda: ["ff", "ff_hc", "iss", "iss_hc"])
+    record: bool = Field(False, description="write recordings per case (off by default)")
+    axes: dict[str, list[Any] | RangeSpec] = Field(default_factory=dict, description="dotted config path -> values")
+
+    @model_validator(mode="after")
+    def _mode(self) -> "SweepConfig":
+        if self.mode == "random" and self.samples < 1:
+            raise ValueError("random mode needs samples >= 1")
+        return self
+
+
+class SweepError(ValueError):
+    """A sweep that cannot start; one line naming the file and key."""
+
+
+@dataclass(frozen=True)
+class Case:
+    key: str
+    values: dict[str, Any]   # swept values, plus "seed"
+    config_json: str | None  # resolved config, None if invalid
+    error: str = ""
+
+
+def _set(d: dict, path: str, value) -> None:
+    cur = d
+    parts = path.split(".")
+    for p in parts[:-1]:
+        cur = cur[p]
+    cur[parts[-1]] = value
+
+
+def _field_exists(path: str) -> bool:
+    model: Any = Config
+    for p in path.split("."):
+        fields = getattr(model, "model_fields", None)
+        if fields is None or p not in fields:
+            return False
+        ann = fields[p].annotation
+        args = getattr(ann, "__args__", ())
+        sub = next((a for a in (ann, *args) if isinstance(a, type) and issubclass(a, BaseModel)), None)
+        model = sub if sub is not None else None
+    return True
+
+
+def _values(spec, mode: str, rng: np.random.Generator, n: int) -> list:
+    if isinstance(spec, list):
+        return spec if mode == "grid" else [spec[i] for i in rng.integers(0, len(spec), n)]
+    if mode == "grid":
+        if spec.start is None or spec.stop is None or spec.num is None:
+            raise ValueError("a grid range needs start, stop and num")
+        f = np.geomspace if spec.log else np.linspace
+        return [float(v) for v in f(spec.start, spec.stop, spec.num)]
+    if spec.low is None or spec.high is None:
+        raise ValueError("a random range needs low and high")
+    if spec.log:
+        return [float(v) for v in np.exp(rng.uniform(np.log(spec.low), np.log(spec.high), n))]
+    return [float(v) for v in rng.uniform(spec.low, spec.high, n)]
+
+
+def load_sweep(path: str | Path) -> tuple[SweepConfig, Config, list[Case]]:
+    """Read a sweep, check every axis against the experiment schema, and expand it into cases."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise SweepError(f"{path}: cannot read: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SweepError(f"{path}: not valid TOML: {exc}") from None
+    try:
+        sw = SweepConfig.model_validate(data)
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        loc = ".".join(str(x) for x in e["loc"])
+        raise SweepError(f"{path}: {loc}: {e['msg']}") from None
+    from .scenarios import NAMES
+
+    for s in sw.scenarios:
+        if s not in NAMES:
+            raise SweepError(f"{path}: scenarios: unknown scenario {s!r} (choose from {', '.join(NAMES)})")
+    for ax in sw.axes:
+        if ax == "seed" or not _field_exists(ax):
+            raise SweepError(f"{path}: axes: unknown config field {ax!r}")
+    try:
+        base = load((path.parent / sw.base).resolve())
+    except ConfigError as exc:
+        raise SweepError(f"{path}: base: {exc}") from None
+    rng = np.random.default_rng(sw.sample_seed)
+    names = list(sw.axes)
+    try:
+        if sw.mode == "grid":
+            vals = [_values(sw.axes[a], "grid", rng, 0) for a in names]
+            points = list(itertools.product(*vals))
+        else:
+            vals = [_values(sw.axes[a], "random", rng, sw.samples) for a in names]
+            points = list(zip(*vals)) if names else [()] * sw.samples
+    except ValueError as exc:
+        raise SweepError(f"{path}: axes: {exc}") from None
+    cases = []
+    base_d = base.model_dump()
+    for point in points:
+        for s in range(sw.seeds):
+            d = copy.deepcopy(base_d)
+            values = dict(zip(names, point))
+            for a, v in values.items():
+                _set(d, a, v)
+            d["seed"] = base.seed + s
+            values["seed"] = base.seed + s
+            try:
+                cfg = from_dict(d, str(path))
+                cj = cfg.model_dump_json()
+                key = hashlib.sha256((config_hash(cfg) + ",".join(sw.scenarios)).encode()).hexdigest()[:16]
+                cases.append(Case(key, values, cj))
+            except ConfigError as exc:
+                key = hashlib.sha256(repr(sorted(values.items())).encode()).hexdigest()[:16]
+                cases.append(Case(key, values, None, str(exc)))
+    return sw, base, cases
+
+
+def run_case(config_json: str, scenarios: list[str]) -> list[dict]:
+    """One task: run the scenarios of one case, return its summary rows (no recordings)."""
+    from .runner import run_scenario
+    from .scenarios import by_name
+
+    cfg = Config.model_validate_json(config_json)
+    rows = []
+    for name in scenarios:
+        try:
+            r = run_scenario(cfg, by_name(name))
+            row = {"scenario": name, "status": r.status, "error": r.message,
+                   "rms_um": r.rms * UM, "rms_measured_um": r.rms_measured * UM}
+            for p in ("alpha_hat", "beta_hat", "gamma_hat", "kq_hat", "b0bar_hat"):
+                row[f"{p}_err_pct"] = (r.final(p) / r.truth[p] - 1) * 100 if r.status == "ok" else math.nan
+        except Exception as exc:  # noqa: BLE001 - a failed case is recorded, the sweep goes on
+            row = {"scenario": name, "status": "error", "error": f"{type(exc).__name__}: {exc}",
+                   "rms_um": math.nan, "rms_measured_um": math.nan}
+        rows.append(row)
+    return rows
+
+
+def _rows_for(case: Case, rows: list[dict]) -> list[dict]:
+    return [{"case": case.key, **{f"axis:{k}" if k != "seed" else "seed": v for k, v in case.values.items()}, **r}
+            for r in rows]
+
+
+def _write_parquet(df, path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
+    try:
+        df.to_parquet(tmp, index=False)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def summarize(df, out: Path) -> None:
+    """Per scenario and swept values: mean, std, median and 95 % interval of the RMS error."""
+    from ..io.tables import atomic_write, to_csv, to_markdown
+
+    axes = [c for c in df.columns if c.startswith("axis:")]
+    cols = ["scenario", *[a[5:] for a in axes], "cases", "failed", "rms_mean_um", "rms_std_um", "rms_median_um",
+            "rms_p2.5_um", "rms_p97.5_um"]
+    rows = []
+    for keys, g in df.groupby(["scenario", *axes], sort=True, dropna=False):
+        keys = keys if isinstance(keys, tuple) else (keys,)
+        ok = g[g["status"] == "ok"]["rms_um"].to_numpy(dtype=float)
+        stats = [np.mean(ok), np.std(ok, ddof=1) if len(ok) > 1 else math.nan, np.median(ok),
+                 np.percentile(ok, 2.5), np.percentile(ok, 97.5)] if len(ok) else [math.nan] * 5
+        rows.append([*(k.item() if hasattr(k, "item") else k for k in keys), len(g), int((g["status"] != "ok").sum()),
+                     *map(float, stats)])
+    atomic_write(out / "summary.csv", to_csv(cols, rows))
+    atomic_write(out / "summary.md", to_markdown(cols, rows, "Sweep: RMS tracking error [um] per scenario and swept value"))
+
+
+def run_sweep(
+    path: str | Path, out: Path | None = None, scheduler: str | None = None, workers: int = 2,
+    progress: Callable[[int, int, int], None] | None = None,
+) -> tuple[Path, int, int]:
+    """Run (or resume) a sweep; returns (output folder, cases run now, cases skipped)."""
+    import pandas as pd
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    sw, base, cases = load_sweep(path)
+    out = Path(out or Path("results") / f"sweep_{Path(path).stem}")
+    out.mkdir(parents=True, exist_ok=True)
+    table = out / "cases.parquet"
+    df = pd.read_parquet(table) if table.exists() else pd.DataFrame()
+    done = set(df["case"]) if len(df) else set()
+    todo = [c for c in cases if c.key not in done]
+    skipped = len(cases) - len(todo)
+    frames = [df] if len(df) else []
+    failed = 0
+
+    def record(case, rows):
+        nonlocal failed
+        failed += any(r["status"] != "ok" for r in rows)
+        frames.append(pd.DataFrame(_rows_for(case, rows)))
+        _write_parquet(pd.concat(frames, ignore_index=True), table)
+
+    invalid = [c for c in todo if c.config_json is None]
+    for c in invalid:
+        record(c, [{"scenario": s, "status": "invalid", "error": c.error, "rms_um": math.nan,
+                    "rms_measured_um": math.nan} for s in sw.scenarios])
+    valid = [c for c in todo if c.config_json is not None]
+    n_done = len(invalid)
+    if progress:
+        progress(n_done, len(todo), failed)
+    if valid:
+        cluster = None
+        if scheduler:
+            client = Client(scheduler)
+        else:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   dashboard_address=None)
+            client = Client(cluster)
+        try:
+            futures = {client.submit(run_case, c.config_json, sw.scenarios, key=f"case-{c.key}", pure=False): c
+                       for c in valid}
+            for fut in as_completed(futures):
+                c = futures[fut]
+                try:
+                    rows = fut.result()
+                except Exception as exc:  # noqa: BLE001 - a worker lost or killed: record and go on
+                    rows = [{"scenario": s, "status": "error", "error": f"{type(exc).__name__}: {exc}",
+                             "rms_um": math.nan, "rms_measured_um": math.nan} for s in sw.scenarios]
+                record(c, rows)
+                n_done += 1
+                if progress:
+                    progress(n_done, len(todo), failed)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    all_df = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+    if len(all_df):
+        summarize(all_df, out)
+    return out, len(todo), skipped

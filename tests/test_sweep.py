@@ -1,0 +1,65 @@
+"""piezorun sweep on a Dask LocalCluster (2 workers, loopback): tiny sweep, resume, bad axis, diverging case."""
+
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from piezorun.cli.main import app
+from piezorun.experiments.sweep import SweepError, load_sweep, run_sweep
+
+from .conftest import ROOT
+
+BASE = ROOT / "configs" / "ci_short.toml"
+
+
+def _sweep(tmp_path, axes: str, seeds=2, scenarios='["ff_hc"]'):
+    p = tmp_path / "sweep.toml"
+    p.write_text(f'base = "{BASE}"\nseeds = {seeds}\nscenarios = {scenarios}\n[axes]\n{axes}\n')
+    return p
+
+
+def test_tiny_sweep_then_resume(tmp_path):
+    sw = _sweep(tmp_path, '"identification.initial_error" = [0.0, 0.02]\n"iss.c1" = [2.0e4, 2.0e6]',
+                scenarios='["ff", "iss"]')
+    out = tmp_path / "out"
+    calls = []
+    out_dir, ran, skipped = run_sweep(sw, out, workers=2, progress=lambda d, t, f: calls.append((d, t, f)))
+    assert (ran, skipped) == (8, 0)
+    df = pd.read_parquet(out / "cases.parquet")
+    assert len(df) == 8 * 2 and set(df["scenario"]) == {"ff", "iss"}
+    assert {"axis:identification.initial_error", "axis:iss.c1", "seed", "rms_um", "status"} <= set(df.columns)
+    # a gain that needs a far faster sample rate: its ISS rows are recorded as diverged, the sweep went on
+    bad = df[(df["axis:iss.c1"] == 2.0e6) & (df["scenario"] == "iss")]
+    assert (bad["status"] == "diverged").all() and bad["error"].str.contains("diverged at t =").all()
+    assert (df[df["scenario"] == "ff"]["status"] == "ok").all()
+    assert calls[-1][0] == 8 and calls[-1][2] == 4
+    summary = (out / "summary.csv").read_text().splitlines()
+    assert summary[0].startswith("scenario,identification.initial_error,iss.c1,cases,failed,rms_mean_um")
+    _, ran, skipped = run_sweep(sw, out, workers=2)
+    assert (ran, skipped) == (0, 8)
+    assert len(pd.read_parquet(out / "cases.parquet")) == 16
+
+
+def test_bad_axis_name_fails_before_submitting(tmp_path):
+    sw = _sweep(tmp_path, '"identification.initial_eror" = [0.0]')
+    with pytest.raises(SweepError, match="unknown config field 'identification.initial_eror'"):
+        load_sweep(sw)
+    r = CliRunner().invoke(app, ["sweep", str(sw), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "unknown config field" in r.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_impossible_value_is_a_failed_case(tmp_path):
+    sw = _sweep(tmp_path, '"sensors.current.noise_density" = [-1.0]', seeds=1)
+    _, cases = load_sweep(sw)[1:]
+    assert cases[0].config_json is None and "noise_density" in cases[0].error
+    out = tmp_path / "out"
+    run_sweep(sw, out, workers=1)
+    df = pd.read_parquet(out / "cases.parquet")
+    assert (df["status"] == "invalid").all()
+
+
+def test_shipped_sweep_expands(tmp_path):
+    sw, base, cases = load_sweep(ROOT / "configs" / "sweep_table4.toml")
+    assert len(cases) == 20 * 4 * 2 and sw.scenarios == ["ff", "ff_hc", "iss", "iss_hc"]
+    assert len({c.key for c in cases}) == len(cases)
