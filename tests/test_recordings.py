@@ -159,12 +159,13 @@ def test_interrupted_run_keeps_readable_recordings_and_no_table(tmp_path):
     d = config.load(SHORT).model_dump()
     d["reference"]["duration"] = 30.0
     d["experiment"]["warmup"] = 1.0
+    d["daq"]["substeps"] = 40  # slow the run down, so it is surely still running when stopped
     cfg_path = tmp_path / "long.toml"
     cfg_path.write_text(_toml(d))
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "piezorun.cli", "run", str(cfg_path), "--out", str(out),
                              "--scenario", "ff"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    _wait_for_data(out / ".ff.mcap.partial")
+    _wait_for_data(out / ".ff.mcap.partial", proc)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
@@ -179,12 +180,13 @@ def test_killed_run_leaves_recoverable_partial_mcap(tmp_path):
     d = config.load(SHORT).model_dump()
     d["reference"]["duration"] = 30.0
     d["experiment"]["warmup"] = 1.0
+    d["daq"]["substeps"] = 40  # slow the run down, so it is surely still running when stopped
     cfg_path = tmp_path / "long.toml"
     cfg_path.write_text(_toml(d))
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "piezorun.cli", "run", str(cfg_path), "--out", str(out),
                              "--scenario", "ff"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _wait_for_data(out / ".ff.mcap.partial")
+    _wait_for_data(out / ".ff.mcap.partial", proc)
     proc.kill()
     proc.wait()
     assert not (out / "summary.csv").exists()
@@ -192,12 +194,14 @@ def test_killed_run_leaves_recoverable_partial_mcap(tmp_path):
     assert not info.complete and info.samples > 0
 
 
-def _wait_for_data(path, size=3 << 20, timeout=180):
-    """Until the partial recording holds a few complete 1 MiB chunks."""
+def _wait_for_data(path, proc, size=3 << 20, timeout=180):
+    """Until the partial recording holds a few complete 1 MiB chunks (fails at once if the run ended)."""
     deadline = time.time() + timeout
     while time.time() < deadline:
         if path.exists() and path.stat().st_size > size:
             return
+        if proc.poll() is not None:
+            raise AssertionError(f"the run ended (exit {proc.returncode}) before {path} grew")
         time.sleep(0.1)
     raise AssertionError(f"{path} never grew past {size} bytes")
 
@@ -206,6 +210,8 @@ def _toml(d, prefix=""):
     """Minimal TOML writer for nested dicts of scalars (test helper)."""
     lines, tables = [], []
     for k, v in d.items():
+        if v is None:
+            continue
         if isinstance(v, dict):
             tables.append((k, v))
         elif isinstance(v, str):

@@ -103,23 +103,31 @@ def design(
     )
 
 
+# Packed observer block for the kernel: [K (12) | Phi (36) | Gam (36) | x_hat (6) | scratch (12)]
+O_K, O_PHI, O_GAM, O_XH, O_SCR = 0, 12, 48, 84, 90
+O_SIZE = 102
+
+
+def pack(d: ObserverDesign, xh0) -> np.ndarray:
+    """Flat block of a design with the initial estimate xh0 (6)."""
+    return np.concatenate([d.K.ravel(), d.Phi.ravel(), d.Gam.ravel(), np.asarray(xh0, dtype=float), np.zeros(12)])
+
+
 @njit(cache=True)
 def observer_step(
-    xh: np.ndarray, y1: float, y2: float, u: float, du: float,
+    O: np.ndarray, y1: float, y2: float, u: float, du: float,
     b0bar_hat: float, a_hat: float, b_hat: float, c_hat: float,
-    K: np.ndarray, Phi: np.ndarray, Gam: np.ndarray,
-    b0bar_chk: float, a_chk: float, du_chk: float, v: np.ndarray, new: np.ndarray,
+    b0bar_chk: float, a_chk: float, du_chk: float,
 ) -> None:
-    """One sample of (20) in place: x_hat <- Phi x_hat + Gam ((B_hat - L D_hat) u2 + L y).
-
-    v, new: scratch arrays of length 6.
-    """
+    """One sample of (20) in place on the block O: x_hat <- Phi x_hat + Gam ((B_hat - L D_hat) u2 + L y)."""
     t1 = b0bar_hat - b0bar_chk
     t2 = -(a_hat * abs(du) - a_chk * du_chk)
+    v = O_SCR
+    new = O_SCR + 6
     # L = K + T; only column 1 of T is non-zero (rows 1, 2)
     for i in range(6):
-        l0 = K[i, 0]
-        l1 = K[i, 1]
+        l0 = O[O_K + 2 * i]
+        l1 = O[O_K + 2 * i + 1]
         if i == 1:
             l1 += t1
         elif i == 2:
@@ -130,11 +138,11 @@ def observer_step(
             bu += b0bar_hat * c_hat * u
         elif i == 2:
             bu += -b_hat * du
-        v[i] = bu + l0 * y1 + l1 * y2
+        O[v + i] = bu + l0 * y1 + l1 * y2
     for i in range(6):
         acc = 0.0
         for j in range(6):
-            acc += Phi[i, j] * xh[j] + Gam[i, j] * v[j]
-        new[i] = acc
+            acc += O[O_PHI + 6 * i + j] * O[O_XH + j] + O[O_GAM + 6 * i + j] * O[v + j]
+        O[new + i] = acc
     for i in range(6):
-        xh[i] = new[i]
+        O[O_XH + i] = O[new + i]

@@ -5,8 +5,9 @@ DAC (quantised, zero-order hold) -> reconstruction filter -> amplifier -> stage
 and the measured charge as the running integral of the measured current (section 3),
 so a current bias integrates into a charge ramp.
 
-The kernel :func:`chain_sample` works on plain arrays; all state lives in a
-:class:`ChainState` owned by the loop.
+The kernel :func:`chain_sample` works on one flat array (``ChainModel.pack()``): the
+constants and the state of every block at fixed offsets, owned by the loop. One array per
+call keeps numba's reference counting out of the per-sample loop.
 """
 
 from __future__ import annotations
@@ -17,12 +18,12 @@ import numpy as np
 from numba import njit
 
 from ..config import Config
-from ..plant.mechanics import FohDiscretization, foh, state_space
+from ..plant.mechanics import MECH_SIZE, FohDiscretization, foh, pack_foh, state_space
 from ..plant.parameters import StageParams
 from ..plant.stage import stage_substep
 from .amplifier import drive
 from .converter import quantize
-from .filters import DiscreteLTI, butterworth, discretize, lti_output, lti_step
+from .filters import DiscreteLTI, butterworth, discretize, lti_output, lti_state, lti_step, pack_lti
 from .sensors import disturbance
 
 # Rows of the per-sample truth/DAQ record written by chain_sample.
@@ -33,6 +34,13 @@ SIGNALS = (
     ("v_interferometer", "V"), ("v_current", "V"), ("v_interferometer_aa", "V"),
     ("v_current_aa", "V"), ("adc_interferometer", "V"), ("adc_current", "V"),
 )
+
+
+# Layout of the packed chain array: scalars first, then the blocks at the offsets stored in it.
+(C_A, C_B, C_C, C_H, C_GX, C_GI, C_ADC_MIN, C_ADC_MAX, C_ADC_BITS, C_S, C_O_DRIVE, C_O_AAX, C_O_AAI,
+ C_QH, C_U, C_Q, C_VX, C_VI, C_DAC_MIN, C_DAC_MAX, C_DAC_BITS, C_O_REC) = range(22)
+C_MECH = 22                       # mechanics block (10)
+C_STATE_SCALARS = (C_QH, C_U, C_Q, C_VX, C_VI)
 
 
 @dataclass(frozen=True)
@@ -77,40 +85,31 @@ class ChainModel:
             amp_gain=cfg.amplifier.gain, dac=conv(cfg.daq.dac), adc=conv(cfg.daq.adc),
         )
 
-    def loop_args(self) -> tuple:
-        """:meth:`args` followed by the DAC range and resolution."""
-        return self.args() + self.dac
+    def pack(self, qh0: float = 0.0) -> np.ndarray:
+        """The chain array at rest (q_h = qh0): constants, block offsets, state, record row."""
+        drive_, aax, aai = pack_lti(self.drive), pack_lti(self.aa_x), pack_lti(self.aa_i)
+        o_drive = C_MECH + MECH_SIZE
+        o_aax = o_drive + len(drive_)
+        o_aai = o_aax + len(aax)
+        o_rec = o_aai + len(aai)
+        head = np.zeros(C_MECH)
+        head[[C_A, C_B, C_C, C_H, C_GX, C_GI]] = self.a, self.b, self.c, self.h, self.gain_x, self.gain_i
+        head[[C_ADC_MIN, C_ADC_MAX, C_ADC_BITS]] = self.adc
+        head[[C_DAC_MIN, C_DAC_MAX, C_DAC_BITS]] = self.dac
+        head[[C_S, C_O_DRIVE, C_O_AAX, C_O_AAI, C_O_REC]] = self.substeps, o_drive, o_aax, o_aai, o_rec
+        head[C_QH] = head[C_Q] = qh0
+        return np.concatenate([head, pack_foh(self.mech), drive_, aax, aai, np.zeros(N_SIG)])
 
-    def args(self) -> tuple:
-        """The constant arguments of :func:`chain_sample`, in order."""
-        m, d, ax, ai = self.mech, self.drive, self.aa_x, self.aa_i
-        return (
-            self.substeps, self.h, m.Phi, m.G0, m.G1, self.a, self.b, self.c,
-            d.Ad, d.B0, d.C, d.D, ax.Ad, ax.B0, ax.B1, ax.C, ax.D, ai.Ad, ai.B0, ai.C, ai.D,
-            self.gain_x, self.gain_i, self.adc[0], self.adc[1], self.adc[2],
-        )
 
-
-@dataclass
-class ChainState:
-    """Mutable state of the simulated hardware (mechanics, filters, hysteresis, sensor inputs)."""
-
-    xm: np.ndarray    # (x1 [m], x2 [m/s])
-    xd: np.ndarray    # drive filter + amplifier states
-    xax: np.ndarray   # interferometer anti-aliasing filter
-    xai: np.ndarray   # current anti-aliasing filter
-    sc: np.ndarray    # scalars: qh [C], u_act [V], q [C], v_x [V], v_i [V]
-
-    @classmethod
-    def at_rest(cls, model: ChainModel, qh0: float = 0.0) -> "ChainState":
-        sc = np.array([qh0, 0.0, qh0, 0.0, 0.0])
-        return cls(
-            xm=np.zeros(2), xd=np.zeros(model.drive.Ad.shape[0]),
-            xax=np.zeros(model.aa_x.Ad.shape[0]), xai=np.zeros(model.aa_i.Ad.shape[0]), sc=sc,
-        )
-
-    def arrays(self) -> tuple:
-        return self.xm, self.xd, self.xax, self.xai, self.sc
+def chain_state_indices(CH: np.ndarray) -> list[int]:
+    """Indices of the dynamic state in a packed chain array (for linearisation)."""
+    idx = list(C_STATE_SCALARS) + [C_MECH + 8, C_MECH + 9]
+    for key in (C_O_DRIVE, C_O_AAX, C_O_AAI):
+        o = int(CH[key])
+        n = int(CH[o])
+        xs = lti_state(CH, o)
+        idx += list(range(xs, xs + n))
+    return idx
 
 
 @dataclass(frozen=True)
@@ -133,48 +132,47 @@ class SensorErrors:
 
 
 @njit(cache=True)
-def chain_sample(
-    k, v_dac, xm, xd, xax, xai, sc, ex, ei, rec, tmp,
-    S, h, Phi, G0, G1, a, b, c, dA, dB, dC, dD, axA, axB0, axB1, axC, axD, aiA, aiB, aiC, aiD,
-    gx, gi, adc_min, adc_max, adc_bits,
-):
-    """Advance the hardware over sample k with DAC output v_dac [V]; fill rec[:N_SIG].
+def chain_sample(k, v_dac, CH, ex, ei):
+    """Advance the hardware over sample k with DAC output v_dac [V].
 
-    Returns the ADC readings (interferometer [V], current sensor [V]) at the end of the sample.
-    tmp: scratch array at least as long as the longest filter state.
+    Fills the record row of CH (``SIGNALS``: truth and DAQ signals at the end of the sample)
+    and returns the ADC readings (interferometer [V], current sensor [V]).
     """
-    qh, u, q, vx, vi = sc[0], sc[1], sc[2], sc[3], sc[4]
+    a, b, c, h, gx, gi = CH[C_A], CH[C_B], CH[C_C], CH[C_H], CH[C_GX], CH[C_GI]
+    S = int(CH[C_S])
+    od, oax, oai, orec = int(CH[C_O_DRIVE]), int(CH[C_O_AAX]), int(CH[C_O_AAI]), int(CH[C_O_REC])
+    qh, u, q, vx, vi = CH[C_QH], CH[C_U], CH[C_Q], CH[C_VX], CH[C_VI]
     base = k * S
     q_start = q
     for j in range(S):
-        lti_step(xd, dA, dB, dB, v_dac, v_dac, tmp)  # ZOH: B1 unused (u0 == u1)
-        u1 = lti_output(xd, dC, dD, v_dac)
+        lti_step(CH, od, v_dac, v_dac)  # ZOH: the DAC output is constant over the sample
+        u1 = lti_output(CH, od, v_dac)
         q0 = q
-        qh, q = stage_substep(xm, qh, u, u1, q0, Phi, G0, G1, a, b, c)
+        qh, q = stage_substep(CH, C_MECH, qh, u, u1, q0, a, b, c)
         u = u1
         i_avg = (q - q0) / h
-        vx1 = (xm[0] + ex[base + j + 1]) / gx
-        lti_step(xax, axA, axB0, axB1, vx, vx1, tmp)
+        vx1 = (CH[C_MECH + 8] + ex[base + j + 1]) / gx
+        lti_step(CH, oax, vx, vx1)
         vx = vx1
         vi = (i_avg + ei[base + j]) / gi
-        lti_step(xai, aiA, aiB, aiB, vi, vi, tmp)
-    yx = lti_output(xax, axC, axD, vx)
-    yi = lti_output(xai, aiC, aiD, vi)
-    adc_x = quantize(yx, adc_min, adc_max, adc_bits)
-    adc_i = quantize(yi, adc_min, adc_max, adc_bits)
-    sc[0], sc[1], sc[2], sc[3], sc[4] = qh, u, q, vx, vi
-    rec[0] = xm[0]
-    rec[1] = xm[1]
-    rec[2] = q
-    rec[3] = qh
-    rec[4] = (q - q_start) / (S * h)  # true current averaged over the sample
-    rec[5] = u
-    rec[6] = vx
-    rec[7] = vi
-    rec[8] = yx
-    rec[9] = yi
-    rec[10] = adc_x
-    rec[11] = adc_i
+        lti_step(CH, oai, vi, vi)
+    yx = lti_output(CH, oax, vx)
+    yi = lti_output(CH, oai, vi)
+    adc_x = quantize(yx, CH[C_ADC_MIN], CH[C_ADC_MAX], int(CH[C_ADC_BITS]))
+    adc_i = quantize(yi, CH[C_ADC_MIN], CH[C_ADC_MAX], int(CH[C_ADC_BITS]))
+    CH[C_QH], CH[C_U], CH[C_Q], CH[C_VX], CH[C_VI] = qh, u, q, vx, vi
+    CH[orec + 0] = CH[C_MECH + 8]
+    CH[orec + 1] = CH[C_MECH + 9]
+    CH[orec + 2] = q
+    CH[orec + 3] = qh
+    CH[orec + 4] = (q - q_start) / (S * h)  # true current averaged over the sample
+    CH[orec + 5] = u
+    CH[orec + 6] = vx
+    CH[orec + 7] = vi
+    CH[orec + 8] = yx
+    CH[orec + 9] = yi
+    CH[orec + 10] = adc_x
+    CH[orec + 11] = adc_i
     return adc_x, adc_i
 
 
@@ -185,18 +183,15 @@ def integrate_charge(q_prev: float, i_prev: float, i_now: float, T: float) -> fl
 
 
 @njit(cache=True)
-def _open_loop(v_dac, xm, xd, xax, xai, sc, ex, ei, rec, qmeas, T, args):
-    (S, h, Phi, G0, G1, a, b, c, dA, dB, dC, dD, axA, axB0, axB1, axC, axD,
-     aiA, aiB, aiC, aiD, gx, gi, adc_min, adc_max, adc_bits) = args
+def _open_loop(v_dac, CH, ex, ei, rec, qmeas, T):
     i_prev = 0.0
     q_m = 0.0
-    tmp = np.empty(max(xd.shape[0], xax.shape[0], xai.shape[0], 1))
+    orec = int(CH[C_O_REC])
+    gi = CH[C_GI]
     for k in range(v_dac.shape[0]):
-        ax_, ai_ = chain_sample(
-            k, v_dac[k], xm, xd, xax, xai, sc, ex, ei, rec[k], tmp,
-            S, h, Phi, G0, G1, a, b, c, dA, dB, dC, dD, axA, axB0, axB1, axC, axD,
-            aiA, aiB, aiC, aiD, gx, gi, adc_min, adc_max, adc_bits,
-        )
+        ax_, ai_ = chain_sample(k, v_dac[k], CH, ex, ei)
+        for j in range(N_SIG):
+            rec[k, j] = CH[orec + j]
         i_now = gi * ai_
         q_m = integrate_charge(q_m, i_prev if k > 0 else i_now, i_now, T)
         i_prev = i_now
@@ -220,11 +215,11 @@ def run_open_loop(cfg: Config, u_cmd: np.ndarray, errors: SensorErrors | None = 
     model = ChainModel.from_config(cfg)
     n = len(u_cmd)
     errors = errors or SensorErrors.generate(cfg, n)
-    state = ChainState.at_rest(model, StageParams.from_config(cfg).qh0)
+    CH = model.pack(StageParams.from_config(cfg).qh0)
     v = dac_command(model, u_cmd)
     rec = np.empty((n, N_SIG))
     qmeas = np.empty(n)
-    _open_loop(v, *state.arrays(), errors.x, errors.i, rec, qmeas, model.T, model.args())
+    _open_loop(v, CH, errors.x, errors.i, rec, qmeas, model.T)
     out = {name: rec[:, k].copy() for k, (name, _) in enumerate(SIGNALS)}
     out["v_dac"] = v
     out["x_meas"] = model.gain_x * out["adc_interferometer"]

@@ -89,43 +89,71 @@ def discretize(sys: ContinuousLTI, h: float, hold: str = "foh") -> DiscreteLTI:
     return DiscreteLTI(d.Phi, d.G0[:, 0].copy(), B1.copy(), sys.C.copy(), sys.D)
 
 
+# Packed block of a discretised filter, the form the per-sample kernels use (one flat array, so a
+# call passes a single array: numba then keeps reference counting out of the hot loop):
+#   [n, Ad (n*n), B0 (n), B1 (n), C (n), D, x (n), scratch (n)]
+
+
+def lti_size(n: int) -> int:
+    return 2 + n * n + 5 * n
+
+
+def pack_lti(sys: DiscreteLTI) -> np.ndarray:
+    """Flat block of ``sys`` with its state at rest."""
+    n = sys.Ad.shape[0]
+    return np.concatenate([[float(n)], sys.Ad.ravel(), sys.B0, sys.B1, sys.C, [sys.D], np.zeros(2 * n)])
+
+
 @njit(cache=True)
-def lti_step(x: np.ndarray, Ad: np.ndarray, B0: np.ndarray, B1: np.ndarray, u0: float, u1: float,
-             tmp: np.ndarray) -> None:
-    """Advance a discretised filter one substep in place (input u0 -> u1); tmp: scratch, len >= len(x)."""
-    n = x.shape[0]
+def lti_state(F: np.ndarray, o: int) -> int:
+    """Offset of the state x of the block at ``o``."""
+    n = int(F[o])
+    return o + 2 + n * n + 3 * n
+
+
+@njit(cache=True)
+def lti_step(F: np.ndarray, o: int, u0: float, u1: float) -> None:
+    """Advance the filter block at offset o one step in place (input u0 -> u1)."""
+    n = int(F[o])
     if n == 0:
         return
+    a = o + 1
+    b0 = a + n * n
+    b1 = b0 + n
+    xs = b1 + 2 * n + 1
+    tmp = xs + n
     d = u1 - u0
     for i in range(n):
-        acc = B0[i] * u0 + B1[i] * d
+        acc = F[b0 + i] * u0 + F[b1 + i] * d
         for j in range(n):
-            acc += Ad[i, j] * x[j]
-        tmp[i] = acc
+            acc += F[a + i * n + j] * F[xs + j]
+        F[tmp + i] = acc
     for i in range(n):
-        x[i] = tmp[i]
+        F[xs + i] = F[tmp + i]
 
 
 @njit(cache=True)
-def lti_output(x: np.ndarray, C: np.ndarray, D: float, u: float) -> float:
-    y = D * u
-    for i in range(x.shape[0]):
-        y += C[i] * x[i]
+def lti_output(F: np.ndarray, o: int, u: float) -> float:
+    """y = C x + D u of the block at offset o."""
+    n = int(F[o])
+    c = o + 1 + n * n + 2 * n
+    y = F[c + n] * u
+    xs = c + n + 1
+    for i in range(n):
+        y += F[c + i] * F[xs + i]
     return y
 
 
 def lti_simulate(sys: DiscreteLTI, u: np.ndarray) -> np.ndarray:
     """Filter a sequence on the grid it was discretised for (state starts at rest)."""
-    return _lti_sim(sys.Ad, sys.B0, sys.B1, sys.C, sys.D, np.asarray(u, dtype=float))
+    return _lti_sim(pack_lti(sys), np.asarray(u, dtype=float))
 
 
 @njit(cache=True)
-def _lti_sim(Ad, B0, B1, C, D, u):
-    x = np.zeros(Ad.shape[0])
-    tmp = np.empty(Ad.shape[0])
+def _lti_sim(F, u):
     y = np.empty(u.shape[0])
-    y[0] = lti_output(x, C, D, u[0])
+    y[0] = lti_output(F, 0, u[0])
     for k in range(1, u.shape[0]):
-        lti_step(x, Ad, B0, B1, u[k - 1], u[k], tmp)
-        y[k] = lti_output(x, C, D, u[k])
+        lti_step(F, 0, u[k - 1], u[k])
+        y[k] = lti_output(F, 0, u[k])
     return y

@@ -15,11 +15,11 @@ from numba import njit
 from ..control.feedforward import feedforward, static_gain
 from ..control.hysteresis_compensation import compensate, qh_hat_step
 from ..control.iss import iss_law
-from ..control.observer import observer_step
-from ..control.rls import project_box, project_hysteresis, rls_step
-from ..daq.chain import N_SIG, SIGNALS, chain_sample, integrate_charge
+from ..control.observer import O_XH, observer_step
+from ..control.rls import offsets, p_norm, project_box, project_hysteresis, rls_step
+from ..daq.chain import C_DAC_BITS, C_DAC_MAX, C_DAC_MIN, C_GI, C_GX, C_MECH, C_O_REC, N_SIG, SIGNALS, chain_sample, integrate_charge
 from ..daq.converter import quantize
-from ..daq.filters import lti_output, lti_step
+from ..daq.filters import lti_output, lti_state, lti_step
 from ..plant.mechanics import foh_step2
 
 # (name, unit, entity) of every logged column; the first N_SIG come from the chain.
@@ -98,55 +98,51 @@ E_ALPHA, E_BETA, E_GAMMA, E_KQ, E_Q0, E_B0BAR = range(6)
 
 
 @njit(cache=True)
-def _fro(P):
-    acc = 0.0
-    for i in range(P.shape[0]):
-        for j in range(P.shape[1]):
-            acc += P[i, j] * P[i, j]
-    return math.sqrt(acc)
+def board_derivative(BF: np.ndarray, o: int, u: float) -> float:
+    """Exact time derivative C (A x + B u) of the board filter block at o (its D is 0)."""
+    n = int(BF[o])
+    od = int(BF[2])
+    xs = lti_state(BF, o)
+    y = BF[od + n] * u
+    for i in range(n):
+        y += BF[od + i] * BF[xs + i]
+    return y
 
 
 @njit(cache=True)
-def closed_loop(
-    flags, cp, ctrl, est, est_nom, th_h, P_h, th_k, P_k, th_b, P_b, lo_s, hi_s,
-    xh, K, oPhi, oGam, wPhi, wG0, wG1, xw, red, yr, dyr, soft, ex, ei, x1b_true, ib_true,
-    xf_s, xf_u, fA, fB, fC, fD, fCA, fCB,
-    xm, xd, xax, xai, sc, meas, log, chain_args,
-):
+def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, soft, ex, ei,
+                x1b_true, ib_true, BF, CH, meas, log):
     """Run the loop over len(yr) samples; returns the sample index where it diverged, or -1.
 
-    flags: (use_iss, use_hc, identify, delay). State arrays are updated in place.
+    Blocks (each one flat array, constants and state): Rh, Rk, Rb the estimators of (alpha,
+    beta, gamma), (K_q, q0), (b0bar, x offset); O the observer; WM the W(s) filter of the
+    b0bar regressor; BF the board's model of the hardware filters for u* and u; CH the
+    simulated hardware. flags: (use_iss, use_hc, identify, delay).
     meas = (q_meas, i_meas_prev, x_meas, i_meas): carried over from the quiet segment;
     log[0, :N_SIG] must hold the chain record at t_0.
     red = (reduced-model x1 [m], exp(-a0bar' T), previous q for W(s) q [C],
            low-passed charge deviation [C], its exp(-w_d T)).
     """
-    (S, h, Phi, G0, G1, a_t, b_t, c_t, dA, dB, dC, dD, axA, axB0, axB1, axC, axD,
-     aiA, aiB, aiC, aiD, gx, gi, adc_min, adc_max, adc_bits, dac_min, dac_max, dac_bits) = chain_args
     use_iss, use_hc, identify, delay = flags[0], flags[1], flags[2], flags[3]
     T = cp[CP_T]
     n = yr.shape[0]
-    # controller memory, in the caller's array so that a run can be continued
-    hist_u = ctrl[0:8]        # ring of commands: pre-compensation u, actuator u*, du*/dt
-    hist_us = ctrl[8:16]
-    hist_dus = ctrl[16:24]
     k0 = int(ctrl[CT_K])
-    phi3 = np.empty(3)
-    phi2 = np.empty(2)
-    phi1 = np.empty(2)
-    rec = np.empty(N_SIG)
-    # scratch for the blocks (allocated once: no allocation inside the per-sample loop)
-    tmp = np.empty(max(xd.shape[0], xax.shape[0], xai.shape[0], xf_s.shape[0], 1))
-    sc3 = np.empty(3)
-    sc6a = np.empty(6)
-    sc6b = np.empty(6)
+    gx, gi = CH[C_GX], CH[C_GI]
+    dac_min, dac_max, dac_bits = CH[C_DAC_MIN], CH[C_DAC_MAX], int(CH[C_DAC_BITS])
+    orec = int(CH[C_O_REC])
+    o_s, o_u = int(BF[0]), int(BF[1])
+    have_filter = int(BF[o_s]) > 0
+    _, th_h, _, ph_h, _, _, _, _ = offsets(Rh)
+    _, th_k, _, ph_k, _, _, _, _ = offsets(Rk)
+    _, th_b, _, ph_b, _, _, _, _ = offsets(Rb)
     m2h = m2k = m2b = 1.0
+    # controller memory (rings of 8 for u, u*, du*/dt), in ctrl so that a run can be continued
     u_prev = ctrl[CT_UPREV]
     qh_hat = ctrl[CT_QHHAT]
     us_f_prev = ctrl[CT_USFPREV]
     for kk in range(n):
         k = k0 + kk
-        q_m, i_prev, x_m, i_m = meas[0], meas[1], meas[2], meas[3]
+        q_m, x_m, i_m = meas[0], meas[2], meas[3]
         # ---- parameter estimates in use (SI) ----
         alpha, beta, gamma = est[E_ALPHA], est[E_BETA], est[E_GAMMA]
         a_h = alpha
@@ -157,17 +153,17 @@ def closed_loop(
         beta_iss = b0_h * kq_h / cp[CP_A0P]
         # ---- what the actuator saw over the last sample (after the computation delay) ----
         ia = (k - 1 - delay) % 8
-        u_app = hist_u[ia] if k - 1 - delay >= 0 else 0.0
-        us_app = hist_us[ia] if k - 1 - delay >= 0 else 0.0
+        u_app = ctrl[ia] if k - 1 - delay >= 0 else 0.0
+        us_app = ctrl[8 + ia] if k - 1 - delay >= 0 else 0.0
         # the voltage the actuator and sensors respond to: the board's own output passed
         # through its model of the hardware filters (drive + anti-aliasing), so regressors,
         # observer input and charge deviation line up in time with the measurements
-        lti_step(xf_s, fA, fB, fB, us_app, us_app, tmp)
-        lti_step(xf_u, fA, fB, fB, u_app, u_app, tmp)
-        if fA.shape[0] > 0:
-            us_f = lti_output(xf_s, fC, fD, us_app)
-            u_f = lti_output(xf_u, fC, fD, u_app)
-            dus_f = lti_output(xf_s, fCA, fCB, us_app)
+        lti_step(BF, o_s, us_app, us_app)
+        lti_step(BF, o_u, u_app, u_app)
+        if have_filter:
+            us_f = lti_output(BF, o_s, us_app)
+            u_f = lti_output(BF, o_u, u_app)
+            dus_f = board_derivative(BF, o_s, us_app)
         else:
             us_f = us_app
             u_f = u_app
@@ -182,40 +178,40 @@ def closed_loop(
             dt = cp[CP_RATE] * T
             zs = cp[CP_ZS_I]
             adu = abs(dus_f)
-            phi3[0] = -q_corr * adu * est_nom[E_ALPHA] / zs
-            phi3[1] = dus_f * est_nom[E_BETA] / zs
-            phi3[2] = adu * us_f * est_nom[E_GAMMA] / zs
-            eps, m2h = rls_step(th_h, P_h, phi3, i_corr / zs, dt, cp[CP_LAMBDA], cp[CP_R0], sc3)
-            hit = project_box(th_h, lo_s[:3], hi_s[:3])
-            hit = project_hysteresis(th_h, est_nom[:3], cp[CP_MARGIN], lo_s[:3], hi_s[:3]) or hit
+            Rh[ph_h] = -q_corr * adu * est_nom[E_ALPHA] / zs
+            Rh[ph_h + 1] = dus_f * est_nom[E_BETA] / zs
+            Rh[ph_h + 2] = adu * us_f * est_nom[E_GAMMA] / zs
+            eps, m2h = rls_step(Rh, i_corr / zs, dt, cp[CP_LAMBDA], cp[CP_R0])
+            hit = project_box(Rh, 0, 3)
+            hit = project_hysteresis(Rh, cp[CP_MARGIN]) or hit
             zq = cp[CP_ZS_Q]
-            phi2[0] = us_f * est_nom[E_KQ] / zq
-            phi2[1] = est_nom[E_Q0] / zq
-            eps, m2k = rls_step(th_k, P_k, phi2, q_corr / zq, dt, cp[CP_LAMBDA], cp[CP_R0], sc3[:2])
-            hit = project_box(th_k[:1], lo_s[3:4], hi_s[3:4]) or hit
+            Rk[ph_k] = us_f * est_nom[E_KQ] / zq
+            Rk[ph_k + 1] = est_nom[E_Q0] / zq
+            eps, m2k = rls_step(Rk, q_corr / zq, dt, cp[CP_LAMBDA], cp[CP_R0])
+            hit = project_box(Rk, 0, 1) or hit
             # b0bar from x1 = b0bar W(s) q: W(s) q by exact FOH of the nominal mechanics
-            foh_step2(xw, wPhi, wG0, wG1, red[2], q_corr)
+            foh_step2(WM, 0, red[2], q_corr)
             red[2] = q_corr
             zx = cp[CP_ZS_X]
-            phi1[0] = xw[0] * est_nom[E_B0BAR] / zx
-            phi1[1] = 1.0  # slow displacement offset (bias walk since the quiet segment)
-            eps, m2b = rls_step(th_b, P_b, phi1, (x_m - cp[CP_XB0]) / zx, dt, cp[CP_LAMBDA], cp[CP_R0], sc3[:2])
-            hit = project_box(th_b[:1], lo_s[5:6], hi_s[5:6]) or hit
+            Rb[ph_b] = WM[8] * est_nom[E_B0BAR] / zx
+            Rb[ph_b + 1] = 1.0  # slow displacement offset (bias walk since the quiet segment)
+            eps, m2b = rls_step(Rb, (x_m - cp[CP_XB0]) / zx, dt, cp[CP_LAMBDA], cp[CP_R0])
+            hit = project_box(Rb, 0, 1) or hit
             # beta_hat >= varsigma (section 9): b0bar K_q / a0bar' >= varsigma
-            bmin = cp[CP_VARSIGMA] * cp[CP_A0P] / (th_k[0] * est_nom[E_KQ])
-            if th_b[0] * est_nom[E_B0BAR] < bmin:
-                th_b[0] = bmin / est_nom[E_B0BAR]
+            bmin = cp[CP_VARSIGMA] * cp[CP_A0P] / (Rk[th_k] * est_nom[E_KQ])
+            if Rb[th_b] * est_nom[E_B0BAR] < bmin:
+                Rb[th_b] = bmin / est_nom[E_B0BAR]
                 hit = True
-            est[E_ALPHA] = th_h[0] * est_nom[E_ALPHA]
-            est[E_BETA] = th_h[1] * est_nom[E_BETA]
-            est[E_GAMMA] = th_h[2] * est_nom[E_GAMMA]
-            est[E_KQ] = th_k[0] * est_nom[E_KQ]
-            est[E_Q0] = th_k[1] * est_nom[E_Q0]
-            est[E_B0BAR] = th_b[0] * est_nom[E_B0BAR]
+            est[E_ALPHA] = Rh[th_h] * est_nom[E_ALPHA]
+            est[E_BETA] = Rh[th_h + 1] * est_nom[E_BETA]
+            est[E_GAMMA] = Rh[th_h + 2] * est_nom[E_GAMMA]
+            est[E_KQ] = Rk[th_k] * est_nom[E_KQ]
+            est[E_Q0] = Rk[th_k + 1] * est_nom[E_Q0]
+            est[E_B0BAR] = Rb[th_b] * est_nom[E_B0BAR]
             log[kk, L_PROJECTION] = 1.0 if hit else 0.0
-            log[kk, L_P_NORM_HYST] = _fro(P_h)
-            log[kk, L_P_NORM_KQ] = _fro(P_k)
-            log[kk, L_P_NORM_B0BAR] = _fro(P_b)
+            log[kk, L_P_NORM_HYST] = p_norm(Rh)
+            log[kk, L_P_NORM_KQ] = p_norm(Rk)
+            log[kk, L_P_NORM_B0BAR] = p_norm(Rb)
             log[kk, L_M2_HYST] = m2h
             log[kk, L_M2_KQ] = m2k
             log[kk, L_M2_B0BAR] = m2b
@@ -227,10 +223,10 @@ def closed_loop(
         # first sample does not step the voltage (that current spike would clip the ADC)
         q0 = 0.0 if use_hc else est[E_Q0] * soft[kk]
         if use_iss:
-            # reduced model (24) driven by the charge estimate c_hat u* + q_h_hat(observer)
+            # reduced model (24), driven by the charge estimate (updated below)
             x_red = red[0]
-            u, du, s1, z1 = iss_law(x_red, xh[1], yr[kk], dyr[kk], cp[CP_A0P], max(beta_iss, cp[CP_VARSIGMA]),
-                                    cp[CP_VARSIGMA], cp[CP_C1], cp[CP_KAPPA1])
+            u, du, s1, z1 = iss_law(x_red, O[O_XH + 1], yr[kk], dyr[kk], cp[CP_A0P],
+                                    max(beta_iss, cp[CP_VARSIGMA]), cp[CP_VARSIGMA], cp[CP_C1], cp[CP_KAPPA1])
             u -= q0 / kq_h
         else:
             if use_hc:
@@ -251,65 +247,59 @@ def closed_loop(
             log[kk, L_U_STAR] = u_star
             return kk
         u_prev = u
-        hist_u[k % 8] = u
-        hist_us[k % 8] = u_star
-        hist_dus[k % 8] = du_star
+        ctrl[k % 8] = u
+        ctrl[8 + k % 8] = u_star
+        ctrl[16 + k % 8] = du_star
         # ---- reduced model for the next sample (exact ZOH over T) ----
         if use_iss:
             phi_r = red[1]
-            # charge over the next sample: K_q u plus the observer's deviation from K_q u
-            # observer's deviation from K_q u, low-passed: its high-frequency part is mostly
-            # the misalignment of u with the filtered, delayed charge, not hysteresis
-            d_hat = c_h * us_f + xh[2] - (kq_h * u_f + q0)
+            # charge over the next sample: K_q u plus the observer's deviation from K_q u,
+            # low-passed: its high-frequency part is mostly the misalignment of u with the
+            # filtered, delayed charge, not hysteresis
+            d_hat = c_h * us_f + O[O_XH + 2] - (kq_h * u_f + q0)
             red[3] += (1.0 - red[4]) * (d_hat - red[3])
             q_est = kq_h * u + q0 + red[3]
             red[0] = phi_r * red[0] + (1.0 - phi_r) * (b0_h / cp[CP_A0BAR]) * q_est
         # ---- log what is known at t_k ----
-        row = log[kk]
-        row[L_YR] = yr[kk]
-        row[L_DYR] = dyr[kk]
-        row[L_X_MEAS] = x_m
-        row[L_I_MEAS] = i_m
-        row[L_Q_MEAS] = q_m
+        log[kk, L_YR] = yr[kk]
+        log[kk, L_DYR] = dyr[kk]
+        log[kk, L_X_MEAS] = x_m
+        log[kk, L_I_MEAS] = i_m
+        log[kk, L_Q_MEAS] = q_m
         for j in range(6):
-            row[L_XH_X1 + j] = xh[j]
-        row[L_X1B_TRUE] = x1b_true[kk]
-        row[L_IB_TRUE] = ib_true[kk]
-        row[L_U] = u
-        row[L_DU] = du
-        row[L_U_STAR] = u_star
-        row[L_DU_STAR] = du_star
-        row[L_QH_HAT] = qh_hat
-        row[L_X_REDUCED] = x_red
-        row[L_S1] = s1
-        row[L_Z1] = z1
-        row[L_ALPHA_HAT] = est[E_ALPHA]
-        row[L_BETA_HAT] = est[E_BETA]
-        row[L_GAMMA_HAT] = est[E_GAMMA]
-        row[L_KQ_HAT] = est[E_KQ]
-        row[L_Q0_HAT] = est[E_Q0]
-        row[L_B0BAR_HAT] = est[E_B0BAR]
-        row[L_BETA_ISS_HAT] = beta_iss
-        row[L_ERROR] = xm[0] - yr[kk]
-        row[L_ERROR_MEASURED] = (x_m - xh[3]) - yr[kk]
+            log[kk, L_XH_X1 + j] = O[O_XH + j]
+        log[kk, L_X1B_TRUE] = x1b_true[kk]
+        log[kk, L_IB_TRUE] = ib_true[kk]
+        log[kk, L_U] = u
+        log[kk, L_DU] = du
+        log[kk, L_U_STAR] = u_star
+        log[kk, L_DU_STAR] = du_star
+        log[kk, L_QH_HAT] = qh_hat
+        log[kk, L_X_REDUCED] = x_red
+        log[kk, L_S1] = s1
+        log[kk, L_Z1] = z1
+        log[kk, L_ALPHA_HAT] = est[E_ALPHA]
+        log[kk, L_BETA_HAT] = est[E_BETA]
+        log[kk, L_GAMMA_HAT] = est[E_GAMMA]
+        log[kk, L_KQ_HAT] = est[E_KQ]
+        log[kk, L_Q0_HAT] = est[E_Q0]
+        log[kk, L_B0BAR_HAT] = est[E_B0BAR]
+        log[kk, L_BETA_ISS_HAT] = beta_iss
+        log[kk, L_ERROR] = CH[C_MECH + 8] - yr[kk]
+        log[kk, L_ERROR_MEASURED] = (x_m - O[O_XH + 3]) - yr[kk]
         # ---- observer (20): uses y_k and the voltage applied over the last sample ----
-        observer_step(xh, x_m, q_m, us_f, dus_f, b0_h, a_h, b_h, c_h, K, oPhi, oGam,
-                      cp[CP_B0CHK], cp[CP_ACHK], cp[CP_DUCHK], sc6a, sc6b)
+        observer_step(O, x_m, q_m, us_f, dus_f, b0_h, a_h, b_h, c_h, cp[CP_B0CHK], cp[CP_ACHK], cp[CP_DUCHK])
         # ---- DAC output for this sample: the command from `delay` samples ago ----
         idx = k - delay
-        v_cmd = hist_us[idx % 8] / cp[CP_AMP] if idx >= 0 else 0.0
+        v_cmd = ctrl[8 + idx % 8] / cp[CP_AMP] if idx >= 0 else 0.0
         v_dac = quantize(v_cmd, dac_min, dac_max, dac_bits)
-        row[L_V_DAC] = v_dac
-        ax_, ai_ = chain_sample(
-            k, v_dac, xm, xd, xax, xai, sc, ex, ei, rec, tmp,
-            S, h, Phi, G0, G1, a_t, b_t, c_t, dA, dB, dC, dD, axA, axB0, axB1, axC, axD,
-            aiA, aiB, aiC, aiD, gx, gi, adc_min, adc_max, adc_bits,
-        )
+        log[kk, L_V_DAC] = v_dac
+        ax_, ai_ = chain_sample(k, v_dac, CH, ex, ei)
         # the chain's record is the truth at the END of the sample: it belongs to row k+1
         if kk + 1 < n:
             for j in range(N_SIG):
-                log[kk + 1, j] = rec[j]
-        if not math.isfinite(xm[0]):
+                log[kk + 1, j] = CH[orec + j]
+        if not math.isfinite(CH[C_MECH + 8]):
             return kk
         i_new = gi * ai_
         meas[0] = integrate_charge(q_m, i_m, i_new, T)

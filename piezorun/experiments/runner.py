@@ -18,13 +18,14 @@ import numpy as np
 
 from ..config import AmplifierConfig, Config
 from ..daq.amplifier import drive
-from ..daq.filters import butterworth, discretize, series
+from ..daq.filters import butterworth, discretize, lti_state, pack_lti, series
 from ..control.observer import ObserverDesign, design
 from ..control.reference import scan
-from ..control.rls import initial_covariance
-from ..daq.chain import SIG_ADCI, SIG_ADCX, N_SIG, ChainModel, ChainState, SensorErrors, _open_loop
+from ..control.observer import O_XH, pack as pack_observer
+from ..control.rls import pack as pack_rls
+from ..daq.chain import SIG_ADCI, SIG_ADCX, N_SIG, ChainModel, SensorErrors, _open_loop, chain_state_indices
 from ..plant.hysteresis import loop_qh_extremes
-from ..plant.mechanics import foh, state_space
+from ..plant.mechanics import foh, pack_foh, state_space
 from ..plant.parameters import StageParams, operating_kq
 from .loop import (
     COL, CP_A0BAR, CP_A0P, CP_A1, CP_ACHK, CP_AMP, CP_B0CHK, CP_C1, CP_DUCHK, CP_GI, CP_IB0, CP_QB0, CP_XB0, CP_GX,
@@ -88,44 +89,51 @@ def _variance_floor(x: np.ndarray, lsb: float) -> float:
     return max(float(np.var(resid)), lsb**2 / 12.0)
 
 
-def board_filter(cfg: Config, T: float) -> tuple:
-    """States and matrices of the board's model of drive + anti-aliasing filters (ZOH at T).
+def board_filter(cfg: Config, T: float) -> np.ndarray:
+    """The board's model of drive + anti-aliasing filters (ZOH at T) as one block.
 
-    Returns (x for u*, x for u, Ad, B, C, D, C A, C B); the last two give the exact
-    derivative of the filtered voltage.
+    [offset for u*, offset for u, offset of (C A, C B)] then two packed filters (u*, u) and
+    C A, C B, which give the exact derivative of the filtered voltage.
     """
     aa = cfg.daq.anti_aliasing
     sys = series(drive(cfg.daq.reconstruction, AmplifierConfig(gain=1.0, bandwidth_hz=cfg.amplifier.bandwidth_hz)),
                  butterworth(aa.order, aa.cutoff_hz))
-    d = discretize(sys, T, "zoh")
+    blk = pack_lti(discretize(sys, T, "zoh"))
     n = sys.order
     CA = sys.C @ sys.A if n else np.zeros(0)
     CB = float(sys.C @ sys.B) if n else 0.0
-    return np.zeros(n), np.zeros(n), d.Ad, d.B0, d.C, d.D, np.ascontiguousarray(CA), CB
+    o1 = 3
+    o2 = o1 + len(blk)
+    od = o2 + len(blk)
+    return np.concatenate([[o1, o2, od], blk, blk.copy(), CA, [CB]])
 
 
 @dataclass
 class Loop:
     """Everything the closed-loop kernel reads and writes, prepared for one scenario.
 
-    The arrays in ``state_fields`` are the loop's dynamic state; ``advance`` runs the
-    kernel on from sample ``ctrl[CT_K]``.
+    ``advance`` runs the kernel on from sample ``ctrl[CT_K]``; ``state_indices`` names the
+    dynamic state inside the flat blocks (for linearisation).
     """
 
     scenario: Scenario
     args: dict
-    chain: ChainState
     t: np.ndarray
     window: np.ndarray
     truth: dict
     observer: ObserverDesign
 
-    state_fields = ("xh", "red", "xf_s", "xf_u", "meas", "ctrl")
-
-    def array(self, name: str) -> np.ndarray:
-        if name in ("xm", "xd", "xax", "xai", "sc"):
-            return getattr(self.chain, name)
-        return self.args[name]
+    def state_indices(self) -> dict[str, list[int]]:
+        a = self.args
+        bf = a["BF"]
+        board = []
+        for o in (int(bf[0]), int(bf[1])):
+            xs = lti_state(bf, o)
+            board += list(range(xs, xs + int(bf[o])))
+        return {
+            "O": list(range(O_XH, O_XH + 6)), "red": [0, 3], "BF": board, "meas": [0, 1, 2, 3],
+            "ctrl": list(range(CT_K)), "CH": chain_state_indices(a["CH"]),
+        }
 
     def advance(self, n: int) -> int:
         """Run n samples; returns the index (from the run start) where it diverged, or -1."""
@@ -133,11 +141,9 @@ class Loop:
         k0 = int(a["ctrl"][CT_K])
         sl = slice(k0, k0 + n)
         kf = closed_loop(
-            a["flags"], a["cp"], a["ctrl"], a["est"], a["est_nom"], a["th_h"], a["P_h"], a["th_k"], a["P_k"],
-            a["th_b"], a["P_b"], a["lo_s"], a["hi_s"], a["xh"], a["K"], a["oPhi"], a["oGam"],
-            a["wPhi"], a["wG0"], a["wG1"], a["xw"], a["red"], a["yr"][sl], a["dyr"][sl], a["soft"][sl],
-            a["ex"], a["ei"], a["xb"][sl], a["ib"][sl],
-            a["xf_s"], a["xf_u"], *a["bf"], *self.chain.arrays(), a["meas"], a["log"][sl], a["chain_args"],
+            a["flags"], a["cp"], a["ctrl"], a["est"], a["est_nom"], a["Rh"], a["Rk"], a["Rb"], a["O"], a["WM"],
+            a["red"], a["yr"][sl], a["dyr"][sl], a["soft"][sl], a["ex"], a["ei"], a["xb"][sl], a["ib"][sl],
+            a["BF"], a["CH"], a["meas"], a["log"][sl],
         )
         return -1 if kf < 0 else k0 + kf
 
@@ -152,13 +158,12 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None)
     n_q = max(int(round(cfg.experiment.quiet * fs)), 10)
     n = int(round(cfg.reference.duration * fs))
     errors = errors or SensorErrors.generate(cfg, n_q + n)
-    state = ChainState.at_rest(model, p.qh0)
-    chain_args = model.args()
+    CH = model.pack(p.qh0)
 
     # ---- quiet segment, u = 0 ----
     rec_q = np.empty((n_q, N_SIG))
     qm_q = np.empty(n_q)
-    _open_loop(np.zeros(n_q), *state.arrays(), errors.x, errors.i, rec_q, qm_q, T, chain_args)
+    _open_loop(np.zeros(n_q), CH, errors.x, errors.i, rec_q, qm_q, T)
     x_q = model.gain_x * rec_q[:, SIG_ADCX]
     i_q = model.gain_i * rec_q[:, SIG_ADCI]
     lsb = cfg.daq.adc.lsb
@@ -199,13 +204,12 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None)
 
     # ---- identification state (scaled parameters start at 1) ----
     ic = cfg.identification
-    th_h, th_k, th_b = np.ones(3), np.array([1.0, est[E_Q0] / zs_q]), np.array([1.0, 0.0])
-    P_h, P_k, P_b = (initial_covariance(m, ic.P0) for m in (3, 2, 2))
-    lo_s = np.array([0.5, 0.5, 0.5, 0.5, -np.inf, 0.5])
-    hi_s = np.array([2.0, 2.0, 2.0, 2.0, np.inf, 2.0])
+    # scaled parameters start at 1 and are held in [0.5, 2] (projection); offsets are free
+    Rh = pack_rls(np.ones(3), ic.P0, [0.5] * 3, [2.0] * 3, est_nom[:3])
+    Rk = pack_rls([1.0, est[E_Q0] / zs_q], ic.P0, [0.5, -np.inf], [2.0, np.inf], est_nom[[E_KQ, E_Q0]])
+    Rb = pack_rls([1.0, 0.0], ic.P0, [0.5, -np.inf], [2.0, np.inf], [est_nom[E_B0BAR], 1.0])
     Aw, Bw = state_space(p.a0bar, p.a1, 1.0)
-    wd = foh(Aw, Bw, T)
-    xw = np.zeros(2)
+    WM = pack_foh(foh(Aw, Bw, T))
 
     cp = np.zeros(N_CP)
     cp[CP_A0BAR], cp[CP_A1], cp[CP_A0P] = p.a0bar, p.a1, p.a0bar_prime
@@ -229,16 +233,14 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None)
     red = np.array([0.0, math.exp(-p.a0bar_prime * T), float(qm_q[-1] - xh[4]), 0.0, math.exp(-w_d * T)])
     base = n_q * S
     flags = np.array([int(scenario.use_iss), int(scenario.use_hc), int(identify), cfg.experiment.computation_delay])
-    bf = board_filter(cfg, T)
     args = dict(
-        flags=flags, cp=cp, ctrl=np.zeros(N_CTRL), est=est, est_nom=est_nom, th_h=th_h, P_h=P_h, th_k=th_k,
-        P_k=P_k, th_b=th_b, P_b=P_b, lo_s=lo_s, hi_s=hi_s, xh=xh, K=obs.K, oPhi=obs.Phi, oGam=obs.Gam,
-        wPhi=wd.Phi, wG0=wd.G0, wG1=wd.G1, xw=xw, red=red, yr=yr, dyr=dyr, soft=soft,
+        flags=flags, cp=cp, ctrl=np.zeros(N_CTRL), est=est, est_nom=est_nom, Rh=Rh, Rk=Rk, Rb=Rb,
+        O=pack_observer(obs, xh), WM=WM, red=red, yr=yr, dyr=dyr, soft=soft,
         ex=errors.x[base:], ei=errors.i[base:], xb=errors.x_bias[base::S], ib=errors.i_bias[base::S],
-        xf_s=bf[0], xf_u=bf[1], bf=bf[2:], meas=meas, log=log, chain_args=model.loop_args(),
+        BF=board_filter(cfg, T), CH=CH, meas=meas, log=log,
     )
     window = t >= cfg.experiment.warmup
-    return Loop(scenario, args, state, t, window, truth, obs)
+    return Loop(scenario, args, t, window, truth, obs)
 
 
 def run_scenario(cfg: Config, scenario: Scenario, sink=None, chunk: float = 0.1) -> ScenarioResult:

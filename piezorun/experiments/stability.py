@@ -15,12 +15,11 @@ from dataclasses import replace
 import numpy as np
 
 from ..config import Config
-from .loop import CT_K
+from ..daq.chain import C_ADC_BITS, C_ADC_MAX, C_ADC_MIN, C_DAC_BITS, C_DAC_MAX, C_DAC_MIN
 from .runner import prepare
 from .scenarios import Scenario
 
 _PERIOD = 8  # ring length in the controller memory
-_CHAIN = ("xm", "xd", "xax", "xai", "sc")
 
 
 def _noiseless(loop) -> None:
@@ -28,31 +27,23 @@ def _noiseless(loop) -> None:
     a = loop.args
     for k in ("ex", "ei", "xb", "ib"):
         a[k] = np.zeros_like(a[k])
-    ca = a["chain_args"]
-    # (..., adc_min, adc_max, adc_bits, dac_min, dac_max, dac_bits): wide converters whose
-    # LSB (2e3 V / 2^52) is far below the finite-difference steps
-    a["chain_args"] = ca[:-6] + (-1e3, 1e3, 52, -1e3, 1e3, 52)
+    CH = a["CH"]
+    # wide converters whose LSB (2e3 V / 2^52) is far below the finite-difference steps
+    CH[[C_ADC_MIN, C_ADC_MAX, C_ADC_BITS, C_DAC_MIN, C_DAC_MAX, C_DAC_BITS]] = -1e3, 1e3, 52, -1e3, 1e3, 52
 
 
 def _fields(loop):
-    names = loop.state_fields + _CHAIN
-    out = []
-    for name in names:
-        arr = loop.array(name)
-        idx = range(CT_K) if name == "ctrl" else range(arr.shape[0])
-        if name == "red":
-            idx = (0, 3)  # reduced-model state and the filtered charge deviation; the rest are constants
-        out.extend((name, arr, i) for i in idx)
-    return out
+    """(array, index) of every dynamic state entry."""
+    return [(loop.args[name], i) for name, idx in loop.state_indices().items() for i in idx]
 
 
 def _snapshot(loop):
-    return {n: loop.array(n).copy() for n in loop.state_fields + _CHAIN}
+    return {name: loop.args[name].copy() for name in loop.state_indices()}
 
 
 def _restore(loop, snap):
-    for n, v in snap.items():
-        loop.array(n)[:] = v
+    for name, v in snap.items():
+        loop.args[name][:] = v
 
 
 def loop_poles(cfg: Config, scenario: Scenario, t_op: float | None = None, rel: float = 1e-6) -> np.ndarray:
@@ -77,21 +68,21 @@ def loop_poles(cfg: Config, scenario: Scenario, t_op: float | None = None, rel: 
     hist = []
     for _ in range(k_op - k_scale):
         loop.advance(1)
-        hist.append([arr[i] for _, arr, i in fields])
+        hist.append([arr[i] for arr, i in fields])
     scale = np.sqrt(np.mean(np.square(hist), axis=0))
     scale = np.where(scale > 0, scale, 1.0)
     base = _snapshot(loop)
-    s0 = np.array([arr[i] for _, arr, i in fields])
+    s0 = np.array([arr[i] for arr, i in fields])
     loop.advance(_PERIOD)
-    f0 = np.array([arr[i] for _, arr, i in fields])
+    f0 = np.array([arr[i] for arr, i in fields])
     n = len(fields)
     J = np.empty((n, n))
-    for j, (_, arr, i) in enumerate(fields):
+    for j, (arr, i) in enumerate(fields):
         _restore(loop, base)
         d = rel * max(abs(s0[j]), scale[j])
         arr[i] += d
         loop.advance(_PERIOD)
-        f = np.array([a[ii] for _, a, ii in fields])
+        f = np.array([a[ii] for a, ii in fields])
         J[:, j] = (f - f0) / scale / (d / scale[j])
     _restore(loop, base)
     mu = np.linalg.eigvals(J)

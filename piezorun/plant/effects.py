@@ -18,7 +18,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .mechanics import foh, state_space
+from .mechanics import simulate, state_space
 
 EFFECTS = ("creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance")
 
@@ -50,15 +50,8 @@ def mode(x_in: np.ndarray, h: float, f_hz: float, zeta: float) -> np.ndarray:
     """Unit-DC-gain second-order mode w^2/(s^2 + 2 zeta w s + w^2) applied to a grid signal (FOH, exact)."""
     w = 2 * math.pi * f_hz
     A, B = state_space(w * w, 2 * zeta * w, w * w)
-    from .mechanics import _sim_loop  # the same exact FOH kernel as the stage mechanics
-
-    d = foh(A, B, h)
-    x = np.zeros(2)
-    x[0] = x_in[0]
-    out = np.empty((len(x_in), 2))
-    out[0] = x
-    _sim_loop(x, d.Phi, d.G0, d.G1, np.asarray(x_in, dtype=float), out)
-    return out[:, 0]
+    t = np.arange(len(x_in)) * h
+    return simulate(A, B, t, x_in, (float(x_in[0]), 0.0))[:, 0]
 
 
 def second_resonance(q: np.ndarray, h: float, f_hz: float, zeta: float, gain: float) -> np.ndarray:

@@ -58,30 +58,39 @@ def foh(A: np.ndarray, B: np.ndarray, h: float) -> FohDiscretization:
     )
 
 
+# Packed 2-state block for the kernels: [Phi00, Phi01, Phi10, Phi11, G0_0, G0_1, G1_0, G1_1, x0, x1]
+MECH_SIZE = 10
+
+
+def pack_foh(d: FohDiscretization, x0=(0.0, 0.0)) -> np.ndarray:
+    """Flat block of a 2-state, 1-input FOH discretisation with initial state x0."""
+    return np.concatenate([d.Phi.ravel(), d.G0[:, 0], d.G1[:, 0], np.asarray(x0, dtype=float)])
+
+
 @njit(cache=True)
-def foh_step2(x: np.ndarray, Phi: np.ndarray, G0: np.ndarray, G1: np.ndarray, u0: float, u1: float) -> None:
-    """One exact FOH step of a 2-state, 1-input system, in place."""
+def foh_step2(F: np.ndarray, o: int, u0: float, u1: float) -> None:
+    """One exact FOH step of the 2-state block at offset o, in place."""
     d = u1 - u0
-    x0 = x[0]
-    x1 = x[1]
-    x[0] = Phi[0, 0] * x0 + Phi[0, 1] * x1 + G0[0, 0] * u0 + G1[0, 0] * d
-    x[1] = Phi[1, 0] * x0 + Phi[1, 1] * x1 + G0[1, 0] * u0 + G1[1, 0] * d
+    x0 = F[o + 8]
+    x1 = F[o + 9]
+    F[o + 8] = F[o] * x0 + F[o + 1] * x1 + F[o + 4] * u0 + F[o + 6] * d
+    F[o + 9] = F[o + 2] * x0 + F[o + 3] * x1 + F[o + 5] * u0 + F[o + 7] * d
 
 
 def simulate(A: np.ndarray, B: np.ndarray, t: np.ndarray, u: np.ndarray, x0=None) -> np.ndarray:
     """States on a uniform grid t for an input linear between grid points."""
     h = float(t[1] - t[0])
-    d = foh(A, B, h)
-    x = np.zeros(2) if x0 is None else np.array(x0, dtype=float)
+    F = pack_foh(foh(A, B, h), (0.0, 0.0) if x0 is None else x0)
     out = np.empty((t.shape[0], 2))
-    out[0] = x
-    _sim_loop(x, d.Phi, d.G0, d.G1, np.asarray(u, dtype=float), out)
+    _sim_loop(F, np.asarray(u, dtype=float), out)
     return out
 
 
 @njit(cache=True)
-def _sim_loop(x, Phi, G0, G1, u, out):
+def _sim_loop(F, u, out):
+    out[0, 0] = F[8]
+    out[0, 1] = F[9]
     for k in range(1, u.shape[0]):
-        foh_step2(x, Phi, G0, G1, u[k - 1], u[k])
-        out[k, 0] = x[0]
-        out[k, 1] = x[1]
+        foh_step2(F, 0, u[k - 1], u[k])
+        out[k, 0] = F[8]
+        out[k, 1] = F[9]

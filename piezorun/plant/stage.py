@@ -17,12 +17,10 @@ from .mechanics import foh_step2
 
 
 @njit(cache=True)
-def stage_substep(
-    xm: np.ndarray, qh: float, u0: float, u1: float, q0: float,
-    Phi: np.ndarray, G0: np.ndarray, G1: np.ndarray, a: float, b: float, c: float,
-) -> tuple[float, float]:
-    """Advance mechanics state xm in place over one substep; return (q_h, q) at its end [C]."""
+def stage_substep(F: np.ndarray, om: int, qh: float, u0: float, u1: float, q0: float,
+                  a: float, b: float, c: float) -> tuple[float, float]:
+    """Advance the mechanics block at F[om:] over one substep; return (q_h, q) at its end [C]."""
     qh1 = qh_step(qh, u0, u1, a, b)
     q1 = c * u1 + qh1
-    foh_step2(xm, Phi, G0, G1, q0, q1)
+    foh_step2(F, om, q0, q1)
     return qh1, q1
