@@ -76,3 +76,24 @@ def test_resonance(params):
     f, z = me.resonance(params.a0bar, params.a1)
     assert f == pytest.approx(1721.5, abs=0.5)  # section "1.72 kHz" of the issue / sqrt(a0bar)/2pi
     assert z == pytest.approx(491 / (2 * np.sqrt(1.17e8)))
+
+
+def test_charge_input_model_6_follows_from_4_and_5(params):
+    """(5) driven by u, its charge from (4), and (6) with (7) driven by that charge give the same x1.
+
+    The charge is fed to (6) as linear between grid points, which it is only to O(h^2): the
+    difference must shrink 4x when h halves, and be below 1e-7 of the stroke on the finer grid.
+    """
+    p = params
+    err = []
+    for n in (50001, 100001):
+        t = np.linspace(0, 0.02, n)
+        u = 30 + 20 * np.sin(2 * np.pi * 150 * t) + 5 * np.sin(2 * np.pi * 2100 * t)
+        A5, B5 = me.state_space(p.a0, p.a1, p.b0)
+        x5 = me.simulate(A5, B5, t, u, [30 * p.b0 / p.a0, 0.0])[:, 0]
+        q = me.charge_4(x5, u, p.Ka, p.Ca)
+        A6, B6 = me.state_space(p.a0bar_from_7, p.a1, p.b0bar_from_7)
+        x6 = me.simulate(A6, B6, t, q, [x5[0], 0.0])[:, 0]
+        err.append(np.max(np.abs(x6 - x5)) / np.ptp(x5))
+    assert err[1] < 1e-7
+    assert err[0] / err[1] == pytest.approx(4.0, rel=0.1)

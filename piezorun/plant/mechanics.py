@@ -21,6 +21,11 @@ def state_space(a0: float, a1: float, b: float) -> tuple[np.ndarray, np.ndarray]
     return A, B
 
 
+def charge_4(x1: np.ndarray, u: np.ndarray, Ka: float, Ca: float) -> np.ndarray:
+    """Stack charge q = K_a x1 + C_a u of (4) [C] for displacement x1 [m] and voltage u [V]."""
+    return Ka * np.asarray(x1) + Ca * np.asarray(u)
+
+
 def transfer(s: np.ndarray | complex, a0: float, a1: float, b: float) -> np.ndarray:
     """G(s) = b/(s^2 + a1 s + a0), (18) [m per input unit]."""
     s = np.asarray(s)
