@@ -190,6 +190,7 @@ from piezorun.experiments.runner import run_scenario
 from piezorun.experiments.scenarios import TABLE4
 d = config.load({cfg!r}).model_dump()
 d["reference"]["duration"] = {dur}
+d["experiment"]["warmup"] = {dur} / 2
 c = config.from_dict(d)
 t0 = time.perf_counter()
 run_scenario(c, TABLE4[3])

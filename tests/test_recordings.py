@@ -154,18 +154,24 @@ def test_inspect_and_view_commands(recorded):
     assert r.exit_code == 0 and "no display" in r.output and "iss_hc.rrd" in r.output
 
 
-def test_interrupted_run_keeps_readable_recordings_and_no_table(tmp_path):
-    """SIGINT mid-run: recordings closed and kept as *.interrupted.*, no summary table."""
+def _start_long_run(tmp_path):
+    """A 30 s run of one scenario in a child process, slowed so that it is surely still running when stopped."""
     d = config.load(SHORT).model_dump()
     d["reference"]["duration"] = 30.0
     d["experiment"]["warmup"] = 1.0
-    d["daq"]["substeps"] = 40  # slow the run down, so it is surely still running when stopped
+    d["daq"]["substeps"] = 40
     cfg_path = tmp_path / "long.toml"
     cfg_path.write_text(_toml(d))
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "piezorun.cli", "run", str(cfg_path), "--out", str(out),
                              "--scenario", "ff"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     _wait_for_data(out / ".ff.mcap.partial", proc)
+    return proc, out
+
+
+def test_interrupted_run_keeps_readable_recordings_and_no_table(tmp_path):
+    """SIGINT mid-run: recordings closed and kept as *.interrupted.*, no summary table."""
+    proc, out = _start_long_run(tmp_path)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
@@ -177,18 +183,10 @@ def test_interrupted_run_keeps_readable_recordings_and_no_table(tmp_path):
 
 
 def test_killed_run_leaves_recoverable_partial_mcap(tmp_path):
-    d = config.load(SHORT).model_dump()
-    d["reference"]["duration"] = 30.0
-    d["experiment"]["warmup"] = 1.0
-    d["daq"]["substeps"] = 40  # slow the run down, so it is surely still running when stopped
-    cfg_path = tmp_path / "long.toml"
-    cfg_path.write_text(_toml(d))
-    out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "piezorun.cli", "run", str(cfg_path), "--out", str(out),
-                             "--scenario", "ff"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _wait_for_data(out / ".ff.mcap.partial", proc)
+    """SIGKILL mid-run (a crash): no table, and the partial MCAP yields its complete chunks."""
+    proc, out = _start_long_run(tmp_path)
     proc.kill()
-    proc.wait()
+    proc.communicate()
     assert not (out / "summary.csv").exists()
     info = inspect(out / ".ff.mcap.partial")
     assert not info.complete and info.samples > 0

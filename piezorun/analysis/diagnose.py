@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import least_squares
 
 from ..plant import effects as fx
@@ -72,10 +73,12 @@ class Problem:
         self.a0 = p.abc[0] if p else 0.0396
         self.a0bar0 = p.a0bar if p else 1.17e8
         self.a10 = p.a1 if p else 491.0
-        # drift knots one block apart: every hat function spans an identification block, so each
-        # validation block is interpolated from fitted knots around it
-        self.drift_degree = int(max(4, round(dur / block)))
+        # drift knots at least one block apart: every hat function spans an identification block,
+        # so each validation block is interpolated from fitted knots around it (at most 48 knots:
+        # the linear solve grows with their square)
+        self.drift_degree = int(min(48, max(4, round(dur / block))))
         self._cache: dict = {}
+        self._drift: np.ndarray | None = None
 
     # ----- design -----
     def columns(self, effect: str, nl: np.ndarray, extra: dict) -> tuple[np.ndarray, list[str]]:
@@ -108,8 +111,9 @@ class Problem:
             cols += [fx.mode(C[:, j], h, f2, z2)[:: self.fine] for j in (0, 1)]
             names += ["mode2_u", "mode2_h1"]
         elif effect == "drift":
-            D = fx.drift_basis(self.run.t, self.drift_degree)
-            cols += list(D.T)
+            if self._drift is None:
+                self._drift = fx.drift_basis(self.run.t, self.drift_degree)
+            cols += list(self._drift.T)
             names += [f"drift_knot{d}" for d in range(1, self.drift_degree + 1)]
         elif effect == "periodic_disturbance":
             P = fx.periodic_basis(self.run.t, float(nl[3]), 3)
@@ -121,7 +125,16 @@ class Problem:
         X, names = self.columns(effect, nl, extra)
         Xi = X[self.ident] * NM
         scale = np.maximum(np.abs(Xi).max(axis=0), 1e-30)
-        coef, *_ = np.linalg.lstsq(Xi / scale, self.x[self.ident] * NM, rcond=None)
+        Xs = Xi / scale
+        y = self.x[self.ident] * NM
+        # normal equations of the column-scaled problem (Cholesky): fast for tall matrices; the
+        # squared condition number (< 1e10 here) still leaves ~1e-6 relative accuracy
+        G = Xs.T @ Xs
+        try:
+            c, low = cho_factor(G)
+            coef = cho_solve((c, low), Xs.T @ y)
+        except np.linalg.LinAlgError:
+            coef, *_ = np.linalg.lstsq(Xs, y, rcond=None)
         coef = coef / scale
         return coef, X @ coef, names
 
@@ -189,7 +202,7 @@ def fit_candidates(pb: Problem, nominal: Fit) -> list[Fit]:
     f_lo, f_hi = 1.25 * f1, 0.48 * fs
     if f_hi > f_lo:
         # coarse grid in frequency (the cost surface is multimodal), then refine the best
-        grid = np.geomspace(f_lo, f_hi, 16)
+        grid = np.geomspace(f_lo, f_hi, 10)
         sse = [np.sum(pb.residual_ident("second_resonance", np.r_[nl_n, np.log([f, 0.02])], {}) ** 2) for f in grid]
         fstart = float(grid[int(np.argmin(sse))])
         out.append(pb.fit("second_resonance", np.r_[nl_n, np.log([fstart, 0.02])],
@@ -207,7 +220,7 @@ def fit_candidates(pb: Problem, nominal: Fit) -> list[Fit]:
     out.append(pb.fit("actuator_dynamics", np.r_[nl_t, np.log(tau0)], np.r_[lo_n, np.log(1e-7)],
                       np.r_[hi_n, np.log(3e-3)], extra={"delay": d0}, k_added=2, max_nfev=30))
     # drift: Legendre polynomials in time (linear), mechanics refitted jointly
-    out.append(pb.fit("drift", nl_n, lo_n, hi_n, k_added=pb.drift_degree, max_nfev=10))
+    out.append(pb.fit("drift", nl_n, lo_n, hi_n, k_added=pb.drift_degree, max_nfev=4))
     # periodic disturbance: mains 40-70 Hz, three harmonics
     f0 = _pickup_frequency(pb, nl_n, r_nom, fs)
     step = 0.05 * fs / len(r_nom)
