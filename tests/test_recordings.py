@@ -236,3 +236,28 @@ def test_mcap_opens_in_rerun(recorded, tmp_path):
     assert c.returncode == 0, c.stderr
     v = subprocess.run([RERUN, "rrd", "verify", str(conv)], capture_output=True, text=True, env=env)
     assert v.returncode == 0, v.stderr
+
+
+def test_bulk_mcap_writer_equals_per_message_writer(tmp_path):
+    """The numpy bulk path writes byte for byte what mcap's Writer.add_message writes one by one."""
+    from piezorun.io import mcap_writer as mw
+
+    rng = np.random.default_rng(3)
+    n = 30000
+    t = np.arange(n) * 2e-5
+    tab = rng.standard_normal((n, len(sig.SPECS)))
+    meta = {"piezorun": {"k": "v"}}
+    fast = tmp_path / "fast.mcap"
+    w = mw.McapWriter(fast, metadata=meta)
+    w.write(t[:12345], tab[:12345])   # two calls: chunk boundaries must carry over
+    w.write(t[12345:], tab[12345:])
+    w.close()
+    slow = tmp_path / "slow.mcap"
+    w = mw.McapWriter(slow, metadata=meta)
+    ns = sig.time_ns(t)
+    rows = mw.encode(np.c_[t, tab])
+    for k in range(n):
+        w.w.add_message(channel_id=w.cid, log_time=int(ns[k]), publish_time=int(ns[k]), data=rows[k].tobytes(),
+                        sequence=k)
+    w.close()
+    assert fast.read_bytes() == slow.read_bytes()

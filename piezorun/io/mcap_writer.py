@@ -14,7 +14,8 @@ import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
-from mcap.records import Channel, Message, Metadata, Schema
+from mcap.opcode import Opcode
+from mcap.records import Channel, Message, MessageIndex, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
 from . import signals as sig
@@ -81,7 +82,8 @@ class McapWriter:
 
     def __init__(self, path: str | Path, *, metadata: dict[str, dict[str, str]]):
         self._fh = open(path, "wb")
-        self.w = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=1 << 20)
+        self._chunk_size = 1 << 20
+        self.w = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=self._chunk_size)
         self.w.start(profile="", library="piezorun")
         schema = file_descriptor_set().SerializeToString()
         sid = self.w.register_schema(name=SCHEMA_NAME, encoding="protobuf", data=schema)
@@ -91,15 +93,55 @@ class McapWriter:
         self.seq = 0
 
     def write(self, t: np.ndarray, tab: np.ndarray) -> None:
+        """Append one message per row; the records are built with numpy and handed to the writer's
+        chunk builder in runs that fill a chunk, the same layout ``Writer.add_message`` makes one
+        message at a time (the equivalence is tested byte for byte)."""
         if len(t) == 0:
             return
-        ns = sig.time_ns(t)
-        rows = encode(np.c_[t, tab])
-        add = self.w.add_message
-        cid = self.cid
-        for k in range(rows.shape[0]):
-            add(channel_id=cid, log_time=int(ns[k]), publish_time=int(ns[k]), data=rows[k].tobytes(), sequence=self.seq)
-            self.seq += 1
+        ns = sig.time_ns(t).astype("<u8")
+        data = encode(np.c_[t, tab])
+        n, L = data.shape
+        body = 2 + 4 + 8 + 8 + L
+        rec = np.empty((n, 9 + body), dtype=np.uint8)
+        rec[:, 0] = int(Opcode.MESSAGE)
+        rec[:, 1:9] = np.frombuffer(np.uint64(body).tobytes(), np.uint8)
+        rec[:, 9:11] = np.frombuffer(np.uint16(self.cid).tobytes(), np.uint8)
+        seq = (self.seq + np.arange(n)).astype("<u4")
+        rec[:, 11:15] = seq.view(np.uint8).reshape(n, 4)
+        rec[:, 15:23] = ns.view(np.uint8).reshape(n, 8)
+        rec[:, 23:31] = ns.view(np.uint8).reshape(n, 8)
+        rec[:, 31:] = data
+        self.seq += n
+        w = self.w
+        cb = w._Writer__chunk_builder
+        st = w._Writer__statistics
+        size = rec.shape[1]
+        i = 0
+        while i < n:
+            room = self._chunk_size - cb.count
+            m = min(n - i, max(room // size + 1, 1))
+            times = ns[i:i + m]
+            start = cb.count
+            if cb.num_messages == 0:
+                cb.message_start_time = int(times[0])
+            else:
+                cb.message_start_time = min(cb.message_start_time, int(times.min()))
+            cb.message_end_time = max(cb.message_end_time, int(times.max()))
+            idx = cb.message_indices.get(self.cid)
+            if not idx:
+                idx = cb.message_indices[self.cid] = MessageIndex(channel_id=self.cid, records=[])
+            idx.records.extend(zip(times.tolist(), (start + size * np.arange(m)).tolist()))
+            cb.num_messages += m
+            cb.record_writer.write(rec[i:i + m].tobytes())
+            if st.message_count == 0:
+                st.message_start_time = int(times[0])
+            else:
+                st.message_start_time = min(st.message_start_time, int(times.min()))
+            st.message_end_time = max(st.message_end_time, int(times.max()))
+            st.channel_message_counts[self.cid] += m
+            st.message_count += m
+            w._Writer__maybe_finalize_chunk()
+            i += m
 
     def close(self) -> None:
         self.w.finish()
