@@ -244,13 +244,13 @@ def main() -> None:
     lines.append(f"\nTarget <= 30 s: {'met' if dg['total'] <= 30 else 'missed by %.1f s' % (dg['total'] - 30)}.")
     print("\n".join(lines[-len(dg) - 4:]), flush=True)
     with tempfile.TemporaryDirectory() as cold:
-        t_cold, _ = child(0.05, cold)
-        t_warm, _ = child(0.05, cold)
+        t_cold, _ = child(0.2, cold)
+        t_warm, _ = child(0.2, cold)
     t10, rss = child(10.0, None)
     lines.append("\n## Memory and compilation\n")
     lines.append(f"- peak resident memory of a 10 s run (ISS + HC, {int(10 * cfg.daq.sample_rate_hz)} samples, signal log "
                  f"in memory): {rss:.0f} MB (target <= 1024 MB: {'met' if rss <= 1024 else 'missed'}); wall {t10:.1f} s")
-    lines.append(f"- start-up and a 0.05 s run with an empty numba cache (JIT compilation): {t_cold:.1f} s; "
+    lines.append(f"- start-up and a 0.2 s run with an empty numba cache (JIT compilation): {t_cold:.1f} s; "
                  f"with the cache on disk: {t_warm:.1f} s")
     print("\n".join(lines[-3:]))
     if args.write:

@@ -34,6 +34,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--short", action="store_true", help="halve every excitation segment")
+    ap.add_argument("--write", action="store_true", help="write the matrix to benchmarks/diagnose_confusion.md")
     args = ap.parse_args()
     base = config.load(ROOT / "configs" / "measured_run.toml")
     if args.short:
@@ -57,14 +58,20 @@ def main() -> None:
                 cuts[truth].append(res["residual_rms_before"] / res["residual_rms_after"])
                 print(f"{truth:22s} seed {seed}: {res['effect']:22s} cut {cuts[truth][-1]:6.2f}x", flush=True)
     dt = time.perf_counter() - t0
-    print()
-    print("| truth \\ answer | " + " | ".join(ANSWERS) + " | correct | median cut |")
-    print("|---|" + "---|" * (len(ANSWERS) + 2))
+    lines = ["# Diagnosis on runs with undeclared effects", "",
+             f"Command: `python benchmarks/bench_diagnose.py --seeds {args.seeds}{' --short' if args.short else ''} --write`. "
+             "Rows: the truth plant's effect (random plausible parameters); columns: what `diagnose` answered from "
+             "the file alone. 'cut' is residual RMS before / after on the validation blocks.", "",
+             "| truth \\ answer | " + " | ".join(ANSWERS) + " | correct | median cut |",
+             "|---|" + "---|" * (len(ANSWERS) + 2)]
     for t in TRUTHS:
         want = EXPECTED.get(t, t)
         row = [str(counts[t][a]) for a in ANSWERS]
-        print(f"| {t} | " + " | ".join(row) + f" | {counts[t][want]}/{args.seeds} | {np.median(cuts[t]):.2f}x |")
-    print(f"\n{len(TRUTHS) * args.seeds} diagnoses in {dt:.0f} s ({dt / (len(TRUTHS) * args.seeds):.1f} s each)")
+        lines.append(f"| {t} | " + " | ".join(row) + f" | {counts[t][want]}/{args.seeds} | {np.median(cuts[t]):.2f}x |")
+    lines.append(f"\n{len(TRUTHS) * args.seeds} diagnoses in {dt:.0f} s ({dt / (len(TRUTHS) * args.seeds):.1f} s each)")
+    print("\n".join(lines))
+    if args.write:
+        (ROOT / "benchmarks" / "diagnose_confusion.md").write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

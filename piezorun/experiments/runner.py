@@ -30,7 +30,7 @@ from ..plant.parameters import StageParams, operating_kq
 from .loop import (
     COL, CP_A0BAR, CP_A0P, CP_A1, CP_ACHK, CP_AMP, CP_B0CHK, CP_C1, CP_DUCHK, CP_GI, CP_IB0, CP_QB0, CP_XB0, CP_GX,
     CP_KAPPA1, CP_LAMBDA, CP_MARGIN, CP_R0, CP_RATE, CP_T, CP_VARSIGMA, CP_ZS_I, CP_ZS_Q, CP_ZS_X,
-    E_ALPHA, E_B0BAR, E_BETA, E_GAMMA, E_KQ, E_Q0, LOG_SIGNALS, N_CP, N_CTRL, N_LOG, CT_K, closed_loop,
+    E_ALPHA, E_B0BAR, E_BETA, E_GAMMA, E_KQ, E_Q0, N_CP, N_CTRL, N_LOG, CT_K, closed_loop,
 )
 from .scenarios import Scenario
 

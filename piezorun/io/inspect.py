@@ -6,7 +6,6 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 
 
 class RecordingError(ValueError):
