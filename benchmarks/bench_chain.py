@@ -159,7 +159,7 @@ def diagnose_split() -> dict[str, float]:
     run = read_run(tmp / "run.csv")
     t_read = time.perf_counter() - t0
     timings = {"nominal": 0.0, "effects": 0.0}
-    orig_fit, orig_cands = D.Problem.fit, D.fit_candidates
+    orig_fit = D.Problem.fit
 
     def fit(self, effect, *a, **k):
         t = time.perf_counter()
@@ -215,7 +215,7 @@ def main() -> None:
     ap.add_argument("--write", action="store_true")
     args = ap.parse_args()
     cfg = config.load(DEFAULT)
-    lines = [f"# Benchmarks\n", f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}. "
+    lines = ["# Benchmarks\n", f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}. "
              "Command: `python benchmarks/bench_chain.py --write`.\n"]
     lines.append("## Closed loop (controller samples per second, one core)\n")
     lines.append(f"Default config: {cfg.daq.sample_rate_hz:g} Hz, {cfg.daq.substeps} plant substeps per sample.\n")
