@@ -49,9 +49,16 @@ class ScenarioRecorder:
         self.rerun.write(t[idx], tab)
         self.mcap.write(t[idx], tab)
 
-    def _close(self) -> None:
+    def _close_as(self, infix: str) -> dict[str, Path]:
+        """Close both files and rename them to ``<scenario>{infix}.<ext>``."""
         self.rerun.close()
         self.mcap.close()
+        final = {}
+        for ext, p in self.paths.items():
+            dst = self.out / f"{self.name}{infix}.{ext}"
+            os.replace(p, dst)
+            final[ext] = dst
+        return final
 
     def finish(self, result) -> dict[str, Path]:
         """Add the Fig. 3 loop, close both files and give them their final names."""
@@ -59,20 +66,8 @@ class ScenarioRecorder:
             u, measured, model = voltage_charge_loop(result, self.frequency_hz)
             step = max(1, len(u) // 4000)
             self.rerun.loop(u[::step], measured[::step], model[::step])
-        self._close()
-        final = {}
-        for ext, p in self.paths.items():
-            dst = self.out / f"{self.name}.{ext}"
-            os.replace(p, dst)
-            final[ext] = dst
-        return final
+        return self._close_as("")
 
     def abort(self) -> dict[str, Path]:
         """Close what was written and keep it as ``<scenario>.interrupted.<ext>``."""
-        self._close()
-        final = {}
-        for ext, p in self.paths.items():
-            dst = self.out / f"{self.name}.interrupted.{ext}"
-            os.replace(p, dst)
-            final[ext] = dst
-        return final
+        return self._close_as(".interrupted")
