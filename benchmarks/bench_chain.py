@@ -37,6 +37,22 @@ from piezorun.experiments.scenarios import TABLE4  # noqa: E402
 
 DEFAULT = ROOT / "configs" / "table4.toml"
 
+NOTES = """
+## Where the time goes (profile notes)
+
+- **Closed loop**: the loop calls every block (chain with its plant substeps, 6-state observer, three
+  estimators, board filters, compensator with Lambert W) once per sample. Passing one flat block per
+  call was the decisive step: perf showed ~40 % of the time in `lock inc/dec` of numba's reference
+  counting while each call passed 5-20 arrays. What remains is arithmetic in the chain substeps
+  (about 320 ns/sample for the open chain) and the per-sample log row of 67 doubles.
+- **Full run**: MCAP is the largest part (encoding the protobuf messages and zstd); the records are
+  already built with numpy and handed to the writer's chunk builder in bulk.
+- **diagnose**: the effect fits re-simulate the model on a grid 4x finer than the samples for every
+  finite-difference step; the second-resonance screening and the drift fit (48 hat functions) dominate.
+- **Memory**: the whole-run signal log (67 doubles per sample) and the sensor-noise arrays on the
+  plant grid are held in memory; recordings are written in chunks while the run goes.
+"""
+
 
 @contextlib.contextmanager
 def plain_python():
@@ -183,7 +199,7 @@ def diagnose_split() -> dict[str, float]:
 
 
 _CHILD_RUN = """
-import resource, sys, time
+import sys, time
 sys.path.insert(0, {root!r})
 from piezorun import config
 from piezorun.experiments.runner import run_scenario
@@ -194,7 +210,9 @@ d["experiment"]["warmup"] = {dur} / 2
 c = config.from_dict(d)
 t0 = time.perf_counter()
 run_scenario(c, TABLE4[3])
-print(time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+# VmHWM: the high-water mark of this process image (ru_maxrss would include the forked parent)
+hwm = next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM"))
+print(time.perf_counter() - t0, hwm)
 """
 
 
@@ -246,6 +264,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as cold:
         t_cold, _ = child(0.2, cold)
         t_warm, _ = child(0.2, cold)
+    child(0.2, None)  # make sure the default cache holds the compiled kernels (no LLVM memory in the figure)
     t10, rss = child(10.0, None)
     lines.append("\n## Memory and compilation\n")
     lines.append(f"- peak resident memory of a 10 s run (ISS + HC, {int(10 * cfg.daq.sample_rate_hz)} samples, signal log "
@@ -254,7 +273,7 @@ def main() -> None:
                  f"with the cache on disk: {t_warm:.1f} s")
     print("\n".join(lines[-3:]))
     if args.write:
-        (ROOT / "benchmarks" / "README.md").write_text("\n".join(lines) + "\n")
+        (ROOT / "benchmarks" / "README.md").write_text("\n".join(lines) + "\n" + NOTES)
 
 
 if __name__ == "__main__":
