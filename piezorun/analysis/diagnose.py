@@ -220,7 +220,9 @@ def fit_candidates(pb: Problem, nominal: Fit) -> list[Fit]:
     out.append(pb.fit("actuator_dynamics", np.r_[nl_t, np.log(tau0)], np.r_[lo_n, np.log(1e-7)],
                       np.r_[hi_n, np.log(3e-3)], extra={"delay": d0}, k_added=2, max_nfev=30))
     # drift: Legendre polynomials in time (linear), mechanics refitted jointly
-    out.append(pb.fit("drift", nl_n, lo_n, hi_n, k_added=pb.drift_degree, max_nfev=4))
+    # an additive sensor effect: the linear part (nominal products, offset, knots) is refitted
+    # jointly; the mechanics and hysteresis rate stay at the nominal fit
+    out.append(pb.fit("drift", nl_n, lo_n, hi_n, k_added=pb.drift_degree, max_nfev=1))
     # periodic disturbance: mains 40-70 Hz, three harmonics
     f0 = _pickup_frequency(pb, nl_n, r_nom, fs)
     step = 0.05 * fs / len(r_nom)
