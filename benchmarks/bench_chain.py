@@ -48,7 +48,7 @@ NOTES = """
 - **Full run**: MCAP is the largest part (encoding the protobuf messages and zstd); the records are
   already built with numpy and handed to the writer's chunk builder in bulk.
 - **diagnose**: the effect fits re-simulate the model on a grid 4x finer than the samples for every
-  finite-difference step; the second-resonance screening and the drift fit (48 hat functions) dominate.
+  finite-difference step; the second-resonance screening and fit dominate.
 - **Memory**: the whole-run signal log (67 doubles per sample) and the sensor-noise arrays on the
   plant grid are held in memory; recordings are written in chunks while the run goes.
 """
