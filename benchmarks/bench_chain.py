@@ -119,7 +119,6 @@ class TimedSink:
 def full_run_split(cfg) -> dict[str, float]:
     from piezorun.experiments import table4 as t4
     from piezorun.experiments.runner import run_scenario
-    from piezorun.io.recorder import ScenarioRecorder
 
     out = Path(tempfile.mkdtemp())
     sinks = []
@@ -150,7 +149,6 @@ def full_run_split(cfg) -> dict[str, float]:
     rrd = sum(s.t_rrd for s in sinks)
     mcap = sum(s.t_mcap for s in sinks)
     tab = sum(s.t_table for s in sinks)
-    _ = ScenarioRecorder
     return {"wall": wall, "simulation": t_sim, "rerun": rrd, "mcap": mcap, "signal table": tab,
             "tables, figures, closing files": wall - t_sim - rrd - mcap - tab}
 
@@ -228,6 +226,16 @@ def child(dur: float, cache_dir: str | None) -> tuple[float, float]:
     return wall, float(rss_kb) / 1024.0
 
 
+def _split_table(title: str, parts: dict[str, float], key: str, target: float, label: str = "") -> list[str]:
+    """Markdown section of a time split [s], with the target on parts[key]; printed as it is made."""
+    out = [f"\n## {title}\n", "| part | seconds |", "|---|---|"]
+    out += [f"| {k} | {v:.2f} |" for k, v in parts.items()]
+    v = parts[key]
+    out.append(f"\nTarget <= {target:g} s{label}: {'met' if v <= target else 'missed by %.1f s' % (v - target)}.")
+    print("\n".join(out), flush=True)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--write", action="store_true")
@@ -246,21 +254,11 @@ def main() -> None:
         lines.append(f"| {s.name} | {fast:.3g} | {slow:.3g} | {fast / slow:.0f}x | {'met' if ok else 'missed'} |")
         print(lines[-1], flush=True)
     sp = full_run_split(cfg)
-    lines.append("\n## Full `piezorun run configs/table4.toml` (4 scenarios with recordings, section 9 study, tables, figures)\n")
-    lines.append("| part | seconds |")
-    lines.append("|---|---|")
-    for k, v in sp.items():
-        lines.append(f"| {k} | {v:.2f} |")
-    lines.append(f"\nTarget <= 10 s wall: {'met' if sp['wall'] <= 10 else 'missed by %.1f s' % (sp['wall'] - 10)}.")
-    print("\n".join(lines[-len(sp) - 4:]), flush=True)
+    lines += _split_table("Full `piezorun run configs/table4.toml` (4 scenarios with recordings, section 9 study, "
+                          "tables, figures)", sp, "wall", 10, " wall")
     dg = diagnose_split()
-    lines.append(f"\n## `piezorun diagnose` of a 30 s, 10 kHz measured run ({dg.pop('samples')} samples, found `{dg.pop('effect')}`)\n")
-    lines.append("| part | seconds |")
-    lines.append("|---|---|")
-    for k, v in dg.items():
-        lines.append(f"| {k} | {v:.2f} |")
-    lines.append(f"\nTarget <= 30 s: {'met' if dg['total'] <= 30 else 'missed by %.1f s' % (dg['total'] - 30)}.")
-    print("\n".join(lines[-len(dg) - 4:]), flush=True)
+    title = f"`piezorun diagnose` of a 30 s, 10 kHz measured run ({dg.pop('samples')} samples, found `{dg.pop('effect')}`)"
+    lines += _split_table(title, dg, "total", 30)
     with tempfile.TemporaryDirectory() as cold:
         t_cold, _ = child(0.2, cold)
         t_warm, _ = child(0.2, cold)

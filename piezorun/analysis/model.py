@@ -71,10 +71,3 @@ def resonance_basis(u, T, fine, a, f_hz, zeta, drive: Drive = Drive()) -> np.nda
     """(n, 2) columns of a second mode driven by u_act and h1 (unit DC gain), at the samples."""
     cols, h = charge_basis(u, T, fine, a, drive)
     return np.stack([mode(cols[:, j], h, f_hz, zeta)[::fine] for j in (0, 1)], axis=1)
-
-
-def charge_at_samples(u, T, fine, a, b, c, qh0, drive: Drive = Drive()) -> np.ndarray:
-    """q = c u_act + q_h at the samples [C]."""
-    cols, _ = charge_basis(u, T, fine, a, drive)
-    q = c * cols[:, 0] + b * cols[:, 1] + qh0 * cols[:, 2]
-    return q[::fine]

@@ -220,12 +220,8 @@ def sweep(
     """Run a sweep / Monte Carlo of the Table 4 scenarios on Dask; resumes where it stopped."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from ..experiments.sweep import SweepError, load_sweep, run_sweep
+    from ..experiments.sweep import SweepError, run_sweep
 
-    try:
-        load_sweep(config)  # every axis checked before anything is submitted
-    except SweepError as exc:
-        fail(str(exc))
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   transient=True) as bar:
         task = bar.add_task("cases", total=None)
@@ -234,7 +230,11 @@ def sweep(
             bar.update(task, completed=done, total=total, description=f"cases ({failed} failed)")
 
         try:
+            # run_sweep checks every axis and case before it submits anything
             out_dir, ran, skipped = run_sweep(config, out, scheduler, workers, step)
+        except SweepError as exc:
+            bar.stop()
+            fail(str(exc))
         except KeyboardInterrupt:
             typer.echo("interrupted: finished cases are in cases.parquet; rerun to resume", err=True)
             raise typer.Exit(130)

@@ -94,10 +94,6 @@ def discretize(sys: ContinuousLTI, h: float, hold: str = "foh") -> DiscreteLTI:
 #   [n, Ad (n*n), B0 (n), B1 (n), C (n), D, x (n), scratch (n)]
 
 
-def lti_size(n: int) -> int:
-    return 2 + n * n + 5 * n
-
-
 def pack_lti(sys: DiscreteLTI) -> np.ndarray:
     """Flat block of ``sys`` with its state at rest."""
     n = sys.Ad.shape[0]

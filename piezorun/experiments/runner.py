@@ -51,20 +51,21 @@ class ScenarioResult:
     def signal(self, name: str) -> np.ndarray:
         return self.log[:, COL[name]]
 
-    @property
-    def rms(self) -> float:
-        """RMS of the true tracking error over the evaluation window [m] (nan if diverged)."""
+    def _window_rms(self, name: str) -> float:
         if self.status != "ok":
             return math.nan
-        e = self.signal("error")[self.window]
+        e = self.signal(name)[self.window]
         return float(np.sqrt(np.mean(e**2)))
 
     @property
+    def rms(self) -> float:
+        """RMS of the true tracking error over the evaluation window [m] (nan if diverged)."""
+        return self._window_rms("error")
+
+    @property
     def rms_measured(self) -> float:
-        if self.status != "ok":
-            return math.nan
-        e = self.signal("error_measured")[self.window]
-        return float(np.sqrt(np.mean(e**2)))
+        """RMS of interferometer minus bias estimate minus reference over the window [m]."""
+        return self._window_rms("error_measured")
 
     def final(self, name: str) -> float:
         return float(self.signal(name)[-1]) if self.status == "ok" else math.nan
