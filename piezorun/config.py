@@ -254,6 +254,29 @@ class TruthEffectConfig(_Strict):
     quadratic: float = Field(0.0, description="sensor nonlinearity x + quadratic * x^2 / 1 um [-] (not in the library)")
 
 
+class PlantEffectConfig(TruthEffectConfig):
+    """Closing the loop: an effect in the closed-loop truth plant, and the knobs of the compensators
+    built on the augmented model (experiments/plant_effect.py). Effect parameters as in
+    [measurement.effect]; here ``actuator_delay`` counts controller samples, creep gains are fractions
+    of the operating static gain b0bar K_q / a0bar, drift and pickup are real stage displacement."""
+
+    name: Literal["creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance"] = Field(
+        ..., description="effect in the closed-loop truth plant")
+    drift_bandwidth_hz: float = Field(2.0, gt=0, description="bandwidth of the drift estimator [Hz]")
+    pickup_harmonics: int = Field(3, ge=1, le=8, description="harmonics of the pickup estimator [-]")
+    pickup_bandwidth_hz: float = Field(2.0, gt=0, description="convergence bandwidth of the pickup estimator [Hz]")
+
+    @model_validator(mode="after")
+    def _creep(self) -> "PlantEffectConfig":
+        if len(self.creep_gains) != len(self.creep_taus):
+            raise ValueError("creep_gains and creep_taus need one entry per creep element")
+        if any(t <= 0 for t in self.creep_taus):
+            raise ValueError("creep_taus must be positive")
+        if any(g <= -0.5 for g in self.creep_gains):
+            raise ValueError("creep_gains must be above -0.5 (the creep inverse would not be stable)")
+        return self
+
+
 class MeasurementConfig(_Strict):
     """`piezorun simulate`: a measured run of the simulated stage and sensors."""
 
@@ -286,6 +309,7 @@ class Config(_Strict):
     identification: IdentificationConfig
     experiment: ExperimentConfig
     measurement: MeasurementConfig | None = None
+    plant_effect: PlantEffectConfig | None = None
 
     @model_validator(mode="after")
     def _nyquist(self) -> "Config":
@@ -303,6 +327,12 @@ class Config(_Strict):
             raise ValueError("experiment.warmup must be shorter than reference.duration")
         if self.amplifier.bandwidth_hz and not self.amplifier.bandwidth_hz < nyq * self.daq.substeps:
             raise ValueError("amplifier.bandwidth_hz must be below the plant grid's Nyquist")
+        pe = self.plant_effect
+        if pe is not None:
+            if pe.name == "actuator_dynamics" and self.experiment.computation_delay + pe.actuator_delay > 6:
+                raise ValueError("plant_effect.actuator_delay: computation_delay + actuator_delay must be at most 6 samples")
+            if pe.name == "second_resonance" and not pe.resonance_hz < nyq:
+                raise ValueError(f"plant_effect.resonance_hz = {pe.resonance_hz:g} Hz must be below Nyquist {nyq:g} Hz")
         return self
 
 
@@ -356,4 +386,6 @@ def load(path: str | Path) -> Config:
 
 def config_hash(cfg: Config) -> str:
     """Stable short hash of the resolved config (for recordings and sweeps)."""
-    return hashlib.sha256(cfg.model_dump_json().encode()).hexdigest()[:16]
+    # a config without the closing-the-loop section hashes as it did before the section existed
+    skip = {"plant_effect"} if cfg.plant_effect is None else None
+    return hashlib.sha256(cfg.model_dump_json(exclude=skip).encode()).hexdigest()[:16]

@@ -59,8 +59,22 @@ def run(
     study: Annotated[bool, typer.Option(help="also run the section 9 parameter-error study")] = True,
     record: Annotated[bool, typer.Option(help="write <scenario>.rrd and .mcap recordings")] = True,
     record_every: Annotated[int, typer.Option(min=1, help="keep every N-th sample in the recordings (tables use all)")] = 1,
+    plant_effect: Annotated[
+        Optional[str], typer.Option(help="closing the loop: put this effect in the truth plant and compare nominal "
+                                    "and augmented compensators (creep, second_resonance, actuator_dynamics, drift, "
+                                    "periodic_disturbance); parameters from the config's [plant_effect] or typical")
+    ] = None,
+    diagnosis: Annotated[
+        Optional[Path], typer.Option(help="with --plant-effect: build the augmented model on this diagnosis.json "
+                                     "of `piezorun diagnose` instead of the truth plant's parameters")
+    ] = None,
 ) -> None:
-    """Run the Table 4 scenarios of CONFIG and write summary tables."""
+    """Run the Table 4 scenarios of CONFIG and write summary tables.
+
+    With --plant-effect NAME (or a [plant_effect] section in CONFIG) the stage has that effect: the
+    four scenarios run with the nominal and with the augmented compensators and
+    plant_effect_NAME.csv/.md show the tracking RMS before and after.
+    """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from ..experiments.scenarios import NAMES, TABLE4, by_name
@@ -74,8 +88,13 @@ def run(
         chosen = [by_name(s) for s in scenario]
     else:
         chosen = list(TABLE4)
-    do_study = study and not scenario
     out_dir = out or Path("results") / cfg.name
+    if plant_effect is not None or cfg.plant_effect is not None:
+        _run_plant_effect(cfg, chosen, out_dir, plant_effect, diagnosis, record, record_every)
+        return
+    if diagnosis is not None:
+        fail("--diagnosis needs --plant-effect (or a [plant_effect] section in the config)")
+    do_study = study and not scenario
     total = len(chosen) + (4 if do_study else 0)
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   transient=True) as bar:
@@ -99,6 +118,50 @@ def run(
     for name, ok, detail in result.checks:
         typer.echo(f"  {'PASS' if ok else 'FAIL'}  {name}: {detail}")
     typer.echo(f"wrote {out_dir / 'summary.csv'} and summary.md" + (" and parameter_error.*" if do_study else ""))
+
+
+def _run_plant_effect(cfg, chosen, out_dir: Path, name: str | None, diagnosis: Path | None, record: bool,
+                      record_every: int) -> None:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ..experiments import plant_effect as pe
+
+    name = name or cfg.plant_effect.name
+    if name not in pe.EFFECT_NAMES:
+        fail(f"--plant-effect: unknown effect {name!r} (choose from {', '.join(pe.EFFECT_NAMES)})")
+    effect = pe.effect_config(cfg, name)
+    try:
+        pe.with_plant_effect(cfg, effect)
+    except configmod.ConfigError as exc:
+        fail(str(exc))
+    model, source = effect, "the truth plant's parameters"
+    if diagnosis is not None:
+        try:
+            model = pe.model_from_diagnosis(diagnosis, effect, cfg)
+        except pe.DiagnosisError as exc:
+            fail(str(exc))
+        source = f"the diagnosis {diagnosis}"
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  transient=True) as bar:
+        task = bar.add_task("scenarios", total=3 * len(chosen))
+
+        def step(label, res):
+            bar.update(task, advance=1, description=f"{label}: {res.status}")
+            if res.status != "ok":
+                bar.console.print(f"warning: {res.message}", style="yellow")
+
+        try:
+            run = pe.run_plant_effect(cfg, effect, out_dir, model, source, chosen, step, record, record_every)
+        except KeyboardInterrupt:
+            bar.stop()
+            typer.echo("interrupted: no plant-effect table written", err=True)
+            raise typer.Exit(130)
+    typer.echo(f"plant effect: {pe.describe(effect)}")
+    typer.echo(f"augmented model from {source}")
+    for b0, b, a in zip(run.base, run.before, run.after):
+        fmt = lambda r: f"{r.rms * 1e6:.4g}" if r.status == "ok" else r.status  # noqa: E731
+        typer.echo(f"  {b.scenario.name:8s} RMS [um]  no effect {fmt(b0)}  nominal {fmt(b)}  augmented {fmt(a)}")
+    typer.echo(f"wrote {out_dir / f'plant_effect_{name}.csv'} and .md")
 
 
 @app.command()

@@ -12,14 +12,17 @@ call keeps numba's reference counting out of the per-sample loop.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
 
 from ..config import Config
 from ..plant.mechanics import MECH_SIZE, FohDiscretization, foh, pack_foh, state_space
-from ..plant.parameters import StageParams
+from ..plant.effects import displacement_disturbance
+from ..plant.mechanics import foh_step2
+from ..plant.parameters import StageParams, operating_kq
 from ..plant.stage import stage_substep
 from .amplifier import drive
 from .converter import quantize
@@ -27,20 +30,31 @@ from .filters import DiscreteLTI, butterworth, discretize, lti_output, lti_state
 from .sensors import disturbance
 
 # Rows of the per-sample truth/DAQ record written by chain_sample.
-SIG_X1, SIG_X2, SIG_Q, SIG_QH, SIG_I, SIG_UACT, SIG_VX, SIG_VI, SIG_YX, SIG_YI, SIG_ADCX, SIG_ADCI = range(12)
-N_SIG = 12
+(SIG_X1, SIG_X2, SIG_Q, SIG_QH, SIG_I, SIG_UACT, SIG_VX, SIG_VI, SIG_YX, SIG_YI, SIG_ADCX, SIG_ADCI,
+ SIG_XFX) = range(13)
+N_SIG = 13
 SIGNALS = (
     ("x1", "m"), ("x2", "m/s"), ("q", "C"), ("qh", "C"), ("i", "A"), ("u_act", "V"),
     ("v_interferometer", "V"), ("v_current", "V"), ("v_interferometer_aa", "V"),
     ("v_current_aa", "V"), ("adc_interferometer", "V"), ("adc_current", "V"),
+    ("x_effect", "m"),
 )
 
 
 # Layout of the packed chain array: scalars first, then the blocks at the offsets stored in it.
 (C_A, C_B, C_C, C_H, C_GX, C_GI, C_ADC_MIN, C_ADC_MAX, C_ADC_BITS, C_S, C_O_DRIVE, C_O_AAX, C_O_AAI,
- C_QH, C_U, C_Q, C_VX, C_VI, C_DAC_MIN, C_DAC_MAX, C_DAC_BITS, C_O_REC) = range(22)
-C_MECH = 22                       # mechanics block (10)
+ C_QH, C_U, C_Q, C_VX, C_VI, C_DAC_MIN, C_DAC_MAX, C_DAC_BITS, C_O_REC, C_O_FX) = range(23)
+C_MECH = 23                       # mechanics block (10)
+# Effects block (plant/effects.py in the truth plant; C_O_FX = 0: none):
+#   [n_creep, has_mode2, has_disturbance, (G [m/V], exp(-h/tau), ramp gain, state) * n_creep, mode-2 FOH block]
+FX_HEAD = 3
 C_STATE_SCALARS = (C_QH, C_U, C_Q, C_VX, C_VI)
+
+
+def operating_kq_of(cfg: Config, p: StageParams) -> float:
+    """K_q (19) on the reference's loop [C/V]."""
+    r = cfg.reference
+    return operating_kq(p, r.offset - r.amplitude, r.offset + r.amplitude)[0]
 
 
 @dataclass(frozen=True)
@@ -61,13 +75,19 @@ class ChainModel:
     amp_gain: float   # V/V
     dac: tuple[float, float, int]
     adc: tuple[float, float, int]
+    creep: tuple[tuple[float, float], ...] = ()   # (gain [m/V], tau [s]) per creep element on u_act
+    mode2: FohDiscretization | None = None         # second mode driven by the charge [m per C]
+    disturbance: bool = False                      # a displacement disturbance path ed [m] is added
 
     @property
     def h(self) -> float:
         return self.T / self.substeps
 
     @classmethod
-    def from_config(cls, cfg: Config, params: StageParams | None = None) -> "ChainModel":
+    def from_config(cls, cfg: Config, params: StageParams | None = None, effect=None) -> "ChainModel":
+        """The chain of ``cfg``; ``effect`` (a PlantEffectConfig) adds an effect to the truth plant:
+        creep on the actuator voltage, a second mode driven by the charge, the amplifier's
+        bandwidth with the load (its loop delay is the loop's), or a displacement disturbance."""
         p = params or StageParams.from_config(cfg)
         T = 1.0 / cfg.daq.sample_rate_hz
         S = cfg.daq.substeps
@@ -76,9 +96,22 @@ class ChainModel:
         a, b, c = p.abc
         aa = cfg.daq.anti_aliasing
         conv = lambda k: (k.v_min, k.v_max, k.bits)  # noqa: E731
+        amp = cfg.amplifier
+        name = effect.name if effect is not None else "none"
+        creep, mode2 = (), None
+        if name == "actuator_dynamics" and effect.actuator_bandwidth_hz > 0:
+            amp = amp.model_copy(update={"bandwidth_hz": effect.actuator_bandwidth_hz})
+        elif name == "creep":
+            g = p.b0bar * operating_kq_of(cfg, p) / p.a0bar
+            creep = tuple((k * g, tau) for k, tau in zip(effect.creep_gains, effect.creep_taus))
+        elif name == "second_resonance":
+            w2 = 2 * math.pi * effect.resonance_hz
+            A2, B2 = state_space(w2 * w2, 2 * effect.resonance_zeta * w2, effect.resonance_gain * p.b0bar / p.a0bar * w2 * w2)
+            mode2 = foh(A2, B2, h)
         return cls(
-            T=T, substeps=S, mech=foh(A, B, h), a=a, b=b, c=c,
-            drive=discretize(drive(cfg.daq.reconstruction, cfg.amplifier), h, "zoh"),
+            T=T, substeps=S, mech=foh(A, B, h), a=a, b=b, c=c, creep=creep, mode2=mode2,
+            disturbance=name in ("drift", "periodic_disturbance"),
+            drive=discretize(drive(cfg.daq.reconstruction, amp), h, "zoh"),
             aa_x=discretize(butterworth(aa.order, aa.cutoff_hz), h, "foh"),
             aa_i=discretize(butterworth(aa.order, aa.cutoff_hz), h, "zoh"),
             gain_x=cfg.sensors.interferometer.gain, gain_i=cfg.sensors.current.gain,
@@ -98,7 +131,17 @@ class ChainModel:
         head[[C_DAC_MIN, C_DAC_MAX, C_DAC_BITS]] = self.dac
         head[[C_S, C_O_DRIVE, C_O_AAX, C_O_AAI, C_O_REC]] = self.substeps, o_drive, o_aax, o_aai, o_rec
         head[C_QH] = head[C_Q] = qh0
-        return np.concatenate([head, pack_foh(self.mech), drive_, aax, aai, np.zeros(N_SIG)])
+        blocks = [head, pack_foh(self.mech), drive_, aax, aai, np.zeros(N_SIG)]
+        if self.creep or self.mode2 is not None or self.disturbance:
+            head[C_O_FX] = o_rec + N_SIG
+            fxb = [float(len(self.creep)), float(self.mode2 is not None), float(self.disturbance)]
+            for g, tau in self.creep:
+                e = math.exp(-self.h / tau)
+                fxb += [g, e, 1.0 - tau / self.h * (1.0 - e), 0.0]   # exact for a ramp, as effects.lowpass
+            blocks.append(np.array(fxb))
+            if self.mode2 is not None:
+                blocks.append(pack_foh(self.mode2))
+        return np.concatenate(blocks)
 
 
 def chain_state_indices(CH: np.ndarray) -> list[int]:
@@ -120,6 +163,7 @@ class SensorErrors:
     i: np.ndarray
     x_bias: np.ndarray
     i_bias: np.ndarray
+    d: np.ndarray = field(default_factory=lambda: np.zeros(1))   # displacement disturbance [m] (effects)
 
     @classmethod
     def generate(cls, cfg: Config, n_samples: int, seed: int | None = None) -> "SensorErrors":
@@ -128,30 +172,59 @@ class SensorErrors:
         rng = np.random.default_rng(cfg.seed if seed is None else seed)
         xb, x = disturbance(cfg.sensors.interferometer, n, h, rng)
         ib, i = disturbance(cfg.sensors.current, n, h, rng)
-        return cls(x=x, i=i, x_bias=xb, i_bias=ib)
+        pe = cfg.plant_effect
+        d = np.zeros(1)
+        if pe is not None and pe.name in ("drift", "periodic_disturbance"):
+            # own stream: the sensor noise of a run with an effect is that of the run without
+            d = displacement_disturbance(pe, n, h, np.random.default_rng([cfg.seed if seed is None else seed, 7]))
+        return cls(x=x, i=i, x_bias=xb, i_bias=ib, d=d)
 
 
 @njit(cache=True)
-def chain_sample(k, v_dac, CH, ex, ei):
+def effects_substep(CH, o, u0, u1, q0, q1, d1):
+    """Advance the truth plant's effects block at o over one substep; return their displacement [m]
+    at its end: creep elements on the actuator voltage u0 -> u1 [V], the second mode driven by the
+    charge q0 -> q1 [C], and the disturbance d1 [m]."""
+    nc = int(CH[o])
+    xe = d1 if CH[o + 2] > 0 else 0.0
+    p = o + FX_HEAD
+    for i in range(nc):
+        y = CH[p + 1] * CH[p + 3] + (1.0 - CH[p + 1]) * u0 + CH[p + 2] * (u1 - u0)
+        CH[p + 3] = y
+        xe += CH[p] * y
+        p += 4
+    if CH[o + 1] > 0:
+        foh_step2(CH, p, q0, q1)
+        xe += CH[p + 8]
+    return xe
+
+
+@njit(cache=True)
+def chain_sample(k, v_dac, CH, ex, ei, ed):
     """Advance the hardware over sample k with DAC output v_dac [V].
 
     Fills the record row of CH (``SIGNALS``: truth and DAQ signals at the end of the sample)
-    and returns the ADC readings (interferometer [V], current sensor [V]).
+    and returns the ADC readings (interferometer [V], current sensor [V]). ``ed`` is the truth
+    plant's displacement disturbance on the plant grid [m] (read only with such an effect).
     """
     a, b, c, h, gx, gi = CH[C_A], CH[C_B], CH[C_C], CH[C_H], CH[C_GX], CH[C_GI]
     S = int(CH[C_S])
     od, oax, oai, orec = int(CH[C_O_DRIVE]), int(CH[C_O_AAX]), int(CH[C_O_AAI]), int(CH[C_O_REC])
+    ofx = int(CH[C_O_FX])
     qh, u, q, vx, vi = CH[C_QH], CH[C_U], CH[C_Q], CH[C_VX], CH[C_VI]
     base = k * S
     q_start = q
+    xe = 0.0
     for j in range(S):
         lti_step(CH, od, v_dac, v_dac)  # ZOH: the DAC output is constant over the sample
         u1 = lti_output(CH, od, v_dac)
         q0 = q
         qh, q = stage_substep(CH, C_MECH, qh, u, u1, q0, a, b, c)
+        if ofx > 0:
+            xe = effects_substep(CH, ofx, u, u1, q0, q, ed[base + j + 1] if CH[ofx + 2] > 0 else 0.0)
         u = u1
         i_avg = (q - q0) / h
-        vx1 = (CH[C_MECH + 8] + ex[base + j + 1]) / gx
+        vx1 = (CH[C_MECH + 8] + xe + ex[base + j + 1]) / gx
         lti_step(CH, oax, vx, vx1)
         vx = vx1
         vi = (i_avg + ei[base + j]) / gi
@@ -173,6 +246,7 @@ def chain_sample(k, v_dac, CH, ex, ei):
     CH[orec + 9] = yi
     CH[orec + 10] = adc_x
     CH[orec + 11] = adc_i
+    CH[orec + 12] = xe
     return adc_x, adc_i
 
 
@@ -183,13 +257,13 @@ def integrate_charge(q_prev: float, i_prev: float, i_now: float, T: float) -> fl
 
 
 @njit(cache=True)
-def _open_loop(v_dac, CH, ex, ei, rec, qmeas, T):
+def _open_loop(v_dac, CH, ex, ei, ed, rec, qmeas, T):
     i_prev = 0.0
     q_m = 0.0
     orec = int(CH[C_O_REC])
     gi = CH[C_GI]
     for k in range(v_dac.shape[0]):
-        ax_, ai_ = chain_sample(k, v_dac[k], CH, ex, ei)
+        ax_, ai_ = chain_sample(k, v_dac[k], CH, ex, ei, ed)
         for j in range(N_SIG):
             rec[k, j] = CH[orec + j]
         i_now = gi * ai_
@@ -219,7 +293,7 @@ def run_open_loop(cfg: Config, u_cmd: np.ndarray, errors: SensorErrors | None = 
     v = dac_command(model, u_cmd)
     rec = np.empty((n, N_SIG))
     qmeas = np.empty(n)
-    _open_loop(v, CH, errors.x, errors.i, rec, qmeas, model.T)
+    _open_loop(v, CH, errors.x, errors.i, errors.d, rec, qmeas, model.T)
     out = {name: rec[:, k].copy() for k, (name, _) in enumerate(SIGNALS)}
     out["v_dac"] = v
     out["x_meas"] = model.gain_x * out["adc_interferometer"]

@@ -17,7 +17,9 @@ from ..control.hysteresis_compensation import compensate, qh_hat_step
 from ..control.iss import iss_law
 from ..control.observer import O_XH, observer_step
 from ..control.rls import offsets, p_norm, project_box, project_hysteresis, rls_step
-from ..daq.chain import C_DAC_BITS, C_DAC_MAX, C_DAC_MIN, C_GI, C_GX, C_MECH, C_O_REC, N_SIG, SIGNALS, chain_sample, integrate_charge
+from ..control.effect_compensation import effect_estimate, prefilter
+from ..daq.chain import (C_DAC_BITS, C_DAC_MAX, C_DAC_MIN, C_GI, C_GX, C_MECH, C_O_REC, N_SIG, SIG_X1, SIG_XFX, SIGNALS,
+                         chain_sample, integrate_charge)
 from ..daq.converter import quantize
 from ..daq.filters import lti_output, lti_state, lti_step
 from ..plant.mechanics import foh_step2
@@ -26,7 +28,7 @@ from ..plant.mechanics import foh_step2
 _ENTITY = {
     "x1": "plant", "x2": "plant", "q": "plant", "qh": "plant", "i": "plant", "u_act": "daq",
     "v_interferometer": "daq", "v_current": "daq", "v_interferometer_aa": "daq",
-    "v_current_aa": "daq", "adc_interferometer": "daq", "adc_current": "daq",
+    "v_current_aa": "daq", "adc_interferometer": "daq", "adc_current": "daq", "x_effect": "plant",
 }
 LOG_SIGNALS: tuple[tuple[str, str, str], ...] = tuple((n, u, _ENTITY[n]) for n, u in SIGNALS) + (
     ("v_dac", "V", "daq"),
@@ -45,6 +47,7 @@ LOG_SIGNALS: tuple[tuple[str, str, str], ...] = tuple((n, u, _ENTITY[n]) for n, 
     ("P_norm_hyst", "-", "estimates"), ("P_norm_kq", "-", "estimates"), ("P_norm_b0bar", "-", "estimates"),
     ("m2_hyst", "-", "estimates"), ("m2_kq", "-", "estimates"), ("m2_b0bar", "-", "estimates"),
     ("projection", "-", "estimates"),
+    ("effect_hat", "m", "effect"), ("u_cmd", "V", "effect"),
 )
 COL = {name: k for k, (name, _, _) in enumerate(LOG_SIGNALS)}
 N_LOG = len(LOG_SIGNALS)
@@ -82,6 +85,8 @@ L_X_REDUCED = COL["x_reduced"]
 L_XH_X1 = COL["xh_x1"]
 L_YR = COL["yr"]
 L_Z1 = COL["z1"]
+L_EFFECT_HAT = COL["effect_hat"]
+L_U_CMD = COL["u_cmd"]
 
 # controller parameter vector indices
 (CP_A0BAR, CP_A1, CP_A0P, CP_C1, CP_KAPPA1, CP_VARSIGMA, CP_LAMBDA, CP_R0, CP_RATE,
@@ -89,9 +94,11 @@ L_Z1 = COL["z1"]
  CP_B0CHK, CP_XB0, CP_IB0, CP_QB0) = range(23)
 N_CP = 23
 
-# controller memory layout (after the three rings of 8)
+# controller memory layout: rings of 8 for u, u*, du*/dt, then scalars, then the ring of the
+# DAC command (u* after the prefilter)
 CT_UPREV, CT_QHHAT, CT_USFPREV, CT_K = 24, 25, 26, 27
-N_CTRL = 28
+CT_CMD = 28
+N_CTRL = 36
 
 # estimate vector: alpha, beta, gamma, kq, q0, b0bar (SI)
 E_ALPHA, E_BETA, E_GAMMA, E_KQ, E_Q0, E_B0BAR = range(6)
@@ -110,20 +117,27 @@ def board_derivative(BF: np.ndarray, o: int, u: float) -> float:
 
 
 @njit(cache=True)
-def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, soft, ex, ei,
-                x1b_true, ib_true, BF, CH, meas, log):
+def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, yc, dyc, soft, ex, ei, ed,
+                x1b_true, ib_true, BF, PF, DE, CH, meas, log):
     """Run the loop over len(yr) samples; returns the sample index where it diverged, or -1.
 
     Blocks (each one flat array, constants and state): Rh, Rk, Rb the estimators of (alpha,
     beta, gamma), (K_q, q0), (b0bar, x offset); O the observer; WM the W(s) filter of the
     b0bar regressor; BF the board's model of the hardware filters for u* and u; CH the
-    simulated hardware. flags: (use_iss, use_hc, identify, delay).
+    simulated hardware, ed its displacement disturbance; yc, dyc the reference the controllers
+    aim at (y_r, or its prefiltered and previewed version of the augmented model); PF and DE the compensators of the
+    augmented model (control/effect_compensation.py; mode 0: the nominal loop).
+    flags: (use_iss, use_hc, identify, delay, truth plant's extra loop delay, the board's model
+    of that delay) [samples].
     meas = (q_meas, i_meas_prev, x_meas, i_meas): carried over from the quiet segment;
     log[0, :N_SIG] must hold the chain record at t_0.
     red = (reduced-model x1 [m], exp(-a0bar' T), previous q for W(s) q [C],
            low-passed charge deviation [C], its exp(-w_d T)).
     """
     use_iss, use_hc, identify, delay = flags[0], flags[1], flags[2], flags[3]
+    d_plant, d_board = flags[4], flags[5]
+    pf_mode = int(PF[0])
+    de_mode = int(DE[0])
     T = cp[CP_T]
     n = yr.shape[0]
     k0 = int(ctrl[CT_K])
@@ -152,9 +166,9 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
         b0_h = est[E_B0BAR]
         beta_iss = b0_h * kq_h / cp[CP_A0P]
         # ---- what the actuator saw over the last sample (after the computation delay) ----
-        ia = (k - 1 - delay) % 8
-        u_app = ctrl[ia] if k - 1 - delay >= 0 else 0.0
-        us_app = ctrl[8 + ia] if k - 1 - delay >= 0 else 0.0
+        ia = (k - 1 - delay - d_board) % 8
+        u_app = ctrl[ia] if k - 1 - delay - d_board >= 0 else 0.0
+        us_app = ctrl[8 + ia] if k - 1 - delay - d_board >= 0 else 0.0
         # the voltage the actuator and sensors respond to: the board's own output passed
         # through its model of the hardware filters (drive + anti-aliasing), so regressors,
         # observer input and charge deviation line up in time with the measurements
@@ -174,6 +188,23 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
         # observer's bias states depend on the very estimates being identified)
         i_corr = i_m - cp[CP_IB0]
         q_corr = q_m - (cp[CP_QB0] + cp[CP_IB0] * k * T)
+        # W(s) q by exact FOH of the nominal mechanics: the b0bar regressor, and the board's
+        # model displacement b0bar W(s) q against which the effect estimator sees the residual
+        foh_step2(WM, 0, red[2], q_corr)
+        red[2] = q_corr
+        # the commanded reference: the scan y_r, or with an augmented model y_r through its
+        # reference filter (inverse creep, notch) and ahead by the delays it knows
+        yr_k, dyr_k = yc[kk], dyc[kk]
+        x_fx = 0.0
+        if de_mode > 0:
+            r_x = x_m - cp[CP_XB0] - b0_h * WM[8]
+            x_fx, d_pred, dd_pred = effect_estimate(DE, r_x, us_f, k * T, T)
+            if de_mode == 3:
+                x_fx *= b0_h * kq_h / cp[CP_A0BAR]   # creep model: volts of the static gain -> m
+            else:
+                # disturbance: the controllers track y_r minus its prediction at the actuator
+                yr_k -= d_pred
+                dyr_k -= dd_pred
         if identify:
             dt = cp[CP_RATE] * T
             zs = cp[CP_ZS_I]
@@ -189,13 +220,11 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
             Rk[ph_k + 1] = est_nom[E_Q0] / zq
             eps, m2k = rls_step(Rk, q_corr / zq, dt, cp[CP_LAMBDA], cp[CP_R0])
             hit = project_box(Rk, 0, 1) or hit
-            # b0bar from x1 = b0bar W(s) q: W(s) q by exact FOH of the nominal mechanics
-            foh_step2(WM, 0, red[2], q_corr)
-            red[2] = q_corr
+            # b0bar from x1 = b0bar W(s) q (minus the augmented model's effect displacement)
             zx = cp[CP_ZS_X]
             Rb[ph_b] = WM[8] * est_nom[E_B0BAR] / zx
             Rb[ph_b + 1] = 1.0  # slow displacement offset (bias walk since the quiet segment)
-            eps, m2b = rls_step(Rb, (x_m - cp[CP_XB0]) / zx, dt, cp[CP_LAMBDA], cp[CP_R0])
+            eps, m2b = rls_step(Rb, (x_m - cp[CP_XB0] - x_fx) / zx, dt, cp[CP_LAMBDA], cp[CP_R0])
             hit = project_box(Rb, 0, 1) or hit
             # beta_hat >= varsigma (section 9): b0bar K_q / a0bar' >= varsigma
             bmin = cp[CP_VARSIGMA] * cp[CP_A0P] / (Rk[th_k] * est_nom[E_KQ])
@@ -225,15 +254,15 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
         if use_iss:
             # reduced model (24), driven by the charge estimate (updated below)
             x_red = red[0]
-            u, du, s1, z1 = iss_law(x_red, O[O_XH + 1], yr[kk], dyr[kk], cp[CP_A0P],
+            u, du, s1, z1 = iss_law(x_red, O[O_XH + 1], yr_k, dyr_k, cp[CP_A0P],
                                     max(beta_iss, cp[CP_VARSIGMA]), cp[CP_VARSIGMA], cp[CP_C1], cp[CP_KAPPA1])
             u -= q0 / kq_h
         else:
             if use_hc:
-                u, du = feedforward(yr[kk], dyr[kk], g)
+                u, du = feedforward(yr_k, dyr_k, g)
             else:
                 # charge from integrated current has an unknown constant: q = K_q u + q0
-                u, du = feedforward(yr[kk] - b0_h / cp[CP_A0BAR] * q0, dyr[kk], g)
+                u, du = feedforward(yr_k - b0_h / cp[CP_A0BAR] * q0, dyr_k, g)
             s1 = 0.0
             z1 = 0.0
             x_red = 0.0
@@ -246,10 +275,15 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
         if not (math.isfinite(u_star) and abs(u_star) < 1e3):
             log[kk, L_U_STAR] = u_star
             return kk
+        # ---- augmented model: actuator lead after the compensator ----
+        u_cmd = u_star
+        if pf_mode == 2:
+            u_cmd = prefilter(PF, u_star)
         u_prev = u
         ctrl[k % 8] = u
         ctrl[8 + k % 8] = u_star
         ctrl[16 + k % 8] = du_star
+        ctrl[CT_CMD + k % 8] = u_cmd
         # ---- reduced model for the next sample (exact ZOH over T) ----
         if use_iss:
             phi_r = red[1]
@@ -278,6 +312,8 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
         log[kk, L_X_REDUCED] = x_red
         log[kk, L_S1] = s1
         log[kk, L_Z1] = z1
+        log[kk, L_EFFECT_HAT] = x_fx
+        log[kk, L_U_CMD] = u_cmd
         log[kk, L_ALPHA_HAT] = est[E_ALPHA]
         log[kk, L_BETA_HAT] = est[E_BETA]
         log[kk, L_GAMMA_HAT] = est[E_GAMMA]
@@ -285,16 +321,17 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
         log[kk, L_Q0_HAT] = est[E_Q0]
         log[kk, L_B0BAR_HAT] = est[E_B0BAR]
         log[kk, L_BETA_ISS_HAT] = beta_iss
-        log[kk, L_ERROR] = CH[C_MECH + 8] - yr[kk]
+        # true position at t_k: the chain's record of the last sample (mechanics + effects)
+        log[kk, L_ERROR] = CH[orec + SIG_X1] + CH[orec + SIG_XFX] - yr[kk]
         log[kk, L_ERROR_MEASURED] = (x_m - O[O_XH + 3]) - yr[kk]
         # ---- observer (20): uses y_k and the voltage applied over the last sample ----
         observer_step(O, x_m, q_m, us_f, dus_f, b0_h, a_h, b_h, c_h, cp[CP_B0CHK], cp[CP_ACHK], cp[CP_DUCHK])
-        # ---- DAC output for this sample: the command from `delay` samples ago ----
-        idx = k - delay
-        v_cmd = ctrl[8 + idx % 8] / cp[CP_AMP] if idx >= 0 else 0.0
+        # ---- DAC output for this sample: the command from `delay` (+ the plant's) samples ago ----
+        idx = k - delay - d_plant
+        v_cmd = ctrl[CT_CMD + idx % 8] / cp[CP_AMP] if idx >= 0 else 0.0
         v_dac = quantize(v_cmd, dac_min, dac_max, dac_bits)
         log[kk, L_V_DAC] = v_dac
-        ax_, ai_ = chain_sample(k, v_dac, CH, ex, ei)
+        ax_, ai_ = chain_sample(k, v_dac, CH, ex, ei, ed)
         # the chain's record is the truth at the END of the sample: it belongs to row k+1
         if kk + 1 < n:
             for j in range(N_SIG):

@@ -30,7 +30,7 @@ from ..plant.parameters import StageParams, operating_kq
 from .loop import (
     COL, CP_A0BAR, CP_A0P, CP_A1, CP_ACHK, CP_AMP, CP_B0CHK, CP_C1, CP_DUCHK, CP_GI, CP_IB0, CP_QB0, CP_XB0, CP_GX,
     CP_KAPPA1, CP_LAMBDA, CP_MARGIN, CP_R0, CP_RATE, CP_T, CP_VARSIGMA, CP_ZS_I, CP_ZS_Q, CP_ZS_X,
-    E_ALPHA, E_B0BAR, E_BETA, E_GAMMA, E_KQ, E_Q0, N_CP, N_CTRL, N_LOG, CT_K, closed_loop,
+    E_ALPHA, E_B0BAR, E_BETA, E_GAMMA, E_KQ, E_Q0, N_CP, N_CTRL, N_LOG, CT_CMD, CT_K, closed_loop,
 )
 from .scenarios import Scenario
 
@@ -90,15 +90,20 @@ def _variance_floor(x: np.ndarray, lsb: float) -> float:
     return max(float(np.var(resid)), lsb**2 / 12.0)
 
 
+def board_model(cfg: Config):
+    """The board's (nominal) model of drive + anti-aliasing filters, unit gain (continuous)."""
+    aa = cfg.daq.anti_aliasing
+    return series(drive(cfg.daq.reconstruction, AmplifierConfig(gain=1.0, bandwidth_hz=cfg.amplifier.bandwidth_hz)),
+                  butterworth(aa.order, aa.cutoff_hz))
+
+
 def board_filter(cfg: Config, T: float) -> np.ndarray:
     """The board's model of drive + anti-aliasing filters (ZOH at T) as one block.
 
     [offset for u*, offset for u, offset of (C A, C B)] then two packed filters (u*, u) and
     C A, C B, which give the exact derivative of the filtered voltage.
     """
-    aa = cfg.daq.anti_aliasing
-    sys = series(drive(cfg.daq.reconstruction, AmplifierConfig(gain=1.0, bandwidth_hz=cfg.amplifier.bandwidth_hz)),
-                 butterworth(aa.order, aa.cutoff_hz))
+    sys = board_model(cfg)
     blk = pack_lti(discretize(sys, T, "zoh"))
     n = sys.order
     CA = sys.C @ sys.A if n else np.zeros(0)
@@ -133,7 +138,7 @@ class Loop:
             board += list(range(xs, xs + int(bf[o])))
         return {
             "O": list(range(O_XH, O_XH + 6)), "red": [0, 3], "BF": board, "meas": [0, 1, 2, 3],
-            "ctrl": list(range(CT_K)), "CH": chain_state_indices(a["CH"]),
+            "ctrl": list(range(CT_K)) + list(range(CT_CMD, N_CTRL)), "CH": chain_state_indices(a["CH"]),
         }
 
     def advance(self, n: int) -> int:
@@ -143,16 +148,20 @@ class Loop:
         sl = slice(k0, k0 + n)
         kf = closed_loop(
             a["flags"], a["cp"], a["ctrl"], a["est"], a["est_nom"], a["Rh"], a["Rk"], a["Rb"], a["O"], a["WM"],
-            a["red"], a["yr"][sl], a["dyr"][sl], a["soft"][sl], a["ex"], a["ei"], a["xb"][sl], a["ib"][sl],
-            a["BF"], a["CH"], a["meas"], a["log"][sl],
+            a["red"], a["yr"][sl], a["dyr"][sl], a["yc"][sl], a["dyc"][sl], a["soft"][sl], a["ex"], a["ei"], a["ed"], a["xb"][sl], a["ib"][sl],
+            a["BF"], a["PF"], a["DE"], a["CH"], a["meas"], a["log"][sl],
         )
         return -1 if kf < 0 else k0 + kf
 
 
-def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None) -> Loop:
-    """Quiet segment, observer design and initial estimates for ``scenario``: a ready Loop."""
+def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None, augmented=None) -> Loop:
+    """Quiet segment, observer design and initial estimates for ``scenario``: a ready Loop.
+
+    The truth plant carries ``cfg.plant_effect`` (if any); ``augmented`` (a PlantEffectConfig)
+    builds the compensators on the model augmented with that effect, None on the nominal model.
+    """
     p = StageParams.from_config(cfg)
-    model = ChainModel.from_config(cfg, p)
+    model = ChainModel.from_config(cfg, p, cfg.plant_effect)
     T = model.T
     S = model.substeps
     fs = cfg.daq.sample_rate_hz
@@ -164,7 +173,7 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None)
     # ---- quiet segment, u = 0 ----
     rec_q = np.empty((n_q, N_SIG))
     qm_q = np.empty(n_q)
-    _open_loop(np.zeros(n_q), CH, errors.x, errors.i, rec_q, qm_q, T)
+    _open_loop(np.zeros(n_q), CH, errors.x, errors.i, errors.d, rec_q, qm_q, T)
     x_q = model.gain_x * rec_q[:, SIG_ADCX]
     i_q = model.gain_i * rec_q[:, SIG_ADCI]
     lsb = cfg.daq.adc.lsb
@@ -233,25 +242,77 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None)
     w_d = 2 * math.pi * cfg.iss.disturbance_bandwidth_hz
     red = np.array([0.0, math.exp(-p.a0bar_prime * T), float(qm_q[-1] - xh[4]), 0.0, math.exp(-w_d * T)])
     base = n_q * S
-    flags = np.array([int(scenario.use_iss), int(scenario.use_hc), int(identify), cfg.experiment.computation_delay])
+    pe = cfg.plant_effect
+    d_plant = pe.actuator_delay if pe is not None and pe.name == "actuator_dynamics" else 0
+    aug = augmented_blocks(cfg, augmented, T)
+    yc, dyc = scan(t + aug.preview, r.amplitude, r.offset, r.frequency_hz) if aug.preview else (yr, dyr)
+    if aug.reference_filter is not None:
+        from ..control.effect_compensation import filter_reference
+
+        yc, dyc = filter_reference(aug.reference_filter, t, yc, dyc)
+    flags = np.array([int(scenario.use_iss), int(scenario.use_hc), int(identify), cfg.experiment.computation_delay,
+                      d_plant, aug.delay])
     args = dict(
         flags=flags, cp=cp, ctrl=np.zeros(N_CTRL), est=est, est_nom=est_nom, Rh=Rh, Rk=Rk, Rb=Rb,
-        O=pack_observer(obs, xh), WM=WM, red=red, yr=yr, dyr=dyr, soft=soft,
-        ex=errors.x[base:], ei=errors.i[base:], xb=errors.x_bias[base::S], ib=errors.i_bias[base::S],
-        BF=board_filter(cfg, T), CH=CH, meas=meas, log=log,
+        O=pack_observer(obs, xh), WM=WM, red=red, yr=yr, dyr=dyr, yc=yc, dyc=dyc, soft=soft,
+        ex=errors.x[base:], ei=errors.i[base:], ed=errors.d[base:] if len(errors.d) > 1 else errors.d,
+        xb=errors.x_bias[base::S], ib=errors.i_bias[base::S],
+        BF=board_filter(cfg, T), PF=aug.PF, DE=aug.DE, CH=CH, meas=meas, log=log,
     )
     window = t >= cfg.experiment.warmup
     return Loop(scenario, args, t, window, truth, obs)
 
 
-def run_scenario(cfg: Config, scenario: Scenario, sink=None, chunk: float = 0.1) -> ScenarioResult:
+@dataclass(frozen=True)
+class Augmented:
+    """The board's side of the model augmented with an effect (control/effect_compensation.py)."""
+
+    PF: np.ndarray                 # prefilter after the hysteresis compensator
+    DE: np.ndarray                 # effect estimator
+    delay: int = 0                 # the board's model of an extra loop delay [samples]
+    reference_filter: object = None  # ContinuousLTI on the reference, or None
+    preview: float = 0.0           # the reference is aimed this far ahead [s]
+
+
+def augmented_blocks(cfg: Config, m, T: float) -> Augmented:
+    """The compensators built on the model augmented with effect ``m`` (a PlantEffectConfig);
+    m None: the nominal loop."""
+    from ..control import effect_compensation as ec
+
+    none_pf = ec.pack_prefilter(None, ec.PF_NONE)
+    if m is None:
+        return Augmented(none_pf, ec.pack_none())
+    delay = cfg.experiment.computation_delay
+    if m.name == "creep":
+        inv = ec.creep_inverse(m.creep_gains, m.creep_taus)
+        # its phase lead is the compensation itself (it cancels the creep's lag): no preview
+        return Augmented(none_pf, ec.pack_creep_model(m.creep_gains, m.creep_taus, T), 0, inv, 0.0)
+    if m.name == "second_resonance":
+        notch = ec.resonance_notch(m.resonance_hz, m.resonance_zeta)
+        # the notch's low-frequency delay is a side effect: aimed ahead by it
+        return Augmented(none_pf, ec.pack_none(), 0, notch, ec.group_delay(notch))
+    if m.name == "actuator_dynamics":
+        pf = (ec.pack_prefilter(ec.actuator_lead(m.actuator_bandwidth_hz, cfg.amplifier.bandwidth_hz, T), ec.PF_AFTER_HC)
+              if m.actuator_bandwidth_hz > 0 else none_pf)
+        return Augmented(pf, ec.pack_none(), m.actuator_delay, None, m.actuator_delay * T)
+    # disturbances: the command acts (delay + 1/2) samples and the drive's lag later; the residual
+    # is seen through the anti-aliasing filter's lag: predict that far ahead
+    f = m.pickup_hz if m.name == "periodic_disturbance" else 1.0
+    lag = -float(np.angle(board_model(cfg).response(np.array([f]))[0])) / (2 * math.pi * f)
+    lead = (delay + 0.5) * T + lag
+    if m.name == "drift":
+        return Augmented(none_pf, ec.pack_drift(m.drift_bandwidth_hz, lead))
+    return Augmented(none_pf, ec.pack_pickup(m.pickup_hz, m.pickup_harmonics, m.pickup_bandwidth_hz, T, lead))
+
+
+def run_scenario(cfg: Config, scenario: Scenario, sink=None, chunk: float = 0.1, augmented=None) -> ScenarioResult:
     """Simulate ``scenario`` on the stage and DAQ chain of ``cfg``.
 
     With a ``sink`` (``write(t, log_rows, truth)``), the loop runs in chunks of ``chunk``
     seconds of simulated time and every finished chunk is handed over at once, so
     recordings grow while the run goes and an interruption loses at most one chunk.
     """
-    loop = prepare(cfg, scenario)
+    loop = prepare(cfg, scenario, augmented=augmented)
     t, window, log = loop.t, loop.window, loop.args["log"]
     n = len(t)
     step = n if sink is None else max(int(round(chunk * cfg.daq.sample_rate_hz)), 1)

@@ -95,3 +95,21 @@ def periodic(t: np.ndarray, f0: float, amplitudes, phases) -> np.ndarray:
     for k, (a, p) in enumerate(zip(amplitudes, phases), start=1):
         out += a * np.sin(2 * np.pi * k * f0 * t + p)
     return out
+
+
+def displacement_disturbance(effect, n: int, h: float, rng: np.random.Generator) -> np.ndarray:
+    """Real stage displacement not caused by the input, on n grid nodes of step h [m].
+
+    ``drift``: thermal drift effect.drift_quadratic (t/t_end)^2 plus a random walk of intensity
+    effect.drift_walk [m/sqrt(s)]; ``periodic_disturbance``: mains hum effect.pickup_amplitudes at the
+    harmonics of effect.pickup_hz with random phases. Other effects: zeros.
+    """
+    t = np.arange(n) * h
+    if effect.name == "drift":
+        walk = np.cumsum(rng.standard_normal(n)) * effect.drift_walk * math.sqrt(h)
+        walk -= walk[0]
+        return walk + effect.drift_quadratic * (t / max(t[-1], h)) ** 2
+    if effect.name == "periodic_disturbance":
+        phases = rng.uniform(0, 2 * np.pi, len(effect.pickup_amplitudes))
+        return periodic(t, effect.pickup_hz, effect.pickup_amplitudes, phases)
+    return np.zeros(n)

@@ -1,0 +1,185 @@
+"""Compensators built on the augmented model (closing the loop with a diagnosed effect).
+
+Two board blocks, each one flat array like the other kernels' blocks:
+
+- the prefilter PF, a discrete filter on the voltage after the hysteresis compensator (actuator
+  dynamics): ``[mode, packed filter]`` with mode 0 none, 2 after (27).
+- the effect estimator DE, which runs on the residual r = x_meas - x_bias - b0bar W(s) q_meas of
+  the board's nominal model, driven by the measured charge (mode 1 drift, 2 periodic pickup), or
+  a model of the effect's displacement (mode 3 creep) that the identification subtracts:
+  ``[mode, w, mu, lead, n, estimate, state...]``.
+
+Filters of the reference (inverse creep, notch) act on the known scan before every controller,
+outside the ISS loop (which would otherwise undo them): they are applied to the whole scan when a
+run is prepared (:func:`filter_reference`), ahead by their own low-frequency group delay.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+from scipy import signal
+
+from ..daq.filters import ContinuousLTI, DiscreteLTI, discretize, lti_output, lti_simulate, lti_step, pack_lti
+
+PF_NONE, PF_AFTER_HC = 0, 2
+DE_NONE, DE_DRIFT, DE_PICKUP, DE_CREEP = 0, 1, 2, 3
+DE_HEAD = 6
+NOTCH_DAMPING = 0.7  # damping of the notch's poles: a well-damped replacement for the cancelled mode
+
+
+def _tf(num: np.ndarray, den: np.ndarray) -> ContinuousLTI:
+    A, B, C, D = signal.tf2ss(num, den)
+    return ContinuousLTI(np.asarray(A, float), np.asarray(B, float).ravel(), np.asarray(C, float).ravel(),
+                         float(np.asarray(D).ravel()[0]))
+
+
+def creep_inverse(kappas, taus) -> ContinuousLTI:
+    """Inverse creep operator P(s) = 1 / (1 + sum_i kappa_i / (1 + s tau_i)) [-].
+
+    The creep of plant/effects.py adds g sum_i kappa_i LP_tau_i(u) to the displacement g u; with
+    u = P(s) u_c the stage moves g u_c. Stable for sum kappa_i > -1 (its poles lie between the taus).
+    """
+    den_all = np.array([1.0])
+    for tau in taus:
+        den_all = np.polymul(den_all, [tau, 1.0])
+    total = den_all.copy()
+    for i, k in enumerate(kappas):
+        others = np.array([1.0])
+        for j, tau in enumerate(taus):
+            if j != i:
+                others = np.polymul(others, [tau, 1.0])
+        total = np.polyadd(total, k * others)
+    return _tf(den_all, total)
+
+
+def resonance_notch(f_hz: float, zeta: float) -> ContinuousLTI:
+    """Notch (s^2 + 2 zeta w s + w^2) / (s^2 + 2 NOTCH_DAMPING w s + w^2), w = 2 pi f_hz; unit DC gain.
+
+    Its zeros cancel the lightly damped poles of the second mode, so the feedforward no longer
+    rings it at the triangle's corners.
+    """
+    w = 2 * math.pi * f_hz
+    return _tf(np.array([1.0, 2 * zeta * w, w * w]), np.array([1.0, 2 * NOTCH_DAMPING * w, w * w]))
+
+
+def actuator_lead(bandwidth_hz: float, nominal_bandwidth_hz: float, T: float) -> DiscreteLTI:
+    """Discrete lead K (z - e_a) / (z - e_n), e = exp(-w T), K = (1 - e_n) / (1 - e_a).
+
+    It is G_n(z) / G_a(z) of the two first-order drives sampled behind the DAC's hold, so that the
+    drive of bandwidth w_a then gives, at every sample, the voltage of the nominal one w_n. (A
+    continuous lead (1 + s/w_a)/(1 + s/w_n) held by the DAC would not: its time constant is
+    comparable to T.) With an ideal nominal amplifier (0 Hz), w_n = 10 w_a.
+    """
+    wa = 2 * math.pi * bandwidth_hz
+    wn = 2 * math.pi * nominal_bandwidth_hz if nominal_bandwidth_hz > 0 else 10 * wa
+    ea, en = math.exp(-wa * T), math.exp(-wn * T)
+    K = (1 - en) / (1 - ea)
+    return DiscreteLTI(np.array([[en]]), np.array([1.0]), np.zeros(1), np.array([K * (en - ea)]), K)
+
+
+def group_delay(sys: ContinuousLTI) -> float:
+    """Low-frequency group delay -d(phase)/d(omega) at 0 of a unit-DC-gain filter [s]."""
+    w = 1e-3
+    return -float(np.angle(sys.response(np.array([w / (2 * np.pi)]))[0])) / w
+
+
+def filter_reference(sys: ContinuousLTI, t: np.ndarray, y: np.ndarray, dy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sys y, sys dy/dt) of a reference that starts at rest (y(0) = 0): exact for y linear between
+    samples (FOH); the rate is the filtered rate (d/dt commutes with an LTI filter at rest)."""
+    D = discretize(sys, float(t[1] - t[0]), "foh")
+    return lti_simulate(D, y), lti_simulate(D, dy)
+
+
+def pack_prefilter(sys: DiscreteLTI | None, mode: int) -> np.ndarray:
+    """PF block ``[mode, packed filter]`` of a filter at the sample rate; None: no prefilter."""
+    if sys is None or mode == PF_NONE:
+        return np.array([0.0, 0.0])
+    return np.concatenate([[float(mode)], pack_lti(sys)])
+
+
+@njit(cache=True)
+def prefilter(PF: np.ndarray, u: float) -> float:
+    """Output of the PF block for the input u held over this sample; then one step."""
+    y = lti_output(PF, 1, u)
+    lti_step(PF, 1, u, u)
+    return y
+
+
+def pack_drift(bandwidth_hz: float, lead: float) -> np.ndarray:
+    """DE block of a critically damped tracking estimator of the drift (follows ramps without lag)."""
+    de = np.zeros(DE_HEAD + 2)
+    de[0], de[1], de[3] = DE_DRIFT, 2 * math.pi * bandwidth_hz, lead
+    return de
+
+
+def pack_pickup(f_hz: float, harmonics: int, bandwidth_hz: float, T: float, lead: float) -> np.ndarray:
+    """DE block of an LMS estimator of the pickup's harmonics of f_hz (plus a slow offset)."""
+    de = np.zeros(DE_HEAD + 1 + 2 * harmonics)
+    de[0], de[1], de[2], de[3], de[4] = DE_PICKUP, 2 * math.pi * f_hz, 2 * math.pi * bandwidth_hz * T, lead, harmonics
+    return de
+
+
+def pack_creep_model(kappas, taus, T: float) -> np.ndarray:
+    """DE block of the board's creep model: sum_i kappa_i LP_tau_i(u) [V] of the applied voltage."""
+    de = np.zeros(DE_HEAD + 3 * len(kappas))
+    de[0], de[4] = DE_CREEP, len(kappas)
+    for i, (k, tau) in enumerate(zip(kappas, taus)):
+        de[DE_HEAD + 3 * i:DE_HEAD + 3 * i + 2] = k, math.exp(-T / tau)
+    return de
+
+
+def pack_none() -> np.ndarray:
+    return np.zeros(DE_HEAD)
+
+
+@njit(cache=True)
+def effect_estimate(DE: np.ndarray, r: float, u_applied: float, t: float, T: float) -> tuple[float, float, float]:
+    """One sample of the DE block: (estimate now, prediction `lead` s ahead, its rate).
+
+    Drift and pickup: the estimate of the displacement disturbance from the residual r [m], at
+    time t [s]. Creep: the creep of the applied voltage u_applied in volts of the static gain
+    (prediction = estimate, rate 0).
+    """
+    mode = int(DE[0])
+    if mode == 1:
+        w = DE[1]
+        e = r - DE[6]
+        DE[6] += T * (DE[7] + 2.0 * w * e)
+        DE[7] += T * w * w * e
+        DE[5] = DE[6]
+        return DE[6], DE[6] + DE[7] * DE[3], DE[7]
+    if mode == 2:
+        w0, mu, lead, H = DE[1], DE[2], DE[3], int(DE[4])
+        fit = DE[6]
+        for h in range(H):
+            ph = (h + 1) * w0 * t
+            fit += DE[7 + 2 * h] * math.sin(ph) + DE[8 + 2 * h] * math.cos(ph)
+        e = r - fit
+        DE[6] += mu * e
+        now = 0.0
+        pred = 0.0
+        rate = 0.0
+        for h in range(H):
+            wh = (h + 1) * w0
+            s, c = math.sin(wh * t), math.cos(wh * t)
+            DE[7 + 2 * h] += 2.0 * mu * e * s
+            DE[8 + 2 * h] += 2.0 * mu * e * c
+            a, b = DE[7 + 2 * h], DE[8 + 2 * h]
+            now += a * s + b * c
+            sp, cp = math.sin(wh * (t + lead)), math.cos(wh * (t + lead))
+            pred += a * sp + b * cp
+            rate += wh * (a * cp - b * sp)
+        DE[5] = now
+        return now, pred, rate
+    if mode == 3:
+        acc = 0.0
+        for i in range(int(DE[4])):
+            p = 6 + 3 * i
+            DE[p + 2] = DE[p + 1] * DE[p + 2] + (1.0 - DE[p + 1]) * u_applied
+            acc += DE[p] * DE[p + 2]
+        DE[5] = acc
+        return acc, acc, 0.0
+    return 0.0, 0.0, 0.0

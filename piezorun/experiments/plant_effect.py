@@ -1,0 +1,201 @@
+"""Closing the loop: the Table 4 scenarios on a stage with an effect the paper's model lacks.
+
+Each scenario runs three times: on the nominal stage (the Table 4 run), on the stage with the
+effect with the compensators of the nominal model ("before"), and with the compensators built on
+the model augmented with the effect ("after"; control/effect_compensation.py):
+
+- ``creep``: inverse creep operator on the reference, and the creep model in the b0bar regression
+- ``second_resonance``: notch on the reference at the mode, aimed ahead by its group delay
+- ``actuator_dynamics``: discrete lead after the hysteresis compensator (the drive then behaves
+  as the nominal one) and the loop delay aimed ahead on the scan and known to the regressors
+- ``drift``, ``periodic_disturbance``: an estimator on the residual of the board's model (measured
+  position minus b0bar W(s) q_meas): the controllers track y_r minus its prediction
+
+The augmented model's parameters are the truth plant's (an exact model of the effect) unless a
+``diagnosis.json`` of `piezorun diagnose` supplies them (the fitted model of a measured run).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterable
+
+from ..config import Config, PlantEffectConfig, from_dict
+from ..io.tables import atomic_write, to_csv, to_markdown
+from .runner import ScenarioResult, run_scenario
+from .scenarios import TABLE4, Scenario
+
+UM = 1e6
+EFFECT_NAMES = ("creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance")
+
+# Plausible closed-loop parameters of each effect (used when the config has no [plant_effect] of
+# that name): creep gains as fractions of the static gain, delay in controller samples.
+TYPICAL: dict[str, dict] = {
+    "creep": {"creep_gains": [0.02, 0.015], "creep_taus": [0.3, 3.0]},
+    "second_resonance": {"resonance_hz": 3000.0, "resonance_zeta": 0.01, "resonance_gain": 0.15},
+    "actuator_dynamics": {"actuator_bandwidth_hz": 800.0, "actuator_delay": 2},
+    "drift": {"drift_walk": 1e-9, "drift_quadratic": 30e-9},
+    "periodic_disturbance": {"pickup_hz": 50.2, "pickup_amplitudes": [3e-9, 1e-9, 0.5e-9]},
+}
+
+
+class DiagnosisError(ValueError):
+    """A diagnosis.json that cannot supply the augmented model (one line, with the file)."""
+
+
+def effect_config(cfg: Config, name: str) -> PlantEffectConfig:
+    """The closed-loop truth effect ``name``: the config's [plant_effect] if it is that effect, else
+    the [measurement.effect] of the same name (the unit a recording came from; its delay converted
+    to controller samples), else the typical parameters."""
+    if cfg.plant_effect is not None and cfg.plant_effect.name == name:
+        return cfg.plant_effect
+    knobs = cfg.plant_effect.model_dump(include={"drift_bandwidth_hz", "pickup_harmonics", "pickup_bandwidth_hz"}) \
+        if cfg.plant_effect is not None else {}
+    m = cfg.measurement
+    if m is not None and m.effect.name == name:
+        params = m.effect.model_dump(exclude={"name", "quadratic"})
+        params["actuator_delay"] = int(round(m.effect.actuator_delay * cfg.daq.sample_rate_hz / m.sample_rate_hz))
+        return PlantEffectConfig(name=name, **params, **knobs)
+    return PlantEffectConfig(name=name, **TYPICAL[name], **knobs)
+
+
+def with_plant_effect(cfg: Config, effect: PlantEffectConfig | None) -> Config:
+    """``cfg`` with its closed-loop truth plant effect replaced (validated again)."""
+    d = cfg.model_dump()
+    d["plant_effect"] = effect.model_dump() if effect is not None else None
+    return from_dict(d, f"<{cfg.name} with plant_effect {effect.name if effect else 'none'}>")
+
+
+def model_from_diagnosis(path: Path, truth: PlantEffectConfig, cfg: Config) -> PlantEffectConfig:
+    """The augmented model's effect parameters from `piezorun diagnose`'s diagnosis.json.
+
+    Creep gains [m/V] become fractions of the fitted small-loop static gain b0bar (c - b) / a0bar;
+    a delay in samples of the recording becomes controller samples (rounded); the drift estimator
+    needs no parameter from the fit; the pickup's frequency is the fitted one.
+    """
+    try:
+        d = json.loads(Path(path).read_text())
+        eff = d["effect"]
+        aug = d["augmented"]
+        params, coef = aug["params"], aug["coefficients"]
+    except OSError as exc:
+        raise DiagnosisError(f"{path}: cannot read: {exc.strerror}") from None
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise DiagnosisError(f"{path}: not a diagnosis.json of piezorun diagnose ({exc})") from None
+    if eff != truth.name:
+        raise DiagnosisError(f"{path}: the diagnosis names '{eff}', not the plant effect '{truth.name}'")
+    upd: dict = {}
+    try:
+        if eff == "creep":
+            g = (coef["b0bar*c"] - coef["b0bar*b"]) / params["a0bar"]
+            upd = {"creep_gains": [coef["creep_gain_1"] / g, coef["creep_gain_2"] / g],
+                   "creep_taus": [params["creep_tau_1"], params["creep_tau_2"]]}
+        elif eff == "second_resonance":
+            upd = {"resonance_hz": params["resonance_hz"], "resonance_zeta": params["resonance_zeta"],
+                   "resonance_gain": coef["mode2_u"] / coef["b0bar*c"]}
+        elif eff == "actuator_dynamics":
+            samples = params["actuator_delay"] / d["sample_rate_hz"] * cfg.daq.sample_rate_hz
+            upd = {"actuator_bandwidth_hz": params["actuator_bandwidth_hz"], "actuator_delay": int(round(samples))}
+        elif eff == "periodic_disturbance":
+            upd = {"pickup_hz": params["pickup_hz"]}
+    except (KeyError, TypeError, ZeroDivisionError) as exc:
+        raise DiagnosisError(f"{path}: diagnosis of '{eff}' lacks the fitted parameter {exc}") from None
+    try:
+        return PlantEffectConfig.model_validate({**truth.model_dump(), **upd})
+    except ValueError as exc:
+        raise DiagnosisError(f"{path}: fitted '{eff}' model is not usable: {str(exc).splitlines()[-1]}") from None
+
+
+@dataclass
+class EffectRun:
+    effect: PlantEffectConfig
+    model: PlantEffectConfig
+    model_source: str
+    base: list[ScenarioResult]
+    before: list[ScenarioResult]
+    after: list[ScenarioResult]
+
+
+def describe(e: PlantEffectConfig) -> str:
+    """The effect's parameters in words (SI, with units)."""
+    if e.name == "creep":
+        els = ", ".join(f"{g:.4g} with tau {t:.4g} s" for g, t in zip(e.creep_gains, e.creep_taus))
+        return f"creep elements (fraction of the static gain): {els}"
+    if e.name == "second_resonance":
+        return f"second mode {e.resonance_hz:.5g} Hz, damping {e.resonance_zeta:.3g}, gain {e.resonance_gain:.3g} of the first"
+    if e.name == "actuator_dynamics":
+        return f"amplifier bandwidth with the load {e.actuator_bandwidth_hz:.4g} Hz, extra loop delay {e.actuator_delay} samples"
+    if e.name == "drift":
+        return (f"thermal drift {e.drift_quadratic * 1e9:.3g} nm (quadratic, at the end) plus a random walk "
+                f"{e.drift_walk * 1e9:.3g} nm/sqrt(s); estimator bandwidth {e.drift_bandwidth_hz:g} Hz")
+    amps = ", ".join(f"{a * 1e9:.3g}" for a in e.pickup_amplitudes)
+    return (f"mains hum at {e.pickup_hz:.5g} Hz, harmonics {amps} nm; estimator: {e.pickup_harmonics} harmonics, "
+            f"{e.pickup_bandwidth_hz:g} Hz")
+
+
+def run_plant_effect(
+    cfg: Config, effect: PlantEffectConfig, out: Path, model: PlantEffectConfig | None = None,
+    model_source: str = "truth", scenarios: Iterable[Scenario] = TABLE4,
+    progress: Callable[[str, ScenarioResult], None] | None = None, record: bool = True, record_every: int = 1,
+) -> EffectRun:
+    """Run ``scenarios`` on the nominal stage, then on the stage with ``effect`` with nominal and
+    with augmented compensators; write ``plant_effect_<name>.csv/.md`` (and recordings
+    ``<scenario>_<nominal|augmented>.*`` in ``out/plant_effect_<name>/``) to ``out``."""
+    from ..io.recorder import ScenarioRecorder
+
+    out = Path(out)
+    model = model or effect
+    cfg_nominal = with_plant_effect(cfg, None)
+    cfg_effect = with_plant_effect(cfg, effect)
+    rec_dir = out / f"plant_effect_{effect.name}"
+    base, before, after = [], [], []
+    for s in scenarios:
+        for c, aug, variant, bucket in ((cfg_nominal, None, "no_effect", base), (cfg_effect, None, "nominal", before),
+                                        (cfg_effect, model, "augmented", after)):
+            name = f"{s.name}_{variant}"
+            rec = ScenarioRecorder(rec_dir, c, name, every=record_every) if record and variant != "no_effect" else None
+            try:
+                r = run_scenario(c, s, sink=rec, augmented=aug)
+            except BaseException:
+                if rec is not None:
+                    rec.abort()
+                raise
+            if rec is not None:
+                rec.finish(r)
+            bucket.append(r)
+            if progress:
+                progress(name, r)
+    run = EffectRun(effect, model, model_source, base, before, after)
+    write_tables(cfg, run, out)
+    return run
+
+
+def _ratio(a: float, b: float) -> float:
+    return a / b if math.isfinite(a) and math.isfinite(b) and b > 0 else math.nan
+
+
+def write_tables(cfg: Config, run: EffectRun, out: Path) -> None:
+    name = run.effect.name
+    cols = ["scenario", "label", "rms_no_effect_um", "rms_nominal_um", "rms_augmented_um", "nominal_over_augmented",
+            "augmented_over_no_effect", "status_nominal", "status_augmented", "seed"]
+    rows = []
+    for b0, b, a in zip(run.base, run.before, run.after):
+        rows.append([b.scenario.name, b.scenario.label, b0.rms * UM, b.rms * UM, a.rms * UM, _ratio(b.rms, a.rms),
+                     _ratio(a.rms, b0.rms), b.status, a.status, cfg.seed])
+    atomic_write(out / f"plant_effect_{name}.csv", to_csv(cols, rows))
+    md_cols = ["scenario", "no effect [um]", "effect, nominal model [um]", "effect, augmented model [um]",
+               "nominal / augmented", "status"]
+    md_rows = [[r[0], r[2], r[3], r[4], r[5], r[7] if r[7] == r[8] else f"{r[7]} / {r[8]}"] for r in rows]
+    notes = [
+        f"config `{cfg.name}`, seed {cfg.seed}; RMS of the true tracking error over t >= {cfg.experiment.warmup:g} s",
+        f"truth plant: {describe(run.effect)}",
+        f"augmented model from {run.model_source}: {describe(run.model)}",
+        "'nominal model': the compensators of the paper's model; 'augmented model': built on the model with the "
+        "effect (piezorun/experiments/plant_effect.py says which compensator)",
+    ]
+    notes += [f"{r.scenario.name}: {r.message}" for r in run.before + run.after if r.status != "ok"]
+    title = f"Closing the loop: {name.replace('_', ' ')} in the truth plant"
+    atomic_write(out / f"plant_effect_{name}.md", to_markdown(md_cols, md_rows, title, notes))

@@ -1,0 +1,257 @@
+"""Closing the loop: effects in the closed-loop truth plant and the compensators of the augmented model.
+
+Compensator designs are held to closed forms; the chain's effects to their exact responses; the
+closed loop to before/after gains on the short CI config.
+"""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from piezorun import config
+from piezorun.cli.main import app
+from piezorun.control import effect_compensation as ec
+from piezorun.daq import chain as ch
+from piezorun.daq.amplifier import drive
+from piezorun.daq.filters import DiscreteLTI, first_order, lti_simulate
+from piezorun.experiments import plant_effect as pe
+from piezorun.experiments.runner import run_scenario
+from piezorun.experiments.scenarios import by_name
+from piezorun.plant.parameters import StageParams
+
+from .conftest import ROOT
+
+SHORT = ROOT / "configs" / "ci_short.toml"
+
+
+@pytest.fixture(scope="module")
+def short():
+    return config.load(SHORT)
+
+
+# ---------------------------------------------------------------- compensator designs (closed forms)
+
+def test_creep_inverse_cancels_the_creep_operator():
+    kappas, taus = [0.02, 0.015, -0.01], [0.3, 3.0, 0.05]
+    P = ec.creep_inverse(kappas, taus)
+    f = np.logspace(-3, 3, 25)
+    s = 2j * np.pi * f
+    creep = 1 + sum(k / (1 + s * t) for k, t in zip(kappas, taus))
+    np.testing.assert_allclose(P.response(f) * creep, 1.0, rtol=1e-10)
+    assert np.all(np.linalg.eigvals(P.A).real < 0)
+
+
+def test_notch_replaces_the_mode_by_a_well_damped_one():
+    f2, z2 = 3000.0, 0.01
+    N = ec.resonance_notch(f2, z2)
+    w = 2 * np.pi * f2
+    f = np.logspace(1, 4.5, 40)
+    s = 2j * np.pi * f
+    mode = w * w / (s * s + 2 * z2 * w * s + w * w)
+    damped = w * w / (s * s + 2 * ec.NOTCH_DAMPING * w * s + w * w)
+    np.testing.assert_allclose(N.response(f) * mode, damped, rtol=1e-10)
+    # its low-frequency delay is 2 (zeta_n - zeta) / w
+    assert ec.group_delay(N) == pytest.approx(2 * (ec.NOTCH_DAMPING - z2) / w, rel=1e-6)
+
+
+def test_discrete_lead_makes_the_slow_drive_sample_like_the_nominal_one():
+    T, fa, fn = 2e-5, 800.0, 10000.0
+    lead = ec.actuator_lead(fa, fn, T)
+    rng = np.random.default_rng(1)
+    u = np.cumsum(rng.standard_normal(2000))
+
+    def sampled_lag(f, x):  # first-order drive behind a zero-order hold, exact at the samples
+        e = math.exp(-2 * math.pi * f * T)
+        return lti_simulate(DiscreteLTI(np.array([[e]]), np.array([1 - e]), np.zeros(1), np.array([1.0]), 0.0), x)
+
+    np.testing.assert_allclose(sampled_lag(fa, lti_simulate(lead, u)), sampled_lag(fn, u), rtol=1e-9, atol=1e-9)
+
+
+def test_reference_filter_is_exact_on_a_ramp():
+    tau = 1e-3
+    t = np.arange(2000) * 2e-5
+    y, dy = ec.filter_reference(first_order(1.0, 1 / (2 * math.pi * tau)), t, 3.0 * t, np.full(len(t), 3.0))
+    np.testing.assert_allclose(y, 3.0 * (t - tau * (1 - np.exp(-t / tau))), rtol=1e-10, atol=1e-15)
+    # the filtered rate of a step in slope is the step response 3 (1 - exp(-t/tau)) (ZOH of the step)
+    assert dy[-1] == pytest.approx(3.0 * (1 - math.exp(-t[-1] / tau)), rel=1e-3)
+
+
+def test_drift_estimator_follows_a_ramp_without_lag():
+    T = 2e-5
+    de = ec.pack_drift(2.0, 1e-4)
+    for k in range(200000):
+        t = k * T
+        now, pred, rate = ec.effect_estimate(de, 5e-9 + 7e-9 * t, 0.0, t, T)
+    t = 199999 * T
+    assert now == pytest.approx(5e-9 + 7e-9 * t, rel=1e-6)
+    assert rate == pytest.approx(7e-9, rel=1e-4)
+    assert pred == pytest.approx(5e-9 + 7e-9 * (t + 1e-4), rel=1e-6)
+
+
+def test_pickup_estimator_locks_onto_the_harmonics_and_predicts_ahead():
+    T, f0, lead = 2e-5, 50.2, 1e-4
+    de = ec.pack_pickup(f0, 2, 2.0, T, lead)
+    d = lambda t: 3e-9 * np.sin(2 * np.pi * f0 * t + 0.4) + 1e-9 * np.sin(4 * np.pi * f0 * t - 1.0)  # noqa: E731
+    for k in range(150000):
+        t = k * T
+        now, pred, rate = ec.effect_estimate(de, float(d(t)) + 2e-9, 0.0, t, T)
+    assert abs(now - d(t)) < 0.02e-9
+    assert abs(pred - d(t + lead)) < 0.02e-9
+
+
+# ---------------------------------------------------------------- effects in the simulated chain
+
+def _open_loop(cfg, effect, u):
+    c = pe.with_plant_effect(cfg, effect)
+    model = ch.ChainModel.from_config(c, None, c.plant_effect)
+    errors = ch.SensorErrors.generate(c, len(u))
+    CH = model.pack(0.0)
+    rec = np.empty((len(u), ch.N_SIG))
+    _ = np.empty(len(u))
+    ch._open_loop(ch.dac_command(model, u), CH, errors.x, errors.i, errors.d, rec, _, model.T)
+    return rec, errors, model
+
+
+def test_chain_creep_is_the_exact_first_order_step_response(short):
+    e = config.PlantEffectConfig(name="creep", creep_gains=[0.02, 0.01], creep_taus=[0.05, 0.2])
+    n = 20000
+    rec, _, model = _open_loop(short, e, np.full(n, 20.0))
+    t = np.arange(1, n + 1) * model.T
+    u_act = rec[-1, ch.SIG_UACT]
+    p = StageParams.from_config(short)
+    g = p.b0bar * ch.operating_kq_of(short, p) / p.a0bar
+    # the drive (reconstruction filter + amplifier) delays the step by its group delay d: to first
+    # order the creep is the step response shifted by d, the rest is O((d / tau)^2) ~ 1e-6
+    d = ec.group_delay(drive(short.daq.reconstruction, short.amplifier.model_copy(update={"gain": 1.0})))
+    want = sum(k * g * u_act * (1 - np.exp(-(t - d) / tau)) for k, tau in zip(e.creep_gains, e.creep_taus))
+    late = t > 0.002
+    np.testing.assert_allclose(rec[late, ch.SIG_XFX], want[late], rtol=2e-5)
+
+
+def test_chain_second_mode_settles_to_its_static_gain(short):
+    e = config.PlantEffectConfig(name="second_resonance", resonance_hz=3000.0, resonance_zeta=0.05, resonance_gain=0.2)
+    rec, _, _ = _open_loop(short, e, np.full(5000, 20.0))
+    p = StageParams.from_config(short)
+    assert rec[-1, ch.SIG_XFX] == pytest.approx(0.2 * p.b0bar / p.a0bar * rec[-1, ch.SIG_Q], rel=1e-6)
+
+
+def test_chain_disturbance_is_real_displacement(short):
+    e = config.PlantEffectConfig(name="periodic_disturbance", pickup_hz=50.0, pickup_amplitudes=[3e-9])
+    rec, errors, model = _open_loop(short, e, np.zeros(3000))
+    S = model.substeps
+    np.testing.assert_array_equal(rec[:, ch.SIG_XFX], errors.d[S::S][: len(rec)])
+    assert np.max(np.abs(errors.d)) == pytest.approx(3e-9, rel=1e-3)
+
+
+def test_no_effect_leaves_the_chain_untouched(short):
+    rec0, _, _ = _open_loop(short, None, np.full(500, 10.0))
+    assert np.all(rec0[:, ch.SIG_XFX] == 0.0)
+
+
+# ---------------------------------------------------------------- closed loop: before and after
+
+def _three(cfg, name, scenario):
+    e = pe.effect_config(cfg, name)
+    c = pe.with_plant_effect(cfg, e)
+    s = by_name(scenario)
+    return run_scenario(cfg, s).rms, run_scenario(c, s).rms, run_scenario(c, s, augmented=e).rms
+
+
+@pytest.mark.parametrize("name, scenario, gain", [
+    ("creep", "ff_hc", 3.0), ("creep", "iss", 2.0), ("drift", "ff_hc", 5.0), ("drift", "iss_hc", 4.0),
+    ("periodic_disturbance", "ff_hc", 1.5), ("actuator_dynamics", "ff_hc", 1.4),
+])
+def test_augmented_model_cuts_the_tracking_error(short, name, scenario, gain):
+    base, before, after = _three(short, name, scenario)
+    assert before / after >= gain
+    assert after < 2.0 * base
+
+
+@pytest.mark.parametrize("name", ["actuator_dynamics", "periodic_disturbance"])
+def test_augmented_model_restores_the_nominal_stage(short, name):
+    base, before, after = _three(short, name, "ff_hc")
+    assert after == pytest.approx(base, rel=0.1)
+    assert before > 1.3 * base
+
+
+def test_notch_does_not_hurt_where_the_mode_hardly_matters(short):
+    base, before, after = _three(short, "second_resonance", "iss_hc")
+    assert after <= 1.1 * before
+    assert before == pytest.approx(base, rel=0.3)   # a 10 Hz triangle barely rings a 3 kHz mode
+
+
+# ---------------------------------------------------------------- diagnosis -> augmented model
+
+def _diag(tmp_path, effect, params, coef, fs=10000.0):
+    p = tmp_path / "diagnosis.json"
+    p.write_text(json.dumps({"effect": effect, "sample_rate_hz": fs,
+                             "augmented": {"effect": effect, "params": params, "coefficients": coef}}))
+    return p
+
+
+def test_diagnosis_supplies_the_augmented_model(tmp_path, short):
+    a0bar = 1.2e8
+    g = (3.3 - 0.5) / a0bar
+    p = _diag(tmp_path, "creep", {"a0bar": a0bar, "creep_tau_1": 0.25, "creep_tau_2": 2.5},
+              {"b0bar*c": 3.3, "b0bar*b": 0.5, "creep_gain_1": 0.03 * g, "creep_gain_2": 0.01 * g})
+    m = pe.model_from_diagnosis(p, pe.effect_config(short, "creep"), short)
+    assert m.creep_gains == pytest.approx([0.03, 0.01], rel=1e-12)
+    assert m.creep_taus == [0.25, 2.5]
+    p = _diag(tmp_path, "actuator_dynamics", {"actuator_bandwidth_hz": 900.0, "actuator_delay": 1}, {})
+    m = pe.model_from_diagnosis(p, pe.effect_config(short, "actuator_dynamics"), short)
+    assert (m.actuator_bandwidth_hz, m.actuator_delay) == (900.0, 5)   # 1 sample at 10 kHz = 5 at 50 kHz
+
+
+def test_diagnosis_of_another_effect_or_garbage_is_refused(tmp_path, short):
+    p = _diag(tmp_path, "drift", {}, {})
+    with pytest.raises(pe.DiagnosisError, match="names 'drift'"):
+        pe.model_from_diagnosis(p, pe.effect_config(short, "creep"), short)
+    p.write_text("{not json")
+    with pytest.raises(pe.DiagnosisError, match="not a diagnosis.json"):
+        pe.model_from_diagnosis(p, pe.effect_config(short, "creep"), short)
+
+
+# ---------------------------------------------------------------- the command
+
+def test_run_plant_effect_writes_before_and_after_deterministically(tmp_path):
+    runner = CliRunner()
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"o{k}"
+        res = runner.invoke(app, ["run", str(SHORT), "--plant-effect", "drift", "--scenario", "ff_hc",
+                                  "--out", str(out), "--record-every", "50"])
+        assert res.exit_code == 0, res.output
+        outs.append((out / "plant_effect_drift.csv").read_bytes())
+    assert outs[0] == outs[1]
+    lines = outs[0].decode().splitlines()
+    assert lines[0].startswith("scenario,label,rms_no_effect_um,rms_nominal_um,rms_augmented_um")
+    row = lines[1].split(",")
+    assert float(row[3]) > 5 * float(row[4])
+    md = (tmp_path / "o0" / "plant_effect_drift.md").read_text()
+    assert "thermal drift" in md and "augmented model from the truth plant's parameters" in md
+    assert (tmp_path / "o0" / "plant_effect_drift" / "ff_hc_augmented.rrd").stat().st_size > 0
+    assert (tmp_path / "o0" / "plant_effect_drift" / "ff_hc_nominal.mcap").stat().st_size > 0
+
+
+@pytest.mark.parametrize("args, text", [
+    (["--plant-effect", "wobble"], "unknown effect 'wobble'"),
+    (["--diagnosis", "nowhere.json"], "--diagnosis needs --plant-effect"),
+    (["--plant-effect", "creep", "--diagnosis", "nowhere.json"], "cannot read"),
+])
+def test_bad_plant_effect_arguments_exit_2(tmp_path, args, text):
+    res = CliRunner().invoke(app, ["run", str(SHORT), "--out", str(tmp_path), "--no-record", *args])
+    assert res.exit_code == 2
+    assert text in res.output
+    assert not list(tmp_path.glob("plant_effect_*.csv"))
+
+
+def test_impossible_plant_effect_in_the_config_is_one_line(tmp_path):
+    text = SHORT.read_text() + '\n[plant_effect]\nname = "actuator_dynamics"\nactuator_delay = 7\n'
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    res = CliRunner().invoke(app, ["run", str(bad), "--out", str(tmp_path)])
+    assert res.exit_code == 2
+    assert "actuator_delay" in res.output and "Traceback" not in res.output
