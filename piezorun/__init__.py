@@ -1,1 +1,30 @@
+"""piezorun: batch experiment runner for piezoelectric nanopositioner tracking control."""
+
 __version__ = "0.1.0"
+
+
+def _numba_cache_dir() -> None:
+    """Point numba's on-disk cache at a folder named by a hash of piezorun's sources.
+
+    numba keys a cached kernel on its own file only, yet a kernel carries the (inlined) code of
+    the kernels it calls from other files: after an edit or upgrade of, say, daq/chain.py, the
+    cached closed loop of experiments/loop.py would run the old chain on the new data layout.
+    One folder per source state makes that impossible. Set before any kernel is decorated.
+    """
+    import hashlib
+    import os
+    from pathlib import Path
+
+    import numba
+
+    src = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for p in sorted(src.rglob("*.py")):
+        h.update(p.relative_to(src).as_posix().encode())
+        h.update(p.read_bytes())
+    base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "piezorun", "numba")
+    numba.config.CACHE_DIR = os.path.join(base, h.hexdigest()[:16])
+
+
+_numba_cache_dir()

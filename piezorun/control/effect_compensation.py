@@ -100,7 +100,7 @@ def pack_prefilter(sys: DiscreteLTI | None, mode: int) -> np.ndarray:
     return np.concatenate([[float(mode)], pack_lti(sys)])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def prefilter(PF: np.ndarray, u: float) -> float:
     """Output of the PF block for the input u held over this sample; then one step."""
     y = lti_output(PF, 1, u)
@@ -135,7 +135,7 @@ def pack_none() -> np.ndarray:
     return np.zeros(DE_HEAD)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def effect_estimate(DE: np.ndarray, r: float, u_applied: float, t: float, T: float) -> tuple[float, float, float]:
     """One sample of the DE block: (estimate now, prediction `lead` s ahead, its rate).
 

@@ -11,13 +11,13 @@ from __future__ import annotations
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def static_gain(b0bar: float, kq: float, a0bar: float) -> float:
     """g = b0bar K_q / a0bar [m/V]: DC gain of (6) with q = K_q u."""
     return b0bar * kq / a0bar
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def feedforward(yr: float, dyr: float, g: float) -> tuple[float, float]:
     """(u [V], du/dt [V/s]) from the reference and its derivative."""
     return yr / g, dyr / g

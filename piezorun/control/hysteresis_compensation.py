@@ -27,7 +27,7 @@ from numba import njit
 from .lambertw import lambertw0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def qh_hat_step(qh0: float, u0: float, u1: float, direction: float, a: float, b: float, c: float, kq: float) -> float:
     """q_h_hat at u1 from q_h_hat = qh0 at u0 along the branch of ``direction`` (+1/-1), (30)/(31) [C]."""
     s = 1.0 if direction >= 0.0 else -1.0
@@ -46,7 +46,7 @@ def qh_hat_step(qh0: float, u0: float, u1: float, direction: float, a: float, b:
     return s * (c * y - b) / a
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def qh_hat_rate(qh: float, du: float, direction: float, a: float, b: float, c: float, kq: float) -> float:
     """Right-hand side of (29): dq_h_hat/dt for du/dt = du [C/s]."""
     s = 1.0 if direction >= 0.0 else -1.0
@@ -54,7 +54,7 @@ def qh_hat_rate(qh: float, du: float, direction: float, a: float, b: float, c: f
     return -kq * y / (1.0 - y) * du
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def compensate(u: float, du: float, qh: float, a: float, b: float, c: float, kq: float) -> tuple[float, float]:
     """(u* [V], du*/dt [V/s]) of (27) and its derivative, with dq_h_hat/dt from (29)."""
     u_star = (kq / c) * u - qh / c

@@ -30,7 +30,7 @@ from __future__ import annotations
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def iss_law(
     x1: float, v1: float, yr: float, dyr: float, a0p: float, beta_hat: float,
     varsigma: float, c1: float, kappa1: float,

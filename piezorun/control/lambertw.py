@@ -14,7 +14,7 @@ from numba import njit
 _INV_E = math.exp(-1.0)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def lambertw0(z: float) -> float:
     """W0(z) for z in [-1/e, 0]; z below -1/e is clamped to the branch point (W = -1)."""
     if z <= -_INV_E:

@@ -113,7 +113,7 @@ def pack(d: ObserverDesign, xh0) -> np.ndarray:
     return np.concatenate([d.K.ravel(), d.Phi.ravel(), d.Gam.ravel(), np.asarray(xh0, dtype=float), np.zeros(12)])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def observer_step(
     O: np.ndarray, y1: float, y2: float, u: float, du: float,
     b0bar_hat: float, a_hat: float, b_hat: float, c_hat: float,

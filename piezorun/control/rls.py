@@ -28,7 +28,7 @@ def pack(theta0, p0: float, lo, hi, scale) -> np.ndarray:
                            np.asarray(lo, float), np.asarray(hi, float), np.asarray(scale, float)])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def offsets(R: np.ndarray) -> tuple[int, int, int, int, int, int, int, int]:
     """(n, theta, P, phi, Pphi, lo, hi, scale) offsets of the block."""
     n = int(R[0])
@@ -42,7 +42,7 @@ def offsets(R: np.ndarray) -> tuple[int, int, int, int, int, int, int, int]:
     return n, th, P, phi, pp, lo, hi, sc
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def rls_step(R: np.ndarray, z: float, dt: float, lam: float, r0: float) -> tuple[float, float]:
     """One Euler step of Table 2 in place, with the regressor in the block's phi; returns (eps, m^2)."""
     n, th, P, phi, pp, _, _, _ = offsets(R)
@@ -70,7 +70,7 @@ def rls_step(R: np.ndarray, z: float, dt: float, lam: float, r0: float) -> tuple
     return eps, m2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def p_norm(R: np.ndarray) -> float:
     n, _, P, _, _, _, _, _ = offsets(R)
     acc = 0.0
@@ -79,7 +79,7 @@ def p_norm(R: np.ndarray) -> float:
     return math.sqrt(acc)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def project_box(R: np.ndarray, first: int, count: int) -> bool:
     """Clip theta[first:first+count] into the block's [lo, hi]; True if the projection engaged."""
     _, th, _, _, _, lo, hi, _ = offsets(R)
@@ -94,7 +94,7 @@ def project_box(R: np.ndarray, first: int, count: int) -> bool:
     return hit
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def project_hysteresis(R: np.ndarray, margin: float) -> bool:
     """Keep gamma/alpha >= (1 + margin) beta for theta = (alpha, beta, gamma)/scale, inside the box.
 

@@ -26,7 +26,8 @@ from ..plant.parameters import StageParams, operating_kq
 from ..plant.stage import stage_substep
 from .amplifier import drive
 from .converter import quantize
-from .filters import DiscreteLTI, butterworth, discretize, lti_output, lti_state, lti_step, pack_lti
+from .filters import (DiscreteLTI, butterworth, discretize, pack_sampled, sampled_add, sampled_begin, sampled_end,
+                      sampled_hold_advance, sampled_node_output, sampled_output, sampled_state)
 from .sensors import disturbance
 
 # Rows of the per-sample truth/DAQ record written by chain_sample.
@@ -120,7 +121,8 @@ class ChainModel:
 
     def pack(self, qh0: float = 0.0) -> np.ndarray:
         """The chain array at rest (q_h = qh0): constants, block offsets, state, record row."""
-        drive_, aax, aai = pack_lti(self.drive), pack_lti(self.aa_x), pack_lti(self.aa_i)
+        S = self.substeps
+        drive_, aax, aai = pack_sampled(self.drive, S), pack_sampled(self.aa_x, S), pack_sampled(self.aa_i, S)
         o_drive = C_MECH + MECH_SIZE
         o_aax = o_drive + len(drive_)
         o_aai = o_aax + len(aax)
@@ -150,7 +152,7 @@ def chain_state_indices(CH: np.ndarray) -> list[int]:
     for key in (C_O_DRIVE, C_O_AAX, C_O_AAI):
         o = int(CH[key])
         n = int(CH[o])
-        xs = lti_state(CH, o)
+        xs = sampled_state(CH, o)
         idx += list(range(xs, xs + n))
     return idx
 
@@ -180,7 +182,7 @@ class SensorErrors:
         return cls(x=x, i=i, x_bias=xb, i_bias=ib, d=d)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def effects_substep(CH, o, u0, u1, q0, q1, d1):
     """Advance the truth plant's effects block at o over one substep; return their displacement [m]
     at its end: creep elements on the actuator voltage u0 -> u1 [V], the second mode driven by the
@@ -199,7 +201,7 @@ def effects_substep(CH, o, u0, u1, q0, q1, d1):
     return xe
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def chain_sample(k, v_dac, CH, ex, ei, ed):
     """Advance the hardware over sample k with DAC output v_dac [V].
 
@@ -215,22 +217,27 @@ def chain_sample(k, v_dac, CH, ex, ei, ed):
     base = k * S
     q_start = q
     xe = 0.0
+    # the filters are linear: each takes its inputs at the substep nodes and advances once per sample
+    sampled_begin(CH, oax, vx)
+    sampled_begin(CH, oai, 0.0)
     for j in range(S):
-        lti_step(CH, od, v_dac, v_dac)  # ZOH: the DAC output is constant over the sample
-        u1 = lti_output(CH, od, v_dac)
+        # ZOH: the DAC output is constant over the sample; the drive's output at node j + 1
+        u1 = sampled_node_output(CH, od, j + 1, v_dac)
         q0 = q
         qh, q = stage_substep(CH, C_MECH, qh, u, u1, q0, a, b, c)
         if ofx > 0:
             xe = effects_substep(CH, ofx, u, u1, q0, q, ed[base + j + 1] if CH[ofx + 2] > 0 else 0.0)
         u = u1
         i_avg = (q - q0) / h
-        vx1 = (CH[C_MECH + 8] + xe + ex[base + j + 1]) / gx
-        lti_step(CH, oax, vx, vx1)
-        vx = vx1
+        vx = (CH[C_MECH + 8] + xe + ex[base + j + 1]) / gx
+        sampled_add(CH, oax, j + 1, vx)      # FOH between the nodes
         vi = (i_avg + ei[base + j]) / gi
-        lti_step(CH, oai, vi, vi)
-    yx = lti_output(CH, oax, vx)
-    yi = lti_output(CH, oai, vi)
+        sampled_add(CH, oai, j, vi)          # ZOH: held over substep j
+    sampled_hold_advance(CH, od, v_dac)
+    sampled_end(CH, oax)
+    sampled_end(CH, oai)
+    yx = sampled_output(CH, oax, vx)
+    yi = sampled_output(CH, oai, vi)
     adc_x = quantize(yx, CH[C_ADC_MIN], CH[C_ADC_MAX], int(CH[C_ADC_BITS]))
     adc_i = quantize(yi, CH[C_ADC_MIN], CH[C_ADC_MAX], int(CH[C_ADC_BITS]))
     CH[C_QH], CH[C_U], CH[C_Q], CH[C_VX], CH[C_VI] = qh, u, q, vx, vi
@@ -250,7 +257,7 @@ def chain_sample(k, v_dac, CH, ex, ei, ed):
     return adc_x, adc_i
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def integrate_charge(q_prev: float, i_prev: float, i_now: float, T: float) -> float:
     """Measured charge: trapezoidal running integral of the measured current [C]."""
     return q_prev + 0.5 * T * (i_prev + i_now)

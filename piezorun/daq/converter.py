@@ -8,7 +8,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def quantize(v: float, v_min: float, v_max: float, bits: int) -> float:
     """Nearest code of a ``bits``-bit converter on [v_min, v_max) [V]; saturates at the ends."""
     lsb = (v_max - v_min) / (2.0**bits)

@@ -100,14 +100,14 @@ def pack_lti(sys: DiscreteLTI) -> np.ndarray:
     return np.concatenate([[float(n)], sys.Ad.ravel(), sys.B0, sys.B1, sys.C, [sys.D], np.zeros(2 * n)])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def lti_state(F: np.ndarray, o: int) -> int:
     """Offset of the state x of the block at ``o``."""
     n = int(F[o])
     return o + 2 + n * n + 3 * n
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def lti_step(F: np.ndarray, o: int, u0: float, u1: float) -> None:
     """Advance the filter block at offset o one step in place (input u0 -> u1)."""
     n = int(F[o])
@@ -128,7 +128,7 @@ def lti_step(F: np.ndarray, o: int, u0: float, u1: float) -> None:
         F[xs + i] = F[tmp + i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def lti_output(F: np.ndarray, o: int, u: float) -> float:
     """y = C x + D u of the block at offset o."""
     n = int(F[o])
@@ -153,3 +153,114 @@ def _lti_sim(F, u):
         lti_step(F, 0, u[k - 1], u[k])
         y[k] = lti_output(F, 0, u[k])
     return y
+
+
+# A filter advanced a whole sample of S plant substeps at once (the chain's drive and
+# anti-aliasing filters): the substep recursion is linear, so its S steps collapse into
+#   x_S = Ad^S x_0 + sum_j W_j v_j
+# with v_j the input at node j (FOH: nodes 0..S; ZOH: the held value of substep j, j < S), and
+# the outputs at the nodes of a sample-held input (the drive) into C Ad^j x_0 + s_j v.
+# Packed block:
+#   [n, S, Ad^S (n*n), W ((S+1)*n), R (S*n), s (S), C (n), D, x (n), acc (n)]
+# R, s: node outputs j = 1..S for an input held over the whole sample.
+
+
+def pack_sampled(sys: DiscreteLTI, substeps: int) -> np.ndarray:
+    """Block of ``sys`` (discretised on the substep grid) advanced a whole sample at a time, at rest."""
+    n, S = sys.Ad.shape[0], substeps
+    Ad, B0, B1 = sys.Ad, sys.B0, sys.B1
+    P = [np.linalg.matrix_power(Ad, k) if n else np.zeros((0, 0)) for k in range(S + 1)]
+    W = np.zeros((S + 1, n))
+    for j in range(S + 1):
+        if j < S:
+            W[j] += P[S - 1 - j] @ (B0 - B1)
+        if j > 0:
+            W[j] += P[S - j] @ B1
+    R = np.zeros((S, n))
+    s = np.zeros(S)
+    G = np.zeros(n)      # state after j substeps of a held unit input: sum_{i<j} Ad^i B0
+    for j in range(1, S + 1):
+        G = Ad @ G + B0 if n else G
+        R[j - 1] = sys.C @ P[j] if n else R[j - 1]
+        s[j - 1] = (sys.C @ G if n else 0.0) + sys.D
+    return np.concatenate([[float(n), float(S)], P[S].ravel(), W.ravel(), R.ravel(), s, sys.C, [sys.D],
+                           np.zeros(2 * n)])
+
+
+@njit(cache=True, inline="always")
+def sampled_state(F: np.ndarray, o: int) -> int:
+    """Offset of the state x of the sampled block at ``o``."""
+    n = int(F[o])
+    S = int(F[o + 1])
+    return o + 2 + n * n + (S + 1) * n + S * n + S + n + 1
+
+
+@njit(cache=True, inline="always")
+def sampled_node_output(F: np.ndarray, o: int, j: int, v: float) -> float:
+    """Output at substep node j (1..S) of the sample for an input v held over the whole sample
+    (from the state at the sample's start)."""
+    n = int(F[o])
+    S = int(F[o + 1])
+    r = o + 2 + n * n + (S + 1) * n + (j - 1) * n
+    xs = o + 2 + n * n + (S + 1) * n + S * n + S + n + 1
+    y = F[o + 2 + n * n + (S + 1) * n + S * n + j - 1] * v
+    for i in range(n):
+        y += F[r + i] * F[xs + i]
+    return y
+
+
+@njit(cache=True, inline="always")
+def sampled_begin(F: np.ndarray, o: int, v0: float) -> None:
+    """Start a sample: acc = Ad^S x + W_0 v0."""
+    n = int(F[o])
+    S = int(F[o + 1])
+    w = o + 2 + n * n
+    xs = w + (S + 1) * n + S * n + S + n + 1
+    acc = xs + n
+    for i in range(n):
+        a = F[w + i] * v0
+        for k in range(n):
+            a += F[o + 2 + i * n + k] * F[xs + k]
+        F[acc + i] = a
+
+
+@njit(cache=True, inline="always")
+def sampled_add(F: np.ndarray, o: int, j: int, v: float) -> None:
+    """Add node j's input: acc += W_j v."""
+    n = int(F[o])
+    S = int(F[o + 1])
+    w = o + 2 + n * n + j * n
+    acc = o + 2 + n * n + (S + 1) * n + S * n + S + n + 1 + n
+    for i in range(n):
+        F[acc + i] += F[w + i] * v
+
+
+@njit(cache=True, inline="always")
+def sampled_end(F: np.ndarray, o: int) -> None:
+    """Finish a sample: x = acc."""
+    n = int(F[o])
+    xs = sampled_state(F, o)
+    for i in range(n):
+        F[xs + i] = F[xs + n + i]
+
+
+@njit(cache=True, inline="always")
+def sampled_output(F: np.ndarray, o: int, v: float) -> float:
+    """y = C x + D v of the sampled block."""
+    n = int(F[o])
+    xs = sampled_state(F, o)
+    c = xs - n - 1
+    y = F[c + n] * v
+    for i in range(n):
+        y += F[c + i] * F[xs + i]
+    return y
+
+
+@njit(cache=True, inline="always")
+def sampled_hold_advance(F: np.ndarray, o: int, v: float) -> None:
+    """Advance a whole sample with the input v held throughout: x = Ad^S x + (sum_j W_j) v."""
+    S = int(F[o + 1])
+    sampled_begin(F, o, v)
+    for j in range(1, S + 1):
+        sampled_add(F, o, j, v)
+    sampled_end(F, o)

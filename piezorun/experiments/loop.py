@@ -104,7 +104,7 @@ N_CTRL = 36
 E_ALPHA, E_BETA, E_GAMMA, E_KQ, E_Q0, E_B0BAR = range(6)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def board_derivative(BF: np.ndarray, o: int, u: float) -> float:
     """Exact time derivative C (A x + B u) of the board filter block at o (its D is 0)."""
     n = int(BF[o])
@@ -128,7 +128,8 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
     aim at (y_r, or its prefiltered and previewed version of the augmented model); PF and DE the compensators of the
     augmented model (control/effect_compensation.py; mode 0: the nominal loop).
     flags: (use_iss, use_hc, identify, delay, truth plant's extra loop delay, the board's model
-    of that delay) [samples].
+    of that delay) [samples], log every signal (0: only the tracking errors, and every signal
+    in the last row; for sweeps that need the RMS and the final estimates).
     meas = (q_meas, i_meas_prev, x_meas, i_meas): carried over from the quiet segment;
     log[0, :N_SIG] must hold the chain record at t_0.
     red = (reduced-model x1 [m], exp(-a0bar' T), previous q for W(s) q [C],
@@ -136,6 +137,7 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
     """
     use_iss, use_hc, identify, delay = flags[0], flags[1], flags[2], flags[3]
     d_plant, d_board = flags[4], flags[5]
+    log_all = flags[6] != 0
     pf_mode = int(PF[0])
     de_mode = int(DE[0])
     T = cp[CP_T]
@@ -156,6 +158,7 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
     us_f_prev = ctrl[CT_USFPREV]
     for kk in range(n):
         k = k0 + kk
+        full = log_all or kk == n - 1
         q_m, x_m, i_m = meas[0], meas[2], meas[3]
         # ---- parameter estimates in use (SI) ----
         alpha, beta, gamma = est[E_ALPHA], est[E_BETA], est[E_GAMMA]
@@ -237,13 +240,14 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
             est[E_KQ] = Rk[th_k] * est_nom[E_KQ]
             est[E_Q0] = Rk[th_k + 1] * est_nom[E_Q0]
             est[E_B0BAR] = Rb[th_b] * est_nom[E_B0BAR]
-            log[kk, L_PROJECTION] = 1.0 if hit else 0.0
-            log[kk, L_P_NORM_HYST] = p_norm(Rh)
-            log[kk, L_P_NORM_KQ] = p_norm(Rk)
-            log[kk, L_P_NORM_B0BAR] = p_norm(Rb)
-            log[kk, L_M2_HYST] = m2h
-            log[kk, L_M2_KQ] = m2k
-            log[kk, L_M2_B0BAR] = m2b
+            if full:
+                log[kk, L_PROJECTION] = 1.0 if hit else 0.0
+                log[kk, L_P_NORM_HYST] = p_norm(Rh)
+                log[kk, L_P_NORM_KQ] = p_norm(Rk)
+                log[kk, L_P_NORM_B0BAR] = p_norm(Rb)
+                log[kk, L_M2_HYST] = m2h
+                log[kk, L_M2_KQ] = m2k
+                log[kk, L_M2_B0BAR] = m2b
         # ---- controller ----
         g = static_gain(b0_h, kq_h, cp[CP_A0BAR])
         # (22) with the identified constant: c u + q_h ~ K_q u + q0. With compensation,
@@ -295,32 +299,33 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
             q_est = kq_h * u + q0 + red[3]
             red[0] = phi_r * red[0] + (1.0 - phi_r) * (b0_h / cp[CP_A0BAR]) * q_est
         # ---- log what is known at t_k ----
-        log[kk, L_YR] = yr[kk]
-        log[kk, L_DYR] = dyr[kk]
-        log[kk, L_X_MEAS] = x_m
-        log[kk, L_I_MEAS] = i_m
-        log[kk, L_Q_MEAS] = q_m
-        for j in range(6):
-            log[kk, L_XH_X1 + j] = O[O_XH + j]
-        log[kk, L_X1B_TRUE] = x1b_true[kk]
-        log[kk, L_IB_TRUE] = ib_true[kk]
-        log[kk, L_U] = u
-        log[kk, L_DU] = du
-        log[kk, L_U_STAR] = u_star
-        log[kk, L_DU_STAR] = du_star
-        log[kk, L_QH_HAT] = qh_hat
-        log[kk, L_X_REDUCED] = x_red
-        log[kk, L_S1] = s1
-        log[kk, L_Z1] = z1
-        log[kk, L_EFFECT_HAT] = x_fx
-        log[kk, L_U_CMD] = u_cmd
-        log[kk, L_ALPHA_HAT] = est[E_ALPHA]
-        log[kk, L_BETA_HAT] = est[E_BETA]
-        log[kk, L_GAMMA_HAT] = est[E_GAMMA]
-        log[kk, L_KQ_HAT] = est[E_KQ]
-        log[kk, L_Q0_HAT] = est[E_Q0]
-        log[kk, L_B0BAR_HAT] = est[E_B0BAR]
-        log[kk, L_BETA_ISS_HAT] = beta_iss
+        if full:
+            log[kk, L_YR] = yr[kk]
+            log[kk, L_DYR] = dyr[kk]
+            log[kk, L_X_MEAS] = x_m
+            log[kk, L_I_MEAS] = i_m
+            log[kk, L_Q_MEAS] = q_m
+            for j in range(6):
+                log[kk, L_XH_X1 + j] = O[O_XH + j]
+            log[kk, L_X1B_TRUE] = x1b_true[kk]
+            log[kk, L_IB_TRUE] = ib_true[kk]
+            log[kk, L_U] = u
+            log[kk, L_DU] = du
+            log[kk, L_U_STAR] = u_star
+            log[kk, L_DU_STAR] = du_star
+            log[kk, L_QH_HAT] = qh_hat
+            log[kk, L_X_REDUCED] = x_red
+            log[kk, L_S1] = s1
+            log[kk, L_Z1] = z1
+            log[kk, L_EFFECT_HAT] = x_fx
+            log[kk, L_U_CMD] = u_cmd
+            log[kk, L_ALPHA_HAT] = est[E_ALPHA]
+            log[kk, L_BETA_HAT] = est[E_BETA]
+            log[kk, L_GAMMA_HAT] = est[E_GAMMA]
+            log[kk, L_KQ_HAT] = est[E_KQ]
+            log[kk, L_Q0_HAT] = est[E_Q0]
+            log[kk, L_B0BAR_HAT] = est[E_B0BAR]
+            log[kk, L_BETA_ISS_HAT] = beta_iss
         # true position at t_k: the chain's record of the last sample (mechanics + effects)
         log[kk, L_ERROR] = CH[orec + SIG_X1] + CH[orec + SIG_XFX] - yr[kk]
         log[kk, L_ERROR_MEASURED] = (x_m - O[O_XH + 3]) - yr[kk]
@@ -330,10 +335,11 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
         idx = k - delay - d_plant
         v_cmd = ctrl[CT_CMD + idx % 8] / cp[CP_AMP] if idx >= 0 else 0.0
         v_dac = quantize(v_cmd, dac_min, dac_max, dac_bits)
-        log[kk, L_V_DAC] = v_dac
+        if full:
+            log[kk, L_V_DAC] = v_dac
         ax_, ai_ = chain_sample(k, v_dac, CH, ex, ei, ed)
         # the chain's record is the truth at the END of the sample: it belongs to row k+1
-        if kk + 1 < n:
+        if kk + 1 < n and (log_all or kk + 2 == n):
             for j in range(N_SIG):
                 log[kk + 1, j] = CH[orec + j]
         if not math.isfinite(CH[C_MECH + 8]):

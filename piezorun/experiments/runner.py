@@ -154,11 +154,14 @@ class Loop:
         return -1 if kf < 0 else k0 + kf
 
 
-def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None, augmented=None) -> Loop:
+def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None, augmented=None,
+            log_all: bool = True) -> Loop:
     """Quiet segment, observer design and initial estimates for ``scenario``: a ready Loop.
 
     The truth plant carries ``cfg.plant_effect`` (if any); ``augmented`` (a PlantEffectConfig)
     builds the compensators on the model augmented with that effect, None on the nominal model.
+    ``log_all`` False: the log keeps the tracking errors and the last row only (RMS and final
+    estimates; every other signal is nan).
     """
     p = StageParams.from_config(cfg)
     model = ChainModel.from_config(cfg, p, cfg.plant_effect)
@@ -251,7 +254,7 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
 
         yc, dyc = filter_reference(aug.reference_filter, t, yc, dyc)
     flags = np.array([int(scenario.use_iss), int(scenario.use_hc), int(identify), cfg.experiment.computation_delay,
-                      d_plant, aug.delay])
+                      d_plant, aug.delay, int(log_all)])
     args = dict(
         flags=flags, cp=cp, ctrl=np.zeros(N_CTRL), est=est, est_nom=est_nom, Rh=Rh, Rk=Rk, Rb=Rb,
         O=pack_observer(obs, xh), WM=WM, red=red, yr=yr, dyr=dyr, yc=yc, dyc=dyc, soft=soft,
@@ -305,14 +308,15 @@ def augmented_blocks(cfg: Config, m, T: float) -> Augmented:
     return Augmented(none_pf, ec.pack_pickup(m.pickup_hz, m.pickup_harmonics, m.pickup_bandwidth_hz, T, lead))
 
 
-def run_scenario(cfg: Config, scenario: Scenario, sink=None, chunk: float = 0.1, augmented=None) -> ScenarioResult:
+def run_scenario(cfg: Config, scenario: Scenario, sink=None, chunk: float = 0.1, augmented=None,
+                 log_all: bool = True) -> ScenarioResult:
     """Simulate ``scenario`` on the stage and DAQ chain of ``cfg``.
 
     With a ``sink`` (``write(t, log_rows, truth)``), the loop runs in chunks of ``chunk``
     seconds of simulated time and every finished chunk is handed over at once, so
     recordings grow while the run goes and an interruption loses at most one chunk.
     """
-    loop = prepare(cfg, scenario, augmented=augmented)
+    loop = prepare(cfg, scenario, augmented=augmented, log_all=log_all or sink is not None)
     t, window, log = loop.t, loop.window, loop.args["log"]
     n = len(t)
     step = n if sink is None else max(int(round(chunk * cfg.daq.sample_rate_hz)), 1)

@@ -173,7 +173,7 @@ def run_case(config_json: str, scenarios: list[str]) -> list[dict]:
     rows = []
     for name in scenarios:
         try:
-            r = run_scenario(cfg, by_name(name))
+            r = run_scenario(cfg, by_name(name), log_all=False)   # RMS and final estimates only
             row = {"scenario": name, "status": r.status, "error": r.message,
                    "rms_um": r.rms * UM, "rms_measured_um": r.rms_measured * UM}
             for p in ("alpha_hat", "beta_hat", "gamma_hat", "kq_hat", "b0bar_hat"):

@@ -40,7 +40,7 @@ def ch_original_step(w0: float, u0: float, u1: float, alpha: float, beta: float,
     return k * u1 + off + (w0 - off - k * u0) * math.exp(alpha * (u1 - u0))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def qh_step(qh0: float, u0: float, u1: float, a: float, b: float) -> float:
     """Exact solution of (15) for monotone u from u0 to u1: (13) or (14) [C].
 

@@ -72,7 +72,7 @@ def pack_foh(d: FohDiscretization, x0=(0.0, 0.0)) -> np.ndarray:
     return np.concatenate([d.Phi.ravel(), d.G0[:, 0], d.G1[:, 0], np.asarray(x0, dtype=float)])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def foh_step2(F: np.ndarray, o: int, u0: float, u1: float) -> None:
     """One exact FOH step of the 2-state block at offset o, in place."""
     d = u1 - u0

@@ -16,7 +16,7 @@ from .hysteresis import qh_step
 from .mechanics import foh_step2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def stage_substep(F: np.ndarray, om: int, qh: float, u0: float, u1: float, q0: float,
                   a: float, b: float, c: float) -> tuple[float, float]:
     """Advance the mechanics block at F[om:] over one substep; return (q_h, q) at its end [C]."""
