@@ -32,3 +32,15 @@ def test_branch_point_and_clamp():
     assert lambertw0(-np.exp(-1)) == -1.0
     assert lambertw0(-1.0) == -1.0   # outside the domain: clamped to the branch point
     assert lambertw0(0.0) == 0.0
+
+
+def test_warm_start_converges_to_the_same_root():
+    """The compensator starts Halley at the last sample's W: same result, to the same tolerance."""
+    rng = np.random.default_rng(5)
+    z = -rng.uniform(1e-6, np.exp(-1) - 1e-9, 5000)
+    ref = lambertw(z, 0).real
+    for rel in (1e-6, 1e-3, 0.05):
+        start = np.clip(ref * (1 + rel * rng.standard_normal(len(z))), -1 + 1e-12, 0.0)
+        ours = np.array([lambertw0(x, s) for x, s in zip(z, start)])
+        cond = 1.0 + 1.0 / np.abs(1.0 + ref)
+        assert np.all(np.abs(ours - ref) / np.abs(ref) < 4e-15 * cond + 1e-15)

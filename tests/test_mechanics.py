@@ -97,3 +97,30 @@ def test_charge_input_model_6_follows_from_4_and_5(params):
         err.append(np.max(np.abs(x6 - x5)) / np.ptp(x5))
     assert err[1] < 1e-7
     assert err[0] / err[1] == pytest.approx(4.0, rel=0.1)
+
+
+def test_batch_positions_equal_the_one_column_simulation():
+    """positions() (columns side by side, every k-th node) is simulate() column by column, sampled."""
+    from piezorun.plant.mechanics import positions, simulate, state_space
+
+    A, B = state_space(1.17e8, 491.0, 2.0)
+    h, n = 2.5e-5, 4001
+    rng = np.random.default_rng(2)
+    U = np.cumsum(rng.standard_normal((n, 3)), axis=0)
+    X0 = np.array([U[0] / 1.17e8 * 2.0, [0.0, 1e-3, -1e-3]])
+    t = np.arange(n) * h
+    ref = np.stack([simulate(A, B, t, U[:, j], X0[:, j])[::4, 0] for j in range(3)], axis=1)
+    np.testing.assert_array_equal(positions(A, B, h, U, X0, 4), ref)
+    np.testing.assert_array_equal(positions(A, B, h, U[:, 1:], X0[:, 1:], 1)[:, 0],
+                                  simulate(A, B, t, U[:, 1], X0[:, 1])[:, 0])
+
+
+def test_drift_hat_functions():
+    """drift_basis: hat j is max(0, 1 - |s - j|) on the knot coordinate s, j = 1..knots."""
+    from piezorun.plant.effects import drift_basis
+
+    t = np.linspace(0.3, 7.9, 1001)
+    for knots in (1, 4, 7):
+        s = (t - t[0]) / (t[-1] - t[0]) * knots
+        ref = np.stack([np.clip(1.0 - np.abs(s - j), 0.0, None) for j in range(1, knots + 1)], axis=1)
+        np.testing.assert_allclose(drift_basis(t, knots).toarray(), ref, rtol=0, atol=1e-15)

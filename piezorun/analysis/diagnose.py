@@ -7,8 +7,9 @@
 2. Segments: interleaved blocks; the fit uses the even blocks (identification), the residual
    is judged on the odd blocks (validation). Interleaving lets slow effects such as drift be
    represented across the whole record while every score is on data the fit did not see.
-3. For each effect of plant/effects.py, the augmented model is fitted jointly with all nominal
-   parameters; its score is the validation BIC, N ln(RSS/N) + k ln N (k: parameters added).
+3. For each effect of plant/effects.py, the augmented model is fitted jointly with the nominal
+   parameters (a second mode: with the mechanics a0bar, a1 and the linear products, the hysteresis
+   rate staying at the nominal fit; drift, an additive sensor effect: with the linear part); its score is the validation BIC, N ln(RSS/N) + k ln N (k: parameters added).
 4. The best effect is taken only if its BIC gain is significant and its residual is either
    consistent with the noise floor or at least halved; ``none`` when the nominal residual is
    already at the noise floor (estimated from the data), ``unexplained`` otherwise.
@@ -23,13 +24,14 @@ from pathlib import Path
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
+from scipy.sparse import diags as sparse_diag
 from scipy.optimize import least_squares
 
 from ..plant import effects as fx
 from ..plant.parameters import StageParams
 from . import residual as rs
 from .measured import MeasuredRun
-from .model import Drive, charge_basis, displacement_basis
+from .model import Drive, charge_basis, charge_columns, drive_path, mechanics
 
 NM = 1e9
 NOMINAL = "nominal"
@@ -81,62 +83,87 @@ class Problem:
         self._drift: np.ndarray | None = None
 
     # ----- design -----
-    def columns(self, effect: str, nl: np.ndarray, extra: dict) -> tuple[np.ndarray, list[str]]:
-        a, a0bar, a1 = np.exp(nl[:3])
+    def _cached(self, key, make):
+        # a least-squares step varies one parameter at a time: the drive path depends on the
+        # drive only, the charge basis on a too, the mechanics on a0bar, a1, a mode on its own
+        # parameters. Least recently used first out (a fine-grid basis is tens of MB).
+        v = self._cache.pop(key, None)
+        if v is None:
+            v = make()
+            while len(self._cache) >= 16:
+                self._cache.pop(next(iter(self._cache)))
+        self._cache[key] = v
+        return v
+
+    def charge(self, a: float, drive: Drive = Drive()) -> np.ndarray:
+        """Fine-grid charge columns [u_act, h1, h0] (analysis/model.py), cached."""
+        path = self._cached(("drive", drive), lambda: drive_path(self.run.u, self.T, self.fine, drive))
+        return self._cached(("charge", a, drive), lambda: charge_columns(*path, a))
+
+    def columns(self, effect: str, nl: np.ndarray, extra: dict):
+        """(dense design (n, k), sparse design block or None, column names)."""
+        a, a0bar, a1 = (float(v) for v in np.exp(nl[:3]))
         drive = Drive()
         if effect == "actuator_dynamics":
             drive = Drive(int(extra["delay"]), 1.0 / (2 * math.pi * float(np.exp(nl[3]))))
-        key = (float(a), float(a0bar), float(a1), drive)
-        X = self._cache.get(key)
-        if X is None:
-            # effect parameters are varied with the nominal ones fixed: keep recent bases
-            X = displacement_basis(self.run.u, self.T, self.fine, a, a0bar, a1, drive)
-            if len(self._cache) > 64:
-                self._cache.clear()
-            self._cache[key] = X
-        cols = [X[:, 0], X[:, 1], X[:, 2], np.ones(len(self.x))]
+        h = self.T / self.fine
+        X = self._cached((a, a0bar, a1, drive),
+                         lambda: mechanics(self.charge(a, drive), h, a0bar, a1, self.fine))
+        blocks = [X, np.ones((len(self.x), 1))]
+        sparse_block = None
         names = ["b0bar*c", "b0bar*b", "b0bar*qh0", "x_offset"]
         if effect == "creep":
-            for j, ltau in enumerate(nl[3:5]):
-                cols.append(fx.lowpass(self.run.u, self.T, float(np.exp(ltau))))
-                names.append(f"creep_gain_{j + 1}")
+            blocks.append(np.stack([fx.lowpass(self.run.u, self.T, float(np.exp(lt))) for lt in nl[3:5]], axis=1))
+            names += ["creep_gain_1", "creep_gain_2"]
         elif effect == "second_resonance":
-            ck = ("charge", float(a))
-            C = self._cache.get(ck)
-            if C is None:
-                C = charge_basis(self.run.u, self.T, self.fine, a)[0]
-                self._cache[ck] = C
-            h = self.T / self.fine
             f2, z2 = float(np.exp(nl[3])), float(np.exp(nl[4]))
-            cols += [fx.mode(C[:, j], h, f2, z2)[:: self.fine] for j in (0, 1)]
+            C = self.charge(a)
+            blocks.append(self._cached(("mode", a, f2, z2), lambda: fx.mode(C[:, :2], h, f2, z2, self.fine)))
             names += ["mode2_u", "mode2_h1"]
         elif effect == "drift":
             if self._drift is None:
                 self._drift = fx.drift_basis(self.run.t, self.drift_degree)
-            cols += list(self._drift.T)
+            sparse_block = self._drift
             names += [f"drift_knot{d}" for d in range(1, self.drift_degree + 1)]
         elif effect == "periodic_disturbance":
-            P = fx.periodic_basis(self.run.t, float(nl[3]), 3)
-            cols += list(P.T)
+            blocks.append(fx.periodic_basis(self.run.t, float(nl[3]), 3))
             names += [f"pickup_{'sin' if j % 2 == 0 else 'cos'}{j // 2 + 1}" for j in range(6)]
-        return np.stack(cols, axis=1), names
+        # row-major blocks side by side: one pass (stacking strided columns is several times slower)
+        return np.concatenate(blocks, axis=1), sparse_block, names
 
     def solve(self, effect: str, nl: np.ndarray, extra: dict):
-        X, names = self.columns(effect, nl, extra)
-        Xi = X[self.ident] * NM
-        scale = np.maximum(np.abs(Xi).max(axis=0), 1e-30)
-        Xs = Xi / scale
+        """(linear coefficients, model over the whole record [m], names) by least squares on the
+        identification segment: normal equations of the column-scaled problem (Cholesky), fast for
+        tall matrices (the squared condition number, < 1e10 here, leaves ~1e-6 relative accuracy).
+        A sparse block (the drift's hat functions) enters the normal equations blockwise."""
+        X, S, names = self.columns(effect, nl, extra)
+        Xs = X[self.ident]
+        scale = np.maximum(np.abs(Xs).max(axis=0), 1e-30 / NM)
+        Xs /= scale                      # in place
         y = self.x[self.ident] * NM
-        # normal equations of the column-scaled problem (Cholesky): fast for tall matrices; the
-        # squared condition number (< 1e10 here) still leaves ~1e-6 relative accuracy
         G = Xs.T @ Xs
+        rhs = Xs.T @ y
+        if S is not None:
+            Ss = S[self.ident]
+            s_scale = np.maximum(np.asarray(abs(Ss).max(axis=0).todense()).ravel(), 1e-30 / NM)
+            Ss = Ss @ sparse_diag(1.0 / s_scale)
+            C = np.asarray((Ss.T @ Xs))
+            G = np.block([[G, C.T], [C, (Ss.T @ Ss).toarray()]])
+            rhs = np.r_[rhs, Ss.T @ y]
+            scale = np.r_[scale, s_scale]
+        scale *= NM                      # the solve is in nanometres
         try:
             c, low = cho_factor(G)
-            coef = cho_solve((c, low), Xs.T @ y)
-        except np.linalg.LinAlgError:
-            coef, *_ = np.linalg.lstsq(Xs, y, rcond=None)
+            coef = cho_solve((c, low), rhs)
+        except np.linalg.LinAlgError:   # numerically singular: least squares on the design itself
+            A = Xs if S is None else np.c_[Xs, Ss.toarray()]
+            coef = np.linalg.lstsq(A, y, rcond=None)[0]
         coef = coef / scale
-        return coef, X @ coef, names
+        k = X.shape[1]
+        model = X @ coef[:k]
+        if S is not None:
+            model += S @ coef[k:]
+        return coef, model, names
 
     def residual_ident(self, effect, nl, extra):
         _, model, _ = self.solve(effect, nl, extra)
@@ -144,14 +171,19 @@ class Problem:
 
     # ----- fitting -----
     def fit(self, effect: str, nl0: np.ndarray, lo: np.ndarray, hi: np.ndarray, extra=None, k_added=0,
-            max_nfev: int = 40, stage_first: bool = False) -> Fit:
+            max_nfev: int = 40, stage_first: bool = False, hold_rate: bool = False) -> Fit:
         """Least squares over the nonlinear parameters (the linear ones projected out).
 
         stage_first: first fit the effect's own parameters with the nominal ones held (cheap:
-        the nominal basis is cached), then refine all of them jointly.
+        the nominal basis is cached), then refine all of them jointly. hold_rate: the joint
+        refinement keeps the hysteresis rate a of nl0 (every change of a re-integrates q_h).
+        max_nfev 0: the linear parameters only.
         """
         extra = extra or {}
         nl0 = np.clip(nl0, lo + 1e-9, hi - 1e-9)
+        if max_nfev == 0:
+            # linear parameters only, the nonlinear ones held at nl0
+            return self._finish(effect, nl0, extra, k_added)
         scale = np.maximum(hi - lo, 1e-3) / 10
         if stage_first and len(nl0) > 3:
             head = nl0[:3]
@@ -159,21 +191,25 @@ class Problem:
                                bounds=(lo[3:], hi[3:]), x_scale=scale[3:], diff_step=1e-5, max_nfev=max_nfev)
             nl0 = np.r_[head, r1.x]
             max_nfev = 8
-        res = least_squares(lambda v: self.residual_ident(effect, v, extra), nl0, bounds=(lo, hi),
-                            x_scale=scale, diff_step=1e-5, max_nfev=max_nfev)
-        coef, model, names = self.solve(effect, res.x, extra)
+        k = 1 if hold_rate else 0
+        res = least_squares(lambda v: self.residual_ident(effect, np.r_[nl0[:k], v], extra), nl0[k:],
+                            bounds=(lo[k:], hi[k:]), x_scale=scale[k:], diff_step=1e-5, max_nfev=max_nfev)
+        return self._finish(effect, np.r_[nl0[:k], res.x], extra, k_added)
+
+    def _finish(self, effect: str, x: np.ndarray, extra: dict, k_added: int) -> Fit:
+        coef, model, names = self.solve(effect, x, extra)
         r = (model - self.x)[self.valid]
         rss = float(np.sum(r**2))
-        params = {"a": float(np.exp(res.x[0])), "a0bar": float(np.exp(res.x[1])), "a1": float(np.exp(res.x[2]))}
+        params = {"a": float(np.exp(x[0])), "a0bar": float(np.exp(x[1])), "a1": float(np.exp(x[2]))}
         if effect == "creep":
-            params.update(creep_tau_1=float(np.exp(res.x[3])), creep_tau_2=float(np.exp(res.x[4])))
+            params.update(creep_tau_1=float(np.exp(x[3])), creep_tau_2=float(np.exp(x[4])))
         elif effect == "second_resonance":
-            params.update(resonance_hz=float(np.exp(res.x[3])), resonance_zeta=float(np.exp(res.x[4])))
+            params.update(resonance_hz=float(np.exp(x[3])), resonance_zeta=float(np.exp(x[4])))
         elif effect == "actuator_dynamics":
-            params.update(actuator_bandwidth_hz=1.0 / (2 * math.pi * float(np.exp(res.x[3]))),
+            params.update(actuator_bandwidth_hz=1.0 / (2 * math.pi * float(np.exp(x[3]))),
                           actuator_delay=int(extra["delay"]))
         elif effect == "periodic_disturbance":
-            params.update(pickup_hz=float(res.x[3]))
+            params.update(pickup_hz=float(x[3]))
         n = int(self.valid.sum())
         f = Fit(effect, params, dict(zip(names, map(float, coef))), model, rss, math.sqrt(rss / n), n, k_added)
         f.bic = n * math.log(max(rss, 1e-300) / n) + k_added * math.log(n)
@@ -207,7 +243,7 @@ def fit_candidates(pb: Problem, nominal: Fit) -> list[Fit]:
         fstart = float(grid[int(np.argmin(sse))])
         out.append(pb.fit("second_resonance", np.r_[nl_n, np.log([fstart, 0.02])],
                           np.r_[lo_n, np.log([f_lo, 1e-3])], np.r_[hi_n, np.log([f_hi, 0.5])], k_added=4,
-                          stage_first=True, max_nfev=25))
+                          stage_first=True, max_nfev=25, hold_rate=True))
     # actuator dynamics: time constant 0.1 us .. 3 ms (bandwidth ~50 Hz up to ideal) and a delay of
     # 0-3 whole samples; screen the (delay, time constant) grid, then fit from the best point
     # (the nominal fit may have bent the mechanics to mimic the lag: start them from the tables)
@@ -219,10 +255,9 @@ def fit_candidates(pb: Problem, nominal: Fit) -> list[Fit]:
     d0, tau0 = screen[int(np.argmin(sse))]
     out.append(pb.fit("actuator_dynamics", np.r_[nl_t, np.log(tau0)], np.r_[lo_n, np.log(1e-7)],
                       np.r_[hi_n, np.log(3e-3)], extra={"delay": d0}, k_added=2, max_nfev=30))
-    # drift: Legendre polynomials in time (linear), mechanics refitted jointly
-    # an additive sensor effect: the linear part (nominal products, offset, knots) is refitted
+    # drift: piecewise-linear hat functions in time; an additive sensor effect: the linear part (nominal products, offset, knots) is refitted
     # jointly; the mechanics and hysteresis rate stay at the nominal fit
-    out.append(pb.fit("drift", nl_n, lo_n, hi_n, k_added=pb.drift_degree, max_nfev=1))
+    out.append(pb.fit("drift", nl_n, lo_n, hi_n, k_added=pb.drift_degree, max_nfev=0))
     # periodic disturbance: mains 40-70 Hz, three harmonics
     f0 = _pickup_frequency(pb, nl_n, r_nom, fs)
     step = 0.05 * fs / len(r_nom)
@@ -242,7 +277,13 @@ def _pickup_frequency(pb: Problem, nl_n: np.ndarray, r: np.ndarray, fs: float) -
     f_peak = float(f[band][np.argmax(spec[band])])
     dur = n / fs
     grid = f_peak + np.linspace(-1.0, 1.0, 41) / dur
-    sse = [np.sum(pb.residual_ident("periodic_disturbance", np.r_[nl_n, g], {}) ** 2) for g in grid]
+    # scored on the nominal residual (the nominal model held): the grid only has to find the basin
+    ri, ti = r[pb.ident], pb.run.t[pb.ident]
+    sse = []
+    for g in grid:
+        P = np.c_[fx.periodic_basis(ti, float(g), 3), np.ones(len(ti))]
+        c, *_ = np.linalg.lstsq(P, ri, rcond=None)
+        sse.append(float(np.sum((ri - P @ c) ** 2)))
     return float(grid[int(np.argmin(sse))])
 
 

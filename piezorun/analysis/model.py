@@ -20,7 +20,7 @@ import numpy as np
 
 from ..plant.effects import actuator_fine, delay_samples, mode
 from ..plant.hysteresis import qh_path
-from ..plant.mechanics import simulate, state_space
+from ..plant.mechanics import positions, state_space
 
 
 def to_fine(u: np.ndarray, fine: int) -> np.ndarray:
@@ -38,27 +38,33 @@ class Drive:
     bandwidth_hz: float = 0.0
 
 
-def charge_basis(u: np.ndarray, T: float, fine: int, a: float, drive: Drive = Drive()) -> tuple[np.ndarray, float]:
-    """(fine-grid columns [u_act, h1, h0], fine step h) for commanded u at samples."""
+def drive_path(u: np.ndarray, T: float, fine: int, drive: Drive = Drive()) -> tuple[np.ndarray, np.ndarray]:
+    """(u_act on the fine grid [V], its total variation sum |du| from the start [V]) for commanded u."""
     h = T / fine
     uf = actuator_fine(to_fine(delay_samples(np.asarray(u, dtype=float), drive.delay), fine), h, drive.bandwidth_hz)
-    h1 = qh_path(uf, 0.0, a, 1.0)
-    du = np.abs(np.diff(uf, prepend=uf[0]))
-    h0 = np.exp(-a * np.cumsum(du))
-    return np.stack([uf, h1, h0], axis=1), h
+    return uf, np.cumsum(np.abs(np.diff(uf, prepend=uf[0])))
+
+
+def charge_columns(uf: np.ndarray, variation: np.ndarray, a: float) -> np.ndarray:
+    """Fine-grid columns [u_act, h1, h0] of the charge for hysteresis rate a [1/V]."""
+    out = np.empty((len(uf), 3))
+    out[:, 0] = uf
+    out[:, 1] = qh_path(uf, 0.0, a, 1.0)
+    np.exp(-a * variation, out=out[:, 2])
+    return out
+
+
+def charge_basis(u: np.ndarray, T: float, fine: int, a: float, drive: Drive = Drive()) -> tuple[np.ndarray, float]:
+    """(fine-grid columns [u_act, h1, h0], fine step h) for commanded u at samples."""
+    return charge_columns(*drive_path(u, T, fine, drive), a), T / fine
 
 
 def mechanics(cols: np.ndarray, h: float, a0bar: float, a1: float, fine: int) -> np.ndarray:
     """W(s) applied to each fine-grid column, sampled at the samples (FOH, exact, at rest)."""
     A, B = state_space(a0bar, a1, 1.0)
-    t = np.arange(cols.shape[0]) * h
-    out = np.empty((cols.shape[0] // fine + 1, cols.shape[1]))
-    for j in range(cols.shape[1]):
-        c = cols[:, j]
-        # start on the static equilibrium of the first value, so a non-zero start is no step
-        x0 = [c[0] / a0bar, 0.0]
-        out[:, j] = simulate(A, B, t, c, x0)[::fine, 0]
-    return out
+    # start on the static equilibrium of the first value, so a non-zero start is no step
+    X0 = np.array([cols[0] / a0bar, np.zeros(cols.shape[1])])
+    return positions(A, B, h, cols, X0, fine)
 
 
 def displacement_basis(u, T, fine, a, a0bar, a1, drive: Drive = Drive()) -> np.ndarray:
@@ -70,4 +76,4 @@ def displacement_basis(u, T, fine, a, a0bar, a1, drive: Drive = Drive()) -> np.n
 def resonance_basis(u, T, fine, a, f_hz, zeta, drive: Drive = Drive()) -> np.ndarray:
     """(n, 2) columns of a second mode driven by u_act and h1 (unit DC gain), at the samples."""
     cols, h = charge_basis(u, T, fine, a, drive)
-    return np.stack([mode(cols[:, j], h, f_hz, zeta)[::fine] for j in (0, 1)], axis=1)
+    return mode(cols[:, :2], h, f_hz, zeta, fine)

@@ -40,7 +40,7 @@ def qh_hat_step(qh0: float, u0: float, u1: float, direction: float, a: float, b:
     if y0 == 0.0:
         return -s * b / a
     arg = -y0 * math.exp(-y0 - s * a * kq * (u1 - u0) / c)
-    y = -lambertw0(arg)
+    y = -lambertw0(arg, -y0)   # the solution at u0 is y0: Halley starts there
     if y > ymax:
         y = ymax
     return s * (c * y - b) / a

@@ -15,13 +15,20 @@ _INV_E = math.exp(-1.0)
 
 
 @njit(cache=True, inline="always")
-def lambertw0(z: float) -> float:
-    """W0(z) for z in [-1/e, 0]; z below -1/e is clamped to the branch point (W = -1)."""
+def lambertw0(z: float, start: float = 1.0) -> float:
+    """W0(z) for z in [-1/e, 0]; z below -1/e is clamped to the branch point (W = -1).
+
+    start: an estimate of W in (-0.9, 0] (the compensator passes the last sample's), from which
+    Halley converges in one or two steps; otherwise (and near the branch point, where Halley's
+    denominator vanishes) the series / Pade start is used.
+    """
     if z <= -_INV_E:
         return -1.0
     if z == 0.0:
         return 0.0
-    if z < -0.25:
+    if -0.9 < start <= 0.0:
+        w = start
+    elif z < -0.25:
         p = math.sqrt(2.0 * (math.e * z + 1.0))
         w = -1.0 + p * (1.0 + p * (-1.0 / 3.0 + p * (11.0 / 72.0 + p * (-43.0 / 540.0))))
     else:

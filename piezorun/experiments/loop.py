@@ -176,7 +176,8 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
         # through its model of the hardware filters (drive + anti-aliasing), so regressors,
         # observer input and charge deviation line up in time with the measurements
         lti_step(BF, o_s, us_app, us_app)
-        lti_step(BF, o_u, u_app, u_app)
+        if use_iss:   # u filtered is the ISS's (its charge deviation), the feedforward needs u* only
+            lti_step(BF, o_u, u_app, u_app)
         if have_filter:
             us_f = lti_output(BF, o_s, us_app)
             u_f = lti_output(BF, o_u, u_app)

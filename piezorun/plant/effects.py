@@ -18,7 +18,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .mechanics import simulate, state_space
+from .mechanics import positions, state_space
 
 EFFECTS = ("creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance")
 
@@ -46,12 +46,15 @@ def creep(u: np.ndarray, h: float, gains, taus) -> np.ndarray:
     return out
 
 
-def mode(x_in: np.ndarray, h: float, f_hz: float, zeta: float) -> np.ndarray:
-    """Unit-DC-gain second-order mode w^2/(s^2 + 2 zeta w s + w^2) applied to a grid signal (FOH, exact)."""
+def mode(x_in: np.ndarray, h: float, f_hz: float, zeta: float, every: int = 1) -> np.ndarray:
+    """Unit-DC-gain second-order mode w^2/(s^2 + 2 zeta w s + w^2) applied to a grid signal (FOH, exact),
+    starting at rest on its first value; every ``every``-th grid point. x_in may hold several columns."""
     w = 2 * math.pi * f_hz
     A, B = state_space(w * w, 2 * zeta * w, w * w)
-    t = np.arange(len(x_in)) * h
-    return simulate(A, B, t, x_in, (float(x_in[0]), 0.0))[:, 0]
+    X = np.asarray(x_in, dtype=float)
+    cols = X if X.ndim == 2 else X[:, None]
+    out = positions(A, B, h, cols, np.array([cols[0], np.zeros(cols.shape[1])]), every)
+    return out if X.ndim == 2 else out[:, 0]
 
 
 def second_resonance(q: np.ndarray, h: float, f_hz: float, zeta: float, gain: float) -> np.ndarray:
@@ -73,12 +76,22 @@ def actuator_fine(u_fine: np.ndarray, h: float, bandwidth_hz: float) -> np.ndarr
     return lowpass(u_fine, h, 1.0 / (2 * math.pi * bandwidth_hz))
 
 
-def drift_basis(t: np.ndarray, knots: int) -> np.ndarray:
+def drift_basis(t: np.ndarray, knots: int):
     """Piecewise-linear drift: hat functions on ``knots`` + 1 equally spaced knots, the first dropped
-    (the constant is the sensor bias, fitted separately) [-]."""
+    (the constant is the sensor bias, fitted separately) [-]; a sparse (n, knots) CSR matrix
+    (each point lies on two hats)."""
+    from scipy import sparse
+
     s = (t - t[0]) / max(t[-1] - t[0], 1e-12) * knots
-    cols = [np.clip(1.0 - np.abs(s - j), 0.0, None) for j in range(1, knots + 1)]
-    return np.stack(cols, axis=1)
+    # hat j is 1 - |s - j| on [j - 1, j + 1]: point i has 1 - frac on hat idx, frac on hat idx + 1
+    idx = np.minimum(np.floor(s).astype(int), knots - 1)
+    frac = s - idx
+    rows = np.arange(len(t))
+    left = idx >= 1
+    r = np.r_[rows[left], rows]
+    c = np.r_[idx[left] - 1, idx]
+    v = np.r_[1.0 - frac[left], frac]
+    return sparse.csr_matrix((v, (r, c)), shape=(len(t), knots))
 
 
 def periodic_basis(t: np.ndarray, f0: float, harmonics: int) -> np.ndarray:

@@ -99,3 +99,41 @@ def _sim_loop(F, u, out):
         foh_step2(F, 0, u[k - 1], u[k])
         out[k, 0] = F[8]
         out[k, 1] = F[9]
+
+
+def positions(A: np.ndarray, B: np.ndarray, h: float, U: np.ndarray, X0: np.ndarray, every: int = 1) -> np.ndarray:
+    """First state of x' = A x + B u for every column of U (each linear between grid points of
+    step h; x(0) = X0[:, column]), at every ``every``-th grid point: shape ((n - 1) // every + 1, m)
+    (a tail shorter than ``every`` is not integrated).
+
+    The columns are independent recurrences stepped side by side, so their latencies overlap.
+    """
+    U = np.asarray(U, dtype=float)   # strided columns are read in place
+    if U.ndim == 1:
+        U = U[:, None]
+    d = foh(A, B, h)
+    coef = np.array([d.Phi[0, 0], d.Phi[0, 1], d.Phi[1, 0], d.Phi[1, 1], d.G0[0, 0], d.G0[1, 0], d.G1[0, 0], d.G1[1, 0]])
+    out = np.empty(((U.shape[0] - 1) // every + 1, U.shape[1]))
+    _positions(coef, U, np.array(X0, dtype=float).reshape(2, U.shape[1]).copy(), every, out)
+    return out
+
+
+@njit(cache=True)
+def _positions(c, U, X, every, out):
+    p00, p01, p10, p11, g0, g1, h0, h1 = c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]
+    m = U.shape[1]
+    for j in range(m):
+        out[0, j] = X[0, j]
+    k = 1
+    for i in range(1, out.shape[0]):
+        for _ in range(every):
+            for j in range(m):
+                u0 = U[k - 1, j]
+                du = U[k, j] - u0
+                x0 = X[0, j]
+                x1 = X[1, j]
+                X[0, j] = p00 * x0 + p01 * x1 + g0 * u0 + h0 * du
+                X[1, j] = p10 * x0 + p11 * x1 + g1 * u0 + h1 * du
+            k += 1
+        for j in range(m):
+            out[i, j] = X[0, j]
