@@ -74,20 +74,25 @@ def plain_python():
             setattr(mod, attr, val)
 
 
-def loop_rate(cfg, scenario, n: int | None = None, python: bool = False) -> float:
-    """Controller samples per second of the closed loop (median of 3 runs)."""
+def loop_rate(cfg, scenario, n: int | None = None, python: bool = False, log_all: bool = False) -> tuple[float, float]:
+    """(median, best) controller samples per second of the closed loop over chunks of 10 000
+    samples of 3 runs (the plain-Python reference: one chunk of n). log_all False: the loop logs
+    only the tracking errors (the issue's "logging excluded"); True: every signal, as `run` does."""
     rates = []
     for _ in range(1 if python else 3):
-        loop = prepare(cfg, scenario)
+        loop = prepare(cfg, scenario, log_all=log_all)
         total = len(loop.t) if n is None else n
         loop.advance(10)
+        chunk = total - 10 if python else 10_000
+        k = 10
         ctx = plain_python() if python else contextlib.nullcontext()
         with ctx:
-            t0 = time.perf_counter()
-            loop.advance(total - 10)
-            dt = time.perf_counter() - t0
-        rates.append((total - 10) / dt)
-    return float(np.median(rates))
+            while k + chunk <= total:
+                t0 = time.perf_counter()
+                loop.advance(chunk)
+                rates.append(chunk / (time.perf_counter() - t0))
+                k += chunk
+    return float(np.median(rates)), float(np.max(rates))
 
 
 class TimedSink:
@@ -245,13 +250,18 @@ def main() -> None:
              "Command: `python benchmarks/bench_chain.py --write`.\n"]
     lines.append("## Closed loop (controller samples per second, one core)\n")
     lines.append(f"Default config: {cfg.daq.sample_rate_hz:g} Hz, {cfg.daq.substeps} plant substeps per sample.\n")
-    lines.append("| scenario | compiled [samples/s] | plain Python [samples/s] | ratio | target >= 2e6 and >= 100x |")
-    lines.append("|---|---|---|---|---|")
+    lines.append("Logging excluded (the loop writes only the tracking errors); median and best of 10 000-sample "
+                 "chunks over 3 runs; 'full log' is the median with every signal logged, as `piezorun run` does.\n")
+    lines.append("| scenario | compiled, median [samples/s] | best chunk | full log, median | plain Python [samples/s] "
+                 "| ratio (median) | target >= 2e6 and >= 100x |")
+    lines.append("|---|---|---|---|---|---|---|")
     for s in TABLE4:
-        fast = loop_rate(cfg, s)
-        slow = loop_rate(cfg, s, n=3000, python=True)
+        fast, best = loop_rate(cfg, s)
+        full, _ = loop_rate(cfg, s, log_all=True)
+        slow, _ = loop_rate(cfg, s, n=3000, python=True)
         ok = fast >= 2e6 and fast / slow >= 100
-        lines.append(f"| {s.name} | {fast:.3g} | {slow:.3g} | {fast / slow:.0f}x | {'met' if ok else 'missed'} |")
+        lines.append(f"| {s.name} | {fast:.3g} | {best:.3g} | {full:.3g} | {slow:.3g} | {fast / slow:.0f}x | "
+                     f"{'met' if ok else 'missed by %.0f %%' % (100 * (1 - fast / 2e6)) if fast < 2e6 else 'missed'} |")
         print(lines[-1], flush=True)
     sp = full_run_split(cfg)
     lines += _split_table("Full `piezorun run configs/table4.toml` (4 scenarios with recordings, section 9 study, "

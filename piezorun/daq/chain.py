@@ -25,7 +25,7 @@ from ..plant.mechanics import foh_step2
 from ..plant.parameters import StageParams, operating_kq
 from ..plant.stage import stage_substep
 from .amplifier import drive
-from .converter import quantize
+from .converter import converter_steps, quantize_steps
 from .filters import (DiscreteLTI, butterworth, discretize, pack_sampled, sampled_add, sampled_begin, sampled_end,
                       sampled_hold_advance, sampled_node_output, sampled_output, sampled_state)
 from .sensors import disturbance
@@ -44,8 +44,9 @@ SIGNALS = (
 
 # Layout of the packed chain array: scalars first, then the blocks at the offsets stored in it.
 (C_A, C_B, C_C, C_H, C_GX, C_GI, C_ADC_MIN, C_ADC_MAX, C_ADC_BITS, C_S, C_O_DRIVE, C_O_AAX, C_O_AAI,
- C_QH, C_U, C_Q, C_VX, C_VI, C_DAC_MIN, C_DAC_MAX, C_DAC_BITS, C_O_REC, C_O_FX) = range(23)
-C_MECH = 23                       # mechanics block (10)
+ C_QH, C_U, C_Q, C_VX, C_VI, C_DAC_MIN, C_DAC_MAX, C_DAC_BITS, C_O_REC, C_O_FX,
+ C_ADC_LSB, C_ADC_TOP, C_DAC_LSB, C_DAC_TOP) = range(27)
+C_MECH = 27                       # mechanics block (10)
 # Effects block (plant/effects.py in the truth plant; C_O_FX = 0: none):
 #   [n_creep, has_mode2, has_disturbance, (G [m/V], exp(-h/tau), ramp gain, state) * n_creep, mode-2 FOH block]
 FX_HEAD = 3
@@ -131,6 +132,8 @@ class ChainModel:
         head[[C_A, C_B, C_C, C_H, C_GX, C_GI]] = self.a, self.b, self.c, self.h, self.gain_x, self.gain_i
         head[[C_ADC_MIN, C_ADC_MAX, C_ADC_BITS]] = self.adc
         head[[C_DAC_MIN, C_DAC_MAX, C_DAC_BITS]] = self.dac
+        head[[C_ADC_LSB, C_ADC_TOP]] = converter_steps(*self.adc)
+        head[[C_DAC_LSB, C_DAC_TOP]] = converter_steps(*self.dac)
         head[[C_S, C_O_DRIVE, C_O_AAX, C_O_AAI, C_O_REC]] = self.substeps, o_drive, o_aax, o_aai, o_rec
         head[C_QH] = head[C_Q] = qh0
         blocks = [head, pack_foh(self.mech), drive_, aax, aai, np.zeros(N_SIG)]
@@ -217,6 +220,8 @@ def chain_sample(k, v_dac, CH, ex, ei, ed):
     base = k * S
     q_start = q
     xe = 0.0
+    # multiplications in the substeps (a division is several times slower)
+    inv_h, inv_gx, inv_gi = 1.0 / h, 1.0 / gx, 1.0 / gi
     # the filters are linear: each takes its inputs at the substep nodes and advances once per sample
     sampled_begin(CH, oax, vx)
     sampled_begin(CH, oai, 0.0)
@@ -228,18 +233,18 @@ def chain_sample(k, v_dac, CH, ex, ei, ed):
         if ofx > 0:
             xe = effects_substep(CH, ofx, u, u1, q0, q, ed[base + j + 1] if CH[ofx + 2] > 0 else 0.0)
         u = u1
-        i_avg = (q - q0) / h
-        vx = (CH[C_MECH + 8] + xe + ex[base + j + 1]) / gx
+        i_avg = (q - q0) * inv_h
+        vx = (CH[C_MECH + 8] + xe + ex[base + j + 1]) * inv_gx
         sampled_add(CH, oax, j + 1, vx)      # FOH between the nodes
-        vi = (i_avg + ei[base + j]) / gi
+        vi = (i_avg + ei[base + j]) * inv_gi
         sampled_add(CH, oai, j, vi)          # ZOH: held over substep j
     sampled_hold_advance(CH, od, v_dac)
     sampled_end(CH, oax)
     sampled_end(CH, oai)
     yx = sampled_output(CH, oax, vx)
     yi = sampled_output(CH, oai, vi)
-    adc_x = quantize(yx, CH[C_ADC_MIN], CH[C_ADC_MAX], int(CH[C_ADC_BITS]))
-    adc_i = quantize(yi, CH[C_ADC_MIN], CH[C_ADC_MAX], int(CH[C_ADC_BITS]))
+    adc_x = quantize_steps(yx, CH[C_ADC_MIN], CH[C_ADC_LSB], CH[C_ADC_TOP])
+    adc_i = quantize_steps(yi, CH[C_ADC_MIN], CH[C_ADC_LSB], CH[C_ADC_TOP])
     CH[C_QH], CH[C_U], CH[C_Q], CH[C_VX], CH[C_VI] = qh, u, q, vx, vi
     CH[orec + 0] = CH[C_MECH + 8]
     CH[orec + 1] = CH[C_MECH + 9]

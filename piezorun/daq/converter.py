@@ -11,9 +11,20 @@ from numba import njit
 @njit(cache=True, inline="always")
 def quantize(v: float, v_min: float, v_max: float, bits: int) -> float:
     """Nearest code of a ``bits``-bit converter on [v_min, v_max) [V]; saturates at the ends."""
-    lsb = (v_max - v_min) / (2.0**bits)
+    lsb, top = converter_steps(v_min, v_max, bits)
+    return quantize_steps(v, v_min, lsb, top)
+
+
+@njit(cache=True, inline="always")
+def converter_steps(v_min: float, v_max: float, bits: int) -> tuple[float, float]:
+    """(LSB [V], highest code) of a ``bits``-bit converter on [v_min, v_max)."""
+    return (v_max - v_min) / (2.0**bits), 2.0**bits - 1.0
+
+
+@njit(cache=True, inline="always")
+def quantize_steps(v: float, v_min: float, lsb: float, top: float) -> float:
+    """:func:`quantize` with the converter's steps precomputed (the per-sample kernels)."""
     code = math.floor((v - v_min) / lsb + 0.5)
-    top = 2.0**bits - 1.0
     if code < 0.0:
         code = 0.0
     elif code > top:

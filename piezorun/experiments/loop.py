@@ -18,9 +18,9 @@ from ..control.iss import iss_law
 from ..control.observer import O_XH, observer_step
 from ..control.rls import offsets, p_norm, project_box, project_hysteresis, rls_step
 from ..control.effect_compensation import effect_estimate, prefilter
-from ..daq.chain import (C_DAC_BITS, C_DAC_MAX, C_DAC_MIN, C_GI, C_GX, C_MECH, C_O_REC, N_SIG, SIG_X1, SIG_XFX, SIGNALS,
+from ..daq.chain import (C_DAC_LSB, C_DAC_MIN, C_DAC_TOP, C_GI, C_GX, C_MECH, C_O_REC, N_SIG, SIG_X1, SIG_XFX, SIGNALS,
                          chain_sample, integrate_charge)
-from ..daq.converter import quantize
+from ..daq.converter import quantize_steps
 from ..daq.filters import lti_output, lti_state, lti_step
 from ..plant.mechanics import foh_step2
 
@@ -144,7 +144,7 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
     n = yr.shape[0]
     k0 = int(ctrl[CT_K])
     gx, gi = CH[C_GX], CH[C_GI]
-    dac_min, dac_max, dac_bits = CH[C_DAC_MIN], CH[C_DAC_MAX], int(CH[C_DAC_BITS])
+    dac_min, dac_lsb, dac_top = CH[C_DAC_MIN], CH[C_DAC_LSB], CH[C_DAC_TOP]
     orec = int(CH[C_O_REC])
     o_s, o_u = int(BF[0]), int(BF[1])
     have_filter = int(BF[o_s]) > 0
@@ -335,7 +335,7 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
         # ---- DAC output for this sample: the command from `delay` (+ the plant's) samples ago ----
         idx = k - delay - d_plant
         v_cmd = ctrl[CT_CMD + idx % 8] / cp[CP_AMP] if idx >= 0 else 0.0
-        v_dac = quantize(v_cmd, dac_min, dac_max, dac_bits)
+        v_dac = quantize_steps(v_cmd, dac_min, dac_lsb, dac_top)
         if full:
             log[kk, L_V_DAC] = v_dac
         ax_, ai_ = chain_sample(k, v_dac, CH, ex, ei, ed)
