@@ -31,15 +31,16 @@ from .lambertw import lambertw0
 def qh_hat_step(qh0: float, u0: float, u1: float, direction: float, a: float, b: float, c: float, kq: float) -> float:
     """q_h_hat at u1 from q_h_hat = qh0 at u0 along the branch of ``direction`` (+1/-1), (30)/(31) [C]."""
     s = 1.0 if direction >= 0.0 else -1.0
-    ymax = min(2.0 * b / c, 1.0 - 1e-9)
-    y0 = (s * a * qh0 + b) / c
+    inv_c = 1.0 / c   # one division: they sit on the loop's critical path
+    ymax = min(2.0 * b * inv_c, 1.0 - 1e-9)
+    y0 = (s * a * qh0 + b) * inv_c
     if y0 < 0.0:
         y0 = 0.0
     elif y0 > ymax:
         y0 = ymax
     if y0 == 0.0:
         return -s * b / a
-    arg = -y0 * math.exp(-y0 - s * a * kq * (u1 - u0) / c)
+    arg = -y0 * math.exp(-y0 - s * a * kq * (u1 - u0) * inv_c)
     y = -lambertw0(arg, -y0)   # the solution at u0 is y0: Halley starts there
     if y > ymax:
         y = ymax
@@ -51,12 +52,13 @@ def qh_hat_rate(qh: float, du: float, direction: float, a: float, b: float, c: f
     """Right-hand side of (29): dq_h_hat/dt for du/dt = du [C/s]."""
     s = 1.0 if direction >= 0.0 else -1.0
     y = (s * a * qh + b) / c
-    return -kq * y / (1.0 - y) * du
+    return -kq * y * du / (1.0 - y)
 
 
 @njit(cache=True, inline="always")
 def compensate(u: float, du: float, qh: float, a: float, b: float, c: float, kq: float) -> tuple[float, float]:
     """(u* [V], du*/dt [V/s]) of (27) and its derivative, with dq_h_hat/dt from (29)."""
-    u_star = (kq / c) * u - qh / c
-    du_star = (kq / c) * du - qh_hat_rate(qh, du, du, a, b, c, kq) / c
+    inv_c = 1.0 / c
+    u_star = (kq * u - qh) * inv_c
+    du_star = (kq * du - qh_hat_rate(qh, du, du, a, b, c, kq)) * inv_c
     return u_star, du_star

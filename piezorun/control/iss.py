@@ -39,21 +39,23 @@ def iss_law(
 
     x1: reduced-model position [m]; v1: velocity estimate dx1/dt [m/s] (observer x2).
     """
+    inv_beta = 1.0 / beta_hat          # one division each: the law is on the loop's critical path
+    inv_vs = 1.0 / varsigma
     w1 = x1
     ab = a0p * w1                      # alpha1_bar = -w1 theta_hat, theta_hat = -a0bar'
     z1 = x1 - yr
-    r = (ab + dyr) / beta_hat
+    r = (ab + dyr) * inv_beta
     s1 = kappa1 * (w1 * w1 + r * r)
-    k = (c1 + s1) / varsigma
+    k = (c1 + s1) * inv_vs
     alpha1 = ab - beta_hat * k * z1    # sgn(beta) = +1
-    u = (alpha1 + dyr) / beta_hat
+    u = (alpha1 + dyr) * inv_beta
     # derivative approximation (beta_hat' ~ 0, y_r'' = 0 on each piece)
     dw1 = v1
     dab = a0p * dw1
     dz1 = v1 - dyr
-    ds1 = kappa1 * (2.0 * dw1 * w1 + 2.0 * r * (dab / beta_hat))
-    dalpha1 = dab - beta_hat / varsigma * ((c1 + s1) * dz1 + ds1 * z1)
-    du = dalpha1 / beta_hat
+    ds1 = kappa1 * (2.0 * dw1 * w1 + 2.0 * r * (dab * inv_beta))
+    dalpha1 = dab - beta_hat * inv_vs * ((c1 + s1) * dz1 + ds1 * z1)
+    du = dalpha1 * inv_beta
     return u, du, s1, z1
 
 

@@ -40,7 +40,8 @@ def lambertw0(z: float, start: float = 1.0) -> float:
         wp1 = w + 1.0
         if wp1 == 0.0:
             break
-        step = f / (ew * wp1 - (w + 2.0) * f / (2.0 * wp1))
+        # Halley: f / (ew wp1 - (w + 2) f / (2 wp1)), with one division
+        step = 2.0 * f * wp1 / (2.0 * ew * wp1 * wp1 - (w + 2.0) * f)
         w -= step
         if abs(step) <= 1e-16 * (1.0 + abs(w)):
             break

@@ -15,7 +15,9 @@ from dataclasses import replace
 import numpy as np
 
 from ..config import Config
-from ..daq.chain import C_ADC_BITS, C_ADC_MAX, C_ADC_MIN, C_DAC_BITS, C_DAC_MAX, C_DAC_MIN
+from ..daq.chain import (C_ADC_BITS, C_ADC_LSB, C_ADC_MAX, C_ADC_MIN, C_ADC_TOP, C_DAC_BITS, C_DAC_LSB, C_DAC_MAX,
+                         C_DAC_MIN, C_DAC_TOP)
+from ..daq.converter import converter_steps
 from .runner import prepare
 from .scenarios import Scenario
 
@@ -30,6 +32,7 @@ def _noiseless(loop) -> None:
     CH = a["CH"]
     # wide converters whose LSB (2e3 V / 2^52) is far below the finite-difference steps
     CH[[C_ADC_MIN, C_ADC_MAX, C_ADC_BITS, C_DAC_MIN, C_DAC_MAX, C_DAC_BITS]] = -1e3, 1e3, 52, -1e3, 1e3, 52
+    CH[[C_ADC_LSB, C_ADC_TOP]] = CH[[C_DAC_LSB, C_DAC_TOP]] = converter_steps(-1e3, 1e3, 52)
 
 
 def _fields(loop):
