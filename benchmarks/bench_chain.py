@@ -40,16 +40,29 @@ DEFAULT = ROOT / "configs" / "table4.toml"
 NOTES = """
 ## Where the time goes (profile notes)
 
-- **Closed loop**: the loop calls every block (chain with its plant substeps, 6-state observer, three
-  estimators, board filters, compensator with Lambert W) once per sample. Passing one flat block per
-  call was the decisive step: perf showed ~40 % of the time in `lock inc/dec` of numba's reference
-  counting while each call passed 5-20 arrays. What remains is arithmetic in the chain substeps
-  (about 320 ns/sample for the open chain) and the per-sample log row of 67 doubles.
+- **Closed loop**: every kernel call passes one flat block, and the small block kernels are inlined
+  at numba IR level (`inline="always"`): numba's atomic reference counting on array arguments
+  had been the largest single cost (perf: `lock inc/dec`). The chain's filters advance a whole
+  sample at once (x_S = Ad^S x_0 + sum_j W_j v_j instead of S substep recursions), converter steps
+  are precomputed (four `exp2` calls per sample before), and divisions on the loop's critical path
+  became one reciprocal each. Open chain: 400 -> 250 ns/sample. What remains is spread thinly:
+  removing any one piece of the substeps (drive node outputs, hysteresis closed form, the
+  anti-aliasing inputs) saves 30-50 ns, and the board side (6-state observer, three estimators,
+  5-state board filter) about as much again. The hysteresis-compensated scenarios stay about
+  80 ns/sample slower than their plain counterparts even with the compensator's arithmetic
+  removed (ablation): the gap follows the data, not the compensator code, and is not explained.
+- **This machine**: a shared VM; the same build measured 1.0-2.3 M samples/s for one scenario
+  across runs within an hour. 'best chunk' shows the uncontended speed.
 - **Full run**: MCAP is the largest part (encoding the protobuf messages and zstd); the records are
   already built with numpy and handed to the writer's chunk builder in bulk.
-- **diagnose**: the effect fits re-simulate the model on a grid 4x finer than the samples for every
-  finite-difference step; the second-resonance screening and fit dominate.
-- **Memory**: the whole-run signal log (67 doubles per sample) and the sensor-noise arrays on the
+- **diagnose**: bases are cached by what they depend on (the drive path; the charge per hysteresis
+  rate; the mechanics; a mode per frequency and damping), independent FOH recurrences run side
+  by side writing only the sampled positions, the drift's hat functions are a sparse block, and
+  the second mode's joint refinement holds the hysteresis rate. The second-resonance search
+  (frequency and damping, two mode responses on the 4x grid per step) is still the largest part.
+- **Compilation**: IR inlining makes the first compile slower (the cache folder is named by a hash
+  of the sources, so a stale kernel is never loaded after an edit or upgrade).
+- **Memory**: the whole-run signal log (69 doubles per sample) and the sensor-noise arrays on the
   plant grid are held in memory; recordings are written in chunks while the run goes.
 """
 
