@@ -163,8 +163,11 @@ def _start_long_run(tmp_path):
     cfg_path = tmp_path / "long.toml"
     cfg_path.write_text(_toml(d))
     out = tmp_path / "out"
+    # a job started in the background without job control inherits SIGINT ignored (and Python then
+    # installs no KeyboardInterrupt handler): the child gets the default disposition, as at a terminal
     proc = subprocess.Popen([sys.executable, "-m", "piezorun.cli", "run", str(cfg_path), "--out", str(out),
-                             "--scenario", "ff"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                             "--scenario", "ff"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     _wait_for_data(out / ".ff.mcap.partial", proc)
     return proc, out
 

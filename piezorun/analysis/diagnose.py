@@ -9,7 +9,8 @@
    represented across the whole record while every score is on data the fit did not see.
 3. For each effect of plant/effects.py, the augmented model is fitted jointly with the nominal
    parameters (a second mode: with the mechanics a0bar, a1 and the linear products, the hysteresis
-   rate staying at the nominal fit; drift, an additive sensor effect: with the linear part); its score is the validation BIC, N ln(RSS/N) + k ln N (k: parameters added).
+   rate staying at the nominal fit; drift, an additive sensor effect: with the linear part); its
+   score is the validation BIC, N ln(RSS/N) + k ln N (k: parameters added).
 4. The best effect is taken only if its BIC gain is significant and its residual is either
    consistent with the noise floor or at least halved; ``none`` when the nominal residual is
    already at the noise floor (estimated from the data), ``unexplained`` otherwise.

@@ -125,8 +125,8 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
     beta, gamma), (K_q, q0), (b0bar, x offset); O the observer; WM the W(s) filter of the
     b0bar regressor; BF the board's model of the hardware filters for u* and u; CH the
     simulated hardware, ed its displacement disturbance; yc, dyc the reference the controllers
-    aim at (y_r, or its prefiltered and previewed version of the augmented model); PF and DE the compensators of the
-    augmented model (control/effect_compensation.py; mode 0: the nominal loop).
+    aim at (y_r, or its prefiltered and previewed version of the augmented model); PF and DE
+    the compensators of the augmented model (control/effect_compensation.py; mode 0: none).
     flags: (use_iss, use_hc, identify, delay, truth plant's extra loop delay, the board's model
     of that delay) [samples], log every signal (0: only the tracking errors, and every signal
     in the last row; for sweeps that need the RMS and the final estimates).

@@ -148,7 +148,8 @@ class Loop:
         sl = slice(k0, k0 + n)
         kf = closed_loop(
             a["flags"], a["cp"], a["ctrl"], a["est"], a["est_nom"], a["Rh"], a["Rk"], a["Rb"], a["O"], a["WM"],
-            a["red"], a["yr"][sl], a["dyr"][sl], a["yc"][sl], a["dyc"][sl], a["soft"][sl], a["ex"], a["ei"], a["ed"], a["xb"][sl], a["ib"][sl],
+            a["red"], a["yr"][sl], a["dyr"][sl], a["yc"][sl], a["dyc"][sl], a["soft"][sl], a["ex"], a["ei"], a["ed"],
+            a["xb"][sl], a["ib"][sl],
             a["BF"], a["PF"], a["DE"], a["CH"], a["meas"], a["log"][sl],
         )
         return -1 if kf < 0 else k0 + kf
