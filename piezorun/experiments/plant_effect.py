@@ -25,7 +25,7 @@ from typing import Callable, Iterable
 
 from ..config import Config, PlantEffectConfig, from_dict
 from ..io.tables import atomic_write, to_csv, to_markdown
-from .runner import ScenarioResult, run_scenario
+from .runner import ScenarioResult
 from .scenarios import TABLE4, Scenario
 
 UM = 1e6
@@ -144,7 +144,7 @@ def run_plant_effect(
     """Run ``scenarios`` on the nominal stage, then on the stage with ``effect`` with nominal and
     with augmented compensators; write ``plant_effect_<name>.csv/.md`` (and recordings
     ``<scenario>_<nominal|augmented>.*`` in ``out/plant_effect_<name>/``) to ``out``."""
-    from ..io.recorder import ScenarioRecorder
+    from .table4 import run_recorded
 
     out = Path(out)
     model = model or effect
@@ -156,15 +156,7 @@ def run_plant_effect(
         for c, aug, variant, bucket in ((cfg_nominal, None, "no_effect", base), (cfg_effect, None, "nominal", before),
                                         (cfg_effect, model, "augmented", after)):
             name = f"{s.name}_{variant}"
-            rec = ScenarioRecorder(rec_dir, c, name, every=record_every) if record and variant != "no_effect" else None
-            try:
-                r = run_scenario(c, s, sink=rec, augmented=aug)
-            except BaseException:
-                if rec is not None:
-                    rec.abort()
-                raise
-            if rec is not None:
-                rec.finish(r)
+            r = run_recorded(c, s, rec_dir if record and variant != "no_effect" else None, name, record_every, aug)
             bucket.append(r)
             if progress:
                 progress(name, r)

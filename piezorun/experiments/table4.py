@@ -100,6 +100,24 @@ def checks(results: list[ScenarioResult]) -> list[tuple[str, bool, str]]:
     return out
 
 
+def run_recorded(cfg: Config, scenario: Scenario, out: Path | None, name: str, every: int = 1,
+                 augmented=None) -> ScenarioResult:
+    """:func:`run_scenario` recording ``<name>.rrd`` and ``.mcap`` into ``out`` (None: no recording);
+    an exception on the way (Ctrl-C included) leaves them as ``<name>.interrupted.*``."""
+    from ..io.recorder import ScenarioRecorder
+
+    rec = ScenarioRecorder(out, cfg, name, every=every) if out is not None else None
+    try:
+        r = run_scenario(cfg, scenario, sink=rec, augmented=augmented)
+    except BaseException:
+        if rec is not None:
+            rec.abort()
+        raise
+    if rec is not None:
+        rec.finish(r)
+    return r
+
+
 def run_table4(
     cfg: Config, out: Path, scenarios: Iterable[Scenario] = TABLE4, study: bool = True,
     progress: Callable[[str, ScenarioResult], None] | None = None,
@@ -112,20 +130,10 @@ def run_table4(
     fig_time_series.png and fig3_loop.png. Tables are written last, so an interrupted
     run never leaves a new table beside unfinished recordings.
     """
-    from ..io.recorder import ScenarioRecorder
-
     out = Path(out)
     results = []
     for s in scenarios:
-        rec = ScenarioRecorder(out, cfg, s.name, every=record_every) if record else None
-        try:
-            r = run_scenario(cfg, s, sink=rec)
-        except BaseException:
-            if rec is not None:
-                rec.abort()
-            raise
-        if rec is not None:
-            rec.finish(r)
+        r = run_recorded(cfg, s, out if record else None, s.name, record_every)
         results.append(r)
         if progress:
             progress(s.name, r)
