@@ -5,13 +5,14 @@ Two board blocks, each one flat array like the other kernels' blocks:
 - the prefilter PF, a discrete filter on the voltage after the hysteresis compensator (actuator
   dynamics): ``[mode, packed filter]`` with mode 0 none, 2 after (27).
 - the effect estimator DE, which runs on the residual r = x_meas - x_bias - b0bar W(s) q_meas of
-  the board's nominal model, driven by the measured charge (mode 1 drift, 2 periodic pickup), or
+  the board's nominal model (6), driven by the measured charge (mode 1 drift, 2 periodic pickup), or
   a model of the effect's displacement (mode 3 creep) that the identification subtracts:
   ``[mode, w, mu, lead, n, estimate, state...]``.
 
 Filters of the reference (inverse creep, notch) act on the known scan before every controller,
 outside the ISS loop (which would otherwise undo them): they are applied to the whole scan when a
-run is prepared (:func:`filter_reference`), ahead by their own low-frequency group delay.
+run is prepared (:func:`filter_reference`); the notch is aimed ahead by its low-frequency group
+delay (the creep inverse's phase lead is the compensation itself).
 """
 
 from __future__ import annotations
