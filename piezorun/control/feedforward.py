@@ -20,4 +20,5 @@ def static_gain(b0bar: float, kq: float, a0bar: float) -> float:
 @njit(cache=True, inline="always")
 def feedforward(yr: float, dyr: float, g: float) -> tuple[float, float]:
     """(u [V], du/dt [V/s]) from the reference and its derivative."""
-    return yr / g, dyr / g
+    inv_g = 1.0 / g
+    return yr * inv_g, dyr * inv_g

@@ -43,6 +43,7 @@ def lambertw0(z: float, start: float = 1.0) -> float:
         # Halley: f / (ew wp1 - (w + 2) f / (2 wp1)), with one division
         step = 2.0 * f * wp1 / (2.0 * ew * wp1 * wp1 - (w + 2.0) * f)
         w -= step
-        if abs(step) <= 1e-16 * (1.0 + abs(w)):
+        # Halley converges cubically: after a step below 1e-6 the error is ~1e-18
+        if abs(step) <= 1e-6 * (1.0 + abs(w)):
             break
     return w

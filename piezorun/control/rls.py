@@ -56,7 +56,8 @@ def rls_step(R: np.ndarray, z: float, dt: float, lam: float, r0: float) -> tuple
         ns2 += R[phi + i] * acc
         zhat += R[th + i] * R[phi + i]
     m2 = 1.0 + ns2
-    eps = (z - zhat) / m2
+    inv_m2 = 1.0 / m2   # one division for the n^2 of the P update
+    eps = (z - zhat) * inv_m2
     for i in range(n):
         R[th + i] += dt * R[pp + i] * eps
     # Frobenius norm as ||P||
@@ -66,7 +67,7 @@ def rls_step(R: np.ndarray, z: float, dt: float, lam: float, r0: float) -> tuple
     if math.sqrt(norm) <= r0:
         for i in range(n):
             for j in range(n):
-                R[P + i * n + j] += dt * (lam * R[P + i * n + j] - R[pp + i] * R[pp + j] / m2)
+                R[P + i * n + j] += dt * (lam * R[P + i * n + j] - R[pp + i] * R[pp + j] * inv_m2)
     return eps, m2
 
 

@@ -152,6 +152,9 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
     _, th_k, _, ph_k, _, _, _, _ = offsets(Rk)
     _, th_b, _, ph_b, _, _, _, _ = offsets(Rb)
     m2h = m2k = m2b = 1.0
+    # constant scales as reciprocals: multiplications in the loop
+    inv_zs, inv_zq, inv_zx = 1.0 / cp[CP_ZS_I], 1.0 / cp[CP_ZS_Q], 1.0 / cp[CP_ZS_X]
+    inv_a0bar, inv_a0p, inv_amp = 1.0 / cp[CP_A0BAR], 1.0 / cp[CP_A0P], 1.0 / cp[CP_AMP]
     # controller memory (rings of 8 for u, u*, du*/dt), in ctrl so that a run can be continued
     u_prev = ctrl[CT_UPREV]
     qh_hat = ctrl[CT_QHHAT]
@@ -163,11 +166,12 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
         # ---- parameter estimates in use (SI) ----
         alpha, beta, gamma = est[E_ALPHA], est[E_BETA], est[E_GAMMA]
         a_h = alpha
-        b_h = (gamma - alpha * beta) / alpha
-        c_h = gamma / alpha
+        inv_alpha = 1.0 / alpha
+        b_h = (gamma - alpha * beta) * inv_alpha
+        c_h = gamma * inv_alpha
         kq_h = est[E_KQ]
         b0_h = est[E_B0BAR]
-        beta_iss = b0_h * kq_h / cp[CP_A0P]
+        beta_iss = b0_h * kq_h * inv_a0p
         # ---- what the actuator saw over the last sample (after the computation delay) ----
         ia = (k - 1 - delay - d_board) % 8
         u_app = ctrl[ia] if k - 1 - delay - d_board >= 0 else 0.0
@@ -204,31 +208,28 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
             r_x = x_m - cp[CP_XB0] - b0_h * WM[8]
             x_fx, d_pred, dd_pred = effect_estimate(DE, r_x, us_f, k * T, T)
             if de_mode == 3:
-                x_fx *= b0_h * kq_h / cp[CP_A0BAR]   # creep model: volts of the static gain -> m
+                x_fx *= b0_h * kq_h * inv_a0bar   # creep model: volts of the static gain -> m
             else:
                 # disturbance: the controllers track y_r minus its prediction at the actuator
                 yr_k -= d_pred
                 dyr_k -= dd_pred
         if identify:
             dt = cp[CP_RATE] * T
-            zs = cp[CP_ZS_I]
             adu = abs(dus_f)
-            Rh[ph_h] = -q_corr * adu * est_nom[E_ALPHA] / zs
-            Rh[ph_h + 1] = dus_f * est_nom[E_BETA] / zs
-            Rh[ph_h + 2] = adu * us_f * est_nom[E_GAMMA] / zs
-            eps, m2h = rls_step(Rh, i_corr / zs, dt, cp[CP_LAMBDA], cp[CP_R0])
+            Rh[ph_h] = -q_corr * adu * est_nom[E_ALPHA] * inv_zs
+            Rh[ph_h + 1] = dus_f * est_nom[E_BETA] * inv_zs
+            Rh[ph_h + 2] = adu * us_f * est_nom[E_GAMMA] * inv_zs
+            eps, m2h = rls_step(Rh, i_corr * inv_zs, dt, cp[CP_LAMBDA], cp[CP_R0])
             hit = project_box(Rh, 0, 3)
             hit = project_hysteresis(Rh, cp[CP_MARGIN]) or hit
-            zq = cp[CP_ZS_Q]
-            Rk[ph_k] = us_f * est_nom[E_KQ] / zq
-            Rk[ph_k + 1] = est_nom[E_Q0] / zq
-            eps, m2k = rls_step(Rk, q_corr / zq, dt, cp[CP_LAMBDA], cp[CP_R0])
+            Rk[ph_k] = us_f * est_nom[E_KQ] * inv_zq
+            Rk[ph_k + 1] = est_nom[E_Q0] * inv_zq
+            eps, m2k = rls_step(Rk, q_corr * inv_zq, dt, cp[CP_LAMBDA], cp[CP_R0])
             hit = project_box(Rk, 0, 1) or hit
             # b0bar from x1 = b0bar W(s) q (minus the augmented model's effect displacement)
-            zx = cp[CP_ZS_X]
-            Rb[ph_b] = WM[8] * est_nom[E_B0BAR] / zx
+            Rb[ph_b] = WM[8] * est_nom[E_B0BAR] * inv_zx
             Rb[ph_b + 1] = 1.0  # slow displacement offset (bias walk since the quiet segment)
-            eps, m2b = rls_step(Rb, (x_m - cp[CP_XB0] - x_fx) / zx, dt, cp[CP_LAMBDA], cp[CP_R0])
+            eps, m2b = rls_step(Rb, (x_m - cp[CP_XB0] - x_fx) * inv_zx, dt, cp[CP_LAMBDA], cp[CP_R0])
             hit = project_box(Rb, 0, 1) or hit
             # beta_hat >= varsigma (section 9): b0bar K_q / a0bar' >= varsigma
             bmin = cp[CP_VARSIGMA] * cp[CP_A0P] / (Rk[th_k] * est_nom[E_KQ])
@@ -267,7 +268,7 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
                 u, du = feedforward(yr_k, dyr_k, g)
             else:
                 # charge from integrated current has an unknown constant: q = K_q u + q0
-                u, du = feedforward(yr_k - b0_h / cp[CP_A0BAR] * q0, dyr_k, g)
+                u, du = feedforward(yr_k - b0_h * inv_a0bar * q0, dyr_k, g)
             s1 = 0.0
             z1 = 0.0
             x_red = 0.0
@@ -298,7 +299,7 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
             d_hat = c_h * us_f + O[O_XH + 2] - (kq_h * u_f + q0)
             red[3] += (1.0 - red[4]) * (d_hat - red[3])
             q_est = kq_h * u + q0 + red[3]
-            red[0] = phi_r * red[0] + (1.0 - phi_r) * (b0_h / cp[CP_A0BAR]) * q_est
+            red[0] = phi_r * red[0] + (1.0 - phi_r) * (b0_h * inv_a0bar) * q_est
         # ---- log what is known at t_k ----
         if full:
             log[kk, L_YR] = yr[kk]
@@ -334,7 +335,7 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
         observer_step(O, x_m, q_m, us_f, dus_f, b0_h, a_h, b_h, c_h, cp[CP_B0CHK], cp[CP_ACHK], cp[CP_DUCHK])
         # ---- DAC output for this sample: the command from `delay` (+ the plant's) samples ago ----
         idx = k - delay - d_plant
-        v_cmd = ctrl[CT_CMD + idx % 8] / cp[CP_AMP] if idx >= 0 else 0.0
+        v_cmd = ctrl[CT_CMD + idx % 8] * inv_amp if idx >= 0 else 0.0
         v_dac = quantize_steps(v_cmd, dac_min, dac_lsb, dac_top)
         if full:
             log[kk, L_V_DAC] = v_dac
