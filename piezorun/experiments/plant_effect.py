@@ -42,6 +42,19 @@ TYPICAL: dict[str, dict] = {
 }
 
 
+# What the augmented model changes on the board, per effect (control/effect_compensation.py).
+COMPENSATOR: dict[str, str] = {
+    "creep": "inverse creep operator on the reference; the creep model subtracted in the b0bar regression",
+    "second_resonance": "notch at the mode on the reference, aimed ahead by the notch's group delay",
+    "actuator_dynamics": "discrete lead after the hysteresis compensator (the slow drive then samples like the "
+                         "nominal one); the extra delay aimed ahead on the scan and known to the regressors",
+    "drift": "tracking estimator of the drift on the residual x_meas - b0bar W(s) q_meas; the controllers track "
+             "y_r minus it (a sensor bias walk cannot be told from stage drift: it stays)",
+    "periodic_disturbance": "harmonic LMS estimator of the hum on the residual x_meas - b0bar W(s) q_meas; the "
+                            "controllers track y_r minus its prediction at the actuator",
+}
+
+
 class DiagnosisError(ValueError):
     """A diagnosis.json that cannot supply the augmented model (one line, with the file)."""
 
@@ -185,8 +198,8 @@ def write_tables(cfg: Config, run: EffectRun, out: Path) -> None:
         f"config `{cfg.name}`, seed {cfg.seed}; RMS of the true tracking error over t >= {cfg.experiment.warmup:g} s",
         f"truth plant: {describe(run.effect)}",
         f"augmented model from {run.model_source}: {describe(run.model)}",
-        "'nominal model': the compensators of the paper's model; 'augmented model': built on the model with the "
-        "effect (piezorun/experiments/plant_effect.py says which compensator)",
+        "'nominal model': the compensators of the paper's model; 'augmented model': those plus "
+        f"{COMPENSATOR[name]}",
     ]
     notes += [f"{r.scenario.name}: {r.message}" for r in run.before + run.after if r.status != "ok"]
     title = f"Closing the loop: {name.replace('_', ' ')} in the truth plant"
