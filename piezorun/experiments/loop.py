@@ -17,7 +17,7 @@ from ..control.hysteresis_compensation import compensate, qh_hat_step
 from ..control.iss import iss_law
 from ..control.observer import O_XH, observer_step
 from ..control.rls import offsets, p_norm, project_box, project_hysteresis, rls_step
-from ..control.effect_compensation import effect_estimate, prefilter
+from ..control.effect_compensation import DE_CREEP, effect_estimate, prefilter
 from ..daq.chain import (C_DAC_LSB, C_DAC_MIN, C_DAC_TOP, C_GI, C_GX, C_MECH, C_O_REC, N_SIG, SIG_X1, SIG_XFX, SIGNALS,
                          chain_sample, integrate_charge)
 from ..daq.converter import quantize_steps
@@ -198,8 +198,9 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
         q_corr = q_m - (cp[CP_QB0] + cp[CP_IB0] * k * T)
         # W(s) q by exact FOH of the nominal mechanics: the b0bar regressor, and the board's
         # model displacement b0bar W(s) q against which the effect estimator sees the residual
-        foh_step2(WM, 0, red[2], q_corr)
-        red[2] = q_corr
+        if identify or de_mode > 0:
+            foh_step2(WM, 0, red[2], q_corr)
+            red[2] = q_corr
         # the commanded reference: the scan y_r, or with an augmented model y_r through its
         # reference filter (inverse creep, notch) and ahead by the delays it knows
         yr_k, dyr_k = yc[kk], dyc[kk]
@@ -207,7 +208,7 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
         if de_mode > 0:
             r_x = x_m - cp[CP_XB0] - b0_h * WM[8]
             x_fx, d_pred, dd_pred = effect_estimate(DE, r_x, us_f, k * T, T)
-            if de_mode == 3:
+            if de_mode == DE_CREEP:
                 x_fx *= b0_h * kq_h * inv_a0bar   # creep model: volts of the static gain -> m
             else:
                 # disturbance: the controllers track y_r minus its prediction at the actuator
