@@ -19,6 +19,7 @@ import numpy as np
 from numba import njit
 
 from ..config import Config
+from ..jit import loop_kernel
 from ..plant.mechanics import MECH_SIZE, FohDiscretization, foh, pack_foh, state_space
 from ..plant.effects import displacement_disturbance
 from ..plant.mechanics import foh_step2
@@ -268,7 +269,7 @@ def integrate_charge(q_prev: float, i_prev: float, i_now: float, T: float) -> fl
     return q_prev + 0.5 * T * (i_prev + i_now)
 
 
-@njit(cache=True)
+@loop_kernel
 def _open_loop(v_dac, CH, ex, ei, ed, rec, qmeas, T):
     i_prev = 0.0
     q_m = 0.0

@@ -22,6 +22,7 @@ from ..daq.chain import (C_DAC_LSB, C_DAC_MIN, C_DAC_TOP, C_GI, C_GX, C_MECH, C_
                          chain_sample, integrate_charge)
 from ..daq.converter import quantize_steps
 from ..daq.filters import lti_output, lti_state, lti_step
+from ..jit import loop_kernel
 from ..plant.mechanics import foh_step2
 
 # (name, unit, entity) of every logged column; the first N_SIG come from the chain.
@@ -116,7 +117,7 @@ def board_derivative(BF: np.ndarray, o: int, u: float) -> float:
     return y
 
 
-@njit(cache=True)
+@loop_kernel
 def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, yc, dyc, soft, ex, ei, ed,
                 x1b_true, ib_true, BF, PF, DE, CH, meas, log):
     """Run the loop over len(yr) samples; returns the sample index where it diverged, or -1.

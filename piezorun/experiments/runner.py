@@ -323,14 +323,9 @@ def run_scenario(cfg: Config, scenario: Scenario, sink=None, chunk: float = 0.1,
     step = n if sink is None else max(int(round(chunk * cfg.daq.sample_rate_hz)), 1)
     k = 0
     k_fail = -1
-    cause = "u_star"
     while k < n:
         m = min(step, n - k)
-        try:
-            k_fail = loop.advance(m)
-        except ZeroDivisionError:
-            k_fail = int(loop.args["ctrl"][CT_K])
-            cause = "a controller signal (division by zero)"
+        k_fail = loop.advance(m)   # a division by zero shows as a non-finite u* (loop_kernel)
         end = k + m if k_fail < 0 else k_fail
         if sink is not None:
             sink.write(t[k:end], log[k:end], loop.truth)
@@ -339,7 +334,7 @@ def run_scenario(cfg: Config, scenario: Scenario, sink=None, chunk: float = 0.1,
         k += m
     if k_fail >= 0:
         msg = (f"scenario '{scenario.name}' diverged at t = {t[k_fail]:.6f} s: "
-               f"{cause} left the physical range (|u*| > {DIVERGED_VOLTS:g} V or not finite)")
+               f"u_star left the physical range (|u*| > {DIVERGED_VOLTS:g} V or not finite)")
         return ScenarioResult(scenario, t[:k_fail], log[:k_fail], window[:k_fail], "diverged", msg,
                               loop.truth, loop.observer)
     return ScenarioResult(scenario, t, log, window, "ok", "", loop.truth, loop.observer)
