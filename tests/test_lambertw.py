@@ -3,7 +3,7 @@
 import numpy as np
 from scipy.special import lambertw
 
-from piezorun.control.lambertw import lambertw0
+from piezorun.control.lambertw import lambertw0, lambertw0_shift
 
 
 def test_matches_scipy_on_minus_inv_e_to_zero():
@@ -44,3 +44,20 @@ def test_warm_start_converges_to_the_same_root():
         ours = np.array([lambertw0(x, s) for x, s in zip(z, start)])
         cond = 1.0 + 1.0 / np.abs(1.0 + ref)
         assert np.all(np.abs(ours - ref) / np.abs(ref) < 4e-15 * cond + 1e-15)
+
+
+def test_shift_matches_scipy():
+    """W0(z0 e^-delta) from w0 = W0(z0), as the compensator steps (30)/(31) sample to sample."""
+    w0 = -np.concatenate([np.logspace(-8, -0.05, 60), np.linspace(0.05, 0.999, 60)])
+    d = np.concatenate([np.logspace(-14, -0.5, 40), -np.logspace(-14, -0.5, 40), [0.0]])
+    W0, D = np.meshgrid(w0, d)
+    z = W0 * np.exp(W0 - D)
+    ok = z > -np.exp(-1) * (1 - 1e-15)
+    W0, D, z = W0[ok], D[ok], z[ok]
+    ref = lambertw(z, 0).real
+    ours = np.array([lambertw0_shift(w, dd) for w, dd in zip(W0, D)])
+    cond = 1.0 + 1.0 / np.abs(1.0 + ref)
+    assert len(ref) > 8000
+    assert np.all(np.abs(ours - ref) / np.abs(ref) < 4e-15 * cond + 1e-15)
+    # the small steps of the default loop (|delta| ~ 6e-4) take the log form
+    assert lambertw0_shift(-0.2, 0.0) == -0.2

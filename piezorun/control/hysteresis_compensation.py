@@ -20,11 +20,9 @@ direction signal disagrees with the increment of u.
 
 from __future__ import annotations
 
-import math
-
 from numba import njit
 
-from .lambertw import lambertw0
+from .lambertw import lambertw0_shift
 
 
 @njit(cache=True, inline="always")
@@ -40,8 +38,8 @@ def qh_hat_step(qh0: float, u0: float, u1: float, direction: float, a: float, b:
         y0 = ymax
     if y0 == 0.0:
         return -s * b / a
-    arg = -y0 * math.exp(-y0 - s * a * kq * (u1 - u0) * inv_c)
-    y = -lambertw0(arg, -y0)   # the solution at u0 is y0: Halley starts there
+    # Y = -W0(-Y0 exp(-Y0 - delta)): W0 moved from its value -Y0 at u0 by delta
+    y = -lambertw0_shift(-y0, s * a * kq * (u1 - u0) * inv_c)
     if y > ymax:
         y = ymax
     return s * (c * y - b) / a

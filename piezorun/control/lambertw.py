@@ -3,6 +3,12 @@
 Halley iteration from a start that is already close: the branch-point series near
 -1/e and a Pade-like form elsewhere. Three Halley steps give full double precision
 on this interval (tested against scipy.special.lambertw).
+
+The compensator moves W0 a little each sample: z = z0 e^{-delta} with w0 = W0(z0) known.
+``lambertw0_shift`` solves the logarithm of w e^w = z for that case,
+    (w - w0) + ln(w / w0) + delta = 0,
+by Newton from the second-order Taylor step in delta: one log1p, no exp, and the residual
+is formed from terms of size delta, so it stays accurate where w e^w - z cancels.
 """
 
 from __future__ import annotations
@@ -46,4 +52,33 @@ def lambertw0(z: float, start: float = 1.0) -> float:
         # Halley converges cubically: after a step below 1e-6 the error is ~1e-18
         if abs(step) <= 1e-6 * (1.0 + abs(w)):
             break
+    return w
+
+
+@njit(cache=True, inline="always")
+def lambertw0_shift(w0: float, delta: float) -> float:
+    """W0(z0 exp(-delta)) from w0 = W0(z0), w0 in [-1, 0); (30)/(31) from one sample to the next.
+
+    Small steps away from the branch point (w0 >= -1/2, |delta| <= (1 + w0)^2 / 100, inside the
+    Taylor series' reach): Newton on the log form from w_p = w0 + delta w' + delta^2 w''/2, with
+    w' = -w/(1 + w), w'' = w/(1 + w)^3; the error of w_p is ~delta^3, so one step is usually the
+    last. Otherwise ``lambertw0`` from its own start.
+    """
+    if w0 == 0.0:
+        return 0.0
+    if w0 < -0.5:
+        return lambertw0(w0 * math.exp(w0 - delta))
+    r = 1.0 / (1.0 + w0)
+    if abs(delta) * r * r > 0.01:
+        return lambertw0(w0 * math.exp(w0 - delta))
+    rel = delta * r * (-1.0 + 0.5 * delta * r * r)   # (w_p - w0) / w0
+    w = w0 + w0 * rel
+    for _ in range(4):
+        # F(w) = (w - w0) + ln(w/w0) + delta, F'(w) = (1 + w)/w
+        step = (w0 * rel + math.log1p(rel) + delta) * w / (1.0 + w)
+        w -= step
+        # Newton converges quadratically: after a step below 1e-9 |w| the error is ~1e-18 |w|
+        if abs(step) <= 1e-9 * abs(w):
+            break
+        rel = (w - w0) / w0
     return w

@@ -28,7 +28,7 @@ from ..plant.stage import stage_substep
 from .amplifier import drive
 from .converter import converter_steps, quantize_steps
 from .filters import (DiscreteLTI, butterworth, discretize, pack_sampled, sampled_add, sampled_begin, sampled_end,
-                      sampled_hold_advance, sampled_node_output, sampled_output, sampled_state)
+                      sampled_hold_advance, sampled_layout, sampled_node_output, sampled_output, sampled_state)
 from .sensors import disturbance
 
 # Rows of the per-sample truth/DAQ record written by chain_sample.
@@ -224,11 +224,12 @@ def chain_sample(k, v_dac, CH, ex, ei, ed):
     # multiplications in the substeps (a division is several times slower)
     inv_h, inv_gx, inv_gi = 1.0 / h, 1.0 / gx, 1.0 / gi
     # the filters are linear: each takes its inputs at the substep nodes and advances once per sample
-    sampled_begin(CH, oax, vx)
-    sampled_begin(CH, oai, 0.0)
+    Ld, Lx, Li = sampled_layout(CH, od), sampled_layout(CH, oax), sampled_layout(CH, oai)
+    sampled_begin(CH, Lx, vx)
+    sampled_begin(CH, Li, 0.0)
     for j in range(S):
         # ZOH: the DAC output is constant over the sample; the drive's output at node j + 1
-        u1 = sampled_node_output(CH, od, j + 1, v_dac)
+        u1 = sampled_node_output(CH, Ld, j + 1, v_dac)
         q0 = q
         qh, q = stage_substep(CH, C_MECH, qh, u, u1, q0, a, b, c)
         if ofx > 0:
@@ -236,14 +237,14 @@ def chain_sample(k, v_dac, CH, ex, ei, ed):
         u = u1
         i_avg = (q - q0) * inv_h
         vx = (CH[C_MECH + 8] + xe + ex[base + j + 1]) * inv_gx
-        sampled_add(CH, oax, j + 1, vx)      # FOH between the nodes
+        sampled_add(CH, Lx, j + 1, vx)      # FOH between the nodes
         vi = (i_avg + ei[base + j]) * inv_gi
-        sampled_add(CH, oai, j, vi)          # ZOH: held over substep j
-    sampled_hold_advance(CH, od, v_dac)
-    sampled_end(CH, oax)
-    sampled_end(CH, oai)
-    yx = sampled_output(CH, oax, vx)
-    yi = sampled_output(CH, oai, vi)
+        sampled_add(CH, Li, j, vi)          # ZOH: held over substep j
+    sampled_hold_advance(CH, Ld, v_dac)
+    sampled_end(CH, Lx)
+    sampled_end(CH, Li)
+    yx = sampled_output(CH, Lx, vx)
+    yi = sampled_output(CH, Li, vi)
     adc_x = quantize_steps(yx, CH[C_ADC_MIN], CH[C_ADC_LSB], CH[C_ADC_TOP])
     adc_i = quantize_steps(yi, CH[C_ADC_MIN], CH[C_ADC_LSB], CH[C_ADC_TOP])
     CH[C_QH], CH[C_U], CH[C_Q], CH[C_VX], CH[C_VI] = qh, u, q, vx, vi

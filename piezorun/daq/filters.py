@@ -161,8 +161,10 @@ def _lti_sim(F, u):
 # with v_j the input at node j (FOH: nodes 0..S; ZOH: the held value of substep j, j < S), and
 # the outputs at the nodes of a sample-held input (the drive) into C Ad^j x_0 + s_j v.
 # Packed block:
-#   [n, S, Ad^S (n*n), W ((S+1)*n), R (S*n), s (S), C (n), D, x (n), acc (n)]
-# R, s: node outputs j = 1..S for an input held over the whole sample.
+#   [n, S, Ad^S (n*n), W ((S+1)*n), R (S*n), s (S), C (n), D, Wh (n), x (n), acc (n)]
+# R, s: node outputs j = 1..S for an input held over the whole sample; Wh = sum_j W_j (held input).
+# The kernels take the block's layout (``sampled_layout``, read once per sample) rather than its
+# offset: reading n and S back from the float block in every call cost more than the arithmetic.
 
 
 def pack_sampled(sys: DiscreteLTI, substeps: int) -> np.ndarray:
@@ -184,72 +186,73 @@ def pack_sampled(sys: DiscreteLTI, substeps: int) -> np.ndarray:
         R[j - 1] = sys.C @ P[j] if n else R[j - 1]
         s[j - 1] = (sys.C @ G if n else 0.0) + sys.D
     return np.concatenate([[float(n), float(S)], P[S].ravel(), W.ravel(), R.ravel(), s, sys.C, [sys.D],
-                           np.zeros(2 * n)])
+                           W.sum(axis=0), np.zeros(2 * n)])
 
 
 @njit(cache=True, inline="always")
+def sampled_layout(F: np.ndarray, o: int) -> tuple[int, int, int, int, int, int, int, int, int]:
+    """(n, Ad^S, W, R, s, C, Wh, x, acc): order and offsets of the sampled block at ``o``."""
+    n = int(F[o])
+    S = int(F[o + 1])
+    ad = o + 2
+    w = ad + n * n
+    r = w + (S + 1) * n
+    sv = r + S * n
+    c = sv + S
+    wh = c + n + 1
+    xs = wh + n
+    return n, ad, w, r, sv, c, wh, xs, xs + n
+
+
 def sampled_state(F: np.ndarray, o: int) -> int:
     """Offset of the state x of the sampled block at ``o``."""
-    n = int(F[o])
-    S = int(F[o + 1])
-    return o + 2 + n * n + (S + 1) * n + S * n + S + n + 1
+    return sampled_layout(F, o)[7]
 
 
 @njit(cache=True, inline="always")
-def sampled_node_output(F: np.ndarray, o: int, j: int, v: float) -> float:
+def sampled_node_output(F: np.ndarray, L, j: int, v: float) -> float:
     """Output at substep node j (1..S) of the sample for an input v held over the whole sample
-    (from the state at the sample's start)."""
-    n = int(F[o])
-    S = int(F[o + 1])
-    r = o + 2 + n * n + (S + 1) * n + (j - 1) * n
-    xs = o + 2 + n * n + (S + 1) * n + S * n + S + n + 1
-    y = F[o + 2 + n * n + (S + 1) * n + S * n + j - 1] * v
+    (from the state at the sample's start); L its layout."""
+    n, _, _, r, sv, _, _, xs, _ = L
+    r += (j - 1) * n
+    y = F[sv + j - 1] * v
     for i in range(n):
         y += F[r + i] * F[xs + i]
     return y
 
 
 @njit(cache=True, inline="always")
-def sampled_begin(F: np.ndarray, o: int, v0: float) -> None:
+def sampled_begin(F: np.ndarray, L, v0: float) -> None:
     """Start a sample: acc = Ad^S x + W_0 v0."""
-    n = int(F[o])
-    S = int(F[o + 1])
-    w = o + 2 + n * n
-    xs = w + (S + 1) * n + S * n + S + n + 1
-    acc = xs + n
+    n, ad, w, _, _, _, _, xs, acc = L
     for i in range(n):
         a = F[w + i] * v0
         for k in range(n):
-            a += F[o + 2 + i * n + k] * F[xs + k]
+            a += F[ad + i * n + k] * F[xs + k]
         F[acc + i] = a
 
 
 @njit(cache=True, inline="always")
-def sampled_add(F: np.ndarray, o: int, j: int, v: float) -> None:
+def sampled_add(F: np.ndarray, L, j: int, v: float) -> None:
     """Add node j's input: acc += W_j v."""
-    n = int(F[o])
-    S = int(F[o + 1])
-    w = o + 2 + n * n + j * n
-    acc = o + 2 + n * n + (S + 1) * n + S * n + S + n + 1 + n
+    n, _, w, _, _, _, _, _, acc = L
+    w += j * n
     for i in range(n):
         F[acc + i] += F[w + i] * v
 
 
 @njit(cache=True, inline="always")
-def sampled_end(F: np.ndarray, o: int) -> None:
+def sampled_end(F: np.ndarray, L) -> None:
     """Finish a sample: x = acc."""
-    n = int(F[o])
-    xs = sampled_state(F, o)
+    n, _, _, _, _, _, _, xs, acc = L
     for i in range(n):
-        F[xs + i] = F[xs + n + i]
+        F[xs + i] = F[acc + i]
 
 
 @njit(cache=True, inline="always")
-def sampled_output(F: np.ndarray, o: int, v: float) -> float:
+def sampled_output(F: np.ndarray, L, v: float) -> float:
     """y = C x + D v of the sampled block."""
-    n = int(F[o])
-    xs = sampled_state(F, o)
-    c = xs - n - 1
+    n, _, _, _, _, c, _, xs, _ = L
     y = F[c + n] * v
     for i in range(n):
         y += F[c + i] * F[xs + i]
@@ -257,10 +260,13 @@ def sampled_output(F: np.ndarray, o: int, v: float) -> float:
 
 
 @njit(cache=True, inline="always")
-def sampled_hold_advance(F: np.ndarray, o: int, v: float) -> None:
-    """Advance a whole sample with the input v held throughout: x = Ad^S x + (sum_j W_j) v."""
-    S = int(F[o + 1])
-    sampled_begin(F, o, v)
-    for j in range(1, S + 1):
-        sampled_add(F, o, j, v)
-    sampled_end(F, o)
+def sampled_hold_advance(F: np.ndarray, L, v: float) -> None:
+    """Advance a whole sample with the input v held throughout: x = Ad^S x + Wh v."""
+    n, ad, _, _, _, _, wh, xs, acc = L
+    for i in range(n):
+        a = F[wh + i] * v
+        for k in range(n):
+            a += F[ad + i * n + k] * F[xs + k]
+        F[acc + i] = a
+    for i in range(n):
+        F[xs + i] = F[acc + i]
