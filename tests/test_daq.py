@@ -96,7 +96,7 @@ def test_sampled_block_equals_the_substep_recursion(hold):
     sys = fl.discretize(fl.series(butterworth(2, 8000.0), fl.first_order(1.0, 3000.0)), h, hold)
     ref = fl.pack_lti(sys)
     blk = fl.pack_sampled(sys, S)
-    L = fl.sampled_layout(blk, 0)
+    L, Lr = fl.sampled_layout(blk, 0), fl.lti_layout(ref, 0)
     xs, xb = fl.lti_state(ref, 0), fl.sampled_state(blk, 0)
     rng = np.random.default_rng(3)
     v0 = 0.0
@@ -107,8 +107,8 @@ def test_sampled_block_equals_the_substep_recursion(hold):
         tmp = ref.copy()
         want = []
         for j in range(S):
-            fl.lti_step(tmp, 0, held, held)
-            want.append(fl.lti_output(tmp, 0, held))
+            fl.lti_step(tmp, Lr, held, held)
+            want.append(fl.lti_output(tmp, Lr, held))
         got = [fl.sampled_node_output(blk, L, j + 1, held) for j in range(S)]
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14)
         # ... and its state at the end of the sample (sum of the W_j)
@@ -120,9 +120,9 @@ def test_sampled_block_equals_the_substep_recursion(hold):
         fl.sampled_begin(blk, L, nodes[0] if hold == "foh" else 0.0)
         for j in range(S):
             a, b = (nodes[j], nodes[j + 1]) if hold == "foh" else (nodes[j + 1], nodes[j + 1])
-            fl.lti_step(ref, 0, a, b)
+            fl.lti_step(ref, Lr, a, b)
             fl.sampled_add(blk, L, j + 1, nodes[j + 1]) if hold == "foh" else fl.sampled_add(blk, L, j, nodes[j + 1])
         fl.sampled_end(blk, L)
         np.testing.assert_allclose(blk[xb:xb + 3], ref[xs:xs + 3], rtol=1e-12, atol=1e-14)
-        assert fl.sampled_output(blk, L, nodes[-1]) == pytest.approx(fl.lti_output(ref, 0, nodes[-1]), rel=1e-12, abs=1e-14)
+        assert fl.sampled_output(blk, L, nodes[-1]) == pytest.approx(fl.lti_output(ref, Lr, nodes[-1]), rel=1e-12, abs=1e-14)
         v0 = nodes[-1]

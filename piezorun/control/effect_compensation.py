@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit
 from scipy import signal
 
-from ..daq.filters import ContinuousLTI, DiscreteLTI, discretize, lti_output, lti_simulate, lti_step, pack_lti
+from ..daq.filters import ContinuousLTI, DiscreteLTI, discretize, lti_layout, lti_output, lti_simulate, lti_step, pack_lti
 
 PF_NONE, PF_AFTER_HC = 0, 2
 DE_NONE, DE_DRIFT, DE_PICKUP, DE_CREEP = 0, 1, 2, 3
@@ -104,8 +104,9 @@ def pack_prefilter(sys: DiscreteLTI | None, mode: int) -> np.ndarray:
 @njit(cache=True, inline="always")
 def prefilter(PF: np.ndarray, u: float) -> float:
     """Output of the PF block for the input u held over this sample; then one step."""
-    y = lti_output(PF, 1, u)
-    lti_step(PF, 1, u, u)
+    L = lti_layout(PF, 1)
+    y = lti_output(PF, L, u)
+    lti_step(PF, L, u, u)
     return y
 
 

@@ -101,23 +101,29 @@ def pack_lti(sys: DiscreteLTI) -> np.ndarray:
 
 
 @njit(cache=True, inline="always")
-def lti_state(F: np.ndarray, o: int) -> int:
-    """Offset of the state x of the block at ``o``."""
-    n = int(F[o])
-    return o + 2 + n * n + 3 * n
+def lti_layout(F: np.ndarray, o: int) -> tuple[int, int, int, int, int, int, int]:
+    """(n, Ad, B0, B1, C, x, scratch): order and offsets of the block at ``o`` (D is at C + n).
 
-
-@njit(cache=True, inline="always")
-def lti_step(F: np.ndarray, o: int, u0: float, u1: float) -> None:
-    """Advance the filter block at offset o one step in place (input u0 -> u1)."""
+    The kernels take this layout, read once, rather than the offset: reading n back from the
+    float block in every call cost about as much as the arithmetic of a small filter."""
     n = int(F[o])
-    if n == 0:
-        return
     a = o + 1
     b0 = a + n * n
     b1 = b0 + n
-    xs = b1 + 2 * n + 1
-    tmp = xs + n
+    c = b1 + n
+    xs = c + n + 1
+    return n, a, b0, b1, c, xs, xs + n
+
+
+def lti_state(F: np.ndarray, o: int) -> int:
+    """Offset of the state x of the block at ``o``."""
+    return lti_layout(F, o)[5]
+
+
+@njit(cache=True, inline="always")
+def lti_step(F: np.ndarray, L, u0: float, u1: float) -> None:
+    """Advance the filter block of layout L one step in place (input u0 -> u1)."""
+    n, a, b0, b1, _, xs, tmp = L
     d = u1 - u0
     for i in range(n):
         acc = F[b0 + i] * u0 + F[b1 + i] * d
@@ -129,12 +135,10 @@ def lti_step(F: np.ndarray, o: int, u0: float, u1: float) -> None:
 
 
 @njit(cache=True, inline="always")
-def lti_output(F: np.ndarray, o: int, u: float) -> float:
-    """y = C x + D u of the block at offset o."""
-    n = int(F[o])
-    c = o + 1 + n * n + 2 * n
+def lti_output(F: np.ndarray, L, u: float) -> float:
+    """y = C x + D u of the block of layout L."""
+    n, _, _, _, c, xs, _ = L
     y = F[c + n] * u
-    xs = c + n + 1
     for i in range(n):
         y += F[c + i] * F[xs + i]
     return y
@@ -147,11 +151,12 @@ def lti_simulate(sys: DiscreteLTI, u: np.ndarray) -> np.ndarray:
 
 @njit(cache=True)
 def _lti_sim(F, u):
+    L = lti_layout(F, 0)
     y = np.empty(u.shape[0])
-    y[0] = lti_output(F, 0, u[0])
+    y[0] = lti_output(F, L, u[0])
     for k in range(1, u.shape[0]):
-        lti_step(F, 0, u[k - 1], u[k])
-        y[k] = lti_output(F, 0, u[k])
+        lti_step(F, L, u[k - 1], u[k])
+        y[k] = lti_output(F, L, u[k])
     return y
 
 

@@ -21,7 +21,7 @@ from ..control.effect_compensation import DE_CREEP, effect_estimate, prefilter
 from ..daq.chain import (C_DAC_LSB, C_DAC_MIN, C_DAC_TOP, C_GI, C_GX, C_MECH, C_O_REC, N_SIG, SIG_X1, SIG_XFX, SIGNALS,
                          chain_sample, integrate_charge)
 from ..daq.converter import quantize_steps
-from ..daq.filters import lti_output, lti_state, lti_step
+from ..daq.filters import lti_layout, lti_output, lti_step
 from ..jit import loop_kernel
 from ..plant.mechanics import foh_step2
 
@@ -106,11 +106,10 @@ E_ALPHA, E_BETA, E_GAMMA, E_KQ, E_Q0, E_B0BAR = range(6)
 
 
 @njit(cache=True, inline="always")
-def board_derivative(BF: np.ndarray, o: int, u: float) -> float:
-    """Exact time derivative C (A x + B u) of the board filter block at o (its D is 0)."""
-    n = int(BF[o])
-    od = int(BF[2])
-    xs = lti_state(BF, o)
+def board_derivative(BF: np.ndarray, L, od: int, u: float) -> float:
+    """Exact time derivative C (A x + B u) of the board filter block of layout L (its D is 0);
+    (C A, C B) at od."""
+    n, xs = L[0], L[5]
     y = BF[od + n] * u
     for i in range(n):
         y += BF[od + i] * BF[xs + i]
@@ -147,8 +146,9 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
     gx, gi = CH[C_GX], CH[C_GI]
     dac_min, dac_lsb, dac_top = CH[C_DAC_MIN], CH[C_DAC_LSB], CH[C_DAC_TOP]
     orec = int(CH[C_O_REC])
-    o_s, o_u = int(BF[0]), int(BF[1])
-    have_filter = int(BF[o_s]) > 0
+    Ls, Lu = lti_layout(BF, int(BF[0])), lti_layout(BF, int(BF[1]))   # u* and u
+    o_d = int(BF[2])
+    have_filter = Ls[0] > 0
     _, th_h, _, ph_h, _, _, _, _ = offsets(Rh)
     _, th_k, _, ph_k, _, _, _, _ = offsets(Rk)
     _, th_b, _, ph_b, _, _, _, _ = offsets(Rb)
@@ -180,13 +180,13 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
         # the voltage the actuator and sensors respond to: the board's own output passed
         # through its model of the hardware filters (drive + anti-aliasing), so regressors,
         # observer input and charge deviation line up in time with the measurements
-        lti_step(BF, o_s, us_app, us_app)
+        lti_step(BF, Ls, us_app, us_app)
         if use_iss:   # u filtered is the ISS's (its charge deviation), the feedforward needs u* only
-            lti_step(BF, o_u, u_app, u_app)
+            lti_step(BF, Lu, u_app, u_app)
         if have_filter:
-            us_f = lti_output(BF, o_s, us_app)
-            u_f = lti_output(BF, o_u, u_app)
-            dus_f = board_derivative(BF, o_s, us_app)
+            us_f = lti_output(BF, Ls, us_app)
+            u_f = lti_output(BF, Lu, u_app)
+            dus_f = board_derivative(BF, Ls, o_d, us_app)
         else:
             us_f = us_app
             u_f = u_app
