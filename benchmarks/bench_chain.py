@@ -41,16 +41,18 @@ NOTES = """
 ## Where the time goes (profile notes)
 
 - **Closed loop**: every kernel call passes one flat block, and the small block kernels are inlined
-  at numba IR level (`inline="always"`): numba's atomic reference counting on array arguments
-  had been the largest single cost (perf: `lock inc/dec`). The chain's filters advance a whole
-  sample at once (x_S = Ad^S x_0 + sum_j W_j v_j instead of S substep recursions), converter steps
-  are precomputed (four `exp2` calls per sample before), and divisions on the loop's critical path
-  became one reciprocal each. Open chain: 400 -> 250 ns/sample. What remains is spread thinly:
-  removing any one piece of the substeps (drive node outputs, hysteresis closed form, the
-  anti-aliasing inputs) saves 30-50 ns, and the board side (6-state observer, three estimators,
-  5-state board filter) about as much again. The hysteresis-compensated scenarios stay about
-  80 ns/sample slower than their plain counterparts even with the compensator's arithmetic
-  removed (ablation): the gap follows the data, not the compensator code, and is not explained.
+  at numba IR level (`inline="always"`). perf (with a perf map of the jitted loop and an
+  instruction histogram) showed numba's atomic reference counting still at about a quarter of a
+  sample: an incref/decref pair around every inlined kernel that loops over its block, which
+  numba's pruning pass leaves in place. The loops are now compiled without reference counting
+  (`piezorun/jit.py`: they allocate nothing and borrow every array), with the numpy error model
+  (no zero test per division) and fused multiply-adds: ff 425 -> 330 ns/sample best case. The
+  filter kernels then take their block layout, read once per sample (reading n and S back from
+  the float block in each of ~20 calls cost more than their arithmetic): open chain 186 -> 134 ns.
+  The compensator moves W0 by Newton on the log form of w e^w = z (one log1p instead of three
+  exp). Ablation of the present loop (interleaved best-of chunks, ISS + HC, ~370 ns/sample):
+  the chain ~150 ns, identification (three RLS) ~65 ns, the board filter ~40 ns, the
+  compensator's step ~40 ns, the observer ~10 ns.
 - **This machine**: a shared VM; the same build measured 1.0-2.3 M samples/s for one scenario
   across runs within an hour. 'best chunk' shows the uncontended speed.
 - **Full run**: MCAP is the largest part (encoding the protobuf messages and zstd); the records are
