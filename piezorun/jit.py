@@ -8,6 +8,7 @@
   catches, instead of a zero test and Python exception path on every division.
 - ``fastmath={"contract"}``: a*b + c as one fused multiply-add; no reassociation (sums keep
   their order), no assumptions about inf/nan.
+- ``nogil``: the recorders encode and write the last chunk in their own thread meanwhile.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from __future__ import annotations
 from numba import njit
 from numba.core.cpu import CPUTargetOptions
 
-_OPTIONS: dict = dict(cache=True, error_model="numpy", fastmath={"contract"})
+_OPTIONS: dict = dict(cache=True, error_model="numpy", fastmath={"contract"}, nogil=True)
 if hasattr(CPUTargetOptions, "_nrt"):
     _OPTIONS["_nrt"] = False
 

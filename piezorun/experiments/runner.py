@@ -12,7 +12,8 @@ reported beside it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Iterable
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -47,9 +48,20 @@ class ScenarioResult:
     message: str = ""
     truth: dict = field(default_factory=dict)
     observer: ObserverDesign | None = None
+    columns: dict[str, int] | None = None   # after ``compact``: the kept signals' columns in log
 
     def signal(self, name: str) -> np.ndarray:
-        return self.log[:, COL[name]]
+        cols = COL if self.columns is None else self.columns
+        if name not in cols:
+            raise KeyError(f"signal '{name}' is not kept in this result (compact)")
+        return self.log[:, cols[name]]
+
+    def compact(self, names: Iterable[str]) -> "ScenarioResult":
+        """The result with only the named signals (same units); the full log can then be freed,
+        so the next scenario's log reuses its memory instead of faulting in fresh pages."""
+        keep = tuple(dict.fromkeys(names))
+        log = np.stack([self.signal(n) for n in keep], axis=1)
+        return replace(self, log=log, columns={n: k for k, n in enumerate(keep)})
 
     def _window_rms(self, name: str) -> float:
         if self.status != "ok":
@@ -315,7 +327,8 @@ def run_scenario(cfg: Config, scenario: Scenario, sink=None, chunk: float = 0.1,
 
     With a ``sink`` (``write(t, log_rows, truth)``), the loop runs in chunks of ``chunk``
     seconds of simulated time and every finished chunk is handed over at once, so
-    recordings grow while the run goes and an interruption loses at most one chunk.
+    recordings grow while the run goes and an interruption loses at most one chunk (a hard crash
+    also the .rrd batch not yet sent, see RerunWriter).
     """
     loop = prepare(cfg, scenario, augmented=augmented, log_all=log_all or sink is not None)
     t, window, log = loop.t, loop.window, loop.args["log"]

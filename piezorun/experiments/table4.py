@@ -16,6 +16,9 @@ from .scenarios import TABLE4, Scenario, parameter_error_study
 
 UM = 1e6  # metres -> micrometres, for the human-facing tables only
 PARAMS = (("alpha_hat", "alpha"), ("beta_hat", "beta"), ("gamma_hat", "gamma"), ("kq_hat", "K_q"), ("b0bar_hat", "b0bar"))
+# what the tables and figures read of a result (its recording holds every signal)
+TABLE_SIGNALS = ("error", "error_measured", "yr", "x1", "u_act", "q_meas", "xh_qb") + tuple(p for p, _ in PARAMS)
+STUDY_SIGNALS = ("error", "error_measured", "u", "du", "xh_x2", "x2") + tuple(p for p, _ in PARAMS)
 
 
 @dataclass
@@ -132,15 +135,16 @@ def run_table4(
     """
     out = Path(out)
     results = []
+    # results keep what the tables and figures read: a whole log per scenario would be ~0.1 GB
     for s in scenarios:
-        r = run_recorded(cfg, s, out if record else None, s.name, record_every)
+        r = run_recorded(cfg, s, out if record else None, s.name, record_every).compact(TABLE_SIGNALS)
         results.append(r)
         if progress:
             progress(s.name, r)
     study_res = []
     if study:
         for s in parameter_error_study(cfg.experiment.parameter_error_study):
-            r = run_scenario(cfg, s)
+            r = run_scenario(cfg, s).compact(STUDY_SIGNALS)
             study_res.append(r)
             if progress:
                 progress(s.name, r)

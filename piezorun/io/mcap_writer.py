@@ -10,7 +10,10 @@ The resolved config and the run metadata are MCAP metadata records.
 from __future__ import annotations
 
 from pathlib import Path
+
+import mcap.writer as _mcap_writer
 import numpy as np
+import zstandard
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
@@ -19,6 +22,19 @@ from mcap.records import Channel, Message, MessageIndex, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
 from . import signals as sig
+
+
+class _FastZstd:
+    """Stands in for the ``zstandard`` module in mcap's writer, which compresses every chunk with
+    ``zstandard.compress(data)`` (level 3): the signal table's doubles compress as well at zstd's
+    fast level -1 (ratio ~1.6 either way), about four times faster. Readers see plain zstd."""
+
+    @staticmethod
+    def compress(data: bytes) -> bytes:
+        return zstandard.compress(data, level=-1)
+
+
+_mcap_writer.zstandard = _FastZstd
 
 TOPIC = "/piezorun/signals"
 SCHEMA_NAME = "piezorun.Sample"
@@ -69,12 +85,31 @@ def _layout(n_fields: int) -> tuple[np.ndarray, list[tuple[int, int]]]:
 def encode(values: np.ndarray) -> np.ndarray:
     """(n, fields) doubles -> (n, bytes) uint8: one serialised Sample per row."""
     values = np.ascontiguousarray(values, dtype="<f8")
-    tmpl, spans = _layout(values.shape[1])
-    out = np.tile(tmpl, (values.shape[0], 1))
-    raw = values.view(np.uint8).reshape(values.shape[0], values.shape[1], 8)
-    for j, (a, b) in enumerate(spans):
-        out[:, a:b] = raw[:, j, :]
+    n, m = values.shape
+    tmpl, _ = _layout(m)
+    out = np.empty((n, len(tmpl)), dtype=np.uint8)
+    out[:] = tmpl
+    raw = values.view(np.uint8).reshape(n, m, 8)
+    # fields 1-15 have a one-byte tag, 16-2047 a two-byte one: two runs of fixed-stride payloads,
+    # each copied at once
+    k = min(m, 15)
+    out[:, :9 * k].reshape(n, k, 9)[:, :, 1:] = raw[:, :k]
+    if m > k:
+        out[:, 9 * k:].reshape(n, m - k, 10)[:, :, 2:] = raw[:, k:]
     return out
+
+
+class _MessageIndex(MessageIndex):
+    """A chunk's message index kept as numpy blocks of (log_time, offset) pairs and written in one
+    piece (mcap's own writes two struct-packed integers per message)."""
+
+    def write(self, stream) -> None:
+        pairs = np.concatenate(self.records) if self.records else np.zeros((0, 2), "<u8")
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(pairs.nbytes)
+        stream.write(pairs.astype("<u8").tobytes())
+        stream.finish_record()
 
 
 class McapWriter:
@@ -129,8 +164,8 @@ class McapWriter:
             cb.message_end_time = max(cb.message_end_time, int(times.max()))
             idx = cb.message_indices.get(self.cid)
             if not idx:
-                idx = cb.message_indices[self.cid] = MessageIndex(channel_id=self.cid, records=[])
-            idx.records.extend(zip(times.tolist(), (start + size * np.arange(m)).tolist()))
+                idx = cb.message_indices[self.cid] = _MessageIndex(channel_id=self.cid, records=[])
+            idx.records.append(np.c_[times, start + size * np.arange(m, dtype=np.uint64)].astype("<u8"))
             cb.num_messages += m
             cb.record_writer.write(rec[i:i + m].tobytes())
             if st.message_count == 0:

@@ -5,11 +5,17 @@ when the scenario completes; an interrupted run closes them properly (footer,
 MCAP summary) and leaves them as ``<scenario>.interrupted.<ext>``, readable up to
 the interruption. A crash leaves the ``.partial`` files, from which
 ``piezorun inspect`` recovers every complete chunk.
+
+Each file is written by its own thread while the loop (compiled ``nogil``) simulates the next
+chunk: the run uses both cores. The queues are short, so memory stays bounded; a writer's
+error is raised in the run at the next chunk or at the end.
 """
 
 from __future__ import annotations
 
 import os
+import queue
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +26,31 @@ from ..config import Config, config_hash
 from . import signals as sig
 from .mcap_writer import McapWriter
 from .rerun_writer import RerunWriter
+
+
+class _WriterThread:
+    """Calls ``fn(*chunk)`` for every queued chunk in its own thread; keeps the first error."""
+
+    def __init__(self, fn, name: str):
+        self.fn = fn
+        self.queue: queue.Queue = queue.Queue(maxsize=4)
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while (item := self.queue.get()) is not None:
+            if self.error is None:
+                try:
+                    self.fn(*item)
+                except BaseException as exc:  # noqa: BLE001 - handed to the run's thread
+                    self.error = exc
+
+    def join(self) -> None:
+        """Wait until every queued chunk is written."""
+        if self.thread.is_alive():
+            self.queue.put(None)
+            self.thread.join()
 
 
 class ScenarioRecorder:
@@ -39,18 +70,33 @@ class ScenarioRecorder:
             "piezorun": props, "config": {"toml_json": cfg.model_dump_json()},
             "units": {s.name: s.unit for s in sig.SPECS},
         })
+        self._writers = [_WriterThread(self.rerun.write, f"piezorun-rrd-{scenario}"),
+                         _WriterThread(self.mcap.write, f"piezorun-mcap-{scenario}")]
 
     def write(self, t: np.ndarray, log: np.ndarray, truth: dict) -> None:
+        """Hand a chunk of rows (the signal table is a new array: the loop goes on writing its log)
+        to both writer threads."""
         idx = np.nonzero((np.arange(self.k, self.k + len(t)) % self.every) == 0)[0]
         self.k += len(t)
+        self._raise_writer_error()
         if len(idx) == 0:
             return
         tab = sig.table(log[idx], truth)
-        self.rerun.write(t[idx], tab)
-        self.mcap.write(t[idx], tab)
+        for w in self._writers:
+            w.queue.put((t[idx], tab))
+
+    def _raise_writer_error(self) -> None:
+        for w in self._writers:
+            if w.error is not None:
+                raise RuntimeError(f"writing the recordings of '{self.name}' failed: {w.error}") from w.error
+
+    def _flush(self) -> None:
+        for w in self._writers:
+            w.join()
 
     def _close_as(self, infix: str) -> dict[str, Path]:
         """Close both files and rename them to ``<scenario>{infix}.<ext>``."""
+        self._flush()
         self.rerun.close()
         self.mcap.close()
         final = {}
@@ -62,6 +108,10 @@ class ScenarioRecorder:
 
     def finish(self, result) -> dict[str, Path]:
         """Add the Fig. 3 loop, close both files and give them their final names."""
+        self._flush()
+        if any(w.error is not None for w in self._writers):
+            self.abort()
+            self._raise_writer_error()
         if result.status == "ok":
             u, measured, model = voltage_charge_loop(result, self.frequency_hz)
             step = max(1, len(u) // 4000)

@@ -47,7 +47,13 @@ def blueprint() -> rrb.Blueprint:
 
 
 class RerunWriter:
-    """Streams chunks of the signal table into an .rrd file at ``path``."""
+    """Streams chunks of the signal table into an .rrd file at ``path``.
+
+    Rows are sent in batches of at least ``BATCH``: each send_columns call has a fixed cost
+    (per entity), which at the run's 0.1 s chunks outweighed the data. ``close`` sends the rest.
+    """
+
+    BATCH = 25_000   # rows
 
     def __init__(self, path, *, config_hash: str, scenario: str, properties: dict):
         self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id(config_hash, scenario), send_properties=False)
@@ -57,10 +63,24 @@ class RerunWriter:
             names = [f"{sig.SPECS[j].name} [{sig.SPECS[j].unit}]" for j in idx]
             self.rec.log(entity, rr.SeriesLines(names=names), static=True)
         self._groups = [(e, np.array(i)) for e, i in sig.entities().items()]
+        self._pending: list[tuple[np.ndarray, np.ndarray]] = []
+        self._n_pending = 0
 
     def write(self, t: np.ndarray, tab: np.ndarray) -> None:
         if len(t) == 0:
             return
+        self._pending.append((t, tab))
+        self._n_pending += len(t)
+        if self._n_pending >= self.BATCH:
+            self._send()
+
+    def _send(self) -> None:
+        if not self._pending:
+            return
+        t = np.concatenate([p[0] for p in self._pending])
+        tab = np.concatenate([p[1] for p in self._pending])
+        self._pending.clear()
+        self._n_pending = 0
         index = [rr.TimeColumn("time", duration=sig.time_ns(t).astype("timedelta64[ns]"))]
         for entity, idx in self._groups:
             self.rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=tab[:, idx]))
@@ -73,6 +93,7 @@ class RerunWriter:
                                                      labels=["model (15)"]), static=True)
 
     def close(self) -> None:
-        """Flush and write the footer."""
+        """Send what is pending, flush and write the footer."""
+        self._send()
         self.rec.flush()
         self.rec.disconnect()
