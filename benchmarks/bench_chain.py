@@ -53,10 +53,17 @@ NOTES = """
   exp). Ablation of the present loop (interleaved best-of chunks, ISS + HC, ~370 ns/sample):
   the chain ~150 ns, identification (three RLS) ~65 ns, the board filter ~40 ns, the
   compensator's step ~40 ns, the observer ~10 ns.
-- **This machine**: a shared VM; the same build measured 1.0-2.3 M samples/s for one scenario
-  across runs within an hour. 'best chunk' shows the uncontended speed.
-- **Full run**: MCAP is the largest part (encoding the protobuf messages and zstd); the records are
-  already built with numpy and handed to the writer's chunk builder in bulk.
+- **This machine**: a shared VM; the same build measured 1.6-3.3 M samples/s for one scenario
+  within minutes (ff; uncontended ~330 ns/sample for ff, ~370 ns for ISS + HC). The scenarios
+  are timed in turn, chunk by chunk, so contention hits them alike; 'best chunk' shows the
+  uncontended speed.
+- **Full run**: the command had measured 13.6 s while the in-process figure read 9.4 s (start-up,
+  imports - scipy.signal alone ~1 s - and first touches of fresh memory, which this VM serves at
+  ~0.3 GB/s). Now: each recording is written by its own thread while the loop (nogil)
+  simulates; MCAP chunks use zstd's fast level -1 (the doubles compress 1.6x at level 3 too,
+  4x slower) with the message index and protobuf encoding built in bulk; Rerun gets 25k-row
+  batches (its per-call cost dominated at 5k); a finished scenario keeps only the signals the
+  tables and figures read, so the next one reuses the memory (peak 970 -> 690 MB).
 - **diagnose**: bases are cached by what they depend on (the drive path; the charge per hysteresis
   rate; the mechanics; a mode per frequency and damping), independent FOH recurrences run side
   by side writing only the sampled positions, the drift's hat functions are a sparse block, and
@@ -89,25 +96,37 @@ def plain_python():
             setattr(mod, attr, val)
 
 
-def loop_rate(cfg, scenario, n: int | None = None, python: bool = False, log_all: bool = False) -> tuple[float, float]:
-    """(median, best) controller samples per second of the closed loop over chunks of 10 000
-    samples of 3 runs (the plain-Python reference: one chunk of n). log_all False: the loop logs
-    only the tracking errors (the issue's "logging excluded"); True: every signal, as `run` does."""
-    rates = []
-    for _ in range(1 if python else 3):
-        loop = prepare(cfg, scenario, log_all=log_all)
-        total = len(loop.t) if n is None else n
-        loop.advance(10)
-        chunk = total - 10 if python else 10_000
+def loop_rates(cfg, scenarios, runs: int = 5, log_all: bool = False) -> dict[str, tuple[float, float]]:
+    """{scenario: (median, best)} controller samples per second of the closed loop over chunks of
+    10 000 samples. Each run prepares every scenario and advances them in turn, chunk by chunk,
+    so a contended moment of this shared machine falls on all scenarios alike rather than on
+    whichever ran then. log_all False: the loop logs only the tracking errors (the issue's
+    "logging excluded"); True: every signal, as `run` does."""
+    rates: dict[str, list[float]] = {s.name: [] for s in scenarios}
+    for _ in range(runs):
+        loops = {s.name: prepare(cfg, s, log_all=log_all) for s in scenarios}
+        total = min(len(lp.t) for lp in loops.values())
+        for lp in loops.values():
+            lp.advance(10)
         k = 10
-        ctx = plain_python() if python else contextlib.nullcontext()
-        with ctx:
-            while k + chunk <= total:
+        while k + 10_000 <= total:
+            for name, lp in loops.items():
                 t0 = time.perf_counter()
-                loop.advance(chunk)
-                rates.append(chunk / (time.perf_counter() - t0))
-                k += chunk
-    return float(np.median(rates)), float(np.max(rates))
+                lp.advance(10_000)
+                rates[name].append(10_000 / (time.perf_counter() - t0))
+            k += 10_000
+        del loops
+    return {k: (float(np.median(v)), float(np.max(v))) for k, v in rates.items()}
+
+
+def python_rate(cfg, scenario, n: int = 3000) -> float:
+    """Controller samples per second of the same kernels run as plain Python (one chunk of n)."""
+    loop = prepare(cfg, scenario, log_all=False)
+    loop.advance(10)
+    with plain_python():
+        t0 = time.perf_counter()
+        loop.advance(n - 10)
+        return (n - 10) / (time.perf_counter() - t0)
 
 
 class TimedSink:
@@ -169,8 +188,22 @@ def full_run_split(cfg) -> dict[str, float]:
     rrd = sum(s.t_rrd for s in sinks)
     mcap = sum(s.t_mcap for s in sinks)
     tab = sum(s.t_table for s in sinks)
-    return {"wall": wall, "simulation": t_sim, "rerun": rrd, "mcap": mcap, "signal table": tab,
+    return {"command wall (median of 3)": command_wall(), "in-process, parts one after another": wall,
+            "simulation": t_sim, "rerun": rrd, "mcap": mcap, "signal table": tab,
             "tables, figures, closing files": wall - t_sim - rrd - mcap - tab}
+
+
+def command_wall(repeats: int = 3) -> float:
+    """Median wall time of `piezorun run configs/table4.toml` as a user runs it (start-up, imports
+    and kernels from the on-disk cache included) [s]."""
+    walls = []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as out:
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "piezorun.cli", "run", str(DEFAULT), "--out", out],
+                           cwd=ROOT, capture_output=True, check=True)
+            walls.append(time.perf_counter() - t0)
+    return float(np.median(walls))
 
 
 def diagnose_split() -> dict[str, float]:
@@ -266,21 +299,27 @@ def main() -> None:
     lines.append("## Closed loop (controller samples per second, one core)\n")
     lines.append(f"Default config: {cfg.daq.sample_rate_hz:g} Hz, {cfg.daq.substeps} plant substeps per sample.\n")
     lines.append("Logging excluded (the loop writes only the tracking errors); median and best of 10 000-sample "
-                 "chunks over 3 runs; 'full log' is the median with every signal logged, as `piezorun run` does.\n")
+                 "chunks over 5 runs, the four scenarios advanced in turn chunk by chunk; 'full log' is the median "
+                 "(3 runs) with every signal logged, as `piezorun run` does.\n")
     lines.append("| scenario | compiled, median [samples/s] | best chunk | full log, median | plain Python [samples/s] "
                  "| ratio (median) | target >= 2e6 and >= 100x |")
     lines.append("|---|---|---|---|---|---|---|")
+    rates = loop_rates(cfg, TABLE4)
+    rates_full = loop_rates(cfg, TABLE4, runs=3, log_all=True)
     for s in TABLE4:
-        fast, best = loop_rate(cfg, s)
-        full, _ = loop_rate(cfg, s, log_all=True)
-        slow, _ = loop_rate(cfg, s, n=3000, python=True)
+        fast, best = rates[s.name]
+        full, _ = rates_full[s.name]
+        slow = python_rate(cfg, s)
         ok = fast >= 2e6 and fast / slow >= 100
         lines.append(f"| {s.name} | {fast:.3g} | {best:.3g} | {full:.3g} | {slow:.3g} | {fast / slow:.0f}x | "
                      f"{'met' if ok else 'missed by %.0f %%' % (100 * (1 - fast / 2e6)) if fast < 2e6 else 'missed'} |")
         print(lines[-1], flush=True)
     sp = full_run_split(cfg)
     lines += _split_table("Full `piezorun run configs/table4.toml` (4 scenarios with recordings, section 9 study, "
-                          "tables, figures)", sp, "wall", 10, " wall")
+                          "tables, figures)", sp, "command wall (median of 3)", 10, " wall")
+    lines.append("The command writes each recording in its own thread while the loop (compiled nogil) "
+                 "simulates; the in-process split times the same parts one after another in one thread "
+                 "(after the imports and kernel loading that the command's wall includes).")
     dg = diagnose_split()
     title = f"`piezorun diagnose` of a 30 s, 10 kHz measured run ({dg.pop('samples')} samples, found `{dg.pop('effect')}`)"
     lines += _split_table(title, dg, "total", 30)
