@@ -264,3 +264,50 @@ def test_bulk_mcap_writer_equals_per_message_writer(tmp_path):
                         sequence=k)
     w.close()
     assert fast.read_bytes() == slow.read_bytes()
+
+
+def test_encoded_rows_are_the_protobuf_serialisation():
+    """encode() writes what protobuf writes for a Sample with every field set."""
+    from piezorun.io import mcap_writer as mw
+
+    rng = np.random.default_rng(11)
+    v = rng.standard_normal((40, len(FIELDS))) * 10.0 ** rng.integers(-12, 3, (40, len(FIELDS)))
+    cls = mw.message_class(mw.file_descriptor_set().SerializeToString())
+    rows = mw.encode(v)
+    for k in range(len(v)):
+        msg = cls(**{f: v[k, j] for j, f in enumerate(FIELDS)})
+        assert rows[k].tobytes() == msg.SerializeToString(deterministic=True)
+
+
+def test_a_failing_writer_stops_the_run_and_keeps_what_was_written(tmp_path, monkeypatch):
+    """A writer thread's error reaches the run (one message naming the scenario); both files
+    are closed as .interrupted, not left looking complete."""
+    from piezorun.experiments.table4 import run_recorded
+    from piezorun.io.mcap_writer import McapWriter
+
+    calls = {"n": 0}
+    original = McapWriter.write
+
+    def failing(self, t, tab):
+        calls["n"] += 1
+        if calls["n"] == 2:   # the tiny run has two chunks
+            raise OSError("disk full")
+        original(self, t, tab)
+
+    monkeypatch.setattr(McapWriter, "write", failing)
+    cfg = _tiny()
+    with pytest.raises(RuntimeError, match="recordings of 'ff'.*disk full"):
+        run_recorded(cfg, by_name("ff"), tmp_path, "ff")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ff.interrupted.mcap", "ff.interrupted.rrd"]
+    assert inspect(tmp_path / "ff.interrupted.mcap").samples > 0
+
+
+def test_compact_result_keeps_the_named_signals():
+    cfg = _tiny()
+    full = run_scenario(cfg, by_name("ff"))
+    small = full.compact(("error", "u", "alpha_hat"))
+    assert small.log.shape == (len(full.t), 3)
+    np.testing.assert_array_equal(small.signal("u"), full.signal("u"))
+    assert small.rms == full.rms and small.final("alpha_hat") == full.final("alpha_hat")
+    with pytest.raises(KeyError, match="x1"):
+        small.signal("x1")
