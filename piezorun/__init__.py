@@ -27,4 +27,16 @@ def _numba_cache_dir() -> None:
     numba.config.CACHE_DIR = os.path.join(base, h.hexdigest()[:16])
 
 
+def _single_threaded_blas() -> None:
+    """One OpenBLAS thread unless the caller set otherwise (before numpy loads OpenBLAS).
+
+    piezorun's matrices are at most 12 x 12: BLAS worker threads never help, and after every
+    call they busy-wait for more work, taking a core from the recording writers and from sweep
+    workers. Has no effect if numpy was imported before piezorun."""
+    import os
+
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+
+_single_threaded_blas()
 _numba_cache_dir()
