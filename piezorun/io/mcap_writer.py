@@ -82,12 +82,14 @@ def _layout(n_fields: int) -> tuple[np.ndarray, list[tuple[int, int]]]:
     return np.frombuffer(bytes(row), dtype=np.uint8), spans
 
 
-def encode(values: np.ndarray) -> np.ndarray:
-    """(n, fields) doubles -> (n, bytes) uint8: one serialised Sample per row."""
+def encode(values: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """(n, fields) doubles -> (n, bytes) uint8: one serialised Sample per row (into ``out``,
+    rows of the record array, if given)."""
     values = np.ascontiguousarray(values, dtype="<f8")
     n, m = values.shape
     tmpl, _ = _layout(m)
-    out = np.empty((n, len(tmpl)), dtype=np.uint8)
+    if out is None:
+        out = np.empty((n, len(tmpl)), dtype=np.uint8)
     out[:] = tmpl
     raw = values.view(np.uint8).reshape(n, m, 8)
     # fields 1-15 have a one-byte tag, 16-2047 a two-byte one: two runs of fixed-stride payloads,
@@ -134,10 +136,12 @@ class McapWriter:
         if len(t) == 0:
             return
         ns = sig.time_ns(t).astype("<u8")
-        data = encode(np.c_[t, tab])
-        n, L = data.shape
+        values = np.c_[t, tab]
+        L = len(_layout(values.shape[1])[0])
+        n = len(t)
         body = 2 + 4 + 8 + 8 + L
         rec = np.empty((n, 9 + body), dtype=np.uint8)
+        encode(values, out=rec[:, 31:])
         rec[:, 0] = int(Opcode.MESSAGE)
         rec[:, 1:9] = np.frombuffer(np.uint64(body).tobytes(), np.uint8)
         rec[:, 9:11] = np.frombuffer(np.uint16(self.cid).tobytes(), np.uint8)
@@ -145,7 +149,6 @@ class McapWriter:
         rec[:, 11:15] = seq.view(np.uint8).reshape(n, 4)
         rec[:, 15:23] = ns.view(np.uint8).reshape(n, 8)
         rec[:, 23:31] = ns.view(np.uint8).reshape(n, 8)
-        rec[:, 31:] = data
         self.seq += n
         w = self.w
         cb = w._Writer__chunk_builder
@@ -167,7 +170,7 @@ class McapWriter:
                 idx = cb.message_indices[self.cid] = _MessageIndex(channel_id=self.cid, records=[])
             idx.records.append(np.c_[times, start + size * np.arange(m, dtype=np.uint64)].astype("<u8"))
             cb.num_messages += m
-            cb.record_writer.write(rec[i:i + m].tobytes())
+            cb.record_writer.write(rec[i:i + m].data)   # contiguous rows, copied once by the builder
             if st.message_count == 0:
                 st.message_start_time = int(times[0])
             else:
