@@ -53,8 +53,9 @@ NOTES = """
   exp). Ablation of the present loop (interleaved best-of chunks, ISS + HC, ~370 ns/sample):
   the chain ~150 ns, identification (three RLS) ~65 ns, the board filter ~40 ns, the
   compensator's step ~40 ns, the observer ~10 ns.
-- **This machine**: a shared VM; the same build measured 1.6-3.3 M samples/s for one scenario
-  within minutes (ff; uncontended ~330 ns/sample for ff, ~370 ns for ISS + HC). The scenarios
+- **This machine**: a shared VM; the same build measured medians of 1.5-3.3 M samples/s for one
+  scenario within the hour (ff; uncontended ~300 ns/sample for ff, ~370 ns for ISS + HC), and
+  contended chunks come in bursts at about half speed. The command's wall varies 9-11 s likewise. The scenarios
   are timed in turn, chunk by chunk, so contention hits them alike; 'best chunk' shows the
   uncontended speed.
 - **Full run**: the command had measured 13.6 s while the in-process figure read 9.4 s (start-up,
