@@ -66,11 +66,9 @@ def lambertw0_shift(w0: float, delta: float) -> float:
     """
     if w0 == 0.0:
         return 0.0
-    if w0 < -0.5:
+    if w0 < -0.5 or abs(delta) > 0.01 * (1.0 + w0) * (1.0 + w0):
         return lambertw0(w0 * math.exp(w0 - delta))
     r = 1.0 / (1.0 + w0)
-    if abs(delta) * r * r > 0.01:
-        return lambertw0(w0 * math.exp(w0 - delta))
     rel = delta * r * (-1.0 + 0.5 * delta * r * r)   # (w_p - w0) / w0
     w = w0 + w0 * rel
     for _ in range(4):

@@ -227,14 +227,20 @@ def sampled_node_output(F: np.ndarray, L, j: int, v: float) -> float:
 
 
 @njit(cache=True, inline="always")
-def sampled_begin(F: np.ndarray, L, v0: float) -> None:
-    """Start a sample: acc = Ad^S x + W_0 v0."""
-    n, ad, w, _, _, _, _, xs, acc = L
+def _propagate(F: np.ndarray, L, w: int, v: float) -> None:
+    """acc = Ad^S x + F[w:w+n] v."""
+    n, ad, _, _, _, _, _, xs, acc = L
     for i in range(n):
-        a = F[w + i] * v0
+        a = F[w + i] * v
         for k in range(n):
             a += F[ad + i * n + k] * F[xs + k]
         F[acc + i] = a
+
+
+@njit(cache=True, inline="always")
+def sampled_begin(F: np.ndarray, L, v0: float) -> None:
+    """Start a sample: acc = Ad^S x + W_0 v0."""
+    _propagate(F, L, L[2], v0)
 
 
 @njit(cache=True, inline="always")
@@ -267,11 +273,5 @@ def sampled_output(F: np.ndarray, L, v: float) -> float:
 @njit(cache=True, inline="always")
 def sampled_hold_advance(F: np.ndarray, L, v: float) -> None:
     """Advance a whole sample with the input v held throughout: x = Ad^S x + Wh v."""
-    n, ad, _, _, _, _, wh, xs, acc = L
-    for i in range(n):
-        a = F[wh + i] * v
-        for k in range(n):
-            a += F[ad + i * n + k] * F[xs + k]
-        F[acc + i] = a
-    for i in range(n):
-        F[xs + i] = F[acc + i]
+    _propagate(F, L, L[6], v)
+    sampled_end(F, L)
