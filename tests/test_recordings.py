@@ -300,6 +300,16 @@ def test_a_failing_writer_stops_the_run_and_keeps_what_was_written(tmp_path, mon
         run_recorded(cfg, by_name("ff"), tmp_path, "ff")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ff.interrupted.mcap", "ff.interrupted.rrd"]
     assert inspect(tmp_path / "ff.interrupted.mcap").samples > 0
+    # the command: one line, exit 1, no table
+    calls["n"] = 0
+    cfg_path = tmp_path / "tiny.toml"
+    cfg_path.write_text(_toml(cfg.model_dump()))
+    out = tmp_path / "cli"
+    res = CliRunner().invoke(app, ["run", str(cfg_path), "--out", str(out), "--scenario", "ff"])
+    assert res.exit_code == 1, res.output
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "recordings of 'ff' failed: disk full" in lines[0]
+    assert not (out / "summary.csv").exists()
 
 
 def test_compact_result_keeps_the_named_signals():

@@ -79,6 +79,7 @@ def run(
 
     from ..experiments.scenarios import NAMES, TABLE4, by_name
     from ..experiments.table4 import run_table4
+    from ..io import RecordingWriteError
 
     cfg = load_config(config)
     if scenario:
@@ -112,6 +113,11 @@ def run(
             typer.echo(f"interrupted: recordings so far kept as {out_dir}/<scenario>.interrupted.*; "
                        "no summary table written", err=True)
             raise typer.Exit(130)
+        except RecordingWriteError as exc:
+            bar.stop()
+            typer.echo(f"error: {exc}; kept as {out_dir}/<scenario>.interrupted.*; no summary table written",
+                       err=True)
+            raise typer.Exit(1)
     for r in result.results:
         rms = f"{r.rms * 1e6:.4g} um" if r.status == "ok" else r.status
         typer.echo(f"  {r.scenario.name:8s} RMS {rms}")

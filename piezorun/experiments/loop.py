@@ -181,15 +181,16 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
         # through its model of the hardware filters (drive + anti-aliasing), so regressors,
         # observer input and charge deviation line up in time with the measurements
         lti_step(BF, Ls, us_app, us_app)
-        if use_iss:   # u filtered is the ISS's (its charge deviation), the feedforward needs u* only
+        u_f = u_app   # u filtered is the ISS's (its charge deviation), the feedforward needs u* only
+        if use_iss:
             lti_step(BF, Lu, u_app, u_app)
+            if have_filter:
+                u_f = lti_output(BF, Lu, u_app)
         if have_filter:
             us_f = lti_output(BF, Ls, us_app)
-            u_f = lti_output(BF, Lu, u_app)
             dus_f = board_derivative(BF, Ls, o_d, us_app)
         else:
             us_f = us_app
-            u_f = u_app
             dus_f = (us_app - us_f_prev) / T
         us_f_prev = us_app
         # ---- online identification, section 6 ----

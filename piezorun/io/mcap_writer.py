@@ -110,7 +110,7 @@ class _MessageIndex(MessageIndex):
         stream.start_record(Opcode.MESSAGE_INDEX)
         stream.write2(self.channel_id)
         stream.write4(pairs.nbytes)
-        stream.write(pairs.astype("<u8").tobytes())
+        stream.write(pairs.tobytes())
         stream.finish_record()
 
 

@@ -23,6 +23,7 @@ import numpy as np
 from .. import __version__
 from ..analysis.fig3 import voltage_charge_loop
 from ..config import Config, config_hash
+from . import RecordingWriteError
 from . import signals as sig
 from .mcap_writer import McapWriter
 from .rerun_writer import RerunWriter
@@ -88,7 +89,7 @@ class ScenarioRecorder:
     def _raise_writer_error(self) -> None:
         for w in self._writers:
             if w.error is not None:
-                raise RuntimeError(f"writing the recordings of '{self.name}' failed: {w.error}") from w.error
+                raise RecordingWriteError(f"writing the recordings of '{self.name}' failed: {w.error}") from w.error
 
     def _flush(self) -> None:
         for w in self._writers:
