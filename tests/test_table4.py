@@ -100,3 +100,19 @@ def test_checks_flag_a_broken_ordering():
             self.rms = rms
     fake = [R("ff", 1e-9), R("ff_hc", 1e-9), R("iss", 1e-9), R("iss_hc", 1e-9)]
     assert not all(ok for _, ok, _ in checks(fake))
+
+
+def test_shared_sensor_errors_are_only_read(short):
+    """run_table4 draws the sensor errors once for all its runs: a run must not write into them,
+    and a run with the shared draw is the run that draws its own."""
+    import numpy as np
+
+    from piezorun.experiments.runner import scenario_errors
+
+    errors = scenario_errors(short)
+    before = {k: getattr(errors, k).copy() for k in ("x", "i", "x_bias", "i_bias", "d")}
+    shared = run_scenario(short, by_name("iss_hc"), errors=errors)
+    for k, v in before.items():
+        assert np.array_equal(getattr(errors, k), v), k
+    own = run_scenario(short, by_name("iss_hc"))
+    assert np.array_equal(shared.log, own.log, equal_nan=True)

@@ -29,6 +29,18 @@ def fail(message: str, code: int = 2) -> None:
     raise typer.Exit(code)
 
 
+def loaded(*modules: str) -> None:
+    """Import the modules (relative to piezorun) a command will use, then ``gc.freeze()`` all that is
+    loaded: the run's full collections then scan only what the run allocates, not the ~1e6 objects
+    of numba, scipy, rerun and matplotlib (0.1-0.2 s per collection, several per run)."""
+    import gc
+    import importlib
+
+    for m in modules:
+        importlib.import_module(m, "piezorun")
+    gc.freeze()
+
+
 def load_config(path: Path) -> configmod.Config:
     """The single config loader of every command."""
     try:
@@ -90,11 +102,14 @@ def run(
     else:
         chosen = list(TABLE4)
     out_dir = out or Path("results") / cfg.name
+    recorder = [".io.recorder"] if record else []
     if plant_effect is not None or cfg.plant_effect is not None:
+        loaded(".experiments.plant_effect", *recorder)
         _run_plant_effect(cfg, chosen, out_dir, plant_effect, diagnosis, record, record_every)
         return
     if diagnosis is not None:
         fail("--diagnosis needs --plant-effect (or a [plant_effect] section in the config)")
+    loaded(".io.figures", *recorder)
     do_study = study and not scenario
     total = len(chosen) + (4 if do_study else 0)
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
@@ -267,6 +282,7 @@ def diagnose(
         run = read_run(file)
     except MeasuredError as exc:
         fail(str(exc))
+    loaded()
     for w in run.warnings:
         typer.echo(f"warning: {w}", err=True)
     result = run_diagnosis(run)

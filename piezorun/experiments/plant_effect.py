@@ -157,6 +157,7 @@ def run_plant_effect(
     """Run ``scenarios`` on the nominal stage, then on the stage with ``effect`` with nominal and
     with augmented compensators; write ``plant_effect_<name>.csv/.md`` (and recordings
     ``<scenario>_<nominal|augmented>.*`` in ``out/plant_effect_<name>/``) to ``out``."""
+    from .runner import scenario_errors
     from .table4 import run_recorded
 
     out = Path(out)
@@ -164,12 +165,16 @@ def run_plant_effect(
     cfg_nominal = with_plant_effect(cfg, None)
     cfg_effect = with_plant_effect(cfg, effect)
     rec_dir = out / f"plant_effect_{effect.name}"
+    # one draw per config: the sensor noise is the same in every run (the effect's disturbance has its own stream)
+    err_nominal, err_effect = scenario_errors(cfg_nominal), scenario_errors(cfg_effect)
     base, before, after = [], [], []
     for s in scenarios:
-        for c, aug, variant, bucket in ((cfg_nominal, None, "no_effect", base), (cfg_effect, None, "nominal", before),
-                                        (cfg_effect, model, "augmented", after)):
+        for c, aug, variant, bucket, err in ((cfg_nominal, None, "no_effect", base, err_nominal),
+                                             (cfg_effect, None, "nominal", before, err_effect),
+                                             (cfg_effect, model, "augmented", after, err_effect)):
             name = f"{s.name}_{variant}"
-            r = run_recorded(c, s, rec_dir if record and variant != "no_effect" else None, name, record_every, aug)
+            r = run_recorded(c, s, rec_dir if record and variant != "no_effect" else None, name, record_every, aug,
+                             errors=err)
             bucket.append(r)
             if progress:
                 progress(name, r)

@@ -167,6 +167,19 @@ class Loop:
         return -1 if kf < 0 else k0 + kf
 
 
+def scenario_samples(cfg: Config) -> tuple[int, int]:
+    """(quiet, scan) sample counts of a scenario run of ``cfg``."""
+    fs = cfg.daq.sample_rate_hz
+    return max(int(round(cfg.experiment.quiet * fs)), 10), int(round(cfg.reference.duration * fs))
+
+
+def scenario_errors(cfg: Config) -> SensorErrors:
+    """The sensor errors of a scenario run of ``cfg``: drawn from ``cfg.seed``, so every scenario of
+    one config sees the same noise (generate them once and pass them to each run)."""
+    n_q, n = scenario_samples(cfg)
+    return SensorErrors.generate(cfg, n_q + n)
+
+
 def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None, augmented=None,
             log_all: bool = True) -> Loop:
     """Quiet segment, observer design and initial estimates for ``scenario``: a ready Loop.
@@ -180,10 +193,8 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     model = ChainModel.from_config(cfg, p, cfg.plant_effect)
     T = model.T
     S = model.substeps
-    fs = cfg.daq.sample_rate_hz
-    n_q = max(int(round(cfg.experiment.quiet * fs)), 10)
-    n = int(round(cfg.reference.duration * fs))
-    errors = errors or SensorErrors.generate(cfg, n_q + n)
+    n_q, n = scenario_samples(cfg)
+    errors = errors or scenario_errors(cfg)
     CH = model.pack(p.qh0)
 
     # ---- quiet segment, u = 0 ----
@@ -322,15 +333,16 @@ def augmented_blocks(cfg: Config, m, T: float) -> Augmented:
 
 
 def run_scenario(cfg: Config, scenario: Scenario, sink=None, chunk: float = 0.1, augmented=None,
-                 log_all: bool = True) -> ScenarioResult:
+                 log_all: bool = True, errors: SensorErrors | None = None) -> ScenarioResult:
     """Simulate ``scenario`` on the stage and DAQ chain of ``cfg``.
 
     With a ``sink`` (``write(t, log_rows, truth)``), the loop runs in chunks of ``chunk``
     seconds of simulated time and every finished chunk is handed over at once, so
     recordings grow while the run goes and an interruption loses at most one chunk (a hard crash
-    also the .rrd batch not yet sent, see RerunWriter).
+    also the .rrd batch not yet sent, see RerunWriter). ``errors``: :func:`scenario_errors` of
+    ``cfg`` (drawn here if None).
     """
-    loop = prepare(cfg, scenario, augmented=augmented, log_all=log_all or sink is not None)
+    loop = prepare(cfg, scenario, errors, augmented=augmented, log_all=log_all or sink is not None)
     t, window, log = loop.t, loop.window, loop.args["log"]
     n = len(t)
     step = n if sink is None else max(int(round(chunk * cfg.daq.sample_rate_hz)), 1)

@@ -166,14 +166,16 @@ def load_sweep(path: str | Path) -> tuple[SweepConfig, Config, list[Case]]:
 
 def run_case(config_json: str, scenarios: list[str]) -> list[dict]:
     """One task: run the scenarios of one case, return its summary rows (no recordings)."""
-    from .runner import run_scenario
+    from .runner import run_scenario, scenario_errors
     from .scenarios import by_name
 
     cfg = Config.model_validate_json(config_json)
     rows = []
+    errors = None
     for name in scenarios:
         try:
-            r = run_scenario(cfg, by_name(name), log_all=False)   # RMS and final estimates only
+            errors = errors or scenario_errors(cfg)   # the same draw for every scenario of the case
+            r = run_scenario(cfg, by_name(name), log_all=False, errors=errors)   # RMS and final estimates only
             row = {"scenario": name, "status": r.status, "error": r.message,
                    "rms_um": r.rms * UM, "rms_measured_um": r.rms_measured * UM}
             for p in ("alpha_hat", "beta_hat", "gamma_hat", "kq_hat", "b0bar_hat"):

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..config import Config
 from ..io.tables import atomic_write, to_csv, to_markdown
-from .runner import ScenarioResult, run_scenario
+from .runner import ScenarioResult, run_scenario, scenario_errors
 from .scenarios import TABLE4, Scenario, parameter_error_study
 
 UM = 1e6  # metres -> micrometres, for the human-facing tables only
@@ -104,14 +104,14 @@ def checks(results: list[ScenarioResult]) -> list[tuple[str, bool, str]]:
 
 
 def run_recorded(cfg: Config, scenario: Scenario, out: Path | None, name: str, every: int = 1,
-                 augmented=None) -> ScenarioResult:
+                 augmented=None, errors=None) -> ScenarioResult:
     """:func:`run_scenario` recording ``<name>.rrd`` and ``.mcap`` into ``out`` (None: no recording);
     an exception on the way (Ctrl-C included) leaves them as ``<name>.interrupted.*``."""
     from ..io.recorder import ScenarioRecorder
 
     rec = ScenarioRecorder(out, cfg, name, every=every) if out is not None else None
     try:
-        r = run_scenario(cfg, scenario, sink=rec, augmented=augmented)
+        r = run_scenario(cfg, scenario, sink=rec, augmented=augmented, errors=errors)
     except BaseException:
         if rec is not None:
             rec.abort()
@@ -134,17 +134,18 @@ def run_table4(
     run never leaves a new table beside unfinished recordings.
     """
     out = Path(out)
+    errors = scenario_errors(cfg)   # one draw: every scenario sees the same noise
     results = []
     # results keep what the tables and figures read: a whole log per scenario would be ~0.1 GB
     for s in scenarios:
-        r = run_recorded(cfg, s, out if record else None, s.name, record_every).compact(TABLE_SIGNALS)
+        r = run_recorded(cfg, s, out if record else None, s.name, record_every, errors=errors).compact(TABLE_SIGNALS)
         results.append(r)
         if progress:
             progress(s.name, r)
     study_res = []
     if study:
         for s in parameter_error_study(cfg.experiment.parameter_error_study):
-            r = run_scenario(cfg, s).compact(STUDY_SIGNALS)
+            r = run_scenario(cfg, s, errors=errors).compact(STUDY_SIGNALS)
             study_res.append(r)
             if progress:
                 progress(s.name, r)

@@ -35,7 +35,8 @@ def time_series(results, path: Path, periods: float = 2.0, frequency_hz: float =
     ok = [r for r in results if r.status == "ok"]
     if not ok:
         return
-    fig, axes = plt.subplots(len(ok), 2, figsize=(11, 2.3 * len(ok)), squeeze=False, sharex=True)
+    height = 2.3 * len(ok)   # [in]
+    fig, axes = plt.subplots(len(ok), 2, figsize=(11, height), squeeze=False, sharex=True)
     for (ax_y, ax_e), r in zip(axes, ok):
         w = r.t >= r.t[-1] - periods / frequency_hz
         t = r.t[w] - r.t[w][0]
@@ -49,7 +50,9 @@ def time_series(results, path: Path, periods: float = 2.0, frequency_hz: float =
     axes[0, 0].legend(fontsize=8, loc="upper right")
     axes[-1, 0].set_xlabel("t [s]")
     axes[-1, 1].set_xlabel("t [s]")
-    fig.tight_layout()
+    # fixed margins [in]: tight_layout drew every text twice, about half the figure's time
+    fig.subplots_adjust(left=0.07, right=0.985, bottom=0.5 / height, top=1 - 0.25 / height, wspace=0.2,
+                        hspace=0.35)
     _save(fig, path)
 
 
