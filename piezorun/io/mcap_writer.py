@@ -24,14 +24,17 @@ from mcap.writer import CompressionType, Writer
 from . import signals as sig
 
 
+LEVEL = -5   # zstd's fast levels: on the ISS + HC table -1 gives ratio 1.65 in 0.23 s, -5 1.52 in 0.11 s, 3 1.63 in 0.6 s
+
+
 class _FastZstd:
     """Stands in for the ``zstandard`` module in mcap's writer, which compresses every chunk with
-    ``zstandard.compress(data)`` (level 3): the signal table's doubles compress as well at zstd's
-    fast level -1 (ratio ~1.6 either way), about four times faster. Readers see plain zstd."""
+    ``zstandard.compress(data)`` (level 3): the signal table's doubles compress about as well at
+    zstd's fast level ``LEVEL``, several times faster. Readers see plain zstd."""
 
     @staticmethod
     def compress(data: bytes) -> bytes:
-        return zstandard.compress(data, level=-1)
+        return zstandard.compress(data, level=LEVEL)
 
 
 _mcap_writer.zstandard = _FastZstd
