@@ -53,18 +53,31 @@ NOTES = """
   exp). Ablation of the present loop (interleaved best-of chunks, ISS + HC, ~370 ns/sample):
   the chain ~150 ns, identification (three RLS) ~65 ns, the board filter ~40 ns, the
   compensator's step ~40 ns, the observer ~10 ns.
-- **This machine**: a shared VM; the same build measured medians of 1.5-3.3 M samples/s for one
-  scenario within the hour (ff; uncontended ~300 ns/sample for ff, ~370 ns for ISS + HC), and
-  contended chunks come in bursts at about half speed. The command's wall varies 9-11 s likewise. The scenarios
-  are timed in turn, chunk by chunk, so contention hits them alike; 'best chunk' shows the
-  uncontended speed.
+- **This machine**: a shared VM; contended chunks come in bursts at about half speed. The same
+  build has measured closed-loop medians from 1.5 to 3.5 M samples/s for one scenario within an
+  hour (uncontended ~290 ns/sample for ff, ~360 ns for ISS + HC), and the command's wall 5.7-9.6 s
+  (A/B runs on 2026-12-12). The scenarios are timed in turn, chunk by chunk, so contention hits
+  them alike; 'best chunk' shows the uncontended speed. The tables above are one run's.
 - **Full run**: the command had measured 13.6 s while the in-process figure read 9.4 s (start-up,
   imports - scipy.signal alone ~1 s - and first touches of fresh memory, which this VM serves at
-  ~0.3 GB/s). Now: each recording is written by its own thread while the loop (nogil)
-  simulates; MCAP chunks use zstd's fast level -1 (the doubles compress 1.6x at level 3 too,
-  4x slower) with the message index and protobuf encoding built in bulk; Rerun gets 25k-row
-  batches (its per-call cost dominated at 5k); a finished scenario keeps only the signals the
-  tables and figures read, so the next one reuses the memory (peak 970 -> 690 MB).
+  0.3-4 GB/s). Then: each recording is written by its own thread while the loop (nogil)
+  simulates; MCAP chunks use zstd's fast level -5 (ratio 1.52 on the ISS + HC table against
+  1.65 at -1 and 1.63 at the default 3, in a fifth of the default's time) with the message index
+  and protobuf encoding built in bulk; Rerun gets 25k-row batches (its per-call cost dominated at
+  5k); a finished scenario keeps only the signals the tables and figures read (peak 970 -> 690
+  MB). Since: the sensor errors are drawn once per config and shared by its eight runs
+  (0.4 s); the command freezes the imported objects out of the garbage collector (`gc.freeze`;
+  its full collections had scanned the ~1e6 objects of numba, scipy, rerun and matplotlib,
+  0.4-0.8 s a run); the time-series figure has fixed margins (tight_layout drew every text twice:
+  0.75 -> 0.35 s). Where the command's time goes now (per-thread CPU from /proc, py-spy with
+  `--gil`): imports 2-3 s on one core; then per recorded scenario ~0.4 s of the main thread,
+  ~0.4 s of the MCAP thread, ~0.25 s of the Rerun thread and ~0.4 s in Rerun's own encoder
+  thread; the GIL is held ~5 s of a ~8 s run and the two cores are ~60 % busy, so neither is the
+  single limit. Tried and not kept (no gain measurable above this VM's noise, A/B over 6 runs
+  each): the writers in two forked processes fed through pipes (slower: 6.0 against 3.4 s for
+  four tables, the children's own imports and the pipe transfer included), the section-9 study
+  in a thread, recordings closed in the background while the next scenario runs, matplotlib
+  imported in a background thread.
 - **diagnose**: bases are cached by what they depend on (the drive path; the charge per hysteresis
   rate; the mechanics; a mode per frequency and damping), independent FOH recurrences run side
   by side writing only the sampled positions, the drift's hat functions are a sparse block, and
