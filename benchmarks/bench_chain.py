@@ -62,7 +62,7 @@ NOTES = """
   imports - scipy.signal alone ~1 s - and first touches of fresh memory, which this VM serves at
   0.3-4 GB/s). Then: each recording is written by its own thread while the loop (nogil)
   simulates; MCAP chunks use zstd's fast level -5 (ratio 1.52 on the ISS + HC table against
-  1.65 at -1 and 1.63 at the default 3, in a fifth of the default's time) with the message index
+  1.65 at -1 and at the default 3, in a quarter of the default's time) with the message index
   and protobuf encoding built in bulk; Rerun gets 25k-row batches (its per-call cost dominated at
   5k); a finished scenario keeps only the signals the tables and figures read (peak 970 -> 690
   MB). Since: the sensor errors are drawn once per config and shared by its eight runs

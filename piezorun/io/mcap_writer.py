@@ -24,7 +24,9 @@ from mcap.writer import CompressionType, Writer
 from . import signals as sig
 
 
-LEVEL = -5   # zstd's fast levels: on the ISS + HC table -1 gives ratio 1.65 in 0.23 s, -5 1.52 in 0.11 s, 3 1.63 in 0.6 s
+# zstd level of the chunks; on the ISS + HC table (89 MB of messages): -5 ratio 1.52 in 0.12 s,
+# -1 1.65 in 0.25 s, the default 3 1.65 in 0.46 s
+LEVEL = -5
 
 
 class _FastZstd:
