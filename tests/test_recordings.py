@@ -321,3 +321,20 @@ def test_compact_result_keeps_the_named_signals():
     assert small.rms == full.rms and small.final("alpha_hat") == full.final("alpha_hat")
     with pytest.raises(KeyError, match="x1"):
         small.signal("x1")
+
+
+def test_a_run_in_chunks_logs_what_a_run_in_one_piece_logs():
+    """The loop continued across chunks (as when recording) gives the same log, row for row: the
+    chain's record that belongs to a chunk's first row comes from the previous chunk's last sample."""
+    cfg = _tiny()
+
+    class Sink:
+        def write(self, t, log, truth):
+            pass
+
+    whole = run_scenario(cfg, by_name("iss_hc"))
+    chunked = run_scenario(cfg, by_name("iss_hc"), sink=Sink(), chunk=0.03)
+    from piezorun.daq.chain import N_SIG
+
+    assert not np.isnan(chunked.log[:, :N_SIG]).any()
+    np.testing.assert_array_equal(chunked.log, whole.log)

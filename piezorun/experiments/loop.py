@@ -131,7 +131,8 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
     of that delay) [samples], log every signal (0: only the tracking errors, and every signal
     in the last row; for sweeps that need the RMS and the final estimates).
     meas = (q_meas, i_meas_prev, x_meas, i_meas): carried over from the quiet segment;
-    log[0, :N_SIG] must hold the chain record at t_0.
+    Row 0's chain record (truth at t_k0) is CH's record of the previous sample, so a run continued
+    call by call (in chunks) logs what a run in one call logs.
     red = (reduced-model x1 [m], exp(-a0bar' T), previous q for W(s) q [C],
            low-passed charge deviation [C], its exp(-w_d T)).
     """
@@ -160,6 +161,9 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
     u_prev = ctrl[CT_UPREV]
     qh_hat = ctrl[CT_QHHAT]
     us_f_prev = ctrl[CT_USFPREV]
+    if n > 0 and (log_all or n == 1):
+        for j in range(N_SIG):
+            log[0, j] = CH[orec + j]
     for kk in range(n):
         k = k0 + kk
         full = log_all or kk == n - 1

@@ -264,7 +264,6 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     t_ramp = max(r.offset - r.amplitude, 0.0) / (4 * r.amplitude * r.frequency_hz)
     soft = np.clip(t / t_ramp, 0.0, 1.0) if t_ramp > 0 else np.ones(n)
     log = np.full((n, N_LOG), np.nan)
-    log[0, :N_SIG] = rec_q[-1]
     meas = np.array([qm_q[-1], i_q[-2], x_q[-1], i_q[-1]])
     w_d = 2 * math.pi * cfg.iss.disturbance_bandwidth_hz
     red = np.array([0.0, math.exp(-p.a0bar_prime * T), float(qm_q[-1] - xh[4]), 0.0, math.exp(-w_d * T)])
