@@ -321,6 +321,12 @@ def test_compact_result_keeps_the_named_signals():
     assert small.rms == full.rms and small.final("alpha_hat") == full.final("alpha_hat")
     with pytest.raises(KeyError, match="x1"):
         small.signal("x1")
+    # estimates kept as their final value only
+    tiny = full.compact(("error",), finals=("alpha_hat", "beta_hat"))
+    assert tiny.log.shape == (len(full.t), 1)
+    assert tiny.final("alpha_hat") == full.final("alpha_hat") and tiny.final("beta_hat") == full.final("beta_hat")
+    with pytest.raises(KeyError, match="beta_hat"):
+        tiny.signal("beta_hat")
 
 
 def test_a_run_in_chunks_logs_what_a_run_in_one_piece_logs():
@@ -338,3 +344,15 @@ def test_a_run_in_chunks_logs_what_a_run_in_one_piece_logs():
 
     assert not np.isnan(chunked.log[:, :N_SIG]).any()
     np.testing.assert_array_equal(chunked.log, whole.log)
+
+
+def test_a_run_keeping_some_signals_holds_what_compact_keeps():
+    """keep/finals: the loop logs chunk by chunk into one buffer; the result is compact(keep, finals)
+    of the whole run, value for value (the memory no longer grows with every signal's log)."""
+    cfg = _tiny()
+    keep, finals = ("error", "u_act", "x1", "q_meas"), ("alpha_hat", "kq_hat")
+    whole = run_scenario(cfg, by_name("iss_hc")).compact(keep, finals)
+    kept = run_scenario(cfg, by_name("iss_hc"), chunk=0.03, keep=keep, finals=finals)
+    assert kept.columns == whole.columns and kept.finals == whole.finals
+    np.testing.assert_array_equal(kept.log, whole.log)
+    assert kept.rms == whole.rms

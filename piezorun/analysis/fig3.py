@@ -7,6 +7,11 @@ import numpy as np
 from ..plant.hysteresis import modified_from_original, qh_path
 
 
+# what voltage_charge_loop reads of a result: whole signals, and final estimates
+LOOP_SIGNALS = ("u_act", "q_meas", "xh_qb")
+LOOP_FINALS = ("alpha_hat", "beta_hat", "gamma_hat")
+
+
 def voltage_charge_loop(result, frequency_hz: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(u_act [V], measured charge [C], model charge [C]) over the last period of the window.
 

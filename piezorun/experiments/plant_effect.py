@@ -173,8 +173,9 @@ def run_plant_effect(
                                              (cfg_effect, None, "nominal", before, err_effect),
                                              (cfg_effect, model, "augmented", after, err_effect)):
             name = f"{s.name}_{variant}"
+            # the tables read the RMS only; a whole log per run would be ~0.1 GB
             r = run_recorded(c, s, rec_dir if record and variant != "no_effect" else None, name, record_every, aug,
-                             errors=err)
+                             errors=err, keep=("error", "error_measured"))
             bucket.append(r)
             if progress:
                 progress(name, r)

@@ -49,6 +49,7 @@ class ScenarioResult:
     truth: dict = field(default_factory=dict)
     observer: ObserverDesign | None = None
     columns: dict[str, int] | None = None   # after ``compact``: the kept signals' columns in log
+    finals: dict[str, float] | None = None  # after ``compact``: signals kept as their last value only
 
     def signal(self, name: str) -> np.ndarray:
         cols = COL if self.columns is None else self.columns
@@ -56,12 +57,15 @@ class ScenarioResult:
             raise KeyError(f"signal '{name}' is not kept in this result (compact)")
         return self.log[:, cols[name]]
 
-    def compact(self, names: Iterable[str]) -> "ScenarioResult":
-        """The result with only the named signals (same units); the full log can then be freed,
-        so the next scenario's log reuses its memory instead of faulting in fresh pages."""
+    def compact(self, names: Iterable[str], finals: Iterable[str] = ()) -> "ScenarioResult":
+        """The result with only the named signals (same units), and the last value of ``finals``
+        (for :meth:`final`); the full log can then be freed, so the next scenario's log reuses its
+        memory instead of faulting in fresh pages."""
         keep = tuple(dict.fromkeys(names))
-        log = np.stack([self.signal(n) for n in keep], axis=1)
-        return replace(self, log=log, columns={n: k for k, n in enumerate(keep)})
+        last = {n: float(self.signal(n)[-1]) if len(self.t) else math.nan for n in finals}
+        log = np.stack([self.signal(n) for n in keep], axis=1) if keep else np.empty((len(self.t), 0))
+        return replace(self, log=log, columns={n: k for k, n in enumerate(keep)},
+                       finals={**(self.finals or {}), **last})
 
     def _window_rms(self, name: str) -> float:
         if self.status != "ok":
@@ -80,7 +84,12 @@ class ScenarioResult:
         return self._window_rms("error_measured")
 
     def final(self, name: str) -> float:
-        return float(self.signal(name)[-1]) if self.status == "ok" else math.nan
+        """Last value of a signal (nan if diverged)."""
+        if self.status != "ok":
+            return math.nan
+        if self.finals is not None and name in self.finals:
+            return self.finals[name]
+        return float(self.signal(name)[-1])
 
 
 def truth_of(cfg: Config, p: StageParams) -> dict:
@@ -153,16 +162,19 @@ class Loop:
             "ctrl": list(range(CT_K)) + list(range(CT_CMD, N_CTRL)), "CH": chain_state_indices(a["CH"]),
         }
 
-    def advance(self, n: int) -> int:
-        """Run n samples; returns the index (from the run start) where it diverged, or -1."""
+    def advance(self, n: int, log: np.ndarray | None = None) -> int:
+        """Run n samples; returns the index (from the run start) where it diverged, or -1.
+
+        The rows go to the loop's log at the run's sample index, or to the first n rows of ``log``."""
         a = self.args
         k0 = int(a["ctrl"][CT_K])
         sl = slice(k0, k0 + n)
+        rows = a["log"][sl] if log is None else log[:n]
         kf = closed_loop(
             a["flags"], a["cp"], a["ctrl"], a["est"], a["est_nom"], a["Rh"], a["Rk"], a["Rb"], a["O"], a["WM"],
             a["red"], a["yr"][sl], a["dyr"][sl], a["yc"][sl], a["dyc"][sl], a["soft"][sl], a["ex"], a["ei"], a["ed"],
             a["xb"][sl], a["ib"][sl],
-            a["BF"], a["PF"], a["DE"], a["CH"], a["meas"], a["log"][sl],
+            a["BF"], a["PF"], a["DE"], a["CH"], a["meas"], rows,
         )
         return -1 if kf < 0 else k0 + kf
 
@@ -181,13 +193,14 @@ def scenario_errors(cfg: Config) -> SensorErrors:
 
 
 def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None, augmented=None,
-            log_all: bool = True) -> Loop:
+            log_all: bool = True, log_rows: int | None = None) -> Loop:
     """Quiet segment, observer design and initial estimates for ``scenario``: a ready Loop.
 
     The truth plant carries ``cfg.plant_effect`` (if any); ``augmented`` (a PlantEffectConfig)
     builds the compensators on the model augmented with that effect, None on the nominal model.
     ``log_all`` False: the log keeps the tracking errors and the last row only (RMS and final
-    estimates; every other signal is nan).
+    estimates; every other signal is nan). ``log_rows``: the log is a buffer of that many rows
+    (a chunk, passed to ``advance``) instead of one row per sample of the run.
     """
     p = StageParams.from_config(cfg)
     model = ChainModel.from_config(cfg, p, cfg.plant_effect)
@@ -263,7 +276,7 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     yr, dyr = scan(t, r.amplitude, r.offset, r.frequency_hz)
     t_ramp = max(r.offset - r.amplitude, 0.0) / (4 * r.amplitude * r.frequency_hz)
     soft = np.clip(t / t_ramp, 0.0, 1.0) if t_ramp > 0 else np.ones(n)
-    log = np.full((n, N_LOG), np.nan)
+    log = np.full((n if log_rows is None else min(log_rows, n), N_LOG), np.nan)
     meas = np.array([qm_q[-1], i_q[-2], x_q[-1], i_q[-1]])
     w_d = 2 * math.pi * cfg.iss.disturbance_bandwidth_hz
     red = np.array([0.0, math.exp(-p.a0bar_prime * T), float(qm_q[-1] - xh[4]), 0.0, math.exp(-w_d * T)])
@@ -332,33 +345,57 @@ def augmented_blocks(cfg: Config, m, T: float) -> Augmented:
 
 
 def run_scenario(cfg: Config, scenario: Scenario, sink=None, chunk: float = 0.1, augmented=None,
-                 log_all: bool = True, errors: SensorErrors | None = None) -> ScenarioResult:
+                 log_all: bool = True, errors: SensorErrors | None = None,
+                 keep: Iterable[str] | None = None, finals: Iterable[str] = ()) -> ScenarioResult:
     """Simulate ``scenario`` on the stage and DAQ chain of ``cfg``.
 
     With a ``sink`` (``write(t, log_rows, truth)``), the loop runs in chunks of ``chunk``
     seconds of simulated time and every finished chunk is handed over at once, so
     recordings grow while the run goes and an interruption loses at most one chunk (a hard crash
     also the .rrd batch not yet sent, see RerunWriter). ``errors``: :func:`scenario_errors` of
-    ``cfg`` (drawn here if None).
+    ``cfg`` (drawn here if None). ``keep``: the result holds only these signals and the last
+    values of ``finals`` (what ``compact(keep, finals)`` of the whole result holds); the loop
+    then logs chunk by chunk into one buffer, so memory does not grow with the run's 69 signals.
     """
-    loop = prepare(cfg, scenario, errors, augmented=augmented, log_all=log_all or sink is not None)
-    t, window, log = loop.t, loop.window, loop.args["log"]
+    chunked = sink is not None or keep is not None
+    step = max(int(round(chunk * cfg.daq.sample_rate_hz)), 1)
+    loop = prepare(cfg, scenario, errors, augmented=augmented, log_all=log_all or chunked,
+                   log_rows=step if keep is not None else None)
+    t, window = loop.t, loop.window
     n = len(t)
-    step = n if sink is None else max(int(round(chunk * cfg.daq.sample_rate_hz)), 1)
+    if not chunked:
+        step = n
+    buf = loop.args["log"] if keep is not None else None
+    if keep is not None:
+        names = tuple(dict.fromkeys(keep))
+        cols = [COL[c] for c in names]
+        kept = np.empty((n, len(names)))
+        last = {}
     k = 0
     k_fail = -1
     while k < n:
         m = min(step, n - k)
-        k_fail = loop.advance(m)   # a division by zero shows as a non-finite u* (loop_kernel)
+        if buf is not None:
+            buf[:m] = np.nan   # rows the loop leaves unwritten read nan, as in a whole log
+        k_fail = loop.advance(m, buf)   # a division by zero shows as a non-finite u* (loop_kernel)
         end = k + m if k_fail < 0 else k_fail
+        rows = loop.args["log"][k:end] if buf is None else buf[:end - k]
         if sink is not None:
-            sink.write(t[k:end], log[k:end], loop.truth)
+            sink.write(t[k:end], rows, loop.truth)
+        if buf is not None:
+            kept[k:end] = rows[:, cols]
+            if end > k:
+                last = {f: float(rows[-1, COL[f]]) for f in finals}
         if k_fail >= 0:
             break
         k += m
+    if keep is None:
+        log, columns, last = loop.args["log"], None, None
+    else:
+        log, columns = kept, {c: j for j, c in enumerate(names)}
     if k_fail >= 0:
         msg = (f"scenario '{scenario.name}' diverged at t = {t[k_fail]:.6f} s: "
                f"u_star left the physical range (|u*| > {DIVERGED_VOLTS:g} V or not finite)")
         return ScenarioResult(scenario, t[:k_fail], log[:k_fail], window[:k_fail], "diverged", msg,
-                              loop.truth, loop.observer)
-    return ScenarioResult(scenario, t, log, window, "ok", "", loop.truth, loop.observer)
+                              loop.truth, loop.observer, columns, last)
+    return ScenarioResult(scenario, t, log, window, "ok", "", loop.truth, loop.observer, columns, last)

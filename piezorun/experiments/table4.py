@@ -16,9 +16,11 @@ from .scenarios import TABLE4, Scenario, parameter_error_study
 
 UM = 1e6  # metres -> micrometres, for the human-facing tables only
 PARAMS = (("alpha_hat", "alpha"), ("beta_hat", "beta"), ("gamma_hat", "gamma"), ("kq_hat", "K_q"), ("b0bar_hat", "b0bar"))
-# what the tables and figures read of a result (its recording holds every signal)
-TABLE_SIGNALS = ("error", "error_measured", "yr", "x1", "u_act", "q_meas", "xh_qb") + tuple(p for p, _ in PARAMS)
-STUDY_SIGNALS = ("error", "error_measured", "u", "du", "xh_x2", "x2") + tuple(p for p, _ in PARAMS)
+# what the tables and figures read of a result (its recording holds every signal): whole signals,
+# and the estimates' final values
+TABLE_SIGNALS = ("error", "error_measured", "yr", "x1", "u_act", "q_meas", "xh_qb")
+STUDY_SIGNALS = ("error", "error_measured", "u", "du", "xh_x2", "x2")
+FINALS = tuple(p for p, _ in PARAMS)
 
 
 @dataclass
@@ -104,20 +106,25 @@ def checks(results: list[ScenarioResult]) -> list[tuple[str, bool, str]]:
 
 
 def run_recorded(cfg: Config, scenario: Scenario, out: Path | None, name: str, every: int = 1,
-                 augmented=None, errors=None) -> ScenarioResult:
+                 augmented=None, errors=None, keep=None, finals=()) -> ScenarioResult:
     """:func:`run_scenario` recording ``<name>.rrd`` and ``.mcap`` into ``out`` (None: no recording);
-    an exception on the way (Ctrl-C included) leaves them as ``<name>.interrupted.*``."""
+    an exception on the way (Ctrl-C included) leaves them as ``<name>.interrupted.*``. The result
+    keeps ``keep`` and ``finals`` (see run_scenario), the recordings every signal."""
+    from ..analysis.fig3 import LOOP_FINALS, LOOP_SIGNALS
     from ..io.recorder import ScenarioRecorder
 
     rec = ScenarioRecorder(out, cfg, name, every=every) if out is not None else None
+    if rec is not None and keep is not None:
+        # the recording closes with the Fig. 3 loop of the result
+        keep, finals = tuple(keep) + LOOP_SIGNALS, tuple(finals) + LOOP_FINALS
     try:
-        r = run_scenario(cfg, scenario, sink=rec, augmented=augmented, errors=errors)
+        r = run_scenario(cfg, scenario, sink=rec, augmented=augmented, errors=errors, keep=keep, finals=finals)
+        if rec is not None:
+            rec.finish(r)
     except BaseException:
         if rec is not None:
             rec.abort()
         raise
-    if rec is not None:
-        rec.finish(r)
     return r
 
 
@@ -136,16 +143,17 @@ def run_table4(
     out = Path(out)
     errors = scenario_errors(cfg)   # one draw: every scenario sees the same noise
     results = []
-    # results keep what the tables and figures read: a whole log per scenario would be ~0.1 GB
+    # results keep what the tables and figures read: a whole log per scenario is ~0.1 GB (3 s)
     for s in scenarios:
-        r = run_recorded(cfg, s, out if record else None, s.name, record_every, errors=errors).compact(TABLE_SIGNALS)
+        r = run_recorded(cfg, s, out if record else None, s.name, record_every, errors=errors,
+                         keep=TABLE_SIGNALS, finals=FINALS)
         results.append(r)
         if progress:
             progress(s.name, r)
     study_res = []
     if study:
         for s in parameter_error_study(cfg.experiment.parameter_error_study):
-            r = run_scenario(cfg, s, errors=errors).compact(STUDY_SIGNALS)
+            r = run_scenario(cfg, s, errors=errors, keep=STUDY_SIGNALS, finals=FINALS)
             study_res.append(r)
             if progress:
                 progress(s.name, r)

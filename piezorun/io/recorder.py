@@ -71,6 +71,7 @@ class ScenarioRecorder:
             "piezorun": props, "config": {"toml_json": cfg.model_dump_json()},
             "units": {s.name: s.unit for s in sig.SPECS},
         })
+        self._final: dict[str, Path] | None = None
         self._writers = [_WriterThread(self.rerun.write, f"piezorun-rrd-{scenario}"),
                          _WriterThread(self.mcap.write, f"piezorun-mcap-{scenario}")]
 
@@ -96,7 +97,10 @@ class ScenarioRecorder:
             w.join()
 
     def _close_as(self, infix: str) -> dict[str, Path]:
-        """Close both files and rename them to ``<scenario>{infix}.<ext>``."""
+        """Close both files and rename them to ``<scenario>{infix}.<ext>`` (once: later calls
+        return the names given then)."""
+        if self._final is not None:
+            return self._final
         self._flush()
         self.rerun.close()
         self.mcap.close()
@@ -105,6 +109,7 @@ class ScenarioRecorder:
             dst = self.out / f"{self.name}{infix}.{ext}"
             os.replace(p, dst)
             final[ext] = dst
+        self._final = final
         return final
 
     def finish(self, result) -> dict[str, Path]:
