@@ -85,8 +85,12 @@ NOTES = """
   (frequency and damping, two mode responses on the 4x grid per step) is still the largest part.
 - **Compilation**: IR inlining makes the first compile slower (the cache folder is named by a hash
   of the sources, so a stale kernel is never loaded after an edit or upgrade).
-- **Memory**: the whole-run signal log (69 doubles per sample) and the sensor-noise arrays on the
-  plant grid are held in memory; recordings are written in chunks while the run goes.
+- **Memory**: `run_scenario` alone holds the whole-run signal log (69 doubles per sample, the first
+  figure above). The commands keep only what their tables and figures read (Table 4: 7 signals
+  and the final estimates; the plant-effect runs, which had held twelve whole logs, 1.4 GB: the
+  errors): the loop logs chunk by chunk into one buffer that the recorders copy from. The
+  sensor-noise arrays on the plant grid (drawn once per config) are held whole; recordings are
+  written in chunks while the run goes.
 """
 
 
@@ -293,6 +297,37 @@ def child(dur: float, cache_dir: str | None) -> tuple[float, float]:
     return wall, float(rss_kb) / 1024.0
 
 
+_CHILD_COMMAND = """
+import sys
+sys.path.insert(0, {root!r})
+sys.argv = ["piezorun", "run", {cfg!r}, "--out", {out!r}]
+from piezorun.cli.main import main
+try:
+    main()
+except SystemExit:
+    pass
+print(next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM")))
+"""
+
+
+def command_memory(duration: float) -> tuple[float, float]:
+    """(wall [s], peak resident memory [MB]) of `piezorun run` on the default config with a
+    ``duration`` s scan: four recorded scenarios, the section 9 study, tables and figures."""
+    import re
+
+    text = DEFAULT.read_text()
+    text, k = re.subn(r"^duration = [0-9.]+", f"duration = {duration}", text, count=1, flags=re.M)
+    assert k == 1, "configs/table4.toml has no reference duration line"
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg_path = Path(tmp) / "long.toml"
+        cfg_path.write_text(text)
+        code = _CHILD_COMMAND.format(root=str(ROOT), cfg=str(cfg_path), out=str(Path(tmp) / "out"))
+        t0 = time.perf_counter()
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+        wall = time.perf_counter() - t0
+    return wall, float(out.stdout.split()[-1]) / 1024.0
+
+
 def _split_table(title: str, parts: dict[str, float], key: str, target: float, label: str = "") -> list[str]:
     """Markdown section of a time split [s], with the target on parts[key]; printed as it is made."""
     out = [f"\n## {title}\n", "| part | seconds |", "|---|---|"]
@@ -345,9 +380,13 @@ def main() -> None:
     lines.append("\n## Memory and compilation\n")
     lines.append(f"- peak resident memory of a 10 s run (ISS + HC, {int(10 * cfg.daq.sample_rate_hz)} samples, signal log "
                  f"in memory): {rss:.0f} MB (target <= 1024 MB: {'met' if rss <= 1024 else 'missed'}); wall {t10:.1f} s")
+    t_cmd, rss_cmd = command_memory(10.0)
+    lines.append(f"- peak resident memory of `piezorun run` with a 10 s scan (the default config otherwise: four "
+                 f"recorded scenarios, the section 9 study, tables, figures): {rss_cmd:.0f} MB (target <= 1024 MB: "
+                 f"{'met' if rss_cmd <= 1024 else 'missed'}); wall {t_cmd:.1f} s")
     lines.append(f"- start-up and a 0.2 s run with an empty numba cache (JIT compilation): {t_cold:.1f} s; "
                  f"with the cache on disk: {t_warm:.1f} s")
-    print("\n".join(lines[-3:]))
+    print("\n".join(lines[-4:]))
     if args.write:
         (ROOT / "benchmarks" / "README.md").write_text("\n".join(lines) + "\n" + NOTES)
 
