@@ -356,3 +356,8 @@ def test_a_run_keeping_some_signals_holds_what_compact_keeps():
     assert kept.columns == whole.columns and kept.finals == whole.finals
     np.testing.assert_array_equal(kept.log, whole.log)
     assert kept.rms == whole.rms
+    # only the tracking errors kept: the loop logs the other signals on each chunk's last row only
+    errs = run_scenario(cfg, by_name("iss_hc"), chunk=0.03, log_all=False, keep=("error", "error_measured"),
+                        finals=finals)
+    assert errs.rms == whole.rms and errs.finals == whole.finals
+    np.testing.assert_array_equal(errs.signal("error"), whole.signal("error"))

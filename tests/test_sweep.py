@@ -63,3 +63,18 @@ def test_shipped_sweep_expands(tmp_path):
     sw, base, cases = load_sweep(ROOT / "configs" / "sweep_table4.toml")
     assert len(cases) == 20 * 4 * 2 and sw.scenarios == ["ff", "ff_hc", "iss", "iss_hc"]
     assert len({c.key for c in cases}) == len(cases)
+
+
+def test_a_case_row_is_the_scenario_run():
+    """A case's row (the loop logging only what the row reads) holds the full run's RMS and estimates."""
+    from piezorun import config
+    from piezorun.experiments.runner import run_scenario
+    from piezorun.experiments.scenarios import by_name
+    from piezorun.experiments.sweep import run_case
+
+    cfg = config.load(ROOT / "configs" / "ci_short.toml")
+    row = run_case(cfg.model_dump_json(), ["ff_hc"])[0]
+    r = run_scenario(cfg, by_name("ff_hc"))
+    assert row["status"] == "ok" and row["rms_um"] == r.rms * 1e6 and row["rms_measured_um"] == r.rms_measured * 1e6
+    for p in ("alpha_hat", "kq_hat", "b0bar_hat"):
+        assert row[f"{p}_err_pct"] == (r.final(p) / r.truth[p] - 1) * 100

@@ -35,6 +35,7 @@ from .loop import (
 )
 from .scenarios import Scenario
 
+ERROR_SIGNALS = ("error", "error_measured")   # logged on every row, log_all or not
 DIVERGED_VOLTS = 1.0e3  # |u*| beyond 5x the DAC's reach (200 V) means the loop has blown up
 
 
@@ -359,7 +360,9 @@ def run_scenario(cfg: Config, scenario: Scenario, sink=None, chunk: float = 0.1,
     """
     chunked = sink is not None or keep is not None
     step = max(int(round(chunk * cfg.daq.sample_rate_hz)), 1)
-    loop = prepare(cfg, scenario, errors, augmented=augmented, log_all=log_all or chunked,
+    # every signal on every row unless only the tracking errors are read (and the last row, finals)
+    every_row = sink is not None or (keep is not None and not set(keep) <= set(ERROR_SIGNALS))
+    loop = prepare(cfg, scenario, errors, augmented=augmented, log_all=log_all or every_row,
                    log_rows=step if keep is not None else None)
     t, window = loop.t, loop.window
     n = len(t)

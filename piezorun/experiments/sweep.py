@@ -164,9 +164,12 @@ def load_sweep(path: str | Path) -> tuple[SweepConfig, Config, list[Case]]:
     return sw, base, cases
 
 
+ESTIMATES = ("alpha_hat", "beta_hat", "gamma_hat", "kq_hat", "b0bar_hat")
+
+
 def run_case(config_json: str, scenarios: list[str]) -> list[dict]:
     """One task: run the scenarios of one case, return its summary rows (no recordings)."""
-    from .runner import run_scenario, scenario_errors
+    from .runner import ERROR_SIGNALS, run_scenario, scenario_errors
     from .scenarios import by_name
 
     cfg = Config.model_validate_json(config_json)
@@ -175,10 +178,11 @@ def run_case(config_json: str, scenarios: list[str]) -> list[dict]:
     for name in scenarios:
         try:
             errors = errors or scenario_errors(cfg)   # the same draw for every scenario of the case
-            r = run_scenario(cfg, by_name(name), log_all=False, errors=errors)   # RMS and final estimates only
+            # RMS and final estimates only
+            r = run_scenario(cfg, by_name(name), log_all=False, errors=errors, keep=ERROR_SIGNALS, finals=ESTIMATES)
             row = {"scenario": name, "status": r.status, "error": r.message,
                    "rms_um": r.rms * UM, "rms_measured_um": r.rms_measured * UM}
-            for p in ("alpha_hat", "beta_hat", "gamma_hat", "kq_hat", "b0bar_hat"):
+            for p in ESTIMATES:
                 row[f"{p}_err_pct"] = (r.final(p) / r.truth[p] - 1) * 100 if r.status == "ok" else math.nan
         except Exception as exc:  # noqa: BLE001 - a failed case is recorded, the sweep goes on
             row = {"scenario": name, "status": "error", "error": f"{type(exc).__name__}: {exc}",
