@@ -9,6 +9,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
+from ..analysis.fig3 import LOOP_FINALS, LOOP_SIGNALS
 from ..config import Config
 from ..io.tables import atomic_write, to_csv, to_markdown
 from .runner import ScenarioResult, run_scenario, scenario_errors
@@ -18,7 +19,7 @@ UM = 1e6  # metres -> micrometres, for the human-facing tables only
 PARAMS = (("alpha_hat", "alpha"), ("beta_hat", "beta"), ("gamma_hat", "gamma"), ("kq_hat", "K_q"), ("b0bar_hat", "b0bar"))
 # what the tables and figures read of a result (its recording holds every signal): whole signals,
 # and the estimates' final values
-TABLE_SIGNALS = ("error", "error_measured", "yr", "x1", "u_act", "q_meas", "xh_qb")
+TABLE_SIGNALS = ("error", "error_measured", "yr", "x1") + LOOP_SIGNALS   # Figs. 4-8 and the Fig. 3 loop
 STUDY_SIGNALS = ("error", "error_measured", "u", "du", "xh_x2", "x2")
 FINALS = tuple(p for p, _ in PARAMS)
 
@@ -110,7 +111,6 @@ def run_recorded(cfg: Config, scenario: Scenario, out: Path | None, name: str, e
     """:func:`run_scenario` recording ``<name>.rrd`` and ``.mcap`` into ``out`` (None: no recording);
     an exception on the way (Ctrl-C included) leaves them as ``<name>.interrupted.*``. The result
     keeps ``keep`` and ``finals`` (see run_scenario), the recordings every signal."""
-    from ..analysis.fig3 import LOOP_FINALS, LOOP_SIGNALS
     from ..io.recorder import ScenarioRecorder
 
     rec = ScenarioRecorder(out, cfg, name, every=every) if out is not None else None
