@@ -182,17 +182,17 @@ def full_run_split(cfg) -> dict[str, float]:
     t_sim = 0.0
     orig = t4.run_scenario
 
-    def timed_run(cfg_, s, sink=None, chunk=0.1, augmented=None, errors=None):
+    def timed_run(cfg_, s, sink=None, **kw):
         nonlocal t_sim
         if sink is None:
             t0 = time.perf_counter()
-            r = orig(cfg_, s, augmented=augmented, errors=errors)
+            r = orig(cfg_, s, **kw)
             t_sim += time.perf_counter() - t0
             return r
         ts = TimedSink(sink)
         sinks.append(ts)
         t0 = time.perf_counter()
-        r = run_scenario(cfg_, s, sink=ts, chunk=chunk, augmented=augmented, errors=errors)
+        r = run_scenario(cfg_, s, sink=ts, **kw)
         t_sim += time.perf_counter() - t0 - ts.t_rrd - ts.t_mcap - ts.t_table
         return r
 
