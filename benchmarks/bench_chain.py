@@ -57,7 +57,10 @@ NOTES = """
   build has measured closed-loop medians from 1.5 to 3.5 M samples/s for one scenario within an
   hour (uncontended ~290 ns/sample for ff, ~360 ns for ISS + HC), and the command's wall 5.7-9.6 s
   (A/B runs on 2026-12-12). The scenarios are timed in turn, chunk by chunk, so contention hits
-  them alike; 'best chunk' shows the uncontended speed. The tables above are one run's.
+  them alike; 'best chunk' shows the uncontended speed, and the open-loop chain timed between
+  the chunks shows the share of the machine the run had. The tables above are one run's: of the
+  three written on the evening of 2026-12-12 two met every target and one, contended, read
+  closed-loop medians of 1.6-2.0 M samples/s with the same best chunks.
 - **Full run**: the command had measured 13.6 s while the in-process figure read 9.4 s (start-up,
   imports - scipy.signal alone ~1 s - and first touches of fresh memory, which this VM serves at
   0.3-4 GB/s). Then: each recording is written by its own thread while the loop (nogil)
@@ -114,13 +117,44 @@ def plain_python():
             setattr(mod, attr, val)
 
 
+class _Reference:
+    """The open-loop chain kernel (plant substeps, sensors, filters, converters: the same kind of
+    compiled code as the loop) on a fixed 10 000-sample input: its speed, timed between the
+    loop's chunks, tracks how fast this machine runs such code at the moment."""
+
+    N = 10_000
+
+    def __init__(self, cfg):
+        from piezorun.daq.chain import N_SIG, ChainModel, SensorErrors
+
+        self.model = ChainModel.from_config(cfg)
+        self.CH = self.model.pack()
+        self.err = SensorErrors.generate(cfg, self.N)
+        self.v = np.zeros(self.N)
+        self.rec = np.empty((self.N, N_SIG))
+        self.q = np.empty(self.N)
+        self.run()
+
+    def run(self) -> float:
+        """Samples per second of one pass."""
+        from piezorun.daq.chain import _open_loop
+
+        t0 = time.perf_counter()
+        _open_loop(self.v, self.CH, self.err.x, self.err.i, self.err.d, self.rec, self.q, self.model.T)
+        return self.N / (time.perf_counter() - t0)
+
+
 def loop_rates(cfg, scenarios, runs: int = 5, log_all: bool = False) -> dict[str, tuple[float, float]]:
     """{scenario: (median, best)} controller samples per second of the closed loop over chunks of
     10 000 samples. Each run prepares every scenario and advances them in turn, chunk by chunk,
     so a contended moment of this shared machine falls on all scenarios alike rather than on
     whichever ran then. log_all False: the loop logs only the tracking errors (the issue's
-    "logging excluded"); True: every signal, as `run` does."""
+    "logging excluded"); True: every signal, as `run` does. Key "reference": the speed of
+    :class:`_Reference`, timed between the chunks (its median over its best: how much of the
+    uncontended speed the machine gave)."""
     rates: dict[str, list[float]] = {s.name: [] for s in scenarios}
+    rates["reference"] = []
+    ref = _Reference(cfg)
     for _ in range(runs):
         loops = {s.name: prepare(cfg, s, log_all=log_all) for s in scenarios}
         total = min(len(lp.t) for lp in loops.values())
@@ -132,6 +166,7 @@ def loop_rates(cfg, scenarios, runs: int = 5, log_all: bool = False) -> dict[str
                 t0 = time.perf_counter()
                 lp.advance(10_000)
                 rates[name].append(10_000 / (time.perf_counter() - t0))
+            rates["reference"].append(ref.run())
             k += 10_000
         del loops
     return {k: (float(np.median(v)), float(np.max(v))) for k, v in rates.items()}
@@ -363,6 +398,12 @@ def main() -> None:
         lines.append(f"| {s.name} | {fast:.3g} | {best:.3g} | {full:.3g} | {slow:.3g} | {fast / slow:.0f}x | "
                      f"{'met' if ok else 'missed by %.0f %%' % (100 * (1 - fast / 2e6)) if fast < 2e6 else 'missed'} |")
         print(lines[-1], flush=True)
+    ref, ref_best = rates["reference"]
+    lines.append(f"\nMachine speed while the loops were timed: the open-loop chain kernel (plant substeps and DAQ, "
+                 f"the same kind of compiled code) on a fixed input, timed between the chunks, ran at a median "
+                 f"{ref / ref_best:.0%} of its best speed (100 % = uncontended): the share of this machine the "
+                 "medians above were measured with.")
+    print(lines[-1], flush=True)
     sp = full_run_split(cfg)
     lines += _split_table("Full `piezorun run configs/table4.toml` (4 scenarios with recordings, section 9 study, "
                           "tables, figures)", sp, "command wall (median of 3)", 10, " wall")
