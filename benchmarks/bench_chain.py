@@ -59,8 +59,8 @@ NOTES = """
   (A/B runs on 2026-12-12). The scenarios are timed in turn, chunk by chunk, so contention hits
   them alike; 'best chunk' shows the uncontended speed, and the open-loop chain timed between
   the chunks shows the share of the machine the run had. The tables above are one run's: of the
-  three written on the evening of 2026-12-12 two met every target and one, contended, read
-  closed-loop medians of 1.6-2.0 M samples/s with the same best chunks.
+  four written on the evening of 2026-12-12 two met every target and two, contended, read
+  closed-loop medians of 1.6-2.0 M samples/s with the same best chunks (every other target met).
 - **Full run**: the command had measured 13.6 s while the in-process figure read 9.4 s (start-up,
   imports - scipy.signal alone ~1 s - and first touches of fresh memory, which this VM serves at
   0.3-4 GB/s). Then: each recording is written by its own thread while the loop (nogil)
