@@ -116,3 +116,14 @@ def test_shared_sensor_errors_are_only_read(short):
         assert np.array_equal(getattr(errors, k), v), k
     own = run_scenario(short, by_name("iss_hc"))
     assert np.array_equal(shared.log, own.log, equal_nan=True)
+
+
+def test_the_command_freezes_the_heap_only_while_it_runs(tmp_path):
+    """`run` gc.freeze()s what its imports loaded (cheaper full collections); called in-process, the
+    objects are back under the collector afterwards."""
+    import gc
+
+    res = CliRunner().invoke(app, ["run", str(SHORT), "--out", str(tmp_path), "--no-record", "--no-study",
+                                   "--scenario", "ff"])
+    assert res.exit_code == 0, res.output
+    assert gc.get_freeze_count() == 0

@@ -19,8 +19,12 @@ app = typer.Typer(
 
 
 @app.callback()
-def _root() -> None:
+def _root(ctx: typer.Context) -> None:
     """piezorun: simulate, run and diagnose piezo nanopositioner control experiments."""
+    import gc
+
+    # a command's gc.freeze (see loaded) ends with it, also when the CLI is called in-process
+    ctx.call_on_close(gc.unfreeze)
 
 
 def fail(message: str, code: int = 2) -> None:
