@@ -21,10 +21,9 @@ def voltage_charge_loop(result, frequency_hz: float | None = None) -> tuple[np.n
     """
     u = result.signal("u_act")
     a, b, c = modified_from_original(result.final("alpha_hat"), result.final("beta_hat"), result.final("gamma_hat"))
-    u0 = np.nan_to_num(u, nan=0.0)
-    model = c * u0 + qh_path(u0, 0.0, a, b)
+    model = c * u + qh_path(u, 0.0, a, b)
     measured = result.signal("q_meas") - result.signal("xh_qb")
-    w = result.window & np.isfinite(u)
+    w = result.window.copy()
     if frequency_hz:
         w &= result.t >= result.t[-1] - 1.0 / frequency_hz
     return u[w], measured[w], model[w]

@@ -25,7 +25,7 @@ from typing import Callable, Iterable
 
 from ..config import Config, PlantEffectConfig, from_dict
 from ..io.tables import atomic_write, to_csv, to_markdown
-from .runner import ScenarioResult
+from .runner import ERROR_SIGNALS, ScenarioResult, scenario_errors
 from .scenarios import TABLE4, Scenario
 
 UM = 1e6
@@ -157,7 +157,6 @@ def run_plant_effect(
     """Run ``scenarios`` on the nominal stage, then on the stage with ``effect`` with nominal and
     with augmented compensators; write ``plant_effect_<name>.csv/.md`` (and recordings
     ``<scenario>_<nominal|augmented>.*`` in ``out/plant_effect_<name>/``) to ``out``."""
-    from .runner import scenario_errors
     from .table4 import run_recorded
 
     out = Path(out)
@@ -175,7 +174,7 @@ def run_plant_effect(
             name = f"{s.name}_{variant}"
             # the tables read the RMS only; a whole log per run would be ~0.1 GB
             r = run_recorded(c, s, rec_dir if record and variant != "no_effect" else None, name, record_every, aug,
-                             errors=err, keep=("error", "error_measured"))
+                             errors=err, keep=ERROR_SIGNALS)
             bucket.append(r)
             if progress:
                 progress(name, r)
