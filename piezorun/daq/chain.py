@@ -29,18 +29,14 @@ from .amplifier import drive
 from .converter import converter_steps, quantize_steps
 from .filters import (DiscreteLTI, butterworth, discretize, pack_sampled, sampled_add, sampled_begin, sampled_end,
                       sampled_hold_advance, sampled_layout, sampled_node_output, sampled_output, sampled_state)
+from ..signals import CHAIN
 from .sensors import disturbance
 
 # Rows of the per-sample truth/DAQ record written by chain_sample.
 (SIG_X1, SIG_X2, SIG_Q, SIG_QH, SIG_I, SIG_UACT, SIG_VX, SIG_VI, SIG_YX, SIG_YI, SIG_ADCX, SIG_ADCI,
  SIG_XFX) = range(13)
 N_SIG = 13
-SIGNALS = (
-    ("x1", "m"), ("x2", "m/s"), ("q", "C"), ("qh", "C"), ("i", "A"), ("u_act", "V"),
-    ("v_interferometer", "V"), ("v_current", "V"), ("v_interferometer_aa", "V"),
-    ("v_current_aa", "V"), ("adc_interferometer", "V"), ("adc_current", "V"),
-    ("x_effect", "m"),
-)
+SIGNALS = tuple((s.name, s.unit) for s in CHAIN)   # the schema: piezorun/signals.py
 
 
 # Layout of the packed chain array: scalars first, then the blocks at the offsets stored in it.

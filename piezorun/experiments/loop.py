@@ -18,40 +18,16 @@ from ..control.iss import iss_law
 from ..control.observer import O_XH, observer_step
 from ..control.rls import offsets, p_norm, project_box, project_hysteresis, rls_step
 from ..control.effect_compensation import DE_CREEP, effect_estimate, prefilter
-from ..daq.chain import (C_DAC_LSB, C_DAC_MIN, C_DAC_TOP, C_GI, C_GX, C_MECH, C_O_REC, N_SIG, SIG_X1, SIG_XFX, SIGNALS,
+from ..daq.chain import (C_DAC_LSB, C_DAC_MIN, C_DAC_TOP, C_GI, C_GX, C_MECH, C_O_REC, N_SIG, SIG_X1, SIG_XFX,
                          chain_sample, integrate_charge)
 from ..daq.converter import quantize_steps
 from ..daq.filters import lti_layout, lti_output, lti_step
 from ..jit import loop_kernel
 from ..plant.mechanics import foh_step2
+from ..signals import COL, LOG, N_LOG
 
-# (name, unit, entity) of every logged column; the first N_SIG come from the chain.
-_ENTITY = {
-    "x1": "plant", "x2": "plant", "q": "plant", "qh": "plant", "i": "plant", "u_act": "daq",
-    "v_interferometer": "daq", "v_current": "daq", "v_interferometer_aa": "daq",
-    "v_current_aa": "daq", "adc_interferometer": "daq", "adc_current": "daq", "x_effect": "plant",
-}
-LOG_SIGNALS: tuple[tuple[str, str, str], ...] = tuple((n, u, _ENTITY[n]) for n, u in SIGNALS) + (
-    ("v_dac", "V", "daq"),
-    ("x_meas", "m", "daq"), ("i_meas", "A", "daq"), ("q_meas", "C", "daq"),
-    ("yr", "m", "reference"), ("dyr", "m/s", "reference"),
-    ("xh_x1", "m", "observer"), ("xh_x2", "m/s", "observer"), ("xh_qh", "C", "observer"),
-    ("xh_x1b", "m", "observer"), ("xh_qb", "C", "observer"), ("xh_ib", "A", "observer"),
-    ("x1b_true", "m", "observer"), ("ib_true", "A", "observer"),
-    ("u", "V", "control"), ("du", "V/s", "control"), ("u_star", "V", "control"),
-    ("du_star", "V/s", "control"), ("qh_hat", "C", "control"), ("x_reduced", "m", "control"),
-    ("s1", "1/s", "control"), ("z1", "m", "control"),
-    ("error", "m", "error"), ("error_measured", "m", "error"),
-    ("alpha_hat", "1/V", "estimates"), ("beta_hat", "C/V", "estimates"), ("gamma_hat", "C/V^2", "estimates"),
-    ("kq_hat", "C/V", "estimates"), ("q0_hat", "C", "estimates"), ("b0bar_hat", "m/(s^2 C)", "estimates"),
-    ("beta_iss_hat", "m/(s V)", "estimates"),
-    ("P_norm_hyst", "-", "estimates"), ("P_norm_kq", "-", "estimates"), ("P_norm_b0bar", "-", "estimates"),
-    ("m2_hyst", "-", "estimates"), ("m2_kq", "-", "estimates"), ("m2_b0bar", "-", "estimates"),
-    ("projection", "-", "estimates"),
-    ("effect_hat", "m", "effect"), ("u_cmd", "V", "effect"),
-)
-COL = {name: k for k, (name, _, _) in enumerate(LOG_SIGNALS)}
-N_LOG = len(LOG_SIGNALS)
+# (name, unit, group) of every logged column (the schema is piezorun/signals.py)
+LOG_SIGNALS: tuple[tuple[str, str, str], ...] = tuple((s.name, s.unit, s.group) for s in LOG)
 # column indices as module constants (numba freezes global ints; it cannot read a dict)
 L_P_NORM_B0BAR = COL["P_norm_b0bar"]
 L_P_NORM_HYST = COL["P_norm_hyst"]

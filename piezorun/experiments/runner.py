@@ -34,8 +34,8 @@ from .loop import (
     E_ALPHA, E_B0BAR, E_BETA, E_GAMMA, E_KQ, E_Q0, N_CP, N_CTRL, N_LOG, CT_CMD, CT_K, closed_loop,
 )
 from .scenarios import Scenario
+from ..signals import ERROR_SIGNALS
 
-ERROR_SIGNALS = ("error", "error_measured")   # logged on every row, log_all or not
 DIVERGED_VOLTS = 1.0e3  # |u*| beyond 5x the DAC's reach (200 V) means the loop has blown up
 
 

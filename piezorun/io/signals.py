@@ -11,16 +11,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..experiments.loop import COL, LOG_SIGNALS
+from ..signals import COL, ESTIMATES, LOG
 
 _QUANTITY = {
     "m": "position", "m/s": "velocity", "C": "charge", "A": "current", "V": "voltage", "V/s": "voltage_rate",
     "1/s": "rate", "-": "value",
-}
-# estimate column -> (parameter entity, true-value name)
-ESTIMATES = {
-    "alpha_hat": "alpha", "beta_hat": "beta", "gamma_hat": "gamma", "kq_hat": "kq",
-    "q0_hat": "q0", "b0bar_hat": "b0bar", "beta_iss_hat": "beta_iss",
 }
 
 
@@ -44,9 +39,9 @@ def _entity(name: str, unit: str, group: str) -> str:
 
 def signal_specs() -> tuple[Signal, ...]:
     """Every recorded signal, in table order: the loop log, then the true parameter values."""
-    out = [Signal(n, u, _entity(n, u, g), COL[n]) for n, u, g in LOG_SIGNALS]
+    out = [Signal(s.name, s.unit, _entity(s.name, s.unit, s.group), COL[s.name]) for s in LOG]
     for est, par in ESTIMATES.items():
-        unit = next(u for n, u, _ in LOG_SIGNALS if n == est)
+        unit = LOG[COL[est]].unit
         out.append(Signal(f"{par}_true", unit, f"/estimates/{par}", -1))
     return tuple(out)
 
