@@ -1,42 +1,55 @@
-"""piezorun: batch experiment runner for piezoelectric nanopositioner tracking control."""
+"""piezorun: batch experiment runner for piezoelectric nanopositioner tracking control.
+
+Importing piezorun changes nothing in the process: a notebook keeps its own BLAS threads and
+numba settings. What a library user then gets from numba: piezorun's kernels are cached on disk
+where numba's own settings say (by default ``__pycache__`` beside each source file), and numba
+keys a cached kernel on its own file only, although it carries the inlined code of kernels in
+other files. After editing piezorun's sources in place (an editable install), a kernel whose own
+file did not change can load with the old code of a callee. Call :func:`configure_process`
+before importing piezorun's modules to get what the ``piezorun`` command does (one BLAS thread,
+a cache folder per source state), or set ``NUMBA_CACHE_DIR`` yourself.
+"""
+
+from __future__ import annotations
 
 __version__ = "0.1.0"
 
 
-def _numba_cache_dir() -> None:
-    """Point numba's on-disk cache at a folder named by a hash of piezorun's sources.
-
-    numba keys a cached kernel on its own file only, yet a kernel carries the (inlined) code of
-    the kernels it calls from other files: after an edit or upgrade of, say, daq/chain.py, the
-    cached closed loop of experiments/loop.py would run the old chain on the new data layout.
-    One folder per source state makes that impossible. Set before any kernel is decorated.
-    """
+def source_hash() -> str:
+    """First 16 hex digits of the SHA-256 of piezorun's sources (paths and contents)."""
     import hashlib
-    import os
     from pathlib import Path
-
-    import numba
 
     src = Path(__file__).resolve().parent
     h = hashlib.sha256()
     for p in sorted(src.rglob("*.py")):
         h.update(p.relative_to(src).as_posix().encode())
         h.update(p.read_bytes())
-    base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "piezorun", "numba")
-    numba.config.CACHE_DIR = os.path.join(base, h.hexdigest()[:16])
+    return h.hexdigest()[:16]
 
 
-def _single_threaded_blas() -> None:
-    """One OpenBLAS thread unless the caller set otherwise (before numpy loads OpenBLAS).
+def configure_process() -> None:
+    """The ``piezorun`` command's process settings; call before numpy and piezorun's kernels load.
 
-    piezorun's matrices are at most 12 x 12: BLAS worker threads never help, and after every
-    call they busy-wait for more work, taking a core from the recording writers and from sweep
-    workers. Has no effect if numpy was imported before piezorun."""
+    - One OpenBLAS thread unless the caller set ``OPENBLAS_NUM_THREADS``: piezorun's matrices are
+      at most 12 x 12, BLAS worker threads never help and busy-wait after every call, taking a
+      core from the recording writers and the sweep workers. No effect once numpy has loaded.
+    - numba's cache in a folder named by :func:`source_hash` (under ``NUMBA_CACHE_DIR``, else
+      ``$XDG_CACHE_HOME/piezorun/numba``): one folder per source state, so a cached kernel never
+      runs an edited callee's old code. Kernels decorated before this call keep their cache.
+
+    Both go into ``os.environ`` as well, so worker processes (the sweep's Dask cluster) inherit
+    them. Calling it again changes nothing.
+    """
     import os
+    import sys
 
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
-
-_single_threaded_blas()
-_numba_cache_dir()
+    digest = source_hash()
+    base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "piezorun", "numba")
+    path = base if os.path.basename(os.path.normpath(base)) == digest else os.path.join(base, digest)
+    os.environ["NUMBA_CACHE_DIR"] = path
+    numba = sys.modules.get("numba")
+    if numba is not None:   # numba read the environment at its import
+        numba.config.CACHE_DIR = path

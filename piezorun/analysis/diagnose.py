@@ -22,6 +22,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
@@ -302,14 +303,20 @@ def current_fit(run: MeasuredRun, a: float, fine: int) -> dict[str, float] | Non
     return {"c": float(coef[0]), "b": float(coef[1]), "qh0": float(coef[2]), "i_bias": float(coef[3])}
 
 
-def diagnose(run: MeasuredRun, start: StageParams | None = None, fine: int = 4) -> dict:
-    """Everything diagnosis.json holds, plus the fits (key ``_fits``) for plots and recordings."""
+def diagnose(run: MeasuredRun, start: StageParams | None = None, fine: int = 4, *,
+             progress: Callable[[int, int, str], None] | None = None) -> dict:
+    """Everything diagnosis.json holds, plus the fits (key ``_fits``) for plots and recordings;
+    ``progress(done, total, step)`` after each step."""
     pb = Problem(run, fine=fine, start=start)
     nl0, lo, hi = _bounds_nominal(pb)
     nominal = pb.fit(NOMINAL, nl0, lo, hi)
+    if progress:
+        progress(1, 3, "nominal fit")
     r_before = (nominal.model - pb.x)
     noise = rs.noise_floor(r_before)
     cands = fit_candidates(pb, nominal)
+    if progress:
+        progress(2, 3, "candidate effects")
     gains = {c.effect: nominal.bic - c.bic for c in cands}
     best = min(cands, key=lambda c: c.bic)
     before, after = nominal.rms_val, best.rms_val
@@ -331,6 +338,8 @@ def diagnose(run: MeasuredRun, start: StageParams | None = None, fine: int = 4) 
     rv_before = r_before[pb.valid]
     rv_after = (chosen.model - pb.x)[pb.valid]
     cur = current_fit(run, chosen.params["a"], fine)
+    if progress:
+        progress(3, 3, "current fit")
     hyst = {"identified_from": "current and displacement" if cur else "displacement alone (no current column)"}
     if cur:
         hyst.update(cur)

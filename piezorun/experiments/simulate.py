@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -81,8 +82,10 @@ def truth_unit(cfg: Config, m: MeasurementConfig, rng: np.random.Generator) -> T
     )
 
 
-def simulate_run(cfg: Config, seed: int | None = None) -> tuple[dict[str, np.ndarray], Truth]:
-    """(columns t, u, x[, i], truth) of a measured run of ``cfg.measurement``."""
+def simulate_run(cfg: Config, seed: int | None = None, *, progress: Callable[[int, int, str], None] | None = None,
+                 ) -> tuple[dict[str, np.ndarray], Truth]:
+    """(columns t, u, x[, i], truth) of a measured run of ``cfg.measurement``; ``progress(done, total,
+    step)`` after each step."""
     m = cfg.measurement
     if m is None:
         raise ValueError("the config has no [measurement] section")
@@ -93,12 +96,16 @@ def simulate_run(cfg: Config, seed: int | None = None) -> tuple[dict[str, np.nda
     n = len(u)
     t = np.arange(n) * T
     tr = truth_unit(cfg, m, rng)
+    if progress:
+        progress(1, 3, "excitation")
     e = m.effect
     drive = Drive(e.actuator_delay, e.actuator_bandwidth_hz) if e.name == "actuator_dynamics" else Drive()
     cols, h = charge_basis(u, T, m.fine, tr.a, drive)
     q_fine = tr.c * cols[:, 0] + tr.b * cols[:, 1] + tr.qh0 * cols[:, 2]
     xb = mechanics(q_fine[:, None], h, tr.a0bar, tr.a1, m.fine)[:, 0] * tr.b0bar
     x = xb.copy()
+    if progress:
+        progress(2, 3, "truth plant")
     static_gain = tr.b0bar * (tr.c - tr.b) / tr.a0bar   # ~ m/V for small loops
     if e.name == "creep":
         x += fx.creep(u, T, [g * static_gain for g in e.creep_gains], e.creep_taus)
@@ -125,6 +132,8 @@ def simulate_run(cfg: Config, seed: int | None = None) -> tuple[dict[str, np.nda
         i = np.diff(q, prepend=q[0]) / T
         s_i = cfg.sensors.current
         out["i"] = i + tr.i_bias + s_i.noise_density * math.sqrt(fs / 2) * rng.standard_normal(n)
+    if progress:
+        progress(3, 3, "sensors")
     return out, tr
 
 

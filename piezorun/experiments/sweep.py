@@ -105,13 +105,24 @@ def _values(spec, mode: str, rng: np.random.Generator, n: int) -> list:
     return [float(v) for v in rng.uniform(spec.low, spec.high, n)]
 
 
-def load_sweep(path: str | Path) -> tuple[SweepConfig, Config, list[Case]]:
-    """Read a sweep, check every axis against the experiment schema, and expand it into cases."""
+def default_out(path: str | Path) -> Path:
+    """A sweep's output folder unless given: results/sweep_<file stem>/."""
+    return Path("results") / f"sweep_{Path(path).stem}"
+
+
+def load_sweep(path: str | Path, seed: int | None = None,
+               scenarios: list[str] | None = None) -> tuple[SweepConfig, Config, list[Case]]:
+    """Read a sweep, check every axis against the experiment schema, and expand it into cases.
+
+    ``seed`` replaces the base config's seed (the cases use seed, seed + 1, ...); ``scenarios``
+    replaces the sweep file's list."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_bytes().decode("utf-8"))
     except OSError as exc:
         raise SweepError(f"{path}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise SweepError(f"{path}: not UTF-8 text (byte {exc.start}: {exc.reason})") from None
     except tomllib.TOMLDecodeError as exc:
         raise SweepError(f"{path}: not valid TOML: {exc}") from None
     try:
@@ -120,6 +131,8 @@ def load_sweep(path: str | Path) -> tuple[SweepConfig, Config, list[Case]]:
         e = exc.errors()[0]
         loc = ".".join(str(x) for x in e["loc"])
         raise SweepError(f"{path}: {loc}: {e['msg']}") from None
+    if scenarios is not None:
+        sw = sw.model_copy(update={"scenarios": list(scenarios)})
     from .scenarios import NAMES
 
     for s in sw.scenarios:
@@ -132,6 +145,8 @@ def load_sweep(path: str | Path) -> tuple[SweepConfig, Config, list[Case]]:
         base = load((path.parent / sw.base).resolve())
     except ConfigError as exc:
         raise SweepError(f"{path}: base: {exc}") from None
+    if seed is not None:
+        base = base.model_copy(update={"seed": seed})
     rng = np.random.default_rng(sw.sample_seed)
     names = list(sw.axes)
     try:
@@ -226,16 +241,33 @@ def summarize(df, out: Path) -> None:
     atomic_write(out / "summary.md", to_markdown(cols, rows, "Sweep: RMS tracking error [um] per scenario and swept value"))
 
 
+SCHEDULER_TIMEOUT = 5.0   # s to reach a --scheduler before giving up
+
+
+def connect(scheduler: str, timeout: float = SCHEDULER_TIMEOUT):
+    """A Dask client of the scheduler at ``scheduler``; SweepError (one line) if it cannot be reached."""
+    from dask.distributed import Client
+
+    try:
+        return Client(scheduler, timeout=timeout)
+    except (OSError, TimeoutError, ValueError, TypeError) as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise SweepError(f"--scheduler {scheduler}: no Dask scheduler reachable within {timeout:g} s ({msg})") from None
+
+
 def run_sweep(
     path: str | Path, out: Path | None = None, scheduler: str | None = None, workers: int = 2,
-    progress: Callable[[int, int, int], None] | None = None,
+    progress: Callable[[int, int, int], None] | None = None, seed: int | None = None,
+    scenarios: list[str] | None = None,
 ) -> tuple[Path, int, int]:
-    """Run (or resume) a sweep; returns (output folder, cases run now, cases skipped)."""
+    """Run (or resume) a sweep; returns (output folder, cases run now, cases skipped).
+    ``seed`` and ``scenarios`` as in :func:`load_sweep`."""
     import pandas as pd
     from dask.distributed import Client, LocalCluster, as_completed
 
-    sw, base, cases = load_sweep(path)
-    out = Path(out or Path("results") / f"sweep_{Path(path).stem}")
+    sw, base, cases = load_sweep(path, seed, scenarios)
+    remote = connect(scheduler) if scheduler else None   # refused before anything is written
+    out = Path(out or default_out(path))
     out.mkdir(parents=True, exist_ok=True)
     table = out / "cases.parquet"
     df = pd.read_parquet(table) if table.exists() else pd.DataFrame()
@@ -261,8 +293,8 @@ def run_sweep(
         progress(n_done, len(todo), failed)
     if valid:
         cluster = None
-        if scheduler:
-            client = Client(scheduler)
+        if remote is not None:
+            client = remote
         else:
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                                    dashboard_address=None)
@@ -285,6 +317,8 @@ def run_sweep(
             client.close()
             if cluster is not None:
                 cluster.close()
+    elif remote is not None:
+        remote.close()
     all_df = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
     if len(all_df):
         summarize(all_df, out)

@@ -1,0 +1,25 @@
+"""`piezorun check`: validate a config and print what it resolves to."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from .common import load_config
+
+app = typer.Typer()
+
+
+@app.command()
+def check(config: Annotated[Path, typer.Argument(metavar="CONFIG", help="experiment config (TOML)")]) -> None:
+    """Validate CONFIG and print the resolved parameters with units. Exit 0 valid, 2 invalid."""
+    from ..experiments.describe import resolved
+
+    cfg = load_config(config)
+    typer.echo(f"{config}: valid (experiment '{cfg.name}', seed {cfg.seed})")
+    rows = resolved(cfg)
+    width = max(len(n) for n, _, _ in rows)
+    for name, value, unit in rows:
+        typer.echo(f"  {name:<{width}}  {value:>14.6g}  {unit}")

@@ -1,0 +1,155 @@
+"""`piezorun run`: the Table 4 scenarios (and, with --plant-effect, closing the loop)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from .. import config as configmod
+from .choices import EffectName, ScenarioName
+from .common import fail, load_config, loaded, safe_name, writable_dir
+from .progress import Progress
+
+app = typer.Typer()
+
+
+def with_seed(cfg: configmod.Config, seed: int | None, source: Path) -> configmod.Config:
+    """``cfg`` with its seed replaced (validated again); unchanged for None."""
+    if seed is None:
+        return cfg
+    d = cfg.model_dump()
+    d["seed"] = seed
+    try:
+        return configmod.from_dict(d, f"{source} (--seed {seed})")
+    except configmod.ConfigError as exc:
+        fail(str(exc))
+
+
+def out_folder(cfg: configmod.Config, out: Path | None) -> Path:
+    """--out, else results/<config name>/; checked writable before anything runs."""
+    return writable_dir(out if out is not None else Path("results") / safe_name(cfg.name, "config name"))
+
+
+@app.command()
+def run(
+    config: Annotated[Path, typer.Argument(metavar="CONFIG", help="experiment config (TOML)")],
+    scenario: Annotated[
+        Optional[list[ScenarioName]], typer.Option("--scenario", "-s", help="run only this scenario (repeatable)")
+    ] = None,
+    out: Annotated[Optional[Path], typer.Option(help="output folder [default: results/<config name>/]")] = None,
+    seed: Annotated[Optional[int], typer.Option(help="noise seed, instead of the config's seed")] = None,
+    study: Annotated[bool, typer.Option(help="also run the section 9 parameter-error study")] = True,
+    record: Annotated[bool, typer.Option(help="write <scenario>.rrd and .mcap recordings")] = True,
+    record_every: Annotated[int, typer.Option(min=1, help="keep every N-th sample in the recordings (tables use all)")] = 1,
+    plant_effect: Annotated[
+        Optional[EffectName], typer.Option(help="closing the loop: put this effect in the truth plant and compare "
+                                           "nominal and augmented compensators; parameters from the config's "
+                                           "[plant_effect] or typical")
+    ] = None,
+    diagnosis: Annotated[
+        Optional[Path], typer.Option(help="with --plant-effect: build the augmented model on this diagnosis.json "
+                                     "of `piezorun diagnose` instead of the truth plant's parameters")
+    ] = None,
+    strict: Annotated[
+        bool, typer.Option(help="exit 1 if a Table 4 claim FAILs (checked when all four scenarios run); "
+                           "--no-strict reports FAIL and exits 0")
+    ] = True,
+) -> None:
+    """Run the Table 4 scenarios of CONFIG and write summary tables.
+
+    With all four scenarios the paper's claims are checked and printed as PASS/FAIL; by default
+    (--strict) a FAIL makes the exit code 1, after the tables are written, so CI can gate on the
+    run. Exit 2: bad input (nothing runs); 130: interrupted.
+
+    With --plant-effect NAME (or a [plant_effect] section in CONFIG) the stage has that effect: the
+    four scenarios run with the nominal and with the augmented compensators and
+    plant_effect_NAME.csv/.md show the tracking RMS before and after.
+    """
+    from ..experiments.scenarios import TABLE4, by_name
+
+    cfg = with_seed(load_config(config), seed, config)
+    chosen = [by_name(s.value) for s in scenario] if scenario else list(TABLE4)
+    if diagnosis is not None and plant_effect is None and cfg.plant_effect is None:
+        fail("--diagnosis needs --plant-effect (or a [plant_effect] section in the config)")
+    out_dir = out_folder(cfg, out)
+    recorder = [".io.recorder"] if record else []
+    if plant_effect is not None or cfg.plant_effect is not None:
+        loaded(".experiments.plant_effect", *recorder)
+        name = plant_effect.value if plant_effect is not None else cfg.plant_effect.name
+        _run_plant_effect(cfg, chosen, out_dir, name, diagnosis, record, record_every)
+        return
+    loaded(".experiments.table4", ".io.figures", *recorder)
+    _run_table4(cfg, chosen, out_dir, study and not scenario, record, record_every, strict)
+
+
+def _run_table4(cfg, chosen, out_dir: Path, do_study: bool, record: bool, record_every: int, strict: bool) -> None:
+    from ..experiments.table4 import run_table4
+    from ..io import RecordingWriteError
+
+    with Progress("run", len(chosen) + (4 if do_study else 0)) as bar:
+        def step(name, res):
+            bar.step(f"{name}: {res.status}")
+            if res.status != "ok":
+                bar.warn(res.message)
+
+        try:
+            result = run_table4(cfg, out_dir, chosen, do_study, step, record=record, record_every=record_every)
+        except KeyboardInterrupt:
+            bar.stop()
+            typer.echo(f"interrupted: recordings so far kept as {out_dir}/<scenario>.interrupted.*; "
+                       "no summary table written", err=True)
+            raise typer.Exit(130)
+        except RecordingWriteError as exc:
+            bar.stop()
+            typer.echo(f"error: {exc}; kept as {out_dir}/<scenario>.interrupted.*; no summary table written",
+                       err=True)
+            raise typer.Exit(1)
+    for r in result.results:
+        rms = f"{r.rms * 1e6:.4g} um" if r.status == "ok" else r.status
+        typer.echo(f"  {r.scenario.name:8s} RMS {rms}")
+    for name, ok, detail in result.checks:
+        typer.echo(f"  {'PASS' if ok else 'FAIL'}  {name}: {detail}")
+    typer.echo(f"wrote {out_dir / 'summary.csv'} and summary.md" + (" and parameter_error.*" if do_study else ""))
+    failed = [name for name, ok, _ in result.checks if not ok]
+    if failed and strict:
+        typer.echo(f"FAIL: {len(failed)} of {len(result.checks)} Table 4 claims; exit 1 "
+                   "(--no-strict to exit 0)", err=True)
+        raise typer.Exit(1)
+
+
+def _run_plant_effect(cfg, chosen, out_dir: Path, name: str, diagnosis: Path | None, record: bool,
+                      record_every: int) -> None:
+    from ..experiments import plant_effect as pe
+
+    effect = pe.effect_config(cfg, name)
+    try:
+        pe.with_plant_effect(cfg, effect)
+    except configmod.ConfigError as exc:
+        fail(str(exc))
+    model, source = effect, "the truth plant's parameters"
+    if diagnosis is not None:
+        try:
+            model = pe.model_from_diagnosis(diagnosis, effect, cfg)
+        except pe.DiagnosisError as exc:
+            fail(str(exc))
+        source = f"the diagnosis {diagnosis}"
+    with Progress("run", 3 * len(chosen)) as bar:
+        def step(label, res):
+            bar.step(f"{label}: {res.status}")
+            if res.status != "ok":
+                bar.warn(res.message)
+
+        try:
+            run = pe.run_plant_effect(cfg, effect, out_dir, model, source, chosen, step, record, record_every)
+        except KeyboardInterrupt:
+            bar.stop()
+            typer.echo("interrupted: no plant-effect table written", err=True)
+            raise typer.Exit(130)
+    typer.echo(f"plant effect: {pe.describe(effect)}")
+    typer.echo(f"augmented model from {source}")
+    for b0, b, a in zip(run.base, run.before, run.after):
+        fmt = lambda r: f"{r.rms * 1e6:.4g}" if r.status == "ok" else r.status  # noqa: E731
+        typer.echo(f"  {b.scenario.name:8s} RMS [um]  no effect {fmt(b0)}  nominal {fmt(b)}  augmented {fmt(a)}")
+    typer.echo(f"wrote {out_dir / f'plant_effect_{name}.csv'} and .md")
