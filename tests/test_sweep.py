@@ -78,3 +78,23 @@ def test_a_case_row_is_the_scenario_run():
     assert row["status"] == "ok" and row["rms_um"] == r.rms * 1e6 and row["rms_measured_um"] == r.rms_measured * 1e6
     for p in ("alpha_hat", "kq_hat", "b0bar_hat"):
         assert row[f"{p}_err_pct"] == (r.final(p) / r.truth[p] - 1) * 100
+
+
+def test_seed_and_scenarios_override_the_sweep_file(tmp_path):
+    sw_path = _sweep(tmp_path, '"identification.initial_error" = [0.0]', seeds=2)
+    _, base, cases = load_sweep(sw_path)
+    sw, base5, cases5 = load_sweep(sw_path, seed=5, scenarios=["iss"])
+    assert [c.values["seed"] for c in cases5] == [5, 6] and base5.seed == 5
+    assert sw.scenarios == ["iss"]
+    assert {c.key for c in cases}.isdisjoint(c.key for c in cases5)   # other configs, other keys
+
+
+def test_cli_sweep_reports_each_case_on_stderr(tmp_path):
+    sw = _sweep(tmp_path, '"identification.initial_error" = [0.0, 0.01]', seeds=1, scenarios='["ff"]')
+    r = CliRunner().invoke(app, ["sweep", str(sw), "--out", str(tmp_path / "o"), "--workers", "1", "--seed", "3"])
+    assert r.exit_code == 0, r.output
+    assert "2 cases run, 0 already done" in r.stdout
+    lines = [line for line in r.stderr.splitlines() if line.startswith("sweep ")]
+    assert lines[-1].startswith("sweep 2/2: cases (0 failed)"), r.stderr
+    df = pd.read_parquet(tmp_path / "o" / "cases.parquet")
+    assert sorted(df["seed"]) == [3, 3] and (df["status"] == "ok").all()

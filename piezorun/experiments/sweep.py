@@ -246,13 +246,26 @@ SCHEDULER_TIMEOUT = 5.0   # s to reach a --scheduler before giving up
 
 def connect(scheduler: str, timeout: float = SCHEDULER_TIMEOUT):
     """A Dask client of the scheduler at ``scheduler``; SweepError (one line) if it cannot be reached."""
+    import socket
+
     from dask.distributed import Client
+    from distributed.comm import parse_address, parse_host_port
+
+    def refuse(why: str) -> SweepError:
+        return SweepError(f"--scheduler {scheduler}: no Dask scheduler reachable ({why}; timeout {timeout:g} s)")
 
     try:
+        protocol, loc = parse_address(scheduler)
+        if protocol == "tcp":
+            # a refused or unresolvable address fails here at once, not after Dask's retries
+            socket.create_connection(parse_host_port(loc), timeout=timeout).close()
+    except (OSError, ValueError, TypeError) as exc:
+        raise refuse(str(exc).splitlines()[0] if str(exc) else type(exc).__name__) from None
+    try:
         return Client(scheduler, timeout=timeout)
-    except (OSError, TimeoutError, ValueError, TypeError) as exc:
+    except Exception as exc:  # noqa: BLE001 - whatever answers there, it is not a scheduler we can use
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise SweepError(f"--scheduler {scheduler}: no Dask scheduler reachable within {timeout:g} s ({msg})") from None
+        raise refuse(f"{type(exc).__name__}: {msg[:200]}") from None
 
 
 def run_sweep(

@@ -1,0 +1,239 @@
+"""The CLI's conventions (Typer's documented ways): help texts, -h, --version, completion, one error
+style, the Enums of its choices, the progress display, and what importing piezorun leaves alone."""
+
+import json
+import os
+import re
+import subprocess
+import sys
+
+import pytest
+from typer.main import get_command
+from typer.testing import CliRunner
+
+import piezorun
+from piezorun.cli.main import app
+from piezorun.cli.progress import Progress
+
+from .conftest import ROOT
+
+SHORT = ROOT / "configs" / "ci_short.toml"
+COMMANDS = sorted(get_command(app).commands)
+BRACKETED = re.compile(r"\[[^\]\n]+\]")
+
+
+def _flat(text: str) -> str:
+    return " ".join(text.split())
+
+
+def _env(**extra):
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "NUMBA_CACHE_DIR")}
+    env["PYTHONPATH"] = str(ROOT)
+    env.update(extra)
+    return env
+
+
+def test_the_commands_are_all_there():
+    assert COMMANDS == sorted(["check", "run", "view", "inspect", "compare", "simulate", "diagnose", "sweep",
+                               "export"])
+
+
+@pytest.mark.parametrize("name", COMMANDS)
+def test_help_keeps_every_bracketed_word(name):
+    """Rich markup would delete "[measurement]", "[plant_effect]", "[default: ...]": every bracketed
+    word of a command's docstring and option help appears in its --help."""
+    cmd = get_command(app).commands[name]
+    texts = [cmd.help or ""] + [p.help or "" for p in cmd.params if getattr(p, "help", None)]
+    words = [w for t in texts for w in BRACKETED.findall(t)]
+    out = CliRunner().invoke(app, [name, "--help"])
+    assert out.exit_code == 0, out.output
+    for w in words:
+        assert _flat(w) in _flat(out.output), (name, w)
+
+
+def test_the_bracketed_words_the_issue_names():
+    sim = _flat(CliRunner().invoke(app, ["simulate", "--help"]).output)
+    assert "config with a [measurement] section" in sim
+    run = _flat(CliRunner().invoke(app, ["run", "--help"]).output)
+    assert "[plant_effect]" in run and "[default: results/<config name>/]" in run
+    assert "[default: strict]" in run
+
+
+@pytest.mark.parametrize("args", [[], *[[c] for c in COMMANDS]])
+def test_h_is_help(args):
+    h = CliRunner().invoke(app, [*args, "-h"])
+    long = CliRunner().invoke(app, [*args, "--help"])
+    assert h.exit_code == 0 and h.output == long.output and "Usage:" in h.output
+
+
+def test_version():
+    r = CliRunner().invoke(app, ["--version"])
+    assert r.exit_code == 0 and r.output == f"piezorun {piezorun.__version__}\n"
+    p = subprocess.run([sys.executable, "-m", "piezorun.cli", "--version"], capture_output=True, text=True,
+                       env=_env(), cwd=ROOT)
+    assert p.returncode == 0 and p.stdout.strip() == f"piezorun {piezorun.__version__}"
+
+
+def test_shell_completion(tmp_path):
+    env = _env(_TYPER_COMPLETE_TEST_DISABLE_SHELL_DETECTION="1", HOME=str(tmp_path))
+    cli = [sys.executable, "-m", "piezorun.cli"]
+    show = subprocess.run([*cli, "--show-completion", "bash"], capture_output=True, text=True, env=env)
+    assert show.returncode == 0 and "complete -o default -F _piezorun_completion piezorun" in show.stdout
+    inst = subprocess.run([*cli, "--install-completion", "bash"], capture_output=True, text=True, env=env)
+    assert inst.returncode == 0, inst.stderr
+    assert "piezorun.sh" in (tmp_path / ".bashrc").read_text()
+    # the completion itself: commands, then the Enum's scenario names
+    words = subprocess.run([*cli], capture_output=True, text=True,
+                           env={**env, "_PIEZORUN_COMPLETE": "complete_bash", "COMP_WORDS": "piezorun ru",
+                                "COMP_CWORD": "1"})
+    assert words.stdout.split() == ["run"]
+    words = subprocess.run([*cli], capture_output=True, text=True,
+                           env={**env, "_PIEZORUN_COMPLETE": "complete_bash", "COMP_WORDS": "piezorun run c -s ",
+                                "COMP_CWORD": "4"})
+    assert words.stdout.split() == ["ff", "ff_hc", "iss", "iss_hc"]
+
+
+@pytest.mark.parametrize("args, text", [
+    (["run"], "Missing argument 'CONFIG'"),
+    (["run", str(SHORT), "--bogus"], "No such option: --bogus"),
+    (["run", str(SHORT), "-s", "nope"], "--scenario/-s: unknown scenario 'nope' (choose from ff, ff_hc, iss, iss_hc)"),
+    (["run", str(SHORT), "--plant-effect", "wobble"], "--plant-effect: unknown effect 'wobble'"),
+    (["run", str(SHORT), "--seed", "x"], "--seed: "),
+    (["run", str(SHORT), "--record-every", "0"], "--record-every: "),
+    (["export", "f.mcap", "--to", "xlsx"], "--to: unknown format 'xlsx' (choose from parquet, csv)"),
+    (["frobnicate"], "No such command 'frobnicate'"),
+    (["check", "nowhere.toml"], "nowhere.toml: cannot read"),   # a domain error, for comparison
+])
+def test_usage_and_domain_errors_look_alike(args, text):
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 2
+    lines = r.output.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and text in lines[0], r.output
+    assert "Traceback" not in r.output and "╭" not in r.output
+
+
+def test_the_enums_are_the_library_names():
+    from piezorun.cli.choices import EffectName, ScenarioName
+    from piezorun.experiments.plant_effect import EFFECT_NAMES
+    from piezorun.experiments.scenarios import NAMES
+
+    assert tuple(s.value for s in ScenarioName) == NAMES
+    assert tuple(e.value for e in EffectName) == EFFECT_NAMES
+    assert all(isinstance(s, str) for s in ScenarioName)
+
+
+def test_progress_off_a_terminal_is_a_line_per_step(capsys):
+    with Progress("run", 3) as p:
+        p.step("ff: ok")
+        p.warn("something odd")
+        p.step("iss: diverged")
+        p.update(3, 3, "done")
+    out, err = capsys.readouterr()
+    assert out == ""
+    lines = err.splitlines()
+    assert len(lines) == 4
+    assert lines[0].startswith("run 1/3: ff: ok (") and ", eta " in lines[0]
+    assert lines[1] == "warning: something odd"
+    assert lines[2].startswith("run 2/3: iss: diverged (")
+    assert lines[3].startswith("run 3/3: done (") and "eta" not in lines[3]
+
+
+def test_run_exit_code_follows_the_claims(tmp_path, monkeypatch):
+    """Exit 1 on a FAILed Table 4 claim by default (the tables are written first), 0 with --no-strict."""
+    from piezorun.experiments import table4
+
+    def fake(cfg, out, scenarios, study, progress, **kw):
+        return table4.Table4Run([], [], [("ordering", True, "a > b"), ("factor 2", False, "2.5")])
+
+    monkeypatch.setattr(table4, "run_table4", fake)
+    args = ["run", str(SHORT), "--out", str(tmp_path), "--no-record"]
+    strict = CliRunner().invoke(app, args)
+    assert strict.exit_code == 1
+    assert "PASS  ordering" in strict.stdout and "FAIL  factor 2" in strict.stdout
+    assert "FAIL: 1 of 2 Table 4 claims; exit 1" in strict.stderr
+    assert CliRunner().invoke(app, [*args, "--no-strict"]).exit_code == 0
+    monkeypatch.setattr(table4, "run_table4", lambda *a, **k: table4.Table4Run([], [], [("x", True, "")]))
+    assert CliRunner().invoke(app, args).exit_code == 0
+
+
+def test_run_seed_replaces_the_config_seed(tmp_path):
+    r = CliRunner().invoke(app, ["run", str(SHORT), "-s", "ff", "--seed", "7", "--out", str(tmp_path),
+                                 "--no-record", "--no-study"])
+    assert r.exit_code == 0, r.output
+    header, row = (tmp_path / "summary.csv").read_text().splitlines()
+    assert row.split(",")[header.split(",").index("seed")] == "7"
+    # progress went to stderr, one line per scenario; stdout holds the results
+    assert "run 1/1: ff: ok" in r.stderr and "run 1/1" not in r.stdout
+
+
+def test_simulate_out_is_the_old_name_of_csv(tmp_path):
+    r = CliRunner().invoke(app, ["simulate", str(SHORT), "--csv", str(tmp_path / "a.csv"),
+                                 "--out", str(tmp_path / "b.csv")])
+    assert r.exit_code == 2 and "--out is the old name of --csv" in r.stderr
+    r = CliRunner().invoke(app, ["simulate", str(SHORT)])
+    assert r.exit_code == 2 and "simulate needs --csv" in r.stderr
+
+
+def test_export_calls_the_loader(tmp_path):
+    pytest.importorskip("piezorun.io.load")
+    from piezorun import config
+    from piezorun.experiments.scenarios import by_name
+    from piezorun.experiments.table4 import run_table4
+
+    d = config.load(SHORT).model_dump()
+    d["reference"]["duration"] = 0.1
+    d["experiment"]["warmup"] = 0.05
+    run_table4(config.from_dict(d), tmp_path, scenarios=[by_name("ff")], study=False, figures=False)
+    for fmt in ("csv", "parquet"):
+        r = CliRunner().invoke(app, ["export", str(tmp_path / "ff.mcap"), "--to", fmt, "--out", str(tmp_path / "x")])
+        assert r.exit_code == 0, r.output
+        assert (tmp_path / "x" / f"ff.{fmt}").stat().st_size > 0
+
+
+def test_export_without_the_loader_is_one_line(tmp_path):
+    try:
+        import piezorun.io.load  # noqa: F401
+    except ImportError:
+        r = CliRunner().invoke(app, ["export", str(tmp_path / "f.mcap"), "--to", "csv"])
+        assert r.exit_code == 2 and r.output.startswith("error: export: ") and len(r.output.splitlines()) == 1
+    else:
+        pytest.skip("piezorun.io.load exists: test_export_calls_the_loader covers the command")
+
+
+# ------------------------------------------------------------------ process settings
+
+PROBE = """
+import json, os, sys
+import {module}
+import numba
+print(json.dumps({{"blas": os.environ.get("OPENBLAS_NUM_THREADS"), "env": os.environ.get("NUMBA_CACHE_DIR"),
+                  "numba": numba.config.CACHE_DIR}}))
+"""
+
+
+def _probe(module: str, **env) -> dict:
+    p = subprocess.run([sys.executable, "-c", PROBE.format(module=module)], capture_output=True, text=True,
+                       env=_env(**env), cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout)
+
+
+def test_importing_piezorun_leaves_the_process_settings_alone():
+    """A notebook that imports the library (kernels included) keeps its BLAS threads and numba cache."""
+    got = _probe("piezorun, piezorun.experiments.table4, piezorun.analysis.diagnose")
+    assert got == {"blas": None, "env": None, "numba": ""}
+    got = _probe("piezorun.experiments.table4", OPENBLAS_NUM_THREADS="8", NUMBA_CACHE_DIR="/tmp/mine")
+    assert got == {"blas": "8", "env": "/tmp/mine", "numba": "/tmp/mine"}
+
+
+def test_the_cli_sets_them_before_the_kernels_load(tmp_path):
+    digest = piezorun.source_hash()
+    got = _probe("piezorun.cli.main", XDG_CACHE_HOME=str(tmp_path))
+    want = str(tmp_path / "piezorun" / "numba" / digest)
+    assert got == {"blas": "1", "env": want, "numba": want}
+    # a caller's choices are the base: its thread count kept, its cache folder keyed by the sources
+    got = _probe("piezorun.cli.main", OPENBLAS_NUM_THREADS="4", NUMBA_CACHE_DIR=str(tmp_path / "c"))
+    assert got == {"blas": "4", "env": str(tmp_path / "c" / digest), "numba": str(tmp_path / "c" / digest)}
+    # idempotent, and worker processes inherit it as it is
+    got = _probe("piezorun.cli.main", NUMBA_CACHE_DIR=str(tmp_path / "c" / digest))
+    assert got["numba"] == str(tmp_path / "c" / digest)

@@ -1,0 +1,146 @@
+"""Issue 16 at the CLI's edge: output paths refused before anything runs, unsafe config names, a
+non-UTF-8 sweep file, an unreachable scheduler, and a closed pipe; each one line, no traceback."""
+
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+from typer.testing import CliRunner
+
+from piezorun.cli.main import app
+
+from .conftest import ROOT
+
+SHORT = ROOT / "configs" / "ci_short.toml"
+MEASURED = ROOT / "configs" / "measured_run.toml"
+
+
+def _one_line_exit_2(r, *needles):
+    assert r.exit_code == 2, r.output
+    lines = r.output.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), r.output
+    assert "Traceback" not in r.output
+    for n in needles:
+        assert n in lines[0], r.output
+
+
+@pytest.fixture
+def nothing_runs(monkeypatch):
+    """Any simulation, fit or sweep started by the command fails the test."""
+    from piezorun.analysis import diagnose
+    from piezorun.experiments import simulate, sweep, table4
+
+    def boom(*a, **k):
+        raise AssertionError("ran although the output path is unusable")
+
+    for mod, name in ((table4, "run_table4"), (simulate, "simulate_run"), (diagnose, "diagnose"),
+                      (sweep, "run_sweep")):
+        monkeypatch.setattr(mod, name, boom)
+
+
+def _sweep_file(tmp_path):
+    p = tmp_path / "sw.toml"
+    p.write_text(f'base = "{SHORT}"\nscenarios = ["ff"]\n[axes]\n"identification.initial_error" = [0.0]\n')
+    return p
+
+
+def _commands(tmp_path, out):
+    csv = tmp_path / "m.csv"
+    csv.write_text("t,u,x\n" + "".join(f"{k * 1e-4},{k % 50},{k * 1e-9}\n" for k in range(3000)))
+    return {
+        "run": ["run", str(SHORT), "--out", str(out)],
+        "run --no-record": ["run", str(SHORT), "--out", str(out), "--no-record"],
+        "run --plant-effect": ["run", str(SHORT), "--out", str(out), "--plant-effect", "drift"],
+        "simulate": ["simulate", str(MEASURED), "--csv", str(out / "m.csv")],
+        "diagnose": ["diagnose", str(csv), "--out", str(out)],
+        "sweep": ["sweep", str(_sweep_file(tmp_path)), "--out", str(out)],
+    }
+
+
+@pytest.mark.parametrize("name", ["run", "run --no-record", "run --plant-effect", "simulate", "diagnose", "sweep"])
+def test_out_under_a_regular_file_is_refused_first(tmp_path, nothing_runs, name):
+    f = tmp_path / "file"
+    f.write_text("x")
+    r = CliRunner().invoke(app, _commands(tmp_path, f / "sub")[name])
+    _one_line_exit_2(r, str(f), "is a file, not a folder")
+
+
+@pytest.mark.parametrize("name", ["run", "diagnose", "sweep"])
+def test_out_that_is_a_file_is_refused(tmp_path, nothing_runs, name):
+    f = tmp_path / "file"
+    f.write_text("x")
+    _one_line_exit_2(CliRunner().invoke(app, _commands(tmp_path, f)[name]), "exists and is not a folder")
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+@pytest.mark.parametrize("name", ["run", "run --no-record", "simulate", "diagnose", "sweep"])
+def test_read_only_out_is_refused_first(tmp_path, nothing_runs, name):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        _one_line_exit_2(CliRunner().invoke(app, _commands(tmp_path, ro / "o")[name]), "is not writable")
+    finally:
+        ro.chmod(0o700)
+
+
+@pytest.mark.parametrize("name", ["", "..", "../escaped", "/tmp/anywhere", "a/b", ".hidden"])
+def test_unsafe_config_name_never_becomes_a_path(tmp_path, monkeypatch, nothing_runs, name):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'name = "{name}"\n' + SHORT.read_text().replace('name = "ci_short"\n', ""))
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(app, ["run", str(cfg), "--no-record"])
+    _one_line_exit_2(r, "name")
+    assert not (tmp_path / "results").exists()
+
+
+def test_non_utf8_sweep_file_is_one_line(tmp_path):
+    p = tmp_path / "sw.toml"
+    p.write_bytes(f'base = "{SHORT}"\n# Gr\xfc\xdfe\n'.encode("latin-1"))
+    _one_line_exit_2(CliRunner().invoke(app, ["sweep", str(p), "--out", str(tmp_path / "o")]), "not UTF-8")
+    assert not (tmp_path / "o").exists()
+
+
+def test_unreachable_scheduler_is_one_line_quickly(tmp_path):
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()   # nothing listens there now
+    t0 = time.monotonic()
+    r = CliRunner().invoke(app, ["sweep", str(_sweep_file(tmp_path)), "--out", str(tmp_path / "o"),
+                                 "--scheduler", f"tcp://127.0.0.1:{port}"])
+    assert time.monotonic() - t0 < 15
+    assert r.exit_code == 2 and "Traceback" not in r.output
+    err = [line for line in r.stderr.splitlines() if line.startswith("error: ")]
+    assert len(err) == 1 and f"--scheduler tcp://127.0.0.1:{port}: no Dask scheduler reachable" in err[0]
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_closed_pipe_ends_quietly():
+    """`piezorun check CONFIG | head -0`: the reader is gone before the first line; exit 0, nothing on stderr."""
+    r, w = os.pipe()
+    os.close(r)
+    try:
+        p = subprocess.run([sys.executable, "-m", "piezorun.cli", "check", str(SHORT)], stdout=w,
+                           stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    finally:
+        os.close(w)
+    assert p.returncode == 0 and p.stderr == ""
+
+
+def test_inspect_into_head_exits_0(tmp_path):
+    from piezorun import config
+    from piezorun.experiments.scenarios import by_name
+    from piezorun.experiments.table4 import run_table4
+
+    d = config.load(SHORT).model_dump()
+    d["reference"]["duration"] = 0.1
+    d["experiment"]["warmup"] = 0.05
+    run_table4(config.from_dict(d), tmp_path, scenarios=[by_name("ff")], study=False, figures=False)
+    cmd = f"'{sys.executable}' -m piezorun.cli inspect '{tmp_path / 'ff.mcap'}' | head -n 1"
+    p = subprocess.run(["bash", "-o", "pipefail", "-c", cmd], capture_output=True, text=True,
+                       env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert p.returncode == 0 and p.stderr == "" and "ff.mcap" in p.stdout
