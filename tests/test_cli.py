@@ -237,3 +237,14 @@ def test_the_cli_sets_them_before_the_kernels_load(tmp_path):
     # idempotent, and worker processes inherit it as it is
     got = _probe("piezorun.cli.main", NUMBA_CACHE_DIR=str(tmp_path / "c" / digest))
     assert got["numba"] == str(tmp_path / "c" / digest)
+
+
+def test_view_takes_repeatable_scenarios(tmp_path, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    for s in ("ff", "iss"):
+        (tmp_path / f"{s}.rrd").write_bytes(b"")
+    r = CliRunner().invoke(app, ["view", str(tmp_path), "-s", "ff", "-s", "iss"])
+    assert r.exit_code == 0 and f"rerun {tmp_path / 'ff.rrd'} {tmp_path / 'iss.rrd'}" in r.stdout
+    r = CliRunner().invoke(app, ["view", str(tmp_path), "-s", "ff_hc"])
+    assert r.exit_code == 2 and len(r.output.splitlines()) == 1 and "no recording ff_hc.rrd" in r.output

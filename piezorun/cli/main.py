@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import re
 import sys
+from collections.abc import Sequence
 from typing import Annotated, Any, Optional
 
 import typer
@@ -49,16 +50,15 @@ def _quiet_stdout() -> None:
     try:
         fd = os.open(os.devnull, os.O_WRONLY)
         os.dup2(fd, sys.stdout.fileno())
-    except (OSError, ValueError, AttributeError):
-        pass   # not a file descriptor (in-process callers): nothing is flushed to a pipe later
-    except Exception:  # noqa: BLE001 - io.UnsupportedOperation of test streams
-        pass
+    except (OSError, ValueError, AttributeError):  # io.UnsupportedOperation is both OSError and ValueError
+        pass   # no file descriptor (in-process callers): nothing is flushed to a pipe later
 
 
 class PiezorunGroup(TyperGroup):
     """The root group: one error style, broken pipes end quietly, library refusals are one line."""
 
-    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+    def main(self, args: Sequence[str] | None = None, prog_name: str | None = None, complete_var: str | None = None,
+             standalone_mode: bool = True, **extra: Any) -> Any:
         if not standalone_mode:
             return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
         try:
@@ -74,7 +74,7 @@ class PiezorunGroup(TyperGroup):
             sys.exit(130)
         sys.exit(rv if isinstance(rv, int) else 0)
 
-    def invoke(self, ctx):
+    def invoke(self, ctx: typer.Context) -> Any:
         try:
             return super().invoke(ctx)
         except BrokenPipeError:
@@ -102,7 +102,10 @@ def _version(value: bool) -> None:
 
 app = typer.Typer(
     cls=PiezorunGroup,
-    help="Batch experiment runner for piezoelectric nanopositioner tracking control.",
+    help="Batch experiment runner for piezoelectric nanopositioner tracking control.\n\n"
+         "Exit codes: 0 done; 1 a check failed (run: a Table 4 claim FAILed; compare: the tables differ); "
+         "2 bad input, one line on stderr; 130 interrupted. Results on stdout; progress, warnings and errors "
+         "on stderr.",
     no_args_is_help=True,
     rich_markup_mode=None,
     context_settings={"help_option_names": ["-h", "--help"]},
@@ -117,11 +120,7 @@ def _root(
         Optional[bool], typer.Option("--version", callback=_version, is_eager=True, help="print the version and exit")
     ] = None,
 ) -> None:
-    """piezorun: simulate, run and diagnose piezo nanopositioner control experiments.
-
-    Exit codes: 0 done, 1 a check failed (run: a Table 4 claim; compare: tables differ), 2 bad
-    input (one line on stderr), 130 interrupted.
-    """
+    """piezorun: simulate, run and diagnose piezo nanopositioner control experiments."""
     import gc
 
     # a command's gc.freeze (common.loaded) ends with it, also when the CLI is called in-process
