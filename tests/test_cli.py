@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 import piezorun
 from piezorun.cli.main import app
 from piezorun.cli.progress import Progress
+from piezorun.experiments.scenarios import NAMES
 
 from .conftest import ROOT
 
@@ -90,13 +91,13 @@ def test_shell_completion(tmp_path):
     words = subprocess.run([*cli], capture_output=True, text=True,
                            env={**env, "_PIEZORUN_COMPLETE": "complete_bash", "COMP_WORDS": "piezorun run c -s ",
                                 "COMP_CWORD": "4"})
-    assert words.stdout.split() == ["ff", "ff_hc", "iss", "iss_hc"]
+    assert words.stdout.split() == list(NAMES)
 
 
 @pytest.mark.parametrize("args, text", [
     (["run"], "Missing argument 'CONFIG'"),
     (["run", str(SHORT), "--bogus"], "No such option: --bogus"),
-    (["run", str(SHORT), "-s", "nope"], "--scenario/-s: unknown scenario 'nope' (choose from ff, ff_hc, iss, iss_hc)"),
+    (["run", str(SHORT), "-s", "nope"], f"--scenario/-s: unknown scenario 'nope' (choose from {', '.join(NAMES)})"),
     (["run", str(SHORT), "--plant-effect", "wobble"], "--plant-effect: unknown effect 'wobble'"),
     (["run", str(SHORT), "--seed", "x"], "--seed: "),
     (["run", str(SHORT), "--record-every", "0"], "--record-every: "),
@@ -115,8 +116,6 @@ def test_usage_and_domain_errors_look_alike(args, text):
 def test_the_enums_are_the_library_names():
     from piezorun.cli.choices import EffectName, ScenarioName
     from piezorun.experiments.plant_effect import EFFECT_NAMES
-    from piezorun.experiments.scenarios import NAMES
-
     assert tuple(s.value for s in ScenarioName) == NAMES
     assert tuple(e.value for e in EffectName) == EFFECT_NAMES
     assert all(isinstance(s, str) for s in ScenarioName)
