@@ -144,3 +144,16 @@ def test_inspect_into_head_exits_0(tmp_path):
     p = subprocess.run(["bash", "-o", "pipefail", "-c", cmd], capture_output=True, text=True,
                        env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert p.returncode == 0 and p.stderr == "" and "ff.mcap" in p.stdout
+
+
+@pytest.mark.parametrize("name", ["run", "run --no-record", "simulate", "diagnose", "sweep"])
+def test_a_folder_the_os_calls_unwritable_is_refused_first(tmp_path, monkeypatch, nothing_runs, name):
+    """The read-only case where root would write anyway: the check asks the OS (access(2)), as a
+    read-only mount answers it."""
+    import piezorun.cli.common as common
+
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    real = os.access
+    monkeypatch.setattr(common.os, "access", lambda p, mode: False if os.fspath(p) == str(ro) else real(p, mode))
+    _one_line_exit_2(CliRunner().invoke(app, _commands(tmp_path, ro / "o")[name]), str(ro), "is not writable")
