@@ -1,27 +1,71 @@
 """Experiment configuration: TOML -> validated pydantic models -> SI parameters.
 
-Built once at the edge (CLI) and passed down as typed objects. Every field states
-its unit. Table 3's hysteresis parameters are given in the charge unit they were
-identified in (``charge_unit``) and converted to coulombs once, in :func:`load`.
+Built once at the edge (CLI) and passed down as typed objects; every field states its unit in
+its description. Validation is strict: every float is finite, a string is never read as a number
+nor a boolean as one (TOML ``"50000"`` or ``true`` for a rate is a type error); an integer is
+accepted where a float is expected, and a float with an integral value where an integer is.
+Table 3's hysteresis parameters are given in the charge unit they were identified in
+(``charge_unit``) and converted to coulombs once (plant/parameters.py).
+
+A config that cannot be used raises :class:`ConfigError` with every problem found, one line
+each: ``<file>: <section.key>: <constraint>``. A config whose run would not fit in memory
+(:func:`estimate_memory`, :func:`check_resources`) is refused by the same validation.
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
+import os
+import re
 import tomllib
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+
+from .plant.hysteresis import modified_from_original
 
 
 class ConfigError(ValueError):
-    """A config that cannot be used; ``str()`` is one line naming file, key and problem."""
+    """A config that cannot be used.
+
+    ``str()`` is one line per problem, each ``<file>: <section.key>: <constraint>``; ``lines``
+    holds the same lines as a tuple.
+    """
+
+    def __init__(self, lines: list[str] | tuple[str, ...] | str):
+        self.lines = (lines,) if isinstance(lines, str) else tuple(lines)
+        super().__init__("\n".join(self.lines))
+
+
+class _Problems(ValueError):
+    """Raised by a cross-field validator: (key relative to the model or None, constraint) pairs,
+    each reported as its own line by :func:`from_dict`."""
+
+    def __init__(self, items: list[tuple[str | None, str]]):
+        self.items = items
+        super().__init__("; ".join(m if k is None else f"{k}: {m}" for k, m in items))
+
+
+def _raise(problems: list[tuple[str | None, str]]) -> None:
+    if problems:
+        raise _Problems(problems)
+
+
+def _integral(v: object) -> object:
+    # a float with an integral value counts as the integer (sweep grids produce floats)
+    if type(v) is float and math.isfinite(v) and v.is_integer():
+        return int(v)
+    return v
+
+
+Int = Annotated[int, BeforeValidator(_integral)]
+"""An integer field: strict (no strings, no booleans), but 4.0 reads as 4."""
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 def _pos(desc: str, default: float | None = None):
@@ -46,7 +90,7 @@ class HysteresisConfig(_Strict):
     """Table 3: Coleman-Hodgdon parameters of (8), in ``charge_unit``."""
 
     charge_unit: Literal["C", "mC", "uC", "nC"] = Field(
-        ..., description="charge unit in which beta and gamma were identified"
+        ..., description="charge unit in which beta, gamma and qh0 are given [-]: C, mC, uC or nC"
     )
     alpha: float = _pos("alpha of (8) [1/V]")
     beta: float = _pos("beta of (8) [charge_unit/V]")
@@ -54,25 +98,34 @@ class HysteresisConfig(_Strict):
     U_star: float = _pos("coercive voltage U* of the relaxed bound, section 2.3 [V]")
     qh0: float = Field(0.0, description="initial hysteretic charge q_h(0) [charge_unit]")
 
+    @property
+    def abc(self) -> tuple[float, float, float]:
+        """(a [1/V], b [charge_unit/V], c [charge_unit/V]) of (15) via map (16)."""
+        return modified_from_original(self.alpha, self.beta, self.gamma)
+
     @model_validator(mode="after")
     def _bounds(self) -> "HysteresisConfig":
-        ratio = self.gamma / self.alpha
-        if not ratio > self.beta:
+        a, b, c = self.abc
+        # c = gamma/alpha and b = c - beta by (16)
+        if not c > self.beta:
+            raise ValueError(f"gamma/alpha = {c:.6g} must exceed beta = {self.beta:.6g} (section 2.3)")
+        # 1 - exp(-2 alpha U*) by expm1: exact for small alpha U*, and 0 (no bound) only below 1e-308
+        gap = -math.expm1(-2.0 * self.alpha * self.U_star)
+        relaxed = self.beta / gap if gap > 0 else math.inf
+        if not b < relaxed:
             raise ValueError(
-                f"gamma/alpha = {ratio:.6g} must exceed beta = {self.beta:.6g} (section 2.3)"
-            )
-        relaxed = self.beta / (1.0 - math.exp(-2.0 * self.alpha * self.U_star))
-        if not ratio - self.beta < relaxed:
-            raise ValueError(
-                f"gamma/alpha - beta = {ratio - self.beta:.6g} violates the relaxed bound "
+                f"gamma/alpha - beta = {b:.6g} violates the relaxed bound "
                 f"beta/(1-exp(-2 alpha U*)) = {relaxed:.6g} (section 2.3)"
             )
-        if abs(self.qh0) > (ratio - self.beta) / self.alpha:
-            raise ValueError("|qh0| must not exceed b/a (Proposition 1 / section 4)")
+        if abs(self.qh0) > b / a:
+            raise _Problems([("qh0", f"|qh0| = {abs(self.qh0):.6g} must not exceed b/a = {b / a:.6g} "
+                                     "(Proposition 1 / section 4)")])
         return self
 
 
 class AmplifierConfig(_Strict):
+    """Voltage amplifier between the DAC and the stack (Piezodrive PDL200, section 7.1)."""
+
     gain: float = _pos("voltage gain [V/V] (PDL200: 20)")
     bandwidth_hz: float = Field(
         0.0, ge=0, description="first-order -3 dB bandwidth with the stack load [Hz]; 0 = ideal"
@@ -82,14 +135,14 @@ class AmplifierConfig(_Strict):
 class ConverterConfig(_Strict):
     """dSPACE DS1103 DAC/ADC (section 7.1)."""
 
-    bits: int = Field(16, ge=2, le=32, description="resolution [bit]")
-    v_min: float = Field(-10.0, description="lower end of the range [V]")
-    v_max: float = Field(10.0, description="upper end of the range [V]")
+    bits: Int = Field(16, ge=2, le=32, description="resolution [bit]")
+    v_min: float = Field(-10.0, ge=-1e4, le=1e4, description="lower end of the range [V] (|v| <= 10 kV)")
+    v_max: float = Field(10.0, ge=-1e4, le=1e4, description="upper end of the range [V] (|v| <= 10 kV)")
 
     @model_validator(mode="after")
     def _range(self) -> "ConverterConfig":
         if not self.v_max > self.v_min:
-            raise ValueError("v_max must exceed v_min")
+            raise _Problems([("v_max", f"{self.v_max:g} V must exceed v_min = {self.v_min:g} V")])
         return self
 
     @property
@@ -99,6 +152,8 @@ class ConverterConfig(_Strict):
 
 
 class SensorConfig(_Strict):
+    """A displacement (interferometer) or current sensor; units are those of the measured quantity."""
+
     gain: float = Field(..., description="sensitivity: measured quantity per output volt [m/V or A/V]")
     noise_density: float = Field(
         ..., gt=0, description="white noise density of the measured quantity [m/sqrt(Hz) or A/sqrt(Hz)]"
@@ -111,29 +166,43 @@ class SensorConfig(_Strict):
     @model_validator(mode="after")
     def _gain(self) -> "SensorConfig":
         if self.gain == 0:
-            raise ValueError("gain must be non-zero")
+            raise _Problems([("gain", "must be non-zero")])
         return self
 
 
 class FilterConfig(_Strict):
     """Analog Butterworth filter designed by scipy.signal.butter(analog=True)."""
 
-    order: int = Field(..., ge=0, le=8, description="filter order [-]; 0 = no filter")
+    order: Int = Field(..., ge=0, le=8, description="filter order [-]; 0 = no filter")
     cutoff_hz: float = _pos("-3 dB cut-off frequency [Hz]")
 
 
 class DaqConfig(_Strict):
+    """Controller and converter timing, converters and analog filters (section 7.1)."""
+
     sample_rate_hz: float = _pos("controller / converter sample rate [Hz]")
-    substeps: int = Field(..., ge=1, le=1000, description="plant integration substeps per sample [-]")
-    dac: ConverterConfig = ConverterConfig()
-    adc: ConverterConfig = ConverterConfig()
-    reconstruction: FilterConfig
-    anti_aliasing: FilterConfig
+    substeps: Int = Field(..., ge=1, le=1000, description="plant integration substeps per sample [-]")
+    dac: ConverterConfig = Field(ConverterConfig(), description="digital-to-analog converter")
+    adc: ConverterConfig = Field(ConverterConfig(), description="analog-to-digital converter")
+    reconstruction: FilterConfig = Field(..., description="reconstruction filter after the DAC")
+    anti_aliasing: FilterConfig = Field(..., description="anti-aliasing filter before the ADC")
+
+    @property
+    def T(self) -> float:
+        """Sample period T = 1 / sample_rate_hz [s]."""
+        return 1.0 / self.sample_rate_hz
+
+    @property
+    def h(self) -> float:
+        """Plant integration step h = T / substeps [s]."""
+        return self.T / self.substeps
 
 
 class SensorsConfig(_Strict):
-    interferometer: SensorConfig
-    current: SensorConfig
+    """The two sensors the board reads (section 7.1)."""
+
+    interferometer: SensorConfig = Field(..., description="displacement sensor (SIOS SP120)")
+    current: SensorConfig = Field(..., description="stack current sensor")
 
 
 class ReferenceConfig(_Strict):
@@ -171,7 +240,8 @@ class IssConfig(_Strict):
     @model_validator(mode="after")
     def _bound(self) -> "IssConfig":
         if self.varsigma_ratio > 1.0:
-            raise ValueError("varsigma_ratio must be <= 1: varsigma is a lower bound of |beta|")
+            raise _Problems([("varsigma_ratio", f"{self.varsigma_ratio:g} must be <= 1: varsigma is a lower "
+                                                "bound of |beta|")])
         return self
 
 
@@ -188,13 +258,13 @@ class IdentificationConfig(_Strict):
         ..., ge=0, description="time scale of the adaptive laws: Table 2 runs in tau = rate * t [1/s]; 0 = frozen"
     )
     enabled: bool = Field(
-        True, description="identify online; false: estimates stay at truth * (1 + initial_error) (section 9)"
+        True, description="identify online; false: estimates stay at truth * (1 + initial_error) (section 9) [-]"
     )
 
     @model_validator(mode="after")
     def _p0(self) -> "IdentificationConfig":
         if self.P0 * math.sqrt(3.0) > self.R0:
-            raise ValueError("P0 must satisfy ||P(0)|| <= R0 (Table 2)")
+            raise ValueError(f"P0 = {self.P0:g} must satisfy ||P(0)|| = sqrt(3) P0 <= R0 = {self.R0:g} (Table 2)")
         return self
 
 
@@ -203,7 +273,7 @@ class ExperimentConfig(_Strict):
 
     quiet: float = _pos("quiet segment with u = 0 before the reference starts [s]")
     warmup: float = _pos("time after the quiet segment before the RMS window opens [s]")
-    computation_delay: int = Field(
+    computation_delay: Int = Field(
         1, ge=0, le=4, description="samples between reading the ADC and the DAC output [-]"
     )
     parameter_error_study: float = Field(
@@ -239,14 +309,14 @@ class TruthEffectConfig(_Strict):
     """An effect in the simulated truth plant (piezorun/plant/effects.py); the file does not say which."""
 
     name: Literal["none", "creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance",
-                  "sensor_quadratic"] = Field("none", description="effect in the truth plant")
+                  "sensor_quadratic"] = Field("none", description="effect in the truth plant [-]")
     creep_gains: list[float] = Field(default_factory=list, description="creep element gains, fraction of the static gain [-]")
     creep_taus: list[float] = Field(default_factory=list, description="creep time constants [s]")
     resonance_hz: float = Field(3500.0, gt=0, description="second mode frequency [Hz]")
     resonance_zeta: float = Field(0.02, gt=0, lt=1, description="second mode damping ratio [-]")
     resonance_gain: float = Field(0.03, description="second mode gain, fraction of the first [-]")
     actuator_bandwidth_hz: float = Field(0.0, ge=0, description="amplifier bandwidth with the load [Hz]; 0 = ideal")
-    actuator_delay: int = Field(0, ge=0, le=10, description="loop delay [samples]")
+    actuator_delay: Int = Field(0, ge=0, le=10, description="loop delay [samples]")
     drift_walk: float = Field(0.0, ge=0, description="random-walk drift intensity [m/sqrt(s)]")
     drift_quadratic: float = Field(0.0, description="quadratic thermal drift reached at the end [m]")
     pickup_hz: float = Field(50.0, gt=0, description="mains frequency [Hz]")
@@ -261,80 +331,234 @@ class PlantEffectConfig(TruthEffectConfig):
     of the operating static gain b0bar K_q / a0bar, drift and pickup are real stage displacement."""
 
     name: Literal["creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance"] = Field(
-        ..., description="effect in the closed-loop truth plant")
+        ..., description="effect in the closed-loop truth plant [-]")
     drift_bandwidth_hz: float = Field(2.0, gt=0, description="bandwidth of the drift estimator [Hz]")
-    pickup_harmonics: int = Field(3, ge=1, le=8, description="harmonics of the pickup estimator [-]")
+    pickup_harmonics: Int = Field(3, ge=1, le=8, description="harmonics of the pickup estimator [-]")
     pickup_bandwidth_hz: float = Field(2.0, gt=0, description="convergence bandwidth of the pickup estimator [Hz]")
 
     @model_validator(mode="after")
     def _creep(self) -> "PlantEffectConfig":
+        problems: list[tuple[str | None, str]] = []
         if len(self.creep_gains) != len(self.creep_taus):
-            raise ValueError("creep_gains and creep_taus need one entry per creep element")
+            problems.append((None, "creep_gains and creep_taus need one entry per creep element"))
         if any(t <= 0 for t in self.creep_taus):
-            raise ValueError("creep_taus must be positive")
+            problems.append(("creep_taus", "must be positive"))
         if any(g <= -0.5 for g in self.creep_gains):
-            raise ValueError("creep_gains must be above -0.5 (the creep inverse would not be stable)")
+            problems.append(("creep_gains", "must be above -0.5 (the creep inverse would not be stable)"))
+        _raise(problems)
         return self
 
 
 class MeasurementConfig(_Strict):
     """`piezorun simulate`: a measured run of the simulated stage and sensors."""
 
-    sample_rate_hz: float = _pos("sample rate of the recording [Hz] (>= 1 kHz)")
+    sample_rate_hz: float = Field(..., ge=1000, description="sample rate of the recording [Hz] (>= 1 kHz)")
     spread: float = Field(0.03, ge=0, lt=0.3, description="relative spread of the unit vs Tables 1/3 [-]")
     qh0_fraction: float = Field(0.3, ge=0, le=1, description="max |q_h(0)| as a fraction of b/a [-]")
-    record_current: bool = Field(True, description="write the current column i")
-    fine: int = Field(16, ge=1, le=64, description="integration substeps per sample of the truth [-]")
-    excitation: list[ExcitationConfig] = Field(..., min_length=1)
-    effect: TruthEffectConfig = TruthEffectConfig()
+    record_current: bool = Field(True, description="write the current column i [-]")
+    fine: Int = Field(16, ge=1, le=64, description="integration substeps per sample of the truth [-]")
+    excitation: list[ExcitationConfig] = Field(
+        ..., min_length=1, description="commanded voltage segments, played one after another")
+    effect: TruthEffectConfig = Field(TruthEffectConfig(), description="effect in the truth plant")
 
-    @model_validator(mode="after")
-    def _rate(self) -> "MeasurementConfig":
-        if self.sample_rate_hz < 1000:
-            raise ValueError("sample_rate_hz must be at least 1 kHz")
-        return self
+    @property
+    def T(self) -> float:
+        """Sample period of the recording [s]."""
+        return 1.0 / self.sample_rate_hz
+
+
+_SAFE_NAME = re.compile(r"\w[\w.+=,@ -]*")
+
+
+def _safe_name(v: object) -> object:
+    # the name becomes a folder under results/: one path component, portable, not hidden
+    if isinstance(v, str) and not (
+        len(v) <= 100 and _SAFE_NAME.fullmatch(v) and not v.endswith((" ", "."))
+    ):
+        raise ValueError(
+            f"{v!r} is not a safe folder name (it defaults to the file's stem): use 1-100 letters, digits, "
+            "spaces and _ . + = , @ -, starting with a letter, digit or _ (no path separators, no '..')"
+        )
+    return v
 
 
 class Config(_Strict):
-    name: str = Field("experiment", description="experiment name (output folder)")
-    seed: int = Field(..., ge=0, description="random seed for all noise [-]")
-    plant: PlantConfig
-    hysteresis: HysteresisConfig
-    amplifier: AmplifierConfig
-    daq: DaqConfig
-    sensors: SensorsConfig
-    reference: ReferenceConfig
-    observer: ObserverConfig
-    iss: IssConfig
-    identification: IdentificationConfig
-    experiment: ExperimentConfig
-    measurement: MeasurementConfig | None = None
-    plant_effect: PlantEffectConfig | None = None
+    """One experiment: the stage, the DAQ chain, the controllers and the timeline."""
+
+    name: Annotated[str, BeforeValidator(_safe_name)] = Field(
+        "experiment", description="experiment name: the results folder results/<name>/ [-]")
+    seed: Int = Field(..., ge=0, le=2**63 - 1, description="random seed for all noise [-]")
+    plant: PlantConfig = Field(..., description="Table 1")
+    hysteresis: HysteresisConfig = Field(..., description="Table 3")
+    amplifier: AmplifierConfig = Field(..., description="voltage amplifier")
+    daq: DaqConfig = Field(..., description="sample rate, converters and filters")
+    sensors: SensorsConfig = Field(..., description="interferometer and current sensor")
+    reference: ReferenceConfig = Field(..., description="triangle reference")
+    observer: ObserverConfig = Field(..., description="observer process noise")
+    iss: IssConfig = Field(..., description="ISS controller")
+    identification: IdentificationConfig = Field(..., description="online identification")
+    experiment: ExperimentConfig = Field(..., description="timeline")
+    measurement: MeasurementConfig | None = Field(None, description="`piezorun simulate` only")
+    plant_effect: PlantEffectConfig | None = Field(None, description="closing the loop (run --plant-effect)")
+
+    @property
+    def run_samples(self) -> tuple[int, int]:
+        """(quiet, scan) sample counts of one scenario run [-]."""
+        fs = self.daq.sample_rate_hz
+        return max(int(round(self.experiment.quiet * fs)), 10), int(round(self.reference.duration * fs))
 
     @model_validator(mode="after")
-    def _nyquist(self) -> "Config":
+    def _consistent(self) -> "Config":
         nyq = self.daq.sample_rate_hz / 2.0
+        why = f"(daq.sample_rate_hz / 2 = {nyq:g} Hz)"
+        problems: list[tuple[str | None, str]] = []
         for key, f in (
             ("daq.reconstruction.cutoff_hz", self.daq.reconstruction.cutoff_hz),
             ("daq.anti_aliasing.cutoff_hz", self.daq.anti_aliasing.cutoff_hz),
             ("reference.frequency_hz", self.reference.frequency_hz),
         ):
             if not f < nyq:
-                raise ValueError(f"{key} = {f:g} Hz must be below Nyquist {nyq:g} Hz")
+                problems.append((key, f"{f:g} Hz must be below Nyquist {why}"))
         if self.reference.duration * self.reference.frequency_hz < 1.0:
-            raise ValueError("reference.duration must cover at least one period")
+            problems.append(("reference.duration", f"{self.reference.duration:g} s must cover at least one "
+                                                   f"period of reference.frequency_hz = {self.reference.frequency_hz:g} Hz"))
         if not self.experiment.warmup < self.reference.duration:
-            raise ValueError("experiment.warmup must be shorter than reference.duration")
-        if self.amplifier.bandwidth_hz and not self.amplifier.bandwidth_hz < nyq * self.daq.substeps:
-            raise ValueError("amplifier.bandwidth_hz must be below the plant grid's Nyquist")
+            problems.append(("experiment.warmup", f"{self.experiment.warmup:g} s must be shorter than "
+                                                  f"reference.duration = {self.reference.duration:g} s"))
+        grid_nyq = nyq * self.daq.substeps
+        if self.amplifier.bandwidth_hz and not self.amplifier.bandwidth_hz < grid_nyq:
+            problems.append(("amplifier.bandwidth_hz", f"{self.amplifier.bandwidth_hz:g} Hz must be below the plant "
+                                                       f"grid's Nyquist (daq.sample_rate_hz * daq.substeps / 2 = {grid_nyq:g} Hz)"))
         pe = self.plant_effect
         if pe is not None:
             if pe.name == "actuator_dynamics" and self.experiment.computation_delay + pe.actuator_delay > 6:
-                raise ValueError("plant_effect.actuator_delay: computation_delay + actuator_delay must be at most 6 samples")
+                problems.append(("plant_effect.actuator_delay",
+                                 "experiment.computation_delay + plant_effect.actuator_delay must be at most 6 samples"))
             if pe.name == "second_resonance" and not pe.resonance_hz < nyq:
-                raise ValueError(f"plant_effect.resonance_hz = {pe.resonance_hz:g} Hz must be below Nyquist {nyq:g} Hz")
+                problems.append(("plant_effect.resonance_hz", f"{pe.resonance_hz:g} Hz must be below Nyquist {why}"))
+        _raise(problems)
+        check_resources(self)
         return self
 
+
+# ---- resource limits ----------------------------------------------------------------------------
+
+GRID_DOUBLES = 4
+"""float64 arrays per plant-grid node a run holds: the interferometer's and the current sensor's
+noise and bias paths (daq/chain.py SensorErrors.generate), drawn once per config and held by
+every scenario of it; one more with a displacement disturbance effect (drift, pickup)."""
+
+SAMPLE_DOUBLES = 72
+"""float64 values per scan sample at the peak of the heaviest command: 65 measured with
+tracemalloc for ``run`` (the four Table 4 results holding their table signals, the four section 9
+study results, the running scenario's reference arrays), ~10 % margin; one scenario's whole log
+is N_LOG + 6 = 59."""
+
+MEASUREMENT_FINE_DOUBLES = 12
+"""float64 arrays per fine-grid node of `piezorun simulate` (experiments/simulate.py: charge
+basis, charge, mechanics; 6 measured, 10 with a second resonance, margin)."""
+
+MEASUREMENT_SAMPLE_DOUBLES = 8
+"""float64 arrays per recorded sample of `piezorun simulate` (t, u, x, i, noise; 2-4 measured)."""
+
+MULTISINE_DOUBLES = 80
+"""Transient float64 values per sample of a multisine segment: its 40 sines evaluated at once."""
+
+OVERHEAD_BYTES = 64 * 2**20
+"""What a run allocates whatever its length: observer and filter designs, tables, figures."""
+
+MEMORY_CAP = 8 * 2**30
+"""A run may use at most this much memory, and at most half of the machine's."""
+
+
+def _machine_memory() -> int | None:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def memory_limit() -> int:
+    """The most a run may allocate [bytes]: ``MEMORY_CAP`` or half the machine's memory, the smaller."""
+    phys = _machine_memory()
+    return MEMORY_CAP if not phys else min(MEMORY_CAP, phys // 2)
+
+
+def _run_bytes(cfg: Config) -> float:
+    # in floats: during validation the counts may be astronomically large (or inf)
+    fs = cfg.daq.sample_rate_hz
+    n_q, n = max(cfg.experiment.quiet * fs, 10.0), cfg.reference.duration * fs
+    nodes = (n_q + n) * cfg.daq.substeps + 1
+    pe = cfg.plant_effect
+    g = GRID_DOUBLES + (1 if pe is not None and pe.name in ("drift", "periodic_disturbance") else 0)
+    return 8.0 * (g * nodes + SAMPLE_DOUBLES * n) + OVERHEAD_BYTES
+
+
+def estimate_memory(cfg: Config) -> int:
+    """Peak memory of a closed-loop run (``run``, a ``sweep`` case, a plant-effect run) of ``cfg`` [bytes].
+
+    With n_q quiet and n scan samples (:attr:`Config.run_samples`) and S = daq.substeps:
+    ``8 (G ((n_q + n) S + 1) + SAMPLE_DOUBLES n) + OVERHEAD_BYTES``, G = ``GRID_DOUBLES`` (+1 with a
+    drift or pickup [plant_effect]). tests/test_config.py holds it above the measured peak.
+    """
+    return math.ceil(_run_bytes(cfg))
+
+
+def measurement_samples(m: MeasurementConfig) -> float:
+    """Samples of the measured run of ``m`` (experiments/simulate.py excitation), ramps included [-]."""
+    fs = m.sample_rate_hz
+    n = 0.0
+    for seg in m.excitation:
+        if seg.kind == "steps":
+            n += len(seg.levels_v) * (seg.duration * fs + max(seg.ramp * fs, 2.0))
+        else:
+            n += seg.duration * fs + max(0.02 * fs, 2.0)
+    return n
+
+
+def _measurement_bytes(m: MeasurementConfig) -> float:
+    n = measurement_samples(m)
+    n_ms = max((s.duration * m.sample_rate_hz for s in m.excitation if s.kind == "multisine"), default=0.0)
+    return 8.0 * (MEASUREMENT_FINE_DOUBLES * n * m.fine + MEASUREMENT_SAMPLE_DOUBLES * n
+                  + MULTISINE_DOUBLES * n_ms) + OVERHEAD_BYTES
+
+
+def estimate_measurement_memory(m: MeasurementConfig) -> int:
+    """Peak memory of `piezorun simulate` on ``m`` [bytes]: with n samples (:func:`measurement_samples`)
+    on a grid ``fine`` times finer, ``8 (MEASUREMENT_FINE_DOUBLES n fine + MEASUREMENT_SAMPLE_DOUBLES n
+    + MULTISINE_DOUBLES n_ms) + OVERHEAD_BYTES``, n_ms the longest multisine segment's samples."""
+    return math.ceil(_measurement_bytes(m))
+
+
+def _gib(b: float) -> str:
+    g = b / 2**30
+    return f"{g:.3g} GiB" if g < 1e3 else f"{g:.3e} GiB" if g >= 1e6 else f"{g:,.0f} GiB"
+
+
+def check_resources(cfg: Config) -> None:
+    """Refuse a config whose run or measured run would not fit in :func:`memory_limit` (one problem
+    each, naming the fields); called by :class:`Config`'s validation, so before anything runs."""
+    limit = memory_limit()
+    problems: list[tuple[str | None, str]] = []
+    need = _run_bytes(cfg)
+    if not need <= limit:
+        fs = cfg.daq.sample_rate_hz
+        n = max(cfg.experiment.quiet * fs, 10.0) + cfg.reference.duration * fs
+        problems.append(("daq.sample_rate_hz", (
+            f"a run of {n:.4g} samples ((experiment.quiet + reference.duration) x daq.sample_rate_hz) "
+            f"x {cfg.daq.substeps} daq.substeps needs about {_gib(need)}, above the limit of {_gib(limit)}")))
+    m = cfg.measurement
+    if m is not None:
+        need = _measurement_bytes(m)
+        if not need <= limit:
+            problems.append(("measurement.sample_rate_hz", (
+                f"the measured run of {measurement_samples(m):.4g} samples (measurement.excitation durations x "
+                f"measurement.sample_rate_hz) x {m.fine} measurement.fine needs about {_gib(need)}, "
+                f"above the limit of {_gib(limit)}")))
+    _raise(problems)
+
+
+# ---- loading --------------------------------------------------------------------------------------
 
 _UNIT = {"C": 1.0, "mC": 1e-3, "uC": 1e-6, "nC": 1e-9}
 
@@ -344,33 +568,89 @@ def charge_scale(unit: str) -> float:
     return _UNIT[unit]
 
 
-def _loc(err: dict) -> str:
-    return ".".join(str(p) for p in err["loc"] if not isinstance(p, int)) or "(top level)"
+def _path(loc: tuple) -> str:
+    out = ""
+    for p in loc:
+        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
+    return out
+
+
+_TOML_TYPE = {str: "a string", bool: "a boolean", int: "an integer", float: "a float", list: "an array",
+              dict: "a table"}
+
+
+def _shown(v: object) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, (int, str)):
+        return repr(v)
+    return _TOML_TYPE.get(type(v), type(v).__name__)
+
+
+def _is_section(loc: tuple) -> bool:
+    """Whether ``loc`` (no list indices) names a table, i.e. a sub-model, of :class:`Config`."""
+    model: type[BaseModel] | None = Config
+    for p in loc:
+        field = model.model_fields.get(p) if model is not None and isinstance(p, str) else None
+        if field is None:
+            return False
+        ann = field.annotation
+        model = next((a for a in (ann, *getattr(ann, "__args__", ())) if isinstance(a, type)
+                      and issubclass(a, BaseModel)), None)
+    return model is not None
 
 
 def _message(err: dict) -> str:
-    kind = err["type"]
+    kind, v = err["type"], err.get("input")
     if kind == "extra_forbidden":
         return "unknown key"
     if kind == "missing":
-        return "required key missing"
-    msg = err["msg"]
-    if msg.startswith("Value error, "):
-        msg = msg[len("Value error, "):]
+        return "required section missing" if _is_section(err["loc"]) else "required key missing"
+    if kind == "finite_number":
+        return f"must be a finite number, not {_shown(v)}"
+    if kind in ("float_type", "int_type", "bool_type", "string_type", "list_type", "model_type",
+                "dict_type", "int_from_float", "literal_error"):
+        got = _TOML_TYPE.get(type(v), type(v).__name__)
+        msg = err["msg"].replace("Input should be a valid number", "must be a number")
+        msg = msg.replace("Input should be a valid integer", "must be an integer")
+        msg = msg.replace("Input should be a valid boolean", "must be true or false")
+        msg = msg.replace("Input should be a valid string", "must be a string")
+        msg = msg.replace("Input should be a valid dictionary or instance of", "must be a table of")
+        msg = msg.replace("Input should be", "must be")
+        return f"{msg}, not {got} {_shown(v)}" if isinstance(v, (bool, int, float, str)) else f"{msg}, not {got}"
+    msg = err["msg"].removeprefix("Value error, ")
+    if isinstance(v, (bool, int, float)) and kind in ("greater_than", "greater_than_equal", "less_than",
+                                                       "less_than_equal", "too_short", "too_long"):
+        msg = f"{msg}, not {_shown(v)}"
     return msg
 
 
+def _lines(exc: ValidationError, source: str) -> list[str]:
+    lines = []
+    for err in exc.errors():
+        where = _path(err["loc"])
+        cause = (err.get("ctx") or {}).get("error")
+        if isinstance(cause, _Problems):
+            for key, msg in cause.items:
+                path = ".".join(p for p in (where, key) if p) or "(top level)"
+                lines.append(f"{source}: {path}: {msg}")
+        else:
+            lines.append(f"{source}: {where or '(top level)'}: {_message(err)}")
+    return list(dict.fromkeys(lines))
+
+
 def from_dict(data: dict, source: str = "<config>") -> Config:
-    """Validate a parsed TOML table; raise :class:`ConfigError` with file and key."""
+    """Validate a parsed TOML table; raise :class:`ConfigError` naming the file and every bad key."""
     try:
         return Config.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        raise ConfigError(f"{source}: {_loc(err)}: {_message(err)}") from None
+        raise ConfigError(_lines(exc, source)) from None
 
 
 def load(path: str | Path) -> Config:
-    """Read and validate a TOML experiment config."""
+    """Read and validate a TOML experiment config (the name defaults to the file's stem)."""
     path = Path(path)
     try:
         raw = path.read_bytes()

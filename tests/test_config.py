@@ -47,10 +47,10 @@ def test_shipped_config_is_valid(cfg):
         (lambda d: d["plant"].update(Ca=-1e-9), "plant.Ca: Input should be greater than 0"),
         (lambda d: d["hysteresis"].update(beta=0.6), "hysteresis: gamma/alpha = 0.520202 must exceed beta"),
         (lambda d: d["hysteresis"].update(alpha=-0.1), "hysteresis.alpha"),
-        (lambda d: d["daq"]["anti_aliasing"].update(cutoff_hz=30000.0), "daq.anti_aliasing.cutoff_hz = 30000 Hz must be below Nyquist"),
+        (lambda d: d["daq"]["anti_aliasing"].update(cutoff_hz=30000.0), "daq.anti_aliasing.cutoff_hz: 30000 Hz must be below Nyquist (daq.sample_rate_hz / 2 = 25000 Hz)"),
         (lambda d: d["reference"].update(frequency_hz=30000.0), "reference.frequency_hz"),
         (lambda d: d["sensors"]["current"].update(noise_density=0.0), "sensors.current.noise_density"),
-        (lambda d: d["sensors"]["current"].update(gain=0.0), "sensors.current: gain must be non-zero"),
+        (lambda d: d["sensors"]["current"].update(gain=0.0), "sensors.current.gain: must be non-zero"),
         (lambda d: d.update(colour="red"), "colour: unknown key"),
     ],
 )
