@@ -284,7 +284,7 @@ class ExperimentConfig(_Strict):
 class ExcitationConfig(_Strict):
     """One segment of a measured run's commanded voltage."""
 
-    kind: Literal["triangle", "steps", "multisine"] = Field(..., description="segment type")
+    kind: Literal["triangle", "steps", "multisine"] = Field(..., description="segment type [-]: triangle, steps or multisine")
     duration: float = _pos("segment length [s] (steps: hold time per level)")
     amplitude_v: float = Field(0.0, ge=0, description="triangle/multisine amplitude [V]")
     offset_v: float = Field(0.0, description="triangle/multisine centre [V]")

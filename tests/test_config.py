@@ -90,3 +90,245 @@ def test_cli_check_valid_and_invalid(tmp_path):
     broken.write_text("seed = ")
     res = runner.invoke(app, ["check", str(broken)])
     assert res.exit_code == 2 and "not valid TOML" in res.output
+
+
+# ---- issue 16: nothing silent ------------------------------------------------------------------
+
+MEASURED = DEFAULT.parent / "measured_run.toml"
+SHORT = DEFAULT.parent / "ci_short.toml"
+
+
+def set_value(text: str, section: str, key: str, literal: str) -> str:
+    """``text`` (a TOML file) with ``key`` under ``[section]`` set to the TOML ``literal`` ('' = top
+    level; ``[[...]]`` headers count as their first table); the key is added if absent."""
+    lines = text.splitlines()
+    start = 0
+    if section:
+        heads = [k for k, ln in enumerate(lines) if ln.split("#")[0].strip() in (f"[{section}]", f"[[{section}]]")]
+        if not heads:
+            return text + f"\n[{section}]\n{key} = {literal}\n"
+        start = heads[0] + 1
+    end = next((k for k in range(start, len(lines)) if lines[k].lstrip().startswith("[")), len(lines))
+    for k in range(start, end):
+        if lines[k].split("=")[0].strip() == key:
+            comment = lines[k].split("#", 1)[1] if "#" in lines[k] else ""
+            lines[k] = f"{key} = {literal}" + (f"  # {comment.strip()}" if comment else "")
+            return "\n".join(lines) + "\n"
+    lines.insert(end, f"{key} = {literal}")
+    return "\n".join(lines) + "\n"
+
+
+def _check(tmp_path, text: str):
+    p = tmp_path / "case.toml"
+    p.write_text(text)
+    return p, CliRunner().invoke(app, ["check", str(p)])
+
+
+def _one_error_line(res, path) -> str:
+    """The single 'error:' line of a refused config (exit 2, no traceback)."""
+    assert res.exit_code == 2, res.output
+    assert not isinstance(res.exception, Exception) or isinstance(res.exception, SystemExit), res.exception
+    assert "Traceback" not in res.output
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1, res.output
+    assert lines[0].startswith(f"error: {path}: ")
+    return lines[0]
+
+
+PLANT_EFFECT = "\n[plant_effect]\nname = \"drift\"\ndrift_walk = 1e-9\ndrift_quadratic = 3e-8\n"
+
+# the cases issue 16 lists as passing validation: (file, section, key, literal, key path in the message)
+NAMED = [
+    (DEFAULT, "plant", "a1", "inf", "plant.a1"),
+    (DEFAULT, "sensors.interferometer", "bias", "nan", "sensors.interferometer.bias"),
+    (DEFAULT, "sensors.current", "noise_density", "inf", "sensors.current.noise_density"),
+    (DEFAULT, "reference", "duration", "inf", "reference.duration"),
+    (DEFAULT, "reference", "offset", "nan", "reference.offset"),
+    (DEFAULT, "amplifier", "gain", "nan", "amplifier.gain"),
+    (DEFAULT, "sensors.interferometer", "gain", "nan", "sensors.interferometer.gain"),
+    (DEFAULT, "hysteresis", "qh0", "nan", "hysteresis.qh0"),
+    (DEFAULT, "daq.dac", "v_max", "inf", "daq.dac.v_max"),
+    (DEFAULT, "plant_effect", "drift_quadratic", "nan", "plant_effect.drift_quadratic"),
+    (MEASURED, "measurement.excitation", "offset_v", "nan", "measurement.excitation[0].offset_v"),
+]
+
+
+@pytest.mark.parametrize("path,section,key,literal,where", NAMED, ids=[f"{c[4]}={c[3]}" for c in NAMED])
+def test_named_non_finite_values_are_refused_with_one_line(tmp_path, path, section, key, literal, where):
+    text = path.read_text() + (PLANT_EFFECT if section == "plant_effect" else "")
+    assert config.from_dict(tomllib.loads(text))  # valid before the edit
+    p, res = _check(tmp_path, set_value(text, section, key, literal))
+    line = _one_error_line(res, p)
+    assert f": {where}: must be a finite number, not {literal}" in line
+
+
+@pytest.mark.parametrize("literal,kind", [('"50000"', "a string '50000'"), ("true", "a boolean true")])
+def test_strings_and_booleans_are_not_numbers(tmp_path, literal, kind):
+    p, res = _check(tmp_path, set_value(DEFAULT.read_text(), "daq", "sample_rate_hz", literal))
+    assert _one_error_line(res, p).endswith(f"daq.sample_rate_hz: must be a number, not {kind}")
+    p, res = _check(tmp_path, set_value(DEFAULT.read_text(), "daq", "substeps", literal))
+    assert "daq.substeps: must be an integer" in _one_error_line(res, p)
+
+
+def test_integers_read_as_floats_and_integral_floats_as_integers():
+    d = _data()
+    d["reference"]["duration"] = 3          # an integer for a float field: 3.0
+    d["daq"]["substeps"] = 4.0              # an integral float for an integer field: 4 (sweep grids)
+    cfg = config.from_dict(d)
+    assert type(cfg.reference.duration) is float and type(cfg.daq.substeps) is int
+    assert config.config_hash(cfg) == config.config_hash(config.load(DEFAULT).model_copy(update={"name": "table4"}))
+    d["daq"]["substeps"] = 4.5
+    with pytest.raises(config.ConfigError, match=r"daq.substeps: must be an integer, not a float 4.5"):
+        config.from_dict(d)
+
+
+def test_every_error_is_shown_one_line_each(tmp_path):
+    text = DEFAULT.read_text()
+    for section, key, literal in (("plant", "a1", "inf"), ("sensors.current", "bias", "nan"),
+                                  ("daq", "sample_rate_hz", '"50000"'), ("iss", "c1", "-1.0"),
+                                  ("plant", "mass", "1.0")):
+        text = set_value(text, section, key, literal)
+    p = tmp_path / "many.toml"
+    p.write_text(text)
+    with pytest.raises(config.ConfigError) as exc:
+        config.load(p)
+    lines = str(exc.value).splitlines()
+    assert lines == list(exc.value.lines)
+    assert sorted(line.split(": ")[1] for line in lines) == sorted(
+        ["plant.a1", "sensors.current.bias", "daq.sample_rate_hz", "iss.c1", "plant.mass"])
+    assert all(line.startswith(f"{p}: ") for line in lines)
+    res = CliRunner().invoke(app, ["check", str(p)])
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    # the CLI prints "error: " before the first line; every line is one complete error
+    assert res.output.strip().splitlines() == ["error: " + lines[0]] + lines[1:]
+
+
+def test_cross_field_problems_are_each_named():
+    d = _data()
+    d["daq"]["sample_rate_hz"] = 2000.0     # every cut-off above Nyquist, and the amplifier above the grid's
+    with pytest.raises(config.ConfigError) as exc:
+        config.from_dict(d, "x.toml")
+    assert exc.value.lines == (
+        "x.toml: daq.reconstruction.cutoff_hz: 8000 Hz must be below Nyquist (daq.sample_rate_hz / 2 = 1000 Hz)",
+        "x.toml: daq.anti_aliasing.cutoff_hz: 8000 Hz must be below Nyquist (daq.sample_rate_hz / 2 = 1000 Hz)",
+        "x.toml: amplifier.bandwidth_hz: 10000 Hz must be below the plant grid's Nyquist "
+        "(daq.sample_rate_hz * daq.substeps / 2 = 4000 Hz)",
+    )
+    d = _data()
+    d["hysteresis"]["qh0"] = 3.0            # b/a = 2.227 uC
+    with pytest.raises(config.ConfigError, match=r"^<config>: hysteresis.qh0: \|qh0\| = 3 must not exceed b/a = 2.22"):
+        config.from_dict(d)
+
+
+@pytest.mark.parametrize("name", ["", ".", "..", "../up", "a/b", "/abs", "C:\\x", "a\\b", ".hidden", "x\n", "x ",
+                                  "x" * 101])
+def test_unsafe_names_are_refused(name):
+    d = _data()
+    d["name"] = name
+    with pytest.raises(config.ConfigError) as exc:
+        config.from_dict(d, "x.toml")
+    assert len(exc.value.lines) == 1 and exc.value.lines[0].startswith("x.toml: name: ")
+    assert "is not a safe folder name" in exc.value.lines[0]
+
+
+@pytest.mark.parametrize("name", ["table4", "ci_short", "run 2", "v1.2-b", "Versuch_ä"])
+def test_safe_names_pass(name):
+    d = _data()
+    d["name"] = name
+    assert config.from_dict(d).name == name
+
+
+def test_derived_timing():
+    cfg = config.load(DEFAULT)
+    assert cfg.daq.T == 1 / 50000.0 and cfg.daq.h == cfg.daq.T / 4 == 5e-6
+    assert cfg.run_samples == (2500, 150000)
+    a, b, c = cfg.hysteresis.abc        # (16) in uC: a = alpha, c = gamma/alpha, b = c - beta
+    assert a == 0.0396 and c == pytest.approx(0.0206 / 0.0396, rel=1e-15) and b == pytest.approx(c - 0.432, rel=1e-14)
+
+
+def _leaf_fields(model, prefix=""):
+    from pydantic import BaseModel
+
+    for name, f in model.model_fields.items():
+        ann = f.annotation
+        sub = next((a for a in (ann, *getattr(ann, "__args__", ())) if isinstance(a, type) and issubclass(a, BaseModel)),
+                   None)
+        if sub is not None:
+            yield from _leaf_fields(sub, f"{prefix}{name}.")
+        else:
+            yield f"{prefix}{name}", f
+
+
+def test_every_field_documents_its_unit():
+    import re
+
+    leaves = list(_leaf_fields(config.Config))
+    assert len(leaves) > 80
+    for path, f in leaves:
+        assert f.description and re.search(r"\[[^\]]+\]", f.description), f"{path}: no [unit] in its description"
+
+
+# ---- resource limits ----------------------------------------------------------------------------
+
+def test_memory_limit_refuses_what_cannot_fit(tmp_path):
+    assert config.memory_limit() <= config.MEMORY_CAP
+    for path in (DEFAULT, SHORT, MEASURED):
+        cfg = config.load(path)
+        assert config.estimate_memory(cfg) < 0.05 * config.memory_limit()
+    p, res = _check(tmp_path, set_value(DEFAULT.read_text(), "daq", "sample_rate_hz", "1e9"))
+    line = _one_error_line(res, p)
+    assert "daq.sample_rate_hz: a run of 3.05e+09 samples" in line and "daq.substeps" in line
+    assert "above the limit of" in line
+    p, res = _check(tmp_path, set_value(DEFAULT.read_text(), "reference", "duration", "1e300"))
+    assert "reference.duration" in _one_error_line(res, p)
+    p, res = _check(tmp_path, set_value(MEASURED.read_text(), "measurement", "sample_rate_hz", "1e9"))
+    assert ": measurement.sample_rate_hz: the measured run of" in _one_error_line(res, p)
+
+
+def _short(duration: float, **daq):
+    d = tomllib.loads(SHORT.read_text())
+    d["reference"]["duration"], d["experiment"]["warmup"] = duration, duration / 2
+    d["daq"].update(daq)
+    return config.from_dict(d)
+
+
+def _peak(fn, *args, **kw) -> int:
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        fn(*args, **kw)
+        return tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+def test_memory_estimate_bounds_the_measured_peak(tmp_path):
+    """estimate_memory is at least the traced peak of the Table 4 command's run (scenarios and
+    study; its figures add ~7 MB at 4 s, inside OVERHEAD_BYTES, and triple the time under the
+    trace) and of one scenario with its whole log, and within 3x of the larger."""
+    from piezorun.experiments.runner import run_scenario
+    from piezorun.experiments.scenarios import TABLE4
+    from piezorun.experiments.table4 import run_table4
+
+    run_table4(_short(0.2), tmp_path / "warm", record=False, figures=False)   # compile outside the trace
+    for substeps in (4, 12):
+        cfg = _short(1.0, substeps=substeps)
+        table4 = _peak(run_table4, cfg, tmp_path / f"t{substeps}", record=False, figures=False)
+        whole = _peak(run_scenario, cfg, TABLE4[3])
+        est = config.estimate_memory(cfg)
+        assert est >= table4 and est >= whole
+        assert est <= 3 * max(table4, whole)
+
+
+def test_measurement_memory_estimate_bounds_the_measured_peak():
+    from piezorun.experiments.simulate import simulate_run
+
+    d = tomllib.loads(MEASURED.read_text())
+    d["measurement"]["fine"] = 8
+    d["measurement"]["effect"] = {"name": "second_resonance"}   # the heaviest truth plant
+    cfg = config.from_dict(d)
+    simulate_run(cfg)
+    peak = _peak(simulate_run, cfg)
+    est = config.estimate_measurement_memory(cfg.measurement)
+    assert peak <= est <= 3 * peak
