@@ -425,6 +425,17 @@ class Config(_Strict):
         if not self.experiment.warmup < self.reference.duration:
             problems.append(("experiment.warmup", f"{self.experiment.warmup:g} s must be shorter than "
                                                   f"reference.duration = {self.reference.duration:g} s"))
+        # the scan must be measurable: at least one interferometer LSB, inside its range
+        r, xs, adc = self.reference, self.sensors.interferometer, self.daq.adc
+        lsb_x = adc.lsb * abs(xs.gain)
+        if not r.amplitude >= lsb_x:
+            problems.append(("reference.amplitude", f"{r.amplitude:g} m must be at least one interferometer LSB "
+                                                    f"(daq.adc LSB x |sensors.interferometer.gain| = {lsb_x:g} m)"))
+        lo, hi = sorted((adc.v_min * xs.gain, adc.v_max * xs.gain))
+        if not lo <= r.offset - r.amplitude <= r.offset + r.amplitude <= hi:
+            problems.append(("reference.offset", (
+                f"the scan {r.offset - r.amplitude:g} .. {r.offset + r.amplitude:g} m (offset -+ amplitude) must lie "
+                f"inside the interferometer's range {lo:g} .. {hi:g} m (daq.adc range x sensors.interferometer.gain)")))
         grid_nyq = nyq * self.daq.substeps
         if self.amplifier.bandwidth_hz and not self.amplifier.bandwidth_hz < grid_nyq:
             problems.append(("amplifier.bandwidth_hz", f"{self.amplifier.bandwidth_hz:g} Hz must be below the plant "

@@ -332,3 +332,18 @@ def test_measurement_memory_estimate_bounds_the_measured_peak():
     peak = _peak(simulate_run, cfg)
     est = config.estimate_measurement_memory(cfg.measurement)
     assert peak <= est <= 3 * peak
+
+
+@pytest.mark.parametrize("edit,where", [
+    ({"amplitude": 5e-307}, "reference.amplitude: 5e-307 m must be at least one interferometer LSB"),
+    ({"offset": 2.0e-6}, "reference.offset: the scan 1.5e-06 .. 2.5e-06 m (offset -+ amplitude) must lie inside "
+                         "the interferometer's range -2.4e-06 .. 2.4e-06 m"),
+])
+def test_the_scan_must_be_measurable(edit, where):
+    """A scan below one interferometer LSB (7.3e-11 m) or beyond its +-10 V range cannot be measured
+    (the first also divided by zero in K_q (19) of `check`)."""
+    d = _data()
+    d["reference"].update(edit)
+    with pytest.raises(config.ConfigError) as exc:
+        config.from_dict(d, "x.toml")
+    assert exc.value.lines == (f"x.toml: {where}",) or exc.value.lines[0].startswith(f"x.toml: {where}")
