@@ -631,7 +631,7 @@ def _message(err: dict) -> str:
         msg = msg.replace("Input should be a valid dictionary or instance of", "must be a table of")
         msg = msg.replace("Input should be", "must be")
         return f"{msg}, not {got} {_shown(v)}" if isinstance(v, (bool, int, float, str)) else f"{msg}, not {got}"
-    msg = err["msg"].removeprefix("Value error, ")
+    msg = err["msg"].removeprefix("Value error, ").replace("Input should be", "must be")
     if isinstance(v, (bool, int, float)) and kind in ("greater_than", "greater_than_equal", "less_than",
                                                        "less_than_equal", "too_short", "too_long"):
         msg = f"{msg}, not {_shown(v)}"

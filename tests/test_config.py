@@ -44,7 +44,7 @@ def test_shipped_config_is_valid(cfg):
         (lambda d: d["plant"].update(mass=1.0), "plant.mass: unknown key"),
         (lambda d: d["plant"].pop("a1"), "plant.a1: required key missing"),
         (lambda d: d["plant"].update(a1="fast"), "plant.a1"),
-        (lambda d: d["plant"].update(Ca=-1e-9), "plant.Ca: Input should be greater than 0"),
+        (lambda d: d["plant"].update(Ca=-1e-9), "plant.Ca: must be greater than 0, not -1e-09"),
         (lambda d: d["hysteresis"].update(beta=0.6), "hysteresis: gamma/alpha = 0.520202 must exceed beta"),
         (lambda d: d["hysteresis"].update(alpha=-0.1), "hysteresis.alpha"),
         (lambda d: d["daq"]["anti_aliasing"].update(cutoff_hz=30000.0), "daq.anti_aliasing.cutoff_hz: 30000 Hz must be below Nyquist (daq.sample_rate_hz / 2 = 25000 Hz)"),
