@@ -403,9 +403,10 @@ class Config(_Strict):
 
     @property
     def run_samples(self) -> tuple[int, int]:
-        """(quiet, scan) sample counts of one scenario run [-]."""
-        fs = self.daq.sample_rate_hz
-        return max(int(round(self.experiment.quiet * fs)), 10), int(round(self.reference.duration * fs))
+        """(quiet, scan) sample counts of one scenario run [-]: experiment.quiet (at least 10 samples)
+        and reference.duration at daq.sample_rate_hz."""
+        n_q, n = _run_counts(self)
+        return int(round(n_q)), int(round(n))
 
     @model_validator(mode="after")
     def _consistent(self) -> "Config":
@@ -495,10 +496,14 @@ def memory_limit() -> int:
     return MEMORY_CAP if not phys else min(MEMORY_CAP, phys // 2)
 
 
-def _run_bytes(cfg: Config) -> float:
+def _run_counts(cfg: Config) -> tuple[float, float]:
     # in floats: during validation the counts may be astronomically large (or inf)
     fs = cfg.daq.sample_rate_hz
-    n_q, n = max(cfg.experiment.quiet * fs, 10.0), cfg.reference.duration * fs
+    return max(cfg.experiment.quiet * fs, 10.0), cfg.reference.duration * fs
+
+
+def _run_bytes(cfg: Config) -> float:
+    n_q, n = _run_counts(cfg)
     nodes = (n_q + n) * cfg.daq.substeps + 1
     pe = cfg.plant_effect
     g = GRID_DOUBLES + (1 if pe is not None and pe.name in ("drift", "periodic_disturbance") else 0)
@@ -553,8 +558,7 @@ def check_resources(cfg: Config) -> None:
     problems: list[tuple[str | None, str]] = []
     need = _run_bytes(cfg)
     if not need <= limit:
-        fs = cfg.daq.sample_rate_hz
-        n = max(cfg.experiment.quiet * fs, 10.0) + cfg.reference.duration * fs
+        n = sum(_run_counts(cfg))
         problems.append(("daq.sample_rate_hz", (
             f"a run of {n:.4g} samples ((experiment.quiet + reference.duration) x daq.sample_rate_hz) "
             f"x {cfg.daq.substeps} daq.substeps needs about {_gib(need)}, above the limit of {_gib(limit)}")))

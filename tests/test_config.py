@@ -242,6 +242,9 @@ def test_derived_timing():
     cfg = config.load(DEFAULT)
     assert cfg.daq.T == 1 / 50000.0 and cfg.daq.h == cfg.daq.T / 4 == 5e-6
     assert cfg.run_samples == (2500, 150000)
+    from piezorun.experiments.runner import scenario_samples
+
+    assert cfg.run_samples == scenario_samples(cfg)   # until the runner reads cfg.run_samples
     a, b, c = cfg.hysteresis.abc        # (16) in uC: a = alpha, c = gamma/alpha, b = c - beta
     assert a == 0.0396 and c == pytest.approx(0.0206 / 0.0396, rel=1e-15) and b == pytest.approx(c - 0.432, rel=1e-14)
 
