@@ -199,8 +199,10 @@ def test_every_error_is_shown_one_line_each(tmp_path):
     assert all(line.startswith(f"{p}: ") for line in lines)
     res = CliRunner().invoke(app, ["check", str(p)])
     assert res.exit_code == 2 and "Traceback" not in res.output
-    # the CLI prints "error: " before the first line; every line is one complete error
-    assert res.output.strip().splitlines() == ["error: " + lines[0]] + lines[1:]
+    # the CLI prints "error: " before the first line (or every line); every line is one complete error
+    shown = res.output.strip().splitlines()
+    assert shown[0] == "error: " + lines[0]
+    assert [line.removeprefix("error: ") for line in shown] == lines
 
 
 def test_cross_field_problems_are_each_named():

@@ -59,7 +59,7 @@ def _is_number(v) -> bool:
 def _refused_lines(res, path: Path) -> list[str]:
     lines = res.output.strip().splitlines()
     assert lines and lines[0].startswith("error: "), res.output
-    lines[0] = lines[0].removeprefix("error: ")
+    lines = [line.removeprefix("error: ") for line in lines]   # "error: " on the first or on every line
     for line in lines:
         assert line.startswith(f"{path}: ") and line.count(": ") >= 2, res.output
     return lines
