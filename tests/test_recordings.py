@@ -12,6 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from piezorun import config
+from piezorun.analysis.fig3 import voltage_charge_loop
 from piezorun.cli.main import app
 from piezorun.experiments.loop import LOG_SIGNALS
 from piezorun.experiments.runner import run_scenario
@@ -43,7 +44,7 @@ def recorded(tmp_path_factory):
     cfg = _tiny()
     rec = ScenarioRecorder(out, cfg, "iss_hc")
     res = run_scenario(cfg, by_name("iss_hc"), sink=rec, chunk=0.03)
-    paths = rec.finish(res)
+    paths = rec.finish(voltage_charge_loop(res, cfg.reference.frequency_hz))
     return cfg, res, paths
 
 
@@ -168,7 +169,7 @@ def _start_long_run(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "piezorun.cli", "run", str(cfg_path), "--out", str(out),
                              "--scenario", "ff"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    _wait_for_data(out / ".ff.mcap.partial", proc)
+    _wait_for_data(out / f"ff.mcap.{proc.pid}.partial", proc)
     return proc, out
 
 
@@ -191,8 +192,10 @@ def test_killed_run_leaves_recoverable_partial_mcap(tmp_path):
     proc.kill()
     proc.communicate()
     assert not (out / "summary.csv").exists()
-    info = inspect(out / ".ff.mcap.partial")
+    info = inspect(out / f"ff.mcap.{proc.pid}.partial")
     assert not info.complete and info.samples > 0
+    rrd = inspect(out / f"ff.rrd.{proc.pid}.partial")
+    assert not rrd.complete and "incomplete" in rrd.notes[0]
 
 
 def _wait_for_data(path, proc, size=3 << 20, timeout=180):

@@ -9,8 +9,9 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from ..analysis.fig3 import LOOP_FINALS, LOOP_SIGNALS
-from ..config import Config
+from ..analysis.fig3 import LOOP_FINALS, LOOP_SIGNALS, voltage_charge_loop
+from .. import __version__
+from ..config import Config, config_hash
 from ..io.tables import atomic_write, to_csv, to_markdown
 from .runner import ScenarioResult, run_scenario, scenario_errors
 from .scenarios import TABLE4, Scenario, parameter_error_study
@@ -120,7 +121,7 @@ def run_recorded(cfg: Config, scenario: Scenario, out: Path | None, name: str, e
     try:
         r = run_scenario(cfg, scenario, sink=rec, augmented=augmented, errors=errors, keep=keep, finals=finals)
         if rec is not None:
-            rec.finish(r)
+            rec.finish(voltage_charge_loop(r, cfg.reference.frequency_hz) if r.status == "ok" else None)
     except BaseException:
         if rec is not None:
             rec.abort()
@@ -141,6 +142,16 @@ def run_table4(
     run never leaves a new table beside unfinished recordings.
     """
     out = Path(out)
+    from ..io.outdir import RunFolder
+
+    # held for the whole run: a second run into ``out`` is refused before it writes (OutputBusyError)
+    with RunFolder(out, config_hash=config_hash(cfg), config_name=cfg.name, version=__version__):
+        return _run_table4(cfg, out, scenarios, study, progress, record, record_every, figures)
+
+
+def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bool,
+                progress: Callable[[str, ScenarioResult], None] | None, record: bool, record_every: int,
+                figures: bool) -> Table4Run:
     errors = scenario_errors(cfg)   # one draw: every scenario sees the same noise
     results = []
     # results keep what the tables and figures read: a whole log per scenario is ~0.1 GB (3 s)
@@ -162,8 +173,9 @@ def run_table4(
 
         time_series(results, out / "fig_time_series.png", frequency_hz=cfg.reference.frequency_hz)
         ff = next((r for r in results if r.scenario.name == "ff"), results[0] if results else None)
-        if ff is not None:
-            hysteresis_loop(ff, out / "fig3_loop.png", cfg.reference.frequency_hz)
+        if ff is not None and ff.status == "ok":
+            hysteresis_loop(*voltage_charge_loop(ff, cfg.reference.frequency_hz), out / "fig3_loop.png",
+                            label=ff.scenario.label)
     chk = checks(results)
     cols, rows = summary_rows(cfg, results)
     atomic_write(out / "summary.csv", to_csv(cols, rows))

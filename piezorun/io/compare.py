@@ -58,5 +58,8 @@ def compare_tables(a: str | Path, b: str | Path, rtol: float) -> tuple[list[str]
             same &= ok
             line += f"{va:>18.6g}{vb:>18.6g}{rel:>9.2%}{'' if ok else '!'}"
         lines.append(line)
+    from .outdir import file_note
+
+    lines += [f"note: {label}: {n}" for label, p in (("A", a), ("B", b)) if (n := file_note(p)) is not None]
     lines.append("same within rtol" if same else f"DIFFERENT (rtol {rtol:g})")
     return lines, same

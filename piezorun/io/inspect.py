@@ -89,15 +89,33 @@ def inspect_rrd(path: Path) -> RecordingInfo:
             sig.append((f"{entity}:{name}", unit.rstrip("]")))
     samples = max(rows.values()) if rows else 0
     dur = (max(times) - min(times)) * 1e-9 if times else 0.0
+    if path.name.endswith(".partial"):
+        return RecordingInfo(path, "rrd", sig, samples, dur, False,
+                             ["incomplete: a .partial file (the run did not finish); read up to its last chunk"])
     return RecordingInfo(path, "rrd", sig, samples, dur)
 
 
+def _kind(path: Path) -> str | None:
+    """'mcap' or 'rrd' from the name: ``x.mcap``, or ``x.mcap.partial``/``x.mcap.<pid>.partial``."""
+    parts = path.name.split(".")
+    if parts[-1] == "partial":
+        parts = parts[:-1]
+        if parts and parts[-1].isdigit():
+            parts = parts[:-1]
+    return parts[-1] if len(parts) > 1 and parts[-1] in ("mcap", "rrd") else None
+
+
 def inspect(path: str | Path) -> RecordingInfo:
+    """What ``path`` holds; notes say when it is incomplete or its folder's manifest disowns it."""
+    from .outdir import file_note
+
     path = Path(path)
     if not path.is_file():
         raise RecordingError(f"{path}: no such file")
-    if path.suffix == ".mcap" or path.name.endswith(".mcap.partial"):
-        return inspect_mcap(path)
-    if path.suffix == ".rrd" or path.name.endswith(".rrd.partial"):
-        return inspect_rrd(path)
-    raise RecordingError(f"{path}: unknown recording type (expected .rrd or .mcap)")
+    kind = _kind(path)
+    if kind is None:
+        raise RecordingError(f"{path}: unknown recording type (expected .rrd or .mcap)")
+    info = inspect_mcap(path) if kind == "mcap" else inspect_rrd(path)
+    if not path.name.endswith(".partial") and (note := file_note(path)) is not None:
+        info.notes.append(note)
+    return info

@@ -1,7 +1,8 @@
 """Per-scenario recordings (Rerun and MCAP) written while the loop runs.
 
-Files are written as ``.<scenario>.<ext>.partial`` and renamed to ``<scenario>.<ext>``
-when the scenario completes; an interrupted run closes them properly (footer,
+Files are written as ``<scenario>.<ext>.<pid>.partial`` (unique per process, so runs never
+share one) and renamed to ``<scenario>.<ext>`` when the scenario completes, then entered in the
+manifest of the run folder (io.outdir) if one is held; an interrupted run closes them properly (footer,
 MCAP summary) and leaves them as ``<scenario>.interrupted.<ext>``, readable up to
 the interruption. A crash leaves the ``.partial`` files, from which
 ``piezorun inspect`` recovers every complete chunk.
@@ -21,10 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..analysis.fig3 import voltage_charge_loop
 from ..config import Config, config_hash
 from . import RecordingWriteError
 from . import signals as sig
+from .outdir import note_written
 from .mcap_writer import McapWriter
 from .rerun_writer import RerunWriter
 
@@ -65,7 +66,7 @@ class ScenarioRecorder:
         chash = config_hash(cfg)
         props = {"config_hash": chash, "seed": cfg.seed, "version": __version__, "scenario": scenario,
                  "config_name": cfg.name, "record_every": self.every}
-        self.paths = {ext: self.out / f".{scenario}.{ext}.partial" for ext in ("rrd", "mcap")}
+        self.paths = {ext: self.out / f"{scenario}.{ext}.{os.getpid()}.partial" for ext in ("rrd", "mcap")}
         self.rerun = RerunWriter(self.paths["rrd"], config_hash=chash, scenario=scenario, properties=props)
         self.mcap = McapWriter(self.paths["mcap"], metadata={
             "piezorun": props, "config": {"toml_json": cfg.model_dump_json()},
@@ -109,17 +110,20 @@ class ScenarioRecorder:
             dst = self.out / f"{self.name}{infix}.{ext}"
             os.replace(p, dst)
             final[ext] = dst
+            note_written(dst)
         self._final = final
         return final
 
-    def finish(self, result) -> dict[str, Path]:
-        """Add the Fig. 3 loop, close both files and give them their final names."""
+    def finish(self, loop: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> dict[str, Path]:
+        """Add the Fig. 3 ``loop`` (u_act [V], measured charge [C], model charge [C], e.g. from
+        analysis.fig3.voltage_charge_loop; None: none), close both files and give them their
+        final names."""
         self._flush()
         if any(w.error is not None for w in self._writers):
             self.abort()
             self._raise_writer_error()
-        if result.status == "ok":
-            u, measured, model = voltage_charge_loop(result, self.frequency_hz)
+        if loop is not None:
+            u, measured, model = loop
             step = max(1, len(u) // 4000)
             self.rerun.loop(u[::step], measured[::step], model[::step])
         return self._close_as("")
