@@ -40,3 +40,11 @@ def _single_threaded_blas() -> None:
 
 _single_threaded_blas()
 _numba_cache_dir()
+
+
+def load(path):
+    """A recording (.mcap or .rrd) as a pandas DataFrame: ``t`` [s] and every signal in SI units
+    (``df.attrs["units"]``). See :func:`piezorun.io.load.load`."""
+    from .io.load import load as _load
+
+    return _load(path)

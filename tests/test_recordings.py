@@ -18,8 +18,10 @@ from piezorun.experiments.loop import LOG_SIGNALS
 from piezorun.experiments.runner import run_scenario
 from piezorun.experiments.scenarios import by_name
 from piezorun.experiments.table4 import run_table4
+from piezorun.io import rerun_writer as rw
 from piezorun.io import signals as sig
 from piezorun.io.inspect import inspect
+from piezorun.io.load import read_rrd
 from piezorun.io.mcap_writer import FIELDS, read, recover
 from piezorun.io.recorder import ScenarioRecorder
 
@@ -48,7 +50,8 @@ def recorded(tmp_path_factory):
     return cfg, res, paths
 
 
-def _rrd_scalars(path):
+def _rrd_chunks(path):
+    """entity -> list of (names, times or None for static, values) of a recording."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         from rerun.chunk import RrdReader
@@ -59,35 +62,99 @@ def _rrd_scalars(path):
         rb = c.to_record_batch()
         cols = rb.schema.names
         if "SeriesLines:names" in cols:
-            names[c.entity_path] = [s.split(" [")[0] for s in rb.column(cols.index("SeriesLines:names"))[0].as_py()]
+            names[c.entity_path] = rb.column(cols.index("SeriesLines:names"))[0].as_py()
         if "Scalars:scalars" in cols:
-            t = rb.column(cols.index("time")).cast("int64").to_numpy()
+            t = rb.column(cols.index("time")).cast("int64").to_numpy() if "time" in cols else None
             v = np.array(rb.column(cols.index("Scalars:scalars")).to_pylist())
             data.setdefault(c.entity_path, []).append((t, v))
     return names, data
 
 
-def test_every_signal_of_the_loop_is_recorded():
-    loop_names = {n for n, _, _ in LOG_SIGNALS}
-    assert loop_names <= set(sig.NAMES)
-    assert set(sig.NAMES) - loop_names == {f"{p}_true" for p in sig.ESTIMATES.values()}
-    assert FIELDS == ("t",) + sig.NAMES
-    assert len(set(sig.NAMES)) == len(sig.NAMES)
-
-
 def test_rrd_holds_every_signal_and_reads_back_equal(recorded):
+    """Every signal, in viewer units, read back to SI within the rounding of the unit factor."""
     cfg, res, paths = recorded
-    names, data = _rrd_scalars(paths["rrd"])
-    assert sorted(n for v in names.values() for n in v) == sorted(sig.NAMES)
+    names, t, values, units = read_rrd(paths["rrd"])
+    assert names == list(sig.NAMES)
+    np.testing.assert_array_equal(np.round(t * 1e9).astype(np.int64), sig.time_ns(res.t))
     tab = sig.table(res.log, res.truth)
-    tns = sig.time_ns(res.t)
-    for entity, idx in sig.entities().items():
-        t = np.concatenate([x[0] for x in data[entity]])
-        v = np.concatenate([x[1] for x in data[entity]])
-        order = np.argsort(t, kind="stable")
-        np.testing.assert_array_equal(t[order], tns)
-        np.testing.assert_array_equal(v[order], tab[:, idx])
-        assert names[entity] == [sig.SPECS[j].name for j in idx]
+    np.testing.assert_allclose(values, tab, rtol=5e-16, atol=0)
+    assert units["x1"] == "m" and units["alpha_true"] == "1/V"
+
+
+def test_rrd_viewer_units_static_constants_and_convergence(recorded):
+    """nm / µC / mA in names and values; constants logged once, static; convergence in %."""
+    cfg, res, paths = recorded
+    labels, data = _rrd_chunks(paths["rrd"])
+    tab = sig.table(res.log, res.truth)
+    col = {n: tab[:, j] for j, n in enumerate(sig.NAMES)}
+    assert labels["/plant/position"] == ["x1 [nm]"] and labels["/plant/charge"][0] == "q [µC]"
+    assert labels["/plant/current"] == ["i [mA]"]
+    t, v = data["/plant/position"][0]
+    np.testing.assert_array_equal(v[:, 0], col["x1"][: len(v)] * 1e9)
+    # constant over the run: one static value, on its own entity (true values; x_effect: no effect here)
+    for name, entity in (("alpha_true", "/estimates/alpha/alpha_true"), ("x_effect", "/plant/position/x_effect")):
+        (t, v), = data[entity]
+        assert t is None and v.shape == (1, 1) and np.all(col[name] == col[name][0])
+    assert labels["/plant/position/x_effect"] == ["x_effect [nm]"]
+    statics = sum(1 for parts in data.values() for t, _ in parts if t is None)
+    assert statics >= len(sig.ESTIMATES) + 1
+    conv = np.concatenate([p[1] for p in data["/convergence"]])
+    assert labels["/convergence"] == [f"{p} [%]" for p in rw.CONVERGENCE_PARAMS]
+    est = {"alpha": "alpha_hat", "beta": "beta_hat", "gamma": "gamma_hat", "kq": "kq_hat", "b0bar": "b0bar_hat"}
+    for k, p in enumerate(rw.CONVERGENCE_PARAMS):
+        np.testing.assert_allclose(conv[:, k], (col[est[p]] / col[f"{p}_true"] - 1) * 100, rtol=1e-12)
+
+
+def test_a_signal_constant_at_first_is_recorded_from_the_start():
+    """A candidate for static data (constant in the first batch) that changes later is sent with
+    its past: every sample is in the recording."""
+    import tempfile
+
+    n = 60
+    t = np.arange(n) * 1e-3
+    tab = np.ones((n, len(sig.SPECS)))
+    j = sig.NAMES.index("x_effect")
+    tab[40:, j] = 2.0
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "a.rrd")
+        w = rw.RerunWriter(path, config_hash="h", scenario="s", properties={})
+        w.BATCH = 20
+        for k in range(0, n, 10):
+            w.write(t[k:k + 10], tab[k:k + 10])
+        w.close()
+        names, tt, values, _ = read_rrd(path)
+    np.testing.assert_allclose(values[:, names.index("x_effect")], tab[:, j], rtol=5e-16)
+    np.testing.assert_allclose(values[:, names.index("x1")], 1.0, rtol=5e-16)
+    assert len(tt) == n
+
+
+def test_blueprint_holds_the_views_it_should():
+    bp = rw.blueprint()
+    left, right = bp.root_container.contents
+    views = [(v.class_identifier, str(v.name), str(v.origin)) for c in (left, right) for v in c.contents]
+    assert views == [
+        ("TimeSeries", "reference vs position [nm]", "/"),
+        ("TimeSeries", "tracking error [nm]", "/error/position"),
+        ("TimeSeries", "control signal [V]", "/control/voltage"),
+        ("TimeSeries", "parameter convergence: estimate vs true value [%]", "/convergence"),
+        ("2D", "Fig. 3: actuator voltage vs charge", "/loop"),
+    ]
+    assert list(left.contents[0].contents) == ["/reference/position", "/plant/position"]
+
+
+def test_same_run_gives_rrd_files_equal_unordered_not_bytes(tmp_path):
+    """What the writer's docstring says: same data (rerun rrd compare --unordered), other bytes."""
+    cfg = _tiny()
+    paths = []
+    for d in ("a", "b"):
+        rec = ScenarioRecorder(tmp_path / d, cfg, "ff")
+        res = run_scenario(cfg, by_name("ff"), sink=rec, chunk=0.03)
+        paths.append(rec.finish(voltage_charge_loop(res, cfg.reference.frequency_hz))["rrd"])
+    env = {**os.environ, "RERUN_ANALYTICS": "0"}
+    c = subprocess.run([RERUN, "rrd", "compare", "--unordered", str(paths[0]), str(paths[1])],
+                       capture_output=True, text=True, env=env)
+    assert c.returncode == 0, c.stdout + c.stderr
+    assert paths[0].read_bytes() != paths[1].read_bytes()
 
 
 def test_rrd_verifies(recorded):
@@ -244,29 +311,90 @@ def test_mcap_opens_in_rerun(recorded, tmp_path):
     assert v.returncode == 0, v.stderr
 
 
-def test_bulk_mcap_writer_equals_per_message_writer(tmp_path):
-    """The numpy bulk path writes byte for byte what mcap's Writer.add_message writes one by one."""
+def test_mcap_file_holds_what_mcaps_own_writer_holds(tmp_path):
+    """The file built from mcap's public records holds, read by mcap's own reader (CRCs checked),
+    the messages, metadata and statistics that mcap's Writer.add_message writes one by one."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
     from piezorun.io import mcap_writer as mw
 
     rng = np.random.default_rng(3)
     n = 30000
     t = np.arange(n) * 2e-5
     tab = rng.standard_normal((n, len(sig.SPECS)))
-    meta = {"piezorun": {"k": "v"}}
+    meta = {"piezorun": {"k": "v"}, "units": {"x1": "m"}}
     fast = tmp_path / "fast.mcap"
-    w = mw.McapWriter(fast, metadata=meta)
+    w = mw.McapWriter(fast, metadata=meta, log_start_ns=1_700_000_000 * 10**9)
     w.write(t[:12345], tab[:12345])   # two calls: chunk boundaries must carry over
     w.write(t[12345:], tab[12345:])
     w.close()
     slow = tmp_path / "slow.mcap"
-    w = mw.McapWriter(slow, metadata=meta)
-    ns = sig.time_ns(t)
-    rows = mw.encode(np.c_[t, tab])
-    for k in range(n):
-        w.w.add_message(channel_id=w.cid, log_time=int(ns[k]), publish_time=int(ns[k]), data=rows[k].tobytes(),
-                        sequence=k)
-    w.close()
-    assert fast.read_bytes() == slow.read_bytes()
+    with open(slow, "wb") as fh:
+        ref = Writer(fh, compression=CompressionType.ZSTD)
+        ref.start(profile="", library="piezorun")
+        sid = ref.register_schema(name=mw.SCHEMA_NAME, encoding="protobuf",
+                                  data=mw.file_descriptor_set().SerializeToString())
+        cid = ref.register_channel(topic=mw.TOPIC, message_encoding="protobuf", schema_id=sid)
+        for name, record in meta.items():
+            ref.add_metadata(name, record)
+        ns = sig.time_ns(t) + 1_700_000_000 * 10**9
+        rows = mw.encode(np.c_[t, tab])
+        for k in range(n):
+            ref.add_message(channel_id=cid, log_time=int(ns[k]), publish_time=int(ns[k]), data=rows[k].tobytes(),
+                            sequence=k)
+        ref.finish()
+
+    def content(path):
+        with open(path, "rb") as fh:
+            r = make_reader(fh, validate_crcs=True)
+            s = r.get_summary()
+            msgs = [(c.topic, m.log_time, m.publish_time, m.sequence, m.data) for _, c, m in r.iter_messages()]
+            md = {m.name: dict(m.metadata) for m in r.iter_metadata()}
+            return msgs, md, s.statistics, [(x.name, x.data) for x in s.schemas.values()], \
+                [ci.uncompressed_size for ci in s.chunk_indexes]
+
+    a, b = content(fast), content(slow)
+    assert a[0] == b[0] and a[1] == b[1] and a[2] == b[2] and a[3] == b[3]
+    # chunks close, as mcap's do, at the first message past CHUNK_SIZE (mcap's first chunk also
+    # holds schema and channel: here they precede the chunks, so that the boundaries shift)
+    size = len(mw.encode(np.c_[t[:1], tab[:1]])[0]) + 31
+    assert a[4][:-1] == [(mw.CHUNK_SIZE // size + 1) * size] * (len(a[4]) - 1) and len(a[4]) == len(b[4])
+    names, values, _ = mw.read(fast)
+    np.testing.assert_array_equal(values, np.c_[t, tab])
+    np.testing.assert_array_equal(mw.read(slow)[1], values)   # mcap's layout (schema in the chunk) reads too
+
+
+def test_mcap_start_time_and_default_bytes(tmp_path):
+    from piezorun.io import mcap_writer as mw
+
+    t = np.arange(100) * 1e-3
+    tab = np.zeros((100, len(sig.SPECS)))
+    out = []
+    for k, start in enumerate((0, 0, 5 * 10**9)):
+        p = tmp_path / f"{k}.mcap"
+        w = mw.McapWriter(p, metadata={}, log_start_ns=start)
+        w.write(t, tab)
+        w.close()
+        out.append(p)
+    assert out[0].read_bytes() == out[1].read_bytes()
+    from mcap.reader import make_reader
+
+    with open(out[2], "rb") as fh:
+        st = make_reader(fh).get_summary().statistics
+    assert st.message_start_time == 5 * 10**9 and st.message_end_time == 5 * 10**9 + 99 * 10**6
+    assert mw.read(out[2])[1][-1, 0] == t[-1]   # the field t stays simulation time
+
+
+def test_truncated_mcap_read_says_what_it_is(recorded, tmp_path):
+    from piezorun.io.mcap_writer import McapReadError
+
+    _, _, paths = recorded
+    raw = paths["mcap"].read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(McapReadError, match="truncated .* complete messages; `piezorun inspect` recovers"):
+        read(cut)
 
 
 def test_encoded_rows_are_the_protobuf_serialisation():

@@ -1,45 +1,43 @@
 """MCAP recording of a scenario: one protobuf message per sample on one topic.
 
-The schema (``piezorun.Sample``: ``t`` and one double per signal) is built in Python
-as a FileDescriptorSet, so no protoc is needed. Messages are encoded with numpy,
-every field present (valid proto3 wire format, fixed length, fast), written in
-zstd-compressed chunks with log_time = publish_time = simulation time [ns].
-The resolved config and the run metadata are MCAP metadata records.
+The schema (``piezorun.Sample``: ``t`` and one double per signal, SI units, listed in the
+``units`` metadata) is built in Python as a FileDescriptorSet, so no protoc is needed. Messages
+are encoded with numpy, every field present (valid proto3 wire format, fixed length, fast).
+
+The file is built here against the MCAP specification with mcap's public record classes
+(``mcap.records``, ``mcap.data_stream.RecordBuilder``); no private state of mcap's ``Writer``
+is touched and no module is patched. Layout: magic, header, schema, channel and metadata
+records, then zstd chunks (level ``LEVEL``) of whole messages, each followed by its message
+index; the summary repeats schema and channel and holds statistics, chunk and metadata indexes
+and summary offsets. log_time = publish_time = ``log_start_ns`` + simulation time [ns]
+(``log_start_ns`` = 0 by default, so the same run gives the same bytes). Written and tested
+with mcap 1.6 (``mcap>=1.2,<2``: the record classes used exist since 1.0).
 """
 
 from __future__ import annotations
 
+import struct
+import zlib
 from pathlib import Path
 
-import mcap.writer as _mcap_writer
 import numpy as np
 import zstandard
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
-from mcap.reader import make_reader
-from mcap.stream_reader import StreamReader
+from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import Channel, Message, MessageIndex, Metadata, Schema
-from mcap.writer import CompressionType, Writer
+from mcap.reader import make_reader
+from mcap.records import (
+    Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Message, Metadata, MetadataIndex, Schema, Statistics,
+    SummaryOffset,
+)
 
 from . import signals as sig
 
-
+MAGIC = b"\x89MCAP0\r\n"
 # zstd level of the chunks; on the ISS + HC table (89 MB of messages): -5 ratio 1.52 in 0.12 s,
 # -1 1.65 in 0.25 s, the default 3 1.65 in 0.46 s
 LEVEL = -5
-
-
-class _FastZstd:
-    """Stands in for the ``zstandard`` module in mcap's writer, which compresses every chunk with
-    ``zstandard.compress(data)`` (level 3): the signal table's doubles compress about as well at
-    zstd's fast level ``LEVEL``, several times faster. Readers see plain zstd."""
-
-    @staticmethod
-    def compress(data: bytes) -> bytes:
-        return zstandard.compress(data, level=LEVEL)
-
-
-_mcap_writer.zstandard = _FastZstd
+CHUNK_SIZE = 1 << 20   # bytes of messages after which a chunk is closed (mcap's default)
 
 TOPIC = "/piezorun/signals"
 SCHEMA_NAME = "piezorun.Sample"
@@ -106,133 +104,333 @@ def encode(values: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     return out
 
 
-class _MessageIndex(MessageIndex):
-    """A chunk's message index kept as numpy blocks of (log_time, offset) pairs and written in one
-    piece (mcap's own writes two struct-packed integers per message)."""
-
-    def write(self, stream) -> None:
-        pairs = np.concatenate(self.records) if self.records else np.zeros((0, 2), "<u8")
-        stream.start_record(Opcode.MESSAGE_INDEX)
-        stream.write2(self.channel_id)
-        stream.write4(pairs.nbytes)
-        stream.write(pairs.tobytes())
-        stream.finish_record()
-
-
 class McapWriter:
-    """Streams chunks of the signal table into an .mcap file."""
+    """Streams chunks of the signal table into an .mcap file (see the module docstring).
 
-    def __init__(self, path: str | Path, *, metadata: dict[str, dict[str, str]]):
+    ``log_start_ns``: log time of t = 0 [ns since the Unix epoch]; 0 keeps files byte-identical
+    across runs, a wall-clock start makes viewers show dates instead of 1970."""
+
+    def __init__(self, path: str | Path, *, metadata: dict[str, dict[str, str]], log_start_ns: int = 0,
+                 chunk_size: int = CHUNK_SIZE):
         self._fh = open(path, "wb")
-        self._chunk_size = 1 << 20
-        self.w = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=self._chunk_size)
-        self.w.start(profile="", library="piezorun")
-        schema = file_descriptor_set().SerializeToString()
-        sid = self.w.register_schema(name=SCHEMA_NAME, encoding="protobuf", data=schema)
-        self.cid = self.w.register_channel(topic=TOPIC, message_encoding="protobuf", schema_id=sid)
-        for name, record in metadata.items():
-            self.w.add_metadata(name, {k: str(v) for k, v in record.items()})
+        self._start_ns = int(log_start_ns)
+        self._chunk_size = int(chunk_size)
+        self._zstd = zstandard.ZstdCompressor(level=LEVEL)
+        self._fields = len(FIELDS)
+        self._size = len(_layout(self._fields)[0]) + 31   # bytes of one message record
+        self._per_chunk = self._chunk_size // self._size + 1   # mcap closes a chunk once it exceeds chunk_size
+        self._pending: list[np.ndarray] = []                    # message records not yet in a chunk
+        self._n_pending = 0
+        self.schema = Schema(id=1, name=SCHEMA_NAME, encoding="protobuf",
+                             data=file_descriptor_set().SerializeToString())
+        self.channel = Channel(id=1, topic=TOPIC, message_encoding="protobuf", schema_id=1, metadata={})
+        self.cid = self.channel.id
         self.seq = 0
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._n_messages = 0
+        self._t_first: int | None = None
+        self._t_last = 0
+        b = RecordBuilder()
+        Header(profile="", library="piezorun").write(b)
+        self.schema.write(b)
+        self.channel.write(b)
+        for name, record in metadata.items():
+            start = b.count
+            Metadata(name=name, metadata={k: str(v) for k, v in record.items()}).write(b)
+            self._metadata_indexes.append(MetadataIndex(offset=len(MAGIC) + start, length=b.count - start, name=name))
+        self._fh.write(MAGIC + b.end())
 
     def write(self, t: np.ndarray, tab: np.ndarray) -> None:
-        """Append one message per row; the records are built with numpy and handed to the writer's
-        chunk builder in runs that fill a chunk, the same layout ``Writer.add_message`` makes one
-        message at a time (the equivalence is tested byte for byte)."""
+        """Append one message per row; every full chunk is compressed and written at once."""
         if len(t) == 0:
             return
-        ns = sig.time_ns(t).astype("<u8")
-        values = np.c_[t, tab]
-        L = len(_layout(values.shape[1])[0])
         n = len(t)
-        body = 2 + 4 + 8 + 8 + L
-        rec = np.empty((n, 9 + body), dtype=np.uint8)
-        encode(values, out=rec[:, 31:])
+        ns = (sig.time_ns(t) + self._start_ns).astype("<u8")
+        body = self._size - 9
+        rec = np.empty((n, self._size), dtype=np.uint8)
+        encode(np.c_[t, tab], out=rec[:, 31:])
         rec[:, 0] = int(Opcode.MESSAGE)
         rec[:, 1:9] = np.frombuffer(np.uint64(body).tobytes(), np.uint8)
         rec[:, 9:11] = np.frombuffer(np.uint16(self.cid).tobytes(), np.uint8)
-        seq = (self.seq + np.arange(n)).astype("<u4")
-        rec[:, 11:15] = seq.view(np.uint8).reshape(n, 4)
+        rec[:, 11:15] = (self.seq + np.arange(n)).astype("<u4").view(np.uint8).reshape(n, 4)
         rec[:, 15:23] = ns.view(np.uint8).reshape(n, 8)
-        rec[:, 23:31] = ns.view(np.uint8).reshape(n, 8)
+        rec[:, 23:31] = rec[:, 15:23]
         self.seq += n
-        w = self.w
-        cb = w._Writer__chunk_builder
-        st = w._Writer__statistics
-        size = rec.shape[1]
-        i = 0
-        while i < n:
-            room = self._chunk_size - cb.count
-            m = min(n - i, max(room // size + 1, 1))
-            times = ns[i:i + m]
-            start = cb.count
-            if cb.num_messages == 0:
-                cb.message_start_time = int(times[0])
-            else:
-                cb.message_start_time = min(cb.message_start_time, int(times.min()))
-            cb.message_end_time = max(cb.message_end_time, int(times.max()))
-            idx = cb.message_indices.get(self.cid)
-            if not idx:
-                idx = cb.message_indices[self.cid] = _MessageIndex(channel_id=self.cid, records=[])
-            idx.records.append(np.c_[times, start + size * np.arange(m, dtype=np.uint64)].astype("<u8"))
-            cb.num_messages += m
-            cb.record_writer.write(rec[i:i + m].data)   # contiguous rows, copied once by the builder
-            if st.message_count == 0:
-                st.message_start_time = int(times[0])
-            else:
-                st.message_start_time = min(st.message_start_time, int(times.min()))
-            st.message_end_time = max(st.message_end_time, int(times.max()))
-            st.channel_message_counts[self.cid] += m
-            st.message_count += m
-            w._Writer__maybe_finalize_chunk()
-            i += m
+        self._pending.append(rec)
+        self._n_pending += n
+        while self._n_pending >= self._per_chunk:
+            self._chunk(self._per_chunk)
+
+    def _take(self, m: int) -> np.ndarray:
+        """The first ``m`` pending message records, as one contiguous array."""
+        rows = np.concatenate(self._pending) if len(self._pending) > 1 else self._pending[0]
+        self._pending = [rows[m:]] if m < len(rows) else []
+        self._n_pending -= m
+        return rows[:m]
+
+    def _chunk(self, m: int) -> None:
+        rows = self._take(m)
+        times = rows[:, 15:23].copy().view("<u8").ravel()
+        data = rows.tobytes()
+        t0, t1 = int(times.min()), int(times.max())
+        chunk = Chunk(compression="zstd", data=self._zstd.compress(data), message_start_time=t0,
+                      message_end_time=t1, uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data))
+        b = RecordBuilder()
+        chunk.write(b)
+        chunk_length = b.count
+        # the chunk's message index: (log_time, offset in the chunk) per message, written as one block
+        pairs = np.empty((m, 2), "<u8")
+        pairs[:, 0] = times
+        pairs[:, 1] = self._size * np.arange(m, dtype=np.uint64)
+        b.start_record(Opcode.MESSAGE_INDEX)
+        b.write2(self.cid)
+        b.write4(pairs.nbytes)
+        b.write(pairs.tobytes())
+        b.finish_record()
+        start = self._fh.tell()
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=t0, message_end_time=t1, chunk_start_offset=start, chunk_length=chunk_length,
+            message_index_offsets={self.cid: start + chunk_length}, message_index_length=b.count - chunk_length,
+            compression="zstd", compressed_size=len(chunk.data), uncompressed_size=len(data)))
+        self._fh.write(b.end())
+        self._t_first = t0 if self._t_first is None else min(self._t_first, t0)
+        self._t_last = max(self._t_last, t1)
+        self._n_messages += m
 
     def close(self) -> None:
-        self.w.finish()
+        """Write the last chunk, the data end, the summary and the footer; close the file."""
+        if self._n_pending:
+            self._chunk(self._n_pending)
+        b = RecordBuilder()
+        DataEnd(data_section_crc=0).write(b)
+        self._fh.write(b.end())
+        summary_start = self._fh.tell()
+        groups = []
+
+        def group(opcode, records):
+            begin = s.count
+            for r in records:
+                r.write(s)
+            groups.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + begin,
+                                        group_length=s.count - begin))
+
+        s = RecordBuilder()
+        group(Opcode.SCHEMA, [self.schema])
+        group(Opcode.CHANNEL, [self.channel])
+        group(Opcode.STATISTICS, [Statistics(
+            message_count=self._n_messages, schema_count=1, channel_count=1, attachment_count=0,
+            metadata_count=len(self._metadata_indexes), chunk_count=len(self._chunk_indexes),
+            message_start_time=self._t_first or 0, message_end_time=self._t_last,
+            channel_message_counts={self.cid: self._n_messages} if self._n_messages else {})])
+        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        group(Opcode.ATTACHMENT_INDEX, [])
+        group(Opcode.METADATA_INDEX, self._metadata_indexes)
+        offsets_start = summary_start + s.count
+        for g in groups:
+            g.write(s)
+        summary = s.end()
+        # the footer's CRC covers the summary and the footer up to the CRC field (specification)
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, offsets_start), zlib.crc32(summary))
+        f = RecordBuilder()
+        Footer(summary_start=summary_start, summary_offset_start=offsets_start, summary_crc=crc).write(f)
+        self._fh.write(summary + f.end() + MAGIC)
         self._fh.close()
 
 
-def read(path: str | Path) -> tuple[list[str], np.ndarray, dict[str, dict[str, str]]]:
-    """(field names, (n, fields) values, metadata) of a complete file, CRCs validated."""
+class McapReadError(ValueError):
+    """An MCAP file that cannot be read as a whole; ``str()`` is one line naming the file and
+    what it is (truncated, no samples, not MCAP)."""
+
+
+def _message_rows(data: bytes, size: int) -> tuple[list, np.ndarray | None]:
+    """A chunk's records: (leading non-message records as (opcode, bytes), message records as an
+    (n, size) uint8 array) when every message has ``size`` bytes; (all records, None) otherwise."""
+    buf = memoryview(data)
+    k = 0
+    lead = []
+    while k < len(buf) and buf[k] != Opcode.MESSAGE:
+        length = struct.unpack_from("<Q", buf, k + 1)[0]
+        lead.append((buf[k], bytes(buf[k + 9:k + 9 + length])))
+        k += 9 + length
+    rest = np.frombuffer(data, np.uint8, offset=k)
+    if size and len(rest) % size == 0:
+        rows = rest.reshape(-1, size)
+        if np.all(rows[:, 0] == Opcode.MESSAGE) and np.all(
+                rows[:, 1:9].copy().view("<u8").ravel() == size - 9):
+            return lead, rows
+    while k < len(buf):   # records of any size: one by one
+        length = struct.unpack_from("<Q", buf, k + 1)[0]
+        lead.append((buf[k], bytes(buf[k + 9:k + 9 + length])))
+        k += 9 + length
+    return lead, None
+
+
+def _decoder(schema: Schema):
+    """(field names, message record size or 0, decode(rows) -> values) for a channel's schema:
+    piezorun's fixed layout of doubles decoded with numpy, anything else with protobuf."""
+    cls = message_class(schema.data)
+    names = [f.name for f in cls.DESCRIPTOR.fields]
+    doubles = all(f.type == f.TYPE_DOUBLE and f.number == k for k, f in enumerate(cls.DESCRIPTOR.fields, start=1))
+    m = len(names)
+    tmpl, _ = _layout(m)
+    if not doubles:
+        return names, 0, None, cls
+    k = min(m, 15)   # fields 1-15: one tag byte and 8 payload bytes; from 16 on: two tag bytes
+    tags1 = tmpl[:9 * k].reshape(k, 9)[:, :1]
+    tags2 = tmpl[9 * k:].reshape(m - k, 10)[:, :2]
+
+    def decode(rows: np.ndarray) -> np.ndarray:
+        n = len(rows)
+        p = rows[:, 31:]
+        if p.shape[1] != len(tmpl):
+            raise ValueError("not piezorun's fixed message layout")
+        one, two = p[:, :9 * k].reshape(n, k, 9), p[:, 9 * k:].reshape(n, m - k, 10)
+        if not (np.array_equal(one[:, :, :1], np.broadcast_to(tags1, (n, k, 1)))
+                and np.array_equal(two[:, :, :2], np.broadcast_to(tags2, (n, m - k, 2)))):
+            raise ValueError("not piezorun's fixed message layout")
+        out = np.empty((n, m), "<f8")
+        raw = out.view(np.uint8).reshape(n, m, 8)
+        raw[:, :k] = one[:, :, 1:]
+        raw[:, k:] = two[:, :, 2:]
+        return out
+
+    return names, len(tmpl) + 31, decode, cls
+
+
+def _scan(path: str | Path, strict: bool) -> tuple[list[str], np.ndarray, bool, dict[str, dict[str, str]]]:
+    """Every message of the file's first channel, in file order: (names, values, complete?, metadata).
+
+    Chunks are decompressed and their CRCs checked here; messages of piezorun's layout are decoded
+    as one numpy view per chunk (protobuf only for other layouts). ``strict``: a truncated or
+    corrupt file raises McapReadError; otherwise what was read up to the damage is returned."""
+    schemas: dict[int, Schema] = {}
+    channel: Channel | None = None
+    meta: dict[str, dict[str, str]] = {}
+    blocks: list[np.ndarray] = []
+    names: list[str] = []
+    size, decode, cls = 0, None, None
+    complete = False
+    zd = zstandard.ZstdDecompressor()
+
+    def messages(records_rows):
+        nonlocal channel, names, size, decode, cls
+        lead, rows = records_rows
+        single = []
+        for op, body in lead:
+            if op == Opcode.SCHEMA:
+                r = Schema.read(_stream(body))
+                schemas[r.id] = r
+            elif op == Opcode.CHANNEL and channel is None:
+                channel = Channel.read(_stream(body))
+            elif op == Opcode.MESSAGE and channel is not None:
+                m = Message.read(_stream(body), len(body))
+                if m.channel_id == channel.id:
+                    single.append(m.data)
+        if channel is not None and cls is None and channel.schema_id in schemas:
+            names, size, decode, cls = _decoder(schemas[channel.schema_id])
+        if single:
+            blocks.append(np.array([[getattr(cls.FromString(d), n) for n in names] for d in single]))
+        if rows is not None and len(rows):
+            if decode is not None and int(rows[0, 9]) | int(rows[0, 10]) << 8 == channel.id:
+                blocks.append(decode(rows))
+            else:
+                blocks.append(np.array([[getattr(cls.FromString(r[31:].tobytes()), n) for n in names]
+                                        for r in rows]))
+
     with open(path, "rb") as fh:
-        reader = make_reader(fh, validate_crcs=True)
-        cls = None
-        names: list[str] = []
-        rows = []
-        for schema, _, msg in reader.iter_messages(topics=[TOPIC]):
-            if cls is None:
-                cls = message_class(schema.data)
-                names = [f.name for f in cls.DESCRIPTOR.fields]
-            m = cls.FromString(msg.data)
-            rows.append([getattr(m, n) for n in names])
-        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-    return names, np.array(rows), meta
+        try:
+            if fh.read(len(MAGIC)) != MAGIC:
+                raise ValueError("no MCAP magic at the start")
+            for rec in _records(fh):
+                if isinstance(rec, Chunk):
+                    if rec.compression == "zstd":
+                        data = zd.decompress(rec.data, max_output_size=rec.uncompressed_size)
+                    elif rec.compression == "":
+                        data = rec.data
+                    else:
+                        raise ValueError(f"chunk compression {rec.compression!r} not supported")
+                    if rec.uncompressed_crc and zlib.crc32(data) != rec.uncompressed_crc:
+                        raise ValueError("chunk CRC check failed")
+                    messages(_message_rows(data, size or _size_hint(schemas, channel)))
+                elif isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    if channel is None:
+                        channel = rec
+                        if channel.schema_id in schemas:
+                            names, size, decode, cls = _decoder(schemas[channel.schema_id])
+                elif isinstance(rec, Metadata):
+                    meta[rec.name] = dict(rec.metadata)
+                elif isinstance(rec, Message) and channel is not None and rec.channel_id == channel.id:
+                    blocks.append(np.array([[getattr(cls.FromString(rec.data), n) for n in names]]))
+                elif isinstance(rec, Footer):
+                    complete = True
+        except Exception as exc:  # noqa: BLE001 - truncation or damage surfaces as any decoding error
+            if strict:
+                got = sum(len(b) for b in blocks)
+                raise McapReadError(
+                    f"{path}: truncated or damaged MCAP recording ({exc}) after {got} complete messages; "
+                    "`piezorun inspect` recovers them") from None
+    if strict and not names:
+        raise McapReadError(f"{path}: MCAP recording without a channel or messages")
+    values = np.concatenate(blocks) if blocks else np.zeros((0, len(names)))
+    return names, values, complete, meta
+
+
+_READ = {Opcode.CHUNK: Chunk, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.METADATA: Metadata,
+         Opcode.FOOTER: Footer}
+
+
+def _records(fh):
+    """The data section's records of interest, read with mcap's record classes; message indexes
+    and the summary are skipped unread (mcap's StreamReader parses every index entry in Python)."""
+    while True:
+        head = fh.read(9)
+        if len(head) < 9:
+            raise ValueError("file ends inside a record header" if head else "file ends without a footer")
+        op, length = head[0], struct.unpack("<Q", head[1:])[0]
+        if op == Opcode.DATA_END:
+            fh.seek(length, 1)
+            continue
+        if op in _READ or op == Opcode.MESSAGE:
+            body = fh.read(length)
+            if len(body) < length:
+                raise ValueError(f"file ends inside a record (opcode {op:#x}, {length} bytes announced)")
+            rec = Message.read(_stream(body), length) if op == Opcode.MESSAGE else _READ[op].read(_stream(body))
+            yield rec
+            if op == Opcode.FOOTER:
+                if fh.read(len(MAGIC)) != MAGIC:
+                    raise ValueError("no MCAP magic after the footer")
+                return
+        else:
+            here = fh.tell()
+            if fh.seek(0, 2) < here + length:
+                raise ValueError(f"file ends inside a record (opcode {op:#x}, {length} bytes announced)")
+            fh.seek(here + length)
+
+
+def _size_hint(schemas: dict[int, Schema], channel: Channel | None) -> int:
+    if channel is None or channel.schema_id not in schemas:
+        return 0
+    return _decoder(schemas[channel.schema_id])[1]
+
+
+def _stream(body: bytes):
+    from io import BytesIO
+
+    from mcap.data_stream import ReadDataStream
+
+    return ReadDataStream(BytesIO(body))
+
+
+def read(path: str | Path) -> tuple[list[str], np.ndarray, dict[str, dict[str, str]]]:
+    """(field names, (n, fields) values, metadata) of a complete file, chunk CRCs validated;
+    McapReadError (one line) if it is truncated or damaged."""
+    names, values, _, meta = _scan(path, strict=True)
+    return names, values, meta
 
 
 def recover(path: str | Path) -> tuple[list[str], np.ndarray, bool, dict[str, dict[str, str]]]:
-    """Every complete message of a possibly truncated file: (names, values, complete?, metadata)."""
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    rows = []
-    names: list[str] = []
-    cls = None
-    complete = False
-    meta: dict[str, dict[str, str]] = {}
-    with open(path, "rb") as fh:
-        try:
-            for rec in StreamReader(fh, skip_magic=False, emit_chunks=False, validate_crcs=True).records:
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Metadata):
-                    meta[rec.name] = dict(rec.metadata)
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = rec
-                elif isinstance(rec, Message) and rec.channel_id in channels:
-                    if cls is None:
-                        cls = message_class(schemas[channels[rec.channel_id].schema_id].data)
-                        names = [f.name for f in cls.DESCRIPTOR.fields]
-                    m = cls.FromString(rec.data)
-                    rows.append([getattr(m, n) for n in names])
-            complete = True
-        except Exception:  # noqa: BLE001 - truncation surfaces as any decoding error
-            complete = False
-    return names, np.array(rows), complete, meta
+    """Every complete chunk's messages of a possibly truncated file: (names, values, complete?, metadata)."""
+    return _scan(path, strict=False)

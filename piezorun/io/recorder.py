@@ -56,7 +56,9 @@ class _WriterThread:
 
 
 class ScenarioRecorder:
-    def __init__(self, out: Path, cfg: Config, scenario: str, *, every: int = 1):
+    def __init__(self, out: Path, cfg: Config, scenario: str, *, every: int = 1, log_start_ns: int = 0):
+        """Record ``scenario`` of ``cfg`` into ``out`` (every ``every``-th sample); the MCAP's log
+        times start at ``log_start_ns`` [ns since the Unix epoch] (0: byte-identical files)."""
         self.out = Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
         self.name = scenario
@@ -71,7 +73,7 @@ class ScenarioRecorder:
         self.mcap = McapWriter(self.paths["mcap"], metadata={
             "piezorun": props, "config": {"toml_json": cfg.model_dump_json()},
             "units": {s.name: s.unit for s in sig.SPECS},
-        })
+        }, log_start_ns=log_start_ns)
         self._final: dict[str, Path] | None = None
         self._writers = [_WriterThread(self.rerun.write, f"piezorun-rrd-{scenario}"),
                          _WriterThread(self.mcap.write, f"piezorun-mcap-{scenario}")]

@@ -1,9 +1,17 @@
 """Rerun (.rrd) recording of a scenario: columnar, one entity per subsystem quantity.
 
-send_columns with an int64-nanosecond ``time`` column and Scalars.columns; series
-names and units logged once, static, with SeriesLines; an explicit recording id and
-no automatic properties, so the same run gives the same file content; the run's
-metadata as recording properties; a default blueprint saved before any data.
+Every signal of the table is recorded, in viewer units (signals.DISPLAY: positions and errors
+in nm, charge in µC, current in mA; the unit in each series name and in the entity's static
+``unit``/``si_factor`` property). A signal constant over the whole run (true parameter values,
+zeros of absent effects, states of a controller the scenario does not use) is logged once, as
+static data on its own entity ``<entity>/<name>``; the others are sent with ``send_columns`` on
+an int64-nanosecond ``time`` column. The parameter convergence is recorded beside the estimates
+as ``/convergence``: each estimate's relative error against its true value [%].
+
+Determinism: the same config and seed give the same recording id and the same chunks with the
+same data, but not the same bytes (Rerun gives every chunk and row a random id, and the
+encoder's chunk order can differ): ``rerun rrd compare --unordered`` of two such files passes,
+a byte comparison does not (tested).
 """
 
 from __future__ import annotations
@@ -17,7 +25,20 @@ import rerun.blueprint as rrb
 from . import signals as sig
 
 APP_ID = "piezorun"
-UC = 1e6  # C -> uC for the 2-D loop view only (equal-aspect view)
+# tab10: series of one entity get distinct colours (x_effect no longer takes x1's)
+PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
+           (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
+CONVERGENCE = "/convergence"
+# the parameters whose relative error the convergence view shows (q0 is an offset of integrated
+# current, near 0 and not a model parameter; beta_iss follows from b0bar)
+CONVERGENCE_PARAMS = ("alpha", "beta", "gamma", "kq", "b0bar")
+# entities drawn in a colour of their own, so they differ from what shares their view
+COLOURS = {"/reference/position": ((200, 200, 200), (150, 150, 150))}
+LOOP = "/loop"
+# the Fig. 3 loop is drawn in a box of LOOP_W x LOOP_H scene units (the 2-D view keeps the aspect:
+# voltage and charge are scaled into it, the axes' ticks give their values)
+LOOP_W, LOOP_H = 100.0, 62.0
+LOOP_BOUNDS = (-17.0, LOOP_W + 4.0, -6.0, LOOP_H + 14.0)   # x_min, x_max, y_min, y_max
 
 
 def recording_id(config_hash: str, scenario: str) -> str:
@@ -26,31 +47,48 @@ def recording_id(config_hash: str, scenario: str) -> str:
 
 
 def blueprint() -> rrb.Blueprint:
-    """Reference vs position, error, control, parameter convergence, and the Fig. 3 loop."""
+    """Reference vs position, error, control, parameter convergence [%], and the Fig. 3 loop."""
+    x0, x1, y0, y1 = LOOP_BOUNDS
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.TimeSeriesView(name="reference vs position [m]", origin="/",
+                rrb.TimeSeriesView(name="reference vs position [nm]", origin="/",
                                    contents=["/reference/position", "/plant/position"]),
-                rrb.TimeSeriesView(name="tracking error [m]", origin="/error"),
+                rrb.TimeSeriesView(name="tracking error [nm]", origin="/error/position"),
                 rrb.TimeSeriesView(name="control signal [V]", origin="/control/voltage"),
             ),
             rrb.Vertical(
-                rrb.TimeSeriesView(name="parameter convergence", origin="/estimates",
-                                   contents=["/estimates/alpha", "/estimates/beta", "/estimates/gamma",
-                                             "/estimates/kq", "/estimates/b0bar"]),
-                rrb.Spatial2DView(name="hysteresis loop: u_act [V] vs charge [uC] (Fig. 3)", origin="/loop"),
+                rrb.TimeSeriesView(name="parameter convergence: estimate vs true value [%]", origin=CONVERGENCE),
+                rrb.Spatial2DView(name="Fig. 3: actuator voltage vs charge", origin=LOOP,
+                                  visual_bounds=rrb.VisualBounds2D(x_range=[x0, x1], y_range=[y0, y1])),
             ),
         ),
         collapse_panels=True,
     )
 
 
+def _series(idx) -> tuple[list[str], np.ndarray]:
+    """Series names with viewer units, and the factors from SI, of table columns ``idx``."""
+    names, factors = [], []
+    for j in idx:
+        s = sig.SPECS[j]
+        unit, f = sig.display(s.unit)
+        names.append(f"{s.name} [{unit}]")
+        factors.append(f)
+    return names, np.array(factors)
+
+
+def _same(col: np.ndarray, v: float) -> bool:
+    return bool(np.all(np.isnan(col))) if np.isnan(v) else bool(np.all(col == v))
+
+
 class RerunWriter:
-    """Streams chunks of the signal table into an .rrd file at ``path``.
+    """Streams chunks of the signal table (SI) into an .rrd file at ``path``.
 
     Rows are sent in batches of at least ``BATCH``: each send_columns call has a fixed cost
-    (per entity), which at the run's 0.1 s chunks outweighed the data. ``close`` sends the rest.
+    (per entity), which at the run's 0.1 s chunks outweighed the data. The first batch decides
+    which signals are candidates for static data (constant in it); one that changes later is
+    sent from the start on its own entity. ``close`` sends the rest.
     """
 
     BATCH = 25_000   # rows
@@ -58,13 +96,15 @@ class RerunWriter:
     def __init__(self, path, *, config_hash: str, scenario: str, properties: dict):
         self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id(config_hash, scenario), send_properties=False)
         self.rec.save(str(path), default_blueprint=blueprint())
-        self.rec.send_property("run", rr.AnyValues(**{k: str(v) for k, v in properties.items()}))
-        for entity, idx in sig.entities().items():
-            names = [f"{sig.SPECS[j].name} [{sig.SPECS[j].unit}]" for j in idx]
-            self.rec.log(entity, rr.SeriesLines(names=names), static=True)
-        self._groups = [(e, np.array(i)) for e, i in sig.entities().items()]
+        if properties:
+            self.rec.send_property("run", rr.AnyValues(**{k: str(v) for k, v in properties.items()}))
         self._pending: list[tuple[np.ndarray, np.ndarray]] = []
         self._n_pending = 0
+        self._sent_t: list[np.ndarray] = []          # times sent so far (a late-changing constant's past)
+        self._groups: list[tuple[str, np.ndarray, np.ndarray]] | None = None   # entity, columns, factors
+        self._solo: list[tuple[str, int, float]] = []                           # entity, column, factor
+        self._held: dict[int, tuple[str, float, str, tuple]] = {}   # column -> entity, value, name, colour
+        self._conv: tuple[np.ndarray, np.ndarray] | None = None    # estimate and true-value columns
 
     def write(self, t: np.ndarray, tab: np.ndarray) -> None:
         if len(t) == 0:
@@ -74,6 +114,42 @@ class RerunWriter:
         if self._n_pending >= self.BATCH:
             self._send()
 
+    def _layout(self, tab: np.ndarray) -> None:
+        """Entities from the first batch: constant columns held back, the rest grouped."""
+        self._groups = []
+        for entity, idx in sig.entities().items():
+            names, factors = _series(idx)
+            palette = COLOURS.get(entity, PALETTE)
+            varying = []
+            for k, j in enumerate(idx):
+                if _same(tab[:, j], tab[0, j]):
+                    self._held[j] = (f"{entity}/{sig.SPECS[j].name}", float(tab[0, j]), names[k],
+                                     palette[k % len(palette)])
+                else:
+                    varying.append(k)
+            if varying:
+                self._declare(entity, [names[k] for k in varying], [palette[k % len(palette)] for k in varying],
+                              sig.SPECS[idx[varying[0]]].unit)
+                self._groups.append((entity, np.array([idx[k] for k in varying]), factors[varying]))
+        est, true, names = [], [], []
+        for e, par in sig.ESTIMATES.items():
+            if par not in CONVERGENCE_PARAMS:
+                continue
+            j_true = sig.NAMES.index(f"{par}_true")
+            v = tab[0, j_true]
+            if np.isfinite(v) and v != 0.0:
+                est.append(sig.NAMES.index(e))
+                true.append(j_true)
+                names.append(f"{par} [%]")
+        if est:
+            self._conv = (np.array(est), np.array(true))
+            self._declare(CONVERGENCE, names, [PALETTE[k % len(PALETTE)] for k in range(len(names))], "%")
+
+    def _declare(self, entity: str, names: list[str], colors: list, si_unit: str) -> None:
+        unit, factor = sig.display(si_unit) if si_unit != "%" else ("%", 1.0)
+        self.rec.log(entity, rr.SeriesLines(names=names, colors=colors), static=True)
+        self.rec.log(entity, rr.AnyValues(unit=unit, si_factor=factor), static=True)
+
     def _send(self) -> None:
         if not self._pending:
             return
@@ -81,19 +157,82 @@ class RerunWriter:
         tab = np.concatenate([p[1] for p in self._pending])
         self._pending.clear()
         self._n_pending = 0
+        if self._groups is None:
+            self._layout(tab)
         index = [rr.TimeColumn("time", duration=sig.time_ns(t).astype("timedelta64[ns]"))]
-        for entity, idx in self._groups:
-            self.rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=tab[:, idx]))
+        for j in [j for j, (_, v, _, _) in self._held.items() if not _same(tab[:, j], v)]:
+            entity, v, name, colour = self._held.pop(j)
+            self._declare(entity, [name], [colour], sig.SPECS[j].unit)
+            if self._sent_t:   # its past: the constant it held
+                past = np.concatenate(self._sent_t)
+                self.rec.send_columns(entity, indexes=[rr.TimeColumn(
+                    "time", duration=sig.time_ns(past).astype("timedelta64[ns]"))],
+                    columns=rr.Scalars.columns(scalars=np.full(len(past), v * sig.display(sig.SPECS[j].unit)[1])))
+            self._solo.append((entity, j, sig.display(sig.SPECS[j].unit)[1]))
+        for entity, idx, factors in self._groups:
+            self.rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=tab[:, idx] * factors))
+        for entity, j, factor in self._solo:
+            self.rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=tab[:, j] * factor))
+        if self._conv is not None:
+            est, true = self._conv
+            self.rec.send_columns(CONVERGENCE, indexes=index,
+                                  columns=rr.Scalars.columns(scalars=(tab[:, est] / tab[:, true] - 1.0) * 100.0))
+        if self._held:
+            self._sent_t.append(t)
 
     def loop(self, u: np.ndarray, q_measured: np.ndarray, q_model: np.ndarray) -> None:
-        """The voltage-charge loop, measured vs model, as static 2-D line strips (charge in uC)."""
-        self.rec.log("/loop/measured", rr.LineStrips2D([np.c_[u, -q_measured * UC]], colors=[[31, 119, 180]],
-                                                        labels=["measured"]), static=True)
-        self.rec.log("/loop/model", rr.LineStrips2D([np.c_[u, -q_model * UC]], colors=[[214, 39, 40]],
-                                                     labels=["model (15)"]), static=True)
+        """The Fig. 3 loop (u [V], charge [C]), measured vs model, as static 2-D line strips in a
+        box with drawn axes, grid, tick labels and legend (a 2-D view has no axes of its own)."""
+        q_measured, q_model = q_measured * 1e6, q_model * 1e6   # µC
+        ux, uy = _ticks(min(u.min(), u.max()), u.max()), _ticks(min(q_measured.min(), q_model.min()),
+                                                                 max(q_measured.max(), q_model.max()))
+        u0, u1, q0, q1 = ux[0], ux[-1], uy[0], uy[-1]
+
+        def xy(uu, qq):   # scene coordinates: y grows downwards in a 2-D view
+            return np.c_[(uu - u0) / (u1 - u0) * LOOP_W, LOOP_H - (qq - q0) / (q1 - q0) * LOOP_H]
+
+        grey, light = (170, 170, 170), (70, 70, 70)
+        grid = [xy(np.array([v, v]), np.array([q0, q1])) for v in ux] + \
+               [xy(np.array([u0, u1]), np.array([v, v])) for v in uy]
+        log = self.rec.log
+        log(f"{LOOP}/axes/grid", rr.LineStrips2D(grid, colors=[light], radii=[0.08], draw_order=0.0), static=True)
+        frame = xy(np.array([u0, u1, u1, u0, u0]), np.array([q0, q0, q1, q1, q0]))
+        log(f"{LOOP}/axes/frame", rr.LineStrips2D([frame], colors=[grey], radii=[0.18], draw_order=1.0), static=True)
+        xt = xy(ux, np.full(len(ux), q0)) + [0.0, 3.0]
+        yt = xy(np.full(len(uy), u0), uy) - [6.0, 0.0]
+        log(f"{LOOP}/axes/ticks_u", rr.Points2D(xt, radii=[0.01], labels=[f"{v:g}" for v in ux], colors=[grey],
+                                                 show_labels=True), static=True)
+        log(f"{LOOP}/axes/ticks_q", rr.Points2D(yt, radii=[0.01], labels=[f"{v:g}" for v in uy], colors=[grey],
+                                                 show_labels=True), static=True)
+        log(f"{LOOP}/axes/names", rr.Points2D([[LOOP_W / 2, LOOP_H + 9.0], [-9.0, -4.5]], radii=[0.01],
+                                               labels=["actuator voltage u_act [V]", "charge q [µC]"],
+                                               colors=[(230, 230, 230)], show_labels=True), static=True)
+        log(f"{LOOP}/measured", rr.LineStrips2D([xy(u, q_measured)], colors=[PALETTE[0]], radii=[0.7],
+                                                 draw_order=3.0), static=True)
+        log(f"{LOOP}/model", rr.LineStrips2D([xy(u, q_model)], colors=[PALETTE[3]], radii=[0.2],
+                                              draw_order=4.0), static=True)
+        log(f"{LOOP}/legend", rr.Points2D([[0.62 * LOOP_W, 0.72 * LOOP_H], [0.62 * LOOP_W, 0.84 * LOOP_H]], radii=[1.2], colors=[PALETTE[0], PALETTE[3]],
+                                           labels=["measured (integrated current)", "model (15), identified"],
+                                           show_labels=True, draw_order=5.0), static=True)
 
     def close(self) -> None:
-        """Send what is pending, flush and write the footer."""
+        """Send what is pending, log the signals that stayed constant once (static), flush and
+        write the footer."""
         self._send()
+        for j, (entity, v, name, colour) in self._held.items():
+            self._declare(entity, [name], [colour], sig.SPECS[j].unit)
+            self.rec.log(entity, rr.Scalars([v * sig.display(sig.SPECS[j].unit)[1]]), static=True)
+        self._held.clear()
         self.rec.flush()
         self.rec.disconnect()
+
+
+def _ticks(lo: float, hi: float, n: int = 5) -> np.ndarray:
+    """About ``n`` round tick values (1, 2, 5 x 10^k steps) covering [lo, hi]."""
+    if not hi > lo:
+        hi = lo + 1.0
+    raw = (hi - lo) / n
+    mag = 10.0 ** np.floor(np.log10(raw))
+    step = mag * min((m for m in (1.0, 2.0, 5.0, 10.0) if m * mag >= raw), default=10.0)
+    start, stop = np.floor(lo / step) * step, np.ceil(hi / step) * step
+    return np.round(np.arange(start, stop + step / 2, step), 12)

@@ -71,6 +71,18 @@ def entities() -> dict[str, list[int]]:
     return groups
 
 
+# SI unit -> (unit shown in the Rerun viewer, factor): positions and errors in nm, charge in µC,
+# current in mA, as the paper's figures read; MCAP and the tables keep SI (and say so)
+DISPLAY: dict[str, tuple[str, float]] = {
+    "m": ("nm", 1e9), "m/s": ("µm/s", 1e6), "C": ("µC", 1e6), "A": ("mA", 1e3),
+}
+
+
+def display(unit: str) -> tuple[str, float]:
+    """(viewer unit, factor from SI) of a signal's SI ``unit``; unchanged if not listed."""
+    return DISPLAY.get(unit, (unit, 1.0))
+
+
 def time_ns(t: np.ndarray) -> np.ndarray:
     """Simulation time as int64 nanoseconds."""
     return np.round(np.asarray(t) * 1e9).astype(np.int64)
