@@ -17,6 +17,7 @@ a byte comparison does not (tested).
 from __future__ import annotations
 
 import uuid
+from pathlib import Path
 
 import numpy as np
 import rerun as rr
@@ -181,39 +182,10 @@ class RerunWriter:
             self._sent_t.append(t)
 
     def loop(self, u: np.ndarray, q_measured: np.ndarray, q_model: np.ndarray) -> None:
-        """The Fig. 3 loop (u [V], charge [C]), measured vs model, as static 2-D line strips in a
-        box with drawn axes, grid, tick labels and legend (a 2-D view has no axes of its own)."""
-        q_measured, q_model = q_measured * 1e6, q_model * 1e6   # µC
-        ux, uy = _ticks(min(u.min(), u.max()), u.max()), _ticks(min(q_measured.min(), q_model.min()),
-                                                                 max(q_measured.max(), q_model.max()))
-        u0, u1, q0, q1 = ux[0], ux[-1], uy[0], uy[-1]
-
-        def xy(uu, qq):   # scene coordinates: y grows downwards in a 2-D view
-            return np.c_[(uu - u0) / (u1 - u0) * LOOP_W, LOOP_H - (qq - q0) / (q1 - q0) * LOOP_H]
-
-        grey, light = (170, 170, 170), (70, 70, 70)
-        grid = [xy(np.array([v, v]), np.array([q0, q1])) for v in ux] + \
-               [xy(np.array([u0, u1]), np.array([v, v])) for v in uy]
-        log = self.rec.log
-        log(f"{LOOP}/axes/grid", rr.LineStrips2D(grid, colors=[light], radii=[0.08], draw_order=0.0), static=True)
-        frame = xy(np.array([u0, u1, u1, u0, u0]), np.array([q0, q0, q1, q1, q0]))
-        log(f"{LOOP}/axes/frame", rr.LineStrips2D([frame], colors=[grey], radii=[0.18], draw_order=1.0), static=True)
-        xt = xy(ux, np.full(len(ux), q0)) + [0.0, 3.0]
-        yt = xy(np.full(len(uy), u0), uy) - [6.0, 0.0]
-        log(f"{LOOP}/axes/ticks_u", rr.Points2D(xt, radii=[0.01], labels=[f"{v:g}" for v in ux], colors=[grey],
-                                                 show_labels=True), static=True)
-        log(f"{LOOP}/axes/ticks_q", rr.Points2D(yt, radii=[0.01], labels=[f"{v:g}" for v in uy], colors=[grey],
-                                                 show_labels=True), static=True)
-        log(f"{LOOP}/axes/names", rr.Points2D([[LOOP_W / 2, LOOP_H + 9.0], [-9.0, -4.5]], radii=[0.01],
-                                               labels=["actuator voltage u_act [V]", "charge q [µC]"],
-                                               colors=[(230, 230, 230)], show_labels=True), static=True)
-        log(f"{LOOP}/measured", rr.LineStrips2D([xy(u, q_measured)], colors=[PALETTE[0]], radii=[0.7],
-                                                 draw_order=3.0), static=True)
-        log(f"{LOOP}/model", rr.LineStrips2D([xy(u, q_model)], colors=[PALETTE[3]], radii=[0.2],
-                                              draw_order=4.0), static=True)
-        log(f"{LOOP}/legend", rr.Points2D([[0.62 * LOOP_W, 0.72 * LOOP_H], [0.62 * LOOP_W, 0.84 * LOOP_H]], radii=[1.2], colors=[PALETTE[0], PALETTE[3]],
-                                           labels=["measured (integrated current)", "model (15), identified"],
-                                           show_labels=True, draw_order=5.0), static=True)
+        """The Fig. 3 loop (u [V], charge [C]), measured vs model, as a static 2-D plot."""
+        plot2d(self.rec, LOOP, [("measured (integrated current)", u, q_measured * 1e6, PALETTE[0], 0.7),
+                                ("model (15), identified", u, q_model * 1e6, PALETTE[3], 0.2)],
+               x_label="actuator voltage u_act [V]", y_label="charge q [µC]")
 
     def close(self) -> None:
         """Send what is pending, log the signals that stayed constant once (static), flush and
@@ -225,6 +197,138 @@ class RerunWriter:
         self._held.clear()
         self.rec.flush()
         self.rec.disconnect()
+
+
+def plot2d(rec: rr.RecordingStream, origin: str, curves, *, x_label: str, y_label: str, log_x: bool = False,
+           log_y: bool = False, legend_at: tuple[float, float] = (0.62, 0.72)) -> None:
+    """An x-y plot as static 2-D data under ``origin``: frame, grid, tick labels, axis names, legend.
+
+    A 2-D view has no axes of its own and keeps the aspect ratio, so each curve ``(label, x, y,
+    colour, width)`` is scaled into a LOOP_W x LOOP_H box (log10 first for a log axis) and the
+    ticks give the values; show it in ``rrb.Spatial2DView(origin=origin, visual_bounds=
+    rrb.VisualBounds2D(x_range=LOOP_BOUNDS[:2], y_range=LOOP_BOUNDS[2:]))``."""
+    def tr(v, log):
+        v = np.asarray(v, float)
+        return np.log10(np.where(v > 0, v, np.nan)) if log else v
+
+    xs = [tr(c[1], log_x) for c in curves]
+    ys = [tr(c[2], log_y) for c in curves]
+    lo_x, hi_x = np.nanmin([np.nanmin(x) for x in xs]), np.nanmax([np.nanmax(x) for x in xs])
+    lo_y, hi_y = np.nanmin([np.nanmin(y) for y in ys]), np.nanmax([np.nanmax(y) for y in ys])
+    tx = _log_ticks(lo_x, hi_x) if log_x else _ticks(lo_x, hi_x)
+    ty = _log_ticks(lo_y, hi_y) if log_y else _ticks(lo_y, hi_y)
+    x0, x1, y0, y1 = tx[0], tx[-1], ty[0], ty[-1]
+
+    def xy(xx, yy):   # scene coordinates: y grows downwards in a 2-D view
+        return np.c_[(xx - x0) / (x1 - x0) * LOOP_W, LOOP_H - (yy - y0) / (y1 - y0) * LOOP_H]
+
+    def label(v, log):
+        return f"{10.0 ** v:g}" if log else f"{v:g}"
+
+    grey, dark = (170, 170, 170), (70, 70, 70)
+    grid = [xy(np.array([v, v]), np.array([y0, y1])) for v in tx] + \
+           [xy(np.array([x0, x1]), np.array([v, v])) for v in ty]
+    log = rec.log
+    log(f"{origin}/axes/grid", rr.LineStrips2D(grid, colors=[dark], radii=[0.08], draw_order=0.0), static=True)
+    frame = xy(np.array([x0, x1, x1, x0, x0]), np.array([y0, y0, y1, y1, y0]))
+    log(f"{origin}/axes/frame", rr.LineStrips2D([frame], colors=[grey], radii=[0.18], draw_order=1.0), static=True)
+    log(f"{origin}/axes/ticks_x", rr.Points2D(xy(tx, np.full(len(tx), y0)) + [0.0, 3.0], radii=[0.01],
+                                               labels=[label(v, log_x) for v in tx], colors=[grey],
+                                               show_labels=True), static=True)
+    log(f"{origin}/axes/ticks_y", rr.Points2D(xy(np.full(len(ty), x0), ty) - [6.0, 0.0], radii=[0.01],
+                                               labels=[label(v, log_y) for v in ty], colors=[grey],
+                                               show_labels=True), static=True)
+    log(f"{origin}/axes/names", rr.Points2D([[LOOP_W / 2, LOOP_H + 9.0], [-9.0, -4.5]], radii=[0.01],
+                                             labels=[x_label, y_label], colors=[(230, 230, 230)],
+                                             show_labels=True), static=True)
+    for k, ((name, _, _, colour, width), x, y) in enumerate(zip(curves, xs, ys)):
+        ok = np.isfinite(x) & np.isfinite(y)
+        log(f"{origin}/curve{k}", rr.LineStrips2D([xy(x[ok], y[ok])], colors=[colour], radii=[width],
+                                                  draw_order=3.0 + k), static=True)
+    lx, ly = legend_at
+    log(f"{origin}/legend", rr.Points2D([[lx * LOOP_W, (ly + 0.12 * k) * LOOP_H] for k in range(len(curves))],
+                                         radii=[1.2], colors=[c[3] for c in curves], labels=[c[0] for c in curves],
+                                         show_labels=True, draw_order=9.0), static=True)
+
+
+def _log_ticks(lo: float, hi: float) -> np.ndarray:
+    """Decades (log10 values) covering [lo, hi], at most about 7 of them."""
+    a, b = np.floor(lo), np.ceil(hi)
+    if b <= a:
+        b = a + 1
+    step = max(1.0, np.ceil((b - a) / 7))
+    return np.arange(a, b + step / 2, step)
+
+
+def write_diagnosis(path: str | Path, *, t: np.ndarray, x: np.ndarray, u: np.ndarray, model_nominal: np.ndarray,
+                    model_augmented: np.ndarray, effect: str, validation: np.ndarray, frequency: np.ndarray,
+                    asd_before: np.ndarray, asd_after: np.ndarray, key: str,
+                    properties: dict[str, str] | None = None) -> Path:
+    """The diagnosis of a measured run as ``path`` (.rrd), with its blueprint: measured vs model
+    [nm], residual before/after [nm], residual spectrum (log-log) and the x-vs-u loop.
+
+    Plain arrays, SI: ``t`` [s], ``x`` measured displacement [m], ``u`` [V], the nominal and
+    augmented model displacements [m], ``validation`` (bool per sample), ``frequency`` [Hz] with
+    the residual's amplitude spectral densities before/after [m/sqrt(Hz)]. ``key`` names the
+    recording (its id is derived from it). Written as ``<name>.<pid>.partial`` and renamed."""
+    import os
+
+    path = Path(path)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.partial")
+    x0, x1, y0, y1 = LOOP_BOUNDS
+    bounds = rrb.VisualBounds2D(x_range=[x0, x1], y_range=[y0, y1])
+    bp = rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="measured vs model x [nm]", origin="/", contents=["/measured/x", "/model"]),
+                rrb.TimeSeriesView(name="residual model - measured [nm]", origin="/residual"),
+                rrb.TimeSeriesView(name="actuator voltage u [V]", origin="/measured/u"),
+            ),
+            rrb.Vertical(
+                rrb.Spatial2DView(name="residual spectrum (validation samples)", origin="/spectrum",
+                                  visual_bounds=bounds),
+                rrb.Spatial2DView(name="displacement vs voltage", origin="/loop", visual_bounds=bounds),
+            ),
+        ),
+        collapse_panels=True,
+    )
+    rec = rr.RecordingStream(APP_ID, recording_id=recording_id(key, "diagnosis"), send_properties=False)
+    try:
+        rec.save(str(tmp), default_blueprint=bp)
+        rec.send_property("diagnosis", rr.AnyValues(effect=effect, **(properties or {})))
+        idx = [rr.TimeColumn("time", duration=sig.time_ns(t).astype("timedelta64[ns]"))]
+        series = {
+            "/measured/x": (["x [nm]"], [PALETTE[0]], x[:, None] * 1e9),
+            "/measured/u": (["u [V]"], [PALETTE[1]], u[:, None]),
+            "/model": (["nominal [nm]", f"augmented: {effect} [nm]"], [PALETTE[3], PALETTE[2]],
+                       np.c_[model_nominal, model_augmented] * 1e9),
+            "/residual": (["before (nominal) [nm]", f"after ({effect}) [nm]"], [PALETTE[3], PALETTE[2]],
+                          np.c_[model_nominal - x, model_augmented - x] * 1e9),
+            "/segments": (["validation [-]"], [PALETTE[7]], np.asarray(validation, float)[:, None]),
+        }
+        for ent, (names, colours, data) in series.items():
+            rec.log(ent, rr.SeriesLines(names=names, colors=colours), static=True)
+            rec.send_columns(ent, indexes=idx, columns=rr.Scalars.columns(scalars=data))
+        f = np.asarray(frequency, float)
+        keep = f > 0
+        plot2d(rec, "/spectrum", [("before (nominal)", f[keep], np.asarray(asd_before)[keep] * 1e9, PALETTE[3], 0.3),
+                                  (f"after ({effect})", f[keep], np.asarray(asd_after)[keep] * 1e9, PALETTE[2], 0.3)],
+               x_label="frequency f [Hz]", y_label="residual ASD [nm/sqrt(Hz)]", log_x=True, log_y=True,
+               legend_at=(0.55, 0.08))
+        step = max(1, len(u) // 20000)
+        plot2d(rec, "/loop", [("measured", u[::step], x[::step] * 1e9, PALETTE[0], 0.3),
+                              (f"model ({effect})", u[::step], model_augmented[::step] * 1e9, PALETTE[3], 0.15)],
+               x_label="actuator voltage u [V]", y_label="displacement x [nm]", legend_at=(0.55, 0.72))
+        rec.flush()
+        rec.disconnect()
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    from .outdir import note_written
+
+    note_written(path)
+    return path
 
 
 def _ticks(lo: float, hi: float, n: int = 5) -> np.ndarray:
