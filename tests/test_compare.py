@@ -24,7 +24,7 @@ def test_identical_tables_pass():
 def test_changed_rms_fails_beyond_rtol(tmp_path):
     def scale(lines):
         cols = lines[0].split(",")
-        k = cols.index("rms_um")
+        k = cols.index("rms_nm") if "rms_nm" in cols else cols.index("rms_um")
         row = lines[1].split(",")
         row[k] = repr(float(row[k]) * 1.10)
         return [lines[0], ",".join(row), *lines[2:]]
@@ -47,3 +47,18 @@ def test_unreadable_input_exits_2(tmp_path):
     assert r.exit_code == 2 and "not a piezorun summary table" in r.output
     r = CliRunner().invoke(app, ["compare", str(COMMITTED), str(tmp_path / "nope.csv")])
     assert r.exit_code == 2 and "cannot read" in r.output
+
+
+def test_old_and_new_format_compare_in_nm(tmp_path):
+    """A table of RMS in µm at 4 digits (older format) against one in nm at full precision."""
+    new = tmp_path / "new.csv"
+    new.write_text("scenario,label,status,rms_nm,rms_measured_nm\nff,FF,ok,24.5213,25.1389\n"
+                   "iss,ISS,ok,4.02093,4.69871\n")
+    old = tmp_path / "old.csv"
+    old.write_text("scenario,label,status,rms_um,rms_measured_um\nff,FF,ok,0.02452,0.02514\n"
+                   "iss,ISS,ok,0.004021,0.004699\n")
+    r = CliRunner().invoke(app, ["compare", str(old), str(new), "--rtol", "1e-3"])
+    assert r.exit_code == 0 and "same within rtol" in r.output, r.output
+    far = tmp_path / "far.csv"
+    far.write_text(old.read_text().replace("0.02452", "0.02552"))
+    assert CliRunner().invoke(app, ["compare", str(far), str(new), "--rtol", "1e-3"]).exit_code == 1

@@ -58,7 +58,7 @@ def test_section_9_parameter_error_degrades_the_compensated_scenarios(table):
 def test_tables_are_written_and_deterministic(short, table, tmp_path):
     _, out = table
     csv = (out / "summary.csv").read_text()
-    assert csv.splitlines()[0].startswith("scenario,label,status,rms_um")
+    assert csv.splitlines()[0].startswith("scenario,label,status,rms_nm")
     assert "nan" not in csv.lower()
     run_table4(short, tmp_path, study=True)
     assert (tmp_path / "summary.csv").read_bytes() == (out / "summary.csv").read_bytes()

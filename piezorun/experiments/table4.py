@@ -8,15 +8,17 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 import numpy as np
+import pandas as pd
 
 from ..analysis.fig3 import LOOP_FINALS, LOOP_SIGNALS, voltage_charge_loop
 from .. import __version__
 from ..config import Config, config_hash
-from ..io.tables import atomic_write, to_csv, to_markdown
+from ..io.tables import write_table
 from .runner import ScenarioResult, run_scenario, scenario_errors
 from .scenarios import TABLE4, Scenario, parameter_error_study
 
-UM = 1e6  # metres -> micrometres, for the human-facing tables only
+NM = 1e9  # metres -> nanometres: the tables' unit for positions and errors (as the figures and viewer)
+UM = 1e6  # metres -> micrometres, for velocities [µm/s]
 PARAMS = (("alpha_hat", "alpha"), ("beta_hat", "beta"), ("gamma_hat", "gamma"), ("kq_hat", "K_q"), ("b0bar_hat", "b0bar"))
 # what the tables and figures read of a result (its recording holds every signal): whole signals,
 # and the estimates' final values
@@ -36,24 +38,25 @@ def _pct(r: ScenarioResult, name: str) -> float:
     return (r.final(name) / r.truth[name] - 1.0) * 100.0 if r.status == "ok" else math.nan
 
 
-def summary_rows(cfg: Config, results: Iterable[ScenarioResult]) -> tuple[list[str], list[list]]:
-    cols = ["scenario", "label", "status", "rms_um", "rms_measured_um", "paper_rms_um", "ratio_to_paper"]
-    cols += [f"{p}_err_pct" for p, _ in PARAMS]
-    cols += ["alpha_hat_per_V", "beta_hat_C_per_V", "gamma_hat_C_per_V2", "kq_hat_C_per_V", "b0bar_hat_m_per_s2C"]
-    cols += ["alpha_true_per_V", "beta_true_C_per_V", "gamma_true_C_per_V2", "kq_true_C_per_V", "b0bar_true_m_per_s2C"]
-    cols += ["seed", "message"]
+def summary_table(cfg: Config, results: Iterable[ScenarioResult]) -> pd.DataFrame:
+    """One row per scenario: RMS [nm] (true position and measured), Table 4's value, estimate
+    errors [%], final and true estimates [SI]."""
     rows = []
     for r in results:
         s = r.scenario
         paper = s.paper_rms
-        row = [s.name, s.label, r.status, r.rms * UM, r.rms_measured * UM, paper * UM if paper else None,
-               r.rms / paper if paper else None]
-        row += [_pct(r, p) for p, _ in PARAMS]
-        row += [r.final(p) for p, _ in PARAMS]
-        row += [r.truth[p] for p, _ in PARAMS]
-        row += [cfg.seed, r.message]
+        row = {"scenario": s.name, "label": s.label, "status": r.status, "rms_nm": r.rms * NM,
+               "rms_measured_nm": r.rms_measured * NM, "paper_rms_nm": paper * NM if paper else math.nan,
+               "ratio_to_paper": r.rms / paper if paper else math.nan}
+        row.update({f"{p}_err_pct": _pct(r, p) for p, _ in PARAMS})
+        row.update({f"{p}_{u}": r.final(p) for (p, _), u in zip(PARAMS, _SI_UNITS)})
+        row.update({f"{p.replace('_hat', '_true')}_{u}": r.truth[p] for (p, _), u in zip(PARAMS, _SI_UNITS)})
+        row.update({"seed": cfg.seed, "message": r.message})
         rows.append(row)
-    return cols, rows
+    return pd.DataFrame(rows)
+
+
+_SI_UNITS = ("per_V", "C_per_V", "C_per_V2", "C_per_V", "m_per_s2C")   # column suffixes of PARAMS
 
 
 def _du_sign_mismatch(r: ScenarioResult) -> float:
@@ -75,16 +78,17 @@ def _velocity_error(r: ScenarioResult) -> float:
     return float(np.sqrt(np.mean(e**2)))
 
 
-def study_rows(results: list[ScenarioResult]) -> tuple[list[str], list[list]]:
-    cols = ["scenario", "label", "status", "rms_um", "degradation", "du_sign_mismatch_pct", "velocity_err_rms_um_per_s"]
+def study_table(results: list[ScenarioResult]) -> pd.DataFrame:
+    """Section 9: RMS [nm], degradation against exact estimates, du/dt sign mismatch [%], velocity
+    error RMS [µm/s]."""
     exact = {r.scenario.name.replace("_exact", ""): r.rms for r in results if r.scenario.name.endswith("_exact")}
     rows = []
     for r in results:
         key = r.scenario.name.replace("_exact", "").replace("_err", "")
-        ref = exact.get(key, math.nan)
-        rows.append([r.scenario.name, r.scenario.label, r.status, r.rms * UM, r.rms / ref,
-                     _du_sign_mismatch(r), _velocity_error(r) * UM])
-    return cols, rows
+        rows.append({"scenario": r.scenario.name, "label": r.scenario.label, "status": r.status,
+                     "rms_nm": r.rms * NM, "degradation": r.rms / exact.get(key, math.nan),
+                     "du_sign_mismatch_pct": _du_sign_mismatch(r), "velocity_err_rms_um_per_s": _velocity_error(r) * UM})
+    return pd.DataFrame(rows)
 
 
 def checks(results: list[ScenarioResult]) -> list[tuple[str, bool, str]]:
@@ -96,7 +100,7 @@ def checks(results: list[ScenarioResult]) -> list[tuple[str, bool, str]]:
     ff, ffhc, iss, isshc = rms["ff"], rms["ff_hc"], rms["iss"], rms["iss_hc"]
     ok = all(math.isfinite(v) for v in (ff, ffhc, iss, isshc))
     out.append(("ordering FF > ISS > max(FF+HC, ISS+HC)", ok and ff > iss > max(ffhc, isshc),
-                f"{ff * UM:.4g} > {iss * UM:.4g} > max({ffhc * UM:.4g}, {isshc * UM:.4g}) um"))
+                f"{ff * NM:.4g} > {iss * NM:.4g} > max({ffhc * NM:.4g}, {isshc * NM:.4g}) nm"))
     out.append(("FF / (FF+HC) >= 10 (more than an order of magnitude)", ok and ff / ffhc >= 10, f"{ff / ffhc:.3g}"))
     out.append(("ISS+HC within 50 % of FF+HC", ok and abs(isshc / ffhc - 1) <= 0.5, f"{isshc / ffhc:.3g}"))
     for r in results:
@@ -177,29 +181,31 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
             hysteresis_loop(*voltage_charge_loop(ff, cfg.reference.frequency_hz), out / "fig3_loop.png",
                             label=ff.scenario.label)
     chk = checks(results)
-    cols, rows = summary_rows(cfg, results)
-    atomic_write(out / "summary.csv", to_csv(cols, rows))
-    md_cols = ["scenario", "RMS sim [um]", "RMS measured [um]", "Table 4 [um]", "sim/paper",
-               "alpha err [%]", "beta err [%]", "gamma err [%]", "K_q err [%]", "b0bar err [%]", "status"]
-    md_rows = [[r[0], r[3], r[4], r[5], r[6], r[7], r[8], r[9], r[10], r[11], r[2]] for r in rows]
+    md_cols = {"scenario": "scenario", "rms_nm": "RMS sim [nm]", "rms_measured_nm": "RMS measured [nm]",
+               "paper_rms_nm": "Table 4 [nm]", "ratio_to_paper": "sim/paper", "alpha_hat_err_pct": "alpha err [%]",
+               "beta_hat_err_pct": "beta err [%]", "gamma_hat_err_pct": "gamma err [%]",
+               "kq_hat_err_pct": "K_q err [%]", "b0bar_hat_err_pct": "b0bar err [%]", "status": "status"}
     r_ = cfg.reference
     notes = [
-        f"config `{cfg.name}`, seed {cfg.seed}; triangle {r_.amplitude * UM:g} um amplitude around "
-        f"{r_.offset * UM:g} um at {r_.frequency_hz:g} Hz; sample rate {cfg.daq.sample_rate_hz:g} Hz",
+        f"config `{cfg.name}`, seed {cfg.seed}; triangle {r_.amplitude * NM:g} nm amplitude around "
+        f"{r_.offset * NM:g} nm at {r_.frequency_hz:g} Hz; sample rate {cfg.daq.sample_rate_hz:g} Hz",
         f"RMS over t >= {cfg.experiment.warmup:g} s after the reference starts (estimates start "
         f"{cfg.identification.initial_error * 100:+g} % off and are identified online); 'sim' is the true "
         "stage position, 'measured' the interferometer minus the observer's bias estimate",
+        "summary.csv holds every number at full precision (RMS in nm, estimates in SI units); this table "
+        "rounds to 4 significant digits",
     ]
     notes += [f"{'PASS' if ok else 'FAIL'}: {name} ({detail})" for name, ok, detail in chk]
     notes += [f"{r.scenario.name}: {r.message}" for r in results if r.status != "ok"]
-    atomic_write(out / "summary.md", to_markdown(md_cols, md_rows, "Table 4: RMS tracking error", notes))
+    write_table(summary_table(cfg, results), out / "summary.csv", out / "summary.md", md_columns=md_cols,
+                title="Table 4: RMS tracking error", notes=notes)
     if study_res:
-        cols, rows = study_rows(study_res)
-        atomic_write(out / "parameter_error.csv", to_csv(cols, rows))
-        md = ["scenario", "label", "RMS [um]", "vs exact", "du/dt sign mismatch [%]", "velocity error RMS [um/s]", "status"]
-        mrows = [[r[0], r[1], r[3], r[4], r[5], r[6], r[2]] for r in rows]
+        md = {"scenario": "scenario", "label": "label", "rms_nm": "RMS [nm]", "degradation": "vs exact",
+              "du_sign_mismatch_pct": "du/dt sign mismatch [%]",
+              "velocity_err_rms_um_per_s": "velocity error RMS [µm/s]", "status": "status"}
         pct = cfg.experiment.parameter_error_study * 100
         note = [f"Section 9: every compensator/observer estimate {pct:+g} % off and frozen (no identification), "
                 "against the same scenario with exact estimates"]
-        atomic_write(out / "parameter_error.md", to_markdown(md, mrows, "Section 9: parameter error study", note))
+        write_table(study_table(study_res), out / "parameter_error.csv", out / "parameter_error.md", md_columns=md,
+                    title="Section 9: parameter error study", notes=note)
     return Table4Run(results, study_res, chk)

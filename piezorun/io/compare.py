@@ -1,4 +1,7 @@
-"""Compare two summary tables (CI gate): RMS per scenario within a relative tolerance."""
+"""Compare two summary tables (CI gate): RMS per scenario within a relative tolerance.
+
+Reads both formats: RMS in nm (``rms_nm``, ``rms_measured_nm``, full precision) and the older
+µm columns (``rms_um``, ``rms_measured_um``, 4 significant digits), compared in nm."""
 
 from __future__ import annotations
 
@@ -7,22 +10,27 @@ from pathlib import Path
 
 from .tables import read_csv
 
-RMS_COLUMNS = ("rms_um", "rms_measured_um")
+RMS_COLUMNS = ("rms_nm", "rms_measured_nm")
+# older tables: column -> (the column it stands for, factor to nm)
+LEGACY = {"rms_um": ("rms_nm", 1e3), "rms_measured_um": ("rms_measured_nm", 1e3)}
 
 
 class CompareError(ValueError):
     """Unreadable input; one line naming the file."""
 
 
-def _load(path: Path) -> dict[str, dict[str, str]]:
+def _load(path: Path) -> tuple[dict[str, dict[str, str]], dict[str, tuple[str, float]]]:
+    """Rows by scenario, and for each RMS column the file's column and its factor to nm."""
     try:
         cols, rows = read_csv(path)
-    except (OSError, UnicodeDecodeError) as exc:
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise CompareError(f"{path}: cannot read: {exc}") from None
+    where = {c: (c, 1.0) for c in RMS_COLUMNS if c in cols}
+    where.update({new: (old, f) for old, (new, f) in LEGACY.items() if old in cols and new not in where})
     for c in ("scenario", *RMS_COLUMNS):
-        if c not in cols:
+        if c not in cols and c not in where:
             raise CompareError(f"{path}: not a piezorun summary table (no column '{c}')")
-    return {r["scenario"]: r for r in rows}
+    return {r["scenario"]: r for r in rows}, where
 
 
 def _num(path: Path, scenario: str, col: str, text: str) -> float:
@@ -37,7 +45,7 @@ def _num(path: Path, scenario: str, col: str, text: str) -> float:
 def compare_tables(a: str | Path, b: str | Path, rtol: float) -> tuple[list[str], bool]:
     """Printable lines and whether every RMS agrees within rtol and the scenario sets match."""
     a, b = Path(a), Path(b)
-    ta, tb = _load(a), _load(b)
+    (ta, wa), (tb, wb) = _load(a), _load(b)
     lines = [f"{'scenario':<14}" + "".join(f"{c + ' A':>18}{c + ' B':>18}{'rel diff':>10}" for c in RMS_COLUMNS)]
     same = True
     for sc in sorted(set(ta) | set(tb), key=lambda s: (s not in ta, s)):
@@ -47,7 +55,8 @@ def compare_tables(a: str | Path, b: str | Path, rtol: float) -> tuple[list[str]
             continue
         line = f"{sc:<14}"
         for c in RMS_COLUMNS:
-            va, vb = _num(a, sc, c, ta[sc][c]), _num(b, sc, c, tb[sc][c])
+            va = _num(a, sc, wa[c][0], ta[sc][wa[c][0]]) * wa[c][1]
+            vb = _num(b, sc, wb[c][0], tb[sc][wb[c][0]]) * wb[c][1]
             if math.isnan(va) and math.isnan(vb):
                 rel, ok = 0.0, True
             elif math.isnan(va) or math.isnan(vb):
