@@ -142,8 +142,9 @@ def run_table4(
 
     Per Table 4 scenario: ``<name>.rrd`` and ``<name>.mcap`` (every ``record_every``-th
     sample; tables always use every sample). Then summary.csv/.md, parameter_error.*,
-    fig_time_series.png and fig3_loop.png. Tables are written last, so an interrupted
-    run never leaves a new table beside unfinished recordings.
+    fig_time_series.png/.svg and fig3_loop.png/.svg. Tables are written last, so an interrupted
+    run never leaves a new table beside unfinished recordings. ``out`` is held for the run
+    (io.outdir.RunFolder: OutputBusyError if another run holds it; manifest.json).
     """
     out = Path(out)
     from ..io.outdir import RunFolder
