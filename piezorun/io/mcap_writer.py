@@ -10,8 +10,8 @@ is touched and no module is patched. Layout: magic, header, schema, channel and 
 records, then zstd chunks (level ``LEVEL``) of whole messages, each followed by its message
 index; the summary repeats schema and channel and holds statistics, chunk and metadata indexes
 and summary offsets. log_time = publish_time = ``log_start_ns`` + simulation time [ns]
-(``log_start_ns`` = 0 by default, so the same run gives the same bytes). Written and tested
-with mcap 1.6 (``mcap>=1.2,<2``: the record classes used exist since 1.0).
+(``log_start_ns`` = 0 by default, so the same run gives the same bytes). Tested with mcap
+1.6.0 only (pin ``mcap>=1.6,<2``).
 """
 
 from __future__ import annotations
