@@ -53,3 +53,11 @@ def configure_process() -> None:
     numba = sys.modules.get("numba")
     if numba is not None:   # numba read the environment at its import
         numba.config.CACHE_DIR = path
+
+
+def load(path):
+    """A recording (.mcap or .rrd) as a pandas DataFrame: ``t`` [s] and every signal in SI units
+    (``df.attrs["units"]``). See :func:`piezorun.io.load.load`."""
+    from .io.load import load as _load
+
+    return _load(path)
