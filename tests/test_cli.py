@@ -174,7 +174,6 @@ def test_simulate_out_is_the_old_name_of_csv(tmp_path):
 
 
 def test_export_calls_the_loader(tmp_path):
-    pytest.importorskip("piezorun.io.load")
     from piezorun import config
     from piezorun.experiments.scenarios import by_name
     from piezorun.experiments.table4 import run_table4
@@ -189,14 +188,9 @@ def test_export_calls_the_loader(tmp_path):
         assert (tmp_path / "x" / f"ff.{fmt}").stat().st_size > 0
 
 
-def test_export_without_the_loader_is_one_line(tmp_path):
-    try:
-        import piezorun.io.load  # noqa: F401
-    except ImportError:
-        r = CliRunner().invoke(app, ["export", str(tmp_path / "f.mcap"), "--to", "csv"])
-        assert r.exit_code == 2 and r.output.startswith("error: export: ") and len(r.output.splitlines()) == 1
-    else:
-        pytest.skip("piezorun.io.load exists: test_export_calls_the_loader covers the command")
+def test_export_of_a_missing_file_is_one_line(tmp_path):
+    r = CliRunner().invoke(app, ["export", str(tmp_path / "f.mcap"), "--to", "csv"])
+    assert r.exit_code == 2 and r.output.startswith("error: ") and len(r.output.splitlines()) == 1
 
 
 # ------------------------------------------------------------------ process settings

@@ -158,7 +158,7 @@ def _finite_table(path: Path) -> list[dict]:
         for col, cell in row.items():
             assert cell.strip().lower() not in ("nan", "inf", "-inf", "+inf"), (col, row)
         if row["status"] == "ok":
-            for col in ("rms_um", "rms_measured_um"):
+            for col in ("rms_nm", "rms_measured_nm"):
                 assert row[col] != "" and math.isfinite(float(row[col])), (col, row)
     return rows
 

@@ -20,10 +20,8 @@ def export(
     out: Annotated[Optional[Path], typer.Option(help="output folder [default: the recording's folder]")] = None,
 ) -> None:
     """Write FILE's signals as one table, FILE's name with .parquet or .csv, one column per signal."""
-    try:
-        from ..io.load import export as export_table
-    except ImportError:
-        fail("export: this piezorun has no recording loader (piezorun.io.load)")
+    from ..io.load import export as export_table
+
     folder = writable_dir(out if out is not None else file.parent)
     target = folder / f"{file.stem}.{to.value}"
     try:

@@ -26,15 +26,19 @@ def view(
     import shutil
     import subprocess
 
-    if scenario:
-        files = [run_dir / f"{s.value}.rrd" for s in scenario]
-        missing = [f.name for f in files if not f.is_file()]
-        if missing:
-            fail(f"{run_dir}: no recording {', '.join(missing)} (run `piezorun run CONFIG` with recording on)")
-    else:
-        files = [f for f in sorted(run_dir.glob("*.rrd")) if not f.name.startswith(".")]
-        if not files:
-            fail(f"{run_dir}: no .rrd recordings (run `piezorun run CONFIG` with recording on)")
+    from ..io.outdir import listing
+
+    files, notes = [], []
+    for name in ([s.value for s in scenario] if scenario else [None]):
+        found, why = listing(run_dir, ".rrd", name)
+        files += found
+        notes += [n for n in why if n not in notes]
+        if name is not None and not found:
+            fail(f"{run_dir}: no recording {name}.rrd of this run (run `piezorun run CONFIG` with recording on)")
+    if not files:
+        fail(f"{run_dir}: no .rrd recordings (run `piezorun run CONFIG` with recording on)")
+    for n in notes:
+        typer.echo(f"warning: {n}", err=True)
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) and sys.platform.startswith("linux"):
         typer.echo("no display here. Open the recordings on a machine with one:")
