@@ -117,7 +117,7 @@ def test_batch_positions_equal_the_one_column_simulation():
 
 def test_drift_hat_functions():
     """drift_basis: hat j is max(0, 1 - |s - j|) on the knot coordinate s, j = 1..knots."""
-    from piezorun.plant.effects import drift_basis
+    from piezorun.analysis.bases import drift_basis
 
     t = np.linspace(0.3, 7.9, 1001)
     for knots in (1, 4, 7):

@@ -6,28 +6,23 @@ fixed hysteresis rate a, q_h is linear in b and in its initial value q_h0, so
     x = p1 W u + p2 W h1 + p3 W h0 + x_off,   p1 = b0bar c, p2 = b0bar b, p3 = b0bar q_h0,
 
 with h1 the q_h path for b = 1, q_h0 = 0 and h0 = exp(-a sum|du|) the decay of q_h0. The
-simulator (with the true parameters) and the diagnosis fit (variable projection: a, a0bar,
-a1 nonlinear, the p's linear) use this one model. It is integrated on a grid ``fine`` times
-finer than the samples: the recorded u is sampled, and at the sample rate alone sharp
-voltage changes leave model error that looks like an effect.
+diagnosis fit (variable projection: a, a0bar, a1 nonlinear, the p's linear) uses this model; it is
+tested against the truth plant (the chain of daq/chain.py, which ``piezorun simulate`` runs) on the
+same actuator voltage (tests/test_truth_model.py). It is integrated on a grid ``fine`` times finer
+than the samples: the recorded u is sampled, and at the sample rate alone sharp voltage changes
+leave model error that looks like an effect.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..plant.effects import actuator_fine, delay_samples, mode
+from ..lti import interpolate, lowpass, positions, state_space
 from ..plant.hysteresis import qh_path
-from ..plant.mechanics import positions, state_space
-
-
-def to_fine(u: np.ndarray, fine: int) -> np.ndarray:
-    """Linear interpolation onto a grid ``fine`` times finer (sample k at index k*fine)."""
-    n = len(u)
-    grid = np.arange((n - 1) * fine + 1) / fine
-    return np.interp(grid, np.arange(n), u)
+from ..plant.parameters import StageParams
 
 
 @dataclass(frozen=True)
@@ -38,11 +33,30 @@ class Drive:
     bandwidth_hz: float = 0.0
 
 
+def delay_samples(u: np.ndarray, samples: int) -> np.ndarray:
+    """u delayed by whole samples, holding the first value."""
+    if samples <= 0:
+        return np.asarray(u, dtype=float)
+    return np.concatenate([np.full(samples, u[0]), u[:-samples]])
+
+
+def actuator_fine(u_fine: np.ndarray, h: float, bandwidth_hz: float) -> np.ndarray:
+    """Amplifier first-order bandwidth on the fine grid of step h [s] (no-op for bandwidth 0)."""
+    if bandwidth_hz <= 0:
+        return u_fine
+    return lowpass(u_fine, h, 1.0 / (2 * math.pi * bandwidth_hz))
+
+
 def drive_path(u: np.ndarray, T: float, fine: int, drive: Drive = Drive()) -> tuple[np.ndarray, np.ndarray]:
     """(u_act on the fine grid [V], its total variation sum |du| from the start [V]) for commanded u."""
     h = T / fine
-    uf = actuator_fine(to_fine(delay_samples(np.asarray(u, dtype=float), drive.delay), fine), h, drive.bandwidth_hz)
-    return uf, np.cumsum(np.abs(np.diff(uf, prepend=uf[0])))
+    uf = actuator_fine(interpolate(delay_samples(np.asarray(u, dtype=float), drive.delay), fine), h, drive.bandwidth_hz)
+    return uf, total_variation(uf)
+
+
+def total_variation(uf: np.ndarray) -> np.ndarray:
+    """Total variation sum |du| of a grid signal from its start [V]."""
+    return np.cumsum(np.abs(np.diff(uf, prepend=uf[0])))
 
 
 def charge_columns(uf: np.ndarray, variation: np.ndarray, a: float) -> np.ndarray:
@@ -67,13 +81,13 @@ def mechanics(cols: np.ndarray, h: float, a0bar: float, a1: float, fine: int) ->
     return positions(A, B, h, cols, X0, fine)
 
 
-def displacement_basis(u, T, fine, a, a0bar, a1, drive: Drive = Drive()) -> np.ndarray:
-    """(n, 3) displacement columns W u, W h1, W h0 at the samples."""
-    cols, h = charge_basis(u, T, fine, a, drive)
-    return mechanics(cols, h, a0bar, a1, fine)
+def products(p: StageParams) -> np.ndarray:
+    """The model's linear parameters (p1, p2, p3) = (b0bar c, b0bar b, b0bar q_h0) of unit ``p`` [m/(s^2 V), m/(s^2 V), m/s^2]."""
+    return np.array([p.b0bar * p.c, p.b0bar * p.b, p.b0bar * p.qh0])
 
 
-def resonance_basis(u, T, fine, a, f_hz, zeta, drive: Drive = Drive()) -> np.ndarray:
-    """(n, 2) columns of a second mode driven by u_act and h1 (unit DC gain), at the samples."""
-    cols, h = charge_basis(u, T, fine, a, drive)
-    return mode(cols[:, :2], h, f_hz, zeta, fine)
+def displacement(uf: np.ndarray, h: float, fine: int, p: StageParams) -> np.ndarray:
+    """The model's displacement b0bar W(s) q [m] of unit ``p`` for the actuator voltage uf [V] on a grid of
+    step h [s] (linear between its points), at every ``fine``-th point, starting at equilibrium."""
+    cols = charge_columns(uf, total_variation(uf), p.a)
+    return mechanics(cols, h, p.a0bar, p.a1, fine) @ products(p)

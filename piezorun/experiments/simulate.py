@@ -1,22 +1,37 @@
-"""`piezorun simulate`: a measured run (t, u, x, i) from the simulated stage and sensors.
+"""`piezorun simulate`: a measured run (t, u, x, i) of the truth plant, recorded as a lab would.
 
-The truth unit differs from Tables 1/3 by a few percent (``measurement.spread``) and starts
-with some hysteretic charge; it may carry one effect of plant/effects.py. The file holds
-only what a lab records: time, commanded actuator voltage, measured displacement and
-(optionally) current, nothing about the truth.
+The truth plant is the one the closed loop runs against: an open-loop run of the compiled chain
+(daq/chain.py: DAC, drive, stage (15)+(6) with the effect, sensors with noise and bias, ADC) on a
+unit that differs from Tables 1/3 by a few percent (``measurement.spread``) and starts with some
+hysteretic charge. The measured run's DAQ (:func:`recording_config`): the signal generator updates
+the DAC ``measurement.fine`` times per recorded sample, joining its samples linearly, and the plant
+is integrated on that grid; the recording keeps every ``fine``-th sample of the actuator voltage
+command (DAC output times amplifier gain), the interferometer and the current sensor. The file holds
+only what a lab records: nothing about the truth.
+
+The effect of ``[measurement.effect]`` runs in the chain (creep, second mode, amplifier bandwidth,
+drift and pickup through its effect path); the loop delay of ``actuator_dynamics`` is a delay of
+the DAC command behind the recorded one; ``sensor_quadratic`` is a nonlinearity of the
+interferometer, applied to its reading.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
-from ..analysis.model import Drive, charge_basis, mechanics, resonance_basis
-from ..config import Config, ExcitationConfig, MeasurementConfig
-from ..plant import effects as fx
+from ..config import Config, ExcitationConfig, MeasurementConfig, from_dict
+from ..daq.chain import N_SIG, SIGNALS, ChainModel, SensorErrors, _open_loop, dac_command
+from ..lti import interpolate
+from ..plant.hysteresis import original_from_modified
 from ..plant.parameters import StageParams
+
+CHAIN_EFFECTS = ("creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance")
+# the unit rests at the first voltage this long before the recording starts: the transient of its
+# initial hysteretic charge (mechanics, second mode; time constants of a few ms) decays
+REST = 0.1            # s
+SENSOR_QUADRATIC_SCALE = 1e-6   # m: sensor_quadratic's x^2 is per micrometre
 
 
 def excitation(segments: list[ExcitationConfig], fs: float, rng: np.random.Generator) -> np.ndarray:
@@ -53,79 +68,69 @@ def excitation(segments: list[ExcitationConfig], fs: float, rng: np.random.Gener
     return np.concatenate(parts)
 
 
-@dataclass(frozen=True)
-class Truth:
-    """The simulated unit (SI)."""
-
-    a0bar: float
-    a1: float
-    b0bar: float
-    a: float
-    b: float
-    c: float
-    qh0: float
-    x_bias: float
-    i_bias: float
-
-
-def truth_unit(cfg: Config, m: MeasurementConfig, rng: np.random.Generator) -> Truth:
+def truth_unit(cfg: Config, m: MeasurementConfig, rng: np.random.Generator) -> StageParams:
+    """The simulated unit: Tables 1/3 with each of a, b, c, a0bar, a1, b0bar off by up to
+    ``m.spread`` and q_h(0) up to ``m.qh0_fraction`` of b/a."""
     p = StageParams.from_config(cfg)
-    a, b, c = p.abc
     s = lambda: 1.0 + m.spread * rng.uniform(-1, 1)  # noqa: E731
-    a_t, c_t = a * s(), c * s()
-    b_t = min(b * s(), 0.45 * c_t)  # keep gamma/alpha < 2 beta (section 2.3)
-    return Truth(
-        a0bar=p.a0bar * s(), a1=p.a1 * s(), b0bar=p.b0bar * s(), a=a_t, b=b_t, c=c_t,
+    a_t, c_t = p.a * s(), p.c * s()
+    b_t = min(p.b * s(), 0.45 * c_t)  # keep gamma/alpha < 2 beta (section 2.3)
+    alpha, beta, gamma = original_from_modified(a_t, b_t, c_t)
+    return StageParams(
+        b0=p.b0, a0=p.a0, Ca=p.Ca, Ka=p.Ka,
+        a0bar=p.a0bar * s(), a1=p.a1 * s(), b0bar=p.b0bar * s(), alpha=alpha, beta=beta, gamma=gamma,
         qh0=m.qh0_fraction * rng.uniform(-1, 1) * b_t / a_t,
-        x_bias=cfg.sensors.interferometer.bias, i_bias=cfg.sensors.current.bias,
     )
 
 
-def simulate_run(cfg: Config, seed: int | None = None) -> tuple[dict[str, np.ndarray], Truth]:
-    """(columns t, u, x[, i], truth) of a measured run of ``cfg.measurement``."""
+def recording_config(cfg: Config) -> Config:
+    """The chain's config for a measured run of ``cfg``: the DAQ updates the DAC and integrates the
+    plant at ``measurement.fine`` x ``measurement.sample_rate_hz`` with one substep (so the actuator
+    voltage is linear between the generator's samples); converters, filters, amplifier and sensors
+    as in ``cfg``; the measurement's effect, if the chain runs it, as the plant effect (its delay is
+    simulate's: see :func:`simulate_run`)."""
+    m = cfg.measurement
+    d = cfg.model_dump()
+    d["daq"]["sample_rate_hz"] = m.sample_rate_hz * m.fine
+    d["daq"]["substeps"] = 1
+    e = m.effect
+    d["plant_effect"] = ({**e.model_dump(), "actuator_delay": 0} if e.name in CHAIN_EFFECTS else None)
+    return from_dict(d, f"{cfg.name} (measured-run DAQ)")
+
+
+def simulate_run(cfg: Config, seed: int | None = None) -> tuple[dict[str, np.ndarray], StageParams]:
+    """(columns t [s], u [V], x [m][, i [A]], the truth unit) of a measured run of ``cfg.measurement``."""
     m = cfg.measurement
     if m is None:
         raise ValueError("the config has no [measurement] section")
-    rng = np.random.default_rng(cfg.seed if seed is None else seed)
-    fs = m.sample_rate_hz
-    T = 1.0 / fs
+    seed = cfg.seed if seed is None else seed
+    rng = np.random.default_rng([seed, 1])   # excitation and unit; the chain's noise has its own stream
+    fs, R = m.sample_rate_hz, m.fine
     u = excitation(m.excitation, fs, rng)
     n = len(u)
-    t = np.arange(n) * T
-    tr = truth_unit(cfg, m, rng)
-    e = m.effect
-    drive = Drive(e.actuator_delay, e.actuator_bandwidth_hz) if e.name == "actuator_dynamics" else Drive()
-    cols, h = charge_basis(u, T, m.fine, tr.a, drive)
-    q_fine = tr.c * cols[:, 0] + tr.b * cols[:, 1] + tr.qh0 * cols[:, 2]
-    xb = mechanics(q_fine[:, None], h, tr.a0bar, tr.a1, m.fine)[:, 0] * tr.b0bar
-    x = xb.copy()
-    static_gain = tr.b0bar * (tr.c - tr.b) / tr.a0bar   # ~ m/V for small loops
-    if e.name == "creep":
-        x += fx.creep(u, T, [g * static_gain for g in e.creep_gains], e.creep_taus)
-    elif e.name == "second_resonance":
-        r = resonance_basis(u, T, m.fine, tr.a, e.resonance_hz, e.resonance_zeta, drive)
-        # the second mode sees the same charge: c u + b h1 (q_h0's decay is negligible here)
-        x += e.resonance_gain * tr.b0bar / tr.a0bar * (tr.c * r[:, 0] + tr.b * r[:, 1])
-    elif e.name == "drift":
-        walk = np.cumsum(rng.standard_normal(n)) * e.drift_walk * math.sqrt(T)
-        x += walk + e.drift_quadratic * ((t - t[0]) / max(t[-1] - t[0], T)) ** 2
-    elif e.name == "periodic_disturbance":
-        phases = rng.uniform(0, 2 * np.pi, len(e.pickup_amplitudes))
-        x += fx.periodic(t, e.pickup_hz, e.pickup_amplitudes, phases)
-    elif e.name == "sensor_quadratic":
-        x += e.quadratic * x**2 / 1e-6
-    s_x = cfg.sensors.interferometer
-    sigma_x = s_x.noise_density * math.sqrt(fs / 2)
-    x_meas = x + tr.x_bias + sigma_x * rng.standard_normal(n)
-    lsb = cfg.daq.adc.lsb * abs(s_x.gain)
-    x_meas = np.round(x_meas / lsb) * lsb
-    out = {"t": t, "u": u, "x": x_meas}
+    truth = truth_unit(cfg, m, rng)
+    rc = recording_config(cfg)
+    model = ChainModel.from_config(rc, truth, rc.plant_effect)
+    rest = max(int(math.ceil(REST * fs * R)), 1)
+    # chain sample j ends at (j + 1) T_chain; recorded sample k is chain sample rest - 1 + k R
+    cmd = np.concatenate([np.full(rest - 1, u[0]), interpolate(u, R)])
+    at = rest - 1 + R * np.arange(n)
+    v_cmd = dac_command(model, cmd)
+    v = v_cmd
+    if m.effect.name == "actuator_dynamics" and m.effect.actuator_delay > 0:
+        lag = m.effect.actuator_delay * R
+        v = np.concatenate([np.full(lag, v_cmd[0]), v_cmd[:-lag]])
+    errors = SensorErrors.generate(rc, len(cmd), seed)
+    rec = np.empty((len(cmd), N_SIG))
+    _open_loop(v, model.pack(truth.qh0), errors.x, errors.i, errors.d, rec, np.empty(len(cmd)), model.T)
+    col = {name: k for k, (name, _) in enumerate(SIGNALS)}
+    x = model.gain_x * rec[at, col["adc_interferometer"]]
+    if m.effect.name == "sensor_quadratic":
+        x = x + m.effect.quadratic * x**2 / SENSOR_QUADRATIC_SCALE
+    out = {"t": np.arange(n) / fs, "u": model.amp_gain * v_cmd[at], "x": x}
     if m.record_current:
-        q = q_fine[:: m.fine]
-        i = np.diff(q, prepend=q[0]) / T
-        s_i = cfg.sensors.current
-        out["i"] = i + tr.i_bias + s_i.noise_density * math.sqrt(fs / 2) * rng.standard_normal(n)
-    return out, tr
+        out["i"] = model.gain_i * rec[at, col["adc_current"]]
+    return out, truth
 
 
 def random_effect(name: str, rng: np.random.Generator) -> dict:
@@ -154,8 +159,6 @@ def random_effect(name: str, rng: np.random.Generator) -> dict:
 
 def with_effect(cfg: Config, effect: dict, seed: int | None = None) -> Config:
     """``cfg`` with its measurement's truth effect (and optionally the seed) replaced."""
-    from ..config import from_dict
-
     d = cfg.model_dump()
     d["measurement"]["effect"] = effect
     if seed is not None:

@@ -1,14 +1,19 @@
-"""Physical effects beyond the paper's model, one implementation shared by the simulator and diagnosis.
+"""Physical effects beyond the paper's model in the truth plant.
 
-Each effect is a pure function of arrays on a uniform grid:
+The effects a diagnosis can name (``EFFECTS``) and how the truth plant runs them:
 
-- ``creep``: a sum of first-order creep elements on the drive, x_c = sum_i k_i LP_tau_i(u) [m]
+- ``creep``: first-order creep elements on the actuator voltage, x_c = sum_i k_i LP_tau_i(u_act) [m]
 - ``second_resonance``: a second, lightly damped mode driven by the same charge,
-  x_2 = k2 w2^2 / (s^2 + 2 zeta2 w2 s + w2^2) q~   [m per unit of q~]
-- ``actuator_dynamics``: the amplifier's first-order bandwidth with the capacitive load and a loop
+  x_2 = k2 b0bar/a0bar w2^2 / (s^2 + 2 zeta2 w2 s + w2^2) q   [m]
+- ``actuator_dynamics``: the amplifier's first-order bandwidth with the capacitive load, and a loop
   delay of whole samples between the commanded and the actuator voltage
-- ``drift``: slow sensor / thermal drift, not caused by the input [m]
+- ``drift``: slow thermal drift of the stage, not caused by the input [m]
 - ``periodic_disturbance``: mains pickup, harmonics of f0 [m]
+
+Creep, the second mode and the amplifier bandwidth run in the chain's substep kernel (daq/chain.py:
+``ChainModel.from_config`` with an effect, ``effects_substep``); the displacement not caused by the
+input is generated here (:func:`displacement_disturbance`). The bases the fit adds for each effect
+live in analysis/bases.py.
 """
 
 from __future__ import annotations
@@ -16,90 +21,22 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
-from .mechanics import positions, state_space
+from ..lti import lowpass  # noqa: F401  (moved to piezorun/lti.py; re-exported for old imports)
 
 EFFECTS = ("creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance")
 
-
-@njit(cache=True)
-def lowpass(u: np.ndarray, h: float, tau: float) -> np.ndarray:
-    """First-order low-pass 1/(1 + s tau) of a signal linear between grid points (exact)."""
-    out = np.empty(u.shape[0])
-    y = u[0]
-    out[0] = y
-    e = math.exp(-h / tau)
-    # exact response to a ramp between grid points
-    g1 = 1.0 - tau / h * (1.0 - e)
-    for k in range(1, u.shape[0]):
-        y = e * y + (1.0 - e) * u[k - 1] + g1 * (u[k] - u[k - 1])
-        out[k] = y
-    return out
+# Fit bases moved to analysis/bases.py. Old imports from here keep working until they are switched
+# (loaded on first use: plant/ must not import analysis/ when it is imported itself).
+_MOVED_TO_ANALYSIS = ("mode", "drift_basis", "periodic_basis")
 
 
-def creep(u: np.ndarray, h: float, gains, taus) -> np.ndarray:
-    """Creep displacement sum_i k_i LP_tau_i(u) [m] for u [V] on step h [s]; gains [m/V], taus [s]."""
-    out = np.zeros(len(u))
-    for k, tau in zip(gains, taus):
-        out += k * lowpass(np.asarray(u, dtype=float), h, tau)
-    return out
+def __getattr__(name: str):
+    if name in _MOVED_TO_ANALYSIS:
+        from ..analysis import bases
 
-
-def mode(x_in: np.ndarray, h: float, f_hz: float, zeta: float, every: int = 1) -> np.ndarray:
-    """Unit-DC-gain second-order mode w^2/(s^2 + 2 zeta w s + w^2) applied to a grid signal (FOH, exact),
-    starting at rest on its first value; every ``every``-th grid point. x_in may hold several columns."""
-    w = 2 * math.pi * f_hz
-    A, B = state_space(w * w, 2 * zeta * w, w * w)
-    X = np.asarray(x_in, dtype=float)
-    cols = X if X.ndim == 2 else X[:, None]
-    out = positions(A, B, h, cols, np.array([cols[0], np.zeros(cols.shape[1])]), every)
-    return out if X.ndim == 2 else out[:, 0]
-
-
-def second_resonance(q: np.ndarray, h: float, f_hz: float, zeta: float, gain: float) -> np.ndarray:
-    """Displacement of a second mode driven by q [m]: gain * mode(q)."""
-    return gain * mode(q, h, f_hz, zeta)
-
-
-def delay_samples(u: np.ndarray, samples: int) -> np.ndarray:
-    """u delayed by whole samples, holding the first value."""
-    if samples <= 0:
-        return np.asarray(u, dtype=float)
-    return np.concatenate([np.full(samples, u[0]), u[:-samples]])
-
-
-def actuator_fine(u_fine: np.ndarray, h: float, bandwidth_hz: float) -> np.ndarray:
-    """Amplifier first-order bandwidth on the fine grid (no-op for bandwidth 0)."""
-    if bandwidth_hz <= 0:
-        return u_fine
-    return lowpass(u_fine, h, 1.0 / (2 * math.pi * bandwidth_hz))
-
-
-def drift_basis(t: np.ndarray, knots: int):
-    """Piecewise-linear drift: hat functions on ``knots`` + 1 equally spaced knots, the first dropped
-    (the constant is the sensor bias, fitted separately) [-]; a sparse (n, knots) CSR matrix
-    (each point lies on two hats)."""
-    from scipy import sparse
-
-    s = (t - t[0]) / max(t[-1] - t[0], 1e-12) * knots
-    # hat j is 1 - |s - j| on [j - 1, j + 1]: point i has 1 - frac on hat idx, frac on hat idx + 1
-    idx = np.minimum(np.floor(s).astype(int), knots - 1)
-    frac = s - idx
-    rows = np.arange(len(t))
-    left = idx >= 1
-    r = np.r_[rows[left], rows]
-    c = np.r_[idx[left] - 1, idx]
-    v = np.r_[1.0 - frac[left], frac]
-    return sparse.csr_matrix((v, (r, c)), shape=(len(t), knots))
-
-
-def periodic_basis(t: np.ndarray, f0: float, harmonics: int) -> np.ndarray:
-    """sin/cos of k f0 for k = 1..harmonics [-]."""
-    cols = []
-    for k in range(1, harmonics + 1):
-        cols += [np.sin(2 * np.pi * k * f0 * t), np.cos(2 * np.pi * k * f0 * t)]
-    return np.stack(cols, axis=1)
+        return getattr(bases, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def periodic(t: np.ndarray, f0: float, amplitudes, phases) -> np.ndarray:

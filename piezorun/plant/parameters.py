@@ -40,10 +40,68 @@ class StageParams:
         return modified_from_original(self.alpha, self.beta, self.gamma)
 
     @property
+    def a(self) -> float:
+        """Hysteresis rate a = alpha of (15) [1/V]."""
+        return self.abc[0]
+
+    @property
+    def b(self) -> float:
+        """b = (gamma - alpha beta)/alpha of (15) [C/V]."""
+        return self.abc[1]
+
+    @property
+    def c(self) -> float:
+        """c = gamma/alpha of (15) [C/V]."""
+        return self.abc[2]
+
+    @property
     def qh_bound(self) -> float:
         """||q_h||_inf = b/a [C] (section 4)."""
         a, b, _ = self.abc
         return b / a
+
+    @property
+    def resonance_hz(self) -> float:
+        """Undamped natural frequency sqrt(a0bar)/(2 pi) of (6) [Hz]."""
+        return math.sqrt(self.a0bar) / (2 * math.pi)
+
+    @property
+    def damping(self) -> float:
+        """Damping ratio a1/(2 sqrt(a0bar)) of (6) [-]."""
+        return self.a1 / (2 * math.sqrt(self.a0bar))
+
+    def static_gain(self, kq: float) -> float:
+        """Static gain b0bar K_q / a0bar of (6) + (15) linearised with sensitivity K_q [m/V]."""
+        return self.b0bar * kq / self.a0bar
+
+    @property
+    def small_signal_gain(self) -> float:
+        """Static gain for a vanishing loop, b0bar (c - b)/a0bar = b0bar beta/a0bar [m/V]:
+        K_q of (19) tends to c - b = beta as the loop shrinks."""
+        return self.static_gain(self.c - self.b)
+
+    def kq(self, u_min: float, u_max: float) -> float:
+        """K_q of (19) on the periodic loop between u_min and u_max [V] [C/V]."""
+        from .hysteresis import kq_cycle
+
+        return kq_cycle(u_min, u_max, *self.abc)
+
+    def operating_kq(self, y_min: float, y_max: float, iterations: int = 50) -> tuple[float, float, float]:
+        """K_q of (19) for the loop a triangle between y_min and y_max [m] drives.
+
+        The voltage range follows from the static gain b0bar K_q / a0bar, which itself depends on
+        K_q: a fixed point, found by iteration. Returns (K_q [C/V], u_min, u_max [V]).
+        """
+        kq = self.beta
+        for _ in range(iterations):
+            g = self.static_gain(kq)
+            um, uM = y_min / g, y_max / g
+            kq = self.kq(um, uM)
+        return kq, um, uM
+
+    def operating_gain(self, y_min: float, y_max: float) -> float:
+        """Static gain b0bar K_q / a0bar on the loop between y_min and y_max [m] [m/V]."""
+        return self.static_gain(self.operating_kq(y_min, y_max)[0])
 
     @property
     def charge_gain_linear(self) -> float:
@@ -67,17 +125,5 @@ class StageParams:
 
 
 def operating_kq(p: StageParams, y_min: float, y_max: float, iterations: int = 50) -> tuple[float, float, float]:
-    """K_q of (19) for the loop a triangle between y_min and y_max [m] drives.
-
-    The voltage range follows from the static gain b0bar K_q / a0bar, which itself
-    depends on K_q: a fixed point, found by iteration. Returns (K_q [C/V], u_min, u_max [V]).
-    """
-    from .hysteresis import kq_cycle
-
-    a, b, c = p.abc
-    kq = p.beta
-    for _ in range(iterations):
-        g = p.b0bar * kq / p.a0bar
-        um, uM = y_min / g, y_max / g
-        kq = kq_cycle(um, uM, a, b, c)
-    return kq, um, uM
+    """K_q of (19) for the loop a triangle between y_min and y_max [m] drives: ``p.operating_kq``."""
+    return p.operating_kq(y_min, y_max, iterations)
