@@ -9,8 +9,9 @@ is integrated on that grid; the recording keeps every ``fine``-th sample of the 
 command (DAC output times amplifier gain), the interferometer and the current sensor. The file holds
 only what a lab records: nothing about the truth.
 
-The effect of ``[measurement.effect]`` runs in the chain (creep, second mode, amplifier bandwidth,
-drift and pickup through its effect path); the loop delay of ``actuator_dynamics`` is a delay of
+The effect of ``[measurement.effect]`` runs in the chain: creep, the second mode and the amplifier
+bandwidth in its substep; drift and pickup (plant/effects.displacement_disturbance, over the
+recording) as its displacement disturbance. The loop delay of ``actuator_dynamics`` is a delay of
 the DAC command behind the recorded one; ``sensor_quadratic`` is a nonlinearity of the
 interferometer, applied to its reading.
 """
@@ -18,16 +19,18 @@ interferometer, applied to its reading.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
 from ..config import Config, ExcitationConfig, MeasurementConfig, from_dict
 from ..daq.chain import N_SIG, SIGNALS, ChainModel, SensorErrors, _open_loop, dac_command
 from ..lti import interpolate
+from ..plant.effects import displacement_disturbance
 from ..plant.hysteresis import original_from_modified
 from ..plant.parameters import StageParams
 
-CHAIN_EFFECTS = ("creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance")
+NOISE_STREAM = 2     # the sensor noise's seed: SeedSequence([seed, NOISE_STREAM])
 # the unit rests at the first voltage this long before the recording starts: the transient of its
 # initial hysteretic charge (mechanics, second mode; time constants of a few ms) decays
 REST = 0.1            # s
@@ -83,18 +86,18 @@ def truth_unit(cfg: Config, m: MeasurementConfig, rng: np.random.Generator) -> S
     )
 
 
-def recording_config(cfg: Config) -> Config:
+def recording_config(cfg: Config, seed: int | None = None) -> Config:
     """The chain's config for a measured run of ``cfg``: the DAQ updates the DAC and integrates the
     plant at ``measurement.fine`` x ``measurement.sample_rate_hz`` with one substep (so the actuator
     voltage is linear between the generator's samples); converters, filters, amplifier and sensors
-    as in ``cfg``; the measurement's effect, if the chain runs it, as the plant effect (its delay is
-    simulate's: see :func:`simulate_run`)."""
+    as in ``cfg``; the seed of the sensor noise derived from ``seed`` (default ``cfg.seed``), a stream
+    of its own. The measurement's effect is passed to the chain by :func:`simulate_run`."""
     m = cfg.measurement
     d = cfg.model_dump()
     d["daq"]["sample_rate_hz"] = m.sample_rate_hz * m.fine
     d["daq"]["substeps"] = 1
-    e = m.effect
-    d["plant_effect"] = ({**e.model_dump(), "actuator_delay": 0} if e.name in CHAIN_EFFECTS else None)
+    d["seed"] = int(np.random.SeedSequence([cfg.seed if seed is None else seed, NOISE_STREAM]).generate_state(1)[0])
+    d["plant_effect"] = None
     return from_dict(d, f"{cfg.name} (measured-run DAQ)")
 
 
@@ -104,29 +107,34 @@ def simulate_run(cfg: Config, seed: int | None = None) -> tuple[dict[str, np.nda
     if m is None:
         raise ValueError("the config has no [measurement] section")
     seed = cfg.seed if seed is None else seed
-    rng = np.random.default_rng([seed, 1])   # excitation and unit; the chain's noise has its own stream
+    rng = np.random.default_rng(seed)   # excitation, unit, then the effect's disturbance
     fs, R = m.sample_rate_hz, m.fine
     u = excitation(m.excitation, fs, rng)
     n = len(u)
     truth = truth_unit(cfg, m, rng)
-    rc = recording_config(cfg)
-    model = ChainModel.from_config(rc, truth, rc.plant_effect)
+    rc = recording_config(cfg, seed)
+    e = m.effect
+    model = ChainModel.from_config(rc, truth, e)
     rest = max(int(math.ceil(REST * fs * R)), 1)
-    # chain sample j ends at (j + 1) T_chain; recorded sample k is chain sample rest - 1 + k R
+    # chain sample j ends on plant node j + 1; recorded sample k is chain sample rest - 1 + k R
     cmd = np.concatenate([np.full(rest - 1, u[0]), interpolate(u, R)])
     at = rest - 1 + R * np.arange(n)
     v_cmd = dac_command(model, cmd)
     v = v_cmd
-    if m.effect.name == "actuator_dynamics" and m.effect.actuator_delay > 0:
-        lag = m.effect.actuator_delay * R
+    if e.name == "actuator_dynamics" and e.actuator_delay > 0:
+        lag = e.actuator_delay * R
         v = np.concatenate([np.full(lag, v_cmd[0]), v_cmd[:-lag]])
-    errors = SensorErrors.generate(rc, len(cmd), seed)
+    errors = SensorErrors.generate(rc, len(cmd))
+    if model.disturbance:
+        # the stage's drift or pickup over the recording (the unit rests undisturbed before it)
+        d = displacement_disturbance(e, len(cmd) + 1 - rest, model.h, rng)
+        errors = replace(errors, d=np.concatenate([np.zeros(rest), d]))
     rec = np.empty((len(cmd), N_SIG))
     _open_loop(v, model.pack(truth.qh0), errors.x, errors.i, errors.d, rec, np.empty(len(cmd)), model.T)
     col = {name: k for k, (name, _) in enumerate(SIGNALS)}
     x = model.gain_x * rec[at, col["adc_interferometer"]]
-    if m.effect.name == "sensor_quadratic":
-        x = x + m.effect.quadratic * x**2 / SENSOR_QUADRATIC_SCALE
+    if e.name == "sensor_quadratic":
+        x = x + e.quadratic * x**2 / SENSOR_QUADRATIC_SCALE
     out = {"t": np.arange(n) / fs, "u": model.amp_gain * v_cmd[at], "x": x}
     if m.record_current:
         out["i"] = model.gain_i * rec[at, col["adc_current"]]

@@ -1,0 +1,101 @@
+"""piezorun/lti.py: discretisations against their integral definitions, every compiled kernel against a
+plain matrix form of its recursion (1e-12), series against the product of frequency responses."""
+
+import numpy as np
+import pytest
+from scipy.integrate import quad_vec
+from scipy.linalg import expm
+
+from piezorun import lti
+
+
+def _system() -> lti.ContinuousLTI:
+    return lti.series(lti.butterworth(3, 2000.0), lti.first_order(2.0, 700.0))
+
+
+def test_foh_matches_its_integral_definition():
+    """G0 = int_0^h e^{A s} ds B, G1 = int_0^h e^{A s} (h - s)/h ds B (linear input over the step)."""
+    A, B = lti.state_space(1.17e8, 491.0, 6.24e6)
+    h = 2.5e-5
+    d = lti.foh(A, B, h)
+    G0, _ = quad_vec(lambda s: expm(A * s) @ B, 0.0, h, epsabs=0, epsrel=1e-13)
+    G1, _ = quad_vec(lambda s: expm(A * s) @ B * (h - s) / h, 0.0, h, epsabs=0, epsrel=1e-13)
+    np.testing.assert_allclose(d.Phi, expm(A * h), rtol=1e-12)
+    np.testing.assert_allclose(d.G0[:, 0], G0, rtol=1e-10)
+    np.testing.assert_allclose(d.G1[:, 0], G1, rtol=1e-10)
+
+
+def test_zoh_discretisation_holds_the_input():
+    sys = _system()
+    h = 1e-5
+    z = lti.discretize(sys, h, "zoh")
+    f = lti.discretize(sys, h, "foh")
+    assert np.all(z.B1 == 0.0)
+    np.testing.assert_array_equal(z.B0, f.B0)   # same G0: a held input is a linear one with zero slope
+
+
+def _plain(sys: lti.DiscreteLTI, u: np.ndarray) -> np.ndarray:
+    x = np.zeros(sys.Ad.shape[0])
+    y = [sys.C @ x + sys.D * u[0]]
+    for k in range(1, len(u)):
+        x = sys.Ad @ x + sys.B0 * u[k - 1] + sys.B1 * (u[k] - u[k - 1])
+        y.append(sys.C @ x + sys.D * u[k])
+    return np.array(y)
+
+
+@pytest.mark.parametrize("hold", ["foh", "zoh"])
+def test_lti_kernels_equal_the_matrix_recursion(hold):
+    sys = lti.discretize(_system(), 1e-5, hold)
+    u = np.random.default_rng(1).standard_normal(3000).cumsum()
+    ref = _plain(sys, u)
+    np.testing.assert_allclose(lti.lti_simulate(sys, u), ref, rtol=0, atol=1e-12 * np.max(np.abs(ref)))
+
+
+def test_series_response_is_the_product():
+    a, b = lti.butterworth(2, 3000.0), lti.first_order(5.0, 800.0)
+    f = np.array([1.0, 100.0, 799.0, 3000.0, 20000.0])
+    np.testing.assert_allclose(lti.series(a, b).response(f), a.response(f) * b.response(f), rtol=1e-12)
+
+
+def test_foh2_kernels_equal_the_matrix_recursion():
+    A, B = lti.state_space(1.17e8, 491.0, 2.0)
+    h, n = 2.5e-5, 2001
+    d = lti.foh(A, B, h)
+    u = np.random.default_rng(2).standard_normal(n).cumsum()
+    x = np.array([1e-7, -2e-4])
+    ref = [x]
+    for k in range(1, n):
+        x = d.Phi @ x + d.G0[:, 0] * u[k - 1] + d.G1[:, 0] * (u[k] - u[k - 1])
+        ref.append(x)
+    ref = np.array(ref)
+    got = lti.simulate(A, B, np.arange(n) * h, u, ref[0])
+    for j in range(2):
+        np.testing.assert_allclose(got[:, j], ref[:, j], rtol=0, atol=1e-12 * np.max(np.abs(ref[:, j])))
+    F = lti.pack_foh(d, ref[0])
+    assert len(F) == lti.FOH2_SIZE
+    np.testing.assert_array_equal(lti.positions(A, B, h, u, ref[0].reshape(2, 1), 4)[:, 0], got[::4, 0])
+
+
+def test_lowpass_is_the_foh_first_order_filter():
+    """lowpass(u, h, tau) is 1/(1 + s tau) discretised FOH, started on its first input value."""
+    h, tau = 1e-4, 3e-3
+    u = np.random.default_rng(3).standard_normal(5000).cumsum()
+    sys = lti.discretize(lti.first_order(1.0, 1.0 / (2 * np.pi * tau)), h, "foh")
+    ref = _plain(sys, u - u[0]) + u[0]       # the filter is linear with unit DC gain
+    np.testing.assert_allclose(lti.lowpass(u, h, tau), ref, rtol=0, atol=1e-12 * np.max(np.abs(ref)))
+
+
+def test_interpolate_joins_samples_linearly():
+    u = np.array([0.0, 2.0, -1.0, 5.0])
+    np.testing.assert_allclose(lti.interpolate(u, 4), np.interp(np.arange(13) / 4, np.arange(4), u), rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(lti.interpolate(u, 1), u)
+
+
+def test_old_import_paths_are_the_moved_objects():
+    from piezorun.daq import filters
+    from piezorun.plant import effects, mechanics
+    from piezorun.analysis import bases
+
+    assert filters.butterworth is lti.butterworth and filters.pack_sampled is lti.pack_sampled
+    assert mechanics.foh_step2 is lti.foh_step2 and mechanics.MECH_SIZE == lti.FOH2_SIZE
+    assert effects.lowpass is lti.lowpass and effects.drift_basis is bases.drift_basis
