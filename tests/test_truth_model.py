@@ -49,12 +49,12 @@ def _chain_run(cfg):
     z = np.zeros(len(cmd) * rc.daq.substeps + 1)   # no sensor noise, bias or disturbance
     rec = np.empty((len(cmd), N_SIG))
     _open_loop(dac_command(model, cmd), model.pack(truth.qh0), z, z, z, rec, np.empty(len(cmd)), model.T)
-    return rec[rest - 1:], truth, model
+    return rec[rest - 1:], truth, model, model.amp_gain * dac_command(model, cmd)[rest - 1:]
 
 
 @pytest.mark.parametrize("fine", [1, 4])
 def test_model_displacement_equals_the_chains_stage(fine):
-    rec, truth, model = _chain_run(_config({"name": "none"}, fine))
+    rec, truth, model, _ = _chain_run(_config({"name": "none"}, fine))
     x = mo.displacement(rec[:, COL["u_act"]], model.h, 1, truth)
     ref = rec[:, COL["x1"]]
     assert np.ptp(ref) > 5e-7
@@ -64,9 +64,8 @@ def test_model_displacement_equals_the_chains_stage(fine):
 def test_fit_path_from_the_recorded_voltage_equals_the_chain():
     """At fine = 1 the recorded u (DAC output x gain) is the chain's actuator voltage at the samples, and
     drive_path/charge_basis/mechanics (what diagnose calls) give the chain's displacement."""
-    rec, truth, model = _chain_run(_config({"name": "none"}))
-    u = rec[:, COL["u_act"]]
-    cols, h = mo.charge_basis(u, model.T, 1, truth.a)
+    rec, truth, model, u_cmd = _chain_run(_config({"name": "none"}))
+    cols, h = mo.charge_basis(u_cmd, model.T, 1, truth.a)
     x = mo.mechanics(cols, h, truth.a0bar, truth.a1, 1) @ mo.products(truth)
     ref = rec[:, COL["x1"]]
     np.testing.assert_allclose(x, ref, rtol=0, atol=1e-9 * np.max(np.abs(ref)))
@@ -77,7 +76,7 @@ def test_creep_basis_equals_the_chains_creep():
     with g the operating static gain."""
     eff = {"name": "creep", "creep_gains": [0.02, 0.015], "creep_taus": [0.01, 0.05]}
     cfg = _config(eff)
-    rec, truth, model = _chain_run(cfg)
+    rec, truth, model, _ = _chain_run(cfg)
     u = rec[:, COL["u_act"]]
     r = cfg.reference
     g = truth.operating_gain(r.offset - r.amplitude, r.offset + r.amplitude)
@@ -91,7 +90,7 @@ def test_second_mode_basis_equals_the_chains_second_mode():
     """The chain's second mode is k2 b0bar/a0bar w2^2/(s^2 + 2 zeta w2 s + w2^2) q; the fit's basis is
     mode() of the charge columns [u, h1, h0] weighted by (c, b, q_h0)."""
     eff = {"name": "second_resonance", "resonance_hz": 3000.0, "resonance_zeta": 0.02, "resonance_gain": 0.1}
-    rec, truth, model = _chain_run(_config(eff))
+    rec, truth, model, _ = _chain_run(_config(eff))
     u = rec[:, COL["u_act"]]
     cols = mo.charge_columns(u, mo.total_variation(u), truth.a)
     x2 = eff["resonance_gain"] * truth.b0bar / truth.a0bar * (
@@ -99,3 +98,17 @@ def test_second_mode_basis_equals_the_chains_second_mode():
     ref = rec[:, COL["x_effect"]]
     assert np.ptp(ref) > 1e-9
     np.testing.assert_allclose(x2, ref, rtol=0, atol=1e-9 * np.max(np.abs(ref)))
+
+
+def test_fit_drive_of_the_amplifier_equals_the_chains_drive():
+    """An amplifier of finite bandwidth (actuator_dynamics): the fit's drive path from the commanded
+    voltage (DAC output x gain) gives the chain's actuator voltage, and with it the chain's displacement."""
+    eff = {"name": "actuator_dynamics", "actuator_bandwidth_hz": 900.0}
+    rec, truth, model, u_cmd = _chain_run(_config(eff))
+    uf, var = mo.drive_path(u_cmd, model.T, 1, mo.Drive(0, eff["actuator_bandwidth_hz"]))
+    u_act = rec[:, COL["u_act"]]
+    assert np.max(np.abs(u_act - u_cmd)) > 1.0          # the bandwidth matters
+    np.testing.assert_allclose(uf, u_act, rtol=0, atol=1e-12 * np.max(np.abs(u_act)))
+    x = mo.mechanics(mo.charge_columns(uf, var, truth.a), model.T, truth.a0bar, truth.a1, 1) @ mo.products(truth)
+    ref = rec[:, COL["x1"]]
+    np.testing.assert_allclose(x, ref, rtol=0, atol=1e-9 * np.max(np.abs(ref)))

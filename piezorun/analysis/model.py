@@ -1,4 +1,5 @@
-"""The measured-run model: commanded voltage (linear between samples) -> stage -> displacement.
+"""The measured-run model: commanded voltage -> (delay, amplifier) -> actuator voltage, linear between
+samples -> stage -> displacement.
 
 x = b0bar W(s) (c u + q_h) + x_off with W(s) = 1/(s^2 + a1 s + a0bar) and q_h of (15). For a
 fixed hysteresis rate a, q_h is linear in b and in its initial value q_h0, so
@@ -20,7 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..lti import interpolate, lowpass, positions, state_space
+from scipy import signal
+
+from ..lti import interpolate, positions, state_space
 from ..plant.hysteresis import qh_path
 from ..plant.parameters import StageParams
 
@@ -40,17 +43,22 @@ def delay_samples(u: np.ndarray, samples: int) -> np.ndarray:
     return np.concatenate([np.full(samples, u[0]), u[:-samples]])
 
 
-def actuator_fine(u_fine: np.ndarray, h: float, bandwidth_hz: float) -> np.ndarray:
-    """Amplifier first-order bandwidth on the fine grid of step h [s] (no-op for bandwidth 0)."""
+def actuator_hold(u: np.ndarray, T: float, bandwidth_hz: float) -> np.ndarray:
+    """Actuator voltage at the samples [V] of an amplifier with first-order bandwidth [Hz] driven by
+    the DAC's held output: u[k] held over the sample that ends at sample k (the chain's DAC), so
+    y[k] = e y[k-1] + (1 - e) u[k], e = exp(-2 pi bandwidth T), from rest at u[0]; u for bandwidth 0."""
+    u = np.asarray(u, dtype=float)
     if bandwidth_hz <= 0:
-        return u_fine
-    return lowpass(u_fine, h, 1.0 / (2 * math.pi * bandwidth_hz))
+        return u
+    e = math.exp(-2 * math.pi * bandwidth_hz * T)
+    y, _ = signal.lfilter([1.0 - e], [1.0, -e], u, zi=[e * u[0]])
+    return y
 
 
 def drive_path(u: np.ndarray, T: float, fine: int, drive: Drive = Drive()) -> tuple[np.ndarray, np.ndarray]:
-    """(u_act on the fine grid [V], its total variation sum |du| from the start [V]) for commanded u."""
-    h = T / fine
-    uf = actuator_fine(interpolate(delay_samples(np.asarray(u, dtype=float), drive.delay), fine), h, drive.bandwidth_hz)
+    """(u_act on the fine grid [V], its total variation sum |du| from the start [V]) for commanded u at
+    samples of step T [s]: delayed, through the amplifier (:func:`actuator_hold`), linear between samples."""
+    uf = interpolate(actuator_hold(delay_samples(np.asarray(u, dtype=float), drive.delay), T, drive.bandwidth_hz), fine)
     return uf, total_variation(uf)
 
 

@@ -14,6 +14,13 @@ bandwidth in its substep; drift and pickup (plant/effects.displacement_disturban
 recording) as its displacement disturbance. The loop delay of ``actuator_dynamics`` is a delay of
 the DAC command behind the recorded one; ``sensor_quadratic`` is a nonlinearity of the
 interferometer, applied to its reading.
+
+Creep gains are fractions of the operating static gain b0bar K_q / a0bar, K_q (19) on the loop of
+``[reference]`` (``StageParams.operating_gain``), as in the closed loop's ``[plant_effect]``: one
+truth plant, one definition. (This module used b0bar (c - b) / a0bar, ``small_signal_gain``: the
+same quantity for a vanishing loop, K_q -> c - b = beta; right for small excursions around a
+working point, while a scan or a measured run's triangles and steps drive large loops, whose
+secant slope K_q is larger: 3.7 % for the Table 3 unit on the reference's loop.)
 """
 
 from __future__ import annotations
@@ -73,7 +80,8 @@ def excitation(segments: list[ExcitationConfig], fs: float, rng: np.random.Gener
 
 def truth_unit(cfg: Config, m: MeasurementConfig, rng: np.random.Generator) -> StageParams:
     """The simulated unit: Tables 1/3 with each of a, b, c, a0bar, a1, b0bar off by up to
-    ``m.spread`` and q_h(0) up to ``m.qh0_fraction`` of b/a."""
+    ``m.spread`` and q_h(0) up to ``m.qh0_fraction`` of b/a (b0, a0, C_a, K_a of (4)/(5) as tabled:
+    the stage (15) + (6) does not read them)."""
     p = StageParams.from_config(cfg)
     s = lambda: 1.0 + m.spread * rng.uniform(-1, 1)  # noqa: E731
     a_t, c_t = p.a * s(), p.c * s()
@@ -98,7 +106,8 @@ def recording_config(cfg: Config, seed: int | None = None) -> Config:
     d["daq"]["substeps"] = 1
     d["seed"] = int(np.random.SeedSequence([cfg.seed if seed is None else seed, NOISE_STREAM]).generate_state(1)[0])
     d["plant_effect"] = None
-    return from_dict(d, f"{cfg.name} (measured-run DAQ)")
+    rate = m.sample_rate_hz * m.fine
+    return from_dict(d, f"{cfg.name}: the measured run's DAQ at measurement.sample_rate_hz x fine = {rate:g} Hz")
 
 
 def simulate_run(cfg: Config, seed: int | None = None) -> tuple[dict[str, np.ndarray], StageParams]:
