@@ -1,8 +1,10 @@
-"""plant/effects.py: the displacement the truth plant adds without being driven; the moved fit bases."""
+"""plant/effects.py: the displacement the truth plant adds without being driven; the fit bases moved to
+analysis/bases.py."""
 
 import numpy as np
 import pytest
 
+from piezorun.analysis import bases
 from piezorun.config import PlantEffectConfig
 from piezorun.plant import effects as fx
 
@@ -40,9 +42,16 @@ def test_pickup_is_the_harmonics_with_the_generators_phases():
 
 
 def test_fit_bases_moved_to_analysis():
-    from piezorun.analysis import bases
-
     for name in ("mode", "drift_basis", "periodic_basis"):
         assert getattr(fx, name) is getattr(bases, name)
     with pytest.raises(AttributeError):
         fx.no_such_effect  # noqa: B018
+
+
+def test_drift_hat_functions():
+    """drift_basis: hat j is max(0, 1 - |s - j|) on the knot coordinate s, j = 1..knots."""
+    t = np.linspace(0.3, 7.9, 1001)
+    for knots in (1, 4, 7):
+        s = (t - t[0]) / (t[-1] - t[0]) * knots
+        ref = np.stack([np.clip(1.0 - np.abs(s - j), 0.0, None) for j in range(1, knots + 1)], axis=1)
+        np.testing.assert_allclose(bases.drift_basis(t, knots).toarray(), ref, rtol=0, atol=1e-15)

@@ -99,3 +99,17 @@ def test_old_import_paths_are_the_moved_objects():
     assert filters.butterworth is lti.butterworth and filters.pack_sampled is lti.pack_sampled
     assert mechanics.foh_step2 is lti.foh_step2 and mechanics.MECH_SIZE == lti.FOH2_SIZE
     assert effects.lowpass is lti.lowpass and effects.drift_basis is bases.drift_basis
+
+
+def test_batch_positions_equal_the_one_column_simulation():
+    """positions() (columns side by side, every k-th node) is simulate() column by column, sampled."""
+    A, B = lti.state_space(1.17e8, 491.0, 2.0)
+    h, n = 2.5e-5, 4001
+    rng = np.random.default_rng(2)
+    U = np.cumsum(rng.standard_normal((n, 3)), axis=0)
+    X0 = np.array([U[0] / 1.17e8 * 2.0, [0.0, 1e-3, -1e-3]])
+    t = np.arange(n) * h
+    ref = np.stack([lti.simulate(A, B, t, U[:, j], X0[:, j])[::4, 0] for j in range(3)], axis=1)
+    np.testing.assert_array_equal(lti.positions(A, B, h, U, X0, 4), ref)
+    np.testing.assert_array_equal(lti.positions(A, B, h, U[:, 1:], X0[:, 1:], 1)[:, 0],
+                                  lti.simulate(A, B, t, U[:, 1], X0[:, 1])[:, 0])

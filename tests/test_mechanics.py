@@ -4,6 +4,7 @@ import control
 import numpy as np
 import pytest
 
+from piezorun import lti
 from piezorun.plant import mechanics as me
 
 
@@ -19,7 +20,7 @@ def test_frequency_response_matches_18(params, model, f):
         a0, b = params.a0, params.b0
     else:
         a0, b = params.a0bar, params.b0bar
-    A, B = me.state_space(a0, params.a1, b)
+    A, B = lti.state_space(a0, params.a1, b)
     G = me.transfer(2j * np.pi * f, a0, params.a1, b)
     # python-control gives the same G(jw): checks (18) is what state_space encodes
     sys = control.ss(A, B.reshape(2, 1), [[1.0, 0.0]], [[0.0]])
@@ -34,15 +35,15 @@ def test_frequency_response_matches_18(params, model, f):
     # the piecewise-linear input's fundamental is the sine's times sinc^2(w h / 2)
     foh_gain = np.sinc(f * h) ** 2
     x0 = foh_gain * np.array([np.imag(G), np.real(G) * 2 * np.pi * f])
-    x = me.simulate(A, B, t, u, x0)[:, 0]
+    x = lti.simulate(A, B, t, u, x0)[:, 0]
     Y = _lockin(t[:-1], x[:-1], f)  # u = Im(e^{jwt}) -> x = Im(G e^{jwt})
     assert complex(1j * Y) == pytest.approx(complex(G) * foh_gain, rel=1e-7)
 
 
 def test_dc_gain_of_5_is_b0_over_a0(params):
-    A, B = me.state_space(params.a0, params.a1, params.b0)
+    A, B = lti.state_space(params.a0, params.a1, params.b0)
     t = np.arange(0, 0.1, 1e-5)
-    x = me.simulate(A, B, t, np.ones_like(t))
+    x = lti.simulate(A, B, t, np.ones_like(t))
     assert x[-1, 0] == pytest.approx(params.b0 / params.a0, rel=1e-9)
     assert abs(me.transfer(0.0, params.a0, params.a1, params.b0)) == pytest.approx(params.b0 / params.a0)
 
@@ -50,9 +51,9 @@ def test_dc_gain_of_5_is_b0_over_a0(params):
 def test_step_response_is_exact_at_every_grid_point(params):
     """Closed-form step response of the underdamped second-order system."""
     a0, a1, b = params.a0bar, params.a1, params.b0bar
-    A, B = me.state_space(a0, a1, b)
+    A, B = lti.state_space(a0, a1, b)
     t = np.arange(0, 5e-3, 2e-5)
-    x = me.simulate(A, B, t, np.ones_like(t))[:, 0]
+    x = lti.simulate(A, B, t, np.ones_like(t))[:, 0]
     wn = np.sqrt(a0)
     z = a1 / (2 * wn)
     wd = wn * np.sqrt(1 - z**2)
@@ -63,12 +64,12 @@ def test_step_response_is_exact_at_every_grid_point(params):
 def test_foh_is_exact_for_a_ramp(params):
     """FOH of a ramp input equals the closed-form solution (zero initial state)."""
     a0, a1, b = params.a0bar, params.a1, params.b0bar
-    A, B = me.state_space(a0, a1, b)
+    A, B = lti.state_space(a0, a1, b)
     t = np.linspace(0, 2e-3, 41)
-    x = me.simulate(A, B, t, t)[:, 0]
+    x = lti.simulate(A, B, t, t)[:, 0]
     fine = np.linspace(0, 2e-3, 400001)
     # reference: a much finer FOH grid of the same ramp differs only by round-off
-    xf = me.simulate(A, B, fine, fine)[::10000, 0]
+    xf = lti.simulate(A, B, fine, fine)[::10000, 0]
     np.testing.assert_allclose(x, xf, rtol=0, atol=1e-9 * np.max(np.abs(xf)))
 
 
@@ -89,38 +90,11 @@ def test_charge_input_model_6_follows_from_4_and_5(params):
     for n in (50001, 100001):
         t = np.linspace(0, 0.02, n)
         u = 30 + 20 * np.sin(2 * np.pi * 150 * t) + 5 * np.sin(2 * np.pi * 2100 * t)
-        A5, B5 = me.state_space(p.a0, p.a1, p.b0)
-        x5 = me.simulate(A5, B5, t, u, [30 * p.b0 / p.a0, 0.0])[:, 0]
+        A5, B5 = lti.state_space(p.a0, p.a1, p.b0)
+        x5 = lti.simulate(A5, B5, t, u, [30 * p.b0 / p.a0, 0.0])[:, 0]
         q = me.charge_4(x5, u, p.Ka, p.Ca)
-        A6, B6 = me.state_space(p.a0bar_from_7, p.a1, p.b0bar_from_7)
-        x6 = me.simulate(A6, B6, t, q, [x5[0], 0.0])[:, 0]
+        A6, B6 = lti.state_space(p.a0bar_from_7, p.a1, p.b0bar_from_7)
+        x6 = lti.simulate(A6, B6, t, q, [x5[0], 0.0])[:, 0]
         err.append(np.max(np.abs(x6 - x5)) / np.ptp(x5))
     assert err[1] < 1e-7
     assert err[0] / err[1] == pytest.approx(4.0, rel=0.1)
-
-
-def test_batch_positions_equal_the_one_column_simulation():
-    """positions() (columns side by side, every k-th node) is simulate() column by column, sampled."""
-    from piezorun.plant.mechanics import positions, simulate, state_space
-
-    A, B = state_space(1.17e8, 491.0, 2.0)
-    h, n = 2.5e-5, 4001
-    rng = np.random.default_rng(2)
-    U = np.cumsum(rng.standard_normal((n, 3)), axis=0)
-    X0 = np.array([U[0] / 1.17e8 * 2.0, [0.0, 1e-3, -1e-3]])
-    t = np.arange(n) * h
-    ref = np.stack([simulate(A, B, t, U[:, j], X0[:, j])[::4, 0] for j in range(3)], axis=1)
-    np.testing.assert_array_equal(positions(A, B, h, U, X0, 4), ref)
-    np.testing.assert_array_equal(positions(A, B, h, U[:, 1:], X0[:, 1:], 1)[:, 0],
-                                  simulate(A, B, t, U[:, 1], X0[:, 1])[:, 0])
-
-
-def test_drift_hat_functions():
-    """drift_basis: hat j is max(0, 1 - |s - j|) on the knot coordinate s, j = 1..knots."""
-    from piezorun.analysis.bases import drift_basis
-
-    t = np.linspace(0.3, 7.9, 1001)
-    for knots in (1, 4, 7):
-        s = (t - t[0]) / (t[-1] - t[0]) * knots
-        ref = np.stack([np.clip(1.0 - np.abs(s - j), 0.0, None) for j in range(1, knots + 1)], axis=1)
-        np.testing.assert_allclose(drift_basis(t, knots).toarray(), ref, rtol=0, atol=1e-15)
