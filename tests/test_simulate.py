@@ -7,7 +7,7 @@ import pytest
 from piezorun import config
 from piezorun.analysis import model as mo
 from piezorun.daq.sensors import white_sigma
-from piezorun.experiments.simulate import simulate_run, with_effect
+from piezorun.experiments.simulate import recording_config, simulate_run, with_effect
 from piezorun.lti import interpolate
 
 from .conftest import ROOT
@@ -45,18 +45,20 @@ def test_columns_are_what_the_daq_records():
     cols, _ = simulate_run(cfg)
     fs = cfg.measurement.sample_rate_hz
     np.testing.assert_allclose(np.diff(cols["t"]), 1 / fs, rtol=1e-9)
-    dac, adc = cfg.daq.dac, cfg.daq.adc
+    rc = recording_config(cfg)
+    dac, adc = rc.daq.dac, rc.daq.adc
     # u = DAC output x amplifier gain, x and i = ADC codes x sensor gains
-    for v, lsb, lo in ((cols["u"] / cfg.amplifier.gain, dac.lsb, dac.v_min),
-                       (cols["x"] / cfg.sensors.interferometer.gain, adc.lsb, adc.v_min),
-                       (cols["i"] / cfg.sensors.current.gain, adc.lsb, adc.v_min)):
+    for v, lsb, lo in ((cols["u"] / rc.amplifier.gain, dac.lsb, dac.v_min),
+                       (cols["x"] / rc.sensors.interferometer.gain, adc.lsb, adc.v_min),
+                       (cols["i"] / rc.sensors.current.gain, adc.lsb, adc.v_min)):
         code = (v - lo) / lsb
         np.testing.assert_allclose(code, np.round(code), rtol=0, atol=1e-6)
         assert code.min() > 0 and code.max() < 2**adc.bits - 1      # never clipped
 
 
 def test_displacement_is_the_model_plus_bias_and_white_noise():
-    """x - model(u) of the truth unit: the interferometer's bias and its white noise on the plant grid."""
+    """x - model(u) of the truth unit: the interferometer's (constant) bias and its white noise on the
+    plant grid (no anti-aliasing filter)."""
     cfg = _config()
     cols, truth = simulate_run(cfg)
     fine = cfg.measurement.fine
@@ -81,8 +83,9 @@ def test_current_is_the_charge_rate_plus_bias_noise_and_adc_steps():
     moving[0] = False
     assert moving.mean() > 0.5
     r = (cols["i"] - i_true)[moving]
-    s = cfg.sensors.current
-    lsb = cfg.daq.adc.lsb * abs(s.gain)
+    rc = recording_config(cfg)
+    s = rc.sensors.current
+    lsb = rc.daq.adc.lsb * abs(s.gain)
     sigma = np.hypot(white_sigma(s.noise_density, T), lsb / np.sqrt(12))
     assert np.mean(r) == pytest.approx(s.bias, abs=4 * sigma / np.sqrt(len(r)))
     assert np.std(r) == pytest.approx(sigma, rel=0.05)
@@ -107,3 +110,14 @@ def test_loop_delay_delays_the_actuator_not_the_record():
 def test_no_measurement_section_is_refused(cfg):
     with pytest.raises(ValueError, match="measurement"):
         simulate_run(cfg)
+
+
+def test_recording_daq_is_the_configs_unit_without_filters():
+    cfg = _config()
+    rc = recording_config(cfg)
+    m = cfg.measurement
+    assert rc.daq.sample_rate_hz == m.sample_rate_hz * m.fine and rc.daq.substeps == 1
+    assert rc.daq.reconstruction.order == rc.daq.anti_aliasing.order == 0 and rc.amplifier.bandwidth_hz == 0
+    assert rc.plant == cfg.plant and rc.hysteresis == cfg.hysteresis and rc.daq.adc == cfg.daq.adc
+    assert rc.sensors.interferometer.noise_density == cfg.sensors.interferometer.noise_density
+    assert rc.seed != cfg.seed and recording_config(cfg, 5).seed != rc.seed

@@ -5,9 +5,9 @@ The truth plant is the one the closed loop runs against: an open-loop run of the
 unit that differs from Tables 1/3 by a few percent (``measurement.spread``) and starts with some
 hysteretic charge. The measured run's DAQ (:func:`recording_config`): the signal generator updates
 the DAC ``measurement.fine`` times per recorded sample, joining its samples linearly, and the plant
-is integrated on that grid; the recording keeps every ``fine``-th sample of the actuator voltage
-command (DAC output times amplifier gain), the interferometer and the current sensor. The file holds
-only what a lab records: nothing about the truth.
+is integrated on that grid, without analog filters; the recording keeps every ``fine``-th sample of
+the actuator voltage command (DAC output times amplifier gain), the interferometer and the current
+sensor. The file holds only what a lab records: nothing about the truth.
 
 The effect of ``[measurement.effect]`` runs in the chain: creep, the second mode and the amplifier
 bandwidth in its substep; drift and pickup (plant/effects.displacement_disturbance, over the
@@ -38,6 +38,9 @@ from ..plant.hysteresis import original_from_modified
 from ..plant.parameters import StageParams
 
 NOISE_STREAM = 2     # the sensor noise's seed: SeedSequence([seed, NOISE_STREAM])
+# inverting transimpedance stage of 1 kOhm (V = -R i): +-10 mA at the ADC's +-10 V, above the ~5 mA
+# that a measured run's steps and multisine draw (a 10 kOhm stage would clip at 1 mA)
+RECORDING_CURRENT_GAIN = -1.0e-3   # A/V
 # the unit rests at the first voltage this long before the recording starts: the transient of its
 # initial hysteretic charge (mechanics, second mode; time constants of a few ms) decays
 REST = 0.1            # s
@@ -95,18 +98,33 @@ def truth_unit(cfg: Config, m: MeasurementConfig, rng: np.random.Generator) -> S
 
 
 def recording_config(cfg: Config, seed: int | None = None) -> Config:
-    """The chain's config for a measured run of ``cfg``: the DAQ updates the DAC and integrates the
-    plant at ``measurement.fine`` x ``measurement.sample_rate_hz`` with one substep (so the actuator
-    voltage is linear between the generator's samples); converters, filters, amplifier and sensors
-    as in ``cfg``; the seed of the sensor noise derived from ``seed`` (default ``cfg.seed``), a stream
-    of its own. The measurement's effect is passed to the chain by :func:`simulate_run`."""
+    """The chain's config for a measured run of ``cfg``: the lab's recording DAQ around the same unit.
+
+    - The generator updates the DAC ``measurement.fine`` times per recorded sample, and the plant is
+      integrated on that grid with one substep: the actuator voltage is linear between updates.
+    - No reconstruction or anti-aliasing filter: the fit of `diagnose` models the stage alone, so a
+      filter it does not know would read as an effect.
+    - An ideal amplifier: a finite bandwidth with the load is the ``actuator_dynamics`` effect.
+    - Constant sensor biases: slow drift of a reading is the ``drift`` effect.
+    - The current stage ``RECORDING_CURRENT_GAIN``: the steps and the multisine draw milliamperes.
+    - The sensor noise seeded from ``seed`` (default ``cfg.seed``) in a stream of its own.
+
+    Converters, amplifier gain, sensor gains (but the current's), noise densities and biases are
+    ``cfg``'s; the measurement's effect goes to the chain in :func:`simulate_run`.
+    """
     m = cfg.measurement
+    rate = m.sample_rate_hz * m.fine
     d = cfg.model_dump()
-    d["daq"]["sample_rate_hz"] = m.sample_rate_hz * m.fine
-    d["daq"]["substeps"] = 1
+    daq = d["daq"]
+    daq["sample_rate_hz"], daq["substeps"] = rate, 1
+    for f in ("reconstruction", "anti_aliasing"):
+        daq[f] = {"order": 0, "cutoff_hz": rate / 4}      # order 0: a unit gain, the cut-off unused
+    d["amplifier"]["bandwidth_hz"] = 0.0
+    for s in ("interferometer", "current"):
+        d["sensors"][s]["bias_random_walk"] = 0.0
+    d["sensors"]["current"]["gain"] = RECORDING_CURRENT_GAIN
     d["seed"] = int(np.random.SeedSequence([cfg.seed if seed is None else seed, NOISE_STREAM]).generate_state(1)[0])
     d["plant_effect"] = None
-    rate = m.sample_rate_hz * m.fine
     return from_dict(d, f"{cfg.name}: the measured run's DAQ at measurement.sample_rate_hz x fine = {rate:g} Hz")
 
 
