@@ -1,4 +1,5 @@
-"""The measured-run model: commanded voltage (linear between samples) -> stage -> displacement.
+"""The measured-run model: commanded voltage -> (delay, amplifier) -> actuator voltage, linear between
+samples -> stage -> displacement.
 
 x = b0bar W(s) (c u + q_h) + x_off with W(s) = 1/(s^2 + a1 s + a0bar) and q_h of (15). For a
 fixed hysteresis rate a, q_h is linear in b and in its initial value q_h0, so
@@ -6,28 +7,25 @@ fixed hysteresis rate a, q_h is linear in b and in its initial value q_h0, so
     x = p1 W u + p2 W h1 + p3 W h0 + x_off,   p1 = b0bar c, p2 = b0bar b, p3 = b0bar q_h0,
 
 with h1 the q_h path for b = 1, q_h0 = 0 and h0 = exp(-a sum|du|) the decay of q_h0. The
-simulator (with the true parameters) and the diagnosis fit (variable projection: a, a0bar,
-a1 nonlinear, the p's linear) use this one model. It is integrated on a grid ``fine`` times
-finer than the samples: the recorded u is sampled, and at the sample rate alone sharp
-voltage changes leave model error that looks like an effect.
+diagnosis fit (variable projection: a, a0bar, a1 nonlinear, the p's linear) uses this model; it is
+tested against the truth plant (the chain of daq/chain.py, which ``piezorun simulate`` runs) on the
+same actuator voltage (tests/test_truth_model.py). It is integrated on a grid ``fine`` times finer
+than the samples: the recorded u is sampled, and at the sample rate alone sharp voltage changes
+leave model error that looks like an effect.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..plant.effects import actuator_fine, delay_samples, mode
+from scipy import signal
+
+from ..lti import interpolate, positions, state_space
 from ..plant.hysteresis import qh_path
-from ..plant.mechanics import positions, state_space
-
-
-def to_fine(u: np.ndarray, fine: int) -> np.ndarray:
-    """Linear interpolation onto a grid ``fine`` times finer (sample k at index k*fine)."""
-    n = len(u)
-    grid = np.arange((n - 1) * fine + 1) / fine
-    return np.interp(grid, np.arange(n), u)
+from ..plant.parameters import StageParams
 
 
 @dataclass(frozen=True)
@@ -38,11 +36,35 @@ class Drive:
     bandwidth_hz: float = 0.0
 
 
+def delay_samples(u: np.ndarray, samples: int) -> np.ndarray:
+    """u delayed by whole samples, holding the first value."""
+    if samples <= 0:
+        return np.asarray(u, dtype=float)
+    return np.concatenate([np.full(samples, u[0]), u[:-samples]])
+
+
+def actuator_hold(u: np.ndarray, T: float, bandwidth_hz: float) -> np.ndarray:
+    """Actuator voltage at the samples [V] of an amplifier with first-order bandwidth [Hz] driven by
+    the DAC's held output: u[k] held over the sample that ends at sample k (the chain's DAC), so
+    y[k] = e y[k-1] + (1 - e) u[k], e = exp(-2 pi bandwidth T), from rest at u[0]; u for bandwidth 0."""
+    u = np.asarray(u, dtype=float)
+    if bandwidth_hz <= 0:
+        return u
+    e = math.exp(-2 * math.pi * bandwidth_hz * T)
+    y, _ = signal.lfilter([1.0 - e], [1.0, -e], u, zi=[e * u[0]])
+    return y
+
+
 def drive_path(u: np.ndarray, T: float, fine: int, drive: Drive = Drive()) -> tuple[np.ndarray, np.ndarray]:
-    """(u_act on the fine grid [V], its total variation sum |du| from the start [V]) for commanded u."""
-    h = T / fine
-    uf = actuator_fine(to_fine(delay_samples(np.asarray(u, dtype=float), drive.delay), fine), h, drive.bandwidth_hz)
-    return uf, np.cumsum(np.abs(np.diff(uf, prepend=uf[0])))
+    """(u_act on the fine grid [V], its total variation sum |du| from the start [V]) for commanded u at
+    samples of step T [s]: delayed, through the amplifier (:func:`actuator_hold`), linear between samples."""
+    uf = interpolate(actuator_hold(delay_samples(np.asarray(u, dtype=float), drive.delay), T, drive.bandwidth_hz), fine)
+    return uf, total_variation(uf)
+
+
+def total_variation(uf: np.ndarray) -> np.ndarray:
+    """Total variation sum |du| of a grid signal from its start [V]."""
+    return np.cumsum(np.abs(np.diff(uf, prepend=uf[0])))
 
 
 def charge_columns(uf: np.ndarray, variation: np.ndarray, a: float) -> np.ndarray:
@@ -67,13 +89,13 @@ def mechanics(cols: np.ndarray, h: float, a0bar: float, a1: float, fine: int) ->
     return positions(A, B, h, cols, X0, fine)
 
 
-def displacement_basis(u, T, fine, a, a0bar, a1, drive: Drive = Drive()) -> np.ndarray:
-    """(n, 3) displacement columns W u, W h1, W h0 at the samples."""
-    cols, h = charge_basis(u, T, fine, a, drive)
-    return mechanics(cols, h, a0bar, a1, fine)
+def products(p: StageParams) -> np.ndarray:
+    """The model's linear parameters (p1, p2, p3) = (b0bar c, b0bar b, b0bar q_h0) of unit ``p`` [m/(s^2 V), m/(s^2 V), m/s^2]."""
+    return np.array([p.b0bar * p.c, p.b0bar * p.b, p.b0bar * p.qh0])
 
 
-def resonance_basis(u, T, fine, a, f_hz, zeta, drive: Drive = Drive()) -> np.ndarray:
-    """(n, 2) columns of a second mode driven by u_act and h1 (unit DC gain), at the samples."""
-    cols, h = charge_basis(u, T, fine, a, drive)
-    return mode(cols[:, :2], h, f_hz, zeta, fine)
+def displacement(uf: np.ndarray, h: float, fine: int, p: StageParams) -> np.ndarray:
+    """The model's displacement b0bar W(s) q [m] of unit ``p`` for the actuator voltage uf [V] on a grid of
+    step h [s] (linear between its points), at every ``fine``-th point, starting at equilibrium."""
+    cols = charge_columns(uf, total_variation(uf), p.a)
+    return mechanics(cols, h, p.a0bar, p.a1, fine) @ products(p)

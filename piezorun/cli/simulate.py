@@ -24,6 +24,7 @@ def simulate(
     """Write a measured run (t [s], u [V], x [m], i [A]) of the simulated stage and sensors; the
     config's [measurement] section gives the excitation and the truth plant's effect."""
     from ..analysis.measured import write_csv
+    from ..config import ConfigError
     from ..experiments.simulate import simulate_run
 
     if out is not None:
@@ -38,7 +39,10 @@ def simulate(
         fail(f"{config}: measurement: required for simulate (see configs/measured_run.toml)")
     writable_file(csv, "--csv")
     with Progress("simulate") as bar:
-        cols, _ = simulate_run(cfg, progress=lambda done, total, what: bar.update(done, total, what))
+        try:
+            cols, _ = simulate_run(cfg, progress=lambda done, total, what: bar.update(done, total, what))
+        except ConfigError as exc:   # the measured run's recording DAQ derived from the config
+            fail(str(exc))
         write_csv(csv, cols, comment=f"piezorun simulate {config.name}: t [s], u [V], x [m]" +
                   (", i [A]" if "i" in cols else ""))
     typer.echo(f"wrote {csv}: {len(cols['t'])} samples at {cfg.measurement.sample_rate_hz:g} Hz")
