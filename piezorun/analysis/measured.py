@@ -1,168 +1,179 @@
-"""Measured-run files: CSV (optionally gzip) with t [s], u [V], x [m] and optional i [A]; or piezorun MCAP.
+"""Measured runs: t [s], u [V], x [m] and optional i [A] from a CSV (optionally gzip) or a piezorun MCAP.
 
-A file that breaks the contract raises :class:`MeasuredError` with one line naming the file,
-the row (1-based line number in the file) and the problem. Suspicious units give warnings.
+The file is read by io/records.py; here the sampling is checked and made uniform. A file that cannot
+be used raises :class:`MeasuredError` with one line naming the file, the row (1-based line in the
+file, or message number in an MCAP) and the problem; what can be used is used, with a warning.
+
+Sampling: timestamps printed to a limited number of digits are uniform samples rounded to the
+printed resolution. The step is estimated by least squares over every timestamp (t_k = t_0 + k T);
+deviations from that grid up to half the printed resolution (plus 1e-3 T of clock jitter) are
+rounding, larger ones (a gap, a repeated or reordered row, a rate change) refuse the file. The run
+then carries the uniform grid, not the rounded timestamps.
 """
 
 from __future__ import annotations
 
-import gzip
-import io
-import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-REQUIRED = ("t", "u", "x")
-MIN_SAMPLES = 2000
+from ..io.records import RecordColumns, RecordFileError, read_csv_columns, read_mcap_columns, write_csv
+
+__all__ = ["MeasuredError", "MeasuredRun", "read_run", "write_csv", "MIN_SAMPLES", "MIN_RATE_HZ"]
+
+MIN_SAMPLES = 500
+MIN_RATE_HZ = 50.0
+JITTER = 1e-3            # clock jitter accepted besides the printed resolution [fraction of T]
+_BLOCK = 1 << 20         # samples per block of the regression (bounded temporaries on long records)
 
 
 class MeasuredError(ValueError):
-    """A measured-run file that cannot be used."""
+    """A measured-run file that cannot be used; ``str()`` is one line naming the file (and row)."""
 
 
 @dataclass
 class MeasuredRun:
+    """A uniformly sampled record. t [s] (uniform grid), u [V], x [m], i [A] or None.
+
+    ``sample_time`` [s] is the step fitted to every timestamp; ``t_origin`` [s] what was subtracted
+    from the file's timestamps (an absolute clock), ``row(k)`` the file line / message of sample k.
+    """
+
     path: Path
     t: np.ndarray
     u: np.ndarray
     x: np.ndarray
     i: np.ndarray | None
     warnings: list[str] = field(default_factory=list)
+    sample_time: float = 0.0
+    t_origin: float = 0.0
+    t_resolution: float = 0.0
+    source: RecordColumns | None = field(default=None, repr=False)
 
     @property
     def T(self) -> float:
-        return float(self.t[1] - self.t[0])
+        """Sample time [s]."""
+        return float(self.sample_time) if self.sample_time > 0 else float(self.t[1] - self.t[0])
+
+    @property
+    def fs(self) -> float:
+        """Sample rate [Hz]."""
+        return 1.0 / self.T
+
+    def where(self, k: int) -> str:
+        """'row N' (CSV line) or 'message N' (MCAP) of sample k."""
+        return self.source.where(k) if self.source is not None else f"sample {k + 1}"
 
 
-def _open_text(path: Path):
-    raw = path.read_bytes()
-    if raw[:2] == b"\x1f\x8b":
-        try:
-            raw = gzip.decompress(raw)
-        except (OSError, EOFError) as exc:
-            raise MeasuredError(f"{path}: corrupt gzip data ({exc})") from None
-    try:
-        return raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise MeasuredError(f"{path}: not a text (CSV) file") from None
-
-
-def read_csv(path: Path) -> MeasuredRun:
-    text = _open_text(path)
-    header = None
-    rows: list[list[float]] = []
-    cols_idx: dict[str, int] = {}
-    for lineno, line in enumerate(io.StringIO(text), start=1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
-        cells = [c.strip() for c in s.split(",")]
-        if header is None:
-            header = cells
-            missing = [c for c in REQUIRED if c not in header]
-            if missing:
-                raise MeasuredError(f"{path}: row {lineno}: missing column(s) {', '.join(missing)} "
-                                    f"(need t [s], u [V], x [m]; optional i [A])")
-            cols_idx = {c: header.index(c) for c in ("t", "u", "x", "i") if c in header}
-            continue
-        if len(cells) != len(header):
-            raise MeasuredError(f"{path}: row {lineno}: {len(cells)} cells, header has {len(header)}")
-        vals = []
-        for name, j in cols_idx.items():
-            try:
-                v = float(cells[j])
-            except ValueError:
-                raise MeasuredError(f"{path}: row {lineno}: column {name}: not a number: {cells[j]!r}") from None
-            if not math.isfinite(v):
-                raise MeasuredError(f"{path}: row {lineno}: column {name}: {cells[j]} is not a finite number")
-            vals.append(v)
-        rows.append(vals)
-        if len(rows) == 1:
-            first_row = lineno
-    if header is None:
-        raise MeasuredError(f"{path}: no header row")
-    if not rows:
-        raise MeasuredError(f"{path}: no data rows")
-    a = np.array(rows)
-    data = {name: a[:, k] for k, name in enumerate(cols_idx)}
-    return _check(path, data, first_row)
-
-
-def read_mcap(path: Path) -> MeasuredRun:
-    from ..io.mcap_writer import read
-
-    try:
-        names, values, _ = read(path)
-    except Exception as exc:  # noqa: BLE001
-        raise MeasuredError(f"{path}: not a readable piezorun MCAP recording ({exc})") from None
-    col = {n: k for k, n in enumerate(names)}
-    for need in ("t", "u_act", "x_meas"):
-        if need not in col:
-            raise MeasuredError(f"{path}: MCAP recording has no field {need}")
-    data = {"t": values[:, col["t"]], "u": values[:, col["u_act"]], "x": values[:, col["x_meas"]]}
-    if "i_meas" in col:
-        data["i"] = values[:, col["i_meas"]]
-    keep = np.all(np.isfinite(np.stack(list(data.values()), axis=1)), axis=1)
-    data = {k: v[keep] for k, v in data.items()}
-    return _check(path, data, 1)
-
-
-def _check(path: Path, data: dict[str, np.ndarray], first_row: int) -> MeasuredRun:
-    t = data["t"]
+def _regression(t: np.ndarray) -> tuple[float, float]:
+    """Least-squares line t_k = a + T k over all samples, in blocks (no index array of the record's length)."""
     n = len(t)
+    kbar = (n - 1) / 2.0
+    tbar = float(np.mean(t))
+    sxy = 0.0
+    for s in range(0, n, _BLOCK):
+        e = min(n, s + _BLOCK)
+        sxy += float(np.dot(np.arange(s, e) - kbar, t[s:e] - tbar))
+    sxx = n * (n * n - 1) / 12.0
+    T = sxy / sxx
+    return tbar - T * kbar, T
+
+
+def _grid_deviation(t: np.ndarray, a: float, T: float) -> tuple[float, int]:
+    """max |t_k - (a + T k)| and its index, in blocks."""
+    worst, at = 0.0, 0
+    for s in range(0, len(t), _BLOCK):
+        e = min(len(t), s + _BLOCK)
+        d = np.abs(t[s:e] - (a + T * np.arange(s, e)))
+        j = int(np.argmax(d))
+        if d[j] > worst:
+            worst, at = float(d[j]), s + j
+    return worst, at
+
+
+def uniform_time(cols: RecordColumns) -> tuple[np.ndarray, float, list[str]]:
+    """(uniform grid [s], step T [s], notes) of the record's timestamps; MeasuredError if not uniform."""
+    path, t = cols.path, cols.t
+    n = len(t)
+    dt = np.diff(t)
+    res = cols.t_resolution
+    neg = np.nonzero(dt < 0)[0]
+    if len(neg):
+        raise MeasuredError(f"{path}: {cols.where(int(neg[0]) + 1)}: time is not increasing "
+                            f"(t = {t[neg[0] + 1] + cols.t_origin:.10g} s after {t[neg[0]] + cols.t_origin:.10g} s)")
+    a, T = _regression(t)
+    if not T > 0:
+        raise MeasuredError(f"{path}: time does not advance (all timestamps equal)")
+    eq = np.nonzero(dt == 0)[0]
+    if len(eq) and res < T:
+        raise MeasuredError(f"{path}: {cols.where(int(eq[0]) + 1)}: time is not increasing "
+                            f"(t = {t[eq[0]] + cols.t_origin:.10g} s repeated)")
+    ulp = 4 * np.finfo(float).eps * max(abs(float(t[0])), abs(float(t[-1])))
+    tol = 0.5 * res * (1 + 1e-6) + JITTER * T + ulp
+    # a single bad step (gap, repeated row) is named where it happens; a slow departure (clock rate
+    # change) where the grid is furthest away
+    bad = np.nonzero(np.abs(dt - T) > 2 * tol)[0]
+    worst, at = _grid_deviation(t, a, T)
+    if len(bad) or worst > tol:
+        k = int(bad[0]) + 1 if len(bad) else at
+        step = float(t[k] - t[k - 1]) if k > 0 else float(dt[0])
+        printed = f"printed to {res:.3g} s" if res > 0 else "binary doubles"
+        raise MeasuredError(f"{path}: {cols.where(k)}: non-uniform sampling (step {step:.6g} s, expected "
+                            f"{T:.6g} s fitted to all {n} timestamps; timestamps {printed}, deviation "
+                            f"{abs(t[k] - (a + T * k)):.3g} s off the grid, {tol:.3g} s accepted)")
+    notes = []
+    if res > 1e-3 * T:
+        notes.append(f"timestamps are printed to {res:.3g} s: sample time {T:.9g} s ({1 / T:.7g} Hz) "
+                     f"fitted to all {n} of them")
+    if cols.t_origin:
+        notes.append(f"timestamps on an absolute clock (first {cols.t_origin:.17g} s): t counted from the first sample")
+    grid = a + T * np.arange(n, dtype=np.float64)
+    return grid, T, notes
+
+
+def from_columns(cols: RecordColumns) -> MeasuredRun:
+    """Checks of length and sampling; unit hints as warnings."""
+    path = cols.path
+    n = len(cols.t)
     if n < MIN_SAMPLES:
         raise MeasuredError(f"{path}: too short to fit: {n} samples (need at least {MIN_SAMPLES})")
-    dt = np.diff(t)
-    bad = np.nonzero(dt <= 0)[0]
-    if len(bad):
-        raise MeasuredError(f"{path}: row {first_row + bad[0] + 1}: time is not increasing")
-    T = np.median(dt)
-    off = np.nonzero(np.abs(dt - T) > 1e-3 * T + 1e-12)[0]
-    if len(off):
-        raise MeasuredError(f"{path}: row {first_row + off[0] + 1}: non-uniform sampling "
-                            f"(step {dt[off[0]]:.6g} s, expected {T:.6g} s)")
-    if 1.0 / T < 999.0:
-        raise MeasuredError(f"{path}: sample rate {1 / T:.6g} Hz is below 1 kHz")
-    warn = []
-    xr = np.ptp(data["x"])
-    if xr > 1e-3:
+    t, T, notes = uniform_time(cols)
+    if 1.0 / T < MIN_RATE_HZ * (1 - 1e-9):
+        raise MeasuredError(f"{path}: sample rate {1 / T:.6g} Hz is below {MIN_RATE_HZ:g} Hz")
+    warn = list(cols.notes) + notes
+    xr = float(np.ptp(cols.x))
+    if 1e-3 < xr <= 1.0:
         warn.append(f"displacement spans {xr:.3g} 'm': it looks like micrometres; x must be in metres")
-    if "i" in data and np.max(np.abs(data["i"])) > 0.1:
-        warn.append(f"current reaches {np.max(np.abs(data['i'])):.3g} 'A': it looks like microamperes; i must be in amperes")
-    if np.max(np.abs(data["u"])) < 1e-3:
+    if cols.i is not None:
+        imax = float(np.max(np.abs(cols.i)))
+        if 0.1 < imax <= 10.0:
+            warn.append(f"current reaches {imax:.3g} 'A': it looks like microamperes; i must be in amperes")
+    umax = float(np.max(np.abs(cols.u)))
+    if 0 < umax < 1e-3:
         warn.append("voltage never exceeds 1 mV: is u in volts (actuator voltage, DAC output times amplifier gain)?")
-    return MeasuredRun(path, t, data["u"], data["x"], data.get("i"), warn)
+    cols.t = t   # the rounded timestamps are not kept
+    return MeasuredRun(path, t, cols.u, cols.x, cols.i, warn, sample_time=T, t_origin=cols.t_origin,
+                       t_resolution=cols.t_resolution, source=cols)
 
 
-def read_run(path: str | Path) -> MeasuredRun:
+def read_run(path: str | Path, *, check: bool = False) -> MeasuredRun:
+    """Read a measured run (CSV[.gz] or piezorun .mcap); with ``check``, refuse what cannot be fitted
+    (analysis/record_checks.py: dead sensor, unexcited stage, unrelated output, unphysical values) and
+    drop a dead current column with a warning."""
     path = Path(path)
     if not path.is_file():
         raise MeasuredError(f"{path}: no such file")
-    if path.suffix == ".mcap":
-        return read_mcap(path)
-    return read_csv(path)
+    try:
+        if path.suffix == ".mcap" or path.name.endswith(".mcap.partial"):
+            cols = read_mcap_columns(path)
+        else:
+            cols = read_csv_columns(path)
+    except RecordFileError as exc:
+        raise MeasuredError(str(exc)) from None
+    run = from_columns(cols)
+    if check:
+        from .record_checks import check_record
 
-
-def write_csv(path: str | Path, cols: dict[str, np.ndarray], comment: str = "") -> None:
-    """Atomic CSV (gzip if the name ends in .gz) with a header row; full double precision."""
-    path = Path(path)
-    names = list(cols)
-    arr = np.stack([cols[n] for n in names], axis=1)
-    buf = io.StringIO()
-    if comment:
-        for line in comment.splitlines():
-            buf.write(f"# {line}\n")
-    buf.write(",".join(names) + "\n")
-    np.savetxt(buf, arr, delimiter=",", fmt="%.17g")
-    data = buf.getvalue().encode()
-    if path.name.endswith(".gz"):
-        data = gzip.compress(data, mtime=0)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "wb") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
+        run.warnings += check_record(run)
+    return run

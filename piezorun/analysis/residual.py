@@ -1,18 +1,24 @@
-"""Residual tests: noise floor, whiteness, spectrum, cross-correlation with candidate causes."""
+"""Residual tests: whiteness, spectrum, coherence with the input, cross-correlation with candidate
+causes, and where an unexplained residual lives (:func:`describe_residual`)."""
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
-from scipy import signal
+from scipy import signal, stats
 
 from ..plant.effects import lowpass
 
+_SEG_BLOCK = 1 << 21     # samples transformed at once by cross_spectra (bounded memory on long records)
+
 
 def noise_floor(r: np.ndarray) -> float:
-    """Sensor noise RMS estimated from the data itself: robust std of first differences / sqrt(2).
+    """First-difference noise RMS (robust std of first differences / sqrt(2)).
 
-    Smooth structure (creep, drift, pickup, the scan itself) cancels in the difference; the
-    median absolute deviation ignores the few samples where sharp features survive.
+    Kept for callers of the old interface: broadband excitation inflates it and upsampled records
+    deflate it; analysis/noise.py has the estimate to use.
     """
     d = np.diff(r)
     mad = np.median(np.abs(d - np.median(d)))
@@ -60,3 +66,111 @@ def cross_correlations(r: np.ndarray, u: np.ndarray, t: np.ndarray, T: float) ->
         den = np.sqrt(np.sum(rc**2) * np.sum(vc**2))
         out[k] = float(abs(np.sum(rc * vc)) / den) if den > 0 else 0.0
     return out
+
+
+# ----- spectra and coherence -----
+
+@dataclass
+class Spectra:
+    """Welch auto and cross spectra of a and b: non-overlapping Hann segments (independent for white
+    noise, so the coherence has its textbook null distribution), mean removed per segment.
+
+    f [Hz]; paa, pbb [unit^2/Hz]; pab complex [unit_a unit_b/Hz]; segments K.
+    """
+
+    f: np.ndarray
+    paa: np.ndarray
+    pbb: np.ndarray
+    pab: np.ndarray
+    segments: int
+
+    @property
+    def coherence(self) -> np.ndarray:
+        """Magnitude-squared coherence |Pab|^2 / (Paa Pbb), 0 where either spectrum is zero."""
+        den = self.paa * self.pbb
+        with np.errstate(invalid="ignore", divide="ignore"):
+            c = np.where(den > 0, np.abs(self.pab) ** 2 / np.where(den > 0, den, 1.0), 0.0)
+        return np.clip(c, 0.0, 1.0)
+
+
+def segment_length(n: int, segments: int = 16, longest: int = 1 << 16) -> int:
+    """Power-of-two segment length giving at least ``segments`` segments (32 to ``longest`` samples)."""
+    if n < 2 * 32:
+        return max(8, n // 2)
+    return int(min(longest, max(32, 2 ** int(math.floor(math.log2(n / segments))))))
+
+
+def cross_spectra(a: np.ndarray, b: np.ndarray, fs: float, nperseg: int | None = None) -> Spectra:
+    """Welch spectra of a and b, accumulated over blocks of segments (memory: one block)."""
+    n = min(len(a), len(b))
+    L = nperseg or segment_length(n)
+    K = n // L
+    w = np.hanning(L + 2)[1:-1]
+    scale = 1.0 / (fs * np.sum(w**2))
+    saa = sbb = 0.0
+    sab = 0.0
+    per = max(1, _SEG_BLOCK // L)
+    for s in range(0, K, per):
+        e = min(K, s + per)
+        A = np.asarray(a[s * L:e * L], dtype=np.float64).reshape(e - s, L)
+        B = np.asarray(b[s * L:e * L], dtype=np.float64).reshape(e - s, L)
+        FA = np.fft.rfft((A - A.mean(axis=1, keepdims=True)) * w, axis=1)
+        FB = np.fft.rfft((B - B.mean(axis=1, keepdims=True)) * w, axis=1)
+        saa = saa + np.sum(np.abs(FA) ** 2, axis=0)
+        sbb = sbb + np.sum(np.abs(FB) ** 2, axis=0)
+        sab = sab + np.sum(np.conj(FA) * FB, axis=0)
+    f = np.fft.rfftfreq(L, 1.0 / fs)
+    one = np.ones(len(f))
+    one[1:-1 if L % 2 == 0 else None] = 2.0     # one-sided density
+    return Spectra(f, saa * scale * one / K, sbb * scale * one / K, sab * scale * one / K, K)
+
+
+def excited_bins(puu: np.ndarray, share: float = 0.999) -> np.ndarray:
+    """Bins (DC excluded) holding ``share`` of the input's power, largest first: the band the input excites."""
+    p = np.asarray(puu, dtype=float).copy()
+    p[0] = 0.0
+    tot = p.sum()
+    if not tot > 0:
+        return np.zeros(len(p), bool)
+    order = np.argsort(p)[::-1]
+    m = int(np.searchsorted(np.cumsum(p[order]) / tot, share)) + 1
+    mask = np.zeros(len(p), bool)
+    mask[order[:m]] = True
+    return mask
+
+
+def coherence_threshold(segments: int, bins: int, alpha: float = 1e-3) -> float:
+    """Squared coherence that independent signals exceed in any of ``bins`` bins with probability alpha:
+    P(C > c) = (1 - c)^(K-1) for K independent segments (Carter 1973), Bonferroni over the bins."""
+    if segments < 2:
+        return 1.0
+    return float(1.0 - (alpha / max(bins, 1)) ** (1.0 / (segments - 1)))
+
+
+def decimate_mean(v: np.ndarray, m: int) -> np.ndarray:
+    """Means of consecutive blocks of m samples (the tail shorter than m dropped)."""
+    n = (len(v) // m) * m
+    return np.asarray(v[:n], dtype=np.float64).reshape(-1, m).mean(axis=1) if m > 1 else np.asarray(v, float)
+
+
+def correlation_test(a: np.ndarray, b: np.ndarray, points: int = 1 << 16) -> tuple[float, float, float]:
+    """(r, effective sample count, p-value) of the correlation of a and b, with the sample count
+    reduced for autocorrelation: N_eff = N / (1 + 2 sum_k rho_a(k) rho_b(k)) (Bretherton et al. 1999,
+    J. Climate 12, eq. 31). Long records are block-averaged to about ``points`` samples first."""
+    m = max(1, len(a) // points)
+    x, y = decimate_mean(a, m), decimate_mean(b, m)
+    n = len(x)
+    x = x - x.mean()
+    y = y - y.mean()
+    den = math.sqrt(float(np.dot(x, x)) * float(np.dot(y, y)))
+    if not den > 0:
+        return 0.0, float(n), 1.0
+    r = float(np.dot(x, y) / den)
+    lags = n // 4
+    ra, rb = autocorrelation(x, lags), autocorrelation(y, lags)
+    neff = n / max(1.0, 1.0 + 2.0 * float(np.sum(ra[1:] * rb[1:])))
+    neff = float(min(n, max(3.0, neff)))
+    r2 = min(r * r, 1 - 1e-16)
+    tstat = abs(r) * math.sqrt((neff - 2) / (1 - r2))
+    p = float(2 * stats.t.sf(tstat, neff - 2))
+    return r, neff, p
