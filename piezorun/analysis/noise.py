@@ -1,0 +1,186 @@
+"""Measurement-noise floor of a record, by an estimator the excitation cannot inflate.
+
+1. ``periods``: the input repeats with a whole number of samples P and the record holds M >= 2 whole
+   periods. The sample variance over periods at each point of the period, averaged over the period,
+   is the noise variance (Pintelon & Schoukens, System Identification: A Frequency Domain Approach,
+   2nd ed. 2012, sec. 2.4: nonparametric noise model from M periods, var = 1/(M-1) sum_m |X_m - X_bar|^2).
+   Slow drift between periods counts as noise here, as in the classical estimate (a model with one
+   offset leaves it in its residual); the detail says how much of it a quadratic per period explains.
+   With M >= 4 the first period (start-up transient) is dropped.
+2. ``band``: otherwise, the spectrum of the residual (or of x) in the band above what the input excites
+   holds noise only. Its level there (running median over bins: harmonics of the drive and narrow modes
+   do not move it) integrated over that band, plus that level extended under the excited band, is the
+   noise variance. Coloured or band-limited noise (anti-aliasing filters, upsampled records) is
+   integrated as it is, not extrapolated from the sample-to-sample steps.
+3. ``first_difference``: when the input excites the whole band and does not repeat, the robust std of
+   first differences of the residual (or of x) / sqrt(2), said to be no estimate of the noise alone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats
+
+from . import residual as rs
+
+PERIOD_MATCH = 1e-3      # rms(u - its mean period) / rms(u) below this: u repeats with period P (a generated
+#                          drive repeats to its DAC or measurement noise; a 0.1 % slip, passed through the
+#                          stage, adds ~5 % to a noise floor 1e-3 of the signal)
+MIN_NOISE_BINS = 8
+
+
+@dataclass(frozen=True)
+class NoiseEstimate:
+    """sigma [m] (RMS of the noise of one sample), the estimator's name and what it used."""
+
+    sigma: float
+    method: str
+    detail: str
+
+    def as_dict(self) -> dict:
+        return {"sigma": self.sigma, "method": self.method, "detail": self.detail}
+
+
+def input_period(u: np.ndarray, min_periods: int = 2) -> int | None:
+    """The period [samples] with which u repeats over the whole record (at least ``min_periods``
+    whole periods), or None. Candidates from u's autocorrelation; each checked sample by sample."""
+    n = len(u)
+    if n < 2 * min_periods * 4:
+        return None
+    v = np.asarray(u, dtype=np.float64) - float(np.mean(u))
+    ref = float(np.sqrt(np.mean(v * v)))
+    if not ref > 0:
+        return None
+    m = max(1, n // (1 << 18))    # long records: the period search on block means, then checked at full rate
+    w = rs.decimate_mean(v, m)
+    lags = len(w) // min_periods
+    # unbiased (divided by the overlap): a period at n/2 scores 1, not 1/2
+    ac = rs.autocorrelation(w, lags) * len(w) / (len(w) - np.arange(lags + 1))
+    # lags past the main lobe where the autocorrelation peaks close to its largest value
+    lobe = int(np.argmax(ac < 0.5)) if np.any(ac < 0.5) else len(ac)
+    if lobe == 0 or lobe >= len(ac) - 1:
+        return None
+    tail = ac[lobe:]
+    peaks = np.nonzero(tail >= 0.9 * tail.max())[0]
+    if not len(peaks) or tail.max() < 0.5:
+        return None
+    j = int(peaks[0])
+    while j + 1 < len(tail) and tail[j + 1] >= tail[j]:     # to the top of the first such peak
+        j += 1
+    guess = (lobe + j) * m
+    # the peak of a finite record's autocorrelation sits up to ~1 % off the period: candidates
+    # around it are scored on the first two periods, the best one then over the whole record
+    lo, hi = max(2, int(guess * 0.98) - 2 * m), int(guess * 1.02) + 2 * m + 1
+    best, best_err = None, math.inf
+    for P in range(lo, min(hi, n // min_periods) + 1):
+        d = v[P:2 * P] - v[:P]
+        err = float(np.mean(d * d))
+        if err < best_err:
+            best, best_err = P, err
+    if best is None:
+        return None
+    # the test is the estimator's own statistic: the spread of u about its mean period (a slow slip
+    # of a period that is no whole number of samples grows over the record)
+    M = n // best
+    U = v[:M * best].reshape(M, best)
+    if float(np.sqrt(np.mean((U - U.mean(axis=0)) ** 2))) / ref > PERIOD_MATCH:
+        return None
+    return best
+
+
+def _period_variance(x: np.ndarray, P: int) -> tuple[float, float, int]:
+    """(noise variance from M whole periods, the part of it a slow drift explains, M used)."""
+    M = len(x) // P
+    X = np.asarray(x[:M * P], dtype=np.float64).reshape(M, P)
+    if M >= 4:
+        X = X[1:]
+        M -= 1
+    E = X - X.mean(axis=0)
+    var = float(np.sum(E * E) / ((M - 1) * P))
+    # how much of it is slow drift between periods (a quadratic in time per period; orthonormal basis)
+    k = np.linspace(-1.0, 1.0, P)
+    Q, _ = np.linalg.qr(np.c_[np.ones(P), k, k * k])
+    D = (E @ Q) @ Q.T
+    drift = float(np.sum(D * D) / ((M - 1) * P))
+    return var, drift, M
+
+
+def _first_difference(y: np.ndarray) -> float:
+    d = np.diff(np.asarray(y, dtype=np.float64))
+    mad = np.median(np.abs(d - np.median(d)))
+    return float(1.4826 * mad / math.sqrt(2.0))
+
+
+def _running_median(p: np.ndarray, width: int) -> np.ndarray:
+    from scipy.ndimage import median_filter
+
+    return median_filter(p, size=width, mode="nearest")
+
+
+def _band(y: np.ndarray, u: np.ndarray, fs: float) -> tuple[float, str] | None:
+    """(variance, detail) from the band above the input's, or None when no such band is left."""
+    sp = rs.cross_spectra(u, y, fs, rs.segment_length(len(y), segments=16))
+    exc = rs.excited_bins(sp.paa)
+    if not exc.any():
+        return None
+    df = sp.f[1] - sp.f[0]
+    top = int(np.nonzero(exc)[0].max())
+    first = max(top + 2, int(math.ceil(1.5 * top)))
+    if len(sp.f) - 1 - first < MIN_NOISE_BINS:
+        return None
+    # the part of y linear in u (the response, and the drive's leakage through the window) is taken
+    # out: output noise spectrum Pyy (1 - coherence), unbiased for K segments by K/(K-1)
+    K = sp.segments
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lin = np.where(sp.paa > 0, np.abs(sp.pab) ** 2 / np.where(sp.paa > 0, sp.paa, 1.0), 0.0)
+    p = np.maximum(sp.pbb - lin, 0.0) * (K / (K - 1) if K > 1 else 1.0)
+    band = p[first:-1]                       # Nyquist bin left out (one-sided density differs there)
+    width = max(5, (len(band) // 16) | 1)
+    level = _running_median(band, width)
+    # a Welch bin of white noise is sigma^2 chi2(2K)/(2K) (one degree less with the linear part
+    # removed): its median sits below its mean
+    dof = 2 * max(K - 1, 1)
+    level = level / (stats.chi2.median(dof) / dof)
+    low = float(np.median(level[: max(MIN_NOISE_BINS, len(level) // 8)]))
+    var = float(np.sum(level) * df + low * first * df + 0.5 * level[-1] * df)
+    detail = (f"noise spectrum above the excited band ({sp.f[first]:.4g}-{sp.f[-1]:.4g} Hz, {K} segments, "
+              f"running median over {width} bins), its level at the band's lower end extended to 0 Hz")
+    return var, detail
+
+
+def noise_floor(x: np.ndarray, u: np.ndarray, fs: float, residual: np.ndarray | None = None, *,
+                method: str = "auto") -> NoiseEstimate:
+    """RMS noise [m] of one sample of x, by the first estimator of the module docstring that applies.
+
+    x [m] and u [V] as measured, fs [Hz]; ``residual`` [m] (model - x) sharpens the band estimate
+    (the model has taken out the drive's harmonics). ``method``: "auto", or force "periods" / "band" /
+    "first_difference" (ValueError when it does not apply).
+    """
+    if method not in ("auto", "periods", "band", "first_difference"):
+        raise ValueError(f"method: unknown noise estimator {method!r}")
+    if method in ("auto", "periods"):
+        P = input_period(u)
+        if P is not None:
+            var, drift, M = _period_variance(x, P)
+            return NoiseEstimate(math.sqrt(var), "periods",
+                                 f"sample variance over {M} whole periods of {P} samples ({P / fs:.6g} s) of the "
+                                 f"input (Pintelon & Schoukens, sec. 2.4); {100 * drift / var:.0f} % of it is slow "
+                                 f"drift between periods (a quadratic per period; without it "
+                                 f"{math.sqrt(max(var - drift, 0.0)) * 1e9:.4g} nm)")
+        if method == "periods":
+            raise ValueError("method periods: the input does not repeat over two or more whole periods")
+    y = residual if residual is not None else np.asarray(x, dtype=np.float64) - float(np.mean(x))
+    of = "residual" if residual is not None else "x"
+    if method in ("auto", "band"):
+        got = _band(y, u, fs)
+        if got is not None:
+            return NoiseEstimate(math.sqrt(got[0]), "band", f"{got[1]}, of the {of}")
+        if method == "band":
+            raise ValueError("method band: the input excites the whole band; no band holds noise alone")
+    return NoiseEstimate(_first_difference(y), "first_difference",
+                         f"robust std of first differences of the {of} / sqrt(2): the input excites the whole "
+                         "band and does not repeat, so what the model leaves at high frequency counts too; "
+                         "not an estimate of the noise alone")

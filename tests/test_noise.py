@@ -1,0 +1,124 @@
+"""Noise floor (analysis/noise.py) on records whose true noise is known: seeded simulations and a real
+fine-steering-mirror record whose two periods give the noise by their difference."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from piezorun.analysis import residual as rs
+from piezorun.analysis.noise import input_period, noise_floor
+
+DATA = Path(__file__).parent / "data" / "fsm_300mV_ch0_r0.npy"
+SIGMA = 20e-9   # [m] white sensor noise of the simulated records
+
+
+def stage(u, fs, f1=800.0, zeta=0.05, gain=1e-7):
+    """A second-order stage (bilinear discretisation of gain w^2 / (s^2 + 2 zeta w s + w^2)) [m/V]."""
+    w = 2 * np.pi * f1
+    b, a = signal.bilinear([gain * w * w], [1, 2 * zeta * w, w * w], fs)
+    return signal.lfilter(b, a, u)
+
+
+def multisine(P, fs, f_hi, rng):
+    f = np.fft.rfftfreq(P, 1 / fs)
+    U = np.zeros(len(f), complex)
+    sel = (f > 5) & (f < f_hi)
+    U[sel] = np.exp(1j * rng.uniform(0, 2 * np.pi, sel.sum()))
+    u = np.fft.irfft(U, P)
+    return 50 * u / np.std(u)
+
+
+def test_periodic_multisine_from_the_periods():
+    rng = np.random.default_rng(1)
+    fs, P = 10000.0, 4096
+    u = np.tile(multisine(P, fs, 3000.0, rng), 4)
+    x = stage(u, fs) + SIGMA * rng.standard_normal(len(u))
+    est = noise_floor(x, u, fs)
+    assert est.method == "periods" and "4096 samples" in est.detail
+    assert est.sigma == pytest.approx(SIGMA, rel=0.2)
+    # the first-difference estimate the tool used before: the broadband response survives differencing
+    assert rs.noise_floor(x) > 50 * SIGMA
+
+
+def test_broadband_record_without_periods_from_the_band_above_it():
+    rng = np.random.default_rng(2)
+    fs, n = 10000.0, 40000
+    u = 30 * signal.lfilter(*signal.butter(6, 0.3), rng.standard_normal(n))   # noise up to 1.5 kHz
+    x = stage(u, fs) + SIGMA * rng.standard_normal(n)
+    assert input_period(u) is None
+    est = noise_floor(x, u, fs)
+    assert est.method == "band"
+    assert est.sigma == pytest.approx(SIGMA, rel=0.2)
+    assert rs.noise_floor(x) > 20 * SIGMA
+
+
+@pytest.mark.parametrize("drive_hz", [1.0, 0.73])   # 0.73 Hz: the period is no whole number of samples
+def test_upsampled_record(drive_hz):
+    """Sampled at 73 Hz, linearly interpolated to 1 kHz: the noise is band-limited; the truth is the RMS
+    of the interpolated noise itself (what a perfect model would leave)."""
+    rng = np.random.default_rng(3)
+    f0, dur = 73.0, 30.0
+    t0 = np.arange(int(f0 * dur)) / f0
+    u0 = 10 + 10 * np.sin(2 * np.pi * drive_hz * t0)
+    e0 = SIGMA * rng.standard_normal(len(t0))
+    t = np.arange(int(dur * 1000)) / 1000.0
+    t = t[t <= t0[-1]]
+    u, x, e = (np.interp(t, t0, v) for v in (u0, 1e-7 * u0 + e0, e0))
+    truth = np.sqrt(np.mean(e**2))
+    est = noise_floor(x, u, 1000.0)
+    assert est.sigma == pytest.approx(truth, rel=0.2), est
+    assert rs.noise_floor(x) < 0.3 * truth          # differencing sees only the interpolation steps
+    band = noise_floor(x, u, 1000.0, method="band")
+    assert band.sigma == pytest.approx(truth, rel=0.2), band
+
+
+def test_slow_sine_both_estimators():
+    rng = np.random.default_rng(4)
+    fs = 5000.0
+    t = np.arange(50000) / fs
+    u = 75 + 75 * np.sin(2 * np.pi * t)
+    x = 1e-7 * u + SIGMA * rng.standard_normal(len(t))
+    est = noise_floor(x, u, fs)
+    assert est.method == "periods" and input_period(u) == 5000
+    assert est.sigma == pytest.approx(SIGMA, rel=0.2)
+    assert noise_floor(x, u, fs, method="band").sigma == pytest.approx(SIGMA, rel=0.2)
+
+
+def test_residual_sharpens_the_band_estimate():
+    """The hysteresis-like distortion of a slow drive leaks above the drive; a model residual does not."""
+    rng = np.random.default_rng(5)
+    fs = 5000.0
+    t = np.arange(40000) / fs
+    u = 75 + 75 * np.sin(2 * np.pi * 0.7 * t)
+    clean = 1e-7 * u + 2e-7 * np.tanh((u - 75) / 30)
+    x = clean + SIGMA * rng.standard_normal(len(t))
+    est = noise_floor(x, u, fs, residual=x - clean, method="band")
+    assert est.sigma == pytest.approx(SIGMA, rel=0.2) and "of the residual" in est.detail
+
+
+def test_forced_estimator_that_does_not_apply_says_so():
+    rng = np.random.default_rng(6)
+    u = rng.standard_normal(5000)
+    with pytest.raises(ValueError, match="does not repeat"):
+        noise_floor(u, u, 1000.0, method="periods")
+    with pytest.raises(ValueError, match="unknown"):
+        noise_floor(u, u, 1000.0, method="median")
+
+
+def test_real_mirror_record_from_its_two_periods():
+    """CubeSpec FSM (tests/data/README.md): measured input, not exactly periodic (2e-4 V between periods);
+    the period difference is the noise; the multisine excites 0-3 kHz of the 3.2 kHz band."""
+    a = np.load(DATA).astype(np.float64)
+    u, y = a[:, 0], a[:, 1]
+    fs, P = 6400.0, 8192
+    truth = np.sqrt(np.mean((y[P:] - y[:P]) ** 2) / 2)
+    est = noise_floor(y, u, fs)
+    assert est.method == "periods" and input_period(u) == P
+    assert est.sigma == pytest.approx(truth, rel=0.2)
+    assert rs.noise_floor(y) > 50 * truth           # the issue's ~100x
+    with pytest.raises(ValueError, match="excites the whole band"):
+        noise_floor(y, u, fs, method="band")
+    fd = noise_floor(y[:P], u[:P], fs)              # one period: neither periods nor a free band
+    assert fd.method == "first_difference" and "not an estimate of the noise alone" in fd.detail
