@@ -80,51 +80,67 @@ def _regression(t: np.ndarray) -> tuple[float, float]:
     return tbar - T * kbar, T
 
 
-def _grid_deviation(t: np.ndarray, a: float, T: float) -> tuple[float, int]:
-    """max |t_k - (a + T k)| and its index, in blocks."""
-    worst, at = 0.0, 0
-    for s in range(0, len(t), _BLOCK):
-        e = min(len(t), s + _BLOCK)
-        d = np.abs(t[s:e] - (a + T * np.arange(s, e)))
-        j = int(np.argmax(d))
-        if d[j] > worst:
-            worst, at = float(d[j]), s + j
-    return worst, at
+def printed_resolution(v: np.ndarray) -> np.ndarray:
+    """Per value: 10^-d for the fewest decimals d (0-12) that print it exactly; 1e-13 for more."""
+    v = np.asarray(v, dtype=np.float64)
+    res = np.full(len(v), 1e-13)
+    todo = np.ones(len(v), bool)
+    for d in range(0, 13):
+        s = v[todo] * 10.0**d
+        ok = np.abs(s - np.rint(s)) <= 1e-6 + 4 * np.finfo(float).eps * np.abs(s)
+        idx = np.nonzero(todo)[0][ok]
+        res[idx] = 10.0**-d
+        todo[idx] = False
+        if not todo.any():
+            break
+    return res
 
 
 def uniform_time(cols: RecordColumns) -> tuple[np.ndarray, float, list[str]]:
-    """(uniform grid [s], step T [s], notes) of the record's timestamps; MeasuredError if not uniform."""
+    """(uniform grid [s], step T [s], notes) of the record's timestamps; MeasuredError if not uniform.
+
+    Each timestamp may sit up to half its printed resolution (the fewest decimals that print it) plus
+    the clock jitter off the fitted grid; a step between two rows up to the sum of theirs."""
     path, t = cols.path, cols.t
     n = len(t)
-    dt = np.diff(t)
-    res = cols.t_resolution
-    neg = np.nonzero(dt < 0)[0]
-    if len(neg):
-        raise MeasuredError(f"{path}: {cols.where(int(neg[0]) + 1)}: time is not increasing "
-                            f"(t = {t[neg[0] + 1] + cols.t_origin:.10g} s after {t[neg[0]] + cols.t_origin:.10g} s)")
     a, T = _regression(t)
     if not T > 0:
-        raise MeasuredError(f"{path}: time does not advance (all timestamps equal)")
-    eq = np.nonzero(dt == 0)[0]
-    if len(eq) and res < T:
-        raise MeasuredError(f"{path}: {cols.where(int(eq[0]) + 1)}: time is not increasing "
-                            f"(t = {t[eq[0]] + cols.t_origin:.10g} s repeated)")
+        raise MeasuredError(f"{path}: time does not advance (first and last timestamps in the wrong order or equal)")
     ulp = 4 * np.finfo(float).eps * max(abs(float(t[0])), abs(float(t[-1])))
-    tol = 0.5 * res * (1 + 1e-6) + JITTER * T + ulp
-    # a single bad step (gap, repeated row) is named where it happens; a slow departure (clock rate
-    # change) where the grid is furthest away
-    bad = np.nonzero(np.abs(dt - T) > 2 * tol)[0]
-    worst, at = _grid_deviation(t, a, T)
-    if len(bad) or worst > tol:
-        k = int(bad[0]) + 1 if len(bad) else at
-        step = float(t[k] - t[k - 1]) if k > 0 else float(dt[0])
-        printed = f"printed to {res:.3g} s" if res > 0 else "binary doubles"
-        raise MeasuredError(f"{path}: {cols.where(k)}: non-uniform sampling (step {step:.6g} s, expected "
-                            f"{T:.6g} s fitted to all {n} timestamps; timestamps {printed}, deviation "
-                            f"{abs(t[k] - (a + T * k)):.3g} s off the grid, {tol:.3g} s accepted)")
+    meds = []
+    worst = 0.0
+    for s in range(0, n, _BLOCK):
+        e = min(n, s + _BLOCK)
+        lo = max(0, s - 1)
+        tb = t[lo:e]
+        res = printed_resolution(tb)
+        meds.append(float(np.median(res)))
+        tol = 0.5 * res * (1 + 1e-6) + JITTER * T + ulp
+        dt = np.diff(tb)
+        back = np.nonzero((dt < 0) | ((dt == 0) & (res[1:] < T)))[0]
+        if len(back):
+            k = lo + int(back[0]) + 1
+            raise MeasuredError(f"{path}: {cols.where(k)}: time is not increasing "
+                                f"(t = {t[k] + cols.t_origin:.10g} s after {t[k - 1] + cols.t_origin:.10g} s)")
+        # a single bad step (gap, repeated row) is named where it happens; a slow departure (clock
+        # rate change) where it first leaves the grid
+        badstep = np.nonzero(np.abs(dt - T) > tol[1:] + tol[:-1])[0]
+        dev = np.abs(tb - (a + T * np.arange(lo, e)))
+        worst = max(worst, float(dev.max()))
+        off = np.nonzero(dev > tol)[0]
+        if len(badstep) or len(off):
+            k = lo + (int(badstep[0]) + 1 if len(badstep) else int(off[0]))
+            j = k - lo
+            step = float(t[k] - t[k - 1]) if k > 0 else float(t[1] - t[0])
+            printed = f"printed to {res[j]:.3g} s" if res[j] > 1e-13 else "printed in full"
+            raise MeasuredError(f"{path}: {cols.where(k)}: non-uniform sampling (step {step:.6g} s, expected "
+                                f"{T:.6g} s fitted to all {n} timestamps; this one {printed}, "
+                                f"{dev[j]:.3g} s off the grid, {tol[j]:.3g} s accepted)")
+    res_med = float(np.median(meds))
+    cols.t_resolution = res_med
     notes = []
-    if res > 1e-3 * T:
-        notes.append(f"timestamps are printed to {res:.3g} s: sample time {T:.9g} s ({1 / T:.7g} Hz) "
+    if worst > JITTER * T:
+        notes.append(f"timestamps are printed to {res_med:.3g} s: sample time {T:.9g} s ({1 / T:.7g} Hz) "
                      f"fitted to all {n} of them")
     if cols.t_origin:
         notes.append(f"timestamps on an absolute clock (first {cols.t_origin:.17g} s): t counted from the first sample")

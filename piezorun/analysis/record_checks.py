@@ -8,8 +8,9 @@ still identifies the model.
 "Responds" is a test against independence, right for slow sines, multisines and steps alike: x is
 accepted when, in the band u excites, its squared coherence with u exceeds what independent signals
 reach with probability 1e-3 (Carter 1973, K independent segments, Bonferroni over the band's bins), or
-when its correlation with u is significant at 1e-3 with the sample count reduced for autocorrelation
-(Bretherton et al. 1999). The second catches records whose input is a few steps and holds.
+when its correlation with u or with du/dt is significant (each at 5e-4) with the sample count reduced
+for autocorrelation (Bretherton et al. 1999). The correlations catch records whose input is a few
+steps and holds, or a drive slower than the spectra resolve (the current follows du/dt).
 """
 
 from __future__ import annotations
@@ -49,12 +50,16 @@ def responds(run: MeasuredRun, y: np.ndarray) -> tuple[bool, str]:
     best = int(np.argmax(np.where(band, coh, -1.0))) if m else 0
     if m and coh[best] > crit:
         return True, f"squared coherence {coh[best]:.3f} at {sp.f[best]:.4g} Hz"
+    # u itself (displacement) and its rate (current, a lag), each at half the level
     r, neff, p = rs.correlation_test(run.u, y)
-    if p < ALPHA:
-        return True, f"correlation {r:.3f} (p = {p:.2g})"
+    if p < ALPHA / 2:
+        return True, f"correlation with u {r:.3f} (p = {p:.2g})"
+    rd, neffd, pd = rs.correlation_test(np.gradient(run.u), y)
+    if pd < ALPHA / 2:
+        return True, f"correlation with du/dt {rd:.3f} (p = {pd:.2g})"
     return False, (f"largest squared coherence with u {coh[best]:.3f} at {sp.f[best]:.4g} Hz in the band u excites "
-                   f"({crit:.3f} needed with {sp.segments} segments), correlation {r:.3f} (p = {p:.2g} "
-                   f"with {neff:.0f} effective samples)")
+                   f"({crit:.3f} needed with {sp.segments} segments), correlation with u {r:.3f} (p = {p:.2g} "
+                   f"with {neff:.0f} effective samples), with du/dt {rd:.3f} (p = {pd:.2g})")
 
 
 def check_record(run: MeasuredRun) -> list[str]:

@@ -39,8 +39,8 @@ class RecordColumns:
     """The columns of a record file, SI units as the file states them.
 
     t [s] is relative to ``t_origin`` (the first timestamp, subtracted in extended precision when
-    float64 could not resolve the steps; 0 otherwise). ``t_resolution`` [s] is the resolution the
-    timestamps were printed with (0: binary doubles). ``rows[k]`` is the file line (CSV, 1-based) or
+    float64 could not resolve the steps; 0 otherwise). ``t_resolution`` [s]: the resolution the
+    timestamps were printed with, set by the sampling check (0 until then). ``rows[k]`` is the file line (CSV, 1-based) or
     message number (MCAP, 1-based) of sample k.
     """
 
@@ -120,22 +120,6 @@ def _clean(name: str) -> str:
     return s
 
 
-def _decimals(cells) -> float:
-    """Printed resolution [s] of timestamps given as text: 10^-(digits after the point), exponent counted."""
-    res = 0.0
-    for c in cells:
-        s = str(c).strip().lower()
-        mant, _, exp = s.partition("e")
-        try:
-            e = int(exp) if exp else 0
-        except ValueError:
-            continue
-        d = len(mant.partition(".")[2])
-        r = 10.0 ** (e - d)
-        res = max(res, r)
-    return res
-
-
 def read_csv_columns(path: str | Path) -> RecordColumns:
     """Columns t, u, x[, i] of a CSV (gzip read transparently); extra columns ignored, ``#`` lines skipped."""
     import pandas as pd
@@ -146,7 +130,7 @@ def read_csv_columns(path: str | Path) -> RecordColumns:
     common = dict(comment="#", skip_blank_lines=True, encoding="utf-8-sig", compression="gzip" if gz else None,
                   skipinitialspace=True)
     try:
-        head = pd.read_csv(path, nrows=2000, dtype=str, **common)
+        head = pd.read_csv(path, nrows=5, dtype=str, **common)
     except UnicodeDecodeError:
         raise _err(path, "not a text (CSV) file (not UTF-8)") from None
     except (OSError, EOFError, zlib.error) as exc:
@@ -164,11 +148,12 @@ def read_csv_columns(path: str | Path) -> RecordColumns:
     if head.empty:
         raise _err(path, "no data rows")
     use = [c for c in COLUMNS if c in names]
-    resolution = _decimals(head[names["t"]].dropna().head(2000))
     cols: dict[str, list[np.ndarray]] = {c: [] for c in use}
     n = 0
     try:
-        reader = pd.read_csv(path, usecols=[names[c] for c in use], chunksize=CHUNK_ROWS, **common)
+        # every column is tokenised (usecols would let a row with extra cells pass unseen); only
+        # t, u, x, i are kept from each chunk
+        reader = pd.read_csv(path, chunksize=CHUNK_ROWS, **common)
         for chunk in reader:
             for c in use:
                 cols[c].append(_numeric(path, chunk[names[c]], c, n, lines))
@@ -191,7 +176,7 @@ def read_csv_columns(path: str | Path) -> RecordColumns:
         if step == 0.0 or big / step > _EPOCH_RATIO or big * np.finfo(float).eps > 1e-4 * step:
             t, origin = _relative_time(path, names["t"], common, lines)
     return RecordColumns(path, t, data["u"], data["x"], data.get("i"), t_origin=origin,
-                         t_resolution=resolution, row_word="row", _line_of=lines)
+                         row_word="row", _line_of=lines)
 
 
 def _header_line(path: Path, gz: bool) -> int:

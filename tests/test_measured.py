@@ -1,0 +1,235 @@
+"""Measured-run files (io/records.py, analysis/measured.py) and the checks before fitting
+(analysis/record_checks.py): what labs write is read, what cannot be used is refused with its row."""
+
+import gzip
+
+import numpy as np
+import pytest
+
+from piezorun.analysis.measured import MIN_SAMPLES, MeasuredError, read_run
+from piezorun.analysis.record_checks import check_record
+from piezorun.io import signals as sig
+from piezorun.io.mcap_writer import McapWriter, recover
+
+
+def sine_record(n=4000, fs=5000.0, seed=0, f=2.0):
+    """A slow-sine record: x follows u (100 nm/V) with 5 nm noise, i the charge's derivative."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / fs
+    u = 50 + 50 * np.sin(2 * np.pi * f * t)
+    x = 1e-7 * u + 5e-9 * rng.standard_normal(n)
+    i = 1e-6 * np.gradient(u, t) + 1e-8 * rng.standard_normal(n)
+    return t, u, x, i
+
+
+def write(path, cols, fmt="%.17g", header=None, comments=()):
+    names = header or ",".join(cols)
+    lines = [f"# {c}" for c in comments] + [names]
+    arr = np.stack(list(cols.values()), axis=1)
+    lines += [",".join(fmt % v for v in row) for row in arr]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def refused(path, needle):
+    with pytest.raises(MeasuredError) as exc:
+        read_run(path, check=True)
+    msg = str(exc.value)
+    assert msg.startswith(str(path)) and needle in msg and "\n" not in msg, msg
+    return msg
+
+
+# ----- formats labs have -----
+
+def test_same_values_as_the_text(tmp_path):
+    t, u, x, i = sine_record()
+    p = write(tmp_path / "r.csv", {"t": t, "u": u, "x": x, "i": i})
+    run = read_run(p)
+    ref = np.loadtxt(p, delimiter=",", skiprows=1)
+    assert np.array_equal(run.u, ref[:, 1]) and np.array_equal(run.x, ref[:, 2]) and np.array_equal(run.i, ref[:, 3])
+    assert run.T == pytest.approx(2e-4, rel=1e-12) and np.allclose(run.t, t, rtol=0, atol=1e-15)
+
+
+def test_bom_quoted_header_units_comments_extra_columns_gzip(tmp_path):
+    t, u, x, i = sine_record()
+    text = '\ufeff"t [s]","temp","u [V]","x [m]"\n' + "".join(
+        f"{a:.6f},{20 + k % 3},{float(b)!r},{float(c)!r}\n" + ("# operator note\n\n" if k == 100 else "")
+        for k, (a, b, c) in enumerate(zip(t, u, x)))
+    p = tmp_path / "lab.csv.gz"
+    p.write_bytes(gzip.compress(("# exported by the lab\n" + text).encode("utf-8")))
+    run = read_run(p)
+    assert len(run.t) == len(t) and run.i is None
+    assert np.array_equal(run.x, x)
+
+
+def test_rows_are_file_lines_past_comments(tmp_path):
+    t, u, x, _ = sine_record()
+    lines = ["# a", "t,u,x"] + [f"{a:.6f},{float(b)!r},{float(c)!r}" for a, b, c in zip(t, u, x)]
+    lines.insert(50, "# mid-file comment")
+    lines[2000] = lines[2000].replace(",", ",oops", 1)
+    p = tmp_path / "c.csv"
+    p.write_text("\n".join(lines) + "\n")
+    refused(p, "row 2001: column u: not a number: 'oops")
+    lines[2000] = lines[2000].replace("oops", "") + ",7"
+    p.write_text("\n".join(lines) + "\n")
+    refused(p, "row 2001: 4 cells, header has 3")
+
+
+def test_timestamps_printed_to_four_digits_are_uniform(tmp_path):
+    """The issue's case: a 0.021 s step printed to 4 digits read as steps of 0.0211 and 0.021."""
+    fs = 1 / 0.0210526        # 47.5 Hz would be refused for its rate: 95 Hz with the same rounding
+    fs = 2 * fs
+    n = 6000
+    t = np.arange(n) / fs
+    rng = np.random.default_rng(1)
+    u = 50 + 50 * np.sin(2 * np.pi * 0.5 * t)
+    x = 1e-7 * u + 1e-9 * rng.standard_normal(n)
+    p = write(tmp_path / "r4.csv", {"t": t, "u": u, "x": x}, fmt="%.4f")
+    # u and x printed to 4 decimals too: x of 1e-5 m would be zero, so write x with full precision
+    text = "t,u,x\n" + "".join(f"{a:.4f},{b:.4f},{float(c)!r}\n" for a, b, c in zip(t, u, x))
+    p.write_text(text)
+    run = read_run(p)
+    assert run.T == pytest.approx(1 / fs, rel=1e-6)
+    assert any("printed to 0.0001 s" in w for w in run.warnings)
+    # a lost row is still a lost row
+    lines = text.splitlines()
+    del lines[4000]
+    p.write_text("\n".join(lines) + "\n")
+    refused(p, "row 4001: non-uniform sampling")
+
+
+def test_unix_epoch_time_at_10_khz(tmp_path):
+    """float64 holds 1.7e9 s to 2.4e-7 s, 0.24 % of the step: the first timestamp is taken off the text."""
+    n = 3000
+    t, u, x, _ = sine_record(n, fs=10000.0)
+    text = "t,u,x\n" + "".join(f"1734200000.{k:04d},{float(b)!r},{float(c)!r}\n" for k, (b, c) in enumerate(zip(u, x)))
+    p = tmp_path / "epoch.csv"
+    p.write_text(text)
+    run = read_run(p)
+    assert run.T == pytest.approx(1e-4, rel=1e-9)
+    assert run.t_origin == 1734200000.0 and run.t[0] == pytest.approx(0.0, abs=1e-9)
+    assert any("absolute clock" in w for w in run.warnings)
+
+
+def test_short_and_slow_records_accepted_down_to_the_limits(tmp_path):
+    t, u, x, _ = sine_record(MIN_SAMPLES, fs=50.0, f=0.5)
+    assert len(read_run(write(tmp_path / "ok.csv", {"t": t, "u": u, "x": x})).t) == MIN_SAMPLES
+    refused(write(tmp_path / "short.csv", {"t": t[:-1], "u": u[:-1], "x": x[:-1]}), "too short to fit: 499 samples")
+    refused(write(tmp_path / "slow.csv", {"t": t * 1.25, "u": u, "x": x}), "sample rate 40 Hz is below 50 Hz")
+
+
+def test_not_text(tmp_path):
+    p = tmp_path / "bin.csv"
+    p.write_bytes(b"t,u,x\n\xff\xfe\x00" * 100)
+    refused(p, "not a text (CSV) file")
+
+
+# ----- MCAP -----
+
+def mcap(path, n=6000, fs=5000.0):
+    t, u, x, i = sine_record(n, fs)
+    tab = np.zeros((n, len(sig.NAMES)))
+    col = {s: k for k, s in enumerate(sig.NAMES)}
+    tab[:, col["u_act"]], tab[:, col["x_meas"]], tab[:, col["i_meas"]] = u, x, i
+    tab[:10, col["x_meas"]] = np.nan    # start-up rows without a measurement
+    w = McapWriter(path, metadata={})
+    for s in range(0, n, 1000):
+        w.write(t[s:s + 1000], tab[s:s + 1000])
+    w.close()
+    return t, u, x, i
+
+
+def test_mcap_same_values(tmp_path):
+    t, u, x, i = mcap(tmp_path / "r.mcap")
+    run = read_run(tmp_path / "r.mcap")
+    assert np.array_equal(run.x, x[10:]) and np.array_equal(run.i, i[10:]) and run.warnings == []
+
+
+def test_truncated_mcap_read_as_inspect_recovers_it(tmp_path):
+    mcap(tmp_path / "r.mcap", n=60000)
+    data = (tmp_path / "r.mcap").read_bytes()
+    p = tmp_path / "killed.mcap"
+    p.write_bytes(data[: len(data) * 2 // 3])
+    names, values, complete, _ = recover(p)
+    run = read_run(p)
+    assert not complete and len(run.t) == len(values) - 10 > 0
+    assert any("truncated MCAP recording" in w and "piezorun inspect" in w for w in run.warnings)
+    p.write_bytes(data[:400])
+    refused(p, "truncated MCAP recording with no samples")
+    p.write_bytes(b"PK\x03\x04" + bytes(1000))
+    refused(p, "not an MCAP file")
+
+
+# ----- degenerate records (issue 16) -----
+
+def run_of(tmp_path, t, u, x, i=None, name="d.csv"):
+    cols = {"t": t, "u": u, "x": x} | ({"i": i} if i is not None else {})
+    return write(tmp_path / name, cols)
+
+
+def test_good_records_pass_the_checks(tmp_path):
+    t, u, x, i = sine_record()
+    run = read_run(run_of(tmp_path, t, u, x, i), check=True)
+    assert run.i is not None and run.warnings == []
+    # a step and a long hold with creep: the input excites no band for long, the correlation carries it
+    n, fs = 20000, 1000.0
+    t = np.arange(n) / fs
+    u = np.where(t > 1.0, 100.0, 0.0)
+    x = 1e-7 * u * (1 + 0.1 * (1 - np.exp(-np.maximum(t - 1.0, 0) / 5.0))) + 2e-9 * np.random.default_rng(2).standard_normal(n)
+    assert read_run(run_of(tmp_path, t, u, x, name="step.csv"), check=True).warnings == []
+
+
+@pytest.mark.parametrize("case,needle", [
+    ("x_constant", "column x is constant"),
+    ("x_noise", "column x does not respond to u"),
+    ("u_zero", "column u is zero in every row"),
+    ("u_constant", "column u is constant"),
+    ("x_huge", "column x: 1e+300 m is outside a physical range"),
+    ("x_metres", "column x: 2 m is outside a physical range"),
+    ("u_huge", "column u: 200000 V is outside a physical range"),
+])
+def test_degenerate_records_refused_before_fitting(tmp_path, case, needle):
+    t, u, x, i = sine_record()
+    rng = np.random.default_rng(3)
+    if case == "x_constant":
+        x = np.full_like(x, 3e-6)
+    elif case == "x_noise":
+        x = 5e-8 * rng.standard_normal(len(x))
+    elif case == "u_zero":
+        u = np.zeros_like(u)
+    elif case == "u_constant":
+        u = np.full_like(u, 12.5)
+    elif case == "x_huge":
+        x = x.copy()
+        x[1234] = 1e300
+    elif case == "x_metres":
+        x = x.copy()
+        x[1234] = 2.0
+    elif case == "u_huge":
+        u = u.copy()
+        u[99] = 2e5
+    msg = refused(run_of(tmp_path, t, u, x, i), needle)
+    if case in ("x_huge", "x_metres"):
+        assert "row 1236" in msg     # header on line 1, sample 0 on line 2
+    if case == "u_huge":
+        assert "row 101" in msg
+
+
+@pytest.mark.parametrize("case", ["zero", "constant", "noise"])
+def test_dead_current_dropped_with_a_warning(tmp_path, case):
+    t, u, x, i = sine_record()
+    i = {"zero": np.zeros_like(i), "constant": np.full_like(i, 1e-6),
+         "noise": 1e-6 * np.random.default_rng(4).standard_normal(len(i))}[case]
+    run = read_run(run_of(tmp_path, t, u, x, i))
+    warnings = check_record(run)
+    assert run.i is None and any("current column i" in w and "displacement alone" in w for w in warnings)
+
+
+def test_noise_unrelated_to_u_is_refused_for_multisines_too(tmp_path):
+    rng = np.random.default_rng(5)
+    n, fs = 20000, 10000.0
+    t = np.arange(n) / fs
+    u = 20 * rng.standard_normal(n)
+    x_resp = np.convolve(u, np.exp(-np.arange(50) / 10.0) * 1e-8, mode="same")
+    assert read_run(run_of(tmp_path, t, u, x_resp + 1e-8 * rng.standard_normal(n), name="ok.csv"), check=True)
+    refused(run_of(tmp_path, t, u, 1e-8 * rng.standard_normal(n), name="bad.csv"), "does not respond to u")
