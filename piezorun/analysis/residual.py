@@ -174,3 +174,119 @@ def correlation_test(a: np.ndarray, b: np.ndarray, points: int = 1 << 16) -> tup
     tstat = abs(r) * math.sqrt((neff - 2) / (1 - r2))
     p = float(2 * stats.t.sf(tstat, neff - 2))
     return r, neff, p
+
+
+# ----- where an unexplained residual lives -----
+
+def _bands(f: np.ndarray, mask: np.ndarray) -> list[tuple[int, int]]:
+    """Runs of consecutive True bins as (first, last) index pairs."""
+    out, start = [], None
+    for k, m in enumerate(mask):
+        if m and start is None:
+            start = k
+        elif not m and start is not None:
+            out.append((start, k - 1))
+            start = None
+    if start is not None:
+        out.append((start, len(mask) - 1))
+    return out
+
+
+def describe_residual(r: np.ndarray, u: np.ndarray, t: np.ndarray, fs: float, periods: int | None = None, *,
+                      x: np.ndarray | None = None, alpha: float = 1e-3) -> dict:
+    """Where the residual r [m] (model - measured) lives, as strict-JSON data (floats, lists, None).
+
+    - ``coherent_bands``: frequency bands where r is coherent with u beyond what independent signals
+      reach (squared coherence threshold at ``alpha``, Bonferroni over all bins), each with its share
+      of the residual power; ``coherent_share``: the share of r's power linear in u.
+    - ``correlation``: r's correlation with u, du/dt, |u|, |du/dt| and time, with p-values for the
+      autocorrelation-reduced sample count (Bretherton et al. 1999).
+    - ``periodic``: whether r repeats with the drive period (``periods`` [samples], else found from u
+      as in analysis/noise.py): the share of r's variance in its mean period, less what noise leaves
+      in a mean of M periods.
+    - ``power_by_octave``: the share of r's power per octave band.
+    - ``explained_share``: 1 - sum r^2 / sum (x - mean x)^2, when x [m] is given.
+    - ``summary``: one sentence saying the above.
+    """
+    from .noise import input_period
+
+    r = np.asarray(r, dtype=np.float64)
+    n = len(r)
+    # 8 segments: twice the frequency resolution of the record checks, the bands are the answer here
+    sp = cross_spectra(u, r, fs, segment_length(n, segments=8))
+    coh = sp.coherence
+    nb = len(sp.f) - 1
+    crit = coherence_threshold(sp.segments, nb, alpha)
+    sig = coh > crit
+    sig[0] = False
+    ptot = float(np.sum(sp.pbb[1:]))
+    bands = []
+    for a, b in _bands(sp.f, sig):
+        share = float(np.sum(sp.pbb[a:b + 1]) / ptot) if ptot > 0 else 0.0
+        bands.append({"f_lo_hz": float(sp.f[a]), "f_hi_hz": float(sp.f[b]), "coherence_max": float(coh[a:b + 1].max()),
+                      "residual_power_share": share})
+    bands.sort(key=lambda d: -d["residual_power_share"])
+    coherent = float(np.sum(coh[1:] * sp.pbb[1:]) / ptot) if ptot > 0 else 0.0
+
+    du = np.gradient(np.asarray(u, dtype=np.float64), 1.0 / fs)
+    corr = {}
+    for name, v in (("u", u), ("du/dt", du), ("|u|", np.abs(np.asarray(u, dtype=np.float64) - np.mean(u))),
+                    ("|du/dt|", np.abs(du)), ("time", t)):
+        c, neff, p = correlation_test(np.asarray(v, dtype=np.float64), r)
+        corr[name] = {"r": c, "p": p, "effective_samples": neff}
+    del du
+
+    P = periods if periods is not None else input_period(u)
+    periodic: dict = {"period_s": None, "periods": 0, "share": None}
+    if P is not None and n // P >= 2:
+        M = n // P
+        R = r[: M * P].reshape(M, P)
+        mean = R.mean(axis=0)
+        between = float(np.sum((R - mean) ** 2) / ((M - 1) * P))
+        total = float(np.var(r[: M * P]))
+        share = (float(np.var(mean)) - between / M) / total if total > 0 else 0.0
+        periodic = {"period_s": P / fs, "periods": M, "share": float(min(1.0, max(0.0, share)))}
+
+    octaves = []
+    f_lo = sp.f[1]
+    while f_lo < sp.f[-1] and ptot > 0:
+        f_hi = min(2 * f_lo, sp.f[-1])
+        sel = (sp.f >= f_lo) & ((sp.f < f_hi) | (f_hi == sp.f[-1]))
+        octaves.append({"f_lo_hz": float(f_lo), "f_hi_hz": float(f_hi), "share": float(np.sum(sp.pbb[sel]) / ptot)})
+        f_lo = f_hi
+    explained = None
+    if x is not None:
+        xc = np.asarray(x, dtype=np.float64)
+        den = float(np.sum((xc - xc.mean()) ** 2))
+        explained = float(1.0 - float(np.dot(r, r)) / den) if den > 0 else None
+
+    parts = []
+    if explained is not None:
+        parts.append(f"the model explains {100 * explained:.1f} % of the signal's variance")
+    if bands:
+        top = ", ".join(f"{b['f_lo_hz']:.4g}-{b['f_hi_hz']:.4g} Hz" for b in bands[:3])
+        parts.append(f"{100 * coherent:.0f} % of the residual power is linear in u (coherent bands {top})")
+    else:
+        parts.append("no band of the residual is coherent with u")
+    if periodic["share"] is not None:
+        parts.append(f"{100 * periodic['share']:.0f} % of it repeats with the drive period {periodic['period_s']:.4g} s")
+    best = max(corr, key=lambda k: abs(corr[k]["r"]))
+    if corr[best]["p"] < alpha:
+        parts.append(f"strongest correlation with {best} ({corr[best]['r']:.2f})")
+    else:
+        parts.append("no significant correlation with u, du/dt, |u|, |du/dt| or time")
+    if octaves:
+        o = max(octaves, key=lambda d: d["share"])
+        parts.append(f"most power in {o['f_lo_hz']:.4g}-{o['f_hi_hz']:.4g} Hz ({100 * o['share']:.0f} %)")
+    return {
+        "rms": float(math.sqrt(float(np.dot(r, r)) / n)),
+        "explained_share": explained,
+        "coherent_share": coherent,
+        "coherence_threshold": crit,
+        "segments": sp.segments,
+        "coherent_bands": bands[:10],
+        "correlation": corr,
+        "periodic": periodic,
+        "power_by_octave": octaves,
+        "summary": "; ".join(parts),
+    }
