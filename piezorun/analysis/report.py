@@ -1,142 +1,447 @@
-"""Diagnosis outputs: diagnosis.json, report.md, PNG plots and a Rerun recording of the analysis."""
+"""Diagnosis outputs: diagnosis.json (strict JSON), report.md, PNG plots and a Rerun recording.
+
+Plots (positions in um, misfits in nm so that a 0.3 um misfit on a 20 um signal shows):
+``measured_vs_model.png`` (measured and model x [um] over time, residual before/after [nm] below),
+``residual_time.png``, ``residual_spectrum.png``, ``x_vs_u.png`` (measured, model before, model after
+[um] against u, and the residuals [nm] against u) and ``residual_phase.png`` (residual [nm] against the
+drive's phase: the input's period when it repeats, else its strongest frequency).
+
+Long records are drawn from their min/max envelope (at most ``PLOT_POINTS`` per line) and the
+recording is decimated for the viewer the same way (``VIEWER_ROWS`` rows) unless ``full_rate``.
+"""
 
 from __future__ import annotations
 
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
 import numpy as np
 
-from ..io.figures import _save
-from .diagnose import (
-    BIC_MIN_GAIN, MIN_REDUCTION, NOISE_FACTOR_NONE, NOISE_FACTOR_OK, write_json,
-)
-from .residual import spectrum
+from . import residual as rs
 
 NM = 1e9
+UM = 1e6
+PLOT_POINTS = 20000
+VIEWER_ROWS = 200_000
+PHASE_BINS = 36
 
 
-def _plots(result: dict, out) -> list[str]:
-    import matplotlib.pyplot as plt
+@dataclass
+class DiagnosisArrays:
+    """What the plots and the recording show, SI: t [s], u [V], x [m], the nominal and chosen models [m]."""
 
+    t: np.ndarray
+    u: np.ndarray
+    x: np.ndarray
+    model_before: np.ndarray
+    model_after: np.ndarray
+    valid: np.ndarray
+    effect: str
+    fs: float
+    key: str
+
+
+def arrays_of(result: dict) -> DiagnosisArrays:
+    """The arrays of a diagnosis result (its private ``_fits``: problem, nominal and chosen fits)."""
     f = result["_fits"]
     pb, nom, ch = f["problem"], f["nominal"], f["chosen"]
     run = pb.run
-    r0 = (nom.model - pb.x)
-    r1 = (ch.model - pb.x)
-    names = []
-    fig, ax = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
-    ax[0].plot(run.t, r0 * NM, lw=0.5, label="nominal model")
-    ax[0].set_ylabel("residual [nm]")
-    ax[0].legend(fontsize=8)
-    ax[1].plot(run.t, r1 * NM, lw=0.5, color="tab:green", label=f"augmented: {ch.effect}")
-    ax[1].set_ylabel("residual [nm]")
-    ax[1].set_xlabel("t [s]")
-    ax[1].legend(fontsize=8)
-    fig.tight_layout()
-    _save(fig, out / "residual_time.png")
-    names.append("residual_time.png")
-    fs = 1.0 / run.T
-    fig, ax = plt.subplots(figsize=(8, 4))
-    for r, lab in ((r0, "before (nominal)"), (r1, f"after ({ch.effect})")):
-        fr, p = spectrum(r[pb.valid], fs)
-        ax.loglog(fr[1:], np.sqrt(p[1:]) * NM, lw=0.8, label=lab)
-    ax.axhline(result["noise_rms"] * NM / np.sqrt(fs / 2), color="k", ls="--", lw=0.8, label="noise floor (white)")
-    ax.set_xlabel("f [Hz]")
-    ax.set_ylabel("residual ASD [nm/sqrt(Hz)]")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    _save(fig, out / "residual_spectrum.png")
-    names.append("residual_spectrum.png")
-    fig, ax = plt.subplots(figsize=(10, 3.5))
-    ax.plot(run.t, pb.x * 1e6, lw=0.6, label="measured")
-    ax.plot(run.t, ch.model * 1e6, lw=0.6, ls="--", label="model")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("x [um]")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    _save(fig, out / "measured_vs_model.png")
-    names.append("measured_vs_model.png")
-    return names
+    valid = getattr(pb, "valid", None)
+    if valid is None:
+        valid = np.ones(len(run.t), bool)
+    return DiagnosisArrays(run.t, run.u, pb.x, nom.model, ch.model, valid, ch.effect, 1.0 / run.T, str(run.path))
 
 
-def _recording(result: dict, out) -> None:
+# ----- strict JSON -----
+
+def _plain(v):
+    """JSON-ready value: numpy scalars/arrays to Python, non-finite floats to None (strict JSON)."""
+    if hasattr(v, "as_dict"):
+        return _plain(v.as_dict())
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return [_plain(x) for x in v.tolist()]
+    if isinstance(v, (np.bool_, bool)):
+        return bool(v)
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
+        return v if math.isfinite(v) else None
+    if isinstance(v, Path):
+        return str(v)
+    return v
+
+
+def to_json(result: dict) -> str:
+    """diagnosis.json text: the result without its private keys, strict (no NaN/inf: they become null)."""
+    clean = {k: v for k, v in result.items() if not str(k).startswith("_")}
+    return json.dumps(_plain(clean), indent=2, allow_nan=False) + "\n"
+
+
+# ----- files (io owns writing; these are the two places to swap for io's public functions) -----
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _save_figure(fig, path: Path) -> list[Path]:
+    """PNG written atomically (temp file in the folder, then renamed), no software stamp; closes fig.
+    Stand-in for io.figures.save_figure until that is on main."""
+    import matplotlib.pyplot as plt
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=110, metadata={"Software": None})
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return [path]
+
+
+def _write_recording(path: Path, *, t: np.ndarray, x: np.ndarray, u: np.ndarray, model_nominal: np.ndarray,
+                     model_augmented: np.ndarray, effect: str, validation: np.ndarray, frequency: np.ndarray,
+                     asd_before: np.ndarray, asd_after: np.ndarray, key: str,
+                     properties: dict[str, str] | None = None) -> Path:
+    """The diagnosis .rrd from plain arrays (the keywords of io.rerun_writer.write_diagnosis, which is to
+    replace this function; frequency and ASDs are unused here)."""
     import rerun as rr
 
     from ..io.rerun_writer import APP_ID, recording_id
 
-    f = result["_fits"]
-    pb, nom, ch = f["problem"], f["nominal"], f["chosen"]
-    rec = rr.RecordingStream(APP_ID, recording_id=recording_id(str(pb.run.path), "diagnosis"), send_properties=False)
-    path = out / ".diagnosis.rrd.partial"
-    rec.save(str(path))
-    rec.send_property("diagnosis", rr.AnyValues(effect=result["effect"], file=result["file"]))
-    idx = [rr.TimeColumn("time", duration=np.round(pb.run.t * 1e9).astype("int64").astype("timedelta64[ns]"))]
-    series = {
-        "/measured": (["x [m]", "u [V]"], np.c_[pb.x, pb.run.u]),
-        "/model": (["nominal [m]", f"augmented {ch.effect} [m]"], np.c_[nom.model, ch.model]),
-        "/residual": (["before [m]", "after [m]"], np.c_[nom.model - pb.x, ch.model - pb.x]),
-        "/segments": (["validation [-]"], pb.valid[:, None].astype(float)),
-    }
-    for ent, (names, data) in series.items():
-        rec.log(ent, rr.SeriesLines(names=names), static=True)
-        rec.send_columns(ent, indexes=idx, columns=rr.Scalars.columns(scalars=data))
-    rec.flush()
-    rec.disconnect()
-    path.replace(out / "diagnosis.rrd")
+    rec = rr.RecordingStream(APP_ID, recording_id=recording_id(key, "diagnosis"), send_properties=False)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    try:
+        rec.save(str(tmp))
+        rec.send_property("diagnosis", rr.AnyValues(effect=effect, **(properties or {})))
+        idx = [rr.TimeColumn("time", duration=np.round(t * 1e9).astype("int64").astype("timedelta64[ns]"))]
+        series = {
+            "/measured": (["x [nm]", "u [V]"], np.c_[x * NM, u]),
+            "/model": (["nominal [nm]", f"augmented {effect} [nm]"], np.c_[model_nominal, model_augmented] * NM),
+            "/residual": (["before [nm]", "after [nm]"], np.c_[model_nominal - x, model_augmented - x] * NM),
+            "/segments": (["validation [-]"], np.asarray(validation, float)[:, None]),
+        }
+        for ent, (names, data) in series.items():
+            rec.log(ent, rr.SeriesLines(names=names), static=True)
+            rec.send_columns(ent, indexes=idx, columns=rr.Scalars.columns(scalars=data))
+        rec.flush()
+        rec.disconnect()
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
 
 
-def write_outputs(result: dict, out, record: bool = True) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    plots = _plots(result, out)
-    if record:
-        _recording(result, out)
-    write_json(out / "diagnosis.json", result)
-    from ..io.tables import atomic_write
+# ----- decimation -----
 
-    nm = lambda v: f"{v * NM:.4g} nm"  # noqa: E731
+def envelope(n: int, rows: int) -> tuple[np.ndarray, int]:
+    """(sample indices, block length m): every sample when n <= rows, else for each block of m samples
+    the index of its first sample twice (min and max go there)."""
+    if n <= rows:
+        return np.arange(n), 1
+    m = int(math.ceil(n / (rows // 2)))
+    starts = np.arange(0, n, m)
+    return np.repeat(starts, 2), m
+
+
+def envelope_values(v: np.ndarray, m: int) -> np.ndarray:
+    """Min and max of each block of m samples, interleaved (v itself when m = 1)."""
+    v = np.asarray(v)
+    if m == 1:
+        return v
+    n = len(v)
+    full = (n // m) * m
+    blocks = v[:full].reshape(-1, m)
+    lo, hi = blocks.min(axis=1), blocks.max(axis=1)
+    if full < n:
+        lo, hi = np.r_[lo, v[full:].min()], np.r_[hi, v[full:].max()]
+    return np.stack([lo, hi], axis=1).ravel()
+
+
+# ----- plots -----
+
+def drive_phase(u: np.ndarray, fs: float) -> tuple[np.ndarray, str]:
+    """Phase of the drive in [0, 1) per sample and what it refers to: the input's period when it
+    repeats (analysis/noise.py), else its strongest frequency (Welch peak)."""
+    from .noise import input_period
+
+    n = len(u)
+    P = input_period(u)
+    if P is not None:
+        return (np.arange(n) % P) / P, f"phase in the input's period ({P / fs:.4g} s)"
+    sp = rs.cross_spectra(u, u, fs, rs.segment_length(n, segments=8))
+    k = int(np.argmax(sp.paa[1:])) + 1
+    f0 = float(sp.f[k])
+    return np.mod(np.arange(n) * (f0 / fs), 1.0), f"phase of the drive's strongest frequency ({f0:.4g} Hz)"
+
+
+def figures(a: DiagnosisArrays, noise_sigma: float | None = None) -> dict[str, object]:
+    """The report's matplotlib figures by file name (not saved)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    r0 = a.model_before - a.x
+    r1 = a.model_after - a.x
+    idx, m = envelope(len(a.t), PLOT_POINTS)
+    tt = a.t[idx]
+    env = lambda v: envelope_values(v, m)  # noqa: E731
+    after = f"after ({a.effect})"
+    figs = {}
+
+    fig, ax = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True, gridspec_kw={"height_ratios": [3, 2]})
+    ax[0].plot(tt, env(a.x) * UM, lw=0.6, label="measured")
+    ax[0].plot(tt, env(a.model_after) * UM, lw=0.6, ls="--", label=f"model ({a.effect})")
+    ax[0].set_ylabel("displacement x [um]")
+    ax[0].legend(fontsize=8)
+    ax[1].plot(tt, env(r0) * NM, lw=0.5, color="tab:red", label="residual before (nominal)")
+    ax[1].plot(tt, env(r1) * NM, lw=0.5, color="tab:green", label=f"residual {after}")
+    ax[1].set_ylabel("model - measured [nm]")
+    ax[1].set_xlabel("time t [s]")
+    ax[1].legend(fontsize=8)
+    fig.tight_layout()
+    figs["measured_vs_model.png"] = fig
+
+    fig, ax = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
+    ax[0].plot(tt, env(r0) * NM, lw=0.5, label="nominal model")
+    ax[0].set_ylabel("residual [nm]")
+    ax[0].legend(fontsize=8)
+    ax[1].plot(tt, env(r1) * NM, lw=0.5, color="tab:green", label=f"augmented: {a.effect}")
+    ax[1].set_ylabel("residual [nm]")
+    ax[1].set_xlabel("time t [s]")
+    ax[1].legend(fontsize=8)
+    fig.tight_layout()
+    figs["residual_time.png"] = fig
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for r, lab in ((r0, "before (nominal)"), (r1, after)):
+        fr, p = rs.spectrum(r[a.valid], a.fs)
+        ax.loglog(fr[1:], np.sqrt(p[1:]) * NM, lw=0.8, label=lab)
+    if noise_sigma:
+        ax.axhline(noise_sigma * NM / math.sqrt(a.fs / 2), color="k", ls="--", lw=0.8,
+                   label="noise floor (white equivalent)")
+    ax.set_xlabel("frequency f [Hz]")
+    ax.set_ylabel("residual ASD [nm/sqrt(Hz)]")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    figs["residual_spectrum.png"] = fig
+
+    step = max(1, len(a.u) // PLOT_POINTS)
+    uu = a.u[::step]
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+    ax[0].plot(uu, a.x[::step] * UM, lw=0.6, label="measured")
+    ax[0].plot(uu, a.model_before[::step] * UM, lw=0.6, ls=":", label="model before (nominal)")
+    ax[0].plot(uu, a.model_after[::step] * UM, lw=0.6, ls="--", label=f"model {after}")
+    ax[0].set_xlabel("actuator voltage u [V]")
+    ax[0].set_ylabel("displacement x [um]")
+    ax[0].legend(fontsize=8)
+    ax[1].plot(uu, r0[::step] * NM, ".", ms=1, color="tab:red", label="before (nominal)")
+    ax[1].plot(uu, r1[::step] * NM, ".", ms=1, color="tab:green", label=after)
+    ax[1].set_xlabel("actuator voltage u [V]")
+    ax[1].set_ylabel("model - measured [nm]")
+    ax[1].legend(fontsize=8, markerscale=8)
+    fig.tight_layout()
+    figs["x_vs_u.png"] = fig
+
+    phase, what = drive_phase(a.u, a.fs)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    edges = np.linspace(0.0, 1.0, PHASE_BINS + 1)
+    which = np.minimum((phase * PHASE_BINS).astype(int), PHASE_BINS - 1)
+    count = np.bincount(which, minlength=PHASE_BINS)
+    for r, lab, c in ((r0, "before (nominal)", "tab:red"), (r1, after, "tab:green")):
+        ax.plot(phase[::step] * 360, r[::step] * NM, ".", ms=1, color=c, alpha=0.3)
+        mean = np.bincount(which, weights=r, minlength=PHASE_BINS) / np.maximum(count, 1)
+        ax.plot(0.5 * (edges[1:] + edges[:-1]) * 360, mean * NM, "-", lw=1.5, color=c, label=f"{lab}: mean per bin")
+    ax.set_xlabel(f"drive phase [deg] ({what})")
+    ax.set_ylabel("model - measured [nm]")
+    ax.set_xlim(0, 360)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    figs["residual_phase.png"] = fig
+    return figs
+
+
+def plots(a: DiagnosisArrays, out: Path, noise_sigma: float | None = None) -> list[str]:
+    """Write the report's PNG plots into ``out``; their file names."""
+    names = []
+    for name, fig in figures(a, noise_sigma).items():
+        _save_figure(fig, out / name)
+        names.append(name)
+    return names
+
+
+def recording(a: DiagnosisArrays, out: Path, *, full_rate: bool = False) -> Path:
+    """diagnosis.rrd; decimated to ``VIEWER_ROWS`` rows (block min/max) unless ``full_rate``."""
+    n = len(a.t)
+    idx, m = envelope(n, n if full_rate else VIEWER_ROWS)
+    env = lambda v: envelope_values(v, m)  # noqa: E731
+    fr, pb = rs.spectrum((a.model_before - a.x)[a.valid], a.fs)
+    _, pa = rs.spectrum((a.model_after - a.x)[a.valid], a.fs)
+    props = {"samples": str(n), "rows": str(len(idx)),
+             "decimation": "none (full rate)" if m == 1 else f"min and max of each block of {m} samples"}
+    return _write_recording(out / "diagnosis.rrd", t=a.t[idx], x=env(a.x), u=env(a.u),
+                            model_nominal=env(a.model_before), model_augmented=env(a.model_after), effect=a.effect,
+                            validation=env(a.valid.astype(float)) > 0.5, frequency=fr, asd_before=np.sqrt(pb),
+                            asd_after=np.sqrt(pa), key=a.key, properties=props)
+
+
+# ----- report.md -----
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}" if math.isfinite(v) else "-"
+    if isinstance(v, dict):
+        return ", ".join(f"{k} {_fmt(x)}" for k, x in v.items())
+    return str(v)
+
+
+def _noise_lines(result: dict) -> list[str]:
+    noise = result.get("noise")
+    if hasattr(noise, "as_dict"):
+        noise = noise.as_dict()
+    if isinstance(noise, dict) and "method" in noise:
+        return [f"- noise floor estimator: `{noise['method']}`: {noise.get('detail', '')}"]
+    if "noise_method" in result:
+        return [f"- noise floor estimator: `{result['noise_method']}`"]
+    return []
+
+
+def _at_bound_lines(result: dict) -> list[str]:
+    ab = result.get("at_bound")
+    if ab is None:
+        return []
+    if not ab:
+        return ["", "No parameter ended within 1 % of a bound of its search."]
+    lines = ["", "## Parameters at a bound (not identified: the search ended at its limit)", ""]
+    items = ab.items() if isinstance(ab, dict) else ((k, None) for k in ab)
+    for k, v in items:
+        lines.append(f"- {k}" + (f": {_fmt(v)}" if v is not None else ""))
+    return lines
+
+
+def _rejected_lines(result: dict) -> list[str]:
+    rej = result.get("rejected")
+    if not rej:
+        return []
+    lines = ["", "## Rejected candidates", ""]
+    items = rej.items() if isinstance(rej, dict) else ((str(r), None) for r in rej)
+    for k, v in items:
+        lines.append(f"- `{k}`" + (f": {_fmt(v)}" if v is not None else ""))
+    return lines
+
+
+def _description_lines(result: dict) -> list[str]:
+    d = result.get("residual_description")
+    if not isinstance(d, dict):
+        return []
+    lines = ["", "## Where the residual lives", "", d.get("summary", "") + ".", ""]
+    bands = d.get("coherent_bands") or []
+    if bands:
+        lines += ["| band [Hz] | max squared coherence with u | share of residual power |", "|---|---|---|"]
+        lines += [f"| {b['f_lo_hz']:.4g}-{b['f_hi_hz']:.4g} | {b['coherence_max']:.3f} | "
+                  f"{100 * b['residual_power_share']:.1f} % |" for b in bands]
+        lines.append("")
+    corr = d.get("correlation") or {}
+    if corr:
+        lines += ["| correlation with | r | p |", "|---|---|---|"]
+        lines += [f"| {k} | {v['r']:.3f} | {v['p']:.2g} |" for k, v in corr.items()]
+    per = d.get("periodic") or {}
+    if per.get("share") is not None:
+        lines += ["", f"Repeats with the drive period ({per['period_s']:.4g} s, {per['periods']} periods): "
+                      f"{100 * per['share']:.0f} % of its variance."]
+    return lines
+
+
+def _decision_rule(result: dict) -> list[str]:
+    if "decision_rule" in result:
+        return ["", "## Decision rule", "", str(result["decision_rule"])]
+    from . import diagnose as dg
+
+    k = [getattr(dg, n, None) for n in ("BIC_MIN_GAIN", "NOISE_FACTOR_OK", "MIN_REDUCTION", "NOISE_FACTOR_NONE")]
+    if None in k:
+        return []
+    return ["", "## Decision rule", "",
+            f"An effect is named when its validation BIC gain is at least {k[0]:g} and its residual is within "
+            f"{k[1]:g} x the noise floor or at least {k[2]:g} x smaller than the nominal one; `none` when no effect "
+            f"is significant and the nominal residual is within {k[3]:g} x the noise floor; `unexplained` otherwise."]
+
+
+def report_markdown(result: dict, plot_names: list[str]) -> str:
+    """report.md text."""
+    nm = lambda v: f"{v * NM:.4g} nm" if isinstance(v, (int, float)) and math.isfinite(v) else "-"  # noqa: E731
+    seg = result.get("segments", {})
     lines = [
         f"# Diagnosis of `{result['file']}`",
         "",
         f"**Effect: `{result['effect']}`**. {result['reason']}.",
         "",
         f"- samples: {result['samples']} at {result['sample_rate_hz']:g} Hz; identification/validation "
-        f"samples: {result['segments']['identification_samples']}/{result['segments']['validation_samples']} "
-        "(interleaved blocks)",
+        f"samples: {seg.get('identification_samples', '-')}/{seg.get('validation_samples', '-')}",
+    ]
+    if "model" in result:
+        lines.append(f"- model: {_fmt(result['model'])}")
+    lines += [
         f"- residual RMS on the validation segment: before {nm(result['residual_rms_before'])}, after "
         f"{nm(result['residual_rms_after'])}; sensor noise floor from the data {nm(result['noise_rms'])}",
-        f"- whiteness (Ljung-Box Q / lags, ~1 if white): before {result['whiteness_before']:.3g}, "
-        f"after {result['whiteness_after']:.3g}",
-        f"- hysteresis identified from {result['hysteresis']['identified_from']}",
-        "",
-        "## Candidates",
-        "",
-        "| effect | residual RMS [nm] | BIC gain | parameters |",
-        "|---|---|---|---|",
+        *_noise_lines(result),
     ]
-    for c in result["candidates"]:
-        extra = {k: v for k, v in c["params"].items() if k not in ("a", "a0bar", "a1")}
+    if "whiteness_before" in result:
+        lines.append(f"- whiteness (Ljung-Box Q / lags, ~1 if white): before {result['whiteness_before']:.3g}, "
+                     f"after {result.get('whiteness_after', float('nan')):.3g}")
+    hyst = result.get("hysteresis", {})
+    if hyst:
+        lines.append(f"- hysteresis identified from {hyst.get('identified_from', '-')}")
+    lines += ["", "## Candidates", "", "| effect | residual RMS [nm] | BIC gain | parameters |", "|---|---|---|---|"]
+    nominal_keys = set(result.get("nominal", {}).get("params", {}))
+    for c in result.get("candidates", []):
+        extra = {k: v for k, v in c["params"].items() if k not in nominal_keys}
         par = ", ".join(f"{k} = {v:.4g}" for k, v in extra.items()) or "-"
         lines.append(f"| {c['effect']} | {c['residual_rms'] * NM:.4g} | {c['bic_gain']:.1f} | {par} |")
-    lines += [
-        "",
-        "## Nominal fit (paper's model, all parameters free)",
-        "",
-        *[f"- {k} = {v:.6g}" for k, v in result["nominal"]["params"].items()],
-        *[f"- {k} = {v:.6g}" for k, v in result["nominal"]["coefficients"].items()],
-        "",
-        "## Cross-correlation of the nominal residual",
-        "",
-        *[f"- {k}: {v:.3f}" for k, v in result["cross_correlation_before"].items()],
-        "",
-        "## Decision rule",
-        "",
-        f"An effect is named when its validation BIC gain is at least {BIC_MIN_GAIN:g} and its residual is within "
-        f"{NOISE_FACTOR_OK:g} x the noise floor or at least {MIN_REDUCTION:g} x smaller than the nominal one; "
-        f"`none` when no effect is significant and the nominal residual is within {NOISE_FACTOR_NONE:g} x the noise "
-        "floor; `unexplained` otherwise.",
-        "",
-        "## Plots",
-        "",
-        *[f"![{p}]({p})" for p in plots],
-    ]
-    if result["warnings"]:
+    lines += _rejected_lines(result)
+    ab = result.get("at_bound")
+    title = "Nominal fit (paper's model)" if ab is None else (
+        "Nominal fit (paper's model; no parameter at a bound)" if not ab else "Nominal fit (paper's model; some "
+        "parameters at a bound, see below)")
+    lines += ["", f"## {title}", "",
+              *[f"- {k} = {v:.6g}" for k, v in result["nominal"]["params"].items()],
+              *[f"- {k} = {v:.6g}" for k, v in result["nominal"].get("coefficients", {}).items()]]
+    lines += _at_bound_lines(result)
+    if "cross_correlation_before" in result:
+        lines += ["", "## Cross-correlation of the nominal residual", "",
+                  *[f"- {k}: {v:.3f}" for k, v in result["cross_correlation_before"].items()]]
+    lines += _description_lines(result)
+    lines += _decision_rule(result)
+    lines += ["", "## Plots", "", *[f"![{p}]({p})" for p in plot_names]]
+    if result.get("warnings"):
         lines += ["", "## Warnings", "", *[f"- {w}" for w in result["warnings"]]]
-    atomic_write(out / "report.md", "\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(result: dict, out, record: bool = True, *, full_rate: bool = False) -> None:
+    """diagnosis.json, report.md, the plots and (``record``) diagnosis.rrd into the folder ``out``."""
+    from ..io.tables import atomic_write
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    a = arrays_of(result)
+    names = plots(a, out, result.get("noise_rms"))
+    if record:
+        recording(a, out, full_rate=full_rate)
+    atomic_write(out / "diagnosis.json", to_json(result))
+    atomic_write(out / "report.md", report_markdown(result, names))
