@@ -83,7 +83,7 @@ def test_time_series_plot_shows_a_small_misfit_on_a_large_signal():
 
     figs = report.figures(report.arrays_of(fake_result()))
     ax = figs["measured_vs_model.png"].axes
-    assert "[um]" in ax[0].get_ylabel() and "[nm]" in ax[1].get_ylabel()
+    assert "[µm]" in ax[0].get_ylabel() and "[nm]" in ax[1].get_ylabel()
     before = ax[1].get_lines()[0].get_ydata()
     assert np.ptp(before) == pytest.approx(300, rel=0.05)       # nm
     lo, hi = ax[1].get_ylim()

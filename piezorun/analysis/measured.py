@@ -98,6 +98,7 @@ def printed_resolution(v: np.ndarray) -> np.ndarray:
 
 def uniform_time(cols: RecordColumns) -> tuple[np.ndarray, float, list[str]]:
     """(uniform grid [s], step T [s], notes) of the record's timestamps; MeasuredError if not uniform.
+    The grid is written over ``cols.t``.
 
     Each timestamp may sit up to half its printed resolution (the fewest decimals that print it) plus
     the clock jitter off the fitted grid; a step between two rows up to the sum of theirs."""
@@ -144,8 +145,11 @@ def uniform_time(cols: RecordColumns) -> tuple[np.ndarray, float, list[str]]:
                      f"fitted to all {n} of them")
     if cols.t_origin:
         notes.append(f"timestamps on an absolute clock (first {cols.t_origin:.17g} s): t counted from the first sample")
-    grid = a + T * np.arange(n, dtype=np.float64)
-    return grid, T, notes
+    # the uniform grid replaces the timestamps in place (no second time column on long records)
+    for s in range(0, n, _BLOCK):
+        e = min(n, s + _BLOCK)
+        t[s:e] = a + T * np.arange(s, e, dtype=np.float64)
+    return t, T, notes
 
 
 def from_columns(cols: RecordColumns) -> MeasuredRun:
@@ -168,7 +172,6 @@ def from_columns(cols: RecordColumns) -> MeasuredRun:
     umax = float(np.max(np.abs(cols.u)))
     if 0 < umax < 1e-3:
         warn.append("voltage never exceeds 1 mV: is u in volts (actuator voltage, DAC output times amplifier gain)?")
-    cols.t = t   # the rounded timestamps are not kept
     return MeasuredRun(path, t, cols.u, cols.x, cols.i, warn, sample_time=T, t_origin=cols.t_origin,
                        t_resolution=cols.t_resolution, source=cols)
 

@@ -1,9 +1,9 @@
 """Diagnosis outputs: diagnosis.json (strict JSON), report.md, PNG plots and a Rerun recording.
 
-Plots (positions in um, misfits in nm so that a 0.3 um misfit on a 20 um signal shows):
-``measured_vs_model.png`` (measured and model x [um] over time, residual before/after [nm] below),
+Plots (positions in µm, misfits in nm so that a 0.3 µm misfit on a 20 µm signal shows):
+``measured_vs_model.png`` (measured and model x [µm] over time, residual before/after [nm] below),
 ``residual_time.png``, ``residual_spectrum.png``, ``x_vs_u.png`` (measured, model before, model after
-[um] against u, and the residuals [nm] against u) and ``residual_phase.png`` (residual [nm] against the
+[µm] against u, and the residuals [nm] against u) and ``residual_phase.png`` (residual [nm] against the
 drive's phase: the input's period when it repeats, else its strongest frequency).
 
 Long records are drawn from their min/max envelope (at most ``PLOT_POINTS`` per line) and the
@@ -208,7 +208,7 @@ def figures(a: DiagnosisArrays, noise_sigma: float | None = None) -> dict[str, o
     fig, ax = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True, gridspec_kw={"height_ratios": [3, 2]})
     ax[0].plot(tt, env(a.x) * UM, lw=0.6, label="measured")
     ax[0].plot(tt, env(a.model_after) * UM, lw=0.6, ls="--", label=f"model ({a.effect})")
-    ax[0].set_ylabel("displacement x [um]")
+    ax[0].set_ylabel("displacement x [µm]")
     ax[0].legend(fontsize=8)
     ax[1].plot(tt, env(r0) * NM, lw=0.5, color="tab:red", label="residual before (nominal)")
     ax[1].plot(tt, env(r1) * NM, lw=0.5, color="tab:green", label=f"residual {after}")
@@ -249,7 +249,7 @@ def figures(a: DiagnosisArrays, noise_sigma: float | None = None) -> dict[str, o
     ax[0].plot(uu, a.model_before[::step] * UM, lw=0.6, ls=":", label="model before (nominal)")
     ax[0].plot(uu, a.model_after[::step] * UM, lw=0.6, ls="--", label=f"model {after}")
     ax[0].set_xlabel("actuator voltage u [V]")
-    ax[0].set_ylabel("displacement x [um]")
+    ax[0].set_ylabel("displacement x [µm]")
     ax[0].legend(fontsize=8)
     ax[1].plot(uu, r0[::step] * NM, ".", ms=1, color="tab:red", label="before (nominal)")
     ax[1].plot(uu, r1[::step] * NM, ".", ms=1, color="tab:green", label=after)

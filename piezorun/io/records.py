@@ -67,6 +67,21 @@ def _err(path: Path, msg: str) -> RecordFileError:
     return RecordFileError(f"{path}: {msg}")
 
 
+def join(parts: list[np.ndarray]) -> np.ndarray:
+    """One float64 array from the chunks, each freed once copied (peak: the result plus one chunk,
+    not twice the column as np.concatenate). Empties ``parts``."""
+    if len(parts) == 1:
+        return np.asarray(parts.pop(), dtype=np.float64)
+    out = np.empty(sum(len(p) for p in parts), dtype=np.float64)
+    pos = 0
+    parts.reverse()
+    while parts:
+        p = parts.pop()
+        out[pos:pos + len(p)] = p
+        pos += len(p)
+    return out
+
+
 # ----- CSV -----
 
 def _is_gzip(path: Path) -> bool:
@@ -164,10 +179,7 @@ def read_csv_columns(path: str | Path) -> RecordColumns:
         raise _err(path, f"corrupt gzip data ({exc})") from None
     except pd.errors.ParserError as exc:
         raise _err(path, _parser_message(exc)) from None
-    data = {}
-    for c in use:
-        data[c] = np.concatenate(cols[c]) if len(cols[c]) > 1 else cols[c][0]
-        cols[c] = []
+    data = {c: join(cols[c]) for c in use}
     t = data["t"]
     origin = 0.0
     if len(t) > 1:
@@ -208,7 +220,8 @@ def _numeric(path: Path, s, name: str, offset: int, lines: _Lines) -> np.ndarray
             lineno, _ = lines.find(k)
             raise _err(path, f"row {lineno}: column {name}: not a number: {str(s.iloc[bad[0]]).strip()!r}")
         s = v
-    a = s.to_numpy(dtype=np.float64, na_value=np.nan)
+    # a copy: a view would keep the chunk's whole block (every column of a wide file) alive
+    a = s.to_numpy(dtype=np.float64, na_value=np.nan, copy=True)
     fin = np.isfinite(a)
     if not fin.all():
         j = int(np.argmin(fin))
@@ -263,8 +276,7 @@ def _relative_time(path: Path, tname: str, common: dict, lines: _Lines) -> tuple
         # integers below 2^53 subtract exactly; the fractions are each exact to 1e-16 s
         parts.append((ip - origin_int) + (fp - origin_frac))
         k0 += len(s)
-    t = np.concatenate(parts) if len(parts) > 1 else parts[0]
-    return t, origin_int + origin_frac
+    return join(parts), origin_int + origin_frac
 
 
 # ----- MCAP -----
@@ -353,11 +365,7 @@ class _Decoder:
         return sum(len(p) for p in self.parts.get("t", []))
 
     def columns(self) -> dict[str, np.ndarray]:
-        out = {}
-        for c, ps in self.parts.items():
-            out[c] = np.concatenate(ps) if ps else np.zeros(0)
-            self.parts[c] = []
-        return out
+        return {c: join(ps) for c, ps in self.parts.items()}
 
     def _schema(self, schema) -> None:
         from .mcap_writer import message_class
