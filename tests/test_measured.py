@@ -233,3 +233,50 @@ def test_noise_unrelated_to_u_is_refused_for_multisines_too(tmp_path):
     x_resp = np.convolve(u, np.exp(-np.arange(50) / 10.0) * 1e-8, mode="same")
     assert read_run(run_of(tmp_path, t, u, x_resp + 1e-8 * rng.standard_normal(n), name="ok.csv"), check=True)
     refused(run_of(tmp_path, t, u, 1e-8 * rng.standard_normal(n), name="bad.csv"), "does not respond to u")
+
+
+# ----- long records (issue 14 item 10, the reading side) -----
+
+def test_reading_holds_each_column_once(tmp_path, monkeypatch):
+    """numpy's allocations (traced) peak near one float64 copy of the four columns, not several."""
+    import tracemalloc
+
+    from piezorun.analysis import measured
+    from piezorun.io import records
+
+    # the fixed-size working blocks made small beside the record, so what scales with it shows
+    monkeypatch.setattr(records, "CHUNK_ROWS", 8192)
+    monkeypatch.setattr(records, "LINE_BLOCK", 1 << 16)
+    monkeypatch.setattr(measured, "_BLOCK", 8192)
+    n = 200000
+    t, u, x, i = sine_record(n, fs=10000.0)
+    p = write(tmp_path / "long.csv", {"t": t, "u": u, "x": x, "i": i})
+    data = 4 * 8 * n
+    read_run(write(tmp_path / "warm.csv", dict(zip("tuxi", sine_record(MIN_SAMPLES)))))   # imports done
+    tracemalloc.start()
+    try:
+        run = read_run(p)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert len(run.t) == n
+    # measured 1.21: the columns once plus ~1.4 MB of pandas' buffers that do not grow with the record
+    assert peak < 1.3 * data, peak / data
+
+
+def test_long_mcap_decoded_per_chunk(tmp_path):
+    """Per-chunk numpy decoding: the same values as protobuf's, at a fraction of the time."""
+    import time
+
+    from piezorun.io.mcap_writer import read
+
+    n = 40000
+    t, u, x, i = mcap(tmp_path / "r.mcap", n=n)
+    t0 = time.perf_counter()
+    run = read_run(tmp_path / "r.mcap")
+    fast = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    names, values, _ = read(tmp_path / "r.mcap")
+    slow = time.perf_counter() - t0
+    assert np.array_equal(run.x, values[10:, names.index("x_meas")])
+    assert fast < slow / 3, (fast, slow)

@@ -152,6 +152,11 @@ def uniform_time(cols: RecordColumns) -> tuple[np.ndarray, float, list[str]]:
     return t, T, notes
 
 
+def _absmax(v: np.ndarray) -> float:
+    """max |v| without a temporary of the record's length."""
+    return max(abs(float(np.max(v))), abs(float(np.min(v))))
+
+
 def from_columns(cols: RecordColumns) -> MeasuredRun:
     """Checks of length and sampling; unit hints as warnings."""
     path = cols.path
@@ -166,10 +171,10 @@ def from_columns(cols: RecordColumns) -> MeasuredRun:
     if 1e-3 < xr <= 1.0:
         warn.append(f"displacement spans {xr:.3g} 'm': it looks like micrometres; x must be in metres")
     if cols.i is not None:
-        imax = float(np.max(np.abs(cols.i)))
+        imax = _absmax(cols.i)
         if 0.1 < imax <= 10.0:
             warn.append(f"current reaches {imax:.3g} 'A': it looks like microamperes; i must be in amperes")
-    umax = float(np.max(np.abs(cols.u)))
+    umax = _absmax(cols.u)
     if 0 < umax < 1e-3:
         warn.append("voltage never exceeds 1 mV: is u in volts (actuator voltage, DAC output times amplifier gain)?")
     return MeasuredRun(path, t, cols.u, cols.x, cols.i, warn, sample_time=T, t_origin=cols.t_origin,

@@ -73,39 +73,48 @@ def input_period(u: np.ndarray, min_periods: int = 2) -> int | None:
     guess = (lobe + j) * m
     # the peak of a finite record's autocorrelation sits up to ~1 % off the period: candidates
     # around it are scored on the first two periods, the best one then over the whole record
-    lo, hi = max(2, int(guess * 0.98) - 2 * m), int(guess * 1.02) + 2 * m + 1
+    lo, hi = max(2, int(guess * 0.98) - 2 * m), min(int(guess * 1.02) + 2 * m + 1, n // min_periods)
+    at = np.arange(0, lo, max(1, lo // 20000))      # at most ~20000 points per candidate
     best, best_err = None, math.inf
-    for P in range(lo, min(hi, n // min_periods) + 1):
-        d = v[P:2 * P] - v[:P]
-        err = float(np.mean(d * d))
+    for P in range(lo, hi + 1):
+        d = v[at + P] - v[at]
+        err = float(np.dot(d, d))
         if err < best_err:
             best, best_err = P, err
     if best is None:
         return None
     # the test is the estimator's own statistic: the spread of u about its mean period (a slow slip
     # of a period that is no whole number of samples grows over the record)
-    M = n // best
-    U = v[:M * best].reshape(M, best)
-    if float(np.sqrt(np.mean((U - U.mean(axis=0)) ** 2))) / ref > PERIOD_MATCH:
+    spread, _, _ = _spread(v, best)
+    if math.sqrt(spread) / ref > PERIOD_MATCH:
         return None
     return best
 
 
-def _period_variance(x: np.ndarray, P: int) -> tuple[float, float, int]:
-    """(noise variance from M whole periods, the part of it a slow drift explains, M used)."""
-    M = len(x) // P
-    X = np.asarray(x[:M * P], dtype=np.float64).reshape(M, P)
-    if M >= 4:
+def _spread(v: np.ndarray, P: int, drop_first: bool = False) -> tuple[float, float, int]:
+    """(mean square deviation of v from its mean period, the part a quadratic per period explains,
+    periods used), period by period (no copy of the record)."""
+    M = len(v) // P
+    X = np.asarray(v[:M * P]).reshape(M, P)
+    if drop_first and M >= 4:
         X = X[1:]
         M -= 1
-    E = X - X.mean(axis=0)
-    var = float(np.sum(E * E) / ((M - 1) * P))
-    # how much of it is slow drift between periods (a quadratic in time per period; orthonormal basis)
+    mean = X.mean(axis=0)
     k = np.linspace(-1.0, 1.0, P)
     Q, _ = np.linalg.qr(np.c_[np.ones(P), k, k * k])
-    D = (E @ Q) @ Q.T
-    drift = float(np.sum(D * D) / ((M - 1) * P))
-    return var, drift, M
+    ss = drift = 0.0
+    for row in X:
+        e = row - mean
+        ss += float(np.dot(e, e))
+        c = e @ Q
+        drift += float(np.dot(c, c))
+    return ss / ((M - 1) * P), drift / ((M - 1) * P), M
+
+
+def _period_variance(x: np.ndarray, P: int) -> tuple[float, float, int]:
+    """(noise variance from M whole periods, the part of it a slow drift explains, M used); with
+    M >= 4 the first period (start-up) is left out."""
+    return _spread(np.asarray(x, dtype=np.float64), P, drop_first=True)
 
 
 def _first_difference(y: np.ndarray) -> float:

@@ -50,11 +50,14 @@ def responds(run: MeasuredRun, y: np.ndarray) -> tuple[bool, str]:
     best = int(np.argmax(np.where(band, coh, -1.0))) if m else 0
     if m and coh[best] > crit:
         return True, f"squared coherence {coh[best]:.3f} at {sp.f[best]:.4g} Hz"
-    # u itself (displacement) and its rate (current, a lag), each at half the level
-    r, neff, p = rs.correlation_test(run.u, y)
+    # u itself (displacement) and its rate (current, a lag), each at half the level; on block means
+    # of long records (the test's own resolution), so no full-length temporaries
+    m = max(1, len(y) // rs.CORRELATION_POINTS)
+    ud, yd = rs.decimate_mean(run.u, m), rs.decimate_mean(y, m)
+    r, neff, p = rs.correlation_test(ud, yd)
     if p < ALPHA / 2:
         return True, f"correlation with u {r:.3f} (p = {p:.2g})"
-    rd, neffd, pd = rs.correlation_test(np.gradient(run.u), y)
+    rd, neffd, pd = rs.correlation_test(np.gradient(ud), yd)
     if pd < ALPHA / 2:
         return True, f"correlation with du/dt {rd:.3f} (p = {pd:.2g})"
     return False, (f"largest squared coherence with u {coh[best]:.3f} at {sp.f[best]:.4g} Hz in the band u excites "

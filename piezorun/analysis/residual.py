@@ -12,6 +12,7 @@ from scipy import signal, stats
 from ..plant.effects import lowpass
 
 _SEG_BLOCK = 1 << 21     # samples transformed at once by cross_spectra (bounded memory on long records)
+CORRELATION_POINTS = 1 << 16   # long records are block-averaged to about this many samples for correlations
 
 
 def noise_floor(r: np.ndarray) -> float:
@@ -153,7 +154,7 @@ def decimate_mean(v: np.ndarray, m: int) -> np.ndarray:
     return np.asarray(v[:n], dtype=np.float64).reshape(-1, m).mean(axis=1) if m > 1 else np.asarray(v, float)
 
 
-def correlation_test(a: np.ndarray, b: np.ndarray, points: int = 1 << 16) -> tuple[float, float, float]:
+def correlation_test(a: np.ndarray, b: np.ndarray, points: int = CORRELATION_POINTS) -> tuple[float, float, float]:
     """(r, effective sample count, p-value) of the correlation of a and b, with the sample count
     reduced for autocorrelation: N_eff = N / (1 + 2 sum_k rho_a(k) rho_b(k)) (Bretherton et al. 1999,
     J. Climate 12, eq. 31). Long records are block-averaged to about ``points`` samples first."""
@@ -228,13 +229,14 @@ def describe_residual(r: np.ndarray, u: np.ndarray, t: np.ndarray, fs: float, pe
     bands.sort(key=lambda d: -d["residual_power_share"])
     coherent = float(np.sum(coh[1:] * sp.pbb[1:]) / ptot) if ptot > 0 else 0.0
 
-    du = np.gradient(np.asarray(u, dtype=np.float64), 1.0 / fs)
+    # on block means of long records (the test's own resolution): no full-length temporaries
+    m = max(1, n // CORRELATION_POINTS)
+    ud, rd, td = decimate_mean(u, m), decimate_mean(r, m), decimate_mean(t, m)
+    du = np.gradient(ud, m / fs)
     corr = {}
-    for name, v in (("u", u), ("du/dt", du), ("|u|", np.abs(np.asarray(u, dtype=np.float64) - np.mean(u))),
-                    ("|du/dt|", np.abs(du)), ("time", t)):
-        c, neff, p = correlation_test(np.asarray(v, dtype=np.float64), r)
+    for name, v in (("u", ud), ("du/dt", du), ("|u|", np.abs(ud - ud.mean())), ("|du/dt|", np.abs(du)), ("time", td)):
+        c, neff, p = correlation_test(v, rd)
         corr[name] = {"r": c, "p": p, "effective_samples": neff}
-    del du
 
     P = periods if periods is not None else input_period(u)
     periodic: dict = {"period_s": None, "periods": 0, "share": None}

@@ -23,7 +23,8 @@ import numpy as np
 
 COLUMNS = ("t", "u", "x", "i")
 REQUIRED = ("t", "u", "x")
-CHUNK_ROWS = 1 << 20
+CHUNK_ROWS = 1 << 18
+LINE_BLOCK = 1 << 24      # bytes read at once to count lines
 # float64 cannot resolve steps of timestamps this many times larger than the step (Unix epoch at
 # 10 kHz: 1.7e9 s / 1e-4 s = 1.7e13; float64's ulp at 1.7e9 is 2.4e-7 s, 0.24 % of the step)
 _EPOCH_RATIO = 1e9
@@ -80,6 +81,37 @@ def join(parts: list[np.ndarray]) -> np.ndarray:
         out[pos:pos + len(p)] = p
         pos += len(p)
     return out
+
+
+class _Column:
+    """A float64 column filled chunk by chunk into one allocation (chunks held in a list and joined
+    leave their freed memory in the heap: the process then peaks near twice the data)."""
+
+    def __init__(self, capacity: int):
+        self.buf = np.empty(max(capacity, 1), dtype=np.float64)
+        self.n = 0
+
+    def append(self, a: np.ndarray) -> None:
+        if self.n + len(a) > len(self.buf):      # the line count was short (cannot happen for plain files)
+            self.buf = np.resize(self.buf, max(2 * len(self.buf), self.n + len(a)))
+        self.buf[self.n:self.n + len(a)] = a
+        self.n += len(a)
+
+    def array(self) -> np.ndarray:
+        return self.buf[: self.n]
+
+
+def _line_count(path: Path, gz: bool) -> int:
+    """Newlines in the file (an upper bound of its data rows), counted in blocks of LINE_BLOCK bytes."""
+    opener = gzip.open if gz else open
+    count = 0
+    with opener(path, "rb") as fh:
+        while True:
+            block = fh.read(LINE_BLOCK)
+            if not block:
+                break
+            count += block.count(b"\n")
+    return count + 1
 
 
 # ----- CSV -----
@@ -163,11 +195,15 @@ def read_csv_columns(path: str | Path) -> RecordColumns:
     if head.empty:
         raise _err(path, "no data rows")
     use = [c for c in COLUMNS if c in names]
-    cols: dict[str, list[np.ndarray]] = {c: [] for c in use}
+    try:
+        cap = _line_count(path, gz)
+    except (OSError, EOFError, zlib.error) as exc:
+        raise _err(path, f"corrupt gzip data ({exc})") from None
+    cols = {c: _Column(cap) for c in use}
     n = 0
     try:
         # every column is tokenised (usecols would let a row with extra cells pass unseen); only
-        # t, u, x, i are kept from each chunk
+        # t, u, x, i are kept from each chunk, copied into one array per column sized from the line count
         reader = pd.read_csv(path, chunksize=CHUNK_ROWS, **common)
         for chunk in reader:
             for c in use:
@@ -179,7 +215,8 @@ def read_csv_columns(path: str | Path) -> RecordColumns:
         raise _err(path, f"corrupt gzip data ({exc})") from None
     except pd.errors.ParserError as exc:
         raise _err(path, _parser_message(exc)) from None
-    data = {c: join(cols[c]) for c in use}
+    data = {c: cols[c].array() for c in use}
+    del cols
     t = data["t"]
     origin = 0.0
     if len(t) > 1:
@@ -293,7 +330,7 @@ def read_mcap_columns(path: str | Path) -> RecordColumns:
     path = Path(path)
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
-    dec = _Decoder()
+    dec = _Decoder(_message_count(path))
     complete = False
     problem = ""
     with open(path, "rb") as fh:
@@ -349,23 +386,38 @@ def read_mcap_columns(path: str | Path) -> RecordColumns:
                          notes=notes, _line_of=line_of)
 
 
+def _message_count(path: Path) -> int:
+    """Messages a complete file's summary counts (the columns' capacity); a guess for a truncated one."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as fh:
+            summary = make_reader(fh).get_summary()
+        if summary is not None and summary.statistics is not None:
+            return int(summary.statistics.message_count)
+    except Exception:  # noqa: BLE001 - a truncated file has no summary; the columns then grow
+        pass
+    return max(1 << 16, path.stat().st_size // 256)
+
+
 class _Decoder:
     """Decodes the chunks' Sample messages into the four columns with numpy: every message of a piezorun
     recording has every field present at a fixed offset (io/mcap_writer.py's encode); the first
     message of each chunk is checked against protobuf's own decoding."""
 
-    def __init__(self):
+    def __init__(self, capacity: int = 1 << 16):
+        self.capacity = capacity
         self.names: list[str] = []
-        self.parts: dict[str, list[np.ndarray]] = {}
+        self.parts: dict[str, _Column] = {}
         self.offsets: dict[str, int] = {}
         self.size = 0
         self.cls = None
 
     def count(self) -> int:
-        return sum(len(p) for p in self.parts.get("t", []))
+        return self.parts["t"].n if "t" in self.parts else 0
 
     def columns(self) -> dict[str, np.ndarray]:
-        return {c: join(ps) for c, ps in self.parts.items()}
+        return {c: col.array() for c, col in self.parts.items()}
 
     def _schema(self, schema) -> None:
         from .mcap_writer import message_class
@@ -381,7 +433,7 @@ class _Decoder:
             pos += 8
         self.size = pos
         self.offsets = {c: offs[m] for c, m in MCAP_FIELDS.items() if m in offs}
-        self.parts = {c: [] for c in self.offsets}
+        self.parts = {c: _Column(self.capacity) for c in self.offsets}
 
     def chunk(self, chunk, schemas, channels, topic) -> None:
         if chunk.compression == "zstd":
