@@ -280,3 +280,95 @@ def test_long_mcap_decoded_per_chunk(tmp_path):
     slow = time.perf_counter() - t0
     assert np.array_equal(run.x, values[10:, names.index("x_meas")])
     assert fast < slow / 3, (fast, slow)
+
+
+def test_mcap_found_by_its_bytes_not_its_name(tmp_path):
+    """A killed run's `<scenario>.mcap.<pid>.partial`, or a recording renamed to .csv, is still an MCAP."""
+    t, u, x, i = mcap(tmp_path / "r.mcap")
+    for name in ("ff.mcap.4242.partial", "renamed.csv"):
+        p = tmp_path / name
+        p.write_bytes((tmp_path / "r.mcap").read_bytes())
+        assert np.array_equal(read_run(p).x, x[10:])
+    refused(tmp_path, "not a file")
+
+
+# ----- fuzz (issue 16): a usable record or one line, never a traceback -----
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_BASE = None
+
+
+def _base_lines():
+    global _BASE
+    if _BASE is None:
+        t, u, x, i = sine_record(MIN_SAMPLES + 100)
+        _BASE = ["t,u,x,i"] + [f"{a!r},{float(b)!r},{float(c)!r},{float(d)!r}" for a, b, c, d in zip(t, u, x, i)]
+    return list(_BASE)
+
+
+CELLS = ["", "nan", "inf", "-inf", "1e309", "abc", '"', "0x10", "1e300", "-0", " 5 ", "1,2", "\x00", "é"]
+MUTATION = st.one_of(
+    st.tuples(st.just("cell"), st.integers(1, 599), st.integers(0, 3), st.sampled_from(CELLS)),
+    st.tuples(st.just("delete"), st.integers(0, 599)),
+    st.tuples(st.just("duplicate"), st.integers(1, 599)),
+    st.tuples(st.just("swap"), st.integers(1, 599), st.integers(1, 599)),
+    st.tuples(st.just("comment"), st.integers(0, 599)),
+    st.tuples(st.just("truncate"), st.floats(0.0, 1.0)),
+    st.tuples(st.just("bytes"), st.integers(0, 599), st.binary(min_size=1, max_size=8)),
+    st.tuples(st.just("crlf")),
+    st.tuples(st.just("bom")),
+)
+
+
+def _mutate(lines, muts) -> bytes:
+    extra = b""
+    crlf = bom = False
+    cut = None
+    for m in muts:
+        kind = m[0]
+        if kind == "cell" and m[1] < len(lines):
+            cells = lines[m[1]].split(",")
+            cells[m[2] % len(cells)] = m[3]
+            lines[m[1]] = ",".join(cells)
+        elif kind == "delete" and m[1] < len(lines):
+            del lines[m[1]]
+        elif kind == "duplicate" and m[1] < len(lines):
+            lines.insert(m[1], lines[m[1]])
+        elif kind == "swap" and max(m[1], m[2]) < len(lines):
+            lines[m[1]], lines[m[2]] = lines[m[2]], lines[m[1]]
+        elif kind == "comment":
+            lines.insert(min(m[1], len(lines)), "# note")
+        elif kind == "truncate":
+            cut = m[1]
+        elif kind == "bytes" and m[1] < len(lines):
+            extra = m[2]
+            lines[m[1]] = lines[m[1]] + "\ue000"
+        elif kind == "crlf":
+            crlf = True
+        elif kind == "bom":
+            bom = True
+    text = ("\r\n" if crlf else "\n").join(lines) + "\n"
+    data = text.encode("utf-8").replace("\ue000".encode(), extra)
+    if bom:
+        data = b"\xef\xbb\xbf" + data
+    if cut is not None:
+        data = data[: int(len(data) * cut)]
+    return data
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(MUTATION, min_size=1, max_size=3))
+def test_fuzz_csv_mutations(tmp_path, muts):
+    p = tmp_path / "fuzz.csv"
+    p.write_bytes(_mutate(_base_lines(), muts))
+    try:
+        run = read_run(p, check=True)
+    except MeasuredError as exc:
+        msg = str(exc)
+        assert msg.startswith(str(p)) and "\n" not in msg and "Traceback" not in msg
+        return
+    for v in (run.t, run.u, run.x) + ((run.i,) if run.i is not None else ()):
+        assert np.all(np.isfinite(v))
+    assert len(run.t) >= MIN_SAMPLES and run.T > 0

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io.records import RecordColumns, RecordFileError, read_csv_columns, read_mcap_columns, write_csv
+from ..io.records import RecordColumns, RecordFileError, is_mcap, read_csv_columns, read_mcap_columns, write_csv
 
 __all__ = ["MeasuredError", "MeasuredRun", "read_run", "write_csv", "MIN_SAMPLES", "MIN_RATE_HZ"]
 
@@ -177,8 +177,11 @@ def from_columns(cols: RecordColumns) -> MeasuredRun:
     umax = _absmax(cols.u)
     if 0 < umax < 1e-3:
         warn.append("voltage never exceeds 1 mV: is u in volts (actuator voltage, DAC output times amplifier gain)?")
-    return MeasuredRun(path, t, cols.u, cols.x, cols.i, warn, sample_time=T, t_origin=cols.t_origin,
-                       t_resolution=cols.t_resolution, source=cols)
+    run = MeasuredRun(path, t, cols.u, cols.x, cols.i, warn, sample_time=T, t_origin=cols.t_origin,
+                      t_resolution=cols.t_resolution, source=cols)
+    # the source keeps its row numbers only: a column the checks drop is then freed
+    cols.t = cols.u = cols.x = cols.i = None
+    return run
 
 
 def read_run(path: str | Path, *, check: bool = False) -> MeasuredRun:
@@ -187,14 +190,16 @@ def read_run(path: str | Path, *, check: bool = False) -> MeasuredRun:
     drop a dead current column with a warning."""
     path = Path(path)
     if not path.is_file():
-        raise MeasuredError(f"{path}: no such file")
+        raise MeasuredError(f"{path}: {'not a file' if path.exists() else 'no such file'}")
     try:
-        if path.suffix == ".mcap" or path.name.endswith(".mcap.partial"):
+        if is_mcap(path) or path.suffix == ".mcap":
             cols = read_mcap_columns(path)
         else:
             cols = read_csv_columns(path)
     except RecordFileError as exc:
         raise MeasuredError(str(exc)) from None
+    except OSError as exc:
+        raise MeasuredError(f"{path}: cannot read ({exc.strerror or exc})") from None
     run = from_columns(cols)
     if check:
         from .record_checks import check_record

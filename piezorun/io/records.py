@@ -4,9 +4,10 @@ Reading only: what the file holds, with the file line (CSV) or message number (M
 sample, so that a caller's checks can name the row. A file that cannot be read raises
 :class:`RecordFileError`, one line naming the file and the row.
 
-Memory: the CSV is parsed in chunks of ``CHUNK_ROWS`` rows with only the t, u, x, i columns kept,
-the MCAP chunk by chunk with only those four fields decoded; each column is held once as float64
-(a 36 M-sample record: 4 x 288 MB, no row objects).
+Memory: the CSV is parsed in chunks of ``CHUNK_ROWS`` rows into one float64 array per column sized
+from the file's line count; the MCAP chunk by chunk with only those four fields decoded with numpy,
+into arrays sized from its summary. Each column is held once (a 36 M-sample record: 4 x 288 MB, no
+row objects, no second copy).
 """
 
 from __future__ import annotations
@@ -41,8 +42,8 @@ class RecordColumns:
 
     t [s] is relative to ``t_origin`` (the first timestamp, subtracted in extended precision when
     float64 could not resolve the steps; 0 otherwise). ``t_resolution`` [s]: the resolution the
-    timestamps were printed with, set by the sampling check (0 until then). ``rows[k]`` is the file line (CSV, 1-based) or
-    message number (MCAP, 1-based) of sample k.
+    timestamps were printed with, set by the sampling check (0 until then). ``row(k)`` is the file
+    line (CSV, 1-based) or message number (MCAP, 1-based) of sample k.
     """
 
     path: Path
@@ -318,6 +319,12 @@ def _relative_time(path: Path, tname: str, common: dict, lines: _Lines) -> tuple
 
 # ----- MCAP -----
 
+def is_mcap(path: str | Path) -> bool:
+    """The file starts with MCAP's magic bytes (whatever its name: a renamed or .partial recording)."""
+    with open(path, "rb") as fh:
+        return fh.read(5) == b"\x89MCAP"
+
+
 def read_mcap_columns(path: str | Path) -> RecordColumns:
     """t, u_act, x_meas[, i_meas] of a piezorun MCAP, chunk by chunk (a truncated file: its complete
     chunks, as ``piezorun inspect`` recovers them, with a note saying so)."""
@@ -355,15 +362,12 @@ def read_mcap_columns(path: str | Path) -> RecordColumns:
         except Exception as exc:  # noqa: BLE001 - truncation surfaces as any decoding error of the reader
             problem = type(exc).__name__
     n = dec.count()
-    if n == 0:
-        if not complete:
-            raise _err(path, "truncated MCAP recording with no samples: the run was stopped before its first "
-                             "chunk was written, so there is nothing to recover (`piezorun inspect` says the same); "
-                             "record the run again")
-        if dec.names and not all(MCAP_FIELDS[c] in dec.names for c in REQUIRED):
-            pass
-        else:
-            raise _err(path, "MCAP recording holds no samples on " + TOPIC)
+    if n == 0 and not complete:
+        raise _err(path, "truncated MCAP recording with no samples: the run was stopped before its first "
+                         "chunk was written, so there is nothing to recover (`piezorun inspect` says the same); "
+                         "record the run again")
+    if not dec.names:
+        raise _err(path, f"MCAP file with no piezorun samples (no messages on {TOPIC}): not a piezorun recording")
     if dec.names and any(MCAP_FIELDS[c] not in dec.names for c in REQUIRED):
         missing = [MCAP_FIELDS[c] for c in REQUIRED if MCAP_FIELDS[c] not in dec.names]
         raise _err(path, f"MCAP recording has no field {', '.join(missing)} (not a piezorun scenario recording)")
@@ -473,10 +477,10 @@ class _Decoder:
                 pos += m * size
                 continue
             if op == 0x03:
-                schemas_rec = Schema.read(_Stream(body))
+                schemas_rec = Schema.read(_stream(body))
                 schemas[schemas_rec.id] = schemas_rec
             elif op == 0x04:
-                ch = Channel.read(_Stream(body))
+                ch = Channel.read(_stream(body))
                 channels[ch.id] = ch
             pos += 9 + length
 
@@ -510,7 +514,7 @@ class _Decoder:
             self.parts[c].append(col.astype(np.float64, copy=False))
 
 
-def _Stream(body: memoryview):
+def _stream(body: memoryview):
     """A record body as the stream mcap's record classes read from."""
     from mcap.data_stream import ReadDataStream
 
