@@ -120,3 +120,13 @@ def test_recording_decimated_by_default_full_rate_on_request(tmp_path, monkeypat
     assert inspect(tmp_path / "diagnosis.rrd").samples <= 2002
     report.recording(a, tmp_path, full_rate=True)
     assert inspect(tmp_path / "diagnosis.rrd").samples == len(a.t)
+
+
+def test_strongest_frequency_to_a_fraction_of_a_bin():
+    """A 5 Hz triangle in 7 s: within 0.2 % (a Welch bin of 8192 samples at 10 kHz is 1.2 Hz)."""
+    from scipy import signal
+
+    fs = 10000.0
+    t = np.arange(70000) / fs
+    u = 30 + 20 * signal.sawtooth(2 * np.pi * 5.0 * t, 0.5)
+    assert report.strongest_frequency(u, fs) == pytest.approx(5.0, rel=2e-3)

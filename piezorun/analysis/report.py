@@ -175,6 +175,23 @@ def envelope_values(v: np.ndarray, m: int) -> np.ndarray:
 
 # ----- plots -----
 
+def strongest_frequency(u: np.ndarray, fs: float) -> float:
+    """Frequency [Hz] of the largest line of u: the whole record's periodogram (Hann, zero-padded 4x;
+    long records block-averaged to 2^20 samples first), refined by a parabola through the peak's log
+    magnitudes. A Welch bin (fs / segment) would be too coarse: 2 % off smears the phase over a record."""
+    m = max(1, len(u) // (1 << 20))
+    w = rs.decimate_mean(np.asarray(u, dtype=np.float64) - float(np.mean(u)), m)
+    nfft = 1 << int(math.ceil(math.log2(4 * len(w))))
+    spec = np.abs(np.fft.rfft(w * np.hanning(len(w)), nfft))
+    k = int(np.argmax(spec[1:])) + 1
+    delta = 0.0
+    if 1 <= k < len(spec) - 1 and spec[k - 1] > 0 and spec[k + 1] > 0:
+        a, b, c = np.log(spec[k - 1]), np.log(spec[k]), np.log(spec[k + 1])
+        den = a - 2 * b + c
+        delta = 0.5 * (a - c) / den if den != 0 else 0.0
+    return float((k + delta) * fs / m / nfft)
+
+
 def drive_phase(u: np.ndarray, fs: float) -> tuple[np.ndarray, str]:
     """Phase of the drive in [0, 1) per sample and what it refers to: the input's period when it
     repeats (analysis/noise.py), else its strongest frequency (Welch peak)."""
@@ -184,9 +201,7 @@ def drive_phase(u: np.ndarray, fs: float) -> tuple[np.ndarray, str]:
     P = input_period(u)
     if P is not None:
         return (np.arange(n) % P) / P, f"phase in the input's period ({P / fs:.4g} s)"
-    sp = rs.cross_spectra(u, u, fs, rs.segment_length(n, segments=8))
-    k = int(np.argmax(sp.paa[1:])) + 1
-    f0 = float(sp.f[k])
+    f0 = strongest_frequency(u, fs)
     return np.mod(np.arange(n) * (f0 / fs), 1.0), f"phase of the drive's strongest frequency ({f0:.4g} Hz)"
 
 
@@ -203,6 +218,9 @@ def figures(a: DiagnosisArrays, noise_sigma: float | None = None) -> dict[str, o
     tt = a.t[idx]
     env = lambda v: envelope_values(v, m)  # noqa: E731
     after = f"after ({a.effect})"
+    # with nothing chosen (none / unexplained) the "after" model is the nominal one: drawn once
+    same = a.model_after is a.model_before or np.array_equal(a.model_after, a.model_before)
+    pairs = ((r0, "before (nominal)", "tab:red"),) + (() if same else ((r1, after, "tab:green"),))
     figs = {}
 
     fig, ax = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True, gridspec_kw={"height_ratios": [3, 2]})
@@ -210,8 +228,8 @@ def figures(a: DiagnosisArrays, noise_sigma: float | None = None) -> dict[str, o
     ax[0].plot(tt, env(a.model_after) * UM, lw=0.6, ls="--", label=f"model ({a.effect})")
     ax[0].set_ylabel("displacement x [µm]")
     ax[0].legend(fontsize=8)
-    ax[1].plot(tt, env(r0) * NM, lw=0.5, color="tab:red", label="residual before (nominal)")
-    ax[1].plot(tt, env(r1) * NM, lw=0.5, color="tab:green", label=f"residual {after}")
+    for r, lab, c in pairs:
+        ax[1].plot(tt, env(r) * NM, lw=0.5, color=c, label=f"residual {lab}")
     ax[1].set_ylabel("model - measured [nm]")
     ax[1].set_xlabel("time t [s]")
     ax[1].legend(fontsize=8)
@@ -230,9 +248,9 @@ def figures(a: DiagnosisArrays, noise_sigma: float | None = None) -> dict[str, o
     figs["residual_time.png"] = fig
 
     fig, ax = plt.subplots(figsize=(8, 4))
-    for r, lab in ((r0, "before (nominal)"), (r1, after)):
+    for r, lab, c in pairs:
         fr, p = rs.spectrum(r[a.valid], a.fs)
-        ax.loglog(fr[1:], np.sqrt(p[1:]) * NM, lw=0.8, label=lab)
+        ax.loglog(fr[1:], np.sqrt(p[1:]) * NM, lw=0.8, color=c, label=lab)
     if noise_sigma:
         ax.axhline(noise_sigma * NM / math.sqrt(a.fs / 2), color="k", ls="--", lw=0.8,
                    label="noise floor (white equivalent)")
@@ -247,12 +265,13 @@ def figures(a: DiagnosisArrays, noise_sigma: float | None = None) -> dict[str, o
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
     ax[0].plot(uu, a.x[::step] * UM, lw=0.6, label="measured")
     ax[0].plot(uu, a.model_before[::step] * UM, lw=0.6, ls=":", label="model before (nominal)")
-    ax[0].plot(uu, a.model_after[::step] * UM, lw=0.6, ls="--", label=f"model {after}")
+    if not same:
+        ax[0].plot(uu, a.model_after[::step] * UM, lw=0.6, ls="--", label=f"model {after}")
     ax[0].set_xlabel("actuator voltage u [V]")
     ax[0].set_ylabel("displacement x [µm]")
     ax[0].legend(fontsize=8)
-    ax[1].plot(uu, r0[::step] * NM, ".", ms=1, color="tab:red", label="before (nominal)")
-    ax[1].plot(uu, r1[::step] * NM, ".", ms=1, color="tab:green", label=after)
+    for r, lab, c in pairs:
+        ax[1].plot(uu, r[::step] * NM, ".", ms=1, color=c, label=lab)
     ax[1].set_xlabel("actuator voltage u [V]")
     ax[1].set_ylabel("model - measured [nm]")
     ax[1].legend(fontsize=8, markerscale=8)
@@ -264,7 +283,7 @@ def figures(a: DiagnosisArrays, noise_sigma: float | None = None) -> dict[str, o
     edges = np.linspace(0.0, 1.0, PHASE_BINS + 1)
     which = np.minimum((phase * PHASE_BINS).astype(int), PHASE_BINS - 1)
     count = np.bincount(which, minlength=PHASE_BINS)
-    for r, lab, c in ((r0, "before (nominal)", "tab:red"), (r1, after, "tab:green")):
+    for r, lab, c in pairs:
         ax.plot(phase[::step] * 360, r[::step] * NM, ".", ms=1, color=c, alpha=0.3)
         mean = np.bincount(which, weights=r, minlength=PHASE_BINS) / np.maximum(count, 1)
         ax.plot(0.5 * (edges[1:] + edges[:-1]) * 360, mean * NM, "-", lw=1.5, color=c, label=f"{lab}: mean per bin")
@@ -360,7 +379,7 @@ def _description_lines(result: dict) -> list[str]:
     corr = d.get("correlation") or {}
     if corr:
         lines += ["| correlation with | r | p |", "|---|---|---|"]
-        lines += [f"| {k} | {v['r']:.3f} | {v['p']:.2g} |" for k, v in corr.items()]
+        lines += [f"| {k.replace('|', chr(92) + '|')} | {v['r']:.3f} | {v['p']:.2g} |" for k, v in corr.items()]
     per = d.get("periodic") or {}
     if per.get("share") is not None:
         lines += ["", f"Repeats with the drive period ({per['period_s']:.4g} s, {per['periods']} periods): "

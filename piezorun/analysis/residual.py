@@ -264,7 +264,9 @@ def describe_residual(r: np.ndarray, u: np.ndarray, t: np.ndarray, fs: float, pe
 
     parts = []
     if explained is not None:
-        parts.append(f"the model explains {100 * explained:.1f} % of the signal's variance")
+        left = 1.0 - explained
+        parts.append(f"the model explains {100 * explained:.1f} % of the signal's variance" if left >= 1e-3 else
+                     f"the model explains all but {left:.2g} of the signal's variance")
     if bands:
         top = ", ".join(f"{b['f_lo_hz']:.4g}-{b['f_hi_hz']:.4g} Hz" for b in bands[:3])
         parts.append(f"{100 * coherent:.0f} % of the residual power is linear in u (coherent bands {top})")
