@@ -107,8 +107,21 @@ def test_envelope_keeps_every_extreme():
 def test_drive_phase_follows_the_period():
     fs = 1000.0
     t = np.arange(5000) / fs
-    phase, what = report.drive_phase(np.sin(2 * np.pi * 2 * t), fs)
-    assert "0.5 s" in what and phase[250] == pytest.approx(0.5)
+    phase, m, what = report.drive_phase(np.sin(2 * np.pi * 2 * t), fs)
+    assert "0.5 s" in what and m == 1 and phase[250] == pytest.approx(0.5)
+
+
+def test_drive_phase_of_segments_at_two_frequencies():
+    """No common period: the analytic signal's phase runs one cycle per cycle of each segment."""
+    fs = 1000.0
+    t = np.arange(4000) / fs
+    u = np.where(t < 2, -np.cos(2 * np.pi * 5 * t), -np.cos(2 * np.pi * 20 * t)) + 3.0
+    phase, m, what = report.drive_phase(u, fs)
+    assert "instantaneous" in what
+    mid = slice(500, 1500)                    # the 5 Hz segment away from its ends
+    ref = np.mod(5 * t[mid], 1.0)             # -cos: minimum at 0
+    err = np.angle(np.exp(2j * np.pi * (phase[mid] - ref))) / (2 * np.pi)
+    assert np.max(np.abs(err)) < 0.02
 
 
 def test_recording_decimated_by_default_full_rate_on_request(tmp_path, monkeypatch):
@@ -120,13 +133,3 @@ def test_recording_decimated_by_default_full_rate_on_request(tmp_path, monkeypat
     assert inspect(tmp_path / "diagnosis.rrd").samples <= 2002
     report.recording(a, tmp_path, full_rate=True)
     assert inspect(tmp_path / "diagnosis.rrd").samples == len(a.t)
-
-
-def test_strongest_frequency_to_a_fraction_of_a_bin():
-    """A 5 Hz triangle in 7 s: within 0.2 % (a Welch bin of 8192 samples at 10 kHz is 1.2 Hz)."""
-    from scipy import signal
-
-    fs = 10000.0
-    t = np.arange(70000) / fs
-    u = 30 + 20 * signal.sawtooth(2 * np.pi * 5.0 * t, 0.5)
-    assert report.strongest_frequency(u, fs) == pytest.approx(5.0, rel=2e-3)

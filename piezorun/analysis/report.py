@@ -175,34 +175,27 @@ def envelope_values(v: np.ndarray, m: int) -> np.ndarray:
 
 # ----- plots -----
 
-def strongest_frequency(u: np.ndarray, fs: float) -> float:
-    """Frequency [Hz] of the largest line of u: the whole record's periodogram (Hann, zero-padded 4x;
-    long records block-averaged to 2^20 samples first), refined by a parabola through the peak's log
-    magnitudes. A Welch bin (fs / segment) would be too coarse: 2 % off smears the phase over a record."""
-    m = max(1, len(u) // (1 << 20))
-    w = rs.decimate_mean(np.asarray(u, dtype=np.float64) - float(np.mean(u)), m)
-    nfft = 1 << int(math.ceil(math.log2(4 * len(w))))
-    spec = np.abs(np.fft.rfft(w * np.hanning(len(w)), nfft))
-    k = int(np.argmax(spec[1:])) + 1
-    delta = 0.0
-    if 1 <= k < len(spec) - 1 and spec[k - 1] > 0 and spec[k + 1] > 0:
-        a, b, c = np.log(spec[k - 1]), np.log(spec[k]), np.log(spec[k + 1])
-        den = a - 2 * b + c
-        delta = 0.5 * (a - c) / den if den != 0 else 0.0
-    return float((k + delta) * fs / m / nfft)
+def drive_phase(u: np.ndarray, fs: float, points: int = 1 << 20) -> tuple[np.ndarray, int, str]:
+    """(phase of the drive in [0, 1) per block of m samples, m, what it refers to).
 
+    The input's period when it repeats (analysis/noise.py); else the instantaneous phase of u about
+    its mean (angle of the analytic signal, scipy.signal.hilbert), which follows each segment's own
+    cycle (a 5 Hz and a 20 Hz triangle both run 0-360 deg per cycle). Long records: on block means of
+    m samples (about ``points`` of them)."""
+    from scipy.signal import hilbert
 
-def drive_phase(u: np.ndarray, fs: float) -> tuple[np.ndarray, str]:
-    """Phase of the drive in [0, 1) per sample and what it refers to: the input's period when it
-    repeats (analysis/noise.py), else its strongest frequency (Welch peak)."""
     from .noise import input_period
 
     n = len(u)
+    m = max(1, n // points)
     P = input_period(u)
     if P is not None:
-        return (np.arange(n) % P) / P, f"phase in the input's period ({P / fs:.4g} s)"
-    f0 = strongest_frequency(u, fs)
-    return np.mod(np.arange(n) * (f0 / fs), 1.0), f"phase of the drive's strongest frequency ({f0:.4g} Hz)"
+        k = np.arange(0, (n // m) * m, m) + 0.5 * (m - 1)
+        return np.mod(k, P) / P, m, f"phase in the input's period ({P / fs:.4g} s)"
+    w = rs.decimate_mean(np.asarray(u, dtype=np.float64), m)
+    # the analytic signal of cos(wt) has angle wt: a cycle's minimum (angle pi) is put at 0
+    phase = np.mod(np.angle(hilbert(w - w.mean())) / (2 * np.pi) + 0.5, 1.0)
+    return phase, m, "instantaneous phase of u (analytic signal), 0 deg at each cycle's minimum"
 
 
 def figures(a: DiagnosisArrays, noise_sigma: float | None = None) -> dict[str, object]:
@@ -278,14 +271,16 @@ def figures(a: DiagnosisArrays, noise_sigma: float | None = None) -> dict[str, o
     fig.tight_layout()
     figs["x_vs_u.png"] = fig
 
-    phase, what = drive_phase(a.u, a.fs)
+    phase, pm, what = drive_phase(a.u, a.fs)
     fig, ax = plt.subplots(figsize=(8, 4))
     edges = np.linspace(0.0, 1.0, PHASE_BINS + 1)
     which = np.minimum((phase * PHASE_BINS).astype(int), PHASE_BINS - 1)
     count = np.bincount(which, minlength=PHASE_BINS)
+    pstep = max(1, len(phase) // PLOT_POINTS)
     for r, lab, c in pairs:
-        ax.plot(phase[::step] * 360, r[::step] * NM, ".", ms=1, color=c, alpha=0.3)
-        mean = np.bincount(which, weights=r, minlength=PHASE_BINS) / np.maximum(count, 1)
+        rb = rs.decimate_mean(r, pm)[: len(phase)]
+        ax.plot(phase[::pstep] * 360, rb[::pstep] * NM, ".", ms=1, color=c, alpha=0.3)
+        mean = np.bincount(which, weights=rb, minlength=PHASE_BINS) / np.maximum(count, 1)
         ax.plot(0.5 * (edges[1:] + edges[:-1]) * 360, mean * NM, "-", lw=1.5, color=c, label=f"{lab}: mean per bin")
     ax.set_xlabel(f"drive phase [deg] ({what})")
     ax.set_ylabel("model - measured [nm]")
