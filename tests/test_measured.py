@@ -372,3 +372,42 @@ def test_fuzz_csv_mutations(tmp_path, muts):
     for v in (run.t, run.u, run.x) + ((run.i,) if run.i is not None else ()):
         assert np.all(np.isfinite(v))
     assert len(run.t) >= MIN_SAMPLES and run.T > 0
+
+
+def test_mcap_of_another_protobuf_writer(tmp_path):
+    """Messages serialised by protobuf itself (proto3 leaves zero fields out: sizes vary) through mcap's
+    own Writer: decoded per message, the same values."""
+    from mcap.writer import Writer
+
+    from piezorun.io.mcap_writer import SCHEMA_NAME, TOPIC, file_descriptor_set, message_class
+
+    n = 3000
+    t, u, x, i = sine_record(n)
+    u = np.round(u)                       # some samples exactly 0 V: left out of their message
+    fds = file_descriptor_set().SerializeToString()
+    cls = message_class(fds)
+    p = tmp_path / "other.mcap"
+    with open(p, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        sid = w.register_schema(name=SCHEMA_NAME, encoding="protobuf", data=fds)
+        cid = w.register_channel(topic=TOPIC, message_encoding="protobuf", schema_id=sid)
+        for k in range(n):
+            msg = cls(t=t[k], u_act=u[k], x_meas=x[k], i_meas=i[k]).SerializeToString()
+            w.add_message(cid, log_time=int(t[k] * 1e9), data=msg, publish_time=int(t[k] * 1e9))
+        w.finish()
+    run = read_run(p)
+    assert np.array_equal(run.u, u) and np.array_equal(run.x, x) and np.array_equal(run.i, i)
+
+
+def test_written_csv_has_the_usual_mode(tmp_path):
+    import os
+
+    from piezorun.analysis.measured import write_csv
+
+    t, u, x, i = sine_record(600)
+    write_csv(tmp_path / "w.csv.gz", {"t": t, "u": u, "x": x})
+    mask = os.umask(0)
+    os.umask(mask)
+    assert (tmp_path / "w.csv.gz").stat().st_mode & 0o777 == 0o666 & ~mask
+    assert np.array_equal(read_run(tmp_path / "w.csv.gz").x, x)

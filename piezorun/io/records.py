@@ -376,6 +376,8 @@ def read_mcap_columns(path: str | Path) -> RecordColumns:
     if not complete:
         notes.append(f"truncated MCAP recording ({problem or 'no footer'}): read its {n} complete messages "
                      f"(t up to {cols['t'][-1]:.6g} s), as `piezorun inspect` recovers them")
+    if "i" in cols and not np.isfinite(cols["i"]).any():
+        cols.pop("i")                  # no current recorded
     # the recorder writes every sample, NaN where a signal is not defined yet (start-up): drop those rows
     keep = np.ones(n, bool)
     for c in cols.values():
@@ -466,7 +468,8 @@ class _Decoder:
                 size = 9 + length
                 m = (n - pos) // size
                 block = np.frombuffer(buf[pos:pos + m * size], np.uint8).reshape(m, size)
-                same = (block[:, 0] == 0x05) & np.all(block[:, 1:9] == block[0, 1:9], axis=1)
+                # same opcode, length and channel as the first
+                same = (block[:, 0] == 0x05) & np.all(block[:, 1:11] == block[0, 1:11], axis=1)
                 m = int(np.argmin(same)) if not same.all() else m
                 cid = int.from_bytes(body[0:2], "little")
                 ch = channels.get(cid)
@@ -496,8 +499,8 @@ class _Decoder:
                 if c in self.parts:
                     self.parts[c].append(np.array([getattr(m, name)]))
 
-    def _decode(self, block: np.ndarray, data_start: int) -> None:
-        if block.shape[1] - data_start != self.size:
+    def _decode(self, block: np.ndarray, data_start: int, fixed: bool = True) -> None:
+        if not fixed or block.shape[1] - data_start != self.size:
             # not the fixed layout (another writer): protobuf per message
             for row in block:
                 m = self.cls.FromString(row[data_start:].tobytes())
@@ -506,12 +509,17 @@ class _Decoder:
                         self.parts[c].append(np.array([getattr(m, name)]))
             return
         first = self.cls.FromString(block[0, data_start:].tobytes())
+        cols = {}
         for c, off in self.offsets.items():
             col = np.ascontiguousarray(block[:, data_start + off:data_start + off + 8]).view("<f8").ravel()
             ref = getattr(first, MCAP_FIELDS[c])
             if not (col[0] == ref or (np.isnan(col[0]) and np.isnan(ref))):
-                raise ValueError("message layout differs from the schema's fixed layout")
-            self.parts[c].append(col.astype(np.float64, copy=False))
+                # not piezorun's fixed layout after all (another writer): protobuf per message
+                self._decode(block, data_start, fixed=False)
+                return
+            cols[c] = col
+        for c, col in cols.items():
+            self.parts[c].append(col)
 
 
 def _stream(body: memoryview):
@@ -539,6 +547,13 @@ def write_csv(path: str | Path, cols: dict[str, np.ndarray], comment: str = "") 
         data = gzip.compress(data, mtime=0)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "wb") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)     # mkstemp's 0600 would make the record private to its writer
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
