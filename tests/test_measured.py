@@ -411,3 +411,23 @@ def test_written_csv_has_the_usual_mode(tmp_path):
     os.umask(mask)
     assert (tmp_path / "w.csv.gz").stat().st_mode & 0o777 == 0o666 & ~mask
     assert np.array_equal(read_run(tmp_path / "w.csv.gz").x, x)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(cut=st.floats(0.0, 1.0), flip=st.one_of(st.none(), st.floats(0.0, 1.0)))
+def test_fuzz_damaged_mcap(tmp_path, cut, flip):
+    """A recording cut anywhere or with a byte flipped: its complete chunks, or one line."""
+    src = tmp_path / "src.mcap"
+    if not src.exists():
+        mcap(src, n=20000)
+    data = bytearray(src.read_bytes())
+    if flip is not None:
+        data[int(flip * (len(data) - 1))] ^= 0x5A
+    p = tmp_path / "damaged.mcap"
+    p.write_bytes(bytes(data[: max(1, int(cut * len(data)))]))
+    try:
+        run = read_run(p, check=True)
+    except MeasuredError as exc:
+        assert str(exc).startswith(str(p)) and "\n" not in str(exc)
+        return
+    assert np.all(np.isfinite(run.x)) and np.all(np.isfinite(run.u)) and len(run.t) >= MIN_SAMPLES

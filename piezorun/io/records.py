@@ -374,7 +374,8 @@ def read_mcap_columns(path: str | Path) -> RecordColumns:
     cols = dec.columns()
     notes = []
     if not complete:
-        notes.append(f"truncated MCAP recording ({problem or 'no footer'}): read its {n} complete messages "
+        state = "damaged" if "crc" in problem.lower() else "truncated"
+        notes.append(f"{state} MCAP recording ({problem or 'no footer'}): read its {n} complete messages "
                      f"(t up to {cols['t'][-1]:.6g} s), as `piezorun inspect` recovers them")
     if "i" in cols and not np.isfinite(cols["i"]).any():
         cols.pop("i")                  # no current recorded
