@@ -1,46 +1,76 @@
-"""`piezorun diagnose`: fit the paper's model to a measured run, test the residual, find the missing effect.
+"""`piezorun diagnose`: fit the paper's model to measured runs, test the residual, find the missing effect.
 
-1. Nominal fit of (6) + (15) + sensor offset by variable projection: the hysteresis rate a and
-   the mechanics (a0bar, a1) are searched (least squares), the products b0bar c, b0bar b,
-   b0bar q_h0 and the offset solved linearly (see analysis/model.py). Nothing is fixed to the
-   paper's tables, which only give the start values.
-2. Segments: interleaved blocks; the fit uses the even blocks (identification), the residual
-   is judged on the odd blocks (validation). Interleaving lets slow effects such as drift be
-   represented across the whole record while every score is on data the fit did not see.
-3. For each effect of plant/effects.py, the augmented model is fitted jointly with the nominal
-   parameters (a second mode: with the mechanics a0bar, a1 and the linear products, the hysteresis
-   rate staying at the nominal fit; drift, an additive sensor effect: with the linear part); its
-   score is the validation BIC, N ln(RSS/N) + k ln N (k: parameters added).
-4. The best effect is taken only if its BIC gain is significant and its residual is either
-   consistent with the noise floor or at least halved; ``none`` when the nominal residual is
-   already at the noise floor (estimated from the data), ``unexplained`` otherwise.
+1. First look (analysis/frequency_response.py): the record's own frequency response (or ARX
+   poles on its sharp parts) gives the first resonance, its damping and the static gain. The
+   nonlinear search starts there, within physical bounds (F_MIN_HZ .. 0.45 fs, damping
+   ZETA_BOUNDS, the hysteresis rate over A_DECADES decades around 1 / the drive's range); the
+   paper's tables are not used. When the record cannot resolve the mechanics (drive far below
+   the resonance and no sharp steps, or a sample rate below 2.5x it) the quasi-static model
+   (static gain x hysteresis (15)) is fitted instead, and the diagnosis says so.
+2. Nominal fit of (6) + (15) + sensor offset by variable projection: the hysteresis rate a, the
+   first resonance f1 and its damping zeta searched (least squares; a0bar = (2 pi f1)^2,
+   a1 = 2 zeta 2 pi f1), the products b0bar c, b0bar b, b0bar q_h0 and the offset solved linearly
+   (analysis/model.py). Several records of one unit share every parameter except their
+   offsets and initial hysteretic charge. A parameter ending within 1 % of a bound is listed
+   (``at_bound``); one whose relative standard error exceeds IDENTIFIED_REL is listed as not
+   identified by the record.
+3. Segments: alternating identification / validation blocks whose length is incommensurate with
+   the drive's periods found in u (analysis/validation.py), so both sets see every phase.
+4. For each effect of plant/effects.py the augmented model is fitted jointly with the nominal
+   parameters and scored by the validation BIC, N ln(RSS/N) + k ln N (k: parameters added).
+   A candidate is refused (``rejected``) when a parameter sits at a bound, when its linear
+   coefficients nearly cancel (columns CANCEL_MAX times larger than the model they sum to),
+   when its Jacobian is rank-deficient at the optimum (an effect parameter with relative
+   standard error above 1), or when its effect lies within the nominal model's tangent space
+   (less than OUTSIDE_MIN of it cannot be made by changing the nominal parameters).
+5. The best admissible effect is taken only if its BIC gain is significant and its residual is
+   either consistent with the noise floor or at least halved; ``none`` when the nominal residual
+   is already at the noise floor (estimated from the data), ``unexplained`` otherwise.
 """
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
-from scipy.sparse import diags as sparse_diag
 from scipy.optimize import least_squares
+from scipy.sparse import block_diag as sparse_block_diag
+from scipy.sparse import diags as sparse_diag
 
 from ..plant import effects as fx
 from ..plant.parameters import StageParams
 from . import residual as rs
+from .diagnosis import (
+    ActuatorDynamics, AugmentedModel, Candidate, Creep, Diagnosis, Drift, PeriodicDisturbance, RecordResidual,
+    SecondResonance, StageModel,
+)
+from .frequency_response import F_MIN_HZ, QUASI_STATIC_RATIO, FirstLook, first_look
 from .measured import MeasuredRun
 from .model import Drive, charge_basis, charge_columns, drive_path, mechanics
+from .validation import choose_block, phase_mismatch
 
 NM = 1e9
 NOMINAL = "nominal"
+DYNAMIC, QUASI_STATIC = "dynamic", "quasi_static"
 # decision thresholds (stated in the report)
 BIC_MIN_GAIN = 25.0      # validation BIC improvement required to accept an effect
 NOISE_FACTOR_NONE = 1.15  # nominal residual within this factor of the noise floor: "none"
 NOISE_FACTOR_OK = 1.25    # augmented residual within this factor: consistent with noise
 MIN_REDUCTION = 2.0       # or the augmented residual at least this many times smaller
+# physical search bounds
+F_MAX_FS = 0.45           # first resonance below this fraction of the sample rate
+ZETA_BOUNDS = (1e-3, 2.0)
+A_DECADES = 2.0           # hysteresis rate a within 10^+-A_DECADES of 1.5 / ptp(u)
+AT_BOUND_REL = 0.01       # within 1 % of a bound
+IDENTIFIED_REL = 5e-3     # relative standard error above which a parameter is "not identified"
+# degenerate candidates
+CANCEL_MAX = 20.0         # largest column contribution / model norm
+CANCEL_OVER_NOMINAL = 3.0  # ... and this many times the nominal fit's own ratio
+OUTSIDE_MIN = 0.05        # share of an effect's term outside the nominal tangent space
+UNDETERMINED_REL = 1.0    # relative standard error of an effect parameter: not determined
 
 
 @dataclass
@@ -48,42 +78,97 @@ class Fit:
     effect: str
     params: dict[str, float]
     coef: dict[str, float]
-    model: np.ndarray            # model displacement over the whole record [m]
+    model: np.ndarray            # model displacement over the whole record(s) [m]
     rss_val: float
     rms_val: float
     n_val: int
     k_added: int
     bic: float = 0.0
+    nl: np.ndarray | None = None
+    lo: np.ndarray | None = None
+    hi: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+    jac: np.ndarray | None = None          # d(ident residual [nm]) / d(searched nl), at the optimum
+    searched: slice = field(default_factory=lambda: slice(0))  # which nl entries the last search varied
     notes: list[str] = field(default_factory=list)
 
 
+def _concat_runs(runs: list[MeasuredRun]) -> MeasuredRun:
+    """One record of several, time continued (for plots and recordings of a multi-record diagnosis)."""
+    if len(runs) == 1:
+        return runs[0]
+    ts, t0 = [], 0.0
+    for r in runs:
+        ts.append(r.t - r.t[0] + t0)
+        t0 = ts[-1][-1] + r.T
+    i = np.concatenate([r.i for r in runs]) if all(r.i is not None for r in runs) else None
+    return MeasuredRun(Path(" + ".join(str(r.path) for r in runs)), np.concatenate(ts),
+                       np.concatenate([r.u for r in runs]), np.concatenate([r.x for r in runs]), i,
+                       [w for r in runs for w in r.warnings])
+
+
 class Problem:
-    """The data, the segmentation and the design matrices of every candidate model."""
+    """The data, the segmentation and the design matrices of every candidate model (one or more records)."""
 
-    def __init__(self, run: MeasuredRun, *, fine: int = 4, block: float | None = None, start: StageParams | None = None):
-        self.run = run
+    def __init__(self, runs, *, fine: int = 4, block: float | None = None, look: FirstLook | None = None,
+                 quasi_static: bool = False):
+        self.runs: list[MeasuredRun] = list(runs) if isinstance(runs, (list, tuple)) else [runs]
+        self.run = _concat_runs(self.runs)
         self.fine = fine
-        self.T = run.T
-        n = len(run.t)
-        dur = run.t[-1] - run.t[0]
-        block = block or min(0.25, dur / 20)
-        L = max(int(round(block / self.T)), 50)
-        blk = (np.arange(n) // L) % 2
-        self.ident = blk == 0
-        self.valid = blk == 1
-        self.x = run.x
-        p = start
-        self.a0 = p.abc[0] if p else 0.0396
-        self.a0bar0 = p.a0bar if p else 1.17e8
-        self.a10 = p.a1 if p else 491.0
-        # drift knots at least one block apart: every hat function spans an identification block,
-        # so each validation block is interpolated from fitted knots around it (at most 48 knots:
-        # the linear solve grows with their square)
-        self.drift_degree = int(min(48, max(4, round(dur / block))))
+        self.T = self.runs[0].T
+        self.quasi_static = quasi_static
+        self.look = look
+        lens = [len(r.t) for r in self.runs]
+        self.offsets = np.r_[0, np.cumsum(lens)]
+        self.slices = [slice(int(a), int(b)) for a, b in zip(self.offsets[:-1], self.offsets[1:])]
+        periods = look.drive_periods_s if look else []
+        ident, self.blocks = [], []
+        for r in self.runs:
+            n = len(r.t)
+            dur = r.t[-1] - r.t[0]
+            b = block or min(0.25, dur / 20)
+            L_max = max(int(round(b / r.T)), 50)
+            L_min = max(50, L_max // 8)
+            L = choose_block(r.t, periods, min_block=L_min, max_block=L_max) if not block else L_max
+            self.blocks.append(L)
+            ident.append((np.arange(n) // L) % 2 == 0)
+        self.ident = np.concatenate(ident)
+        self.valid = ~self.ident
+        self.phase_mismatch = max((phase_mismatch(r.t, m, periods) for r, m in
+                                   zip(self.runs, np.split(self.ident, self.offsets[1:-1]))), default=0.0) \
+            if periods else float("nan")
+        self.x = self.run.x
+        du = np.ptp(np.concatenate([r.u for r in self.runs]))
+        self.a_scale = 1.5 / max(du, 1e-12)
+        fs = 1.0 / self.T
+        self.f_bounds = (F_MIN_HZ, F_MAX_FS * fs)
+        # drift knots at least one block apart: every hat function spans an identification block
+        # (at most 48 knots over all records: the linear solve grows with their square)
+        self.drift_degrees = []
+        for r, L in zip(self.runs, self.blocks):
+            dur = r.t[-1] - r.t[0]
+            self.drift_degrees.append(int(min(48 // len(self.runs), max(4, round(dur / (L * r.T))))))
+        self.drift_degree = int(sum(self.drift_degrees))
         self._cache: dict = {}
-        self._drift: np.ndarray | None = None
+        self._drift = None
 
-    # ----- design -----
+    # ----- parameters
+    def nl_names(self) -> list[str]:
+        return ["a"] if self.quasi_static else ["a", "resonance_hz", "zeta"]
+
+    def mech(self, nl: np.ndarray) -> tuple[float, float, float]:
+        """(a [1/V], a0bar [1/s^2], a1 [1/s]) from the search vector."""
+        a = float(np.exp(nl[0]))
+        if self.quasi_static:
+            return a, 1.0, 0.0
+        w = 2 * math.pi * float(np.exp(nl[1]))
+        return a, w * w, 2 * float(np.exp(nl[2])) * w
+
+    @property
+    def k_nominal(self) -> int:
+        return len(self.nl_names())
+
+    # ----- design
     def _cached(self, key, make):
         # a least-squares step varies one parameter at a time: the drive path depends on the
         # drive only, the charge basis on a too, the mechanics on a0bar, a1, a mode on its own
@@ -91,46 +176,77 @@ class Problem:
         v = self._cache.pop(key, None)
         if v is None:
             v = make()
-            while len(self._cache) >= 16:
+            while len(self._cache) >= 16 * len(self.runs):
                 self._cache.pop(next(iter(self._cache)))
         self._cache[key] = v
         return v
 
-    def charge(self, a: float, drive: Drive = Drive()) -> np.ndarray:
-        """Fine-grid charge columns [u_act, h1, h0] (analysis/model.py), cached."""
-        path = self._cached(("drive", drive), lambda: drive_path(self.run.u, self.T, self.fine, drive))
-        return self._cached(("charge", a, drive), lambda: charge_columns(*path, a))
+    def charge(self, a: float, drive: Drive = Drive(), rec: int = 0) -> np.ndarray:
+        """Fine-grid charge columns [u_act, h1, h0] of record ``rec`` (analysis/model.py), cached."""
+        r = self.runs[rec]
+        path = self._cached(("drive", rec, drive), lambda: drive_path(r.u, r.T, self.fine, drive))
+        return self._cached(("charge", rec, a, drive), lambda: charge_columns(*path, a))
+
+    def _stage(self, rec: int, a: float, a0bar: float, a1: float, drive: Drive) -> np.ndarray:
+        """(n_rec, 3) columns W u, W h1, W h0 (quasi-static: u, h1, h0 at the samples)."""
+        r = self.runs[rec]
+        if self.quasi_static:
+            return self._cached(("qs", rec, a, drive), lambda: np.ascontiguousarray(self.charge(a, drive, rec)[::self.fine]))
+        h = r.T / self.fine
+        return self._cached(("mech", rec, a, a0bar, a1, drive),
+                            lambda: mechanics(self.charge(a, drive, rec), h, a0bar, a1, self.fine))
 
     def columns(self, effect: str, nl: np.ndarray, extra: dict):
-        """(dense design (n, k), sparse design block or None, column names)."""
-        a, a0bar, a1 = (float(v) for v in np.exp(nl[:3]))
+        """(dense design (n, k), sparse design block or None, column names) over all records."""
+        a, a0bar, a1 = self.mech(nl)
+        k0 = self.k_nominal
         drive = Drive()
         if effect == "actuator_dynamics":
-            drive = Drive(int(extra["delay"]), 1.0 / (2 * math.pi * float(np.exp(nl[3]))))
-        h = self.T / self.fine
-        X = self._cached((a, a0bar, a1, drive),
-                         lambda: mechanics(self.charge(a, drive), h, a0bar, a1, self.fine))
-        blocks = [X, np.ones((len(self.x), 1))]
-        sparse_block = None
-        names = ["b0bar*c", "b0bar*b", "b0bar*qh0", "x_offset"]
+            drive = Drive(int(extra["delay"]), 1.0 / (2 * math.pi * float(np.exp(nl[k0]))))
+        R = len(self.runs)
+        shared, own = [], []
+        for rec, r in enumerate(self.runs):
+            X = self._stage(rec, a, a0bar, a1, drive)
+            sh = [X[:, :2]]
+            ow = [X[:, 2:3], np.ones((len(r.t), 1))]
+            if effect == "creep":
+                sh.append(np.stack([fx.lowpass(r.u, r.T, float(np.exp(lt))) for lt in nl[k0:k0 + 2]], axis=1))
+            elif effect == "second_resonance":
+                f2, z2 = float(np.exp(nl[k0])), float(np.exp(nl[k0 + 1]))
+                C = self.charge(a, Drive(), rec)
+                h = r.T / self.fine
+                M = self._cached(("mode", rec, a, f2, z2), lambda: fx.mode(C[:, :2], h, f2, z2, self.fine))
+                sh.append(M if not self.quasi_static else M)
+            elif effect == "periodic_disturbance":
+                ow.append(fx.periodic_basis(r.t, float(nl[k0]), 3))
+            shared.append(np.concatenate(sh, axis=1))
+            own.append(np.concatenate(ow, axis=1))
+        names = ["b0bar*c", "b0bar*b"]
         if effect == "creep":
-            blocks.append(np.stack([fx.lowpass(self.run.u, self.T, float(np.exp(lt))) for lt in nl[3:5]], axis=1))
             names += ["creep_gain_1", "creep_gain_2"]
         elif effect == "second_resonance":
-            f2, z2 = float(np.exp(nl[3])), float(np.exp(nl[4]))
-            C = self.charge(a)
-            blocks.append(self._cached(("mode", a, f2, z2), lambda: fx.mode(C[:, :2], h, f2, z2, self.fine)))
             names += ["mode2_u", "mode2_h1"]
-        elif effect == "drift":
+        own_names = ["b0bar*qh0", "x_offset"]
+        if effect == "periodic_disturbance":
+            own_names += [f"pickup_{'sin' if j % 2 == 0 else 'cos'}{j // 2 + 1}" for j in range(6)]
+        if R == 1:
+            X = np.concatenate([shared[0], own[0]], axis=1)
+            names = names + own_names
+        else:
+            k_own = own[0].shape[1]
+            O = np.zeros((len(self.x), k_own * R))
+            for rec, (sl, o) in enumerate(zip(self.slices, own)):
+                O[sl, rec * k_own:(rec + 1) * k_own] = o
+            X = np.concatenate([np.concatenate(shared, axis=0), O], axis=1)
+            names = names + [f"{n}#{rec}" for rec in range(R) for n in own_names]
+        sparse_block = None
+        if effect == "drift":
             if self._drift is None:
-                self._drift = fx.drift_basis(self.run.t, self.drift_degree)
+                self._drift = sparse_block_diag([fx.drift_basis(r.t, d) for r, d in zip(self.runs, self.drift_degrees)],
+                                                format="csr")
             sparse_block = self._drift
             names += [f"drift_knot{d}" for d in range(1, self.drift_degree + 1)]
-        elif effect == "periodic_disturbance":
-            blocks.append(fx.periodic_basis(self.run.t, float(nl[3]), 3))
-            names += [f"pickup_{'sin' if j % 2 == 0 else 'cos'}{j // 2 + 1}" for j in range(6)]
-        # row-major blocks side by side: one pass (stacking strided columns is several times slower)
-        return np.concatenate(blocks, axis=1), sparse_block, names
+        return np.ascontiguousarray(X), sparse_block, names
 
     def solve(self, effect: str, nl: np.ndarray, extra: dict):
         """(linear coefficients, model over the whole record [m], names) by least squares on the
@@ -183,71 +299,238 @@ class Problem:
         extra = extra or {}
         nl0 = np.clip(nl0, lo + 1e-9, hi - 1e-9)
         if max_nfev == 0:
-            # linear parameters only, the nonlinear ones held at nl0
-            return self._finish(effect, nl0, extra, k_added)
+            return self._finish(effect, nl0, extra, k_added, lo, hi, None, slice(0))
         scale = np.maximum(hi - lo, 1e-3) / 10
-        if stage_first and len(nl0) > 3:
-            head = nl0[:3]
-            r1 = least_squares(lambda v: self.residual_ident(effect, np.r_[head, v], extra), nl0[3:],
-                               bounds=(lo[3:], hi[3:]), x_scale=scale[3:], diff_step=1e-5, max_nfev=max_nfev)
+        k0 = self.k_nominal
+        if stage_first and len(nl0) > k0:
+            head = nl0[:k0]
+            r1 = least_squares(lambda v: self.residual_ident(effect, np.r_[head, v], extra), nl0[k0:],
+                               bounds=(lo[k0:], hi[k0:]), x_scale=scale[k0:], diff_step=1e-5, max_nfev=max_nfev)
             nl0 = np.r_[head, r1.x]
             max_nfev = 8
         k = 1 if hold_rate else 0
+        if k >= len(nl0):
+            return self._finish(effect, nl0, extra, k_added, lo, hi, None, slice(0))
         res = least_squares(lambda v: self.residual_ident(effect, np.r_[nl0[:k], v], extra), nl0[k:],
                             bounds=(lo[k:], hi[k:]), x_scale=scale[k:], diff_step=1e-5, max_nfev=max_nfev)
-        return self._finish(effect, np.r_[nl0[:k], res.x], extra, k_added)
+        return self._finish(effect, np.r_[nl0[:k], res.x], extra, k_added, lo, hi, res.jac, slice(k, len(nl0)))
 
-    def _finish(self, effect: str, x: np.ndarray, extra: dict, k_added: int) -> Fit:
+    def _finish(self, effect: str, x: np.ndarray, extra: dict, k_added: int, lo, hi, jac, searched) -> Fit:
         coef, model, names = self.solve(effect, x, extra)
         r = (model - self.x)[self.valid]
         rss = float(np.sum(r**2))
-        params = {"a": float(np.exp(x[0])), "a0bar": float(np.exp(x[1])), "a1": float(np.exp(x[2]))}
+        a, a0bar, a1 = self.mech(x)
+        params = {"a": a}
+        if not self.quasi_static:
+            params.update(a0bar=a0bar, a1=a1, resonance_hz=float(np.exp(x[1])), zeta=float(np.exp(x[2])))
+        k0 = self.k_nominal
         if effect == "creep":
-            params.update(creep_tau_1=float(np.exp(x[3])), creep_tau_2=float(np.exp(x[4])))
+            params.update(creep_tau_1=float(np.exp(x[k0])), creep_tau_2=float(np.exp(x[k0 + 1])))
         elif effect == "second_resonance":
-            params.update(resonance_hz=float(np.exp(x[3])), resonance_zeta=float(np.exp(x[4])))
+            params.update(resonance2_hz=float(np.exp(x[k0])), resonance2_zeta=float(np.exp(x[k0 + 1])))
         elif effect == "actuator_dynamics":
-            params.update(actuator_bandwidth_hz=1.0 / (2 * math.pi * float(np.exp(x[3]))),
+            params.update(actuator_bandwidth_hz=1.0 / (2 * math.pi * float(np.exp(x[k0]))),
                           actuator_delay=int(extra["delay"]))
         elif effect == "periodic_disturbance":
-            params.update(pickup_hz=float(x[3]))
+            params.update(pickup_hz=float(x[k0]))
         n = int(self.valid.sum())
-        f = Fit(effect, params, dict(zip(names, map(float, coef))), model, rss, math.sqrt(rss / n), n, k_added)
+        f = Fit(effect, params, dict(zip(names, map(float, coef))), model, rss, math.sqrt(rss / n), n, k_added,
+                nl=np.asarray(x, dtype=float), lo=lo, hi=hi, extra=dict(extra), jac=jac, searched=searched)
         f.bic = n * math.log(max(rss, 1e-300) / n) + k_added * math.log(n)
         return f
 
+    # ----- diagnostics of a fit
+    def nl_labels(self, effect: str) -> list[str]:
+        own = {"creep": ["creep_tau_1", "creep_tau_2"], "second_resonance": ["resonance2_hz", "resonance2_zeta"],
+               "actuator_dynamics": ["actuator_time_constant"], "periodic_disturbance": ["pickup_hz"]}
+        return self.nl_names() + own.get(effect, [])
 
-def _bounds_nominal(pb: Problem):
-    nl0 = np.log([pb.a0, pb.a0bar0, pb.a10])
-    lo = nl0 + np.log([0.2, 0.5, 0.1])
-    hi = nl0 + np.log([5.0, 2.0, 10.0])
-    return nl0, lo, hi
+    def at_bounds(self, f: Fit) -> dict[str, str]:
+        """Searched parameters that ended within 1 % of a bound (log parameters: of the bound's
+        value; the pickup frequency, searched linearly: of its window)."""
+        out = {}
+        labels = self.nl_labels(f.effect)
+        for j in range(len(f.nl)):
+            is_log = not (f.effect == "periodic_disturbance" and j == self.k_nominal)
+            lo, hi, v = f.lo[j], f.hi[j], f.nl[j]
+            tol = math.log1p(AT_BOUND_REL) if is_log else AT_BOUND_REL * (hi - lo)
+            val = (lambda z: float(np.exp(z))) if is_log else float
+            if v - lo <= tol:
+                out[labels[j]] = f"{val(v):.4g} at the lower bound {val(lo):.4g}"
+            elif hi - v <= tol:
+                out[labels[j]] = f"{val(v):.4g} at the upper bound {val(hi):.4g}"
+        return out
+
+    def std_errors(self, f: Fit) -> dict[str, float]:
+        """Relative standard errors [-] of the searched parameters (variable projection: the
+        projected Jacobian gives their marginal covariance, Golub & Pereyra 2003) and of the
+        linear coefficients (at the nonlinear optimum)."""
+        out: dict[str, float] = {}
+        X, S, names = self.columns(f.effect, f.nl, f.extra)
+        Xi = X[self.ident]
+        if S is not None:
+            Xi = np.c_[Xi, S[self.ident].toarray()]
+        coef = np.array([f.coef[n] for n in names])
+        r = (f.model - self.x)[self.ident]
+        m = len(r)
+        p = Xi.shape[1] + (f.jac.shape[1] if f.jac is not None else 0)
+        s2 = float(np.sum(r**2)) / max(m - p, 1)
+        sc = np.maximum(np.abs(Xi).max(axis=0), 1e-300)
+        G = (Xi / sc).T @ (Xi / sc)
+        try:
+            cov = np.linalg.pinv(G, rcond=1e-13) * s2 / np.outer(sc, sc)
+            se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+            for n_, c, e in zip(names, coef, se):
+                out[n_] = float(e / abs(c)) if c else math.inf
+        except np.linalg.LinAlgError:
+            pass
+        if f.jac is not None and f.jac.size:
+            J = np.asarray(f.jac) / NM          # residual in m
+            labels = self.nl_labels(f.effect)[f.searched]
+            try:
+                cov = np.linalg.pinv(J.T @ J, rcond=1e-13) * s2
+                for j, lab in enumerate(labels):
+                    e = math.sqrt(max(cov[j, j], 0.0))
+                    # log parameters: the error of the log is the relative error
+                    is_log = not (f.effect == "periodic_disturbance" and lab == "pickup_hz")
+                    out[lab] = e if is_log else e / max(abs(f.nl[f.searched][j]), 1e-300)
+                if np.linalg.matrix_rank(J, tol=1e-10 * np.linalg.norm(J, 2)) < J.shape[1]:
+                    out["_rank_deficient"] = 1.0
+            except np.linalg.LinAlgError:
+                out["_rank_deficient"] = 1.0
+        return out
+
+    def effect_term(self, f: Fit) -> np.ndarray:
+        """The effect's own contribution to the candidate's model [m] (whole record)."""
+        X, S, names = self.columns(f.effect, f.nl, f.extra)
+        coef = np.array([f.coef[n] for n in names])
+        if f.effect == "actuator_dynamics":
+            X0, _, n0 = self.columns(NOMINAL, f.nl[:self.k_nominal], {})
+            return f.model - X0 @ np.array([f.coef[n] for n in n0])
+        if f.effect == "drift":
+            k = X.shape[1]
+            return S @ coef[k:]
+        own = [j for j, n in enumerate(names) if n.startswith(("creep_gain", "mode2_", "pickup_"))]
+        return X[:, own] @ coef[own]
+
+    def tangent(self, nominal: Fit) -> np.ndarray:
+        """Orthonormal basis (ident rows) of the nominal model's tangent space: its linear columns
+        and the derivatives of its model with respect to the searched parameters."""
+        X, _, names = self.columns(NOMINAL, nominal.nl, {})
+        cols = [X]
+        coef = np.array([nominal.coef[n] for n in names])
+        for j in range(len(nominal.nl)):
+            d = np.zeros(len(nominal.nl))
+            d[j] = 1e-4
+            Xp, _, _ = self.columns(NOMINAL, nominal.nl + d, {})
+            cols.append(((Xp - X) @ coef / 1e-4)[:, None])
+        A = np.concatenate(cols, axis=1)[self.ident]
+        A = A / np.maximum(np.abs(A).max(axis=0), 1e-300)
+        Q, R = np.linalg.qr(A)
+        keep = np.abs(np.diag(R)) > 1e-10 * np.abs(np.diag(R)).max()
+        return Q[:, keep]
+
+
+def _cancellation(pb: Problem, f: Fit) -> tuple[float, str, str]:
+    """(largest column contribution / norm of the model without offsets, that column, the column
+    that most opposes it) on the identification rows."""
+    X, _, names = pb.columns(f.effect, f.nl, f.extra)
+    keep = [j for j, n in enumerate(names[:X.shape[1]]) if not n.startswith(("x_offset", "b0bar*qh0"))]
+    contrib = X[pb.ident][:, keep] * np.array([f.coef[names[j]] for j in keep])
+    total = np.linalg.norm(contrib.sum(axis=1))
+    norms = np.linalg.norm(contrib, axis=0)
+    j = int(np.argmax(norms))
+    dots = contrib.T @ contrib[:, j]
+    dots[j] = 0.0
+    i = int(np.argmin(dots))
+    return float(norms[j] / max(total, 1e-300)), names[keep[j]], names[keep[i]]
+
+
+def degenerate(pb: Problem, cand: Fit, nominal: Fit, basis: np.ndarray, r_nom: float) -> str:
+    """Why ``cand`` cannot be told from the nominal model (or is no model at all); "" if admissible."""
+    bound = pb.at_bounds(cand)
+    if bound:
+        k, v = next(iter(bound.items()))
+        return f"parameter {k} {v}"
+    ratio, big, opp = _cancellation(pb, cand)
+    if ratio > CANCEL_MAX and ratio > CANCEL_OVER_NOMINAL * r_nom:
+        return (f"linear coefficients nearly cancel: column {big} is {ratio:.3g} times the model it sums to "
+                f"(nominal fit {r_nom:.3g}x), opposed by {opp}")
+    se = pb.std_errors(cand)
+    own = [lab for lab in pb.nl_labels(cand.effect)[pb.k_nominal:] if lab in se]
+    own += [n for n in cand.coef if n.startswith(("creep_gain", "mode2_")) and n in se]
+    bad = [(k, se[k]) for k in own if not se[k] <= UNDETERMINED_REL]
+    if se.get("_rank_deficient") or bad:
+        what = ", ".join(f"{k} (relative standard error {v:.3g})" for k, v in bad) or "the searched parameters"
+        return f"Jacobian rank-deficient at the optimum: {what} not determined by the data"
+    e = pb.effect_term(cand)[pb.ident]
+    ne = np.linalg.norm(e)
+    if ne > 0:
+        outside = np.linalg.norm(e - basis @ (basis.T @ e)) / ne
+        if outside < OUTSIDE_MIN:
+            return (f"indistinguishable from a change of the nominal parameters: {outside * 100:.2g} % of its "
+                    f"effect lies outside the nominal model's tangent space (need {OUTSIDE_MIN * 100:g} %)")
+    return ""
+
+
+# ----------------------------------------------------------------------------- start values and bounds
+
+def _bounds_nominal(pb: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Start and physical bounds of the search vector, from the first look (not from Table 1)."""
+    la = math.log(pb.a_scale)
+    lo = [la - A_DECADES * math.log(10)]
+    hi = [la + A_DECADES * math.log(10)]
+    nl0 = [la]
+    if not pb.quasi_static:
+        look = pb.look
+        f1 = look.resonance_hz if look and math.isfinite(look.resonance_hz) else math.sqrt(pb.f_bounds[0] * pb.f_bounds[1])
+        z = look.zeta if look and math.isfinite(look.zeta) else 0.05
+        nl0 += [math.log(f1), math.log(z)]
+        lo += [math.log(pb.f_bounds[0]), math.log(ZETA_BOUNDS[0])]
+        hi += [math.log(pb.f_bounds[1]), math.log(ZETA_BOUNDS[1])]
+    return np.array(nl0), np.array(lo), np.array(hi)
+
+
+def _start_rate(pb: Problem, nl0: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The hysteresis rate's start: the best of a coarse log grid (linear solves only)."""
+    grid = np.linspace(lo[0] + 0.5, hi[0] - 0.5, 9)
+    sse = [float(np.sum(pb.residual_ident(NOMINAL, np.r_[g, nl0[1:]], {}) ** 2)) for g in grid]
+    out = nl0.copy()
+    out[0] = grid[int(np.argmin(sse))]
+    return out
+
+
+def fit_nominal(pb: Problem) -> Fit:
+    nl0, lo, hi = _bounds_nominal(pb)
+    nl0 = _start_rate(pb, nl0, lo, hi)
+    return pb.fit(NOMINAL, nl0, lo, hi)
 
 
 def fit_candidates(pb: Problem, nominal: Fit) -> list[Fit]:
-    nl_n = np.log([nominal.params["a"], nominal.params["a0bar"], nominal.params["a1"]])
+    k0 = pb.k_nominal
+    nl_n = nominal.nl[:k0]
     _, lo_n, hi_n = _bounds_nominal(pb)
     fs = 1.0 / pb.T
-    f1 = math.sqrt(nominal.params["a0bar"]) / (2 * math.pi)
     r_nom = (nominal.model - pb.x)
     out = []
-    # creep: two elements, time constants from 10 ms to 30 s
+    # creep: two elements, time constants from 5 ms to 60 s
     nl = np.r_[nl_n, np.log([0.2, 3.0])]
     out.append(pb.fit("creep", nl, np.r_[lo_n, np.log([5e-3, 5e-3])], np.r_[hi_n, np.log([60.0, 60.0])], k_added=4,
                       stage_first=True))
-    # second resonance above the first, below Nyquist; start at the residual's spectral peak there
-    f_lo, f_hi = 1.25 * f1, 0.48 * fs
+    # second resonance above the first, below 0.45 fs; coarse grid in frequency (the cost surface
+    # is multimodal), then refine the best
+    f1 = nominal.params.get("resonance_hz", pb.f_bounds[0])
+    f_lo, f_hi = 1.25 * f1, F_MAX_FS * fs
     if f_hi > f_lo:
-        # coarse grid in frequency (the cost surface is multimodal), then refine the best
         grid = np.geomspace(f_lo, f_hi, 10)
         sse = [np.sum(pb.residual_ident("second_resonance", np.r_[nl_n, np.log([f, 0.02])], {}) ** 2) for f in grid]
         fstart = float(grid[int(np.argmin(sse))])
         out.append(pb.fit("second_resonance", np.r_[nl_n, np.log([fstart, 0.02])],
                           np.r_[lo_n, np.log([f_lo, 1e-3])], np.r_[hi_n, np.log([f_hi, 0.5])], k_added=4,
                           stage_first=True, max_nfev=25, hold_rate=True))
-    # actuator dynamics: time constant 0.1 us .. 3 ms (bandwidth ~50 Hz up to ideal) and a delay of
-    # 0-3 whole samples; screen the (delay, time constant) grid, then fit from the best point
-    # (the nominal fit may have bent the mechanics to mimic the lag: start them from the tables)
+    # actuator dynamics: time constant 0.1 us .. 3 ms and a delay of 0-3 whole samples; screen the
+    # (delay, time constant) grid, then fit from the best point (the nominal fit may have bent the
+    # mechanics to mimic the lag: start them from the first look)
     nl_t, _, _ = _bounds_nominal(pb)
     nl_t[0] = nl_n[0]
     screen = [(d, tau) for d in range(4) for tau in (1e-7, 3e-5, 1e-4, 4e-4)]
@@ -256,30 +539,33 @@ def fit_candidates(pb: Problem, nominal: Fit) -> list[Fit]:
     d0, tau0 = screen[int(np.argmin(sse))]
     out.append(pb.fit("actuator_dynamics", np.r_[nl_t, np.log(tau0)], np.r_[lo_n, np.log(1e-7)],
                       np.r_[hi_n, np.log(3e-3)], extra={"delay": d0}, k_added=2, max_nfev=30))
-    # drift: piecewise-linear hat functions in time; an additive sensor effect: the linear part (nominal products, offset, knots) is refitted
-    # jointly; the mechanics and hysteresis rate stay at the nominal fit
+    # drift: piecewise-linear hat functions in time; an additive sensor effect: the linear part is
+    # refitted jointly, the mechanics and hysteresis rate stay at the nominal fit
     out.append(pb.fit("drift", nl_n, lo_n, hi_n, k_added=pb.drift_degree, max_nfev=0))
     # periodic disturbance: mains 40-70 Hz, three harmonics
-    f0 = _pickup_frequency(pb, nl_n, r_nom, fs)
-    step = 0.05 * fs / len(r_nom)
-    out.append(pb.fit("periodic_disturbance", np.r_[nl_n, f0], np.r_[lo_n, f0 - step], np.r_[hi_n, f0 + step], k_added=7,
-                      stage_first=True))
+    f0 = _pickup_frequency(pb, r_nom, fs)
+    step = 0.05 * fs / len(pb.runs[0].t)
+    out.append(pb.fit("periodic_disturbance", np.r_[nl_n, f0], np.r_[lo_n, f0 - step], np.r_[hi_n, f0 + step],
+                      k_added=6 * len(pb.runs) + 1, stage_first=True))
     return out
 
 
-def _pickup_frequency(pb: Problem, nl_n: np.ndarray, r: np.ndarray, fs: float) -> float:
-    """Mains frequency from the residual: zero-padded periodogram peak in 40-70 Hz, then a fine
-    grid (the fit's cost is periodic in f0 with period ~1/duration, so local search alone fails)."""
+def _pickup_frequency(pb: Problem, r: np.ndarray, fs: float) -> float:
+    """Mains frequency from the residual of the first record: zero-padded periodogram peak in 40-70 Hz,
+    then a fine grid (the fit's cost is periodic in f0 with period ~1/duration, so local search alone fails)."""
+    sl = pb.slices[0]
+    r = r[sl]
     n = len(r)
     nfft = 1 << int(math.ceil(math.log2(8 * n)))
     spec = np.abs(np.fft.rfft((r - r.mean()) * np.hanning(n), nfft))
     f = np.fft.rfftfreq(nfft, 1.0 / fs)
     band = (f >= 40.0) & (f <= 70.0)
-    f_peak = float(f[band][np.argmax(spec[band])])
+    f_peak = float(f[band][np.argmax(spec[band])]) if np.any(band) else 50.0
     dur = n / fs
     grid = f_peak + np.linspace(-1.0, 1.0, 41) / dur
     # scored on the nominal residual (the nominal model held): the grid only has to find the basin
-    ri, ti = r[pb.ident], pb.run.t[pb.ident]
+    ident = pb.ident[sl]
+    ri, ti = r[ident], pb.runs[0].t[ident]
     sse = []
     for g in grid:
         P = np.c_[fx.periodic_basis(ti, float(g), 3), np.ones(len(ti))]
@@ -297,72 +583,192 @@ def current_fit(run: MeasuredRun, a: float, fine: int) -> dict[str, float] | Non
     dq = np.diff(q, axis=0, prepend=q[:1]) / run.T
     X = np.c_[dq, np.ones(len(run.t))]
     scale = np.abs(X).max(axis=0)
+    scale[scale == 0] = 1.0
     coef, *_ = np.linalg.lstsq(X[1:] / scale, run.i[1:], rcond=None)
     coef = coef / scale
     return {"c": float(coef[0]), "b": float(coef[1]), "qh0": float(coef[2]), "i_bias": float(coef[3])}
 
 
-def diagnose(run: MeasuredRun, start: StageParams | None = None, fine: int = 4) -> dict:
-    """Everything diagnosis.json holds, plus the fits (key ``_fits``) for plots and recordings."""
-    pb = Problem(run, fine=fine, start=start)
-    nl0, lo, hi = _bounds_nominal(pb)
-    nominal = pb.fit(NOMINAL, nl0, lo, hi)
+# ----------------------------------------------------------------------------- typed results
+
+def stage_model(pb: Problem, f: Fit) -> StageModel:
+    a, a0bar, a1 = pb.mech(f.nl)
+    R = len(pb.runs)
+    own = (lambda n: [f.coef[n] / a0bar]) if R == 1 else (lambda n: [f.coef[f"{n}#{r}"] / a0bar for r in range(R)])
+    x_off = [f.coef["x_offset"]] if R == 1 else [f.coef[f"x_offset#{r}"] for r in range(R)]
+    return StageModel(model=QUASI_STATIC if pb.quasi_static else DYNAMIC, a=a,
+                      a0bar=None if pb.quasi_static else a0bar, a1=None if pb.quasi_static else a1,
+                      gain_c=f.coef["b0bar*c"] / a0bar, gain_b=f.coef["b0bar*b"] / a0bar,
+                      gain_qh0=own("b0bar*qh0"), x_offset=x_off)
+
+
+def effect_model(pb: Problem, f: Fit):
+    p, c = f.params, f.coef
+    _, a0bar, _ = pb.mech(f.nl)
+    if f.effect == "creep":
+        return Creep(gains=[c["creep_gain_1"], c["creep_gain_2"]], taus=[p["creep_tau_1"], p["creep_tau_2"]])
+    if f.effect == "second_resonance":
+        return SecondResonance(resonance_hz=p["resonance2_hz"], zeta=p["resonance2_zeta"],
+                               gain=c["mode2_u"] / c["b0bar*c"] if c["b0bar*c"] else math.nan,
+                               gain_c=c["mode2_u"], gain_b=c["mode2_h1"])
+    if f.effect == "actuator_dynamics":
+        return ActuatorDynamics(bandwidth_hz=p["actuator_bandwidth_hz"], delay_samples=int(p["actuator_delay"]),
+                                sample_rate_hz=1.0 / pb.T)
+    if f.effect == "drift":
+        knots = [n for n in c if n.startswith("drift_knot")]
+        times = []
+        for r, d in zip(pb.runs, pb.drift_degrees):
+            times += list(r.t[0] + (r.t[-1] - r.t[0]) * np.arange(1, d + 1) / d)
+        return Drift(knot_times=[float(v) for v in times], knot_values=[c[k] for k in knots])
+    if f.effect == "periodic_disturbance":
+        sfx = "" if len(pb.runs) == 1 else "#0"
+        amps, phs = [], []
+        for h in range(1, 4):
+            s, co = c[f"pickup_sin{h}{sfx}"], c[f"pickup_cos{h}{sfx}"]
+            amps.append(math.hypot(s, co))
+            phs.append(math.atan2(co, s))
+        return PeriodicDisturbance(pickup_hz=p["pickup_hz"], amplitudes=amps, phases=phs)
+    return None
+
+
+def _not_identified(pb: Problem, nominal: Fit, se: dict[str, float], at_bound: dict[str, str],
+                    model_reason: str) -> dict[str, str]:
+    out = {}
+    if pb.quasi_static:
+        out["resonance_hz"] = out["zeta"] = f"quasi-static record: {model_reason}"
+    for k, v in at_bound.items():
+        out[k] = f"at a bound ({v})"
+    for k in [*pb.nl_names(), "b0bar*c", "b0bar*b"]:
+        if k in out:
+            continue
+        e = se.get(k, math.inf)
+        if not e <= IDENTIFIED_REL:
+            out[k] = f"relative standard error {e:.3g} (> {IDENTIFIED_REL:g})"
+    return out
+
+
+def _model_choice(look: FirstLook, fs: float) -> tuple[bool, str]:
+    """(quasi-static?, why) from the first look."""
+    if not look.mechanics_identifiable:
+        return True, look.reason
+    if fs < QUASI_STATIC_RATIO * look.resonance_hz:
+        return True, (f"sample rate {fs:.4g} Hz is below {QUASI_STATIC_RATIO:g}x the first resonance "
+                      f"{look.resonance_hz:.4g} Hz: the mechanics are not resolved")
+    return False, f"mechanics identified: {look.reason}"
+
+
+def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None) -> Diagnosis:
+    """Diagnose one or several records of one unit: one set of unit parameters (per-record sensor
+    offsets and initial hysteretic charge), one effect. ``start`` is ignored (kept for callers of
+    the earlier signature: the start values come from the data)."""
+    if len(runs) == 1 and isinstance(runs[0], (list, tuple)):
+        runs = tuple(runs[0])
+    if not runs:
+        raise ValueError("diagnose needs at least one measured run")
+    fs = 1.0 / runs[0].T
+    for r in runs[1:]:
+        if abs(1.0 / r.T - fs) > 1e-6 * fs:
+            raise ValueError(f"{r.path}: sample rate {1 / r.T:.6g} Hz differs from {fs:.6g} Hz of {runs[0].path}")
+    u_all = np.concatenate([r.u for r in runs])
+    x_all = np.concatenate([r.x for r in runs])
+    look = first_look(u_all, x_all, fs) if len(runs) == 1 else _joint_look(runs, fs)
+    qs, model_reason = _model_choice(look, fs)
+    pb = Problem(list(runs), fine=fine, look=look, quasi_static=qs)
+    nominal = fit_nominal(pb)
     r_before = (nominal.model - pb.x)
-    noise = rs.noise_floor(r_before)
+    noise = float(np.sqrt(np.mean([rs.noise_floor(r_before[sl]) ** 2 for sl in pb.slices])))
     cands = fit_candidates(pb, nominal)
     gains = {c.effect: nominal.bic - c.bic for c in cands}
-    best = min(cands, key=lambda c: c.bic)
-    before, after = nominal.rms_val, best.rms_val
+    basis = pb.tangent(nominal)
+    r_nom_cancel, _, _ = _cancellation(pb, nominal)
+    rejected = {}
+    for c in cands:
+        why = degenerate(pb, c, nominal, basis, r_nom_cancel)
+        if why:
+            rejected[c.effect] = why
+    admissible = [c for c in cands if c.effect not in rejected]
+    before = nominal.rms_val
     consistent = lambda rms: rms <= NOISE_FACTOR_OK * noise  # noqa: E731
-    significant = gains[best.effect] >= BIC_MIN_GAIN
-    if significant and (consistent(after) or before / after >= MIN_REDUCTION):
+    best = min(admissible, key=lambda c: c.bic) if admissible else None
+    significant = best is not None and gains[best.effect] >= BIC_MIN_GAIN
+    if significant and (consistent(best.rms_val) or before / best.rms_val >= MIN_REDUCTION):
         effect, chosen = best.effect, best
-        reason = (f"{best.effect} lowers the validation residual from {before * NM:.3g} to {after * NM:.3g} nm "
+        reason = (f"{best.effect} lowers the validation residual from {before * NM:.3g} to {best.rms_val * NM:.3g} nm "
                   f"(BIC gain {gains[best.effect]:.1f}; noise floor {noise * NM:.3g} nm)")
     elif not significant and before <= NOISE_FACTOR_NONE * noise:
         effect, chosen = "none", nominal
         reason = (f"nominal residual {before * NM:.3g} nm is within {NOISE_FACTOR_NONE} x the noise floor "
-                  f"{noise * NM:.3g} nm and no effect improves it significantly")
+                  f"{noise * NM:.3g} nm and no admissible effect improves it significantly")
     else:
         effect, chosen = "unexplained", nominal
-        reason = (f"residual {before * NM:.3g} nm against a noise floor of {noise * NM:.3g} nm; the best effect "
-                  f"({best.effect}) reaches {after * NM:.3g} nm, neither noise level nor a {MIN_REDUCTION:g}x cut: "
+        best_txt = (f"the best admissible effect ({best.effect}) reaches {best.rms_val * NM:.3g} nm, neither noise "
+                    f"level nor a {MIN_REDUCTION:g}x cut" if best else "no candidate is admissible")
+        reason = (f"residual {before * NM:.3g} nm against a noise floor of {noise * NM:.3g} nm; {best_txt}: "
                   "no effect of the library explains it")
     rv_before = r_before[pb.valid]
     rv_after = (chosen.model - pb.x)[pb.valid]
-    cur = current_fit(run, chosen.params["a"], fine)
+    cur = current_fit(runs[0], chosen.params["a"], fine)
     hyst = {"identified_from": "current and displacement" if cur else "displacement alone (no current column)"}
     if cur:
         hyst.update(cur)
         hyst["b0bar"] = chosen.coef["b0bar*c"] / cur["c"] if cur["c"] else float("nan")
-    result = {
-        "file": str(run.path),
-        "effect": effect,
-        "reason": reason,
-        "residual_rms_before": before,
-        "residual_rms_after": chosen.rms_val,
-        "noise_rms": noise,
-        "whiteness_before": rs.whiteness(rv_before),
-        "whiteness_after": rs.whiteness(rv_after),
-        "cross_correlation_before": rs.cross_correlations(r_before, run.u, run.t, run.T),
-        "candidates": [
-            {"effect": c.effect, "residual_rms": c.rms_val, "bic_gain": gains[c.effect], "params": c.params,
-             "coefficients": c.coef}
-            for c in cands
-        ],
-        "nominal": {"params": nominal.params, "coefficients": nominal.coef},
-        "augmented": {"effect": chosen.effect, "params": chosen.params, "coefficients": chosen.coef},
-        "hysteresis": hyst,
-        "samples": len(run.t), "sample_rate_hz": 1.0 / run.T,
-        "segments": {"identification_samples": int(pb.ident.sum()), "validation_samples": int(pb.valid.sum())},
-        "warnings": run.warnings,
-        "_fits": {"nominal": nominal, "chosen": chosen, "problem": pb},
-    }
-    return result
+        if pb.quasi_static:
+            hyst["b0bar_over_a0bar"] = hyst.pop("b0bar")
+    se = pb.std_errors(nominal)
+    at_bound = pb.at_bounds(nominal)
+    not_id = _not_identified(pb, nominal, se, at_bound, model_reason)
+    rel_se = {k: v for k, v in se.items() if not k.startswith("_") and k in (*pb.nl_names(), "b0bar*c", "b0bar*b")}
+    records = []
+    for r, sl in zip(runs, pb.slices):
+        v = pb.valid[sl]
+        records.append(RecordResidual(
+            file=str(r.path), samples=len(r.t), sample_rate_hz=1.0 / r.T,
+            residual_rms_before=float(np.sqrt(np.mean(r_before[sl][v] ** 2))),
+            residual_rms_after=float(np.sqrt(np.mean((chosen.model - pb.x)[sl][v] ** 2)))))
+    stage_chosen = stage_model(pb, chosen)
+    return Diagnosis(
+        files=[str(r.path) for r in runs], effect=effect, reason=reason,
+        model=QUASI_STATIC if qs else DYNAMIC, model_reason=model_reason,
+        residual_rms_before=before, residual_rms_after=chosen.rms_val, noise_rms=noise,
+        whiteness_before=rs.whiteness(rv_before), whiteness_after=rs.whiteness(rv_after),
+        cross_correlation_before=rs.cross_correlations(r_before, pb.run.u, pb.run.t, pb.T),
+        nominal=stage_model(pb, nominal),
+        augmented=AugmentedModel(stage=stage_chosen, effect=effect_model(pb, chosen) if chosen is not nominal else None),
+        candidates=[Candidate(effect=c.effect, residual_rms=c.rms_val, bic_gain=gains[c.effect],
+                              params={k: v for k, v in c.params.items() if k not in ("a", "a0bar", "a1")},
+                              rejected=rejected.get(c.effect, "")) for c in cands],
+        rejected=rejected, at_bound=at_bound, not_identified=not_id, relative_std_error=rel_se,
+        first_look={"method": look.method, "static_gain": look.static_gain, "resonance_hz": look.resonance_hz,
+                    "zeta": look.zeta, "peaks_hz": look.peaks_hz, "band_hz": list(look.band_hz),
+                    "drive_periods_s": look.drive_periods_s, "reason": look.reason},
+        hysteresis=hyst, samples=len(pb.x), sample_rate_hz=fs,
+        segments={"identification_samples": int(pb.ident.sum()), "validation_samples": int(pb.valid.sum()),
+                  "block_samples": pb.blocks, "phase_mismatch": pb.phase_mismatch},
+        records=records, warnings=list(pb.run.warnings),
+        fits={"nominal": nominal, "chosen": chosen, "problem": pb, "candidates": cands},
+    )
 
 
-def write_json(path: Path, result: dict) -> None:
+def _joint_look(runs, fs: float) -> FirstLook:
+    """First look of several records: each record's, the one with the clearest resonance first
+    (the drive periods of all of them)."""
+    looks = [first_look(r.u, r.x, fs) for r in runs]
+    ok = [lk for lk in looks if lk.mechanics_identifiable]
+    base = min(ok, key=lambda lk: lk.zeta) if ok else looks[0]
+    periods = sorted({p for lk in looks for p in lk.drive_periods_s})
+    return FirstLook(base.static_gain, base.resonance_hz, base.zeta, base.method, base.peaks_hz, base.band_hz,
+                     periods, base.mechanics_identifiable, base.reason, base.notes)
+
+
+def write_json(path: Path, result) -> None:
+    """diagnosis.json (strict JSON) of a Diagnosis, or of the report dict that carries one."""
+    import json
+
     from ..io.tables import atomic_write
 
+    d = result.get("_diagnosis") if isinstance(result, dict) else result
+    if isinstance(d, Diagnosis):
+        atomic_write(path, d.to_json())
+        return
     clean = {k: v for k, v in result.items() if not k.startswith("_")}
-    atomic_write(path, json.dumps(clean, indent=2, sort_keys=False) + "\n")
+    atomic_write(path, json.dumps(clean, indent=2, allow_nan=False) + "\n")
