@@ -12,6 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from piezorun import config
+from piezorun.analysis import diagnosis as dg
 from piezorun.cli.main import app
 from piezorun.control import effect_compensation as ec
 from piezorun.daq import chain as ch
@@ -185,31 +186,45 @@ def test_notch_does_not_hurt_where_the_mode_hardly_matters(short):
 
 # ---------------------------------------------------------------- diagnosis -> augmented model
 
-def _diag(tmp_path, effect, params, coef, fs=10000.0):
+def _diag(tmp_path, effect: str, model=None, *, a0bar=1.2e8, gain_c=3.3 / 1.2e8, gain_b=0.5 / 1.2e8):
+    """A diagnosis.json as `piezorun diagnose` writes it (Diagnosis.to_json), with ``model`` as the effect."""
+    stage = dg.StageModel(model="dynamic", a=0.04, a0bar=a0bar, a1=500.0, gain_c=gain_c, gain_b=gain_b,
+                          gain_qh0=[0.0], x_offset=[5e-9])
+    d = dg.Diagnosis(files=["run.csv"], effect=effect, reason="test", model="dynamic", model_reason="test",
+                     residual_rms_before=2e-9, residual_rms_after=1e-9, noise_rms=1e-9, whiteness_before=3.0,
+                     whiteness_after=1.0, nominal=stage, augmented=dg.AugmentedModel(stage=stage, effect=model),
+                     sample_rate_hz=10000.0)
     p = tmp_path / "diagnosis.json"
-    p.write_text(json.dumps({"effect": effect, "sample_rate_hz": fs,
-                             "augmented": {"effect": effect, "params": params, "coefficients": coef}}))
+    p.write_text(d.to_json())
     return p
 
 
 def test_diagnosis_supplies_the_augmented_model(tmp_path, short):
-    a0bar = 1.2e8
-    g = (3.3 - 0.5) / a0bar
-    p = _diag(tmp_path, "creep", {"a0bar": a0bar, "creep_tau_1": 0.25, "creep_tau_2": 2.5},
-              {"b0bar*c": 3.3, "b0bar*b": 0.5, "creep_gain_1": 0.03 * g, "creep_gain_2": 0.01 * g})
+    g = (3.3 - 0.5) / 1.2e8        # the stage's small-loop static gain [m/V]
+    p = _diag(tmp_path, "creep", dg.Creep(gains=[0.03 * g, 0.01 * g], taus=[0.25, 2.5]))
     m = pe.model_from_diagnosis(p, pe.effect_config(short, "creep"), short)
     assert m.creep_gains == pytest.approx([0.03, 0.01], rel=1e-12)
     assert m.creep_taus == [0.25, 2.5]
-    p = _diag(tmp_path, "actuator_dynamics", {"actuator_bandwidth_hz": 900.0, "actuator_delay": 1}, {})
+    p = _diag(tmp_path, "actuator_dynamics", dg.ActuatorDynamics(bandwidth_hz=900.0, delay_samples=1, sample_rate_hz=1e4))
     m = pe.model_from_diagnosis(p, pe.effect_config(short, "actuator_dynamics"), short)
     assert (m.actuator_bandwidth_hz, m.actuator_delay) == (900.0, 5)   # 1 sample at 10 kHz = 5 at 50 kHz
+    p = _diag(tmp_path, "second_resonance", dg.SecondResonance(resonance_hz=3100.0, zeta=0.02, gain=0.1,
+                                                               gain_c=0.1 * 3.3 / 1.2e8, gain_b=0.0))
+    m = pe.model_from_diagnosis(p, pe.effect_config(short, "second_resonance"), short)
+    assert (m.resonance_hz, m.resonance_zeta, m.resonance_gain) == (3100.0, 0.02, 0.1)
 
 
 def test_diagnosis_of_another_effect_or_garbage_is_refused(tmp_path, short):
-    p = _diag(tmp_path, "drift", {}, {})
+    p = _diag(tmp_path, "drift", dg.Drift(knot_times=[1.0], knot_values=[1e-9]))
     with pytest.raises(pe.DiagnosisError, match="names 'drift'"):
         pe.model_from_diagnosis(p, pe.effect_config(short, "creep"), short)
+    p = _diag(tmp_path, "creep", None)
+    with pytest.raises(pe.DiagnosisError, match="carries no fitted model"):
+        pe.model_from_diagnosis(p, pe.effect_config(short, "creep"), short)
     p.write_text("{not json")
+    with pytest.raises(pe.DiagnosisError, match="not a diagnosis.json"):
+        pe.model_from_diagnosis(p, pe.effect_config(short, "creep"), short)
+    p.write_text(json.dumps({"effect": "creep", "augmented": {"params": {}, "coefficients": {}}}))  # the old format
     with pytest.raises(pe.DiagnosisError, match="not a diagnosis.json"):
         pe.model_from_diagnosis(p, pe.effect_config(short, "creep"), short)
 

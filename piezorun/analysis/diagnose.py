@@ -4,9 +4,12 @@
    poles on its sharp parts) gives the first resonance, its damping and the static gain. The
    nonlinear search starts there, within physical bounds (F_MIN_HZ .. 0.45 fs, damping
    ZETA_BOUNDS, the hysteresis rate over A_DECADES decades around 1 / the drive's range); the
-   paper's tables are not used. When the record cannot resolve the mechanics (drive far below
-   the resonance and no sharp steps, or a sample rate below 2.5x it) the quasi-static model
-   (static gain x hysteresis (15)) is fitted instead, and the diagnosis says so.
+   paper's tables are not used. When the first look sees no resonance, the mechanics are still
+   tried from a coarse grid in f1: they count as identified only if the time-domain fit
+   determines f1 (relative standard error <= IDENTIFIED_REL, not at a bound) and beats the
+   quasi-static model by the BIC margin. Otherwise (drive far below the resonance and no sharp
+   steps), or with a sample rate below 2.5x the resonance, the quasi-static model (static gain x
+   hysteresis (15)) is fitted, and the diagnosis says so.
 2. Nominal fit of (6) + (15) + sensor offset by variable projection: the hysteresis rate a, the
    first resonance f1 and its damping zeta searched (least squares; a0bar = (2 pi f1)^2,
    a1 = 2 zeta 2 pi f1), the products b0bar c, b0bar b, b0bar q_h0 and the offset solved linearly
@@ -22,7 +25,9 @@
    coefficients nearly cancel (columns CANCEL_MAX times larger than the model they sum to),
    when its Jacobian is rank-deficient at the optimum (an effect parameter with relative
    standard error above 1), or when its effect lies within the nominal model's tangent space
-   (less than OUTSIDE_MIN of it cannot be made by changing the nominal parameters).
+   (less than OUTSIDE_MIN of its change to the model cannot be made by changing the nominal
+   parameters). On a quasi-static record a second mode or a drive lag cannot be told from the
+   first mode's own low-frequency lag: those candidates are not fitted (listed as rejected).
 5. The best admissible effect is taken only if its BIC gain is significant and its residual is
    either consistent with the noise floor or at least halved; ``none`` when the nominal residual
    is already at the noise floor (estimated from the data), ``unexplained`` otherwise.
@@ -463,13 +468,14 @@ def degenerate(pb: Problem, cand: Fit, nominal: Fit, basis: np.ndarray, r_nom: f
     if se.get("_rank_deficient") or bad:
         what = ", ".join(f"{k} (relative standard error {v:.3g})" for k, v in bad) or "the searched parameters"
         return f"Jacobian rank-deficient at the optimum: {what} not determined by the data"
-    e = pb.effect_term(cand)[pb.ident]
-    ne = np.linalg.norm(e)
-    if ne > 0:
-        outside = np.linalg.norm(e - basis @ (basis.T @ e)) / ne
+    # what the candidate changes in the model; a move along the nominal family lies in its tangent space
+    d = (cand.model - nominal.model)[pb.ident]
+    nd = np.linalg.norm(d)
+    if nd > 0:
+        outside = np.linalg.norm(d - basis @ (basis.T @ d)) / nd
         if outside < OUTSIDE_MIN:
             return (f"indistinguishable from a change of the nominal parameters: {outside * 100:.2g} % of its "
-                    f"effect lies outside the nominal model's tangent space (need {OUTSIDE_MIN * 100:g} %)")
+                    f"change to the model lies outside the nominal model's tangent space (need {OUTSIDE_MIN * 100:g} %)")
     return ""
 
 
@@ -506,6 +512,39 @@ def fit_nominal(pb: Problem) -> Fit:
     return pb.fit(NOMINAL, nl0, lo, hi)
 
 
+def try_mechanics(pb: Problem, quasi: Fit) -> tuple[Fit | None, str]:
+    """The dynamic model on a record whose first look shows no resonance: start from the best
+    of a coarse f1 grid (linear solves), refine; (fit, "") if the record determines f1, else
+    (None, why not)."""
+    pb.quasi_static = False
+    try:
+        nl0, lo, hi = _bounds_nominal(pb)
+        f_top = min(pb.f_bounds[1], 1.0 / (QUASI_STATIC_RATIO * pb.T))
+        grid = np.geomspace(pb.f_bounds[0] * 2, f_top, 10)
+        sse = [float(np.sum(pb.residual_ident(NOMINAL, np.r_[quasi.nl[0], math.log(f), math.log(0.05)], {}) ** 2))
+               for f in grid]
+        start = np.r_[quasi.nl[0], math.log(grid[int(np.argmin(sse))]), math.log(0.05)]
+        dyn = pb.fit(NOMINAL, start, lo, np.r_[hi[0], math.log(f_top), hi[2]])
+        se = pb.std_errors(dyn)
+        bound = pb.at_bounds(dyn)
+        e = se.get("resonance_hz", math.inf)
+        f1 = dyn.params["resonance_hz"]
+        gain = quasi.bic - dyn.bic
+        if "resonance_hz" in bound:
+            why = f"the time-domain fit ends at a bound of f1 ({bound['resonance_hz']})"
+        elif not e <= IDENTIFIED_REL:
+            why = f"the time-domain fit leaves f1 = {f1:.4g} Hz undetermined (relative standard error {e:.2g})"
+        elif gain < BIC_MIN_GAIN:
+            why = f"the mechanics (f1 = {f1:.4g} Hz) improve the validation BIC by only {gain:.1f}"
+        else:
+            return dyn, (f"mechanics identified by the time-domain fit: f1 = {f1:.4g} Hz (relative standard error "
+                         f"{e:.2g}), validation BIC {gain:.1f} better than quasi-static")
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        why = f"the dynamic fit failed ({exc})"
+    pb.quasi_static = True
+    return None, why
+
+
 def fit_candidates(pb: Problem, nominal: Fit) -> list[Fit]:
     k0 = pb.k_nominal
     nl_n = nominal.nl[:k0]
@@ -517,6 +556,10 @@ def fit_candidates(pb: Problem, nominal: Fit) -> list[Fit]:
     nl = np.r_[nl_n, np.log([0.2, 3.0])]
     out.append(pb.fit("creep", nl, np.r_[lo_n, np.log([5e-3, 5e-3])], np.r_[hi_n, np.log([60.0, 60.0])], k_added=4,
                       stage_first=True))
+    if pb.quasi_static:
+        # a second mode or a lag in the drive would be fitted as the first mode's own lag
+        out += _drift_and_pickup(pb, nominal, nl_n, lo_n, hi_n, r_nom, fs)
+        return out
     # second resonance above the first, below 0.45 fs; coarse grid in frequency (the cost surface
     # is multimodal), then refine the best
     f1 = nominal.params.get("resonance_hz", pb.f_bounds[0])
@@ -539,6 +582,14 @@ def fit_candidates(pb: Problem, nominal: Fit) -> list[Fit]:
     d0, tau0 = screen[int(np.argmin(sse))]
     out.append(pb.fit("actuator_dynamics", np.r_[nl_t, np.log(tau0)], np.r_[lo_n, np.log(1e-7)],
                       np.r_[hi_n, np.log(3e-3)], extra={"delay": d0}, k_added=2, max_nfev=30))
+    return out + _drift_and_pickup(pb, nominal, nl_n, lo_n, hi_n, r_nom, fs)
+
+
+QUASI_STATIC_SKIPPED = ("second_resonance", "actuator_dynamics")
+
+
+def _drift_and_pickup(pb: Problem, nominal: Fit, nl_n, lo_n, hi_n, r_nom, fs: float) -> list[Fit]:
+    out = []
     # drift: piecewise-linear hat functions in time; an additive sensor effect: the linear part is
     # refitted jointly, the mechanics and hysteresis rate stay at the nominal fit
     out.append(pb.fit("drift", nl_n, lo_n, hi_n, k_added=pb.drift_degree, max_nfev=0))
@@ -609,7 +660,8 @@ def effect_model(pb: Problem, f: Fit):
         return Creep(gains=[c["creep_gain_1"], c["creep_gain_2"]], taus=[p["creep_tau_1"], p["creep_tau_2"]])
     if f.effect == "second_resonance":
         return SecondResonance(resonance_hz=p["resonance2_hz"], zeta=p["resonance2_zeta"],
-                               gain=c["mode2_u"] / c["b0bar*c"] if c["b0bar*c"] else math.nan,
+                               # the mode has unit DC gain, W(s) has 1/a0bar: the ratio of static gains
+                               gain=c["mode2_u"] * a0bar / c["b0bar*c"] if c["b0bar*c"] else math.nan,
                                gain_c=c["mode2_u"], gain_b=c["mode2_h1"])
     if f.effect == "actuator_dynamics":
         return ActuatorDynamics(bandwidth_hz=p["actuator_bandwidth_hz"], delay_samples=int(p["actuator_delay"]),
@@ -631,18 +683,16 @@ def effect_model(pb: Problem, f: Fit):
     return None
 
 
-def _not_identified(pb: Problem, nominal: Fit, se: dict[str, float], at_bound: dict[str, str],
+def _not_identified(pb: Problem, rel_se: dict[str, float], at_bound: dict[str, str],
                     model_reason: str) -> dict[str, str]:
+    """Stage parameters the record does not identify, with why."""
     out = {}
     if pb.quasi_static:
         out["resonance_hz"] = out["zeta"] = f"quasi-static record: {model_reason}"
     for k, v in at_bound.items():
         out[k] = f"at a bound ({v})"
-    for k in [*pb.nl_names(), "b0bar*c", "b0bar*b"]:
-        if k in out:
-            continue
-        e = se.get(k, math.inf)
-        if not e <= IDENTIFIED_REL:
+    for k, e in rel_se.items():
+        if k not in out and not e <= IDENTIFIED_REL:
             out[k] = f"relative standard error {e:.3g} (> {IDENTIFIED_REL:g})"
     return out
 
@@ -675,6 +725,12 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
     qs, model_reason = _model_choice(look, fs)
     pb = Problem(list(runs), fine=fine, look=look, quasi_static=qs)
     nominal = fit_nominal(pb)
+    if qs and not look.mechanics_identifiable:
+        dyn, why = try_mechanics(pb, nominal)
+        if dyn is not None:
+            nominal, qs, model_reason = dyn, False, why
+        else:
+            model_reason = f"{model_reason}; {why}"
     r_before = (nominal.model - pb.x)
     noise = float(np.sqrt(np.mean([rs.noise_floor(r_before[sl]) ** 2 for sl in pb.slices])))
     cands = fit_candidates(pb, nominal)
@@ -682,6 +738,10 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
     basis = pb.tangent(nominal)
     r_nom_cancel, _, _ = _cancellation(pb, nominal)
     rejected = {}
+    if pb.quasi_static:
+        for e in QUASI_STATIC_SKIPPED:
+            rejected[e] = ("not fitted: on a quasi-static record it cannot be told from the first mode's own "
+                           "low-frequency lag")
     for c in cands:
         why = degenerate(pb, c, nominal, basis, r_nom_cancel)
         if why:
@@ -716,8 +776,12 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
             hyst["b0bar_over_a0bar"] = hyst.pop("b0bar")
     se = pb.std_errors(nominal)
     at_bound = pb.at_bounds(nominal)
-    not_id = _not_identified(pb, nominal, se, at_bound, model_reason)
-    rel_se = {k: v for k, v in se.items() if not k.startswith("_") and k in (*pb.nl_names(), "b0bar*c", "b0bar*b")}
+    rel_se = {k: se.get(k, math.inf) for k in pb.nl_names()}
+    # the static gains are b0bar c / a0bar, b0bar b / a0bar with a0bar = (2 pi f1)^2
+    f_err = 2 * se.get("resonance_hz", 0.0) if not pb.quasi_static else 0.0
+    rel_se["gain_c"] = math.hypot(se.get("b0bar*c", math.inf), f_err)
+    rel_se["gain_b"] = math.hypot(se.get("b0bar*b", math.inf), f_err)
+    not_id = _not_identified(pb, rel_se, at_bound, model_reason)
     records = []
     for r, sl in zip(runs, pb.slices):
         v = pb.valid[sl]

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable
 
+from ..analysis.diagnosis import ActuatorDynamics, Creep, Diagnosis, PeriodicDisturbance, SecondResonance
 from ..config import Config, PlantEffectConfig, from_dict
 from ..io.tables import atomic_write, to_csv, to_markdown
 from .runner import ERROR_SIGNALS, ScenarioResult, scenario_errors
@@ -83,39 +84,39 @@ def with_plant_effect(cfg: Config, effect: PlantEffectConfig | None) -> Config:
 
 
 def model_from_diagnosis(path: Path, truth: PlantEffectConfig, cfg: Config) -> PlantEffectConfig:
-    """The augmented model's effect parameters from `piezorun diagnose`'s diagnosis.json.
+    """The augmented model's effect parameters from `piezorun diagnose`'s diagnosis.json (a Diagnosis).
 
     Creep gains [m/V] become fractions of the fitted small-loop static gain b0bar (c - b) / a0bar;
     a delay in samples of the recording becomes controller samples (rounded); the drift estimator
     needs no parameter from the fit; the pickup's frequency is the fitted one.
     """
     try:
-        d = json.loads(Path(path).read_text())
-        eff = d["effect"]
-        aug = d["augmented"]
-        params, coef = aug["params"], aug["coefficients"]
+        text = Path(path).read_text()
     except OSError as exc:
         raise DiagnosisError(f"{path}: cannot read: {exc.strerror}") from None
-    except (json.JSONDecodeError, KeyError, TypeError) as exc:
-        raise DiagnosisError(f"{path}: not a diagnosis.json of piezorun diagnose ({exc})") from None
+    try:
+        diag = Diagnosis.from_json(text)
+    except (json.JSONDecodeError, KeyError, TypeError, AttributeError) as exc:
+        raise DiagnosisError(f"{path}: not a diagnosis.json of piezorun diagnose ({exc!r})") from None
+    eff = diag.effect
     if eff != truth.name:
         raise DiagnosisError(f"{path}: the diagnosis names '{eff}', not the plant effect '{truth.name}'")
+    model, stage = diag.augmented.effect, diag.augmented.stage
+    if eff in ("creep", "second_resonance", "actuator_dynamics", "periodic_disturbance") and model is None:
+        raise DiagnosisError(f"{path}: diagnosis of '{eff}' carries no fitted model of it")
     upd: dict = {}
-    try:
-        if eff == "creep":
-            g = (coef["b0bar*c"] - coef["b0bar*b"]) / params["a0bar"]
-            upd = {"creep_gains": [coef["creep_gain_1"] / g, coef["creep_gain_2"] / g],
-                   "creep_taus": [params["creep_tau_1"], params["creep_tau_2"]]}
-        elif eff == "second_resonance":
-            upd = {"resonance_hz": params["resonance_hz"], "resonance_zeta": params["resonance_zeta"],
-                   "resonance_gain": coef["mode2_u"] / coef["b0bar*c"]}
-        elif eff == "actuator_dynamics":
-            samples = params["actuator_delay"] / d["sample_rate_hz"] * cfg.daq.sample_rate_hz
-            upd = {"actuator_bandwidth_hz": params["actuator_bandwidth_hz"], "actuator_delay": int(round(samples))}
-        elif eff == "periodic_disturbance":
-            upd = {"pickup_hz": params["pickup_hz"]}
-    except (KeyError, TypeError, ZeroDivisionError) as exc:
-        raise DiagnosisError(f"{path}: diagnosis of '{eff}' lacks the fitted parameter {exc}") from None
+    if isinstance(model, Creep):
+        g = stage.static_gain
+        if not g:
+            raise DiagnosisError(f"{path}: diagnosis of 'creep' has a zero static gain")
+        upd = {"creep_gains": [k / g for k in model.gains], "creep_taus": list(model.taus)}
+    elif isinstance(model, SecondResonance):
+        upd = {"resonance_hz": model.resonance_hz, "resonance_zeta": model.zeta, "resonance_gain": model.gain}
+    elif isinstance(model, ActuatorDynamics):
+        upd = {"actuator_bandwidth_hz": model.bandwidth_hz,
+               "actuator_delay": int(round(model.delay_s * cfg.daq.sample_rate_hz))}
+    elif isinstance(model, PeriodicDisturbance):
+        upd = {"pickup_hz": model.pickup_hz}
     try:
         return PlantEffectConfig.model_validate({**truth.model_dump(), **upd})
     except ValueError as exc:

@@ -1,0 +1,92 @@
+"""Synthetic stages unlike the paper's, made through configs (issue 14): first resonance 0.5-3.5 kHz,
+damping 0.01-0.08, static gain x0.3-3 and Coleman-Hodgdon parameters x0.6-1.6 of Tables 1/3;
+recorded at 5/10/20 kHz with a slow sine, a 5 Hz triangle or the shipped mixed design, with or
+without the current column. ``simulate_run(cfg)`` makes the record.
+
+Used by tests/test_diagnose.py and benchmarks/bench_diagnose.py.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from piezorun import config
+from piezorun.plant.parameters import StageParams
+
+ROOT = Path(__file__).resolve().parents[1]
+MEASURED = ROOT / "configs" / "measured_run.toml"
+DRIVES = ("sine_1hz", "sine_2hz", "triangle_5hz", "mixed")
+RATES = (5000.0, 10000.0, 20000.0)
+
+
+def excitation(drive: str, fs: float, scale: float = 1.0) -> list[dict]:
+    """Excitation segments of ``drive``; ``scale`` shortens the record (CI speed)."""
+    if drive.startswith("sine_"):
+        f = float(drive[5:-2])
+        # a multisine whose lines all sit within 1 ppm of f is a sine of f (random phases only
+        # change its amplitude, normalised by the generator)
+        return [{"kind": "multisine", "amplitude_v": 20.0, "offset_v": 30.0, "f_min_hz": f, "f_max_hz": f * (1 + 1e-6),
+                 "duration": max(4.0 * scale, 3.0 / f)}]
+    if drive == "triangle_5hz":
+        return [{"kind": "triangle", "amplitude_v": 20.0, "offset_v": 30.0, "frequency_hz": 5.0, "duration": 4.0 * scale}]
+    segs = config.load(MEASURED).model_dump()["measurement"]["excitation"]
+    for s in segs:
+        s["duration"] *= scale
+        if s["kind"] == "multisine":
+            s["f_max_hz"] = min(s["f_max_hz"], 0.4 * fs)
+    return segs
+
+
+def random_stage(rng: np.random.Generator) -> dict:
+    """Multipliers and values of a random stage: f1 [Hz], zeta [-], static-gain factor, Duhem factors."""
+    return {"f1": float(rng.uniform(500.0, 3500.0)), "zeta": float(rng.uniform(0.01, 0.08)),
+            "gain": float(np.exp(rng.uniform(math.log(0.3), math.log(3.0)))),
+            "duhem": [float(v) for v in rng.uniform(0.6, 1.6, 3)]}
+
+
+def stage_config(stage: dict, *, fs: float, drive: str, current: bool = True, scale: float = 1.0,
+                 effect: dict | None = None, seed: int = 1) -> config.Config:
+    """The shipped measured-run config with the stage's plant/hysteresis sections and the record's
+    rate, drive and columns replaced. Duhem factors that break section 2.3 are pulled towards 1."""
+    d = config.load(MEASURED).model_dump()
+    base = StageParams.from_config(config.from_dict(d))
+    a, b, c = base.abc
+    g_base = base.b0bar * (c - b) / base.a0bar
+    h = d["hysteresis"]
+    al, be, ga = h["alpha"], h["beta"], h["gamma"]
+    kd = list(stage["duhem"])
+    for _ in range(20):
+        h.update(alpha=al * kd[0], beta=be * kd[1], gamma=ga * kd[2])
+        try:
+            config.HysteresisConfig.model_validate(h)
+            break
+        except ValueError:
+            kd = [1 + 0.7 * (k - 1) for k in kd]
+    w = 2 * math.pi * stage["f1"]
+    d["plant"]["a0bar"] = w * w
+    d["plant"]["a1"] = 2 * stage["zeta"] * w
+    probe = StageParams.from_config(config.from_dict(d))
+    a2, b2, c2 = probe.abc
+    d["plant"]["b0bar"] = stage["gain"] * g_base * w * w / (c2 - b2)
+    m = d["measurement"]
+    m.update(sample_rate_hz=fs, record_current=current, excitation=excitation(drive, fs, scale),
+             effect=effect or {"name": "none"})
+    d["seed"] = seed
+    return config.from_dict(d)
+
+
+def truth_values(tr) -> dict[str, float]:
+    """The parameters a diagnosis reports, from a simulate.Truth (SI)."""
+    return {"a": tr.a, "resonance_hz": math.sqrt(tr.a0bar) / (2 * math.pi), "zeta": tr.a1 / (2 * math.sqrt(tr.a0bar)),
+            "gain_c": tr.b0bar * tr.c / tr.a0bar, "gain_b": tr.b0bar * tr.b / tr.a0bar}
+
+
+def fitted_values(stage) -> dict[str, float]:
+    """The same parameters from a diagnosis' StageModel."""
+    out = {"a": stage.a, "gain_c": stage.gain_c, "gain_b": stage.gain_b}
+    if stage.a0bar is not None:
+        out.update(resonance_hz=stage.resonance_hz, zeta=stage.zeta)
+    return out
