@@ -1,15 +1,25 @@
-"""Many-seed check of `piezorun diagnose` on measured runs with undeclared effects: a confusion matrix.
+"""Many-seed check of `piezorun diagnose` on measured runs with undeclared effects: confusion matrices.
 
-    python benchmarks/bench_diagnose.py [--seeds 10] [--short]
+    python benchmarks/bench_diagnose.py [--seeds 10] [--short] [--stages N] [--null-seeds 10] [--fsm] [--write]
 
-For every effect of the library, plus null runs (no effect) and an effect outside the library
-(a quadratic sensor nonlinearity), measured runs are simulated with random plausible
-parameters, written to CSV, and diagnosed from the file alone.
+1. The paper's stage (configs/measured_run.toml): for every effect of the library, plus null runs
+   (no effect) and an effect outside the library (a quadratic sensor nonlinearity), measured runs
+   are simulated with random plausible parameters, written to CSV, and diagnosed from the file alone.
+2. Synthetic stages unlike the paper's (tests/synthetic_stages.py: first resonance 0.5-3.5 kHz,
+   damping 0.01-0.08, static gain x0.3-3, Duhem x0.6-1.6; 5/10/20 kHz; slow sines, a 5 Hz
+   triangle, the mixed design; with and without current): a confusion matrix over the same
+   truths (second mode and drive lag only where the drive resolves the mechanics), the nominal
+   fit's worst error over the parameters it calls identified, and null runs over --null-seeds.
+3. --fsm: the real fine-steering-mirror record (/work/shared/data/fsm, or $PIEZORUN_FSM): each
+   diagonal input/output pair of realisation 0 diagnosed; the fitted first resonance beside the
+   data's own frequency-response peak.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
 import tempfile
 import time
@@ -24,18 +34,33 @@ from piezorun import config  # noqa: E402
 from piezorun.analysis.diagnose import diagnose  # noqa: E402
 from piezorun.analysis.measured import read_run, write_csv  # noqa: E402
 from piezorun.experiments.simulate import random_effect, simulate_run, with_effect  # noqa: E402
+from tests.synthetic_stages import DRIVES, RATES, fitted_values, random_stage, stage_config, truth_values  # noqa: E402
 
 TRUTHS = ["none", "creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance", "sensor_quadratic"]
 ANSWERS = ["none", "creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance", "unexplained"]
 EXPECTED = {"sensor_quadratic": "unexplained"}
+FSM = Path(os.environ.get("PIEZORUN_FSM", "/work/shared/data/fsm"))
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--seeds", type=int, default=10)
-    ap.add_argument("--short", action="store_true", help="halve every excitation segment")
-    ap.add_argument("--write", action="store_true", help="write the matrix to benchmarks/diagnose_confusion.md")
-    args = ap.parse_args()
+def _table(title: str, counts, cuts, n_of) -> list[str]:
+    lines = [f"### {title}", "", "| truth \\ answer | " + " | ".join(ANSWERS) + " | correct | median cut |",
+             "|---|" + "---|" * (len(ANSWERS) + 2)]
+    for t in counts:
+        want = EXPECTED.get(t, t)
+        row = [str(counts[t][a]) for a in ANSWERS]
+        med = f"{np.median(cuts[t]):.2f}x" if cuts[t] else "-"
+        lines.append(f"| {t} | " + " | ".join(row) + f" | {counts[t][want]}/{n_of[t]} | {med} |")
+    return lines
+
+
+def _diagnose_cfg(cfg, tmp):
+    cols, tr = simulate_run(cfg)
+    path = Path(tmp) / "run.csv"
+    write_csv(path, cols)
+    return diagnose(read_run(path)), tr
+
+
+def paper_stage(args, tmp) -> list[str]:
     base = config.load(ROOT / "configs" / "measured_run.toml")
     if args.short:
         d = base.model_dump()
@@ -44,31 +69,138 @@ def main() -> None:
         base = config.from_dict(d)
     counts = {t: {a: 0 for a in ANSWERS} for t in TRUTHS}
     cuts = {t: [] for t in TRUTHS}
-    t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
+    for truth in TRUTHS:
+        for seed in range(args.seeds):
+            rng = np.random.default_rng(10_000 + seed)
+            res, _ = _diagnose_cfg(with_effect(base, random_effect(truth, rng), 500 + seed), tmp)
+            counts[truth][res.effect] += 1
+            cuts[truth].append(res.residual_rms_before / res.residual_rms_after)
+            print(f"paper {truth:22s} seed {seed}: {res.effect:22s} cut {cuts[truth][-1]:6.2f}x", flush=True)
+    return _table("The paper's stage (configs/measured_run.toml)", counts, cuts, {t: args.seeds for t in TRUTHS})
+
+
+def synthetic_effect(truth: str, stage: dict, fs: float, rng) -> dict | None:
+    """An effect for a synthetic stage (None where the stage or the rate cannot carry it)."""
+    if truth == "second_resonance":
+        f2 = stage["f1"] * rng.uniform(1.4, 2.5)
+        if f2 > 0.4 * fs:
+            return None
+        return {"name": truth, "resonance_hz": float(f2), "resonance_zeta": float(rng.uniform(0.01, 0.04)),
+                "resonance_gain": float(rng.uniform(0.05, 0.15))}
+    return random_effect(truth, rng)
+
+
+def synthetic_stages(args, tmp) -> list[str]:
+    counts = {t: {a: 0 for a in ANSWERS} for t in TRUTHS}
+    cuts = {t: [] for t in TRUTHS}
+    n_of = {t: 0 for t in TRUTHS}
+    worst, unidentified, models = [], {}, {"dynamic": 0, "quasi_static": 0}
+    for k in range(args.stages):
         for truth in TRUTHS:
-            for seed in range(args.seeds):
-                rng = np.random.default_rng(10_000 + seed)
-                cfg = with_effect(base, random_effect(truth, rng), 500 + seed)
-                cols, _ = simulate_run(cfg)
-                path = Path(tmp) / "run.csv"
-                write_csv(path, cols)
-                res = diagnose(read_run(path))
-                counts[truth][res["effect"]] += 1
-                cuts[truth].append(res["residual_rms_before"] / res["residual_rms_after"])
-                print(f"{truth:22s} seed {seed}: {res['effect']:22s} cut {cuts[truth][-1]:6.2f}x", flush=True)
-    dt = time.perf_counter() - t0
+            rng = np.random.default_rng(20_000 + 97 * k + TRUTHS.index(truth))
+            stage = random_stage(rng)
+            fs, drive = RATES[k % 3], DRIVES[(k + TRUTHS.index(truth)) % 4]
+            if truth in ("second_resonance", "actuator_dynamics"):
+                drive = "mixed"           # only a drive that resolves the mechanics can show them
+            eff = synthetic_effect(truth, stage, fs, rng)
+            if eff is None:
+                continue
+            cfg = stage_config(stage, fs=fs, drive=drive, current=bool(k % 2), scale=0.5 if args.short else 1.0,
+                               effect=eff, seed=700 + k)
+            res, tr = _diagnose_cfg(cfg, tmp)
+            counts[truth][res.effect] += 1
+            n_of[truth] += 1
+            cuts[truth].append(res.residual_rms_before / res.residual_rms_after)
+            models[res.model] += 1
+            if truth == "none":
+                tv, fv = truth_values(tr), fitted_values(res.nominal)
+                errs = {p: abs(fv[p] / tv[p] - 1) for p in fv if p not in res.not_identified}
+                worst.append(max(errs.values()))
+                for p in res.not_identified:
+                    unidentified[p] = unidentified.get(p, 0) + 1
+            print(f"stage {k} {truth:22s} {fs:6.0f} Hz {drive:13s} f1 {stage['f1']:6.0f} Hz: {res.effect:22s} "
+                  f"({res.model}) cut {cuts[truth][-1]:6.2f}x", flush=True)
+    lines = _table(f"Synthetic stages ({args.stages} stages per truth; f1 0.5-3.5 kHz, 5/10/20 kHz, "
+                   "slow sines / 5 Hz triangle / mixed design)", counts, cuts, n_of)
+    if worst:
+        lines += ["", f"Null runs: worst relative error of the parameters the fit calls identified: "
+                      f"median {np.median(worst) * 100:.3g} %, max {np.max(worst) * 100:.3g} %; not identified "
+                      f"(count of runs): {unidentified or '-'}; models fitted: {models}"]
+    return lines
+
+
+def synthetic_nulls(args, tmp) -> list[str]:
+    answers = {}
+    for seed in range(args.null_seeds):
+        rng = np.random.default_rng(30_000 + seed)
+        stage = random_stage(rng)
+        fs, drive = RATES[seed % 3], DRIVES[seed % 4]
+        cfg = stage_config(stage, fs=fs, drive=drive, current=bool(seed % 2), scale=0.5 if args.short else 1.0,
+                           seed=900 + seed)
+        res, _ = _diagnose_cfg(cfg, tmp)
+        answers[res.effect] = answers.get(res.effect, 0) + 1
+        print(f"null seed {seed} {fs:6.0f} Hz {drive:13s} f1 {stage['f1']:6.0f} Hz: {res.effect} ({res.model})", flush=True)
+    return ["", f"Null runs of synthetic stages over {args.null_seeds} seeds: "
+                f"{', '.join(f'{k} {v}' for k, v in sorted(answers.items()))} "
+                f"(`none` in {answers.get('none', 0)}/{args.null_seeds})"]
+
+
+def fsm(tmp) -> list[str]:
+    from scipy import signal
+
+    u = np.load(FSM / "u_300mV_train.npy")
+    y = np.load(FSM / "y_300mV_train.npy")
+    fs = 6400.0
+    lines = ["", "### Real record: CubeSpec fine-steering mirror (300 mV, realisation 0, both periods)", "",
+             "| pair | FRF dominant peak [Hz] | fitted f1 [Hz] | zeta | at bound | effect | rejected |", "|---|---|---|---|---|---|---|"]
+    for ch in range(3):
+        uu, yy = u[:, ch, 0, :].T.reshape(-1), y[:, ch, 0, :].T.reshape(-1)
+        f, Puy = signal.csd(uu, yy, fs=fs, nperseg=1024)
+        _, Puu = signal.welch(uu, fs=fs, nperseg=1024)
+        band = (f > 100) & (f < 2800)
+        peak = float(f[band][np.argmax(np.abs(Puy / Puu)[band])])
+        path = Path(tmp) / f"fsm_{ch}.csv"
+        write_csv(path, {"t": np.arange(len(uu)) / fs, "u": uu, "x": yy})
+        res = diagnose(read_run(path))
+        st = res.nominal
+        rej = "; ".join(f"{k}: {v[:60]}" for k, v in res.rejected.items()) or "-"
+        lines.append(f"| u{ch} -> y{ch} | {peak:.0f} | {st.resonance_hz or float('nan'):.0f} | "
+                     f"{st.zeta or float('nan'):.3g} | {', '.join(res.at_bound) or '-'} | {res.effect} | {rej} |")
+        print(lines[-1], flush=True)
+    return lines
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=10, help="seeds per truth on the paper's stage (0: skip)")
+    ap.add_argument("--stages", type=int, default=3, help="synthetic stages per truth (0: skip)")
+    ap.add_argument("--null-seeds", type=int, default=10, help="null runs of synthetic stages (0: skip)")
+    ap.add_argument("--fsm", action="store_true", help="also the real fine-steering-mirror record")
+    ap.add_argument("--short", action="store_true", help="halve every excitation segment")
+    ap.add_argument("--write", action="store_true", help="write the matrices to benchmarks/diagnose_confusion.md")
+    args = ap.parse_args()
+    t0 = time.perf_counter()
     lines = ["# Diagnosis on runs with undeclared effects", "",
-             f"Command: `python benchmarks/bench_diagnose.py --seeds {args.seeds}{' --short' if args.short else ''} --write`. "
+             f"Command: `python benchmarks/bench_diagnose.py --seeds {args.seeds} --stages {args.stages} "
+             f"--null-seeds {args.null_seeds}{' --fsm' if args.fsm else ''}{' --short' if args.short else ''} --write`. "
              "Rows: the truth plant's effect (random plausible parameters); columns: what `diagnose` answered from "
-             "the file alone. 'cut' is residual RMS before / after on the validation blocks.", "",
-             "| truth \\ answer | " + " | ".join(ANSWERS) + " | correct | median cut |",
-             "|---|" + "---|" * (len(ANSWERS) + 2)]
-    for t in TRUTHS:
-        want = EXPECTED.get(t, t)
-        row = [str(counts[t][a]) for a in ANSWERS]
-        lines.append(f"| {t} | " + " | ".join(row) + f" | {counts[t][want]}/{args.seeds} | {np.median(cuts[t]):.2f}x |")
-    lines.append(f"\n{len(TRUTHS) * args.seeds} diagnoses in {dt:.0f} s ({dt / (len(TRUTHS) * args.seeds):.1f} s each)")
+             "the file alone. 'cut' is residual RMS before / after on the validation blocks.", ""]
+    n = 0
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.seeds:
+            lines += paper_stage(args, tmp) + [""]
+            n += args.seeds * len(TRUTHS)
+        if args.stages:
+            lines += synthetic_stages(args, tmp)
+            n += args.stages * len(TRUTHS)
+        if args.null_seeds:
+            lines += synthetic_nulls(args, tmp)
+            n += args.null_seeds
+        if args.fsm and (FSM / "u_300mV_train.npy").exists():
+            lines += fsm(tmp)
+            n += 3
+    dt = time.perf_counter() - t0
+    lines.append(f"\n{n} diagnoses in {dt:.0f} s ({dt / max(n, 1):.1f} s each, machine shared)")
     print("\n".join(lines))
     if args.write:
         (ROOT / "benchmarks" / "diagnose_confusion.md").write_text("\n".join(lines) + "\n")

@@ -521,6 +521,8 @@ def try_mechanics(pb: Problem, quasi: Fit) -> tuple[Fit | None, str]:
         nl0, lo, hi = _bounds_nominal(pb)
         f_top = min(pb.f_bounds[1], 1.0 / (QUASI_STATIC_RATIO * pb.T))
         grid = np.geomspace(pb.f_bounds[0] * 2, f_top, 10)
+        if pb.look is not None and math.isfinite(pb.look.resonance_hz) and pb.look.resonance_hz < f_top:
+            grid = np.r_[grid, pb.look.resonance_hz]      # the ARX poles, if any
         sse = [float(np.sum(pb.residual_ident(NOMINAL, np.r_[quasi.nl[0], math.log(f), math.log(0.05)], {}) ** 2))
                for f in grid]
         start = np.r_[quasi.nl[0], math.log(grid[int(np.argmin(sse))]), math.log(0.05)]

@@ -9,8 +9,9 @@ Before any model is fitted the record itself says where the mechanics are:
   (amplification >= PEAK_MIN); the first resonance is the dominant one (the single mode of the
   paper's model (6) that explains most of the response), its damping from the half-power bandwidth;
 - where the input is not broadband enough to show a peak (slow drives, steps), a second-order
-  ARX estimate on the record's sharp parts (Ljung, System Identification, 2nd ed., ch. 4) gives the
-  resonance if its poles are resolved; otherwise the record cannot identify the mechanics.
+  ARX estimate (Ljung, System Identification, 2nd ed., ch. 4) offers a start value for the
+  resonance; whether the record identifies the mechanics is then left to the time-domain fit
+  (analysis/diagnose.py).
 
 The drive's period(s) are found here too (validation blocks must not lock to them).
 """
@@ -195,11 +196,11 @@ def first_look(u: np.ndarray, x: np.ndarray, fs: float) -> FirstLook:
         if f1 < 0.45 * fs:
             return FirstLook(g, f1, 0.05, "frequency_response", [], band, periods, True,
                              f"|H| rises by {ratio:.3g}x towards {band[1]:.4g} Hz: a resonance above the band")
+    why = (f"the drive is measured only up to {band[1]:.4g} Hz and the response shows no resonance or rise "
+           f"there (|H| flat within {abs(ratio - 1) * 100:.2g} %)")
     arx = _arx_resonance(u, x, fs)
     if arx is not None and arx[0] > band[1]:
-        f1, z = arx
-        if f1 * QUASI_STATIC_RATIO <= fs:
-            return FirstLook(g, f1, z, "arx", [], band, periods, True, f"second-order ARX poles at {f1:.4g} Hz")
-    why = (f"the drive is measured only up to {band[1]:.4g} Hz and the response shows no resonance or rise "
-           f"there (|H| flat within {abs(ratio - 1) * 100:.2g} %), nor do sharp steps resolve one")
+        # equation-error poles are biased by noise: a start for the time-domain fit, not a verdict
+        return FirstLook(g, arx[0], arx[1], "arx", [], band, periods, False,
+                         f"{why}; second-order ARX poles at {arx[0]:.4g} Hz (unconfirmed)")
     return FirstLook(g, math.nan, math.nan, "none", peaks, band, periods, False, why)
