@@ -81,12 +81,12 @@ def stage_config(stage: dict, *, fs: float, drive: str, current: bool = True, sc
 def truth_values(tr) -> dict[str, float]:
     """The parameters a diagnosis reports, from a simulate.Truth (SI)."""
     return {"a": tr.a, "resonance_hz": math.sqrt(tr.a0bar) / (2 * math.pi), "zeta": tr.a1 / (2 * math.sqrt(tr.a0bar)),
-            "gain_c": tr.b0bar * tr.c / tr.a0bar, "gain_b": tr.b0bar * tr.b / tr.a0bar}
+            "gain_c": tr.b0bar * tr.c / tr.a0bar, "gain_b": tr.b0bar * tr.b / tr.a0bar, "lag": tr.a1 / tr.a0bar}
 
 
 def fitted_values(stage) -> dict[str, float]:
     """The same parameters from a diagnosis' StageModel."""
-    out = {"a": stage.a, "gain_c": stage.gain_c, "gain_b": stage.gain_b}
+    out = {"a": stage.a, "gain_c": stage.gain_c, "gain_b": stage.gain_b, "lag": stage.lag}
     if stage.a0bar is not None:
         out.update(resonance_hz=stage.resonance_hz, zeta=stage.zeta)
     return out

@@ -9,7 +9,8 @@
    determines f1 (relative standard error <= IDENTIFIED_REL, not at a bound) and beats the
    quasi-static model by the BIC margin. Otherwise (drive far below the resonance and no sharp
    steps), or with a sample rate below 2.5x the resonance, the quasi-static model (static gain x
-   hysteresis (15)) is fitted, and the diagnosis says so.
+   hysteresis (15), behind the first mode's low-frequency lag a1/a0bar) is fitted, and the
+   diagnosis says so.
 2. Nominal fit of (6) + (15) + sensor offset by variable projection: the hysteresis rate a, the
    first resonance f1 and its damping zeta searched (least squares; a0bar = (2 pi f1)^2,
    a1 = 2 zeta 2 pi f1), the products b0bar c, b0bar b, b0bar q_h0 and the offset solved linearly
@@ -23,8 +24,8 @@
    parameters and scored by the validation BIC, N ln(RSS/N) + k ln N (k: parameters added).
    A candidate is refused (``rejected``) when a parameter sits at a bound, when its linear
    coefficients nearly cancel (columns CANCEL_MAX times larger than the model they sum to),
-   when its Jacobian is rank-deficient at the optimum (an effect parameter with relative
-   standard error above 1), or when its effect lies within the nominal model's tangent space
+   when its Jacobian is rank-deficient at the optimum (one of the effect's searched parameters,
+   or all of its gains, with relative standard error above 1), or when its effect lies within the nominal model's tangent space
    (less than OUTSIDE_MIN of its change to the model cannot be made by changing the nominal
    parameters). On a quasi-static record a second mode or a drive lag cannot be told from the
    first mode's own low-frequency lag: those candidates are not fitted (listed as rejected).
@@ -69,6 +70,7 @@ MIN_REDUCTION = 2.0       # or the augmented residual at least this many times s
 F_MAX_FS = 0.45           # first resonance below this fraction of the sample rate
 ZETA_BOUNDS = (1e-3, 2.0)
 A_DECADES = 2.0           # hysteresis rate a within 10^+-A_DECADES of 1.5 / ptp(u)
+LAG_BOUNDS = (1e-7, 0.05)  # quasi-static: the first mode's low-frequency lag a1 / a0bar [s]
 AT_BOUND_REL = 0.01       # within 1 % of a bound
 IDENTIFIED_REL = 5e-3     # relative standard error above which a parameter is "not identified"
 # degenerate candidates
@@ -149,23 +151,26 @@ class Problem:
         self.f_bounds = (F_MIN_HZ, F_MAX_FS * fs)
         # drift knots at least one block apart: every hat function spans an identification block
         # (at most 48 knots over all records: the linear solve grows with their square)
+        # and at least two drive periods apart: faster knots would fit anything that repeats with the drive
         self.drift_degrees = []
+        slowest = 2 * max(periods, default=0.0)
         for r, L in zip(self.runs, self.blocks):
             dur = r.t[-1] - r.t[0]
-            self.drift_degrees.append(int(min(48 // len(self.runs), max(4, round(dur / (L * r.T))))))
+            spacing = max(L * r.T, slowest)
+            self.drift_degrees.append(int(min(48 // len(self.runs), max(4, round(dur / spacing)))))
         self.drift_degree = int(sum(self.drift_degrees))
         self._cache: dict = {}
         self._drift = None
 
     # ----- parameters
     def nl_names(self) -> list[str]:
-        return ["a"] if self.quasi_static else ["a", "resonance_hz", "zeta"]
+        return ["a", "lag"] if self.quasi_static else ["a", "resonance_hz", "zeta"]
 
     def mech(self, nl: np.ndarray) -> tuple[float, float, float]:
-        """(a [1/V], a0bar [1/s^2], a1 [1/s]) from the search vector."""
+        """(a [1/V], a0bar [1/s^2], a1 [1/s]) from the search vector; quasi-static: (a, 1, lag [s])."""
         a = float(np.exp(nl[0]))
         if self.quasi_static:
-            return a, 1.0, 0.0
+            return a, 1.0, float(np.exp(nl[1]))
         w = 2 * math.pi * float(np.exp(nl[1]))
         return a, w * w, 2 * float(np.exp(nl[2])) * w
 
@@ -196,7 +201,13 @@ class Problem:
         """(n_rec, 3) columns W u, W h1, W h0 (quasi-static: u, h1, h0 at the samples)."""
         r = self.runs[rec]
         if self.quasi_static:
-            return self._cached(("qs", rec, a, drive), lambda: np.ascontiguousarray(self.charge(a, drive, rec)[::self.fine]))
+            # W(s) ~ (1 - s a1/a0bar) / a0bar below the resonance: the static gains behind the first
+            # mode's low-frequency lag a1 / a0bar (the one mechanical quantity a slow record shows)
+            def make():
+                C = self.charge(a, drive, rec)
+                h = r.T / self.fine
+                return np.stack([fx.lowpass(np.ascontiguousarray(C[:, j]), h, a1)[::self.fine] for j in range(3)], axis=1)
+            return self._cached(("qs", rec, a, a1, drive), make)
         h = r.T / self.fine
         return self._cached(("mech", rec, a, a0bar, a1, drive),
                             lambda: mechanics(self.charge(a, drive, rec), h, a0bar, a1, self.fine))
@@ -326,7 +337,9 @@ class Problem:
         rss = float(np.sum(r**2))
         a, a0bar, a1 = self.mech(x)
         params = {"a": a}
-        if not self.quasi_static:
+        if self.quasi_static:
+            params["lag"] = a1
+        else:
             params.update(a0bar=a0bar, a1=a1, resonance_hz=float(np.exp(x[1])), zeta=float(np.exp(x[2])))
         k0 = self.k_nominal
         if effect == "creep":
@@ -360,6 +373,8 @@ class Problem:
             lo, hi, v = f.lo[j], f.hi[j], f.nl[j]
             tol = math.log1p(AT_BOUND_REL) if is_log else AT_BOUND_REL * (hi - lo)
             val = (lambda z: float(np.exp(z))) if is_log else float
+            if labels[j] == "actuator_time_constant" and v - lo <= tol and f.extra.get("delay", 0) >= 1:
+                continue   # an ideal amplifier behind a whole-sample delay: the bound is the value 0
             if v - lo <= tol:
                 out[labels[j]] = f"{val(v):.4g} at the lower bound {val(lo):.4g}"
             elif hi - v <= tol:
@@ -453,7 +468,9 @@ def _cancellation(pb: Problem, f: Fit) -> tuple[float, str, str]:
 
 def degenerate(pb: Problem, cand: Fit, nominal: Fit, basis: np.ndarray, r_nom: float) -> str:
     """Why ``cand`` cannot be told from the nominal model (or is no model at all); "" if admissible."""
-    bound = pb.at_bounds(cand)
+    # a stage parameter the nominal fit already ends at is the record's limit (listed in at_bound), not the candidate's
+    held = pb.at_bounds(nominal)
+    bound = {k: v for k, v in pb.at_bounds(cand).items() if k not in held}
     if bound:
         k, v = next(iter(bound.items()))
         return f"parameter {k} {v}"
@@ -462,9 +479,12 @@ def degenerate(pb: Problem, cand: Fit, nominal: Fit, basis: np.ndarray, r_nom: f
         return (f"linear coefficients nearly cancel: column {big} is {ratio:.3g} times the model it sums to "
                 f"(nominal fit {r_nom:.3g}x), opposed by {opp}")
     se = pb.std_errors(cand)
+    # the effect's searched parameters must each be determined; of its gains, at least one
     own = [lab for lab in pb.nl_labels(cand.effect)[pb.k_nominal:] if lab in se]
-    own += [n for n in cand.coef if n.startswith(("creep_gain", "mode2_")) and n in se]
     bad = [(k, se[k]) for k in own if not se[k] <= UNDETERMINED_REL]
+    gains = [(n, se[n]) for n in cand.coef if n.startswith(("creep_gain", "mode2_")) and n in se]
+    if gains and all(not v <= UNDETERMINED_REL for _, v in gains):
+        bad += gains
     if se.get("_rank_deficient") or bad:
         what = ", ".join(f"{k} (relative standard error {v:.3g})" for k, v in bad) or "the searched parameters"
         return f"Jacobian rank-deficient at the optimum: {what} not determined by the data"
@@ -487,7 +507,12 @@ def _bounds_nominal(pb: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     lo = [la - A_DECADES * math.log(10)]
     hi = [la + A_DECADES * math.log(10)]
     nl0 = [la]
-    if not pb.quasi_static:
+    if pb.quasi_static:
+        # lag 2 zeta / w1 of the physical bounds' extremes
+        nl0 += [math.log(1e-5)]
+        lo += [math.log(LAG_BOUNDS[0])]
+        hi += [math.log(LAG_BOUNDS[1])]
+    else:
         look = pb.look
         f1 = look.resonance_hz if look and math.isfinite(look.resonance_hz) else math.sqrt(pb.f_bounds[0] * pb.f_bounds[1])
         z = look.zeta if look and math.isfinite(look.zeta) else 0.05
@@ -578,16 +603,17 @@ def fit_candidates(pb: Problem, nominal: Fit) -> list[Fit]:
     # mechanics to mimic the lag: start them from the first look)
     nl_t, _, _ = _bounds_nominal(pb)
     nl_t[0] = nl_n[0]
-    screen = [(d, tau) for d in range(4) for tau in (1e-7, 3e-5, 1e-4, 4e-4)]
-    sse = [np.sum(pb.residual_ident("actuator_dynamics", np.r_[nl_t, np.log(tau)], {"delay": d}) ** 2)
-           for d, tau in screen]
-    d0, tau0 = screen[int(np.argmin(sse))]
-    out.append(pb.fit("actuator_dynamics", np.r_[nl_t, np.log(tau0)], np.r_[lo_n, np.log(1e-7)],
+    screen = [(mech, d, tau) for mech in (nl_t, nl_n) for d in range(4) for tau in (TAU_IDEAL, 3e-5, 1e-4, 4e-4)]
+    sse = [np.sum(pb.residual_ident("actuator_dynamics", np.r_[mech, np.log(tau)], {"delay": d}) ** 2)
+           for mech, d, tau in screen]
+    m0, d0, tau0 = screen[int(np.argmin(sse))]
+    out.append(pb.fit("actuator_dynamics", np.r_[m0, np.log(tau0)], np.r_[lo_n, np.log(TAU_IDEAL)],
                       np.r_[hi_n, np.log(3e-3)], extra={"delay": d0}, k_added=2, max_nfev=30))
     return out + _drift_and_pickup(pb, nominal, nl_n, lo_n, hi_n, r_nom, fs)
 
 
 QUASI_STATIC_SKIPPED = ("second_resonance", "actuator_dynamics")
+TAU_IDEAL = 1e-7   # [s] the amplifier's time constant at which it counts as ideal (a pure delay remains)
 
 
 def _drift_and_pickup(pb: Problem, nominal: Fit, nl_n, lo_n, hi_n, r_nom, fs: float) -> list[Fit]:
@@ -651,6 +677,7 @@ def stage_model(pb: Problem, f: Fit) -> StageModel:
     x_off = [f.coef["x_offset"]] if R == 1 else [f.coef[f"x_offset#{r}"] for r in range(R)]
     return StageModel(model=QUASI_STATIC if pb.quasi_static else DYNAMIC, a=a,
                       a0bar=None if pb.quasi_static else a0bar, a1=None if pb.quasi_static else a1,
+                      lag=a1 if pb.quasi_static else a1 / a0bar,
                       gain_c=f.coef["b0bar*c"] / a0bar, gain_b=f.coef["b0bar*b"] / a0bar,
                       gain_qh0=own("b0bar*qh0"), x_offset=x_off)
 
@@ -666,7 +693,9 @@ def effect_model(pb: Problem, f: Fit):
                                gain=c["mode2_u"] * a0bar / c["b0bar*c"] if c["b0bar*c"] else math.nan,
                                gain_c=c["mode2_u"], gain_b=c["mode2_h1"])
     if f.effect == "actuator_dynamics":
-        return ActuatorDynamics(bandwidth_hz=p["actuator_bandwidth_hz"], delay_samples=int(p["actuator_delay"]),
+        ideal = f.nl[-1] - math.log(TAU_IDEAL) <= math.log1p(AT_BOUND_REL)
+        return ActuatorDynamics(bandwidth_hz=0.0 if ideal else p["actuator_bandwidth_hz"],
+                                delay_samples=int(p["actuator_delay"]),
                                 sample_rate_hz=1.0 / pb.T)
     if f.effect == "drift":
         knots = [n for n in c if n.startswith("drift_knot")]
@@ -783,6 +812,8 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
     f_err = 2 * se.get("resonance_hz", 0.0) if not pb.quasi_static else 0.0
     rel_se["gain_c"] = math.hypot(se.get("b0bar*c", math.inf), f_err)
     rel_se["gain_b"] = math.hypot(se.get("b0bar*b", math.inf), f_err)
+    if not pb.quasi_static:   # lag = 2 zeta / w1 (the errors' correlation ignored: an upper bound)
+        rel_se["lag"] = math.hypot(se.get("zeta", math.inf), se.get("resonance_hz", math.inf))
     not_id = _not_identified(pb, rel_se, at_bound, model_reason)
     records = []
     for r, sl in zip(runs, pb.slices):

@@ -30,13 +30,15 @@ class StageModel:
 
     ``model`` is "dynamic" (mechanics (6) identified) or "quasi_static" (static gain x hysteresis:
     the record cannot resolve the mechanics; a0bar, a1 are then None). Gains are the static ones
-    (divided by a0bar) so both models share them: x_static = gain_c u + gain_b h1 + gain_qh0 h0.
+    (divided by a0bar) so both models share them: x_static = gain_c u + gain_b h1 + gain_qh0 h0,
+    behind the lag a1 / a0bar (quasi-static: 1 / (1 + s lag), all a slow record resolves).
     """
 
     model: str
     a: float = _u("1/V")                       # hysteresis rate of (15)
     a0bar: float | None = _u("1/s^2", None)    # mechanics (6)
     a1: float | None = _u("1/s", None)
+    lag: float | None = _u("s", None)          # a1 / a0bar: the mechanics' delay below the resonance
     gain_c: float = _u("m/V")                  # b0bar c / a0bar
     gain_b: float = _u("m/V")                  # b0bar b / a0bar
     gain_qh0: list[float] = _u("m", default_factory=list)   # b0bar q_h0 / a0bar, per record
@@ -78,7 +80,7 @@ class SecondResonance:
 @dataclass(frozen=True, kw_only=True)
 class ActuatorDynamics:
     name: ClassVar[str] = "actuator_dynamics"
-    bandwidth_hz: float = _u("Hz")
+    bandwidth_hz: float = _u("Hz")       # 0: ideal (a pure delay)
     delay_samples: int = _u("samples of the record")
     sample_rate_hz: float = _u("Hz")
 
@@ -246,7 +248,7 @@ def _fmt(v) -> str:
 
 
 def _stage_params(s: StageModel) -> dict[str, float]:
-    d = {"a": s.a, "gain_c": s.gain_c, "gain_b": s.gain_b}
+    d = {"a": s.a, "gain_c": s.gain_c, "gain_b": s.gain_b, "lag": s.lag}
     if s.a0bar is not None:
         d.update(a0bar=s.a0bar, a1=s.a1, resonance_hz=s.resonance_hz, zeta=s.zeta)
     return d

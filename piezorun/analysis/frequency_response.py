@@ -92,6 +92,35 @@ def _half_power_zeta(f: np.ndarray, mag: np.ndarray, k: int) -> float:
     return float(bw / (2 * f[k])) if bw > 0 else float("nan")
 
 
+def _mode_fit(f: np.ndarray, H: np.ndarray, coh: np.ndarray, f1: float, zeta: float, g: float) -> tuple[float, float]:
+    """(f1 [Hz], zeta) of one mode g w^2 / (w^2 - (2 pi f)^2 + 2j zeta w 2 pi f) + d fitted to the
+    measured H within a factor 1.6 of the peak (complex least squares, coherence-weighted; the
+    half-power bandwidth is unreliable on the sparse lines of a multisine)."""
+    from scipy.optimize import least_squares
+
+    sel = (f > f1 / 1.6) & (f < f1 * 1.6)
+    if sel.sum() < 4:
+        return f1, zeta
+    fs_, Hs, wgt = f[sel], H[sel], np.sqrt(coh[sel])
+    scale = max(abs(g), 1e-300)
+
+    def res(v):
+        w = 2 * math.pi * math.exp(v[0])
+        z = math.exp(v[1])
+        s = 2j * math.pi * fs_
+        model = v[2] * scale * w * w / (s * s + 2 * z * w * s + w * w) + (v[3] + 1j * v[4]) * scale
+        e = (model - Hs) / scale * wgt
+        return np.r_[e.real, e.imag]
+
+    try:
+        r = least_squares(res, [math.log(f1), math.log(zeta), math.copysign(1.0, g), 0.0, 0.0],
+                          bounds=([math.log(f1 / 1.6), math.log(1e-3), -np.inf, -np.inf, -np.inf],
+                                  [math.log(f1 * 1.6), math.log(2.0), np.inf, np.inf, np.inf]), max_nfev=200)
+    except ValueError:
+        return f1, zeta
+    return float(math.exp(r.x[0])), float(math.exp(r.x[1]))
+
+
 def drive_periods(u: np.ndarray, fs: float, max_periods: int = 4, min_share: float = 0.05) -> list[float]:
     """Periods [s] of the drive: the lines of u's periodogram (zero-padded, Hann) that carry at
     least ``min_share`` of u's variance, strongest first, each not a harmonic of a stronger one,
@@ -184,6 +213,7 @@ def first_look(u: np.ndarray, x: np.ndarray, fs: float) -> FirstLook:
         zeta = float(min(max(zeta, 1e-3), 2.0))
         # the peak of a mode lies at f1 sqrt(1 - 2 zeta^2)
         f1 = fp / math.sqrt(max(1 - 2 * zeta * zeta, 0.25))
+        f1, zeta = _mode_fit(fm, Hm, fr.coherence[m], f1, zeta, g)
         return FirstLook(g, f1, zeta, "frequency_response", peaks, band, periods, True,
                          f"resonance peak at {fp:.4g} Hz in the measured frequency response")
     # no peak in the measured band: an upward bend of |H| still places a resonance above it
