@@ -232,7 +232,7 @@ class Problem:
                 C = self.charge(a, Drive(), rec)
                 h = r.T / self.fine
                 M = self._cached(("mode", rec, a, f2, z2), lambda: fx.mode(C[:, :2], h, f2, z2, self.fine))
-                sh.append(M if not self.quasi_static else M)
+                sh.append(M)
             elif effect == "periodic_disturbance":
                 ow.append(fx.periodic_basis(r.t, float(nl[k0]), 3))
             shared.append(np.concatenate(sh, axis=1))
