@@ -532,9 +532,15 @@ def _start_rate(pb: Problem, nl0: np.ndarray, lo: np.ndarray, hi: np.ndarray) ->
 
 
 def fit_nominal(pb: Problem) -> Fit:
+    """The nominal fit from the first look's start(s); the best on the identification blocks."""
     nl0, lo, hi = _bounds_nominal(pb)
     nl0 = _start_rate(pb, nl0, lo, hi)
-    return pb.fit(NOMINAL, nl0, lo, hi)
+    starts = [nl0]
+    if not pb.quasi_static and pb.look is not None:
+        for f1, z in pb.look.starts[1:]:
+            starts.append(np.r_[nl0[0], math.log(f1), math.log(z)])
+    fits = [pb.fit(NOMINAL, s, lo, hi) for s in starts]
+    return min(fits, key=lambda f: float(np.sum(((f.model - pb.x)[pb.ident]) ** 2)))
 
 
 def try_mechanics(pb: Problem, quasi: Fit) -> tuple[Fit | None, str]:
@@ -606,9 +612,19 @@ def fit_candidates(pb: Problem, nominal: Fit) -> list[Fit]:
     screen = [(mech, d, tau) for mech in (nl_t, nl_n) for d in range(4) for tau in (TAU_IDEAL, 3e-5, 1e-4, 4e-4)]
     sse = [np.sum(pb.residual_ident("actuator_dynamics", np.r_[mech, np.log(tau)], {"delay": d}) ** 2)
            for mech, d, tau in screen]
-    m0, d0, tau0 = screen[int(np.argmin(sse))]
-    out.append(pb.fit("actuator_dynamics", np.r_[m0, np.log(tau0)], np.r_[lo_n, np.log(TAU_IDEAL)],
-                      np.r_[hi_n, np.log(3e-3)], extra={"delay": d0}, k_added=2, max_nfev=30))
+    # the delay is discrete and the lag trades against it: refine the best screen point of the two
+    # best delays, keep the better fit (on the identification blocks)
+    best_of = {}
+    for (mech, d, tau), e in zip(screen, sse):
+        if d not in best_of or e < best_of[d][0]:
+            best_of[d] = (e, mech, tau)
+    fits = []
+    for d in sorted(best_of, key=lambda d: best_of[d][0])[:2]:
+        _, m0, tau0 = best_of[d]
+        f = pb.fit("actuator_dynamics", np.r_[m0, np.log(tau0)], np.r_[lo_n, np.log(TAU_IDEAL)],
+                   np.r_[hi_n, np.log(3e-3)], extra={"delay": d}, k_added=2, max_nfev=30)
+        fits.append((float(np.sum(((f.model - pb.x)[pb.ident]) ** 2)), f))
+    out.append(min(fits, key=lambda t: t[0])[1])
     return out + _drift_and_pickup(pb, nominal, nl_n, lo_n, hi_n, r_nom, fs)
 
 

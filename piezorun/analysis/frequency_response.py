@@ -71,6 +71,7 @@ class FirstLook:
     mechanics_identifiable: bool
     reason: str = ""
     notes: list[str] = field(default_factory=list)
+    starts: list[tuple[float, float]] = field(default_factory=list)   # (f1 [Hz], zeta) start values to try
 
 
 def _half_power_zeta(f: np.ndarray, mag: np.ndarray, k: int) -> float:
@@ -93,29 +94,27 @@ def _half_power_zeta(f: np.ndarray, mag: np.ndarray, k: int) -> float:
 
 
 def _mode_fit(f: np.ndarray, H: np.ndarray, coh: np.ndarray, f1: float, zeta: float, g: float) -> tuple[float, float]:
-    """(f1 [Hz], zeta) of one mode g w^2 / (w^2 - (2 pi f)^2 + 2j zeta w 2 pi f) + d fitted to the
-    measured H within a factor 1.6 of the peak (complex least squares, coherence-weighted; the
-    half-power bandwidth is unreliable on the sparse lines of a multisine)."""
+    """(f1 [Hz], zeta) of one mode |k w^2 / (w^2 - (2 pi f)^2 + 2j zeta w 2 pi f)| fitted to the
+    measured |H| within a factor 1.6 of the peak (log magnitude, coherence-weighted). The magnitude
+    only: a lag or delay in the drive turns the phase, which a complex fit would take for damping;
+    the half-power bandwidth is unreliable on the sparse lines of a multisine."""
     from scipy.optimize import least_squares
 
-    sel = (f > f1 / 1.6) & (f < f1 * 1.6)
+    sel = (f > f1 / 1.6) & (f < f1 * 1.6) & (np.abs(H) > 0)
     if sel.sum() < 4:
         return f1, zeta
-    fs_, Hs, wgt = f[sel], H[sel], np.sqrt(coh[sel])
-    scale = max(abs(g), 1e-300)
+    fs_, logH, wgt = f[sel], np.log(np.abs(H[sel])), np.sqrt(coh[sel])
 
     def res(v):
         w = 2 * math.pi * math.exp(v[0])
         z = math.exp(v[1])
         s = 2j * math.pi * fs_
-        model = v[2] * scale * w * w / (s * s + 2 * z * w * s + w * w) + (v[3] + 1j * v[4]) * scale
-        e = (model - Hs) / scale * wgt
-        return np.r_[e.real, e.imag]
+        return (v[2] + np.log(np.abs(w * w / (s * s + 2 * z * w * s + w * w))) - logH) * wgt
 
     try:
-        r = least_squares(res, [math.log(f1), math.log(zeta), math.copysign(1.0, g), 0.0, 0.0],
-                          bounds=([math.log(f1 / 1.6), math.log(1e-3), -np.inf, -np.inf, -np.inf],
-                                  [math.log(f1 * 1.6), math.log(2.0), np.inf, np.inf, np.inf]), max_nfev=200)
+        r = least_squares(res, [math.log(f1), math.log(zeta), math.log(abs(g))],
+                          bounds=([math.log(f1 / 1.6), math.log(1e-3), -np.inf], [math.log(f1 * 1.6), math.log(2.0), np.inf]),
+                          max_nfev=200)
     except ValueError:
         return f1, zeta
     return float(math.exp(r.x[0])), float(math.exp(r.x[1]))
@@ -213,9 +212,13 @@ def first_look(u: np.ndarray, x: np.ndarray, fs: float) -> FirstLook:
         zeta = float(min(max(zeta, 1e-3), 2.0))
         # the peak of a mode lies at f1 sqrt(1 - 2 zeta^2)
         f1 = fp / math.sqrt(max(1 - 2 * zeta * zeta, 0.25))
-        f1, zeta = _mode_fit(fm, Hm, fr.coherence[m], f1, zeta, g)
-        return FirstLook(g, f1, zeta, "frequency_response", peaks, band, periods, True,
-                         f"resonance peak at {fp:.4g} Hz in the measured frequency response")
+        f_m, z_m = _mode_fit(fm, Hm, fr.coherence[m], f1, zeta, g)
+        starts = [(f1, zeta)]
+        if abs(f_m / f1 - 1) < 0.1 and 1e-3 < z_m < 2.0:
+            # a clean mode fit is the better start; both are kept (several modes can mislead either)
+            starts.insert(0, (f_m, z_m))
+        return FirstLook(g, starts[0][0], starts[0][1], "frequency_response", peaks, band, periods, True,
+                         f"resonance peak at {fp:.4g} Hz in the measured frequency response", starts=starts)
     # no peak in the measured band: an upward bend of |H| still places a resonance above it
     # (|H| / g = 1 / (1 - (f / f1)^2) for light damping)
     top = fm >= 0.5 * band[1]
