@@ -3,11 +3,11 @@
 Two board blocks, each one flat array like the other kernels' blocks:
 
 - the prefilter PF, a discrete filter on the voltage after the hysteresis compensator (actuator
-  dynamics): ``[mode, packed filter]`` with mode 0 none, 2 after (27).
+  dynamics): ``PF`` (its mode: PF_NONE, PF_AFTER_HC) then the packed filter.
 - the effect estimator DE, which runs on the residual r = x_meas - x_bias - b0bar W(s) q_meas of
-  the board's nominal model (6), driven by the measured charge (mode 1 drift, 2 periodic pickup), or
-  a model of the effect's displacement (mode 3 creep) that the identification subtracts:
-  ``[mode, w, mu, lead, n, estimate, state...]``.
+  the board's nominal model (6), driven by the measured charge (DE_DRIFT, DE_PICKUP), or a model of
+  the effect's displacement (DE_CREEP) that the identification subtracts. Each mode declares its
+  own block (``DE_DRIFT_BLOCK``, ...); all start with the mode.
 
 Filters of the reference (inverse creep, notch) act on the known scan before every controller,
 outside the ISS loop (which would otherwise undo them): they are applied to the whole scan when a
@@ -23,11 +23,25 @@ import numpy as np
 from numba import njit
 from scipy import signal
 
+from ..layout import declare
 from ..daq.filters import ContinuousLTI, DiscreteLTI, discretize, lti_layout, lti_output, lti_simulate, lti_step, pack_lti
 
 PF_NONE, PF_AFTER_HC = 0, 2
 DE_NONE, DE_DRIFT, DE_PICKUP, DE_CREEP = 0, 1, 2, 3
-DE_HEAD = 6
+
+# the prefilter block: its mode, then the packed filter (variable size) at PF_BLOCK.filter
+PF_BLOCK = declare("PF_BLOCK", mode=1, filter=1)
+# the effect estimator blocks, one per mode, each starting with the mode
+DE_NONE_BLOCK = declare("DE_NONE_BLOCK", mode=1)
+# tracking filter of the drift: bandwidth w [rad/s], prediction lead [s], its level [m] and rate [m/s]
+DE_DRIFT_BLOCK = declare("DE_DRIFT_BLOCK", mode=1, w=1, lead=1, level=1, rate=1)
+# harmonic LMS: fundamental w0 [rad/s], step mu [-], lead [s], harmonics H, offset [m], then
+# (sin, cos) amplitudes [m] of each harmonic (2 H values from ``coef``)
+DE_PICKUP_BLOCK = declare("DE_PICKUP_BLOCK", mode=1, w0=1, mu=1, lead=1, harmonics=1, offset=1, coef=1)
+# creep model: number of elements, then one CREEP_ELEMENT each from ``elements``
+DE_CREEP_BLOCK = declare("DE_CREEP_BLOCK", mode=1, n=1, elements=1)
+CREEP_ELEMENT = declare("CREEP_ELEMENT", kappa=1, decay=1, y=1)
+CREEP_ELEMENT_SIZE = CREEP_ELEMENT.size   # a plain int: numba reads a tuple's fields, not its class
 NOTCH_DAMPING = 0.7  # damping of the notch's poles: a well-damped replacement for the cancelled mode
 
 
@@ -95,46 +109,41 @@ def filter_reference(sys: ContinuousLTI, t: np.ndarray, y: np.ndarray, dy: np.nd
 
 
 def pack_prefilter(sys: DiscreteLTI | None, mode: int) -> np.ndarray:
-    """PF block ``[mode, packed filter]`` of a filter at the sample rate; None: no prefilter."""
+    """PF block of a filter at the sample rate; None: no prefilter (an empty filter)."""
     if sys is None or mode == PF_NONE:
-        return np.array([0.0, 0.0])
+        return np.array([float(PF_NONE), 0.0])
     return np.concatenate([[float(mode)], pack_lti(sys)])
 
 
 @njit(cache=True, inline="always")
-def prefilter(PF: np.ndarray, u: float) -> float:
+def prefilter(F: np.ndarray, u: float) -> float:
     """Output of the PF block for the input u held over this sample; then one step."""
-    L = lti_layout(PF, 1)
-    y = lti_output(PF, L, u)
-    lti_step(PF, L, u, u)
+    L = lti_layout(F, PF_BLOCK.filter)
+    y = lti_output(F, L, u)
+    lti_step(F, L, u, u)
     return y
 
 
 def pack_drift(bandwidth_hz: float, lead: float) -> np.ndarray:
     """DE block of a critically damped tracking estimator of the drift (follows ramps without lag)."""
-    de = np.zeros(DE_HEAD + 2)
-    de[0], de[1], de[3] = DE_DRIFT, 2 * math.pi * bandwidth_hz, lead
-    return de
+    return DE_DRIFT_BLOCK.pack(mode=DE_DRIFT, w=2 * math.pi * bandwidth_hz, lead=lead)
 
 
 def pack_pickup(f_hz: float, harmonics: int, bandwidth_hz: float, T: float, lead: float) -> np.ndarray:
     """DE block of an LMS estimator of the pickup's harmonics of f_hz (plus a slow offset)."""
-    de = np.zeros(DE_HEAD + 1 + 2 * harmonics)
-    de[0], de[1], de[2], de[3], de[4] = DE_PICKUP, 2 * math.pi * f_hz, 2 * math.pi * bandwidth_hz * T, lead, harmonics
-    return de
+    head = DE_PICKUP_BLOCK.pack(mode=DE_PICKUP, w0=2 * math.pi * f_hz, mu=2 * math.pi * bandwidth_hz * T,
+                                lead=lead, harmonics=harmonics)
+    return np.concatenate([head[:DE_PICKUP_BLOCK.coef], np.zeros(2 * harmonics)])
 
 
 def pack_creep_model(kappas, taus, T: float) -> np.ndarray:
     """DE block of the board's creep model: sum_i kappa_i LP_tau_i(u) [V] of the applied voltage."""
-    de = np.zeros(DE_HEAD + 3 * len(kappas))
-    de[0], de[4] = DE_CREEP, len(kappas)
-    for i, (k, tau) in enumerate(zip(kappas, taus)):
-        de[DE_HEAD + 3 * i:DE_HEAD + 3 * i + 2] = k, math.exp(-T / tau)
-    return de
+    head = DE_CREEP_BLOCK.pack(mode=DE_CREEP, n=len(kappas))[:DE_CREEP_BLOCK.elements]
+    return np.concatenate([head] + [CREEP_ELEMENT.pack(kappa=k, decay=math.exp(-T / tau)) for k, tau in zip(kappas, taus)])
 
 
 def pack_none() -> np.ndarray:
-    return np.zeros(DE_HEAD)
+    return DE_NONE_BLOCK.pack(mode=DE_NONE)
 
 
 @njit(cache=True, inline="always")
@@ -145,43 +154,43 @@ def effect_estimate(DE: np.ndarray, r: float, u_applied: float, t: float, T: flo
     time t [s]. Creep: the creep of the applied voltage u_applied in volts of the static gain
     (prediction = estimate, rate 0).
     """
-    mode = int(DE[0])
-    if mode == 1:
-        w = DE[1]
-        e = r - DE[6]
-        DE[6] += T * (DE[7] + 2.0 * w * e)
-        DE[7] += T * w * w * e
-        DE[5] = DE[6]
-        return DE[6], DE[6] + DE[7] * DE[3], DE[7]
-    if mode == 2:
-        w0, mu, lead, H = DE[1], DE[2], DE[3], int(DE[4])
-        fit = DE[6]
+    mode = int(DE[DE_NONE_BLOCK.mode])   # every DE block starts with its mode (offset 0)
+    if mode == DE_DRIFT:
+        B = DE_DRIFT_BLOCK
+        w = DE[B.w]
+        e = r - DE[B.level]
+        DE[B.level] += T * (DE[B.rate] + 2.0 * w * e)
+        DE[B.rate] += T * w * w * e
+        return DE[B.level], DE[B.level] + DE[B.rate] * DE[B.lead], DE[B.rate]
+    if mode == DE_PICKUP:
+        P = DE_PICKUP_BLOCK
+        w0, mu, lead, H = DE[P.w0], DE[P.mu], DE[P.lead], int(DE[P.harmonics])
+        fit = DE[P.offset]
         for h in range(H):
             ph = (h + 1) * w0 * t
-            fit += DE[7 + 2 * h] * math.sin(ph) + DE[8 + 2 * h] * math.cos(ph)
+            fit += DE[P.coef + 2 * h] * math.sin(ph) + DE[P.coef + 2 * h + 1] * math.cos(ph)
         e = r - fit
-        DE[6] += mu * e
+        DE[P.offset] += mu * e
         now = 0.0
         pred = 0.0
         rate = 0.0
         for h in range(H):
             wh = (h + 1) * w0
             s, c = math.sin(wh * t), math.cos(wh * t)
-            DE[7 + 2 * h] += 2.0 * mu * e * s
-            DE[8 + 2 * h] += 2.0 * mu * e * c
-            a, b = DE[7 + 2 * h], DE[8 + 2 * h]
+            DE[P.coef + 2 * h] += 2.0 * mu * e * s
+            DE[P.coef + 2 * h + 1] += 2.0 * mu * e * c
+            a, b = DE[P.coef + 2 * h], DE[P.coef + 2 * h + 1]
             now += a * s + b * c
             sp, cp = math.sin(wh * (t + lead)), math.cos(wh * (t + lead))
             pred += a * sp + b * cp
             rate += wh * (a * cp - b * sp)
-        DE[5] = now
         return now, pred, rate
-    if mode == 3:
+    if mode == DE_CREEP:
+        E = CREEP_ELEMENT
         acc = 0.0
-        for i in range(int(DE[4])):
-            p = 6 + 3 * i
-            DE[p + 2] = DE[p + 1] * DE[p + 2] + (1.0 - DE[p + 1]) * u_applied
-            acc += DE[p] * DE[p + 2]
-        DE[5] = acc
+        for i in range(int(DE[DE_CREEP_BLOCK.n])):
+            p = DE_CREEP_BLOCK.elements + CREEP_ELEMENT_SIZE * i
+            DE[p + E.y] = DE[p + E.decay] * DE[p + E.y] + (1.0 - DE[p + E.decay]) * u_applied
+            acc += DE[p + E.kappa] * DE[p + E.y]
         return acc, acc, 0.0
     return 0.0, 0.0, 0.0

@@ -26,6 +26,8 @@ import numpy as np
 from numba import njit
 from scipy.linalg import expm, solve_continuous_are
 
+from ..layout import declare
+
 N_STATE = 6
 C_OUT = np.array([[1.0, 0, 0, 1, 0, 0], [0, 0, 1, 0, 1, 0]])
 
@@ -103,14 +105,15 @@ def design(
     )
 
 
-# Packed observer block for the kernel: [K (12) | Phi (36) | Gam (36) | x_hat (6) | scratch (12)]
-O_K, O_PHI, O_GAM, O_XH, O_SCR = 0, 12, 48, 84, 90
-O_SIZE = 102
+# the estimate's fields, in the order of the state x above
+XH = declare("XH", x1=1, x2=1, qh=1, x1b=1, qb=1, ib=1)
+# the kernel's block: gain K (6x2), Phi, Gam (6x6, row-major), the estimate, scratch v and x_new
+OB = declare("OB", K=12, Phi=36, Gam=36, xh=XH.size, v=6, new=6)
 
 
 def pack(d: ObserverDesign, xh0) -> np.ndarray:
     """Flat block of a design with the initial estimate xh0 (6)."""
-    return np.concatenate([d.K.ravel(), d.Phi.ravel(), d.Gam.ravel(), np.asarray(xh0, dtype=float), np.zeros(12)])
+    return OB.pack(K=d.K, Phi=d.Phi, Gam=d.Gam, xh=xh0)
 
 
 @njit(cache=True, inline="always")
@@ -122,12 +125,12 @@ def observer_step(
     """One sample of (20) in place on the block O: x_hat <- Phi x_hat + Gam ((B_hat - L D_hat) u2 + L y)."""
     t1 = b0bar_hat - b0bar_chk
     t2 = -(a_hat * abs(du) - a_chk * du_chk)
-    v = O_SCR
-    new = O_SCR + 6
+    v = OB.v
+    new = OB.new
     # L = K + T; only column 1 of T is non-zero (rows 1, 2)
     for i in range(6):
-        l0 = O[O_K + 2 * i]
-        l1 = O[O_K + 2 * i + 1]
+        l0 = O[OB.K + 2 * i]
+        l1 = O[OB.K + 2 * i + 1]
         if i == 1:
             l1 += t1
         elif i == 2:
@@ -142,7 +145,7 @@ def observer_step(
     for i in range(6):
         acc = 0.0
         for j in range(6):
-            acc += O[O_PHI + 6 * i + j] * O[O_XH + j] + O[O_GAM + 6 * i + j] * O[v + j]
+            acc += O[OB.Phi + 6 * i + j] * O[OB.xh + j] + O[OB.Gam + 6 * i + j] * O[v + j]
         O[new + i] = acc
     for i in range(6):
-        O[O_XH + i] = O[new + i]
+        O[OB.xh + i] = O[new + i]

@@ -17,35 +17,33 @@ import math
 import numpy as np
 from numba import njit
 
+from ..layout import declare
 
-# Packed estimator block: [n | theta (n) | P (n*n) | phi (n) | P phi (n) | lo (n) | hi (n) | scale (n)]
-# (theta scaled by ``scale``; lo/hi bound the scaled theta).
+
+def layout(n: int):
+    """Declared block of an n-parameter estimator: n, theta (scaled by ``scale``), P, the regressor
+    phi, P phi (scratch), the box [lo, hi] of the scaled theta, the scale."""
+    return declare(f"RLS{n}", n=1, theta=n, P=n * n, phi=n, Pphi=n, lo=n, hi=n, scale=n)
 
 
 def pack(theta0, p0: float, lo, hi, scale) -> np.ndarray:
+    """Block of layout ``layout(len(theta0))`` with P = p0 I and phi = 0."""
     n = len(theta0)
-    return np.concatenate([[float(n)], np.asarray(theta0, float), (np.eye(n) * p0).ravel(), np.zeros(2 * n),
-                           np.asarray(lo, float), np.asarray(hi, float), np.asarray(scale, float)])
+    return layout(n).pack(n=n, theta=theta0, P=np.eye(n) * p0, lo=lo, hi=hi, scale=scale)
 
 
 @njit(cache=True, inline="always")
-def offsets(R: np.ndarray) -> tuple[int, int, int, int, int, int, int, int]:
-    """(n, theta, P, phi, Pphi, lo, hi, scale) offsets of the block."""
-    n = int(R[0])
-    th = 1
-    P = th + n
-    phi = P + n * n
-    pp = phi + n
-    lo = pp + n
-    hi = lo + n
-    sc = hi + n
-    return n, th, P, phi, pp, lo, hi, sc
+def order(R: np.ndarray, L) -> int:
+    """n of the block R of layout L, read from the block: the loops then keep a run-time trip count
+    (with n a constant, LLVM unrolls them and shares products, which changes their rounding)."""
+    return int(R[L.n])
 
 
 @njit(cache=True, inline="always")
-def rls_step(R: np.ndarray, z: float, dt: float, lam: float, r0: float) -> tuple[float, float]:
-    """One Euler step of Table 2 in place, with the regressor in the block's phi; returns (eps, m^2)."""
-    n, th, P, phi, pp, _, _, _ = offsets(R)
+def rls_step(R: np.ndarray, L, z: float, dt: float, lam: float, r0: float) -> tuple[float, float]:
+    """One Euler step of Table 2 in place on the block R of layout L, with the regressor in its phi;
+    returns (eps, m^2)."""
+    n, th, P, phi, pp = order(R, L), L.theta, L.P, L.phi, L.Pphi
     ns2 = 0.0
     zhat = 0.0
     for i in range(n):
@@ -72,8 +70,9 @@ def rls_step(R: np.ndarray, z: float, dt: float, lam: float, r0: float) -> tuple
 
 
 @njit(cache=True, inline="always")
-def p_norm(R: np.ndarray) -> float:
-    n, _, P, _, _, _, _, _ = offsets(R)
+def p_norm(R: np.ndarray, L) -> float:
+    """Frobenius norm of P."""
+    n, P = order(R, L), L.P
     acc = 0.0
     for i in range(n * n):
         acc += R[P + i] * R[P + i]
@@ -81,9 +80,9 @@ def p_norm(R: np.ndarray) -> float:
 
 
 @njit(cache=True, inline="always")
-def project_box(R: np.ndarray, first: int, count: int) -> bool:
+def project_box(R: np.ndarray, L, first: int, count: int) -> bool:
     """Clip theta[first:first+count] into the block's [lo, hi]; True if the projection engaged."""
-    _, th, _, _, _, lo, hi, _ = offsets(R)
+    th, lo, hi = L.theta, L.lo, L.hi
     hit = False
     for i in range(first, first + count):
         if R[th + i] < R[lo + i]:
@@ -96,14 +95,14 @@ def project_box(R: np.ndarray, first: int, count: int) -> bool:
 
 
 @njit(cache=True, inline="always")
-def project_hysteresis(R: np.ndarray, margin: float) -> bool:
+def project_hysteresis(R: np.ndarray, L, margin: float) -> bool:
     """Keep gamma/alpha >= (1 + margin) beta for theta = (alpha, beta, gamma)/scale, inside the box.
 
     The set is not convex in (alpha, beta, gamma); beta is the parameter the constraint
     acts on most directly, so it is lowered first (not below its box bound), then gamma
     raised, then alpha lowered.
     """
-    _, th, _, _, _, lo, hi, sc = offsets(R)
+    th, lo, hi, sc = L.theta, L.lo, L.hi, L.scale
     al = R[th] * R[sc]
     be = R[th + 1] * R[sc + 1]
     ga = R[th + 2] * R[sc + 2]

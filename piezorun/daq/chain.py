@@ -20,11 +20,12 @@ from numba import njit
 
 from ..config import Config
 from ..jit import loop_kernel
-from ..plant.mechanics import MECH_SIZE, FohDiscretization, foh, pack_foh, state_space
+from ..layout import declare
 from ..plant.effects import displacement_disturbance
-from ..plant.mechanics import foh_step2
+from ..plant.mechanics import FohDiscretization, foh, pack_foh, state_space
 from ..plant.parameters import StageParams, operating_kq
-from ..plant.stage import stage_substep
+from ..plant.stage import FOH2, stage_substep
+from ..plant.truth_effects import FX, TruthEffects, effects_substep
 from .amplifier import drive
 from .converter import converter_steps, quantize_steps
 from .filters import (DiscreteLTI, butterworth, discretize, pack_sampled, sampled_add, sampled_begin, sampled_end,
@@ -32,22 +33,21 @@ from .filters import (DiscreteLTI, butterworth, discretize, pack_sampled, sample
 from ..signals import CHAIN
 from .sensors import disturbance
 
-# Rows of the per-sample truth/DAQ record written by chain_sample.
-(SIG_X1, SIG_X2, SIG_Q, SIG_QH, SIG_I, SIG_UACT, SIG_VX, SIG_VI, SIG_YX, SIG_YI, SIG_ADCX, SIG_ADCI,
- SIG_XFX) = range(13)
-N_SIG = 13
-SIGNALS = tuple((s.name, s.unit) for s in CHAIN)   # the schema: piezorun/signals.py
+# the per-sample truth/DAQ record chain_sample writes (the schema: piezorun/signals.py)
+REC = declare("REC", **{sig.name: 1 for sig in CHAIN})
+N_SIG = REC.size
+SIGNALS = tuple((sig.name, sig.unit) for sig in CHAIN)
 
-
-# Layout of the packed chain array: scalars first, then the blocks at the offsets stored in it.
-(C_A, C_B, C_C, C_H, C_GX, C_GI, C_ADC_MIN, C_ADC_MAX, C_ADC_BITS, C_S, C_O_DRIVE, C_O_AAX, C_O_AAI,
- C_QH, C_U, C_Q, C_VX, C_VI, C_DAC_MIN, C_DAC_MAX, C_DAC_BITS, C_O_REC, C_O_FX,
- C_ADC_LSB, C_ADC_TOP, C_DAC_LSB, C_DAC_TOP) = range(27)
-C_MECH = 27                       # mechanics block (10)
-# Effects block (plant/effects.py in the truth plant; C_O_FX = 0: none):
-#   [n_creep, has_mode2, has_disturbance, (G [m/V], exp(-h/tau), ramp gain, state) * n_creep, mode-2 FOH block]
-FX_HEAD = 3
-C_STATE_SCALARS = (C_QH, C_U, C_Q, C_VX, C_VI)
+# The packed chain array: constants, the state scalars, the mechanics block, the record, then the
+# filter and effects blocks (their sizes depend on the config) at the offsets stored in o_*.
+CH = declare(
+    "CH", a=1, b=1, c=1, h=1, T=1, gx=1, gi=1, S=1, o_drive=1, o_aax=1, o_aai=1, o_fx=1,
+    adc_min=1, adc_lsb=1, adc_top=1, dac_min=1, dac_lsb=1, dac_top=1,
+    qh=1, u=1, q=1, vx=1, vi=1, mech=FOH2.size, rec=REC.size,
+)
+# what the DAQ hands the board each sample: the measured displacement [m], current [A] and
+# charge (running integral of the current) [C]
+MEAS = declare("MEAS", x=1, i=1, q=1)
 
 
 def operating_kq_of(cfg: Config, p: StageParams) -> float:
@@ -74,9 +74,7 @@ class ChainModel:
     amp_gain: float   # V/V
     dac: tuple[float, float, int]
     adc: tuple[float, float, int]
-    creep: tuple[tuple[float, float], ...] = ()   # (gain [m/V], tau [s]) per creep element on u_act
-    mode2: FohDiscretization | None = None         # second mode driven by the charge [m per C]
-    disturbance: bool = False                      # a displacement disturbance path ed [m] is added
+    effects: TruthEffects = TruthEffects()        # the truth plant's effects beyond the paper's model
 
     @property
     def h(self) -> float:
@@ -97,19 +95,11 @@ class ChainModel:
         conv = lambda k: (k.v_min, k.v_max, k.bits)  # noqa: E731
         amp = cfg.amplifier
         name = effect.name if effect is not None else "none"
-        creep, mode2 = (), None
         if name == "actuator_dynamics" and effect.actuator_bandwidth_hz > 0:
             amp = amp.model_copy(update={"bandwidth_hz": effect.actuator_bandwidth_hz})
-        elif name == "creep":
-            g = p.b0bar * operating_kq_of(cfg, p) / p.a0bar
-            creep = tuple((k * g, tau) for k, tau in zip(effect.creep_gains, effect.creep_taus))
-        elif name == "second_resonance":
-            w2 = 2 * math.pi * effect.resonance_hz
-            A2, B2 = state_space(w2 * w2, 2 * effect.resonance_zeta * w2, effect.resonance_gain * p.b0bar / p.a0bar * w2 * w2)
-            mode2 = foh(A2, B2, h)
+        kq = operating_kq_of(cfg, p) if name == "creep" else math.nan
         return cls(
-            T=T, substeps=S, mech=foh(A, B, h), a=a, b=b, c=c, creep=creep, mode2=mode2,
-            disturbance=name in ("drift", "periodic_disturbance"),
+            T=T, substeps=S, mech=foh(A, B, h), a=a, b=b, c=c, effects=TruthEffects.from_effect(effect, p, kq, h),
             drive=discretize(drive(cfg.daq.reconstruction, amp), h, "zoh"),
             aa_x=discretize(butterworth(aa.order, aa.cutoff_hz), h, "foh"),
             aa_i=discretize(butterworth(aa.order, aa.cutoff_hz), h, "zoh"),
@@ -121,38 +111,31 @@ class ChainModel:
         """The chain array at rest (q_h = qh0): constants, block offsets, state, record row."""
         S = self.substeps
         drive_, aax, aai = pack_sampled(self.drive, S), pack_sampled(self.aa_x, S), pack_sampled(self.aa_i, S)
-        o_drive = C_MECH + MECH_SIZE
+        o_drive = CH.size
         o_aax = o_drive + len(drive_)
         o_aai = o_aax + len(aax)
-        o_rec = o_aai + len(aai)
-        head = np.zeros(C_MECH)
-        head[[C_A, C_B, C_C, C_H, C_GX, C_GI]] = self.a, self.b, self.c, self.h, self.gain_x, self.gain_i
-        head[[C_ADC_MIN, C_ADC_MAX, C_ADC_BITS]] = self.adc
-        head[[C_DAC_MIN, C_DAC_MAX, C_DAC_BITS]] = self.dac
-        head[[C_ADC_LSB, C_ADC_TOP]] = converter_steps(*self.adc)
-        head[[C_DAC_LSB, C_DAC_TOP]] = converter_steps(*self.dac)
-        head[[C_S, C_O_DRIVE, C_O_AAX, C_O_AAI, C_O_REC]] = self.substeps, o_drive, o_aax, o_aai, o_rec
-        head[C_QH] = head[C_Q] = qh0
-        blocks = [head, pack_foh(self.mech), drive_, aax, aai, np.zeros(N_SIG)]
-        if self.creep or self.mode2 is not None or self.disturbance:
-            head[C_O_FX] = o_rec + N_SIG
-            fxb = [float(len(self.creep)), float(self.mode2 is not None), float(self.disturbance)]
-            for g, tau in self.creep:
-                e = math.exp(-self.h / tau)
-                fxb += [g, e, 1.0 - tau / self.h * (1.0 - e), 0.0]   # exact for a ramp, as effects.lowpass
-            blocks.append(np.array(fxb))
-            if self.mode2 is not None:
-                blocks.append(pack_foh(self.mode2))
+        o_fx = o_aai + len(aai)
+        adc_lsb, adc_top = converter_steps(*self.adc)
+        dac_lsb, dac_top = converter_steps(*self.dac)
+        head = CH.pack(
+            a=self.a, b=self.b, c=self.c, h=self.h, T=self.T, gx=self.gain_x, gi=self.gain_i, S=S,
+            o_drive=o_drive, o_aax=o_aax, o_aai=o_aai, o_fx=o_fx if self.effects.any else 0,
+            adc_min=self.adc[0], adc_lsb=adc_lsb, adc_top=adc_top, dac_min=self.dac[0], dac_lsb=dac_lsb,
+            dac_top=dac_top, qh=qh0, q=qh0, mech=pack_foh(self.mech),
+        )
+        blocks = [head, drive_, aax, aai]
+        if self.effects.any:
+            blocks.append(self.effects.pack(self.h))
         return np.concatenate(blocks)
 
 
-def chain_state_indices(CH: np.ndarray) -> list[int]:
+def chain_state_indices(F: np.ndarray) -> list[int]:
     """Indices of the dynamic state in a packed chain array (for linearisation)."""
-    idx = list(C_STATE_SCALARS) + [C_MECH + 8, C_MECH + 9]
-    for key in (C_O_DRIVE, C_O_AAX, C_O_AAI):
-        o = int(CH[key])
-        n = int(CH[o])
-        xs = sampled_state(CH, o)
+    idx = CH.indices("qh", "u", "q", "vx", "vi") + [CH.mech + i for i in FOH2.indices("x1", "x2")]
+    for key in (CH.o_drive, CH.o_aax, CH.o_aai):
+        o = int(F[key])
+        n = int(F[o])
+        xs = sampled_state(F, o)
         idx += list(range(xs, xs + n))
     return idx
 
@@ -183,81 +166,75 @@ class SensorErrors:
 
 
 @njit(cache=True, inline="always")
-def effects_substep(CH, o, u0, u1, q0, q1, d1):
-    """Advance the truth plant's effects block at o over one substep; return their displacement [m]
-    at its end: creep elements on the actuator voltage u0 -> u1 [V], the second mode driven by the
-    charge q0 -> q1 [C], and the disturbance d1 [m]."""
-    nc = int(CH[o])
-    xe = d1 if CH[o + 2] > 0 else 0.0
-    p = o + FX_HEAD
-    for i in range(nc):
-        y = CH[p + 1] * CH[p + 3] + (1.0 - CH[p + 1]) * u0 + CH[p + 2] * (u1 - u0)
-        CH[p + 3] = y
-        xe += CH[p] * y
-        p += 4
-    if CH[o + 1] > 0:
-        foh_step2(CH, p, q0, q1)
-        xe += CH[p + 8]
-    return xe
+def chain_sample(k, v_dac, F, ex, ei, ed):
+    """Advance the hardware (block F of layout ``CH``) over sample k with DAC output v_dac [V].
 
-
-@njit(cache=True, inline="always")
-def chain_sample(k, v_dac, CH, ex, ei, ed):
-    """Advance the hardware over sample k with DAC output v_dac [V].
-
-    Fills the record row of CH (``SIGNALS``: truth and DAQ signals at the end of the sample)
+    Fills the record row of F (``REC``: truth and DAQ signals at the end of the sample)
     and returns the ADC readings (interferometer [V], current sensor [V]). ``ed`` is the truth
     plant's displacement disturbance on the plant grid [m] (read only with such an effect).
     """
-    a, b, c, h, gx, gi = CH[C_A], CH[C_B], CH[C_C], CH[C_H], CH[C_GX], CH[C_GI]
-    S = int(CH[C_S])
-    od, oax, oai, orec = int(CH[C_O_DRIVE]), int(CH[C_O_AAX]), int(CH[C_O_AAI]), int(CH[C_O_REC])
-    ofx = int(CH[C_O_FX])
-    qh, u, q, vx, vi = CH[C_QH], CH[C_U], CH[C_Q], CH[C_VX], CH[C_VI]
+    a, b, c, h, gx, gi = F[CH.a], F[CH.b], F[CH.c], F[CH.h], F[CH.gx], F[CH.gi]
+    S = int(F[CH.S])
+    od, oax, oai = int(F[CH.o_drive]), int(F[CH.o_aax]), int(F[CH.o_aai])
+    ofx = int(F[CH.o_fx])
+    qh, u, q, vx, vi = F[CH.qh], F[CH.u], F[CH.q], F[CH.vx], F[CH.vi]
     base = k * S
     q_start = q
     xe = 0.0
     # multiplications in the substeps (a division is several times slower)
     inv_h, inv_gx, inv_gi = 1.0 / h, 1.0 / gx, 1.0 / gi
     # the filters are linear: each takes its inputs at the substep nodes and advances once per sample
-    Ld, Lx, Li = sampled_layout(CH, od), sampled_layout(CH, oax), sampled_layout(CH, oai)
-    sampled_begin(CH, Lx, vx)
-    sampled_begin(CH, Li, 0.0)
+    Ld, Lx, Li = sampled_layout(F, od), sampled_layout(F, oax), sampled_layout(F, oai)
+    sampled_begin(F, Lx, vx)
+    sampled_begin(F, Li, 0.0)
     for j in range(S):
         # ZOH: the DAC output is constant over the sample; the drive's output at node j + 1
-        u1 = sampled_node_output(CH, Ld, j + 1, v_dac)
+        u1 = sampled_node_output(F, Ld, j + 1, v_dac)
         q0 = q
-        qh, q = stage_substep(CH, C_MECH, qh, u, u1, q0, a, b, c)
+        qh, q = stage_substep(F, CH.mech, qh, u, u1, q0, a, b, c)
         if ofx > 0:
-            xe = effects_substep(CH, ofx, u, u1, q0, q, ed[base + j + 1] if CH[ofx + 2] > 0 else 0.0)
+            xe = effects_substep(F, ofx, u, u1, q0, q, ed[base + j + 1] if F[ofx + FX.has_disturbance] > 0 else 0.0)
         u = u1
         i_avg = (q - q0) * inv_h
-        vx = (CH[C_MECH + 8] + xe + ex[base + j + 1]) * inv_gx
-        sampled_add(CH, Lx, j + 1, vx)      # FOH between the nodes
+        vx = (F[CH.mech + FOH2.x1] + xe + ex[base + j + 1]) * inv_gx
+        sampled_add(F, Lx, j + 1, vx)      # FOH between the nodes
         vi = (i_avg + ei[base + j]) * inv_gi
-        sampled_add(CH, Li, j, vi)          # ZOH: held over substep j
-    sampled_hold_advance(CH, Ld, v_dac)
-    sampled_end(CH, Lx)
-    sampled_end(CH, Li)
-    yx = sampled_output(CH, Lx, vx)
-    yi = sampled_output(CH, Li, vi)
-    adc_x = quantize_steps(yx, CH[C_ADC_MIN], CH[C_ADC_LSB], CH[C_ADC_TOP])
-    adc_i = quantize_steps(yi, CH[C_ADC_MIN], CH[C_ADC_LSB], CH[C_ADC_TOP])
-    CH[C_QH], CH[C_U], CH[C_Q], CH[C_VX], CH[C_VI] = qh, u, q, vx, vi
-    CH[orec + 0] = CH[C_MECH + 8]
-    CH[orec + 1] = CH[C_MECH + 9]
-    CH[orec + 2] = q
-    CH[orec + 3] = qh
-    CH[orec + 4] = (q - q_start) / (S * h)  # true current averaged over the sample
-    CH[orec + 5] = u
-    CH[orec + 6] = vx
-    CH[orec + 7] = vi
-    CH[orec + 8] = yx
-    CH[orec + 9] = yi
-    CH[orec + 10] = adc_x
-    CH[orec + 11] = adc_i
-    CH[orec + 12] = xe
+        sampled_add(F, Li, j, vi)          # ZOH: held over substep j
+    sampled_hold_advance(F, Ld, v_dac)
+    sampled_end(F, Lx)
+    sampled_end(F, Li)
+    yx = sampled_output(F, Lx, vx)
+    yi = sampled_output(F, Li, vi)
+    adc_x = quantize_steps(yx, F[CH.adc_min], F[CH.adc_lsb], F[CH.adc_top])
+    adc_i = quantize_steps(yi, F[CH.adc_min], F[CH.adc_lsb], F[CH.adc_top])
+    F[CH.qh], F[CH.u], F[CH.q], F[CH.vx], F[CH.vi] = qh, u, q, vx, vi
+    r = CH.rec
+    F[r + REC.x1] = F[CH.mech + FOH2.x1]
+    F[r + REC.x2] = F[CH.mech + FOH2.x2]
+    F[r + REC.q] = q
+    F[r + REC.qh] = qh
+    F[r + REC.i] = (q - q_start) / (S * h)  # true current averaged over the sample
+    F[r + REC.u_act] = u
+    F[r + REC.v_interferometer] = vx
+    F[r + REC.v_current] = vi
+    F[r + REC.v_interferometer_aa] = yx
+    F[r + REC.v_current_aa] = yi
+    F[r + REC.adc_interferometer] = adc_x
+    F[r + REC.adc_current] = adc_i
+    F[r + REC.x_effect] = xe
     return adc_x, adc_i
+
+
+@njit(cache=True, inline="always")
+def diverged(F) -> bool:
+    """True once the truth plant's state is no longer finite."""
+    return not math.isfinite(F[CH.mech + FOH2.x1])
+
+
+@njit(cache=True, inline="always")
+def dac_output(F, v: float) -> float:
+    """The DAC's output [V] for the board's command v [V] (quantised, clipped)."""
+    return quantize_steps(v, F[CH.dac_min], F[CH.dac_lsb], F[CH.dac_top])
 
 
 @njit(cache=True, inline="always")
@@ -266,16 +243,24 @@ def integrate_charge(q_prev: float, i_prev: float, i_now: float, T: float) -> fl
     return q_prev + 0.5 * T * (i_prev + i_now)
 
 
+@njit(cache=True, inline="always")
+def measure(F, meas, adc_x: float, adc_i: float) -> None:
+    """The ADC readings in SI into the block ``meas`` (layout MEAS), the charge integrated on."""
+    i_new = F[CH.gi] * adc_i
+    meas[MEAS.q] = integrate_charge(meas[MEAS.q], meas[MEAS.i], i_new, F[CH.T])
+    meas[MEAS.x] = F[CH.gx] * adc_x
+    meas[MEAS.i] = i_new
+
+
 @loop_kernel
-def _open_loop(v_dac, CH, ex, ei, ed, rec, qmeas, T):
+def _open_loop(v_dac, F, ex, ei, ed, rec, qmeas, T):
     i_prev = 0.0
     q_m = 0.0
-    orec = int(CH[C_O_REC])
-    gi = CH[C_GI]
+    gi = F[CH.gi]
     for k in range(v_dac.shape[0]):
-        ax_, ai_ = chain_sample(k, v_dac[k], CH, ex, ei, ed)
+        ax_, ai_ = chain_sample(k, v_dac[k], F, ex, ei, ed)
         for j in range(N_SIG):
-            rec[k, j] = CH[orec + j]
+            rec[k, j] = F[CH.rec + j]
         i_now = gi * ai_
         q_m = integrate_charge(q_m, i_prev if k > 0 else i_now, i_now, T)
         i_prev = i_now

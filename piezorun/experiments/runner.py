@@ -18,41 +18,39 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..config import AmplifierConfig, Config
-from ..daq.amplifier import drive
-from ..daq.filters import butterworth, discretize, lti_state, pack_lti, series
+from ..control.board import DIVERGED_VOLTS, Board, BoardDesign, samples_done, state_indices
 from ..control.observer import ObserverDesign, design
 from ..control.reference import scan
-from ..control.observer import O_XH, pack as pack_observer
-from ..control.rls import pack as pack_rls
-from ..daq.chain import SIG_ADCI, SIG_ADCX, N_SIG, ChainModel, SensorErrors, _open_loop, chain_state_indices
+from ..daq.amplifier import drive
+from ..daq.chain import MEAS, REC, ChainModel, SensorErrors, _open_loop, chain_state_indices
+from ..daq.filters import butterworth, series
 from ..plant.hysteresis import loop_qh_extremes
-from ..plant.mechanics import foh, pack_foh, state_space
 from ..plant.parameters import StageParams, operating_kq
-from .loop import (
-    COL, CP_A0BAR, CP_A0P, CP_A1, CP_ACHK, CP_AMP, CP_B0CHK, CP_C1, CP_DUCHK, CP_GI, CP_IB0, CP_QB0, CP_XB0, CP_GX,
-    CP_KAPPA1, CP_LAMBDA, CP_MARGIN, CP_R0, CP_RATE, CP_T, CP_VARSIGMA, CP_ZS_I, CP_ZS_Q, CP_ZS_X,
-    E_ALPHA, E_B0BAR, E_BETA, E_GAMMA, E_KQ, E_Q0, N_CP, N_CTRL, N_LOG, CT_CMD, CT_K, closed_loop,
-)
+from ..signals import COL, ERROR_SIGNALS, N_LOG
+from .loop import Reference, closed_loop
 from .scenarios import Scenario
-from ..signals import ERROR_SIGNALS
 
-DIVERGED_VOLTS = 1.0e3  # |u*| beyond 5x the DAC's reach (200 V) means the loop has blown up
+__all__ = ["DIVERGED_VOLTS", "ERROR_SIGNALS", "Loop", "ScenarioResult", "prepare", "run_scenario", "scenario_errors",
+           "scenario_samples", "truth_of"]
 
 
-@dataclass
+@dataclass(kw_only=True)
 class ScenarioResult:
+    """One scenario's run: the log of every signal (SI units of piezorun/signals.py) on the time grid."""
+
     scenario: Scenario
     t: np.ndarray                 # [s], time since the reference started
-    log: np.ndarray               # (n, N_LOG), columns LOG_SIGNALS
+    log: np.ndarray               # (n, N_LOG) [SI], columns of piezorun/signals.LOG (or ``columns``)
     window: np.ndarray            # bool mask of the evaluation window
     status: str                   # "ok" or "diverged"
     message: str = ""
-    truth: dict = field(default_factory=dict)
+    truth: dict = field(default_factory=dict)   # true values of the estimates [SI], by log column name
     observer: ObserverDesign | None = None
     columns: dict[str, int] | None = None   # after ``compact``: the kept signals' columns in log
-    finals: dict[str, float] | None = None  # after ``compact``: signals kept as their last value only
+    finals: dict[str, float] | None = None  # after ``compact``: signals kept as their last value only [SI]
 
     def signal(self, name: str) -> np.ndarray:
+        """The column of signal ``name`` [its SI unit]."""
         cols = COL if self.columns is None else self.columns
         if name not in cols:
             raise KeyError(f"signal '{name}' is not kept in this result (compact)")
@@ -85,7 +83,7 @@ class ScenarioResult:
         return self._window_rms("error_measured")
 
     def final(self, name: str) -> float:
-        """Last value of a signal (nan if diverged)."""
+        """Last value of a signal [its SI unit] (nan if diverged)."""
         if self.status != "ok":
             return math.nan
         if self.finals is not None and name in self.finals:
@@ -119,28 +117,11 @@ def board_model(cfg: Config):
                   butterworth(aa.order, aa.cutoff_hz))
 
 
-def board_filter(cfg: Config, T: float) -> np.ndarray:
-    """The board's model of drive + anti-aliasing filters (ZOH at T) as one block.
-
-    [offset for u*, offset for u, offset of (C A, C B)] then two packed filters (u*, u) and
-    C A, C B, which give the exact derivative of the filtered voltage.
-    """
-    sys = board_model(cfg)
-    blk = pack_lti(discretize(sys, T, "zoh"))
-    n = sys.order
-    CA = sys.C @ sys.A if n else np.zeros(0)
-    CB = float(sys.C @ sys.B) if n else 0.0
-    o1 = 3
-    o2 = o1 + len(blk)
-    od = o2 + len(blk)
-    return np.concatenate([[o1, o2, od], blk, blk.copy(), CA, [CB]])
-
-
 @dataclass
 class Loop:
     """Everything the closed-loop kernel reads and writes, prepared for one scenario.
 
-    ``advance`` runs the kernel on from sample ``ctrl[CT_K]``; ``state_indices`` names the
+    ``advance`` runs the kernel on from the board's sample count; ``state_indices`` names the
     dynamic state inside the flat blocks (for linearisation).
     """
 
@@ -151,32 +132,30 @@ class Loop:
     truth: dict
     observer: ObserverDesign
 
+    @property
+    def board(self) -> Board:
+        return self.args["board"]
+
     def state_indices(self) -> dict[str, list[int]]:
-        a = self.args
-        bf = a["BF"]
-        board = []
-        for o in (int(bf[0]), int(bf[1])):
-            xs = lti_state(bf, o)
-            board += list(range(xs, xs + int(bf[o])))
-        return {
-            "O": list(range(O_XH, O_XH + 6)), "red": [0, 3], "BF": board, "meas": [0, 1, 2, 3],
-            "ctrl": list(range(CT_K)) + list(range(CT_CMD, N_CTRL)), "CH": chain_state_indices(a["CH"]),
-        }
+        """Block name (a key of ``args``, or of the board's blocks) -> indices of its dynamic state."""
+        return {**state_indices(self.board), "meas": MEAS.indices("q", "x", "i"),
+                "CH": chain_state_indices(self.args["CH"])}
+
+    def block(self, name: str) -> np.ndarray:
+        """The array of block ``name`` (as in ``state_indices``)."""
+        return getattr(self.board, name) if name in Board._fields else self.args[name]
 
     def advance(self, n: int, log: np.ndarray | None = None) -> int:
         """Run n samples; returns the index (from the run start) where it diverged, or -1.
 
         The rows go to the loop's log at the run's sample index, or to the first n rows of ``log``."""
         a = self.args
-        k0 = int(a["ctrl"][CT_K])
+        k0 = samples_done(self.board)
         sl = slice(k0, k0 + n)
         rows = a["log"][sl] if log is None else log[:n]
-        kf = closed_loop(
-            a["flags"], a["cp"], a["ctrl"], a["est"], a["est_nom"], a["Rh"], a["Rk"], a["Rb"], a["O"], a["WM"],
-            a["red"], a["yr"][sl], a["dyr"][sl], a["yc"][sl], a["dyc"][sl], a["soft"][sl], a["ex"], a["ei"], a["ed"],
-            a["xb"][sl], a["ib"][sl],
-            a["BF"], a["PF"], a["DE"], a["CH"], a["meas"], rows,
-        )
+        ref = Reference(a["yr"][sl], a["dyr"][sl], a["yc"][sl], a["dyc"][sl], a["soft"][sl], a["xb"][sl], a["ib"][sl])
+        kf = closed_loop(self.board, a["CH"], a["ex"], a["ei"], a["ed"], ref, a["meas"], rows, k0,
+                         a["d_plant"], a["log_all"])
         return -1 if kf < 0 else k0 + kf
 
 
@@ -212,11 +191,11 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     CH = model.pack(p.qh0)
 
     # ---- quiet segment, u = 0 ----
-    rec_q = np.empty((n_q, N_SIG))
+    rec_q = np.empty((n_q, REC.size))
     qm_q = np.empty(n_q)
     _open_loop(np.zeros(n_q), CH, errors.x, errors.i, errors.d, rec_q, qm_q, T)
-    x_q = model.gain_x * rec_q[:, SIG_ADCX]
-    i_q = model.gain_i * rec_q[:, SIG_ADCI]
+    x_q = model.gain_x * rec_q[:, REC.adc_interferometer]
+    i_q = model.gain_i * rec_q[:, REC.adc_current]
     lsb = cfg.daq.adc.lsb
     R = np.diag([
         _variance_floor(x_q, lsb * abs(model.gain_x)) * T,
@@ -229,58 +208,29 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
         err, identify = cfg.identification.initial_error, cfg.identification.enabled
     else:
         err, identify = scenario.parameter_error, False
-    est = np.zeros(6)
-    est[E_ALPHA] = p.alpha * (1 + err)
-    est[E_BETA] = p.beta * (1 + err)
-    est[E_GAMMA] = p.gamma * (1 + err)
-    est[E_KQ] = truth["kq_hat"] * (1 + err)
-    est[E_B0BAR] = p.b0bar * (1 + err)
-    if not identify:
-        est[E_Q0] = truth["q0_hat"] * (1 + err)
+    est = {"alpha": p.alpha * (1 + err), "beta": p.beta * (1 + err), "gamma": p.gamma * (1 + err),
+           "kq": truth["kq_hat"] * (1 + err), "q0": 0.0 if identify else truth["q0_hat"] * (1 + err),
+           "b0bar": p.b0bar * (1 + err)}
     r = cfg.reference
-    a_i = est[E_ALPHA]
-    g_i = est[E_B0BAR] * est[E_KQ] / p.a0bar
+    a_i = est["alpha"]
+    g_i = est["b0bar"] * est["kq"] / p.a0bar
     du_nom = 4.0 * r.amplitude * r.frequency_hz / g_i      # |du/dt| of the feedforward
     u_mid = r.offset / g_i
-    zs_i = est[E_KQ] * du_nom
-    zs_q = est[E_KQ] * u_mid
-    est_nom = est.copy()
-    est_nom[E_Q0] = zs_q
+    zs_i = est["kq"] * du_nom
+    zs_q = est["kq"] * u_mid
 
     # ---- observer: steady-state Kalman gain of the nominal model ----
     o = cfg.observer
     Q = np.diag([o.q_x1, o.q_x2, o.q_qh, o.q_x1b, o.q_qb, o.q_ib])
-    obs = design(a0bar=p.a0bar, a1=p.a1, b0bar=est[E_B0BAR], a=a_i, du_nominal=du_nom, Q=Q, R=R, T=T)
+    obs = design(a0bar=p.a0bar, a1=p.a1, b0bar=est["b0bar"], a=a_i, du_nominal=du_nom, Q=Q, R=R, T=T)
     xh = np.array([0.0, 0.0, 0.0, float(np.mean(x_q)), float(qm_q[-1]), float(np.mean(i_q))])
-
-    # ---- identification state (scaled parameters start at 1) ----
-    ic = cfg.identification
-    # scaled parameters start at 1 and are held in [0.5, 2] (projection); offsets are free
-    Rh = pack_rls(np.ones(3), ic.P0, [0.5] * 3, [2.0] * 3, est_nom[:3])
-    Rk = pack_rls([1.0, est[E_Q0] / zs_q], ic.P0, [0.5, -np.inf], [2.0, np.inf], est_nom[[E_KQ, E_Q0]])
-    Rb = pack_rls([1.0, 0.0], ic.P0, [0.5, -np.inf], [2.0, np.inf], [est_nom[E_B0BAR], 1.0])
-    Aw, Bw = state_space(p.a0bar, p.a1, 1.0)
-    WM = pack_foh(foh(Aw, Bw, T))
-
-    cp = np.zeros(N_CP)
-    cp[CP_A0BAR], cp[CP_A1], cp[CP_A0P] = p.a0bar, p.a1, p.a0bar_prime
-    cp[CP_C1], cp[CP_KAPPA1] = cfg.iss.c1, cfg.iss.kappa1
-    cp[CP_VARSIGMA] = cfg.iss.varsigma_ratio * truth["beta_iss_hat"] * (1 - abs(cfg.identification.initial_error))
-    cp[CP_LAMBDA], cp[CP_R0], cp[CP_RATE] = ic.forgetting, ic.R0, ic.rate
-    cp[CP_ZS_I], cp[CP_ZS_Q], cp[CP_ZS_X] = zs_i, zs_q, r.amplitude
-    cp[CP_T], cp[CP_GX], cp[CP_GI], cp[CP_AMP] = T, model.gain_x, model.gain_i, cfg.amplifier.gain
-    cp[CP_MARGIN] = 0.01
-    cp[CP_XB0], cp[CP_IB0], cp[CP_QB0] = xh[3], xh[5], xh[4]
-    cp[CP_DUCHK], cp[CP_ACHK], cp[CP_B0CHK] = du_nom, a_i, est[E_B0BAR]
 
     t = np.arange(n) * T
     yr, dyr = scan(t, r.amplitude, r.offset, r.frequency_hz)
     t_ramp = max(r.offset - r.amplitude, 0.0) / (4 * r.amplitude * r.frequency_hz)
     soft = np.clip(t / t_ramp, 0.0, 1.0) if t_ramp > 0 else np.ones(n)
     log = np.full((n if log_rows is None else min(log_rows, n), N_LOG), np.nan)
-    meas = np.array([qm_q[-1], i_q[-2], x_q[-1], i_q[-1]])
-    w_d = 2 * math.pi * cfg.iss.disturbance_bandwidth_hz
-    red = np.array([0.0, math.exp(-p.a0bar_prime * T), float(qm_q[-1] - xh[4]), 0.0, math.exp(-w_d * T)])
+    meas = MEAS.pack(q=qm_q[-1], x=x_q[-1], i=i_q[-1])
     base = n_q * S
     pe = cfg.plant_effect
     d_plant = pe.actuator_delay if pe is not None and pe.name == "actuator_dynamics" else 0
@@ -290,14 +240,21 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
         from ..control.effect_compensation import filter_reference
 
         yc, dyc = filter_reference(aug.reference_filter, t, yc, dyc)
-    flags = np.array([int(scenario.use_iss), int(scenario.use_hc), int(identify), cfg.experiment.computation_delay,
-                      d_plant, aug.delay, int(log_all)])
+    ic = cfg.identification
+    board = BoardDesign(
+        T=T, a0bar=p.a0bar, a1=p.a1, a0bar_prime=p.a0bar_prime, c1=cfg.iss.c1, kappa1=cfg.iss.kappa1,
+        varsigma=cfg.iss.varsigma_ratio * truth["beta_iss_hat"] * (1 - abs(cfg.identification.initial_error)),
+        forgetting=ic.forgetting, R0=ic.R0, P0=ic.P0, rate=ic.rate, zs_i=zs_i, zs_q=zs_q, zs_x=r.amplitude,
+        amp_gain=cfg.amplifier.gain, observer=obs, xh0=xh, q_meas0=float(qm_q[-1]),
+        disturbance_bandwidth_hz=cfg.iss.disturbance_bandwidth_hz, filter_model=board_model(cfg),
+        initial=est, nominal={**est, "q0": zs_q}, PF=aug.PF, DE=aug.DE, use_iss=scenario.use_iss,
+        use_hc=scenario.use_hc, identify=identify, delay=cfg.experiment.computation_delay, d_board=aug.delay,
+    )
     args = dict(
-        flags=flags, cp=cp, ctrl=np.zeros(N_CTRL), est=est, est_nom=est_nom, Rh=Rh, Rk=Rk, Rb=Rb,
-        O=pack_observer(obs, xh), WM=WM, red=red, yr=yr, dyr=dyr, yc=yc, dyc=dyc, soft=soft,
+        board=board.pack(), yr=yr, dyr=dyr, yc=yc, dyc=dyc, soft=soft,
         ex=errors.x[base:], ei=errors.i[base:], ed=errors.d[base:] if len(errors.d) > 1 else errors.d,
-        xb=errors.x_bias[base::S], ib=errors.i_bias[base::S],
-        BF=board_filter(cfg, T), PF=aug.PF, DE=aug.DE, CH=CH, meas=meas, log=log,
+        xb=errors.x_bias[base::S], ib=errors.i_bias[base::S], CH=CH, meas=meas, log=log,
+        d_plant=int(d_plant), log_all=int(log_all),
     )
     window = t >= cfg.experiment.warmup
     return Loop(scenario, args, t, window, truth, obs)
@@ -399,6 +356,8 @@ def run_scenario(cfg: Config, scenario: Scenario, sink=None, chunk: float = 0.1,
     if k_fail >= 0:
         msg = (f"scenario '{scenario.name}' diverged at t = {t[k_fail]:.6f} s: "
                f"u_star left the physical range (|u*| > {DIVERGED_VOLTS:g} V or not finite)")
-        return ScenarioResult(scenario, t[:k_fail], log[:k_fail], window[:k_fail], "diverged", msg,
-                              loop.truth, loop.observer, columns, last)
-    return ScenarioResult(scenario, t, log, window, "ok", "", loop.truth, loop.observer, columns, last)
+        return ScenarioResult(scenario=scenario, t=t[:k_fail], log=log[:k_fail], window=window[:k_fail],
+                              status="diverged", message=msg, truth=loop.truth, observer=loop.observer,
+                              columns=columns, finals=last)
+    return ScenarioResult(scenario=scenario, t=t, log=log, window=window, status="ok", truth=loop.truth,
+                          observer=loop.observer, columns=columns, finals=last)

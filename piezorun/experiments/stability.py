@@ -3,9 +3,11 @@
 The loop (hardware substeps, converters, filters, observer, reduced model, controller,
 compensator) is linearised numerically: the per-sample map of the kernel itself is
 differentiated by finite differences of its state, with noise, biases and quantisation
-removed (the observer keeps the design measured on the noisy quiet segment) and the estimates frozen at their true values. The command rings in the
-controller memory are indexed modulo 8, so the map over 8 samples is the one with a
-fixed state layout; its eigenvalues mu give the per-sample poles mu^(1/8).
+removed (the observer keeps the design measured on the noisy quiet segment) and the estimates
+frozen at their true values. The state is the blocks' declared dynamic fields
+(control/board.state_indices, daq/chain.chain_state_indices). The command rings in the board's
+memory are indexed modulo their length RING, so the map over RING samples is the one with a
+fixed state layout; its eigenvalues mu give the per-sample poles mu^(1/RING).
 """
 
 from __future__ import annotations
@@ -15,13 +17,13 @@ from dataclasses import replace
 import numpy as np
 
 from ..config import Config
-from ..daq.chain import (C_ADC_BITS, C_ADC_LSB, C_ADC_MAX, C_ADC_MIN, C_ADC_TOP, C_DAC_BITS, C_DAC_LSB, C_DAC_MAX,
-                         C_DAC_MIN, C_DAC_TOP)
+from ..control.board import RING
+from ..daq.chain import CH
 from ..daq.converter import converter_steps
 from .runner import prepare
 from .scenarios import Scenario
 
-_PERIOD = 8  # ring length in the controller memory
+_PERIOD = RING  # the map over one turn of the command rings has a fixed state layout
 
 
 def _noiseless(loop) -> None:
@@ -29,24 +31,24 @@ def _noiseless(loop) -> None:
     a = loop.args
     for k in ("ex", "ei", "xb", "ib"):
         a[k] = np.zeros_like(a[k])
-    CH = a["CH"]
+    F = a["CH"]
     # wide converters whose LSB (2e3 V / 2^52) is far below the finite-difference steps
-    CH[[C_ADC_MIN, C_ADC_MAX, C_ADC_BITS, C_DAC_MIN, C_DAC_MAX, C_DAC_BITS]] = -1e3, 1e3, 52, -1e3, 1e3, 52
-    CH[[C_ADC_LSB, C_ADC_TOP]] = CH[[C_DAC_LSB, C_DAC_TOP]] = converter_steps(-1e3, 1e3, 52)
+    lsb, top = converter_steps(-1e3, 1e3, 52)
+    F[[CH.adc_min, CH.adc_lsb, CH.adc_top]] = F[[CH.dac_min, CH.dac_lsb, CH.dac_top]] = -1e3, lsb, top
 
 
 def _fields(loop):
     """(array, index) of every dynamic state entry."""
-    return [(loop.args[name], i) for name, idx in loop.state_indices().items() for i in idx]
+    return [(loop.block(name), i) for name, idx in loop.state_indices().items() for i in idx]
 
 
 def _snapshot(loop):
-    return {name: loop.args[name].copy() for name in loop.state_indices()}
+    return {name: loop.block(name).copy() for name in loop.state_indices()}
 
 
 def _restore(loop, snap):
     for name, v in snap.items():
-        loop.args[name][:] = v
+        loop.block(name)[:] = v
 
 
 def loop_poles(cfg: Config, scenario: Scenario, t_op: float | None = None, rel: float = 1e-6) -> np.ndarray:

@@ -1,0 +1,413 @@
+"""What runs on the real-time board each sample: identification, reduced model, controllers, observer.
+
+:func:`board_step` takes the DAQ's readings of one sample and leaves the command for the DAC in the
+board's memory (:func:`board_command`); it reads nothing of the truth plant. Per sample, in order:
+
+1. the voltage the actuator saw over the last sample (the command rings, after the computation
+   delay), passed through the board's model of the hardware filters (BF),
+2. online identification, section 6: regressors, three normalised least-squares updates
+   (Table 2) with projection, and beta_hat >= varsigma (section 9),
+3. the augmented model's effect estimator (DE) and reference prediction,
+4. the controller: feedforward (section 7.2) or ISS (25) on the reduced model (24), with the
+   soft start of the identified charge constant,
+5. hysteresis compensation (27), (29)-(31), the prefilter of the augmented model (PF),
+6. the reduced model (24) for the next sample, the observer (20).
+
+The blocks are flat float arrays with declared layouts (piezorun/layout.py), collected in one
+:class:`Board` named tuple; :class:`BoardDesign` packs them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import namedtuple
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from ..daq.filters import ContinuousLTI, discretize, lti_layout, lti_output, lti_step, pack_lti
+from ..layout import declare
+from ..plant.mechanics import foh, foh_step2, pack_foh, state_space
+from ..plant.stage import FOH2
+from ..signals import COL
+from . import rls
+from .effect_compensation import DE_CREEP, DE_NONE_BLOCK, PF_AFTER_HC, PF_BLOCK, effect_estimate, prefilter
+from .feedforward import feedforward, static_gain
+from .hysteresis_compensation import compensate, qh_hat_step
+from .iss import iss_law
+from .observer import OB, XH, ObserverDesign, observer_step
+from .observer import pack as pack_observer
+from .rls import p_norm, project_box, project_hysteresis, rls_step
+
+DIVERGED_VOLTS = 1.0e3  # |u*| beyond 5x the DAC's reach (200 V) means the loop has blown up
+RING = 8                # length of the command rings: the longest loop delay the board can model [samples]
+THETA_BOX = (0.5, 2.0)  # the scaled gains are held in this box (projection); offsets are free
+
+# switches of the board (1 on); the last three exist for benchmarks/ablate_loop.py
+FLAGS = declare("FLAGS", use_iss=1, use_hc=1, identify=1, delay=1, d_board=1,
+                board_filter=1, compensator_step=1, observer=1)
+# constants of the controllers and the identification
+CP = declare(
+    "CP", a0bar=1, a0p=1, c1=1, kappa1=1, varsigma=1, lam=1, r0=1, rate=1, zs_i=1, zs_q=1, zs_x=1, T=1,
+    amp=1, margin=1, du_chk=1, a_chk=1, b0_chk=1, xb0=1, ib0=1, qb0=1,
+)
+# the board's memory: rings of u, u* and the DAC command (u* after the prefilter), the last u,
+# q_h_hat, the last applied u* (its derivative without a filter model), the sample counter
+CT = declare("CT", u=RING, u_star=RING, cmd=RING, u_prev=1, qh_hat=1, us_f_prev=1, k=1)
+# the estimates in use and their nominal values (scales of the regressors), SI
+E = declare("E", alpha=1, beta=1, gamma=1, kq=1, q0=1, b0bar=1)
+# the reduced model (24): x1 [m], exp(-a0bar' T); the previous corrected charge for W(s) q [C];
+# the low-passed charge deviation [C] and its exp(-w_d T)
+RED = declare("RED", x1=1, phi=1, q_prev=1, d_lp=1, phi_d=1)
+# the board's filter model: offsets of the filter for u*, for u, of (C A, C B); the blocks follow
+BF = declare("BF", o_us=1, o_u=1, o_d=1)
+# the estimators of (alpha, beta, gamma), (K_q, q0), (b0bar, displacement offset)
+RH, RK, RB = rls.layout(3), rls.layout(2), rls.layout(2)
+
+# what the board reports each sample: the log signals it knows, then the bias-corrected position
+BOARD_SIGNALS = (
+    "xh_x1", "xh_x2", "xh_qh", "xh_x1b", "xh_qb", "xh_ib", "u", "du", "u_star", "du_star", "qh_hat",
+    "x_reduced", "s1", "z1", "effect_hat", "u_cmd", "alpha_hat", "beta_hat", "gamma_hat", "kq_hat",
+    "q0_hat", "b0bar_hat", "beta_iss_hat", "projection", "P_norm_hyst", "P_norm_kq", "P_norm_b0bar",
+    "m2_hyst", "m2_kq", "m2_b0bar",
+)
+OUT = declare("OUT", **{name: 1 for name in BOARD_SIGNALS}, x_corrected=1)
+N_BOARD_SIGNALS = len(BOARD_SIGNALS)
+# log column of each reported signal (numba freezes a global array)
+OUT_COLUMNS = np.array([COL[name] for name in BOARD_SIGNALS], dtype=np.int64)
+
+Board = namedtuple("Board", "flags cp ctrl est est_nom Rh Rk Rb O WM red BF PF DE out")
+# what board_step reads once per call rather than per sample
+BoardConstants = namedtuple(
+    "BoardConstants",
+    "T Ls Lu o_d have_filter inv_zs inv_zq inv_zx inv_a0bar inv_a0p inv_amp pf_mode de_mode "
+    "use_iss use_hc identify delay d_board board_filter compensator_step observer",
+)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BoardDesign:
+    """Everything the board is built from (SI). ``initial``/``nominal``: estimates by the names of
+    ``E`` (nominal: the regressors' scales; its q0 the charge scale)."""
+
+    T: float                    # sample period [s]
+    a0bar: float                # nominal mechanics (6) [1/s^2], [1/s]
+    a1: float
+    a0bar_prime: float          # sqrt(a0bar) of the reduced model (24) [1/s]
+    c1: float                   # ISS gains (25) [1/s], [1/(s V^2)]
+    kappa1: float
+    varsigma: float             # lower bound of beta_hat (section 9) [m/(s V)]
+    forgetting: float           # Table 2: lambda [1/s], R0 [-], P0 [-]
+    R0: float
+    P0: float
+    rate: float                 # identification rate relative to the sample rate [-]
+    zs_i: float                 # regressor scales: current [A], charge [C], displacement [m]
+    zs_q: float
+    zs_x: float
+    amp_gain: float             # the amplifier's nominal gain [V/V]
+    observer: ObserverDesign
+    xh0: np.ndarray             # the observer's initial estimate (XH order)
+    q_meas0: float              # the measured charge at the start [C]
+    disturbance_bandwidth_hz: float   # of the charge deviation driving the reduced model
+    filter_model: ContinuousLTI  # the board's model of drive + anti-aliasing filters, unit gain
+    initial: dict[str, float]
+    nominal: dict[str, float]
+    PF: np.ndarray               # the augmented model's prefilter and effect estimator blocks
+    DE: np.ndarray
+    use_iss: bool
+    use_hc: bool
+    identify: bool
+    delay: int                   # computation delay [samples]
+    d_board: int = 0             # the board's model of an extra loop delay [samples]
+    margin: float = 0.01         # gamma/alpha >= (1 + margin) beta in the projection
+
+    def pack(self) -> Board:
+        """The board's blocks at the start of a run."""
+        xh = XH.unpack(np.asarray(self.xh0, dtype=float))
+        o = self.observer
+        cp = CP.pack(
+            a0bar=self.a0bar, a0p=self.a0bar_prime, c1=self.c1, kappa1=self.kappa1, varsigma=self.varsigma,
+            lam=self.forgetting, r0=self.R0, rate=self.rate, zs_i=self.zs_i, zs_q=self.zs_q, zs_x=self.zs_x,
+            T=self.T, amp=self.amp_gain, margin=self.margin, du_chk=o.du_chk, a_chk=o.a_chk, b0_chk=o.b0bar_chk,
+            xb0=xh["x1b"], ib0=xh["ib"], qb0=xh["qb"],
+        )
+        est, nom = E.pack(**self.initial), E.pack(**self.nominal)
+        lo, hi = THETA_BOX
+        Rh = rls.pack(np.ones(3), self.P0, [lo] * 3, [hi] * 3, nom[[E.alpha, E.beta, E.gamma]])
+        Rk = rls.pack([1.0, est[E.q0] / self.zs_q], self.P0, [lo, -np.inf], [hi, np.inf], nom[[E.kq, E.q0]])
+        Rb = rls.pack([1.0, 0.0], self.P0, [lo, -np.inf], [hi, np.inf], [nom[E.b0bar], 1.0])
+        Aw, Bw = state_space(self.a0bar, self.a1, 1.0)
+        red = RED.pack(phi=math.exp(-self.a0bar_prime * self.T), q_prev=float(self.q_meas0 - xh["qb"]),
+                       phi_d=math.exp(-2 * math.pi * self.disturbance_bandwidth_hz * self.T))
+        flags = np.array(FLAGS.pack(use_iss=int(self.use_iss), use_hc=int(self.use_hc), identify=int(self.identify),
+                                    delay=self.delay, d_board=self.d_board, board_filter=1, compensator_step=1,
+                                    observer=1), dtype=np.int64)
+        return Board(
+            flags=flags, cp=cp, ctrl=np.zeros(CT.size), est=est, est_nom=nom, Rh=Rh, Rk=Rk, Rb=Rb,
+            O=pack_observer(o, self.xh0), WM=pack_foh(foh(Aw, Bw, self.T)), red=red,
+            BF=pack_board_filter(self.filter_model, self.T), PF=self.PF, DE=self.DE, out=np.full(OUT.size, np.nan),
+        )
+
+
+def pack_board_filter(sys: ContinuousLTI, T: float) -> np.ndarray:
+    """The board's model of drive + anti-aliasing filters (ZOH at T) as one block.
+
+    ``BF`` then two packed filters (u*, u) and C A, C B, which give the exact derivative of the
+    filtered voltage."""
+    blk = pack_lti(discretize(sys, T, "zoh"))
+    n = sys.order
+    CA = sys.C @ sys.A if n else np.zeros(0)
+    CB = float(sys.C @ sys.B) if n else 0.0
+    o1 = BF.size
+    o2 = o1 + len(blk)
+    od = o2 + len(blk)
+    return np.concatenate([BF.pack(o_us=o1, o_u=o2, o_d=od), blk, blk.copy(), CA, [CB]])
+
+
+def filter_state_indices(F: np.ndarray) -> list[int]:
+    """Indices of the dynamic state of the board filter block (for linearisation)."""
+    out: list[int] = []
+    for field in (BF.o_us, BF.o_u):
+        L = lti_layout(F, int(F[field]))
+        out += list(range(L[5], L[5] + L[0]))
+    return out
+
+
+def state_indices(b: Board) -> dict[str, list[int]]:
+    """The board's dynamic state inside its blocks (for linearisation), by block name."""
+    return {
+        "O": [OB.xh + i for i in range(XH.size)], "red": RED.indices("x1", "d_lp"), "BF": filter_state_indices(b.BF),
+        "ctrl": CT.indices("u", "u_star", "u_prev", "qh_hat", "us_f_prev", "cmd"),
+    }
+
+
+def samples_done(b: Board) -> int:
+    """Samples the board has run."""
+    return int(b.ctrl[CT.k])
+
+
+@njit(cache=True, inline="always")
+def board_derivative(F: np.ndarray, L, od: int, u: float) -> float:
+    """Exact time derivative C (A x + B u) of the board filter block of layout L (its D is 0);
+    (C A, C B) at od."""
+    n, xs = L[0], L[5]
+    y = F[od + n] * u
+    for i in range(n):
+        y += F[od + i] * F[xs + i]
+    return y
+
+
+@njit(cache=True, inline="always")
+def board_constants(b) -> BoardConstants:
+    """What :func:`board_step` reads once per call: filter layouts, reciprocal scales, switches."""
+    cp, fl, F = b.cp, b.flags, b.BF
+    Ls = lti_layout(F, int(F[BF.o_us]))
+    return BoardConstants(
+        cp[CP.T], Ls, lti_layout(F, int(F[BF.o_u])), int(F[BF.o_d]), Ls[0] > 0,
+        # constant scales as reciprocals: multiplications in the loop
+        1.0 / cp[CP.zs_i], 1.0 / cp[CP.zs_q], 1.0 / cp[CP.zs_x], 1.0 / cp[CP.a0bar], 1.0 / cp[CP.a0p], 1.0 / cp[CP.amp],
+        int(b.PF[PF_BLOCK.mode]), int(b.DE[DE_NONE_BLOCK.mode]),
+        fl[FLAGS.use_iss], fl[FLAGS.use_hc], fl[FLAGS.identify], fl[FLAGS.delay], fl[FLAGS.d_board],
+        fl[FLAGS.board_filter], fl[FLAGS.compensator_step], fl[FLAGS.observer],
+    )
+
+
+@njit(cache=True, inline="always")
+def board_command(b, K, k: int) -> float:
+    """The DAC voltage [V] the board commands during sample k: its command of ``delay`` samples
+    before, over the amplifier's gain (0 before the first)."""
+    j = k - K.delay
+    return b.ctrl[CT.cmd + j % RING] * K.inv_amp if j >= 0 else 0.0
+
+
+@njit(cache=True, inline="always")
+def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m: float, q_m: float,
+               full: bool) -> bool:
+    """One sample k of the board (module docstring) from the readings x_m [m], i_m [A], q_m [C] and
+    the reference the controllers aim at, yc [m], dyc [m/s]; soft in [0, 1] phases in the charge
+    constant. Reports into b.out (every signal if ``full``, else only x_corrected). False if
+    u* left the physical range (|u*| >= DIVERGED_VOLTS or not finite): nothing is committed."""
+    cp, ctrl, est, est_nom, O, WM, red, BFb, out = b.cp, b.ctrl, b.est, b.est_nom, b.O, b.WM, b.red, b.BF, b.out
+    Rh, Rk, Rb = b.Rh, b.Rk, b.Rb
+    T = K.T
+    u_prev = ctrl[CT.u_prev]
+    qh_hat = ctrl[CT.qh_hat]
+    us_f_prev = ctrl[CT.us_f_prev]
+    # ---- parameter estimates in use (SI), map (16) ----
+    alpha, beta, gamma = est[E.alpha], est[E.beta], est[E.gamma]
+    a_h = alpha
+    inv_alpha = 1.0 / alpha
+    b_h = (gamma - alpha * beta) * inv_alpha
+    c_h = gamma * inv_alpha
+    kq_h = est[E.kq]
+    b0_h = est[E.b0bar]
+    beta_iss = b0_h * kq_h * K.inv_a0p
+    # ---- what the actuator saw over the last sample (after the computation delay) ----
+    j = k - 1 - K.delay - K.d_board
+    ia = j % RING
+    u_app = ctrl[CT.u + ia] if j >= 0 else 0.0
+    us_app = ctrl[CT.u_star + ia] if j >= 0 else 0.0
+    # the voltage the actuator and sensors respond to: the board's own output passed
+    # through its model of the hardware filters (drive + anti-aliasing), so regressors,
+    # observer input and charge deviation line up in time with the measurements
+    if K.board_filter:
+        lti_step(BFb, K.Ls, us_app, us_app)
+    u_f = u_app   # u filtered is the ISS's (its charge deviation), the feedforward needs u* only
+    if K.use_iss:
+        if K.board_filter:
+            lti_step(BFb, K.Lu, u_app, u_app)
+        if K.have_filter:
+            u_f = lti_output(BFb, K.Lu, u_app)
+    if K.have_filter:
+        us_f = lti_output(BFb, K.Ls, us_app)
+        dus_f = board_derivative(BFb, K.Ls, K.o_d, us_app)
+    else:
+        us_f = us_app
+        dus_f = (us_app - us_f_prev) / T
+    us_f_prev = us_app
+    # ---- online identification, section 6 ----
+    # sensor biases for identification: from the quiet segment, extrapolated (the
+    # observer's bias states depend on the very estimates being identified)
+    i_corr = i_m - cp[CP.ib0]
+    q_corr = q_m - (cp[CP.qb0] + cp[CP.ib0] * k * T)
+    # W(s) q by exact FOH of the nominal mechanics: the b0bar regressor, and the board's
+    # model displacement b0bar W(s) q against which the effect estimator sees the residual
+    if K.identify or K.de_mode > 0:
+        foh_step2(WM, 0, red[RED.q_prev], q_corr)
+        red[RED.q_prev] = q_corr
+    # the commanded reference: the scan y_r, or with an augmented model y_r through its
+    # reference filter (inverse creep, notch) and ahead by the delays it knows
+    yr_k, dyr_k = yc, dyc
+    x_fx = 0.0
+    if K.de_mode > 0:
+        r_x = x_m - cp[CP.xb0] - b0_h * WM[FOH2.x1]
+        x_fx, d_pred, dd_pred = effect_estimate(b.DE, r_x, us_f, k * T, T)
+        if K.de_mode == DE_CREEP:
+            x_fx *= b0_h * kq_h * K.inv_a0bar   # creep model: volts of the static gain -> m
+        else:
+            # disturbance: the controllers track y_r minus its prediction at the actuator
+            yr_k -= d_pred
+            dyr_k -= dd_pred
+    if K.identify:
+        dt = cp[CP.rate] * T
+        adu = abs(dus_f)
+        # regressors of (alpha, beta, gamma), (K_q, q0), (b0bar, offset), each over its scale
+        Rh[RH.phi] = -q_corr * adu * est_nom[E.alpha] * K.inv_zs
+        Rh[RH.phi + 1] = dus_f * est_nom[E.beta] * K.inv_zs
+        Rh[RH.phi + 2] = adu * us_f * est_nom[E.gamma] * K.inv_zs
+        eps, m2h = rls_step(Rh, RH, i_corr * K.inv_zs, dt, cp[CP.lam], cp[CP.r0])
+        hit = project_box(Rh, RH, 0, 3)
+        hit = project_hysteresis(Rh, RH, cp[CP.margin]) or hit
+        Rk[RK.phi] = us_f * est_nom[E.kq] * K.inv_zq
+        Rk[RK.phi + 1] = est_nom[E.q0] * K.inv_zq
+        eps, m2k = rls_step(Rk, RK, q_corr * K.inv_zq, dt, cp[CP.lam], cp[CP.r0])
+        hit = project_box(Rk, RK, 0, 1) or hit
+        # b0bar from x1 = b0bar W(s) q (minus the augmented model's effect displacement)
+        Rb[RB.phi] = WM[FOH2.x1] * est_nom[E.b0bar] * K.inv_zx
+        Rb[RB.phi + 1] = 1.0  # slow displacement offset (bias walk since the quiet segment)
+        eps, m2b = rls_step(Rb, RB, (x_m - cp[CP.xb0] - x_fx) * K.inv_zx, dt, cp[CP.lam], cp[CP.r0])
+        hit = project_box(Rb, RB, 0, 1) or hit
+        # beta_hat >= varsigma (section 9): b0bar K_q / a0bar' >= varsigma
+        bmin = cp[CP.varsigma] * cp[CP.a0p] / (Rk[RK.theta] * est_nom[E.kq])
+        if Rb[RB.theta] * est_nom[E.b0bar] < bmin:
+            Rb[RB.theta] = bmin / est_nom[E.b0bar]
+            hit = True
+        est[E.alpha] = Rh[RH.theta] * est_nom[E.alpha]
+        est[E.beta] = Rh[RH.theta + 1] * est_nom[E.beta]
+        est[E.gamma] = Rh[RH.theta + 2] * est_nom[E.gamma]
+        est[E.kq] = Rk[RK.theta] * est_nom[E.kq]
+        est[E.q0] = Rk[RK.theta + 1] * est_nom[E.q0]
+        est[E.b0bar] = Rb[RB.theta] * est_nom[E.b0bar]
+        if full:
+            out[OUT.projection] = 1.0 if hit else 0.0
+            out[OUT.P_norm_hyst] = p_norm(Rh, RH)
+            out[OUT.P_norm_kq] = p_norm(Rk, RK)
+            out[OUT.P_norm_b0bar] = p_norm(Rb, RB)
+            out[OUT.m2_hyst] = m2h
+            out[OUT.m2_kq] = m2k
+            out[OUT.m2_b0bar] = m2b
+    # ---- controller ----
+    g = static_gain(b0_h, kq_h, cp[CP.a0bar])
+    # (22) with the identified constant: c u + q_h ~ K_q u + q0. With compensation,
+    # (27) makes the charge K_q u through the origin, so q0 is not used there.
+    # soft start: the constant is phased in with the reference's ramp from rest, so the
+    # first sample does not step the voltage (that current spike would clip the ADC)
+    q0 = 0.0 if K.use_hc else est[E.q0] * soft
+    if K.use_iss:
+        # reduced model (24), driven by the charge estimate (updated below)
+        x_red = red[RED.x1]
+        u, du, s1, z1 = iss_law(x_red, O[OB.xh + XH.x2], yr_k, dyr_k, cp[CP.a0p],
+                                max(beta_iss, cp[CP.varsigma]), cp[CP.varsigma], cp[CP.c1], cp[CP.kappa1])
+        u -= q0 / kq_h
+    else:
+        if K.use_hc:
+            u, du = feedforward(yr_k, dyr_k, g)
+        else:
+            # charge from integrated current has an unknown constant: q = K_q u + q0
+            u, du = feedforward(yr_k - b0_h * K.inv_a0bar * q0, dyr_k, g)
+        s1 = 0.0
+        z1 = 0.0
+        x_red = 0.0
+    # ---- hysteresis compensation (27), (29)-(31) ----
+    if K.use_hc:
+        if K.compensator_step:
+            qh_hat = qh_hat_step(qh_hat, u_prev, u, du, a_h, b_h, c_h, kq_h)
+        u_star, du_star = compensate(u, du, qh_hat, a_h, b_h, c_h, kq_h)
+    else:
+        u_star, du_star = u, du
+    if not (math.isfinite(u_star) and abs(u_star) < DIVERGED_VOLTS):
+        out[OUT.u_star] = u_star
+        return False
+    # ---- augmented model: actuator lead after the compensator ----
+    u_cmd = u_star
+    if K.pf_mode == PF_AFTER_HC:
+        u_cmd = prefilter(b.PF, u_star)
+    u_prev = u
+    ctrl[CT.u + k % RING] = u
+    ctrl[CT.u_star + k % RING] = u_star
+    ctrl[CT.cmd + k % RING] = u_cmd
+    # ---- reduced model for the next sample (exact ZOH over T) ----
+    if K.use_iss:
+        phi_r = red[RED.phi]
+        # charge over the next sample: K_q u plus the observer's deviation from K_q u,
+        # low-passed: its high-frequency part is mostly the misalignment of u with the
+        # filtered, delayed charge, not hysteresis
+        d_hat = c_h * us_f + O[OB.xh + XH.qh] - (kq_h * u_f + q0)
+        red[RED.d_lp] += (1.0 - red[RED.phi_d]) * (d_hat - red[RED.d_lp])
+        q_est = kq_h * u + q0 + red[RED.d_lp]
+        red[RED.x1] = phi_r * red[RED.x1] + (1.0 - phi_r) * (b0_h * K.inv_a0bar) * q_est
+    # ---- report what is known at t_k ----
+    if full:
+        out[OUT.xh_x1] = O[OB.xh + XH.x1]
+        out[OUT.xh_x2] = O[OB.xh + XH.x2]
+        out[OUT.xh_qh] = O[OB.xh + XH.qh]
+        out[OUT.xh_x1b] = O[OB.xh + XH.x1b]
+        out[OUT.xh_qb] = O[OB.xh + XH.qb]
+        out[OUT.xh_ib] = O[OB.xh + XH.ib]
+        out[OUT.u] = u
+        out[OUT.du] = du
+        out[OUT.u_star] = u_star
+        out[OUT.du_star] = du_star
+        out[OUT.qh_hat] = qh_hat
+        out[OUT.x_reduced] = x_red
+        out[OUT.s1] = s1
+        out[OUT.z1] = z1
+        out[OUT.effect_hat] = x_fx
+        out[OUT.u_cmd] = u_cmd
+        out[OUT.alpha_hat] = est[E.alpha]
+        out[OUT.beta_hat] = est[E.beta]
+        out[OUT.gamma_hat] = est[E.gamma]
+        out[OUT.kq_hat] = est[E.kq]
+        out[OUT.q0_hat] = est[E.q0]
+        out[OUT.b0bar_hat] = est[E.b0bar]
+        out[OUT.beta_iss_hat] = beta_iss
+    out[OUT.x_corrected] = x_m - O[OB.xh + XH.x1b]
+    # ---- observer (20): uses y_k and the voltage applied over the last sample ----
+    if K.observer:
+        observer_step(O, x_m, q_m, us_f, dus_f, b0_h, a_h, b_h, c_h, cp[CP.b0_chk], cp[CP.a_chk], cp[CP.du_chk])
+    ctrl[CT.u_prev] = u_prev
+    ctrl[CT.qh_hat] = qh_hat
+    ctrl[CT.us_f_prev] = us_f_prev
+    ctrl[CT.k] = k + 1
+    return True
