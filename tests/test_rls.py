@@ -2,7 +2,9 @@
 
 import numpy as np
 
-from piezorun.control.rls import offsets, pack, p_norm, project_box, project_hysteresis, rls_step
+import pytest
+
+from piezorun.control.rls import layout, pack, p_norm, project_box, project_hysteresis, rls_step
 
 SCALE = np.array([0.0396, 0.432e-6, 2.06e-8])
 
@@ -14,14 +16,16 @@ def _block(theta0, p0, lo=None, hi=None, scale=None):
     return pack(theta0, p0, lo, hi, np.ones(n) if scale is None else scale)
 
 
+def _L(R):
+    return layout(int(R[0]))
+
+
 def _set_phi(R, phi):
-    n, _, _, o_phi, _, _, _, _ = offsets(R)
-    R[o_phi:o_phi + n] = phi
+    R[_L(R).span("phi")] = phi
 
 
 def _theta(R):
-    n, th, *_ = offsets(R)
-    return R[th:th + n]
+    return R[_L(R).span("theta")]
 
 
 def test_converges_on_noiseless_data():
@@ -31,7 +35,7 @@ def test_converges_on_noiseless_data():
     for _ in range(20000):
         phi = rng.standard_normal(3)
         _set_phi(R, phi)
-        rls_step(R, float(true @ phi), 1e-2, 0.1, 1e4)
+        rls_step(R, _L(R), float(true @ phi), 1e-2, 0.1, 1e4)
     np.testing.assert_allclose(_theta(R), true, rtol=1e-6)
 
 
@@ -39,9 +43,9 @@ def test_covariance_bound_stops_growth():
     R = _block(np.zeros(2), 10.0)
     for _ in range(5000):
         _set_phi(R, np.zeros(2))
-        rls_step(R, 0.0, 1e-2, 5.0, 50.0)  # no excitation: P grows by forgetting
-    assert p_norm(R) <= 50.0 * (1 + 5.0 * 1e-2) + 1e-9
-    assert p_norm(R) > 49.0
+        rls_step(R, _L(R), 0.0, 1e-2, 5.0, 50.0)  # no excitation: P grows by forgetting
+    assert p_norm(R, _L(R)) <= 50.0 * (1 + 5.0 * 1e-2) + 1e-9
+    assert p_norm(R, _L(R)) > 49.0
 
 
 def test_projection_engages_when_noise_pushes_out_of_bounds():
@@ -53,9 +57,9 @@ def test_projection_engages_when_noise_pushes_out_of_bounds():
     for _ in range(5000):
         phi = rng.standard_normal(3)
         _set_phi(R, phi)
-        rls_step(R, float(np.ones(3) @ phi) + 20.0 * rng.standard_normal(), 1e-1, 0.5, 1e4)
-        hit = project_box(R, 0, 3)
-        hit = project_hysteresis(R, 0.01) or hit
+        rls_step(R, _L(R), float(np.ones(3) @ phi) + 20.0 * rng.standard_normal(), 1e-1, 0.5, 1e4)
+        hit = project_box(R, _L(R), 0, 3)
+        hit = project_hysteresis(R, _L(R), 0.01) or hit
         hits += hit
         th = _theta(R)
         assert np.all(th >= lo) and np.all(th <= hi)
@@ -66,5 +70,31 @@ def test_projection_engages_when_noise_pushes_out_of_bounds():
 
 def test_projection_is_inactive_inside():
     R = _block(np.ones(3), 1.0, np.full(3, 0.5), np.full(3, 2.0), SCALE)
-    assert not project_box(R, 0, 3)
-    assert not project_hysteresis(R, 0.01)
+    assert not project_box(R, _L(R), 0, 3)
+    assert not project_hysteresis(R, _L(R), 0.01)
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_step_is_table_2_in_matrix_form(n):
+    """rls_step against Table 2 written with numpy matrices (one Euler step), to 1e-12."""
+    rng = np.random.default_rng(n)
+    L = layout(n)
+    A = rng.standard_normal((n, n))
+    P0 = A @ A.T + np.eye(n)
+    R = pack(rng.standard_normal(n), 1.0, np.full(n, -np.inf), np.full(n, np.inf), np.ones(n))
+    R[L.span("P")] = P0.ravel()
+    for r0 in (1e6, 1e-3):   # covariance update on, and held by the bound R0
+        Rc = R.copy()
+        phi = rng.standard_normal(n)
+        Rc[L.span("phi")] = phi
+        th, P = Rc[L.span("theta")].copy(), P0.copy()
+        z, dt, lam = 0.7, 1e-2, 0.3
+        m2 = 1.0 + phi @ P @ phi
+        eps = (z - th @ phi) / m2
+        th_new = th + dt * P @ phi * eps
+        P_new = P + dt * (lam * P - np.outer(P @ phi, P @ phi) / m2) if np.linalg.norm(P) <= r0 else P
+        e, m = rls_step(Rc, L, z, dt, lam, r0)
+        assert e == pytest.approx(eps, rel=1e-12) and m == pytest.approx(m2, rel=1e-12)
+        np.testing.assert_allclose(Rc[L.span("theta")], th_new, rtol=1e-12)
+        np.testing.assert_allclose(Rc[L.span("P")].reshape(n, n), P_new, rtol=1e-12)
+        assert p_norm(Rc, L) == pytest.approx(np.linalg.norm(P_new), rel=1e-12)

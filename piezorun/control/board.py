@@ -182,8 +182,9 @@ def state_indices(b: Board) -> dict[str, list[int]]:
     }
 
 
-def samples_done(b: Board) -> int:
-    """Samples the board has run."""
+@njit(cache=True, inline="always")
+def samples_done(b) -> int:
+    """Samples the board has run (its clock: the index of its next sample)."""
     return int(b.ctrl[CT.k])
 
 

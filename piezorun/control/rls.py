@@ -12,6 +12,7 @@ estimate additionally keeps gamma/alpha > beta (an affine constraint on theta).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -20,6 +21,7 @@ from numba import njit
 from ..layout import declare
 
 
+@functools.cache   # one class per n: numba compiles a kernel once per layout type
 def layout(n: int):
     """Declared block of an n-parameter estimator: n, theta (scaled by ``scale``), P, the regressor
     phi, P phi (scratch), the box [lo, hi] of the scaled theta, the scale."""

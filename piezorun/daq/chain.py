@@ -37,6 +37,10 @@ from .sensors import disturbance
 REC = declare("REC", **{sig.name: 1 for sig in CHAIN})
 N_SIG = REC.size
 SIGNALS = tuple((sig.name, sig.unit) for sig in CHAIN)
+# the record's rows under their older names (readers of record arrays: tests/test_plant_effect.py)
+(SIG_X1, SIG_X2, SIG_Q, SIG_QH, SIG_I, SIG_UACT, SIG_VX, SIG_VI, SIG_YX, SIG_YI, SIG_ADCX, SIG_ADCI, SIG_XFX) = (
+    REC.x1, REC.x2, REC.q, REC.qh, REC.i, REC.u_act, REC.v_interferometer, REC.v_current, REC.v_interferometer_aa,
+    REC.v_current_aa, REC.adc_interferometer, REC.adc_current, REC.x_effect)
 
 # The packed chain array: constants, the state scalars, the mechanics block, the record, then the
 # filter and effects blocks (their sizes depend on the config) at the offsets stored in o_*.

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 from collections import namedtuple
 
-from ..control.board import N_BOARD_SIGNALS, OUT, OUT_COLUMNS, board_command, board_constants, board_step
+from ..control.board import (N_BOARD_SIGNALS, OUT, OUT_COLUMNS, board_command, board_constants, board_step,
+                             samples_done)
 from ..daq.chain import CH, MEAS, N_SIG, REC, chain_sample, dac_output, diverged, measure
 from ..jit import loop_kernel
 from ..layout import declare
@@ -28,13 +29,12 @@ Reference = namedtuple("Reference", "yr dyr yc dyc soft x1b_true ib_true")
 
 
 @loop_kernel
-def closed_loop(board, F, ex, ei, ed, ref, meas, log, k0, d_plant, log_all):
+def closed_loop(board, F, ex, ei, ed, ref, meas, log, d_plant, log_all):
     """Run the loop over len(ref.yr) samples; returns the sample index where it diverged, or -1.
 
     board: the board's blocks (control/board.Board); F the simulated hardware (daq/chain.CH), ex,
     ei, ed its sensor errors and displacement disturbance on the plant grid; meas the DAQ's
-    readings (MEAS), carried over from the quiet segment; k0 the index of the first sample (the
-    board's count, control/board.samples_done); d_plant the truth plant's extra loop
+    readings (MEAS), carried over from the quiet segment; d_plant the truth plant's extra loop
     delay [samples]; log_all 0: only the tracking errors, and every signal in the last row (for
     sweeps that need the RMS and the final estimates).
     Row 0's chain record (truth at t_k0) is F's record of the previous sample, so a run continued
@@ -44,6 +44,7 @@ def closed_loop(board, F, ex, ei, ed, ref, meas, log, k0, d_plant, log_all):
     out = board.out
     every = log_all != 0
     n = ref.yr.shape[0]
+    k0 = samples_done(board)
     # the chain's record is the log's first N_SIG columns (piezorun/signals.py)
     if n > 0 and (every or n == 1):
         for j in range(N_SIG):

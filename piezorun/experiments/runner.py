@@ -154,8 +154,7 @@ class Loop:
         sl = slice(k0, k0 + n)
         rows = a["log"][sl] if log is None else log[:n]
         ref = Reference(a["yr"][sl], a["dyr"][sl], a["yc"][sl], a["dyc"][sl], a["soft"][sl], a["xb"][sl], a["ib"][sl])
-        kf = closed_loop(self.board, a["CH"], a["ex"], a["ei"], a["ed"], ref, a["meas"], rows, k0,
-                         a["d_plant"], a["log_all"])
+        kf = closed_loop(self.board, a["CH"], a["ex"], a["ei"], a["ed"], ref, a["meas"], rows, a["d_plant"], a["log_all"])
         return -1 if kf < 0 else k0 + kf
 
 
