@@ -41,10 +41,15 @@ def poles(cfg):
 
 
 def test_linearised_loop_is_stable_at_the_configured_rate(poles):
-    """No pole outside the unit circle; the marginal ones (|p| = 1: absolute charge offset,
-    unused compensator state) are common to every scenario."""
+    """One pole on the unit circle (the absolute charge offset: a constant on the integrated
+    charge, which the observer's charge bias takes up), every other strictly inside. The state is
+    what each scenario's switches use (control/board.state_indices): unused state (the reduced
+    model without ISS, q_h_hat without compensation) had added poles at 1 of no meaning; measured
+    here, the next largest |p| is 1 - 2.6e-6 in every scenario."""
     for name, p in poles.items():
-        assert np.max(np.abs(p)) < 1 + 1e-6, name
+        a = np.sort(np.abs(p))[::-1]
+        assert abs(a[0] - 1) < 1e-7, name
+        assert a[1] < 1 - 1e-6, name
 
 
 def test_iss_poles_have_margin(poles):

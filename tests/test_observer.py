@@ -58,3 +58,20 @@ def test_observer_removes_constant_sensor_biases(cfg):
     raw = np.sqrt(np.mean((r.signal("x_meas") - r.signal("x1"))[w] ** 2))
     est = np.sqrt(np.mean((r.signal("xh_x1") - r.signal("x1"))[w] ** 2))
     assert est < 0.15 * raw
+
+
+def test_observer_step_is_20_in_matrix_form(params, design):
+    """observer_step against x <- Phi x + Gam ((B_hat - L D_hat) u2 + L y), L = K + T(t), to 1e-12."""
+    a, b, c = params.abc
+    rng = np.random.default_rng(7)
+    xh = np.array([1e-6, 1e-3, 2e-7, 1e-8, 3e-7, 1e-7])
+    O = ob.pack(design, xh)
+    for _ in range(50):
+        y = np.array([1e-6, 3e-7]) * (1 + 0.1 * rng.standard_normal(2))
+        u, du = rng.uniform(0, 100), rng.normal(0, 900)
+        b0h, ah, bh, ch = params.b0bar * 1.05, a * 0.97, b * 1.02, c * 0.99
+        L = design.K + ob.t_matrix(b0h, design.b0bar_chk, ah, abs(du), design.a_chk, design.du_chk)
+        v = (ob.b_matrix(b0h, bh, ch) - L @ ob.d_matrix(ch)) @ np.array([u, du]) + L @ y
+        xh = design.Phi @ xh + design.Gam @ v
+        ob.observer_step(O, y[0], y[1], u, du, b0h, ah, bh, ch, design.b0bar_chk, design.a_chk, design.du_chk)
+        np.testing.assert_allclose(O[ob.OB.span("xh")], xh, rtol=1e-12, atol=1e-12 * np.abs(xh).max())

@@ -165,20 +165,26 @@ def pack_board_filter(sys: ContinuousLTI, T: float) -> np.ndarray:
     return np.concatenate([BF.pack(o_us=o1, o_u=o2, o_d=od), blk, blk.copy(), CA, [CB]])
 
 
-def filter_state_indices(F: np.ndarray) -> list[int]:
-    """Indices of the dynamic state of the board filter block (for linearisation)."""
+def filter_state_indices(F: np.ndarray, fields=(BF.o_us, BF.o_u)) -> list[int]:
+    """Indices of the dynamic state of the board filter block's filters at ``fields`` (for linearisation)."""
     out: list[int] = []
-    for field in (BF.o_us, BF.o_u):
+    for field in fields:
         L = lti_layout(F, int(F[field]))
         out += list(range(L[5], L[5] + L[0]))
     return out
 
 
 def state_indices(b: Board) -> dict[str, list[int]]:
-    """The board's dynamic state inside its blocks (for linearisation), by block name."""
+    """The board's dynamic state inside its blocks (for linearisation), by block name: the state its
+    switches use (the reduced model and the filter of u only with ISS, q_h_hat and the last u only
+    with compensation;
+    a state the step never reads nor moves would add a pole at 1 of no meaning)."""
+    use_iss, use_hc = b.flags[FLAGS.use_iss] != 0, b.flags[FLAGS.use_hc] != 0
+    ctrl = ["u", "u_star", "us_f_prev", "cmd"] + (["u_prev", "qh_hat"] if use_hc else [])
     return {
-        "O": [OB.xh + i for i in range(XH.size)], "red": RED.indices("x1", "d_lp"), "BF": filter_state_indices(b.BF),
-        "ctrl": CT.indices("u", "u_star", "u_prev", "qh_hat", "us_f_prev", "cmd"),
+        "O": [OB.xh + i for i in range(XH.size)], "red": RED.indices("x1", "d_lp") if use_iss else [],
+        "BF": filter_state_indices(b.BF, (BF.o_us, BF.o_u) if use_iss else (BF.o_us,)),
+        "ctrl": CT.indices(*ctrl),
     }
 
 
