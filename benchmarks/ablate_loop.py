@@ -2,12 +2,13 @@
 
     python benchmarks/ablate_loop.py [--scenarios ff_hc,iss_hc]
 
-Each variant is the source of experiments/loop.py with one kernel call taken out (text
-substitution, compiled with the same options as the loop). All variants of all scenarios are
-prepared first and advanced in interleaved 10 000-sample chunks; the best chunk of each is
-reported in ns/sample, so a contended moment of this shared machine hits every variant alike.
-A removed block's cost is its difference to `base` (marginal: the rest of the sample may overlap
-part of it, and without it the data differ).
+The board's blocks are switched off through its own switches (control/board.FLAGS: identify,
+board_filter, compensator_step, observer); 'no chain' is the sample loop rebuilt here from the same
+blocks (board_step, DAC, log) with the chain replaced by a stand-in reading. All variants of all
+scenarios are prepared first and advanced in interleaved 10 000-sample chunks; the best chunk of
+each is reported in ns/sample, so a contended moment of this shared machine hits every variant
+alike. A removed block's cost is its difference to `base` (marginal: the rest of the sample may
+overlap part of it, and without it the data differ).
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-import types
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -24,37 +24,46 @@ sys.path.insert(0, str(ROOT))
 from numba import njit  # noqa: E402
 
 from piezorun import config  # noqa: E402
-from piezorun.experiments import loop as loop_module  # noqa: E402
+from piezorun.control.board import (FLAGS, N_BOARD_SIGNALS, OUT, OUT_COLUMNS, board_command,  # noqa: E402
+                                    board_constants, board_step, samples_done)
+from piezorun.daq.chain import MEAS, dac_output, measure  # noqa: E402
 from piezorun.experiments import runner  # noqa: E402
+from piezorun.experiments.loop import LC  # noqa: E402
 from piezorun.experiments.scenarios import TABLE4  # noqa: E402
 from piezorun.jit import _OPTIONS  # noqa: E402
 
-VARIANTS: dict[str, list[tuple[str, str]]] = {
-    "base": [],
-    "no chain": [("        ax_, ai_ = chain_sample(k, v_dac, CH, ex, ei, ed)\n",
-                  "        ax_, ai_ = v_dac * 0.1, v_dac * 0.01\n")],
-    "no identification": [("        if identify:\n            dt = cp[CP_RATE] * T", "        if identify > 1:\n            dt = cp[CP_RATE] * T")],
-    "no board filter": [("        lti_step(BF, Ls, us_app, us_app)\n", ""),
-                        ("            lti_step(BF, Lu, u_app, u_app)\n", "            pass\n")],
-    "no compensator step": [("            qh_hat = qh_hat_step(qh_hat, u_prev, u, du, a_h, b_h, c_h, kq_h)\n", "")],
-    "no observer": [("        observer_step(O, x_m, q_m, us_f, dus_f, b0_h, a_h, b_h, c_h, cp[CP_B0CHK], cp[CP_ACHK], cp[CP_DUCHK])\n", "")],
+
+def _loop_without_chain(board, F, ex, ei, ed, ref, meas, log, d_plant, log_all):
+    """experiments/loop.closed_loop with the chain's sample replaced by a reading of the DAC output."""
+    K = board_constants(board)
+    out = board.out
+    every = log_all != 0
+    n = ref.yr.shape[0]
+    k0 = samples_done(board)
+    for kk in range(n):
+        k = k0 + kk
+        full = every or kk == n - 1
+        x_m, i_m, q_m = meas[MEAS.x], meas[MEAS.i], meas[MEAS.q]
+        if not board_step(board, K, k, ref.yc[kk], ref.dyc[kk], ref.soft[kk], x_m, i_m, q_m, full):
+            return kk
+        if full:
+            for j in range(N_BOARD_SIGNALS):
+                log[kk, OUT_COLUMNS[j]] = out[j]
+        log[kk, LC.error_measured] = out[OUT.x_corrected] - ref.yr[kk]
+        v_dac = dac_output(F, board_command(board, K, k - d_plant))
+        measure(F, meas, v_dac * 0.1, v_dac * 0.01)
+    return -1
+
+
+# variant -> board switches turned off (or the loop without the chain)
+VARIANTS: dict[str, tuple[str, ...]] = {
+    "base": (),
+    "no chain": (),
+    "no identification": ("identify",),
+    "no board filter": ("board_filter",),
+    "no compensator step": ("compensator_step",),
+    "no observer": ("observer",),
 }
-
-
-def variant(subs: list[tuple[str, str]]):
-    """closed_loop compiled from loop.py with the substitutions applied (not cached)."""
-    src = Path(loop_module.__file__).read_text()
-    for old, new in subs:
-        if old not in src:
-            raise SystemExit(f"ablate_loop.py: the loop no longer contains {old.strip()!r}; update VARIANTS")
-        src = src.replace(old, new)
-    src = src.replace("@loop_kernel\ndef closed_loop", "def closed_loop")
-    src = src.replace('@njit(cache=True, inline="always")', '@njit(inline="always")')
-    mod = types.ModuleType("piezorun.experiments._ablated")
-    mod.__package__ = "piezorun.experiments"
-    exec(compile(src, "<ablated loop>", "exec"), mod.__dict__)
-    opts = {k: v for k, v in _OPTIONS.items() if k != "cache"}
-    return njit(**opts)(mod.closed_loop)
 
 
 def main() -> None:
@@ -64,17 +73,27 @@ def main() -> None:
     args = ap.parse_args()
     names = args.scenarios.split(",")
     cfg = config.load(ROOT / "configs" / "table4.toml")
-    kernels = {name: variant(subs) for name, subs in VARIANTS.items()}
-    loops = {(s.name, v): runner.prepare(cfg, s, log_all=False) for s in TABLE4 if s.name in names for v in kernels}
+    opts = {k: v for k, v in _OPTIONS.items() if k != "cache"}
+    no_chain = njit(**opts)(_loop_without_chain)
+    loops = {}
+    for s in TABLE4:
+        if s.name not in names:
+            continue
+        for v, off in VARIANTS.items():
+            lp = runner.prepare(cfg, s, log_all=False)
+            for flag in off:
+                lp.board.flags[getattr(FLAGS, flag)] = 0
+            loops[(s.name, v)] = lp
+    kernel = {v: no_chain if v == "no chain" else runner.closed_loop for v in VARIANTS}
     original = runner.closed_loop
     try:
         for (_, v), lp in loops.items():
-            runner.closed_loop = kernels[v]
+            runner.closed_loop = kernel[v]
             lp.advance(1000)       # compiles
         best = {key: float("inf") for key in loops}
         for _ in range(args.chunks):
             for (s, v), lp in loops.items():
-                runner.closed_loop = kernels[v]
+                runner.closed_loop = kernel[v]
                 t0 = time.perf_counter()
                 lp.advance(10_000)
                 best[(s, v)] = min(best[(s, v)], (time.perf_counter() - t0) / 10_000 * 1e9)
@@ -82,7 +101,7 @@ def main() -> None:
         runner.closed_loop = original
     print("| variant | " + " | ".join(f"{s} [ns/sample]" for s in names) + " |")
     print("|---|" + "---|" * len(names))
-    for v in kernels:
+    for v in VARIANTS:
         print(f"| {v} | " + " | ".join(f"{best[(s, v)]:.0f}" for s in names) + " |")
 
 
