@@ -28,6 +28,11 @@ LAYOUTS = [
     # the reported signals go to the log whole (OUT_COLUMNS); the loop reads x_corrected
     (bd.OUT, {bd: ["OUT"], lp: ["OUT"]}, bd.BOARD_SIGNALS),
     (rls.layout(3), {rls: ["L"], bd: ["RH", "RK", "RB"]}, ()),
+    (rls.HYST, {rls: ["HYST"], bd: ["HYST"]}, ()),
+    (bd.KQ, {bd: ["KQ"]}, ()),
+    # the displacement offset is a nuisance parameter: its regressor and estimate are read only by
+    # rls_step's loops over the whole phi and theta
+    (bd.B0, {bd: ["B0"]}, ("offset",)),
     (ob.OB, {ob: ["OB"], bd: ["OB"]}, ()),
     (ob.XH, {bd: ["XH"]}, ()),
     (ch.CH, {ch: ["CH"], lp: ["CH"]}, ()),

@@ -62,8 +62,12 @@ E = declare("E", alpha=1, beta=1, gamma=1, kq=1, q0=1, b0bar=1)
 RED = declare("RED", x1=1, phi=1, q_prev=1, d_lp=1, phi_d=1)
 # the board's filter model: offsets of the filter for u*, for u, of (C A, C B); the blocks follow
 BF = declare("BF", o_us=1, o_u=1, o_d=1)
-# the estimators of (alpha, beta, gamma), (K_q, q0), (b0bar, displacement offset)
+# the estimators of (alpha, beta, gamma), (K_q, q0), (b0bar, displacement offset), and the
+# components of their theta and phi
 RH, RK, RB = rls.layout(3), rls.layout(2), rls.layout(2)
+HYST = rls.HYST
+KQ = declare("KQ", kq=1, q0=1)
+B0 = declare("B0", b0bar=1, offset=1)
 
 # what the board reports each sample: the log signals it knows, then the bias-corrected position
 BOARD_SIGNALS = (
@@ -300,32 +304,32 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
         dt = cp[CP.rate] * T
         adu = abs(dus_f)
         # regressors of (alpha, beta, gamma), (K_q, q0), (b0bar, offset), each over its scale
-        Rh[RH.phi] = -q_corr * adu * est_nom[E.alpha] * K.inv_zs
-        Rh[RH.phi + 1] = dus_f * est_nom[E.beta] * K.inv_zs
-        Rh[RH.phi + 2] = adu * us_f * est_nom[E.gamma] * K.inv_zs
+        Rh[RH.phi + HYST.alpha] = -q_corr * adu * est_nom[E.alpha] * K.inv_zs
+        Rh[RH.phi + HYST.beta] = dus_f * est_nom[E.beta] * K.inv_zs
+        Rh[RH.phi + HYST.gamma] = adu * us_f * est_nom[E.gamma] * K.inv_zs
         eps, m2h = rls_step(Rh, RH, i_corr * K.inv_zs, dt, cp[CP.lam], cp[CP.r0])
         hit = project_box(Rh, RH, 0, 3)
         hit = project_hysteresis(Rh, RH, cp[CP.margin]) or hit
-        Rk[RK.phi] = us_f * est_nom[E.kq] * K.inv_zq
-        Rk[RK.phi + 1] = est_nom[E.q0] * K.inv_zq
+        Rk[RK.phi + KQ.kq] = us_f * est_nom[E.kq] * K.inv_zq
+        Rk[RK.phi + KQ.q0] = est_nom[E.q0] * K.inv_zq
         eps, m2k = rls_step(Rk, RK, q_corr * K.inv_zq, dt, cp[CP.lam], cp[CP.r0])
         hit = project_box(Rk, RK, 0, 1) or hit
         # b0bar from x1 = b0bar W(s) q (minus the augmented model's effect displacement)
-        Rb[RB.phi] = WM[FOH2.x1] * est_nom[E.b0bar] * K.inv_zx
-        Rb[RB.phi + 1] = 1.0  # slow displacement offset (bias walk since the quiet segment)
+        Rb[RB.phi + B0.b0bar] = WM[FOH2.x1] * est_nom[E.b0bar] * K.inv_zx
+        Rb[RB.phi + B0.offset] = 1.0  # slow displacement offset (bias walk since the quiet segment)
         eps, m2b = rls_step(Rb, RB, (x_m - cp[CP.xb0] - x_fx) * K.inv_zx, dt, cp[CP.lam], cp[CP.r0])
         hit = project_box(Rb, RB, 0, 1) or hit
         # beta_hat >= varsigma (section 9): b0bar K_q / a0bar' >= varsigma
-        bmin = cp[CP.varsigma] * cp[CP.a0p] / (Rk[RK.theta] * est_nom[E.kq])
-        if Rb[RB.theta] * est_nom[E.b0bar] < bmin:
-            Rb[RB.theta] = bmin / est_nom[E.b0bar]
+        bmin = cp[CP.varsigma] * cp[CP.a0p] / (Rk[RK.theta + KQ.kq] * est_nom[E.kq])
+        if Rb[RB.theta + B0.b0bar] * est_nom[E.b0bar] < bmin:
+            Rb[RB.theta + B0.b0bar] = bmin / est_nom[E.b0bar]
             hit = True
-        est[E.alpha] = Rh[RH.theta] * est_nom[E.alpha]
-        est[E.beta] = Rh[RH.theta + 1] * est_nom[E.beta]
-        est[E.gamma] = Rh[RH.theta + 2] * est_nom[E.gamma]
-        est[E.kq] = Rk[RK.theta] * est_nom[E.kq]
-        est[E.q0] = Rk[RK.theta + 1] * est_nom[E.q0]
-        est[E.b0bar] = Rb[RB.theta] * est_nom[E.b0bar]
+        est[E.alpha] = Rh[RH.theta + HYST.alpha] * est_nom[E.alpha]
+        est[E.beta] = Rh[RH.theta + HYST.beta] * est_nom[E.beta]
+        est[E.gamma] = Rh[RH.theta + HYST.gamma] * est_nom[E.gamma]
+        est[E.kq] = Rk[RK.theta + KQ.kq] * est_nom[E.kq]
+        est[E.q0] = Rk[RK.theta + KQ.q0] * est_nom[E.q0]
+        est[E.b0bar] = Rb[RB.theta + B0.b0bar] * est_nom[E.b0bar]
         if full:
             out[OUT.projection] = 1.0 if hit else 0.0
             out[OUT.P_norm_hyst] = p_norm(Rh, RH)

@@ -21,6 +21,10 @@ from numba import njit
 from ..layout import declare
 
 
+# the components of the hysteresis estimator's theta (alpha, beta, gamma over their scales)
+HYST = declare("HYST", alpha=1, beta=1, gamma=1)
+
+
 @functools.cache   # one class per n: numba compiles a kernel once per layout type
 def layout(n: int):
     """Declared block of an n-parameter estimator: n, theta (scaled by ``scale``), P, the regressor
@@ -105,18 +109,19 @@ def project_hysteresis(R: np.ndarray, L, margin: float) -> bool:
     raised, then alpha lowered.
     """
     th, lo, hi, sc = L.theta, L.lo, L.hi, L.scale
-    al = R[th] * R[sc]
-    be = R[th + 1] * R[sc + 1]
-    ga = R[th + 2] * R[sc + 2]
+    ia, ib, ig = HYST.alpha, HYST.beta, HYST.gamma
+    al = R[th + ia] * R[sc + ia]
+    be = R[th + ib] * R[sc + ib]
+    ga = R[th + ig] * R[sc + ig]
     k = 1.0 + margin
     if ga >= k * al * be:
         return False
-    be = max(ga / (k * al), R[lo + 1] * R[sc + 1])
+    be = max(ga / (k * al), R[lo + ib] * R[sc + ib])
     if ga < k * al * be:
-        ga = min(k * al * be, R[hi + 2] * R[sc + 2])
+        ga = min(k * al * be, R[hi + ig] * R[sc + ig])
         if ga < k * al * be:
             al = ga / (k * be)
-    R[th] = al / R[sc]
-    R[th + 1] = be / R[sc + 1]
-    R[th + 2] = ga / R[sc + 2]
+    R[th + ia] = al / R[sc + ia]
+    R[th + ib] = be / R[sc + ib]
+    R[th + ig] = ga / R[sc + ig]
     return True

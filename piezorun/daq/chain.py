@@ -5,9 +5,10 @@ DAC (quantised, zero-order hold) -> reconstruction filter -> amplifier -> stage
 and the measured charge as the running integral of the measured current (section 3),
 so a current bias integrates into a charge ramp.
 
-The kernel :func:`chain_sample` works on one flat array (``ChainModel.pack()``): the
-constants and the state of every block at fixed offsets, owned by the loop. One array per
-call keeps numba's reference counting out of the per-sample loop.
+The kernel :func:`chain_sample` works on one flat array (``ChainModel.pack()``, layout ``CH``):
+the constants and the state of every block, owned by the loop. One array per call keeps numba's
+reference counting out of the per-sample loop. The truth plant's effects beyond the paper's model
+(creep, second mode, disturbance) are plant/truth_effects.py's; this module keeps the DAQ.
 """
 
 from __future__ import annotations
