@@ -280,6 +280,32 @@ def dac_command(model: ChainModel, u: np.ndarray) -> np.ndarray:
     return quantize_array(np.asarray(u, dtype=float) / model.amp_gain, lo, hi, bits)
 
 
+def open_loop(model: ChainModel, F: np.ndarray, v_dac: np.ndarray, errors: SensorErrors) -> dict[str, np.ndarray]:
+    """Drive the chain array F (of ``model``, from sample 0) with DAC outputs v_dac [V]; F keeps the
+    state at the end. The per-sample truth and DAQ signals (``SIGNALS``), ``v_dac`` [V],
+    ``x_meas`` [m], ``i_meas`` [A] and ``q_meas`` [C] (integrated from 0)."""
+    n = len(v_dac)
+    rec = np.empty((n, N_SIG))
+    qmeas = np.empty(n)
+    _open_loop(v_dac, F, errors.x, errors.i, errors.d, rec, qmeas, model.T)
+    out = {name: rec[:, k].copy() for k, (name, _) in enumerate(SIGNALS)}
+    out["v_dac"] = v_dac
+    out["x_meas"] = model.gain_x * out["adc_interferometer"]
+    out["i_meas"] = model.gain_i * out["adc_current"]
+    out["q_meas"] = qmeas
+    return out
+
+
+def readings(x: float, i: float, q: float) -> np.ndarray:
+    """The DAQ's readings block (MEAS): displacement [m], current [A], charge [C]."""
+    return MEAS.pack(x=x, i=i, q=q)
+
+
+def readings_state_indices() -> list[int]:
+    """Indices of the dynamic state of the readings block (for linearisation)."""
+    return MEAS.indices("q", "x", "i")
+
+
 def run_open_loop(cfg: Config, u_cmd: np.ndarray, errors: SensorErrors | None = None) -> dict[str, np.ndarray]:
     """Drive the chain with actuator-voltage commands u_cmd [V] (one per sample).
 
@@ -289,15 +315,6 @@ def run_open_loop(cfg: Config, u_cmd: np.ndarray, errors: SensorErrors | None = 
     model = ChainModel.from_config(cfg)
     n = len(u_cmd)
     errors = errors or SensorErrors.generate(cfg, n)
-    CH = model.pack(StageParams.from_config(cfg).qh0)
-    v = dac_command(model, u_cmd)
-    rec = np.empty((n, N_SIG))
-    qmeas = np.empty(n)
-    _open_loop(v, CH, errors.x, errors.i, errors.d, rec, qmeas, model.T)
-    out = {name: rec[:, k].copy() for k, (name, _) in enumerate(SIGNALS)}
-    out["v_dac"] = v
-    out["x_meas"] = model.gain_x * out["adc_interferometer"]
-    out["i_meas"] = model.gain_i * out["adc_current"]
-    out["q_meas"] = qmeas
+    out = open_loop(model, model.pack(StageParams.from_config(cfg).qh0), dac_command(model, u_cmd), errors)
     out["t"] = np.arange(1, n + 1) * model.T
     return out

@@ -22,7 +22,7 @@ from ..control.board import DIVERGED_VOLTS, Board, BoardDesign, samples_done, st
 from ..control.observer import ObserverDesign, design
 from ..control.reference import scan
 from ..daq.amplifier import drive
-from ..daq.chain import MEAS, REC, ChainModel, SensorErrors, _open_loop, chain_state_indices
+from ..daq.chain import ChainModel, SensorErrors, chain_state_indices, open_loop, readings, readings_state_indices
 from ..daq.filters import butterworth, series
 from ..plant.hysteresis import loop_qh_extremes
 from ..plant.parameters import StageParams, operating_kq
@@ -138,7 +138,7 @@ class Loop:
 
     def state_indices(self) -> dict[str, list[int]]:
         """Block name (a key of ``args``, or of the board's blocks) -> indices of its dynamic state."""
-        return {**state_indices(self.board), "meas": MEAS.indices("q", "x", "i"),
+        return {**state_indices(self.board), "meas": readings_state_indices(),
                 "CH": chain_state_indices(self.args["CH"])}
 
     def block(self, name: str) -> np.ndarray:
@@ -190,11 +190,8 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     CH = model.pack(p.qh0)
 
     # ---- quiet segment, u = 0 ----
-    rec_q = np.empty((n_q, REC.size))
-    qm_q = np.empty(n_q)
-    _open_loop(np.zeros(n_q), CH, errors.x, errors.i, errors.d, rec_q, qm_q, T)
-    x_q = model.gain_x * rec_q[:, REC.adc_interferometer]
-    i_q = model.gain_i * rec_q[:, REC.adc_current]
+    quiet = open_loop(model, CH, np.zeros(n_q), errors)
+    x_q, i_q, qm_q = quiet["x_meas"], quiet["i_meas"], quiet["q_meas"]
     lsb = cfg.daq.adc.lsb
     R = np.diag([
         _variance_floor(x_q, lsb * abs(model.gain_x)) * T,
@@ -229,7 +226,7 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     t_ramp = max(r.offset - r.amplitude, 0.0) / (4 * r.amplitude * r.frequency_hz)
     soft = np.clip(t / t_ramp, 0.0, 1.0) if t_ramp > 0 else np.ones(n)
     log = np.full((n if log_rows is None else min(log_rows, n), N_LOG), np.nan)
-    meas = MEAS.pack(q=qm_q[-1], x=x_q[-1], i=i_q[-1])
+    meas = readings(x_q[-1], i_q[-1], qm_q[-1])
     base = n_q * S
     pe = cfg.plant_effect
     d_plant = pe.actuator_delay if pe is not None and pe.name == "actuator_dynamics" else 0
