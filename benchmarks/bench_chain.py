@@ -88,6 +88,23 @@ NOTES = """
   (frequency and damping, two mode responses on the 4x grid per step) is still the largest part.
 - **Compilation**: IR inlining makes the first compile slower (the cache folder is named by a hash
   of the sources, so a stale kernel is never loaded after an edit or upgrade).
+- **Board restructuring (issue 13, 2026-12-14)**: the loop became board_step -> DAC -> chain -> log
+  on declared block layouts (a Board named tuple of blocks, the board's constants read once per
+  call, its outputs through a report block). Same machine, same evening, contended by other
+  sessions, so only ratios within one run compare. `bench_chain.py` before the change (21:16,
+  machine at 96 % of its best): closed-loop medians ff 2.32, ff_hc 2.01, iss 2.07, iss_hc 1.80 M
+  samples/s (full log 2.59, 2.30, 2.30, 2.05); after (22:32, the machine at 26 %): 0.63, 0.53,
+  0.56, 0.49 (full log 0.53, 0.50, 0.48, 0.48; stopped after the full-run split to free the
+  machine); these two runs measure the load, not the code.
+  Same run, alternating main and the branch three times each (`loop_rates`' chunks, logging
+  excluded; median of each run's chunks, wall / thread CPU time, M samples/s): main ff
+  1.15/2.14, 0.92/2.07, 1.14/2.17; branch 0.82/1.88, 1.20/2.35, 1.21/2.34; ff_hc main
+  1.02/1.82, 0.76/1.79, 0.99/1.84, branch 0.74/1.79, 1.13/2.04, 1.10/2.00; iss main 0.78/1.89,
+  0.83/1.86, 1.06/1.93, branch 0.84/1.74, 0.79/2.11, 1.12/2.06; iss_hc main 0.96/1.65,
+  0.72/1.63, 0.93/1.66, branch 0.72/1.57, 1.05/1.83, 0.96/1.80. Median of the three CPU-time
+  medians, branch / main: ff 1.10, ff_hc 1.09, iss 1.09, iss_hc 1.09: as fast (the RLS blocks'
+  offsets are now constants; their order n stays a run-time read, since with n constant LLVM
+  unrolls the loops and shares products, which changed the last bit of P).
 - **Memory**: `run_scenario` alone holds the whole-run signal log (69 doubles per sample, the first
   figure above). The commands keep only what their tables and figures read (Table 4: 7 signals
   and the final estimates; the plant-effect runs, which had held twelve whole logs, 1.4 GB: the
