@@ -117,7 +117,7 @@ def board_model(cfg: Config):
                   butterworth(aa.order, aa.cutoff_hz))
 
 
-@dataclass
+@dataclass(kw_only=True)
 class Loop:
     """Everything the closed-loop kernel reads and writes, prepared for one scenario.
 
@@ -253,7 +253,7 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
         d_plant=int(d_plant), log_all=int(log_all),
     )
     window = t >= cfg.experiment.warmup
-    return Loop(scenario, args, t, window, truth, obs)
+    return Loop(scenario=scenario, args=args, t=t, window=window, truth=truth, observer=obs)
 
 
 @dataclass(frozen=True)
