@@ -265,21 +265,14 @@ def test_reading_holds_each_column_once(tmp_path, monkeypatch):
 
 
 def test_long_mcap_decoded_per_chunk(tmp_path):
-    """Per-chunk numpy decoding: the same values as protobuf's, at a fraction of the time."""
-    import time
-
+    """Per-chunk numpy decoding gives the values the recording's own reader gives (speed: benchmarks)."""
     from piezorun.io.mcap_writer import read
 
     n = 40000
     t, u, x, i = mcap(tmp_path / "r.mcap", n=n)
-    t0 = time.perf_counter()
     run = read_run(tmp_path / "r.mcap")
-    fast = time.perf_counter() - t0
-    t0 = time.perf_counter()
     names, values, _ = read(tmp_path / "r.mcap")
-    slow = time.perf_counter() - t0
     assert np.array_equal(run.x, values[10:, names.index("x_meas")])
-    assert fast < slow / 3, (fast, slow)
 
 
 def test_mcap_found_by_its_bytes_not_its_name(tmp_path):
