@@ -25,6 +25,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 from .plant.hysteresis import modified_from_original
+from .plant.parameters import StageParams
 
 
 class ConfigError(ValueError):
@@ -281,6 +282,15 @@ class ExperimentConfig(_Strict):
     )
 
 
+class RecordingConfig(_Strict):
+    """Recordings of a run (optional section)."""
+
+    log_start_ns: Int = Field(
+        0, ge=0, le=2**63 - 1,
+        description="log time of a recording's first sample [ns since the Unix epoch]; 0 keeps files byte-identical",
+    )
+
+
 class ExcitationConfig(_Strict):
     """One segment of a measured run's commanded voltage."""
 
@@ -400,6 +410,7 @@ class Config(_Strict):
     experiment: ExperimentConfig = Field(..., description="timeline")
     measurement: MeasurementConfig | None = Field(None, description="`piezorun simulate` only")
     plant_effect: PlantEffectConfig | None = Field(None, description="closing the loop (run --plant-effect)")
+    recording: RecordingConfig = Field(default_factory=RecordingConfig, description="recordings (optional)")
 
     @property
     def run_samples(self) -> tuple[int, int]:
@@ -583,6 +594,16 @@ def charge_scale(unit: str) -> float:
     return _UNIT[unit]
 
 
+def stage_params(cfg: Config) -> StageParams:
+    """The stage of ``cfg`` in SI (Table 3's charges scaled from ``hysteresis.charge_unit`` to C)."""
+    p, h = cfg.plant, cfg.hysteresis
+    s = charge_scale(h.charge_unit)
+    return StageParams(
+        b0=p.b0, b0bar=p.b0bar, a0=p.a0, a0bar=p.a0bar, a1=p.a1, Ca=p.Ca, Ka=p.Ka,
+        alpha=h.alpha, beta=h.beta * s, gamma=h.gamma * s, qh0=h.qh0 * s,
+    )
+
+
 def _path(loc: tuple) -> str:
     out = ""
     for p in loc:
@@ -681,6 +702,8 @@ def load(path: str | Path) -> Config:
 
 def config_hash(cfg: Config) -> str:
     """Stable short hash of the resolved config (for recordings and sweeps)."""
-    # a config without the closing-the-loop section hashes as it did before the section existed
-    skip = {"plant_effect"} if cfg.plant_effect is None else None
+    # a config without the closing-the-loop section, or with the default recording section, hashes
+    # as it did before the section existed
+    skip = ({"plant_effect"} if cfg.plant_effect is None else set()) | (
+        {"recording"} if cfg.recording == RecordingConfig() else set())
     return hashlib.sha256(cfg.model_dump_json(exclude=skip).encode()).hexdigest()[:16]

@@ -17,6 +17,8 @@ from numba import njit
 from scipy import signal
 from scipy.linalg import expm
 
+from .layout import declare
+
 
 # ----- continuous and discrete systems -----
 
@@ -134,6 +136,11 @@ def discretize(sys: ContinuousLTI, h: float, hold: str = "foh") -> DiscreteLTI:
 # Packed block of a discretised filter, the form the per-sample kernels use (one flat array, so a
 # call passes a single array: numba then keeps reference counting out of the hot loop):
 #   [n, Ad (n*n), B0 (n), B1 (n), C (n), D, x (n), scratch (n)]
+# The head is declared; the sized fields follow at offsets of n, which ``lti_layout`` returns as a
+# tuple whose positions are declared in LL (a kernel reads ``L[LL.xs]``; numba folds both).
+LTI_HEAD = declare("LTI_HEAD", n=1)
+LTI_HEAD_SIZE = LTI_HEAD.size   # plain ints: numba reads a tuple's fields, not its class
+LL = declare("LL", n=1, a=1, b0=1, b1=1, c=1, xs=1, tmp=1)
 
 
 def pack_lti(sys: DiscreteLTI) -> np.ndarray:
@@ -148,8 +155,8 @@ def lti_layout(F: np.ndarray, o: int) -> tuple[int, int, int, int, int, int, int
 
     The kernels take this layout, read once, rather than the offset: reading n back from the
     float block in every call cost about as much as the arithmetic of a small filter."""
-    n = int(F[o])
-    a = o + 1
+    n = int(F[o + LTI_HEAD.n])
+    a = o + LTI_HEAD_SIZE
     b0 = a + n * n
     b1 = b0 + n
     c = b1 + n
@@ -159,7 +166,7 @@ def lti_layout(F: np.ndarray, o: int) -> tuple[int, int, int, int, int, int, int
 
 def lti_state(F: np.ndarray, o: int) -> int:
     """Offset of the state x of the block at ``o``."""
-    return lti_layout(F, o)[5]
+    return lti_layout(F, o)[LL.xs]
 
 
 @njit(cache=True, inline="always")
@@ -212,6 +219,10 @@ def _lti_sim(F, u):
 # R, s: node outputs j = 1..S for an input held over the whole sample; Wh = sum_j W_j (held input).
 # The kernels take the block's layout (``sampled_layout``, read once per sample) rather than its
 # offset: reading n and S back from the float block in every call cost more than the arithmetic.
+# As for the LTI block: the head is declared, the layout tuple's positions are SL.
+SAMPLED_HEAD = declare("SAMPLED_HEAD", n=1, S=1)
+SAMPLED_HEAD_SIZE = SAMPLED_HEAD.size
+SL = declare("SL", n=1, ad=1, w=1, r=1, sv=1, c=1, wh=1, xs=1, acc=1)
 
 
 def pack_sampled(sys: DiscreteLTI, substeps: int) -> np.ndarray:
@@ -239,9 +250,9 @@ def pack_sampled(sys: DiscreteLTI, substeps: int) -> np.ndarray:
 @njit(cache=True, inline="always")
 def sampled_layout(F: np.ndarray, o: int) -> tuple[int, int, int, int, int, int, int, int, int]:
     """(n, Ad^S, W, R, s, C, Wh, x, acc): order and offsets of the sampled block at ``o``."""
-    n = int(F[o])
-    S = int(F[o + 1])
-    ad = o + 2
+    n = int(F[o + SAMPLED_HEAD.n])
+    S = int(F[o + SAMPLED_HEAD.S])
+    ad = o + SAMPLED_HEAD_SIZE
     w = ad + n * n
     r = w + (S + 1) * n
     sv = r + S * n
@@ -253,7 +264,7 @@ def sampled_layout(F: np.ndarray, o: int) -> tuple[int, int, int, int, int, int,
 
 def sampled_state(F: np.ndarray, o: int) -> int:
     """Offset of the state x of the sampled block at ``o``."""
-    return sampled_layout(F, o)[7]
+    return sampled_layout(F, o)[SL.xs]
 
 
 @njit(cache=True, inline="always")
@@ -282,7 +293,7 @@ def _propagate(F: np.ndarray, L, w: int, v: float) -> None:
 @njit(cache=True, inline="always")
 def sampled_begin(F: np.ndarray, L, v0: float) -> None:
     """Start a sample: acc = Ad^S x + W_0 v0."""
-    _propagate(F, L, L[2], v0)
+    _propagate(F, L, L[SL.w], v0)
 
 
 @njit(cache=True, inline="always")
@@ -315,29 +326,31 @@ def sampled_output(F: np.ndarray, L, v: float) -> float:
 @njit(cache=True, inline="always")
 def sampled_hold_advance(F: np.ndarray, L, v: float) -> None:
     """Advance a whole sample with the input v held throughout: x = Ad^S x + Wh v."""
-    _propagate(F, L, L[6], v)
+    _propagate(F, L, L[SL.wh], v)
     sampled_end(F, L)
 
 
 # ----- 2-state FOH block (mechanics (5)/(6), the second mode) -----
 
-# Packed 2-state block for the kernels: [Phi00, Phi01, Phi10, Phi11, G0_0, G0_1, G1_0, G1_1, x0, x1]
-FOH2_SIZE = 10
+# The packed 2-state block (Phi row-major, the two input columns, then the state x1, x2: for the
+# mechanics x1 [m], x2 [m/s]), read by foh_step2 and by the kernels that read the state.
+FOH2 = declare("FOH2", Phi=4, G0=2, G1=2, x1=1, x2=1)
+FOH2_SIZE = FOH2.size
 
 
 def pack_foh(d: FohDiscretization, x0=(0.0, 0.0)) -> np.ndarray:
     """Flat block of a 2-state, 1-input FOH discretisation with initial state x0."""
-    return np.concatenate([d.Phi.ravel(), d.G0[:, 0], d.G1[:, 0], np.asarray(x0, dtype=float)])
+    return FOH2.pack(Phi=d.Phi, G0=d.G0[:, 0], G1=d.G1[:, 0], x1=x0[0], x2=x0[1])
 
 
 @njit(cache=True, inline="always")
 def foh_step2(F: np.ndarray, o: int, u0: float, u1: float) -> None:
     """One exact FOH step of the 2-state block at offset o, in place."""
     d = u1 - u0
-    x0 = F[o + 8]
-    x1 = F[o + 9]
-    F[o + 8] = F[o] * x0 + F[o + 1] * x1 + F[o + 4] * u0 + F[o + 6] * d
-    F[o + 9] = F[o + 2] * x0 + F[o + 3] * x1 + F[o + 5] * u0 + F[o + 7] * d
+    x0 = F[o + FOH2.x1]
+    x1 = F[o + FOH2.x2]
+    F[o + FOH2.x1] = F[o + FOH2.Phi] * x0 + F[o + FOH2.Phi + 1] * x1 + F[o + FOH2.G0] * u0 + F[o + FOH2.G1] * d
+    F[o + FOH2.x2] = F[o + FOH2.Phi + 2] * x0 + F[o + FOH2.Phi + 3] * x1 + F[o + FOH2.G0 + 1] * u0 + F[o + FOH2.G1 + 1] * d
 
 
 def simulate(A: np.ndarray, B: np.ndarray, t: np.ndarray, u: np.ndarray, x0=None) -> np.ndarray:
@@ -351,12 +364,12 @@ def simulate(A: np.ndarray, B: np.ndarray, t: np.ndarray, u: np.ndarray, x0=None
 
 @njit(cache=True)
 def _sim_loop(F, u, out):
-    out[0, 0] = F[8]
-    out[0, 1] = F[9]
+    out[0, 0] = F[FOH2.x1]
+    out[0, 1] = F[FOH2.x2]
     for k in range(1, u.shape[0]):
         foh_step2(F, 0, u[k - 1], u[k])
-        out[k, 0] = F[8]
-        out[k, 1] = F[9]
+        out[k, 0] = F[FOH2.x1]
+        out[k, 1] = F[FOH2.x2]
 
 
 def positions(A: np.ndarray, B: np.ndarray, h: float, U: np.ndarray, X0: np.ndarray, every: int = 1) -> np.ndarray:

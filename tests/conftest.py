@@ -15,6 +15,4 @@ def cfg():
 
 @pytest.fixture(scope="session")
 def params(cfg):
-    from piezorun.plant.parameters import StageParams
-
-    return StageParams.from_config(cfg)
+    return config.stage_params(cfg)

@@ -7,8 +7,8 @@ import pytest
 
 from piezorun import config
 from piezorun.daq import chain as ch
-from piezorun.plant.mechanics import foh, pack_foh, state_space
-from piezorun.plant.stage import FOH2, stage_substep
+from piezorun.lti import FOH2, foh, pack_foh, state_space
+from piezorun.plant.stage import stage_substep
 from piezorun.plant.truth_effects import TruthEffects, effects_substep
 
 

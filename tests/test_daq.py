@@ -6,7 +6,7 @@ import pytest
 from piezorun import config
 from piezorun.daq import chain as ch
 from piezorun.daq.converter import quantize, quantize_array
-from piezorun.daq.filters import butterworth, discretize, lti_simulate
+from piezorun.lti import butterworth, discretize, lti_simulate
 from piezorun.daq.sensors import white_sigma
 
 
@@ -90,7 +90,7 @@ def test_same_seed_same_noise(cfg):
 @pytest.mark.parametrize("hold", ["foh", "zoh"])
 def test_sampled_block_equals_the_substep_recursion(hold):
     """A filter advanced a whole sample at once is the S-step recursion, to rounding."""
-    from piezorun.daq import filters as fl
+    from piezorun import lti as fl
 
     S, h = 4, 5e-6
     sys = fl.discretize(fl.series(butterworth(2, 8000.0), fl.first_order(1.0, 3000.0)), h, hold)

@@ -4,7 +4,7 @@ import numpy as np
 
 from piezorun.control.feedforward import feedforward, static_gain
 from piezorun.control.reference import scan, triangle
-from piezorun.plant import mechanics as me
+from piezorun import lti
 
 
 def test_feedforward_tracks_a_slow_triangle_on_the_linear_model(params):
@@ -16,9 +16,9 @@ def test_feedforward_tracks_a_slow_triangle_on_the_linear_model(params):
     yr, dyr = triangle(t, 0.5e-6, 0.7e-6, 1.0)
     u, du = feedforward(yr, dyr, g)
     np.testing.assert_allclose(du, dyr / g)
-    A, B = me.state_space(params.a0bar, params.a1, params.b0bar)
+    A, B = lti.state_space(params.a0bar, params.a1, params.b0bar)
     x0 = [yr[0], 0.0]
-    x = me.simulate(A, B, t, kq * u, x0)[:, 0]
+    x = lti.simulate(A, B, t, kq * u, x0)[:, 0]
     lag = params.a1 / params.a0bar * np.abs(dyr[0])
     assert np.max(np.abs(x - yr)[t > 0.5]) < 3 * lag + 2e-3 * 0.5e-6
 

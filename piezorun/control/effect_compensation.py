@@ -24,7 +24,7 @@ from numba import njit
 from scipy import signal
 
 from ..layout import declare
-from ..daq.filters import ContinuousLTI, DiscreteLTI, discretize, lti_layout, lti_output, lti_simulate, lti_step, pack_lti
+from ..lti import ContinuousLTI, DiscreteLTI, discretize, lti_layout, lti_output, lti_simulate, lti_step, pack_lti
 
 PF_NONE, PF_AFTER_HC = 0, 2
 DE_NONE, DE_DRIFT, DE_PICKUP, DE_CREEP = 0, 1, 2, 3

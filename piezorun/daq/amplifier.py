@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from ..config import AmplifierConfig, FilterConfig
-from .filters import ContinuousLTI, butterworth, first_order, series
+from ..lti import ContinuousLTI, butterworth, first_order, series
 
 
 def amplifier(cfg: AmplifierConfig) -> ContinuousLTI:

@@ -19,19 +19,19 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from ..config import Config
+from ..config import Config, stage_params
 from ..jit import loop_kernel
 from ..layout import declare
+from ..lti import (FOH2, DiscreteLTI, FohDiscretization, butterworth, discretize, foh, pack_foh, pack_sampled,
+                   sampled_add, sampled_begin, sampled_end, sampled_hold_advance, sampled_layout, sampled_node_output,
+                   sampled_output, sampled_state, state_space)
 from ..plant.effects import displacement_disturbance
-from ..plant.mechanics import FohDiscretization, foh, pack_foh, state_space
-from ..plant.parameters import StageParams, operating_kq
-from ..plant.stage import FOH2, stage_substep
+from ..plant.parameters import StageParams
+from ..plant.stage import stage_substep
 from ..plant.truth_effects import FX, TruthEffects, effects_substep
+from ..signals import CHAIN
 from .amplifier import drive
 from .converter import converter_steps, quantize_steps
-from .filters import (DiscreteLTI, butterworth, discretize, pack_sampled, sampled_add, sampled_begin, sampled_end,
-                      sampled_hold_advance, sampled_layout, sampled_node_output, sampled_output, sampled_state)
-from ..signals import CHAIN
 from .sensors import disturbance
 
 # the per-sample truth/DAQ record chain_sample writes (the schema: piezorun/signals.py)
@@ -58,7 +58,7 @@ MEAS = declare("MEAS", x=1, i=1, q=1)
 def operating_kq_of(cfg: Config, p: StageParams) -> float:
     """K_q (19) on the reference's loop [C/V]."""
     r = cfg.reference
-    return operating_kq(p, r.offset - r.amplitude, r.offset + r.amplitude)[0]
+    return p.operating_kq(r.offset - r.amplitude, r.offset + r.amplitude)[0]
 
 
 @dataclass(frozen=True)
@@ -90,7 +90,7 @@ class ChainModel:
         """The chain of ``cfg``; ``effect`` (a PlantEffectConfig) adds an effect to the truth plant:
         creep on the actuator voltage, a second mode driven by the charge, the amplifier's
         bandwidth with the load (its loop delay is the loop's), or a displacement disturbance."""
-        p = params or StageParams.from_config(cfg)
+        p = params or stage_params(cfg)
         T = 1.0 / cfg.daq.sample_rate_hz
         S = cfg.daq.substeps
         h = T / S
@@ -102,9 +102,10 @@ class ChainModel:
         name = effect.name if effect is not None else "none"
         if name == "actuator_dynamics" and effect.actuator_bandwidth_hz > 0:
             amp = amp.model_copy(update={"bandwidth_hz": effect.actuator_bandwidth_hz})
-        kq = operating_kq_of(cfg, p) if name == "creep" else math.nan
+        r = cfg.reference
+        gain = p.operating_gain(r.offset - r.amplitude, r.offset + r.amplitude) if name == "creep" else math.nan
         return cls(
-            T=T, substeps=S, mech=foh(A, B, h), a=a, b=b, c=c, effects=TruthEffects.from_effect(effect, p, kq, h),
+            T=T, substeps=S, mech=foh(A, B, h), a=a, b=b, c=c, effects=TruthEffects.from_effect(effect, p, gain, h),
             drive=discretize(drive(cfg.daq.reconstruction, amp), h, "zoh"),
             aa_x=discretize(butterworth(aa.order, aa.cutoff_hz), h, "foh"),
             aa_i=discretize(butterworth(aa.order, aa.cutoff_hz), h, "zoh"),
@@ -315,6 +316,6 @@ def run_open_loop(cfg: Config, u_cmd: np.ndarray, errors: SensorErrors | None = 
     model = ChainModel.from_config(cfg)
     n = len(u_cmd)
     errors = errors or SensorErrors.generate(cfg, n)
-    out = open_loop(model, model.pack(StageParams.from_config(cfg).qh0), dac_command(model, u_cmd), errors)
+    out = open_loop(model, model.pack(stage_params(cfg).qh0), dac_command(model, u_cmd), errors)
     out["t"] = np.arange(1, n + 1) * model.T
     return out

@@ -9,11 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-# moved to piezorun/lti.py; re-exported for code that imports them from here
-from ..lti import (FohDiscretization, foh, foh_step2, pack_foh, positions, simulate, state_space)  # noqa: F401
-from ..lti import FOH2_SIZE
-
-MECH_SIZE = FOH2_SIZE   # the mechanics block is a 2-state FOH block
+from ..lti import foh, foh_step2, pack_foh, state_space  # noqa: F401  (moved to lti.py; re-exported for control/board.py)
 
 
 def charge_4(x1: np.ndarray, u: np.ndarray, Ka: float, Ca: float) -> np.ndarray:

@@ -1,15 +1,19 @@
-"""Physical parameters of the stage in SI units, derived once from a validated config."""
+"""Physical parameters of the stage in SI units (built from a validated config by
+``config.stage_params``: plant/ does not import config)."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-from ..config import Config, charge_scale
 from .hysteresis import modified_from_original
 
+if TYPE_CHECKING:
+    from ..config import Config
 
-@dataclass(frozen=True)
+
+@dataclass(frozen=True, kw_only=True)
 class StageParams:
     """Table 1 and Table 3 in SI (charge in C), with the derived quantities of sections 2-4."""
 
@@ -27,12 +31,11 @@ class StageParams:
 
     @classmethod
     def from_config(cls, cfg: Config) -> "StageParams":
-        p, h = cfg.plant, cfg.hysteresis
-        s = charge_scale(h.charge_unit)
-        return cls(
-            b0=p.b0, b0bar=p.b0bar, a0=p.a0, a0bar=p.a0bar, a1=p.a1, Ca=p.Ca, Ka=p.Ka,
-            alpha=h.alpha, beta=h.beta * s, gamma=h.gamma * s, qh0=h.qh0 * s,
-        )
+        """``config.stage_params(cfg)``: kept for experiments/runner.py, describe.py and
+        simulate.py until they call it directly (imported here at call time only)."""
+        from ..config import stage_params
+
+        return stage_params(cfg)
 
     @property
     def abc(self) -> tuple[float, float, float]:

@@ -12,14 +12,8 @@ from numba import njit
 
 import numpy as np
 
-from ..layout import declare
+from ..lti import FOH2, foh_step2  # noqa: F401  (FOH2 moved to lti.py; re-exported for control/board.py)
 from .hysteresis import qh_step
-from .mechanics import foh_step2
-
-# The 2-state FOH block of plant/mechanics.pack_foh / foh_step2 (Phi row-major, the two input
-# columns, then the state x1 [m], x2 [m/s]), declared here for the kernels that read its state
-# (tests/test_chain.py checks it against pack_foh).
-FOH2 = declare("FOH2", Phi=4, G0=2, G1=2, x1=1, x2=1)
 
 
 @njit(cache=True, inline="always")

@@ -5,7 +5,7 @@ displacement disturbance (drawn up front, plant/effects.py), advanced one plant 
 inside the chain's sample (daq/chain.py). Their displacement adds to the stage's x1.
 
 Block (one flat array, ``FX`` then one ``CREEP`` per element, then the second mode's FOH block
-of layout ``stage.FOH2``)::
+of layout ``lti.FOH2``)::
 
     FX = (n_creep, has_mode2, has_disturbance)
     CREEP = (gain [m/V], exp(-h/tau), ramp gain, state y [V])
@@ -20,9 +20,8 @@ import numpy as np
 from numba import njit
 
 from ..layout import declare
-from .mechanics import FohDiscretization, foh, foh_step2, pack_foh, state_space
+from ..lti import FOH2, FohDiscretization, foh, foh_step2, pack_foh, state_space
 from .parameters import StageParams
-from .stage import FOH2
 
 FX = declare("FX", n_creep=1, has_mode2=1, has_disturbance=1)
 CREEP = declare("CREEP", gain=1, decay=1, ramp=1, y=1)
@@ -42,18 +41,17 @@ class TruthEffects:
         return bool(self.creep) or self.mode2 is not None or self.disturbance
 
     @classmethod
-    def from_effect(cls, effect, p: StageParams, kq: float, h: float) -> "TruthEffects":
+    def from_effect(cls, effect, p: StageParams, gain: float, h: float) -> "TruthEffects":
         """The truth-plant part of ``effect`` (a PlantEffectConfig or None) for stage ``p`` with
-        K_q = kq [C/V] on the reference's loop, on the plant step h [s]. The amplifier's bandwidth
-        (actuator_dynamics) belongs to the drive, not here."""
+        static gain ``gain`` [m/V] on the reference's loop (``StageParams.operating_gain``), on the
+        plant step h [s]. The amplifier's bandwidth (actuator_dynamics) belongs to the drive, not here."""
         name = effect.name if effect is not None else "none"
         if name == "creep":
-            g = p.b0bar * kq / p.a0bar
-            return cls(creep=tuple((k * g, tau) for k, tau in zip(effect.creep_gains, effect.creep_taus)))
+            return cls(creep=tuple((k * gain, tau) for k, tau in zip(effect.creep_gains, effect.creep_taus)))
         if name == "second_resonance":
             w2 = 2 * math.pi * effect.resonance_hz
             A2, B2 = state_space(w2 * w2, 2 * effect.resonance_zeta * w2,
-                                 effect.resonance_gain * p.b0bar / p.a0bar * w2 * w2)
+                                 p.static_gain(effect.resonance_gain) * w2 * w2)
             return cls(mode2=foh(A2, B2, h))
         return cls(disturbance=name in ("drift", "periodic_disturbance"))
 
