@@ -85,6 +85,11 @@ class ChainModel:
     def h(self) -> float:
         return self.T / self.substeps
 
+    @property
+    def disturbance(self) -> bool:
+        """The truth plant adds a displacement disturbance (drift, pickup) to the stage's x1."""
+        return self.effects.disturbance
+
     @classmethod
     def from_config(cls, cfg: Config, params: StageParams | None = None, effect=None) -> "ChainModel":
         """The chain of ``cfg``; ``effect`` (a PlantEffectConfig) adds an effect to the truth plant:

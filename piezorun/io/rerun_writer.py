@@ -24,6 +24,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from . import signals as sig
+from .atomic import atomic_path
 
 APP_ID = "piezorun"
 # tab10: series of one entity get distinct colours (x_effect no longer takes x1's)
@@ -270,11 +271,9 @@ def write_diagnosis(path: str | Path, *, t: np.ndarray, x: np.ndarray, u: np.nda
     Plain arrays, SI: ``t`` [s], ``x`` measured displacement [m], ``u`` [V], the nominal and
     augmented model displacements [m], ``validation`` (bool per sample), ``frequency`` [Hz] with
     the residual's amplitude spectral densities before/after [m/sqrt(Hz)]. ``key`` names the
-    recording (its id is derived from it). Written as ``<name>.<pid>.partial`` and renamed."""
-    import os
-
+    recording (its id is derived from it). Written atomically (io.atomic), entered in a held run
+    folder's manifest."""
     path = Path(path)
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.partial")
     x0, x1, y0, y1 = LOOP_BOUNDS
     bounds = rrb.VisualBounds2D(x_range=[x0, x1], y_range=[y0, y1])
     bp = rrb.Blueprint(
@@ -292,8 +291,8 @@ def write_diagnosis(path: str | Path, *, t: np.ndarray, x: np.ndarray, u: np.nda
         ),
         collapse_panels=True,
     )
-    rec = rr.RecordingStream(APP_ID, recording_id=recording_id(key, "diagnosis"), send_properties=False)
-    try:
+    with atomic_path(path) as tmp:
+        rec = rr.RecordingStream(APP_ID, recording_id=recording_id(key, "diagnosis"), send_properties=False)
         rec.save(str(tmp), default_blueprint=bp)
         rec.send_property("diagnosis", rr.AnyValues(effect=effect, **(properties or {})))
         idx = [rr.TimeColumn("time", duration=sig.time_ns(t).astype("timedelta64[ns]"))]
@@ -321,13 +320,6 @@ def write_diagnosis(path: str | Path, *, t: np.ndarray, x: np.ndarray, u: np.nda
                x_label="actuator voltage u [V]", y_label="displacement x [nm]", legend_at=(0.55, 0.72))
         rec.flush()
         rec.disconnect()
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    from .outdir import note_written
-
-    note_written(path)
     return path
 
 
