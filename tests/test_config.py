@@ -352,3 +352,29 @@ def test_the_scan_must_be_measurable(edit, where):
     with pytest.raises(config.ConfigError) as exc:
         config.from_dict(d, "x.toml")
     assert exc.value.lines == (f"x.toml: {where}",) or exc.value.lines[0].startswith(f"x.toml: {where}")
+
+
+def test_recording_section_is_optional_and_its_start_time_an_integer_of_ns():
+    d = _data()
+    assert "recording" not in d
+    base = config.from_dict(d)
+    assert base.recording.log_start_ns == 0
+    d["recording"] = {"log_start_ns": 1_700_000_000_000_000_000}
+    cfg = config.from_dict(d)
+    assert cfg.recording.log_start_ns == 1_700_000_000_000_000_000
+    # the default section hashes as a config without it; a start time is part of the hash
+    assert config.config_hash(config.from_dict({**d, "recording": {"log_start_ns": 0}})) == config.config_hash(base)
+    assert config.config_hash(cfg) != config.config_hash(base)
+    for bad, why in ((-1, "greater than or equal to 0"), (1.5, "must be an integer"), ("soon", "integer")):
+        d["recording"] = {"log_start_ns": bad}
+        with pytest.raises(config.ConfigError, match=rf"recording.log_start_ns: .*{why}"):
+            config.from_dict(d)
+
+
+def test_stage_params_scale_table3_to_coulombs(cfg, params):
+    """config.stage_params: Table 3's beta, gamma, q_h0 in hysteresis.charge_unit, read in C."""
+    s = config.charge_scale(cfg.hysteresis.charge_unit)
+    assert s == 1e-6
+    assert params == config.stage_params(cfg)
+    assert (params.beta, params.gamma, params.alpha) == (cfg.hysteresis.beta * s, cfg.hysteresis.gamma * s, cfg.hysteresis.alpha)
+    assert params.b0bar == cfg.plant.b0bar and params.a0bar == cfg.plant.a0bar

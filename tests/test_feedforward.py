@@ -11,7 +11,7 @@ def test_feedforward_tracks_a_slow_triangle_on_the_linear_model(params):
     """q = K_q u through (6): the error is only the dynamic lag a1/a0bar * dy_r/dt and corner ringing."""
     kq = 4.48e-7
     g = static_gain(params.b0bar, kq, params.a0bar)
-    assert g == params.b0bar * kq / params.a0bar
+    assert g == params.static_gain(kq)   # the board kernel and the stage agree to the bit
     t = np.arange(0, 2.0, 1e-5)
     yr, dyr = triangle(t, 0.5e-6, 0.7e-6, 1.0)
     u, du = feedforward(yr, dyr, g)

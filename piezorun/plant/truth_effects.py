@@ -61,7 +61,7 @@ class TruthEffects:
                           has_disturbance=float(self.disturbance))]
         for g, tau in self.creep:
             e = math.exp(-h / tau)
-            blocks.append(CREEP.pack(gain=g, decay=e, ramp=1.0 - tau / h * (1.0 - e)))  # exact for a ramp, as effects.lowpass
+            blocks.append(CREEP.pack(gain=g, decay=e, ramp=1.0 - tau / h * (1.0 - e)))  # exact for a ramp, as lti.lowpass
         if self.mode2 is not None:
             blocks.append(pack_foh(self.mode2))
         return np.concatenate(blocks)
