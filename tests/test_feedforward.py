@@ -4,21 +4,21 @@ import numpy as np
 
 from piezorun.control.feedforward import feedforward, static_gain
 from piezorun.control.reference import scan, triangle
-from piezorun.plant import mechanics as me
+from piezorun import lti
 
 
 def test_feedforward_tracks_a_slow_triangle_on_the_linear_model(params):
     """q = K_q u through (6): the error is only the dynamic lag a1/a0bar * dy_r/dt and corner ringing."""
     kq = 4.48e-7
     g = static_gain(params.b0bar, kq, params.a0bar)
-    assert g == params.b0bar * kq / params.a0bar
+    assert g == params.static_gain(kq)   # the board kernel and the stage agree to the bit
     t = np.arange(0, 2.0, 1e-5)
     yr, dyr = triangle(t, 0.5e-6, 0.7e-6, 1.0)
     u, du = feedforward(yr, dyr, g)
     np.testing.assert_allclose(du, dyr / g)
-    A, B = me.state_space(params.a0bar, params.a1, params.b0bar)
+    A, B = lti.state_space(params.a0bar, params.a1, params.b0bar)
     x0 = [yr[0], 0.0]
-    x = me.simulate(A, B, t, kq * u, x0)[:, 0]
+    x = lti.simulate(A, B, t, kq * u, x0)[:, 0]
     lag = params.a1 / params.a0bar * np.abs(dyr[0])
     assert np.max(np.abs(x - yr)[t > 0.5]) < 3 * lag + 2e-3 * 0.5e-6
 
