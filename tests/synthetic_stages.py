@@ -71,6 +71,9 @@ def stage_config(stage: dict, *, fs: float, drive: str, current: bool = True, sc
     probe = StageParams.from_config(config.from_dict(d))
     a2, b2, c2 = probe.abc
     d["plant"]["b0bar"] = stage["gain"] * g_base * w * w / (c2 - b2)
+    # a lab sizes the interferometer's range to the stroke: the stroke grows with the static gain
+    # (x3 clipped the shipped +-2.4 um range; simulate refuses a clipped record)
+    d["sensors"]["interferometer"]["gain"] *= max(1.0, 1.5 * stage["gain"])
     m = d["measurement"]
     m.update(sample_rate_hz=fs, record_current=current, excitation=excitation(drive, fs, scale),
              effect=effect or {"name": "none"})

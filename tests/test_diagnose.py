@@ -103,10 +103,13 @@ def test_cli_simulate_then_diagnose(tmp_path):
     assert "creep" not in csv.read_bytes().decode("latin-1")  # the file says nothing about the truth
     r = runner.invoke(app, ["diagnose", str(csv), "--out", str(tmp_path / "diag")])
     assert r.exit_code == 0, r.output
+    md = (tmp_path / "diag" / "report.md").read_text()
+    assert "all parameters free" not in md and "- model: `dynamic`" in md and "first look" in md
+    assert "noise floor estimator: `" in md
     d = json.loads((tmp_path / "diag" / "diagnosis.json").read_text())
     for key in ("effect", "candidates", "residual_rms_before", "residual_rms_after", "noise_rms",
                 "whiteness_before", "whiteness_after", "augmented", "model", "at_bound", "rejected",
-                "not_identified", "first_look", "records", "units"):
+                "not_identified", "first_look", "records", "units", "noise_method", "noise_detail"):
         assert key in d
     assert d["model"] == "dynamic" and d["augmented"]["effect"] == "creep"
     assert len(d["augmented"]["params"]["taus"]) == 2
@@ -249,12 +252,31 @@ def test_malformed_files_are_rejected_with_file_and_row(tmp_path, text, needle):
 
 
 def test_unit_mistakes_warn(tmp_path):
-    text = "t,u,x,i\n" + "".join(f"{k * 1e-4:.6f},{10 + k % 7},{0.5 + (k % 5) * 0.2},{(k % 3) * 0.5}\n" for k in range(3000))
+    """x written in micrometres, i in microamperes: physical records otherwise (x follows u, i its rate)."""
+    k = np.arange(3000)
+    u = 10 + 5 * np.sin(2 * np.pi * 5 * k * 1e-4)
+    text = "t,u,x,i\n" + "".join(f"{kk * 1e-4:.6f},{uu:.6f},{0.05 * uu:.6f},{0.5 * np.cos(2 * np.pi * 5 * kk * 1e-4):.6f}\n"
+                                 for kk, uu in zip(k, u))
     p = tmp_path / "um.csv"
     p.write_text("# comment line\n" + text)
-    run = read_run(p)
+    run = read_run(p, check=True)
     assert any("micrometres" in w for w in run.warnings)
     assert any("microamperes" in w for w in run.warnings)
+
+
+def test_cli_refuses_a_displacement_unrelated_to_u(tmp_path):
+    """x that does not follow u (noise of a sensor on another stage): one line, exit 2 (issue 16)."""
+    rng = np.random.default_rng(3)
+    n = 3000
+    cols = {"t": np.arange(n) * 1e-4, "u": 30 + 20 * np.sin(2 * np.pi * 5 * np.arange(n) * 1e-4),
+            "x": 1e-6 + 1e-8 * rng.standard_normal(n)}
+    good = dict(cols, x=2e-7 * cols["u"] + 1e-9 * rng.standard_normal(n))
+    write_csv(tmp_path / "noise.csv", cols)
+    write_csv(tmp_path / "good.csv", good)
+    r = CliRunner().invoke(app, ["diagnose", str(tmp_path / "good.csv"), str(tmp_path / "noise.csv"),
+                                 "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "Traceback" not in r.output, r.output
+    assert "noise.csv: column x does not respond to u" in r.output and len(r.output.strip().splitlines()) == 1
 
 
 def test_reads_piezorun_mcap(tmp_path):

@@ -31,7 +31,9 @@
    first mode's own low-frequency lag: those candidates are not fitted (listed as rejected).
 5. The best admissible effect is taken only if its BIC gain is significant and its residual is
    either consistent with the noise floor or at least halved; ``none`` when the nominal residual
-   is already at the noise floor (estimated from the data), ``unexplained`` otherwise.
+   is already at the noise floor (analysis/noise.py, per record from the record and the nominal
+   residual: variation between periods, else the band above the excitation; RMS over records),
+   ``unexplained`` otherwise, with where the residual lives (residual.describe_residual).
 """
 
 from __future__ import annotations
@@ -56,8 +58,9 @@ from .diagnosis import (
     SecondResonance, StageModel,
 )
 from .frequency_response import F_MIN_HZ, QUASI_STATIC_RATIO, FirstLook, first_look
-from .measured import MeasuredRun
+from .measured import MeasuredError, MeasuredRun
 from .model import Drive, charge_basis, charge_columns, drive_path, mechanics
+from .noise import noise_floor
 from .validation import choose_block, phase_mismatch
 
 NM = 1e9
@@ -769,7 +772,7 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
     fs = 1.0 / runs[0].T
     for r in runs[1:]:
         if abs(1.0 / r.T - fs) > 1e-6 * fs:
-            raise ValueError(f"{r.path}: sample rate {1 / r.T:.6g} Hz differs from {fs:.6g} Hz of {runs[0].path}")
+            raise MeasuredError(f"{r.path}: sample rate {1 / r.T:.6g} Hz differs from {fs:.6g} Hz of {runs[0].path}")
     u_all = np.concatenate([r.u for r in runs])
     x_all = np.concatenate([r.x for r in runs])
     look = first_look(u_all, x_all, fs) if len(runs) == 1 else _joint_look(runs, fs)
@@ -785,7 +788,13 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
         else:
             model_reason = f"{model_reason}; {why}"
     r_before = (nominal.model - pb.x)
-    noise = float(np.sqrt(np.mean([rs.noise_floor(r_before[sl]) ** 2 for sl in pb.slices])))
+    # per record, by the estimator the excitation cannot inflate (analysis/noise.py); RMS over records
+    ests = [noise_floor(r.x, r.u, 1.0 / r.T, residual=r_before[sl]) for r, sl in zip(pb.runs, pb.slices)]
+    noise = float(np.sqrt(np.mean([e.sigma ** 2 for e in ests])))
+    methods = sorted({e.method for e in ests})
+    noise_method = methods[0] if len(methods) == 1 else "+".join(methods)
+    noise_detail = ests[0].detail if len(ests) == 1 else "; ".join(
+        f"{r.path}: {e.method}, {e.sigma * NM:.4g} nm: {e.detail}" for r, e in zip(pb.runs, ests))
     cands = fit_candidates(pb, nominal)
     if progress:
         progress(2, 3, "candidate effects")
@@ -847,12 +856,14 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
             residual_rms_before=float(np.sqrt(np.mean(r_before[sl][v] ** 2))),
             residual_rms_after=float(np.sqrt(np.mean((chosen.model - pb.x)[sl][v] ** 2)))))
     stage_chosen = stage_model(pb, chosen)
+    description = (rs.describe_residual(r_before, pb.run.u, pb.run.t, fs, x=pb.x) if effect == "unexplained" else {})
     if progress:
         progress(3, 3, "validation")
     return Diagnosis(
         files=[str(r.path) for r in runs], effect=effect, reason=reason,
         model=QUASI_STATIC if qs else DYNAMIC, model_reason=model_reason,
         residual_rms_before=before, residual_rms_after=chosen.rms_val, noise_rms=noise,
+        noise_method=noise_method, noise_detail=noise_detail, residual_description=description,
         whiteness_before=rs.whiteness(rv_before), whiteness_after=rs.whiteness(rv_after),
         cross_correlation_before=rs.cross_correlations(r_before, pb.run.u, pb.run.t, pb.T),
         nominal=stage_model(pb, nominal),

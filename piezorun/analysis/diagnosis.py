@@ -152,6 +152,8 @@ class Diagnosis:
     residual_rms_before: float = _u("m")
     residual_rms_after: float = _u("m")
     noise_rms: float = _u("m")
+    noise_method: str = ""                       # analysis/noise.py's estimator: periods, band, first_difference
+    noise_detail: str = ""
     whiteness_before: float = _u("-")
     whiteness_after: float = _u("-")
     cross_correlation_before: dict[str, float] = _u("-", default_factory=dict)
@@ -169,6 +171,8 @@ class Diagnosis:
     segments: dict[str, Any] = field(default_factory=dict)
     records: list[RecordResidual] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    # for ``unexplained``: where the residual lives (residual.describe_residual, strict-JSON data)
+    residual_description: dict[str, Any] = field(default_factory=dict)
     # not serialised: the fits for plots and recordings
     fits: Any = field(default=None, compare=False, repr=False)
 
@@ -212,6 +216,7 @@ class Diagnosis:
         d["candidates"] = [{"effect": c.effect, "residual_rms": c.residual_rms, "bic_gain": c.bic_gain,
                             "params": c.params, "rejected": c.rejected} for c in self.candidates]
         d["nominal"] = {"params": _stage_params(self.nominal), "coefficients": {}}
+        d["noise"] = {"sigma": self.noise_rms, "method": self.noise_method, "detail": self.noise_detail}
         d["_fits"] = self.fits
         d["_diagnosis"] = self
         return d

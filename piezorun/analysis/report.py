@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -84,67 +82,6 @@ def to_json(result: dict) -> str:
     """diagnosis.json text: the result without its private keys, strict (no NaN/inf: they become null)."""
     clean = {k: v for k, v in result.items() if not str(k).startswith("_")}
     return json.dumps(_plain(clean), indent=2, allow_nan=False) + "\n"
-
-
-# ----- files (io owns writing; these are the two places to swap for io's public functions) -----
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def _save_figure(fig, path: Path) -> list[Path]:
-    """PNG written atomically (temp file in the folder, then renamed), no software stamp; closes fig.
-    Stand-in for io.figures.save_figure until that is on main."""
-    import matplotlib.pyplot as plt
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=110, metadata={"Software": None})
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    finally:
-        plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return [path]
-
-
-def _write_recording(path: Path, *, t: np.ndarray, x: np.ndarray, u: np.ndarray, model_nominal: np.ndarray,
-                     model_augmented: np.ndarray, effect: str, validation: np.ndarray, frequency: np.ndarray,
-                     asd_before: np.ndarray, asd_after: np.ndarray, key: str,
-                     properties: dict[str, str] | None = None) -> Path:
-    """The diagnosis .rrd from plain arrays (the keywords of io.rerun_writer.write_diagnosis, which is to
-    replace this function; frequency and ASDs are unused here)."""
-    import rerun as rr
-
-    from ..io.rerun_writer import APP_ID, recording_id
-
-    rec = rr.RecordingStream(APP_ID, recording_id=recording_id(key, "diagnosis"), send_properties=False)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
-    try:
-        rec.save(str(tmp))
-        rec.send_property("diagnosis", rr.AnyValues(effect=effect, **(properties or {})))
-        idx = [rr.TimeColumn("time", duration=np.round(t * 1e9).astype("int64").astype("timedelta64[ns]"))]
-        series = {
-            "/measured": (["x [nm]", "u [V]"], np.c_[x * NM, u]),
-            "/model": (["nominal [nm]", f"augmented {effect} [nm]"], np.c_[model_nominal, model_augmented] * NM),
-            "/residual": (["before [nm]", "after [nm]"], np.c_[model_nominal - x, model_augmented - x] * NM),
-            "/segments": (["validation [-]"], np.asarray(validation, float)[:, None]),
-        }
-        for ent, (names, data) in series.items():
-            rec.log(ent, rr.SeriesLines(names=names), static=True)
-            rec.send_columns(ent, indexes=idx, columns=rr.Scalars.columns(scalars=data))
-        rec.flush()
-        rec.disconnect()
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
 
 
 # ----- decimation -----
@@ -293,9 +230,11 @@ def figures(a: DiagnosisArrays, noise_sigma: float | None = None) -> dict[str, o
 
 def plots(a: DiagnosisArrays, out: Path, noise_sigma: float | None = None) -> list[str]:
     """Write the report's PNG plots into ``out``; their file names."""
+    from ..io.figures import save_figure
+
     names = []
     for name, fig in figures(a, noise_sigma).items():
-        _save_figure(fig, out / name)
+        save_figure(fig, out / name, dpi=110, svg=False)
         names.append(name)
     return names
 
@@ -309,7 +248,9 @@ def recording(a: DiagnosisArrays, out: Path, *, full_rate: bool = False) -> Path
     _, pa = rs.spectrum((a.model_after - a.x)[a.valid], a.fs)
     props = {"samples": str(n), "rows": str(len(idx)),
              "decimation": "none (full rate)" if m == 1 else f"min and max of each block of {m} samples"}
-    return _write_recording(out / "diagnosis.rrd", t=a.t[idx], x=env(a.x), u=env(a.u),
+    from ..io.rerun_writer import write_diagnosis
+
+    return write_diagnosis(out / "diagnosis.rrd", t=a.t[idx], x=env(a.x), u=env(a.u),
                             model_nominal=env(a.model_before), model_augmented=env(a.model_after), effect=a.effect,
                             validation=env(a.valid.astype(float)) > 0.5, frequency=fr, asd_before=np.sqrt(pb),
                             asd_after=np.sqrt(pa), key=a.key, properties=props)
@@ -329,7 +270,7 @@ def _noise_lines(result: dict) -> list[str]:
     noise = result.get("noise")
     if hasattr(noise, "as_dict"):
         noise = noise.as_dict()
-    if isinstance(noise, dict) and "method" in noise:
+    if isinstance(noise, dict) and noise.get("method"):
         return [f"- noise floor estimator: `{noise['method']}`: {noise.get('detail', '')}"]
     if "noise_method" in result:
         return [f"- noise floor estimator: `{result['noise_method']}`"]
@@ -408,7 +349,11 @@ def report_markdown(result: dict, plot_names: list[str]) -> str:
         f"- samples: {result['samples']} at {result['sample_rate_hz']:g} Hz; identification/validation "
         f"samples: {seg.get('identification_samples', '-')}/{seg.get('validation_samples', '-')}",
     ]
-    if "model" in result:
+    diag = result.get("_diagnosis")
+    if diag is not None:
+        # model and why, first look, bounds, identifiability, refused candidates, per-record residuals
+        lines += diag.report_lines()
+    elif "model" in result:
         lines.append(f"- model: {_fmt(result['model'])}")
     lines += [
         f"- residual RMS on the validation segment: before {nm(result['residual_rms_before'])}, after "
@@ -427,15 +372,17 @@ def report_markdown(result: dict, plot_names: list[str]) -> str:
         extra = {k: v for k, v in c["params"].items() if k not in nominal_keys}
         par = ", ".join(f"{k} = {v:.4g}" for k, v in extra.items()) or "-"
         lines.append(f"| {c['effect']} | {c['residual_rms'] * NM:.4g} | {c['bic_gain']:.1f} | {par} |")
-    lines += _rejected_lines(result)
+    if diag is None:
+        lines += _rejected_lines(result)
     ab = result.get("at_bound")
     title = "Nominal fit (paper's model)" if ab is None else (
         "Nominal fit (paper's model; no parameter at a bound)" if not ab else "Nominal fit (paper's model; some "
-        "parameters at a bound, see below)")
+        f"parameters at a bound, see {'above' if diag is not None else 'below'})")
     lines += ["", f"## {title}", "",
               *[f"- {k} = {v:.6g}" for k, v in result["nominal"]["params"].items()],
               *[f"- {k} = {v:.6g}" for k, v in result["nominal"].get("coefficients", {}).items()]]
-    lines += _at_bound_lines(result)
+    if diag is None:
+        lines += _at_bound_lines(result)
     if "cross_correlation_before" in result:
         lines += ["", "## Cross-correlation of the nominal residual", "",
                   *[f"- {k}: {v:.3f}" for k, v in result["cross_correlation_before"].items()]]
@@ -447,15 +394,19 @@ def report_markdown(result: dict, plot_names: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_outputs(result: dict, out, record: bool = True, *, full_rate: bool = False) -> None:
-    """diagnosis.json, report.md, the plots and (``record``) diagnosis.rrd into the folder ``out``."""
+def write_outputs(result, out, record: bool = True, *, full_rate: bool = False) -> None:
+    """diagnosis.json, report.md, the plots and (``record``) diagnosis.rrd (decimated for the viewer
+    unless ``full_rate``) into the folder ``out``. ``result``: a Diagnosis, or a report dict."""
     from ..io.tables import atomic_write
+    from .diagnosis import Diagnosis
 
+    diag = result if isinstance(result, Diagnosis) else result.get("_diagnosis")
+    view = result.as_report_dict() if isinstance(result, Diagnosis) else result
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    a = arrays_of(result)
-    names = plots(a, out, result.get("noise_rms"))
+    a = arrays_of(view)
+    names = plots(a, out, view.get("noise_rms"))
     if record:
         recording(a, out, full_rate=full_rate)
-    atomic_write(out / "diagnosis.json", to_json(result))
-    atomic_write(out / "report.md", report_markdown(result, names))
+    atomic_write(out / "diagnosis.json", diag.to_json() if isinstance(diag, Diagnosis) else to_json(view))
+    atomic_write(out / "report.md", report_markdown(view, names))

@@ -31,7 +31,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..config import Config, ExcitationConfig, MeasurementConfig, from_dict
+from ..config import Config, ConfigError, ExcitationConfig, MeasurementConfig, from_dict
 from ..daq.chain import N_SIG, SIGNALS, ChainModel, SensorErrors, _open_loop, dac_command
 from ..lti import interpolate
 from ..plant.effects import displacement_disturbance
@@ -155,7 +155,7 @@ def simulate_run(cfg: Config, seed: int | None = None, *, progress: Callable[[in
         lag = e.actuator_delay * R
         v = np.concatenate([np.full(lag, v_cmd[0]), v_cmd[:-lag]])
     errors = SensorErrors.generate(rc, len(cmd))
-    if model.disturbance:
+    if model.effects.disturbance:
         # the stage's drift or pickup over the recording (the unit rests undisturbed before it)
         d = displacement_disturbance(e, len(cmd) + 1 - rest, model.h, rng)
         errors = replace(errors, d=np.concatenate([np.zeros(rest), d]))
@@ -166,6 +166,7 @@ def simulate_run(cfg: Config, seed: int | None = None, *, progress: Callable[[in
     if progress:
         progress(2, 3, "truth plant")
     col = {name: k for k, (name, _) in enumerate(SIGNALS)}
+    _refuse_saturation(cfg, rec[at, col["adc_interferometer"]], model.adc)
     x = model.gain_x * rec[at, col["adc_interferometer"]]
     if e.name == "sensor_quadratic":
         x = x + e.quadratic * x**2 / SENSOR_QUADRATIC_SCALE
@@ -175,6 +176,19 @@ def simulate_run(cfg: Config, seed: int | None = None, *, progress: Callable[[in
     if progress:
         progress(3, 3, "sensors")
     return out, truth
+
+
+def _refuse_saturation(cfg: Config, v: np.ndarray, adc: tuple[float, float, int]) -> None:
+    """ConfigError when the interferometer's ADC reading [V] reaches its range: a clipped record is no
+    measurement of the stage (a lab sizes the sensor range to the stroke)."""
+    lo, hi, bits = adc
+    lsb = (hi - lo) / 2**bits
+    sat = (v >= hi - 1.5 * lsb) | (v <= lo + 0.5 * lsb)
+    if sat.any():
+        g = cfg.sensors.interferometer.gain
+        raise ConfigError(f"{cfg.name}: sensors.interferometer.gain: the measured run's displacement reaches the "
+                          f"interferometer's range {lo * g:.3g} .. {hi * g:.3g} m in {int(sat.sum())} of {len(v)} "
+                          "samples (clipped): raise the gain [m/V] or lower the drive")
 
 
 def random_effect(name: str, rng: np.random.Generator) -> dict:

@@ -83,7 +83,3 @@ def hysteresis_loop(u: np.ndarray, q_measured: np.ndarray, q_model: np.ndarray, 
     fig.tight_layout()
     return save_figure(fig, path)
 
-
-def _save(fig, path: Path) -> None:
-    """Kept until analysis/report.py calls :func:`save_figure` (its PNGs as before: 110 dpi, no SVG)."""
-    save_figure(fig, path, dpi=110, svg=False)
