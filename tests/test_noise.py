@@ -7,11 +7,15 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from piezorun.analysis import residual as rs
 from piezorun.analysis.noise import input_period, noise_floor
 
 DATA = Path(__file__).parent / "data" / "fsm_300mV_ch0_r0.npy"
 SIGMA = 20e-9   # [m] white sensor noise of the simulated records
+
+
+def first_difference(y):
+    """The old estimate (robust std of first differences / sqrt 2), for comparison."""
+    return noise_floor(y, y, 1.0, method="first_difference").sigma
 
 
 def stage(u, fs, f1=800.0, zeta=0.05, gain=1e-7):
@@ -39,7 +43,7 @@ def test_periodic_multisine_from_the_periods():
     assert est.method == "periods" and "4096 samples" in est.detail
     assert est.sigma == pytest.approx(SIGMA, rel=0.2)
     # the first-difference estimate the tool used before: the broadband response survives differencing
-    assert rs.noise_floor(x) > 50 * SIGMA
+    assert first_difference(x) > 50 * SIGMA
 
 
 def test_broadband_record_without_periods_from_the_band_above_it():
@@ -51,7 +55,7 @@ def test_broadband_record_without_periods_from_the_band_above_it():
     est = noise_floor(x, u, fs)
     assert est.method == "band"
     assert est.sigma == pytest.approx(SIGMA, rel=0.2)
-    assert rs.noise_floor(x) > 20 * SIGMA
+    assert first_difference(x) > 20 * SIGMA
 
 
 @pytest.mark.parametrize("drive_hz", [1.0, 0.73])   # 0.73 Hz: the period is no whole number of samples
@@ -69,7 +73,7 @@ def test_upsampled_record(drive_hz):
     truth = np.sqrt(np.mean(e**2))
     est = noise_floor(x, u, 1000.0)
     assert est.sigma == pytest.approx(truth, rel=0.2), est
-    assert rs.noise_floor(x) < 0.3 * truth          # differencing sees only the interpolation steps
+    assert first_difference(x) < 0.3 * truth          # differencing sees only the interpolation steps
     band = noise_floor(x, u, 1000.0, method="band")
     assert band.sigma == pytest.approx(truth, rel=0.2), band
 
@@ -117,7 +121,7 @@ def test_real_mirror_record_from_its_two_periods():
     est = noise_floor(y, u, fs)
     assert est.method == "periods" and input_period(u) == P
     assert est.sigma == pytest.approx(truth, rel=0.2)
-    assert rs.noise_floor(y) > 50 * truth           # the issue's ~100x
+    assert first_difference(y) > 50 * truth           # the issue's ~100x
     with pytest.raises(ValueError, match="excites the whole band"):
         noise_floor(y, u, fs, method="band")
     fd = noise_floor(y[:P], u[:P], fs)              # one period: neither periods nor a free band

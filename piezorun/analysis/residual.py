@@ -15,17 +15,6 @@ _SEG_BLOCK = 1 << 21     # samples transformed at once by cross_spectra (bounded
 CORRELATION_POINTS = 1 << 16   # long records are block-averaged to about this many samples for correlations
 
 
-def noise_floor(r: np.ndarray) -> float:
-    """First-difference noise RMS (robust std of first differences / sqrt(2)).
-
-    Kept for callers of the old interface: broadband excitation inflates it and upsampled records
-    deflate it; analysis/noise.py has the estimate to use.
-    """
-    d = np.diff(r)
-    mad = np.median(np.abs(d - np.median(d)))
-    return float(1.4826 * mad / np.sqrt(2.0))
-
-
 def autocorrelation(r: np.ndarray, lags: int = 50) -> np.ndarray:
     r = r - np.mean(r)
     n = len(r)
