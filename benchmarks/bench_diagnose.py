@@ -1,6 +1,7 @@
 """Many-seed check of `piezorun diagnose` on measured runs with undeclared effects: confusion matrices.
 
     python benchmarks/bench_diagnose.py [--seeds 10] [--short] [--stages N] [--null-seeds 10] [--fsm] [--write]
+    python benchmarks/bench_diagnose.py --long 3600 [--long-steps 4]    # time and memory against length
 
 1. The paper's stage (configs/measured_run.toml): for every effect of the library, plus null runs
    (no effect) and an effect outside the library (a quadratic sensor nonlinearity), measured runs
@@ -12,7 +13,14 @@
    fit's worst error over the parameters it calls identified, and null runs over --null-seeds.
 3. --fsm: the real fine-steering-mirror record (/work/shared/data/fsm, or $PIEZORUN_FSM): each
    diagonal input/output pair of realisation 0 diagnosed; the fitted first resonance beside the
-   data's own frequency-response peak.
+   data's own frequency-response peak, and the noise estimator used (the periods).
+4. --long SECONDS (issue 14 item 10): diagnose at 10 kHz on records of SECONDS / 4^k, k = steps-1 .. 0
+   (each in its own process): wall time and peak resident memory (ru_maxrss) of ``diagnose`` per length,
+   to show time linear in the length and bounded memory. The record: whole periods of a simulated
+   5 Hz triangle run (the shipped unit, no effect) repeated to the length, with fresh white sensor
+   noise of the run's own level on each copy (simulating 36 M samples of the chain would take longer
+   than the diagnosis). 3600 s = 36 M samples; if that is too long for a machine, run a shorter
+   SECONDS and extrapolate from the measured slope (say so).
 """
 
 from __future__ import annotations
@@ -151,7 +159,8 @@ def fsm(tmp) -> list[str]:
     y = np.load(FSM / "y_300mV_train.npy")
     fs = 6400.0
     lines = ["", "### Real record: CubeSpec fine-steering mirror (300 mV, realisation 0, both periods)", "",
-             "| pair | FRF dominant peak [Hz] | fitted f1 [Hz] | zeta | at bound | effect | rejected |", "|---|---|---|---|---|---|---|"]
+             "| pair | FRF dominant peak [Hz] | fitted f1 [Hz] | zeta | at bound | effect | noise [nm] (estimator) | rejected |",
+             "|---|---|---|---|---|---|---|---|"]
     for ch in range(3):
         uu, yy = u[:, ch, 0, :].T.reshape(-1), y[:, ch, 0, :].T.reshape(-1)
         f, Puy = signal.csd(uu, yy, fs=fs, nperseg=1024)
@@ -164,7 +173,66 @@ def fsm(tmp) -> list[str]:
         st = res.nominal
         rej = "; ".join(f"{k}: {v[:60]}" for k, v in res.rejected.items()) or "-"
         lines.append(f"| u{ch} -> y{ch} | {peak:.0f} | {st.resonance_hz or float('nan'):.0f} | "
-                     f"{st.zeta or float('nan'):.3g} | {', '.join(res.at_bound) or '-'} | {res.effect} | {rej} |")
+                     f"{st.zeta or float('nan'):.3g} | {', '.join(res.at_bound) or '-'} | {res.effect} | "
+                     f"{res.noise_rms * 1e9:.3g} ({res.noise_method}) | {rej} |")
+        print(lines[-1], flush=True)
+    return lines
+
+
+LONG_FS = 10000.0
+
+
+def _long_record(seconds: float):
+    """A MeasuredRun of ``seconds`` at LONG_FS: whole 5 Hz periods of a simulated run, repeated, with
+    fresh white noise of the run's own noise level on every copy."""
+    from piezorun.analysis.measured import MeasuredRun
+    from piezorun.analysis.noise import noise_floor
+
+    stage = {"f1": 1500.0, "zeta": 0.03, "gain": 1.0, "duhem": [1.0, 1.0, 1.0]}
+    cfg = stage_config(stage, fs=LONG_FS, drive="triangle_5hz", current=False, scale=0.5, seed=7)
+    cols, _ = simulate_run(cfg)
+    P = int(LONG_FS / 5.0)
+    M = len(cols["u"]) // P
+    u0, x0 = cols["u"][P:M * P], cols["x"][P:M * P]         # the first period (start) left out
+    sigma = noise_floor(x0, u0, LONG_FS).sigma
+    n = int(seconds * LONG_FS)
+    reps = -(-n // len(u0))
+    rng = np.random.default_rng(1)
+    u = np.tile(u0, reps)[:n]
+    x = np.tile(x0, reps)[:n]
+    x += sigma * rng.standard_normal(n)
+    return MeasuredRun(Path(f"long_{seconds:g}s"), np.arange(n) / LONG_FS, u, x, None, sample_time=1 / LONG_FS)
+
+
+def _long_one(seconds: float) -> None:
+    """Child process: build the record, then time diagnose and report peak RSS before/after [bytes]."""
+    import resource
+
+    run = _long_record(seconds)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    t0 = time.perf_counter()
+    res = diagnose(run)
+    dt = time.perf_counter() - t0
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    print(f"RESULT {len(run.t)} {dt:.3f} {before} {peak} {res.effect}", flush=True)
+
+
+def long_records(seconds: float, steps: int) -> list[str]:
+    import subprocess
+
+    lines = ["", f"### Long records at {LONG_FS:g} Hz (time and peak memory of diagnose against length)", "",
+             "| samples | diagnose wall [s] | ns / sample | peak RSS [GB] (record built: [GB]) | effect |",
+             "|---|---|---|---|---|"]
+    for k in range(steps - 1, -1, -1):
+        sec = seconds / 4**k
+        out = subprocess.run([sys.executable, __file__, "--long-one", str(sec)], capture_output=True, text=True)
+        got = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT")]
+        if not got:
+            lines.append(f"| {int(sec * LONG_FS)} | failed: {out.stderr.strip().splitlines()[-1:]} | | | |")
+            break
+        _, n, dt, before, peak, eff = got[0].split()
+        lines.append(f"| {n} | {float(dt):.1f} | {1e9 * float(dt) / int(n):.0f} | {int(peak) / 1e9:.2f} "
+                     f"({int(before) / 1e9:.2f}) | {eff} |")
         print(lines[-1], flush=True)
     return lines
 
@@ -176,8 +244,17 @@ def main() -> None:
     ap.add_argument("--null-seeds", type=int, default=10, help="null runs of synthetic stages (0: skip)")
     ap.add_argument("--fsm", action="store_true", help="also the real fine-steering-mirror record")
     ap.add_argument("--short", action="store_true", help="halve every excitation segment")
+    ap.add_argument("--long", type=float, default=0.0, help="long-record case: longest record [s] at 10 kHz")
+    ap.add_argument("--long-steps", type=int, default=4, help="lengths SECONDS / 4^k, k < steps")
+    ap.add_argument("--long-one", type=float, default=0.0, help=argparse.SUPPRESS)
     ap.add_argument("--write", action="store_true", help="write the matrices to benchmarks/diagnose_confusion.md")
     args = ap.parse_args()
+    if args.long_one:
+        _long_one(args.long_one)
+        return
+    if args.long:
+        print("\n".join(long_records(args.long, args.long_steps)))
+        return
     t0 = time.perf_counter()
     lines = ["# Diagnosis on runs with undeclared effects", "",
              f"Command: `python benchmarks/bench_diagnose.py --seeds {args.seeds} --stages {args.stages} "
