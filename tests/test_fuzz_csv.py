@@ -24,7 +24,7 @@ from piezorun.cli.main import app
 
 from .conftest import ROOT
 
-ROWS = 2600   # MIN_SAMPLES of analysis/measured.py is 2000
+ROWS = 2600   # MIN_SAMPLES of analysis/measured.py is 500
 
 
 @pytest.fixture(scope="module")
@@ -129,7 +129,7 @@ CASES = [
     ("text_cell", _cell(13, U, "1.0V"), "refuse", None),
     ("short_row", lambda s: s.replace("\n", "\n0.5,1\n", 1), "refuse", None),
     ("missing_column", lambda s: s.replace("t,u,x,i", "t,u,y,i", 1), "refuse", None),
-    ("too_short", lambda s: "\n".join(s.splitlines()[:1500]) + "\n", "refuse", None),
+    ("too_short", lambda s: "\n".join(s.splitlines()[:400]) + "\n", "refuse", None),
     ("duplicate_row", lambda s: "\n".join((lambda ls: ls[:100] + [ls[99]] + ls[100:])(s.splitlines())) + "\n",
      "refuse", None),
     ("swapped_rows", lambda s: "\n".join((lambda ls: ls[:50] + [ls[51], ls[50]] + ls[52:])(s.splitlines())) + "\n",
