@@ -143,21 +143,21 @@ CASES = [
     ("lab_file", lambda s: gzip.compress(("# lab run\r\n" + "\r\n".join(
         ln + (",temp" if k == 0 else ",21.5") for k, ln in enumerate(
             _cell(300, X, "1e-320")(_cell(301, U, "-0")(s)).splitlines())) + "\r\n").encode()), "accept", None),
-    ("utf8_bom", lambda s: "\ufeff" + s, "accept", FIXED + ": a UTF-8 BOM reads as 'row 1: missing column(s) t'"),
+    ("utf8_bom", lambda s: "\ufeff" + s, "accept", None),
     ("excel_quoted_header", lambda s: s.replace("t,u,x,i", '"t","u","x","i"', 1), "accept",
-     FIXED + ": a quoted header reads as 'missing column(s) t, u, x'"),
+     None),
     ("epoch_time", _column(T, lambda t: t + 1.7e9), "accept",
-     FIXED + ": Unix-epoch time at 10 kHz reads as 'row 4: non-uniform sampling'"),
+     None),
     ("huge_values", _column(X, lambda x: x * 1e300), "refuse",
-     FIXED + ": x of 1e300 m: ValueError traceback (array must not contain infs or NaNs)"),
+     None),
     ("dead_displacement_sensor", _column(X, lambda x: np.full_like(x, x[0])), "refuse",
-     FIXED + ": a constant x (dead sensor) is answered 'unexplained' with exit 0 (noise floor 0 nm)"),
+     None),
     ("zero_input", _column(U, lambda u: np.zeros_like(u)), "refuse",
-     FIXED + ": u all zero: LinAlgError traceback (SVD did not converge)"),
+     None),
     ("dead_current_channel", _column(I, lambda i: np.zeros_like(i)), "refuse",
      FIXED + ": an all-zero current is used as a live channel (answer 'none', exit 0)"),
     ("noise_only_displacement", _column(X, lambda x: np.random.default_rng(5).standard_normal(len(x)) * 1e-9), "refuse",
-     FIXED + ": x of pure noise unrelated to u is answered 'none' with exit 0"),
+     None),
 ]
 
 
