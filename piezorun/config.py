@@ -165,7 +165,13 @@ class IssConfig(_Strict):
         "bandwidth of the charge-deviation estimate that drives the reduced model [Hz]"
     )
     varsigma_ratio: float = _pos(
-        "lower bound varsigma of |beta| as a fraction of the nominal beta [-] (must be <= 1)"
+        "lower bound varsigma of |beta| as a fraction of the board's initial estimate beta_hat(0) [-] (<= 1)"
+    )
+    position_crossover_hz: float = Field(
+        ..., ge=0, description="crossover f_c below which the loop tracks the observer's position estimate [Hz] (0: off)"
+    )
+    bias_crossover_hz: float = Field(
+        ..., ge=0, description="below f_b the observer's bias estimate is sensor bias, above it stage position [Hz]"
     )
 
     @model_validator(mode="after")

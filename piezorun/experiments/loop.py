@@ -14,12 +14,13 @@ from numba import njit
 
 from ..control.feedforward import feedforward, static_gain
 from ..control.hysteresis_compensation import compensate, qh_hat_step
-from ..control.iss import iss_law
+from ..control.charge import charge_increment
+from ..control.iss import lowpass, position_estimate, reduced_loop
 from ..control.observer import O_XH, observer_step
 from ..control.rls import offsets, p_norm, project_box, project_hysteresis, rls_step
 from ..control.effect_compensation import DE_CREEP, effect_estimate, prefilter
 from ..daq.chain import (C_DAC_LSB, C_DAC_MIN, C_DAC_TOP, C_GI, C_GX, C_MECH, C_O_REC, N_SIG, SIG_X1, SIG_XFX,
-                         chain_sample, integrate_charge)
+                         chain_sample)
 from ..daq.converter import quantize_steps
 from ..daq.filters import lti_layout, lti_output, lti_step
 from ..jit import loop_kernel
@@ -68,8 +69,8 @@ L_U_CMD = COL["u_cmd"]
 # controller parameter vector indices
 (CP_A0BAR, CP_A1, CP_A0P, CP_C1, CP_KAPPA1, CP_VARSIGMA, CP_LAMBDA, CP_R0, CP_RATE,
  CP_ZS_I, CP_ZS_Q, CP_ZS_X, CP_T, CP_GX, CP_GI, CP_AMP, CP_MARGIN, CP_DUCHK, CP_ACHK,
- CP_B0CHK, CP_XB0, CP_IB0, CP_QB0) = range(23)
-N_CP = 23
+ CP_B0CHK, CP_XB0, CP_IB0, CP_QB0, CP_INV_QGAIN) = range(24)
+N_CP = 24
 
 # controller memory layout: rings of 8 for u, u*, du*/dt, then scalars, then the ring of the
 # DAC command (u* after the prefilter)
@@ -78,6 +79,8 @@ CT_CMD = 28
 N_CTRL = 36
 
 # estimate vector: alpha, beta, gamma, kq, q0, b0bar (SI)
+# second W(s) block in WM (the ISS's model of the observer's position)
+WM_AL = 10
 E_ALPHA, E_BETA, E_GAMMA, E_KQ, E_Q0, E_B0BAR = range(6)
 
 
@@ -110,7 +113,10 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
     Row 0's chain record (truth at t_k0) is CH's record of the previous sample, so a run continued
     call by call (in chunks) logs what a run in one call logs.
     red = (reduced-model x1 [m], exp(-a0bar' T), previous q for W(s) q [C],
-           low-passed charge deviation [C], its exp(-w_d T)).
+           low-passed charge deviation [C], its exp(-w_d T),
+           [ISS on estimated states, control/iss.py] position correction e [m], exp(-w_c T),
+           slow bias b_slow [m], exp(-w_b T)); WM holds a second W(s) block at WM_AL (the board's
+           model of the observer's position: b0bar_hat W(s) of the model charge).
     """
     use_iss, use_hc, identify, delay = flags[0], flags[1], flags[2], flags[3]
     d_plant, d_board = flags[4], flags[5]
@@ -241,10 +247,15 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
         # first sample does not step the voltage (that current spike would clip the ADC)
         q0 = 0.0 if use_hc else est[E_Q0] * soft[kk]
         if use_iss:
-            # reduced model (24), driven by the charge estimate (updated below)
+            # ---- ISS on estimated states (control/iss.py): below f_c the observer's position ----
+            red[7] = lowpass(O[O_XH + 3], red[7], red[8])
+            x_pos = position_estimate(O[O_XH], O[O_XH + 3], red[7])
+            red[5] = lowpass(x_pos - b0_h * WM[WM_AL + 8], red[5], red[6])
+            # reduced model (24) closed by (25), integrated exactly over the sample (next state in red[0])
             x_red = red[0]
-            u, du, s1, z1 = iss_law(x_red, O[O_XH + 1], yr_k, dyr_k, cp[CP_A0P],
-                                    max(beta_iss, cp[CP_VARSIGMA]), cp[CP_VARSIGMA], cp[CP_C1], cp[CP_KAPPA1])
+            u, du, s1, z1, red[0] = reduced_loop(
+                x_red, yr_k, dyr_k, red[5], b0_h * inv_a0bar * red[3], cp[CP_A0P], beta_iss,
+                max(beta_iss, cp[CP_VARSIGMA]), cp[CP_VARSIGMA], cp[CP_C1], cp[CP_KAPPA1], T)
             u -= q0 / kq_h
         else:
             if use_hc:
@@ -273,16 +284,16 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
         ctrl[8 + k % 8] = u_star
         ctrl[16 + k % 8] = du_star
         ctrl[CT_CMD + k % 8] = u_cmd
-        # ---- reduced model for the next sample (exact ZOH over T) ----
+        # ---- charge deviation for the next sample's reduced model ----
         if use_iss:
-            phi_r = red[1]
-            # charge over the next sample: K_q u plus the observer's deviation from K_q u,
-            # low-passed: its high-frequency part is mostly the misalignment of u with the
-            # filtered, delayed charge, not hysteresis
+            # the observer's deviation from K_q u, low-passed: its high-frequency part is mostly
+            # the misalignment of u with the filtered, delayed charge, not hysteresis
             d_hat = c_h * us_f + O[O_XH + 2] - (kq_h * u_f + q0)
-            red[3] += (1.0 - red[4]) * (d_hat - red[3])
-            q_est = kq_h * u + q0 + red[3]
-            red[0] = phi_r * red[0] + (1.0 - phi_r) * (b0_h * inv_a0bar) * q_est
+            red[3] = lowpass(d_hat, red[3], red[4])
+            # the board's model of the observer's position: the model charge through W(s), on the
+            # observer's timeline (the same filtered, delayed voltage, held over the sample)
+            q_al = kq_h * u_f + q0 + red[3]
+            foh_step2(WM, WM_AL, q_al, q_al)
         # ---- log what is known at t_k ----
         if full:
             log[kk, L_YR] = yr[kk]
@@ -330,7 +341,7 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
         if not math.isfinite(CH[C_MECH + 8]):
             return kk
         i_new = gi * ai_
-        meas[0] = integrate_charge(q_m, i_m, i_new, T)
+        meas[0] = q_m + charge_increment(i_m, i_new, T, cp[CP_IB0], cp[CP_INV_QGAIN])   # control/charge.py
         meas[1] = i_m
         meas[2] = gx * ax_
         meas[3] = i_new

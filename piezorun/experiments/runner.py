@@ -30,9 +30,11 @@ from ..plant.mechanics import foh, pack_foh, state_space
 from ..plant.parameters import StageParams, operating_kq
 from .loop import (
     COL, CP_A0BAR, CP_A0P, CP_A1, CP_ACHK, CP_AMP, CP_B0CHK, CP_C1, CP_DUCHK, CP_GI, CP_IB0, CP_QB0, CP_XB0, CP_GX,
-    CP_KAPPA1, CP_LAMBDA, CP_MARGIN, CP_R0, CP_RATE, CP_T, CP_VARSIGMA, CP_ZS_I, CP_ZS_Q, CP_ZS_X,
-    E_ALPHA, E_B0BAR, E_BETA, E_GAMMA, E_KQ, E_Q0, N_CP, N_CTRL, N_LOG, CT_CMD, CT_K, closed_loop,
+    CP_INV_QGAIN, CP_KAPPA1, CP_LAMBDA, CP_MARGIN, CP_R0, CP_RATE, CP_T, CP_VARSIGMA, CP_ZS_I, CP_ZS_Q, CP_ZS_X,
+    E_ALPHA, E_B0BAR, E_BETA, E_GAMMA, E_KQ, E_Q0, N_CP, N_CTRL, N_LOG, CT_CMD, CT_K, WM_AL, closed_loop,
 )
+from ..control.charge import sampling_gain
+from ..control.iss import varsigma_of
 from .scenarios import Scenario
 from ..signals import ERROR_SIGNALS
 
@@ -159,7 +161,8 @@ class Loop:
             xs = lti_state(bf, o)
             board += list(range(xs, xs + int(bf[o])))
         return {
-            "O": list(range(O_XH, O_XH + 6)), "red": [0, 3], "BF": board, "meas": [0, 1, 2, 3],
+            "O": list(range(O_XH, O_XH + 6)), "red": [0, 3, 5, 7], "BF": board, "meas": [0, 1, 2, 3],
+            "WM": [WM_AL + 8, WM_AL + 9],
             "ctrl": list(range(CT_K)) + list(range(CT_CMD, N_CTRL)), "CH": chain_state_indices(a["CH"]),
         }
 
@@ -261,17 +264,21 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     Rb = pack_rls([1.0, 0.0], ic.P0, [0.5, -np.inf], [2.0, np.inf], [est_nom[E_B0BAR], 1.0])
     Aw, Bw = state_space(p.a0bar, p.a1, 1.0)
     WM = pack_foh(foh(Aw, Bw, T))
+    WM = np.concatenate([WM, WM])   # [ISS] the second block (at WM_AL) models the observer's position
 
     cp = np.zeros(N_CP)
     cp[CP_A0BAR], cp[CP_A1], cp[CP_A0P] = p.a0bar, p.a1, p.a0bar_prime
     cp[CP_C1], cp[CP_KAPPA1] = cfg.iss.c1, cfg.iss.kappa1
-    cp[CP_VARSIGMA] = cfg.iss.varsigma_ratio * truth["beta_iss_hat"] * (1 - abs(cfg.identification.initial_error))
+    # [ISS] varsigma from the board's own initial estimate of beta, never from the truth
+    cp[CP_VARSIGMA] = varsigma_of(est[E_B0BAR] * est[E_KQ] / p.a0bar_prime, cfg.iss.varsigma_ratio)
     cp[CP_LAMBDA], cp[CP_R0], cp[CP_RATE] = ic.forgetting, ic.R0, ic.rate
     cp[CP_ZS_I], cp[CP_ZS_Q], cp[CP_ZS_X] = zs_i, zs_q, r.amplitude
     cp[CP_T], cp[CP_GX], cp[CP_GI], cp[CP_AMP] = T, model.gain_x, model.gain_i, cfg.amplifier.gain
     cp[CP_MARGIN] = 0.01
     cp[CP_XB0], cp[CP_IB0], cp[CP_QB0] = xh[3], xh[5], xh[4]
     cp[CP_DUCHK], cp[CP_ACHK], cp[CP_B0CHK] = du_nom, a_i, est[E_B0BAR]
+    bm = board_model(cfg)   # the board's nominal filters: the sampling gain of its charge integral
+    cp[CP_INV_QGAIN] = 1.0 / sampling_gain(bm.A, bm.B, bm.C, T)
 
     t = np.arange(n) * T
     yr, dyr = scan(t, r.amplitude, r.offset, r.frequency_hz)
@@ -280,7 +287,10 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     log = np.full((n if log_rows is None else min(log_rows, n), N_LOG), np.nan)
     meas = np.array([qm_q[-1], i_q[-2], x_q[-1], i_q[-1]])
     w_d = 2 * math.pi * cfg.iss.disturbance_bandwidth_hz
-    red = np.array([0.0, math.exp(-p.a0bar_prime * T), float(qm_q[-1] - xh[4]), 0.0, math.exp(-w_d * T)])
+    red = np.array([0.0, math.exp(-p.a0bar_prime * T), float(qm_q[-1] - xh[4]), 0.0, math.exp(-w_d * T),
+                    # [ISS] position correction e, exp(-w_c T); slow bias (from the quiet segment), exp(-w_b T)
+                    0.0, math.exp(-2 * math.pi * cfg.iss.position_crossover_hz * T),
+                    xh[3], math.exp(-2 * math.pi * cfg.iss.bias_crossover_hz * T)])
     base = n_q * S
     pe = cfg.plant_effect
     d_plant = pe.actuator_delay if pe is not None and pe.name == "actuator_dynamics" else 0
