@@ -47,12 +47,36 @@ def test_derivative_sign_proposition_1(abck):
 @given(st.lists(st.floats(-100, 150, allow_nan=False), min_size=2, max_size=30), st.floats(-1, 1),
        st.lists(st.sampled_from([-1.0, 1.0]), min_size=30, max_size=30))
 def test_qh_hat_bounded_by_b_over_a(abck, path, start, dirs):
-    """|q_h_hat| <= b/a (Proposition 1), even with a direction signal that disagrees with du."""
+    """Proposition 1: |q_h_hat| <= b/a on any voltage path. qh_hat_step has no clamp: the bound holds
+    because the branch follows the increment (the direction argument counts only where u does not
+    move), so each step moves q_h_hat monotonically towards -s b/a."""
     a, b, c, kq = abck
     q = start * b / a
     for k in range(1, len(path)):
-        q = hc.qh_hat_step(q, path[k - 1], path[k], dirs[k], a, b, c, kq)
-        assert abs(q) <= b / a * (1 + 1e-12)
+        q_new = hc.qh_hat_step(q, path[k - 1], path[k], dirs[k], a, b, c, kq)
+        assert abs(q_new) <= b / a * (1 + 1e-12)
+        d = path[k] - path[k - 1]
+        # dq_h_hat/du <= 0 (proof of Proposition 1), to rounding
+        assert -np.sign(d) * (q_new - q) >= -1e-12 * b / a
+        q = q_new
+
+
+def test_the_other_branch_leaves_the_bound(abck):
+    """Why the branch must follow the increment: (30) evaluated with s against the increment (what a
+    du/dt estimate of the wrong sign selected) drives Y towards the branch point and |q_h_hat| past b/a."""
+    from piezorun.control.lambertw import lambertw0_shift
+
+    a, b, c, kq = abck
+    q, u = 0.0, 50.0
+    worst = 0.0
+    for _ in range(400):
+        s, d = 1.0, -0.5            # branch of a rising u while u falls
+        y0 = (s * a * q + b) / c
+        y = -lambertw0_shift(-y0, s * a * kq * d / c)
+        q = s * (c * y - b) / a
+        u += d
+        worst = max(worst, abs(q))
+    assert worst > 1.05 * b / a
 
 
 def test_compensator_inverts_the_plant(abck):

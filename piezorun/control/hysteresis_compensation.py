@@ -12,10 +12,16 @@ for du*/dt < 0. Writing Y = (s a q_h_hat + b)/c with s = sign(du*/dt), both beco
 with (u0, Y0) at the start of the step: this is (30)/(31) with C5/C6 evaluated at
 the previous sample. For fixed parameters it equals restarting C5/C6 only at a change
 of direction (the solution is a semigroup in u); with online estimates it keeps
-q_h_hat continuous when a parameter changes. The principal branch is the right one
-because 0 <= Y <= 2b/c < 1 whenever gamma/alpha < 2 beta (section 2.3); Y is clamped
-to [0, min(2b/c, 1)] so |q_h_hat| <= b/a (Proposition 1) holds even when the
-direction signal disagrees with the increment of u.
+q_h_hat continuous when a parameter changes.
+
+Branch and Proposition 1: the branch is the sign of the increment u1 - u0 the step actually
+traverses (Proposition 1: du*/dt >= 0 <=> du/dt >= 0), not of a du/dt estimate. Then s (u1 - u0) >= 0,
+W0 moves towards 0 and Y decreases from Y0, so q_h_hat moves monotonically towards -s b/a and
+|q_h_hat| <= b/a holds without any clamp (0 <= Y <= Y0 <= 2b/c). Along the other branch Y grows
+towards the branch point Y = 1 and leaves the bound (the clamp that used to hide it is gone; the
+tests check both). The principal branch is the right one because 0 <= Y <= 2b/c < 1 whenever
+gamma/alpha < 2 beta (section 2.3); Y0 is kept below 1 only so that W0 stays defined under the
+relaxed bound.
 """
 
 from __future__ import annotations
@@ -27,21 +33,18 @@ from .lambertw import lambertw0_shift
 
 @njit(cache=True, inline="always")
 def qh_hat_step(qh0: float, u0: float, u1: float, direction: float, a: float, b: float, c: float, kq: float) -> float:
-    """q_h_hat at u1 from q_h_hat = qh0 at u0 along the branch of ``direction`` (+1/-1), (30)/(31) [C]."""
-    s = 1.0 if direction >= 0.0 else -1.0
+    """q_h_hat at u1 from q_h_hat = qh0 at u0, (30)/(31) on the branch of the increment u1 - u0
+    (``direction`` (+1/-1) only where u1 == u0) [C]."""
+    d = u1 - u0
+    s = 1.0 if d > 0.0 or (d == 0.0 and direction >= 0.0) else -1.0
     inv_c = 1.0 / c   # one division: they sit on the loop's critical path
-    ymax = min(2.0 * b * inv_c, 1.0 - 1e-9)
     y0 = (s * a * qh0 + b) * inv_c
-    if y0 < 0.0:
-        y0 = 0.0
-    elif y0 > ymax:
-        y0 = ymax
-    if y0 == 0.0:
-        return -s * b / a
-    # Y = -W0(-Y0 exp(-Y0 - delta)): W0 moved from its value -Y0 at u0 by delta
-    y = -lambertw0_shift(-y0, s * a * kq * (u1 - u0) * inv_c)
-    if y > ymax:
-        y = ymax
+    if y0 <= 0.0:
+        return -s * b / a      # at the bound: the branch cannot leave it
+    if y0 > 1.0 - 1e-12:
+        y0 = 1.0 - 1e-12       # W0's domain (only reachable under the relaxed bound of section 2.3)
+    # Y = -W0(-Y0 exp(-Y0 - delta)): W0 moved from its value -Y0 at u0 by delta = s a K_q d / c >= 0
+    y = -lambertw0_shift(-y0, s * a * kq * d * inv_c)
     return s * (c * y - b) / a
 
 
