@@ -197,7 +197,7 @@ def scenario_errors(cfg: Config) -> SensorErrors:
 
 
 def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None, augmented=None,
-            log_all: bool = True, log_rows: int | None = None) -> Loop:
+            log_all: bool = True, log_rows: int | None = None, initial: np.ndarray | None = None) -> Loop:
     """Quiet segment, observer design and initial estimates for ``scenario``: a ready Loop.
 
     The truth plant carries ``cfg.plant_effect`` (if any); ``augmented`` (a PlantEffectConfig)
@@ -205,6 +205,9 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     ``log_all`` False: the log keeps the tracking errors and the last row only (RMS and final
     estimates; every other signal is nan). ``log_rows``: the log is a buffer of that many rows
     (a chunk, passed to ``advance``) instead of one row per sample of the run.
+    ``initial``: the board's starting estimates (alpha, beta, gamma, K_q, q0, b0bar; SI); None: the
+    experiment's declared start, the truth times (1 + initial error). Everything else on the board is
+    computed from these, the fixed nominal a0bar, a1 (section 6.4) and the quiet segment's measurements.
     """
     p = StageParams.from_config(cfg)
     model = ChainModel.from_config(cfg, p, cfg.plant_effect)
@@ -240,6 +243,8 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     est[E_B0BAR] = p.b0bar * (1 + err)
     if not identify:
         est[E_Q0] = truth["q0_hat"] * (1 + err)
+    if initial is not None:
+        est[:] = initial
     r = cfg.reference
     a_i = est[E_ALPHA]
     g_i = est[E_B0BAR] * est[E_KQ] / p.a0bar

@@ -1,0 +1,43 @@
+"""Nothing on the simulated board is computed from the truth plant: two truth plants that differ in
+every parameter the board estimates, started from the same board estimates, give the board the same
+constants, gains, designs and initial state (byte for byte)."""
+
+import numpy as np
+import pytest
+
+from piezorun import config
+from piezorun.experiments.runner import prepare
+from piezorun.experiments.scenarios import TABLE4
+
+from .conftest import ROOT
+
+# the simulated hardware and the run's bookkeeping; everything else in the loop's arguments is the board
+TRUTH_SIDE = {"CH", "ex", "ei", "ed", "xb", "ib", "log", "yr", "dyr"}
+
+
+def _truth_variant():
+    d = config.load(ROOT / "configs" / "ci_short.toml").model_dump()
+    h = d["hysteresis"]
+    h["alpha"] *= 1.07
+    h["beta"] *= 0.96
+    h["gamma"] *= 1.05
+    d["plant"]["b0bar"] *= 1.04
+    d["plant"]["b0"] *= 0.97
+    d["plant"]["Ka"] *= 1.02
+    return config.from_dict(d)
+
+
+@pytest.mark.parametrize("scenario", TABLE4, ids=lambda s: s.name)
+def test_board_does_not_read_the_truth_plant(scenario):
+    a = config.load(ROOT / "configs" / "ci_short.toml")
+    b = _truth_variant()
+    start = np.array([0.041, 4.5e-7, 2.1e-8, 4.6e-7, -1.0e-6, 6.4e6])
+    la = prepare(a, scenario, initial=start)
+    lb = prepare(b, scenario, initial=start)
+    assert not np.array_equal(la.args["CH"], lb.args["CH"])   # the truth plants differ
+    for k, v in la.args.items():
+        if k in TRUTH_SIDE:
+            continue
+        assert np.array_equal(v, lb.args[k]), k
+    for f in ("K", "Phi", "Gam"):
+        assert np.array_equal(getattr(la.observer, f), getattr(lb.observer, f)), f

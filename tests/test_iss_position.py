@@ -1,0 +1,113 @@
+"""The ISS on estimated states (control/iss.py): below the crossover f_c the loop tracks the
+observer's position estimate, so stage displacement the model does not explain (an offset, creep)
+is rejected; below the bias crossover f_b it is taken as the interferometer's bias (section 9);
+interferometer noise reaches the position by the loop's noise gain (experiments/noise_gain.py)."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from piezorun import config
+from piezorun.daq.chain import (C_ADC_BITS, C_ADC_LSB, C_ADC_MAX, C_ADC_MIN, C_ADC_TOP, C_DAC_BITS, C_DAC_LSB,
+                                C_DAC_MAX, C_DAC_MIN, C_DAC_TOP)
+from piezorun.daq.converter import converter_steps
+from piezorun.experiments.noise_gain import noise_rms
+from piezorun.experiments.runner import COL, prepare, scenario_errors
+from piezorun.experiments.scenarios import by_name
+
+from .conftest import ROOT
+
+OFFSET = 10e-9   # m: a stage displacement that appears when the scan starts
+
+
+def _cfg(**over):
+    d = config.load(ROOT / "configs" / "ci_short.toml").model_dump()
+    for path, v in over.items():
+        cur = d
+        *head, last = path.split("__")
+        for p in head:
+            cur = cur[p]
+        cur[last] = v
+    return config.from_dict(d)
+
+
+def _run(cfg, name, offset=0.0, exact=False, wide=False):
+    """Error [m] (true, measured) over the window of ``name``; a constant stage displacement ``offset``
+    from the scan's start (the truth plant's displacement disturbance)."""
+    s = by_name(name)
+    if exact:
+        s = replace(s, parameter_error=0.0)
+    loop = prepare(cfg, s, scenario_errors(cfg))
+    if offset:
+        loop.args["ed"] = np.full_like(loop.args["ed"], offset)
+    if wide:   # no quantisation: the noise test compares two runs sample by sample
+        CH = loop.args["CH"]
+        CH[[C_ADC_MIN, C_ADC_MAX, C_ADC_BITS, C_DAC_MIN, C_DAC_MAX, C_DAC_BITS]] = -1e3, 1e3, 52, -1e3, 1e3, 52
+        CH[[C_ADC_LSB, C_ADC_TOP]] = CH[[C_DAC_LSB, C_DAC_TOP]] = converter_steps(-1e3, 1e3, 52)
+    assert loop.advance(len(loop.t)) < 0
+    log = loop.args["log"][loop.window]
+    return log[:, COL["error"]], log[:, COL["error_measured"]], loop
+
+
+# an interferometer without bias walk isolates the mechanism; the drift effect (walk 0) switches the
+# truth plant's displacement disturbance on
+NO_WALK = dict(sensors__interferometer__bias_random_walk=0.0,
+               plant_effect={"name": "drift", "drift_walk": 0.0, "drift_quadratic": 0.0})
+
+
+@pytest.mark.parametrize("name", ["iss", "iss_hc"])
+def test_a_constant_displacement_offset_is_rejected(name):
+    """f_b = 0 (the bias is the quiet segment's): the offset's steady-state error is below 10 % of the
+    feedforward's (which keeps all of it)."""
+    cfg = _cfg(iss__bias_crossover_hz=0.0, **NO_WALK)
+    e_ff = _run(cfg, "ff_hc", OFFSET)[0] - _run(cfg, "ff_hc")[0]
+    e_iss = _run(cfg, name, OFFSET)[0] - _run(cfg, name)[0]
+    assert np.mean(e_ff) == pytest.approx(OFFSET, rel=0.02)
+    assert abs(np.mean(e_iss)) < 0.1 * abs(np.mean(e_ff))
+
+
+def test_below_the_bias_crossover_an_offset_is_sensor_bias():
+    """With the default f_b (1 Hz) a constant offset is, after 1/(2 pi f_b), indistinguishable from the
+    interferometer's bias (paper, section 9): the ISS keeps it like the feedforward, and the measured
+    error does not show it."""
+    cfg = _cfg(**NO_WALK)
+    e_iss, m_iss, _ = _run(cfg, "iss_hc", OFFSET)
+    e0, m0, _ = _run(cfg, "iss_hc")
+    assert np.mean(e_iss - e0) == pytest.approx(OFFSET, rel=0.1)
+    assert abs(np.mean(m_iss - m0)) < 0.1 * OFFSET
+
+
+def test_creep_is_rejected():
+    """The creep plant effect (creep elements 2 % / 0.3 s and 1.5 % / 3 s of the static gain): the error
+    it adds to ISS is below 20 % of what it adds to the feedforward (RMS over the window, f_b = 0)."""
+    base = dict(iss__bias_crossover_hz=0.0, sensors__interferometer__bias_random_walk=0.0)
+    creep = _cfg(plant_effect={"name": "creep", "creep_gains": [0.02, 0.015], "creep_taus": [0.3, 3.0]}, **base)
+    none = _cfg(**base)
+    added = {}
+    for name in ("ff_hc", "iss_hc", "iss"):
+        d = _run(creep, name)[0] - _run(none, name)[0]
+        added[name] = np.sqrt(np.mean(d**2))
+    assert added["ff_hc"] > 10e-9
+    assert added["iss_hc"] < 0.2 * added["ff_hc"]
+    assert added["iss"] < 0.2 * added["ff_hc"]
+
+
+def test_doubled_interferometer_noise_changes_the_error_by_the_loop_noise_gain():
+    """Same seed, noise density n and 2 n (no quantisation, estimates exact and frozen): the two errors
+    differ by the noise response, whose RMS is the loop's noise gain (experiments/noise_gain.py) times n,
+    within the statistics of a 1.5 s window at f_c = 20 Hz (~10 %): 25 %. The feedforward does not
+    move at all."""
+    n = 1e-11
+    runs = {}
+    for k in (1, 2):
+        cfg = _cfg(sensors__interferometer__noise_density=k * n, reference__duration=2.6)
+        for name in ("ff_hc", "iss_hc"):
+            runs[k, name] = _run(cfg, name, exact=True, wide=True)
+    loop = runs[1, "iss_hc"][2]
+    o = loop.observer
+    pred = noise_rms(n, o.Phi, o.Gam, o.K, o.T, cfg.iss.position_crossover_hz, cfg.iss.bias_crossover_hz,
+                     cfg.iss.disturbance_bandwidth_hz, cfg.plant.b0bar / cfg.plant.a0bar)
+    diff = runs[2, "iss_hc"][0] - runs[1, "iss_hc"][0]
+    assert np.sqrt(np.mean(diff**2)) == pytest.approx(pred, rel=0.25)
+    assert np.max(np.abs(runs[2, "ff_hc"][0] - runs[1, "ff_hc"][0])) < 1e-3 * pred
