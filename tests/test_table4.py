@@ -99,6 +99,8 @@ def test_checks_flag_a_broken_ordering():
             self.scenario = by_name(name)
             self.rms = rms
     fake = [R("ff", 1e-9), R("ff_hc", 1e-9), R("iss", 1e-9), R("iss_hc", 1e-9)]
+    for f in fake:
+        f.rms_measured = f.rms
     assert not all(ok for _, ok, _ in checks(fake))
 
 

@@ -93,7 +93,7 @@ def run(
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from ..experiments.scenarios import NAMES, TABLE4, by_name
+    from ..experiments.scenarios import NAMES, RUN, by_name
     from ..experiments.table4 import run_table4
     from ..io import RecordingWriteError
 
@@ -104,7 +104,7 @@ def run(
             fail(f"--scenario: unknown scenario {unknown[0]!r} (choose from {', '.join(NAMES)})")
         chosen = [by_name(s) for s in scenario]
     else:
-        chosen = list(TABLE4)
+        chosen = list(RUN)
     out_dir = out or Path("results") / cfg.name
     recorder = [".io.recorder"] if record else []
     if plant_effect is not None or cfg.plant_effect is not None:

@@ -35,6 +35,7 @@ from .loop import (
 )
 from ..control.charge import sampling_gain
 from ..control.iss import varsigma_of
+from .latency import budget as latency_budget
 from .scenarios import Scenario
 from ..signals import ERROR_SIGNALS
 
@@ -300,7 +301,9 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     pe = cfg.plant_effect
     d_plant = pe.actuator_delay if pe is not None and pe.name == "actuator_dynamics" else 0
     aug = augmented_blocks(cfg, augmented, T)
-    yc, dyc = scan(t + aug.preview, r.amplitude, r.offset, r.frequency_hz) if aug.preview else (yr, dyr)
+    # [preview rows] the reference aimed ahead by the board's nominal latency budget of the scenario
+    lead = aug.preview + (latency_budget(cfg, scenario.use_iss).true if scenario.preview else 0.0)
+    yc, dyc = scan(t + lead, r.amplitude, r.offset, r.frequency_hz) if lead else (yr, dyr)
     if aug.reference_filter is not None:
         from ..control.effect_compensation import filter_reference
 

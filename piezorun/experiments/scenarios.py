@@ -1,4 +1,4 @@
-"""The four Table 4 scenarios and the section 9 parameter-error study."""
+"""The four Table 4 scenarios, their rows with preview, and the section 9 parameter-error study."""
 
 from __future__ import annotations
 
@@ -16,6 +16,8 @@ class Scenario:
     paper_rms: float | None
     # section 9 study: estimates start (and stay) at truth * (1 + parameter_error), no identification
     parameter_error: float | None = None
+    # the reference is aimed ahead by the chain's known latency (experiments/latency.py): not in the paper
+    preview: bool = False
 
 
 TABLE4 = (
@@ -24,11 +26,18 @@ TABLE4 = (
     Scenario("iss", "ISS controller", True, False, 5.49e-3 * 1e-6),
     Scenario("iss_hc", "ISS controller and hysteresis compensation", True, True, 1.55e-3 * 1e-6),
 )
-NAMES = tuple(s.name for s in TABLE4)
+# Beside the paper's scenarios: the scan is known in advance, so the board may aim the reference
+# ahead by the latency of its own chain (its nominal budget, experiments/latency.py)
+PREVIEW = (
+    Scenario("ff_hc_preview", "FF + HC, reference ahead by the chain's latency", False, True, None, preview=True),
+    Scenario("iss_hc_preview", "ISS + HC, reference ahead by the chain's latency", True, True, None, preview=True),
+)
+RUN = TABLE4 + PREVIEW   # what `piezorun run` runs by default
+NAMES = tuple(s.name for s in RUN)
 
 
 def by_name(name: str) -> Scenario:
-    for s in TABLE4:
+    for s in RUN:
         if s.name == name:
             return s
     raise KeyError(name)

@@ -13,14 +13,16 @@ from ..analysis.fig3 import LOOP_FINALS, LOOP_SIGNALS
 from ..config import Config
 from ..io.tables import atomic_write, to_csv, to_markdown
 from .runner import ScenarioResult, run_scenario, scenario_errors
-from .scenarios import TABLE4, Scenario, parameter_error_study
+from .latency import budget, scan_speed
+from .scenarios import RUN, Scenario, parameter_error_study
+from .section9 import of_result
 
 UM = 1e6  # metres -> micrometres, for the human-facing tables only
 PARAMS = (("alpha_hat", "alpha"), ("beta_hat", "beta"), ("gamma_hat", "gamma"), ("kq_hat", "K_q"), ("b0bar_hat", "b0bar"))
 # what the tables and figures read of a result (its recording holds every signal): whole signals,
 # and the estimates' final values
-TABLE_SIGNALS = ("error", "error_measured", "yr", "x1") + LOOP_SIGNALS   # Figs. 4-8 and the Fig. 3 loop
-STUDY_SIGNALS = ("error", "error_measured", "u", "du", "xh_x2", "x2")
+TABLE_SIGNALS = ("error", "error_measured", "yr", "dyr", "x1") + LOOP_SIGNALS   # Figs. 4-8 and the Fig. 3 loop
+STUDY_SIGNALS = ("error", "error_measured", "u", "du", "xh_x2", "x2", "yr", "dyr")
 FINALS = tuple(p for p, _ in PARAMS)
 
 
@@ -36,7 +38,8 @@ def _pct(r: ScenarioResult, name: str) -> float:
 
 
 def summary_rows(cfg: Config, results: Iterable[ScenarioResult]) -> tuple[list[str], list[list]]:
-    cols = ["scenario", "label", "status", "rms_um", "rms_measured_um", "paper_rms_um", "ratio_to_paper"]
+    cols = ["scenario", "label", "status", "rms_um", "rms_measured_um", "paper_rms_um", "ratio_to_paper",
+            "measured_ratio_to_paper"]
     cols += [f"{p}_err_pct" for p, _ in PARAMS]
     cols += ["alpha_hat_per_V", "beta_hat_C_per_V", "gamma_hat_C_per_V2", "kq_hat_C_per_V", "b0bar_hat_m_per_s2C"]
     cols += ["alpha_true_per_V", "beta_true_C_per_V", "gamma_true_C_per_V2", "kq_true_C_per_V", "b0bar_true_m_per_s2C"]
@@ -46,7 +49,7 @@ def summary_rows(cfg: Config, results: Iterable[ScenarioResult]) -> tuple[list[s
         s = r.scenario
         paper = s.paper_rms
         row = [s.name, s.label, r.status, r.rms * UM, r.rms_measured * UM, paper * UM if paper else None,
-               r.rms / paper if paper else None]
+               r.rms / paper if paper else None, r.rms_measured / paper if paper else None]
         row += [_pct(r, p) for p, _ in PARAMS]
         row += [r.final(p) for p, _ in PARAMS]
         row += [r.truth[p] for p, _ in PARAMS]
@@ -75,20 +78,24 @@ def _velocity_error(r: ScenarioResult) -> float:
 
 
 def study_rows(results: list[ScenarioResult]) -> tuple[list[str], list[list]]:
-    cols = ["scenario", "label", "status", "rms_um", "degradation", "du_sign_mismatch_pct", "velocity_err_rms_um_per_s"]
+    cols = ["scenario", "label", "status", "rms_um", "degradation", "du_sign_mismatch_pct", "velocity_err_rms_um_per_s",
+            "offset_nm", "gain_err_pct", "lag_us", "residual_nm"]
     exact = {r.scenario.name.replace("_exact", ""): r.rms for r in results if r.scenario.name.endswith("_exact")}
     rows = []
     for r in results:
         key = r.scenario.name.replace("_exact", "").replace("_err", "")
         ref = exact.get(key, math.nan)
+        d = of_result(r)
         rows.append([r.scenario.name, r.scenario.label, r.status, r.rms * UM, r.rms / ref,
-                     _du_sign_mismatch(r), _velocity_error(r) * UM])
+                     _du_sign_mismatch(r), _velocity_error(r) * UM, d.offset * 1e9, d.gain * 100, d.lag * 1e6,
+                     d.residual_rms * 1e9])
     return cols, rows
 
 
-def checks(results: list[ScenarioResult]) -> list[tuple[str, bool, str]]:
-    """The paper's qualitative claims, evaluated on the simulated RMS values."""
-    rms = {r.scenario.name: r.rms for r in results}
+def checks(results: list[ScenarioResult], measured: bool = True) -> list[tuple[str, bool, str]]:
+    """The paper's qualitative claims, on the measured position (interferometer minus the observer's
+    bias estimate: all the paper could measure) or, ``measured`` False, on the true position."""
+    rms = {r.scenario.name: (r.rms_measured if measured else r.rms) for r in results}
     out = []
     if not all(k in rms for k in ("ff", "ff_hc", "iss", "iss_hc")):
         return out
@@ -101,8 +108,55 @@ def checks(results: list[ScenarioResult]) -> list[tuple[str, bool, str]]:
     for r in results:
         p = r.scenario.paper_rms
         if p:
-            ratio = r.rms / p
+            ratio = rms[r.scenario.name] / p
             out.append((f"{r.scenario.name} within a factor 2 of Table 4", 0.5 <= ratio <= 2.0, f"{ratio:.3g}"))
+    return out
+
+
+def latency_rows(cfg: Config, results: Iterable[ScenarioResult]) -> tuple[list[str], list[list], list[str]]:
+    """Per scenario: the latency budget (experiments/latency.py) and the section 9 decomposition of
+    its true and measured error: how much of the RMS the budget's lag and the static-gain error explain."""
+    v = scan_speed(cfg)
+    cols = ["scenario", "delay_us", "hold_us", "reconstruction_us", "amplifier_us", "mechanics_us", "iss_lead_us",
+            "preview_us", "budget_true_us", "anti_aliasing_us", "budget_measured_us", "floor_true_nm",
+            "floor_measured_nm", "lag_true_us", "lag_measured_us", "gain_err_pct", "offset_true_nm",
+            "residual_true_nm", "rms_true_nm", "rms_measured_nm"]
+    rows = []
+    for r in results:
+        b = budget(cfg, r.scenario.use_iss)
+        pre = b.true if r.scenario.preview else 0.0
+        dt, dm = of_result(r, "error"), of_result(r, "error_measured")
+        rows.append([r.scenario.name, b.delay * 1e6, b.hold * 1e6, b.reconstruction * 1e6, b.amplifier * 1e6,
+                     b.mechanics * 1e6, b.iss_lead * 1e6, -pre * 1e6, (b.true - pre) * 1e6, b.anti_aliasing * 1e6,
+                     (b.measured - pre) * 1e6, v * abs(b.true - pre) * 1e9, v * abs(b.measured - pre) * 1e9,
+                     dt.lag * 1e6, dm.lag * 1e6, dt.gain * 100, dt.offset * 1e9, dt.residual_rms * 1e9,
+                     r.rms * 1e9, r.rms_measured * 1e9])
+    notes = [
+        f"scan speed {v * UM:g} um/s: a lag tau costs an error square wave of RMS speed x tau (floor_*)",
+        "budget: the board's nominal chain (latency.py); lag/gain/offset/residual: least-squares fit of the "
+        "error to (-dy_r/dt, y_r, 1) over the window (section9.py)",
+        "FF+HC: its RMS is the floor of its budget, plus the static-gain error times y_r's RMS, plus the residual",
+    ]
+    return cols, rows, notes
+
+
+def mechanism_notes(cfg: Config, study: list[ScenarioResult]) -> list[str]:
+    """Which term of the decomposition the parameter error moves, per scenario pair (exact, err)."""
+    by = {r.scenario.name: r for r in study}
+    r_ = cfg.reference
+    yr_rms = math.sqrt(r_.offset**2 + r_.amplitude**2 / 3.0)   # RMS of y_r on the triangle
+    out = []
+    for key in ("ff_hc", "iss_hc"):
+        a, b = by.get(f"{key}_exact"), by.get(f"{key}_err")
+        if a is None or b is None or a.status != "ok" or b.status != "ok":
+            continue
+        da, db = of_result(a), of_result(b)
+        parts = {"offset": abs(db.offset - da.offset), "static gain": abs(db.gain - da.gain) * yr_rms,
+                 "lag (velocity / du/dt sign)": abs(db.lag - da.lag) * scan_speed(cfg),
+                 "residual": math.sqrt(abs(db.residual_rms**2 - da.residual_rms**2))}
+        top = max(parts, key=parts.get)
+        out.append(f"{key}: RMS {da.rms * 1e9:.3g} -> {db.rms * 1e9:.3g} nm; change by term [nm]: "
+                   + ", ".join(f"{k} {v * 1e9:.3g}" for k, v in parts.items()) + f": {top}")
     return out
 
 
@@ -129,7 +183,7 @@ def run_recorded(cfg: Config, scenario: Scenario, out: Path | None, name: str, e
 
 
 def run_table4(
-    cfg: Config, out: Path, scenarios: Iterable[Scenario] = TABLE4, study: bool = True,
+    cfg: Config, out: Path, scenarios: Iterable[Scenario] = RUN, study: bool = True,
     progress: Callable[[str, ScenarioResult], None] | None = None,
     record: bool = True, record_every: int = 1, figures: bool = True,
 ) -> Table4Run:
@@ -165,11 +219,12 @@ def run_table4(
         if ff is not None:
             hysteresis_loop(ff, out / "fig3_loop.png", cfg.reference.frequency_hz)
     chk = checks(results)
+    chk_true = checks(results, measured=False)
     cols, rows = summary_rows(cfg, results)
     atomic_write(out / "summary.csv", to_csv(cols, rows))
-    md_cols = ["scenario", "RMS sim [um]", "RMS measured [um]", "Table 4 [um]", "sim/paper",
+    md_cols = ["scenario", "RMS sim [um]", "RMS measured [um]", "Table 4 [um]", "sim/paper", "measured/paper",
                "alpha err [%]", "beta err [%]", "gamma err [%]", "K_q err [%]", "b0bar err [%]", "status"]
-    md_rows = [[r[0], r[3], r[4], r[5], r[6], r[7], r[8], r[9], r[10], r[11], r[2]] for r in rows]
+    md_rows = [[r[0], r[3], r[4], r[5], r[6], r[7], r[8], r[9], r[10], r[11], r[12], r[2]] for r in rows]
     r_ = cfg.reference
     notes = [
         f"config `{cfg.name}`, seed {cfg.seed}; triangle {r_.amplitude * UM:g} um amplitude around "
@@ -178,16 +233,28 @@ def run_table4(
         f"{cfg.identification.initial_error * 100:+g} % off and are identified online); 'sim' is the true "
         "stage position, 'measured' the interferometer minus the observer's bias estimate",
     ]
+    notes.append("the paper's claims on the measured position (what the paper could measure):")
     notes += [f"{'PASS' if ok else 'FAIL'}: {name} ({detail})" for name, ok, detail in chk]
+    notes.append("the same on the true stage position (not measurable in the paper's experiment):")
+    notes += [f"{'pass' if ok else 'fail'}: {name} ({detail})" for name, ok, detail in chk_true]
+    if any(r.scenario.preview for r in results):
+        notes.append("*_preview rows: not in the paper; the reference aimed ahead by the chain's latency (latency.md)")
     notes += [f"{r.scenario.name}: {r.message}" for r in results if r.status != "ok"]
     atomic_write(out / "summary.md", to_markdown(md_cols, md_rows, "Table 4: RMS tracking error", notes))
+    cols, rows, notes = latency_rows(cfg, results)
+    atomic_write(out / "latency.csv", to_csv(cols, rows))
+    atomic_write(out / "latency.md", to_markdown(cols, rows, "Latency budget and the error it explains", notes))
     if study_res:
         cols, rows = study_rows(study_res)
         atomic_write(out / "parameter_error.csv", to_csv(cols, rows))
-        md = ["scenario", "label", "RMS [um]", "vs exact", "du/dt sign mismatch [%]", "velocity error RMS [um/s]", "status"]
-        mrows = [[r[0], r[1], r[3], r[4], r[5], r[6], r[2]] for r in rows]
+        md = ["scenario", "label", "RMS [um]", "vs exact", "du/dt sign mismatch [%]", "velocity error RMS [um/s]",
+              "offset [nm]", "gain err [%]", "lag [us]", "residual [nm]", "status"]
+        mrows = [[r[0], r[1], r[3], r[4], r[5], r[6], r[7], r[8], r[9], r[10], r[2]] for r in rows]
         pct = cfg.experiment.parameter_error_study * 100
         note = [f"Section 9: every compensator/observer estimate {pct:+g} % off and frozen (no identification), "
-                "against the same scenario with exact estimates"]
+                "against the same scenario with exact estimates",
+                "error = offset + gain y_r - lag dy_r/dt + residual, least squares over the window "
+                "(section9.py); the mechanism is the term that grows most (RMS of its change):"]
+        note += mechanism_notes(cfg, study_res)
         atomic_write(out / "parameter_error.md", to_markdown(md, mrows, "Section 9: parameter error study", note))
     return Table4Run(results, study_res, chk)
