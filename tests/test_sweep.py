@@ -19,7 +19,7 @@ def _sweep(tmp_path, axes: str, seeds=2, scenarios='["ff_hc"]'):
 
 
 def test_tiny_sweep_then_resume(tmp_path):
-    sw = _sweep(tmp_path, '"identification.initial_error" = [0.0, 0.02]\n"iss.c1" = [2.0e4, 2.0e6]',
+    sw = _sweep(tmp_path, '"identification.initial_error" = [0.0, 0.02]\n"iss.kappa1" = [10.0, 1.0e7]',
                 scenarios='["ff", "iss"]')
     out = tmp_path / "out"
     calls = []
@@ -27,14 +27,14 @@ def test_tiny_sweep_then_resume(tmp_path):
     assert (ran, skipped) == (8, 0)
     df = pd.read_parquet(out / "cases.parquet")
     assert len(df) == 8 * 2 and set(df["scenario"]) == {"ff", "iss"}
-    assert {"axis:identification.initial_error", "axis:iss.c1", "seed", "rms_um", "status"} <= set(df.columns)
-    # a gain that needs a far faster sample rate: its ISS rows are recorded as diverged, the sweep went on
-    bad = df[(df["axis:iss.c1"] == 2.0e6) & (df["scenario"] == "iss")]
+    assert {"axis:identification.initial_error", "axis:iss.kappa1", "seed", "rms_um", "status"} <= set(df.columns)
+    # a nonlinear damping gain 1e6 x the paper's (s1 frozen over a sample no longer holds): its ISS rows are recorded as diverged, the sweep went on
+    bad = df[(df["axis:iss.kappa1"] == 1.0e7) & (df["scenario"] == "iss")]
     assert (bad["status"] == "diverged").all() and bad["error"].str.contains("diverged at t =").all()
     assert (df[df["scenario"] == "ff"]["status"] == "ok").all()
     assert calls[-1][0] == 8 and calls[-1][2] == 4
     summary = (out / "summary.csv").read_text().splitlines()
-    assert summary[0].startswith("scenario,identification.initial_error,iss.c1,cases,failed,rms_mean_um")
+    assert summary[0].startswith("scenario,identification.initial_error,iss.kappa1,cases,failed,rms_mean_um")
     _, ran, skipped = run_sweep(sw, out, workers=2)
     assert (ran, skipped) == (0, 8)
     assert len(pd.read_parquet(out / "cases.parquet")) == 16

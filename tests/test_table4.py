@@ -68,7 +68,7 @@ def test_tables_are_written_and_deterministic(short, table, tmp_path):
 
 def test_divergence_is_reported_and_the_others_still_run(short, tmp_path):
     d = short.model_dump()
-    d["iss"]["c1"] = 2.0e6  # needs a far faster sample rate than 50 kHz
+    d["iss"]["kappa1"] = 1.0e7  # 1e6 x the paper's nonlinear damping: s1 frozen over a sample no longer holds
     bad = config.from_dict(d)
     r = run_scenario(bad, by_name("iss"))
     assert r.status == "diverged"

@@ -301,8 +301,11 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     pe = cfg.plant_effect
     d_plant = pe.actuator_delay if pe is not None and pe.name == "actuator_dynamics" else 0
     aug = augmented_blocks(cfg, augmented, T)
-    # [preview rows] the reference aimed ahead by the board's nominal latency budget of the scenario
-    lead = aug.preview + (latency_budget(cfg, scenario.use_iss).true if scenario.preview else 0.0)
+    # [preview rows] the reference aimed ahead by the board's nominal latency budget of the scenario, in
+    # whole samples (the triangle's corners stay on samples: the reduced loop integrates y_r as a ramp
+    # over a sample, and a corner inside one makes u turn back for a sample, a minor loop the
+    # compensator follows and the filtered plant does not)
+    lead = aug.preview + (round(latency_budget(cfg, scenario.use_iss).true / T) * T if scenario.preview else 0.0)
     yc, dyc = scan(t + lead, r.amplitude, r.offset, r.frequency_hz) if lead else (yr, dyr)
     if aug.reference_filter is not None:
         from ..control.effect_compensation import filter_reference

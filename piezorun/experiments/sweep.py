@@ -42,7 +42,8 @@ class RangeSpec(BaseModel):
 class SweepConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     base: str = Field(..., description="experiment config, relative to the sweep file")
-    mode: Literal["grid", "random"] = Field("grid", description="full grid of the axes, or random sampling")
+    mode: Literal["grid", "random", "zip"] = Field(
+        "grid", description="full grid of the axes, random sampling, or zip (the i-th values of every axis together)")
     samples: int = Field(0, ge=0, description="random mode: number of sampled points [-]")
     sample_seed: int = Field(0, ge=0, description="random mode: seed of the sampler [-]")
     seeds: int = Field(1, ge=1, description="noise seeds per point [-] (base seed + 0..seeds-1)")
@@ -54,6 +55,10 @@ class SweepConfig(BaseModel):
     def _mode(self) -> "SweepConfig":
         if self.mode == "random" and self.samples < 1:
             raise ValueError("random mode needs samples >= 1")
+        if self.mode == "zip":
+            lens = {len(v) if isinstance(v, list) else -1 for v in self.axes.values()}
+            if -1 in lens or len(lens) > 1:
+                raise ValueError("zip mode needs every axis as a list of the same length")
         return self
 
 
@@ -138,6 +143,8 @@ def load_sweep(path: str | Path) -> tuple[SweepConfig, Config, list[Case]]:
         if sw.mode == "grid":
             vals = [_values(sw.axes[a], "grid", rng, 0) for a in names]
             points = list(itertools.product(*vals))
+        elif sw.mode == "zip":
+            points = list(zip(*(sw.axes[a] for a in names)))
         else:
             vals = [_values(sw.axes[a], "random", rng, sw.samples) for a in names]
             points = list(zip(*vals)) if names else [()] * sw.samples
@@ -213,15 +220,17 @@ def summarize(df, out: Path) -> None:
 
     axes = [c for c in df.columns if c.startswith("axis:")]
     cols = ["scenario", *[a[5:] for a in axes], "cases", "failed", "rms_mean_um", "rms_std_um", "rms_median_um",
-            "rms_p2.5_um", "rms_p97.5_um"]
+            "rms_p2.5_um", "rms_p97.5_um", "rms_measured_mean_um", "rms_measured_std_um"]
     rows = []
     for keys, g in df.groupby(["scenario", *axes], sort=True, dropna=False):
         keys = keys if isinstance(keys, tuple) else (keys,)
         ok = g[g["status"] == "ok"]["rms_um"].to_numpy(dtype=float)
         stats = [np.mean(ok), np.std(ok, ddof=1) if len(ok) > 1 else math.nan, np.median(ok),
                  np.percentile(ok, 2.5), np.percentile(ok, 97.5)] if len(ok) else [math.nan] * 5
+        okm = g[g["status"] == "ok"]["rms_measured_um"].to_numpy(dtype=float)
+        mstats = [np.mean(okm), np.std(okm, ddof=1) if len(okm) > 1 else math.nan] if len(okm) else [math.nan] * 2
         rows.append([*(k.item() if hasattr(k, "item") else k for k in keys), len(g), int((g["status"] != "ok").sum()),
-                     *map(float, stats)])
+                     *map(float, stats), *map(float, mstats)])
     atomic_write(out / "summary.csv", to_csv(cols, rows))
     atomic_write(out / "summary.md", to_markdown(cols, rows, "Sweep: RMS tracking error [um] per scenario and swept value"))
 

@@ -124,7 +124,8 @@ def latency_rows(cfg: Config, results: Iterable[ScenarioResult]) -> tuple[list[s
     rows = []
     for r in results:
         b = budget(cfg, r.scenario.use_iss)
-        pre = b.true if r.scenario.preview else 0.0
+        T = 1.0 / cfg.daq.sample_rate_hz
+        pre = round(b.true / T) * T if r.scenario.preview else 0.0   # as runner.prepare: whole samples
         dt, dm = of_result(r, "error"), of_result(r, "error_measured")
         rows.append([r.scenario.name, b.delay * 1e6, b.hold * 1e6, b.reconstruction * 1e6, b.amplifier * 1e6,
                      b.mechanics * 1e6, b.iss_lead * 1e6, -pre * 1e6, (b.true - pre) * 1e6, b.anti_aliasing * 1e6,
