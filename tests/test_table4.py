@@ -28,14 +28,21 @@ def table(short, tmp_path_factory):
 
 
 def test_paper_claims_hold_on_the_short_config(table):
+    """The claims on the measured position (what the paper could measure), and the ordering and the
+    order of magnitude on the true position too."""
     run, _ = table
-    rms = {r.scenario.name: r.rms for r in run.results}
-    assert rms["ff"] > rms["iss"] > max(rms["ff_hc"], rms["iss_hc"])
-    assert rms["ff"] / rms["ff_hc"] >= 10
-    assert abs(rms["iss_hc"] / rms["ff_hc"] - 1) <= 0.5
+    meas = {r.scenario.name: r.rms_measured for r in run.results}
+    true = {r.scenario.name: r.rms for r in run.results}
+    for rms in (meas, true):
+        assert rms["ff"] > rms["iss"] > max(rms["ff_hc"], rms["iss_hc"])
+        assert rms["ff"] / rms["ff_hc"] >= 10
+        assert abs(rms["iss_hc"] / rms["ff_hc"] - 1) <= 0.5
     for r in run.results:
-        assert 0.5 <= r.rms / r.scenario.paper_rms <= 2.0, r.scenario.name
+        if r.scenario.paper_rms:
+            assert 0.5 <= r.rms_measured / r.scenario.paper_rms <= 2.0, r.scenario.name
     assert all(ok for _, ok, _ in run.checks)
+    # the preview rows: the latency taken out, FF+HC's measured error drops below its paper row's
+    assert meas["ff_hc_preview"] < 0.7 * meas["ff_hc"]
 
 
 def test_estimates_converge_from_their_initial_error(table):

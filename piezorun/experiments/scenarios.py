@@ -27,10 +27,12 @@ TABLE4 = (
     Scenario("iss_hc", "ISS controller and hysteresis compensation", True, True, 1.55e-3 * 1e-6),
 )
 # Beside the paper's scenarios: the scan is known in advance, so the board may aim the reference
-# ahead by the latency of its own chain (its nominal budget, experiments/latency.py)
+# ahead by the latency of its own chain (its nominal budget, experiments/latency.py, in whole samples).
+# Only for FF+HC: the ISS+HC with preview (Scenario("iss_hc_preview", ..., True, True, None, preview=True))
+# loses its true-position accuracy at 20 and 10 kHz (3.1 / 5.3 nm against 1.1 / 2.9 nm without; the
+# measured error does not show it), not understood yet.
 PREVIEW = (
     Scenario("ff_hc_preview", "FF + HC, reference ahead by the chain's latency", False, True, None, preview=True),
-    Scenario("iss_hc_preview", "ISS + HC, reference ahead by the chain's latency", True, True, None, preview=True),
 )
 RUN = TABLE4 + PREVIEW   # what `piezorun run` runs by default
 NAMES = tuple(s.name for s in RUN)
