@@ -250,7 +250,11 @@ def closed_loop(flags, cp, ctrl, est, est_nom, Rh, Rk, Rb, O, WM, red, yr, dyr, 
             # ---- ISS on estimated states (control/iss.py): below f_c the observer's position ----
             red[7] = lowpass(O[O_XH + 3], red[7], red[8])
             x_pos = position_estimate(O[O_XH], O[O_XH + 3], red[7])
-            red[5] = lowpass(x_pos - b0_h * WM[WM_AL + 8], red[5], red[6])
+            # with the augmented model's disturbance estimator (drift, pickup) the estimator aims y_r at the
+            # disturbance instead: its residual is referred to the quiet segment's bias, the observer's
+            # position to the tracked one, and both together would correct the slow part twice
+            if de_mode == 0 or de_mode == DE_CREEP:
+                red[5] = lowpass(x_pos - b0_h * WM[WM_AL + 8], red[5], red[6])
             # reduced model (24) closed by (25), integrated exactly over the sample (next state in red[0])
             x_red = red[0]
             u, du, s1, z1, red[0] = reduced_loop(

@@ -128,7 +128,7 @@ def latency_rows(cfg: Config, results: Iterable[ScenarioResult]) -> tuple[list[s
         pre = round(b.true / T) * T if r.scenario.preview else 0.0   # as runner.prepare: whole samples
         dt, dm = of_result(r, "error"), of_result(r, "error_measured")
         rows.append([r.scenario.name, b.delay * 1e6, b.hold * 1e6, b.reconstruction * 1e6, b.amplifier * 1e6,
-                     b.mechanics * 1e6, b.iss_lead * 1e6, -pre * 1e6, (b.true - pre) * 1e6, b.anti_aliasing * 1e6,
+                     b.mechanics * 1e6, b.iss_lead * 1e6, -pre * 1e6 if pre else 0.0, (b.true - pre) * 1e6, b.anti_aliasing * 1e6,
                      (b.measured - pre) * 1e6, v * abs(b.true - pre) * 1e9, v * abs(b.measured - pre) * 1e9,
                      dt.lag * 1e6, dm.lag * 1e6, dt.gain * 100, dt.offset * 1e9, dt.residual_rms * 1e9,
                      r.rms * 1e9, r.rms_measured * 1e9])
