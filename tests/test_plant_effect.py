@@ -167,7 +167,14 @@ def _three(cfg, name, scenario):
 def test_augmented_model_cuts_the_tracking_error(short, name, scenario, gain):
     base, before, after = _three(short, name, scenario)
     assert before / after >= gain
-    assert after < 2.0 * base
+    if name == "drift" and scenario != "ff_hc":
+        # the drift's floor is the interferometer's bias walk, which no estimator tells from stage drift
+        # (README): the ISS+HC without effect (0.94 nm) is below it, so it is held to FF+HC's floor
+        e = pe.effect_config(short, name)
+        floor = run_scenario(pe.with_plant_effect(short, e), by_name("ff_hc"), augmented=e).rms
+        assert after < 1.1 * floor
+    else:
+        assert after < 2.0 * base
 
 
 @pytest.mark.parametrize("name", ["actuator_dynamics", "periodic_disturbance"])
