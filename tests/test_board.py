@@ -3,13 +3,15 @@
 A prepared scenario is run for a while (so every estimator and filter holds a non-trivial state),
 then one more sample of ``board_step`` is compared with the same sample computed in plain numpy:
 the board's filter model (ZOH of the drive + anti-aliasing filters, its derivative C (A x + B u)),
-the regressors and Table 2 in matrix form with the projections, the controllers, the reduced model
-(24) by its exact ZOH, and the observer (20) as Phi x + Gam ((B_hat - L D_hat) u2 + L y).
+the regressors and Table 2 in matrix form with the projections, the controllers, the ISS's position
+correction and bias crossover, the reduced loop (24)+(25) integrated over the sample by the matrix
+exponential of its augmented system, the board's W(s) model of the observer's position, and the
+observer (20) as Phi x + Gam ((B_hat - L D_hat) u2 + L y).
 """
 
-import math
 import numpy as np
 import pytest
+from scipy.linalg import expm
 
 from piezorun.control import board as bd
 from piezorun.control import observer as ob
@@ -86,7 +88,7 @@ def plain_step(cfg, b: bd.Board, k: int, yc: float, dyc: float, soft: float, x_m
     i_corr = i_m - cp["ib0"]
     q_corr = q_m - (cp["qb0"] + cp["ib0"] * k * T)
     # W(s) q, FOH of the nominal mechanics
-    W = FOH2.unpack(b.WM)
+    W = FOH2.unpack(b.WM[bd.WS.span("q")])
     xw = (W["Phi"].reshape(2, 2) @ [W["x1"], W["x2"]] + W["G0"] * b.red[bd.RED.q_prev]
           + W["G1"] * (q_corr - b.red[bd.RED.q_prev]))
     res = {}
@@ -113,10 +115,30 @@ def plain_step(cfg, b: bd.Board, k: int, yc: float, dyc: float, soft: float, x_m
     g = b0 * kq / cp["a0bar"]
     q0 = 0.0 if fl["use_hc"] else est["q0"] * soft
     xh = b.O[ob.OB.span("xh")]
+    red = bd.RED.unpack(b.red)
+    Wm = FOH2.unpack(b.WM[bd.WS.span("model")])
     if fl["use_iss"]:
-        beta_iss = b0 * kq / cp["a0p"]
-        u, du, _, _ = iss_law.py_func(b.red[bd.RED.x1], xh[ob.XH.x2], yc, dyc, cp["a0p"], max(beta_iss, cp["varsigma"]),
-                                      cp["varsigma"], cp["c1"], cp["kappa1"])
+        a0p, vs = cp["a0p"], cp["varsigma"]
+        beta_iss = b0 * kq / a0p
+        bh = max(beta_iss, vs)
+        # the observer's position below f_c: bias crossover f_b, then the correction e
+        b_slow = red["b_slow"] + (1 - red["phi_b"]) * (xh[ob.XH.x1b] - red["b_slow"])
+        x_pos = xh[ob.XH.x1] + xh[ob.XH.x1b] - b_slow
+        e = red["e"] + (1 - red["phi_c"]) * (x_pos - b0 * Wm["x1"] - red["e"])
+        res.update(b_slow=b_slow, e=e)
+        # (25) at t: u = r - k z1, r = (a0' x + y_r')/beta_hat, k = (c1 + s1)/varsigma
+        x = red["x1"]
+        xd = b0 / cp["a0bar"] * red["d_lp"]
+        r = (a0p * x + dyc) / bh
+        k_g = (cp["c1"] + cp["kappa1"] * (x * x + r * r)) / vs
+        u = r - k_g * (x + e - yc)
+        dx = -a0p * (x - xd) + beta_iss * u
+        _, du, _, _ = iss_law.py_func(x, dx, yc, dyc, a0p, bh, vs, cp["c1"], cp["kappa1"], e)
+        # the model x' = -a0' (x - xd) + beta u with u of (25) (y_r a ramp, s1 frozen) on (x, 1, t)
+        bk = beta_iss * k_g
+        A = np.array([[-a0p + beta_iss * a0p / bh - bk, a0p * xd + beta_iss * dyc / bh - bk * (e - yc), bk * dyc],
+                      [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+        res["x_red"] = (expm(A * T) @ [x, 1.0, 0.0])[0]
         u -= q0 / kq
     elif fl["use_hc"]:
         u, du = yc / g, dyc / g
@@ -130,10 +152,11 @@ def plain_step(cfg, b: bd.Board, k: int, yc: float, dyc: float, soft: float, x_m
     res.update(u=u, u_star=u_star, est=est)
     if fl["use_iss"]:
         d_hat = c_h * us_f + xh[ob.XH.qh] - (kq * u_f + q0)
-        d_lp = b.red[bd.RED.d_lp] + (1 - b.red[bd.RED.phi_d]) * (d_hat - b.red[bd.RED.d_lp])
-        # reduced model (24) by its exact ZOH over T: x1 -> e^{-a0' T} x1 + (1 - e^{-a0' T}) (b0bar/a0bar) q
-        e = math.exp(-cp["a0p"] * T)
-        res["x_red"] = e * b.red[bd.RED.x1] + (1 - e) * b0 / cp["a0bar"] * (kq * u + q0 + d_lp)
+        d_lp = red["d_lp"] + (1 - red["phi_d"]) * (d_hat - red["d_lp"])
+        # the board's model of the observer's position: W(s) of the model charge, held over the sample
+        q_al = kq * u_f + q0 + d_lp
+        res["d_lp"] = d_lp
+        res["wm_model"] = Wm["Phi"].reshape(2, 2) @ [Wm["x1"], Wm["x2"]] + Wm["G0"] * q_al
     # observer (20) in matrix form
     K = b.O[ob.OB.span("K")].reshape(6, 2)
     Phi_o, Gam = b.O[ob.OB.span("Phi")].reshape(6, 6), b.O[ob.OB.span("Gam")].reshape(6, 6)
@@ -169,7 +192,11 @@ def test_board_step_is_its_equations_in_matrix_form(cfg, name):
         assert b.est[getattr(bd.E, f)] == pytest.approx(v, **rel), f
     np.testing.assert_allclose(b.O[ob.OB.span("xh")], want["xh"], rtol=1e-12, atol=1e-12 * np.abs(want["xh"]).max())
     if "x_red" in want:
-        assert b.red[bd.RED.x1] == pytest.approx(want["x_red"], **rel)
+        assert b.red[bd.RED.x1] == pytest.approx(want["x_red"], rel=1e-10)   # expm vs the closed form
+        for f in ("e", "b_slow", "d_lp"):
+            assert b.red[getattr(bd.RED, f)] == pytest.approx(want[f], **rel), f
+        m = bd.WS.model
+        np.testing.assert_allclose(b.WM[[m + FOH2.x1, m + FOH2.x2]], want["wm_model"], rtol=1e-12)
     for blk, P, m2 in ((b.Rh, "P_h", "m2_hyst"), (b.Rk, "P_k", "m2_kq"), (b.Rb, "P_b", "m2_b0bar")):
         L = layout(int(blk[0]))
         np.testing.assert_allclose(blk[L.span("P")], want[P].ravel(), rtol=1e-12, atol=1e-12 * np.abs(want[P]).max())
@@ -215,3 +242,20 @@ def test_board_reads_no_truth():
 def test_design_is_keyword_only():
     with pytest.raises(TypeError):
         bd.BoardDesign(1.0)   # the design's fields are keyword-only
+
+
+def test_board_charge_is_the_trapezoid_over_the_sampling_gain(cfg):
+    """The board's charge increment: the trapezoid of the measured current, its part above the quiet
+    segment's bias divided by the sampling gain of the filtered pulses (control/charge.py)."""
+    from piezorun.control.charge import sampling_gain
+
+    loop = _prepared(cfg, "ff", samples=10)
+    b = loop.board
+    K = bd.board_constants(b)
+    T, ib = b.cp[bd.CP.T], b.cp[bd.CP.ib0]
+    sys = board_model(cfg)
+    g = sampling_gain(sys.A, sys.B, sys.C, T)
+    assert b.cp[bd.CP.inv_qgain] == pytest.approx(1 / g, rel=1e-15)
+    i0, i1 = 3e-6, -1e-6
+    want = (0.5 * T * (i0 + i1) - ib * T) / g + ib * T
+    assert bd.board_charge(b, K, i0, i1) == pytest.approx(want, rel=1e-12)

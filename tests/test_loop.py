@@ -23,6 +23,7 @@ LAYOUTS = [
     (bd.CT, {bd: ["CT"]}, ()),
     (bd.E, {bd: ["E"]}, ()),
     (bd.RED, {bd: ["RED"]}, ()),
+    (bd.WS, {bd: ["WS"]}, ()),
     (bd.BF, {bd: ["BF"]}, ()),
     (bd.FLAGS, {bd: ["FLAGS"]}, ()),
     # the reported signals go to the log whole (OUT_COLUMNS); the loop reads x_corrected
