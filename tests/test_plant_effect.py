@@ -249,7 +249,7 @@ def test_run_plant_effect_writes_before_and_after_deterministically(tmp_path):
         outs.append((out / "plant_effect_drift.csv").read_bytes())
     assert outs[0] == outs[1]
     lines = outs[0].decode().splitlines()
-    assert lines[0].startswith("scenario,label,rms_no_effect_um,rms_nominal_um,rms_augmented_um")
+    assert lines[0].startswith("scenario,label,rms_no_effect_nm,rms_nominal_nm,rms_augmented_nm")
     row = lines[1].split(",")
     assert float(row[3]) > 5 * float(row[4])
     md = (tmp_path / "o0" / "plant_effect_drift.md").read_text()

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from piezorun import config
+from piezorun.control.board import E
 from piezorun.control.reference import scan
 from piezorun.experiments.runner import run_scenario
 from piezorun.experiments.scenarios import by_name
@@ -48,7 +49,7 @@ def test_closed_loop_gain_error_and_delay_are_separated(short):
 
     def gain_error(*a, **k):
         loop = orig(*a, **k)
-        loop.args["est"][5] *= 1.01   # E_B0BAR
+        loop.board.est[E.b0bar] *= 1.01
         return loop
 
     runner.prepare = gain_error

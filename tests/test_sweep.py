@@ -27,14 +27,14 @@ def test_tiny_sweep_then_resume(tmp_path):
     assert (ran, skipped) == (8, 0)
     df = pd.read_parquet(out / "cases.parquet")
     assert len(df) == 8 * 2 and set(df["scenario"]) == {"ff", "iss"}
-    assert {"axis:identification.initial_error", "axis:iss.kappa1", "seed", "rms_um", "status"} <= set(df.columns)
+    assert {"axis:identification.initial_error", "axis:iss.kappa1", "seed", "rms_nm", "status"} <= set(df.columns)
     # a nonlinear damping gain 1e6 x the paper's (s1 frozen over a sample no longer holds): its ISS rows are recorded as diverged, the sweep went on
     bad = df[(df["axis:iss.kappa1"] == 1.0e7) & (df["scenario"] == "iss")]
     assert (bad["status"] == "diverged").all() and bad["error"].str.contains("diverged at t =").all()
     assert (df[df["scenario"] == "ff"]["status"] == "ok").all()
     assert calls[-1][0] == 8 and calls[-1][2] == 4
     summary = (out / "summary.csv").read_text().splitlines()
-    assert summary[0].startswith("scenario,identification.initial_error,iss.kappa1,cases,failed,rms_mean_um")
+    assert summary[0].startswith("scenario,identification.initial_error,iss.kappa1,cases,failed,rms_mean_nm")
     _, ran, skipped = run_sweep(sw, out, workers=2)
     assert (ran, skipped) == (0, 8)
     assert len(pd.read_parquet(out / "cases.parquet")) == 16
@@ -75,7 +75,7 @@ def test_a_case_row_is_the_scenario_run():
     cfg = config.load(ROOT / "configs" / "ci_short.toml")
     row = run_case(cfg.model_dump_json(), ["ff_hc"])[0]
     r = run_scenario(cfg, by_name("ff_hc"))
-    assert row["status"] == "ok" and row["rms_um"] == r.rms * 1e6 and row["rms_measured_um"] == r.rms_measured * 1e6
+    assert row["status"] == "ok" and row["rms_nm"] == r.rms * 1e9 and row["rms_measured_nm"] == r.rms_measured * 1e9
     for p in ("alpha_hat", "kq_hat", "b0bar_hat"):
         assert row[f"{p}_err_pct"] == (r.final(p) / r.truth[p] - 1) * 100
 

@@ -23,13 +23,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable
 
+import pandas as pd
+
 from ..analysis.diagnosis import ActuatorDynamics, Creep, Diagnosis, PeriodicDisturbance, SecondResonance
 from ..config import Config, PlantEffectConfig, from_dict
-from ..io.tables import atomic_write, to_csv, to_markdown
+from ..io.tables import write_table
 from .runner import ERROR_SIGNALS, ScenarioResult, scenario_errors
 from .scenarios import TABLE4, Scenario
 
-UM = 1e6
+NM = 1e9   # metres -> nanometres, the unit of the tables
 EFFECT_NAMES = ("creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance")
 
 # Plausible closed-loop parameters of each effect (used when the config has no [plant_effect] of
@@ -189,17 +191,19 @@ def _ratio(a: float, b: float) -> float:
 
 
 def write_tables(cfg: Config, run: EffectRun, out: Path) -> None:
+    """``plant_effect_NAME.csv`` (full precision, RMS in nm) and ``.md`` (4 digits)."""
     name = run.effect.name
-    cols = ["scenario", "label", "rms_no_effect_um", "rms_nominal_um", "rms_augmented_um", "nominal_over_augmented",
-            "augmented_over_no_effect", "status_nominal", "status_augmented", "seed"]
     rows = []
     for b0, b, a in zip(run.base, run.before, run.after):
-        rows.append([b.scenario.name, b.scenario.label, b0.rms * UM, b.rms * UM, a.rms * UM, _ratio(b.rms, a.rms),
-                     _ratio(a.rms, b0.rms), b.status, a.status, cfg.seed])
-    atomic_write(out / f"plant_effect_{name}.csv", to_csv(cols, rows))
-    md_cols = ["scenario", "no effect [um]", "effect, nominal model [um]", "effect, augmented model [um]",
-               "nominal / augmented", "status"]
-    md_rows = [[r[0], r[2], r[3], r[4], r[5], r[7] if r[7] == r[8] else f"{r[7]} / {r[8]}"] for r in rows]
+        rows.append({"scenario": b.scenario.name, "label": b.scenario.label, "rms_no_effect_nm": b0.rms * NM,
+                     "rms_nominal_nm": b.rms * NM, "rms_augmented_nm": a.rms * NM,
+                     "nominal_over_augmented": _ratio(b.rms, a.rms), "augmented_over_no_effect": _ratio(a.rms, b0.rms),
+                     "status_nominal": b.status, "status_augmented": a.status, "seed": cfg.seed})
+    df = pd.DataFrame(rows)
+    md_cols = {"scenario": "scenario", "rms_no_effect_nm": "no effect [nm]",
+               "rms_nominal_nm": "effect, nominal model [nm]", "rms_augmented_nm": "effect, augmented model [nm]",
+               "nominal_over_augmented": "nominal / augmented", "status_nominal": "status (nominal)",
+               "status_augmented": "status (augmented)"}
     notes = [
         f"config `{cfg.name}`, seed {cfg.seed}; RMS of the true tracking error over t >= {cfg.experiment.warmup:g} s",
         f"truth plant: {describe(run.effect)}",
@@ -209,4 +213,5 @@ def write_tables(cfg: Config, run: EffectRun, out: Path) -> None:
     ]
     notes += [f"{r.scenario.name}: {r.message}" for r in run.before + run.after if r.status != "ok"]
     title = f"Closing the loop: {name.replace('_', ' ')} in the truth plant"
-    atomic_write(out / f"plant_effect_{name}.md", to_markdown(md_cols, md_rows, title, notes))
+    write_table(df, out / f"plant_effect_{name}.csv", out / f"plant_effect_{name}.md", md_columns=md_cols,
+                title=title, notes=notes)

@@ -155,7 +155,7 @@ def simulate_run(cfg: Config, seed: int | None = None, *, progress: Callable[[in
         lag = e.actuator_delay * R
         v = np.concatenate([np.full(lag, v_cmd[0]), v_cmd[:-lag]])
     errors = SensorErrors.generate(rc, len(cmd))
-    if model.disturbance:
+    if model.effects.disturbance:
         # the stage's drift or pickup over the recording (the unit rests undisturbed before it)
         d = displacement_disturbance(e, len(cmd) + 1 - rest, model.h, rng)
         errors = replace(errors, d=np.concatenate([np.zeros(rest), d]))

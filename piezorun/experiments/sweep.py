@@ -14,8 +14,6 @@ import copy
 import hashlib
 import itertools
 import math
-import os
-import tempfile
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from ..config import Config, ConfigError, config_hash, from_dict, load
 
-UM = 1e6
+NM = 1e9   # metres -> nanometres, the unit of the tables
 
 
 class RangeSpec(BaseModel):
@@ -203,12 +201,12 @@ def run_case(config_json: str, scenarios: list[str]) -> list[dict]:
             # RMS and final estimates only
             r = run_scenario(cfg, by_name(name), log_all=False, errors=errors, keep=ERROR_SIGNALS, finals=ESTIMATES)
             row = {"scenario": name, "status": r.status, "error": r.message,
-                   "rms_um": r.rms * UM, "rms_measured_um": r.rms_measured * UM}
+                   "rms_nm": r.rms * NM, "rms_measured_nm": r.rms_measured * NM}
             for p in ESTIMATES:
                 row[f"{p}_err_pct"] = (r.final(p) / r.truth[p] - 1) * 100 if r.status == "ok" else math.nan
         except Exception as exc:  # noqa: BLE001 - a failed case is recorded, the sweep goes on
             row = {"scenario": name, "status": "error", "error": f"{type(exc).__name__}: {exc}",
-                   "rms_um": math.nan, "rms_measured_um": math.nan}
+                   "rms_nm": math.nan, "rms_measured_nm": math.nan}
         rows.append(row)
     return rows
 
@@ -219,35 +217,34 @@ def _rows_for(case: Case, rows: list[dict]) -> list[dict]:
 
 
 def _write_parquet(df, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
-    try:
+    from ..io.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
         df.to_parquet(tmp, index=False)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def summarize(df, out: Path) -> None:
-    """Per scenario and swept values: mean, std, median and 95 % interval of the RMS error."""
-    from ..io.tables import atomic_write, to_csv, to_markdown
+    """Per scenario and swept values: mean, std, median and 95 % interval of the RMS error [nm] (true
+    position), mean and std of the measured one; summary.csv (full precision) and summary.md."""
+    import pandas as pd
+
+    from ..io.tables import write_table
 
     axes = [c for c in df.columns if c.startswith("axis:")]
-    cols = ["scenario", *[a[5:] for a in axes], "cases", "failed", "rms_mean_um", "rms_std_um", "rms_median_um",
-            "rms_p2.5_um", "rms_p97.5_um", "rms_measured_mean_um", "rms_measured_std_um"]
     rows = []
     for keys, g in df.groupby(["scenario", *axes], sort=True, dropna=False):
         keys = keys if isinstance(keys, tuple) else (keys,)
-        ok = g[g["status"] == "ok"]["rms_um"].to_numpy(dtype=float)
+        ok = g[g["status"] == "ok"]["rms_nm"].to_numpy(dtype=float)
         stats = [np.mean(ok), np.std(ok, ddof=1) if len(ok) > 1 else math.nan, np.median(ok),
                  np.percentile(ok, 2.5), np.percentile(ok, 97.5)] if len(ok) else [math.nan] * 5
-        okm = g[g["status"] == "ok"]["rms_measured_um"].to_numpy(dtype=float)
+        okm = g[g["status"] == "ok"]["rms_measured_nm"].to_numpy(dtype=float)
         mstats = [np.mean(okm), np.std(okm, ddof=1) if len(okm) > 1 else math.nan] if len(okm) else [math.nan] * 2
         rows.append([*(k.item() if hasattr(k, "item") else k for k in keys), len(g), int((g["status"] != "ok").sum()),
                      *map(float, stats), *map(float, mstats)])
-    atomic_write(out / "summary.csv", to_csv(cols, rows))
-    atomic_write(out / "summary.md", to_markdown(cols, rows, "Sweep: RMS tracking error [um] per scenario and swept value"))
+    cols = ["scenario", *[a[5:] for a in axes], "cases", "failed", "rms_mean_nm", "rms_std_nm", "rms_median_nm",
+            "rms_p2.5_nm", "rms_p97.5_nm", "rms_measured_mean_nm", "rms_measured_std_nm"]
+    write_table(pd.DataFrame(rows, columns=cols), out / "summary.csv", out / "summary.md",
+                title="Sweep: RMS tracking error [nm] per scenario and swept value")
 
 
 SCHEDULER_TIMEOUT = 5.0   # s to reach a --scheduler before giving up
@@ -307,8 +304,8 @@ def run_sweep(
 
     invalid = [c for c in todo if c.config_json is None]
     for c in invalid:
-        record(c, [{"scenario": s, "status": "invalid", "error": c.error, "rms_um": math.nan,
-                    "rms_measured_um": math.nan} for s in sw.scenarios])
+        record(c, [{"scenario": s, "status": "invalid", "error": c.error, "rms_nm": math.nan,
+                    "rms_measured_nm": math.nan} for s in sw.scenarios])
     valid = [c for c in todo if c.config_json is not None]
     n_done = len(invalid)
     if progress:
@@ -330,7 +327,7 @@ def run_sweep(
                     rows = fut.result()
                 except Exception as exc:  # noqa: BLE001 - a worker lost or killed: record and go on
                     rows = [{"scenario": s, "status": "error", "error": f"{type(exc).__name__}: {exc}",
-                             "rms_um": math.nan, "rms_measured_um": math.nan} for s in sw.scenarios]
+                             "rms_nm": math.nan, "rms_measured_nm": math.nan} for s in sw.scenarios]
                 record(c, rows)
                 n_done += 1
                 if progress:
