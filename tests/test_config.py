@@ -222,6 +222,17 @@ def test_cross_field_problems_are_each_named():
         config.from_dict(d)
 
 
+def test_bias_crossover_must_be_below_the_position_crossover():
+    d = _data()
+    d["iss"]["bias_crossover_hz"] = d["iss"]["position_crossover_hz"]
+    with pytest.raises(config.ConfigError) as exc:
+        config.from_dict(d, "x.toml")
+    assert len(exc.value.lines) == 1
+    assert exc.value.lines[0].startswith("x.toml: iss.bias_crossover_hz: 20 must be < position_crossover_hz (20)")
+    d["iss"]["bias_crossover_hz"] = 19.0
+    assert config.from_dict(d).iss.bias_crossover_hz == 19.0
+
+
 @pytest.mark.parametrize("name", ["", ".", "..", "../up", "a/b", "/abs", "C:\\x", "a\\b", ".hidden", "x\n", "x ",
                                   "x" * 101])
 def test_unsafe_names_are_refused(name):
