@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from piezorun.cli.main import app
+from piezorun.experiments.scenarios import NAMES
 
 from .conftest import DEFAULT
 from .test_config import SHORT, set_value
@@ -181,7 +182,7 @@ def test_run_is_finite_or_refuses_with_one_line(leaf, factor):
             return
         # 0, or a non-zero code for FAILed Table 4 claims: the tables exist and hold finite numbers
         rows = _finite_table(out / "summary.csv")
-        assert {r["scenario"] for r in rows} == {"ff", "ff_hc", "iss", "iss_hc"}
+        assert {r["scenario"] for r in rows} == set(NAMES)   # what `piezorun run` runs (scenarios.RUN)
         for line in res.output.splitlines():
             if " RMS " in line and line.strip().endswith(" um"):
                 assert math.isfinite(float(line.split("RMS")[1].split()[0])), line
