@@ -235,7 +235,13 @@ class IssConfig(_Strict):
         "bandwidth of the charge-deviation estimate that drives the reduced model [Hz]"
     )
     varsigma_ratio: float = _pos(
-        "lower bound varsigma of |beta| as a fraction of the nominal beta [-] (must be <= 1)"
+        "lower bound varsigma of |beta| as a fraction of the board's initial estimate beta_hat(0) [-] (<= 1)"
+    )
+    position_crossover_hz: float = Field(
+        ..., ge=0, description="crossover f_c below which the loop tracks the observer's position estimate [Hz] (0: off)"
+    )
+    bias_crossover_hz: float = Field(
+        ..., ge=0, description="below f_b the observer's bias estimate is sensor bias, above it stage position [Hz]"
     )
 
     @model_validator(mode="after")
@@ -243,6 +249,10 @@ class IssConfig(_Strict):
         if self.varsigma_ratio > 1.0:
             raise _Problems([("varsigma_ratio", f"{self.varsigma_ratio:g} must be <= 1: varsigma is a lower "
                                                 "bound of |beta|")])
+        if self.bias_crossover_hz >= self.position_crossover_hz > 0:
+            raise _Problems([("bias_crossover_hz", f"{self.bias_crossover_hz:g} must be < position_crossover_hz "
+                                                   f"({self.position_crossover_hz:g}): below f_b the bias estimate is "
+                                                   "sensor bias, up to f_c the loop tracks the estimated position")])
         return self
 
 

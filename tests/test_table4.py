@@ -28,14 +28,21 @@ def table(short, tmp_path_factory):
 
 
 def test_paper_claims_hold_on_the_short_config(table):
+    """The claims on the measured position (what the paper could measure), and the ordering and the
+    order of magnitude on the true position too."""
     run, _ = table
-    rms = {r.scenario.name: r.rms for r in run.results}
-    assert rms["ff"] > rms["iss"] > max(rms["ff_hc"], rms["iss_hc"])
-    assert rms["ff"] / rms["ff_hc"] >= 10
-    assert abs(rms["iss_hc"] / rms["ff_hc"] - 1) <= 0.5
+    meas = {r.scenario.name: r.rms_measured for r in run.results}
+    true = {r.scenario.name: r.rms for r in run.results}
+    for rms in (meas, true):
+        assert rms["ff"] > rms["iss"] > max(rms["ff_hc"], rms["iss_hc"])
+        assert rms["ff"] / rms["ff_hc"] >= 10
+        assert abs(rms["iss_hc"] / rms["ff_hc"] - 1) <= 0.5
     for r in run.results:
-        assert 0.5 <= r.rms / r.scenario.paper_rms <= 2.0, r.scenario.name
+        if r.scenario.paper_rms:
+            assert 0.5 <= r.rms_measured / r.scenario.paper_rms <= 2.0, r.scenario.name
     assert all(ok for _, ok, _ in run.checks)
+    # the preview rows: the latency taken out, FF+HC's measured error drops below its paper row's
+    assert meas["ff_hc_preview"] < 0.7 * meas["ff_hc"]
 
 
 def test_estimates_converge_from_their_initial_error(table):
@@ -68,7 +75,7 @@ def test_tables_are_written_and_deterministic(short, table, tmp_path):
 
 def test_divergence_is_reported_and_the_others_still_run(short, tmp_path):
     d = short.model_dump()
-    d["iss"]["c1"] = 2.0e6  # needs a far faster sample rate than 50 kHz
+    d["iss"]["kappa1"] = 1.0e7  # 1e6 x the paper's nonlinear damping: s1 frozen over a sample no longer holds
     bad = config.from_dict(d)
     r = run_scenario(bad, by_name("iss"))
     assert r.status == "diverged"
@@ -99,6 +106,8 @@ def test_checks_flag_a_broken_ordering():
             self.scenario = by_name(name)
             self.rms = rms
     fake = [R("ff", 1e-9), R("ff_hc", 1e-9), R("iss", 1e-9), R("iss_hc", 1e-9)]
+    for f in fake:
+        f.rms_measured = f.rms
     assert not all(ok for _, ok, _ in checks(fake))
 
 

@@ -67,10 +67,10 @@ def run(
     four scenarios run with the nominal and with the augmented compensators and
     plant_effect_NAME.csv/.md show the tracking RMS before and after.
     """
-    from ..experiments.scenarios import TABLE4, by_name
+    from ..experiments.scenarios import RUN, by_name
 
     cfg = with_seed(load_config(config), seed, config)
-    chosen = [by_name(s.value) for s in scenario] if scenario else list(TABLE4)
+    chosen = [by_name(s.value) for s in scenario] if scenario else list(RUN)
     if diagnosis is not None and plant_effect is None and cfg.plant_effect is None:
         fail("--diagnosis needs --plant-effect (or a [plant_effect] section in the config)")
     out_dir = out_folder(cfg, out)

@@ -11,7 +11,9 @@ board's memory (:func:`board_command`); it reads nothing of the truth plant. Per
 4. the controller: feedforward (section 7.2) or ISS (25) on the reduced model (24), with the
    soft start of the identified charge constant,
 5. hysteresis compensation (27), (29)-(31), the prefilter of the augmented model (PF),
-6. the reduced model (24) for the next sample, the observer (20).
+6. the charge deviation for the next sample's reduced model and the board's model of the observer's
+   position, the observer (20);
+7. (after the DAQ's next readings, :func:`board_charge`) the board's charge integral.
 
 The blocks are flat float arrays with declared layouts (piezorun/layout.py), collected in one
 :class:`Board` named tuple; :class:`BoardDesign` packs them.
@@ -34,8 +36,9 @@ from ..signals import COL
 from . import rls
 from .effect_compensation import DE_CREEP, DE_NONE_BLOCK, PF_AFTER_HC, PF_BLOCK, effect_estimate, prefilter
 from .feedforward import feedforward, static_gain
+from .charge import charge_increment
 from .hysteresis_compensation import compensate, qh_hat_step
-from .iss import iss_law
+from .iss import lowpass, position_estimate, reduced_loop
 from .observer import OB, XH, ObserverDesign, observer_step
 from .observer import pack as pack_observer
 from .rls import p_norm, project_box, project_hysteresis, rls_step
@@ -50,16 +53,21 @@ FLAGS = declare("FLAGS", use_iss=1, use_hc=1, identify=1, delay=1, d_board=1,
 # constants of the controllers and the identification
 CP = declare(
     "CP", a0bar=1, a0p=1, c1=1, kappa1=1, varsigma=1, lam=1, r0=1, rate=1, zs_i=1, zs_q=1, zs_x=1, T=1,
-    amp=1, margin=1, du_chk=1, a_chk=1, b0_chk=1, xb0=1, ib0=1, qb0=1,
+    amp=1, margin=1, du_chk=1, a_chk=1, b0_chk=1, xb0=1, ib0=1, qb0=1, inv_qgain=1,
 )
 # the board's memory: rings of u, u* and the DAC command (u* after the prefilter), the last u,
 # q_h_hat, the last applied u* (its derivative without a filter model), the sample counter
 CT = declare("CT", u=RING, u_star=RING, cmd=RING, u_prev=1, qh_hat=1, us_f_prev=1, k=1)
 # the estimates in use and their nominal values (scales of the regressors), SI
 E = declare("E", alpha=1, beta=1, gamma=1, kq=1, q0=1, b0bar=1)
-# the reduced model (24): x1 [m], exp(-a0bar' T); the previous corrected charge for W(s) q [C];
-# the low-passed charge deviation [C] and its exp(-w_d T)
-RED = declare("RED", x1=1, phi=1, q_prev=1, d_lp=1, phi_d=1)
+# the reduced model (24): x1 [m] (integrated exactly with its law, control/iss.reduced_loop); the previous corrected charge for W(s) q [C];
+# the low-passed charge deviation [C] and its exp(-w_d T); the ISS on estimated states (control/iss.py):
+# the position correction e [m] and exp(-w_c T) of its crossover, the slow bias b_slow [m] and
+# exp(-w_b T) of the bias crossover
+RED = declare("RED", x1=1, q_prev=1, d_lp=1, phi_d=1, e=1, phi_c=1, b_slow=1, phi_b=1)
+# W(s) blocks (exact FOH, plant/stage.FOH2): W(s) of the measured charge (identification, effect
+# residual), then the board's model of the observer's position (the ISS's model charge through W(s))
+WS = declare("WS", q=FOH2.size, model=FOH2.size)
 # the board's filter model: offsets of the filter for u*, for u, of (C A, C B); the blocks follow
 BF = declare("BF", o_us=1, o_u=1, o_d=1)
 # the estimators of (alpha, beta, gamma), (K_q, q0), (b0bar, displacement offset), and the
@@ -114,6 +122,9 @@ class BoardDesign:
     xh0: np.ndarray             # the observer's initial estimate (XH order)
     q_meas0: float              # the measured charge at the start [C]
     disturbance_bandwidth_hz: float   # of the charge deviation driving the reduced model
+    position_crossover_hz: float      # f_c: below it the ISS tracks the observer's position (0: off)
+    bias_crossover_hz: float          # f_b: below it the observer's bias estimate is sensor bias
+    inv_charge_gain: float            # 1 / sampling gain of the charge integral (control/charge.py)
     filter_model: ContinuousLTI  # the board's model of drive + anti-aliasing filters, unit gain
     initial: dict[str, float]
     nominal: dict[str, float]
@@ -134,7 +145,7 @@ class BoardDesign:
             a0bar=self.a0bar, a0p=self.a0bar_prime, c1=self.c1, kappa1=self.kappa1, varsigma=self.varsigma,
             lam=self.forgetting, r0=self.R0, rate=self.rate, zs_i=self.zs_i, zs_q=self.zs_q, zs_x=self.zs_x,
             T=self.T, amp=self.amp_gain, margin=self.margin, du_chk=o.du_chk, a_chk=o.a_chk, b0_chk=o.b0bar_chk,
-            xb0=xh["x1b"], ib0=xh["ib"], qb0=xh["qb"],
+            xb0=xh["x1b"], ib0=xh["ib"], qb0=xh["qb"], inv_qgain=self.inv_charge_gain,
         )
         est, nom = E.pack(**self.initial), E.pack(**self.nominal)
         lo, hi = THETA_BOX
@@ -142,14 +153,17 @@ class BoardDesign:
         Rk = rls.pack([1.0, est[E.q0] / self.zs_q], self.P0, [lo, -np.inf], [hi, np.inf], nom[[E.kq, E.q0]])
         Rb = rls.pack([1.0, 0.0], self.P0, [lo, -np.inf], [hi, np.inf], [nom[E.b0bar], 1.0])
         Aw, Bw = state_space(self.a0bar, self.a1, 1.0)
-        red = RED.pack(phi=math.exp(-self.a0bar_prime * self.T), q_prev=float(self.q_meas0 - xh["qb"]),
-                       phi_d=math.exp(-2 * math.pi * self.disturbance_bandwidth_hz * self.T))
+        red = RED.pack(q_prev=float(self.q_meas0 - xh["qb"]),
+                       phi_d=math.exp(-2 * math.pi * self.disturbance_bandwidth_hz * self.T),
+                       phi_c=math.exp(-2 * math.pi * self.position_crossover_hz * self.T),
+                       b_slow=xh["x1b"], phi_b=math.exp(-2 * math.pi * self.bias_crossover_hz * self.T))
+        w = pack_foh(foh(Aw, Bw, self.T))
         flags = np.array(FLAGS.pack(use_iss=int(self.use_iss), use_hc=int(self.use_hc), identify=int(self.identify),
                                     delay=self.delay, d_board=self.d_board, board_filter=1, compensator_step=1,
                                     observer=1), dtype=np.int64)
         return Board(
             flags=flags, cp=cp, ctrl=np.zeros(CT.size), est=est, est_nom=nom, Rh=Rh, Rk=Rk, Rb=Rb,
-            O=pack_observer(o, self.xh0), WM=pack_foh(foh(Aw, Bw, self.T)), red=red,
+            O=pack_observer(o, self.xh0), WM=np.concatenate([w, w]), red=red,
             BF=pack_board_filter(self.filter_model, self.T), PF=self.PF, DE=self.DE, out=np.full(OUT.size, np.nan),
         )
 
@@ -186,7 +200,9 @@ def state_indices(b: Board) -> dict[str, list[int]]:
     use_iss, use_hc = b.flags[FLAGS.use_iss] != 0, b.flags[FLAGS.use_hc] != 0
     ctrl = ["u", "u_star", "us_f_prev", "cmd"] + (["u_prev", "qh_hat"] if use_hc else [])
     return {
-        "O": [OB.xh + i for i in range(XH.size)], "red": RED.indices("x1", "d_lp") if use_iss else [],
+        "O": [OB.xh + i for i in range(XH.size)],
+        "red": RED.indices("x1", "d_lp", "e", "b_slow") if use_iss else [],
+        "WM": [WS.model + FOH2.x1, WS.model + FOH2.x2] if use_iss else [],
         "BF": filter_state_indices(b.BF, (BF.o_us, BF.o_u) if use_iss else (BF.o_us,)),
         "ctrl": CT.indices(*ctrl),
     }
@@ -285,14 +301,14 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
     # W(s) q by exact FOH of the nominal mechanics: the b0bar regressor, and the board's
     # model displacement b0bar W(s) q against which the effect estimator sees the residual
     if K.identify or K.de_mode > 0:
-        foh_step2(WM, 0, red[RED.q_prev], q_corr)
+        foh_step2(WM, WS.q, red[RED.q_prev], q_corr)
         red[RED.q_prev] = q_corr
     # the commanded reference: the scan y_r, or with an augmented model y_r through its
     # reference filter (inverse creep, notch) and ahead by the delays it knows
     yr_k, dyr_k = yc, dyc
     x_fx = 0.0
     if K.de_mode > 0:
-        r_x = x_m - cp[CP.xb0] - b0_h * WM[FOH2.x1]
+        r_x = x_m - cp[CP.xb0] - b0_h * WM[WS.q + FOH2.x1]
         x_fx, d_pred, dd_pred = effect_estimate(b.DE, r_x, us_f, k * T, T)
         if K.de_mode == DE_CREEP:
             x_fx *= b0_h * kq_h * K.inv_a0bar   # creep model: volts of the static gain -> m
@@ -315,7 +331,7 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
         eps, m2k = rls_step(Rk, RK, q_corr * K.inv_zq, dt, cp[CP.lam], cp[CP.r0])
         hit = project_box(Rk, RK, 0, 1) or hit
         # b0bar from x1 = b0bar W(s) q (minus the augmented model's effect displacement)
-        Rb[RB.phi + B0.b0bar] = WM[FOH2.x1] * est_nom[E.b0bar] * K.inv_zx
+        Rb[RB.phi + B0.b0bar] = WM[WS.q + FOH2.x1] * est_nom[E.b0bar] * K.inv_zx
         Rb[RB.phi + B0.offset] = 1.0  # slow displacement offset (bias walk since the quiet segment)
         eps, m2b = rls_step(Rb, RB, (x_m - cp[CP.xb0] - x_fx) * K.inv_zx, dt, cp[CP.lam], cp[CP.r0])
         hit = project_box(Rb, RB, 0, 1) or hit
@@ -346,10 +362,19 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
     # first sample does not step the voltage (that current spike would clip the ADC)
     q0 = 0.0 if K.use_hc else est[E.q0] * soft
     if K.use_iss:
-        # reduced model (24), driven by the charge estimate (updated below)
+        # ---- ISS on estimated states (control/iss.py): below f_c the observer's position ----
+        red[RED.b_slow] = lowpass(O[OB.xh + XH.x1b], red[RED.b_slow], red[RED.phi_b])
+        x_pos = position_estimate(O[OB.xh + XH.x1], O[OB.xh + XH.x1b], red[RED.b_slow])
+        # with the augmented model's disturbance estimator (drift, pickup) the estimator aims y_r at the
+        # disturbance instead: its residual is referred to the quiet segment's bias, the observer's
+        # position to the tracked one, and both together would correct the slow part twice
+        if K.de_mode == 0 or K.de_mode == DE_CREEP:
+            red[RED.e] = lowpass(x_pos - b0_h * WM[WS.model + FOH2.x1], red[RED.e], red[RED.phi_c])
+        # reduced model (24) closed by (25), integrated exactly over the sample (next state in x1)
         x_red = red[RED.x1]
-        u, du, s1, z1 = iss_law(x_red, O[OB.xh + XH.x2], yr_k, dyr_k, cp[CP.a0p],
-                                max(beta_iss, cp[CP.varsigma]), cp[CP.varsigma], cp[CP.c1], cp[CP.kappa1])
+        u, du, s1, z1, red[RED.x1] = reduced_loop(
+            x_red, yr_k, dyr_k, red[RED.e], b0_h * K.inv_a0bar * red[RED.d_lp], cp[CP.a0p], beta_iss,
+            max(beta_iss, cp[CP.varsigma]), cp[CP.varsigma], cp[CP.c1], cp[CP.kappa1], T)
         u -= q0 / kq_h
     else:
         if K.use_hc:
@@ -378,16 +403,16 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
     ctrl[CT.u + k % RING] = u
     ctrl[CT.u_star + k % RING] = u_star
     ctrl[CT.cmd + k % RING] = u_cmd
-    # ---- reduced model for the next sample (exact ZOH over T) ----
+    # ---- charge deviation for the next sample's reduced model ----
     if K.use_iss:
-        phi_r = red[RED.phi]
-        # charge over the next sample: K_q u plus the observer's deviation from K_q u,
-        # low-passed: its high-frequency part is mostly the misalignment of u with the
-        # filtered, delayed charge, not hysteresis
+        # the observer's deviation from K_q u, low-passed: its high-frequency part is mostly
+        # the misalignment of u with the filtered, delayed charge, not hysteresis
         d_hat = c_h * us_f + O[OB.xh + XH.qh] - (kq_h * u_f + q0)
-        red[RED.d_lp] += (1.0 - red[RED.phi_d]) * (d_hat - red[RED.d_lp])
-        q_est = kq_h * u + q0 + red[RED.d_lp]
-        red[RED.x1] = phi_r * red[RED.x1] + (1.0 - phi_r) * (b0_h * K.inv_a0bar) * q_est
+        red[RED.d_lp] = lowpass(d_hat, red[RED.d_lp], red[RED.phi_d])
+        # the board's model of the observer's position: the model charge through W(s), on the
+        # observer's timeline (the same filtered, delayed voltage, held over the sample)
+        q_al = kq_h * u_f + q0 + red[RED.d_lp]
+        foh_step2(WM, WS.model, q_al, q_al)
     # ---- report what is known at t_k ----
     if full:
         out[OUT.xh_x1] = O[OB.xh + XH.x1]
@@ -422,3 +447,10 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
     ctrl[CT.us_f_prev] = us_f_prev
     ctrl[CT.k] = k + 1
     return True
+
+
+@njit(cache=True, inline="always")
+def board_charge(b, K, i_prev: float, i_now: float) -> float:
+    """The board's charge over one sample [C] from the measured current at its ends [A]: the
+    trapezoid corrected for the sampling gain of the filtered current pulses (control/charge.py)."""
+    return charge_increment(i_prev, i_now, K.T, b.cp[CP.ib0], b.cp[CP.inv_qgain])

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from collections import namedtuple
 
-from ..control.board import (N_BOARD_SIGNALS, OUT, OUT_COLUMNS, board_command, board_constants, board_step,
-                             samples_done)
+from ..control.board import (N_BOARD_SIGNALS, OUT, OUT_COLUMNS, board_charge, board_command, board_constants,
+                             board_step, samples_done)
 from ..daq.chain import CH, MEAS, N_SIG, REC, chain_sample, dac_output, diverged, measure
 from ..jit import loop_kernel
 from ..layout import declare
@@ -81,5 +81,8 @@ def closed_loop(board, F, ex, ei, ed, ref, meas, log, d_plant, log_all):
                 log[kk + 1, j] = F[CH.rec + j]
         if diverged(F):
             return kk
+        i_prev, q_prev = meas[MEAS.i], meas[MEAS.q]
         measure(F, meas, ax_, ai_)
+        # the charge is the board's integral of the measured current (its sampling gain corrected)
+        meas[MEAS.q] = q_prev + board_charge(board, K, i_prev, meas[MEAS.i])
     return -1

@@ -18,7 +18,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..config import AmplifierConfig, Config
-from ..control.board import DIVERGED_VOLTS, Board, BoardDesign, samples_done, state_indices
+from ..control.board import DIVERGED_VOLTS, E, Board, BoardDesign, samples_done, state_indices
+from ..control.charge import sampling_gain
+from ..control.iss import varsigma_of
 from ..control.observer import ObserverDesign, design
 from ..control.reference import scan
 from ..daq.amplifier import drive
@@ -27,6 +29,7 @@ from ..daq.filters import butterworth, series
 from ..plant.hysteresis import loop_qh_extremes
 from ..plant.parameters import StageParams, operating_kq
 from ..signals import COL, ERROR_SIGNALS, N_LOG
+from .latency import budget as latency_budget
 from .loop import Reference, closed_loop
 from .scenarios import Scenario
 
@@ -172,7 +175,7 @@ def scenario_errors(cfg: Config) -> SensorErrors:
 
 
 def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None, augmented=None,
-            log_all: bool = True, log_rows: int | None = None) -> Loop:
+            log_all: bool = True, log_rows: int | None = None, initial: np.ndarray | None = None) -> Loop:
     """Quiet segment, observer design and initial estimates for ``scenario``: a ready Loop.
 
     The truth plant carries ``cfg.plant_effect`` (if any); ``augmented`` (a PlantEffectConfig)
@@ -180,6 +183,9 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     ``log_all`` False: the log keeps the tracking errors and the last row only (RMS and final
     estimates; every other signal is nan). ``log_rows``: the log is a buffer of that many rows
     (a chunk, passed to ``advance``) instead of one row per sample of the run.
+    ``initial``: the board's starting estimates (alpha, beta, gamma, K_q, q0, b0bar; SI); None: the
+    experiment's declared start, the truth times (1 + initial error). Everything else on the board is
+    computed from these, the fixed nominal a0bar, a1 (section 6.4) and the quiet segment's measurements.
     """
     p = StageParams.from_config(cfg)
     model = ChainModel.from_config(cfg, p, cfg.plant_effect)
@@ -207,6 +213,8 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     est = {"alpha": p.alpha * (1 + err), "beta": p.beta * (1 + err), "gamma": p.gamma * (1 + err),
            "kq": truth["kq_hat"] * (1 + err), "q0": 0.0 if identify else truth["q0_hat"] * (1 + err),
            "b0bar": p.b0bar * (1 + err)}
+    if initial is not None:
+        est = dict(zip(E._fields, (float(v) for v in initial)))
     r = cfg.reference
     a_i = est["alpha"]
     g_i = est["b0bar"] * est["kq"] / p.a0bar
@@ -231,18 +239,27 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     pe = cfg.plant_effect
     d_plant = pe.actuator_delay if pe is not None and pe.name == "actuator_dynamics" else 0
     aug = augmented_blocks(cfg, augmented, T)
-    yc, dyc = scan(t + aug.preview, r.amplitude, r.offset, r.frequency_hz) if aug.preview else (yr, dyr)
+    # [preview rows] the reference aimed ahead by the board's nominal latency budget of the scenario, in
+    # whole samples (the triangle's corners stay on samples: the reduced loop integrates y_r as a ramp
+    # over a sample, and a corner inside one makes u turn back for a sample, a minor loop the
+    # compensator follows and the filtered plant does not)
+    lead = aug.preview + (round(latency_budget(cfg, scenario.use_iss).true / T) * T if scenario.preview else 0.0)
+    yc, dyc = scan(t + lead, r.amplitude, r.offset, r.frequency_hz) if lead else (yr, dyr)
     if aug.reference_filter is not None:
         from ..control.effect_compensation import filter_reference
 
         yc, dyc = filter_reference(aug.reference_filter, t, yc, dyc)
     ic = cfg.identification
+    bm = board_model(cfg)   # the board's nominal filters (also the sampling gain of its charge integral)
     board = BoardDesign(
         T=T, a0bar=p.a0bar, a1=p.a1, a0bar_prime=p.a0bar_prime, c1=cfg.iss.c1, kappa1=cfg.iss.kappa1,
-        varsigma=cfg.iss.varsigma_ratio * truth["beta_iss_hat"] * (1 - abs(cfg.identification.initial_error)),
+        # varsigma from the board's own initial estimate of beta, never from the truth
+        varsigma=varsigma_of(est["b0bar"] * est["kq"] / p.a0bar_prime, cfg.iss.varsigma_ratio),
         forgetting=ic.forgetting, R0=ic.R0, P0=ic.P0, rate=ic.rate, zs_i=zs_i, zs_q=zs_q, zs_x=r.amplitude,
         amp_gain=cfg.amplifier.gain, observer=obs, xh0=xh, q_meas0=float(qm_q[-1]),
-        disturbance_bandwidth_hz=cfg.iss.disturbance_bandwidth_hz, filter_model=board_model(cfg),
+        disturbance_bandwidth_hz=cfg.iss.disturbance_bandwidth_hz, filter_model=bm,
+        position_crossover_hz=cfg.iss.position_crossover_hz, bias_crossover_hz=cfg.iss.bias_crossover_hz,
+        inv_charge_gain=1.0 / sampling_gain(bm.A, bm.B, bm.C, T),
         initial=est, nominal={**est, "q0": zs_q}, PF=aug.PF, DE=aug.DE, use_iss=scenario.use_iss,
         use_hc=scenario.use_hc, identify=identify, delay=cfg.experiment.computation_delay, d_board=aug.delay,
     )

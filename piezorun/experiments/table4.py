@@ -15,15 +15,17 @@ from .. import __version__
 from ..config import Config, config_hash
 from ..io.tables import write_table
 from .runner import ScenarioResult, run_scenario, scenario_errors
-from .scenarios import TABLE4, Scenario, parameter_error_study
+from .latency import budget, scan_speed
+from .scenarios import RUN, Scenario, parameter_error_study
+from .section9 import of_result
 
 NM = 1e9  # metres -> nanometres: the tables' unit for positions and errors (as the figures and viewer)
 UM = 1e6  # metres -> micrometres, for velocities [µm/s]
 PARAMS = (("alpha_hat", "alpha"), ("beta_hat", "beta"), ("gamma_hat", "gamma"), ("kq_hat", "K_q"), ("b0bar_hat", "b0bar"))
 # what the tables and figures read of a result (its recording holds every signal): whole signals,
 # and the estimates' final values
-TABLE_SIGNALS = ("error", "error_measured", "yr", "x1") + LOOP_SIGNALS   # Figs. 4-8 and the Fig. 3 loop
-STUDY_SIGNALS = ("error", "error_measured", "u", "du", "xh_x2", "x2")
+TABLE_SIGNALS = ("error", "error_measured", "yr", "dyr", "x1") + LOOP_SIGNALS   # Figs. 4-8 and the Fig. 3 loop
+STUDY_SIGNALS = ("error", "error_measured", "u", "du", "xh_x2", "x2", "yr", "dyr")
 FINALS = tuple(p for p, _ in PARAMS)
 
 
@@ -47,7 +49,8 @@ def summary_table(cfg: Config, results: Iterable[ScenarioResult]) -> pd.DataFram
         paper = s.paper_rms
         row = {"scenario": s.name, "label": s.label, "status": r.status, "rms_nm": r.rms * NM,
                "rms_measured_nm": r.rms_measured * NM, "paper_rms_nm": paper * NM if paper else math.nan,
-               "ratio_to_paper": r.rms / paper if paper else math.nan}
+               "ratio_to_paper": r.rms / paper if paper else math.nan,
+               "measured_ratio_to_paper": r.rms_measured / paper if paper else math.nan}
         row.update({f"{p}_err_pct": _pct(r, p) for p, _ in PARAMS})
         row.update({f"{p}_{u}": r.final(p) for (p, _), u in zip(PARAMS, _SI_UNITS)})
         row.update({f"{p.replace('_hat', '_true')}_{u}": r.truth[p] for (p, _), u in zip(PARAMS, _SI_UNITS)})
@@ -80,20 +83,26 @@ def _velocity_error(r: ScenarioResult) -> float:
 
 def study_table(results: list[ScenarioResult]) -> pd.DataFrame:
     """Section 9: RMS [nm], degradation against exact estimates, du/dt sign mismatch [%], velocity
-    error RMS [µm/s]."""
+    error RMS [µm/s], and the error's decomposition (section9.py): offset [nm], gain error [%],
+    lag [µs], residual [nm]."""
     exact = {r.scenario.name.replace("_exact", ""): r.rms for r in results if r.scenario.name.endswith("_exact")}
     rows = []
     for r in results:
         key = r.scenario.name.replace("_exact", "").replace("_err", "")
+        ref = exact.get(key, math.nan)
+        d = of_result(r)
         rows.append({"scenario": r.scenario.name, "label": r.scenario.label, "status": r.status,
-                     "rms_nm": r.rms * NM, "degradation": r.rms / exact.get(key, math.nan),
-                     "du_sign_mismatch_pct": _du_sign_mismatch(r), "velocity_err_rms_um_per_s": _velocity_error(r) * UM})
+                     "rms_nm": r.rms * NM, "degradation": r.rms / ref,
+                     "du_sign_mismatch_pct": _du_sign_mismatch(r), "velocity_err_rms_um_per_s": _velocity_error(r) * UM,
+                     "offset_nm": d.offset * NM, "gain_err_pct": d.gain * 100, "lag_us": d.lag * UM,
+                     "residual_nm": d.residual_rms * NM})
     return pd.DataFrame(rows)
 
 
-def checks(results: list[ScenarioResult]) -> list[tuple[str, bool, str]]:
-    """The paper's qualitative claims, evaluated on the simulated RMS values."""
-    rms = {r.scenario.name: r.rms for r in results}
+def checks(results: list[ScenarioResult], measured: bool = True) -> list[tuple[str, bool, str]]:
+    """The paper's qualitative claims, on the measured position (interferometer minus the observer's
+    bias estimate: all the paper could measure) or, ``measured`` False, on the true position."""
+    rms = {r.scenario.name: (r.rms_measured if measured else r.rms) for r in results}
     out = []
     if not all(k in rms for k in ("ff", "ff_hc", "iss", "iss_hc")):
         return out
@@ -106,8 +115,56 @@ def checks(results: list[ScenarioResult]) -> list[tuple[str, bool, str]]:
     for r in results:
         p = r.scenario.paper_rms
         if p:
-            ratio = r.rms / p
+            ratio = rms[r.scenario.name] / p
             out.append((f"{r.scenario.name} within a factor 2 of Table 4", 0.5 <= ratio <= 2.0, f"{ratio:.3g}"))
+    return out
+
+
+def latency_table(cfg: Config, results: Iterable[ScenarioResult]) -> tuple[pd.DataFrame, list[str]]:
+    """Per scenario: the latency budget (experiments/latency.py) and the section 9 decomposition of
+    its true and measured error: how much of the RMS the budget's lag and the static-gain error explain."""
+    v = scan_speed(cfg)
+    cols = ["scenario", "delay_us", "hold_us", "reconstruction_us", "amplifier_us", "mechanics_us", "iss_lead_us",
+            "preview_us", "budget_true_us", "anti_aliasing_us", "budget_measured_us", "floor_true_nm",
+            "floor_measured_nm", "lag_true_us", "lag_measured_us", "gain_err_pct", "offset_true_nm",
+            "residual_true_nm", "rms_true_nm", "rms_measured_nm"]
+    rows = []
+    for r in results:
+        b = budget(cfg, r.scenario.use_iss)
+        T = 1.0 / cfg.daq.sample_rate_hz
+        pre = round(b.true / T) * T if r.scenario.preview else 0.0   # as runner.prepare: whole samples
+        dt, dm = of_result(r, "error"), of_result(r, "error_measured")
+        rows.append([r.scenario.name, b.delay * 1e6, b.hold * 1e6, b.reconstruction * 1e6, b.amplifier * 1e6,
+                     b.mechanics * 1e6, b.iss_lead * 1e6, -pre * 1e6 if pre else 0.0, (b.true - pre) * 1e6, b.anti_aliasing * 1e6,
+                     (b.measured - pre) * 1e6, v * abs(b.true - pre) * 1e9, v * abs(b.measured - pre) * 1e9,
+                     dt.lag * 1e6, dm.lag * 1e6, dt.gain * 100, dt.offset * 1e9, dt.residual_rms * 1e9,
+                     r.rms * 1e9, r.rms_measured * 1e9])
+    notes = [
+        f"scan speed {v * UM:g} µm/s: a lag tau costs an error square wave of RMS speed x tau (floor_*)",
+        "budget: the board's nominal chain (latency.py); lag/gain/offset/residual: least-squares fit of the "
+        "error to (-dy_r/dt, y_r, 1) over the window (section9.py)",
+        "FF+HC: its RMS is the floor of its budget, plus the static-gain error times y_r's RMS, plus the residual",
+    ]
+    return pd.DataFrame(rows, columns=cols), notes
+
+
+def mechanism_notes(cfg: Config, study: list[ScenarioResult]) -> list[str]:
+    """Which term of the decomposition the parameter error moves, per scenario pair (exact, err)."""
+    by = {r.scenario.name: r for r in study}
+    r_ = cfg.reference
+    yr_rms = math.sqrt(r_.offset**2 + r_.amplitude**2 / 3.0)   # RMS of y_r on the triangle
+    out = []
+    for key in ("ff_hc", "iss_hc"):
+        a, b = by.get(f"{key}_exact"), by.get(f"{key}_err")
+        if a is None or b is None or a.status != "ok" or b.status != "ok":
+            continue
+        da, db = of_result(a), of_result(b)
+        parts = {"offset": abs(db.offset - da.offset), "static gain": abs(db.gain - da.gain) * yr_rms,
+                 "lag (velocity / du/dt sign)": abs(db.lag - da.lag) * scan_speed(cfg),
+                 "residual": math.sqrt(abs(db.residual_rms**2 - da.residual_rms**2))}
+        top = max(parts, key=parts.get)
+        out.append(f"{key}: RMS {da.rms * 1e9:.3g} -> {db.rms * 1e9:.3g} nm; change by term [nm]: "
+                   + ", ".join(f"{k} {v * 1e9:.3g}" for k, v in parts.items()) + f": {top}")
     return out
 
 
@@ -134,7 +191,7 @@ def run_recorded(cfg: Config, scenario: Scenario, out: Path | None, name: str, e
 
 
 def run_table4(
-    cfg: Config, out: Path, scenarios: Iterable[Scenario] = TABLE4, study: bool = True,
+    cfg: Config, out: Path, scenarios: Iterable[Scenario] = RUN, study: bool = True,
     progress: Callable[[str, ScenarioResult], None] | None = None,
     record: bool = True, record_every: int = 1, figures: bool = True,
 ) -> Table4Run:
@@ -182,8 +239,10 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
             hysteresis_loop(*voltage_charge_loop(ff, cfg.reference.frequency_hz), out / "fig3_loop.png",
                             label=ff.scenario.label)
     chk = checks(results)
+    chk_true = checks(results, measured=False)
     md_cols = {"scenario": "scenario", "rms_nm": "RMS sim [nm]", "rms_measured_nm": "RMS measured [nm]",
-               "paper_rms_nm": "Table 4 [nm]", "ratio_to_paper": "sim/paper", "alpha_hat_err_pct": "alpha err [%]",
+               "paper_rms_nm": "Table 4 [nm]", "ratio_to_paper": "sim/paper",
+               "measured_ratio_to_paper": "measured/paper", "alpha_hat_err_pct": "alpha err [%]",
                "beta_hat_err_pct": "beta err [%]", "gamma_hat_err_pct": "gamma err [%]",
                "kq_hat_err_pct": "K_q err [%]", "b0bar_hat_err_pct": "b0bar err [%]", "status": "status"}
     r_ = cfg.reference
@@ -196,17 +255,29 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
         "summary.csv holds every number at full precision (RMS in nm, estimates in SI units); this table "
         "rounds to 4 significant digits",
     ]
+    notes.append("the paper's claims on the measured position (what the paper could measure):")
     notes += [f"{'PASS' if ok else 'FAIL'}: {name} ({detail})" for name, ok, detail in chk]
+    notes.append("the same on the true stage position (not measurable in the paper's experiment):")
+    notes += [f"{'pass' if ok else 'fail'}: {name} ({detail})" for name, ok, detail in chk_true]
+    if any(r.scenario.preview for r in results):
+        notes.append("*_preview rows: not in the paper; the reference aimed ahead by the chain's latency (latency.md)")
     notes += [f"{r.scenario.name}: {r.message}" for r in results if r.status != "ok"]
     write_table(summary_table(cfg, results), out / "summary.csv", out / "summary.md", md_columns=md_cols,
                 title="Table 4: RMS tracking error", notes=notes)
+    lat, lat_notes = latency_table(cfg, results)
+    write_table(lat, out / "latency.csv", out / "latency.md", title="Latency budget and the error it explains",
+                notes=lat_notes)
     if study_res:
         md = {"scenario": "scenario", "label": "label", "rms_nm": "RMS [nm]", "degradation": "vs exact",
               "du_sign_mismatch_pct": "du/dt sign mismatch [%]",
-              "velocity_err_rms_um_per_s": "velocity error RMS [µm/s]", "status": "status"}
+              "velocity_err_rms_um_per_s": "velocity error RMS [µm/s]", "offset_nm": "offset [nm]",
+              "gain_err_pct": "gain err [%]", "lag_us": "lag [µs]", "residual_nm": "residual [nm]", "status": "status"}
         pct = cfg.experiment.parameter_error_study * 100
         note = [f"Section 9: every compensator/observer estimate {pct:+g} % off and frozen (no identification), "
-                "against the same scenario with exact estimates"]
+                "against the same scenario with exact estimates",
+                "error = offset + gain y_r - lag dy_r/dt + residual, least squares over the window "
+                "(section9.py); the mechanism is the term that grows most (RMS of its change):"]
+        note += mechanism_notes(cfg, study_res)
         write_table(study_table(study_res), out / "parameter_error.csv", out / "parameter_error.md", md_columns=md,
                     title="Section 9: parameter error study", notes=note)
     return Table4Run(results, study_res, chk)
