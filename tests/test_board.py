@@ -19,10 +19,10 @@ from piezorun.control.hysteresis_compensation import compensate, qh_hat_step
 from piezorun.control.iss import iss_law
 from piezorun.control.rls import layout
 from piezorun.daq.chain import MEAS
-from piezorun.daq.filters import discretize, lti_layout
+from piezorun.lti import discretize, lti_layout
 from piezorun.experiments.runner import board_model, prepare
 from piezorun.experiments.scenarios import TABLE4
-from piezorun.plant.stage import FOH2
+from piezorun.lti import FOH2
 
 
 def _rls(R, phi, z, dt, lam, r0):

@@ -41,11 +41,10 @@ def test_pickup_is_the_harmonics_with_the_generators_phases():
     np.testing.assert_allclose(d, ref, rtol=0, atol=1e-23)
 
 
-def test_fit_bases_moved_to_analysis():
+def test_fit_bases_live_in_analysis_only():
+    """plant/ keeps what the truth plant runs; the fit's bases are analysis/'s alone."""
     for name in ("mode", "drift_basis", "periodic_basis"):
-        assert getattr(fx, name) is getattr(bases, name)
-    with pytest.raises(AttributeError):
-        fx.no_such_effect  # noqa: B018
+        assert callable(getattr(bases, name)) and not hasattr(fx, name)
 
 
 def test_drift_hat_functions():

@@ -14,7 +14,8 @@ from piezorun.daq import chain as ch
 from piezorun.experiments import loop as lp
 from piezorun.experiments.runner import prepare
 from piezorun.experiments.scenarios import TABLE4
-from piezorun.plant import stage, truth_effects as te
+from piezorun import lti
+from piezorun.plant import truth_effects as te
 from piezorun.signals import COL, LOG, N_LOG
 
 # (layout, {module: names the kernels use for it}, fields read elsewhere)
@@ -41,7 +42,7 @@ LAYOUTS = [
     (te.FX, {te: ["FX"], ch: ["FX"]}, ()),
     (te.CREEP, {te: ["CREEP"]}, ()),
     # Phi, G0, G1 are read by plant/mechanics.foh_step2
-    (stage.FOH2, {stage: ["FOH2"], ch: ["FOH2"], te: ["FOH2"], bd: ["FOH2"]}, ("Phi", "G0", "G1")),
+    (lti.FOH2, {lti: ["FOH2"], ch: ["FOH2"], te: ["FOH2"], bd: ["FOH2"]}, ()),
     (ec.PF_BLOCK, {ec: ["PF_BLOCK"], bd: ["PF_BLOCK"]}, ()),
     (ec.DE_NONE_BLOCK, {ec: ["DE_NONE_BLOCK"], bd: ["DE_NONE_BLOCK"]}, ()),
     # every DE block's mode is read through the common head DE_NONE_BLOCK.mode (offset 0)

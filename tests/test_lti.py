@@ -91,19 +91,6 @@ def test_interpolate_joins_samples_linearly():
     np.testing.assert_array_equal(lti.interpolate(u, 1), u)
 
 
-def test_old_import_paths_still_imported_are_the_moved_objects():
-    """The re-exports kept until control/board.py, experiments/runner.py, analysis/diagnose.py,
-    analysis/residual.py, tests/test_board.py and tests/test_plant_effect.py import lti themselves."""
-    from piezorun.daq import filters
-    from piezorun.plant import effects, mechanics, stage
-    from piezorun.analysis import bases
-
-    assert filters.butterworth is lti.butterworth and filters.lti_layout is lti.lti_layout
-    assert mechanics.foh_step2 is lti.foh_step2 and stage.FOH2 is lti.FOH2
-    assert effects.lowpass is lti.lowpass and effects.drift_basis is bases.drift_basis
-
-
-
 def test_batch_positions_equal_the_one_column_simulation():
     """positions() (columns side by side, every k-th node) is simulate() column by column, sampled."""
     A, B = lti.state_space(1.17e8, 491.0, 2.0)

@@ -50,7 +50,8 @@ from scipy.optimize import least_squares
 from scipy.sparse import block_diag as sparse_block_diag
 from scipy.sparse import diags as sparse_diag
 
-from ..plant import effects as fx
+from .. import lti
+from . import bases
 from ..plant.parameters import StageParams
 from . import residual as rs
 from .diagnosis import (
@@ -211,7 +212,7 @@ class Problem:
             def make():
                 C = self.charge(a, drive, rec)
                 h = r.T / self.fine
-                return np.stack([fx.lowpass(np.ascontiguousarray(C[:, j]), h, a1)[::self.fine] for j in range(3)], axis=1)
+                return np.stack([lti.lowpass(np.ascontiguousarray(C[:, j]), h, a1)[::self.fine] for j in range(3)], axis=1)
             return self._cached(("qs", rec, a, a1, drive), make)
         h = r.T / self.fine
         return self._cached(("mech", rec, a, a0bar, a1, drive),
@@ -231,15 +232,15 @@ class Problem:
             sh = [X[:, :2]]
             ow = [X[:, 2:3], np.ones((len(r.t), 1))]
             if effect == "creep":
-                sh.append(np.stack([fx.lowpass(r.u, r.T, float(np.exp(lt))) for lt in nl[k0:k0 + 2]], axis=1))
+                sh.append(np.stack([lti.lowpass(r.u, r.T, float(np.exp(lt))) for lt in nl[k0:k0 + 2]], axis=1))
             elif effect == "second_resonance":
                 f2, z2 = float(np.exp(nl[k0])), float(np.exp(nl[k0 + 1]))
                 C = self.charge(a, Drive(), rec)
                 h = r.T / self.fine
-                M = self._cached(("mode", rec, a, f2, z2), lambda: fx.mode(C[:, :2], h, f2, z2, self.fine))
+                M = self._cached(("mode", rec, a, f2, z2), lambda: bases.mode(C[:, :2], h, f2, z2, self.fine))
                 sh.append(M)
             elif effect == "periodic_disturbance":
-                ow.append(fx.periodic_basis(r.t, float(nl[k0]), 3))
+                ow.append(bases.periodic_basis(r.t, float(nl[k0]), 3))
             shared.append(np.concatenate(sh, axis=1))
             own.append(np.concatenate(ow, axis=1))
         names = ["b0bar*c", "b0bar*b"]
@@ -263,7 +264,7 @@ class Problem:
         sparse_block = None
         if effect == "drift":
             if self._drift is None:
-                self._drift = sparse_block_diag([fx.drift_basis(r.t, d) for r, d in zip(self.runs, self.drift_degrees)],
+                self._drift = sparse_block_diag([bases.drift_basis(r.t, d) for r, d in zip(self.runs, self.drift_degrees)],
                                                 format="csr")
             sparse_block = self._drift
             names += [f"drift_knot{d}" for d in range(1, self.drift_degree + 1)]
@@ -668,7 +669,7 @@ def _pickup_frequency(pb: Problem, r: np.ndarray, fs: float) -> float:
     ri, ti = r[ident], pb.runs[0].t[ident]
     sse = []
     for g in grid:
-        P = np.c_[fx.periodic_basis(ti, float(g), 3), np.ones(len(ti))]
+        P = np.c_[bases.periodic_basis(ti, float(g), 3), np.ones(len(ti))]
         c, *_ = np.linalg.lstsq(P, ri, rcond=None)
         sse.append(float(np.sum((ri - P @ c) ** 2)))
     return float(grid[int(np.argmin(sse))])

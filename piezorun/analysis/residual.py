@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal, stats
 
-from ..plant.effects import lowpass
+from ..lti import lowpass
 
 _SEG_BLOCK = 1 << 21     # samples transformed at once by cross_spectra (bounded memory on long records)
 CORRELATION_POINTS = 1 << 16   # long records are block-averaged to about this many samples for correlations

@@ -28,10 +28,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ..daq.filters import ContinuousLTI, discretize, lti_layout, lti_output, lti_step, pack_lti
+from ..lti import ContinuousLTI, discretize, lti_layout, lti_output, lti_step, pack_lti
 from ..layout import declare
-from ..plant.mechanics import foh, foh_step2, pack_foh, state_space
-from ..plant.stage import FOH2
+from ..lti import foh, foh_step2, pack_foh, state_space
+from ..lti import FOH2
 from ..signals import COL
 from . import rls
 from .effect_compensation import DE_CREEP, DE_NONE_BLOCK, PF_AFTER_HC, PF_BLOCK, effect_estimate, prefilter

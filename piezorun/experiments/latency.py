@@ -21,7 +21,7 @@ import numpy as np
 
 from ..config import AmplifierConfig, Config
 from ..daq.amplifier import drive
-from ..daq.filters import butterworth
+from ..lti import butterworth
 
 
 def group_delay(sys) -> float:

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..config import AmplifierConfig, Config
+from ..config import AmplifierConfig, Config, stage_params
 from ..control.board import DIVERGED_VOLTS, E, Board, BoardDesign, samples_done, state_indices
 from ..control.charge import sampling_gain
 from ..control.iss import varsigma_of
@@ -25,7 +25,7 @@ from ..control.observer import ObserverDesign, design
 from ..control.reference import scan
 from ..daq.amplifier import drive
 from ..daq.chain import ChainModel, SensorErrors, chain_state_indices, open_loop, readings, readings_state_indices
-from ..daq.filters import butterworth, series
+from ..lti import butterworth, series
 from ..plant.hysteresis import loop_qh_extremes
 from ..plant.parameters import StageParams, operating_kq
 from ..signals import COL, ERROR_SIGNALS, N_LOG
@@ -187,7 +187,7 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     experiment's declared start, the truth times (1 + initial error). Everything else on the board is
     computed from these, the fixed nominal a0bar, a1 (section 6.4) and the quiet segment's measurements.
     """
-    p = StageParams.from_config(cfg)
+    p = stage_params(cfg)
     model = ChainModel.from_config(cfg, p, cfg.plant_effect)
     T = model.T
     S = model.substeps

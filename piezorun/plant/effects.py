@@ -22,22 +22,7 @@ import math
 
 import numpy as np
 
-from ..lti import lowpass  # noqa: F401  (moved to piezorun/lti.py; re-exported for old imports)
-
 EFFECTS = ("creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance")
-
-# Fit bases moved to analysis/bases.py. Old imports from here keep working until they are switched
-# (loaded on first use: plant/ must not import analysis/ when it is imported itself).
-_MOVED_TO_ANALYSIS = ("mode", "drift_basis", "periodic_basis")
-
-
-def __getattr__(name: str):
-    if name in _MOVED_TO_ANALYSIS:
-        from ..analysis import bases
-
-        return getattr(bases, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
 
 def periodic(t: np.ndarray, f0: float, amplitudes, phases) -> np.ndarray:
     """Mains pickup sum_k A_k sin(2 pi k f0 t + phi_k) [m]."""

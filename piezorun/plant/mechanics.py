@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..lti import foh, foh_step2, pack_foh, state_space  # noqa: F401  (moved to lti.py; re-exported for control/board.py)
 
 
 def charge_4(x1: np.ndarray, u: np.ndarray, Ka: float, Ca: float) -> np.ndarray:

@@ -12,7 +12,7 @@ from numba import njit
 
 import numpy as np
 
-from ..lti import FOH2, foh_step2  # noqa: F401  (FOH2 moved to lti.py; re-exported for control/board.py)
+from ..lti import foh_step2
 from .hysteresis import qh_step
 
 
