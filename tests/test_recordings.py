@@ -5,6 +5,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 import warnings
 
 import numpy as np
@@ -492,3 +493,20 @@ def test_a_run_keeping_some_signals_holds_what_compact_keeps():
                         finals=finals)
     assert errs.rms == whole.rms and errs.finals == whole.finals
     np.testing.assert_array_equal(errs.signal("error"), whole.signal("error"))
+
+
+def test_config_log_start_sets_the_mcap_log_time(tmp_path):
+    """[recording] log_start_ns: the MCAP's first message is logged at that time (default 0)."""
+    from mcap.reader import make_reader
+
+    from piezorun import config
+    from piezorun.experiments.scenarios import by_name
+    from piezorun.experiments.table4 import run_table4
+
+    d = config.load(Path(__file__).resolve().parents[1] / "configs" / "ci_short.toml").model_dump()
+    d["reference"]["duration"], d["experiment"]["warmup"] = 0.1, 0.05
+    d["recording"] = {"log_start_ns": 1765000000000000000}
+    run_table4(config.from_dict(d), tmp_path, scenarios=[by_name("ff")], study=False, figures=False)
+    with open(tmp_path / "ff.mcap", "rb") as f:
+        first = next(iter(make_reader(f).iter_messages()))[2]
+    assert first.log_time == 1765000000000000000

@@ -175,7 +175,8 @@ def run_recorded(cfg: Config, scenario: Scenario, out: Path | None, name: str, e
     keeps ``keep`` and ``finals`` (see run_scenario), the recordings every signal."""
     from ..io.recorder import ScenarioRecorder
 
-    rec = ScenarioRecorder(out, cfg, name, every=every) if out is not None else None
+    rec = (ScenarioRecorder(out, cfg, name, every=every, log_start_ns=cfg.recording.log_start_ns)
+           if out is not None else None)
     if rec is not None and keep is not None:
         # the recording closes with the Fig. 3 loop of the result
         keep, finals = tuple(keep) + LOOP_SIGNALS, tuple(finals) + LOOP_FINALS
