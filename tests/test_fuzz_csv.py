@@ -117,7 +117,6 @@ def _cell(row: int, col: int, token: str):
 
 
 T, U, X, I = range(4)
-FIXED = "a file that breaks the contract today (issue 16); the diagnose helper is rewriting the reader"
 
 # (id, edit of the text, "refuse" / "accept" / "either", xfail reason or None)
 CASES = [
