@@ -98,3 +98,10 @@ def test_cli_sweep_reports_each_case_on_stderr(tmp_path):
     assert lines[-1].startswith("sweep 2/2: cases (0 failed)"), r.stderr
     df = pd.read_parquet(tmp_path / "o" / "cases.parquet")
     assert sorted(df["seed"]) == [3, 3] and (df["status"] == "ok").all()
+
+
+def test_default_out_does_not_double_the_sweep_prefix():
+    from piezorun.experiments.sweep import default_out
+
+    assert default_out("configs/sweep_rate.toml").as_posix() == "results/sweep_rate"
+    assert default_out("configs/grid.toml").as_posix() == "results/sweep_grid"

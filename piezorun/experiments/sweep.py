@@ -109,8 +109,10 @@ def _values(spec, mode: str, rng: np.random.Generator, n: int) -> list:
 
 
 def default_out(path: str | Path) -> Path:
-    """A sweep's output folder unless given: results/sweep_<file stem>/."""
-    return Path("results") / f"sweep_{Path(path).stem}"
+    """A sweep's output folder unless given: results/<file stem>/, prefixed sweep_ unless the stem
+    already starts with it (configs/sweep_rate.toml -> results/sweep_rate/)."""
+    stem = Path(path).stem
+    return Path("results") / (stem if stem.startswith("sweep_") else f"sweep_{stem}")
 
 
 def load_sweep(path: str | Path, seed: int | None = None,
