@@ -67,9 +67,10 @@ def test_a_constant_displacement_offset_is_rejected(name):
 
 
 def test_below_the_bias_crossover_an_offset_is_sensor_bias():
-    """With the default f_b (1 Hz) a constant offset is, after 1/(2 pi f_b), indistinguishable from the
-    interferometer's bias (paper, section 9): the ISS keeps it like the feedforward, and the measured
-    error does not show it."""
+    """With the default f_b (0.4 Hz, the rule of experiments/bias_crossover.py) a constant offset is,
+    after 1/(2 pi f_b) = 0.4 s, indistinguishable from the interferometer's bias (paper, section 9): the
+    ISS keeps it like the feedforward (94 % at the window's start, 1.1 s), and the measured error does
+    not show it."""
     cfg = _cfg(**NO_WALK)
     e_iss, m_iss, _ = _run(cfg, "iss_hc", OFFSET)
     e0, m0, _ = _run(cfg, "iss_hc")
@@ -110,3 +111,75 @@ def test_doubled_interferometer_noise_changes_the_error_by_the_loop_noise_gain()
     diff = runs[2, "iss_hc"][0] - runs[1, "iss_hc"][0]
     assert np.sqrt(np.mean(diff**2)) == pytest.approx(pred, rel=0.25)
     assert np.max(np.abs(runs[2, "ff_hc"][0] - runs[1, "ff_hc"][0])) < 1e-3 * pred
+
+
+# ---- the bias crossover's rule and its price (experiments/bias_crossover.py) ----
+
+@pytest.mark.parametrize("name", ["table4.toml", "ci_short.toml"])
+def test_the_default_bias_crossover_follows_its_rule(name):
+    """f_b of the config is the lowest crossover whose share of the interferometer's bias walk in the
+    true position stays below the interferometer's white noise in its band, rounded up: at f_b the walk
+    is below that floor, at f_b / 2 above it."""
+    from piezorun.experiments import bias_crossover as bc
+
+    cfg = config.load(ROOT / "configs" / name)
+    obs = prepare(cfg, by_name("iss_hc"), scenario_errors(cfg)).observer
+    f_b = cfg.iss.bias_crossover_hz
+    assert bc.round_up(bc.rule_crossover(cfg, obs)) == pytest.approx(f_b)
+    floor = bc.noise_floor(cfg)
+    assert 0.8e-9 < floor < 1.1e-9   # 1e-11 m/sqrt(Hz) x sqrt(1.11 x 8 kHz)
+    assert bc._walk(cfg, obs, f_b) <= floor < bc._walk(cfg, obs, f_b / 2)
+
+
+def test_walk_share_is_the_high_passed_walk():
+    """Well below f_c the ISS passes the walk high-passed at f_b: an Ornstein-Uhlenbeck process of RMS
+    sigma / sqrt(4 pi f_b)."""
+    from piezorun.experiments import bias_crossover as bc
+
+    cfg = _cfg()
+    obs = prepare(cfg, by_name("iss_hc"), scenario_errors(cfg)).observer
+    sigma = cfg.sensors.interferometer.bias_random_walk
+    for f_b in (0.1, 0.4):
+        assert bc._walk(cfg, obs, f_b) == pytest.approx(sigma / np.sqrt(4 * np.pi * f_b), rel=0.15)
+
+
+LOW_FB = 0.01   # Hz: 1/(2 pi f_b) = 16 s, far beyond the run
+
+
+@pytest.mark.parametrize("name", ["iss", "iss_hc"])
+def test_an_offset_is_rejected_where_the_bias_crossover_allows_it(name):
+    """With the default bias walk at f_b = 0.01 Hz the ISS keeps below 15 % of an offset the feedforward
+    keeps entirely (offset_kept: 7-10 % over the window); the same noise in both runs, so the walk
+    cancels in the difference."""
+    from piezorun.experiments.bias_crossover import offset_kept
+
+    cfg = _cfg(iss__bias_crossover_hz=LOW_FB, plant_effect=NO_WALK["plant_effect"])
+    e_ff = _run(cfg, "ff_hc", OFFSET)[0] - _run(cfg, "ff_hc")[0]
+    e_iss = _run(cfg, name, OFFSET)[0] - _run(cfg, name)[0]
+    assert np.mean(e_ff) == pytest.approx(OFFSET, rel=0.02)
+    kept = np.mean(e_iss) / np.mean(e_ff)
+    assert 0.0 < kept < 0.15
+    assert kept == pytest.approx(offset_kept(LOW_FB, 1.35), abs=0.05)
+
+
+def test_creep_is_rejected_where_the_bias_crossover_allows_it_and_not_at_the_default():
+    """The creep effect with the default bias walk: at f_b = 0.01 Hz the error it adds to ISS (+HC) is
+    below 30 % of what it adds to FF+HC; at the default f_b the ISS keeps most of it (the trade-off the
+    walk forces: at 0.01 Hz the walk's share is ~6x the noise floor)."""
+    from piezorun.experiments import bias_crossover as bc
+
+    ce = {"name": "creep", "creep_gains": [0.02, 0.015], "creep_taus": [0.3, 3.0]}
+    added = {}
+    for f_b in (LOW_FB, None):
+        over = {} if f_b is None else {"iss__bias_crossover_hz": f_b}
+        creep, none = _cfg(plant_effect=ce, **over), _cfg(**over)
+        for name in ("ff_hc", "iss_hc", "iss"):
+            d = _run(creep, name)[0] - _run(none, name)[0]
+            added[f_b, name] = np.sqrt(np.mean(d**2))
+    assert added[LOW_FB, "ff_hc"] > 10e-9
+    assert added[LOW_FB, "iss_hc"] < 0.3 * added[LOW_FB, "ff_hc"]
+    assert added[LOW_FB, "iss"] < 0.3 * added[LOW_FB, "ff_hc"]
+    assert added[None, "iss_hc"] > 0.7 * added[None, "ff_hc"]
+    cfg = _cfg(iss__bias_crossover_hz=LOW_FB)
+    obs = prepare(cfg, by_name("iss_hc"), scenario_errors(cfg)).observer
+    assert bc._walk(cfg, obs, LOW_FB) > 4 * bc.noise_floor(cfg)

@@ -50,3 +50,11 @@ def sweep(
             typer.echo("interrupted: finished cases are in cases.parquet; rerun to resume", err=True)
             raise typer.Exit(130)
     typer.echo(f"{ran} cases run, {skipped} already done; wrote {out_dir / 'cases.parquet'} and summary.csv/.md")
+    if (out_dir / "claims.csv").exists():
+        import pandas as pd
+
+        from ..experiments.sweep import claim_lines
+
+        typer.echo("the paper's claims per swept point (measured position, mean over seeds; claims.md):")
+        for line in claim_lines(pd.read_csv(out_dir / "claims.csv")):
+            typer.echo(f"  {line}")

@@ -161,6 +161,11 @@ class Loop:
         return -1 if kf < 0 else k0 + kf
 
 
+def reference_slope(t: np.ndarray, T: float, amplitude: float, offset: float, frequency_hz: float) -> np.ndarray:
+    """dy_r/dt [m/s] the board holds over each sample [t, t + T]: the scan's slope at its midpoint."""
+    return scan(t + 0.5 * T, amplitude, offset, frequency_hz)[1]
+
+
 def scenario_samples(cfg: Config) -> tuple[int, int]:
     """(quiet, scan) sample counts of a scenario run of ``cfg``."""
     fs = cfg.daq.sample_rate_hz
@@ -244,7 +249,13 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     # over a sample, and a corner inside one makes u turn back for a sample, a minor loop the
     # compensator follows and the filtered plant does not)
     lead = aug.preview + (round(latency_budget(cfg, scenario.use_iss).true / T) * T if scenario.preview else 0.0)
-    yc, dyc = scan(t + lead, r.amplitude, r.offset, r.frequency_hz) if lead else (yr, dyr)
+    yc = scan(t + lead, r.amplitude, r.offset, r.frequency_hz)[0] if lead else yr
+    # the slope the board holds over sample k is that of [t_k, t_k + T], read at its midpoint: at a corner
+    # sample t_k + lead lands on either side of the corner by rounding, and the old slope there makes
+    # the reduced loop (which integrates y_r as a ramp over the sample) overshoot the corner for one
+    # sample: a minor loop in u that biased the online identification (alpha, gamma +3 %) and through
+    # the observer the ISS's position by 3 nm (iss_hc_preview at 20 kHz, issue 15)
+    dyc = reference_slope(t + lead, T, r.amplitude, r.offset, r.frequency_hz)
     if aug.reference_filter is not None:
         from ..control.effect_compensation import filter_reference
 

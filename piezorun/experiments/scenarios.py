@@ -28,12 +28,15 @@ TABLE4 = (
 )
 # Beside the paper's scenarios: the scan is known in advance, so the board may aim the reference
 # ahead by the latency of its own chain (its nominal budget, experiments/latency.py, in whole samples).
-# Only for FF+HC: the ISS+HC with preview (Scenario("iss_hc_preview", ..., True, True, None, preview=True))
-# loses its true-position accuracy at 20 and 10 kHz (3.1 / 5.3 nm against 1.1 / 2.9 nm without; the
-# measured error does not show it), not understood yet.
+# The ISS's reduced model (24) already anticipates 1/a0bar' = 92 us (latency.iss_lead), so its preview
+# is only the rest of the chain's latency (at 50 kHz that rest is -14 us: one sample back).
 PREVIEW = (
     Scenario("ff_hc_preview", "FF + HC, reference ahead by the chain's latency", False, True, None, preview=True),
+    Scenario("iss_hc_preview", "ISS + HC, reference ahead by the latency its model does not anticipate", True, True,
+             None, preview=True),
 )
+# the Table 4 scenario whose paper value a preview row is compared with
+PREVIEW_OF = {"ff_hc_preview": "ff_hc", "iss_hc_preview": "iss_hc"}
 RUN = TABLE4 + PREVIEW   # what `piezorun run` runs by default
 NAMES = tuple(s.name for s in RUN)
 

@@ -233,6 +233,10 @@ def summarize(df, out: Path) -> None:
     from ..io.tables import write_table
 
     axes = [c for c in df.columns if c.startswith("axis:")]
+    df = df.copy()
+    for a in axes:   # a table-valued axis (e.g. plant_effect) groups and prints by its text
+        if df[a].map(lambda v: isinstance(v, (dict, list, tuple, np.ndarray))).any():
+            df[a] = df[a].map(_label)
     rows = []
     for keys, g in df.groupby(["scenario", *axes], sort=True, dropna=False):
         keys = keys if isinstance(keys, tuple) else (keys,)
@@ -245,8 +249,68 @@ def summarize(df, out: Path) -> None:
                      *map(float, stats), *map(float, mstats)])
     cols = ["scenario", *[a[5:] for a in axes], "cases", "failed", "rms_mean_nm", "rms_std_nm", "rms_median_nm",
             "rms_p2.5_nm", "rms_p97.5_nm", "rms_measured_mean_nm", "rms_measured_std_nm"]
-    write_table(pd.DataFrame(rows, columns=cols), out / "summary.csv", out / "summary.md",
-                title="Sweep: RMS tracking error [nm] per scenario and swept value")
+    table = pd.DataFrame(rows, columns=cols)
+    lines = claim_lines(claims_table(table))
+    notes = ["the paper's claims per swept point on the mean over seeds of the measured position (claims.md "
+             "holds them on the true position too):", *lines] if lines else []
+    write_table(table, out / "summary.csv", out / "summary.md",
+                title="Sweep: RMS tracking error [nm] per scenario and swept value", notes=notes)
+    if lines:
+        write_table(claims_table(table), out / "claims.csv", out / "claims.md",
+                    title="Sweep: the paper's claims per swept point (mean RMS over seeds)",
+                    notes=["'paper': the four scenarios as the paper describes them; 'preview': FF+HC and ISS+HC "
+                           "replaced by their *_preview rows (the reference aimed ahead by the latency the loop "
+                           "does not anticipate; not in the paper), compared with the same Table 4 rows"])
+
+
+def _label(v) -> str:
+    """Text of a table- or list-valued axis value: 'key=value, ...', lists as [a b]."""
+    if isinstance(v, dict):
+        return ", ".join(f"{k}={_label(x)}" for k, x in sorted(v.items()) if x is not None)
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return "[" + " ".join(_label(x) for x in v) + "]"
+    return f"{v:g}" if isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, bool) else str(v)
+
+
+def claims_table(summary) -> "pd.DataFrame":
+    """The paper's claims (experiments/table4.claims) per swept point of a sweep summary (one row per
+    scenario and point, RMS means in nm): one row per point, claim set (paper, preview), position
+    (measured, true) and claim. Empty if the sweep lacks the four Table 4 scenarios."""
+    import pandas as pd
+
+    from .table4 import claims
+
+    axes = [c for c in summary.columns if c not in _SUMMARY_STATS and c != "scenario"]
+    rows = []
+    for keys, g in summary.groupby(axes, sort=True, dropna=False) if axes else [((), summary)]:
+        keys = keys if isinstance(keys, tuple) else (keys,)
+        point = [k.item() if hasattr(k, "item") else k for k in keys]
+        for position, col in (("measured", "rms_measured_mean_nm"), ("true", "rms_mean_nm")):
+            rms = {n: v / NM for n, v in zip(g["scenario"], g[col])}
+            for kind, preview in (("paper", False), ("preview", True)):
+                for name, ok, detail in claims(rms, preview):
+                    rows.append([*point, kind, position, name, "PASS" if ok else "FAIL", detail])
+    return pd.DataFrame(rows, columns=[*axes, "claims", "position", "claim", "result", "detail"])
+
+
+def claim_lines(table) -> list[str]:
+    """One line per swept point and claim set on the measured position: 'PASS|FAIL ... (numbers)'."""
+    if not len(table):
+        return []
+    axes = list(table.columns[:list(table.columns).index("claims")])
+    out = []
+    m = table[table["position"] == "measured"]
+    for keys, g in m.groupby([*axes, "claims"], sort=False, dropna=False):
+        keys = keys if isinstance(keys, tuple) else (keys,)
+        point = ", ".join(f"{a} = {v:g}" if isinstance(v, (int, float)) else f"{a} = {v}" for a, v in zip(axes, keys))
+        n_fail = int((g["result"] == "FAIL").sum())
+        head = f"{'PASS' if n_fail == 0 else 'FAIL'} [{point}; {keys[-1]}]"
+        out.append(head + ": " + "; ".join(f"{r} {c} ({d})" for c, r, d in zip(g["claim"], g["result"], g["detail"])))
+    return out
+
+
+_SUMMARY_STATS = ("cases", "failed", "rms_mean_nm", "rms_std_nm", "rms_median_nm", "rms_p2.5_nm", "rms_p97.5_nm",
+                  "rms_measured_mean_nm", "rms_measured_std_nm")
 
 
 SCHEDULER_TIMEOUT = 5.0   # s to reach a --scheduler before giving up

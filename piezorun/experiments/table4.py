@@ -16,7 +16,7 @@ from ..config import Config, config_hash
 from ..io.tables import write_table
 from .runner import ScenarioResult, run_scenario, scenario_errors
 from .latency import budget, scan_speed
-from .scenarios import RUN, Scenario, parameter_error_study
+from .scenarios import PREVIEW_OF, RUN, TABLE4, Scenario, parameter_error_study
 from .section9 import of_result
 
 NM = 1e9  # metres -> nanometres: the tables' unit for positions and errors (as the figures and viewer)
@@ -99,25 +99,35 @@ def study_table(results: list[ScenarioResult]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def checks(results: list[ScenarioResult], measured: bool = True) -> list[tuple[str, bool, str]]:
-    """The paper's qualitative claims, on the measured position (interferometer minus the observer's
-    bias estimate: all the paper could measure) or, ``measured`` False, on the true position."""
-    rms = {r.scenario.name: (r.rms_measured if measured else r.rms) for r in results}
-    out = []
-    if not all(k in rms for k in ("ff", "ff_hc", "iss", "iss_hc")):
-        return out
-    ff, ffhc, iss, isshc = rms["ff"], rms["ff_hc"], rms["iss"], rms["iss_hc"]
+def claims(rms: dict[str, float], preview: bool = False) -> list[tuple[str, bool, str]]:
+    """The paper's qualitative claims on RMS errors [m] by scenario name; ``preview``: with the
+    *_preview rows in place of FF+HC and ISS+HC (compared with their Table 4 rows). Empty if a
+    scenario is missing."""
+    hc = {"ff_hc": "ff_hc", "iss_hc": "iss_hc"}
+    if preview:
+        hc = {PREVIEW_OF[p]: p for p in PREVIEW_OF}
+    names = {"ff": "ff", "iss": "iss", **hc}
+    if not all(n in rms for n in names.values()):
+        return []
+    ff, ffhc, iss, isshc = (rms[names[k]] for k in ("ff", "ff_hc", "iss", "iss_hc"))
     ok = all(math.isfinite(v) for v in (ff, ffhc, iss, isshc))
-    out.append(("ordering FF > ISS > max(FF+HC, ISS+HC)", ok and ff > iss > max(ffhc, isshc),
-                f"{ff * NM:.4g} > {iss * NM:.4g} > max({ffhc * NM:.4g}, {isshc * NM:.4g}) nm"))
-    out.append(("FF / (FF+HC) >= 10 (more than an order of magnitude)", ok and ff / ffhc >= 10, f"{ff / ffhc:.3g}"))
-    out.append(("ISS+HC within 50 % of FF+HC", ok and abs(isshc / ffhc - 1) <= 0.5, f"{isshc / ffhc:.3g}"))
-    for r in results:
-        p = r.scenario.paper_rms
-        if p:
-            ratio = rms[r.scenario.name] / p
-            out.append((f"{r.scenario.name} within a factor 2 of Table 4", 0.5 <= ratio <= 2.0, f"{ratio:.3g}"))
+    a, b = ("FF+HC", "ISS+HC") if not preview else ("FF+HC preview", "ISS+HC preview")
+    out = [(f"ordering FF > ISS > max({a}, {b})", ok and ff > iss > max(ffhc, isshc),
+            f"{ff * NM:.4g} > {iss * NM:.4g} > max({ffhc * NM:.4g}, {isshc * NM:.4g}) nm"),
+           (f"FF / ({a}) >= 10 (more than an order of magnitude)", ok and ff / ffhc >= 10, f"{ff / ffhc:.3g}"),
+           (f"{b} within 50 % of {a}", ok and abs(isshc / ffhc - 1) <= 0.5, f"{isshc / ffhc:.3g}")]
+    for s in TABLE4:
+        name = names[s.name]
+        ratio = rms[name] / s.paper_rms
+        row = "" if name == s.name else f" ({s.name} row)"
+        out.append((f"{name} within a factor 2 of Table 4{row}", bool(0.5 <= ratio <= 2.0), f"{ratio:.3g}"))
     return out
+
+
+def checks(results: list[ScenarioResult], measured: bool = True, preview: bool = False) -> list[tuple[str, bool, str]]:
+    """The paper's qualitative claims (:func:`claims`), on the measured position (interferometer minus
+    the observer's bias estimate: all the paper could measure) or, ``measured`` False, on the true position."""
+    return claims({r.scenario.name: (r.rms_measured if measured else r.rms) for r in results}, preview)
 
 
 def latency_table(cfg: Config, results: Iterable[ScenarioResult]) -> tuple[pd.DataFrame, list[str]]:
@@ -260,8 +270,11 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
     notes += [f"{'PASS' if ok else 'FAIL'}: {name} ({detail})" for name, ok, detail in chk]
     notes.append("the same on the true stage position (not measurable in the paper's experiment):")
     notes += [f"{'pass' if ok else 'fail'}: {name} ({detail})" for name, ok, detail in chk_true]
-    if any(r.scenario.preview for r in results):
-        notes.append("*_preview rows: not in the paper; the reference aimed ahead by the chain's latency (latency.md)")
+    chk_pre = checks(results, preview=True)
+    if chk_pre:
+        notes.append("with the preview rows (not in the paper: the reference aimed ahead by the latency the "
+                     "loop does not anticipate, latency.md) in place of FF+HC and ISS+HC, measured position:")
+        notes += [f"{'PASS' if ok else 'FAIL'}: {name} ({detail})" for name, ok, detail in chk_pre]
     notes += [f"{r.scenario.name}: {r.message}" for r in results if r.status != "ok"]
     write_table(summary_table(cfg, results), out / "summary.csv", out / "summary.md", md_columns=md_cols,
                 title="Table 4: RMS tracking error", notes=notes)
