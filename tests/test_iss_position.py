@@ -67,10 +67,9 @@ def test_a_constant_displacement_offset_is_rejected(name):
 
 
 def test_below_the_bias_crossover_an_offset_is_sensor_bias():
-    """With the default f_b (0.4 Hz, the rule of experiments/bias_crossover.py) a constant offset is,
-    after 1/(2 pi f_b) = 0.4 s, indistinguishable from the interferometer's bias (paper, section 9): the
-    ISS keeps it like the feedforward (94 % at the window's start, 1.1 s), and the measured error does
-    not show it."""
+    """With the default f_b (1 Hz, experiments/bias_crossover.py) a constant offset is, after
+    1/(2 pi f_b) = 0.16 s, indistinguishable from the interferometer's bias (paper, section 9): the ISS
+    keeps it like the feedforward, and the measured error does not show it."""
     cfg = _cfg(**NO_WALK)
     e_iss, m_iss, _ = _run(cfg, "iss_hc", OFFSET)
     e0, m0, _ = _run(cfg, "iss_hc")
@@ -117,18 +116,21 @@ def test_doubled_interferometer_noise_changes_the_error_by_the_loop_noise_gain()
 
 @pytest.mark.parametrize("name", ["table4.toml", "ci_short.toml"])
 def test_the_default_bias_crossover_follows_its_rule(name):
-    """f_b of the config is the lowest crossover whose share of the interferometer's bias walk in the
-    true position stays below the interferometer's white noise in its band, rounded up: at f_b the walk
-    is below that floor, at f_b / 2 above it."""
+    """f_b of the config is a decade below the scan frequency, and there the bias walk's share in the true
+    position is below the interferometer's white noise in its band; that floor would allow f_b down to
+    0.375 Hz, where the share reaches it."""
     from piezorun.experiments import bias_crossover as bc
 
     cfg = config.load(ROOT / "configs" / name)
     obs = prepare(cfg, by_name("iss_hc"), scenario_errors(cfg)).observer
     f_b = cfg.iss.bias_crossover_hz
-    assert bc.round_up(bc.rule_crossover(cfg, obs)) == pytest.approx(f_b)
+    assert f_b == pytest.approx(bc.default_crossover(cfg))
     floor = bc.noise_floor(cfg)
     assert 0.8e-9 < floor < 1.1e-9   # 1e-11 m/sqrt(Hz) x sqrt(1.11 x 8 kHz)
-    assert bc._walk(cfg, obs, f_b) <= floor < bc._walk(cfg, obs, f_b / 2)
+    assert bc.walk_share(cfg, obs, f_b) < 0.7 * floor
+    low = bc.lowest_crossover(cfg, obs)
+    assert 0.3 < low < 0.45
+    assert bc.walk_share(cfg, obs, low) <= floor < bc.walk_share(cfg, obs, 0.9 * low)
 
 
 def test_walk_share_is_the_high_passed_walk():
@@ -140,7 +142,7 @@ def test_walk_share_is_the_high_passed_walk():
     obs = prepare(cfg, by_name("iss_hc"), scenario_errors(cfg)).observer
     sigma = cfg.sensors.interferometer.bias_random_walk
     for f_b in (0.1, 0.4):
-        assert bc._walk(cfg, obs, f_b) == pytest.approx(sigma / np.sqrt(4 * np.pi * f_b), rel=0.15)
+        assert bc.walk_share(cfg, obs, f_b) == pytest.approx(sigma / np.sqrt(4 * np.pi * f_b), rel=0.15)
 
 
 LOW_FB = 0.01   # Hz: 1/(2 pi f_b) = 16 s, far beyond the run
@@ -149,7 +151,7 @@ LOW_FB = 0.01   # Hz: 1/(2 pi f_b) = 16 s, far beyond the run
 @pytest.mark.parametrize("name", ["iss", "iss_hc"])
 def test_an_offset_is_rejected_where_the_bias_crossover_allows_it(name):
     """With the default bias walk at f_b = 0.01 Hz the ISS keeps below 15 % of an offset the feedforward
-    keeps entirely (offset_kept: 7-10 % over the window); the same noise in both runs, so the walk
+    keeps entirely (7.8 %; offset_kept predicts 8.1 % at the window's middle); the same noise in both runs, so the walk
     cancels in the difference."""
     from piezorun.experiments.bias_crossover import offset_kept
 
@@ -164,7 +166,7 @@ def test_an_offset_is_rejected_where_the_bias_crossover_allows_it(name):
 
 def test_creep_is_rejected_where_the_bias_crossover_allows_it_and_not_at_the_default():
     """The creep effect with the default bias walk: at f_b = 0.01 Hz the error it adds to ISS (+HC) is
-    below 30 % of what it adds to FF+HC; at the default f_b the ISS keeps most of it (the trade-off the
+    below 15 % of what it adds to FF+HC (6 %); at the default f_b the ISS keeps most of it (94 %) (the trade-off the
     walk forces: at 0.01 Hz the walk's share is ~6x the noise floor)."""
     from piezorun.experiments import bias_crossover as bc
 
@@ -177,9 +179,9 @@ def test_creep_is_rejected_where_the_bias_crossover_allows_it_and_not_at_the_def
             d = _run(creep, name)[0] - _run(none, name)[0]
             added[f_b, name] = np.sqrt(np.mean(d**2))
     assert added[LOW_FB, "ff_hc"] > 10e-9
-    assert added[LOW_FB, "iss_hc"] < 0.3 * added[LOW_FB, "ff_hc"]
-    assert added[LOW_FB, "iss"] < 0.3 * added[LOW_FB, "ff_hc"]
+    assert added[LOW_FB, "iss_hc"] < 0.15 * added[LOW_FB, "ff_hc"]
+    assert added[LOW_FB, "iss"] < 0.15 * added[LOW_FB, "ff_hc"]
     assert added[None, "iss_hc"] > 0.7 * added[None, "ff_hc"]
     cfg = _cfg(iss__bias_crossover_hz=LOW_FB)
     obs = prepare(cfg, by_name("iss_hc"), scenario_errors(cfg)).observer
-    assert bc._walk(cfg, obs, LOW_FB) > 4 * bc.noise_floor(cfg)
+    assert bc.walk_share(cfg, obs, LOW_FB) > 4 * bc.noise_floor(cfg)

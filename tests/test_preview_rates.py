@@ -9,7 +9,7 @@ import pytest
 
 from piezorun import config
 from piezorun.control.reference import scan
-from piezorun.experiments.latency import budget
+from piezorun.experiments.latency import budget, preview
 from piezorun.experiments.rates import at_rate
 from piezorun.experiments.runner import reference_slope, run_scenario, scenario_errors
 from piezorun.experiments.scenarios import RUN, by_name
@@ -52,9 +52,13 @@ def test_iss_hc_preview_keeps_the_identification_and_gains_at_20khz(at20):
     for x in (a, p):
         assert abs(x.final("alpha_hat") / x.truth["alpha_hat"] - 1) < 0.015, x.scenario.name
     assert p.rms < a.rms and p.rms_measured < a.rms_measured
-    # the ISS's preview is the chain's latency less what its reduced model anticipates: one sample here
+    # the ISS's preview is the chain's latency less what its reduced model anticipates: one sample here,
+    # the feedforward's two; at 50 kHz the ISS already leads and gets none (a preview never delays)
     T = 1.0 / cfg.daq.sample_rate_hz
-    assert round(budget(cfg, True).true / T) == 1 and round(budget(cfg, False).true / T) == 2
+    assert preview(cfg, True) == pytest.approx(T) and preview(cfg, False) == pytest.approx(2 * T)
+    assert budget(cfg, True).true > 0
+    c50 = at_rate(cfg, 50_000.0)
+    assert budget(c50, True).true < 0 and preview(c50, True) == 0.0 and preview(c50, False) == pytest.approx(4 / 50e3)
 
 
 def test_the_paper_claims_hold_at_20khz_with_preview(at20):

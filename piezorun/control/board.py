@@ -63,8 +63,8 @@ E = declare("E", alpha=1, beta=1, gamma=1, kq=1, q0=1, b0bar=1)
 # the reduced model (24): x1 [m] (integrated exactly with its law, control/iss.reduced_loop); the previous corrected charge for W(s) q [C];
 # the low-passed charge deviation [C] and its exp(-w_d T); the ISS on estimated states (control/iss.py):
 # the position correction e [m] and exp(-w_c T) of its crossover, the slow bias b_slow [m] and
-# exp(-w_b T) of the bias crossover
-RED = declare("RED", x1=1, q_prev=1, d_lp=1, phi_d=1, e=1, phi_c=1, b_slow=1, phi_b=1)
+# exp(-w_b T) of the bias crossover; with the creep model, its displacement below f_b [m]
+RED = declare("RED", x1=1, q_prev=1, d_lp=1, phi_d=1, e=1, phi_c=1, b_slow=1, phi_b=1, fx_slow=1)
 # W(s) blocks (exact FOH, plant/stage.FOH2): W(s) of the measured charge (identification, effect
 # residual), then the board's model of the observer's position (the ISS's model charge through W(s))
 WS = declare("WS", q=FOH2.size, model=FOH2.size)
@@ -368,6 +368,12 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
         # with the augmented model's disturbance estimator (drift, pickup) the estimator aims y_r at the
         # disturbance instead: its residual is referred to the quiet segment's bias, the observer's
         # position to the tracked one, and both together would correct the slow part twice
+        # with the creep model, the observer's bias state takes the creep it does not model, and x_pos its
+        # part above f_b; the inverse creep on the reference already answers that part of the creep
+        # model's displacement x_fx, so it leaves e (else it would be corrected twice)
+        if K.de_mode == DE_CREEP:
+            red[RED.fx_slow] = lowpass(x_fx, red[RED.fx_slow], red[RED.phi_b])
+            x_pos -= x_fx - red[RED.fx_slow]
         if K.de_mode == 0 or K.de_mode == DE_CREEP:
             red[RED.e] = lowpass(x_pos - b0_h * WM[WS.model + FOH2.x1], red[RED.e], red[RED.phi_c])
         # reduced model (24) closed by (25), integrated exactly over the sample (next state in x1)

@@ -8,10 +8,13 @@ with the walk's one-sided PSD sigma^2 / (2 pi^2 f^2): a lower f_b lets more of t
 (~ sigma / sqrt(4 pi f_b), an Ornstein-Uhlenbeck process that is stationary after ~1/(4 pi f_b),
 well inside a run's warm-up for f_b >~ 0.1 Hz).
 
-Rule (the default of configs/table4.toml): f_b is the lowest crossover at which the walk's
-contribution to the true position stays below the interferometer's white noise in its measurement
-band (density x sqrt(noise bandwidth of the anti-aliasing filter)), rounded up to one significant
-digit: slow displacement is rejected over the widest band the walk allows.
+Rule (the default of configs/table4.toml): f_b is a decade below the scan frequency (what is slower
+than ten scan periods is bias), checked against the walk: its share in the true position at f_b must
+stay below the interferometer's white noise in its measurement band (density x sqrt(noise bandwidth of
+the anti-aliasing filter)). That floor alone would allow f_b down to :func:`lowest_crossover`
+(0.375 Hz at the default walk); below 1 Hz the walk's share grows (0.58 -> 0.91 nm) while a run still
+keeps most of a settled creep (93 -> 83 %), so the ISS's own error grows for little
+(results/sweep_bias_crossover).
 
 The price: a displacement offset that appears at t = 0 and stays (an offset, creep settled within a
 few seconds) is seen as position only for ~1/(2 pi f_b); in a window from t_w on the ISS keeps the
@@ -60,9 +63,19 @@ def _walk(cfg: Config, observer, f_b: float) -> float:
                     f_b, i.disturbance_bandwidth_hz, cfg.plant.b0bar / cfg.plant.a0bar)
 
 
-def rule_crossover(cfg: Config, observer) -> float:
-    """The lowest f_b [Hz] (to 1 %) whose walk contribution is at most :func:`noise_floor` (module
-    docstring); ``observer`` the ISS's ObserverDesign (runner.prepare(...).observer)."""
+def default_crossover(cfg: Config) -> float:
+    """f_b [Hz] of the rule (module docstring): a decade below the scan frequency."""
+    return 0.1 * cfg.reference.frequency_hz
+
+
+def walk_share(cfg: Config, observer, f_b: float) -> float:
+    """RMS [m] of the bias walk's share in the true position at f_b [Hz] (``walk_rms`` with the
+    config's loop); ``observer`` the ISS's ObserverDesign (runner.prepare(...).observer)."""
+    return _walk(cfg, observer, f_b)
+
+
+def lowest_crossover(cfg: Config, observer) -> float:
+    """The lowest f_b [Hz] (to 1 %) whose walk share is at most :func:`noise_floor`."""
     floor = noise_floor(cfg)
     lo, hi = 1e-3, 0.5 * cfg.iss.position_crossover_hz
     if _walk(cfg, observer, lo) <= floor:
@@ -71,12 +84,6 @@ def rule_crossover(cfg: Config, observer) -> float:
         mid = math.sqrt(lo * hi)
         lo, hi = (lo, mid) if _walk(cfg, observer, mid) <= floor else (mid, hi)
     return hi
-
-
-def round_up(x: float) -> float:
-    """x rounded up to one significant digit (0.38 -> 0.4)."""
-    e = math.floor(math.log10(x))
-    return math.ceil(x / 10**e - 1e-9) * 10**e
 
 
 def offset_kept(f_b: float, t_w: float) -> float:

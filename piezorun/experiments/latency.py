@@ -70,6 +70,14 @@ def budget(cfg: Config, use_iss: bool) -> Budget:
     )
 
 
+def preview(cfg: Config, use_iss: bool) -> float:
+    """How far a *_preview row aims the reference ahead [s]: the budget's lag of the true position in
+    whole samples (the triangle's corners stay on samples), never back: a preview advances the
+    reference (the ISS at 50 kHz already leads by 14 us: no preview)."""
+    T = 1.0 / cfg.daq.sample_rate_hz
+    return max(round(budget(cfg, use_iss).true / T), 0) * T
+
+
 def scan_speed(cfg: Config) -> float:
     """|dy_r/dt| of the triangle [m/s]: 4 A f."""
     r = cfg.reference

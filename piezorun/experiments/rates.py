@@ -2,7 +2,10 @@
 
 At a control rate f_s the truth plant keeps its grid of 200 kHz (substeps = 200 kHz / f_s) and the
 reconstruction and anti-aliasing filters sit at min(8 kHz, 0.4 f_s): the default 8 kHz where the
-Nyquist frequency allows, else 0.8 of it (10 kHz: 4 kHz).
+Nyquist frequency allows, else 0.8 of it (10 kHz: 4 kHz). The computation delay stays one sample
+(the DAC is written at the next interrupt), so the rate's own share of the latency budget
+(experiments/latency.py) is 1.5 T: 30 us at 50 kHz, 75 us at 20 kHz, 150 us at 10 kHz; the filters add
+28 us each at 8 kHz (56 us at 4 kHz) and the plant grid adds nothing (the truth keeps 200 kHz).
 """
 
 from __future__ import annotations

@@ -29,7 +29,7 @@ from ..lti import butterworth, series
 from ..plant.hysteresis import loop_qh_extremes
 from ..plant.parameters import StageParams, operating_kq
 from ..signals import COL, ERROR_SIGNALS, N_LOG
-from .latency import budget as latency_budget
+from .latency import preview as latency_preview
 from .loop import Reference, closed_loop
 from .scenarios import Scenario
 
@@ -248,7 +248,7 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     # whole samples (the triangle's corners stay on samples: the reduced loop integrates y_r as a ramp
     # over a sample, and a corner inside one makes u turn back for a sample, a minor loop the
     # compensator follows and the filtered plant does not)
-    lead = aug.preview + (round(latency_budget(cfg, scenario.use_iss).true / T) * T if scenario.preview else 0.0)
+    lead = aug.preview + (latency_preview(cfg, scenario.use_iss) if scenario.preview else 0.0)
     yc = scan(t + lead, r.amplitude, r.offset, r.frequency_hz)[0] if lead else yr
     # the slope the board holds over sample k is that of [t_k, t_k + T], read at its midpoint: at a corner
     # sample t_k + lead lands on either side of the corner by rounding, and the old slope there makes

@@ -29,7 +29,8 @@ TABLE4 = (
 # Beside the paper's scenarios: the scan is known in advance, so the board may aim the reference
 # ahead by the latency of its own chain (its nominal budget, experiments/latency.py, in whole samples).
 # The ISS's reduced model (24) already anticipates 1/a0bar' = 92 us (latency.iss_lead), so its preview
-# is only the rest of the chain's latency (at 50 kHz that rest is -14 us: one sample back).
+# is only the rest of the chain's latency, never negative (latency.preview: none at 50 kHz, where the
+# rest is -14 us; one sample at 20 and 10 kHz).
 PREVIEW = (
     Scenario("ff_hc_preview", "FF + HC, reference ahead by the chain's latency", False, True, None, preview=True),
     Scenario("iss_hc_preview", "ISS + HC, reference ahead by the latency its model does not anticipate", True, True,

@@ -15,7 +15,7 @@ from .. import __version__
 from ..config import Config, config_hash
 from ..io.tables import write_table
 from .runner import ScenarioResult, run_scenario, scenario_errors
-from .latency import budget, scan_speed
+from .latency import budget, preview, scan_speed
 from .scenarios import PREVIEW_OF, RUN, TABLE4, Scenario, parameter_error_study
 from .section9 import of_result
 
@@ -141,8 +141,7 @@ def latency_table(cfg: Config, results: Iterable[ScenarioResult]) -> tuple[pd.Da
     rows = []
     for r in results:
         b = budget(cfg, r.scenario.use_iss)
-        T = 1.0 / cfg.daq.sample_rate_hz
-        pre = round(b.true / T) * T if r.scenario.preview else 0.0   # as runner.prepare: whole samples
+        pre = preview(cfg, r.scenario.use_iss) if r.scenario.preview else 0.0   # as runner.prepare
         dt, dm = of_result(r, "error"), of_result(r, "error_measured")
         rows.append([r.scenario.name, b.delay * 1e6, b.hold * 1e6, b.reconstruction * 1e6, b.amplifier * 1e6,
                      b.mechanics * 1e6, b.iss_lead * 1e6, -pre * 1e6 if pre else 0.0, (b.true - pre) * 1e6, b.anti_aliasing * 1e6,
