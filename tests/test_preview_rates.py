@@ -90,3 +90,21 @@ def test_a_sweep_summary_checks_the_claims_per_point():
     assert "(5.09)" in by["FAIL [daq.sample_rate_hz = 10000; paper"]
     assert by["PASS [daq.sample_rate_hz = 10000; preview"]
     assert claims_table(pd.DataFrame(rows[:3])).empty
+
+
+def test_summarize_writes_the_claims_beside_the_summary(tmp_path):
+    """summarize (the sweep's tables): claims.csv/md per point, and the verdict lines in summary.md."""
+    from piezorun.experiments.sweep import summarize
+
+    rows = []
+    for seed in (1, 2):
+        for name, x in zip(("ff", "ff_hc", "iss", "iss_hc"), (25.0, 2.2 + 0.1 * seed, 5.2, 1.4)):
+            rows.append({"case": f"c{seed}", "axis:daq.sample_rate_hz": 50e3, "seed": seed, "scenario": name,
+                         "status": "ok", "error": "", "rms_nm": x, "rms_measured_nm": x})
+    summarize(pd.DataFrame(rows), tmp_path)
+    claims_csv = pd.read_csv(tmp_path / "claims.csv")
+    assert set(claims_csv["claims"]) == {"paper"} and (claims_csv["result"] == "PASS").all()
+    # FF / (FF+HC) on the mean over seeds: 25 / 2.35
+    assert claims_csv[claims_csv["claim"].str.startswith("FF /")]["detail"].iloc[0] == "10.6"
+    md = (tmp_path / "summary.md").read_text()
+    assert "- PASS [daq.sample_rate_hz = 50000; paper]" in md
