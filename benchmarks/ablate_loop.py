@@ -13,6 +13,10 @@ overlap part of it, and without it the data differ).
 
 from __future__ import annotations
 
+import piezorun
+
+piezorun.configure_process()   # as the command: BLAS threads, numba cache keyed on the sources
+
 import argparse
 import sys
 import time

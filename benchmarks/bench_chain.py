@@ -16,6 +16,10 @@
 
 from __future__ import annotations
 
+import piezorun
+
+piezorun.configure_process()   # as the command: BLAS threads, numba cache keyed on the sources
+
 import argparse
 import contextlib
 import os

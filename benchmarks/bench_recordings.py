@@ -11,6 +11,10 @@ grouping costs: every entity's chunks carry their own 16-byte row ids and 8-byte
 
 from __future__ import annotations
 
+import piezorun
+
+piezorun.configure_process()   # as the command: BLAS threads, numba cache keyed on the sources
+
 import argparse
 import os
 import sys

@@ -8,6 +8,10 @@ loop of run_case, a LocalCluster with 1 worker, and one with 2 workers.
 
 from __future__ import annotations
 
+import piezorun
+
+piezorun.configure_process()   # as the command: BLAS threads, numba cache keyed on the sources
+
 import argparse
 import os
 import sys

@@ -1,8 +1,14 @@
 from pathlib import Path
 
-import pytest
+import piezorun
 
-from piezorun import config
+# as the piezorun command does: numba's cache keyed on the package's sources (a kernel cached before an
+# edit of an inlined callee in another file would otherwise run the callee's old code)
+piezorun.configure_process()
+
+import pytest  # noqa: E402
+
+from piezorun import config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ROOT / "configs" / "table4.toml"
