@@ -329,7 +329,7 @@ class TruthEffectConfig(_Strict):
     """An effect in the simulated truth plant (piezorun/plant/effects.py); the file does not say which."""
 
     name: Literal["none", "creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance",
-                  "sensor_quadratic"] = Field("none", description="effect in the truth plant [-]")
+                  "rate_dependent_hysteresis", "sensor_quadratic"] = Field("none", description="effect in the truth plant [-]")
     creep_gains: list[float] = Field(default_factory=list, description="creep element gains, fraction of the static gain [-]")
     creep_taus: list[float] = Field(default_factory=list, description="creep time constants [s]")
     resonance_hz: float = Field(3500.0, gt=0, description="second mode frequency [Hz]")
@@ -341,6 +341,9 @@ class TruthEffectConfig(_Strict):
     drift_quadratic: float = Field(0.0, description="quadratic thermal drift reached at the end [m]")
     pickup_hz: float = Field(50.0, gt=0, description="mains frequency [Hz]")
     pickup_amplitudes: list[float] = Field(default_factory=list, description="pickup amplitude per harmonic [m]")
+    rate_tau: float = Field(2e-3, ge=0, le=1.0, description=(
+        "rate_dependent_hysteresis: time constant of the lag before the hysteresis operator (15) [s], "
+        "q = c u + q_h(LP_tau(u)); 0 = rate independent, at most 1 s"))
     quadratic: float = Field(0.0, description="sensor nonlinearity x + quadratic * x^2 / 1 um [-] (not in the library)")
 
 
@@ -350,8 +353,8 @@ class PlantEffectConfig(TruthEffectConfig):
     [measurement.effect]; here ``actuator_delay`` counts controller samples, creep gains are fractions
     of the operating static gain b0bar K_q / a0bar, drift and pickup are real stage displacement."""
 
-    name: Literal["creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance"] = Field(
-        ..., description="effect in the closed-loop truth plant [-]")
+    name: Literal["creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance",
+                  "rate_dependent_hysteresis"] = Field(..., description="effect in the closed-loop truth plant [-]")
     drift_bandwidth_hz: float = Field(2.0, gt=0, description="bandwidth of the drift estimator [Hz]")
     pickup_harmonics: Int = Field(3, ge=1, le=8, description="harmonics of the pickup estimator [-]")
     pickup_bandwidth_hz: float = Field(2.0, gt=0, description="convergence bandwidth of the pickup estimator [Hz]")

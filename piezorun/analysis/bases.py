@@ -10,7 +10,8 @@ import math
 
 import numpy as np
 
-from ..lti import positions, state_space
+from ..lti import lowpass, positions, state_space
+from ..plant.hysteresis import qh_path
 
 
 def mode(x_in: np.ndarray, h: float, f_hz: float, zeta: float, every: int = 1) -> np.ndarray:
@@ -48,3 +49,28 @@ def periodic_basis(t: np.ndarray, f0: float, harmonics: int) -> np.ndarray:
     for k in range(1, harmonics + 1):
         cols += [np.sin(2 * np.pi * k * f0 * t), np.cos(2 * np.pi * k * f0 * t)]
     return np.stack(cols, axis=1)
+
+
+def lagged_charge_columns(uf: np.ndarray, h: float, tau_r: float, a: float) -> np.ndarray:
+    """Fine-grid charge columns [u_act, h1, h0] of rate-dependent hysteresis (plant/effects.py):
+    q_h of (15) driven by u_r = LP_tau_r(u_act) (from rest at its first value), q = c u_act + q_h(u_r);
+    h1 the q_h path for b = 1, q_h0 = 0, h0 = exp(-a sum|du_r|) the decay of q_h0. uf on a grid of
+    step h [s], tau_r [s], a [1/V]."""
+    ur = lowpass(np.ascontiguousarray(uf, dtype=float), h, tau_r) if tau_r > 0 else np.asarray(uf, dtype=float)
+    out = np.empty((len(uf), 3))
+    out[:, 0] = uf
+    out[:, 1] = qh_path(ur, 0.0, a, 1.0)
+    np.exp(-a * np.cumsum(np.abs(np.diff(ur, prepend=ur[0]))), out=out[:, 2])
+    return out
+
+
+def creep_bank(T: float, durations, *, per_decade: int = 1, decades: tuple[int, int] = (-3, 3),
+               min_samples: float = 3.0) -> list[float]:
+    """Time constants [s] of the diagnosis's fixed creep bank: log-spaced, ``per_decade`` per decade
+    from 10^decades[0] to 10^decades[1] s (1 ms .. 1000 s), restricted to those a record of sample
+    period T [s] resolves: at least ``min_samples`` samples and at most the longest record's
+    duration [s]. Fixed, so no two elements can collapse onto one value."""
+    n = (decades[1] - decades[0]) * per_decade + 1
+    taus = np.logspace(decades[0], decades[1], n)
+    longest = max(durations)
+    return [float(t) for t in taus if min_samples * T <= t <= longest]

@@ -29,6 +29,11 @@
    (less than OUTSIDE_MIN of its change to the model cannot be made by changing the nominal
    parameters). On a quasi-static record a second mode or a drive lag cannot be told from the
    first mode's own low-frequency lag: those candidates are not fitted (listed as rejected).
+   Creep is a fixed log-spaced bank of first-order elements (one per decade, 1 ms .. 1000 s, those
+   between CREEP_MIN_SAMPLES samples and the longest record's length: analysis/bases.creep_bank),
+   its gains solved linearly and counted one parameter each; rate-dependent hysteresis is a lag
+   tau_r before (15), searched in log from RATE_MIN_SAMPLES samples to RATE_MAX_PERIOD of the
+   fastest drive period.
 5. The best admissible effect is taken only if its BIC gain is significant and its residual is
    either consistent with the noise floor or at least halved; ``none`` when the nominal residual
    is already at the noise floor (analysis/noise.py, per record from the record and the nominal
@@ -55,8 +60,8 @@ from . import bases
 from ..plant.parameters import StageParams
 from . import residual as rs
 from .diagnosis import (
-    ActuatorDynamics, AugmentedModel, Candidate, Creep, Diagnosis, Drift, PeriodicDisturbance, RecordResidual,
-    SecondResonance, StageModel,
+    ActuatorDynamics, AugmentedModel, Candidate, Creep, Diagnosis, Drift, PeriodicDisturbance,
+    RateDependentHysteresis, RecordResidual, SecondResonance, StageModel,
 )
 from .frequency_response import F_MIN_HZ, QUASI_STATIC_RATIO, FirstLook, first_look
 from .measured import MeasuredError, MeasuredRun
@@ -84,6 +89,11 @@ CANCEL_MAX = 20.0         # largest column contribution / model norm
 CANCEL_OVER_NOMINAL = 3.0  # ... and this many times the nominal fit's own ratio
 OUTSIDE_MIN = 0.05        # share of an effect's term outside the nominal tangent space
 UNDETERMINED_REL = 1.0    # relative standard error of an effect parameter: not determined
+# effects' search ranges from the record
+CREEP_MIN_SAMPLES = 3.0   # the creep bank's fastest time constant: this many samples
+CREEP_JOINT_NFEV = 8      # evaluations of the joint refinement of the nominal parameters with the creep bank
+RATE_MIN_SAMPLES = 3.0    # rate-dependent hysteresis: the lag tau_r from this many samples
+RATE_MAX_PERIOD = 0.1     # ... to this fraction of the fastest drive period
 
 
 @dataclass
@@ -165,6 +175,14 @@ class Problem:
             spacing = max(L * r.T, slowest)
             self.drift_degrees.append(int(min(48 // len(self.runs), max(4, round(dur / spacing)))))
         self.drift_degree = int(sum(self.drift_degrees))
+        # creep: a fixed log-spaced bank, one element per decade from 1 ms to 1000 s, restricted to
+        # the time constants the records resolve (CREEP_MIN_SAMPLES samples .. the longest record)
+        self.creep_taus = bases.creep_bank(self.T, [r.t[-1] - r.t[0] for r in self.runs],
+                                           min_samples=CREEP_MIN_SAMPLES)
+        # rate-dependent hysteresis: the lag from RATE_MIN_SAMPLES samples to RATE_MAX_PERIOD of the
+        # fastest drive period (without a periodic drive: of the shortest record)
+        fastest = min(periods, default=min(r.t[-1] - r.t[0] for r in self.runs))
+        self.rate_bounds = (RATE_MIN_SAMPLES * self.T, max(RATE_MAX_PERIOD * fastest, 2 * RATE_MIN_SAMPLES * self.T))
         self._cache: dict = {}
         self._drift = None
 
@@ -197,26 +215,30 @@ class Problem:
         self._cache[key] = v
         return v
 
-    def charge(self, a: float, drive: Drive = Drive(), rec: int = 0) -> np.ndarray:
-        """Fine-grid charge columns [u_act, h1, h0] of record ``rec`` (analysis/model.py), cached."""
+    def charge(self, a: float, drive: Drive = Drive(), rec: int = 0, tau_r: float = 0.0) -> np.ndarray:
+        """Fine-grid charge columns [u_act, h1, h0] of record ``rec`` (analysis/model.py), cached;
+        tau_r > 0 [s]: of rate-dependent hysteresis (q_h driven by LP_tau_r(u_act), analysis/bases.py)."""
         r = self.runs[rec]
         path = self._cached(("drive", rec, drive), lambda: drive_path(r.u, r.T, self.fine, drive))
+        if tau_r > 0:
+            return self._cached(("lagged", rec, a, drive, tau_r),
+                                lambda: bases.lagged_charge_columns(path[0], r.T / self.fine, tau_r, a))
         return self._cached(("charge", rec, a, drive), lambda: charge_columns(*path, a))
 
-    def _stage(self, rec: int, a: float, a0bar: float, a1: float, drive: Drive) -> np.ndarray:
+    def _stage(self, rec: int, a: float, a0bar: float, a1: float, drive: Drive, tau_r: float = 0.0) -> np.ndarray:
         """(n_rec, 3) columns W u, W h1, W h0 (quasi-static: u, h1, h0 at the samples)."""
         r = self.runs[rec]
         if self.quasi_static:
             # W(s) ~ (1 - s a1/a0bar) / a0bar below the resonance: the static gains behind the first
             # mode's low-frequency lag a1 / a0bar (the one mechanical quantity a slow record shows)
             def make():
-                C = self.charge(a, drive, rec)
+                C = self.charge(a, drive, rec, tau_r)
                 h = r.T / self.fine
                 return np.stack([lti.lowpass(np.ascontiguousarray(C[:, j]), h, a1)[::self.fine] for j in range(3)], axis=1)
-            return self._cached(("qs", rec, a, a1, drive), make)
+            return self._cached(("qs", rec, a, a1, drive, tau_r), make)
         h = r.T / self.fine
-        return self._cached(("mech", rec, a, a0bar, a1, drive),
-                            lambda: mechanics(self.charge(a, drive, rec), h, a0bar, a1, self.fine))
+        return self._cached(("mech", rec, a, a0bar, a1, drive, tau_r),
+                            lambda: mechanics(self.charge(a, drive, rec, tau_r), h, a0bar, a1, self.fine))
 
     def columns(self, effect: str, nl: np.ndarray, extra: dict):
         """(dense design (n, k), sparse design block or None, column names) over all records."""
@@ -225,14 +247,16 @@ class Problem:
         drive = Drive()
         if effect == "actuator_dynamics":
             drive = Drive(int(extra["delay"]), 1.0 / (2 * math.pi * float(np.exp(nl[k0]))))
+        tau_r = float(np.exp(nl[k0])) if effect == "rate_dependent_hysteresis" else 0.0
         R = len(self.runs)
         shared, own = [], []
         for rec, r in enumerate(self.runs):
-            X = self._stage(rec, a, a0bar, a1, drive)
+            X = self._stage(rec, a, a0bar, a1, drive, tau_r)
             sh = [X[:, :2]]
             ow = [X[:, 2:3], np.ones((len(r.t), 1))]
             if effect == "creep":
-                sh.append(np.stack([lti.lowpass(r.u, r.T, float(np.exp(lt))) for lt in nl[k0:k0 + 2]], axis=1))
+                sh.append(self._cached(("creep", rec), lambda: np.stack(
+                    [lti.lowpass(r.u, r.T, tau) for tau in self.creep_taus], axis=1)))
             elif effect == "second_resonance":
                 f2, z2 = float(np.exp(nl[k0])), float(np.exp(nl[k0 + 1]))
                 C = self.charge(a, Drive(), rec)
@@ -245,7 +269,7 @@ class Problem:
             own.append(np.concatenate(ow, axis=1))
         names = ["b0bar*c", "b0bar*b"]
         if effect == "creep":
-            names += ["creep_gain_1", "creep_gain_2"]
+            names += [f"creep_gain_{j + 1}" for j in range(len(self.creep_taus))]
         elif effect == "second_resonance":
             names += ["mode2_u", "mode2_h1"]
         own_names = ["b0bar*qh0", "x_offset"]
@@ -349,7 +373,9 @@ class Problem:
             params.update(a0bar=a0bar, a1=a1, resonance_hz=float(np.exp(x[1])), zeta=float(np.exp(x[2])))
         k0 = self.k_nominal
         if effect == "creep":
-            params.update(creep_tau_1=float(np.exp(x[k0])), creep_tau_2=float(np.exp(x[k0 + 1])))
+            params.update({f"creep_tau_{j + 1}": tau for j, tau in enumerate(self.creep_taus)})
+        elif effect == "rate_dependent_hysteresis":
+            params.update(rate_tau=float(np.exp(x[k0])))
         elif effect == "second_resonance":
             params.update(resonance2_hz=float(np.exp(x[k0])), resonance2_zeta=float(np.exp(x[k0 + 1])))
         elif effect == "actuator_dynamics":
@@ -365,7 +391,7 @@ class Problem:
 
     # ----- diagnostics of a fit
     def nl_labels(self, effect: str) -> list[str]:
-        own = {"creep": ["creep_tau_1", "creep_tau_2"], "second_resonance": ["resonance2_hz", "resonance2_zeta"],
+        own = {"rate_dependent_hysteresis": ["rate_tau"], "second_resonance": ["resonance2_hz", "resonance2_zeta"],
                "actuator_dynamics": ["actuator_time_constant"], "periodic_disturbance": ["pickup_hz"]}
         return self.nl_names() + own.get(effect, [])
 
@@ -430,7 +456,7 @@ class Problem:
         """The effect's own contribution to the candidate's model [m] (whole record)."""
         X, S, names = self.columns(f.effect, f.nl, f.extra)
         coef = np.array([f.coef[n] for n in names])
-        if f.effect == "actuator_dynamics":
+        if f.effect in ("actuator_dynamics", "rate_dependent_hysteresis"):
             X0, _, n0 = self.columns(NOMINAL, f.nl[:self.k_nominal], {})
             return f.model - X0 @ np.array([f.coef[n] for n in n0])
         if f.effect == "drift":
@@ -591,10 +617,10 @@ def fit_candidates(pb: Problem, nominal: Fit) -> list[Fit]:
     fs = 1.0 / pb.T
     r_nom = (nominal.model - pb.x)
     out = []
-    # creep: two elements, time constants from 5 ms to 60 s
-    nl = np.r_[nl_n, np.log([0.2, 3.0])]
-    out.append(pb.fit("creep", nl, np.r_[lo_n, np.log([5e-3, 5e-3])], np.r_[hi_n, np.log([60.0, 60.0])], k_added=4,
-                      stage_first=True))
+    # creep: the fixed log-spaced bank (Problem.creep_taus), its gains linear (one parameter each)
+    if pb.creep_taus:
+        out.append(pb.fit("creep", nl_n, lo_n, hi_n, k_added=len(pb.creep_taus), max_nfev=CREEP_JOINT_NFEV))
+    out.append(_rate_dependent(pb, nl_n, lo_n, hi_n))
     if pb.quasi_static:
         # a second mode or a lag in the drive would be fitted as the first mode's own lag
         out += _drift_and_pickup(pb, nominal, nl_n, lo_n, hi_n, r_nom, fs)
@@ -636,6 +662,17 @@ def fit_candidates(pb: Problem, nominal: Fit) -> list[Fit]:
 
 QUASI_STATIC_SKIPPED = ("second_resonance", "actuator_dynamics")
 TAU_IDEAL = 1e-7   # [s] the amplifier's time constant at which it counts as ideal (a pure delay remains)
+
+
+def _rate_dependent(pb: Problem, nl_n, lo_n, hi_n) -> Fit:
+    """Rate-dependent hysteresis: the lag tau_r before (15), searched in log within
+    ``Problem.rate_bounds`` from the best of a coarse grid (linear solves), then jointly refined."""
+    lo_r, hi_r = (math.log(v) for v in pb.rate_bounds)
+    grid = np.linspace(lo_r, hi_r, 7)
+    sse = [np.sum(pb.residual_ident("rate_dependent_hysteresis", np.r_[nl_n, g], {}) ** 2) for g in grid]
+    g0 = float(grid[int(np.argmin(sse))])
+    return pb.fit("rate_dependent_hysteresis", np.r_[nl_n, g0], np.r_[lo_n, lo_r], np.r_[hi_n, hi_r], k_added=1,
+                  stage_first=True, max_nfev=25)
 
 
 def _drift_and_pickup(pb: Problem, nominal: Fit, nl_n, lo_n, hi_n, r_nom, fs: float) -> list[Fit]:
@@ -708,7 +745,9 @@ def effect_model(pb: Problem, f: Fit):
     p, c = f.params, f.coef
     _, a0bar, _ = pb.mech(f.nl)
     if f.effect == "creep":
-        return Creep(gains=[c["creep_gain_1"], c["creep_gain_2"]], taus=[p["creep_tau_1"], p["creep_tau_2"]])
+        return Creep(gains=[c[f"creep_gain_{j + 1}"] for j in range(len(pb.creep_taus))], taus=list(pb.creep_taus))
+    if f.effect == "rate_dependent_hysteresis":
+        return RateDependentHysteresis(tau_r=p["rate_tau"])
     if f.effect == "second_resonance":
         return SecondResonance(resonance_hz=p["resonance2_hz"], zeta=p["resonance2_zeta"],
                                # the mode has unit DC gain, W(s) has 1/a0bar: the ratio of static gains

@@ -62,6 +62,8 @@ class StageModel:
 
 @dataclass(frozen=True, kw_only=True)
 class Creep:
+    """x_c = sum_i gains_i LP_taus_i(u): first-order creep elements on the actuator voltage."""
+
     name: ClassVar[str] = "creep"
     gains: list[float] = _u("m/V")       # creep element gains on the actuator voltage
     taus: list[float] = _u("s")
@@ -104,8 +106,17 @@ class PeriodicDisturbance:
     phases: list[float] = _u("rad")
 
 
-Effect = Union[Creep, SecondResonance, ActuatorDynamics, Drift, PeriodicDisturbance]
-EFFECT_TYPES: dict[str, type] = {c.name: c for c in (Creep, SecondResonance, ActuatorDynamics, Drift, PeriodicDisturbance)}
+@dataclass(frozen=True, kw_only=True)
+class RateDependentHysteresis:
+    """q = c u + q_h(LP_tau_r(u)): a first-order lag before the hysteresis operator (15)."""
+
+    name: ClassVar[str] = "rate_dependent_hysteresis"
+    tau_r: float = _u("s")
+
+
+Effect = Union[Creep, SecondResonance, ActuatorDynamics, Drift, PeriodicDisturbance, RateDependentHysteresis]
+EFFECT_TYPES: dict[str, type] = {c.name: c for c in (Creep, SecondResonance, ActuatorDynamics, Drift, PeriodicDisturbance,
+                                                     RateDependentHysteresis)}
 
 
 @dataclass(frozen=True, kw_only=True)

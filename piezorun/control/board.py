@@ -6,11 +6,13 @@ board's memory (:func:`board_command`); it reads nothing of the truth plant. Per
 1. the voltage the actuator saw over the last sample (the command rings, after the computation
    delay), passed through the board's model of the hardware filters (BF),
 2. online identification, section 6: regressors, three normalised least-squares updates
-   (Table 2) with projection, and beta_hat >= varsigma (section 9),
+   (Table 2) with projection, and beta_hat >= varsigma (section 9) (with the rate-aware model, the
+   hysteretic terms of (8) at the rate of the lagged voltage),
 3. the augmented model's effect estimator (DE) and reference prediction,
 4. the controller: feedforward (section 7.2) or ISS (25) on the reduced model (24), with the
    soft start of the identified charge constant,
-5. hysteresis compensation (27), (29)-(31), the prefilter of the augmented model (PF),
+5. hysteresis compensation (27), (29)-(31) (rate-aware with that augmented model), the prefilter
+   of the augmented model (PF),
 6. the charge deviation for the next sample's reduced model and the board's model of the observer's
    position, the observer (20);
 7. (after the DAQ's next readings, :func:`board_charge`) the board's charge integral.
@@ -34,7 +36,8 @@ from ..lti import foh, foh_step2, pack_foh, state_space
 from ..lti import FOH2
 from ..signals import COL
 from . import rls
-from .effect_compensation import DE_CREEP, DE_NONE_BLOCK, PF_AFTER_HC, PF_BLOCK, effect_estimate, prefilter
+from .effect_compensation import (DE_CREEP, DE_NONE_BLOCK, PF_AFTER_HC, PF_BLOCK, PF_RATE_HC, effect_estimate, prefilter,
+                                  rate_compensate, rate_regressors)
 from .feedforward import feedforward, static_gain
 from .charge import charge_increment
 from .hysteresis_compensation import compensate, qh_hat_step
@@ -318,12 +321,16 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
             dyr_k -= dd_pred
     if K.identify:
         dt = cp[CP.rate] * T
-        adu = abs(dus_f)
+        # the rate of (8)'s hysteretic terms: of the applied voltage, or with the rate-aware model of its lag
+        du_h, i_h = dus_f, i_corr
+        if K.pf_mode == PF_RATE_HC:
+            du_h, i_h = rate_regressors(b.PF, us_f, dus_f, i_corr, c_h)
+        adu = abs(du_h)
         # regressors of (alpha, beta, gamma), (K_q, q0), (b0bar, offset), each over its scale
         Rh[RH.phi + HYST.alpha] = -q_corr * adu * est_nom[E.alpha] * K.inv_zs
-        Rh[RH.phi + HYST.beta] = dus_f * est_nom[E.beta] * K.inv_zs
+        Rh[RH.phi + HYST.beta] = du_h * est_nom[E.beta] * K.inv_zs
         Rh[RH.phi + HYST.gamma] = adu * us_f * est_nom[E.gamma] * K.inv_zs
-        eps, m2h = rls_step(Rh, RH, i_corr * K.inv_zs, dt, cp[CP.lam], cp[CP.r0])
+        eps, m2h = rls_step(Rh, RH, i_h * K.inv_zs, dt, cp[CP.lam], cp[CP.r0])
         hit = project_box(Rh, RH, 0, 3)
         hit = project_hysteresis(Rh, RH, cp[CP.margin]) or hit
         Rk[RK.phi + KQ.kq] = us_f * est_nom[E.kq] * K.inv_zq
@@ -386,7 +393,10 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
         z1 = 0.0
         x_red = 0.0
     # ---- hysteresis compensation (27), (29)-(31) ----
-    if K.use_hc:
+    if K.use_hc and K.pf_mode == PF_RATE_HC:
+        # the rate-aware model: q_h_hat driven by the board's lag of its own command
+        u_star, du_star, qh_hat = rate_compensate(b.PF, u, du, qh_hat, a_h, b_h, c_h, kq_h)
+    elif K.use_hc:
         if K.compensator_step:
             qh_hat = qh_hat_step(qh_hat, u_prev, u, du, a_h, b_h, c_h, kq_h)
         u_star, du_star = compensate(u, du, qh_hat, a_h, b_h, c_h, kq_h)

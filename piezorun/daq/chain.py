@@ -8,7 +8,7 @@ so a current bias integrates into a charge ramp.
 The kernel :func:`chain_sample` works on one flat array (``ChainModel.pack()``, layout ``CH``):
 the constants and the state of every block, owned by the loop. One array per call keeps numba's
 reference counting out of the per-sample loop. The truth plant's effects beyond the paper's model
-(creep, second mode, disturbance) are plant/truth_effects.py's; this module keeps the DAQ.
+(creep, second mode, disturbance, rate-dependent hysteresis) are plant/truth_effects.py's; this module keeps the DAQ.
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ from ..lti import (FOH2, DiscreteLTI, FohDiscretization, butterworth, discretize
                    sampled_output, sampled_state, state_space)
 from ..plant.effects import displacement_disturbance
 from ..plant.parameters import StageParams
-from ..plant.stage import stage_substep
-from ..plant.truth_effects import FX, TruthEffects, effects_substep
+from ..plant.stage import stage_substep_lagged
+from ..plant.truth_effects import FX, TruthEffects, effects_substep, rate_lag_substep
 from ..signals import CHAIN
 from .amplifier import drive
 from .converter import converter_steps, quantize_steps
@@ -94,7 +94,8 @@ class ChainModel:
     def from_config(cls, cfg: Config, params: StageParams | None = None, effect=None) -> "ChainModel":
         """The chain of ``cfg``; ``effect`` (a PlantEffectConfig) adds an effect to the truth plant:
         creep on the actuator voltage, a second mode driven by the charge, the amplifier's
-        bandwidth with the load (its loop delay is the loop's), or a displacement disturbance."""
+        bandwidth with the load (its loop delay is the loop's), a displacement disturbance, or a
+        lag before the hysteresis operator (rate-dependent hysteresis)."""
         p = params or stage_params(cfg)
         T = 1.0 / cfg.daq.sample_rate_hz
         S = cfg.daq.substeps
@@ -202,7 +203,11 @@ def chain_sample(k, v_dac, F, ex, ei, ed):
         # ZOH: the DAC output is constant over the sample; the drive's output at node j + 1
         u1 = sampled_node_output(F, Ld, j + 1, v_dac)
         q0 = q
-        qh, q = stage_substep(F, CH.mech, qh, u, u1, q0, a, b, c)
+        ur0, ur1 = u, u1
+        if ofx > 0 and F[ofx + FX.has_rate] > 0:
+            # rate-dependent hysteresis: q_h driven by the lagged voltage
+            ur0, ur1 = rate_lag_substep(F, ofx, u, u1)
+        qh, q = stage_substep_lagged(F, CH.mech, qh, u1, ur0, ur1, q0, a, b, c)
         if ofx > 0:
             xe = effects_substep(F, ofx, u, u1, q0, q, ed[base + j + 1] if F[ofx + FX.has_disturbance] > 0 else 0.0)
         u = u1

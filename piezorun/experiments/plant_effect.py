@@ -8,6 +8,8 @@ the model augmented with the effect ("after"; control/effect_compensation.py):
 - ``second_resonance``: notch on the reference at the mode, aimed ahead by its group delay
 - ``actuator_dynamics``: discrete lead after the hysteresis compensator (the drive then behaves
   as the nominal one) and the loop delay aimed ahead on the scan and known to the regressors
+- ``rate_dependent_hysteresis``: the hysteresis compensator on the rate-aware model (q_h_hat driven
+  by the board's lag of its own command, the model's tau_r)
 - ``drift``, ``periodic_disturbance``: an estimator on the residual of the board's model (measured
   position minus b0bar W(s) q_meas): the controllers track y_r minus its prediction
 
@@ -25,14 +27,16 @@ from typing import Callable, Iterable
 
 import pandas as pd
 
-from ..analysis.diagnosis import ActuatorDynamics, Creep, Diagnosis, PeriodicDisturbance, SecondResonance
+from ..analysis.diagnosis import (ActuatorDynamics, Creep, Diagnosis, PeriodicDisturbance, RateDependentHysteresis,
+                                  SecondResonance)
 from ..config import Config, PlantEffectConfig, from_dict
 from ..io.tables import write_table
 from .runner import ERROR_SIGNALS, ScenarioResult, scenario_errors
 from .scenarios import TABLE4, Scenario
 
 NM = 1e9   # metres -> nanometres, the unit of the tables
-EFFECT_NAMES = ("creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance")
+EFFECT_NAMES = ("creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance",
+                "rate_dependent_hysteresis")
 
 # Plausible closed-loop parameters of each effect (used when the config has no [plant_effect] of
 # that name): creep gains as fractions of the static gain, delay in controller samples.
@@ -42,6 +46,7 @@ TYPICAL: dict[str, dict] = {
     "actuator_dynamics": {"actuator_bandwidth_hz": 800.0, "actuator_delay": 2},
     "drift": {"drift_walk": 1e-9, "drift_quadratic": 30e-9},
     "periodic_disturbance": {"pickup_hz": 50.2, "pickup_amplitudes": [3e-9, 1e-9, 0.5e-9]},
+    "rate_dependent_hysteresis": {"rate_tau": 2e-3},
 }
 
 
@@ -55,6 +60,9 @@ COMPENSATOR: dict[str, str] = {
              "y_r minus it (a sensor bias walk cannot be told from stage drift: it stays)",
     "periodic_disturbance": "harmonic LMS estimator of the hum on the residual x_meas - b0bar W(s) q_meas; the "
                             "controllers track y_r minus its prediction at the actuator",
+    "rate_dependent_hysteresis": "the hysteresis compensator on the rate-aware model: q_h_hat driven by the board's "
+                                 "first-order lag (the model's tau_r) of its own command (no effect without "
+                                 "hysteresis compensation)",
 }
 
 
@@ -104,7 +112,8 @@ def model_from_diagnosis(path: Path, truth: PlantEffectConfig, cfg: Config) -> P
     if eff != truth.name:
         raise DiagnosisError(f"{path}: the diagnosis names '{eff}', not the plant effect '{truth.name}'")
     model, stage = diag.augmented.effect, diag.augmented.stage
-    if eff in ("creep", "second_resonance", "actuator_dynamics", "periodic_disturbance") and model is None:
+    if eff in ("creep", "second_resonance", "actuator_dynamics", "periodic_disturbance",
+               "rate_dependent_hysteresis") and model is None:
         raise DiagnosisError(f"{path}: diagnosis of '{eff}' carries no fitted model of it")
     upd: dict = {}
     if isinstance(model, Creep):
@@ -119,6 +128,8 @@ def model_from_diagnosis(path: Path, truth: PlantEffectConfig, cfg: Config) -> P
                "actuator_delay": int(round(model.delay_s * cfg.daq.sample_rate_hz))}
     elif isinstance(model, PeriodicDisturbance):
         upd = {"pickup_hz": model.pickup_hz}
+    elif isinstance(model, RateDependentHysteresis):
+        upd = {"rate_tau": model.tau_r}
     try:
         return PlantEffectConfig.model_validate({**truth.model_dump(), **upd})
     except ValueError as exc:
@@ -144,6 +155,8 @@ def describe(e: PlantEffectConfig) -> str:
         return f"second mode {e.resonance_hz:.5g} Hz, damping {e.resonance_zeta:.3g}, gain {e.resonance_gain:.3g} of the first"
     if e.name == "actuator_dynamics":
         return f"amplifier bandwidth with the load {e.actuator_bandwidth_hz:.4g} Hz, extra loop delay {e.actuator_delay} samples"
+    if e.name == "rate_dependent_hysteresis":
+        return f"lag of {e.rate_tau * 1e3:.4g} ms before the hysteresis operator (15)"
     if e.name == "drift":
         return (f"thermal drift {e.drift_quadratic * 1e9:.3g} nm (quadratic, at the end) plus a random walk "
                 f"{e.drift_walk * 1e9:.3g} nm/sqrt(s); estimator bandwidth {e.drift_bandwidth_hz:g} Hz")

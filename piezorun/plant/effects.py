@@ -9,8 +9,13 @@ The effects a diagnosis can name (``EFFECTS``) and how the truth plant runs them
   delay of whole samples between the commanded and the actuator voltage
 - ``drift``: slow thermal drift of the stage, not caused by the input [m]
 - ``periodic_disturbance``: mains pickup, harmonics of f0 [m]
+- ``rate_dependent_hysteresis``: the loop widens with the drive rate: q_h of (15) is driven by
+  u_r = LP_tau_r(u_act), a first-order lag of time constant tau_r [s] before the hysteresis
+  operator, q = c u_act + q_h(u_r) (a rate-dependent Duhem-type model of the kind surveyed by Gu,
+  Zhu, Su, Ding, Fatikow, "Modeling and control of piezo-actuated nanopositioning stages: a
+  survey", IEEE Trans. Autom. Sci. Eng. 13(1), 2016); tau_r -> 0 is the paper's (15)
 
-Creep, the second mode and the amplifier bandwidth run in the chain's substep kernel (daq/chain.py:
+Creep, the second mode, the lag of rate-dependent hysteresis and the amplifier bandwidth run in the chain's substep kernel (daq/chain.py:
 ``ChainModel.from_config`` with an effect, ``effects_substep``); the displacement not caused by the
 input is generated here (:func:`displacement_disturbance`). The bases the fit adds for each effect
 live in analysis/bases.py.
@@ -22,7 +27,8 @@ import math
 
 import numpy as np
 
-EFFECTS = ("creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance")
+EFFECTS = ("creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance",
+           "rate_dependent_hysteresis")
 
 def periodic(t: np.ndarray, f0: float, amplitudes, phases) -> np.ndarray:
     """Mains pickup sum_k A_k sin(2 pi k f0 t + phi_k) [m]."""

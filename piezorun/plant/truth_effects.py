@@ -1,13 +1,15 @@
 """The truth plant's effects beyond the paper's model, as the closed-loop chain runs them.
 
-Creep elements on the actuator voltage, a second mode driven by the charge, and an external
-displacement disturbance (drawn up front, plant/effects.py), advanced one plant substep at a time
-inside the chain's sample (daq/chain.py). Their displacement adds to the stage's x1.
+Creep elements on the actuator voltage, a second mode driven by the charge, an external
+displacement disturbance (drawn up front, plant/effects.py), and rate-dependent hysteresis (a lag
+before the hysteresis operator), advanced one plant substep at a time inside the chain's sample
+(daq/chain.py). Their displacement adds to the stage's x1; the lag's voltage drives q_h of (15).
 
-Block (one flat array, ``FX`` then one ``CREEP`` per element, then the second mode's FOH block
-of layout ``lti.FOH2``)::
+Block (one flat array, ``FX``, then ``RATE`` if the hysteresis is rate dependent, then one
+``CREEP`` per element, then the second mode's FOH block of layout ``lti.FOH2``)::
 
-    FX = (n_creep, has_mode2, has_disturbance)
+    FX = (n_creep, has_mode2, has_disturbance, has_rate)
+    RATE = (exp(-h/tau_r), ramp gain, state u_r [V])
     CREEP = (gain [m/V], exp(-h/tau), ramp gain, state y [V])
 """
 
@@ -23,9 +25,19 @@ from ..layout import declare
 from ..lti import FOH2, FohDiscretization, foh, foh_step2, pack_foh, state_space
 from .parameters import StageParams
 
-FX = declare("FX", n_creep=1, has_mode2=1, has_disturbance=1)
+FX = declare("FX", n_creep=1, has_mode2=1, has_disturbance=1, has_rate=1)
+RATE = declare("RATE", decay=1, ramp=1, ur=1)
 CREEP = declare("CREEP", gain=1, decay=1, ramp=1, y=1)
-FX_SIZE, CREEP_SIZE = FX.size, CREEP.size   # plain ints: numba reads a tuple's fields, not its class
+FX_SIZE, RATE_SIZE, CREEP_SIZE = FX.size, RATE.size, CREEP.size   # plain ints: numba reads a tuple's fields, not its class
+
+
+def lag_coefficients(h: float, tau: float) -> tuple[float, float]:
+    """(exp(-h/tau), ramp gain) of a first-order lag over a step h [s] with its input linear over
+    the step, exact (as lti.lowpass); tau = 0 [s] is no lag (output = input)."""
+    if tau <= 0:
+        return 0.0, 1.0
+    e = math.exp(-h / tau)
+    return e, 1.0 - tau / h * (1.0 - e)
 
 
 @dataclass(frozen=True)
@@ -35,10 +47,11 @@ class TruthEffects:
     creep: tuple[tuple[float, float], ...] = ()   # (gain [m/V], tau [s]) per creep element on u_act
     mode2: FohDiscretization | None = None         # second mode driven by the charge [m per C]
     disturbance: bool = False                      # a displacement disturbance path [m] is added
+    rate_tau: float | None = None                  # lag before the hysteresis operator [s] (rate dependent)
 
     @property
     def any(self) -> bool:
-        return bool(self.creep) or self.mode2 is not None or self.disturbance
+        return bool(self.creep) or self.mode2 is not None or self.disturbance or self.rate_tau is not None
 
     @classmethod
     def from_effect(cls, effect, p: StageParams, gain: float, h: float) -> "TruthEffects":
@@ -53,18 +66,35 @@ class TruthEffects:
             A2, B2 = state_space(w2 * w2, 2 * effect.resonance_zeta * w2,
                                  p.static_gain(effect.resonance_gain) * w2 * w2)
             return cls(mode2=foh(A2, B2, h))
+        if name == "rate_dependent_hysteresis":
+            return cls(rate_tau=effect.rate_tau)
         return cls(disturbance=name in ("drift", "periodic_disturbance"))
 
     def pack(self, h: float) -> np.ndarray:
         """The effects block at rest."""
         blocks = [FX.pack(n_creep=len(self.creep), has_mode2=float(self.mode2 is not None),
-                          has_disturbance=float(self.disturbance))]
+                          has_disturbance=float(self.disturbance), has_rate=float(self.rate_tau is not None))]
+        if self.rate_tau is not None:
+            e, ramp = lag_coefficients(h, self.rate_tau)
+            blocks.append(RATE.pack(decay=e, ramp=ramp))   # u_r at rest at 0 V, as the chain's voltage
         for g, tau in self.creep:
-            e = math.exp(-h / tau)
-            blocks.append(CREEP.pack(gain=g, decay=e, ramp=1.0 - tau / h * (1.0 - e)))  # exact for a ramp, as lti.lowpass
+            e, ramp = lag_coefficients(h, tau)
+            blocks.append(CREEP.pack(gain=g, decay=e, ramp=ramp))
         if self.mode2 is not None:
             blocks.append(pack_foh(self.mode2))
         return np.concatenate(blocks)
+
+
+@njit(cache=True, inline="always")
+def rate_lag_substep(F, o, u0, u1):
+    """Advance the lag of the RATE block (after FX at F[o:]) over one substep of the actuator voltage
+    u0 -> u1 [V]; return u_r at the substep's start and end [V]: u_r = LP_tau_r(u), the voltage that
+    drives q_h of (15) in rate-dependent hysteresis (first-order lag exact for u linear over it)."""
+    p = o + FX_SIZE
+    ur0 = F[p + RATE.ur]
+    ur1 = F[p + RATE.decay] * ur0 + (1.0 - F[p + RATE.decay]) * u0 + F[p + RATE.ramp] * (u1 - u0)
+    F[p + RATE.ur] = ur1
+    return ur0, ur1
 
 
 @njit(cache=True, inline="always")
@@ -74,7 +104,7 @@ def effects_substep(F, o, u0, u1, q0, q1, d1):
     charge q0 -> q1 [C], and the disturbance d1 [m]."""
     nc = int(F[o + FX.n_creep])
     xe = d1 if F[o + FX.has_disturbance] > 0 else 0.0
-    p = o + FX_SIZE
+    p = o + FX_SIZE + (RATE_SIZE if F[o + FX.has_rate] > 0 else 0)
     for i in range(nc):
         # first-order lag, exact for u linear over the substep
         y = F[p + CREEP.decay] * F[p + CREEP.y] + (1.0 - F[p + CREEP.decay]) * u0 + F[p + CREEP.ramp] * (u1 - u0)
