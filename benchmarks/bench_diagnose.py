@@ -43,8 +43,11 @@ from piezorun.analysis.measured import read_run, write_csv  # noqa: E402
 from piezorun.experiments.simulate import random_effect, simulate_run, with_effect  # noqa: E402
 from tests.synthetic_stages import DRIVES, RATES, fitted_values, random_stage, stage_config, truth_values  # noqa: E402
 
-TRUTHS = ["none", "creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance", "sensor_quadratic"]
-ANSWERS = ["none", "creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance", "unexplained"]
+# the new truth last: every other truth keeps its seeds (TRUTHS.index) and its drive
+TRUTHS = ["none", "creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance", "sensor_quadratic",
+          "rate_dependent_hysteresis"]
+ANSWERS = ["none", "creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance",
+           "rate_dependent_hysteresis", "unexplained"]
 EXPECTED = {"sensor_quadratic": "unexplained"}
 FSM = Path(os.environ.get("PIEZORUN_FSM", "/work/shared/data/fsm"))
 
@@ -107,8 +110,8 @@ def synthetic_stages(args, tmp) -> list[str]:
             rng = np.random.default_rng(20_000 + 97 * k + TRUTHS.index(truth))
             stage = random_stage(rng)
             fs, drive = RATES[k % 3], DRIVES[(k + TRUTHS.index(truth)) % 4]
-            if truth in ("second_resonance", "actuator_dynamics"):
-                drive = "mixed"           # only a drive that resolves the mechanics can show them
+            if truth in ("second_resonance", "actuator_dynamics", "rate_dependent_hysteresis"):
+                drive = "mixed"           # only a drive that resolves the mechanics (or two drive rates) can show them
             eff = synthetic_effect(truth, stage, fs, rng)
             if eff is None:
                 continue

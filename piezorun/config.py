@@ -341,9 +341,9 @@ class TruthEffectConfig(_Strict):
     drift_quadratic: float = Field(0.0, description="quadratic thermal drift reached at the end [m]")
     pickup_hz: float = Field(50.0, gt=0, description="mains frequency [Hz]")
     pickup_amplitudes: list[float] = Field(default_factory=list, description="pickup amplitude per harmonic [m]")
-    rate_tau: float = Field(2e-3, ge=0, le=1.0, description=(
-        "rate_dependent_hysteresis: time constant of the lag before the hysteresis operator (15) [s], "
-        "q = c u + q_h(LP_tau(u)); 0 = rate independent, at most 1 s"))
+    rate_width: float = Field(2e-4, ge=0, le=1e-2, description=(
+        "rate_dependent_hysteresis: rate term of the width of (15) [s/V], b -> b (1 + rate_width |du/dt|); "
+        "0 = rate independent, at most 1e-2 s/V"))
     quadratic: float = Field(0.0, description="sensor nonlinearity x + quadratic * x^2 / 1 um [-] (not in the library)")
 
 

@@ -10,8 +10,8 @@ import math
 
 import numpy as np
 
-from ..lti import lowpass, positions, state_space
-from ..plant.hysteresis import qh_path
+from ..lti import positions, state_space
+from ..plant.hysteresis import qh_path_rate
 
 
 def mode(x_in: np.ndarray, h: float, f_hz: float, zeta: float, every: int = 1) -> np.ndarray:
@@ -51,16 +51,15 @@ def periodic_basis(t: np.ndarray, f0: float, harmonics: int) -> np.ndarray:
     return np.stack(cols, axis=1)
 
 
-def lagged_charge_columns(uf: np.ndarray, h: float, tau_r: float, a: float) -> np.ndarray:
-    """Fine-grid charge columns [u_act, h1, h0] of rate-dependent hysteresis (plant/effects.py):
-    q_h of (15) driven by u_r = LP_tau_r(u_act) (from rest at its first value), q = c u_act + q_h(u_r);
-    h1 the q_h path for b = 1, q_h0 = 0, h0 = exp(-a sum|du_r|) the decay of q_h0. uf on a grid of
-    step h [s], tau_r [s], a [1/V]."""
-    ur = lowpass(np.ascontiguousarray(uf, dtype=float), h, tau_r) if tau_r > 0 else np.asarray(uf, dtype=float)
+def rate_charge_columns(uf: np.ndarray, h: float, width: float, a: float) -> np.ndarray:
+    """Fine-grid charge columns [u_act, h1, h0] of rate-dependent hysteresis (plant/effects.py): h1 the
+    q_h path of (15) with b = 1 widened by (1 + width |du/dt|) [width s/V] on each interval of the
+    grid of step h [s], q_h0 = 0; h0 = exp(-a sum|du|) the decay of q_h0 (the rate term leaves it)."""
+    uf = np.ascontiguousarray(uf, dtype=float)
     out = np.empty((len(uf), 3))
     out[:, 0] = uf
-    out[:, 1] = qh_path(ur, 0.0, a, 1.0)
-    np.exp(-a * np.cumsum(np.abs(np.diff(ur, prepend=ur[0]))), out=out[:, 2])
+    out[:, 1] = qh_path_rate(uf, 0.0, a, 1.0, width, h)
+    np.exp(-a * np.cumsum(np.abs(np.diff(uf, prepend=uf[0]))), out=out[:, 2])
     return out
 
 

@@ -31,9 +31,9 @@
    first mode's own low-frequency lag: those candidates are not fitted (listed as rejected).
    Creep is a fixed log-spaced bank of first-order elements (one per decade, 1 ms .. 1000 s, those
    between CREEP_MIN_SAMPLES samples and the longest record's length: analysis/bases.creep_bank),
-   its gains solved linearly and counted one parameter each; rate-dependent hysteresis is a lag
-   tau_r before (15), searched in log from RATE_MIN_SAMPLES samples to RATE_MAX_PERIOD of the
-   fastest drive period.
+   its gains solved linearly and counted one parameter each; rate-dependent hysteresis is a rate
+   term w of the width of (15), b (1 + w |du/dt|), searched in log within RATE_BOUNDS of the
+   records' typical rate.
 5. The best admissible effect is taken only if its BIC gain is significant and its residual is
    either consistent with the noise floor or at least halved; ``none`` when the nominal residual
    is already at the noise floor (analysis/noise.py, per record from the record and the nominal
@@ -91,9 +91,10 @@ OUTSIDE_MIN = 0.05        # share of an effect's term outside the nominal tangen
 UNDETERMINED_REL = 1.0    # relative standard error of an effect parameter: not determined
 # effects' search ranges from the record
 CREEP_MIN_SAMPLES = 3.0   # the creep bank's fastest time constant: this many samples
+CREEP_PER_DECADE = 2      # elements of the creep bank per decade of time constant
 CREEP_JOINT_NFEV = 8      # evaluations of the joint refinement of the nominal parameters with the creep bank
-RATE_MIN_SAMPLES = 3.0    # rate-dependent hysteresis: the lag tau_r from this many samples
-RATE_MAX_PERIOD = 0.1     # ... to this fraction of the fastest drive period
+RATE_BOUNDS = (1e-3, 3.0)  # rate-dependent hysteresis: w |du/dt| at the records' typical rate within these
+RATE_QUANTILE = 0.9       # the typical rate: this quantile of |du/dt| over the samples
 
 
 @dataclass
@@ -178,11 +179,12 @@ class Problem:
         # creep: a fixed log-spaced bank, one element per decade from 1 ms to 1000 s, restricted to
         # the time constants the records resolve (CREEP_MIN_SAMPLES samples .. the longest record)
         self.creep_taus = bases.creep_bank(self.T, [r.t[-1] - r.t[0] for r in self.runs],
-                                           min_samples=CREEP_MIN_SAMPLES)
-        # rate-dependent hysteresis: the lag from RATE_MIN_SAMPLES samples to RATE_MAX_PERIOD of the
-        # fastest drive period (without a periodic drive: of the shortest record)
-        fastest = min(periods, default=min(r.t[-1] - r.t[0] for r in self.runs))
-        self.rate_bounds = (RATE_MIN_SAMPLES * self.T, max(RATE_MAX_PERIOD * fastest, 2 * RATE_MIN_SAMPLES * self.T))
+                                           min_samples=CREEP_MIN_SAMPLES, per_decade=CREEP_PER_DECADE)
+        # rate-dependent hysteresis: the rate term w of the width, b (1 + w |du/dt|), from RATE_BOUNDS
+        # of the records' typical rate (RATE_QUANTILE of |du/dt| over the samples)
+        v = float(np.quantile(np.abs(np.concatenate([np.diff(r.u) for r in self.runs])), RATE_QUANTILE)) / self.T
+        v = max(v, 1e-12)
+        self.rate_bounds = (RATE_BOUNDS[0] / v, RATE_BOUNDS[1] / v)
         self._cache: dict = {}
         self._drift = None
 
@@ -215,30 +217,30 @@ class Problem:
         self._cache[key] = v
         return v
 
-    def charge(self, a: float, drive: Drive = Drive(), rec: int = 0, tau_r: float = 0.0) -> np.ndarray:
+    def charge(self, a: float, drive: Drive = Drive(), rec: int = 0, width: float = 0.0) -> np.ndarray:
         """Fine-grid charge columns [u_act, h1, h0] of record ``rec`` (analysis/model.py), cached;
-        tau_r > 0 [s]: of rate-dependent hysteresis (q_h driven by LP_tau_r(u_act), analysis/bases.py)."""
+        width > 0 [s/V]: of rate-dependent hysteresis (b (1 + width |du/dt|), analysis/bases.py)."""
         r = self.runs[rec]
         path = self._cached(("drive", rec, drive), lambda: drive_path(r.u, r.T, self.fine, drive))
-        if tau_r > 0:
-            return self._cached(("lagged", rec, a, drive, tau_r),
-                                lambda: bases.lagged_charge_columns(path[0], r.T / self.fine, tau_r, a))
+        if width > 0:
+            return self._cached(("rate", rec, a, drive, width),
+                                lambda: bases.rate_charge_columns(path[0], r.T / self.fine, width, a))
         return self._cached(("charge", rec, a, drive), lambda: charge_columns(*path, a))
 
-    def _stage(self, rec: int, a: float, a0bar: float, a1: float, drive: Drive, tau_r: float = 0.0) -> np.ndarray:
+    def _stage(self, rec: int, a: float, a0bar: float, a1: float, drive: Drive, width: float = 0.0) -> np.ndarray:
         """(n_rec, 3) columns W u, W h1, W h0 (quasi-static: u, h1, h0 at the samples)."""
         r = self.runs[rec]
         if self.quasi_static:
             # W(s) ~ (1 - s a1/a0bar) / a0bar below the resonance: the static gains behind the first
             # mode's low-frequency lag a1 / a0bar (the one mechanical quantity a slow record shows)
             def make():
-                C = self.charge(a, drive, rec, tau_r)
+                C = self.charge(a, drive, rec, width)
                 h = r.T / self.fine
                 return np.stack([lti.lowpass(np.ascontiguousarray(C[:, j]), h, a1)[::self.fine] for j in range(3)], axis=1)
-            return self._cached(("qs", rec, a, a1, drive, tau_r), make)
+            return self._cached(("qs", rec, a, a1, drive, width), make)
         h = r.T / self.fine
-        return self._cached(("mech", rec, a, a0bar, a1, drive, tau_r),
-                            lambda: mechanics(self.charge(a, drive, rec, tau_r), h, a0bar, a1, self.fine))
+        return self._cached(("mech", rec, a, a0bar, a1, drive, width),
+                            lambda: mechanics(self.charge(a, drive, rec, width), h, a0bar, a1, self.fine))
 
     def columns(self, effect: str, nl: np.ndarray, extra: dict):
         """(dense design (n, k), sparse design block or None, column names) over all records."""
@@ -247,11 +249,11 @@ class Problem:
         drive = Drive()
         if effect == "actuator_dynamics":
             drive = Drive(int(extra["delay"]), 1.0 / (2 * math.pi * float(np.exp(nl[k0]))))
-        tau_r = float(np.exp(nl[k0])) if effect == "rate_dependent_hysteresis" else 0.0
+        width = float(np.exp(nl[k0])) if effect == "rate_dependent_hysteresis" else 0.0
         R = len(self.runs)
         shared, own = [], []
         for rec, r in enumerate(self.runs):
-            X = self._stage(rec, a, a0bar, a1, drive, tau_r)
+            X = self._stage(rec, a, a0bar, a1, drive, width)
             sh = [X[:, :2]]
             ow = [X[:, 2:3], np.ones((len(r.t), 1))]
             if effect == "creep":
@@ -375,7 +377,7 @@ class Problem:
         if effect == "creep":
             params.update({f"creep_tau_{j + 1}": tau for j, tau in enumerate(self.creep_taus)})
         elif effect == "rate_dependent_hysteresis":
-            params.update(rate_tau=float(np.exp(x[k0])))
+            params.update(rate_width=float(np.exp(x[k0])))
         elif effect == "second_resonance":
             params.update(resonance2_hz=float(np.exp(x[k0])), resonance2_zeta=float(np.exp(x[k0 + 1])))
         elif effect == "actuator_dynamics":
@@ -391,7 +393,7 @@ class Problem:
 
     # ----- diagnostics of a fit
     def nl_labels(self, effect: str) -> list[str]:
-        own = {"rate_dependent_hysteresis": ["rate_tau"], "second_resonance": ["resonance2_hz", "resonance2_zeta"],
+        own = {"rate_dependent_hysteresis": ["rate_width"], "second_resonance": ["resonance2_hz", "resonance2_zeta"],
                "actuator_dynamics": ["actuator_time_constant"], "periodic_disturbance": ["pickup_hz"]}
         return self.nl_names() + own.get(effect, [])
 
@@ -665,7 +667,7 @@ TAU_IDEAL = 1e-7   # [s] the amplifier's time constant at which it counts as ide
 
 
 def _rate_dependent(pb: Problem, nl_n, lo_n, hi_n) -> Fit:
-    """Rate-dependent hysteresis: the lag tau_r before (15), searched in log within
+    """Rate-dependent hysteresis: the rate term w of the width of (15), searched in log within
     ``Problem.rate_bounds`` from the best of a coarse grid (linear solves), then jointly refined."""
     lo_r, hi_r = (math.log(v) for v in pb.rate_bounds)
     grid = np.linspace(lo_r, hi_r, 7)
@@ -747,7 +749,7 @@ def effect_model(pb: Problem, f: Fit):
     if f.effect == "creep":
         return Creep(gains=[c[f"creep_gain_{j + 1}"] for j in range(len(pb.creep_taus))], taus=list(pb.creep_taus))
     if f.effect == "rate_dependent_hysteresis":
-        return RateDependentHysteresis(tau_r=p["rate_tau"])
+        return RateDependentHysteresis(width=p["rate_width"])
     if f.effect == "second_resonance":
         return SecondResonance(resonance_hz=p["resonance2_hz"], zeta=p["resonance2_zeta"],
                                # the mode has unit DC gain, W(s) has 1/a0bar: the ratio of static gains

@@ -108,10 +108,10 @@ class PeriodicDisturbance:
 
 @dataclass(frozen=True, kw_only=True)
 class RateDependentHysteresis:
-    """q = c u + q_h(LP_tau_r(u)): a first-order lag before the hysteresis operator (15)."""
+    """A rate term in the width of (15): b -> b (1 + width |du/dt|) (plant/effects.py)."""
 
     name: ClassVar[str] = "rate_dependent_hysteresis"
-    tau_r: float = _u("s")
+    width: float = _u("s/V")
 
 
 Effect = Union[Creep, SecondResonance, ActuatorDynamics, Drift, PeriodicDisturbance, RateDependentHysteresis]

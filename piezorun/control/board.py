@@ -7,7 +7,7 @@ board's memory (:func:`board_command`); it reads nothing of the truth plant. Per
    delay), passed through the board's model of the hardware filters (BF),
 2. online identification, section 6: regressors, three normalised least-squares updates
    (Table 2) with projection, and beta_hat >= varsigma (section 9) (with the rate-aware model, the
-   hysteretic terms of (8) at the rate of the lagged voltage),
+   rate term of (15) moved to the measured current),
 3. the augmented model's effect estimator (DE) and reference prediction,
 4. the controller: feedforward (section 7.2) or ISS (25) on the reduced model (24), with the
    soft start of the identified charge constant,
@@ -37,7 +37,7 @@ from ..lti import FOH2
 from ..signals import COL
 from . import rls
 from .effect_compensation import (DE_CREEP, DE_NONE_BLOCK, PF_AFTER_HC, PF_BLOCK, PF_RATE_HC, effect_estimate, prefilter,
-                                  rate_compensate, rate_regressors)
+                                  rate_compensate, rate_current)
 from .feedforward import feedforward, static_gain
 from .charge import charge_increment
 from .hysteresis_compensation import compensate, qh_hat_step
@@ -324,7 +324,7 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
         # the rate of (8)'s hysteretic terms: of the applied voltage, or with the rate-aware model of its lag
         du_h, i_h = dus_f, i_corr
         if K.pf_mode == PF_RATE_HC:
-            du_h, i_h = rate_regressors(b.PF, us_f, dus_f, i_corr, c_h)
+            i_h = rate_current(b.PF, i_corr, dus_f, b_h)
         adu = abs(du_h)
         # regressors of (alpha, beta, gamma), (K_q, q0), (b0bar, offset), each over its scale
         Rh[RH.phi + HYST.alpha] = -q_corr * adu * est_nom[E.alpha] * K.inv_zs
@@ -394,8 +394,8 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
         x_red = 0.0
     # ---- hysteresis compensation (27), (29)-(31) ----
     if K.use_hc and K.pf_mode == PF_RATE_HC:
-        # the rate-aware model: q_h_hat driven by the board's lag of its own command
-        u_star, du_star, qh_hat = rate_compensate(b.PF, u, du, qh_hat, a_h, b_h, c_h, kq_h)
+        # the rate-aware model: the width of (15) at the board's own last du*/dt
+        u_star, du_star, qh_hat = rate_compensate(b.PF, u, du, qh_hat, u_prev, a_h, b_h, c_h, kq_h)
     elif K.use_hc:
         if K.compensator_step:
             qh_hat = qh_hat_step(qh_hat, u_prev, u, du, a_h, b_h, c_h, kq_h)

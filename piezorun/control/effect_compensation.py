@@ -4,8 +4,8 @@ Two board blocks, each one flat array like the other kernels' blocks:
 
 - the prefilter PF, a discrete filter on the voltage after the hysteresis compensator (actuator
   dynamics): ``PF`` (its mode: PF_NONE, PF_AFTER_HC) then the packed filter; or (PF_RATE_HC,
-  rate-dependent hysteresis) the board's lag of its own command that the rate-aware hysteresis
-  compensator (control/hysteresis_compensation.compensate_lagged) drives q_h_hat with.
+  rate-dependent hysteresis) the rate term of the model's width of (15), with which the hysteresis
+  compensator and the identification of (8) run on the rate-aware model.
 - the effect estimator DE, which runs on the residual r = x_meas - x_bias - b0bar W(s) q_meas of
   the board's nominal model (6), driven by the measured charge (DE_DRIFT, DE_PICKUP), or a model of
   the effect's displacement (DE_CREEP) that the identification subtracts. Each mode declares its
@@ -26,7 +26,7 @@ from numba import njit
 from scipy import signal
 
 from ..layout import declare
-from .hysteresis_compensation import compensate_lagged
+from .hysteresis_compensation import compensate, qh_hat_step
 from ..lti import ContinuousLTI, DiscreteLTI, discretize, lti_layout, lti_output, lti_simulate, lti_step, pack_lti
 
 PF_NONE, PF_AFTER_HC, PF_RATE_HC = 0, 2, 3
@@ -34,9 +34,8 @@ DE_NONE, DE_DRIFT, DE_PICKUP, DE_CREEP = 0, 1, 2, 3
 
 # the prefilter block: its mode, then the packed filter (variable size) at PF_BLOCK.filter
 PF_BLOCK = declare("PF_BLOCK", mode=1, filter=1)
-# the rate-aware hysteresis model's lag: exp(-T/tau_r), 1/tau_r [1/s], the lag of the board's command u_r [V]
-# (the compensator's) and of the voltage the actuator saw, ur_applied [V] (the identification's)
-PF_RATE_BLOCK = declare("PF_RATE_BLOCK", mode=1, decay=1, inv_tau=1, ur=1, ur_applied=1)
+# the rate-aware hysteresis model: its rate term of the width of (15) [s/V], the board's last du*/dt [V/s]
+PF_RATE_BLOCK = declare("PF_RATE_BLOCK", mode=1, width=1, dus=1)
 # the effect estimator blocks, one per mode, each starting with the mode
 DE_NONE_BLOCK = declare("DE_NONE_BLOCK", mode=1)
 # tracking filter of the drift: bandwidth w [rad/s], prediction lead [s], its level [m] and rate [m/s]
@@ -130,34 +129,31 @@ def prefilter(F: np.ndarray, u: float) -> float:
     return y
 
 
-def pack_rate_hysteresis(tau_r: float, T: float) -> np.ndarray:
-    """PF block of the rate-aware hysteresis compensator: the lag tau_r [s] of the model at the
-    sample period T [s], its state at rest (the board's command starts at 0 V)."""
-    return PF_RATE_BLOCK.pack(mode=PF_RATE_HC, decay=math.exp(-T / tau_r) if tau_r > 0 else 0.0,
-                              inv_tau=1.0 / tau_r if tau_r > 0 else 0.0)
+def pack_rate_hysteresis(width: float) -> np.ndarray:
+    """PF block of the rate-aware hysteresis compensator: the model's rate term of the width of (15)
+    [s/V] (b -> b (1 + width |du*/dt|)), the last du*/dt at rest."""
+    return PF_RATE_BLOCK.pack(mode=PF_RATE_HC, width=width)
 
 
 @njit(cache=True, inline="always")
-def rate_compensate(PF: np.ndarray, u: float, du: float, qh: float, a: float, b: float, c: float,
+def rate_compensate(PF: np.ndarray, u: float, du: float, qh: float, u_prev: float, a: float, b: float, c: float,
                     kq: float) -> tuple[float, float, float]:
-    """(u* [V], du*/dt [V/s], q_h_hat [C]) of the rate-aware hysteresis compensator on the PF_RATE
-    block (its lag advances with this sample's command)."""
+    """(u* [V], du*/dt [V/s], q_h_hat [C]) of the hysteresis compensator (27), (29)-(31) on the
+    rate-aware model: b of (15) at the rate of the board's own last du*/dt (PF_RATE block)."""
     R = PF_RATE_BLOCK
-    u_star, du_star, qh1, ur1 = compensate_lagged(u, du, qh, PF[R.ur], PF[R.decay], PF[R.inv_tau], a, b, c, kq)
-    PF[R.ur] = ur1
+    b_e = b * (1.0 + PF[R.width] * abs(PF[R.dus]))
+    qh1 = qh_hat_step(qh, u_prev, u, du, a, b_e, c, kq)
+    u_star, du_star = compensate(u, du, qh1, a, b_e, c, kq)
+    PF[R.dus] = du_star
     return u_star, du_star, qh1
 
 
 @njit(cache=True, inline="always")
-def rate_regressors(PF: np.ndarray, u: float, du: float, i: float, c: float) -> tuple[float, float]:
-    """(du_r/dt [V/s], i - c (du/dt - du_r/dt) [A]) of the rate-aware model for the identification of
-    (8): with u_r = LP_tau_r(u) of the voltage u [V] the actuator saw (slope du [V/s]) and the current
-    i [A], i - c (du - du_r) = beta du_r - alpha q |du_r| + gamma u |du_r| (c: the estimate in use)."""
-    R = PF_RATE_BLOCK
-    ur = PF[R.decay] * PF[R.ur_applied] + (1.0 - PF[R.decay]) * u
-    PF[R.ur_applied] = ur
-    dur = (u - ur) * PF[R.inv_tau] if PF[R.inv_tau] > 0 else du
-    return dur, i - c * (du - dur)
+def rate_current(PF: np.ndarray, i: float, du: float, b: float) -> float:
+    """The current [A] the rate-independent regression of (8) sees under the rate-aware model:
+    i + b width |du| du (the rate term's share of dq_h/dt moved to the measured side; b [C/V] the
+    estimate in use, du [V/s] the applied voltage's rate)."""
+    return i + b * PF[PF_RATE_BLOCK.width] * abs(du) * du
 
 
 def pack_drift(bandwidth_hz: float, lead: float) -> np.ndarray:

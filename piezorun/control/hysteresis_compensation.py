@@ -22,17 +22,12 @@ towards the branch point Y = 1 and leaves the bound (the clamp that used to hide
 tests check both). The principal branch is the right one because 0 <= Y <= 2b/c < 1 whenever
 gamma/alpha < 2 beta (section 2.3); Y0 is kept below 1 only so that W0 stays defined under the
 relaxed bound.
-
-Rate-aware model (rate_dependent_hysteresis, plant/effects.py): q = c u* + q_h(u_r) with q_h of
-(15) driven by u_r = LP_tau_r(u*). :func:`compensate_lagged` makes q = K_q u with the board's own
-lagged command u_r (its model, never the truth's): (27) with q_h_hat of (15) along u_r.
 """
 
 from __future__ import annotations
 
 from numba import njit
 
-from ..plant.hysteresis import qh_step
 from .lambertw import lambertw0_shift
 
 
@@ -68,25 +63,3 @@ def compensate(u: float, du: float, qh: float, a: float, b: float, c: float, kq:
     u_star = (kq * u - qh) * inv_c
     du_star = (kq * du - qh_hat_rate(qh, du, du, a, b, c, kq)) * inv_c
     return u_star, du_star
-
-
-@njit(cache=True, inline="always")
-def compensate_lagged(u: float, du: float, qh: float, ur: float, decay: float, inv_tau: float,
-                      a: float, b: float, c: float, kq: float) -> tuple[float, float, float, float]:
-    """Rate-aware (27): (u* [V], du*/dt [V/s], q_h_hat [C] and u_r [V] at the sample's end) such that
-    c u* + q_h_hat(u_r) = K_q u, with u_r the board's lag of its own command u* held over the sample
-    (u_r' = decay u_r + (1 - decay) u*, decay = exp(-T/tau_r); 0: no lag) and q_h_hat of (15) along u_r.
-
-    The sample's change of q_h is taken linear in u* (slope dq_h/du_r = -b -+ a q_h of (15)), so u*
-    is solved in one step; then u_r and q_h_hat advance exactly ((13)/(14)). At tau_r = 0 this is
-    the implicit Euler step of (29). ``inv_tau``: 1/tau_r [1/s] (for du*/dt only).
-    """
-    s = 1.0 if (kq * u - qh) / c >= ur else -1.0
-    slope = -b - s * a * qh
-    k = (1.0 - decay) * slope
-    u_star = (kq * u - qh + k * ur) / (c + k)
-    ur1 = decay * ur + (1.0 - decay) * u_star
-    qh1 = qh_step(qh, ur, ur1, a, b)
-    # c du* + dq_h/du_r du_r/dt = K_q du, du_r/dt = (u* - u_r) / tau_r
-    du_star = (kq * du - slope * (u_star - ur) * inv_tau) / c if inv_tau > 0 else kq * du / (c + slope)
-    return u_star, du_star, qh1, ur1

@@ -27,8 +27,8 @@ from ..lti import (FOH2, DiscreteLTI, FohDiscretization, butterworth, discretize
                    sampled_output, sampled_state, state_space)
 from ..plant.effects import displacement_disturbance
 from ..plant.parameters import StageParams
-from ..plant.stage import stage_substep_lagged
-from ..plant.truth_effects import FX, TruthEffects, effects_substep, rate_lag_substep
+from ..plant.stage import stage_substep
+from ..plant.truth_effects import FX, TruthEffects, effects_substep, rate_width
 from ..signals import CHAIN
 from .amplifier import drive
 from .converter import converter_steps, quantize_steps
@@ -95,7 +95,7 @@ class ChainModel:
         """The chain of ``cfg``; ``effect`` (a PlantEffectConfig) adds an effect to the truth plant:
         creep on the actuator voltage, a second mode driven by the charge, the amplifier's
         bandwidth with the load (its loop delay is the loop's), a displacement disturbance, or a
-        lag before the hysteresis operator (rate-dependent hysteresis)."""
+        rate term in the width of (15) (rate-dependent hysteresis)."""
         p = params or stage_params(cfg)
         T = 1.0 / cfg.daq.sample_rate_hz
         S = cfg.daq.substeps
@@ -203,11 +203,11 @@ def chain_sample(k, v_dac, F, ex, ei, ed):
         # ZOH: the DAC output is constant over the sample; the drive's output at node j + 1
         u1 = sampled_node_output(F, Ld, j + 1, v_dac)
         q0 = q
-        ur0, ur1 = u, u1
+        b_s = b
         if ofx > 0 and F[ofx + FX.has_rate] > 0:
-            # rate-dependent hysteresis: q_h driven by the lagged voltage
-            ur0, ur1 = rate_lag_substep(F, ofx, u, u1)
-        qh, q = stage_substep_lagged(F, CH.mech, qh, u1, ur0, ur1, q0, a, b, c)
+            # rate-dependent hysteresis: the width of (15) at this substep's voltage rate
+            b_s = rate_width(F, ofx, b, (u1 - u) * inv_h)
+        qh, q = stage_substep(F, CH.mech, qh, u, u1, q0, a, b_s, c)
         if ofx > 0:
             xe = effects_substep(F, ofx, u, u1, q0, q, ed[base + j + 1] if F[ofx + FX.has_disturbance] > 0 else 0.0)
         u = u1

@@ -8,8 +8,8 @@ the model augmented with the effect ("after"; control/effect_compensation.py):
 - ``second_resonance``: notch on the reference at the mode, aimed ahead by its group delay
 - ``actuator_dynamics``: discrete lead after the hysteresis compensator (the drive then behaves
   as the nominal one) and the loop delay aimed ahead on the scan and known to the regressors
-- ``rate_dependent_hysteresis``: the hysteresis compensator on the rate-aware model (q_h_hat driven
-  by the board's lag of its own command, the model's tau_r)
+- ``rate_dependent_hysteresis``: the hysteresis compensator and the identification of (8) on the
+  rate-aware model (the width of (15) at the board's own du*/dt, the model's rate term)
 - ``drift``, ``periodic_disturbance``: an estimator on the residual of the board's model (measured
   position minus b0bar W(s) q_meas): the controllers track y_r minus its prediction
 
@@ -46,7 +46,7 @@ TYPICAL: dict[str, dict] = {
     "actuator_dynamics": {"actuator_bandwidth_hz": 800.0, "actuator_delay": 2},
     "drift": {"drift_walk": 1e-9, "drift_quadratic": 30e-9},
     "periodic_disturbance": {"pickup_hz": 50.2, "pickup_amplitudes": [3e-9, 1e-9, 0.5e-9]},
-    "rate_dependent_hysteresis": {"rate_tau": 2e-3},
+    "rate_dependent_hysteresis": {"rate_width": 2e-4},
 }
 
 
@@ -60,9 +60,11 @@ COMPENSATOR: dict[str, str] = {
              "y_r minus it (a sensor bias walk cannot be told from stage drift: it stays)",
     "periodic_disturbance": "harmonic LMS estimator of the hum on the residual x_meas - b0bar W(s) q_meas; the "
                             "controllers track y_r minus its prediction at the actuator",
-    "rate_dependent_hysteresis": "the hysteresis compensator on the rate-aware model: q_h_hat driven by the board's "
-                                 "first-order lag (the model's tau_r) of its own command (no effect without "
-                                 "hysteresis compensation)",
+    "rate_dependent_hysteresis": "the hysteresis compensator on the rate-aware model: the width of (15) at the "
+                                 "board's own du*/dt, and the rate term known to the identification of (8) (no "
+                                 "effect without hysteresis compensation; on the triangle scan |du/dt| is constant, "
+                                 "so b (1 + w |du/dt|) is one constant b that the nominal board's online "
+                                 "identification absorbs as well)",
 }
 
 
@@ -129,7 +131,7 @@ def model_from_diagnosis(path: Path, truth: PlantEffectConfig, cfg: Config) -> P
     elif isinstance(model, PeriodicDisturbance):
         upd = {"pickup_hz": model.pickup_hz}
     elif isinstance(model, RateDependentHysteresis):
-        upd = {"rate_tau": model.tau_r}
+        upd = {"rate_width": model.width}
     try:
         return PlantEffectConfig.model_validate({**truth.model_dump(), **upd})
     except ValueError as exc:
@@ -156,7 +158,7 @@ def describe(e: PlantEffectConfig) -> str:
     if e.name == "actuator_dynamics":
         return f"amplifier bandwidth with the load {e.actuator_bandwidth_hz:.4g} Hz, extra loop delay {e.actuator_delay} samples"
     if e.name == "rate_dependent_hysteresis":
-        return f"lag of {e.rate_tau * 1e3:.4g} ms before the hysteresis operator (15)"
+        return f"width of (15) b (1 + w |du/dt|), w = {e.rate_width * 1e6:.4g} us/V"
     if e.name == "drift":
         return (f"thermal drift {e.drift_quadratic * 1e9:.3g} nm (quadratic, at the end) plus a random walk "
                 f"{e.drift_walk * 1e9:.3g} nm/sqrt(s); estimator bandwidth {e.drift_bandwidth_hz:g} Hz")

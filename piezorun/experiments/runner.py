@@ -298,8 +298,8 @@ def augmented_blocks(cfg: Config, m, T: float) -> Augmented:
         # its phase lead is the compensation itself (it cancels the creep's lag): no preview
         return Augmented(none_pf, ec.pack_creep_model(m.creep_gains, m.creep_taus, T), 0, inv, 0.0)
     if m.name == "rate_dependent_hysteresis":
-        # the hysteresis compensator on the rate-aware model (its lag, the model's tau_r)
-        return Augmented(ec.pack_rate_hysteresis(m.rate_tau, T), ec.pack_none())
+        # the hysteresis compensator on the rate-aware model (the model's rate term of the width of (15))
+        return Augmented(ec.pack_rate_hysteresis(m.rate_width), ec.pack_none())
     if m.name == "second_resonance":
         notch = ec.resonance_notch(m.resonance_hz, m.resonance_zeta)
         # the notch's low-frequency delay is a side effect: aimed ahead by it

@@ -9,7 +9,7 @@ is integrated on that grid, without analog filters; the recording keeps every ``
 the actuator voltage command (DAC output times amplifier gain), the interferometer and the current
 sensor. The file holds only what a lab records: nothing about the truth.
 
-The effect of ``[measurement.effect]`` runs in the chain: creep, the second mode, the lag of
+The effect of ``[measurement.effect]`` runs in the chain: creep, the second mode, the rate term of
 rate-dependent hysteresis and the amplifier bandwidth in its substep; drift and pickup (plant/effects.displacement_disturbance, over the
 recording) as its displacement disturbance. The loop delay of ``actuator_dynamics`` is a delay of
 the DAC command behind the recorded one; ``sensor_quadratic`` is a nonlinearity of the
@@ -211,7 +211,7 @@ def random_effect(name: str, rng: np.random.Generator) -> dict:
                 "pickup_amplitudes": [float(rng.uniform(1e-9, 4e-9)), float(rng.uniform(0, 1.5e-9)),
                                       float(rng.uniform(0, 1e-9))]}
     if name == "rate_dependent_hysteresis":
-        return {"name": name, "rate_tau": float(rng.uniform(0.5e-3, 3e-3))}
+        return {"name": name, "rate_width": float(rng.uniform(0.3e-4, 1e-4))}
     if name == "sensor_quadratic":
         return {"name": name, "quadratic": float(rng.choice([-1, 1]) * rng.uniform(0.01, 0.03))}
     return {"name": "none"}

@@ -9,13 +9,14 @@ The effects a diagnosis can name (``EFFECTS``) and how the truth plant runs them
   delay of whole samples between the commanded and the actuator voltage
 - ``drift``: slow thermal drift of the stage, not caused by the input [m]
 - ``periodic_disturbance``: mains pickup, harmonics of f0 [m]
-- ``rate_dependent_hysteresis``: the loop widens with the drive rate: q_h of (15) is driven by
-  u_r = LP_tau_r(u_act), a first-order lag of time constant tau_r [s] before the hysteresis
-  operator, q = c u_act + q_h(u_r) (a rate-dependent Duhem-type model of the kind surveyed by Gu,
-  Zhu, Su, Ding, Fatikow, "Modeling and control of piezo-actuated nanopositioning stages: a
-  survey", IEEE Trans. Autom. Sci. Eng. 13(1), 2016); tau_r -> 0 is the paper's (15)
+- ``rate_dependent_hysteresis``: the loop widens with the drive rate: a rate term in the width of
+  the Coleman-Hodgdon (Duhem) model (15), dq_h/dt = -b (1 + w |v|) v - a q_h |v|, v = du_act/dt,
+  w [s/V] (plant/hysteresis.rate_b); w = 0 is the paper's (15). Rate-dependent hysteresis models of
+  piezo stages are surveyed in Gu, Zhu, Su, Ding, Fatikow, "Modeling and control of piezo-actuated
+  nanopositioning stages: a survey", IEEE Trans. Autom. Sci. Eng. 13(1), 2016. (A lag before the
+  operator, q = c u + q_h(LP(u)), was tried first: with q_h's negative slope it narrows the loop.)
 
-Creep, the second mode, the lag of rate-dependent hysteresis and the amplifier bandwidth run in the chain's substep kernel (daq/chain.py:
+Creep, the second mode, the rate term of rate-dependent hysteresis and the amplifier bandwidth run in the chain's substep kernel (daq/chain.py:
 ``ChainModel.from_config`` with an effect, ``effects_substep``); the displacement not caused by the
 input is generated here (:func:`displacement_disturbance`). The bases the fit adds for each effect
 live in analysis/bases.py.

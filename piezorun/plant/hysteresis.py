@@ -62,6 +62,25 @@ def qh_path(u: np.ndarray, qh0: float, a: float, b: float) -> np.ndarray:
     return out
 
 
+@njit(cache=True, inline="always")
+def rate_b(b: float, width: float, v: float) -> float:
+    """Width of rate-dependent (15) [C/V]: b (1 + width |v|) at the voltage rate v [V/s], width [s/V]
+    (plant/effects.py); on a step of constant rate (13)/(14) stay exact with it."""
+    return b * (1.0 + width * abs(v))
+
+
+@njit(cache=True)
+def qh_path_rate(u: np.ndarray, qh0: float, a: float, b: float, width: float, h: float) -> np.ndarray:
+    """q_h of rate-dependent (15) along a piecewise-linear u on a grid of step h [s] (each interval
+    monotone, of constant rate): (13)/(14) with b (1 + width |du/dt|) on each interval [C]."""
+    out = np.empty(u.shape[0])
+    out[0] = qh0
+    inv_h = 1.0 / h
+    for k in range(1, u.shape[0]):
+        out[k] = qh_step(out[k - 1], u[k - 1], u[k], a, rate_b(b, width, (u[k] - u[k - 1]) * inv_h))
+    return out
+
+
 @njit(cache=True)
 def w_path(u: np.ndarray, w0: float, alpha: float, beta: float, gamma: float) -> np.ndarray:
     """w of (8) along a piecewise-linear u [C]."""

@@ -1,15 +1,15 @@
 """The truth plant's effects beyond the paper's model, as the closed-loop chain runs them.
 
 Creep elements on the actuator voltage, a second mode driven by the charge, an external
-displacement disturbance (drawn up front, plant/effects.py), and rate-dependent hysteresis (a lag
-before the hysteresis operator), advanced one plant substep at a time inside the chain's sample
-(daq/chain.py). Their displacement adds to the stage's x1; the lag's voltage drives q_h of (15).
+displacement disturbance (drawn up front, plant/effects.py), and rate-dependent hysteresis (a rate
+term in the width of (15)), advanced one plant substep at a time inside the chain's sample
+(daq/chain.py). Their displacement adds to the stage's x1; the rate term scales b of (15).
 
 Block (one flat array, ``FX``, then ``RATE`` if the hysteresis is rate dependent, then one
 ``CREEP`` per element, then the second mode's FOH block of layout ``lti.FOH2``)::
 
     FX = (n_creep, has_mode2, has_disturbance, has_rate)
-    RATE = (exp(-h/tau_r), ramp gain, state u_r [V])
+    RATE = (width [s/V]: b of (15) becomes b (1 + width |du/dt|))
     CREEP = (gain [m/V], exp(-h/tau), ramp gain, state y [V])
 """
 
@@ -26,7 +26,7 @@ from ..lti import FOH2, FohDiscretization, foh, foh_step2, pack_foh, state_space
 from .parameters import StageParams
 
 FX = declare("FX", n_creep=1, has_mode2=1, has_disturbance=1, has_rate=1)
-RATE = declare("RATE", decay=1, ramp=1, ur=1)
+RATE = declare("RATE", width=1)
 CREEP = declare("CREEP", gain=1, decay=1, ramp=1, y=1)
 FX_SIZE, RATE_SIZE, CREEP_SIZE = FX.size, RATE.size, CREEP.size   # plain ints: numba reads a tuple's fields, not its class
 
@@ -47,11 +47,11 @@ class TruthEffects:
     creep: tuple[tuple[float, float], ...] = ()   # (gain [m/V], tau [s]) per creep element on u_act
     mode2: FohDiscretization | None = None         # second mode driven by the charge [m per C]
     disturbance: bool = False                      # a displacement disturbance path [m] is added
-    rate_tau: float | None = None                  # lag before the hysteresis operator [s] (rate dependent)
+    rate_width: float | None = None                # rate term of the width of (15) [s/V] (rate dependent)
 
     @property
     def any(self) -> bool:
-        return bool(self.creep) or self.mode2 is not None or self.disturbance or self.rate_tau is not None
+        return bool(self.creep) or self.mode2 is not None or self.disturbance or self.rate_width is not None
 
     @classmethod
     def from_effect(cls, effect, p: StageParams, gain: float, h: float) -> "TruthEffects":
@@ -67,16 +67,15 @@ class TruthEffects:
                                  p.static_gain(effect.resonance_gain) * w2 * w2)
             return cls(mode2=foh(A2, B2, h))
         if name == "rate_dependent_hysteresis":
-            return cls(rate_tau=effect.rate_tau)
+            return cls(rate_width=effect.rate_width)
         return cls(disturbance=name in ("drift", "periodic_disturbance"))
 
     def pack(self, h: float) -> np.ndarray:
         """The effects block at rest."""
         blocks = [FX.pack(n_creep=len(self.creep), has_mode2=float(self.mode2 is not None),
-                          has_disturbance=float(self.disturbance), has_rate=float(self.rate_tau is not None))]
-        if self.rate_tau is not None:
-            e, ramp = lag_coefficients(h, self.rate_tau)
-            blocks.append(RATE.pack(decay=e, ramp=ramp))   # u_r at rest at 0 V, as the chain's voltage
+                          has_disturbance=float(self.disturbance), has_rate=float(self.rate_width is not None))]
+        if self.rate_width is not None:
+            blocks.append(RATE.pack(width=self.rate_width))
         for g, tau in self.creep:
             e, ramp = lag_coefficients(h, tau)
             blocks.append(CREEP.pack(gain=g, decay=e, ramp=ramp))
@@ -86,15 +85,10 @@ class TruthEffects:
 
 
 @njit(cache=True, inline="always")
-def rate_lag_substep(F, o, u0, u1):
-    """Advance the lag of the RATE block (after FX at F[o:]) over one substep of the actuator voltage
-    u0 -> u1 [V]; return u_r at the substep's start and end [V]: u_r = LP_tau_r(u), the voltage that
-    drives q_h of (15) in rate-dependent hysteresis (first-order lag exact for u linear over it)."""
-    p = o + FX_SIZE
-    ur0 = F[p + RATE.ur]
-    ur1 = F[p + RATE.decay] * ur0 + (1.0 - F[p + RATE.decay]) * u0 + F[p + RATE.ramp] * (u1 - u0)
-    F[p + RATE.ur] = ur1
-    return ur0, ur1
+def rate_width(F, o, b, v):
+    """b of (15) [C/V] over a substep of constant voltage rate v [V/s] with the RATE block (after FX at
+    F[o:]): b (1 + width |v|), so the loop widens with the drive rate (plant/hysteresis.rate_b)."""
+    return b * (1.0 + F[o + FX_SIZE + RATE.width] * abs(v))
 
 
 @njit(cache=True, inline="always")
