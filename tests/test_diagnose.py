@@ -112,7 +112,8 @@ def test_cli_simulate_then_diagnose(tmp_path):
                 "not_identified", "first_look", "records", "units", "noise_method", "noise_detail"):
         assert key in d
     assert d["model"] == "dynamic" and d["augmented"]["effect"] == "creep"
-    assert len(d["augmented"]["params"]["taus"]) == 2
+    taus = d["augmented"]["params"]["taus"]      # the fixed log-spaced bank: distinct by construction
+    assert len(taus) >= 2 and len(set(taus)) == len(taus) and taus == sorted(taus)
     assert d["effect"] == "creep"
     for f in ("report.md", "residual_time.png", "residual_spectrum.png", "measured_vs_model.png", "diagnosis.rrd"):
         assert (tmp_path / "diag" / f).exists(), f

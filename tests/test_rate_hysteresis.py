@@ -10,6 +10,7 @@ from piezorun.analysis import diagnosis as dg
 from piezorun.analysis.diagnose import diagnose
 from piezorun.analysis.measured import read_run, write_csv
 from piezorun.cli.main import app
+from piezorun.control import effect_compensation as ec
 from piezorun.daq import chain as ch
 from piezorun.experiments import plant_effect as pe
 from piezorun.experiments.runner import run_scenario
@@ -82,6 +83,28 @@ def test_chain_loop_widens_with_the_drive_rate(short):  # noqa: F811
 
     assert area(e, 25.0) > 1.15 * area(e, 2.5)
     assert area(None, 25.0) == pytest.approx(area(None, 2.5), rel=0.01)
+
+
+def test_rate_aware_compensator_linearises_the_rate_dependent_stage(params):
+    """(27) with b at the board's own |du*/dt| makes c u* + q_h = K_q u on the rate-dependent (15)
+    (u* linear between samples); the rate-independent compensator leaves the rate term's error."""
+    a, b, c = params.abc
+    kq, T, w = c - b, 2e-5, 2e-4
+    u = _triangle(10.0, T, 3)
+    du = np.gradient(u, T)
+
+    def run(width):
+        PF = ec.pack_rate_hysteresis(width)
+        qh, up, us = 0.0, u[0], np.empty(len(u))
+        for k in range(len(u)):
+            us[k], _, qh = ec.rate_compensate(PF, u[k], du[k], qh, up, a, b, c, kq)
+            up = u[k]
+        q = c * us + qh_path_rate(us, 0.0, a, b, w, T)
+        late = slice(len(u) // 3, None)
+        return float(np.sqrt(np.mean((q - kq * u)[late] ** 2)))
+
+    aware, nominal = run(w), run(0.0)
+    assert aware < 0.02 * nominal, (aware, nominal)
 
 
 # ---------------------------------------------------------------- diagnosis

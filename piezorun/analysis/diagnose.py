@@ -29,7 +29,7 @@
    (less than OUTSIDE_MIN of its change to the model cannot be made by changing the nominal
    parameters). On a quasi-static record a second mode or a drive lag cannot be told from the
    first mode's own low-frequency lag: those candidates are not fitted (listed as rejected).
-   Creep is a fixed log-spaced bank of first-order elements (one per decade, 1 ms .. 1000 s, those
+   Creep is a fixed log-spaced bank of first-order elements (CREEP_PER_DECADE per decade, 1 ms .. 1000 s, those
    between CREEP_MIN_SAMPLES samples and the longest record's length: analysis/bases.creep_bank),
    its gains solved linearly and counted one parameter each; rate-dependent hysteresis is a rate
    term w of the width of (15), b (1 + w |du/dt|), searched in log within RATE_BOUNDS of the
@@ -176,7 +176,7 @@ class Problem:
             spacing = max(L * r.T, slowest)
             self.drift_degrees.append(int(min(48 // len(self.runs), max(4, round(dur / spacing)))))
         self.drift_degree = int(sum(self.drift_degrees))
-        # creep: a fixed log-spaced bank, one element per decade from 1 ms to 1000 s, restricted to
+        # creep: a fixed log-spaced bank, CREEP_PER_DECADE elements per decade from 1 ms to 1000 s, restricted to
         # the time constants the records resolve (CREEP_MIN_SAMPLES samples .. the longest record)
         self.creep_taus = bases.creep_bank(self.T, [r.t[-1] - r.t[0] for r in self.runs],
                                            min_samples=CREEP_MIN_SAMPLES, per_decade=CREEP_PER_DECADE)
