@@ -321,14 +321,12 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
             dyr_k -= dd_pred
     if K.identify:
         dt = cp[CP.rate] * T
-        # the rate of (8)'s hysteretic terms: of the applied voltage, or with the rate-aware model of its lag
-        du_h, i_h = dus_f, i_corr
-        if K.pf_mode == PF_RATE_HC:
-            i_h = rate_current(b.PF, i_corr, dus_f, b_h)
-        adu = abs(du_h)
+        # with the rate-aware model the rate term of (15) moves to the measured current
+        i_h = rate_current(b.PF, i_corr, dus_f, b_h) if K.pf_mode == PF_RATE_HC else i_corr
+        adu = abs(dus_f)
         # regressors of (alpha, beta, gamma), (K_q, q0), (b0bar, offset), each over its scale
         Rh[RH.phi + HYST.alpha] = -q_corr * adu * est_nom[E.alpha] * K.inv_zs
-        Rh[RH.phi + HYST.beta] = du_h * est_nom[E.beta] * K.inv_zs
+        Rh[RH.phi + HYST.beta] = dus_f * est_nom[E.beta] * K.inv_zs
         Rh[RH.phi + HYST.gamma] = adu * us_f * est_nom[E.gamma] * K.inv_zs
         eps, m2h = rls_step(Rh, RH, i_h * K.inv_zs, dt, cp[CP.lam], cp[CP.r0])
         hit = project_box(Rh, RH, 0, 3)

@@ -16,7 +16,8 @@ The effects a diagnosis can name (``EFFECTS``) and how the truth plant runs them
   nanopositioning stages: a survey", IEEE Trans. Autom. Sci. Eng. 13(1), 2016. (A lag before the
   operator, q = c u + q_h(LP(u)), was tried first: with q_h's negative slope it narrows the loop.)
 
-Creep, the second mode, the rate term of rate-dependent hysteresis and the amplifier bandwidth run in the chain's substep kernel (daq/chain.py:
+Creep, the second mode, the rate term of rate-dependent hysteresis and the amplifier bandwidth run
+in the chain's substep kernel (daq/chain.py:
 ``ChainModel.from_config`` with an effect, ``effects_substep``); the displacement not caused by the
 input is generated here (:func:`displacement_disturbance`). The bases the fit adds for each effect
 live in analysis/bases.py.

@@ -65,7 +65,8 @@ def qh_path(u: np.ndarray, qh0: float, a: float, b: float) -> np.ndarray:
 @njit(cache=True, inline="always")
 def rate_b(b: float, width: float, v: float) -> float:
     """Width of rate-dependent (15) [C/V]: b (1 + width |v|) at the voltage rate v [V/s], width [s/V]
-    (plant/effects.py); on a step of constant rate (13)/(14) stay exact with it."""
+    (plant/effects.py); on a step of constant rate (13)/(14) stay exact with it. A physical stage keeps
+    b (1 + width |v|) below c / 2 (section 2.3)."""
     return b * (1.0 + width * abs(v))
 
 

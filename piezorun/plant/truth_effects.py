@@ -23,6 +23,7 @@ from numba import njit
 
 from ..layout import declare
 from ..lti import FOH2, FohDiscretization, foh, foh_step2, pack_foh, state_space
+from .hysteresis import rate_b
 from .parameters import StageParams
 
 FX = declare("FX", n_creep=1, has_mode2=1, has_disturbance=1, has_rate=1)
@@ -88,7 +89,7 @@ class TruthEffects:
 def rate_width(F, o, b, v):
     """b of (15) [C/V] over a substep of constant voltage rate v [V/s] with the RATE block (after FX at
     F[o:]): b (1 + width |v|), so the loop widens with the drive rate (plant/hysteresis.rate_b)."""
-    return b * (1.0 + F[o + FX_SIZE + RATE.width] * abs(v))
+    return rate_b(b, F[o + FX_SIZE + RATE.width], v)
 
 
 @njit(cache=True, inline="always")
