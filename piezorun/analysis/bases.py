@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from ..lti import positions, state_space
+from ..plant.hysteresis import qh_path_rate
 
 
 def mode(x_in: np.ndarray, h: float, f_hz: float, zeta: float, every: int = 1) -> np.ndarray:
@@ -48,3 +49,27 @@ def periodic_basis(t: np.ndarray, f0: float, harmonics: int) -> np.ndarray:
     for k in range(1, harmonics + 1):
         cols += [np.sin(2 * np.pi * k * f0 * t), np.cos(2 * np.pi * k * f0 * t)]
     return np.stack(cols, axis=1)
+
+
+def rate_charge_columns(uf: np.ndarray, h: float, width: float, a: float) -> np.ndarray:
+    """Fine-grid charge columns [u_act, h1, h0] of rate-dependent hysteresis (plant/effects.py): h1 the
+    q_h path of (15) with b = 1 widened by (1 + width |du/dt|) [width s/V] on each interval of the
+    grid of step h [s], q_h0 = 0; h0 = exp(-a sum|du|) the decay of q_h0 (the rate term leaves it)."""
+    uf = np.ascontiguousarray(uf, dtype=float)
+    out = np.empty((len(uf), 3))
+    out[:, 0] = uf
+    out[:, 1] = qh_path_rate(uf, 0.0, a, 1.0, width, h)
+    np.exp(-a * np.cumsum(np.abs(np.diff(uf, prepend=uf[0]))), out=out[:, 2])
+    return out
+
+
+def creep_bank(T: float, durations, *, per_decade: int = 1, decades: tuple[int, int] = (-3, 3),
+               min_samples: float = 3.0) -> list[float]:
+    """Time constants [s] of the diagnosis's fixed creep bank: log-spaced, ``per_decade`` per decade
+    from 10^decades[0] to 10^decades[1] s (1 ms .. 1000 s), restricted to those a record of sample
+    period T [s] resolves: at least ``min_samples`` samples and at most the longest record's
+    duration [s]. Fixed, so no two elements can collapse onto one value."""
+    n = (decades[1] - decades[0]) * per_decade + 1
+    taus = np.logspace(decades[0], decades[1], n)
+    longest = max(durations)
+    return [float(t) for t in taus if min_samples * T <= t <= longest]
