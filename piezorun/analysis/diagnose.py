@@ -62,7 +62,7 @@ from .frequency_response import F_MIN_HZ, QUASI_STATIC_RATIO, FirstLook, first_l
 from .measured import MeasuredError, MeasuredRun
 from .model import Drive, charge_basis, charge_columns, drive_path, mechanics
 from .noise import noise_floor
-from .validation import choose_block, phase_mismatch
+from .validation import choose_block, phase_mismatch, settle_samples
 
 NM = 1e9
 NOMINAL = "nominal"
@@ -124,7 +124,7 @@ class Problem:
     """The data, the segmentation and the design matrices of every candidate model (one or more records)."""
 
     def __init__(self, runs, *, fine: int = 4, block: float | None = None, look: FirstLook | None = None,
-                 quasi_static: bool = False):
+                 quasi_static: bool = False, settle: list[int] | None = None):
         self.runs: list[MeasuredRun] = list(runs) if isinstance(runs, (list, tuple)) else [runs]
         self.run = _concat_runs(self.runs)
         self.fine = fine
@@ -147,9 +147,14 @@ class Problem:
             ident.append((np.arange(n) // L) % 2 == 0)
         self.ident = np.concatenate(ident)
         self.valid = ~self.ident
-        self.phase_mismatch = max((phase_mismatch(r.t, m, periods) for r, m in
-                                   zip(self.runs, np.split(self.ident, self.offsets[1:-1]))), default=0.0) \
-            if periods else float("nan")
+        # the start-up transient (validation.settle_samples) is in neither set
+        self.settle = list(settle) if settle else [0] * len(self.runs)
+        for off, s in zip(self.offsets[:-1], self.settle):
+            self.ident[off:off + s] = False
+            self.valid[off:off + s] = False
+        self.phase_mismatch = max((phase_mismatch(r.t[s:], m[s:], periods) for r, m, s in
+                                   zip(self.runs, np.split(self.ident, self.offsets[1:-1]), self.settle)),
+                                  default=0.0) if periods else float("nan")
         self.x = self.run.x
         du = np.ptp(np.concatenate([r.u for r in self.runs]))
         self.a_scale = 1.5 / max(du, 1e-12)
@@ -157,13 +162,15 @@ class Problem:
         self.f_bounds = (F_MIN_HZ, F_MAX_FS * fs)
         # drift knots at least one block apart: every hat function spans an identification block
         # (at most 48 knots over all records: the linear solve grows with their square)
-        # and at least two drive periods apart: faster knots would fit anything that repeats with the drive
+        # and at least one drive period apart: a function linear over each period cannot follow what repeats
+        # with the drive (a short record gets fewer knots, down to one straight line: no floor that would
+        # break the spacing; the start-up transient, which hat functions would buy, is left out)
         self.drift_degrees = []
-        slowest = 2 * max(periods, default=0.0)
-        for r, L in zip(self.runs, self.blocks):
-            dur = r.t[-1] - r.t[0]
+        slowest = max(periods, default=0.0)
+        for r, L, s in zip(self.runs, self.blocks, self.settle):
+            dur = r.t[-1] - r.t[s]
             spacing = max(L * r.T, slowest)
-            self.drift_degrees.append(int(min(48 // len(self.runs), max(4, round(dur / spacing)))))
+            self.drift_degrees.append(int(min(48 // len(self.runs), max(1, round(dur / spacing)))))
         self.drift_degree = int(sum(self.drift_degrees))
         self._cache: dict = {}
         self._drift = None
@@ -241,6 +248,8 @@ class Problem:
                 sh.append(M)
             elif effect == "periodic_disturbance":
                 ow.append(bases.periodic_basis(r.t, float(nl[k0]), 3))
+            elif effect == STATIC_PROBE:
+                sh.append(extra["static"][rec])
             shared.append(np.concatenate(sh, axis=1))
             own.append(np.concatenate(ow, axis=1))
         names = ["b0bar*c", "b0bar*b"]
@@ -248,6 +257,8 @@ class Problem:
             names += ["creep_gain_1", "creep_gain_2"]
         elif effect == "second_resonance":
             names += ["mode2_u", "mode2_h1"]
+        elif effect == STATIC_PROBE:
+            names += ["static_P2", "static_P3"]
         own_names = ["b0bar*qh0", "x_offset"]
         if effect == "periodic_disturbance":
             own_names += [f"pickup_{'sin' if j % 2 == 0 else 'cos'}{j // 2 + 1}" for j in range(6)]
@@ -387,10 +398,12 @@ class Problem:
                 out[labels[j]] = f"{val(v):.4g} at the upper bound {val(hi):.4g}"
         return out
 
-    def std_errors(self, f: Fit) -> dict[str, float]:
+    def std_errors(self, f: Fit, marginal: bool = False) -> dict[str, float]:
         """Relative standard errors [-] of the searched parameters (variable projection: the
         projected Jacobian gives their marginal covariance, Golub & Pereyra 2003) and of the
-        linear coefficients (at the nonlinear optimum)."""
+        linear coefficients (at the nonlinear optimum; ``marginal``: with the searched parameters
+        free too, from the full Jacobian [X, dX/dnl coef], which is what "identified" means for a
+        gain that trades against the hysteresis rate or the mode)."""
         out: dict[str, float] = {}
         X, S, names = self.columns(f.effect, f.nl, f.extra)
         Xi = X[self.ident]
@@ -424,6 +437,23 @@ class Problem:
                     out["_rank_deficient"] = 1.0
             except np.linalg.LinAlgError:
                 out["_rank_deficient"] = 1.0
+            if marginal:
+                k = X.shape[1]
+                D = []
+                for j in range(f.searched.start, f.searched.stop):
+                    d = np.zeros(len(f.nl))
+                    d[j] = 1e-4
+                    Xp, _, _ = self.columns(f.effect, f.nl + d, f.extra)
+                    D.append(((Xp - X)[self.ident] @ coef[:k]) / 1e-4)
+                Jf = np.c_[Xi, np.stack(D, axis=1)]
+                scf = np.maximum(np.abs(Jf).max(axis=0), 1e-300)
+                try:
+                    cov = np.linalg.pinv((Jf / scf).T @ (Jf / scf), rcond=1e-13) * s2 / np.outer(scf, scf)
+                    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+                    for n_, c, e in zip(names, coef, se[:len(names)]):
+                        out[n_] = float(e / abs(c)) if c else math.inf
+                except np.linalg.LinAlgError:
+                    pass
         return out
 
     def effect_term(self, f: Fit) -> np.ndarray:
@@ -635,14 +665,33 @@ def fit_candidates(pb: Problem, nominal: Fit) -> list[Fit]:
 
 
 QUASI_STATIC_SKIPPED = ("second_resonance", "actuator_dynamics")
+# not an effect of the library: a static function of the displacement (a sensor's or the actuator's
+# static nonlinearity) fitted only to tell such a residual apart from the library's dynamic effects
+STATIC_PROBE = "static_function_of_x"
+
+
+def fit_static_probe(pb: Problem, nominal: Fit) -> Fit:
+    """The nominal model plus Legendre P2, P3 of its own displacement (scaled to [-1, 1] over the
+    records): a misfit that is a static function of x (e.g. x_measured = x + q x^2), which no
+    dynamic effect explains. Fitted jointly with the nominal parameters (2 parameters added)."""
+    m = nominal.model
+    z = 2 * (m - m.min()) / max(float(np.ptp(m)), 1e-300) - 1
+    cols = np.stack([0.5 * (3 * z * z - 1), 0.5 * (5 * z ** 3 - 3 * z)], axis=1)
+    static = [np.ascontiguousarray(cols[sl]) for sl in pb.slices]
+    _, lo_n, hi_n = _bounds_nominal(pb)
+    return pb.fit(STATIC_PROBE, nominal.nl, lo_n, hi_n, extra={"static": static}, k_added=2, max_nfev=10)
 TAU_IDEAL = 1e-7   # [s] the amplifier's time constant at which it counts as ideal (a pure delay remains)
 
 
 def _drift_and_pickup(pb: Problem, nominal: Fit, nl_n, lo_n, hi_n, r_nom, fs: float) -> list[Fit]:
     out = []
-    # drift: piecewise-linear hat functions in time; an additive sensor effect: the linear part is
-    # refitted jointly, the mechanics and hysteresis rate stay at the nominal fit
-    out.append(pb.fit("drift", nl_n, lo_n, hi_n, k_added=pb.drift_degree, max_nfev=0))
+    # drift: piecewise-linear hat functions in time, an additive sensor effect. A nominal fit of a
+    # drifting record bends the hysteresis rate to follow the drift (to a bound, at worst): the rate's
+    # start from a coarse grid with the drift in the model (linear solves), then all refined jointly
+    grid = np.r_[nl_n[0], np.linspace(lo_n[0] + 0.5, hi_n[0] - 0.5, 9)]
+    sse = [float(np.sum(pb.residual_ident("drift", np.r_[g, nl_n[1:]], {}) ** 2)) for g in grid]
+    start = np.r_[grid[int(np.argmin(sse))], nl_n[1:]]
+    out.append(pb.fit("drift", start, lo_n, hi_n, k_added=pb.drift_degree, max_nfev=15))
     # periodic disturbance: mains 40-70 Hz, three harmonics
     f0 = _pickup_frequency(pb, r_nom, fs)
     step = 0.05 * fs / len(pb.runs[0].t)
@@ -778,7 +827,8 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
     x_all = np.concatenate([r.x for r in runs])
     look = first_look(u_all, x_all, fs) if len(runs) == 1 else _joint_look(runs, fs)
     qs, model_reason = _model_choice(look, fs)
-    pb = Problem(list(runs), fine=fine, look=look, quasi_static=qs)
+    settles = [settle_samples(r.x, fs, look.band_hz[1]) for r in runs]
+    pb = Problem(list(runs), fine=fine, look=look, quasi_static=qs, settle=[s for s, _ in settles])
     nominal = fit_nominal(pb)
     if progress:
         progress(1, 3, "nominal fit")
@@ -816,7 +866,31 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
     consistent = lambda rms: rms <= NOISE_FACTOR_OK * noise  # noqa: E731
     best = min(admissible, key=lambda c: c.bic) if admissible else None
     significant = best is not None and gains[best.effect] >= BIC_MIN_GAIN
-    if significant and (consistent(best.rms_val) or before / best.rms_val >= MIN_REDUCTION):
+    probe = fit_static_probe(pb, nominal)
+    probe_gain = nominal.bic - probe.bic
+    # a residual that a static function of x explains better than any admissible effect: no effect of
+    # the library (each dynamic, or a function of time) is the cause, whatever it would buy
+    static_wins = probe_gain >= BIC_MIN_GAIN and (best is None or probe.bic < best.bic)
+    accepted = lambda c: (gains[c.effect] >= BIC_MIN_GAIN and  # noqa: E731
+                          (consistent(c.rms_val) or before / c.rms_val >= MIN_REDUCTION))
+    # two effects the record explains alike (e.g. a drive lag and a second mode above a low sample
+    # rate): naming either would be a guess
+    rival = min((c for c in admissible if c is not best and accepted(c)), key=lambda c: c.bic, default=None)
+    ambiguous = (significant and accepted(best) and rival is not None and rival.bic - best.bic < BIC_MIN_GAIN)
+    if static_wins:
+        effect, chosen = "unexplained", nominal
+        best_txt = (f"; the best admissible effect ({best.effect}, BIC gain {gains[best.effect]:.1f}) explains "
+                    "less" if best else "")
+        reason = (f"residual {before * NM:.3g} nm against a noise floor of {noise * NM:.3g} nm is a static function of "
+                  f"the displacement: x^2 and x^3 terms of the model lower it to {probe.rms_val * NM:.3g} nm (BIC gain "
+                  f"{probe_gain:.1f}){best_txt}: a sensor or actuator nonlinearity, which no effect of the library "
+                  "explains")
+    elif ambiguous:
+        effect, chosen = "unexplained", nominal
+        reason = (f"the record cannot tell {best.effect} from {rival.effect}: both lower the validation residual "
+                  f"from {before * NM:.3g} nm (to {best.rms_val * NM:.3g} and {rival.rms_val * NM:.3g} nm) with validation "
+                  f"BICs within {rival.bic - best.bic:.1f} (< {BIC_MIN_GAIN:g}) of each other; the data cannot choose")
+    elif significant and (consistent(best.rms_val) or before / best.rms_val >= MIN_REDUCTION):
         effect, chosen = best.effect, best
         reason = (f"{best.effect} lowers the validation residual from {before * NM:.3g} to {best.rms_val * NM:.3g} nm "
                   f"(BIC gain {gains[best.effect]:.1f}; noise floor {noise * NM:.3g} nm)")
@@ -839,7 +913,7 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
         hyst["b0bar"] = chosen.coef["b0bar*c"] / cur["c"] if cur["c"] else float("nan")
         if pb.quasi_static:
             hyst["b0bar_over_a0bar"] = hyst.pop("b0bar")
-    se = pb.std_errors(nominal)
+    se = pb.std_errors(nominal, marginal=True)
     at_bound = pb.at_bounds(nominal)
     rel_se = {k: se.get(k, math.inf) for k in pb.nl_names()}
     # the static gains are b0bar c / a0bar, b0bar b / a0bar with a0bar = (2 pi f1)^2
@@ -857,7 +931,18 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
             residual_rms_before=float(np.sqrt(np.mean(r_before[sl][v] ** 2))),
             residual_rms_after=float(np.sqrt(np.mean((chosen.model - pb.x)[sl][v] ** 2)))))
     stage_chosen = stage_model(pb, chosen)
-    description = (rs.describe_residual(r_before, pb.run.u, pb.run.t, fs, x=pb.x) if effect == "unexplained" else {})
+    description = {}
+    if effect == "unexplained":
+        used = pb.ident | pb.valid          # the start-up transient left out
+        description = rs.describe_residual(r_before[used], pb.run.u[used], pb.run.t[used], fs, x=pb.x[used])
+        description["static_function_of_x"] = {
+            "bic_gain": probe_gain, "residual_rms": probe.rms_val,
+            "coefficients_m": {"P2": probe.coef["static_P2"], "P3": probe.coef["static_P3"]},
+            "explains_best": bool(static_wins)}
+        if static_wins:
+            description["summary"] += (f"; a static function of x (P2, P3 of the model's displacement) lowers it "
+                                       f"to {probe.rms_val * NM:.3g} nm (BIC gain {probe_gain:.1f}), more than any "
+                                       "effect of the library: a static nonlinearity of the sensor or actuator")
     if progress:
         progress(3, 3, "validation")
     return Diagnosis(
@@ -878,7 +963,8 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
                     "drive_periods_s": look.drive_periods_s, "reason": look.reason},
         hysteresis=hyst, samples=len(pb.x), sample_rate_hz=fs,
         segments={"identification_samples": int(pb.ident.sum()), "validation_samples": int(pb.valid.sum()),
-                  "block_samples": pb.blocks, "phase_mismatch": pb.phase_mismatch},
+                  "block_samples": pb.blocks, "phase_mismatch": pb.phase_mismatch,
+                  "settle_samples": pb.settle, "settle": [w for _, w in settles]},
         records=records, warnings=list(pb.run.warnings),
         fits={"nominal": nominal, "chosen": chosen, "problem": pb, "candidates": cands},
     )

@@ -189,7 +189,8 @@ def describe_residual(r: np.ndarray, u: np.ndarray, t: np.ndarray, fs: float, pe
     - ``coherent_bands``: frequency bands where r is coherent with u beyond what independent signals
       reach (squared coherence threshold at ``alpha``, Bonferroni over all bins), each with its share
       of the residual power; ``coherent_share``: the share of r's power linear in u.
-    - ``correlation``: r's correlation with u, du/dt, |u|, |du/dt| and time, with p-values for the
+    - ``correlation``: r's correlation with u, du/dt, |u|, |du/dt|, time (and (x - mean x)^2 when x is
+      given), with p-values for the
       autocorrelation-reduced sample count (Bretherton et al. 1999).
     - ``periodic``: whether r repeats with the drive period (``periods`` [samples], else found from u
       as in analysis/noise.py): the share of r's variance in its mean period, less what noise leaves
@@ -223,7 +224,12 @@ def describe_residual(r: np.ndarray, u: np.ndarray, t: np.ndarray, fs: float, pe
     ud, rd, td = decimate_mean(u, m), decimate_mean(r, m), decimate_mean(t, m)
     du = np.gradient(ud, m / fs)
     corr = {}
-    for name, v in (("u", ud), ("du/dt", du), ("|u|", np.abs(ud - ud.mean())), ("|du/dt|", np.abs(du)), ("time", td)):
+    series = [("u", ud), ("du/dt", du), ("|u|", np.abs(ud - ud.mean())), ("|du/dt|", np.abs(du)), ("time", td)]
+    if x is not None:
+        # a static nonlinearity of the sensor leaves a residual in (x - mean x)^2
+        xd = decimate_mean(np.asarray(x, dtype=np.float64), m)
+        series.append(("x^2", (xd - xd.mean()) ** 2))
+    for name, v in series:
         c, neff, p = correlation_test(v, rd)
         corr[name] = {"r": c, "p": p, "effective_samples": neff}
 
@@ -267,7 +273,7 @@ def describe_residual(r: np.ndarray, u: np.ndarray, t: np.ndarray, fs: float, pe
     if corr[best]["p"] < alpha:
         parts.append(f"strongest correlation with {best} ({corr[best]['r']:.2f})")
     else:
-        parts.append("no significant correlation with u, du/dt, |u|, |du/dt| or time")
+        parts.append(f"no significant correlation with {', '.join(corr)}")
     if octaves:
         o = max(octaves, key=lambda d: d["share"])
         parts.append(f"most power in {o['f_lo_hz']:.4g}-{o['f_hi_hz']:.4g} Hz ({100 * o['share']:.0f} %)")

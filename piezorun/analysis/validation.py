@@ -9,6 +9,8 @@ phase histograms of the two sets agree best (the worst bin's relative difference
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 PHASE_BINS = 20
@@ -65,3 +67,43 @@ def choose_block(t: np.ndarray, periods: list[float], *, min_block: int, max_blo
         if mm < best_m:
             best, best_m = int(L), mm
     return best
+
+
+SETTLE_MAX_SHARE = 0.1   # a start-up transient lies within this share of the record
+SETTLE_FACTOR = 2.0      # ... and exceeds this many times the median level above the excited band
+
+
+def settle_samples(x: np.ndarray, fs: float, band_top_hz: float) -> tuple[int, str]:
+    """(samples at the start to leave out of both sets, why): the start-up transient.
+
+    A record that starts with a ramp from rest or mid-motion rings the stage's modes, which a model
+    started at rest with the drive (or the quasi-static model, which has no mode) does not contain.
+    That ringing lives above the band the drive excites: x high-passed at twice the excited band's top
+    ``band_top_hz`` [Hz], its RMS in windows of two periods of that cut-off. The transient is the
+    initial stretch (within SETTLE_MAX_SHARE of the record) whose windows exceed both SETTLE_FACTOR x
+    the record's median level and the largest window of the rest of the record (stationary content
+    such as the ringing at every corner of a triangle drive is not a start-up transient)."""
+    from scipy import signal
+
+    n = len(x)
+    f_c = 2.0 * band_top_hz
+    if not (math.isfinite(f_c) and 0 < f_c < 0.4 * fs):
+        return 0, "no band above the drive's in which a start-up transient would show"
+    w = max(16, int(math.ceil(2.0 * fs / f_c)))
+    n_win = n // w
+    head = int(SETTLE_MAX_SHARE * n) // w
+    if head < 1 or n_win - head < 4:
+        return 0, "record too short to tell a start-up transient from the rest"
+    sos = signal.butter(4, f_c, "highpass", fs=fs, output="sos")
+    # an odd extension continues x's value and slope; ten windows of it let the filter's own start
+    # transient (the response to the drive's slope, ~slope / (2 pi f_c)) die out before the record
+    h = signal.sosfiltfilt(sos, np.asarray(x, dtype=np.float64) - float(x[0]), padtype="odd",
+                           padlen=min(n - 1, 10 * w))
+    env = np.sqrt(np.mean(h[:n_win * w].reshape(n_win, w) ** 2, axis=1))
+    thr = max(SETTLE_FACTOR * float(np.median(env)), float(env[head:].max()))
+    above = np.nonzero(env[:head] > thr)[0]
+    if not len(above):
+        return 0, f"no start-up transient (x above {f_c:.4g} Hz is stationary from the first sample)"
+    s = int(above[-1] + 1) * w
+    return s, (f"start-up transient: x above {f_c:.4g} Hz exceeds the rest of the record ({thr * 1e9:.3g} nm per "
+               f"{w}-sample window) for the first {s / fs:.4g} s, left out of identification and validation")

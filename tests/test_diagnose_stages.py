@@ -1,0 +1,125 @@
+"""Causes of the misses on synthetic stages unlike the paper's (issue 14): the start-up transient,
+drift knots on short records, the drift candidate's own hysteresis rate, a static nonlinearity of
+the sensor. Each test simulates a short record (a few seconds to diagnose)."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from piezorun.analysis.diagnose import Problem, diagnose
+from piezorun.analysis.frequency_response import first_look
+from piezorun.analysis.measured import MeasuredRun, read_run, write_csv
+from piezorun.analysis.validation import settle_samples
+from piezorun.experiments.simulate import simulate_run
+
+from .synthetic_stages import stage_config
+
+
+def _run(tmp_path, stage, fs, drive, effect=None, seed=1, current=False):
+    cfg = stage_config(stage, fs=fs, drive=drive, current=current, scale=0.5, effect=effect, seed=seed)
+    cols, truth = simulate_run(cfg)
+    write_csv(tmp_path / "run.csv", cols)
+    return read_run(tmp_path / "run.csv"), truth
+
+
+# ---------------------------------------------------------------- the start-up transient
+
+def _slow_record(fs=5000.0, seconds=2.0, ring=0.0, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(fs * seconds)) / fs
+    x = 1e-6 * np.sin(2 * np.pi * 2.0 * t) + 0.5e-9 * rng.standard_normal(len(t))
+    # a lightly damped 800 Hz mode rung by the start (decay time 1 / (zeta w) = 10 ms)
+    x += ring * np.exp(-t / 0.01) * np.sin(2 * np.pi * 800.0 * t)
+    return t, x
+
+
+def test_settle_window_covers_a_start_up_ringing_and_nothing_else():
+    fs = 5000.0
+    t, x = _slow_record(fs, ring=10e-9)
+    s, why = settle_samples(x, fs, band_top_hz=30.0)
+    # 10 nm decays to the 0.5 nm noise in ln(20) * 10 ms = 30 ms: the window ends after that, within 10 %
+    assert 0.03 <= s / fs <= 0.2, (s, why)
+    assert "start-up transient" in why
+    t, x = _slow_record(fs, ring=0.0)
+    s, why = settle_samples(x, fs, band_top_hz=30.0)
+    assert s == 0, why
+
+
+def test_settle_window_ignores_ringing_that_repeats_through_the_record():
+    # ringing at every corner of a 5 Hz triangle, the first corner as strong as the others: not a start-up
+    fs = 10000.0
+    t = np.arange(int(4 * fs)) / fs
+    rng = np.random.default_rng(3)
+    x = 0.5e-9 * rng.standard_normal(len(t))
+    for tc in np.arange(0.0, 4.0, 0.1):
+        on = t >= tc
+        x[on] += 5e-9 * np.exp(-(t[on] - tc) / 0.003) * np.sin(2 * np.pi * 1500.0 * (t[on] - tc))
+    s, why = settle_samples(x, fs, band_top_hz=200.0)
+    assert s == 0, why
+
+
+def test_creep_on_a_slow_sine_is_named_despite_the_start_up_ramp(tmp_path):
+    """Stage 0 / creep of the benchmark: the quasi-static model has no mode to ring at the start-up
+    ramp; with the transient left out the creep fit reaches the noise floor (was: unexplained)."""
+    stage = {"f1": 708.0, "zeta": 0.066, "gain": 2.7, "duhem": [1.0, 1.17, 0.94]}
+    eff = {"name": "creep", "creep_gains": [0.021, 0.029], "creep_taus": [0.37, 3.7]}
+    run, _ = _run(tmp_path, stage, 5000.0, "sine_2hz", eff, seed=700)
+    res = diagnose(run)
+    assert res.segments["settle_samples"][0] > 0, res.segments["settle"]
+    assert res.effect == "creep", res.reason
+    assert res.residual_rms_after <= 1.25 * res.noise_rms
+
+
+# ---------------------------------------------------------------- drift
+
+def test_drift_knots_are_a_drive_period_apart_on_a_short_record():
+    fs = 5000.0
+    t = np.arange(int(2.0 * fs)) / fs
+    u = 30 + 20 * np.sin(2 * np.pi * 2.0 * t)
+    x = 2e-8 * u
+    run = MeasuredRun(Path("short.csv"), t, u, x, None, sample_time=1 / fs)
+    pb = Problem([run], look=first_look(u, x, fs), quasi_static=True)
+    spacing = (t[-1] - t[0]) / pb.drift_degrees[0]
+    # a 2 s record of a 2 Hz drive: at most four straight pieces (was: at least four whatever the
+    # record), each at least one drive period long
+    assert pb.drift_degrees[0] <= 4 and spacing >= 0.5 * (1 - 1e-3)
+    t1 = t[: int(0.9 * fs)]
+    run = MeasuredRun(Path("shorter.csv"), t1, u[:len(t1)], x[:len(t1)], None, sample_time=1 / fs)
+    pb = Problem([run], look=first_look(run.u, run.x, fs), quasi_static=True)
+    assert pb.drift_degrees[0] <= 2
+
+
+def test_drift_is_named_when_the_nominal_fit_bent_the_hysteresis_rate(tmp_path):
+    """Stage 0 / drift of the benchmark (1 Hz sine, quasi-static): the nominal fit follows the drift
+    with a at its lower bound; the drift candidate searches its own rate (was: unexplained)."""
+    stage = {"f1": 2459.0, "zeta": 0.03, "gain": 1.0, "duhem": [1.0, 1.0, 1.0]}
+    eff = {"name": "drift", "drift_walk": 1.4e-9, "drift_quadratic": 3e-8}
+    run, _ = _run(tmp_path, stage, 5000.0, "sine_1hz", eff, seed=700)
+    res = diagnose(run)
+    assert res.effect == "drift", res.reason
+    assert res.residual_rms_before / res.residual_rms_after >= 2 or res.residual_rms_after <= 1.25 * res.noise_rms
+
+
+# ---------------------------------------------------------------- a static nonlinearity of the sensor
+
+@pytest.mark.parametrize("drive, fs", [("triangle_5hz", 5000.0), ("sine_2hz", 10000.0)])
+def test_quadratic_sensor_is_unexplained_and_said_to_be_static(tmp_path, drive, fs):
+    """A small stroke (gain x0.4): the hysteresis absorbs most of x^2 and the residual is within
+    1.15x the noise (was: none / drift); the static-function probe sees it."""
+    stage = {"f1": 1084.0, "zeta": 0.015, "gain": 0.41, "duhem": [1.5, 0.73, 0.95]}
+    run, _ = _run(tmp_path, stage, fs, drive, {"name": "sensor_quadratic", "quadratic": -0.014}, seed=700)
+    res = diagnose(run)
+    assert res.effect == "unexplained", res.reason
+    st = res.residual_description["static_function_of_x"]
+    assert st["explains_best"] and st["bic_gain"] >= 25
+    assert "static function of x" in res.residual_description["summary"]
+
+
+def test_null_record_of_the_same_stage_is_none(tmp_path):
+    stage = {"f1": 1084.0, "zeta": 0.015, "gain": 0.41, "duhem": [1.5, 0.73, 0.95]}
+    run, _ = _run(tmp_path, stage, 5000.0, "triangle_5hz", None, seed=700)
+    res = diagnose(run)
+    assert res.effect == "none", res.reason
+    assert math.isfinite(res.noise_rms)
