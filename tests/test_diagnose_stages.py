@@ -14,7 +14,7 @@ from piezorun.analysis.measured import MeasuredRun, read_run, write_csv
 from piezorun.analysis.validation import settle_samples
 from piezorun.experiments.simulate import simulate_run
 
-from .synthetic_stages import stage_config
+from .synthetic_stages import fitted_values, random_stage, stage_config, truth_values
 
 
 def _run(tmp_path, stage, fs, drive, effect=None, seed=1, current=False):
@@ -123,3 +123,20 @@ def test_null_record_of_the_same_stage_is_none(tmp_path):
     res = diagnose(run)
     assert res.effect == "none", res.reason
     assert math.isfinite(res.noise_rms)
+
+
+# ---------------------------------------------------------------- what the nominal fit calls identified
+
+@pytest.mark.parametrize("seed, fs, drive", [(4, 10000.0, "sine_1hz"), (5, 20000.0, "sine_2hz")])
+def test_identified_parameters_are_within_2_percent(tmp_path, seed, fs, drive):
+    """Null runs 4 and 5 of the benchmark: on a constant-amplitude slow sine the hysteresis rate
+    trades against gain_b (33 % / 2.9 % off); run 5's conditional standard error of gain_b (a held)
+    was below 0.5 %, so it was called identified; the marginal one lists it as not identified."""
+    stage = random_stage(np.random.default_rng(30_000 + seed))
+    run, truth = _run(tmp_path, stage, fs, drive, None, seed=900 + seed, current=bool(seed % 2))
+    res = diagnose(run)
+    want, got = truth_values(truth), fitted_values(res.nominal)
+    for k, v in want.items():
+        if k not in res.not_identified and k in got:
+            assert got[k] == pytest.approx(v, rel=0.02), (k, res.relative_std_error.get(k))
+    assert "gain_c" not in res.not_identified

@@ -34,6 +34,12 @@
    is already at the noise floor (analysis/noise.py, per record from the record and the nominal
    residual: variation between periods, else the band above the excitation; RMS over records),
    ``unexplained`` otherwise, with where the residual lives (residual.describe_residual).
+   ``unexplained`` too when two admissible effects are accepted with validation BICs within
+   BIC_MIN_GAIN (the record cannot tell them apart), or when a static function of the model's
+   displacement (fit_static_probe: a sensor or actuator nonlinearity, not in the library) explains
+   the residual better than every admissible effect.
+6. The start-up transient (validation.settle_samples: a start that rings the stage, which a model
+   started at rest with the drive, or the quasi-static one, does not contain) is in neither set.
 """
 
 from __future__ import annotations
