@@ -137,19 +137,27 @@ def synthetic_stages(args, tmp) -> list[str]:
 
 
 def synthetic_nulls(args, tmp) -> list[str]:
-    answers = {}
+    answers, worst, unidentified = {}, [], {}
     for seed in range(args.null_seeds):
         rng = np.random.default_rng(30_000 + seed)
         stage = random_stage(rng)
         fs, drive = RATES[seed % 3], DRIVES[seed % 4]
         cfg = stage_config(stage, fs=fs, drive=drive, current=bool(seed % 2), scale=0.5 if args.short else 1.0,
                            seed=900 + seed)
-        res, _ = _diagnose_cfg(cfg, tmp)
+        res, tr = _diagnose_cfg(cfg, tmp)
         answers[res.effect] = answers.get(res.effect, 0) + 1
-        print(f"null seed {seed} {fs:6.0f} Hz {drive:13s} f1 {stage['f1']:6.0f} Hz: {res.effect} ({res.model})", flush=True)
+        tv, fv = truth_values(tr), fitted_values(res.nominal)
+        errs = {p: abs(fv[p] / tv[p] - 1) for p in fv if p not in res.not_identified}
+        worst.append(max(errs.values()))
+        for p in res.not_identified:
+            unidentified[p] = unidentified.get(p, 0) + 1
+        print(f"null seed {seed} {fs:6.0f} Hz {drive:13s} f1 {stage['f1']:6.0f} Hz: {res.effect} ({res.model}); "
+              f"worst identified parameter {worst[-1] * 100:.3g} %", flush=True)
     return ["", f"Null runs of synthetic stages over {args.null_seeds} seeds: "
                 f"{', '.join(f'{k} {v}' for k, v in sorted(answers.items()))} "
-                f"(`none` in {answers.get('none', 0)}/{args.null_seeds})"]
+                f"(`none` in {answers.get('none', 0)}/{args.null_seeds}); worst relative error of the parameters "
+                f"the fit calls identified: median {np.median(worst) * 100:.3g} %, max {np.max(worst) * 100:.3g} %; "
+                f"not identified (count of runs): {unidentified or '-'}"]
 
 
 def fsm(tmp) -> list[str]:
