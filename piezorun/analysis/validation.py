@@ -71,6 +71,7 @@ def choose_block(t: np.ndarray, periods: list[float], *, min_block: int, max_blo
 
 SETTLE_MAX_SHARE = 0.1   # a start-up transient lies within this share of the record
 SETTLE_FACTOR = 2.0      # ... and exceeds this many times the median level above the excited band
+SETTLE_SPAN = 1 << 20    # samples looked at (long records: the start and what follows it, bounded memory)
 
 
 def settle_samples(x: np.ndarray, fs: float, band_top_hz: float) -> tuple[int, str]:
@@ -82,9 +83,11 @@ def settle_samples(x: np.ndarray, fs: float, band_top_hz: float) -> tuple[int, s
     ``band_top_hz`` [Hz], its RMS in windows of two periods of that cut-off. The transient is the
     initial stretch (within SETTLE_MAX_SHARE of the record) whose windows exceed both SETTLE_FACTOR x
     the record's median level and the largest window of the rest of the record (stationary content
-    such as the ringing at every corner of a triangle drive is not a start-up transient)."""
+    such as the ringing at every corner of a triangle drive is not a start-up transient). Long records:
+    the first SETTLE_SPAN samples stand for the record."""
     from scipy import signal
 
+    x = np.asarray(x[:SETTLE_SPAN], dtype=np.float64)
     n = len(x)
     f_c = 2.0 * band_top_hz
     if not (math.isfinite(f_c) and 0 < f_c < 0.4 * fs):
@@ -97,7 +100,7 @@ def settle_samples(x: np.ndarray, fs: float, band_top_hz: float) -> tuple[int, s
     sos = signal.butter(4, f_c, "highpass", fs=fs, output="sos")
     # an odd extension continues x's value and slope; ten windows of it let the filter's own start
     # transient (the response to the drive's slope, ~slope / (2 pi f_c)) die out before the record
-    h = signal.sosfiltfilt(sos, np.asarray(x, dtype=np.float64) - float(x[0]), padtype="odd",
+    h = signal.sosfiltfilt(sos, x - float(x[0]), padtype="odd",
                            padlen=min(n - 1, 10 * w))
     env = np.sqrt(np.mean(h[:n_win * w].reshape(n_win, w) ** 2, axis=1))
     thr = max(SETTLE_FACTOR * float(np.median(env)), float(env[head:].max()))
