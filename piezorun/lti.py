@@ -433,3 +433,31 @@ def lowpass(u: np.ndarray, h: float, tau: float) -> np.ndarray:
         y = e * y + (1.0 - e) * u[k - 1] + g1 * (u[k] - u[k - 1])
         out[k] = y
     return out
+
+
+@njit(cache=True)
+def lowpass_ranges(u: np.ndarray, h: float, tau: float, starts: np.ndarray, stops: np.ndarray,
+                   k0: int, y0: float) -> tuple[np.ndarray, int, float]:
+    """:func:`lowpass` of the whole of u (from rest on u[0]), kept only on the index ranges
+    [starts[j], stops[j]) (increasing, not overlapping): (their values concatenated, index k and
+    state y to resume from). Starts from state y0 at index k0 (0, u[0]: the record's start) so that
+    consecutive calls over a long record are linear in its length. No array of u's length is made."""
+    m = 0
+    for j in range(starts.shape[0]):
+        m += stops[j] - starts[j]
+    out = np.empty(m)
+    e = math.exp(-h / tau)
+    g1 = 1.0 - tau / h * (1.0 - e)
+    k, y, o = k0, y0, 0
+    for j in range(starts.shape[0]):
+        while k < starts[j]:
+            k += 1
+            y = e * y + (1.0 - e) * u[k - 1] + g1 * (u[k] - u[k - 1])
+        for i in range(starts[j], stops[j]):
+            while k < i:
+                k += 1
+                y = e * y + (1.0 - e) * u[k - 1] + g1 * (u[k] - u[k - 1])
+            out[o] = y
+            o += 1
+    return out, k, y
+

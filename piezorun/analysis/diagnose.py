@@ -86,6 +86,15 @@ OUTSIDE_MIN = 0.05        # share of an effect's term outside the nominal tangen
 UNDETERMINED_REL = 1.0    # relative standard error of an effect parameter: not determined
 
 
+# long records (issue 14 item 10): fitted on a bounded subset, scored on every sample
+LONG_SAMPLES = 400_000    # a record longer than this is fitted on a subset (shorter: whole, as always)
+FIT_SAMPLES = 1 << 18     # samples of a long record the fit sees (its segments, warm-ups included)
+SEGMENTS = 8              # segments spread evenly over a long record, the first at its start
+WARMUP_S = 0.5            # [s] at each later segment's start, in neither set: the start transient dies out
+EVAL_CHUNK = 1 << 19      # samples per chunk of the evaluation over the whole record
+CACHE_BYTES = 256e6       # long records: bound of the design cache
+
+
 @dataclass
 class Fit:
     effect: str
@@ -106,6 +115,13 @@ class Fit:
     notes: list[str] = field(default_factory=list)
 
 
+def _nbytes(v) -> int:
+    """Bytes held by a cached design entry (arrays, or tuples of them)."""
+    if isinstance(v, tuple):
+        return sum(_nbytes(e) for e in v)
+    return int(getattr(v, "nbytes", 0))
+
+
 def _concat_runs(runs: list[MeasuredRun]) -> MeasuredRun:
     """One record of several, time continued (for plots and recordings of a multi-record diagnosis)."""
     if len(runs) == 1:
@@ -120,12 +136,51 @@ def _concat_runs(runs: list[MeasuredRun]) -> MeasuredRun:
                        [w for r in runs for w in r.warnings])
 
 
+@dataclass
+class Subset:
+    """The samples of a long record the fit sees: segments [starts[j], stops[j]) of ``source``; the
+    first ``warmup[j]`` samples of each are seen by neither set (the mechanics start there at rest),
+    the identification / validation blocks of ``block`` samples are those of the whole record."""
+
+    source: MeasuredRun
+    starts: np.ndarray
+    stops: np.ndarray
+    warmup: np.ndarray
+    block: int
+
+    def index(self) -> np.ndarray:
+        """Indices into the source of the subset's samples."""
+        return np.concatenate([np.arange(a, b) for a, b in zip(self.starts, self.stops)])
+
+    def run(self) -> MeasuredRun:
+        """The subset as a record: its samples (copied) with their times in the whole record."""
+        s, k = self.source, self.index()
+        t = s.t[0] + s.T * k.astype(np.float64)
+        return MeasuredRun(s.path, t, s.u[k], s.x[k], None if s.i is None else s.i[k], list(s.warnings),
+                           sample_time=s.T, t_origin=s.t_origin, t_resolution=s.t_resolution)
+
+    def used(self) -> np.ndarray:
+        """Per subset sample: not in a warm-up."""
+        return np.concatenate([np.arange(b - a) >= w for a, b, w in zip(self.starts, self.stops, self.warmup)])
+
+
 class Problem:
-    """The data, the segmentation and the design matrices of every candidate model (one or more records)."""
+    """The data, the segmentation and the design matrices of every candidate model (one or more records).
+
+    ``subsets`` (one per record, or None for a record used whole): a record given as the samples of
+    a :class:`Subset` (``runs[k]`` is then ``subsets[k].run()``). Its recursions run over the
+    concatenated segments (the jumps between them die out in the warm-ups), each segment after the
+    first gets its own initial hysteretic charge (the h0 column from its start: exact for fixed a),
+    the offset, drift and pickup are the record's, and the creep's low-pass runs over the whole
+    source record."""
 
     def __init__(self, runs, *, fine: int = 4, block: float | None = None, look: FirstLook | None = None,
-                 quasi_static: bool = False):
+                 quasi_static: bool = False, subsets: list[Subset | None] | None = None,
+                 cache_bytes: float = math.inf):
         self.runs: list[MeasuredRun] = list(runs) if isinstance(runs, (list, tuple)) else [runs]
+        self.subsets: list[Subset | None] = list(subsets) if subsets is not None else [None] * len(self.runs)
+        self.cache_bytes = cache_bytes
+        self.lowpass_state: dict = {}
         self.run = _concat_runs(self.runs)
         self.fine = fine
         self.T = self.runs[0].T
@@ -135,9 +190,17 @@ class Problem:
         self.offsets = np.r_[0, np.cumsum(lens)]
         self.slices = [slice(int(a), int(b)) for a, b in zip(self.offsets[:-1], self.offsets[1:])]
         periods = look.drive_periods_s if look else []
-        ident, self.blocks = [], []
-        for r in self.runs:
+        ident, self.blocks, used = [], [], []
+        for r, sub in zip(self.runs, self.subsets):
             n = len(r.t)
+            if sub is not None:
+                # the whole record's blocks, seen through the segments; warm-ups in neither set
+                L = int(sub.block)
+                self.blocks.append(L)
+                u_ = sub.used()
+                used.append(u_)
+                ident.append(((sub.index() // L) % 2 == 0) & u_)
+                continue
             dur = r.t[-1] - r.t[0]
             b = block or min(0.25, dur / 20)
             L_max = max(int(round(b / r.T)), 50)
@@ -145,8 +208,11 @@ class Problem:
             L = choose_block(r.t, periods, min_block=L_min, max_block=L_max) if not block else L_max
             self.blocks.append(L)
             ident.append((np.arange(n) // L) % 2 == 0)
+            used.append(np.ones(n, bool))
         self.ident = np.concatenate(ident)
         self.valid = ~self.ident
+        if any(sub is not None for sub in self.subsets):
+            self.valid &= np.concatenate(used)
         self.phase_mismatch = max((phase_mismatch(r.t, m, periods) for r, m in
                                    zip(self.runs, np.split(self.ident, self.offsets[1:-1]))), default=0.0) \
             if periods else float("nan")
@@ -163,7 +229,11 @@ class Problem:
         for r, L in zip(self.runs, self.blocks):
             dur = r.t[-1] - r.t[0]
             spacing = max(L * r.T, slowest)
-            self.drift_degrees.append(int(min(48 // len(self.runs), max(4, round(dur / spacing)))))
+            d = int(min(48 // len(self.runs), max(4, round(dur / spacing))))
+            sub = self.subsets[len(self.drift_degrees)]
+            if sub is not None:      # every hat function's support holds a segment
+                d = min(d, max(len(sub.starts) - 1, 1))
+            self.drift_degrees.append(d)
         self.drift_degree = int(sum(self.drift_degrees))
         self._cache: dict = {}
         self._drift = None
@@ -192,10 +262,57 @@ class Problem:
         v = self._cache.pop(key, None)
         if v is None:
             v = make()
-            while len(self._cache) >= 16 * len(self.runs):
+            while self._cache and (len(self._cache) >= 16 * len(self.runs) or
+                                   _nbytes(v) + sum(map(_nbytes, self._cache.values())) > self.cache_bytes):
                 self._cache.pop(next(iter(self._cache)))
         self._cache[key] = v
         return v
+
+    def lowpass_u(self, rec: int, tau: float) -> np.ndarray:
+        """First-order low-pass (time constant tau [s]) of record ``rec``'s u at its samples; of a
+        subset: over the whole source record (a slow creep element sees all of it)."""
+        r, sub = self.runs[rec], self.subsets[rec]
+        if sub is None:
+            return lti.lowpass(r.u, r.T, tau)
+        k0, y0 = self.lowpass_state.get((rec, tau), (0, float(sub.source.u[0])))
+        if k0 > sub.starts[0]:
+            k0, y0 = 0, float(sub.source.u[0])
+        out, k, y = lti.lowpass_ranges(sub.source.u, sub.source.T, tau, np.asarray(sub.starts, np.int64),
+                                       np.asarray(sub.stops, np.int64), k0, y0)
+        self.lowpass_state[(rec, tau)] = (k, y)
+        return out
+
+    def segment_h0(self, rec: int, a: float, a0bar: float, a1: float, drive: Drive) -> np.ndarray:
+        """(n_rec, segments - 1) columns W h0_j of a subset record: the decay exp(-a sum|du|) of the
+        hysteretic charge of segment j >= 1 from its start, through the mechanics (zero elsewhere)."""
+        sub = self.subsets[rec]
+        n = len(self.runs[rec].t)
+        lens = np.asarray(sub.stops) - np.asarray(sub.starts)
+        offs = np.r_[0, np.cumsum(lens)]
+
+        def make():
+            _, V = self._cached(("drive", rec, drive), lambda: drive_path(self.runs[rec].u, self.runs[rec].T,
+                                                                          self.fine, drive))
+            h = self.runs[rec].T / self.fine
+            out = np.zeros((n, len(lens) - 1))
+            for j in range(1, len(lens)):
+                f0, f1 = offs[j] * self.fine, (offs[j + 1] - 1) * self.fine + 1
+                col = np.exp(-a * (V[f0:f1] - V[f0]))
+                if self.quasi_static:
+                    out[offs[j]:offs[j + 1], j - 1] = lti.lowpass(col, h, a1)[::self.fine]
+                else:
+                    out[offs[j]:offs[j + 1], j - 1] = mechanics(col[:, None], h, a0bar, a1, self.fine)[:, 0]
+            return out
+        return self._cached(("segh0", rec, a, a0bar, a1, drive), make)
+
+    def _drift_block(self, rec: int, d: int):
+        r, sub = self.runs[rec], self.subsets[rec]
+        if sub is None:
+            return bases.drift_basis(r.t, d)
+        # the hat functions of the whole source record, at the subset's times
+        s = sub.source
+        t_end = s.t[0] + s.T * (len(s.u) - 1)
+        return bases.drift_basis(np.r_[s.t[0], r.t, t_end], d)[1:-1]
 
     def charge(self, a: float, drive: Drive = Drive(), rec: int = 0) -> np.ndarray:
         """Fine-grid charge columns [u_act, h1, h0] of record ``rec`` (analysis/model.py), cached."""
@@ -227,12 +344,18 @@ class Problem:
             drive = Drive(int(extra["delay"]), 1.0 / (2 * math.pi * float(np.exp(nl[k0]))))
         R = len(self.runs)
         shared, own = [], []
+        own_names_rec = []
         for rec, r in enumerate(self.runs):
             X = self._stage(rec, a, a0bar, a1, drive)
             sh = [X[:, :2]]
             ow = [X[:, 2:3], np.ones((len(r.t), 1))]
+            seg_names = []
+            if self.subsets[rec] is not None and len(self.subsets[rec].starts) > 1:
+                H = self.segment_h0(rec, a, a0bar, a1, drive)
+                ow.insert(1, H)
+                seg_names = [f"b0bar*qh0@{j}" for j in range(1, H.shape[1] + 1)]
             if effect == "creep":
-                sh.append(np.stack([lti.lowpass(r.u, r.T, float(np.exp(lt))) for lt in nl[k0:k0 + 2]], axis=1))
+                sh.append(np.stack([self.lowpass_u(rec, float(np.exp(lt))) for lt in nl[k0:k0 + 2]], axis=1))
             elif effect == "second_resonance":
                 f2, z2 = float(np.exp(nl[k0])), float(np.exp(nl[k0 + 1]))
                 C = self.charge(a, Drive(), rec)
@@ -243,6 +366,7 @@ class Problem:
                 ow.append(bases.periodic_basis(r.t, float(nl[k0]), 3))
             shared.append(np.concatenate(sh, axis=1))
             own.append(np.concatenate(ow, axis=1))
+            own_names_rec.append(seg_names)
         names = ["b0bar*c", "b0bar*b"]
         if effect == "creep":
             names += ["creep_gain_1", "creep_gain_2"]
@@ -253,18 +377,20 @@ class Problem:
             own_names += [f"pickup_{'sin' if j % 2 == 0 else 'cos'}{j // 2 + 1}" for j in range(6)]
         if R == 1:
             X = np.concatenate([shared[0], own[0]], axis=1)
-            names = names + own_names
+            names = names + own_names[:1] + own_names_rec[0] + own_names[1:]
         else:
-            k_own = own[0].shape[1]
-            O = np.zeros((len(self.x), k_own * R))
+            widths = [o.shape[1] for o in own]
+            O = np.zeros((len(self.x), sum(widths)))
+            cols = np.r_[0, np.cumsum(widths)]
             for rec, (sl, o) in enumerate(zip(self.slices, own)):
-                O[sl, rec * k_own:(rec + 1) * k_own] = o
+                O[sl, cols[rec]:cols[rec + 1]] = o
             X = np.concatenate([np.concatenate(shared, axis=0), O], axis=1)
-            names = names + [f"{n}#{rec}" for rec in range(R) for n in own_names]
+            names = names + [f"{n}#{rec}" for rec in range(R)
+                             for n in own_names[:1] + own_names_rec[rec] + own_names[1:]]
         sparse_block = None
         if effect == "drift":
             if self._drift is None:
-                self._drift = sparse_block_diag([bases.drift_basis(r.t, d) for r, d in zip(self.runs, self.drift_degrees)],
+                self._drift = sparse_block_diag([self._drift_block(rec, d) for rec, d in enumerate(self.drift_degrees)],
                                                 format="csr")
             sparse_block = self._drift
             names += [f"drift_knot{d}" for d in range(1, self.drift_degree + 1)]
@@ -760,6 +886,110 @@ def _model_choice(look: FirstLook, fs: float) -> tuple[bool, str]:
     return False, f"mechanics identified: {look.reason}"
 
 
+def long_subset(run: MeasuredRun, fs: float) -> Subset:
+    """The segments a long record is fitted on: SEGMENTS of FIT_SAMPLES / SEGMENTS samples, evenly
+    spread from its start to its end; all but the first begin with WARMUP_S seen by neither set.
+    The block length is set later (:func:`_long_block`)."""
+    n = len(run.u)
+    Ls = FIT_SAMPLES // SEGMENTS
+    starts = np.round(np.linspace(0, n - Ls, SEGMENTS)).astype(np.int64)
+    W = min(int(round(WARMUP_S * fs)), Ls // 4)
+    warm = np.r_[0, np.full(SEGMENTS - 1, W)].astype(np.int64)
+    return Subset(run, starts, starts + Ls, warm, 0)
+
+
+def _segment_runs(sub: Subset) -> list[MeasuredRun]:
+    """Each segment's part after its warm-up as a record (views of the source)."""
+    s = sub.source
+    out = []
+    for a, b, w in zip(sub.starts, sub.stops, sub.warmup):
+        a = int(a + w)
+        out.append(MeasuredRun(s.path, s.t[0] + s.T * np.arange(a, b, dtype=np.float64), s.u[a:b], s.x[a:b],
+                               None if s.i is None else s.i[a:b], [], sample_time=s.T))
+    return out
+
+
+def _long_block(run: MeasuredRun, periods: list[float]) -> int:
+    """The identification / validation block length of a long record: the rule of a whole record
+    (blocks of at most 0.25 s, incommensurate with the drive), chosen on its first LONG_SAMPLES."""
+    m = min(len(run.u), LONG_SAMPLES)
+    t = run.t[0] + run.T * np.arange(m, dtype=np.float64)
+    L_max = max(int(round(0.25 / run.T)), 50)
+    return choose_block(t, periods, min_block=max(50, L_max // 8), max_block=L_max)
+
+
+def _own_key(pb: Problem, name: str, rec: int) -> str:
+    return name if len(pb.runs) == 1 else f"{name}#{rec}"
+
+
+def whole_record(pb: Problem, f: Fit, keep: bool = False) -> tuple[list[tuple[float, int]], list[np.ndarray | None]]:
+    """Validation (RSS [m^2], samples) of fit ``f`` on every sample of each record, and (``keep``)
+    its model over each whole record [m] (float32: a long record's model at 1e-7 relative).
+
+    A record fitted whole: from the fit. A subset record: the fitted model run over the whole
+    record in chunks of EVAL_CHUNK samples, each after a warm-up of the previous chunk's last
+    samples (unscored), with every fitted parameter held except the chunk's initial hysteretic
+    charge, fitted on the chunk's identification samples (one number per chunk; the validation
+    samples stay out of it). The creep's low-pass continues from chunk to chunk."""
+    scores, models = [], []
+    for rec, (r, sub, sl) in enumerate(zip(pb.runs, pb.subsets, pb.slices)):
+        if sub is None:
+            res = (f.model - pb.x)[sl][pb.valid[sl]]
+            scores.append((float(np.sum(res ** 2)), len(res)))
+            models.append(np.asarray(f.model[sl], dtype=np.float32) if keep else None)
+            continue
+        src = sub.source
+        n = len(src.u)
+        W = int(max(sub.warmup))
+        out = np.empty(n, np.float32) if keep else None
+        rss, nv, state = 0.0, 0, {}
+        knot0 = int(sum(pb.drift_degrees[:rec]))
+        for s0 in range(0, n, EVAL_CHUNK):
+            e0 = min(n, s0 + EVAL_CHUNK)
+            w0 = max(0, s0 - W)
+            ch = Subset(src, np.array([w0], np.int64), np.array([e0], np.int64), np.array([s0 - w0], np.int64),
+                        sub.block)
+            cp = Problem([ch.run()], fine=pb.fine, quasi_static=pb.quasi_static, subsets=[ch],
+                         cache_bytes=pb.cache_bytes)
+            cp.lowpass_state = state
+            cp.drift_degrees, cp.drift_degree = [pb.drift_degrees[rec]], pb.drift_degrees[rec]
+            X, S, names = cp.columns(f.effect, f.nl, f.extra)
+            coef = np.zeros(len(names))
+            for j, nm in enumerate(names):
+                if nm.startswith("drift_knot"):
+                    coef[j] = f.coef[f"drift_knot{int(nm[10:]) + knot0}"]
+                elif nm in ("b0bar*c", "b0bar*b") or nm.startswith(("creep_gain", "mode2_")):
+                    coef[j] = f.coef[nm]
+                elif nm != "b0bar*qh0" or s0 == 0:
+                    coef[j] = f.coef[_own_key(pb, nm, rec)]
+            k = X.shape[1]
+            model = X @ coef[:k]
+            if S is not None:
+                model += S @ coef[k:]
+            if s0 > 0:      # the chunk's initial hysteretic charge, on its identification samples
+                hq = X[:, names.index("b0bar*qh0")]
+                m_id = cp.ident
+                den = float(np.dot(hq[m_id], hq[m_id]))
+                if den > 0:
+                    model += hq * (float(np.dot(hq[m_id], (cp.x - model)[m_id])) / den)
+            keep_rows = slice(s0 - w0, None)
+            res = (model - cp.x)[cp.valid]
+            rss += float(np.sum(res ** 2))
+            nv += len(res)
+            if keep:
+                out[s0:e0] = model[keep_rows]
+        scores.append((rss, nv))
+        models.append(out)
+    return scores, models
+
+
+def _rescore(pb: Problem, f: Fit, scores: list[tuple[float, int]]) -> None:
+    """Validation RSS, RMS, sample count and BIC of ``f`` over every sample of the records."""
+    rss, n = sum(s for s, _ in scores), sum(m for _, m in scores)
+    f.rss_val, f.n_val, f.rms_val = rss, n, math.sqrt(rss / n)
+    f.bic = n * math.log(max(rss, 1e-300) / n) + f.k_added * math.log(n)
+
+
 def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None,
              progress: Callable[[int, int, str], None] | None = None) -> Diagnosis:
     """Diagnose one or several records of one unit: one set of unit parameters (per-record sensor
@@ -774,11 +1004,23 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
     for r in runs[1:]:
         if abs(1.0 / r.T - fs) > 1e-6 * fs:
             raise MeasuredError(f"{r.path}: sample rate {1 / r.T:.6g} Hz differs from {fs:.6g} Hz of {runs[0].path}")
-    u_all = np.concatenate([r.u for r in runs])
-    x_all = np.concatenate([r.x for r in runs])
-    look = first_look(u_all, x_all, fs) if len(runs) == 1 else _joint_look(runs, fs)
+    # a long record: fitted on segments spread over it (first look, fits, noise floor, degeneracy
+    # tests, residual description), scored on all of its samples (validation, BIC, decision)
+    subsets = [long_subset(r, fs) if len(r.u) > LONG_SAMPLES else None for r in runs]
+    long = any(sub is not None for sub in subsets)
+    if not long:
+        u_all = np.concatenate([r.u for r in runs])
+        x_all = np.concatenate([r.x for r in runs])
+        look = first_look(u_all, x_all, fs) if len(runs) == 1 else _joint_look(runs, fs)
+        del u_all, x_all
+    else:
+        look = _joint_look([p for r, sub in zip(runs, subsets) for p in (_segment_runs(sub) if sub else [r])], fs)
+        for r, sub in zip(runs, subsets):
+            if sub is not None:
+                sub.block = _long_block(r, look.drive_periods_s)
     qs, model_reason = _model_choice(look, fs)
-    pb = Problem(list(runs), fine=fine, look=look, quasi_static=qs)
+    pb = Problem([sub.run() if sub else r for r, sub in zip(runs, subsets)], fine=fine, look=look, quasi_static=qs,
+                 subsets=subsets, cache_bytes=CACHE_BYTES if long else math.inf)
     nominal = fit_nominal(pb)
     if progress:
         progress(1, 3, "nominal fit")
@@ -790,15 +1032,32 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
             model_reason = f"{model_reason}; {why}"
     r_before = (nominal.model - pb.x)
     # per record, by the estimator the excitation cannot inflate (analysis/noise.py); RMS over records
-    ests = [noise_floor(r.x, r.u, 1.0 / r.T, residual=r_before[sl]) for r, sl in zip(pb.runs, pb.slices)]
+    # (a long record: over its segments, each after its warm-up)
+    parts = []
+    for r, sl, sub in zip(pb.runs, pb.slices, pb.subsets):
+        if sub is None:
+            parts.append((r.path, r.x, r.u, r_before[sl]))
+            continue
+        rb, o = r_before[sl], 0
+        for a, b, w in zip(sub.starts, sub.stops, sub.warmup):
+            o0, o = o + int(w), o + int(b - a)
+            parts.append((f"{r.path} [{int(a + w)}:{int(b)}]", r.x[o0:o], r.u[o0:o], rb[o0:o]))
+    ests = [noise_floor(x_, u_, fs, residual=rb_) for _, x_, u_, rb_ in parts]
     noise = float(np.sqrt(np.mean([e.sigma ** 2 for e in ests])))
     methods = sorted({e.method for e in ests})
     noise_method = methods[0] if len(methods) == 1 else "+".join(methods)
     noise_detail = ests[0].detail if len(ests) == 1 else "; ".join(
-        f"{r.path}: {e.method}, {e.sigma * NM:.4g} nm: {e.detail}" for r, e in zip(pb.runs, ests))
+        f"{p}: {e.method}, {e.sigma * NM:.4g} nm: {e.detail}" for (p, *_), e in zip(parts, ests))
     cands = fit_candidates(pb, nominal)
     if progress:
         progress(2, 3, "candidate effects")
+    whole = {}
+    if long:   # every candidate's validation on all samples; its fit on the subset stays for the tests below
+        whole[NOMINAL] = whole_record(pb, nominal, keep=True)
+        _rescore(pb, nominal, whole[NOMINAL][0])
+        for c in cands:
+            whole[c.effect] = whole_record(pb, c)
+            _rescore(pb, c, whole[c.effect][0])
     gains = {c.effect: nominal.bic - c.bic for c in cands}
     basis = pb.tangent(nominal)
     r_nom_cancel, _, _ = _cancellation(pb, nominal)
@@ -832,7 +1091,12 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
                   "no effect of the library explains it")
     rv_before = r_before[pb.valid]
     rv_after = (chosen.model - pb.x)[pb.valid]
-    cur = current_fit(runs[0], chosen.params["a"], fine)
+    cur_run = runs[0]
+    if subsets[0] is not None:   # the first segment: contiguous from the record's start
+        m = int(subsets[0].stops[0])
+        cur_run = MeasuredRun(runs[0].path, runs[0].t[:m], runs[0].u[:m], runs[0].x[:m],
+                              None if runs[0].i is None else runs[0].i[:m], sample_time=runs[0].T)
+    cur = current_fit(cur_run, chosen.params["a"], fine)
     hyst = {"identified_from": "current and displacement" if cur else "displacement alone (no current column)"}
     if cur:
         hyst.update(cur)
@@ -850,7 +1114,13 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
         rel_se["lag"] = math.hypot(se.get("zeta", math.inf), se.get("resonance_hz", math.inf))
     not_id = _not_identified(pb, rel_se, at_bound, model_reason)
     records = []
-    for r, sl in zip(runs, pb.slices):
+    if long:
+        if chosen is not nominal:
+            whole[chosen.effect] = whole_record(pb, chosen, keep=True)
+        for r, (b0, n0), (b1, _) in zip(runs, whole[NOMINAL][0], whole[chosen.effect][0]):
+            records.append(RecordResidual(file=str(r.path), samples=len(r.u), sample_rate_hz=1.0 / r.T,
+                                          residual_rms_before=math.sqrt(b0 / n0), residual_rms_after=math.sqrt(b1 / n0)))
+    for r, sl in zip(runs, pb.slices) if not long else ():
         v = pb.valid[sl]
         records.append(RecordResidual(
             file=str(r.path), samples=len(r.t), sample_rate_hz=1.0 / r.T,
@@ -858,6 +1128,27 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
             residual_rms_after=float(np.sqrt(np.mean((chosen.model - pb.x)[sl][v] ** 2)))))
     stage_chosen = stage_model(pb, chosen)
     description = (rs.describe_residual(r_before, pb.run.u, pb.run.t, fs, x=pb.x) if effect == "unexplained" else {})
+    segments = {"identification_samples": int(pb.ident.sum()), "validation_samples": int(pb.valid.sum()),
+                "block_samples": pb.blocks, "phase_mismatch": pb.phase_mismatch}
+    fits = {"nominal": nominal, "chosen": chosen, "problem": pb, "candidates": cands}
+    if long:
+        n_all, n_val = sum(len(r.u) for r in runs), sum(n for _, n in whole[NOMINAL][0])
+        segments.update(identification_samples=n_all - n_val, validation_samples=n_val, fit_subset={
+            "rule": (f"records over {LONG_SAMPLES} samples are fitted on {SEGMENTS} segments of "
+                     f"{FIT_SAMPLES // SEGMENTS} samples spread from start to end (warm-up {WARMUP_S:g} s at each "
+                     f"later segment's start, in neither set; creep over the whole record); every candidate "
+                     f"is scored on all samples, in chunks of {EVAL_CHUNK} with the chunk's initial hysteretic "
+                     "charge refitted on its identification samples"),
+            "identification_samples": int(pb.ident.sum()), "validation_samples": int(pb.valid.sum()),
+            "segments": [[[int(a), int(b), int(w)] for a, b, w in zip(sub.starts, sub.stops, sub.warmup)]
+                         if sub else None for sub in pb.subsets]})
+        # the plots and the recording show the whole record(s)
+        whole_run = runs[0] if len(runs) == 1 else _concat_runs(list(runs))
+        valid = np.concatenate([np.resize(np.r_[np.zeros(L, bool), np.ones(L, bool)], len(r.u)) if sub else pb.valid[sl]
+                                for r, sub, L, sl in zip(runs, pb.subsets, pb.blocks, pb.slices)])
+        cat = lambda ms: ms[0] if len(ms) == 1 else np.concatenate(ms)  # noqa: E731
+        fits.update(record=whole_run, valid=valid, model_before=cat(whole[NOMINAL][1]),
+                    model_after=cat(whole[chosen.effect if chosen is not nominal else NOMINAL][1]))
     if progress:
         progress(3, 3, "validation")
     return Diagnosis(
@@ -876,11 +1167,8 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
         first_look={"method": look.method, "static_gain": look.static_gain, "resonance_hz": look.resonance_hz,
                     "zeta": look.zeta, "peaks_hz": look.peaks_hz, "band_hz": list(look.band_hz),
                     "drive_periods_s": look.drive_periods_s, "reason": look.reason},
-        hysteresis=hyst, samples=len(pb.x), sample_rate_hz=fs,
-        segments={"identification_samples": int(pb.ident.sum()), "validation_samples": int(pb.valid.sum()),
-                  "block_samples": pb.blocks, "phase_mismatch": pb.phase_mismatch},
-        records=records, warnings=list(pb.run.warnings),
-        fits={"nominal": nominal, "chosen": chosen, "problem": pb, "candidates": cands},
+        hysteresis=hyst, samples=len(pb.x) if not long else sum(len(r.u) for r in runs), sample_rate_hz=fs,
+        segments=segments, records=records, warnings=list(pb.run.warnings), fits=fits,
     )
 
 

@@ -20,12 +20,59 @@ import numpy as np
 
 from ..io.records import RecordColumns, RecordFileError, is_mcap, read_csv_columns, read_mcap_columns, write_csv
 
-__all__ = ["MeasuredError", "MeasuredRun", "read_run", "write_csv", "MIN_SAMPLES", "MIN_RATE_HZ"]
+__all__ = ["MeasuredError", "MeasuredRun", "UniformTime", "read_run", "write_csv", "MIN_SAMPLES", "MIN_RATE_HZ"]
 
 MIN_SAMPLES = 500
 MIN_RATE_HZ = 50.0
 JITTER = 1e-3            # clock jitter accepted besides the printed resolution [fraction of T]
 _BLOCK = 1 << 20         # samples per block of the regression (bounded temporaries on long records)
+
+
+LAZY_TIME_SAMPLES = 400_000   # longer records keep no time column: t is the uniform grid, computed on access
+
+
+class UniformTime(np.lib.mixins.NDArrayOperatorsMixin):
+    """The uniform time grid t_k = t0 + T k [s] of a long record, without an array of its length:
+    indexing gives the values (t[k], t[a:b], t[mask]); numpy operations see the full grid (made then)."""
+
+    def __init__(self, t0: float, step: float, n: int):
+        self.t0, self.step, self.n = float(t0), float(step), int(n)
+
+    def __len__(self) -> int:
+        return self.n
+
+    @property
+    def shape(self) -> tuple[int]:
+        return (self.n,)
+
+    ndim = 1
+    dtype = np.dtype(np.float64)
+
+    @property
+    def size(self) -> int:
+        return self.n
+
+    def __getitem__(self, key):
+        if isinstance(key, (int, np.integer)):
+            k = int(key) + (self.n if key < 0 else 0)
+            if not 0 <= k < self.n:
+                raise IndexError(f"index {key} out of range for {self.n} samples")
+            return self.t0 + self.step * np.float64(k)
+        if isinstance(key, slice):
+            k = np.arange(*key.indices(self.n), dtype=np.float64)
+        else:
+            k = np.arange(self.n, dtype=np.float64)[key] if np.asarray(key).dtype == bool else \
+                np.asarray(key, dtype=np.int64).astype(np.float64)
+            k = np.where(k < 0, k + self.n, k)
+        return self.t0 + self.step * k
+
+    def __array__(self, dtype=None, copy=None):
+        t = self.t0 + self.step * np.arange(self.n, dtype=np.float64)
+        return t if dtype is None else t.astype(dtype)
+
+    def __array_ufunc__(self, ufunc, method, *inputs, **kwargs):
+        inputs = tuple(np.asarray(v) if isinstance(v, UniformTime) else v for v in inputs)
+        return getattr(ufunc, method)(*inputs, **kwargs)
 
 
 class MeasuredError(ValueError):
@@ -34,7 +81,8 @@ class MeasuredError(ValueError):
 
 @dataclass
 class MeasuredRun:
-    """A uniformly sampled record. t [s] (uniform grid), u [V], x [m], i [A] or None.
+    """A uniformly sampled record. t [s] (uniform grid; of a long record a :class:`UniformTime`),
+    u [V], x [m], i [A] or None.
 
     ``sample_time`` [s] is the step fitted to every timestamp; ``t_origin`` [s] what was subtracted
     from the file's timestamps (an absolute clock), ``row(k)`` the file line / message of sample k.
@@ -177,6 +225,8 @@ def from_columns(cols: RecordColumns) -> MeasuredRun:
     umax = _absmax(cols.u)
     if 0 < umax < 1e-3:
         warn.append("voltage never exceeds 1 mV: is u in volts (actuator voltage, DAC output times amplifier gain)?")
+    if n > LAZY_TIME_SAMPLES:   # the grid replaces the column (one float64 copy of the record less)
+        t = UniformTime(t[0], T, n)
     run = MeasuredRun(path, t, cols.u, cols.x, cols.i, warn, sample_time=T, t_origin=cols.t_origin,
                       t_resolution=cols.t_resolution, source=cols)
     # the source keeps its row numbers only: a column the checks drop is then freed

@@ -47,6 +47,10 @@ def arrays_of(result: dict) -> DiagnosisArrays:
     """The arrays of a diagnosis result (its private ``_fits``: problem, nominal and chosen fits)."""
     f = result["_fits"]
     pb, nom, ch = f["problem"], f["nominal"], f["chosen"]
+    if "record" in f:   # a long record: fitted on a subset, evaluated on all of it
+        run = f["record"]
+        return DiagnosisArrays(run.t, run.u, run.x, f["model_before"], f["model_after"], f["valid"], ch.effect,
+                               1.0 / run.T, str(run.path))
     run = pb.run
     valid = getattr(pb, "valid", None)
     if valid is None:
