@@ -16,11 +16,14 @@
    data's own frequency-response peak, and the noise estimator used (the periods).
 4. --long SECONDS (issue 14 item 10): diagnose at 10 kHz on records of SECONDS / 4^k, k = steps-1 .. 0
    (each in its own process): wall time and peak resident memory (ru_maxrss) of ``diagnose`` per length,
-   to show time linear in the length and bounded memory. The record: whole periods of a simulated
-   5 Hz triangle run (the shipped unit, no effect) repeated to the length, with fresh white sensor
-   noise of the run's own level on each copy (simulating 36 M samples of the chain would take longer
-   than the diagnosis). 3600 s = 36 M samples; if that is too long for a machine, run a shorter
-   SECONDS and extrapolate from the measured slope (say so).
+   to show time linear in the length and bounded memory: per length the time per sample, the
+   ratio (time ratio / length ratio, 1 when linear) and the marginal time per added sample against
+   the previous length. The record (tests/synthetic_stages.long_record): whole periods of a
+   simulated 5 Hz triangle run (a stage like the paper's, no effect) repeated to the length, with
+   fresh white sensor noise of the run's own level on each copy (simulating 36 M samples of the
+   chain would take longer than the diagnosis). 3600 s = 36 M samples; if that is too long for a
+   machine, run a shorter SECONDS and extrapolate from the marginal time (say so). Children run
+   with one BLAS thread.
 """
 
 from __future__ import annotations
@@ -41,7 +44,9 @@ from piezorun import config  # noqa: E402
 from piezorun.analysis.diagnose import diagnose  # noqa: E402
 from piezorun.analysis.measured import read_run, write_csv  # noqa: E402
 from piezorun.experiments.simulate import random_effect, simulate_run, with_effect  # noqa: E402
-from tests.synthetic_stages import DRIVES, RATES, fitted_values, random_stage, stage_config, truth_values  # noqa: E402
+from tests.synthetic_stages import (  # noqa: E402
+    DRIVES, RATES, fitted_values, long_record, random_stage, stage_config, truth_values,
+)
 
 TRUTHS = ["none", "creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance", "sensor_quadratic"]
 ANSWERS = ["none", "creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance", "unexplained"]
@@ -182,33 +187,11 @@ def fsm(tmp) -> list[str]:
 LONG_FS = 10000.0
 
 
-def _long_record(seconds: float):
-    """A MeasuredRun of ``seconds`` at LONG_FS: whole 5 Hz periods of a simulated run, repeated, with
-    fresh white noise of the run's own noise level on every copy."""
-    from piezorun.analysis.measured import MeasuredRun
-    from piezorun.analysis.noise import noise_floor
-
-    stage = {"f1": 1500.0, "zeta": 0.03, "gain": 1.0, "duhem": [1.0, 1.0, 1.0]}
-    cfg = stage_config(stage, fs=LONG_FS, drive="triangle_5hz", current=False, scale=0.5, seed=7)
-    cols, _ = simulate_run(cfg)
-    P = int(LONG_FS / 5.0)
-    M = len(cols["u"]) // P
-    u0, x0 = cols["u"][P:M * P], cols["x"][P:M * P]         # the first period (start) left out
-    sigma = noise_floor(x0, u0, LONG_FS).sigma
-    n = int(seconds * LONG_FS)
-    reps = -(-n // len(u0))
-    rng = np.random.default_rng(1)
-    u = np.tile(u0, reps)[:n]
-    x = np.tile(x0, reps)[:n]
-    x += sigma * rng.standard_normal(n)
-    return MeasuredRun(Path(f"long_{seconds:g}s"), np.arange(n) / LONG_FS, u, x, None, sample_time=1 / LONG_FS)
-
-
 def _long_one(seconds: float) -> None:
     """Child process: build the record, then time diagnose and report peak RSS before/after [bytes]."""
     import resource
 
-    run = _long_record(seconds)
+    run = long_record(seconds, LONG_FS)
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     t0 = time.perf_counter()
     res = diagnose(run)
@@ -220,20 +203,32 @@ def _long_one(seconds: float) -> None:
 def long_records(seconds: float, steps: int) -> list[str]:
     import subprocess
 
+    # one BLAS thread per process: on a shared 2-core machine threaded BLAS makes the many small
+    # matrix operations of the fit (expm of 2x2 blocks, Gram matrices) up to 200x slower
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     lines = ["", f"### Long records at {LONG_FS:g} Hz (time and peak memory of diagnose against length)", "",
-             "| samples | diagnose wall [s] | ns / sample | peak RSS [GB] (record built: [GB]) | effect |",
-             "|---|---|---|---|---|"]
+             "| samples | diagnose wall [s] | us / sample | time ratio / length ratio | marginal us / sample "
+             "| peak RSS [GB] (record built: [GB]) | effect |",
+             "|---|---|---|---|---|---|---|"]
+    prev = None
     for k in range(steps - 1, -1, -1):
         sec = seconds / 4**k
-        out = subprocess.run([sys.executable, __file__, "--long-one", str(sec)], capture_output=True, text=True)
+        out = subprocess.run([sys.executable, __file__, "--long-one", str(sec)], capture_output=True, text=True,
+                             env=env)
         got = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT")]
         if not got:
-            lines.append(f"| {int(sec * LONG_FS)} | failed: {out.stderr.strip().splitlines()[-1:]} | | | |")
+            lines.append(f"| {int(sec * LONG_FS)} | failed: {out.stderr.strip().splitlines()[-1:]} | | | | | |")
             break
         _, n, dt, before, peak, eff = got[0].split()
-        lines.append(f"| {n} | {float(dt):.1f} | {1e9 * float(dt) / int(n):.0f} | {int(peak) / 1e9:.2f} "
+        n, dt = int(n), float(dt)
+        ratio = slope = "-"
+        if prev:
+            ratio = f"{(dt / prev[1]) / (n / prev[0]):.2f}"
+            slope = f"{1e6 * (dt - prev[1]) / (n - prev[0]):.1f}"
+        lines.append(f"| {n} | {dt:.1f} | {1e6 * dt / n:.1f} | {ratio} | {slope} | {int(peak) / 1e9:.2f} "
                      f"({int(before) / 1e9:.2f}) | {eff} |")
         print(lines[-1], flush=True)
+        prev = (n, dt)
     return lines
 
 

@@ -93,3 +93,31 @@ def fitted_values(stage) -> dict[str, float]:
     if stage.a0bar is not None:
         out.update(resonance_hz=stage.resonance_hz, zeta=stage.zeta)
     return out
+
+
+def long_record(seconds: float, fs: float = 10000.0):
+    """A MeasuredRun of ``seconds`` at ``fs`` built cheaply: whole periods of a simulated 5 Hz
+    triangle run (a stage like the paper's, no effect; its first period, the start, left out)
+    repeated to the length, with fresh white sensor noise of the run's own level on every copy;
+    a long one without a time column (the uniform grid, as read_run gives it)."""
+    from piezorun.analysis.measured import LAZY_TIME_SAMPLES, MeasuredRun, UniformTime
+    from piezorun.analysis.noise import noise_floor
+    from piezorun.experiments.simulate import simulate_run
+
+    stage = {"f1": 1500.0, "zeta": 0.03, "gain": 1.0, "duhem": [1.0, 1.0, 1.0]}
+    cols, _ = simulate_run(stage_config(stage, fs=fs, drive="triangle_5hz", current=False, scale=0.5, seed=7))
+    P = int(round(fs / 5.0))
+    M = len(cols["u"]) // P
+    u0, x0 = cols["u"][P:M * P], cols["x"][P:M * P]
+    sigma = noise_floor(x0, u0, fs).sigma
+    n = int(seconds * fs)
+    reps = -(-n // len(u0))
+    rng = np.random.default_rng(1)
+    u = np.tile(u0, reps)[:n]
+    x = np.tile(x0, reps)[:n]
+    for s in range(0, n, 1 << 20):      # in blocks: no noise array of the record's length
+        e = min(n, s + (1 << 20))
+        x[s:e] += sigma * rng.standard_normal(e - s)
+    t = UniformTime(0.0, 1 / fs, n) if n > LAZY_TIME_SAMPLES else np.arange(n) / fs
+    return MeasuredRun(Path(f"long_{seconds:g}s"), t, u, x, None, sample_time=1 / fs)
+

@@ -34,6 +34,20 @@
    is already at the noise floor (analysis/noise.py, per record from the record and the nominal
    residual: variation between periods, else the band above the excitation; RMS over records),
    ``unexplained`` otherwise, with where the residual lives (residual.describe_residual).
+6. Long records (more than LONG_SAMPLES samples; shorter ones are fitted whole, as above): the
+   first look, the fits (2, 4), the noise floor, the degeneracy tests and the residual's
+   description use SEGMENTS segments of FIT_SAMPLES / SEGMENTS samples spread evenly from the
+   record's start to its end (:func:`long_subset`). Each later segment starts with WARMUP_S in
+   neither set (the mechanics, a second mode and the amplifier forget the jump there) and has its
+   own initial hysteretic charge (exact for a fixed a); offset, drift knots and pickup are the
+   record's, and the creep's low-pass runs over the whole record, so slow effects are seen over
+   its whole length. The identification / validation blocks are the whole record's (chosen on its
+   first LONG_SAMPLES). Then every candidate and the nominal model are run over ALL samples in
+   chunks of EVAL_CHUNK with every fitted parameter held (:func:`whole_record`: each chunk after
+   a warm-up over the previous one's last samples, the low-pass and hysteretic states carried
+   over); the validation RSS, BIC and the decision (5) come from all
+   samples. Time is linear in the length beyond the fixed cost of the fits; memory holds u, x
+   and the nominal and chosen models (float32) of the record, plus bounded work.
 """
 
 from __future__ import annotations
@@ -88,7 +102,7 @@ UNDETERMINED_REL = 1.0    # relative standard error of an effect parameter: not 
 
 # long records (issue 14 item 10): fitted on a bounded subset, scored on every sample
 LONG_SAMPLES = 400_000    # a record longer than this is fitted on a subset (shorter: whole, as always)
-FIT_SAMPLES = 1 << 18     # samples of a long record the fit sees (its segments, warm-ups included)
+FIT_SAMPLES = 1 << 17     # samples of a long record the fit sees (its segments, warm-ups included)
 SEGMENTS = 8              # segments spread evenly over a long record, the first at its start
 WARMUP_S = 0.5            # [s] at each later segment's start, in neither set: the start transient dies out
 EVAL_CHUNK = 1 << 19      # samples per chunk of the evaluation over the whole record
@@ -231,8 +245,8 @@ class Problem:
             spacing = max(L * r.T, slowest)
             d = int(min(48 // len(self.runs), max(4, round(dur / spacing))))
             sub = self.subsets[len(self.drift_degrees)]
-            if sub is not None:      # every hat function's support holds a segment
-                d = min(d, max(len(sub.starts) - 1, 1))
+            if sub is not None and len(sub.starts) > 1:      # every hat function's support holds a segment
+                d = min(d, len(sub.starts) - 1)
             self.drift_degrees.append(d)
         self.drift_degree = int(sum(self.drift_degrees))
         self._cache: dict = {}
@@ -295,13 +309,20 @@ class Problem:
                                                                           self.fine, drive))
             h = self.runs[rec].T / self.fine
             out = np.zeros((n, len(lens) - 1))
+            # the segments side by side (equal lengths: one pass of the mechanics for all of them)
+            m = int(lens[1:].max())
+            U = np.ones(((m - 1) * self.fine + 1, len(lens) - 1))
             for j in range(1, len(lens)):
                 f0, f1 = offs[j] * self.fine, (offs[j + 1] - 1) * self.fine + 1
-                col = np.exp(-a * (V[f0:f1] - V[f0]))
-                if self.quasi_static:
-                    out[offs[j]:offs[j + 1], j - 1] = lti.lowpass(col, h, a1)[::self.fine]
-                else:
-                    out[offs[j]:offs[j + 1], j - 1] = mechanics(col[:, None], h, a0bar, a1, self.fine)[:, 0]
+                np.exp(-a * (V[f0:f1] - V[f0]), out=U[:f1 - f0, j - 1])
+                U[f1 - f0:, j - 1] = U[f1 - f0 - 1, j - 1]
+            if self.quasi_static:
+                Y = np.stack([lti.lowpass(np.ascontiguousarray(U[:, j]), h, a1)[::self.fine]
+                              for j in range(U.shape[1])], axis=1)
+            else:
+                Y = mechanics(U, h, a0bar, a1, self.fine)
+            for j in range(1, len(lens)):
+                out[offs[j]:offs[j + 1], j - 1] = Y[:lens[j], j - 1]
             return out
         return self._cached(("segh0", rec, a, a0bar, a1, drive), make)
 
@@ -927,10 +948,11 @@ def whole_record(pb: Problem, f: Fit, keep: bool = False) -> tuple[list[tuple[fl
     its model over each whole record [m] (float32: a long record's model at 1e-7 relative).
 
     A record fitted whole: from the fit. A subset record: the fitted model run over the whole
-    record in chunks of EVAL_CHUNK samples, each after a warm-up of the previous chunk's last
-    samples (unscored), with every fitted parameter held except the chunk's initial hysteretic
-    charge, fitted on the chunk's identification samples (one number per chunk; the validation
-    samples stay out of it). The creep's low-pass continues from chunk to chunk."""
+    record in chunks of EVAL_CHUNK samples, each after a warm-up of WARMUP_S over the previous
+    chunk's last samples (scored there, not here), every fitted parameter held. The state is
+    carried: the creep's low-pass continues from chunk to chunk, and the chunk's initial
+    hysteretic charge is set so that its model continues the previous chunk's over the second
+    half of the warm-up (the mechanics' start transient has died out there; no data are used)."""
     scores, models = [], []
     for rec, (r, sub, sl) in enumerate(zip(pb.runs, pb.subsets, pb.slices)):
         if sub is None:
@@ -940,7 +962,7 @@ def whole_record(pb: Problem, f: Fit, keep: bool = False) -> tuple[list[tuple[fl
             continue
         src = sub.source
         n = len(src.u)
-        W = int(max(sub.warmup))
+        W = min(int(round(WARMUP_S / src.T)), EVAL_CHUNK // 4)
         out = np.empty(n, np.float32) if keep else None
         rss, nv, state = 0.0, 0, {}
         knot0 = int(sum(pb.drift_degrees[:rec]))
@@ -966,18 +988,21 @@ def whole_record(pb: Problem, f: Fit, keep: bool = False) -> tuple[list[tuple[fl
             model = X @ coef[:k]
             if S is not None:
                 model += S @ coef[k:]
-            if s0 > 0:      # the chunk's initial hysteretic charge, on its identification samples
+            if s0 > 0:
+                # the chunk's initial hysteretic charge: its model continues the previous chunk's
+                # over the second half of the warm-up (the start transient has died out there)
                 hq = X[:, names.index("b0bar*qh0")]
-                m_id = cp.ident
-                den = float(np.dot(hq[m_id], hq[m_id]))
+                rows = slice((s0 - w0) // 2, s0 - w0)
+                h_, d_ = hq[rows], tail[(s0 - w0) // 2:] - model[rows]
+                den = float(np.dot(h_, h_))
                 if den > 0:
-                    model += hq * (float(np.dot(hq[m_id], (cp.x - model)[m_id])) / den)
-            keep_rows = slice(s0 - w0, None)
+                    model += hq * (float(np.dot(h_, d_)) / den)
             res = (model - cp.x)[cp.valid]
             rss += float(np.sum(res ** 2))
             nv += len(res)
+            tail = model[len(model) - W:].copy()
             if keep:
-                out[s0:e0] = model[keep_rows]
+                out[s0:e0] = model[s0 - w0:]
         scores.append((rss, nv))
         models.append(out)
     return scores, models
@@ -1053,6 +1078,7 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
         progress(2, 3, "candidate effects")
     whole = {}
     if long:   # every candidate's validation on all samples; its fit on the subset stays for the tests below
+        pb._cache.clear()      # (recomputed where needed): memory for the chunks
         whole[NOMINAL] = whole_record(pb, nominal, keep=True)
         _rescore(pb, nominal, whole[NOMINAL][0])
         for c in cands:
@@ -1135,10 +1161,10 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
         n_all, n_val = sum(len(r.u) for r in runs), sum(n for _, n in whole[NOMINAL][0])
         segments.update(identification_samples=n_all - n_val, validation_samples=n_val, fit_subset={
             "rule": (f"records over {LONG_SAMPLES} samples are fitted on {SEGMENTS} segments of "
-                     f"{FIT_SAMPLES // SEGMENTS} samples spread from start to end (warm-up {WARMUP_S:g} s at each "
-                     f"later segment's start, in neither set; creep over the whole record); every candidate "
-                     f"is scored on all samples, in chunks of {EVAL_CHUNK} with the chunk's initial hysteretic "
-                     "charge refitted on its identification samples"),
+                     f"{FIT_SAMPLES // SEGMENTS} samples spread from start to end (warm-up "
+                     f"{max(int(max(sb.warmup)) for sb in pb.subsets if sb) / fs:.3g} s at each later "
+                     "segment's start, in neither set; creep over the whole record); every candidate "
+                     f"is scored on all samples, in chunks of {EVAL_CHUNK} (states carried from chunk to chunk)"),
             "identification_samples": int(pb.ident.sum()), "validation_samples": int(pb.valid.sum()),
             "segments": [[[int(a), int(b), int(w)] for a, b, w in zip(sub.starts, sub.stops, sub.warmup)]
                          if sub else None for sub in pb.subsets]})
@@ -1149,6 +1175,7 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start: StageParams | None = None
         cat = lambda ms: ms[0] if len(ms) == 1 else np.concatenate(ms)  # noqa: E731
         fits.update(record=whole_run, valid=valid, model_before=cat(whole[NOMINAL][1]),
                     model_after=cat(whole[chosen.effect if chosen is not nominal else NOMINAL][1]))
+        pb._cache.clear()     # the subset's design (up to CACHE_BYTES) is not needed any more
     if progress:
         progress(3, 3, "validation")
     return Diagnosis(

@@ -70,6 +70,12 @@ class UniformTime(np.lib.mixins.NDArrayOperatorsMixin):
         t = self.t0 + self.step * np.arange(self.n, dtype=np.float64)
         return t if dtype is None else t.astype(dtype)
 
+    def __getattr__(self, name):
+        # any other ndarray attribute (mean, copy, ...): of the full grid
+        if name.startswith("__"):
+            raise AttributeError(name)
+        return getattr(np.asarray(self), name)
+
     def __array_ufunc__(self, ufunc, method, *inputs, **kwargs):
         inputs = tuple(np.asarray(v) if isinstance(v, UniformTime) else v for v in inputs)
         return getattr(ufunc, method)(*inputs, **kwargs)

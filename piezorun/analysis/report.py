@@ -6,8 +6,11 @@ Plots (positions in µm, misfits in nm so that a 0.3 µm misfit on a 20 µm sign
 [µm] against u, and the residuals [nm] against u) and ``residual_phase.png`` (residual [nm] against the
 drive's phase: the input's period when it repeats, else its strongest frequency).
 
-Long records are drawn from their min/max envelope (at most ``PLOT_POINTS`` per line) and the
-recording is decimated for the viewer the same way (``VIEWER_ROWS`` rows) unless ``full_rate``.
+Long records are drawn from their min/max envelope (at most ``PLOT_POINTS`` per line; the x-vs-u
+plots from every k-th sample, at most ``PLOT_POINTS``) and the recording is decimated for the viewer
+the same way (``VIEWER_ROWS`` rows, the min and max of each block) unless ``full_rate``; report.md
+says which. Residuals of long records are formed chunk by chunk (``CHUNK`` samples), and their
+spectrum is the length-weighted mean of the chunks' Welch spectra.
 """
 
 from __future__ import annotations
@@ -114,6 +117,43 @@ def envelope_values(v: np.ndarray, m: int) -> np.ndarray:
     return np.stack([lo, hi], axis=1).ravel()
 
 
+CHUNK = 1 << 22   # samples per chunk of the residuals drawn from a long record (no full-length temporaries)
+
+
+def _chunks(n: int, m: int = 1) -> list[tuple[int, int]]:
+    """[start, stop) chunks of about CHUNK samples, each a whole number of blocks of m samples."""
+    size = max(m, (CHUNK // m) * m)
+    return [(s, min(n, s + size)) for s in range(0, n, size)]
+
+
+def residual_envelope(model: np.ndarray, x: np.ndarray, m: int) -> np.ndarray:
+    """:func:`envelope_values` of model - x, chunk by chunk."""
+    return np.concatenate([envelope_values(model[s:e] - x[s:e], m) for s, e in _chunks(len(x), m)])
+
+
+def residual_means(model: np.ndarray, x: np.ndarray, m: int) -> np.ndarray:
+    """Block means (m samples) of model - x, chunk by chunk (residual.decimate_mean)."""
+    return np.concatenate([rs.decimate_mean(model[s:e] - x[s:e], m) for s, e in _chunks(len(x), m)])
+
+
+def residual_spectrum(model: np.ndarray, x: np.ndarray, valid: np.ndarray, fs: float) -> tuple[np.ndarray, np.ndarray]:
+    """Welch PSD [m^2/Hz] of the validation samples of model - x (residual.spectrum); a long record's
+    as the length-weighted mean of the Welch PSDs of its chunks (the same segment length)."""
+    parts = _chunks(len(x))
+    if len(parts) == 1:
+        return rs.spectrum((model - x)[valid], fs)
+    acc, total, f = None, 0, None
+    for s, e in parts:
+        r = (model[s:e] - x[s:e])[valid[s:e]]
+        if len(r) < 2:
+            continue
+        f_, p = rs.spectrum(r, fs)
+        if f is not None and len(f_) != len(f):
+            continue      # a short last chunk with a shorter segment length
+        f, acc, total = f_, (p * len(r) if acc is None else acc + p * len(r)), total + len(r)
+    return f, acc / total
+
+
 # ----- plots -----
 
 def drive_phase(u: np.ndarray, fs: float, points: int = 1 << 20) -> tuple[np.ndarray, int, str]:
@@ -146,11 +186,13 @@ def figures(a: DiagnosisArrays, noise_sigma: float | None = None) -> dict[str, o
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    r0 = a.model_before - a.x
-    r1 = a.model_after - a.x
+    # residuals model - x are formed chunk by chunk where they are drawn (a long record: no
+    # full-length temporaries); r0, r1 stand for the models they are the residuals of
+    r0, r1 = a.model_before, a.model_after
     idx, m = envelope(len(a.t), PLOT_POINTS)
     tt = a.t[idx]
     env = lambda v: envelope_values(v, m)  # noqa: E731
+    renv = lambda model: residual_envelope(model, a.x, m)  # noqa: E731
     after = f"after ({a.effect})"
     # with nothing chosen (none / unexplained) the "after" model is the nominal one: drawn once
     same = a.model_after is a.model_before or np.array_equal(a.model_after, a.model_before)
@@ -163,7 +205,7 @@ def figures(a: DiagnosisArrays, noise_sigma: float | None = None) -> dict[str, o
     ax[0].set_ylabel("displacement x [µm]")
     ax[0].legend(fontsize=8)
     for r, lab, c in pairs:
-        ax[1].plot(tt, env(r) * NM, lw=0.5, color=c, label=f"residual {lab}")
+        ax[1].plot(tt, renv(r) * NM, lw=0.5, color=c, label=f"residual {lab}")
     ax[1].set_ylabel("model - measured [nm]")
     ax[1].set_xlabel("time t [s]")
     ax[1].legend(fontsize=8)
@@ -171,10 +213,10 @@ def figures(a: DiagnosisArrays, noise_sigma: float | None = None) -> dict[str, o
     figs["measured_vs_model.png"] = fig
 
     fig, ax = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
-    ax[0].plot(tt, env(r0) * NM, lw=0.5, label="nominal model")
+    ax[0].plot(tt, renv(r0) * NM, lw=0.5, label="nominal model")
     ax[0].set_ylabel("residual [nm]")
     ax[0].legend(fontsize=8)
-    ax[1].plot(tt, env(r1) * NM, lw=0.5, color="tab:green", label=f"augmented: {a.effect}")
+    ax[1].plot(tt, renv(r1) * NM, lw=0.5, color="tab:green", label=f"augmented: {a.effect}")
     ax[1].set_ylabel("residual [nm]")
     ax[1].set_xlabel("time t [s]")
     ax[1].legend(fontsize=8)
@@ -183,7 +225,7 @@ def figures(a: DiagnosisArrays, noise_sigma: float | None = None) -> dict[str, o
 
     fig, ax = plt.subplots(figsize=(8, 4))
     for r, lab, c in pairs:
-        fr, p = rs.spectrum(r[a.valid], a.fs)
+        fr, p = residual_spectrum(r, a.x, a.valid, a.fs)
         ax.loglog(fr[1:], np.sqrt(p[1:]) * NM, lw=0.8, color=c, label=lab)
     if noise_sigma:
         ax.axhline(noise_sigma * NM / math.sqrt(a.fs / 2), color="k", ls="--", lw=0.8,
@@ -205,7 +247,7 @@ def figures(a: DiagnosisArrays, noise_sigma: float | None = None) -> dict[str, o
     ax[0].set_ylabel("displacement x [µm]")
     ax[0].legend(fontsize=8)
     for r, lab, c in pairs:
-        ax[1].plot(uu, r[::step] * NM, ".", ms=1, color=c, label=lab)
+        ax[1].plot(uu, (r[::step] - a.x[::step]) * NM, ".", ms=1, color=c, label=lab)
     ax[1].set_xlabel("actuator voltage u [V]")
     ax[1].set_ylabel("model - measured [nm]")
     ax[1].legend(fontsize=8, markerscale=8)
@@ -219,7 +261,7 @@ def figures(a: DiagnosisArrays, noise_sigma: float | None = None) -> dict[str, o
     count = np.bincount(which, minlength=PHASE_BINS)
     pstep = max(1, len(phase) // PLOT_POINTS)
     for r, lab, c in pairs:
-        rb = rs.decimate_mean(r, pm)[: len(phase)]
+        rb = residual_means(r, a.x, pm)[: len(phase)]
         ax.plot(phase[::pstep] * 360, rb[::pstep] * NM, ".", ms=1, color=c, alpha=0.3)
         mean = np.bincount(which, weights=rb, minlength=PHASE_BINS) / np.maximum(count, 1)
         ax.plot(0.5 * (edges[1:] + edges[:-1]) * 360, mean * NM, "-", lw=1.5, color=c, label=f"{lab}: mean per bin")
@@ -248,15 +290,15 @@ def recording(a: DiagnosisArrays, out: Path, *, full_rate: bool = False) -> Path
     n = len(a.t)
     idx, m = envelope(n, n if full_rate else VIEWER_ROWS)
     env = lambda v: envelope_values(v, m)  # noqa: E731
-    fr, pb = rs.spectrum((a.model_before - a.x)[a.valid], a.fs)
-    _, pa = rs.spectrum((a.model_after - a.x)[a.valid], a.fs)
+    fr, pb = residual_spectrum(a.model_before, a.x, a.valid, a.fs)
+    _, pa = residual_spectrum(a.model_after, a.x, a.valid, a.fs)
     props = {"samples": str(n), "rows": str(len(idx)),
              "decimation": "none (full rate)" if m == 1 else f"min and max of each block of {m} samples"}
     from ..io.rerun_writer import write_diagnosis
 
     return write_diagnosis(out / "diagnosis.rrd", t=a.t[idx], x=env(a.x), u=env(a.u),
                             model_nominal=env(a.model_before), model_augmented=env(a.model_after), effect=a.effect,
-                            validation=env(a.valid.astype(float)) > 0.5, frequency=fr, asd_before=np.sqrt(pb),
+                            validation=env(a.valid), frequency=fr, asd_before=np.sqrt(pb),
                             asd_after=np.sqrt(pa), key=a.key, properties=props)
 
 
@@ -341,8 +383,23 @@ def _decision_rule(result: dict) -> list[str]:
             f"is significant and the nominal residual is within {k[3]:g} x the noise floor; `unexplained` otherwise."]
 
 
-def report_markdown(result: dict, plot_names: list[str]) -> str:
-    """report.md text."""
+def decimation_lines(n: int, record: bool, full_rate: bool) -> list[str]:
+    """What the plots and diagnosis.rrd show of a record of n samples (report.md)."""
+    _, m = envelope(n, PLOT_POINTS)
+    step = max(1, n // PLOT_POINTS)
+    lines = [f"Plots of {n} samples: " + ("every sample" if m == 1 else
+             f"time series as the min and max of each block of {m} samples, x vs u every {step}th sample, "
+             "residual spectrum (Welch) from every validation sample") + "."]
+    if record:
+        _, mv = envelope(n, n if full_rate else VIEWER_ROWS)
+        lines.append("diagnosis.rrd: " + ("every sample" + (" (--full-rate)" if full_rate else "") if mv == 1 else
+                     f"min and max of each block of {mv} samples ({VIEWER_ROWS} rows; --full-rate for every "
+                     "sample)") + ".")
+    return lines
+
+
+def report_markdown(result: dict, plot_names: list[str], decimation: list[str] | None = None) -> str:
+    """report.md text; ``decimation``: what the plots and the recording show (decimation_lines)."""
     nm = lambda v: f"{v * NM:.4g} nm" if isinstance(v, (int, float)) and math.isfinite(v) else "-"  # noqa: E731
     seg = result.get("segments", {})
     lines = [
@@ -392,7 +449,8 @@ def report_markdown(result: dict, plot_names: list[str]) -> str:
                   *[f"- {k}: {v:.3f}" for k, v in result["cross_correlation_before"].items()]]
     lines += _description_lines(result)
     lines += _decision_rule(result)
-    lines += ["", "## Plots", "", *[f"![{p}]({p})" for p in plot_names]]
+    lines += ["", "## Plots", "", *([" ".join(decimation), ""] if decimation else []),
+              *[f"![{p}]({p})" for p in plot_names]]
     if result.get("warnings"):
         lines += ["", "## Warnings", "", *[f"- {w}" for w in result["warnings"]]]
     return "\n".join(lines) + "\n"
@@ -413,4 +471,4 @@ def write_outputs(result, out, record: bool = True, *, full_rate: bool = False) 
     if record:
         recording(a, out, full_rate=full_rate)
     atomic_write(out / "diagnosis.json", diag.to_json() if isinstance(diag, Diagnosis) else to_json(view))
-    atomic_write(out / "report.md", report_markdown(view, names))
+    atomic_write(out / "report.md", report_markdown(view, names, decimation_lines(len(a.t), record, full_rate)))
