@@ -324,7 +324,7 @@ class Problem:
             for j in range(1, len(lens)):
                 out[offs[j]:offs[j + 1], j - 1] = Y[:lens[j], j - 1]
             return out
-        return self._cached(("segh0", rec, a, a0bar, a1, drive), make)
+        return self._cached(("segh0", rec, self.quasi_static, a, a0bar, a1, drive), make)
 
     def _drift_block(self, rec: int, d: int):
         r, sub = self.runs[rec], self.subsets[rec]

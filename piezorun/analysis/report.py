@@ -290,13 +290,14 @@ def recording(a: DiagnosisArrays, out: Path, *, full_rate: bool = False) -> Path
     n = len(a.t)
     idx, m = envelope(n, n if full_rate else VIEWER_ROWS)
     env = lambda v: envelope_values(v, m)  # noqa: E731
+    t = a.t if m == 1 else a.t[idx]       # full rate: the grid itself (a long record's is computed per chunk)
     fr, pb = residual_spectrum(a.model_before, a.x, a.valid, a.fs)
     _, pa = residual_spectrum(a.model_after, a.x, a.valid, a.fs)
     props = {"samples": str(n), "rows": str(len(idx)),
              "decimation": "none (full rate)" if m == 1 else f"min and max of each block of {m} samples"}
     from ..io.rerun_writer import write_diagnosis
 
-    return write_diagnosis(out / "diagnosis.rrd", t=a.t[idx], x=env(a.x), u=env(a.u),
+    return write_diagnosis(out / "diagnosis.rrd", t=t, x=env(a.x), u=env(a.u),
                             model_nominal=env(a.model_before), model_augmented=env(a.model_after), effect=a.effect,
                             validation=env(a.valid), frequency=fr, asd_before=np.sqrt(pb),
                             asd_after=np.sqrt(pa), key=a.key, properties=props)
@@ -410,6 +411,10 @@ def report_markdown(result: dict, plot_names: list[str], decimation: list[str] |
         f"- samples: {result['samples']} at {result['sample_rate_hz']:g} Hz; identification/validation "
         f"samples: {seg.get('identification_samples', '-')}/{seg.get('validation_samples', '-')}",
     ]
+    if isinstance(seg.get("fit_subset"), dict):
+        fsub = seg["fit_subset"]
+        lines.append(f"- long record: {fsub['rule']}; the fit saw {fsub['identification_samples']} identification "
+                     f"samples")
     diag = result.get("_diagnosis")
     if diag is not None:
         # model and why, first look, bounds, identifiability, refused candidates, per-record residuals

@@ -37,6 +37,7 @@ CONVERGENCE_PARAMS = ("alpha", "beta", "gamma", "kq", "b0bar")
 # entities drawn in a colour of their own, so they differ from what shares their view
 COLOURS = {"/reference/position": ((200, 200, 200), (150, 150, 150))}
 LOOP = "/loop"
+ROWS_PER_SEND = 1 << 20   # write_diagnosis: rows per send_columns call
 # the Fig. 3 loop is drawn in a box of LOOP_W x LOOP_H scene units (the 2-D view keeps the aspect:
 # voltage and charge are scaled into it, the axes' ticks give their values)
 LOOP_W, LOOP_H = 100.0, 62.0
@@ -295,19 +296,23 @@ def write_diagnosis(path: str | Path, *, t: np.ndarray, x: np.ndarray, u: np.nda
         rec = rr.RecordingStream(APP_ID, recording_id=recording_id(key, "diagnosis"), send_properties=False)
         rec.save(str(tmp), default_blueprint=bp)
         rec.send_property("diagnosis", rr.AnyValues(effect=effect, **(properties or {})))
-        idx = [rr.TimeColumn("time", duration=sig.time_ns(t).astype("timedelta64[ns]"))]
         series = {
-            "/measured/x": (["x [nm]"], [PALETTE[0]], x[:, None] * 1e9),
-            "/measured/u": (["u [V]"], [PALETTE[1]], u[:, None]),
+            "/measured/x": (["x [nm]"], [PALETTE[0]], lambda a, b: x[a:b, None] * 1e9),
+            "/measured/u": (["u [V]"], [PALETTE[1]], lambda a, b: np.asarray(u[a:b], float)[:, None]),
             "/model": (["nominal [nm]", f"augmented: {effect} [nm]"], [PALETTE[3], PALETTE[2]],
-                       np.c_[model_nominal, model_augmented] * 1e9),
+                       lambda a, b: np.c_[model_nominal[a:b], model_augmented[a:b]] * 1e9),
             "/residual": (["before (nominal) [nm]", f"after ({effect}) [nm]"], [PALETTE[3], PALETTE[2]],
-                          np.c_[model_nominal - x, model_augmented - x] * 1e9),
-            "/segments": (["validation [-]"], [PALETTE[7]], np.asarray(validation, float)[:, None]),
+                          lambda a, b: np.c_[model_nominal[a:b] - x[a:b], model_augmented[a:b] - x[a:b]] * 1e9),
+            "/segments": (["validation [-]"], [PALETTE[7]], lambda a, b: np.asarray(validation[a:b], float)[:, None]),
         }
+        n = len(x)
         for ent, (names, colours, data) in series.items():
             rec.log(ent, rr.SeriesLines(names=names, colors=colours), static=True)
-            rec.send_columns(ent, indexes=idx, columns=rr.Scalars.columns(scalars=data))
+            # in chunks of rows: a full-rate recording of a long record makes no full-length temporaries
+            for a in range(0, n, ROWS_PER_SEND):
+                b = min(n, a + ROWS_PER_SEND)
+                idx = [rr.TimeColumn("time", duration=sig.time_ns(t[a:b]).astype("timedelta64[ns]"))]
+                rec.send_columns(ent, indexes=idx, columns=rr.Scalars.columns(scalars=data(a, b)))
         f = np.asarray(frequency, float)
         keep = f > 0
         plot2d(rec, "/spectrum", [("before (nominal)", f[keep], np.asarray(asd_before)[keep] * 1e9, PALETTE[3], 0.3),
