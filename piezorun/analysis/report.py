@@ -162,14 +162,16 @@ def drive_phase(u: np.ndarray, fs: float, points: int = 1 << 20) -> tuple[np.nda
     The input's period when it repeats (analysis/noise.py); else the instantaneous phase of u about
     its mean (angle of the analytic signal, scipy.signal.hilbert), which follows each segment's own
     cycle (a 5 Hz and a 20 Hz triangle both run 0-360 deg per cycle). Long records: on block means of
-    m samples (about ``points`` of them)."""
+    m samples (about ``points`` of them), the period found in the first ``CHUNK`` samples."""
     from scipy.signal import hilbert
 
     from .noise import input_period
 
     n = len(u)
     m = max(1, n // points)
-    P = input_period(u)
+    # a long record: the period as its first CHUNK samples show it (input_period holds a few
+    # copies of what it is given)
+    P = input_period(u if n <= CHUNK else u[:CHUNK])
     if P is not None:
         k = np.arange(0, (n // m) * m, m) + 0.5 * (m - 1)
         return np.mod(k, P) / P, m, f"phase in the input's period ({P / fs:.4g} s)"

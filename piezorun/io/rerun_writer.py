@@ -313,6 +313,8 @@ def write_diagnosis(path: str | Path, *, t: np.ndarray, x: np.ndarray, u: np.nda
                 b = min(n, a + ROWS_PER_SEND)
                 idx = [rr.TimeColumn("time", duration=sig.time_ns(t[a:b]).astype("timedelta64[ns]"))]
                 rec.send_columns(ent, indexes=idx, columns=rr.Scalars.columns(scalars=data(a, b)))
+                if n > ROWS_PER_SEND:
+                    rec.flush()      # to the file now: the SDK would otherwise buffer them all
         f = np.asarray(frequency, float)
         keep = f > 0
         plot2d(rec, "/spectrum", [("before (nominal)", f[keep], np.asarray(asd_before)[keep] * 1e9, PALETTE[3], 0.3),
