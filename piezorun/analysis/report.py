@@ -117,7 +117,7 @@ def envelope_values(v: np.ndarray, m: int) -> np.ndarray:
     return np.stack([lo, hi], axis=1).ravel()
 
 
-CHUNK = 1 << 22   # samples per chunk of the residuals drawn from a long record (no full-length temporaries)
+CHUNK = 1 << 21   # samples per chunk of the residuals drawn from a long record (no full-length temporaries)
 
 
 def _chunks(n: int, m: int = 1) -> list[tuple[int, int]]:
