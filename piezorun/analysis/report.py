@@ -29,6 +29,7 @@ UM = 1e6
 PLOT_POINTS = 20000
 VIEWER_ROWS = 200_000
 PHASE_BINS = 36
+LOOP_LINE_STEP = 10   # x vs u: samples drawn every step-th joined by lines up to this step
 
 
 @dataclass
@@ -239,17 +240,23 @@ def figures(a: DiagnosisArrays, noise_sigma: float | None = None) -> dict[str, o
     figs["residual_spectrum.png"] = fig
 
     step = max(1, len(a.u) // PLOT_POINTS)
-    uu = a.u[::step]
+    # copies of the points drawn: a strided view would keep matplotlib working on the whole record
+    pick = lambda v: np.array(v[::step], dtype=np.float64)  # noqa: E731
+    uu = pick(a.u)
+    # every step-th sample: joined by lines while they follow the loop (step <= LOOP_LINE_STEP),
+    # else as dots (lines between far-apart points would cross the loop, and cost the renderer GBs)
+    line = step <= LOOP_LINE_STEP
+    sty = lambda ls: dict(lw=0.6, ls=ls) if line else dict(ls="none", marker=".", ms=1)  # noqa: E731
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
-    ax[0].plot(uu, a.x[::step] * UM, lw=0.6, label="measured")
-    ax[0].plot(uu, a.model_before[::step] * UM, lw=0.6, ls=":", label="model before (nominal)")
+    ax[0].plot(uu, pick(a.x) * UM, label="measured", **sty("-"))
+    ax[0].plot(uu, pick(a.model_before) * UM, label="model before (nominal)", **sty(":"))
     if not same:
-        ax[0].plot(uu, a.model_after[::step] * UM, lw=0.6, ls="--", label=f"model {after}")
+        ax[0].plot(uu, pick(a.model_after) * UM, label=f"model {after}", **sty("--"))
     ax[0].set_xlabel("actuator voltage u [V]")
     ax[0].set_ylabel("displacement x [µm]")
     ax[0].legend(fontsize=8)
     for r, lab, c in pairs:
-        ax[1].plot(uu, (r[::step] - a.x[::step]) * NM, ".", ms=1, color=c, label=lab)
+        ax[1].plot(uu, (pick(r) - pick(a.x)) * NM, ".", ms=1, color=c, label=lab)
     ax[1].set_xlabel("actuator voltage u [V]")
     ax[1].set_ylabel("model - measured [nm]")
     ax[1].legend(fontsize=8, markerscale=8)
@@ -390,8 +397,9 @@ def decimation_lines(n: int, record: bool, full_rate: bool) -> list[str]:
     """What the plots and diagnosis.rrd show of a record of n samples (report.md)."""
     _, m = envelope(n, PLOT_POINTS)
     step = max(1, n // PLOT_POINTS)
+    dots = "" if step <= LOOP_LINE_STEP else " (dots)"
     lines = [f"Plots of {n} samples: " + ("every sample" if m == 1 else
-             f"time series as the min and max of each block of {m} samples, x vs u every {step}th sample, "
+             f"time series as the min and max of each block of {m} samples, x vs u every {step}th sample{dots}, "
              "residual spectrum (Welch) from every validation sample") + "."]
     if record:
         _, mv = envelope(n, n if full_rate else VIEWER_ROWS)

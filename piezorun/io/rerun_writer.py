@@ -37,7 +37,7 @@ CONVERGENCE_PARAMS = ("alpha", "beta", "gamma", "kq", "b0bar")
 # entities drawn in a colour of their own, so they differ from what shares their view
 COLOURS = {"/reference/position": ((200, 200, 200), (150, 150, 150))}
 LOOP = "/loop"
-ROWS_PER_SEND = 1 << 20   # write_diagnosis: rows per send_columns call
+ROWS_PER_SEND = 1 << 16   # write_diagnosis: rows per send_columns call (flushed each when more)
 # the Fig. 3 loop is drawn in a box of LOOP_W x LOOP_H scene units (the 2-D view keeps the aspect:
 # voltage and charge are scaled into it, the axes' ticks give their values)
 LOOP_W, LOOP_H = 100.0, 62.0
