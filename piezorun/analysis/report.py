@@ -240,8 +240,11 @@ def figures(a: DiagnosisArrays, noise_sigma: float | None = None) -> dict[str, o
     figs["residual_spectrum.png"] = fig
 
     step = max(1, len(a.u) // PLOT_POINTS)
-    # copies of the points drawn: a strided view would keep matplotlib working on the whole record
-    pick = lambda v: np.array(v[::step], dtype=np.float64)  # noqa: E731
+    # one sample in each block of step, at a golden-ratio offset within it: a plain stride can be
+    # commensurate with the drive's period and show a few voltages only
+    k = np.arange(len(a.u) // step)
+    sel = k * step + np.floor(np.mod(k * 0.6180339887498949, 1.0) * step).astype(np.int64)
+    pick = lambda v: np.asarray(v[sel], dtype=np.float64)  # noqa: E731
     uu = pick(a.u)
     # every step-th sample: joined by lines while they follow the loop (step <= LOOP_LINE_STEP),
     # else as dots (lines between far-apart points would cross the loop, and cost the renderer GBs)
@@ -399,7 +402,7 @@ def decimation_lines(n: int, record: bool, full_rate: bool) -> list[str]:
     step = max(1, n // PLOT_POINTS)
     dots = "" if step <= LOOP_LINE_STEP else " (dots)"
     lines = [f"Plots of {n} samples: " + ("every sample" if m == 1 else
-             f"time series as the min and max of each block of {m} samples, x vs u every {step}th sample{dots}, "
+             f"time series as the min and max of each block of {m} samples, x vs u one sample in every {step}{dots}, "
              "residual spectrum (Welch) from every validation sample") + "."]
     if record:
         _, mv = envelope(n, n if full_rate else VIEWER_ROWS)
