@@ -240,10 +240,11 @@ def summarize(df, out: Path) -> None:
     rows = []
     for keys, g in df.groupby(["scenario", *axes], sort=True, dropna=False):
         keys = keys if isinstance(keys, tuple) else (keys,)
-        ok = g[g["status"] == "ok"]["rms_nm"].to_numpy(dtype=float)
+        # sorted: the cases arrive in the order the workers finish them, and a float sum depends on its order
+        ok = np.sort(g[g["status"] == "ok"]["rms_nm"].to_numpy(dtype=float))
         stats = [np.mean(ok), np.std(ok, ddof=1) if len(ok) > 1 else math.nan, np.median(ok),
                  np.percentile(ok, 2.5), np.percentile(ok, 97.5)] if len(ok) else [math.nan] * 5
-        okm = g[g["status"] == "ok"]["rms_measured_nm"].to_numpy(dtype=float)
+        okm = np.sort(g[g["status"] == "ok"]["rms_measured_nm"].to_numpy(dtype=float))
         mstats = [np.mean(okm), np.std(okm, ddof=1) if len(okm) > 1 else math.nan] if len(okm) else [math.nan] * 2
         rows.append([*(k.item() if hasattr(k, "item") else k for k in keys), len(g), int((g["status"] != "ok").sum()),
                      *map(float, stats), *map(float, mstats)])
