@@ -128,11 +128,7 @@ def synthetic_stages(args, tmp) -> list[str]:
             cuts[truth].append(res.residual_rms_before / res.residual_rms_after)
             models[res.model] += 1
             if truth == "none":
-                tv, fv = truth_values(tr), fitted_values(res.nominal)
-                errs = {p: abs(fv[p] / tv[p] - 1) for p in fv if p not in res.not_identified}
-                worst.append(max(errs.values()))
-                for p in res.not_identified:
-                    unidentified[p] = unidentified.get(p, 0) + 1
+                worst.append(_worst_identified(res, tr, unidentified))
             print(f"stage {k} {truth:22s} {fs:6.0f} Hz {drive:13s} f1 {stage['f1']:6.0f} Hz: {res.effect:22s} "
                   f"({res.model}) cut {cuts[truth][-1]:6.2f}x", flush=True)
     lines = _table(f"Synthetic stages ({args.stages} stages per truth; f1 0.5-3.5 kHz, 5/10/20 kHz, "
@@ -142,6 +138,15 @@ def synthetic_stages(args, tmp) -> list[str]:
                       f"median {np.median(worst) * 100:.3g} %, max {np.max(worst) * 100:.3g} %; not identified "
                       f"(count of runs): {unidentified or '-'}; models fitted: {models}"]
     return lines
+
+
+def _worst_identified(res, tr, unidentified: dict) -> float:
+    """Worst relative error of the parameters the nominal fit calls identified; counts the others
+    into ``unidentified``."""
+    tv, fv = truth_values(tr), fitted_values(res.nominal)
+    for p in res.not_identified:
+        unidentified[p] = unidentified.get(p, 0) + 1
+    return max(abs(fv[p] / tv[p] - 1) for p in fv if p not in res.not_identified)
 
 
 def synthetic_nulls(args, tmp) -> list[str]:
@@ -154,11 +159,7 @@ def synthetic_nulls(args, tmp) -> list[str]:
                            seed=900 + seed)
         res, tr = _diagnose_cfg(cfg, tmp)
         answers[res.effect] = answers.get(res.effect, 0) + 1
-        tv, fv = truth_values(tr), fitted_values(res.nominal)
-        errs = {p: abs(fv[p] / tv[p] - 1) for p in fv if p not in res.not_identified}
-        worst.append(max(errs.values()))
-        for p in res.not_identified:
-            unidentified[p] = unidentified.get(p, 0) + 1
+        worst.append(_worst_identified(res, tr, unidentified))
         print(f"null seed {seed} {fs:6.0f} Hz {drive:13s} f1 {stage['f1']:6.0f} Hz: {res.effect} ({res.model}); "
               f"worst identified parameter {worst[-1] * 100:.3g} %", flush=True)
     return ["", f"Null runs of synthetic stages over {args.null_seeds} seeds: "
