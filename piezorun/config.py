@@ -24,6 +24,9 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
+from . import effects as fx
+from .effects import EffectConfig, MeasurementEffectConfig, NoEffect
+from .effects._base import Int, Problems as _Problems, Strict as _Strict
 from .plant.hysteresis import modified_from_original
 from .plant.parameters import StageParams
 
@@ -40,33 +43,9 @@ class ConfigError(ValueError):
         super().__init__("\n".join(self.lines))
 
 
-class _Problems(ValueError):
-    """Raised by a cross-field validator: (key relative to the model or None, constraint) pairs,
-    each reported as its own line by :func:`from_dict`."""
-
-    def __init__(self, items: list[tuple[str | None, str]]):
-        self.items = items
-        super().__init__("; ".join(m if k is None else f"{k}: {m}" for k, m in items))
-
-
 def _raise(problems: list[tuple[str | None, str]]) -> None:
     if problems:
         raise _Problems(problems)
-
-
-def _integral(v: object) -> object:
-    # a float with an integral value counts as the integer (sweep grids produce floats)
-    if type(v) is float and math.isfinite(v) and v.is_integer():
-        return int(v)
-    return v
-
-
-Int = Annotated[int, BeforeValidator(_integral)]
-"""An integer field: strict (no strings, no booleans), but 4.0 reads as 4."""
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 def _pos(desc: str, default: float | None = None):
@@ -325,51 +304,9 @@ class ExcitationConfig(_Strict):
         return self
 
 
-class TruthEffectConfig(_Strict):
-    """An effect in the simulated truth plant (piezorun/plant/effects.py); the file does not say which."""
-
-    name: Literal["none", "creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance",
-                  "rate_dependent_hysteresis", "sensor_quadratic"] = Field("none", description="effect in the truth plant [-]")
-    creep_gains: list[float] = Field(default_factory=list, description="creep element gains, fraction of the static gain [-]")
-    creep_taus: list[float] = Field(default_factory=list, description="creep time constants [s]")
-    resonance_hz: float = Field(3500.0, gt=0, description="second mode frequency [Hz]")
-    resonance_zeta: float = Field(0.02, gt=0, lt=1, description="second mode damping ratio [-]")
-    resonance_gain: float = Field(0.03, description="second mode gain, fraction of the first [-]")
-    actuator_bandwidth_hz: float = Field(0.0, ge=0, description="amplifier bandwidth with the load [Hz]; 0 = ideal")
-    actuator_delay: Int = Field(0, ge=0, le=10, description="loop delay [samples]")
-    drift_walk: float = Field(0.0, ge=0, description="random-walk drift intensity [m/sqrt(s)]")
-    drift_quadratic: float = Field(0.0, description="quadratic thermal drift reached at the end [m]")
-    pickup_hz: float = Field(50.0, gt=0, description="mains frequency [Hz]")
-    pickup_amplitudes: list[float] = Field(default_factory=list, description="pickup amplitude per harmonic [m]")
-    rate_width: float = Field(2e-4, ge=0, le=1e-2, description=(
-        "rate_dependent_hysteresis: rate term of the width of (15) [s/V], b -> b (1 + rate_width |du/dt|); "
-        "0 = rate independent, at most 1e-2 s/V"))
-    quadratic: float = Field(0.0, description="sensor nonlinearity x + quadratic * x^2 / 1 um [-] (not in the library)")
-
-
-class PlantEffectConfig(TruthEffectConfig):
-    """Closing the loop: an effect in the closed-loop truth plant, and the knobs of the compensators
-    built on the augmented model (experiments/plant_effect.py). Effect parameters as in
-    [measurement.effect]; here ``actuator_delay`` counts controller samples, creep gains are fractions
-    of the operating static gain b0bar K_q / a0bar, drift and pickup are real stage displacement."""
-
-    name: Literal["creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance",
-                  "rate_dependent_hysteresis"] = Field(..., description="effect in the closed-loop truth plant [-]")
-    drift_bandwidth_hz: float = Field(2.0, gt=0, description="bandwidth of the drift estimator [Hz]")
-    pickup_harmonics: Int = Field(3, ge=1, le=8, description="harmonics of the pickup estimator [-]")
-    pickup_bandwidth_hz: float = Field(2.0, gt=0, description="convergence bandwidth of the pickup estimator [Hz]")
-
-    @model_validator(mode="after")
-    def _creep(self) -> "PlantEffectConfig":
-        problems: list[tuple[str | None, str]] = []
-        if len(self.creep_gains) != len(self.creep_taus):
-            problems.append((None, "creep_gains and creep_taus need one entry per creep element"))
-        if any(t <= 0 for t in self.creep_taus):
-            problems.append(("creep_taus", "must be positive"))
-        if any(g <= -0.5 for g in self.creep_gains):
-            problems.append(("creep_gains", "must be above -0.5 (the creep inverse would not be stable)"))
-        _raise(problems)
-        return self
+def PlantEffectConfig(**fields):
+    """An effect's Params (effects/): the table of ``[plant_effect]`` / ``[measurement.effect]`` by name."""
+    return fx.parse(**fields)
 
 
 class MeasurementConfig(_Strict):
@@ -382,7 +319,14 @@ class MeasurementConfig(_Strict):
     fine: Int = Field(16, ge=1, le=64, description="integration substeps per sample of the truth [-]")
     excitation: list[ExcitationConfig] = Field(
         ..., min_length=1, description="commanded voltage segments, played one after another")
-    effect: TruthEffectConfig = Field(TruthEffectConfig(), description="effect in the truth plant")
+    effect: MeasurementEffectConfig = Field(NoEffect(), description="effect in the truth plant [-]: a table with its `name` (effects/)")
+    effects: list[MeasurementEffectConfig] = Field(
+        default_factory=list, description="more effects in the truth plant [-], each a table with its `name` (effects/)")
+
+    @property
+    def truth_effects(self) -> list:
+        """``effect`` and ``effects`` in the registry's (physical) order, ``none`` dropped."""
+        return fx.ordered([self.effect, *self.effects])
 
     @property
     def T(self) -> float:
@@ -422,7 +366,9 @@ class Config(_Strict):
     identification: IdentificationConfig = Field(..., description="online identification")
     experiment: ExperimentConfig = Field(..., description="timeline")
     measurement: MeasurementConfig | None = Field(None, description="`piezorun simulate` only")
-    plant_effect: PlantEffectConfig | None = Field(None, description="closing the loop (run --plant-effect)")
+    plant_effect: EffectConfig | None = Field(None, description="closing the loop (run --plant-effect): an effect of the truth plant [-] (effects/)")
+    plant_effects: list[EffectConfig] = Field(
+        default_factory=list, description="closing the loop: more effects of the truth plant [-], each a table with its `name` (effects/)")
     recording: RecordingConfig = Field(default_factory=RecordingConfig, description="recordings (optional)")
 
     @property
@@ -431,6 +377,12 @@ class Config(_Strict):
         and reference.duration at daq.sample_rate_hz."""
         n_q, n = _run_counts(self)
         return int(round(n_q)), int(round(n))
+
+    @property
+    def truth_effects(self) -> list:
+        """The closed-loop truth plant's effects: ``plant_effect`` and ``plant_effects`` in the
+        registry's (physical) order."""
+        return fx.ordered([self.plant_effect, *self.plant_effects])
 
     @model_validator(mode="after")
     def _consistent(self) -> "Config":
@@ -465,16 +417,66 @@ class Config(_Strict):
         if self.amplifier.bandwidth_hz and not self.amplifier.bandwidth_hz < grid_nyq:
             problems.append(("amplifier.bandwidth_hz", f"{self.amplifier.bandwidth_hz:g} Hz must be below the plant "
                                                        f"grid's Nyquist (daq.sample_rate_hz * daq.substeps / 2 = {grid_nyq:g} Hz)"))
-        pe = self.plant_effect
-        if pe is not None:
-            if pe.name == "actuator_dynamics" and self.experiment.computation_delay + pe.actuator_delay > 6:
-                problems.append(("plant_effect.actuator_delay",
-                                 "experiment.computation_delay + plant_effect.actuator_delay must be at most 6 samples"))
-            if pe.name == "second_resonance" and not pe.resonance_hz < nyq:
-                problems.append(("plant_effect.resonance_hz", f"{pe.resonance_hz:g} Hz must be below Nyquist {why}"))
+        problems += _effect_problems(self, nyq)
         _raise(problems)
         check_resources(self)
         return self
+
+
+def _excitation_rate(m: MeasurementConfig) -> float:
+    """Largest |du/dt| of a measured run's triangles and steps [V/s] (experiments/simulate.excitation):
+    a triangle's 4 A f, a step's largest jump over its ramp. A multisine's depends on its random
+    phases: `simulate` checks the drive it draws (experiments/simulate.py)."""
+    rate = 0.0
+    for seg in m.excitation:
+        if seg.kind == "triangle":
+            rate = max(rate, 4.0 * seg.amplitude_v * seg.frequency_hz)
+        elif seg.kind == "steps":
+            lv = seg.levels_v
+            jumps = [abs(b - a) for a, b in zip(lv, lv[1:])]
+            rate = max(rate, max(jumps, default=0.0) / seg.ramp)
+    return rate
+
+
+def _effect_problems(cfg: Config, nyq: float) -> list[tuple[str | None, str]]:
+    """Each effect of the closed-loop and the measured truth plant checked against the run (its
+    module's ``check``: Nyquist, delay line, passivity), and a list holding an effect at most once."""
+    problems: list[tuple[str | None, str]] = []
+    _, b, c = cfg.hysteresis.abc
+
+    def where(section: str, items: list, single, e) -> str:
+        return section if e is single else f"{section}s[{items.index(e)}]"
+
+    pe = [e for e in (cfg.plant_effect, *cfg.plant_effects) if e is not None]
+    if pe:
+        r = cfg.reference
+        g = stage_params(cfg).operating_gain(r.offset - r.amplitude, r.offset + r.amplitude)
+        ctx = dict(nyquist_hz=nyq, computation_delay=cfg.experiment.computation_delay, b_over_c=b / c,
+                   du_max=4.0 * r.amplitude * r.frequency_hz / g)
+        for e in pe:
+            w = where("plant_effect", cfg.plant_effects, cfg.plant_effect, e)
+            problems += [(f"{w}.{k}", msg) for k, msg in fx.checks(e, **ctx)]
+        problems += _once("plant_effect", pe)
+        pf = [e.name for e in pe if getattr(fx.get(e.name).module, "board_prefilter", False)]
+        if len(pf) > 1:
+            problems.append(("plant_effects", f"at most one effect with a prefilter on the board per plant, not "
+                                              f"{' and '.join(pf)}"))
+    m = cfg.measurement
+    if m is not None:
+        me = [e for e in (m.effect, *m.effects) if e.name != "none"]
+        # no Nyquist or delay-line limit: the recording's fine grid and delay are not the board's
+        ctx = dict(nyquist_hz=math.inf, computation_delay=None, b_over_c=b / c, du_max=_excitation_rate(m))
+        for e in me:
+            w = where("measurement.effect", m.effects, m.effect, e)
+            problems += [(f"{w}.{k}", msg) for k, msg in fx.checks(e, **ctx)]
+        problems += _once("measurement.effect", me)
+    return problems
+
+
+def _once(section: str, es: list) -> list[tuple[str, str]]:
+    seen = [e.name for e in es]
+    dup = sorted({n for n in seen if seen.count(n) > 1})
+    return [(f"{section}s", f"effect '{n}' given more than once") for n in dup]
 
 
 # ---- resource limits ----------------------------------------------------------------------------
@@ -529,8 +531,7 @@ def _run_counts(cfg: Config) -> tuple[float, float]:
 def _run_bytes(cfg: Config) -> float:
     n_q, n = _run_counts(cfg)
     nodes = (n_q + n) * cfg.daq.substeps + 1
-    pe = cfg.plant_effect
-    g = GRID_DOUBLES + (1 if pe is not None and pe.name in ("drift", "periodic_disturbance") else 0)
+    g = GRID_DOUBLES + (1 if any(fx.get(e.name).side == "displacement" for e in cfg.truth_effects) else 0)
     return 8.0 * (g * nodes + SAMPLE_DOUBLES * n) + OVERHEAD_BYTES
 
 
@@ -617,9 +618,15 @@ def stage_params(cfg: Config) -> StageParams:
     )
 
 
+_EFFECT_TAGS = set(fx.names(library_only=False)) | {"none"}
+
+
 def _path(loc: tuple) -> str:
     out = ""
-    for p in loc:
+    for i, p in enumerate(loc):
+        if isinstance(p, str) and p in _EFFECT_TAGS and i > 0 and (
+                isinstance(loc[i - 1], int) or loc[i - 1] in ("effect", "plant_effect")):
+            continue   # the tag of a union discriminated by `name` (effects/): not a key of the file
         out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
     return out
 
@@ -655,6 +662,10 @@ def _message(err: dict) -> str:
     kind, v = err["type"], err.get("input")
     if kind == "extra_forbidden":
         return "unknown key"
+    if kind == "union_tag_not_found":
+        return "required key `name` missing (the effect: " + ", ".join(fx.names(library_only=False)) + ")"
+    if kind == "union_tag_invalid":
+        return f"name: unknown effect {_shown(err['ctx']['tag'])}: " + err["ctx"]["expected_tags"]
     if kind == "missing":
         return "required section missing" if _is_section(err["loc"]) else "required key missing"
     if kind == "finite_number":
@@ -717,6 +728,9 @@ def config_hash(cfg: Config) -> str:
     """Stable short hash of the resolved config (for recordings and sweeps)."""
     # a config without the closing-the-loop section, or with the default recording section, hashes
     # as it did before the section existed
-    skip = ({"plant_effect"} if cfg.plant_effect is None else set()) | (
-        {"recording"} if cfg.recording == RecordingConfig() else set())
+    skip: dict = {k: True for k in ("plant_effect", "plant_effects") if not getattr(cfg, k)}
+    if cfg.recording == RecordingConfig():
+        skip["recording"] = True
+    if cfg.measurement is not None and not cfg.measurement.effects:
+        skip["measurement"] = {"effects": True}
     return hashlib.sha256(cfg.model_dump_json(exclude=skip).encode()).hexdigest()[:16]

@@ -1,23 +1,31 @@
-"""plant/effects.py: the displacement the truth plant adds without being driven; the fit bases moved to
-analysis/bases.py."""
+"""plant/truth_effects.displacement: the displacement the truth plant adds without being driven (the
+effect modules' truth contributions); the fit bases live in analysis/bases.py."""
 
 import numpy as np
 import pytest
 
 from piezorun.analysis import bases
 from piezorun.config import PlantEffectConfig
-from piezorun.plant import effects as fx
+from piezorun.plant import truth_effects as fx
+from piezorun.plant.truth_effects import displacement
+
+
+class _Disturbance:
+    @staticmethod
+    def displacement_disturbance(e, n, h, rng):
+        d = displacement([e], n, h, rng)
+        return np.zeros(n) if d is None else d
 
 
 def test_no_disturbance_for_driven_effects():
     e = PlantEffectConfig(name="creep", creep_gains=[0.02], creep_taus=[1.0])
-    assert np.all(fx.displacement_disturbance(e, 1000, 1e-4, np.random.default_rng(0)) == 0.0)
+    assert np.all(_Disturbance.displacement_disturbance(e, 1000, 1e-4, np.random.default_rng(0)) == 0.0)
 
 
 def test_quadratic_drift_reaches_its_value_at_the_end():
     e = PlantEffectConfig(name="drift", drift_quadratic=3e-8, drift_walk=0.0)
     n, h = 10001, 1e-4
-    d = fx.displacement_disturbance(e, n, h, np.random.default_rng(0))
+    d = _Disturbance.displacement_disturbance(e, n, h, np.random.default_rng(0))
     t = np.arange(n) * h
     np.testing.assert_allclose(d, 3e-8 * (t / t[-1]) ** 2, rtol=0, atol=1e-22)
 
@@ -26,7 +34,7 @@ def test_drift_walk_has_its_intensity():
     """Wiener increments over h have std walk sqrt(h) [m]."""
     e = PlantEffectConfig(name="drift", drift_quadratic=0.0, drift_walk=2e-9)
     h = 1e-4
-    d = fx.displacement_disturbance(e, 200001, h, np.random.default_rng(1))
+    d = _Disturbance.displacement_disturbance(e, 200001, h, np.random.default_rng(1))
     assert d[0] == 0.0
     assert np.std(np.diff(d)) == pytest.approx(2e-9 * np.sqrt(h), rel=0.01)
 
@@ -34,7 +42,7 @@ def test_drift_walk_has_its_intensity():
 def test_pickup_is_the_harmonics_with_the_generators_phases():
     e = PlantEffectConfig(name="periodic_disturbance", pickup_hz=50.2, pickup_amplitudes=[3e-9, 1e-9])
     n, h = 5000, 1e-4
-    d = fx.displacement_disturbance(e, n, h, np.random.default_rng(2))
+    d = _Disturbance.displacement_disturbance(e, n, h, np.random.default_rng(2))
     phases = np.random.default_rng(2).uniform(0, 2 * np.pi, 2)
     t = np.arange(n) * h
     ref = 3e-9 * np.sin(2 * np.pi * 50.2 * t + phases[0]) + 1e-9 * np.sin(2 * np.pi * 100.4 * t + phases[1])

@@ -13,13 +13,11 @@ import dataclasses
 import json
 import math
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Union
+from typing import Any, Union
 
-
-def _u(unit: str, default: Any = dataclasses.MISSING, **kw):
-    if default is dataclasses.MISSING and "default_factory" not in kw:
-        return field(metadata={"unit": unit}, **kw)
-    return field(default=default, metadata={"unit": unit}, **kw)
+from .. import effects as fx
+from ..effects._base import unit as _u
+from ..effects import ActuatorDynamics, Creep, Drift, PeriodicDisturbance, RateDependentHysteresis, SecondResonance  # noqa: F401
 
 
 # ----------------------------------------------------------------------------- the stage (paper's model)
@@ -59,64 +57,9 @@ class StageModel:
 
 
 # ----------------------------------------------------------------------------- the effects
-
-@dataclass(frozen=True, kw_only=True)
-class Creep:
-    """x_c = sum_i gains_i LP_taus_i(u): first-order creep elements on the actuator voltage."""
-
-    name: ClassVar[str] = "creep"
-    gains: list[float] = _u("m/V")       # creep element gains on the actuator voltage
-    taus: list[float] = _u("s")
-
-
-@dataclass(frozen=True, kw_only=True)
-class SecondResonance:
-    name: ClassVar[str] = "second_resonance"
-    resonance_hz: float = _u("Hz")
-    zeta: float = _u("-")
-    gain: float = _u("-")                 # the mode's u-gain as a fraction of the first mode's (b0bar c)
-    gain_c: float = _u("m/V")             # static gain of the mode's u column
-    gain_b: float = _u("m/V")             # static gain of the mode's h1 column
-
-
-@dataclass(frozen=True, kw_only=True)
-class ActuatorDynamics:
-    name: ClassVar[str] = "actuator_dynamics"
-    bandwidth_hz: float = _u("Hz")       # 0: ideal (a pure delay)
-    delay_samples: int = _u("samples of the record")
-    sample_rate_hz: float = _u("Hz")
-
-    @property
-    def delay_s(self) -> float:
-        return self.delay_samples / self.sample_rate_hz
-
-
-@dataclass(frozen=True, kw_only=True)
-class Drift:
-    name: ClassVar[str] = "drift"
-    knot_times: list[float] = _u("s")     # piecewise-linear drift, per record concatenated
-    knot_values: list[float] = _u("m")
-
-
-@dataclass(frozen=True, kw_only=True)
-class PeriodicDisturbance:
-    name: ClassVar[str] = "periodic_disturbance"
-    pickup_hz: float = _u("Hz")
-    amplitudes: list[float] = _u("m")     # per harmonic (first record)
-    phases: list[float] = _u("rad")
-
-
-@dataclass(frozen=True, kw_only=True)
-class RateDependentHysteresis:
-    """A rate term in the width of (15): b -> b (1 + width |du/dt|) (plant/effects.py)."""
-
-    name: ClassVar[str] = "rate_dependent_hysteresis"
-    width: float = _u("s/V")
-
-
-Effect = Union[Creep, SecondResonance, ActuatorDynamics, Drift, PeriodicDisturbance, RateDependentHysteresis]
-EFFECT_TYPES: dict[str, type] = {c.name: c for c in (Creep, SecondResonance, ActuatorDynamics, Drift, PeriodicDisturbance,
-                                                     RateDependentHysteresis)}
+# each effect's Result lives in its module (effects/); the registry lists them
+EFFECT_TYPES: dict[str, type] = fx.result_types()
+Effect = Union[tuple(EFFECT_TYPES.values())]
 
 
 @dataclass(frozen=True, kw_only=True)

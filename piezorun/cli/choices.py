@@ -3,18 +3,15 @@
 from __future__ import annotations
 
 from enum import Enum
-from typing import get_args
-
-from ..config import PlantEffectConfig
+from .. import effects
 from ..experiments.scenarios import NAMES
 
 ScenarioName = Enum("ScenarioName", {n: n for n in NAMES}, type=str)
 ScenarioName.__doc__ = "A Table 4 scenario (experiments/scenarios.py)."
 
 # the effects a closed-loop truth plant can carry: the config schema's choices
-EffectName = Enum("EffectName", {n: n for n in get_args(PlantEffectConfig.model_fields["name"].annotation)},
-                  type=str)
-EffectName.__doc__ = "An effect of the closed-loop truth plant (experiments/plant_effect.py)."
+EffectName = Enum("EffectName", {n: n for n in effects.names()}, type=str)
+EffectName.__doc__ = "An effect of the closed-loop truth plant (the registry, piezorun/effects/)."
 
 
 class ExportFormat(str, Enum):

@@ -23,9 +23,8 @@ def diagnose(
                                             "decimated for the viewer)")] = False,
 ) -> None:
     """Fit the paper's model (one set of unit parameters to all records), test the residual, name the
-    missing effect (creep, second_resonance, actuator_dynamics, drift, periodic_disturbance,
-    rate_dependent_hysteresis, none,
-    unexplained), and report before/after. Records that cannot be fitted are refused (exit 2)."""
+    missing effect (one of the library's, piezorun/effects/; or none, or unexplained), and report
+    before/after. Records that cannot be fitted are refused (exit 2)."""
     from ..analysis.diagnose import diagnose as run_diagnosis
     from ..analysis.measured import MeasuredError, read_run
     from ..analysis.report import write_outputs

@@ -44,13 +44,15 @@ def run(
     record: Annotated[bool, typer.Option(help="write <scenario>.rrd and .mcap recordings")] = True,
     record_every: Annotated[int, typer.Option(min=1, help="keep every N-th sample in the recordings (tables use all)")] = 1,
     plant_effect: Annotated[
-        Optional[EffectName], typer.Option(help="closing the loop: put this effect in the truth plant and compare "
-                                           "nominal and augmented compensators; parameters from the config's "
-                                           "[plant_effect] or typical")
+        Optional[list[EffectName]], typer.Option(help="closing the loop: put this effect in the truth plant and compare "
+                                                 "nominal and augmented compensators (repeatable: several effects at "
+                                                 "once); parameters from the config's [plant_effect] / "
+                                                 "[[plant_effects]], [measurement] or typical")
     ] = None,
     diagnosis: Annotated[
-        Optional[Path], typer.Option(help="with --plant-effect: build the augmented model on this diagnosis.json "
-                                     "of `piezorun diagnose` instead of the truth plant's parameters")
+        Optional[Path], typer.Option(help="build the augmented model of every diagnosed effect on this diagnosis.json "
+                                     "of `piezorun diagnose` instead of the truth plant's parameters (without "
+                                     "--plant-effect or a [plant_effect]: the truth plant carries the diagnosed effects)")
     ] = None,
     strict: Annotated[
         bool, typer.Option(help="exit 1 if a Table 4 claim FAILs (checked when all four scenarios run); "
@@ -63,22 +65,21 @@ def run(
     (--strict) a FAIL makes the exit code 1, after the tables are written, so CI can gate on the
     run. Exit 2: bad input (nothing runs); 130: interrupted.
 
-    With --plant-effect NAME (or a [plant_effect] section in CONFIG) the stage has that effect: the
-    four scenarios run with the nominal and with the augmented compensators and
-    plant_effect_NAME.csv/.md show the tracking RMS before and after.
+    With --plant-effect NAME (repeatable; or [plant_effect] / [[plant_effects]] in CONFIG) the stage
+    has those effects: the four scenarios run with the nominal and with the augmented compensators
+    and plant_effect_NAME.csv/.md (NAME a+b for several, with rows for each alone and all) show the
+    tracking RMS before and after.
     """
     from ..experiments.scenarios import RUN, by_name
 
     cfg = with_seed(load_config(config), seed, config)
     chosen = [by_name(s.value) for s in scenario] if scenario else list(RUN)
-    if diagnosis is not None and plant_effect is None and cfg.plant_effect is None:
-        fail("--diagnosis needs --plant-effect (or a [plant_effect] section in the config)")
     out_dir = out_folder(cfg, out)
     recorder = [".io.recorder"] if record else []
-    if plant_effect is not None or cfg.plant_effect is not None:
+    if plant_effect or cfg.truth_effects or diagnosis is not None:
         loaded(".experiments.plant_effect", *recorder)
-        name = plant_effect.value if plant_effect is not None else cfg.plant_effect.name
-        _run_plant_effect(cfg, chosen, out_dir, name, diagnosis, record, record_every)
+        names = list(dict.fromkeys(e.value for e in plant_effect)) if plant_effect else [e.name for e in cfg.truth_effects]
+        _run_plant_effect(cfg, chosen, out_dir, names, diagnosis, record, record_every)
         return
     loaded(".experiments.table4", ".io.figures", *recorder)
     _run_table4(cfg, chosen, out_dir, study and not scenario, record, record_every, strict)
@@ -119,37 +120,62 @@ def _run_table4(cfg, chosen, out_dir: Path, do_study: bool, record: bool, record
         raise typer.Exit(1)
 
 
-def _run_plant_effect(cfg, chosen, out_dir: Path, name: str, diagnosis: Path | None, record: bool,
+def _run_plant_effect(cfg, chosen, out_dir: Path, names: list[str], diagnosis: Path | None, record: bool,
                       record_every: int) -> None:
     from ..experiments import plant_effect as pe
 
-    effect = pe.effect_config(cfg, name)
+    if not names:   # --diagnosis alone: the truth plant carries the diagnosed effects
+        names = _diagnosed(pe, diagnosis)
+    effects = [pe.effect_config(cfg, n) for n in names]
     try:
-        pe.with_plant_effect(cfg, effect)
+        pe.with_plant_effect(cfg, effects)
     except configmod.ConfigError as exc:
         fail(str(exc))
-    model, source = effect, "the truth plant's parameters"
+    model, source = effects, "the truth plant's parameters"
     if diagnosis is not None:
         try:
-            model = pe.model_from_diagnosis(diagnosis, effect, cfg)
+            model = pe.model_from_diagnosis(diagnosis, effects, cfg)
         except pe.DiagnosisError as exc:
             fail(str(exc))
         source = f"the diagnosis {diagnosis}"
-    with Progress("run", 3 * len(chosen)) as bar:
+    n_runs = len(chosen) * (1 + 2 * (len(effects) + 1 if len(effects) > 1 else 1))
+    with Progress("run", n_runs) as bar:
         def step(label, res):
             bar.step(f"{label}: {res.status}")
             if res.status != "ok":
                 bar.warn(res.message)
 
         try:
-            run = pe.run_plant_effect(cfg, effect, out_dir, model, source, chosen, step, record, record_every)
+            run = pe.run_plant_effect(cfg, effects, out_dir, model, source, chosen, step, record, record_every)
         except KeyboardInterrupt:
             bar.stop()
             typer.echo("interrupted: no plant-effect table written", err=True)
             raise typer.Exit(130)
-    typer.echo(f"plant effect: {pe.describe(effect)}")
+    typer.echo(f"plant effect: {pe.describe(effects)}")
     typer.echo(f"augmented model from {source}")
-    for b0, b, a in zip(run.base, run.before, run.after):
-        fmt = lambda r: f"{r.rms * 1e9:.4g}" if r.status == "ok" else r.status  # noqa: E731
-        typer.echo(f"  {b.scenario.name:8s} RMS [nm]  no effect {fmt(b0)}  nominal {fmt(b)}  augmented {fmt(a)}")
-    typer.echo(f"wrote {out_dir / f'plant_effect_{name}.csv'} and .md")
+    fmt = lambda r: f"{r.rms * 1e9:.4g}" if r.status == "ok" else r.status  # noqa: E731
+    for v in run.variants:
+        head = f"  [{v.label}]" if len(run.variants) > 1 else ""
+        if head:
+            typer.echo(head)
+        for b0, b, a in zip(run.base, v.before, v.after):
+            typer.echo(f"  {b.scenario.name:8s} RMS [nm]  no effect {fmt(b0)}  nominal {fmt(b)}  augmented {fmt(a)}")
+    typer.echo(f"wrote {out_dir / f'plant_effect_{pe.label(effects)}.csv'} and .md")
+
+
+def _diagnosed(pe, diagnosis: Path) -> list[str]:
+    """The library effects a diagnosis.json names (exit 2 if none)."""
+    import json
+
+    from .. import effects
+
+    try:
+        named, _, _ = effects.augmented_from_json(json.loads(Path(diagnosis).read_text()))
+    except OSError as exc:
+        fail(f"{diagnosis}: cannot read: {exc.strerror}")
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        fail(f"{diagnosis}: not a diagnosis.json of piezorun diagnose ({exc!r})")
+    names = [n for n in named if n in effects.names()]
+    if not names:
+        fail(f"{diagnosis}: the diagnosis names no effect ('{', '.join(named)}'): nothing to put in the truth plant")
+    return names

@@ -36,7 +36,8 @@ from ..lti import foh, foh_step2, pack_foh, state_space
 from ..lti import FOH2
 from ..signals import COL
 from . import rls
-from .effect_compensation import (DE_CREEP, DE_NONE_BLOCK, PF_AFTER_HC, PF_BLOCK, PF_RATE_HC, effect_estimate, prefilter,
+from .effect_compensation import (DE_CHAIN, DE_CREEP, DE_NONE_BLOCK, PF_AFTER_HC, PF_BLOCK, PF_RATE_HC, effect_chain, effect_estimate,
+                                  prefilter,
                                   rate_compensate, rate_current)
 from .feedforward import feedforward, static_gain
 from .charge import charge_increment
@@ -312,10 +313,16 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
     x_fx = 0.0
     if K.de_mode > 0:
         r_x = x_m - cp[CP.xb0] - b0_h * WM[WS.q + FOH2.x1]
-        x_fx, d_pred, dd_pred = effect_estimate(b.DE, r_x, us_f, k * T, T)
-        if K.de_mode == DE_CREEP:
+        if K.de_mode == DE_CHAIN:
+            # several effects: creep model and disturbance estimators on one residual
+            x_fx, d_pred, dd_pred = effect_chain(b.DE, r_x, us_f, k * T, T, b0_h * kq_h * K.inv_a0bar)
+            yr_k -= d_pred
+            dyr_k -= dd_pred
+        elif K.de_mode == DE_CREEP:
+            x_fx, d_pred, dd_pred = effect_estimate(b.DE, r_x, us_f, k * T, T)
             x_fx *= b0_h * kq_h * K.inv_a0bar   # creep model: volts of the static gain -> m
         else:
+            x_fx, d_pred, dd_pred = effect_estimate(b.DE, r_x, us_f, k * T, T)
             # disturbance: the controllers track y_r minus its prediction at the actuator
             yr_k -= d_pred
             dyr_k -= dd_pred

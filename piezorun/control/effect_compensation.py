@@ -30,7 +30,7 @@ from .hysteresis_compensation import compensate, qh_hat_step
 from ..lti import ContinuousLTI, DiscreteLTI, discretize, lti_layout, lti_output, lti_simulate, lti_step, pack_lti
 
 PF_NONE, PF_AFTER_HC, PF_RATE_HC = 0, 2, 3
-DE_NONE, DE_DRIFT, DE_PICKUP, DE_CREEP = 0, 1, 2, 3
+DE_NONE, DE_DRIFT, DE_PICKUP, DE_CREEP, DE_CHAIN = 0, 1, 2, 3, 4
 
 # the prefilter block: its mode, then the packed filter (variable size) at PF_BLOCK.filter
 PF_BLOCK = declare("PF_BLOCK", mode=1, filter=1)
@@ -46,6 +46,9 @@ DE_PICKUP_BLOCK = declare("DE_PICKUP_BLOCK", mode=1, w0=1, mu=1, lead=1, harmoni
 # creep model: number of elements, then one CREEP_ELEMENT each from ``elements``
 DE_CREEP_BLOCK = declare("DE_CREEP_BLOCK", mode=1, n=1, elements=1)
 CREEP_ELEMENT = declare("CREEP_ELEMENT", kappa=1, decay=1, y=1)
+# several estimators on one residual (several effects): their number, then each block from ``blocks``
+DE_CHAIN_BLOCK = declare("DE_CHAIN_BLOCK", mode=1, n=1, blocks=1)
+DE_DRIFT_SIZE, DE_NONE_SIZE = DE_DRIFT_BLOCK.size, DE_NONE_BLOCK.size
 CREEP_ELEMENT_SIZE = CREEP_ELEMENT.size   # a plain int: numba reads a tuple's fields, not its class
 NOTCH_DAMPING = 0.7  # damping of the notch's poles: a well-damped replacement for the cancelled mode
 
@@ -174,6 +177,12 @@ def pack_creep_model(kappas, taus, T: float) -> np.ndarray:
     return np.concatenate([head] + [CREEP_ELEMENT.pack(kappa=k, decay=math.exp(-T / tau)) for k, tau in zip(kappas, taus)])
 
 
+def pack_chain(blocks) -> np.ndarray:
+    """DE block of several estimators (each a packed DE block of another mode) run in order."""
+    head = DE_CHAIN_BLOCK.pack(mode=DE_CHAIN, n=len(blocks))[:DE_CHAIN_BLOCK.blocks]
+    return np.concatenate([head, *blocks])
+
+
 def pack_none() -> np.ndarray:
     return DE_NONE_BLOCK.pack(mode=DE_NONE)
 
@@ -186,32 +195,71 @@ def effect_estimate(DE: np.ndarray, r: float, u_applied: float, t: float, T: flo
     time t [s]. Creep: the creep of the applied voltage u_applied in volts of the static gain
     (prediction = estimate, rate 0).
     """
-    mode = int(DE[DE_NONE_BLOCK.mode])   # every DE block starts with its mode (offset 0)
+    return effect_estimate_at(DE, 0, r, u_applied, t, T)
+
+
+@njit(cache=True, inline="always")
+def de_size(DE: np.ndarray, o: int) -> int:
+    """Length of the DE block at DE[o:] (of a mode other than DE_CHAIN)."""
+    mode = int(DE[o])
+    if mode == DE_DRIFT:
+        return DE_DRIFT_SIZE
+    if mode == DE_PICKUP:
+        return DE_PICKUP_BLOCK.coef + 2 * int(DE[o + DE_PICKUP_BLOCK.harmonics])
+    if mode == DE_CREEP:
+        return DE_CREEP_BLOCK.elements + CREEP_ELEMENT_SIZE * int(DE[o + DE_CREEP_BLOCK.n])
+    return DE_NONE_SIZE
+
+
+@njit(cache=True, inline="always")
+def effect_chain(DE: np.ndarray, r: float, u_applied: float, t: float, T: float,
+                 creep_gain: float) -> tuple[float, float, float]:
+    """One sample of a DE_CHAIN block: (effects' displacement now [m], the disturbances' prediction
+    [m], its rate [m/s]). Each estimator sees the residual r [m] minus the estimates before it; a
+    creep model's volts become metres with ``creep_gain`` (b0bar K_q / a0bar [m/V])."""
+    now, pred, rate = 0.0, 0.0, 0.0
+    o = DE_CHAIN_BLOCK.blocks
+    for _ in range(int(DE[DE_CHAIN_BLOCK.n])):
+        e_now, e_pred, e_rate = effect_estimate_at(DE, o, r - now, u_applied, t, T)
+        if int(DE[o]) == DE_CREEP:
+            now += e_now * creep_gain
+        else:
+            now += e_now
+            pred += e_pred
+            rate += e_rate
+        o += de_size(DE, o)
+    return now, pred, rate
+
+
+@njit(cache=True, inline="always")
+def effect_estimate_at(DE: np.ndarray, o: int, r: float, u_applied: float, t: float, T: float) -> tuple[float, float, float]:
+    """:func:`effect_estimate` of the block at DE[o:]."""
+    mode = int(DE[o + DE_NONE_BLOCK.mode])   # every DE block starts with its mode (offset 0)
     if mode == DE_DRIFT:
         B = DE_DRIFT_BLOCK
-        w = DE[B.w]
-        e = r - DE[B.level]
-        DE[B.level] += T * (DE[B.rate] + 2.0 * w * e)
-        DE[B.rate] += T * w * w * e
-        return DE[B.level], DE[B.level] + DE[B.rate] * DE[B.lead], DE[B.rate]
+        w = DE[o + B.w]
+        e = r - DE[o + B.level]
+        DE[o + B.level] += T * (DE[o + B.rate] + 2.0 * w * e)
+        DE[o + B.rate] += T * w * w * e
+        return DE[o + B.level], DE[o + B.level] + DE[o + B.rate] * DE[o + B.lead], DE[o + B.rate]
     if mode == DE_PICKUP:
         P = DE_PICKUP_BLOCK
-        w0, mu, lead, H = DE[P.w0], DE[P.mu], DE[P.lead], int(DE[P.harmonics])
-        fit = DE[P.offset]
+        w0, mu, lead, H = DE[o + P.w0], DE[o + P.mu], DE[o + P.lead], int(DE[o + P.harmonics])
+        fit = DE[o + P.offset]
         for h in range(H):
             ph = (h + 1) * w0 * t
-            fit += DE[P.coef + 2 * h] * math.sin(ph) + DE[P.coef + 2 * h + 1] * math.cos(ph)
+            fit += DE[o + P.coef + 2 * h] * math.sin(ph) + DE[o + P.coef + 2 * h + 1] * math.cos(ph)
         e = r - fit
-        DE[P.offset] += mu * e
+        DE[o + P.offset] += mu * e
         now = 0.0
         pred = 0.0
         rate = 0.0
         for h in range(H):
             wh = (h + 1) * w0
             s, c = math.sin(wh * t), math.cos(wh * t)
-            DE[P.coef + 2 * h] += 2.0 * mu * e * s
-            DE[P.coef + 2 * h + 1] += 2.0 * mu * e * c
-            a, b = DE[P.coef + 2 * h], DE[P.coef + 2 * h + 1]
+            DE[o + P.coef + 2 * h] += 2.0 * mu * e * s
+            DE[o + P.coef + 2 * h + 1] += 2.0 * mu * e * c
+            a, b = DE[o + P.coef + 2 * h], DE[o + P.coef + 2 * h + 1]
             now += a * s + b * c
             sp, cp = math.sin(wh * (t + lead)), math.cos(wh * (t + lead))
             pred += a * sp + b * cp
@@ -220,8 +268,8 @@ def effect_estimate(DE: np.ndarray, r: float, u_applied: float, t: float, T: flo
     if mode == DE_CREEP:
         E = CREEP_ELEMENT
         acc = 0.0
-        for i in range(int(DE[DE_CREEP_BLOCK.n])):
-            p = DE_CREEP_BLOCK.elements + CREEP_ELEMENT_SIZE * i
+        for i in range(int(DE[o + DE_CREEP_BLOCK.n])):
+            p = o + DE_CREEP_BLOCK.elements + CREEP_ELEMENT_SIZE * i
             DE[p + E.y] = DE[p + E.decay] * DE[p + E.y] + (1.0 - DE[p + E.decay]) * u_applied
             acc += DE[p + E.kappa] * DE[p + E.y]
         return acc, acc, 0.0

@@ -25,10 +25,10 @@ from ..layout import declare
 from ..lti import (FOH2, DiscreteLTI, FohDiscretization, butterworth, discretize, foh, pack_foh, pack_sampled,
                    sampled_add, sampled_begin, sampled_end, sampled_hold_advance, sampled_layout, sampled_node_output,
                    sampled_output, sampled_state, state_space)
-from ..plant.effects import displacement_disturbance
+from .. import effects as fx
 from ..plant.parameters import StageParams
 from ..plant.stage import stage_substep
-from ..plant.truth_effects import FX, TruthEffects, effects_substep, rate_width
+from ..plant.truth_effects import FX, TruthEffects, as_list, displacement, effects_substep, rate_width
 from ..signals import CHAIN
 from .amplifier import drive
 from .converter import converter_steps, quantize_steps
@@ -92,10 +92,11 @@ class ChainModel:
 
     @classmethod
     def from_config(cls, cfg: Config, params: StageParams | None = None, effect=None) -> "ChainModel":
-        """The chain of ``cfg``; ``effect`` (a PlantEffectConfig) adds an effect to the truth plant:
-        creep on the actuator voltage, a second mode driven by the charge, the amplifier's
-        bandwidth with the load (its loop delay is the loop's), a displacement disturbance, or a
-        rate term in the width of (15) (rate-dependent hysteresis)."""
+        """The chain of ``cfg``; ``effect`` (effects/ Params, one, a list or None) adds effects to
+        the truth plant, each in its place: the amplifier's bandwidth with the load (actuator side;
+        its loop delay is the loop's), a rate term in the width of (15) (charge), creep on the
+        actuator voltage and a second mode driven by the charge (mechanics), a displacement
+        disturbance (added to x1)."""
         p = params or stage_params(cfg)
         T = 1.0 / cfg.daq.sample_rate_hz
         S = cfg.daq.substeps
@@ -105,13 +106,14 @@ class ChainModel:
         aa = cfg.daq.anti_aliasing
         conv = lambda k: (k.v_min, k.v_max, k.bits)  # noqa: E731
         amp = cfg.amplifier
-        name = effect.name if effect is not None else "none"
-        if name == "actuator_dynamics" and effect.actuator_bandwidth_hz > 0:
-            amp = amp.model_copy(update={"bandwidth_hz": effect.actuator_bandwidth_hz})
+        effects = as_list(effect)
+        for part in fx.truth_parts(effects, stage=p, gain=math.nan, h=h):
+            if part.amplifier_bandwidth_hz is not None:
+                amp = amp.model_copy(update={"bandwidth_hz": part.amplifier_bandwidth_hz})
         r = cfg.reference
-        gain = p.operating_gain(r.offset - r.amplitude, r.offset + r.amplitude) if name == "creep" else math.nan
+        gain = p.operating_gain(r.offset - r.amplitude, r.offset + r.amplitude) if effects else math.nan
         return cls(
-            T=T, substeps=S, mech=foh(A, B, h), a=a, b=b, c=c, effects=TruthEffects.from_effect(effect, p, gain, h),
+            T=T, substeps=S, mech=foh(A, B, h), a=a, b=b, c=c, effects=TruthEffects.from_effects(effects, p, gain, h),
             drive=discretize(drive(cfg.daq.reconstruction, amp), h, "zoh"),
             aa_x=discretize(butterworth(aa.order, aa.cutoff_hz), h, "foh"),
             aa_i=discretize(butterworth(aa.order, aa.cutoff_hz), h, "zoh"),
@@ -169,12 +171,9 @@ class SensorErrors:
         rng = np.random.default_rng(cfg.seed if seed is None else seed)
         xb, x = disturbance(cfg.sensors.interferometer, n, h, rng)
         ib, i = disturbance(cfg.sensors.current, n, h, rng)
-        pe = cfg.plant_effect
-        d = np.zeros(1)
-        if pe is not None and pe.name in ("drift", "periodic_disturbance"):
-            # own stream: the sensor noise of a run with an effect is that of the run without
-            d = displacement_disturbance(pe, n, h, np.random.default_rng([cfg.seed if seed is None else seed, 7]))
-        return cls(x=x, i=i, x_bias=xb, i_bias=ib, d=d)
+        # own stream: the sensor noise of a run with an effect is that of the run without
+        d = displacement(cfg.truth_effects, n, h, np.random.default_rng([cfg.seed if seed is None else seed, 7]))
+        return cls(x=x, i=i, x_bias=xb, i_bias=ib, d=np.zeros(1) if d is None else d)
 
 
 @njit(cache=True, inline="always")

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .. import effects as fx
 from ..config import AmplifierConfig, Config, stage_params
 from ..control.board import DIVERGED_VOLTS, E, Board, BoardDesign, samples_done, state_indices
 from ..control.charge import sampling_gain
@@ -28,6 +29,7 @@ from ..daq.chain import ChainModel, SensorErrors, chain_state_indices, open_loop
 from ..lti import butterworth, series
 from ..plant.hysteresis import loop_qh_extremes
 from ..plant.parameters import StageParams, operating_kq
+from ..plant.truth_effects import as_list
 from ..signals import COL, ERROR_SIGNALS, N_LOG
 from .latency import preview as latency_preview
 from .loop import Reference, closed_loop
@@ -183,8 +185,8 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
             log_all: bool = True, log_rows: int | None = None, initial: np.ndarray | None = None) -> Loop:
     """Quiet segment, observer design and initial estimates for ``scenario``: a ready Loop.
 
-    The truth plant carries ``cfg.plant_effect`` (if any); ``augmented`` (a PlantEffectConfig)
-    builds the compensators on the model augmented with that effect, None on the nominal model.
+    The truth plant carries ``cfg.truth_effects`` (if any); ``augmented`` (effects/ Params, one or a
+    list) builds the compensators on the model augmented with those effects, None on the nominal model.
     ``log_all`` False: the log keeps the tracking errors and the last row only (RMS and final
     estimates; every other signal is nan). ``log_rows``: the log is a buffer of that many rows
     (a chunk, passed to ``advance``) instead of one row per sample of the run.
@@ -193,7 +195,7 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     computed from these, the fixed nominal a0bar, a1 (section 6.4) and the quiet segment's measurements.
     """
     p = stage_params(cfg)
-    model = ChainModel.from_config(cfg, p, cfg.plant_effect)
+    model = ChainModel.from_config(cfg, p, cfg.truth_effects)
     T = model.T
     S = model.substeps
     n_q, n = scenario_samples(cfg)
@@ -241,8 +243,7 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     log = np.full((n if log_rows is None else min(log_rows, n), N_LOG), np.nan)
     meas = readings(x_q[-1], i_q[-1], qm_q[-1])
     base = n_q * S
-    pe = cfg.plant_effect
-    d_plant = pe.actuator_delay if pe is not None and pe.name == "actuator_dynamics" else 0
+    d_plant = sum(part.delay for part in fx.truth_parts(cfg.truth_effects, stage=p, gain=math.nan, h=T / S))
     aug = augmented_blocks(cfg, augmented, T)
     # [preview rows] the reference aimed ahead by the board's nominal latency budget of the scenario, in
     # whole samples (the triangle's corners stay on samples: the reduced loop integrates y_r as a ramp
@@ -256,10 +257,11 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     # sample: a minor loop in u that biased the online identification (alpha, gamma +3 %) and through
     # the observer the ISS's position by 3 nm (iss_hc_preview at 20 kHz, issue 15)
     dyc = reference_slope(t + lead, T, r.amplitude, r.offset, r.frequency_hz)
-    if aug.reference_filter is not None:
+    if aug.reference_filters:
         from ..control.effect_compensation import filter_reference
 
-        yc, dyc = filter_reference(aug.reference_filter, t, yc, dyc)
+        for rf in aug.reference_filters:   # in registry order (creep inverse, then notch)
+            yc, dyc = filter_reference(rf, t, yc, dyc)
     ic = cfg.identification
     bm = board_model(cfg)   # the board's nominal filters (also the sampling gain of its charge integral)
     board = BoardDesign(
@@ -286,47 +288,44 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
 
 @dataclass(frozen=True)
 class Augmented:
-    """The board's side of the model augmented with an effect (control/effect_compensation.py)."""
+    """The board's side of the model augmented with effects (control/effect_compensation.py)."""
 
     PF: np.ndarray                 # prefilter after the hysteresis compensator
-    DE: np.ndarray                 # effect estimator
+    DE: np.ndarray                 # effect estimator (a chain of estimators for several)
     delay: int = 0                 # the board's model of an extra loop delay [samples]
-    reference_filter: object = None  # ContinuousLTI on the reference, or None
+    reference_filters: tuple = ()  # ContinuousLTI filters of the reference, applied in order
     preview: float = 0.0           # the reference is aimed this far ahead [s]
 
 
 def augmented_blocks(cfg: Config, m, T: float) -> Augmented:
-    """The compensators built on the model augmented with effect ``m`` (a PlantEffectConfig);
-    m None: the nominal loop."""
+    """The compensators built on the model augmented with effects ``m`` (effects/ Params: one, a
+    list, or None for the nominal loop): each module's compensator, merged (one prefilter at most,
+    the estimators chained, the reference filters in order, delays and previews added)."""
     from ..control import effect_compensation as ec
 
     none_pf = ec.pack_prefilter(None, ec.PF_NONE)
-    if m is None:
+    models = as_list(m)
+    if not models:
         return Augmented(none_pf, ec.pack_none())
-    delay = cfg.experiment.computation_delay
-    if m.name == "creep":
-        inv = ec.creep_inverse(m.creep_gains, m.creep_taus)
-        # its phase lead is the compensation itself (it cancels the creep's lag): no preview
-        return Augmented(none_pf, ec.pack_creep_model(m.creep_gains, m.creep_taus, T), 0, inv, 0.0)
-    if m.name == "rate_dependent_hysteresis":
-        # the hysteresis compensator on the rate-aware model (the model's rate term of the width of (15))
-        return Augmented(ec.pack_rate_hysteresis(m.rate_width), ec.pack_none())
-    if m.name == "second_resonance":
-        notch = ec.resonance_notch(m.resonance_hz, m.resonance_zeta)
-        # the notch's low-frequency delay is a side effect: aimed ahead by it
-        return Augmented(none_pf, ec.pack_none(), 0, notch, ec.group_delay(notch))
-    if m.name == "actuator_dynamics":
-        pf = (ec.pack_prefilter(ec.actuator_lead(m.actuator_bandwidth_hz, cfg.amplifier.bandwidth_hz, T), ec.PF_AFTER_HC)
-              if m.actuator_bandwidth_hz > 0 else none_pf)
-        return Augmented(pf, ec.pack_none(), m.actuator_delay, None, m.actuator_delay * T)
-    # disturbances: the command acts (delay + 1/2) samples and the drive's lag later; the residual
-    # is seen through the anti-aliasing filter's lag: predict that far ahead
-    f = m.pickup_hz if m.name == "periodic_disturbance" else 1.0
-    lag = -float(np.angle(board_model(cfg).response(np.array([f]))[0])) / (2 * math.pi * f)
-    lead = (delay + 0.5) * T + lag
-    if m.name == "drift":
-        return Augmented(none_pf, ec.pack_drift(m.drift_bandwidth_hz, lead))
-    return Augmented(none_pf, ec.pack_pickup(m.pickup_hz, m.pickup_harmonics, m.pickup_bandwidth_hz, T, lead))
+    bm = board_model(cfg)
+
+    def lag(f: float) -> float:
+        # the board's filters' delay at f [s]: the residual is seen through the anti-aliasing filter
+        return -float(np.angle(bm.response(np.array([f]))[0])) / (2 * math.pi * f)
+
+    ctx = fx.BoardContext(T=T, computation_delay=cfg.experiment.computation_delay,
+                          amplifier_bandwidth_hz=cfg.amplifier.bandwidth_hz, lag=lag, ec=ec)
+    parts = fx.board_parts(models, ctx)
+    pfs = [b.PF for b in parts if b.PF is not None]
+    des = [b.DE for b in parts if b.DE is not None]
+    if len(pfs) > 1:
+        raise ValueError("at most one effect with a prefilter on the board per plant")
+    de = ec.pack_none() if not des else des[0] if len(des) == 1 else ec.pack_chain(des)
+    preview = 0.0
+    for b in parts:
+        preview += b.preview
+    return Augmented(pfs[0] if pfs else none_pf, de, sum(b.delay for b in parts),
+                     tuple(b.reference_filter for b in parts if b.reference_filter is not None), preview)
 
 
 def run_scenario(cfg: Config, scenario: Scenario, sink=None, chunk: float = 0.1, augmented=None,

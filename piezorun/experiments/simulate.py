@@ -9,11 +9,11 @@ is integrated on that grid, without analog filters; the recording keeps every ``
 the actuator voltage command (DAC output times amplifier gain), the interferometer and the current
 sensor. The file holds only what a lab records: nothing about the truth.
 
-The effect of ``[measurement.effect]`` runs in the chain: creep, the second mode, the rate term of
-rate-dependent hysteresis and the amplifier bandwidth in its substep; drift and pickup (plant/effects.displacement_disturbance, over the
-recording) as its displacement disturbance. The loop delay of ``actuator_dynamics`` is a delay of
-the DAC command behind the recorded one; ``sensor_quadratic`` is a nonlinearity of the
-interferometer, applied to its reading.
+The effects of ``[measurement.effect]`` and ``[[measurement.effects]]`` (effects/, each module's
+truth contribution) run in the chain: those on the charge and the mechanics and the amplifier
+bandwidth in its substep; a displacement not caused by the input (plant/truth_effects.displacement,
+over the recording) as its disturbance. A loop delay is a delay of the DAC command behind the
+recorded one; a sensor effect is a static map of the interferometer's reading.
 
 Creep gains are fractions of the operating static gain b0bar K_q / a0bar, K_q (19) on the loop of
 ``[reference]`` (``StageParams.operating_gain``), as in the closed loop's ``[plant_effect]``: one
@@ -34,7 +34,8 @@ import numpy as np
 from ..config import Config, ConfigError, ExcitationConfig, MeasurementConfig, from_dict, stage_params
 from ..daq.chain import N_SIG, SIGNALS, ChainModel, SensorErrors, _open_loop, dac_command
 from ..lti import interpolate
-from ..plant.effects import displacement_disturbance
+from .. import effects as fx
+from ..plant.truth_effects import displacement
 from ..plant.hysteresis import original_from_modified
 from ..plant.parameters import StageParams
 
@@ -45,7 +46,6 @@ RECORDING_CURRENT_GAIN = -1.0e-3   # A/V
 # the unit rests at the first voltage this long before the recording starts: the transient of its
 # initial hysteretic charge (mechanics, second mode; time constants of a few ms) decays
 REST = 0.1            # s
-SENSOR_QUADRATIC_SCALE = 1e-6   # m: sensor_quadratic's x^2 is per micrometre
 
 
 def excitation(segments: list[ExcitationConfig], fs: float, rng: np.random.Generator) -> np.ndarray:
@@ -105,7 +105,7 @@ def recording_config(cfg: Config, seed: int | None = None) -> Config:
       integrated on that grid with one substep: the actuator voltage is linear between updates.
     - No reconstruction or anti-aliasing filter: the fit of `diagnose` models the stage alone, so a
       filter it does not know would read as an effect.
-    - An ideal amplifier: a finite bandwidth with the load is the ``actuator_dynamics`` effect.
+    - An ideal amplifier: a finite bandwidth with the load is an effect (effects/, the actuator side).
     - Constant sensor biases: slow drift of a reading is the ``drift`` effect.
     - The current stage ``RECORDING_CURRENT_GAIN``: the steps and the multisine draw milliamperes.
     - The sensor noise seeded from ``seed`` (default ``cfg.seed``) in a stream of its own.
@@ -125,7 +125,7 @@ def recording_config(cfg: Config, seed: int | None = None) -> Config:
         d["sensors"][s]["bias_random_walk"] = 0.0
     d["sensors"]["current"]["gain"] = RECORDING_CURRENT_GAIN
     d["seed"] = int(np.random.SeedSequence([cfg.seed if seed is None else seed, NOISE_STREAM]).generate_state(1)[0])
-    d["plant_effect"] = None
+    d["plant_effect"], d["plant_effects"] = None, []
     return from_dict(d, f"{cfg.name}: the measured run's DAQ at measurement.sample_rate_hz x fine = {rate:g} Hz")
 
 
@@ -143,21 +143,24 @@ def simulate_run(cfg: Config, seed: int | None = None, *, progress: Callable[[in
     n = len(u)
     truth = truth_unit(cfg, m, rng)
     rc = recording_config(cfg, seed)
-    e = m.effect
-    model = ChainModel.from_config(rc, truth, e)
+    effects = m.truth_effects
+    model = ChainModel.from_config(rc, truth, effects)
     rest = max(int(math.ceil(REST * fs * R)), 1)
     # chain sample j ends on plant node j + 1; recorded sample k is chain sample rest - 1 + k R
     cmd = np.concatenate([np.full(rest - 1, u[0]), interpolate(u, R)])
     at = rest - 1 + R * np.arange(n)
     v_cmd = dac_command(model, cmd)
+    _refuse_active(cfg, effects, u, fs)
     v = v_cmd
-    if e.name == "actuator_dynamics" and e.actuator_delay > 0:
-        lag = e.actuator_delay * R
+    parts = fx.truth_parts(effects, stage=truth, gain=math.nan, h=model.h)
+    delay = sum(part.delay for part in parts)
+    if delay > 0:
+        lag = delay * R
         v = np.concatenate([np.full(lag, v_cmd[0]), v_cmd[:-lag]])
     errors = SensorErrors.generate(rc, len(cmd))
     if model.effects.disturbance:
         # the stage's drift or pickup over the recording (the unit rests undisturbed before it)
-        d = displacement_disturbance(e, len(cmd) + 1 - rest, model.h, rng)
+        d = displacement(effects, len(cmd) + 1 - rest, model.h, rng)
         errors = replace(errors, d=np.concatenate([np.zeros(rest), d]))
     if progress:
         progress(1, 3, "excitation and unit")
@@ -168,14 +171,26 @@ def simulate_run(cfg: Config, seed: int | None = None, *, progress: Callable[[in
     col = {name: k for k, (name, _) in enumerate(SIGNALS)}
     _refuse_saturation(cfg, rec[at, col["adc_interferometer"]], model.adc)
     x = model.gain_x * rec[at, col["adc_interferometer"]]
-    if e.name == "sensor_quadratic":
-        x = x + e.quadratic * x**2 / SENSOR_QUADRATIC_SCALE
+    for part in parts:
+        if part.sensor is not None:
+            x = part.sensor(x)
     out = {"t": np.arange(n) / fs, "u": model.amp_gain * v_cmd[at], "x": x}
     if m.record_current:
         out["i"] = model.gain_i * rec[at, col["adc_current"]]
     if progress:
         progress(3, 3, "sensors")
     return out, truth
+
+
+def _refuse_active(cfg: Config, effects, u: np.ndarray, fs: float) -> None:
+    """ConfigError when an effect makes the stage active over the drive drawn (the rate term of (15):
+    b (1 + w |du/dt|) <= c / 2, the rate-dependent hysteresis module of effects/), one line."""
+    _, b, c = cfg.hysteresis.abc
+    du_max = float(np.max(np.abs(np.diff(u)))) * fs if len(u) > 1 else 0.0
+    for e in effects:
+        for key, msg in fx.checks(e, b_over_c=b / c, du_max=du_max, nyquist_hz=math.inf, computation_delay=0):
+            if key == "rate_width":
+                raise ConfigError(f"{cfg.name}: measurement.effect.{key}: {msg}")
 
 
 def _refuse_saturation(cfg: Config, v: np.ndarray, adc: tuple[float, float, int]) -> None:
@@ -193,28 +208,7 @@ def _refuse_saturation(cfg: Config, v: np.ndarray, adc: tuple[float, float, int]
 
 def random_effect(name: str, rng: np.random.Generator) -> dict:
     """Physically plausible random parameters of an effect (for the undeclared-effect tests and benchmark)."""
-    if name == "creep":
-        return {"name": name, "creep_gains": list(rng.uniform(0.01, 0.03, 2)),
-                "creep_taus": [float(rng.uniform(0.1, 0.5)), float(rng.uniform(1.5, 5.0))]}
-    if name == "second_resonance":
-        return {"name": name, "resonance_hz": float(rng.uniform(2500, 4000)),
-                "resonance_zeta": float(rng.uniform(0.01, 0.04)), "resonance_gain": float(rng.uniform(0.05, 0.15))}
-    if name == "actuator_dynamics":
-        return {"name": name, "actuator_bandwidth_hz": float(rng.uniform(300, 2000)),
-                "actuator_delay": int(rng.integers(0, 3))}
-    if name == "drift":
-        # thermal drift: smooth (tens of nm over the record) plus a slow random walk
-        return {"name": name, "drift_walk": float(rng.uniform(0.5e-9, 2e-9)),
-                "drift_quadratic": float(rng.choice([-1, 1]) * rng.uniform(10e-9, 50e-9))}
-    if name == "periodic_disturbance":
-        return {"name": name, "pickup_hz": float(rng.choice([50.0, 60.0]) + rng.uniform(-0.3, 0.3)),
-                "pickup_amplitudes": [float(rng.uniform(1e-9, 4e-9)), float(rng.uniform(0, 1.5e-9)),
-                                      float(rng.uniform(0, 1e-9))]}
-    if name == "rate_dependent_hysteresis":
-        return {"name": name, "rate_width": float(rng.uniform(0.3e-4, 1e-4))}
-    if name == "sensor_quadratic":
-        return {"name": name, "quadratic": float(rng.choice([-1, 1]) * rng.uniform(0.01, 0.03))}
-    return {"name": "none"}
+    return fx.random_params(name, rng) if name in fx.REGISTRY else {"name": "none"}
 
 
 def with_effect(cfg: Config, effect: dict, seed: int | None = None) -> Config:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .. import effects as fx
 from ..layout import declare
 from ..lti import FOH2, FohDiscretization, foh, foh_step2, pack_foh, state_space
 from .hysteresis import rate_b
@@ -55,21 +56,18 @@ class TruthEffects:
         return bool(self.creep) or self.mode2 is not None or self.disturbance or self.rate_width is not None
 
     @classmethod
-    def from_effect(cls, effect, p: StageParams, gain: float, h: float) -> "TruthEffects":
-        """The truth-plant part of ``effect`` (a PlantEffectConfig or None) for stage ``p`` with
-        static gain ``gain`` [m/V] on the reference's loop (``StageParams.operating_gain``), on the
-        plant step h [s]. The amplifier's bandwidth (actuator_dynamics) belongs to the drive, not here."""
-        name = effect.name if effect is not None else "none"
-        if name == "creep":
-            return cls(creep=tuple((k * gain, tau) for k, tau in zip(effect.creep_gains, effect.creep_taus)))
-        if name == "second_resonance":
-            w2 = 2 * math.pi * effect.resonance_hz
-            A2, B2 = state_space(w2 * w2, 2 * effect.resonance_zeta * w2,
-                                 p.static_gain(effect.resonance_gain) * w2 * w2)
-            return cls(mode2=foh(A2, B2, h))
-        if name == "rate_dependent_hysteresis":
-            return cls(rate_width=effect.rate_width)
-        return cls(disturbance=name in ("drift", "periodic_disturbance"))
+    def from_effects(cls, effects, p: StageParams, gain: float, h: float) -> "TruthEffects":
+        """The truth-plant part of ``effects`` (effects/ Params, any number; None or one allowed) for
+        stage ``p`` with static gain ``gain`` [m/V] on the reference's loop
+        (``StageParams.operating_gain``), on the plant step h [s]: each module's contribution merged.
+        The amplifier's bandwidth and a loop delay (actuator side) belong to the drive, not here."""
+        creep, mode2, disturbance, rate = (), None, False, None
+        for part in fx.truth_parts(as_list(effects), stage=p, gain=gain, h=h):
+            creep += part.creep
+            mode2 = part.mode2 if part.mode2 is not None else mode2
+            disturbance = disturbance or part.disturbance is not None
+            rate = part.rate_width if part.rate_width is not None else rate
+        return cls(creep=creep, mode2=mode2, disturbance=disturbance, rate_width=rate)
 
     def pack(self, h: float) -> np.ndarray:
         """The effects block at rest."""
@@ -83,6 +81,24 @@ class TruthEffects:
         if self.mode2 is not None:
             blocks.append(pack_foh(self.mode2))
         return np.concatenate(blocks)
+
+
+def as_list(effects) -> list:
+    if effects is None:
+        return []
+    return list(effects) if isinstance(effects, (list, tuple)) else [effects]
+
+
+def displacement(effects, n: int, h: float, rng) -> np.ndarray | None:
+    """The stage displacement not caused by the input of ``effects`` (drift, pickup: their sum, drawn
+    from ``rng`` in registry order) on n nodes of step h [s] [m]; None without such an effect."""
+    parts = [t.disturbance for t in fx.truth_parts(as_list(effects), stage=None, gain=0.0, h=h) if t.disturbance]
+    if not parts:
+        return None
+    out = parts[0](n, h, rng)
+    for f in parts[1:]:
+        out = out + f(n, h, rng)
+    return out
 
 
 @njit(cache=True, inline="always")
