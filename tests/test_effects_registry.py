@@ -235,3 +235,24 @@ def test_estimator_chain_is_each_estimator_on_the_residual_left_by_the_ones_befo
         p_now, p_pred, p_rate = ec.effect_estimate(b, r - c_now * gain, u, t, T)
         assert (now, pred, rate) == (c_now * gain + p_now, p_pred, p_rate)
     np.testing.assert_array_equal(chain[ec.DE_CHAIN_BLOCK.blocks:], np.concatenate([a, b]))
+
+
+def test_effects_sit_below_config():
+    """effects/ imports only the standard library, numpy, numba, pydantic and piezorun's bottom layer
+    (signals, layout, lti, jit); higher-layer objects are passed in (BoardContext, the stage)."""
+    import ast
+
+    allowed_pkg = {"numpy", "numba", "pydantic", "scipy", "__future__", "dataclasses", "typing", "types", "math"}
+    for path in (LIB / "effects").glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                mod = node.module or ""
+                if node.level == 1:
+                    continue   # within effects/
+                if node.level == 2:
+                    assert mod.split(".")[0] in ("lti", "layout", "jit", "signals"), f"{path.name}: from ..{mod}"
+                else:
+                    assert mod.split(".")[0] in allowed_pkg, f"{path.name}: from {mod}"
+            elif isinstance(node, ast.Import):
+                for a in node.names:
+                    assert a.name.split(".")[0] in allowed_pkg, f"{path.name}: import {a.name}"

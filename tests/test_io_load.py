@@ -6,7 +6,7 @@ import pytest
 
 import piezorun
 from piezorun import config
-from piezorun.analysis.fig3 import voltage_charge_loop
+from piezorun.experiments.fig3 import voltage_charge_loop
 from piezorun.experiments.runner import run_scenario
 from piezorun.experiments.scenarios import by_name
 from piezorun.io import signals as sig

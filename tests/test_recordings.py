@@ -13,7 +13,7 @@ import pytest
 from typer.testing import CliRunner
 
 from piezorun import config
-from piezorun.analysis.fig3 import voltage_charge_loop
+from piezorun.experiments.fig3 import voltage_charge_loop
 from piezorun.cli.main import app
 from piezorun.experiments.loop import LOG_SIGNALS
 from piezorun.experiments.runner import run_scenario

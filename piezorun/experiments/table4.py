@@ -10,7 +10,7 @@ from typing import Callable, Iterable
 import numpy as np
 import pandas as pd
 
-from ..analysis.fig3 import LOOP_FINALS, LOOP_SIGNALS, voltage_charge_loop
+from .fig3 import LOOP_FINALS, LOOP_SIGNALS, voltage_charge_loop
 from .. import __version__
 from ..config import Config, config_hash
 from ..io.tables import write_table

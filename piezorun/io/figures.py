@@ -72,7 +72,7 @@ def time_series(results, path: Path, periods: float = 2.0, frequency_hz: float =
 def hysteresis_loop(u: np.ndarray, q_measured: np.ndarray, q_model: np.ndarray, path: Path, *,
                     label: str) -> list[Path]:
     """Fig. 3: actuator voltage ``u`` [V] against measured and model charge [C] (the caller
-    computes the loop, e.g. analysis.fig3.voltage_charge_loop); ``label`` names the scenario."""
+    computes the loop, e.g. experiments.fig3.voltage_charge_loop); ``label`` names the scenario."""
     fig, ax = plt.subplots(figsize=(5.5, 4.2))
     ax.plot(u, q_measured * UC, lw=1.2, label="measured (integrated current)")
     ax.plot(u, q_model * UC, "--", lw=1, label="model (15), identified parameters")

@@ -118,7 +118,7 @@ class ScenarioRecorder:
 
     def finish(self, loop: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> dict[str, Path]:
         """Add the Fig. 3 ``loop`` (u_act [V], measured charge [C], model charge [C], e.g. from
-        analysis.fig3.voltage_charge_loop; None: none), close both files and give them their
+        experiments.fig3.voltage_charge_loop; None: none), close both files and give them their
         final names."""
         self._flush()
         if any(w.error is not None for w in self._writers):
