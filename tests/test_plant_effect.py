@@ -8,6 +8,7 @@ import json
 import math
 
 import numpy as np
+import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
@@ -260,7 +261,7 @@ def test_run_plant_effect_writes_before_and_after_deterministically(tmp_path):
 
 @pytest.mark.parametrize("args, text", [
     (["--plant-effect", "wobble"], "unknown effect 'wobble'"),
-    (["--diagnosis", "nowhere.json"], "--diagnosis needs --plant-effect"),
+    (["--diagnosis", "nowhere.json"], "nowhere.json: cannot read"),   # alone: the diagnosed effects are the plant's
     (["--plant-effect", "creep", "--diagnosis", "nowhere.json"], "cannot read"),
 ])
 def test_bad_plant_effect_arguments_exit_2(tmp_path, args, text):
@@ -268,6 +269,39 @@ def test_bad_plant_effect_arguments_exit_2(tmp_path, args, text):
     assert res.exit_code == 2
     assert text in res.output
     assert not list(tmp_path.glob("plant_effect_*.csv"))
+
+
+def test_two_effects_run_alone_and_together(tmp_path):
+    """--plant-effect A --plant-effect B: rows for each effect alone and both (the nominal plant is the
+    no-effect column); with both in the plant the nominal board is worse than with either alone, and the
+    augmented board (both compensators) takes most of it back."""
+    out = tmp_path / "two"
+    res = CliRunner().invoke(app, ["run", str(SHORT), "--plant-effect", "periodic_disturbance", "--plant-effect", "creep",
+                                   "--scenario", "ff_hc", "--out", str(out), "--no-record"])
+    assert res.exit_code == 0, res.output
+    df = pd.read_csv(out / "plant_effect_creep+periodic_disturbance.csv")
+    assert list(df["plant"]) == ["creep", "periodic_disturbance", "creep+periodic_disturbance"]
+    assert df["rms_no_effect_nm"].nunique() == 1
+    both, creep, hum = (df.set_index("plant").loc[k] for k in ("creep+periodic_disturbance", "creep", "periodic_disturbance"))
+    assert both.rms_nominal_nm > max(creep.rms_nominal_nm, hum.rms_nominal_nm)
+    assert both.rms_augmented_nm < 0.5 * both.rms_nominal_nm
+    md = (out / "plant_effect_creep+periodic_disturbance.md").read_text()
+    assert "creep elements" in md and "mains hum" in md and "harmonic LMS" in md
+
+
+def test_diagnosis_with_a_list_of_effects(tmp_path, short):
+    g = (3.3 - 0.5) / 1.2e8
+    stage = {"model": "dynamic", "a": 0.04, "a0bar": 1.2e8, "a1": 500.0, "lag": None, "gain_c": 3.3 / 1.2e8,
+             "gain_b": 0.5 / 1.2e8, "gain_qh0": [0.0], "x_offset": [0.0]}
+    d = {"effects": ["creep", "periodic_disturbance"], "augmented": {"stage": stage, "effects": [
+        {"effect": "creep", "params": {"gains": [0.03 * g], "taus": [0.25]}},
+        {"effect": "periodic_disturbance", "params": {"pickup_hz": 50.4, "amplitudes": [1e-9], "phases": [0.0]}}]}}
+    p = tmp_path / "diagnosis.json"
+    p.write_text(json.dumps(d))
+    truths = [pe.effect_config(short, "creep"), pe.effect_config(short, "periodic_disturbance")]
+    m = pe.model_from_diagnosis(p, truths, short)
+    assert [e.name for e in m] == ["creep", "periodic_disturbance"]
+    assert m[0].creep_gains == pytest.approx([0.03], rel=1e-12) and m[1].pickup_hz == 50.4
 
 
 def test_impossible_plant_effect_in_the_config_is_one_line(tmp_path):

@@ -25,7 +25,7 @@ def resolved(cfg: Config) -> list[tuple[str, float, str]]:
         ("loop voltage u_min", um, "V"), ("loop voltage u_max", uM, "V"),
         ("C_a + K_a G(0) (17)", p.charge_gain_linear, "C/V"),
         ("static gain (5) b0/a0", p.b0 / p.a0, "m/V"),
-        ("static gain (6)+(15) b0bar K_q/a0bar", p.b0bar * kq / p.a0bar, "m/V"),
+        ("static gain (6)+(15) b0bar K_q/a0bar", p.static_gain(kq), "m/V"),
         ("resonance frequency", f_n, "Hz"), ("damping ratio", zeta, "-"),
         ("reduced pole a0bar' = sqrt(a0bar)", p.a0bar_prime, "1/s"),
         ("DAC LSB", dac.lsb, "V"), ("ADC LSB", adc.lsb, "V"),

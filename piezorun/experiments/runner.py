@@ -21,6 +21,7 @@ from .. import effects as fx
 from ..config import AmplifierConfig, Config, stage_params
 from ..control.board import DIVERGED_VOLTS, E, Board, BoardDesign, samples_done, state_indices
 from ..control.charge import sampling_gain
+from ..control.feedforward import static_gain
 from ..control.iss import varsigma_of
 from ..control.observer import ObserverDesign, design
 from ..control.reference import scan
@@ -224,7 +225,7 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
         est = dict(zip(E._fields, (float(v) for v in initial)))
     r = cfg.reference
     a_i = est["alpha"]
-    g_i = est["b0bar"] * est["kq"] / p.a0bar
+    g_i = static_gain(est["b0bar"], est["kq"], p.a0bar)   # the board's own (control/feedforward.py)
     du_nom = 4.0 * r.amplitude * r.frequency_hz / g_i      # |du/dt| of the feedforward
     u_mid = r.offset / g_i
     zs_i = est["kq"] * du_nom

@@ -92,12 +92,13 @@ def as_list(effects) -> list:
 def displacement(effects, n: int, h: float, rng) -> np.ndarray | None:
     """The stage displacement not caused by the input of ``effects`` (drift, pickup: their sum, drawn
     from ``rng`` in registry order) on n nodes of step h [s] [m]; None without such an effect."""
-    parts = [t.disturbance for t in fx.truth_parts(as_list(effects), stage=None, gain=0.0, h=h) if t.disturbance]
+    parts = [(e, fx.get(e.name).module.displacement) for e in fx.ordered(as_list(effects))
+             if hasattr(fx.get(e.name).module, "displacement")]
     if not parts:
         return None
-    out = parts[0](n, h, rng)
-    for f in parts[1:]:
-        out = out + f(n, h, rng)
+    out = parts[0][1](parts[0][0], n, h, rng)
+    for e, f in parts[1:]:
+        out = out + f(e, n, h, rng)
     return out
 
 
