@@ -112,10 +112,11 @@ def test_unix_epoch_time_at_10_khz(tmp_path):
 
 
 def test_short_and_slow_records_accepted_down_to_the_limits(tmp_path):
-    t, u, x, _ = sine_record(MIN_SAMPLES, fs=50.0, f=0.5)
+    # 1 Hz: a quasi-static tester's rate (issue 22 item 4; a creep hold at 3.6 Hz is well above it)
+    t, u, x, _ = sine_record(MIN_SAMPLES, fs=1.0, f=0.01)
     assert len(read_run(write(tmp_path / "ok.csv", {"t": t, "u": u, "x": x})).t) == MIN_SAMPLES
     refused(write(tmp_path / "short.csv", {"t": t[:-1], "u": u[:-1], "x": x[:-1]}), "too short to fit: 499 samples")
-    refused(write(tmp_path / "slow.csv", {"t": t * 1.25, "u": u, "x": x}), "sample rate 40 Hz is below 50 Hz")
+    refused(write(tmp_path / "slow.csv", {"t": t * 1.25, "u": u, "x": x}), "sample rate 0.8 Hz is below 1 Hz")
 
 
 def test_not_text(tmp_path):

@@ -18,12 +18,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io.records import RecordColumns, RecordFileError, is_mcap, read_csv_columns, read_mcap_columns, write_csv
+from ..io.records import (
+    OtherDrives, RecordColumns, RecordFileError, is_mcap, read_csv_columns, read_mcap_columns, write_csv,
+)
 
-__all__ = ["MeasuredError", "MeasuredRun", "UniformTime", "read_run", "write_csv", "MIN_SAMPLES", "MIN_RATE_HZ"]
+__all__ = ["MeasuredError", "MeasuredRun", "OtherDrives", "UniformTime", "read_run", "write_csv", "MIN_SAMPLES",
+           "MIN_RATE_HZ"]
 
 MIN_SAMPLES = 500
-MIN_RATE_HZ = 50.0
+MIN_RATE_HZ = 1.0       # quasi-static records down to 1 Hz (creep holds at 3.6 Hz, slow testers; issue 22)
 JITTER = 1e-3            # clock jitter accepted besides the printed resolution [fraction of T]
 _BLOCK = 1 << 20         # samples per block of the regression (bounded temporaries on long records)
 
@@ -88,7 +91,8 @@ class MeasuredError(ValueError):
 @dataclass
 class MeasuredRun:
     """A uniformly sampled record. t [s] (uniform grid; of a long record a :class:`UniformTime`),
-    u [V], x [m], i [A] or None.
+    u [V], x [m], i [A] or None; ``drives``: the unit's other measured drives (CSV columns / MCAP
+    fields ``u_2``, ``u_3``, ... [V], an (n, m) array; empty when none was recorded).
 
     ``sample_time`` [s] is the step fitted to every timestamp; ``t_origin`` [s] what was subtracted
     from the file's timestamps (an absolute clock), ``row(k)`` the file line / message of sample k.
@@ -104,6 +108,7 @@ class MeasuredRun:
     t_origin: float = 0.0
     t_resolution: float = 0.0
     source: RecordColumns | None = field(default=None, repr=False)
+    drives: OtherDrives = field(default_factory=OtherDrives)
 
     @property
     def T(self) -> float:
@@ -233,10 +238,15 @@ def from_columns(cols: RecordColumns) -> MeasuredRun:
         warn.append("voltage never exceeds 1 mV: is u in volts (actuator voltage, DAC output times amplifier gain)?")
     if n > LAZY_TIME_SAMPLES:   # the grid replaces the column (one float64 copy of the record less)
         t = UniformTime(t[0], T, n)
+    for name, v in zip(cols.drives.names, cols.drives.values.T):
+        vmax = _absmax(v)
+        if 0 < vmax < 1e-3:
+            warn.append(f"other drive {name} never exceeds 1 mV: is it in volts, like u?")
     run = MeasuredRun(path, t, cols.u, cols.x, cols.i, warn, sample_time=T, t_origin=cols.t_origin,
-                      t_resolution=cols.t_resolution, source=cols)
+                      t_resolution=cols.t_resolution, source=cols, drives=cols.drives)
     # the source keeps its row numbers only: a column the checks drop is then freed
     cols.t = cols.u = cols.x = cols.i = None
+    cols.drives = OtherDrives()
     return run
 
 

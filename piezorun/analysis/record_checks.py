@@ -78,6 +78,16 @@ def check_record(run: MeasuredRun) -> list[str]:
     if _constant(run.u):
         raise MeasuredError(f"{run.path}: column u is constant ({run.u[0]:.6g} V in every row): nothing excites "
                             "the stage (u must be the actuator voltage that drives it)")
+    for name, v in zip(run.drives.names, run.drives.values.T):
+        # another drive of the unit, checked as u is (finite: by the reader)
+        over = np.abs(v) > LIMITS["u"][0]
+        if over.any():
+            k = int(np.argmax(over))
+            raise MeasuredError(f"{run.path}: {run.where(k)}: column {name}: {v[k]:.6g} V is outside a physical "
+                                f"range (|{name}| <= {LIMITS['u'][0]:g} V); other drives must be in V")
+        if _constant(v):
+            raise MeasuredError(f"{run.path}: column {name} is constant ({v[0]:.6g} V in every row): an other drive "
+                                "that does not move carries nothing (leave the column out)")
     if _constant(run.x):
         raise MeasuredError(f"{run.path}: column x is constant ({run.x[0]:.6g} m in every row): a dead or "
                             "disconnected displacement sensor")

@@ -6,6 +6,8 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .records import is_other_drive
+
 
 
 class RecordingError(ValueError):
@@ -44,7 +46,7 @@ def inspect_mcap(path: Path) -> RecordingInfo:
         names = [f.name for f in message_class(schema.data).DESCRIPTOR.fields]
         st = summary.statistics
         units = meta.get("units", {})
-        sig = [(n, units.get(n, "?")) for n in names if n != "t"]
+        sig = [(n, units.get(n, "V" if is_other_drive(n) else "?")) for n in names if n != "t"]
         dur = (st.message_end_time - st.message_start_time) * 1e-9
         return RecordingInfo(path, "mcap", sig, st.message_count, dur, True, [])
     names, values, complete, meta = recover(path)
@@ -52,7 +54,7 @@ def inspect_mcap(path: Path) -> RecordingInfo:
         raise RecordingError(f"{path}: not a readable MCAP file (no complete chunk)")
     note = f"recovered {len(values)} complete messages" + (f" (t up to {values[-1, 0]:.6f} s)" if len(values) else "")
     units = meta.get("units", {})
-    sig = [(n, units.get(n, "?")) for n in names if n != "t"]
+    sig = [(n, units.get(n, "V" if is_other_drive(n) else "?")) for n in names if n != "t"]
     dur = float(values[-1, 0] - values[0, 0]) if len(values) > 1 else 0.0
     return RecordingInfo(path, "mcap", sig, len(values), dur, complete,
                          [("truncated file: " if not complete else "no summary: ") + note])

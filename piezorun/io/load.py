@@ -16,6 +16,7 @@ import pandas as pd
 
 from . import signals as sig
 from .atomic import atomic_path
+from .records import is_other_drive
 
 
 class LoadError(ValueError):
@@ -98,7 +99,9 @@ def load(path: str | Path) -> pd.DataFrame:
             names, values, meta = read(path)
         except McapReadError as exc:
             raise LoadError(str(exc)) from None
-        units = {n: meta.get("units", {}).get(n, "s" if n == "t" else "") for n in names}
+        # another writer's other drives u_2, u_3, ... are volts like u (io/records.is_other_drive)
+        units = {n: meta.get("units", {}).get(n, "s" if n == "t" else "V" if is_other_drive(n) else "")
+                 for n in names}
         df = pd.DataFrame(values, columns=names)
     elif path.suffix == ".rrd":
         names, t, values, units = read_rrd(path)

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import signals as _signals
+
 COLUMNS = ("t", "u", "x", "i")
 REQUIRED = ("t", "u", "x")
 CHUNK_ROWS = 1 << 18
@@ -34,6 +36,39 @@ MCAP_FIELDS = {"t": "t", "u": "u_act", "x": "x_meas", "i": "i_meas"}
 
 class RecordFileError(ValueError):
     """A record file that cannot be read; ``str()`` is one line naming the file (and row)."""
+
+
+def is_other_drive(name: str) -> bool:
+    """A column / field named ``u_*`` (``u_2``, ``u_3``, ...) that is no signal of piezorun's own schema
+    (``u_act``, ``u_star``, ``u_cmd`` are the recorded drive and controller signals, not other drives)."""
+    return name.startswith("u_") and len(name) > 2 and name not in _signals.UNIT
+
+
+@dataclass(frozen=True)
+class OtherDrives:
+    """Other measured drives of the same unit (issue 22): ``names`` (the columns, e.g. ``u_2``, in file
+    order) and ``values`` (n, m) [V], one column per name; empty (m = 0) when none was recorded."""
+
+    names: tuple[str, ...] = ()
+    values: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def __bool__(self) -> bool:
+        return len(self.names) > 0
+
+    def take(self, k) -> "OtherDrives":
+        """The drives at sample index / slice / mask ``k`` (the rows a subset of the record keeps)."""
+        if not self.names:
+            return self
+        return OtherDrives(self.names, np.ascontiguousarray(self.values[k]))
+
+    @staticmethod
+    def from_columns(cols: dict[str, np.ndarray]) -> "OtherDrives":
+        if not cols:
+            return OtherDrives()
+        return OtherDrives(tuple(cols), np.stack([np.asarray(v, dtype=np.float64) for v in cols.values()], axis=1))
 
 
 @dataclass
@@ -56,6 +91,7 @@ class RecordColumns:
     row_word: str = "row"
     notes: list[str] = field(default_factory=list)
     _line_of: object = None
+    drives: OtherDrives = field(default_factory=OtherDrives)
 
     def row(self, k: int) -> int:
         """File line / message number (1-based) of sample k."""
@@ -169,7 +205,8 @@ def _clean(name: str) -> str:
 
 
 def read_csv_columns(path: str | Path) -> RecordColumns:
-    """Columns t, u, x[, i] of a CSV (gzip read transparently); extra columns ignored, ``#`` lines skipped."""
+    """Columns t, u, x[, i] and other drives ``u_*`` [V] of a CSV (gzip read transparently); extra columns
+    ignored, ``#`` lines skipped; a column named twice (``u_2`` and ``u_2 [V]``) refused."""
     import pandas as pd
 
     path = Path(path)
@@ -188,6 +225,7 @@ def read_csv_columns(path: str | Path) -> RecordColumns:
     except pd.errors.ParserError as exc:
         raise _err(path, _parser_message(exc)) from None
     names = {_clean(c): c for c in head.columns}
+    _refuse_duplicates(path, gz, common)
     missing = [c for c in REQUIRED if c not in names]
     if missing:
         hl = _header_line(path, gz)
@@ -196,6 +234,8 @@ def read_csv_columns(path: str | Path) -> RecordColumns:
     if head.empty:
         raise _err(path, "no data rows")
     use = [c for c in COLUMNS if c in names]
+    drives = [c for c in names if is_other_drive(c)]
+    use += drives
     try:
         cap = _line_count(path, gz)
     except (OSError, EOFError, zlib.error) as exc:
@@ -226,7 +266,23 @@ def read_csv_columns(path: str | Path) -> RecordColumns:
         if step == 0.0 or big / step > _EPOCH_RATIO or big * np.finfo(float).eps > 1e-4 * step:
             t, origin = _relative_time(path, names["t"], common, lines)
     return RecordColumns(path, t, data["u"], data["x"], data.get("i"), t_origin=origin,
-                         row_word="row", _line_of=lines)
+                         row_word="row", _line_of=lines,
+                         drives=OtherDrives.from_columns({c: data[c] for c in drives}))
+
+
+def _refuse_duplicates(path: Path, gz: bool, common: dict) -> None:
+    """A column of the record named twice in the header (pandas would rename the second ``u_2.1``)."""
+    import pandas as pd
+
+    raw = pd.read_csv(path, header=None, nrows=1, dtype=str, **common)
+    seen: dict[str, int] = {}
+    for k, cell in enumerate(raw.iloc[0].tolist(), start=1):
+        c = _clean("" if cell is None or (isinstance(cell, float) and np.isnan(cell)) else cell)
+        if c in COLUMNS or is_other_drive(c):
+            if c in seen:
+                raise _err(path, f"row {_header_line(path, gz)}: column {c} appears twice in the header "
+                                 f"(cells {seen[c]} and {k}): which one is the record is ambiguous")
+            seen[c] = k
 
 
 def _header_line(path: Path, gz: bool) -> int:
@@ -326,7 +382,7 @@ def is_mcap(path: str | Path) -> bool:
 
 
 def read_mcap_columns(path: str | Path) -> RecordColumns:
-    """t, u_act, x_meas[, i_meas] of a piezorun MCAP, chunk by chunk (a truncated file: its complete
+    """t, u_act, x_meas[, i_meas] (and other drives ``u_*`` [V], fields another writer may add) of a piezorun MCAP, chunk by chunk (a truncated file: its complete
     chunks, as ``piezorun inspect`` recovers them, with a note saying so)."""
     from mcap.exceptions import McapError
     from mcap.records import Channel, Chunk, Footer, Message, Schema
@@ -389,8 +445,9 @@ def read_mcap_columns(path: str | Path) -> RecordColumns:
         line_of = lambda k, idx=idx: int(idx[k]) + 1  # noqa: E731
     else:
         line_of = None
+    drives = OtherDrives.from_columns({c: v for c, v in cols.items() if is_other_drive(c)})
     return RecordColumns(path, cols["t"], cols["u"], cols["x"], cols.get("i"), row_word="message",
-                         notes=notes, _line_of=line_of)
+                         notes=notes, _line_of=line_of, drives=drives)
 
 
 def _message_count(path: Path) -> int:
@@ -417,6 +474,7 @@ class _Decoder:
         self.names: list[str] = []
         self.parts: dict[str, _Column] = {}
         self.offsets: dict[str, int] = {}
+        self.fieldmap: dict[str, str] = {}
         self.size = 0
         self.cls = None
 
@@ -439,7 +497,10 @@ class _Decoder:
             offs[f.name] = pos
             pos += 8
         self.size = pos
-        self.offsets = {c: offs[m] for c, m in MCAP_FIELDS.items() if m in offs}
+        # the record's four fields and any other drive ``u_*`` (a field of another writer's schema)
+        self.fieldmap = {c: m for c, m in MCAP_FIELDS.items() if m in offs}
+        self.fieldmap.update({m: m for m in self.names if is_other_drive(m)})
+        self.offsets = {c: offs[m] for c, m in self.fieldmap.items()}
         self.parts = {c: _Column(self.capacity) for c in self.offsets}
 
     def chunk(self, chunk, schemas, channels, topic) -> None:
@@ -496,24 +557,22 @@ class _Decoder:
             if self.cls is None:
                 self._schema(schemas[ch.schema_id])
             m = self.cls.FromString(msg.data)
-            for c, name in MCAP_FIELDS.items():
-                if c in self.parts:
-                    self.parts[c].append(np.array([getattr(m, name)]))
+            for c, name in self.fieldmap.items():
+                self.parts[c].append(np.array([getattr(m, name)]))
 
     def _decode(self, block: np.ndarray, data_start: int, fixed: bool = True) -> None:
         if not fixed or block.shape[1] - data_start != self.size:
             # not the fixed layout (another writer): protobuf per message
             for row in block:
                 m = self.cls.FromString(row[data_start:].tobytes())
-                for c, name in MCAP_FIELDS.items():
-                    if c in self.parts:
-                        self.parts[c].append(np.array([getattr(m, name)]))
+                for c, name in self.fieldmap.items():
+                    self.parts[c].append(np.array([getattr(m, name)]))
             return
         first = self.cls.FromString(block[0, data_start:].tobytes())
         cols = {}
         for c, off in self.offsets.items():
             col = np.ascontiguousarray(block[:, data_start + off:data_start + off + 8]).view("<f8").ravel()
-            ref = getattr(first, MCAP_FIELDS[c])
+            ref = getattr(first, self.fieldmap[c])
             if not (col[0] == ref or (np.isnan(col[0]) and np.isnan(ref))):
                 # not piezorun's fixed layout after all (another writer): protobuf per message
                 self._decode(block, data_start, fixed=False)
