@@ -70,6 +70,8 @@ def test_describes_a_misfit_in_abs_u_that_is_not_linear():
     c = d["correlation"]
     assert abs(c["|u|"]["r"]) > 0.6 and abs(c["|u|"]["r"]) > 3 * abs(c["u"]["r"])
     assert d["periodic"]["share"] > 0.5
+    # periodic and not linear in u, but a static function of it: no unmeasured input
+    assert not d["unmeasured_input"]["likely"]
 
 
 def test_describes_drift_by_its_time_correlation():
@@ -87,3 +89,62 @@ def test_white_noise_residual_has_nothing_to_say():
     assert all(v["p"] > 1e-3 for v in d["correlation"].values())
     assert d["periodic"]["share"] < 0.05
     assert "no band of the residual is coherent" in d["summary"]
+
+
+def multisine(n_period, periods, fs, rng, band=(1.0, 400.0)):
+    """A random-phase multisine repeating every n_period samples (the FSM benchmark's excitation)."""
+    f = np.fft.rfftfreq(n_period, 1 / fs)
+    X = np.where((f >= band[0]) & (f <= band[1]), np.exp(1j * rng.uniform(0, 2 * np.pi, len(f))), 0)
+    v = np.fft.irfft(X, n_period)
+    return np.tile(v / v.std(), periods)
+
+
+def test_unmeasured_input_at_the_drive_period_is_named():
+    """A second drive of the unit with the same period but independent phases (a mirror's other piezo):
+    the residual repeats with the period and is not linear in u. Named only when no other drive was
+    recorded."""
+    from scipy.signal import lfilter
+
+    rng = np.random.default_rng(5)
+    fs, P = 2000.0, 2000
+    u = multisine(P, 8, fs, rng)
+    u2 = multisine(P, 8, fs, rng)
+    t = np.arange(len(u)) / fs
+    r = lfilter([0.02, 0.01], [1, -0.9], u2) * 1e-7 + 1e-9 * rng.standard_normal(len(u))
+    d = rs.describe_residual(r, u, t, fs)
+    # one realisation of a periodic drive: segments of one period look alike, so the coherence of two
+    # independent multisines is biased up (0.38 measured here), still below the rule's 0.5
+    assert d["periodic"]["share"] > 0.9 and d["coherent_share"] < rs.UNMEASURED_LINEAR
+    assert d["unmeasured_input"]["likely"] and "unmeasured input at the drive's period" in d["summary"]
+    assert not rs.describe_residual(r, u, t, fs, other_drives=1)["unmeasured_input"]["likely"]
+    # the same residual linear in u is not an unmeasured input
+    r_u = lfilter([0.02, 0.01], [1, -0.9], u) * 1e-7 + 1e-9 * rng.standard_normal(len(u))
+    assert not rs.describe_residual(r_u, u, t, fs)["unmeasured_input"]["likely"]
+
+
+def test_periodicity_per_record_survives_a_lead_in_and_joined_records():
+    """Two records of different drive periods joined, the first with a 0.37 s hold before its sine: the
+    whole-record period search finds none (the old null flag); per-record periods score each record on
+    its last whole periods."""
+    rng = np.random.default_rng(6)
+    fs = 5000.0
+    lead = np.full(1850, 75.0)
+    t1 = np.arange(30000) / fs
+    u1 = np.r_[lead, 75 + 75 * np.sin(2 * np.pi * 2.0 * t1)]
+    t2 = np.arange(24000) / fs
+    u2 = 75 + 75 * np.sin(2 * np.pi * 5.0 * t2)
+    u = np.r_[u1, u2]
+    t = np.arange(len(u)) / fs
+    r = 20e-9 * ((u - 75) / 75) ** 3 + 2e-9 * rng.standard_normal(len(u))
+    joined = rs.describe_residual(r, u, t, fs)
+    assert joined["periodic"]["share"] is None
+    recs = [(0, len(u1)), (len(u1), len(u))]
+    d = rs.describe_residual(r, u, t, fs, [2500, 1000], records=recs)
+    assert d["periodic"]["share"] > 0.9 and d["periodic"]["periods"] == 12 + 24
+    assert [o["period_s"] for o in d["periodic"]["per_record"]] == [0.5, 0.2]
+    # periods found per record from u: the second record's; the search over a record with a lead-in
+    # finds none (noise.input_period checks the whole record): such a record needs its period given
+    found = rs.periodic_share(r, u, None, recs)
+    assert [o["period_samples"] for o in found["per_record"]] == [None, 1000] and found["share"] > 0.9
+    with pytest.raises(ValueError, match="periods: 3 given for 2 records"):
+        rs.periodic_share(r, u, [1, 2, 3], recs)

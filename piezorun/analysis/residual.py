@@ -182,8 +182,56 @@ def _bands(f: np.ndarray, mask: np.ndarray) -> list[tuple[int, int]]:
     return out
 
 
-def describe_residual(r: np.ndarray, u: np.ndarray, t: np.ndarray, fs: float, periods: int | None = None, *,
-                      x: np.ndarray | None = None, alpha: float = 1e-3) -> dict:
+UNMEASURED_PERIODIC = 0.5   # share of the residual repeating with the drive period ...
+UNMEASURED_LINEAR = 0.5     # ... of which less than this share is linear in u: an unmeasured input (issue 22),
+UNMEASURED_STATIC_R2 = 0.25  # ... unless a static function (|u|, |du/dt|, x^2) explains this share of it
+
+
+def periodic_share(r: np.ndarray, u: np.ndarray, periods=None,
+                   records: list[tuple[int, int]] | None = None) -> dict:
+    """The share of r's variance that repeats with the drive period, per record and pooled.
+
+    ``records``: the (start, stop) samples of each joined record (default: one record); ``periods``
+    [samples]: one per record, one for all, or None (each found from its record's u as in
+    analysis/noise.py). Each record is scored on its last whole periods (a lead-in at its start is
+    left out): var(mean period) less what noise leaves in a mean of M periods (between / M), over the
+    variance; pooled over the records weighted by their variance. A record without a period or with
+    fewer than 2 periods counts as none."""
+    from .noise import input_period
+
+    n = len(r)
+    recs = records or [(0, n)]
+    if periods is None or isinstance(periods, (int, np.integer)):
+        per = [periods] * len(recs)
+    else:
+        per = list(periods)
+        if len(per) != len(recs):
+            raise ValueError(f"periods: {len(per)} given for {len(recs)} records")
+    out, num, den, M_all = [], 0.0, 0.0, 0
+    for (a, b), P in zip(recs, per):
+        P = input_period(u[a:b]) if P is None else int(P)
+        if P is None or P < 2 or (b - a) // P < 2:
+            out.append({"period_samples": P, "periods": 0, "share": None})
+            continue
+        M = (b - a) // P
+        R = np.asarray(r[b - M * P:b], dtype=np.float64).reshape(M, P)
+        mean = R.mean(axis=0)
+        between = float(np.sum((R - mean) ** 2) / ((M - 1) * P))
+        total = float(np.var(R))
+        share = (float(np.var(mean)) - between / M) / total if total > 0 else 0.0
+        share = float(min(1.0, max(0.0, share)))
+        out.append({"period_samples": int(P), "periods": int(M), "share": share})
+        num += share * total * M * P
+        den += total * M * P
+        M_all += M
+    scored = [o for o in out if o["share"] is not None]
+    return {"periods": M_all, "share": (num / den if den > 0 else 0.0) if scored else None,
+            "period_samples": scored[0]["period_samples"] if scored else None, "per_record": out}
+
+
+def describe_residual(r: np.ndarray, u: np.ndarray, t: np.ndarray, fs: float, periods=None, *,
+                      x: np.ndarray | None = None, alpha: float = 1e-3,
+                      records: list[tuple[int, int]] | None = None, other_drives: int = 0) -> dict:
     """Where the residual r [m] (model - measured) lives, as strict-JSON data (floats, lists, None).
 
     - ``coherent_bands``: frequency bands where r is coherent with u beyond what independent signals
@@ -192,14 +240,19 @@ def describe_residual(r: np.ndarray, u: np.ndarray, t: np.ndarray, fs: float, pe
     - ``correlation``: r's correlation with u, du/dt, |u|, |du/dt|, time (and (x - mean x)^2 when x is
       given), with p-values for the
       autocorrelation-reduced sample count (Bretherton et al. 1999).
-    - ``periodic``: whether r repeats with the drive period (``periods`` [samples], else found from u
-      as in analysis/noise.py): the share of r's variance in its mean period, less what noise leaves
-      in a mean of M periods.
+    - ``periodic``: whether r repeats with the drive period (``periods`` [samples], one per record of
+      ``records`` (start, stop) or one for all, else found per record from u as in analysis/noise.py):
+      the share of r's variance in its mean period, less what noise leaves in a mean of M periods
+      (:func:`periodic_share`; a lead-in or the joins of records no longer hide the period).
+    - ``unmeasured_input``: with no other drive recorded (``other_drives`` = 0), a residual that
+      mostly repeats with the drive period (>= UNMEASURED_PERIODIC) but is mostly not linear in u
+      (coherent share < UNMEASURED_LINEAR) and is no static function of it (squared correlation with
+      |u|, |du/dt|, x^2 below UNMEASURED_STATIC_R2) points at an input at the drive's period that the
+      record does not hold (another drive of the unit, a synchronous disturbance).
     - ``power_by_octave``: the share of r's power per octave band.
     - ``explained_share``: 1 - sum r^2 / sum (x - mean x)^2, when x [m] is given.
     - ``summary``: one sentence saying the above.
     """
-    from .noise import input_period
 
     r = np.asarray(r, dtype=np.float64)
     n = len(r)
@@ -233,16 +286,22 @@ def describe_residual(r: np.ndarray, u: np.ndarray, t: np.ndarray, fs: float, pe
         c, neff, p = correlation_test(v, rd)
         corr[name] = {"r": c, "p": p, "effective_samples": neff}
 
-    P = periods if periods is not None else input_period(u)
-    periodic: dict = {"period_s": None, "periods": 0, "share": None}
-    if P is not None and n // P >= 2:
-        M = n // P
-        R = r[: M * P].reshape(M, P)
-        mean = R.mean(axis=0)
-        between = float(np.sum((R - mean) ** 2) / ((M - 1) * P))
-        total = float(np.var(r[: M * P]))
-        share = (float(np.var(mean)) - between / M) / total if total > 0 else 0.0
-        periodic = {"period_s": P / fs, "periods": M, "share": float(min(1.0, max(0.0, share)))}
+    ps = periodic_share(r, u, periods, records)
+    periodic: dict = {"period_s": None if ps["period_samples"] is None else ps["period_samples"] / fs,
+                      "periods": ps["periods"], "share": ps["share"],
+                      "per_record": [{"period_s": None if o["period_samples"] is None else o["period_samples"] / fs,
+                                      "periods": o["periods"], "share": o["share"]} for o in ps["per_record"]]}
+    unmeasured = {"likely": False, "why": ""}
+    # a static nonlinearity of u or x also repeats with the period without being linear in u: it
+    # shows as a correlation with |u|, |du/dt| or x^2; an input the record does not hold does not
+    static_r2 = max(corr[k]["r"] ** 2 for k in ("|u|", "|du/dt|", "x^2") if k in corr)
+    if other_drives == 0 and ps["share"] is not None and ps["share"] >= UNMEASURED_PERIODIC \
+            and coherent < UNMEASURED_LINEAR and static_r2 < UNMEASURED_STATIC_R2:
+        unmeasured = {"likely": True,
+                      "why": (f"{100 * ps['share']:.0f} % of the residual repeats with the drive period but only "
+                              f"{100 * coherent:.0f} % of it is linear in u: an unmeasured input at the drive's "
+                              "period is likely (another drive of the unit: record it as u_2, u_3, ...; or a "
+                              "disturbance synchronous with the drive)")}
 
     octaves = []
     f_lo = sp.f[1]
@@ -269,6 +328,9 @@ def describe_residual(r: np.ndarray, u: np.ndarray, t: np.ndarray, fs: float, pe
         parts.append("no band of the residual is coherent with u")
     if periodic["share"] is not None:
         parts.append(f"{100 * periodic['share']:.0f} % of it repeats with the drive period {periodic['period_s']:.4g} s")
+    if unmeasured["likely"]:
+        parts.append("an unmeasured input at the drive's period is likely (another drive of the unit, "
+                     "to record as u_2, u_3, ...)")
     best = max(corr, key=lambda k: abs(corr[k]["r"]))
     if corr[best]["p"] < alpha:
         parts.append(f"strongest correlation with {best} ({corr[best]['r']:.2f})")
@@ -286,6 +348,7 @@ def describe_residual(r: np.ndarray, u: np.ndarray, t: np.ndarray, fs: float, pe
         "coherent_bands": bands[:10],
         "correlation": corr,
         "periodic": periodic,
+        "unmeasured_input": unmeasured,
         "power_by_octave": octaves,
         "summary": "; ".join(parts),
     }
