@@ -1,0 +1,193 @@
+"""The CubeSpec fine-steering mirror (../shared/data/fsm/, its README) as piezorun records with all three
+drives, and what the cross_coupling basis plus a linear main path achieves on it (issue 22 item 5).
+
+``python benchmarks/fsm_cross_coupling.py records OUT_DIR [--level 100|300] [--output K]`` writes one CSV
+per realisation (t [s], u [V] = the drive of output K's own piezo, u_2, u_3 [V] = the other two, x [m]
+= output K), both periods: ``piezorun diagnose`` reads them (the other drives as ``u_2``, ``u_3``).
+
+``python benchmarks/fsm_cross_coupling.py measure`` fits, per output, x = sum over the three drives of a
+direct gain plus ``order`` repetitions of the Kautz basis (effects/cross_coupling.py) on the main path's
+mode (the peak of the output's own drive's frequency response, half-power damping), orders by BIC;
+trained on 300 mV (6 realisations), tested on 100 mV (3 realisations). Each realisation is simulated
+from rest over both periods and scored on the second (steady state, as the benchmark's periods are).
+Prints the test RMSE over the three outputs [um] beside the benchmark's linear MIMO models.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+from scipy import signal
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from piezorun.analysis.measured import write_csv  # noqa: E402
+from piezorun.effects import cross_coupling as cc  # noqa: E402
+
+DATA = ROOT.parent / "shared" / "data" / "fsm"
+FS = 6400.0
+T = 1.0 / FS
+PERIOD = 8192
+PUBLISHED = {100: 0.114, 200: 0.216, 300: 0.228}     # um, linear MIMO model per amplitude (README)
+
+
+def load(level: int) -> tuple[np.ndarray, np.ndarray]:
+    """(u, y): (realisations, 2 * 8192, 3) [V] and [m], the two periods of each realisation joined."""
+    name = "train" if level == 300 else "test"
+    u = np.load(DATA / f"u_{level}mV_{name}.npy")
+    y = np.load(DATA / f"y_{level}mV_{name}.npy")
+    # samples x channel x realisation x period -> realisation x (period, sample) x channel
+    return (u.transpose(2, 3, 0, 1).reshape(u.shape[2], -1, 3),
+            y.transpose(2, 3, 0, 1).reshape(y.shape[2], -1, 3))
+
+
+def order_drives(k: int) -> list[int]:
+    """Output k's own drive first (u), then the others (u_2, u_3)."""
+    return [k] + [j for j in range(3) if j != k]
+
+
+def records(out: Path, level: int, k: int) -> list[Path]:
+    u, y = load(level)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    idx = order_drives(k)
+    for r in range(u.shape[0]):
+        p = out / f"fsm_{level}mV_y{k + 1}_r{r + 1}.csv"
+        t = np.arange(u.shape[1]) * T
+        write_csv(p, {"t": t, "u": u[r, :, idx[0]], "u_2": u[r, :, idx[1]], "u_3": u[r, :, idx[2]],
+                      "x": y[r, :, k]},
+                  comment=f"CubeSpec FSM benchmark (CC BY 4.0, M. Floren, KU Leuven): {level} mV, realisation "
+                          f"{r + 1}, output {k + 1}; u = drive {idx[0] + 1}, u_2 = drive {idx[1] + 1}, "
+                          f"u_3 = drive {idx[2] + 1}")
+        paths.append(p)
+    return paths
+
+
+def main_mode(u: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """(f [Hz], zeta [-]) of the peak of y's frequency response to u (steady periods), half-power width."""
+    f, Puy = signal.csd(u, y, fs=FS, nperseg=2048)
+    _, Puu = signal.welch(u, fs=FS, nperseg=2048)
+    H = np.abs(Puy / Puu)
+    band = (f > 20) & (f < 0.45 * FS)
+    kp = int(np.flatnonzero(band)[np.argmax(H[band])])
+    half = H[kp] / np.sqrt(2)
+    lo = kp
+    while lo > 0 and H[lo] > half:
+        lo -= 1
+    hi = kp
+    while hi < len(H) - 1 and H[hi] > half:
+        hi += 1
+    return float(f[kp]), float(max((f[hi] - f[lo]) / (2 * f[kp]), 0.005))
+
+
+def frf_modes(peaks: int) -> list[tuple[float, float]]:
+    """(f [Hz], zeta [-]) of the ``peaks`` largest peaks of sum |G_kj| of the record's own multi-
+    realisation frequency response (per line G = Y U^+ over the 6 realisations of the 300 mV set,
+    steady period), half-power damping: the mirror's modes, every output's."""
+    from scipy.signal import find_peaks
+
+    u = np.load(DATA / "u_300mV_train.npy")[:, :, :, 1]
+    y = np.load(DATA / "y_300mV_train.npy")[:, :, :, 1]
+    U, Y = np.fft.rfft(u, axis=0), np.fft.rfft(y, axis=0)
+    f = np.fft.rfftfreq(PERIOD, T)
+    S = np.array([np.abs(Y[k] @ np.linalg.pinv(U[k])).sum() for k in range(len(f))])
+    S = np.convolve(S, np.ones(5) / 5, mode="same")
+    band = (f > 20) & (f < 2900)          # the multisine reaches 3 kHz; its edge line is not a mode
+    idx, _ = find_peaks(np.where(band, S, 0.0), distance=20)
+    out = []
+    for kp in idx[np.argsort(S[idx])[::-1][:peaks]]:
+        half, lo, hi = S[kp] / np.sqrt(2), kp, kp
+        while lo > 0 and S[lo] > half:
+            lo -= 1
+        while hi < len(S) - 1 and S[hi] > half:
+            hi += 1
+        out.append((float(f[kp]), float(max((f[hi] - f[lo]) / (2 * f[kp]), 0.005))))
+    return out
+
+
+def measure(max_order: int = 10, single: bool = False, modes: str = "main", orders: int | None = None,
+            peaks: int = 10) -> dict:
+    """``modes``: "main" the output's own main-path mode; "all" the three outputs' main modes (the
+    mirror's modes: each output sees all of them); "frf" the ``peaks`` largest peaks of the record's
+    multi-realisation frequency response. ``orders``: the same for every drive, else by BIC."""
+    u_tr, y_tr = load(300)
+    u_te, y_te = load(100)
+    steady = np.arange(2 * PERIOD) >= PERIOD
+    found = [main_mode(u_tr[:, steady, j].ravel(), y_tr[:, steady, j].ravel()) for j in range(3)]
+    frf_set = frf_modes(peaks) if modes == "frf" else []
+    err2, n, report = 0.0, 0, []
+    for k in range(3):
+        idx = order_drives(k)[:1] if single else order_drives(k)
+        ur = u_tr[:, :, idx]
+        f0, z0 = found[k]
+        if modes == "main":
+            poles = cc.mode_poles(f0, z0, T)
+        else:
+            poles = sum((cc.mode_poles(f, z, T) for f, z in (found if modes == "all" else frf_set)), [])
+        # the realisations stacked: each filtered from rest, fitted on its steady period
+        mask = np.tile(steady, u_tr.shape[0])
+        # the filters must restart per realisation: fit on stacked columns built per realisation
+        res, _, info = _fit_stacked(ur, y_tr[:, :, k], poles, mask, max_order,
+                                    None if orders is None else [orders] * len(idx))
+        pred = np.stack([res.contribution(u_te[r][:, idx]) for r in range(u_te.shape[0])])
+        e = (pred - y_te[:, :, k])[:, steady]
+        err2 += float(np.sum(e ** 2))
+        n += e.size
+        fit_rmse = np.sqrt(info["rss"] / info["samples"])
+        report.append({"output": k + 1, "mode_hz": f0, "zeta": z0, "orders": [p.order for p in res.paths],
+                       "test_rmse_um": float(np.sqrt(np.mean(e ** 2)) * 1e6), "train_rmse_um": float(fit_rmse * 1e6)})
+    return {"test_rmse_um": float(np.sqrt(err2 / n) * 1e6), "outputs": report,
+            "modes_hz": [round(f) for f, _ in (frf_set if modes == "frf" else found)]}
+
+
+def _fit_stacked(ur, yr, poles, mask, max_order, orders=None):
+    """cc.fit on the realisations stacked, each realisation's columns started at rest: the orders by
+    BIC over every fitted sample, the basis built per realisation (not across the joins)."""
+    R, N, m = ur.shape
+    # the fit builds its columns from the drives given; to restart the filters per realisation the
+    # realisations are separated by N samples of zero drive (the filters then start at rest again,
+    # to the decay of the basis over N samples: |pole|^N ~ 1e-20 here) and those samples not fitted
+    gap = np.zeros((N, m))
+    d = np.concatenate([np.concatenate([ur[r], gap]) for r in range(R)])
+    y = np.concatenate([np.concatenate([yr[r], np.zeros(N)]) for r in range(R)])
+    fm = np.concatenate([np.concatenate([mask[r * N:(r + 1) * N], np.zeros(N, bool)]) for r in range(R)])
+    return cc.fit(y, d, T, poles, names=("u", "u_2", "u_3")[:m], max_order=max_order, fit_mask=fm,
+                  orders=orders)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("records")
+    r.add_argument("out", type=Path)
+    r.add_argument("--level", type=int, choices=(100, 300), default=100)
+    r.add_argument("--output", type=int, choices=(1, 2, 3), default=1)
+    m = sub.add_parser("measure")
+    m.add_argument("--max-order", type=int, default=10)
+    m.add_argument("--modes", choices=("main", "all", "frf"), default="main")
+    m.add_argument("--orders", type=int, default=None, help="basis repetitions of every drive (default: BIC)")
+    m.add_argument("--peaks", type=int, default=10, help="--modes frf: how many peaks")
+    m.add_argument("--both", action="store_true", help="also the own drive alone")
+    a = ap.parse_args(argv)
+    if a.cmd == "records":
+        for p in records(a.out, a.level, a.output - 1):
+            print(p)
+        return 0
+    for single in ((True, False) if a.both else (False,)):
+        res = measure(a.max_order, single, a.modes, a.orders, a.peaks)
+        what = "own drive only (u)" if single else "all three drives (u, u_2, u_3)"
+        how = f"orders by BIC up to {a.max_order}" if a.orders is None else f"order {a.orders}"
+        print(f"{what}, basis on the {a.modes} mode(s) {res['modes_hz']} Hz, {how}: test RMSE {res['test_rmse_um']:.4f} um at 100 mV (published linear MIMO "
+              f"{PUBLISHED[100]} um)")
+        for o in res["outputs"]:
+            print(f"  y{o['output']}: mode {o['mode_hz']:.1f} Hz, zeta {o['zeta']:.3f}, orders {o['orders']}, "
+                  f"test {o['test_rmse_um']:.4f} um, train {o['train_rmse_um']:.4f} um")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
