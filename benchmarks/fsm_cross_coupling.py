@@ -11,6 +11,22 @@ mode (the peak of the output's own drive's frequency response, half-power dampin
 trained on 300 mV (6 realisations), tested on 100 mV (3 realisations). Each realisation is simulated
 from rest over both periods and scored on the second (steady state, as the benchmark's periods are).
 Prints the test RMSE over the three outputs [um] beside the benchmark's linear MIMO models.
+``measure --per-amplitude``: trained and tested at 100 mV (leave one realisation out), as the
+published linear models per amplitude are.
+
+Measured (2026-12-20, this checkout), test RMSE over the three outputs at 100 mV:
+
+| basis poles | drives | trained on | RMSE [um] |
+|---|---|---|---|
+| own main mode, orders by BIC (<= 10) | u only | 300 mV | 1.201 |
+| own main mode, orders by BIC (<= 10) | u, u_2, u_3 | 300 mV | 0.937 |
+| the 3 outputs' main modes, BIC (<= 4) | u, u_2, u_3 | 300 mV | 0.777 |
+| 10 FRF modes, order 2 | u only / u, u_2, u_3 | 300 mV | 1.134 / 0.498 |
+| 20 FRF modes, order 2 | u, u_2, u_3 | 300 mV | 0.463 (train 0.21-0.34) |
+| 20 FRF modes, order 2 | u only / u, u_2, u_3 | 100 mV (leave one out) | 1.116 / 0.131 |
+
+Published linear MIMO per amplitude: 0.114 um at 100 mV. Trained at 300 mV the resonances sit
+elsewhere (amplitude-dependent, the README): the 300 -> 100 mV numbers are not the published setting.
 """
 
 from __future__ import annotations
@@ -144,6 +160,26 @@ def measure(max_order: int = 10, single: bool = False, modes: str = "main", orde
             "modes_hz": [round(f) for f, _ in (frf_set if modes == "frf" else found)]}
 
 
+def measure_per_amplitude(level: int = 100, peaks: int = 20, order: int = 2, single: bool = False) -> float:
+    """Test RMSE [um] over the three outputs of a model trained at the test's own amplitude (as the
+    benchmark's linear models per amplitude are): leave one realisation out, trained on the others,
+    each in turn. Poles: the ``peaks`` largest peaks of the 300 mV set's frequency response."""
+    u, y = load(level)
+    steady = np.arange(2 * PERIOD) >= PERIOD
+    poles = sum((cc.mode_poles(f, z, T) for f, z in frf_modes(peaks)), [])
+    tot, n = 0.0, 0
+    for k in range(3):
+        idx = order_drives(k)[:1] if single else order_drives(k)
+        A = [cc.columns(u[r][:, idx], T, [order] * len(idx), poles)[0][steady] for r in range(u.shape[0])]
+        for test in range(u.shape[0]):
+            tr = [r for r in range(u.shape[0]) if r != test]
+            c, _ = cc._lstsq(np.concatenate([A[r] for r in tr]), np.concatenate([y[r, steady, k] for r in tr]))
+            e = A[test] @ c - y[test, steady, k]
+            tot += float(e @ e)
+            n += len(e)
+    return float(np.sqrt(tot / n) * 1e6)
+
+
 def _fit_stacked(ur, yr, poles, mask, max_order, orders=None):
     """cc.fit on the realisations stacked, each realisation's columns started at rest: the orders by
     BIC over every fitted sample, the basis built per realisation (not across the joins)."""
@@ -172,10 +208,19 @@ def main(argv=None) -> int:
     m.add_argument("--orders", type=int, default=None, help="basis repetitions of every drive (default: BIC)")
     m.add_argument("--peaks", type=int, default=10, help="--modes frf: how many peaks")
     m.add_argument("--both", action="store_true", help="also the own drive alone")
+    m.add_argument("--per-amplitude", action="store_true",
+                   help="train and test at 100 mV, leaving one realisation out (as the published models per amplitude)")
     a = ap.parse_args(argv)
     if a.cmd == "records":
         for p in records(a.out, a.level, a.output - 1):
             print(p)
+        return 0
+    if a.per_amplitude:
+        for single in ((True, False) if a.both else (False,)):
+            what = "own drive only (u)" if single else "all three drives (u, u_2, u_3)"
+            rmse = measure_per_amplitude(100, a.peaks, a.orders or 2, single)
+            print(f"{what}, 100 mV, leave one realisation out, {a.peaks} FRF modes, order {a.orders or 2}: "
+                  f"test RMSE {rmse:.4f} um (published linear MIMO {PUBLISHED[100]} um)")
         return 0
     for single in ((True, False) if a.both else (False,)):
         res = measure(a.max_order, single, a.modes, a.orders, a.peaks)
