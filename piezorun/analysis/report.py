@@ -379,6 +379,9 @@ def _description_lines(result: dict) -> list[str]:
     if per.get("share") is not None:
         lines += ["", f"Repeats with the drive period ({per['period_s']:.4g} s, {per['periods']} periods): "
                       f"{100 * per['share']:.0f} % of its variance."]
+    um = d.get("unmeasured_input") or {}
+    if um.get("likely"):
+        lines += ["", f"Unmeasured input: {um['why']}."]
     return lines
 
 
