@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy import signal
 from scipy.linalg import expm
 
 from .layout import declare
@@ -65,13 +64,43 @@ def state_space(a0: float, a1: float, b: float) -> tuple[np.ndarray, np.ndarray]
     return A, B
 
 
+def butterworth_poles(order: int, cutoff_rad_s: float) -> np.ndarray:
+    """Poles [rad/s] of the analog Butterworth low-pass: w_c e^{i pi (2k + n - 1) / (2n)}, k = 1..n
+    (scipy.signal.buttap's order, scaled; the left half of the circle of radius w_c)."""
+    k = np.arange(-order + 1, order, 2)
+    return cutoff_rad_s * -np.exp(1j * np.pi * k / (2 * order))
+
+
+def controllable_form(num: np.ndarray, den: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """(A, B, C, D) of num(s)/den(s) (coefficients highest power first, deg num <= deg den) in the
+    controller canonical form scipy.signal.tf2ss returns: A's first row -den[1:]/den[0], ones below
+    the diagonal, B = e_1."""
+    num = np.atleast_1d(np.asarray(num, dtype=float)) / den[0]
+    den = np.asarray(den, dtype=float) / den[0]
+    n = len(den) - 1
+    num = np.concatenate([np.zeros(n + 1 - len(num)), num])
+    if n == 0:
+        return np.zeros((0, 0)), np.zeros(0), np.zeros(0), float(num[0])
+    A = np.zeros((n, n))
+    A[0] = -den[1:]
+    A[1:, :-1] = np.eye(n - 1)
+    B = np.zeros(n)
+    B[0] = 1.0
+    C = num[1:] - num[0] * den[1:]
+    return A, B, C, float(num[0])
+
+
 def butterworth(order: int, cutoff_hz: float, gain: float = 1.0) -> ContinuousLTI:
-    """Analog Butterworth low-pass of ``order`` with -3 dB at ``cutoff_hz``; order 0 = gain."""
+    """Analog Butterworth low-pass of ``order`` with -3 dB at ``cutoff_hz``; order 0 = gain.
+
+    The state-space form scipy.signal's butter(analog=True, output="zpk") then zpk2ss gives (tested
+    equal to 1e-12), built here in numpy: scipy.signal costs ~1 s of import for three lines."""
     if order == 0:
         return ContinuousLTI(np.zeros((0, 0)), np.zeros(0), np.zeros(0), float(gain))
-    z, p, k = signal.butter(order, 2 * np.pi * cutoff_hz, analog=True, output="zpk")
-    A, B, C, D = signal.zpk2ss(z, p, k)
-    return ContinuousLTI(np.asarray(A), np.asarray(B).ravel(), gain * np.asarray(C).ravel(), float(gain * D.ravel()[0]))
+    w = 2 * np.pi * cutoff_hz
+    den = np.real(np.poly(butterworth_poles(order, w)))   # conjugate pairs: the imaginary parts cancel
+    A, B, C, D = controllable_form(np.array([w ** order]), den)
+    return ContinuousLTI(A, B, gain * C, gain * D)
 
 
 def first_order(gain: float, bandwidth_hz: float) -> ContinuousLTI:

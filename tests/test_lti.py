@@ -103,3 +103,37 @@ def test_batch_positions_equal_the_one_column_simulation():
     np.testing.assert_array_equal(lti.positions(A, B, h, U, X0, 4), ref)
     np.testing.assert_array_equal(lti.positions(A, B, h, U[:, 1:], X0[:, 1:], 1)[:, 0],
                                   lti.simulate(A, B, t, U[:, 1], X0[:, 1])[:, 0])
+
+
+@pytest.mark.parametrize("order", [1, 2, 3, 4, 5, 6, 8])
+@pytest.mark.parametrize("cutoff_hz", [7.0, 2000.0, 20_000.0])
+def test_butterworth_equals_scipy(order, cutoff_hz):
+    """The numpy Butterworth design is scipy.signal's butter(analog, zpk) -> zpk2ss to 1e-12."""
+    from scipy import signal
+
+    z, p, k = signal.butter(order, 2 * np.pi * cutoff_hz, analog=True, output="zpk")
+    A, B, C, D = signal.zpk2ss(z, p, k)
+    sys = lti.butterworth(order, cutoff_hz, gain=3.0)
+    np.testing.assert_allclose(sys.A, A, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(sys.B, B.ravel(), rtol=1e-12, atol=0)
+    np.testing.assert_allclose(sys.C, 3.0 * C.ravel(), rtol=1e-12, atol=0)
+    assert sys.D == 3.0 * D.ravel()[0]
+    f = np.array([0.0, cutoff_hz])
+    np.testing.assert_allclose(np.abs(sys.response(f)), 3.0 * np.array([1.0, 2 ** -0.5]), rtol=1e-12)
+
+
+@pytest.mark.parametrize("num,den", [([2.0], [1.0, 3.0]), ([1.0, 0.5], [2.0, 3.0, 7.0]),
+                                     ([4.0, 1.0, 0.5, 2.0], [1.0, 3.0, 7.0, 0.25]), ([5.0], [2.0])])
+def test_controllable_form_equals_scipy_tf2ss(num, den):
+    from scipy import signal
+
+    A, B, C, D = signal.tf2ss(num, den)
+    a, b, c, d = lti.controllable_form(np.array(num), np.array(den))
+    if len(den) == 1:   # a static gain: scipy keeps a 1-state system with zero A, B, C; here order 0
+        assert a.shape == (0, 0) and not A.any() and not B.any() and not C.any()
+        assert d == float(D.ravel()[0])
+        return
+    np.testing.assert_allclose(a, A, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(b, B.ravel(), rtol=1e-12, atol=0)
+    np.testing.assert_allclose(c, C.ravel(), rtol=1e-12, atol=0)
+    assert d == pytest.approx(float(D.ravel()[0]), rel=1e-12)

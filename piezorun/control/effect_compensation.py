@@ -23,11 +23,11 @@ import math
 
 import numpy as np
 from numba import njit
-from scipy import signal
 
 from ..layout import declare
 from .hysteresis_compensation import compensate, qh_hat_step
-from ..lti import ContinuousLTI, DiscreteLTI, discretize, lti_layout, lti_output, lti_simulate, lti_step, pack_lti
+from ..lti import (ContinuousLTI, DiscreteLTI, controllable_form, discretize, lti_layout, lti_output, lti_simulate,
+                   lti_step, pack_lti)
 
 PF_NONE, PF_AFTER_HC, PF_RATE_HC = 0, 2, 3
 DE_NONE, DE_DRIFT, DE_PICKUP, DE_CREEP = 0, 1, 2, 3
@@ -51,9 +51,7 @@ NOTCH_DAMPING = 0.7  # damping of the notch's poles: a well-damped replacement f
 
 
 def _tf(num: np.ndarray, den: np.ndarray) -> ContinuousLTI:
-    A, B, C, D = signal.tf2ss(num, den)
-    return ContinuousLTI(np.asarray(A, float), np.asarray(B, float).ravel(), np.asarray(C, float).ravel(),
-                         float(np.asarray(D).ravel()[0]))
+    return ContinuousLTI(*controllable_form(num, den))   # scipy.signal.tf2ss's form (tests/test_lti.py)
 
 
 def creep_inverse(kappas, taus) -> ContinuousLTI:
