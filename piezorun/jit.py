@@ -21,6 +21,13 @@ if hasattr(CPUTargetOptions, "_nrt"):
     _OPTIONS["_nrt"] = False
 
 
+# every loop kernel made here: each is meant to compile for one signature (one array layout); the
+# tests check that none got a second one (tests/conftest.py), which would be a second compile
+LOOP_KERNELS: list = []
+
+
 def loop_kernel(fn):
     """Compile ``fn`` (a per-sample loop over preallocated arrays) with the options above."""
-    return njit(**_OPTIONS)(fn)
+    kernel = njit(**_OPTIONS)(fn)
+    LOOP_KERNELS.append(kernel)
+    return kernel

@@ -22,3 +22,18 @@ def cfg():
 @pytest.fixture(scope="session")
 def params(cfg):
     return config.stage_params(cfg)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Fail the run when a loop kernel was compiled for a second signature (another array layout or
+    dtype): each one costs a full compile of the loop (20-90 s on a fresh cache) and means some caller
+    passes arrays the command never does."""
+    from piezorun.jit import LOOP_KERNELS
+
+    extra = {k.py_func.__qualname__: k.signatures for k in LOOP_KERNELS if len(k.signatures) > 1}
+    if extra:
+        reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+        for name, sigs in extra.items():
+            msg = f"loop kernel {name} compiled for {len(sigs)} signatures: " + "; ".join(map(str, sigs))
+            (reporter.write_line if reporter else print)(f"FAILED signature check: {msg}")
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED

@@ -177,13 +177,15 @@ def _prepared(cfg, name, samples=3000):
 @pytest.mark.parametrize("name", ["ff", "ff_hc", "iss", "iss_hc"])
 def test_board_step_is_its_equations_in_matrix_form(cfg, name):
     loop = _prepared(cfg, name)
-    b = bd.Board(*(x.copy() for x in loop.board))
+    b = loop.board
     a = loop.args
     k = bd.samples_done(b)
     m = a["meas"]
     inputs = (k, a["yc"][k], a["dyc"][k], a["soft"][k], m[MEAS.x], m[MEAS.i], m[MEAS.q])
     want = plain_step(cfg, bd.Board(*(x.copy() for x in b)), *inputs)
-    assert bd.board_step(b, bd.board_constants(b), *inputs, True)
+    # the sample through the closed loop (its board_step, compiled once for the whole suite): after the
+    # board's step the loop only reads the board (the command, the charge's constants)
+    assert loop.advance(1) < 0
     out = bd.OUT.unpack(b.out)
     rel = dict(rel=1e-12)
     assert out["u"] == pytest.approx(want["u"], **rel)
@@ -226,7 +228,7 @@ def test_divergence_commits_nothing(cfg):
     b.est[bd.E.kq] = 1e-30
     ctrl = b.ctrl.copy()
     k = bd.samples_done(b)
-    assert not bd.board_step(b, bd.board_constants(b), k, 1e-6, 0.0, 1.0, 0.0, 0.0, 0.0, True)
+    assert loop.advance(1) == k   # the closed loop's board_step refused the sample
     np.testing.assert_array_equal(b.ctrl, ctrl)
     assert abs(b.out[bd.OUT.u_star]) >= bd.DIVERGED_VOLTS
 

@@ -277,7 +277,10 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     args = dict(
         board=board.pack(), yr=yr, dyr=dyr, yc=yc, dyc=dyc, soft=soft,
         ex=errors.x[base:], ei=errors.i[base:], ed=errors.d[base:] if len(errors.d) > 1 else errors.d,
-        xb=errors.x_bias[base::S], ib=errors.i_bias[base::S], CH=CH, meas=meas, log=log,
+        # the biases on the controller grid, contiguous: a strided view is another layout than its 1-sample
+        # slice or a zeros_like copy (stability.py), each a second compile of closed_loop
+        xb=np.ascontiguousarray(errors.x_bias[base::S]), ib=np.ascontiguousarray(errors.i_bias[base::S]),
+        CH=CH, meas=meas, log=log,
         d_plant=int(d_plant), log_all=int(log_all),
     )
     window = t >= cfg.experiment.warmup
