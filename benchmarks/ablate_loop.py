@@ -6,9 +6,10 @@ The board's blocks are switched off through its own switches (control/board.FLAG
 board_filter, compensator_step, observer); 'no chain' is the sample loop rebuilt here from the same
 blocks (board_step, DAC, log) with the chain replaced by a stand-in reading. All variants of all
 scenarios are prepared first and advanced in interleaved 10 000-sample chunks; the best chunk of
-each is reported in ns/sample, so a contended moment of this shared machine hits every variant
+each is reported in ns/sample of thread CPU time, so a contended moment of this shared machine hits every variant
 alike. A removed block's cost is its difference to `base` (marginal: the rest of the sample may
-overlap part of it, and without it the data differ).
+overlap part of it, and without it the data differ). A variant whose loop diverges (e.g. ISS
+without its observer) is reported as diverged at its sample, never timed: a stopped loop reads a few ns.
 """
 
 from __future__ import annotations
@@ -90,23 +91,44 @@ def main() -> None:
             loops[(s.name, v)] = lp
     kernel = {v: no_chain if v == "no chain" else runner.closed_loop for v in VARIANTS}
     original = runner.closed_loop
+    diverged: dict[tuple[str, str], int] = {}   # a loop that stopped times nothing: reported, never timed
+
+    def advance(key, lp, n):
+        if key in diverged:
+            return
+        kf = lp.advance(n)
+        if kf >= 0:
+            diverged[key] = kf
+
     try:
-        for (_, v), lp in loops.items():
-            runner.closed_loop = kernel[v]
-            lp.advance(1000)       # compiles
+        for key, lp in loops.items():
+            runner.closed_loop = kernel[key[1]]
+            advance(key, lp, 1000)       # compiles
         best = {key: float("inf") for key in loops}
         for _ in range(args.chunks):
-            for (s, v), lp in loops.items():
-                runner.closed_loop = kernel[v]
-                t0 = time.perf_counter()
-                lp.advance(10_000)
-                best[(s, v)] = min(best[(s, v)], (time.perf_counter() - t0) / 10_000 * 1e9)
+            for key, lp in loops.items():
+                if key in diverged:
+                    continue
+                runner.closed_loop = kernel[key[1]]
+                c0 = time.thread_time()
+                advance(key, lp, 10_000)
+                if key not in diverged:   # a chunk cut short by a divergence is not a chunk's time
+                    best[key] = min(best[key], (time.thread_time() - c0) / 10_000 * 1e9)
     finally:
         runner.closed_loop = original
+
+    def cell(key):
+        if key in diverged:
+            return f"diverged at sample {diverged[key]}"
+        return f"{best[key]:.0f}"
+
+    print("Best 10 000-sample chunk, thread CPU time [ns/sample]; a variant whose loop diverged is not timed.")
     print("| variant | " + " | ".join(f"{s} [ns/sample]" for s in names) + " |")
     print("|---|" + "---|" * len(names))
     for v in VARIANTS:
-        print(f"| {v} | " + " | ".join(f"{best[(s, v)]:.0f}" for s in names) + " |")
+        print(f"| {v} | " + " | ".join(cell((s, v)) for s in names) + " |")
+    if diverged:
+        print("diverged: " + ", ".join(f"{s}/{v} at sample {k}" for (s, v), k in diverged.items()))
 
 
 if __name__ == "__main__":

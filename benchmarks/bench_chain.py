@@ -28,12 +28,14 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from piezorun import config  # noqa: E402
 from piezorun.experiments.runner import prepare  # noqa: E402
@@ -138,10 +140,9 @@ def plain_python():
             setattr(mod, attr, val)
 
 
-class _Reference:
-    """The open-loop chain kernel (plant substeps, sensors, filters, converters: the same kind of
-    compiled code as the loop) on a fixed 10 000-sample input: its speed, timed between the
-    loop's chunks, tracks how fast this machine runs such code at the moment."""
+class _OpenChain:
+    """The open-loop chain kernel (plant substeps, sensors, filters, converters) on a fixed
+    10 000-sample input, timed between the loop's chunks beside the reference kernel."""
 
     N = 10_000
 
@@ -156,26 +157,47 @@ class _Reference:
         self.q = np.empty(self.N)
         self.run()
 
-    def run(self) -> float:
-        """Samples per second of one pass."""
+    def run(self) -> tuple[float, float]:
+        """(wall, thread CPU) time of one pass [s]."""
         from piezorun.daq.chain import _open_loop
 
-        t0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.thread_time()
         _open_loop(self.v, self.CH, self.err.x, self.err.i, self.err.d, self.rec, self.q, self.model.T)
-        return self.N / (time.perf_counter() - t0)
+        return time.perf_counter() - w0, time.thread_time() - c0
 
 
-def loop_rates(cfg, scenarios, runs: int = 5, log_all: bool = False) -> dict[str, tuple[float, float]]:
-    """{scenario: (median, best)} controller samples per second of the closed loop over chunks of
+@dataclass
+class Chunks:
+    """Per-sample times of the timed chunks [ns]: wall and this thread's CPU time."""
+
+    wall: list[float] = field(default_factory=list)
+    cpu: list[float] = field(default_factory=list)
+
+    def add(self, wall_s: float, cpu_s: float, n: int) -> None:
+        self.wall.append(wall_s / n * 1e9)
+        self.cpu.append(cpu_s / n * 1e9)
+
+    def stats(self) -> dict[str, float]:
+        """Median and best (minimum) of each clock [ns/sample]."""
+        return {"cpu_median": float(np.median(self.cpu)), "cpu_best": float(np.min(self.cpu)),
+                "wall_median": float(np.median(self.wall)), "wall_best": float(np.min(self.wall))}
+
+
+def loop_rates(cfg, scenarios, runs: int = 5, log_all: bool = False) -> dict[str, dict[str, float]]:
+    """{name: median and best ns/sample, thread CPU and wall} of the closed loop over chunks of
     10 000 samples. Each run prepares every scenario and advances them in turn, chunk by chunk,
-    so a contended moment of this shared machine falls on all scenarios alike rather than on
-    whichever ran then. log_all False: the loop logs only the tracking errors (the issue's
-    "logging excluded"); True: every signal, as `run` does. Key "reference": the speed of
-    :class:`_Reference`, timed between the chunks (its median over its best: how much of the
-    uncontended speed the machine gave)."""
-    rates: dict[str, list[float]] = {s.name: [] for s in scenarios}
-    rates["reference"] = []
-    ref = _Reference(cfg)
+    and times the reference kernel (../shared/tools/reference_kernel.py, key "reference") and the
+    open-loop chain (key "open chain") between the chunks, so each figure reads as a ratio to the
+    reference measured at the same moments. Thread CPU time (``time.thread_time``) leaves out the
+    time slices this shared machine gives other jobs; wall time keeps them. log_all False: the loop
+    logs only the tracking errors (the issue's "logging excluded"); True: every signal, as `run` does."""
+    from reference import ReferenceKernel
+
+    chunks: dict[str, Chunks] = {s.name: Chunks() for s in scenarios}
+    chunks["reference"] = Chunks()
+    chunks["open chain"] = Chunks()
+    ref = ReferenceKernel(chunk=10_000)
+    chain = _OpenChain(cfg)
     for _ in range(runs):
         loops = {s.name: prepare(cfg, s, log_all=log_all) for s in scenarios}
         total = min(len(lp.t) for lp in loops.values())
@@ -184,23 +206,26 @@ def loop_rates(cfg, scenarios, runs: int = 5, log_all: bool = False) -> dict[str
         k = 10
         while k + 10_000 <= total:
             for name, lp in loops.items():
-                t0 = time.perf_counter()
-                lp.advance(10_000)
-                rates[name].append(10_000 / (time.perf_counter() - t0))
-            rates["reference"].append(ref.run())
+                w0, c0 = time.perf_counter(), time.thread_time()
+                kf = lp.advance(10_000)
+                chunks[name].add(time.perf_counter() - w0, time.thread_time() - c0, 10_000)
+                if kf >= 0:
+                    raise SystemExit(f"{name}: the loop diverged at sample {kf}; its time would not be a loop's")
+            chunks["reference"].add(*ref.run(), ref.chunk)
+            chunks["open chain"].add(*chain.run(), chain.N)
             k += 10_000
         del loops
-    return {k: (float(np.median(v)), float(np.max(v))) for k, v in rates.items()}
+    return {k: v.stats() for k, v in chunks.items()}
 
 
-def python_rate(cfg, scenario, n: int = 3000) -> float:
-    """Controller samples per second of the same kernels run as plain Python (one chunk of n)."""
+def python_ns(cfg, scenario, n: int = 3000) -> float:
+    """Thread CPU time per sample [ns] of the same kernels run as plain Python (one chunk of n)."""
     loop = prepare(cfg, scenario, log_all=False)
     loop.advance(10)
     with plain_python():
-        t0 = time.perf_counter()
+        c0 = time.thread_time()
         loop.advance(n - 10)
-        return (n - 10) / (time.perf_counter() - t0)
+        return (time.thread_time() - c0) / (n - 10) * 1e9
 
 
 class TimedSink:
@@ -262,22 +287,28 @@ def full_run_split(cfg) -> dict[str, float]:
     rrd = sum(s.t_rrd for s in sinks)
     mcap = sum(s.t_mcap for s in sinks)
     tab = sum(s.t_table for s in sinks)
-    return {"command wall (median of 3)": command_wall(), "in-process, parts one after another": wall,
+    wall_cmd, cpu_cmd = command_wall()
+    return {"command wall (median of 3)": wall_cmd, "command CPU, all threads (median of 3)": cpu_cmd, "in-process, parts one after another": wall,
             "simulation": t_sim, "rerun": rrd, "mcap": mcap, "signal table": tab,
             "tables, figures, closing files": wall - t_sim - rrd - mcap - tab}
 
 
-def command_wall(repeats: int = 3) -> float:
-    """Median wall time of `piezorun run configs/table4.toml` as a user runs it (start-up, imports
-    and kernels from the on-disk cache included) [s]."""
-    walls = []
+def command_wall(repeats: int = 3) -> tuple[float, float]:
+    """Median (wall, CPU of all its threads) time of `piezorun run configs/table4.toml` as a user runs
+    it (start-up, imports and kernels from the on-disk cache included) [s]."""
+    import resource
+
+    walls, cpus = [], []
     for _ in range(repeats):
         with tempfile.TemporaryDirectory() as out:
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             t0 = time.perf_counter()
             subprocess.run([sys.executable, "-m", "piezorun.cli", "run", str(DEFAULT), "--out", out],
                            cwd=ROOT, capture_output=True, check=True)
             walls.append(time.perf_counter() - t0)
-    return float(np.median(walls))
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpus.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+    return float(np.median(walls)), float(np.median(cpus))
 
 
 def diagnose_split() -> dict[str, float]:
@@ -401,33 +432,43 @@ def main() -> None:
     cfg = config.load(DEFAULT)
     lines = ["# Benchmarks\n", f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}. "
              "Command: `python benchmarks/bench_chain.py --write`.\n"]
-    lines.append("## Closed loop (controller samples per second, one core)\n")
+    lines.append("## Closed loop (ns per controller sample, one core, beside the reference kernel)\n")
     lines.append(f"Default config: {cfg.daq.sample_rate_hz:g} Hz, {cfg.daq.substeps} plant substeps per sample.\n")
-    lines.append("Logging excluded (the loop writes only the tracking errors); median and best of 10 000-sample "
-                 "chunks over 5 runs, the four scenarios advanced in turn chunk by chunk; 'full log' is the median "
-                 "(3 runs) with every signal logged, as `piezorun run` does.\n")
-    lines.append("| scenario | compiled, median [samples/s] | best chunk | full log, median | plain Python [samples/s] "
-                 "| ratio (median) | target >= 2e6 and >= 100x |")
-    lines.append("|---|---|---|---|---|---|---|")
+    lines.append("Logging excluded (the loop writes only the tracking errors); 10 000-sample chunks over 5 runs, the "
+                 "four scenarios advanced in turn chunk by chunk, the reference kernel "
+                 "(`../shared/tools/reference_kernel.py`, loaded into this process) and the open-loop chain timed "
+                 "between them. Thread CPU time (`time.thread_time`) leaves out the time slices this shared machine "
+                 "gives other jobs; wall time keeps them. 'x ref' is the thread-CPU median over the reference's. "
+                 "'full log' is the thread-CPU median (3 runs) with every signal logged, as `piezorun run` does.\n")
+    lines.append("| loop | CPU median [ns] | CPU best [ns] | wall median [ns] | wall best [ns] | x ref (CPU median) "
+                 "| full log, CPU median [ns] | plain Python [us] | compiled / Python | target <= 150 ns (issue 24 item 2) |")
+    lines.append("|---|---|---|---|---|---|---|---|---|---|")
     rates = loop_rates(cfg, TABLE4)
     rates_full = loop_rates(cfg, TABLE4, runs=3, log_all=True)
-    for s in TABLE4:
-        fast, best = rates[s.name]
-        full, _ = rates_full[s.name]
-        slow = python_rate(cfg, s)
-        ok = fast >= 2e6 and fast / slow >= 100
-        lines.append(f"| {s.name} | {fast:.3g} | {best:.3g} | {full:.3g} | {slow:.3g} | {fast / slow:.0f}x | "
-                     f"{'met' if ok else 'missed by %.0f %%' % (100 * (1 - fast / 2e6)) if fast < 2e6 else 'missed'} |")
-        print(lines[-1], flush=True)
-    ref, ref_best = rates["reference"]
-    lines.append(f"\nMachine speed while the loops were timed: the open-loop chain kernel (plant substeps and DAQ, "
-                 f"the same kind of compiled code) on a fixed input, timed between the chunks, ran at a median "
-                 f"{ref / ref_best:.0%} of its best speed (100 % = uncontended): the share of this machine the "
-                 "medians above were measured with.")
+    ref = rates["reference"]["cpu_median"]
+    for name in [s.name for s in TABLE4] + ["open chain", "reference"]:
+        r = rates[name]
+        row = (f"| {name} | {r['cpu_median']:.0f} | {r['cpu_best']:.0f} | {r['wall_median']:.0f} | {r['wall_best']:.0f} "
+               f"| {r['cpu_median'] / ref:.2f} |")
+        s = next((s for s in TABLE4 if s.name == name), None)
+        if s is not None:
+            py = python_ns(cfg, s)
+            row += (f" {rates_full[name]['cpu_median']:.0f} | {py / 1e3:.1f} | {py / r['cpu_median']:.0f}x | "
+                    f"{'met' if r['cpu_median'] <= 150 else 'missed (%.2fx)' % (r['cpu_median'] / 150)} |")
+        else:
+            row += " - | - | - | - |"
+        lines.append(row)
+        print(row, flush=True)
+    lines.append(f"\nWall median over thread-CPU median: reference {rates['reference']['wall_median'] / ref:.2f}, "
+                 + ", ".join(f"{s.name} {rates[s.name]['wall_median'] / rates[s.name]['cpu_median']:.2f}" for s in TABLE4)
+                 + " (above 1: the time slices the machine gave other jobs while the chunk ran).")
     print(lines[-1], flush=True)
+    ref_ns = ref
     sp = full_run_split(cfg)
+    target = 25 * ref_ns * 1e-9 * 1e6   # issue 24 item 3: 25x the reference kernel's time for 1 M samples
     lines += _split_table("Full `piezorun run configs/table4.toml` (4 scenarios with recordings, section 9 study, "
-                          "tables, figures)", sp, "command wall (median of 3)", 10, " wall")
+                          "tables, figures)", sp, "command wall (median of 3)", round(target, 2),
+                          f" wall (25x the reference kernel's {ref_ns:.0f} ns x 1 M samples)")
     lines.append("The command writes each recording in its own thread while the loop (compiled nogil) "
                  "simulates; the in-process split times the same parts one after another in one thread "
                  "(after the imports and kernel loading that the command's wall includes).")
