@@ -4,9 +4,10 @@
 
 Runs the scenario once (the signal table kept in memory), then writes it with each writer and
 reads it back, timing each step, and prints bytes per sample per signal for: the .mcap (zstd
-chunks of protobuf messages), the .rrd as piezorun writes it (one entity per subsystem quantity,
-constants static) and, for reference, the same table sent to a single Rerun entity (what the
-grouping costs: every entity's chunks carry their own 16-byte row ids and 8-byte time column).
+chunks of protobuf messages), the .rrd as piezorun writes it (every varying signal a series of one
+entity on one time column, the convergence every 10th row, constants static) and, for reference,
+the whole table sent to a single Rerun entity (every entity's chunks carry their own 16-byte row ids
+and 8-byte time column: an entity per quantity, as before, had made the .rrd 2x the .mcap).
 """
 
 from __future__ import annotations

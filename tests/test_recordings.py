@@ -83,27 +83,39 @@ def test_rrd_holds_every_signal_and_reads_back_equal(recorded):
 
 
 def test_rrd_viewer_units_static_constants_and_convergence(recorded):
-    """nm / µC / mA in names and values; constants logged once, static; convergence in %."""
+    """nm / µC / mA in names and values, names in words with the symbol; every varying signal a series
+    of one entity on one time column; constants logged once, static; convergence in %."""
     cfg, res, paths = recorded
     labels, data = _rrd_chunks(paths["rrd"])
     tab = sig.table(res.log, res.truth)
     col = {n: tab[:, j] for j, n in enumerate(sig.NAMES)}
-    assert labels["/plant/position"] == ["x1 [nm]"] and labels["/plant/charge"][0] == "q [µC]"
-    assert labels["/plant/current"] == ["i [mA]"]
-    t, v = data["/plant/position"][0]
-    np.testing.assert_array_equal(v[:, 0], col["x1"][: len(v)] * 1e9)
+    names = labels[rw.SIGNALS]
+    assert "stage position (x1) [nm]" in names and "charge (q) [µC]" in names and "current (i) [mA]" in names
+    t, v = data[rw.SIGNALS][0]
+    np.testing.assert_array_equal(v[:, names.index("stage position (x1) [nm]")], col["x1"][: len(v)] * 1e9)
+    temporal = [e for e, parts in data.items() if any(t is not None for t, _ in parts) and not e.startswith("/loop")]
+    assert sorted(temporal) == sorted([rw.SIGNALS, rw.CONVERGENCE])   # one time column for every signal
     # constant over the run: one static value, on its own entity (true values; x_effect: no effect here)
     for name, entity in (("alpha_true", "/estimates/alpha/alpha_true"), ("x_effect", "/plant/position/x_effect")):
         (t, v), = data[entity]
         assert t is None and v.shape == (1, 1) and np.all(col[name] == col[name][0])
-    assert labels["/plant/position/x_effect"] == ["x_effect [nm]"]
+    assert labels["/plant/position/x_effect"] == ["displacement of the plant effect (x_effect) [nm]"]
     statics = sum(1 for parts in data.values() for t, _ in parts if t is None)
     assert statics >= len(sig.ESTIMATES) + 1
-    conv = np.concatenate([p[1] for p in data["/convergence"]])
-    assert labels["/convergence"] == [f"{p} [%]" for p in rw.CONVERGENCE_PARAMS]
     est = {"alpha": "alpha_hat", "beta": "beta_hat", "gamma": "gamma_hat", "kq": "kq_hat", "b0bar": "b0bar_hat"}
-    for k, p in enumerate(rw.CONVERGENCE_PARAMS):
-        np.testing.assert_allclose(conv[:, k], (col[est[p]] / col[f"{p}_true"] - 1) * 100, rtol=1e-12)
+    conv = np.concatenate([p[1] for p in data[rw.CONVERGENCE]])
+    every = rw.CONVERGENCE_EVERY
+    for p in rw.CONVERGENCE_PARAMS:
+        k = [n.partition("(")[2].partition(")")[0] for n in labels[rw.CONVERGENCE]].index(p)
+        want = (col[est[p]] / col[f"{p}_true"] - 1) * 100
+        np.testing.assert_allclose(conv[:, k], want[::every][: len(conv)], rtol=1e-12)
+
+
+def test_rrd_is_no_larger_than_the_mcap(recorded):
+    """Issue 24 item 4: the .rrd at most the .mcap's size for the same signals (it had been 2x: an
+    entity per quantity, each with its own row ids and time column)."""
+    _, _, paths = recorded
+    assert paths["rrd"].stat().st_size <= paths["mcap"].stat().st_size
 
 
 def test_a_signal_constant_at_first_is_recorded_from_the_start():
@@ -134,13 +146,43 @@ def test_blueprint_holds_the_views_it_should():
     left, right = bp.root_container.contents
     views = [(v.class_identifier, str(v.name), str(v.origin)) for c in (left, right) for v in c.contents]
     assert views == [
-        ("TimeSeries", "reference vs position [nm]", "/"),
-        ("TimeSeries", "tracking error [nm]", "/error/position"),
-        ("TimeSeries", "control signal [V]", "/control/voltage"),
-        ("TimeSeries", "parameter convergence: estimate vs true value [%]", "/convergence"),
+        ("TimeSeries", "reference (yr, grey) and stage position (x1, blue) [nm]", rw.SIGNALS),
+        ("TimeSeries", "tracking error (error = x1 - yr) [nm]", rw.SIGNALS),
+        ("TimeSeries", "control signal (u, blue) and compensated command (u_star, orange) [V]", rw.SIGNALS),
+        ("TimeSeries", "parameter convergence: estimate vs true value [%]", rw.CONVERGENCE),
         ("2D", "Fig. 3: actuator voltage vs charge", "/loop"),
     ]
-    assert list(left.contents[0].contents) == ["/reference/position", "/plant/position"]
+
+
+def test_views_show_their_series_in_a_range_without_the_start_transient(tmp_path):
+    """Issue 25 item 5: each view shows only its series (visible_series of the one entity), its y range
+    is set by the data after the warm-up (a start transient 30x the steady error does not set it); the
+    convergence view keeps the start, with headroom above for its legend (top right, off the data)."""
+    n = 2000
+    t = np.arange(n) * 1e-3
+    tab = np.ones((n, len(sig.SPECS)))
+    rng = np.random.default_rng(0)
+    for name in ("x1", "yr", "u", "u_star", "alpha_hat"):
+        tab[:, sig.NAMES.index(name)] = rng.standard_normal(n)
+    e = sig.NAMES.index("error")
+    tab[:, e] = 1e-9 * np.sin(t * 50)          # +-1 nm steady error
+    tab[:50, e] = 30e-9                        # the start transient, inside the warm-up
+    w = rw.RerunWriter(tmp_path / "a.rrd", config_hash="h", scenario="s", properties={}, settle_s=0.5)
+    w.write(t, tab)
+    w.close()
+    shown = [[w.names[k] for k, v in enumerate(vis) if v] for vis in w._visible]
+    assert sorted(shown[0]) == ["reference (yr) [nm]", "stage position (x1) [nm]"]
+    assert shown[1] == ["tracking error (error) [nm]"]
+    assert sorted(shown[2]) == ["compensated command (u_star) [V]", "control signal (u) [V]"]
+    assert not any(w._visible[3]) and len(w.conv_names) == len(rw.CONVERGENCE_PARAMS)   # its own entity
+    lo, hi = w.ranges()[1]
+    steady = tab[t >= 0.5, e] * 1e9
+    span = steady.max() - steady.min()
+    assert lo == pytest.approx(steady.min() - 0.05 * span) and hi == pytest.approx(steady.max() + 0.05 * span)
+    assert hi < 5.0                            # not the 30 nm transient
+    conv = (tab[:, sig.NAMES.index("alpha_hat")] / tab[:, sig.NAMES.index("alpha_true")] - 1) * 100
+    c = conv[::rw.CONVERGENCE_EVERY]
+    assert w.ranges()[3] == pytest.approx((c.min() - 0.05 * np.ptp(c), c.max() + rw.HEADROOM * np.ptp(c)))
 
 
 def test_same_run_gives_rrd_files_equal_unordered_not_bytes(tmp_path):
@@ -215,7 +257,7 @@ def test_inspect_and_view_commands(recorded):
     r = runner.invoke(app, ["inspect", str(paths["mcap"])])
     assert r.exit_code == 0 and "x1" in r.output and "[m]" in r.output
     r = runner.invoke(app, ["inspect", str(paths["rrd"])])
-    assert r.exit_code == 0 and "/plant/position:x1" in r.output
+    assert r.exit_code == 0 and f"{rw.SIGNALS}:x1" in r.output
     r = runner.invoke(app, ["inspect", str(paths["rrd"].with_suffix(".txt"))])
     assert r.exit_code == 2
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}

@@ -6,6 +6,8 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .signals import label_name
+
 
 
 class RecordingError(ValueError):
@@ -85,8 +87,8 @@ def inspect_rrd(path: Path) -> RecordingInfo:
     sig = []
     for entity in sorted(names):
         for label in names[entity]:
-            name, _, unit = label.partition(" [")
-            sig.append((f"{entity}:{name}", unit.rstrip("]")))
+            unit = label.rpartition(" [")[2].rstrip("]") if label.endswith("]") else ""
+            sig.append((f"{entity}:{label_name(label)}", unit))
     samples = max(rows.values()) if rows else 0
     dur = (max(times) - min(times)) * 1e-9 if times else 0.0
     if path.name.endswith(".partial"):

@@ -68,7 +68,7 @@ def read_rrd(path: str | Path) -> tuple[list[str], np.ndarray, np.ndarray, dict[
     for entity, v in static.items():
         for k, label in enumerate(labels.get(entity, [])):
             series[label] = np.full(len(t_ns), v[k])
-    by_name = {label.partition(" [")[0]: (label, arr) for label, arr in series.items()}
+    by_name = {sig.label_name(label): (label, arr) for label, arr in series.items()}
     names = [s.name for s in sig.SPECS if s.name in by_name]
     if not names:
         raise LoadError(f"{path}: not a piezorun recording (no signal of piezorun's schema)")

@@ -69,7 +69,8 @@ class ScenarioRecorder:
         props = {"config_hash": chash, "seed": cfg.seed, "version": __version__, "scenario": scenario,
                  "config_name": cfg.name, "record_every": self.every}
         self.paths = {ext: self.out / f"{scenario}.{ext}.{os.getpid()}.partial" for ext in ("rrd", "mcap")}
-        self.rerun = RerunWriter(self.paths["rrd"], config_hash=chash, scenario=scenario, properties=props)
+        self.rerun = RerunWriter(self.paths["rrd"], config_hash=chash, scenario=scenario, properties=props,
+                                 settle_s=cfg.experiment.warmup)
         self.mcap = McapWriter(self.paths["mcap"], metadata={
             "piezorun": props, "config": {"toml_json": cfg.model_dump_json()},
             "units": {s.name: s.unit for s in sig.SPECS},

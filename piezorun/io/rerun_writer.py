@@ -1,12 +1,13 @@
-"""Rerun (.rrd) recording of a scenario: columnar, one entity per subsystem quantity.
+"""Rerun (.rrd) recording of a scenario: columnar, every varying signal a series of one entity.
 
 Every signal of the table is recorded, in viewer units (signals.DISPLAY: positions and errors
-in nm, charge in µC, current in mA; the unit in each series name and in the entity's static
-``unit``/``si_factor`` property). A signal constant over the whole run (true parameter values,
-zeros of absent effects, states of a controller the scenario does not use) is logged once, as
-static data on its own entity ``<entity>/<name>``; the others are sent with ``send_columns`` on
-an int64-nanosecond ``time`` column. The parameter convergence is recorded beside the estimates
-as ``/convergence``: each estimate's relative error against its true value [%].
+in nm, charge in µC, current in mA; series named in words with the symbol and unit, "stage
+position (x1) [nm]"; the units and SI factors also in the entity's static ``units``/``si_factors``
+property). The signals that vary are the series of ``/signals``, sent with ``send_columns`` on one
+int64-nanosecond ``time`` column; the parameter convergence (each estimate's relative error
+against its true value [%]) on ``/convergence``, every 10th row. A signal constant over the whole
+run (true parameter values, zeros of absent effects, states of a controller the scenario does not
+use) is logged once, as static data on its own entity ``<subsystem>/<quantity>/<name>``.
 
 Determinism: the same config and seed give the same recording id and the same chunks with the
 same data, but not the same bytes (Rerun gives every chunk and row a random id, and the
@@ -30,7 +31,6 @@ APP_ID = "piezorun"
 # tab10: series of one entity get distinct colours (x_effect no longer takes x1's)
 PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
            (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
-CONVERGENCE = "/convergence"
 # the parameters whose relative error the convergence view shows (q0 is an offset of integrated
 # current, near 0 and not a model parameter; beta_iss follows from b0bar)
 CONVERGENCE_PARAMS = ("alpha", "beta", "gamma", "kq", "b0bar")
@@ -41,6 +41,7 @@ ROWS_PER_SEND = 1 << 16   # write_diagnosis: rows per send_columns call (flushed
 # the Fig. 3 loop is drawn in a box of LOOP_W x LOOP_H scene units (the 2-D view keeps the aspect:
 # voltage and charge are scaled into it, the axes' ticks give their values)
 LOOP_W, LOOP_H = 100.0, 62.0
+LOOP_POINTS = 1500   # points per curve of the Fig. 3 loop in the viewer
 LOOP_BOUNDS = (-17.0, LOOP_W + 4.0, -6.0, LOOP_H + 14.0)   # x_min, x_max, y_min, y_max
 
 
@@ -49,19 +50,53 @@ def recording_id(config_hash: str, scenario: str) -> str:
     return str(uuid.uuid5(uuid.NAMESPACE_URL, f"piezorun/{config_hash}/{scenario}"))
 
 
-def blueprint() -> rrb.Blueprint:
-    """Reference vs position, error, control, parameter convergence [%], and the Fig. 3 loop."""
+# every signal that varies over the run is one series of this entity: one row id and one time column
+# per row for all of them (an entity per quantity repeated both ~40 times, 13.8 against 6.8 bytes per
+# value); the views below pick their series from it (SeriesLines.visible_series, per view)
+SIGNALS = "/signals"
+# each estimate's relative error against its true value [%], every CONVERGENCE_EVERY-th row: a view of
+# the estimates' convergence over seconds needs no 50 kHz (at every row these derived series made the
+# .rrd 3-5 % larger than the .mcap, which does not hold them)
+CONVERGENCE = "/convergence"
+CONVERGENCE_EVERY = 10
+# the default views: (name, signals shown); "%" shows the convergence series (estimate vs true value)
+VIEWS = (
+    ("reference (yr, grey) and stage position (x1, blue) [nm]", ("yr", "x1")),
+    ("tracking error (error = x1 - yr) [nm]", ("error",)),
+    ("control signal (u, blue) and compensated command (u_star, orange) [V]", ("u", "u_star")),
+    ("parameter convergence: estimate vs true value [%]", ("%",)),
+)
+CONVERGENCE_VIEW = 3   # its y range keeps the start: the estimates' fall from their initial error is its story
+HEADROOM = 0.45        # share of the data's span added above it (the convergence legend sits there)
+
+
+def blueprint(visible: list[list[bool]] | None = None, ranges: list[tuple[float, float] | None] | None = None
+              ) -> rrb.Blueprint:
+    """Reference vs position, error, control, parameter convergence [%], and the Fig. 3 loop.
+
+    ``visible``: per time-series view, which series of SIGNALS it shows; ``ranges``: its y range
+    (None: the viewer's automatic range; the writer sets them at close from the data after the
+    warm-up, with headroom for the legend)."""
     x0, x1, y0, y1 = LOOP_BOUNDS
+    views = []
+    for k, (name, _) in enumerate(VIEWS):
+        kw: dict = {}
+        if visible is not None and "%" not in VIEWS[k][1]:
+            kw["overrides"] = {SIGNALS: rr.SeriesLines.from_fields(visible_series=visible[k])}
+        if ranges is not None and ranges[k] is not None:
+            kw["axis_y"] = rrb.ScalarAxis(range=ranges[k], zoom_lock=False)
+        origin = CONVERGENCE if "%" in VIEWS[k][1] else SIGNALS
+        # the one entity's legend would list all its series (the hidden ones greyed) over the data: the
+        # views of SIGNALS name their series and colours in the title instead
+        views.append(rrb.TimeSeriesView(name=name, origin=origin, plot_legend=rrb.PlotLegend(
+            corner=rrb.Corner2D.RightTop, visible=origin == CONVERGENCE), **kw))
     return rrb.Blueprint(
         rrb.Horizontal(
+            # heights for the y labels: the viewer labels ticks only at decade steps ~25 px apart or more
+            # (a steady +-6 nm error or a 1300 nm scan in a third of the window showed a single label)
+            rrb.Vertical(*views[:3], row_shares=[1.3, 1.4, 0.8]),
             rrb.Vertical(
-                rrb.TimeSeriesView(name="reference vs position [nm]", origin="/",
-                                   contents=["/reference/position", "/plant/position"]),
-                rrb.TimeSeriesView(name="tracking error [nm]", origin="/error/position"),
-                rrb.TimeSeriesView(name="control signal [V]", origin="/control/voltage"),
-            ),
-            rrb.Vertical(
-                rrb.TimeSeriesView(name="parameter convergence: estimate vs true value [%]", origin=CONVERGENCE),
+                views[3],
                 rrb.Spatial2DView(name="Fig. 3: actuator voltage vs charge", origin=LOOP,
                                   visual_bounds=rrb.VisualBounds2D(x_range=[x0, x1], y_range=[y0, y1])),
             ),
@@ -70,15 +105,11 @@ def blueprint() -> rrb.Blueprint:
     )
 
 
-def _series(idx) -> tuple[list[str], np.ndarray]:
-    """Series names with viewer units, and the factors from SI, of table columns ``idx``."""
-    names, factors = [], []
-    for j in idx:
-        s = sig.SPECS[j]
-        unit, f = sig.display(s.unit)
-        names.append(f"{s.name} [{unit}]")
-        factors.append(f)
-    return names, np.array(factors)
+def _label(j: int) -> tuple[str, float]:
+    """Series name in words with the symbol and viewer unit, and the factor from SI, of table column j."""
+    s = sig.SPECS[j]
+    unit, f = sig.display(s.unit)
+    return sig.label(s.name, unit), f
 
 
 def _same(col: np.ndarray, v: float) -> bool:
@@ -88,26 +119,37 @@ def _same(col: np.ndarray, v: float) -> bool:
 class RerunWriter:
     """Streams chunks of the signal table (SI) into an .rrd file at ``path``.
 
-    Rows are sent in batches of at least ``BATCH``: each send_columns call has a fixed cost
-    (per entity), which at the run's 0.1 s chunks outweighed the data. The first batch decides
-    which signals are candidates for static data (constant in it); one that changes later is
-    sent from the start on its own entity. ``close`` sends the rest.
+    Rows are sent in batches of at least ``BATCH``: each send_columns call has a fixed cost, which
+    at the run's 0.1 s chunks outweighed the data. The first batch decides which signals are
+    constant (candidates for static data); the others are the series of one entity (SIGNALS) on
+    one time column, the estimates' convergence on CONVERGENCE. A candidate that changes later is
+    sent from the start on its own entity. ``close`` sends the rest and the blueprint with y ranges
+    from the data after ``settle_s`` [s] (the warm-up: its start transient would set the range).
     """
 
     BATCH = 25_000   # rows
 
-    def __init__(self, path, *, config_hash: str, scenario: str, properties: dict):
+    def __init__(self, path, *, config_hash: str, scenario: str, properties: dict, settle_s: float = 0.0):
         self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id(config_hash, scenario), send_properties=False)
-        self.rec.save(str(path), default_blueprint=blueprint())
+        # the blueprint is sent at close, with the views' series and y ranges from the data (the viewer
+        # keeps the first blueprint a file holds): a file cut short opens in the viewer's own layout
+        self.rec.save(str(path))
         if properties:
             self.rec.send_property("run", rr.AnyValues(**{k: str(v) for k, v in properties.items()}))
+        self.settle_s = float(settle_s)
         self._pending: list[tuple[np.ndarray, np.ndarray]] = []
         self._n_pending = 0
         self._sent_t: list[np.ndarray] = []          # times sent so far (a late-changing constant's past)
-        self._groups: list[tuple[str, np.ndarray, np.ndarray]] | None = None   # entity, columns, factors
+        self._cols: np.ndarray | None = None         # table columns of SIGNALS' series, then the convergence
+        self._factors: np.ndarray | None = None
         self._solo: list[tuple[str, int, float]] = []                           # entity, column, factor
         self._held: dict[int, tuple[str, float, str, tuple]] = {}   # column -> entity, value, name, colour
         self._conv: tuple[np.ndarray, np.ndarray] | None = None    # estimate and true-value columns
+        self._visible: list[list[bool]] = []           # per view: which of SIGNALS' series it shows
+        self.names: list[str] = []
+        self.conv_names: list[str] = []
+        self._rows = 0   # rows sent so far (the convergence's decimation is by row index)
+        self._lim = np.full((len(VIEWS), 2, 2), np.nan)   # view, (settled, whole run), (min, max)
 
     def write(self, t: np.ndarray, tab: np.ndarray) -> None:
         if len(t) == 0:
@@ -118,23 +160,21 @@ class RerunWriter:
             self._send()
 
     def _layout(self, tab: np.ndarray) -> None:
-        """Entities from the first batch: constant columns held back, the rest grouped."""
-        self._groups = []
+        """SIGNALS' series from the first batch: constant columns held back, the rest in table order."""
+        cols, names, colours, factors = [], [], [], []
         for entity, idx in sig.entities().items():
-            names, factors = _series(idx)
             palette = COLOURS.get(entity, PALETTE)
-            varying = []
             for k, j in enumerate(idx):
+                name, f = _label(j)
+                colour = palette[k % len(palette)]
                 if _same(tab[:, j], tab[0, j]):
-                    self._held[j] = (f"{entity}/{sig.SPECS[j].name}", float(tab[0, j]), names[k],
-                                     palette[k % len(palette)])
+                    self._held[j] = (f"{entity}/{sig.SPECS[j].name}", float(tab[0, j]), name, colour)
                 else:
-                    varying.append(k)
-            if varying:
-                self._declare(entity, [names[k] for k in varying], [palette[k % len(palette)] for k in varying],
-                              sig.SPECS[idx[varying[0]]].unit)
-                self._groups.append((entity, np.array([idx[k] for k in varying]), factors[varying]))
-        est, true, names = [], [], []
+                    cols.append(j)
+                    names.append(name)
+                    colours.append(colour)
+                    factors.append(f)
+        est, true, conv_names = [], [], []
         for e, par in sig.ESTIMATES.items():
             if par not in CONVERGENCE_PARAMS:
                 continue
@@ -143,13 +183,24 @@ class RerunWriter:
             if np.isfinite(v) and v != 0.0:
                 est.append(sig.NAMES.index(e))
                 true.append(j_true)
-                names.append(f"{par} [%]")
+                conv_names.append(f"{sig.WORDS[e].removesuffix(' estimate')} ({par}) [%]")
+        self._cols, self._factors = np.array(cols, dtype=int), np.array(factors)
+        self.names = names   # SIGNALS' series names, in column order
         if est:
             self._conv = (np.array(est), np.array(true))
-            self._declare(CONVERGENCE, names, [PALETTE[k % len(PALETTE)] for k in range(len(names))], "%")
+            self.conv_names = conv_names
+            self.rec.log(CONVERGENCE, rr.SeriesLines(names=conv_names, colors=[PALETTE[k % len(PALETTE)]
+                                                                               for k in range(len(est))]), static=True)
+            self.rec.log(CONVERGENCE, rr.AnyValues(unit="%", every=CONVERGENCE_EVERY), static=True)
+        for _, shown in VIEWS:
+            self._visible.append([sig.SPECS[j].name in shown for j in cols])
+        if cols:
+            self.rec.log(SIGNALS, rr.SeriesLines(names=names, colors=colours), static=True)
+            self.rec.log(SIGNALS, rr.AnyValues(units=[n.rpartition(" [")[2][:-1] for n in names],
+                                               si_factors=factors), static=True)
 
     def _declare(self, entity: str, names: list[str], colors: list, si_unit: str) -> None:
-        unit, factor = sig.display(si_unit) if si_unit != "%" else ("%", 1.0)
+        unit, factor = sig.display(si_unit)
         self.rec.log(entity, rr.SeriesLines(names=names, colors=colors), static=True)
         self.rec.log(entity, rr.AnyValues(unit=unit, si_factor=factor), static=True)
 
@@ -160,7 +211,7 @@ class RerunWriter:
         tab = np.concatenate([p[1] for p in self._pending])
         self._pending.clear()
         self._n_pending = 0
-        if self._groups is None:
+        if self._cols is None:
             self._layout(tab)
         index = [rr.TimeColumn("time", duration=sig.time_ns(t).astype("timedelta64[ns]"))]
         for j in [j for j, (_, v, _, _) in self._held.items() if not _same(tab[:, j], v)]:
@@ -172,31 +223,70 @@ class RerunWriter:
                     "time", duration=sig.time_ns(past).astype("timedelta64[ns]"))],
                     columns=rr.Scalars.columns(scalars=np.full(len(past), v * sig.display(sig.SPECS[j].unit)[1])))
             self._solo.append((entity, j, sig.display(sig.SPECS[j].unit)[1]))
-        for entity, idx, factors in self._groups:
-            self.rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=tab[:, idx] * factors))
-        for entity, j, factor in self._solo:
-            self.rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=tab[:, j] * factor))
+        values = tab[:, self._cols] * self._factors
+        if len(self._cols):
+            self.rec.send_columns(SIGNALS, indexes=index, columns=rr.Scalars.columns(scalars=values))
+        conv = None
         if self._conv is not None:
             est, true = self._conv
-            self.rec.send_columns(CONVERGENCE, indexes=index,
-                                  columns=rr.Scalars.columns(scalars=(tab[:, est] / tab[:, true] - 1.0) * 100.0))
+            rows = np.nonzero((self._rows + np.arange(len(t))) % CONVERGENCE_EVERY == 0)[0]
+            conv = (tab[rows][:, est] / tab[rows][:, true] - 1.0) * 100.0
+            if len(rows):
+                self.rec.send_columns(CONVERGENCE, indexes=[rr.TimeColumn(
+                    "time", duration=sig.time_ns(t[rows]).astype("timedelta64[ns]"))],
+                    columns=rr.Scalars.columns(scalars=conv))
+        self._rows += len(t)
+        for entity, j, factor in self._solo:
+            self.rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=tab[:, j] * factor))
+        settled = t >= self.settle_s
+        for k, vis in enumerate(self._visible):
+            shown = conv if k == CONVERGENCE_VIEW else values[:, np.array(vis, dtype=bool)]
+            if shown is None:
+                continue
+            for m, rows in enumerate((settled, slice(None)) if k != CONVERGENCE_VIEW else (slice(None),) * 2):
+                v = shown[rows]
+                v = v[np.isfinite(v)]
+                if v.size:
+                    lo, hi = self._lim[k, m]
+                    self._lim[k, m] = np.fmin(lo, v.min()), np.fmax(hi, v.max())
         if self._held:
             self._sent_t.append(t)
 
+    def ranges(self) -> list[tuple[float, float] | None]:
+        """Each time-series view's y range: the data after the warm-up (the convergence view: the whole
+        run, with HEADROOM above it for its legend), 5 % beyond; None when the view had no finite data."""
+        out = []
+        for k in range(len(VIEWS)):
+            lo, hi = self._lim[k, 1 if k == CONVERGENCE_VIEW or np.isnan(self._lim[k, 0, 0]) else 0]
+            if not np.isfinite(lo):
+                out.append(None)
+                continue
+            span = hi - lo if hi > lo else max(abs(hi), 1.0)
+            out.append((float(lo - 0.05 * span), float(hi + (HEADROOM if k == CONVERGENCE_VIEW else 0.05) * span)))
+        return out
+
     def loop(self, u: np.ndarray, q_measured: np.ndarray, q_model: np.ndarray) -> None:
-        """The Fig. 3 loop (u [V], charge [C]), measured vs model, as a static 2-D plot."""
+        """The Fig. 3 loop (u [V], charge [C]), measured vs model, as a static 2-D plot of at most
+        LOOP_POINTS points per curve (every k-th sample and the turning points at min and max u: a
+        period at 50 kHz is 5000 samples for a view some 700 px wide)."""
+        n = len(u)
+        if n > LOOP_POINTS:
+            keep = np.unique(np.r_[np.arange(0, n, -(-n // LOOP_POINTS)), np.argmin(u), np.argmax(u), n - 1])
+            u, q_measured, q_model = u[keep], q_measured[keep], q_model[keep]
         plot2d(self.rec, LOOP, [("measured (integrated current)", u, q_measured * 1e6, PALETTE[0], 0.7),
                                 ("model (15), identified", u, q_model * 1e6, PALETTE[3], 0.2)],
                x_label="actuator voltage u_act [V]", y_label="charge q [µC]")
 
     def close(self) -> None:
-        """Send what is pending, log the signals that stayed constant once (static), flush and
-        write the footer."""
+        """Send what is pending, log the signals that stayed constant once (static), send the
+        blueprint with the views' series and y ranges, flush and write the footer."""
         self._send()
         for j, (entity, v, name, colour) in self._held.items():
             self._declare(entity, [name], [colour], sig.SPECS[j].unit)
             self.rec.log(entity, rr.Scalars([v * sig.display(sig.SPECS[j].unit)[1]]), static=True)
         self._held.clear()
+        if self._visible:
+            self.rec.send_blueprint(blueprint(self._visible, self.ranges()), make_active=True, make_default=True)
         self.rec.flush()
         self.rec.disconnect()
 

@@ -71,6 +71,44 @@ def entities() -> dict[str, list[int]]:
     return groups
 
 
+# what each signal is, in words (the viewer's series names read "words (symbol) [unit]")
+WORDS: dict[str, str] = {
+    "x1": "stage position", "x2": "stage velocity", "q": "charge", "qh": "hysteretic charge", "i": "current",
+    "u_act": "actuator voltage", "v_interferometer": "interferometer output", "v_current": "current sensor output",
+    "v_interferometer_aa": "interferometer after anti-aliasing", "v_current_aa": "current sensor after anti-aliasing",
+    "adc_interferometer": "interferometer ADC reading", "adc_current": "current ADC reading",
+    "x_effect": "displacement of the plant effect", "v_dac": "DAC output", "x_meas": "measured position",
+    "i_meas": "measured current", "q_meas": "measured charge", "yr": "reference", "dyr": "reference rate",
+    "xh_x1": "estimated position", "xh_x2": "estimated velocity", "xh_qh": "estimated hysteretic charge",
+    "xh_x1b": "estimated position sensor bias", "xh_qb": "estimated charge bias", "xh_ib": "estimated current bias",
+    "x1b_true": "true position sensor bias", "ib_true": "true current bias", "u": "control signal",
+    "du": "control signal rate", "u_star": "compensated command", "du_star": "compensated command rate",
+    "qh_hat": "compensator's hysteretic charge", "x_reduced": "reduced model position", "s1": "sliding variable",
+    "z1": "ISS state", "error": "tracking error", "error_measured": "measured tracking error",
+    "alpha_hat": "hysteresis rate estimate", "beta_hat": "hysteresis width estimate",
+    "gamma_hat": "hysteresis slope estimate", "kq_hat": "charge gain estimate", "q0_hat": "charge offset estimate",
+    "b0bar_hat": "mechanics gain estimate", "beta_iss_hat": "ISS gain estimate",
+    "P_norm_hyst": "hysteresis RLS covariance norm", "P_norm_kq": "charge-gain RLS covariance norm",
+    "P_norm_b0bar": "mechanics RLS covariance norm", "m2_hyst": "hysteresis RLS normalisation",
+    "m2_kq": "charge-gain RLS normalisation", "m2_b0bar": "mechanics RLS normalisation",
+    "projection": "projection active", "effect_hat": "estimated effect", "u_cmd": "effect-compensated command",
+}
+
+
+def label(name: str, unit: str) -> str:
+    """Series name in the viewer: ``stage position (x1) [nm]`` (a true value: ``true alpha (alpha_true)``)."""
+    words = WORDS.get(name) or (f"true {name[:-len('_true')]}" if name.endswith("_true") else name)
+    return f"{words} ({name}) [{unit}]"
+
+
+def label_name(text: str) -> str:
+    """The signal name in a series name of :func:`label` (or of the older ``x1 [nm]``)."""
+    head = text.partition(" [")[0]
+    if head.endswith(")") and " (" in head:
+        return head[head.rindex(" (") + 2:-1]
+    return head
+
+
 # SI unit -> (unit shown in the Rerun viewer, factor): positions and errors in nm, charge in µC,
 # current in mA, as the paper's figures read; MCAP and the tables keep SI (and say so)
 DISPLAY: dict[str, tuple[str, float]] = {
