@@ -117,6 +117,82 @@ NOTES = """
   errors): the loop logs chunk by chunk into one buffer that the recorders copy from. The
   sensor-noise arrays on the plant grid (drawn once per config) are held whole; recordings are
   written in chunks while the run goes.
+
+## Issue 24 items 1, 3, 4, 6 and issue 25 item 5 (perf branch, 2026-12-20)
+
+Measured on this 2-core VM at load averages of 20-26 (six sessions compiling and testing): wall
+times are mostly waiting, so speeds are given as thread CPU beside the reference kernel
+(`../shared/tools/reference_kernel.py`, timed in the same process between the chunks).
+
+- **bench_chain.py** now times each 10 000-sample chunk in thread CPU (`time.thread_time`) and wall,
+  reports median and best of each, and loads the reference kernel's numba function into the process
+  (`benchmarks/reference.py`: its imports, constants and functions, not its own timing loop); a
+  figure in ns/sample is also a ratio to it. Smoke run (`loop_rates`, `configs/ci_short.toml`, one
+  run, load ~20): thread-CPU median ff 576, ff_hc 616, iss 675, iss_hc 713 ns/sample against the
+  reference's 273 (2.1x, 2.3x, 2.5x, 2.6x); open-loop chain 233 (0.85x); wall medians 3.6-4.8 us
+  (6-8x the CPU time: the machine's other jobs). Issue 24's quiet figures were ff ~250, iss_hc ~350
+  against 150-170 ns (1.5-2.3x); the loop kernels are unchanged here (item 2 waits for the board
+  restructuring). `ablate_loop.py` reports a variant whose loop diverges ("diverged at sample k",
+  e.g. ISS without its observer) instead of the few ns a stopped loop reads, and times thread CPU.
+- **Imports of `run`**: scipy.signal is no longer imported (the Butterworth design and tf2ss's
+  controller form in numpy, `lti.butterworth`/`lti.controllable_form`, bit-identical to scipy's on
+  orders 1-8 x 7 cutoffs, tested to 1e-12): ~1.15 s of a quiet start (issue 24). pandas is still
+  imported at the top of `experiments/table4.py` (another brief's file); `--help` and `check` import
+  numba through `config -> plant.hysteresis` (0.8 s here under load), also another brief's file.
+- **Figures**: each time-series line is drawn from its min/max per pixel column of the 200 dpi PNG
+  (`io/figures.envelope`): 10 000 -> ~1 900 points per line at the default config; a line drawn
+  from the envelope differs from the full one in 0.13 % (solid) / 0.34 % (dashed) of the PNG's
+  pixels (anti-aliased edges; tests/test_figures.py).
+- **Recordings** (item 4): every varying signal is one series of `/signals` (one row-id and one time
+  column per row for all of them, instead of ~40 entities each with its own), the convergence on
+  `/convergence` every 10th row. `bench_recordings.py --duration 0.4` before (main's writer, iss_hc,
+  20 000 samples x 60 signals): .mcap 6.96, .rrd 13.77, one entity 6.76 bytes per value. After, the
+  same writer code on a `configs/ci_short.toml` run (80 000 samples x 60 signals, the .mcap's data
+  rewritten with the new RerunWriter): ff .mcap 6.35, .rrd 5.89 B/value (0.93x); iss_hc .mcap 6.90,
+  .rrd 6.59 (0.96x). With the convergence at every row the .rrd was 1.03-1.05x the .mcap.
+- **Viewer** (issue 25 item 5): checked by screenshot (the real viewer under xvfb, 1400x900) of ff and
+  iss_hc: each panel shows only its series (`SeriesLines.visible_series` per view); the legend of the
+  one entity would list all its ~50 series over the data, so those panels name their series and
+  colours in the title and hide the legend; the convergence legend sits top right above the curves
+  (45 % headroom); y ranges come from the data after the warm-up (sent with the blueprint at close):
+  the ISS + HC error panel spans -6.5..5.4 nm, its 15 nm start transient off the scale. The viewer
+  labels y ticks only at decade steps some 25 px apart (a test grid of six ranges showed it): at equal
+  heights the +-6 nm error and the 1300 nm scan each showed one label, so the left column's heights
+  are 1.3 : 1.4 : 0.8; then every panel's scale is labelled (screenshot of iss_hc at 1400x900). A
+  smaller window can again hide labels.
+- **Tests** (item 6): no second compile of a loop kernel: the loop's bias arrays are contiguous (a
+  strided view, its one-sample slice and stability.py's `zeros_like` copies were three layouts of
+  `closed_loop`, 85 s each on a fresh cache), `test_board` runs its sample through `closed_loop`
+  rather than compiling `board_step` alone (23 s); `tests/conftest.py` fails the run when a loop
+  kernel (`jit.LOOP_KERNELS`) has a second signature (it caught the one-sample slice of the strided
+  biases). The full `pytest --durations` baseline was started once (fresh numba cache) and stopped
+  at 12 % after 31 min at load 26: no full-suite figure from this session. Per file (this session,
+  under load): tests/test_board.py + test_signatures.py 11 passed in 606-639 s (fresh cache for the
+  edited sources, i.e. compiles included), test_lti.py 34 passed in 18-24 s, test_figures.py 2 passed
+  in 27-35 s.
+
+`python -m pytest -q --durations=15 tests/test_recordings.py tests/test_io_load.py tests/test_figures.py
+tests/test_signatures.py` (15:34-15:44 UTC, load ~20, numba cache for this source state compiled by the
+same run: the 115 s setup): 30 passed, 2 failed (the two subprocess runs that wait 180 s for a long
+run's MCAP to pass 3 MB: at this load it did not; not told apart from the load here):
+
+```
+180.76s call     tests/test_recordings.py::test_killed_run_leaves_recoverable_partial_mcap
+180.34s call     tests/test_recordings.py::test_interrupted_run_keeps_readable_recordings_and_no_table
+115.50s setup    tests/test_recordings.py::test_rrd_holds_every_signal_and_reads_back_equal
+30.12s call     tests/test_io_load.py::test_export_parquet_and_csv_read_back
+20.22s call     tests/test_recordings.py::test_mcap_file_holds_what_mcaps_own_writer_holds
+4.11s call     tests/test_figures.py::test_a_line_from_the_envelope_looks_like_the_full_line
+3.59s call     tests/test_recordings.py::test_mcap_opens_in_rerun
+1.97s call     tests/test_recordings.py::test_a_failing_writer_stops_the_run_and_keeps_what_was_written
+1.20s call     tests/test_recordings.py::test_same_run_gives_rrd_files_equal_unordered_not_bytes
+0.99s call     tests/test_signatures.py::test_noiseless_loop_keeps_the_closed_loop_signature
+0.89s call     tests/test_recordings.py::test_same_config_and_seed_give_identical_tables_and_mcap
+0.72s call     tests/test_recordings.py::test_config_log_start_sets_the_mcap_log_time
+0.68s call     tests/test_recordings.py::test_record_every_decimates_recordings_not_tables
+0.68s setup    tests/test_io_load.py::test_load_mcap_and_rrd_give_the_same_frame_in_si
+0.62s call     tests/test_io_load.py::test_load_mcap_and_rrd_give_the_same_frame_in_si
+```
 """
 
 
