@@ -28,12 +28,14 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from piezorun import config  # noqa: E402
 from piezorun.experiments.runner import prepare  # noqa: E402
@@ -115,6 +117,82 @@ NOTES = """
   errors): the loop logs chunk by chunk into one buffer that the recorders copy from. The
   sensor-noise arrays on the plant grid (drawn once per config) are held whole; recordings are
   written in chunks while the run goes.
+
+## Issue 24 items 1, 3, 4, 6 and issue 25 item 5 (perf branch, 2026-12-20)
+
+Measured on this 2-core VM at load averages of 20-26 (six sessions compiling and testing): wall
+times are mostly waiting, so speeds are given as thread CPU beside the reference kernel
+(`../shared/tools/reference_kernel.py`, timed in the same process between the chunks).
+
+- **bench_chain.py** now times each 10 000-sample chunk in thread CPU (`time.thread_time`) and wall,
+  reports median and best of each, and loads the reference kernel's numba function into the process
+  (`benchmarks/reference.py`: its imports, constants and functions, not its own timing loop); a
+  figure in ns/sample is also a ratio to it. Smoke run (`loop_rates`, `configs/ci_short.toml`, one
+  run, load ~20): thread-CPU median ff 576, ff_hc 616, iss 675, iss_hc 713 ns/sample against the
+  reference's 273 (2.1x, 2.3x, 2.5x, 2.6x); open-loop chain 233 (0.85x); wall medians 3.6-4.8 us
+  (6-8x the CPU time: the machine's other jobs). Issue 24's quiet figures were ff ~250, iss_hc ~350
+  against 150-170 ns (1.5-2.3x); the loop kernels are unchanged here (item 2 waits for the board
+  restructuring). `ablate_loop.py` reports a variant whose loop diverges ("diverged at sample k",
+  e.g. ISS without its observer) instead of the few ns a stopped loop reads, and times thread CPU.
+- **Imports of `run`**: scipy.signal is no longer imported (the Butterworth design and tf2ss's
+  controller form in numpy, `lti.butterworth`/`lti.controllable_form`, bit-identical to scipy's on
+  orders 1-8 x 7 cutoffs, tested to 1e-12): ~1.15 s of a quiet start (issue 24). pandas is still
+  imported at the top of `experiments/table4.py` (another brief's file); `--help` and `check` import
+  numba through `config -> plant.hysteresis` (0.8 s here under load), also another brief's file.
+- **Figures**: each time-series line is drawn from its min/max per pixel column of the 200 dpi PNG
+  (`io/figures.envelope`): 10 000 -> ~1 900 points per line at the default config; a line drawn
+  from the envelope differs from the full one in 0.13 % (solid) / 0.34 % (dashed) of the PNG's
+  pixels (anti-aliased edges; tests/test_figures.py).
+- **Recordings** (item 4): every varying signal is one series of `/signals` (one row-id and one time
+  column per row for all of them, instead of ~40 entities each with its own), the convergence on
+  `/convergence` every 10th row. `bench_recordings.py --duration 0.4` before (main's writer, iss_hc,
+  20 000 samples x 60 signals): .mcap 6.96, .rrd 13.77, one entity 6.76 bytes per value. After, the
+  same writer code on a `configs/ci_short.toml` run (80 000 samples x 60 signals, the .mcap's data
+  rewritten with the new RerunWriter): ff .mcap 6.35, .rrd 5.89 B/value (0.93x); iss_hc .mcap 6.90,
+  .rrd 6.59 (0.96x). With the convergence at every row the .rrd was 1.03-1.05x the .mcap.
+- **Viewer** (issue 25 item 5): checked by screenshot (the real viewer under xvfb, 1400x900) of ff and
+  iss_hc: each panel shows only its series (`SeriesLines.visible_series` per view); the legend of the
+  one entity would list all its ~50 series over the data, so those panels name their series and
+  colours in the title and hide the legend; the convergence legend sits top right above the curves
+  (45 % headroom); y ranges come from the data after the warm-up (sent with the blueprint at close):
+  the ISS + HC error panel spans -6.5..5.4 nm, its 15 nm start transient off the scale. The viewer
+  labels y ticks only at decade steps some 25 px apart (a test grid of six ranges showed it): at equal
+  heights the +-6 nm error and the 1300 nm scan each showed one label, so the left column's heights
+  are 1.3 : 1.4 : 0.8; then every panel's scale is labelled (screenshot of iss_hc at 1400x900). A
+  smaller window can again hide labels.
+- **Tests** (item 6): no second compile of a loop kernel: the loop's bias arrays are contiguous (a
+  strided view, its one-sample slice and stability.py's `zeros_like` copies were three layouts of
+  `closed_loop`, 85 s each on a fresh cache), `test_board` runs its sample through `closed_loop`
+  rather than compiling `board_step` alone (23 s); `tests/conftest.py` fails the run when a loop
+  kernel (`jit.LOOP_KERNELS`) has a second signature (it caught the one-sample slice of the strided
+  biases). The full `pytest --durations` baseline was started once (fresh numba cache) and stopped
+  at 12 % after 31 min at load 26: no full-suite figure from this session. Per file (this session,
+  under load): tests/test_board.py + test_signatures.py 11 passed in 606-639 s (fresh cache for the
+  edited sources, i.e. compiles included), test_lti.py 34 passed in 18-24 s, test_figures.py 2 passed
+  in 27-35 s.
+
+`python -m pytest -q --durations=15 tests/test_recordings.py tests/test_io_load.py tests/test_figures.py
+tests/test_signatures.py` (15:34-15:44 UTC, load ~20, numba cache for this source state compiled by the
+same run: the 115 s setup): 30 passed, 2 failed (the two subprocess runs that wait 180 s for a long
+run's MCAP to pass 3 MB: at this load it did not; not told apart from the load here):
+
+```
+180.76s call     tests/test_recordings.py::test_killed_run_leaves_recoverable_partial_mcap
+180.34s call     tests/test_recordings.py::test_interrupted_run_keeps_readable_recordings_and_no_table
+115.50s setup    tests/test_recordings.py::test_rrd_holds_every_signal_and_reads_back_equal
+30.12s call     tests/test_io_load.py::test_export_parquet_and_csv_read_back
+20.22s call     tests/test_recordings.py::test_mcap_file_holds_what_mcaps_own_writer_holds
+4.11s call     tests/test_figures.py::test_a_line_from_the_envelope_looks_like_the_full_line
+3.59s call     tests/test_recordings.py::test_mcap_opens_in_rerun
+1.97s call     tests/test_recordings.py::test_a_failing_writer_stops_the_run_and_keeps_what_was_written
+1.20s call     tests/test_recordings.py::test_same_run_gives_rrd_files_equal_unordered_not_bytes
+0.99s call     tests/test_signatures.py::test_noiseless_loop_keeps_the_closed_loop_signature
+0.89s call     tests/test_recordings.py::test_same_config_and_seed_give_identical_tables_and_mcap
+0.72s call     tests/test_recordings.py::test_config_log_start_sets_the_mcap_log_time
+0.68s call     tests/test_recordings.py::test_record_every_decimates_recordings_not_tables
+0.68s setup    tests/test_io_load.py::test_load_mcap_and_rrd_give_the_same_frame_in_si
+0.62s call     tests/test_io_load.py::test_load_mcap_and_rrd_give_the_same_frame_in_si
+```
 """
 
 
@@ -138,10 +216,9 @@ def plain_python():
             setattr(mod, attr, val)
 
 
-class _Reference:
-    """The open-loop chain kernel (plant substeps, sensors, filters, converters: the same kind of
-    compiled code as the loop) on a fixed 10 000-sample input: its speed, timed between the
-    loop's chunks, tracks how fast this machine runs such code at the moment."""
+class _OpenChain:
+    """The open-loop chain kernel (plant substeps, sensors, filters, converters) on a fixed
+    10 000-sample input, timed between the loop's chunks beside the reference kernel."""
 
     N = 10_000
 
@@ -156,26 +233,47 @@ class _Reference:
         self.q = np.empty(self.N)
         self.run()
 
-    def run(self) -> float:
-        """Samples per second of one pass."""
+    def run(self) -> tuple[float, float]:
+        """(wall, thread CPU) time of one pass [s]."""
         from piezorun.daq.chain import _open_loop
 
-        t0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.thread_time()
         _open_loop(self.v, self.CH, self.err.x, self.err.i, self.err.d, self.rec, self.q, self.model.T)
-        return self.N / (time.perf_counter() - t0)
+        return time.perf_counter() - w0, time.thread_time() - c0
 
 
-def loop_rates(cfg, scenarios, runs: int = 5, log_all: bool = False) -> dict[str, tuple[float, float]]:
-    """{scenario: (median, best)} controller samples per second of the closed loop over chunks of
+@dataclass
+class Chunks:
+    """Per-sample times of the timed chunks [ns]: wall and this thread's CPU time."""
+
+    wall: list[float] = field(default_factory=list)
+    cpu: list[float] = field(default_factory=list)
+
+    def add(self, wall_s: float, cpu_s: float, n: int) -> None:
+        self.wall.append(wall_s / n * 1e9)
+        self.cpu.append(cpu_s / n * 1e9)
+
+    def stats(self) -> dict[str, float]:
+        """Median and best (minimum) of each clock [ns/sample]."""
+        return {"cpu_median": float(np.median(self.cpu)), "cpu_best": float(np.min(self.cpu)),
+                "wall_median": float(np.median(self.wall)), "wall_best": float(np.min(self.wall))}
+
+
+def loop_rates(cfg, scenarios, runs: int = 5, log_all: bool = False) -> dict[str, dict[str, float]]:
+    """{name: median and best ns/sample, thread CPU and wall} of the closed loop over chunks of
     10 000 samples. Each run prepares every scenario and advances them in turn, chunk by chunk,
-    so a contended moment of this shared machine falls on all scenarios alike rather than on
-    whichever ran then. log_all False: the loop logs only the tracking errors (the issue's
-    "logging excluded"); True: every signal, as `run` does. Key "reference": the speed of
-    :class:`_Reference`, timed between the chunks (its median over its best: how much of the
-    uncontended speed the machine gave)."""
-    rates: dict[str, list[float]] = {s.name: [] for s in scenarios}
-    rates["reference"] = []
-    ref = _Reference(cfg)
+    and times the reference kernel (../shared/tools/reference_kernel.py, key "reference") and the
+    open-loop chain (key "open chain") between the chunks, so each figure reads as a ratio to the
+    reference measured at the same moments. Thread CPU time (``time.thread_time``) leaves out the
+    time slices this shared machine gives other jobs; wall time keeps them. log_all False: the loop
+    logs only the tracking errors (the issue's "logging excluded"); True: every signal, as `run` does."""
+    from reference import ReferenceKernel
+
+    chunks: dict[str, Chunks] = {s.name: Chunks() for s in scenarios}
+    chunks["reference"] = Chunks()
+    chunks["open chain"] = Chunks()
+    ref = ReferenceKernel(chunk=10_000)
+    chain = _OpenChain(cfg)
     for _ in range(runs):
         loops = {s.name: prepare(cfg, s, log_all=log_all) for s in scenarios}
         total = min(len(lp.t) for lp in loops.values())
@@ -184,23 +282,26 @@ def loop_rates(cfg, scenarios, runs: int = 5, log_all: bool = False) -> dict[str
         k = 10
         while k + 10_000 <= total:
             for name, lp in loops.items():
-                t0 = time.perf_counter()
-                lp.advance(10_000)
-                rates[name].append(10_000 / (time.perf_counter() - t0))
-            rates["reference"].append(ref.run())
+                w0, c0 = time.perf_counter(), time.thread_time()
+                kf = lp.advance(10_000)
+                chunks[name].add(time.perf_counter() - w0, time.thread_time() - c0, 10_000)
+                if kf >= 0:
+                    raise SystemExit(f"{name}: the loop diverged at sample {kf}; its time would not be a loop's")
+            chunks["reference"].add(*ref.run(), ref.chunk)
+            chunks["open chain"].add(*chain.run(), chain.N)
             k += 10_000
         del loops
-    return {k: (float(np.median(v)), float(np.max(v))) for k, v in rates.items()}
+    return {k: v.stats() for k, v in chunks.items()}
 
 
-def python_rate(cfg, scenario, n: int = 3000) -> float:
-    """Controller samples per second of the same kernels run as plain Python (one chunk of n)."""
+def python_ns(cfg, scenario, n: int = 3000) -> float:
+    """Thread CPU time per sample [ns] of the same kernels run as plain Python (one chunk of n)."""
     loop = prepare(cfg, scenario, log_all=False)
     loop.advance(10)
     with plain_python():
-        t0 = time.perf_counter()
+        c0 = time.thread_time()
         loop.advance(n - 10)
-        return (n - 10) / (time.perf_counter() - t0)
+        return (time.thread_time() - c0) / (n - 10) * 1e9
 
 
 class TimedSink:
@@ -262,22 +363,28 @@ def full_run_split(cfg) -> dict[str, float]:
     rrd = sum(s.t_rrd for s in sinks)
     mcap = sum(s.t_mcap for s in sinks)
     tab = sum(s.t_table for s in sinks)
-    return {"command wall (median of 3)": command_wall(), "in-process, parts one after another": wall,
+    wall_cmd, cpu_cmd = command_wall()
+    return {"command wall (median of 3)": wall_cmd, "command CPU, all threads (median of 3)": cpu_cmd, "in-process, parts one after another": wall,
             "simulation": t_sim, "rerun": rrd, "mcap": mcap, "signal table": tab,
             "tables, figures, closing files": wall - t_sim - rrd - mcap - tab}
 
 
-def command_wall(repeats: int = 3) -> float:
-    """Median wall time of `piezorun run configs/table4.toml` as a user runs it (start-up, imports
-    and kernels from the on-disk cache included) [s]."""
-    walls = []
+def command_wall(repeats: int = 3) -> tuple[float, float]:
+    """Median (wall, CPU of all its threads) time of `piezorun run configs/table4.toml` as a user runs
+    it (start-up, imports and kernels from the on-disk cache included) [s]."""
+    import resource
+
+    walls, cpus = [], []
     for _ in range(repeats):
         with tempfile.TemporaryDirectory() as out:
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             t0 = time.perf_counter()
             subprocess.run([sys.executable, "-m", "piezorun.cli", "run", str(DEFAULT), "--out", out],
                            cwd=ROOT, capture_output=True, check=True)
             walls.append(time.perf_counter() - t0)
-    return float(np.median(walls))
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpus.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+    return float(np.median(walls)), float(np.median(cpus))
 
 
 def diagnose_split() -> dict[str, float]:
@@ -401,33 +508,43 @@ def main() -> None:
     cfg = config.load(DEFAULT)
     lines = ["# Benchmarks\n", f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}. "
              "Command: `python benchmarks/bench_chain.py --write`.\n"]
-    lines.append("## Closed loop (controller samples per second, one core)\n")
+    lines.append("## Closed loop (ns per controller sample, one core, beside the reference kernel)\n")
     lines.append(f"Default config: {cfg.daq.sample_rate_hz:g} Hz, {cfg.daq.substeps} plant substeps per sample.\n")
-    lines.append("Logging excluded (the loop writes only the tracking errors); median and best of 10 000-sample "
-                 "chunks over 5 runs, the four scenarios advanced in turn chunk by chunk; 'full log' is the median "
-                 "(3 runs) with every signal logged, as `piezorun run` does.\n")
-    lines.append("| scenario | compiled, median [samples/s] | best chunk | full log, median | plain Python [samples/s] "
-                 "| ratio (median) | target >= 2e6 and >= 100x |")
-    lines.append("|---|---|---|---|---|---|---|")
+    lines.append("Logging excluded (the loop writes only the tracking errors); 10 000-sample chunks over 5 runs, the "
+                 "four scenarios advanced in turn chunk by chunk, the reference kernel "
+                 "(`../shared/tools/reference_kernel.py`, loaded into this process) and the open-loop chain timed "
+                 "between them. Thread CPU time (`time.thread_time`) leaves out the time slices this shared machine "
+                 "gives other jobs; wall time keeps them. 'x ref' is the thread-CPU median over the reference's. "
+                 "'full log' is the thread-CPU median (3 runs) with every signal logged, as `piezorun run` does.\n")
+    lines.append("| loop | CPU median [ns] | CPU best [ns] | wall median [ns] | wall best [ns] | x ref (CPU median) "
+                 "| full log, CPU median [ns] | plain Python [us] | compiled / Python | target <= 150 ns (issue 24 item 2) |")
+    lines.append("|---|---|---|---|---|---|---|---|---|---|")
     rates = loop_rates(cfg, TABLE4)
     rates_full = loop_rates(cfg, TABLE4, runs=3, log_all=True)
-    for s in TABLE4:
-        fast, best = rates[s.name]
-        full, _ = rates_full[s.name]
-        slow = python_rate(cfg, s)
-        ok = fast >= 2e6 and fast / slow >= 100
-        lines.append(f"| {s.name} | {fast:.3g} | {best:.3g} | {full:.3g} | {slow:.3g} | {fast / slow:.0f}x | "
-                     f"{'met' if ok else 'missed by %.0f %%' % (100 * (1 - fast / 2e6)) if fast < 2e6 else 'missed'} |")
-        print(lines[-1], flush=True)
-    ref, ref_best = rates["reference"]
-    lines.append(f"\nMachine speed while the loops were timed: the open-loop chain kernel (plant substeps and DAQ, "
-                 f"the same kind of compiled code) on a fixed input, timed between the chunks, ran at a median "
-                 f"{ref / ref_best:.0%} of its best speed (100 % = uncontended): the share of this machine the "
-                 "medians above were measured with.")
+    ref = rates["reference"]["cpu_median"]
+    for name in [s.name for s in TABLE4] + ["open chain", "reference"]:
+        r = rates[name]
+        row = (f"| {name} | {r['cpu_median']:.0f} | {r['cpu_best']:.0f} | {r['wall_median']:.0f} | {r['wall_best']:.0f} "
+               f"| {r['cpu_median'] / ref:.2f} |")
+        s = next((s for s in TABLE4 if s.name == name), None)
+        if s is not None:
+            py = python_ns(cfg, s)
+            row += (f" {rates_full[name]['cpu_median']:.0f} | {py / 1e3:.1f} | {py / r['cpu_median']:.0f}x | "
+                    f"{'met' if r['cpu_median'] <= 150 else 'missed (%.2fx)' % (r['cpu_median'] / 150)} |")
+        else:
+            row += " - | - | - | - |"
+        lines.append(row)
+        print(row, flush=True)
+    lines.append(f"\nWall median over thread-CPU median: reference {rates['reference']['wall_median'] / ref:.2f}, "
+                 + ", ".join(f"{s.name} {rates[s.name]['wall_median'] / rates[s.name]['cpu_median']:.2f}" for s in TABLE4)
+                 + " (above 1: the time slices the machine gave other jobs while the chunk ran).")
     print(lines[-1], flush=True)
+    ref_ns = ref
     sp = full_run_split(cfg)
+    target = 25 * ref_ns * 1e-9 * 1e6   # issue 24 item 3: 25x the reference kernel's time for 1 M samples
     lines += _split_table("Full `piezorun run configs/table4.toml` (4 scenarios with recordings, section 9 study, "
-                          "tables, figures)", sp, "command wall (median of 3)", 10, " wall")
+                          "tables, figures)", sp, "command wall (median of 3)", round(target, 2),
+                          f" wall (25x the reference kernel's {ref_ns:.0f} ns x 1 M samples)")
     lines.append("The command writes each recording in its own thread while the loop (compiled nogil) "
                  "simulates; the in-process split times the same parts one after another in one thread "
                  "(after the imports and kernel loading that the command's wall includes).")
