@@ -53,7 +53,7 @@ def _loop_without_chain(board, F, ex, ei, ed, ref, meas, log, d_plant, log_all):
         if full:
             for j in range(N_BOARD_SIGNALS):
                 log[kk, OUT_COLUMNS[j]] = out[j]
-        log[kk, LC.error_measured] = out[OUT.x_corrected] - ref.yr[kk]
+        log[kk, LC.error_measured] = x_m - ref.yr[kk]   # the lab proxy, unzeroed (the cost is the same)
         v_dac = dac_output(F, board_command(board, K, k - d_plant))
         measure(F, meas, v_dac * 0.1, v_dac * 0.01)
     return -1

@@ -27,7 +27,7 @@ LAYOUTS = [
     (bd.WS, {bd: ["WS"]}, ()),
     (bd.BF, {bd: ["BF"]}, ()),
     (bd.FLAGS, {bd: ["FLAGS"]}, ()),
-    # the reported signals go to the log whole (OUT_COLUMNS); the loop reads x_corrected
+    # the reported signals go to the log whole (OUT_COLUMNS); the loop reads u_star
     (bd.OUT, {bd: ["OUT"], lp: ["OUT"]}, bd.BOARD_SIGNALS),
     (rls.layout(3), {rls: ["L"], bd: ["RH", "RK", "RB"]}, ()),
     (rls.HYST, {rls: ["HYST"], bd: ["HYST"]}, ()),

@@ -87,7 +87,7 @@ BOARD_SIGNALS = (
     "q0_hat", "b0bar_hat", "beta_iss_hat", "projection", "P_norm_hyst", "P_norm_kq", "P_norm_b0bar",
     "m2_hyst", "m2_kq", "m2_b0bar",
 )
-OUT = declare("OUT", **{name: 1 for name in BOARD_SIGNALS}, x_corrected=1)
+OUT = declare("OUT", **{name: 1 for name in BOARD_SIGNALS})
 N_BOARD_SIGNALS = len(BOARD_SIGNALS)
 # log column of each reported signal (numba freezes a global array)
 OUT_COLUMNS = np.array([COL[name] for name in BOARD_SIGNALS], dtype=np.int64)
@@ -256,7 +256,7 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
                full: bool) -> bool:
     """One sample k of the board (module docstring) from the readings x_m [m], i_m [A], q_m [C] and
     the reference the controllers aim at, yc [m], dyc [m/s]; soft in [0, 1] phases in the charge
-    constant. Reports into b.out (every signal if ``full``, else only x_corrected). False if
+    constant. Reports into b.out (every signal if ``full``). False if
     u* left the physical range (|u*| >= DIVERGED_VOLTS or not finite): nothing is committed."""
     cp, ctrl, est, est_nom, O, WM, red, BFb, out = b.cp, b.ctrl, b.est, b.est_nom, b.O, b.WM, b.red, b.BF, b.out
     Rh, Rk, Rb = b.Rh, b.Rk, b.Rb
@@ -452,7 +452,6 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
         out[OUT.q0_hat] = est[E.q0]
         out[OUT.b0bar_hat] = est[E.b0bar]
         out[OUT.beta_iss_hat] = beta_iss
-    out[OUT.x_corrected] = x_m - O[OB.xh + XH.x1b]
     # ---- observer (20): uses y_k and the voltage applied over the last sample ----
     if K.observer:
         observer_step(O, x_m, q_m, us_f, dus_f, b0_h, a_h, b_h, c_h, cp[CP.b0_chk], cp[CP.a_chk], cp[CP.du_chk])

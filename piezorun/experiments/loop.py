@@ -29,14 +29,15 @@ Reference = namedtuple("Reference", "yr dyr yc dyc soft x1b_true ib_true")
 
 
 @loop_kernel
-def closed_loop(board, F, ex, ei, ed, ref, meas, log, d_plant, log_all):
+def closed_loop(board, F, ex, ei, ed, ref, meas, log, d_plant, log_all, x_zero):
     """Run the loop over len(ref.yr) samples; returns the sample index where it diverged, or -1.
 
     board: the board's blocks (control/board.Board); F the simulated hardware (daq/chain.CH), ex,
     ei, ed its sensor errors and displacement disturbance on the plant grid; meas the DAQ's
     readings (MEAS), carried over from the quiet segment; d_plant the truth plant's extra loop
     delay [samples]; log_all 0: only the tracking errors, and every signal in the last row (for
-    sweeps that need the RMS and the final estimates).
+    sweeps that need the RMS and the final estimates); x_zero [m] the interferometer's mean over the
+    quiet segment (what a lab zeroes its reading with).
     Row 0's chain record (truth at t_k0) is F's record of the previous sample, so a run continued
     call by call (in chunks) logs what a run in one call logs.
     """
@@ -69,7 +70,8 @@ def closed_loop(board, F, ex, ei, ed, ref, meas, log, d_plant, log_all):
             log[kk, LC.ib_true] = ref.ib_true[kk]
         # true position at t_k: the chain's record of the last sample (mechanics + effects)
         log[kk, LC.error] = F[CH.rec + REC.x1] + F[CH.rec + REC.x_effect] - ref.yr[kk]
-        log[kk, LC.error_measured] = out[OUT.x_corrected] - ref.yr[kk]
+        # the lab's proxy: the interferometer zeroed over the quiet segment, no controller state in it
+        log[kk, LC.error_measured] = x_m - x_zero - ref.yr[kk]
         # ---- DAC output for this sample: the board's command, `d_plant` samples later still ----
         v_dac = dac_output(F, board_command(board, K, k - d_plant))
         if full:

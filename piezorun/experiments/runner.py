@@ -4,9 +4,10 @@ Timeline (section 3 and 7): ``experiment.quiet`` s with u = 0 (the measured vari
 give R); then the triangle starts, the scenario's controller and the online
 identification run together; the RMS tracking error is taken over the window after
 ``experiment.warmup`` s of that (identification converged), to the end.
-The tracking error is the true stage position minus the reference; the measured
-error (interferometer minus the observer's bias estimate, minus the reference) is
-reported beside it.
+The tracking error is the true stage position minus the reference; beside it the lab's
+proxy ``error_measured``: the interferometer reading zeroed by its mean over the quiet
+segment, minus the reference (no controller state in it: a lab can compute it), and the
+same with the evaluation window's mean removed.
 """
 
 from __future__ import annotations
@@ -51,6 +52,8 @@ class ScenarioResult:
     observer: ObserverDesign | None = None
     columns: dict[str, int] | None = None   # after ``compact``: the kept signals' columns in log
     finals: dict[str, float] | None = None  # after ``compact``: signals kept as their last value only [SI]
+    x_zero: float = 0.0           # [m] the interferometer's mean over the quiet segment (the proxy's zero)
+    bias_zero: float = 0.0        # [m] the interferometer's true bias averaged over the quiet segment
 
     def signal(self, name: str) -> np.ndarray:
         """The column of signal ``name`` [its SI unit]."""
@@ -82,8 +85,24 @@ class ScenarioResult:
 
     @property
     def rms_measured(self) -> float:
-        """RMS of interferometer minus bias estimate minus reference over the window [m]."""
+        """RMS of the lab proxy over the window [m]: interferometer minus its quiet-segment mean minus
+        the reference (nan if diverged)."""
         return self._window_rms("error_measured")
+
+    @property
+    def measured_mean(self) -> float:
+        """Mean of the lab proxy over the window [m] (nan if diverged)."""
+        if self.status != "ok":
+            return math.nan
+        return float(np.mean(self.signal("error_measured")[self.window]))
+
+    @property
+    def rms_measured_centred(self) -> float:
+        """RMS of the lab proxy with the window's mean removed [m] (nan if diverged)."""
+        if self.status != "ok":
+            return math.nan
+        e = self.signal("error_measured")[self.window]
+        return float(np.sqrt(np.mean((e - np.mean(e)) ** 2)))
 
     def final(self, name: str) -> float:
         """Last value of a signal [its SI unit] (nan if diverged)."""
@@ -157,7 +176,8 @@ class Loop:
         sl = slice(k0, k0 + n)
         rows = a["log"][sl] if log is None else log[:n]
         ref = Reference(a["yr"][sl], a["dyr"][sl], a["yc"][sl], a["dyc"][sl], a["soft"][sl], a["xb"][sl], a["ib"][sl])
-        kf = closed_loop(self.board, a["CH"], a["ex"], a["ei"], a["ed"], ref, a["meas"], rows, a["d_plant"], a["log_all"])
+        kf = closed_loop(self.board, a["CH"], a["ex"], a["ei"], a["ed"], ref, a["meas"], rows, a["d_plant"], a["log_all"],
+                         a["x_zero"])
         return -1 if kf < 0 else k0 + kf
 
 
@@ -278,7 +298,9 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
         board=board.pack(), yr=yr, dyr=dyr, yc=yc, dyc=dyc, soft=soft,
         ex=errors.x[base:], ei=errors.i[base:], ed=errors.d[base:] if len(errors.d) > 1 else errors.d,
         xb=errors.x_bias[base::S], ib=errors.i_bias[base::S], CH=CH, meas=meas, log=log,
-        d_plant=int(d_plant), log_all=int(log_all),
+        d_plant=int(d_plant), log_all=int(log_all), x_zero=float(np.mean(x_q)),
+        # the true bias over the quiet segment: what the proxy's zero removed of it (for the walk's share)
+        bias_zero=float(np.mean(errors.x_bias[:base:S])),
     )
     window = t >= cfg.experiment.warmup
     return Loop(scenario=scenario, args=args, t=t, window=window, truth=truth, observer=obs)
@@ -385,6 +407,10 @@ def run_scenario(cfg: Config, scenario: Scenario, sink=None, chunk: float = 0.1,
                f"u_star left the physical range (|u*| > {DIVERGED_VOLTS:g} V or not finite)")
         return ScenarioResult(scenario=scenario, t=t[:k_fail], log=log[:k_fail], window=window[:k_fail],
                               status="diverged", message=msg, truth=loop.truth, observer=loop.observer,
-                              columns=columns, finals=last)
+                              columns=columns, finals=last, **_zeros(loop))
     return ScenarioResult(scenario=scenario, t=t, log=log, window=window, status="ok", truth=loop.truth,
-                          observer=loop.observer, columns=columns, finals=last)
+                          observer=loop.observer, columns=columns, finals=last, **_zeros(loop))
+
+
+def _zeros(loop: Loop) -> dict:
+    return {"x_zero": loop.args["x_zero"], "bias_zero": loop.args["bias_zero"]}

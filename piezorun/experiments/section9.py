@@ -1,19 +1,22 @@
 """Section 9 as an error decomposition: which mechanism a tracking error shows.
 
-The error e(t) over the evaluation window is fitted by least squares as
+The error e(t) over the evaluation window is split into centred, mutually orthogonal terms
 
-    e = e_0 + g y_r - tau dy_r/dt + r(t)
+    e = e_0 + g (y_r - <y_r>) + tau d(t) + r(t),    <e^2> = e_0^2 + <(g y_c)^2> + <(tau d)^2> + <r^2>
 
-- offset e_0 [m]: a constant the scan does not scale (bias, unobservable drift, charge constant);
-- gain g [-]: a static-gain error of the loop (an estimate off by g scales the whole scan, its
-  0.7 um mean included: 1 % is 7 nm of offset-like error);
-- lag tau [s]: the error of a position that lags the reference by tau (latency, a velocity error,
-  a du/dt with the wrong sign: on a triangle all show as a square wave in phase with dy_r/dt);
-- residual r: what none of them explains (hysteresis left, noise, turn-around transients).
+- offset e_0 [m]: the window mean of e (bias, unobservable drift, charge constant, and the share of a
+  static-gain error on y_r's 0.7 um mean: a gain error off by 1 % moves the offset by 7 nm);
+- gain g [-]: the static-gain error seen on the scan's variation y_c = y_r - <y_r> (a triangle);
+- lag tau [s]: the error of a position that lags the reference by tau (latency, a velocity error, a
+  du/dt with the wrong sign: on a triangle all show as a square wave in phase with -dy_r/dt); d is
+  -dy_r/dt with its mean and its projection on y_c removed (Gram-Schmidt in the order offset, gain,
+  lag), so tau equals the least-squares coefficient of -dy_r/dt in the joint fit;
+- residual r: what none of them explains (hysteresis left, noise, turn-around transients), orthogonal
+  to the three.
 
-A gain error and a velocity error are told apart because on a triangle y_r - mean is a triangle and
-dy_r/dt a square wave: the two are orthogonal over whole periods; the offset and the gain are told
-apart by y_r's variation.
+The squares of the four RMS terms add up to the total's (orthogonality, tested to 1e-9). The previous
+split fitted (1, y_r, -dy_r/dt) uncentred: its "gain" term g y_r carried y_r's mean and could exceed the
+total (13.5 nm of a 9.04 nm error, issue 23).
 """
 
 from __future__ import annotations
@@ -26,34 +29,53 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Decomposition:
-    offset: float          # e_0 [m]
-    gain: float            # g [-]
+    offset: float          # e_0 [m], the window mean of e
+    gain: float            # g [-], on the centred reference
     lag: float             # tau [s] (positive: the position lags the reference)
     residual_rms: float    # RMS of r [m]
     rms: float             # RMS of e [m]
+    gain_rms: float = math.nan   # RMS of the gain term g y_c [m]
+    lag_rms: float = math.nan    # RMS of the lag term tau d [m]
 
-    def parts_rms(self, yr: np.ndarray, dyr: np.ndarray) -> tuple[float, float, float]:
-        """RMS [m] of the offset, gain and lag terms on the reference (yr, dyr)."""
-        g = self.gain * yr
-        lag = self.lag * dyr
-        return abs(self.offset), float(np.sqrt(np.mean(g**2))), float(np.sqrt(np.mean(lag**2)))
+    @property
+    def offset_rms(self) -> float:
+        """RMS of the offset term [m]: |e_0|."""
+        return abs(self.offset)
+
+    def parts_rms(self) -> tuple[float, float, float, float]:
+        """RMS [m] of the offset, gain, lag and residual terms; their squares sum to rms**2."""
+        return self.offset_rms, self.gain_rms, self.lag_rms, self.residual_rms
+
+
+_NAN = Decomposition(math.nan, math.nan, math.nan, math.nan, math.nan)
 
 
 def decompose(e: np.ndarray, yr: np.ndarray, dyr: np.ndarray) -> Decomposition:
-    """Least-squares fit of e [m] on (1, y_r [m], -dy_r/dt [m/s]) over the given samples."""
+    """Orthogonal split of e [m] into offset, gain on y_r - <y_r> [m], lag on -dy_r/dt [m/s] (module
+    docstring), over the given samples."""
     e = np.asarray(e, dtype=float)
     if len(e) < 3 or not np.all(np.isfinite(e)):
-        return Decomposition(math.nan, math.nan, math.nan, math.nan, math.nan)
-    X = np.column_stack([np.ones_like(e), np.asarray(yr, dtype=float), -np.asarray(dyr, dtype=float)])
-    coef, *_ = np.linalg.lstsq(X, e, rcond=None)
-    r = e - X @ coef
-    return Decomposition(float(coef[0]), float(coef[1]), float(coef[2]), float(np.sqrt(np.mean(r**2))),
-                         float(np.sqrt(np.mean(e**2))))
+        return _NAN
+    yc = np.asarray(yr, dtype=float) - np.mean(yr)
+    d = -np.asarray(dyr, dtype=float)
+    d = d - np.mean(d)
+    syy = float(yc @ yc)
+    if syy > 0:
+        d = d - (float(d @ yc) / syy) * yc
+    sdd = float(d @ d)
+    e0 = float(np.mean(e))
+    ec = e - e0
+    g = float(ec @ yc) / syy if syy > 0 else 0.0
+    tau = float(ec @ d) / sdd if sdd > 0 else 0.0
+    r = ec - g * yc - tau * d
+    n = len(e)
+    return Decomposition(e0, g, tau, float(np.sqrt(r @ r / n)), float(np.sqrt(e @ e / n)),
+                         gain_rms=abs(g) * math.sqrt(syy / n), lag_rms=abs(tau) * math.sqrt(sdd / n))
 
 
 def of_result(r, signal: str = "error") -> Decomposition:
     """Decomposition of a ScenarioResult's error signal over its evaluation window."""
     if r.status != "ok":
-        return Decomposition(math.nan, math.nan, math.nan, math.nan, math.nan)
+        return _NAN
     w = r.window
     return decompose(r.signal(signal)[w], r.signal("yr")[w], r.signal("dyr")[w])

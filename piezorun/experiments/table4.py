@@ -24,7 +24,7 @@ UM = 1e6  # metres -> micrometres, for velocities [µm/s]
 PARAMS = (("alpha_hat", "alpha"), ("beta_hat", "beta"), ("gamma_hat", "gamma"), ("kq_hat", "K_q"), ("b0bar_hat", "b0bar"))
 # what the tables and figures read of a result (its recording holds every signal): whole signals,
 # and the estimates' final values
-TABLE_SIGNALS = ("error", "error_measured", "yr", "dyr", "x1") + LOOP_SIGNALS   # Figs. 4-8 and the Fig. 3 loop
+TABLE_SIGNALS = ("error", "error_measured", "yr", "dyr", "x1", "x1b_true") + LOOP_SIGNALS   # Figs. 4-8, Fig. 3, the walk's share
 STUDY_SIGNALS = ("error", "error_measured", "u", "du", "xh_x2", "x2", "yr", "dyr")
 FINALS = tuple(p for p, _ in PARAMS)
 
@@ -40,15 +40,40 @@ def _pct(r: ScenarioResult, name: str) -> float:
     return (r.final(name) / r.truth[name] - 1.0) * 100.0 if r.status == "ok" else math.nan
 
 
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x**2))) if len(x) else math.nan
+
+
+def lab_columns(r: ScenarioResult) -> dict[str, float]:
+    """The lab proxy of a result beside its true RMS [nm] (no controller state in any of them):
+
+    - ``rms_measured_nm``: interferometer minus its mean over the quiet segment, minus y_r;
+    - ``rms_measured_centred_nm``, ``measured_mean_nm``: the same with the window's mean removed, and that mean;
+    - ``walk_share_nm``: RMS of the interferometer's true bias change since the quiet segment (what the
+      proxy carries that the stage did not do; nan if ``x1b_true`` is not kept);
+    - ``other_share_nm``: RMS of proxy - true error - that bias change (noise, anti-aliasing lag, LSB).
+    """
+    out = {"rms_nm": r.rms * NM, "rms_measured_nm": r.rms_measured * NM,
+           "rms_measured_centred_nm": r.rms_measured_centred * NM, "measured_mean_nm": r.measured_mean * NM,
+           "walk_share_nm": math.nan, "other_share_nm": math.nan}
+    cols = r.columns
+    if r.status == "ok" and (cols is None or "x1b_true" in cols):
+        w = r.window
+        walk = r.signal("x1b_true")[w] - r.bias_zero
+        out["walk_share_nm"] = _rms(walk) * NM
+        out["other_share_nm"] = _rms(r.signal("error_measured")[w] - r.signal("error")[w] - walk) * NM
+    return out
+
+
 def summary_table(cfg: Config, results: Iterable[ScenarioResult]) -> pd.DataFrame:
-    """One row per scenario: RMS [nm] (true position and measured), Table 4's value, estimate
-    errors [%], final and true estimates [SI]."""
+    """One row per scenario: RMS [nm] of the true position and of the lab proxy (:func:`lab_columns`),
+    Table 4's value, estimate errors [%], final and true estimates [SI]."""
     rows = []
     for r in results:
         s = r.scenario
         paper = s.paper_rms
-        row = {"scenario": s.name, "label": s.label, "status": r.status, "rms_nm": r.rms * NM,
-               "rms_measured_nm": r.rms_measured * NM, "paper_rms_nm": paper * NM if paper else math.nan,
+        row = {"scenario": s.name, "label": s.label, "status": r.status, **lab_columns(r),
+               "paper_rms_nm": paper * NM if paper else math.nan,
                "ratio_to_paper": r.rms / paper if paper else math.nan,
                "measured_ratio_to_paper": r.rms_measured / paper if paper else math.nan}
         row.update({f"{p}_err_pct": _pct(r, p) for p, _ in PARAMS})
@@ -83,8 +108,8 @@ def _velocity_error(r: ScenarioResult) -> float:
 
 def study_table(results: list[ScenarioResult]) -> pd.DataFrame:
     """Section 9: RMS [nm], degradation against exact estimates, du/dt sign mismatch [%], velocity
-    error RMS [µm/s], and the error's decomposition (section9.py): offset [nm], gain error [%],
-    lag [µs], residual [nm]."""
+    error RMS [µm/s], and the error's orthogonal decomposition (section9.py): offset [nm], gain error
+    [%] and its term's RMS [nm], lag [µs] and its term's RMS [nm], residual [nm]."""
     exact = {r.scenario.name.replace("_exact", ""): r.rms for r in results if r.scenario.name.endswith("_exact")}
     rows = []
     for r in results:
@@ -94,15 +119,20 @@ def study_table(results: list[ScenarioResult]) -> pd.DataFrame:
         rows.append({"scenario": r.scenario.name, "label": r.scenario.label, "status": r.status,
                      "rms_nm": r.rms * NM, "degradation": r.rms / ref,
                      "du_sign_mismatch_pct": _du_sign_mismatch(r), "velocity_err_rms_um_per_s": _velocity_error(r) * UM,
-                     "offset_nm": d.offset * NM, "gain_err_pct": d.gain * 100, "lag_us": d.lag * UM,
-                     "residual_nm": d.residual_rms * NM})
+                     "offset_nm": d.offset * NM, "gain_err_pct": d.gain * 100, "gain_rms_nm": d.gain_rms * NM,
+                     "lag_us": d.lag * UM, "lag_rms_nm": d.lag_rms * NM, "residual_nm": d.residual_rms * NM})
     return pd.DataFrame(rows)
+
+
+# Table 4 of the paper: ISS+HC 1.55 nm, FF+HC 1.53 nm: ISS+HC marginally worse
+PAPER_ISS_HC_OVER_FF_HC = 1.55 / 1.53
 
 
 def claims(rms: dict[str, float], preview: bool = False) -> list[tuple[str, bool, str]]:
     """The paper's qualitative claims on RMS errors [m] by scenario name; ``preview``: with the
     *_preview rows in place of FF+HC and ISS+HC (compared with their Table 4 rows). Empty if a
-    scenario is missing."""
+    scenario is missing. ISS+HC / FF+HC is judged as the paper states it: ISS+HC marginally worse
+    (ratio in [1, 1.5]); a ratio below 1 is a reversal of the paper's sign and FAILs as such."""
     hc = {"ff_hc": "ff_hc", "iss_hc": "iss_hc"}
     if preview:
         hc = {PREVIEW_OF[p]: p for p in PREVIEW_OF}
@@ -112,22 +142,69 @@ def claims(rms: dict[str, float], preview: bool = False) -> list[tuple[str, bool
     ff, ffhc, iss, isshc = (rms[names[k]] for k in ("ff", "ff_hc", "iss", "iss_hc"))
     ok = all(math.isfinite(v) for v in (ff, ffhc, iss, isshc))
     a, b = ("FF+HC", "ISS+HC") if not preview else ("FF+HC preview", "ISS+HC preview")
+    ratio = isshc / ffhc if ok else math.nan
+    sign = ("REVERSED against the paper: ISS+HC better" if ratio < 1.0 else
+            "the paper's sign" if ratio <= 1.5 else "ISS+HC more than 50 % worse")
     out = [(f"ordering FF > ISS > max({a}, {b})", ok and ff > iss > max(ffhc, isshc),
             f"{ff * NM:.4g} > {iss * NM:.4g} > max({ffhc * NM:.4g}, {isshc * NM:.4g}) nm"),
            (f"FF / ({a}) >= 10 (more than an order of magnitude)", ok and ff / ffhc >= 10, f"{ff / ffhc:.3g}"),
-           (f"{b} within 50 % of {a}", ok and abs(isshc / ffhc - 1) <= 0.5, f"{isshc / ffhc:.3g}")]
+           (f"{b} marginally worse than {a}, within 50 % (paper {PAPER_ISS_HC_OVER_FF_HC:.3g})",
+            ok and 1.0 <= ratio <= 1.5, f"{ratio:.3g}: {sign}")]
     for s in TABLE4:
         name = names[s.name]
-        ratio = rms[name] / s.paper_rms
+        r = rms[name] / s.paper_rms
         row = "" if name == s.name else f" ({s.name} row)"
-        out.append((f"{name} within a factor 2 of Table 4{row}", bool(0.5 <= ratio <= 2.0), f"{ratio:.3g}"))
+        out.append((f"{name} within a factor 2 of Table 4{row}", bool(0.5 <= r <= 2.0), f"{r:.3g}"))
     return out
 
 
-def checks(results: list[ScenarioResult], measured: bool = True, preview: bool = False) -> list[tuple[str, bool, str]]:
-    """The paper's qualitative claims (:func:`claims`), on the measured position (interferometer minus
-    the observer's bias estimate: all the paper could measure) or, ``measured`` False, on the true position."""
-    return claims({r.scenario.name: (r.rms_measured if measured else r.rms) for r in results}, preview)
+# the quantities a claim can be judged on: ScenarioResult attribute, and what it is
+QUANTITIES = {
+    "true": ("rms", "the true stage position (the primary table)"),
+    "lab": ("rms_measured", "the lab proxy: interferometer zeroed over the quiet segment"),
+    "lab_centred": ("rms_measured_centred", "the lab proxy with the window's mean removed"),
+}
+
+
+def checks(results: list[ScenarioResult], quantity: str = "true", preview: bool = False) -> list[tuple[str, bool, str]]:
+    """The paper's qualitative claims (:func:`claims`) judged on ``quantity`` (a key of QUANTITIES)."""
+    attr = QUANTITIES[quantity][0]
+    return claims({r.scenario.name: getattr(r, attr) for r in results}, preview)
+
+
+def lab_causes(results: list[ScenarioResult]) -> list[str]:
+    """Per scenario, what the lab proxy carries beside the true error [nm]: the bias walk since the
+    quiet segment, and the rest (noise, anti-aliasing lag, LSB); the window mean the centred proxy drops."""
+    out = []
+    for r in results:
+        if r.status != "ok":
+            continue
+        c = lab_columns(r)
+        out.append(f"{r.scenario.name}: lab {c['rms_measured_nm']:.4g} nm = true {c['rms_nm']:.4g} + bias walk since "
+                   f"the quiet segment {c['walk_share_nm']:.3g} + noise/anti-aliasing lag {c['other_share_nm']:.3g} "
+                   f"(RMS of each; window mean {c['measured_mean_nm']:+.3g}, centred {c['rms_measured_centred_nm']:.4g})")
+    return out
+
+
+def iss_hc_budget(cfg: Config, results: Iterable[ScenarioResult]) -> list[str]:
+    """ISS+HC / FF+HC against the paper's sign, with the latency budget that explains it (latency.py)."""
+    by = {r.scenario.name: r for r in results}
+    a, b = by.get("ff_hc"), by.get("iss_hc")
+    if a is None or b is None or a.status != "ok" or b.status != "ok":
+        return []
+    v = scan_speed(cfg)
+    bf, bi = budget(cfg, False), budget(cfg, True)
+    out = []
+    for q in ("true", "lab"):
+        attr = QUANTITIES[q][0]
+        ratio = getattr(b, attr) / getattr(a, attr)
+        verdict = "REVERSED against the paper" if ratio < 1 else "the paper's sign"
+        out.append(f"ISS+HC / FF+HC on {q}: {ratio:.3g} (paper {PAPER_ISS_HC_OVER_FF_HC:.3g}): {verdict}")
+    out.append(f"why: FF+HC's true position lags the command by {bf.true * 1e6:.0f} µs ({v * bf.true * NM:.2f} nm "
+               f"at {v * UM:g} µm/s); the ISS's reduced model (24) leads by {-bi.iss_lead * 1e6:.0f} µs, so its "
+               f"budget is {bi.true * 1e6:+.0f} µs ({v * abs(bi.true) * NM:.2f} nm): the latency the paper's "
+               "FF+HC would not have is what ISS+HC wins here")
+    return out
 
 
 def latency_table(cfg: Config, results: Iterable[ScenarioResult]) -> tuple[pd.DataFrame, list[str]]:
@@ -158,22 +235,33 @@ def latency_table(cfg: Config, results: Iterable[ScenarioResult]) -> tuple[pd.Da
 
 
 def mechanism_notes(cfg: Config, study: list[ScenarioResult]) -> list[str]:
-    """Which term of the decomposition the parameter error moves, per scenario pair (exact, err)."""
+    """Per scenario pair (exact, err): the orthogonal terms of the decomposition (section9.py), how much
+    of the increase in mean-square error each carries (their squares add up to the total's), and the
+    paper's section 9 mechanism (1 % error -> velocity estimate -> du/dt -> tracking) tested on its
+    numbers: the velocity error's RMS and the du/dt sign mismatch, exact against 1 % error."""
     by = {r.scenario.name: r for r in study}
-    r_ = cfg.reference
-    yr_rms = math.sqrt(r_.offset**2 + r_.amplitude**2 / 3.0)   # RMS of y_r on the triangle
     out = []
     for key in ("ff_hc", "iss_hc"):
         a, b = by.get(f"{key}_exact"), by.get(f"{key}_err")
         if a is None or b is None or a.status != "ok" or b.status != "ok":
             continue
         da, db = of_result(a), of_result(b)
-        parts = {"offset": abs(db.offset - da.offset), "static gain": abs(db.gain - da.gain) * yr_rms,
-                 "lag (velocity / du/dt sign)": abs(db.lag - da.lag) * scan_speed(cfg),
-                 "residual": math.sqrt(abs(db.residual_rms**2 - da.residual_rms**2))}
-        top = max(parts, key=parts.get)
-        out.append(f"{key}: RMS {da.rms * 1e9:.3g} -> {db.rms * 1e9:.3g} nm; change by term [nm]: "
-                   + ", ".join(f"{k} {v * 1e9:.3g}" for k, v in parts.items()) + f": {top}")
+        names = ("offset", "gain", "lag", "residual")
+        pa, pb = da.parts_rms(), db.parts_rms()
+        inc = db.rms**2 - da.rms**2
+        share = [(y**2 - x**2) / inc * 100 if inc else math.nan for x, y in zip(pa, pb)]
+        top = names[int(np.nanargmax(share))]
+        out.append(f"{key}: RMS {da.rms * NM:.4g} -> {db.rms * NM:.4g} nm; terms [nm] exact -> err: "
+                   + ", ".join(f"{n} {x * NM:.3g} -> {y * NM:.3g}" for n, x, y in zip(names, pa, pb))
+                   + "; share of the increase in mean square: "
+                   + ", ".join(f"{n} {v:+.0f} %" for n, v in zip(names, share)) + f": {top}")
+        va, vb = _velocity_error(a) * UM, _velocity_error(b) * UM
+        ma, mb = _du_sign_mismatch(a), _du_sign_mismatch(b)
+        seen = vb > 1.1 * va and mb > ma + 1.0
+        out.append(f"{key}: the paper's mechanism (velocity error -> du/dt): velocity error RMS {va:.3g} -> {vb:.3g} "
+                   f"µm/s, du/dt sign mismatch {ma:.2g} -> {mb:.2g} %: "
+                   + ("seen" if seen else "not what happens here (the velocity estimate and du/dt do not get worse; "
+                      f"the {top} term carries the degradation)"))
     return out
 
 
@@ -248,11 +336,11 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
         if ff is not None and ff.status == "ok":
             hysteresis_loop(*voltage_charge_loop(ff, cfg.reference.frequency_hz), out / "fig3_loop.png",
                             label=ff.scenario.label)
-    chk = checks(results)
-    chk_true = checks(results, measured=False)
-    md_cols = {"scenario": "scenario", "rms_nm": "RMS sim [nm]", "rms_measured_nm": "RMS measured [nm]",
-               "paper_rms_nm": "Table 4 [nm]", "ratio_to_paper": "sim/paper",
-               "measured_ratio_to_paper": "measured/paper", "alpha_hat_err_pct": "alpha err [%]",
+    chk = checks(results, "true")
+    md_cols = {"scenario": "scenario", "rms_nm": "RMS true [nm]", "rms_measured_nm": "RMS lab [nm]",
+               "rms_measured_centred_nm": "lab centred [nm]", "measured_mean_nm": "lab window mean [nm]",
+               "walk_share_nm": "bias walk in lab [nm]", "paper_rms_nm": "Table 4 [nm]", "ratio_to_paper": "true/paper",
+               "measured_ratio_to_paper": "lab/paper", "alpha_hat_err_pct": "alpha err [%]",
                "beta_hat_err_pct": "beta err [%]", "gamma_hat_err_pct": "gamma err [%]",
                "kq_hat_err_pct": "K_q err [%]", "b0bar_hat_err_pct": "b0bar err [%]", "status": "status"}
     r_ = cfg.reference
@@ -260,20 +348,30 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
         f"config `{cfg.name}`, seed {cfg.seed}; triangle {r_.amplitude * NM:g} nm amplitude around "
         f"{r_.offset * NM:g} nm at {r_.frequency_hz:g} Hz; sample rate {cfg.daq.sample_rate_hz:g} Hz",
         f"RMS over t >= {cfg.experiment.warmup:g} s after the reference starts (estimates start "
-        f"{cfg.identification.initial_error * 100:+g} % off and are identified online); 'sim' is the true "
-        "stage position, 'measured' the interferometer minus the observer's bias estimate",
+        f"{cfg.identification.initial_error * 100:+g} % off and are identified online); 'true' is the true "
+        "stage position (the primary table); 'lab' the interferometer reading minus its mean over the quiet "
+        "segment before the scan, minus y_r (no controller state in it); 'lab centred' the same with the "
+        "window's mean (beside it) removed; 'bias walk in lab' the RMS of the interferometer's true bias "
+        "change since the quiet segment, which the lab proxy carries and the stage did not do",
         "summary.csv holds every number at full precision (RMS in nm, estimates in SI units); this table "
         "rounds to 4 significant digits",
     ]
-    notes.append("the paper's claims on the measured position (what the paper could measure):")
-    notes += [f"{'PASS' if ok else 'FAIL'}: {name} ({detail})" for name, ok, detail in chk]
-    notes.append("the same on the true stage position (not measurable in the paper's experiment):")
-    notes += [f"{'pass' if ok else 'fail'}: {name} ({detail})" for name, ok, detail in chk_true]
-    chk_pre = checks(results, preview=True)
-    if chk_pre:
-        notes.append("with the preview rows (not in the paper: the reference aimed ahead by the latency the "
-                     "loop does not anticipate, latency.md) in place of FF+HC and ISS+HC, measured position:")
-        notes += [f"{'PASS' if ok else 'FAIL'}: {name} ({detail})" for name, ok, detail in chk_pre]
+    for q, (_, what) in QUANTITIES.items():
+        verdicts = chk if q == "true" else checks(results, q)
+        upper = q == "true"
+        notes.append(f"the paper's claims on {what}" + (" (these set the exit code):" if upper else ":"))
+        notes += [f"{('PASS' if ok else 'FAIL') if upper else ('pass' if ok else 'fail')}: {name} ({detail})"
+                  for name, ok, detail in verdicts]
+        if not upper and not all(ok for _, ok, _ in verdicts):
+            notes.append(f"what the {q} proxy carries beside the true error, per scenario:")
+            notes += lab_causes(results) if q == "lab" else []
+    notes += iss_hc_budget(cfg, results)
+    for q in ("true", "lab"):
+        chk_pre = checks(results, q, preview=True)
+        if chk_pre:
+            notes.append("with the preview rows (not in the paper: the reference aimed ahead by the latency the "
+                         f"loop does not anticipate, latency.md) in place of FF+HC and ISS+HC, on {QUANTITIES[q][1]}:")
+            notes += [f"{'pass' if ok else 'fail'}: {name} ({detail})" for name, ok, detail in chk_pre]
     notes += [f"{r.scenario.name}: {r.message}" for r in results if r.status != "ok"]
     write_table(summary_table(cfg, results), out / "summary.csv", out / "summary.md", md_columns=md_cols,
                 title="Table 4: RMS tracking error", notes=notes)
@@ -284,12 +382,14 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
         md = {"scenario": "scenario", "label": "label", "rms_nm": "RMS [nm]", "degradation": "vs exact",
               "du_sign_mismatch_pct": "du/dt sign mismatch [%]",
               "velocity_err_rms_um_per_s": "velocity error RMS [µm/s]", "offset_nm": "offset [nm]",
-              "gain_err_pct": "gain err [%]", "lag_us": "lag [µs]", "residual_nm": "residual [nm]", "status": "status"}
+              "gain_err_pct": "gain err [%]", "gain_rms_nm": "gain term [nm]", "lag_us": "lag [µs]",
+              "lag_rms_nm": "lag term [nm]", "residual_nm": "residual [nm]", "status": "status"}
         pct = cfg.experiment.parameter_error_study * 100
         note = [f"Section 9: every compensator/observer estimate {pct:+g} % off and frozen (no identification), "
                 "against the same scenario with exact estimates",
-                "error = offset + gain y_r - lag dy_r/dt + residual, least squares over the window "
-                "(section9.py); the mechanism is the term that grows most (RMS of its change):"]
+                "error = offset + gain (y_r - mean) + lag term + residual, orthogonal over the window "
+                "(section9.py: the squares of the four RMS terms add up to the total's); offset is the window "
+                "mean, gain err on the centred reference:"]
         note += mechanism_notes(cfg, study_res)
         write_table(study_table(study_res), out / "parameter_error.csv", out / "parameter_error.md", md_columns=md,
                     title="Section 9: parameter error study", notes=note)
