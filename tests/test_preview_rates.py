@@ -74,7 +74,8 @@ def test_the_paper_claims_hold_at_20khz_with_preview(at20):
 def test_a_sweep_summary_checks_the_claims_per_point():
     """claims_table/claim_lines on a sweep summary: one verdict per point and claim set, with numbers."""
     rows = []
-    vals = {50e3: (25.0, 2.2, 5.2, 1.4, 1.2, 1.5), 10e3: (28.0, 5.5, 8.4, 4.0, 1.7, 2.0)}
+    # ISS+HC marginally worse than FF+HC, as the paper states it (a reversal FAILs, tests/test_table4.py)
+    vals = {50e3: (25.0, 2.2, 5.2, 2.3, 1.2, 1.5), 10e3: (28.0, 5.5, 8.4, 5.7, 1.7, 2.0)}
     for fs, v in vals.items():
         for name, x in zip(("ff", "ff_hc", "iss", "iss_hc", "ff_hc_preview", "iss_hc_preview"), v):
             rows.append({"scenario": name, "daq.sample_rate_hz": fs, "cases": 1, "failed": 0, "rms_mean_nm": x,
@@ -83,12 +84,13 @@ def test_a_sweep_summary_checks_the_claims_per_point():
     t = claims_table(pd.DataFrame(rows))
     assert len(t) == 2 * 2 * 2 * 7
     lines = claim_lines(t)
-    assert len(lines) == 4
+    assert len(lines) == 8   # points x claim sets x positions (true, lab)
     by = {ln.split("]")[0]: ln for ln in lines}
-    assert by["PASS [daq.sample_rate_hz = 50000; paper"]
-    assert "FAIL FF / (FF+HC) >= 10" in by["FAIL [daq.sample_rate_hz = 10000; paper"]
-    assert "(5.09)" in by["FAIL [daq.sample_rate_hz = 10000; paper"]
-    assert by["PASS [daq.sample_rate_hz = 10000; preview"]
+    for pos in ("true", "lab"):
+        assert by[f"PASS [daq.sample_rate_hz = 50000; paper, {pos}"]
+        assert "FAIL FF / (FF+HC) >= 10" in by[f"FAIL [daq.sample_rate_hz = 10000; paper, {pos}"]
+        assert "(5.09)" in by[f"FAIL [daq.sample_rate_hz = 10000; paper, {pos}"]
+        assert by[f"PASS [daq.sample_rate_hz = 10000; preview, {pos}"]
     assert claims_table(pd.DataFrame(rows[:3])).empty
 
 
@@ -98,7 +100,7 @@ def test_summarize_writes_the_claims_beside_the_summary(tmp_path):
 
     rows = []
     for seed in (1, 2):
-        for name, x in zip(("ff", "ff_hc", "iss", "iss_hc"), (25.0, 2.2 + 0.1 * seed, 5.2, 1.4)):
+        for name, x in zip(("ff", "ff_hc", "iss", "iss_hc"), (25.0, 2.2 + 0.1 * seed, 5.2, 2.4)):
             rows.append({"case": f"c{seed}", "axis:daq.sample_rate_hz": 50e3, "seed": seed, "scenario": name,
                          "status": "ok", "error": "", "rms_nm": x, "rms_measured_nm": x})
     summarize(pd.DataFrame(rows), tmp_path)
@@ -107,4 +109,4 @@ def test_summarize_writes_the_claims_beside_the_summary(tmp_path):
     # FF / (FF+HC) on the mean over seeds: 25 / 2.35
     assert claims_csv[claims_csv["claim"].str.startswith("FF /")]["detail"].iloc[0] == "10.6"
     md = (tmp_path / "summary.md").read_text()
-    assert "- PASS [daq.sample_rate_hz = 50000; paper]" in md
+    assert "- PASS [daq.sample_rate_hz = 50000; paper, lab]" in md

@@ -23,3 +23,9 @@ def check(config: Annotated[Path, typer.Argument(metavar="CONFIG", help="experim
     width = max(len(n) for n, _, _ in rows)
     for name, value, unit in rows:
         typer.echo(f"  {name:<{width}}  {value:>14.6g}  {unit}")
+    from ..experiments.describe import calibrations
+
+    tags = calibrations(Path(config).read_text(encoding="utf-8"))
+    typer.echo(f"calibrations (the project's choices, not the paper's; # CALIBRATION in {config}): {len(tags)}")
+    for key, why in tags:
+        typer.echo(f"  {key}: {why}")

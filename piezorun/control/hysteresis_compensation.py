@@ -17,11 +17,16 @@ q_h_hat continuous when a parameter changes.
 Branch and Proposition 1: the branch is the sign of the increment u1 - u0 the step actually
 traverses (Proposition 1: du*/dt >= 0 <=> du/dt >= 0), not of a du/dt estimate. Then s (u1 - u0) >= 0,
 W0 moves towards 0 and Y decreases from Y0, so q_h_hat moves monotonically towards -s b/a and
-|q_h_hat| <= b/a holds without any clamp (0 <= Y <= Y0 <= 2b/c). Along the other branch Y grows
+|q_h_hat| <= b/a is kept by the step itself (0 <= Y <= Y0 <= 2b/c) from any start inside it. Along the other branch Y grows
 towards the branch point Y = 1 and leaves the bound (the clamp that used to hide it is gone; the
 tests check both). The principal branch is the right one because 0 <= Y <= 2b/c < 1 whenever
 gamma/alpha < 2 beta (section 2.3); Y0 is kept below 1 only so that W0 stays defined under the
 relaxed bound.
+
+Two guards remain in ``qh_hat_step``, stated here and counted in each run's summary.md
+(experiments/table4.clamp_counts): a q_h_hat at or beyond its bound (Y0 <= 0: reachable only when
+the online estimates move b/a below the current q_h_hat) is kept at the bound -s b/a, and Y0 is
+clipped to 1 - 1e-12 (W0's domain, only under the relaxed bound of section 2.3).
 """
 
 from __future__ import annotations

@@ -36,3 +36,45 @@ def resolved(cfg: Config) -> list[tuple[str, float, str]]:
         ("plant step", 1.0 / (cfg.daq.sample_rate_hz * cfg.daq.substeps), "s"),
     ]
     return rows
+
+
+def calibrations(toml_text: str) -> list[tuple[str, str]]:
+    """The config's declared calibrations: (``section.key``, why) for each ``# CALIBRATION`` comment,
+    from the TOML text. A tag is the comment block starting with ``# CALIBRATION`` (its following comment
+    lines continue it) and belongs to the next key; on a key's own line it belongs to that key; a block
+    that no key follows (a blank line or a section first) is a code constant, listed as ``(code)``."""
+    import re
+
+    out: list[tuple[str, str]] = []
+    section, pending = "", None
+
+    def flush(key: str) -> None:
+        nonlocal pending
+        if pending is not None:
+            out.append((key, " ".join(pending)))
+            pending = None
+
+    for line in toml_text.splitlines():
+        s = line.strip()
+        head = re.match(r"\[([^\]]+)\]", s)
+        key = re.match(r"([A-Za-z_0-9\"\.]+)\s*=", s)
+        if s.startswith("#"):
+            body = s.lstrip("#").strip()
+            if body.startswith("CALIBRATION"):
+                flush("(code)")
+                pending = [re.sub(r"^CALIBRATION:?\s*", "", body)]
+            elif pending is not None:
+                pending.append(body)
+        elif head:
+            flush("(code)")
+            section = head.group(1).strip()
+        elif key:
+            name = f"{section}.{key.group(1)}" if section else key.group(1)
+            flush(name)
+            inline = re.search(r"#\s*CALIBRATION:?\s*(.*)$", s)
+            if inline:
+                out.append((name, inline.group(1)))
+        elif not s:
+            flush("(code)")
+    flush("(code)")
+    return out

@@ -276,7 +276,7 @@ def _label(v) -> str:
 def claims_table(summary) -> "pd.DataFrame":
     """The paper's claims (experiments/table4.claims) per swept point of a sweep summary (one row per
     scenario and point, RMS means in nm): one row per point, claim set (paper, preview), position
-    (measured, true) and claim. Empty if the sweep lacks the four Table 4 scenarios."""
+    (lab: the interferometer zeroed over the quiet segment; true) and claim. Empty if the sweep lacks the four Table 4 scenarios."""
     import pandas as pd
 
     from .table4 import claims
@@ -286,7 +286,7 @@ def claims_table(summary) -> "pd.DataFrame":
     for keys, g in summary.groupby(axes, sort=True, dropna=False) if axes else [((), summary)]:
         keys = keys if isinstance(keys, tuple) else (keys,)
         point = [k.item() if hasattr(k, "item") else k for k in keys]
-        for position, col in (("measured", "rms_measured_mean_nm"), ("true", "rms_mean_nm")):
+        for position, col in (("lab", "rms_measured_mean_nm"), ("true", "rms_mean_nm")):
             rms = {n: v / NM for n, v in zip(g["scenario"], g[col])}
             for kind, preview in (("paper", False), ("preview", True)):
                 for name, ok, detail in claims(rms, preview):
@@ -295,17 +295,16 @@ def claims_table(summary) -> "pd.DataFrame":
 
 
 def claim_lines(table) -> list[str]:
-    """One line per swept point and claim set on the measured position: 'PASS|FAIL ... (numbers)'."""
+    """One line per swept point, claim set and position (true, lab): 'PASS|FAIL ... (numbers)'."""
     if not len(table):
         return []
     axes = list(table.columns[:list(table.columns).index("claims")])
     out = []
-    m = table[table["position"] == "measured"]
-    for keys, g in m.groupby([*axes, "claims"], sort=False, dropna=False):
+    for keys, g in table.groupby([*axes, "claims", "position"], sort=False, dropna=False):
         keys = keys if isinstance(keys, tuple) else (keys,)
         point = ", ".join(f"{a} = {v:g}" if isinstance(v, (int, float)) else f"{a} = {v}" for a, v in zip(axes, keys))
         n_fail = int((g["result"] == "FAIL").sum())
-        head = f"{'PASS' if n_fail == 0 else 'FAIL'} [{point}; {keys[-1]}]"
+        head = f"{'PASS' if n_fail == 0 else 'FAIL'} [{point}; {keys[-2]}, {keys[-1]}]"
         out.append(head + ": " + "; ".join(f"{r} {c} ({d})" for c, r, d in zip(g["claim"], g["result"], g["detail"])))
     return out
 

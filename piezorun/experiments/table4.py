@@ -25,6 +25,7 @@ PARAMS = (("alpha_hat", "alpha"), ("beta_hat", "beta"), ("gamma_hat", "gamma"), 
 # what the tables and figures read of a result (its recording holds every signal): whole signals,
 # and the estimates' final values
 TABLE_SIGNALS = ("error", "error_measured", "yr", "dyr", "x1", "x1b_true") + LOOP_SIGNALS   # Figs. 4-8, Fig. 3, the walk's share
+CLAMP_SIGNALS = ("u", "qh_hat", "alpha_hat", "beta_hat", "gamma_hat")   # where the compensator's guards can act
 STUDY_SIGNALS = ("error", "error_measured", "u", "du", "xh_x2", "x2", "yr", "dyr")
 FINALS = tuple(p for p, _ in PARAMS)
 
@@ -63,6 +64,24 @@ def lab_columns(r: ScenarioResult) -> dict[str, float]:
         out["walk_share_nm"] = _rms(walk) * NM
         out["other_share_nm"] = _rms(r.signal("error_measured")[w] - r.signal("error")[w] - walk) * NM
     return out
+
+
+def clamp_counts(r: ScenarioResult, near: float = 1e-9) -> tuple[int, int, int]:
+    """How often the guards of control/hysteresis_compensation.qh_hat_step can act in a run (HC scenarios):
+    (samples, Y0 <= ``near``: q_h_hat at or beyond its bound -s b/a, where the step snaps it to the bound,
+    Y0 > 1 - 1e-12: the clip of Y0 into W0's domain). Y0 = (s a q_h_hat + b)/c from the logged q_h_hat and
+    estimates of the previous sample and the sign s of the increment of u (map (16)); (0, 0, 0) if the
+    signals are not kept or the scenario has no HC."""
+    cols = r.columns
+    if r.status != "ok" or not r.scenario.use_hc or (cols is not None and not all(c in cols for c in CLAMP_SIGNALS)):
+        return 0, 0, 0
+    u, qh = r.signal("u"), r.signal("qh_hat")
+    al, be, ga = (r.signal(n)[:-1] for n in ("alpha_hat", "beta_hat", "gamma_hat"))
+    a, b, c = al, (ga - al * be) / al, ga / al
+    s = np.where(np.diff(u) >= 0.0, 1.0, -1.0)
+    y0 = (s * a * qh[:-1] + b) / c
+    ok = np.isfinite(y0)
+    return int(ok.sum()), int(np.sum(y0[ok] <= near)), int(np.sum(y0[ok] > 1.0 - 1e-12))
 
 
 def summary_table(cfg: Config, results: Iterable[ScenarioResult]) -> pd.DataFrame:
@@ -317,7 +336,7 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
     # results keep what the tables and figures read: a whole log per scenario is ~0.1 GB (3 s)
     for s in scenarios:
         r = run_recorded(cfg, s, out if record else None, s.name, record_every, errors=errors,
-                         keep=TABLE_SIGNALS, finals=FINALS)
+                         keep=TABLE_SIGNALS + CLAMP_SIGNALS, finals=FINALS)
         results.append(r)
         if progress:
             progress(s.name, r)
@@ -366,6 +385,11 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
             notes.append(f"what the {q} proxy carries beside the true error, per scenario:")
             notes += lab_causes(results) if q == "lab" else []
     notes += iss_hc_budget(cfg, results)
+    counts = {r.scenario.name: clamp_counts(r) for r in results if r.scenario.use_hc and r.status == "ok"}
+    if counts:
+        notes.append("the compensator's guards (hysteresis_compensation.qh_hat_step: snap of q_h_hat to its bound "
+                     "when Y0 <= 0, clip of Y0 below 1), samples where they can act (Y0 <= 1e-9 / Y0 > 1 - 1e-12) "
+                     "of the run: " + "; ".join(f"{k} {n0} / {n1} of {n}" for k, (n, n0, n1) in counts.items()))
     for q in ("true", "lab"):
         chk_pre = checks(results, q, preview=True)
         if chk_pre:

@@ -56,14 +56,19 @@ def to_markdown(columns: Sequence[str], rows: Sequence[Sequence], title: str = "
     return "\n".join(out) + "\n"
 
 
+# significant digits of a float in a CSV table: a run's last digits (1e-15 relative, measured: a numba build for
+# the host CPU with fused multiply-adds against NUMBA_CPU_NAME=generic) depend on the machine; 8 digits do not
+CSV_DIGITS = 8
+
+
 def write_table(df: pd.DataFrame, csv_path: str | Path, md_path: str | Path | None = None, *,
                 md_columns: dict[str, str] | None = None, title: str = "", notes: Sequence[str] = (),
                 digits: int = 4) -> None:
-    """``df`` as ``csv_path`` (every column, full precision) and, if given, ``md_path``: the columns
-    ``md_columns`` (CSV name -> Markdown heading, in that order; default all) rounded to ``digits``
-    significant digits, with ``title`` and ``notes``."""
+    """``df`` as ``csv_path`` (every column, floats to CSV_DIGITS significant digits) and, if given,
+    ``md_path``: the columns ``md_columns`` (CSV name -> Markdown heading, in that order; default all)
+    rounded to ``digits`` significant digits, with ``title`` and ``notes``."""
     with atomic_path(csv_path) as tmp:
-        df.to_csv(tmp, index=False, na_rep="", lineterminator="\n")
+        df.to_csv(tmp, index=False, na_rep="", lineterminator="\n", float_format=f"%.{CSV_DIGITS}g")
     if md_path is None:
         return
     cols = md_columns or {c: c for c in df.columns}
