@@ -1,6 +1,13 @@
-"""Nothing on the simulated board is computed from the truth plant: two truth plants that differ in
-every parameter the board estimates, started from the same board estimates, give the board the same
-constants, gains, designs and initial state (byte for byte)."""
+"""No estimated parameter of the truth plant reaches the simulated board: two truth plants that differ
+in every parameter the board estimates (alpha, beta, gamma, b0bar, and b0, Ca, Ka through K_q), started
+from the same board estimates, give the board the same constants, gains, designs and initial state
+(byte for byte).
+
+What does reach the board by design, and is therefore not varied here: the fixed nominal a0bar, a1
+and a0bar' (section 6.4: the mechanics are not identified online), the board's models of the
+reconstruction and anti-aliasing filters and of the amplifier (the same config values as the
+simulated hardware: a board knows its own DAQ), the sample rate, and the quiet segment's
+measurements (R, the sensor biases)."""
 
 import numpy as np
 import pytest
@@ -12,7 +19,9 @@ from piezorun.experiments.scenarios import TABLE4
 from .conftest import ROOT
 
 # the simulated hardware and the run's bookkeeping; everything else in the loop's arguments is the board
-TRUTH_SIDE = {"CH", "ex", "ei", "ed", "xb", "ib", "log", "yr", "dyr"}
+# (x_zero, bias_zero: what the log's lab proxy is zeroed with and the true bias it is compared with; not
+# given to the board)
+TRUTH_SIDE = {"CH", "ex", "ei", "ed", "xb", "ib", "log", "yr", "dyr", "x_zero", "bias_zero"}
 
 
 def _truth_variant():

@@ -69,12 +69,14 @@ def test_a_constant_displacement_offset_is_rejected(name):
 def test_below_the_bias_crossover_an_offset_is_sensor_bias():
     """With the default f_b (1 Hz, experiments/bias_crossover.py) a constant offset is, after
     1/(2 pi f_b) = 0.16 s, indistinguishable from the interferometer's bias (paper, section 9): the ISS
-    keeps it like the feedforward, and the measured error does not show it."""
+    keeps it like the feedforward. The lab proxy (the interferometer zeroed over the quiet segment, no
+    observer state) shows it too: the offset came after the zero (the old "measured" error subtracted the
+    observer's bias estimate and hid it, issue 23)."""
     cfg = _cfg(**NO_WALK)
     e_iss, m_iss, _ = _run(cfg, "iss_hc", OFFSET)
     e0, m0, _ = _run(cfg, "iss_hc")
     assert np.mean(e_iss - e0) == pytest.approx(OFFSET, rel=0.1)
-    assert abs(np.mean(m_iss - m0)) < 0.1 * OFFSET
+    assert np.mean(m_iss - m0) == pytest.approx(OFFSET, rel=0.1)
 
 
 def test_creep_is_rejected():

@@ -27,22 +27,37 @@ def table(short, tmp_path_factory):
     return run_table4(short, out, study=True), out
 
 
-def test_paper_claims_hold_on_the_short_config(table):
-    """The claims on the measured position (what the paper could measure), and the ordering and the
-    order of magnitude on the true position too."""
+def test_paper_claims_on_the_short_config(table):
+    """The claims on the true position (the primary table) and on the lab proxy (the interferometer zeroed
+    over the quiet segment), as they come out on ci_short (results/ci_short/summary.md): the ordering and
+    the factor-2 rows hold on both; FF/(FF+HC) >= 10 holds on the true position and on the centred proxy,
+    and fails on the zeroed proxy by the bias walk since the quiet segment (most of the proxy's excess);
+    ISS+HC is better than FF+HC on every quantity: the paper's sign is reversed, and that FAILs."""
+    from piezorun.experiments.table4 import lab_columns
+
     run, _ = table
-    meas = {r.scenario.name: r.rms_measured for r in run.results}
-    true = {r.scenario.name: r.rms for r in run.results}
-    for rms in (meas, true):
+    by = {r.scenario.name: r for r in run.results}
+    true = {n: r.rms for n, r in by.items()}
+    lab = {n: r.rms_measured for n, r in by.items()}
+    centred = {n: r.rms_measured_centred for n, r in by.items()}
+    for rms in (true, lab, centred):
         assert rms["ff"] > rms["iss"] > max(rms["ff_hc"], rms["iss_hc"])
-        assert rms["ff"] / rms["ff_hc"] >= 10
-        assert abs(rms["iss_hc"] / rms["ff_hc"] - 1) <= 0.5
+        assert rms["iss_hc"] < rms["ff_hc"]            # reversed against the paper (1.55 / 1.53)
+        assert rms["iss_hc"] / rms["ff_hc"] > 0.5      # but within 50 %
     for r in run.results:
         if r.scenario.paper_rms:
-            assert 0.5 <= r.rms_measured / r.scenario.paper_rms <= 2.0, r.scenario.name
-    assert all(ok for _, ok, _ in run.checks)
-    # the preview rows: the latency taken out, FF+HC's measured error drops below its paper row's
-    assert meas["ff_hc_preview"] < 0.7 * meas["ff_hc"]
+            for v in (r.rms, r.rms_measured):
+                assert 0.5 <= v / r.scenario.paper_rms <= 2.0, r.scenario.name
+    assert true["ff"] / true["ff_hc"] >= 10 and centred["ff"] / centred["ff_hc"] >= 10
+    assert lab["ff"] / lab["ff_hc"] < 10
+    c = lab_columns(by["ff_hc"])
+    excess = (c["rms_measured_nm"] ** 2 - c["rms_nm"] ** 2) ** 0.5
+    assert c["walk_share_nm"] > 0.5 * excess
+    failed = [name for name, ok, _ in run.checks if not ok]
+    assert failed == ["ISS+HC marginally worse than FF+HC, within 50 % (paper 1.01)"]
+    # the preview rows: the latency taken out, FF+HC's error drops (true, and the centred proxy)
+    assert true["ff_hc_preview"] < 0.7 * true["ff_hc"]
+    assert centred["ff_hc_preview"] < 0.7 * centred["ff_hc"]
 
 
 def test_estimates_converge_from_their_initial_error(table):
@@ -109,6 +124,7 @@ def test_checks_flag_a_broken_ordering():
     for f in fake:
         f.rms_measured = f.rms
     assert not all(ok for _, ok, _ in checks(fake))
+    assert not all(ok for _, ok, _ in checks(fake, "lab"))
 
 
 def test_shared_sensor_errors_are_only_read(short):
@@ -136,3 +152,73 @@ def test_the_command_freezes_the_heap_only_while_it_runs(tmp_path):
                                    "--scenario", "ff"])
     assert res.exit_code == 0, res.output
     assert gc.get_freeze_count() == 0
+
+
+def test_the_lab_proxy_holds_no_controller_state(short):
+    """error_measured is the interferometer reading minus its quiet-segment mean minus y_r, sample for
+    sample (no observer state in it: issue 23), and the walk's share plus the rest rebuild it."""
+    import numpy as np
+
+    from piezorun.experiments.table4 import lab_columns
+
+    r = run_scenario(short, by_name("iss_hc"), keep=("error", "error_measured", "x_meas", "yr", "x1b_true"))
+    assert np.array_equal(r.signal("error_measured"), r.signal("x_meas") - r.x_zero - r.signal("yr"))
+    c = lab_columns(r)
+    w = r.window
+    e = r.signal("error_measured")[w]
+    assert c["measured_mean_nm"] == pytest.approx(np.mean(e) * 1e9, rel=1e-12)
+    assert c["rms_measured_centred_nm"] ** 2 + c["measured_mean_nm"] ** 2 == pytest.approx(c["rms_measured_nm"] ** 2,
+                                                                                           rel=1e-9)
+    # the interferometer's true bias at the quiet segment is what the zero removed (within its white noise)
+    assert abs(r.x_zero - r.bias_zero) < 1e-9
+
+
+def test_checks_print_a_reversal_of_the_paper_sign():
+    """ISS+HC / FF+HC as the paper states it: marginally worse (1.55 / 1.53), within 50 %; a ratio below 1
+    is a reversal and FAILs as such (it was hidden inside |ratio - 1| <= 0.5)."""
+    from piezorun.experiments.table4 import claims
+
+    rms = {"ff": 25e-9, "ff_hc": 1.6e-9, "iss": 4.6e-9, "iss_hc": 1.2e-9}
+    line = [c for c in claims(rms) if c[0].startswith("ISS+HC")][0]
+    assert not line[1] and "REVERSED" in line[2] and line[2].startswith("0.75")
+    rms["iss_hc"] = 1.62e-9
+    line = [c for c in claims(rms) if c[0].startswith("ISS+HC")][0]
+    assert line[1] and "the paper's sign" in line[2]
+    rms["iss_hc"] = 2.5e-9
+    assert not [c for c in claims(rms) if c[0].startswith("ISS+HC")][0][1]
+
+
+def test_check_lists_every_calibration():
+    """`piezorun check` lists the # CALIBRATION tags; the project's choices named in issue 23 are all tagged."""
+    res = CliRunner().invoke(app, ["check", str(ROOT / "configs" / "table4.toml")])
+    assert res.exit_code == 0, res.output
+    listed = res.output.split("calibrations (")[1]
+    for key in ("daq.reconstruction.cutoff_hz", "daq.anti_aliasing.cutoff_hz", "amplifier.bandwidth_hz",
+                "sensors.interferometer.noise_density", "sensors.interferometer.bias_random_walk",
+                "sensors.current.bias", "observer.q_x2", "observer.q_x1b", "identification.forgetting",
+                "identification.R0", "identification.initial_error", "experiment.computation_delay",
+                "hysteresis.U_star", "daq.sample_rate_hz", "reference.amplitude", "iss.varsigma_ratio",
+                "iss.bias_crossover_hz", "(code): the projection box"):
+        assert f"  {key}" in listed, key
+
+
+def test_section_9_mechanism_on_its_numbers(table):
+    """The paper's section 9: a 1 % estimate error 'typically lead[s] to poor velocity estimation, which
+    again produced a poor reproduction of the time derivative of the control signal'. On ci_short the 1 %
+    error degrades FF+HC and ISS+HC more than 2x, but the velocity estimate's error does not grow (within
+    10 %) and the du/dt sign mismatch stays below 0.1 %: the degradation is the offset / static-gain terms
+    of the orthogonal decomposition, not the paper's mechanism (README, Section 9)."""
+    from piezorun.experiments.section9 import of_result
+    from piezorun.experiments.table4 import _du_sign_mismatch, _velocity_error
+
+    run, _ = table
+    by = {r.scenario.name: r for r in run.study}
+    for key in ("ff_hc", "iss_hc"):
+        a, b = by[f"{key}_exact"], by[f"{key}_err"]
+        assert b.rms > 2 * a.rms
+        assert _velocity_error(b) < 1.1 * _velocity_error(a), key
+        assert _du_sign_mismatch(b) < 0.1 and _du_sign_mismatch(a) < 0.1, key
+        da, db = of_result(a), of_result(b)
+        inc = db.rms**2 - da.rms**2
+        static = (db.offset_rms**2 - da.offset_rms**2) + (db.gain_rms**2 - da.gain_rms**2)
+        assert static > 0.8 * inc, key

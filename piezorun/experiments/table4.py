@@ -13,7 +13,7 @@ import pandas as pd
 from ..analysis.fig3 import LOOP_FINALS, LOOP_SIGNALS, voltage_charge_loop
 from .. import __version__
 from ..config import Config, config_hash
-from ..io.tables import write_table
+from ..io.tables import CSV_DIGITS, write_table
 from .runner import ScenarioResult, run_scenario, scenario_errors
 from .latency import budget, preview, scan_speed
 from .scenarios import PREVIEW_OF, RUN, TABLE4, Scenario, parameter_error_study
@@ -372,8 +372,8 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
         "segment before the scan, minus y_r (no controller state in it); 'lab centred' the same with the "
         "window's mean (beside it) removed; 'bias walk in lab' the RMS of the interferometer's true bias "
         "change since the quiet segment, which the lab proxy carries and the stage did not do",
-        "summary.csv holds every number at full precision (RMS in nm, estimates in SI units); this table "
-        "rounds to 4 significant digits",
+        f"summary.csv holds every number to {CSV_DIGITS} significant digits (RMS in nm, estimates in SI units; "
+        "the digits beyond depend on the CPU); this table rounds to 4",
     ]
     for q, (_, what) in QUANTITIES.items():
         verdicts = chk if q == "true" else checks(results, q)
@@ -381,9 +381,10 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
         notes.append(f"the paper's claims on {what}" + (" (these set the exit code):" if upper else ":"))
         notes += [f"{('PASS' if ok else 'FAIL') if upper else ('pass' if ok else 'fail')}: {name} ({detail})"
                   for name, ok, detail in verdicts]
-        if not upper and not all(ok for _, ok, _ in verdicts):
-            notes.append(f"what the {q} proxy carries beside the true error, per scenario:")
-            notes += lab_causes(results) if q == "lab" else []
+        if q == "lab" and not all(ok for _, ok, _ in verdicts):
+            notes.append("what the lab proxy carries beside the true error, per scenario (the bias walk is the "
+                         "assumed 2 nm/sqrt(s) of configs: a CALIBRATION):")
+            notes += lab_causes(results)
     notes += iss_hc_budget(cfg, results)
     counts = {r.scenario.name: clamp_counts(r) for r in results if r.scenario.use_hc and r.status == "ok"}
     if counts:
