@@ -1,4 +1,4 @@
-"""Tables and figures: full-precision CSV, rounded Markdown, reproducible PNG + SVG."""
+"""Tables and figures: CSV at CSV_DIGITS significant digits, rounded Markdown, reproducible PNG + SVG."""
 
 import math
 
@@ -9,14 +9,17 @@ from piezorun.io.figures import save_figure
 from piezorun.io.tables import read_csv, write_table
 
 
-def test_csv_keeps_full_precision_and_markdown_rounds(tmp_path):
+def test_csv_keeps_its_stated_precision_and_markdown_rounds(tmp_path):
+    """The CSV keeps CSV_DIGITS (8) significant digits: the digits beyond depend on the CPU (1e-15
+    relative between a host and a generic numba build, README "Reproducing the tables")."""
     df = pd.DataFrame({"scenario": ["ff", "iss"], "label": ["a, b", "c"], "rms_nm": [24.51605722084623, math.nan],
                        "seed": [7, 7], "message": [None, "diverged"]})
     write_table(df, tmp_path / "s.csv", tmp_path / "s.md", md_columns={"scenario": "scenario", "rms_nm": "RMS [nm]",
                                                                        "seed": "seed", "message": "message"},
                 title="T", notes=["n"])
     back = pd.read_csv(tmp_path / "s.csv")
-    assert back["rms_nm"][0] == 24.51605722084623 and math.isnan(back["rms_nm"][1])
+    assert back["rms_nm"][0] == 24.516057 and math.isnan(back["rms_nm"][1])
+    assert "24.516057," in (tmp_path / "s.csv").read_text()
     assert back["label"][0] == "a, b"
     md = (tmp_path / "s.md").read_text()
     assert "| ff | 24.52 | 7 | - |" in md and "| iss | - | 7 | diverged |" in md and md.startswith("# T\n")
