@@ -61,14 +61,20 @@ def test_iss_hc_preview_keeps_the_identification_and_gains_at_20khz(at20):
     assert budget(c50, True).true < 0 and preview(c50, True) == 0.0 and preview(c50, False) == pytest.approx(4 / 50e3)
 
 
-def test_the_paper_claims_hold_at_20khz_with_preview(at20):
-    """On the measured position with the preview rows in place of FF+HC and ISS+HC: every claim PASSes at
-    20 kHz; as the paper describes them FF/(FF+HC) does not reach 10 (the chain's latency, 151 us)."""
+def test_the_paper_claims_at_20khz_with_preview(at20):
+    """On the lab proxy (interferometer zeroed over the quiet segment) with the preview rows in place of
+    FF+HC and ISS+HC at 20 kHz: every claim holds but the paper's sign (ISS+HC preview 0.89x FF+HC
+    preview: reversed); as the paper describes them FF/(FF+HC) does not reach 10 (the chain's latency,
+    151 us: 7.5), with preview it does (11.7). On the true position the preview rows give the paper's
+    sign (1.49)."""
     _, r = at20
-    meas = {n: x.rms_measured for n, x in r.items()}
-    pre = claims(meas, preview=True)
-    assert len(pre) == 7 and all(ok for _, ok, _ in pre), pre
-    assert meas["ff"] / meas["ff_hc"] < 10 <= meas["ff"] / meas["ff_hc_preview"]
+    lab = {n: x.rms_measured for n, x in r.items()}
+    pre = claims(lab, preview=True)
+    failed = [name for name, ok, _ in pre if not ok]
+    assert len(pre) == 7 and failed == [pre[2][0]] and "REVERSED" in pre[2][2], pre
+    assert lab["ff"] / lab["ff_hc"] < 10 <= lab["ff"] / lab["ff_hc_preview"]
+    true = {n: x.rms for n, x in r.items()}
+    assert claims(true, preview=True)[2][1]
 
 
 def test_a_sweep_summary_checks_the_claims_per_point():
