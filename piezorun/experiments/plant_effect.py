@@ -201,7 +201,7 @@ def _ratio(a: float, b: float) -> float:
 
 
 def write_tables(cfg: Config, run: EffectRun, out: Path) -> None:
-    """``plant_effect_LABEL.csv`` (full precision, RMS in nm) and ``.md`` (4 digits); with several
+    """``plant_effect_LABEL.csv`` (8 digits, RMS in nm: true and lab proxy) and ``.md`` (4 digits); with several
     effects a first column ``plant`` says which effects the truth plant carries in that row."""
     name = label(run.effects)
     several = len(run.variants) > 1
@@ -212,17 +212,27 @@ def write_tables(cfg: Config, run: EffectRun, out: Path) -> None:
             row.update({"scenario": b.scenario.name, "label": b.scenario.label, "rms_no_effect_nm": b0.rms * NM,
                         "rms_nominal_nm": b.rms * NM, "rms_augmented_nm": a.rms * NM,
                         "nominal_over_augmented": _ratio(b.rms, a.rms), "augmented_over_no_effect": _ratio(a.rms, b0.rms),
+                        # the lab proxy beside the true RMS (table4.lab_columns: the interferometer zeroed over
+                        # the quiet segment, no controller state), and with the window's mean removed
+                        "rms_no_effect_lab_nm": b0.rms_measured * NM, "rms_nominal_lab_nm": b.rms_measured * NM,
+                        "rms_augmented_lab_nm": a.rms_measured * NM,
+                        "rms_nominal_lab_centred_nm": b.rms_measured_centred * NM,
+                        "rms_augmented_lab_centred_nm": a.rms_measured_centred * NM,
                         "status_nominal": b.status, "status_augmented": a.status, "seed": cfg.seed})
             rows.append(row)
     df = pd.DataFrame(rows)
     md_cols = {"plant": "truth plant"} if several else {}
     md_cols.update({"scenario": "scenario", "rms_no_effect_nm": "no effect [nm]",
                     "rms_nominal_nm": "effect, nominal model [nm]", "rms_augmented_nm": "effect, augmented model [nm]",
-                    "nominal_over_augmented": "nominal / augmented", "status_nominal": "status (nominal)",
+                    "nominal_over_augmented": "nominal / augmented", "rms_no_effect_lab_nm": "lab: no effect [nm]",
+                    "rms_nominal_lab_nm": "lab: nominal [nm]", "rms_augmented_lab_nm": "lab: augmented [nm]",
+                    "rms_augmented_lab_centred_nm": "lab centred: augmented [nm]", "status_nominal": "status (nominal)",
                     "status_augmented": "status (augmented)"})
     comp = "; ".join(fx.compensator_text(e.name) for e in run.effects)
     notes = [
-        f"config `{cfg.name}`, seed {cfg.seed}; RMS of the true tracking error over t >= {cfg.experiment.warmup:g} s",
+        f"config `{cfg.name}`, seed {cfg.seed}; RMS of the true tracking error over t >= {cfg.experiment.warmup:g} s; "
+        "'lab': the interferometer reading minus its mean over the quiet segment, minus y_r (no controller state; "
+        "'lab centred' with the window's mean removed): what a lab could check",
         f"truth plant: {describe(run.effects)}",
         f"augmented model from {run.model_source}: {describe(run.models)}",
         "'nominal model': the compensators of the paper's model; 'augmented model': those plus "
