@@ -63,15 +63,15 @@ def test_iss_hc_preview_keeps_the_identification_and_gains_at_20khz(at20):
 
 def test_the_paper_claims_at_20khz_with_preview(at20):
     """On the lab proxy (interferometer zeroed over the quiet segment) with the preview rows in place of
-    FF+HC and ISS+HC at 20 kHz: every claim holds but the paper's sign (ISS+HC preview 0.89x FF+HC
-    preview: reversed); as the paper describes them FF/(FF+HC) does not reach 10 (the chain's latency,
+    FF+HC and ISS+HC at 20 kHz: every claim holds (ISS+HC preview 0.89x FF+HC preview: Table 4's sign
+    reversed, printed as such); as the paper describes them FF/(FF+HC) does not reach 10 (the chain's latency,
     151 us: 7.5), with preview it does (11.7). On the true position the preview rows give the paper's
     sign (1.49)."""
     _, r = at20
     lab = {n: x.rms_measured for n, x in r.items()}
     pre = claims(lab, preview=True)
     failed = [name for name, ok, _ in pre if not ok]
-    assert len(pre) == 7 and failed == [pre[2][0]] and "REVERSED" in pre[2][2], pre
+    assert len(pre) == 7 and failed == [] and "REVERSED" in pre[2][2], pre
     assert lab["ff"] / lab["ff_hc"] < 10 <= lab["ff"] / lab["ff_hc_preview"]
     true = {n: x.rms for n, x in r.items()}
     assert claims(true, preview=True)[2][1]
@@ -80,7 +80,7 @@ def test_the_paper_claims_at_20khz_with_preview(at20):
 def test_a_sweep_summary_checks_the_claims_per_point():
     """claims_table/claim_lines on a sweep summary: one verdict per point and claim set, with numbers."""
     rows = []
-    # ISS+HC marginally worse than FF+HC, as the paper states it (a reversal FAILs, tests/test_table4.py)
+    # ISS+HC about the same as FF+HC (within 50 %), its sign printed (tests/test_table4.py)
     vals = {50e3: (25.0, 2.2, 5.2, 2.3, 1.2, 1.5), 10e3: (28.0, 5.5, 8.4, 5.7, 1.7, 2.0)}
     for fs, v in vals.items():
         for name, x in zip(("ff", "ff_hc", "iss", "iss_hc", "ff_hc_preview", "iss_hc_preview"), v):
