@@ -434,16 +434,7 @@ class Config(_Strict):
 
     @model_validator(mode="after")
     def _consistent(self) -> "Config":
-        nyq = self.daq.sample_rate_hz / 2.0
-        why = f"(daq.sample_rate_hz / 2 = {nyq:g} Hz)"
-        problems: list[tuple[str | None, str]] = []
-        for key, f in (
-            ("daq.reconstruction.cutoff_hz", self.daq.reconstruction.cutoff_hz),
-            ("daq.anti_aliasing.cutoff_hz", self.daq.anti_aliasing.cutoff_hz),
-            ("reference.frequency_hz", self.reference.frequency_hz),
-        ):
-            if not f < nyq:
-                problems.append((key, f"{f:g} Hz must be below Nyquist {why}"))
+        problems: list[tuple[str | None, str]] = list(_nyquist_problems(self))
         if self.reference.duration * self.reference.frequency_hz < 1.0:
             problems.append(("reference.duration", f"{self.reference.duration:g} s must cover at least one "
                                                    f"period of reference.frequency_hz = {self.reference.frequency_hz:g} Hz"))
@@ -461,20 +452,76 @@ class Config(_Strict):
             problems.append(("reference.offset", (
                 f"the scan {r.offset - r.amplitude:g} .. {r.offset + r.amplitude:g} m (offset -+ amplitude) must lie "
                 f"inside the interferometer's range {lo:g} .. {hi:g} m (daq.adc range x sensors.interferometer.gain)")))
-        grid_nyq = nyq * self.daq.substeps
-        if self.amplifier.bandwidth_hz and not self.amplifier.bandwidth_hz < grid_nyq:
-            problems.append(("amplifier.bandwidth_hz", f"{self.amplifier.bandwidth_hz:g} Hz must be below the plant "
-                                                       f"grid's Nyquist (daq.sample_rate_hz * daq.substeps / 2 = {grid_nyq:g} Hz)"))
         pe = self.plant_effect
         if pe is not None:
             if pe.name == "actuator_dynamics" and self.experiment.computation_delay + pe.actuator_delay > 6:
                 problems.append(("plant_effect.actuator_delay",
                                  "experiment.computation_delay + plant_effect.actuator_delay must be at most 6 samples"))
-            if pe.name == "second_resonance" and not pe.resonance_hz < nyq:
-                problems.append(("plant_effect.resonance_hz", f"{pe.resonance_hz:g} Hz must be below Nyquist {why}"))
         _raise(problems)
         check_resources(self)
         return self
+
+
+def _frequencies(cfg: "Config"):
+    """(key, value [Hz], kind) of every frequency field of ``cfg`` that is in use (a 0 that means
+    "off" or an effect's field of another effect is not). kind: "board" (a frequency the controller
+    realises or samples), "grid" (an analog frequency of the closed-loop truth plant),
+    "measurement" (sampled by `piezorun simulate`), "measurement grid" (its truth plant)."""
+    d, i = cfg.daq, cfg.iss
+    yield "daq.reconstruction.cutoff_hz", d.reconstruction.cutoff_hz, "board"
+    yield "daq.anti_aliasing.cutoff_hz", d.anti_aliasing.cutoff_hz, "board"
+    yield "reference.frequency_hz", cfg.reference.frequency_hz, "board"
+    yield "iss.disturbance_bandwidth_hz", i.disturbance_bandwidth_hz, "board"
+    yield "iss.position_crossover_hz", i.position_crossover_hz, "board"
+    yield "iss.bias_crossover_hz", i.bias_crossover_hz, "board"
+    yield "amplifier.bandwidth_hz", cfg.amplifier.bandwidth_hz, "grid"
+
+    def effect(prefix: str, e: TruthEffectConfig, plant: str, board: str):
+        if e.name == "second_resonance":
+            yield f"{prefix}.resonance_hz", e.resonance_hz, board
+        if e.name == "actuator_dynamics":
+            yield f"{prefix}.actuator_bandwidth_hz", e.actuator_bandwidth_hz, plant
+        if e.name == "periodic_disturbance":
+            yield f"{prefix}.pickup_hz", e.pickup_hz, board
+        if isinstance(e, PlantEffectConfig):
+            if e.name == "drift":
+                yield f"{prefix}.drift_bandwidth_hz", e.drift_bandwidth_hz, board
+            if e.name == "periodic_disturbance":
+                yield f"{prefix}.pickup_bandwidth_hz", e.pickup_bandwidth_hz, board
+                # the estimator's highest harmonic, pickup_hz x pickup_harmonics
+                yield f"{prefix}.pickup_harmonics", e.pickup_hz * e.pickup_harmonics, board
+
+    if cfg.plant_effect is not None:
+        yield from effect("plant_effect", cfg.plant_effect, "grid", "board")
+    m = cfg.measurement
+    if m is not None:
+        for k, seg in enumerate(m.excitation):
+            if seg.kind == "triangle":
+                yield f"measurement.excitation[{k}].frequency_hz", seg.frequency_hz, "measurement"
+            if seg.kind == "multisine":
+                yield f"measurement.excitation[{k}].f_max_hz", seg.f_max_hz, "measurement"
+        yield from effect("measurement.effect", m.effect, "measurement grid", "measurement grid")
+
+
+def _nyquist_problems(cfg: "Config"):
+    """The one Nyquist rule: every frequency in use lies below the Nyquist frequency of the
+    sampling that realises it (the board's rate for what the controller samples or computes, the
+    integration grid for the truth plant's analog dynamics); 0 = off is not checked."""
+    fs, S = cfg.daq.sample_rate_hz, cfg.daq.substeps
+    limits = {"board": (fs / 2, f"Nyquist (daq.sample_rate_hz / 2 = {fs / 2:g} Hz)"),
+              "grid": (fs * S / 2, f"the plant grid's Nyquist (daq.sample_rate_hz * daq.substeps / 2 = {fs * S / 2:g} Hz)")}
+    m = cfg.measurement
+    if m is not None:
+        limits["measurement"] = (m.sample_rate_hz / 2,
+                                 f"the measured run's Nyquist (measurement.sample_rate_hz / 2 = {m.sample_rate_hz / 2:g} Hz)")
+        g = m.sample_rate_hz * m.fine / 2
+        limits["measurement grid"] = (g, "the measured run's truth grid's Nyquist "
+                                         f"(measurement.sample_rate_hz * measurement.fine / 2 = {g:g} Hz)")
+    for key, f, kind in _frequencies(cfg):
+        limit, why = limits[kind]
+        if f != 0 and not f < limit:
+            what = "the highest harmonic pickup_hz x pickup_harmonics = " if key.endswith("harmonics") else ""
+            yield key, f"{what}{f:g} Hz must be below {why}"
 
 
 # ---- resource limits ----------------------------------------------------------------------------

@@ -389,3 +389,51 @@ def test_stage_params_scale_table3_to_coulombs(cfg, params):
     assert params == config.stage_params(cfg)
     assert (params.beta, params.gamma, params.alpha) == (cfg.hysteresis.beta * s, cfg.hysteresis.gamma * s, cfg.hysteresis.alpha)
     assert params.b0bar == cfg.plant.b0bar and params.a0bar == cfg.plant.a0bar
+
+
+# ---- one Nyquist rule for every frequency field (issue 25 item 3, issue 23 item 6) ----------------
+
+def _measured_data():
+    return tomllib.loads(MEASURED.read_text())
+
+
+@pytest.mark.parametrize("edit, key, limit", [
+    (lambda d: d["iss"].update(position_crossover_hz=40000.0), "iss.position_crossover_hz", "25000 Hz"),
+    (lambda d: d["iss"].update(disturbance_bandwidth_hz=40000.0), "iss.disturbance_bandwidth_hz", "25000 Hz"),
+    (lambda d: d["iss"].update(bias_crossover_hz=30000.0, position_crossover_hz=0.0), "iss.bias_crossover_hz",
+     "25000 Hz"),
+    (lambda d: d.update(plant_effect={"name": "periodic_disturbance", "pickup_hz": 9000.0,
+                                      "pickup_amplitudes": [1e-9]}), "plant_effect.pickup_harmonics", "25000 Hz"),
+    (lambda d: d.update(plant_effect={"name": "drift", "drift_bandwidth_hz": 25000.0}),
+     "plant_effect.drift_bandwidth_hz", "25000 Hz"),
+    (lambda d: d.update(plant_effect={"name": "actuator_dynamics", "actuator_bandwidth_hz": 2e5}),
+     "plant_effect.actuator_bandwidth_hz", "100000 Hz"),
+])
+def test_every_board_frequency_is_checked_against_nyquist(edit, key, limit):
+    d = _data()
+    edit(d)
+    with pytest.raises(config.ConfigError) as exc:
+        config.from_dict(d, "x.toml")
+    assert [line for line in exc.value.lines if f": {key}: " in line and f"= {limit})" in line], exc.value.lines
+
+
+@pytest.mark.parametrize("edit, key", [
+    (lambda m: m["excitation"][0].update(frequency_hz=6000.0), "measurement.excitation[0].frequency_hz"),
+    (lambda m: m["excitation"][3].update(f_max_hz=6000.0), "measurement.excitation[3].f_max_hz"),
+    (lambda m: m.update(effect={"name": "second_resonance", "resonance_hz": 6000.0}),
+     "measurement.effect.resonance_hz"),
+])
+def test_measured_run_frequencies_are_checked_against_its_nyquist(edit, key):
+    d = _measured_data()
+    assert d["measurement"]["sample_rate_hz"] == 10000.0 and d["measurement"]["fine"] == 1
+    edit(d["measurement"])
+    with pytest.raises(config.ConfigError) as exc:
+        config.from_dict(d, "m.toml")
+    assert [line for line in exc.value.lines if f": {key}: 6000 Hz must be below" in line], exc.value.lines
+
+
+def test_frequencies_that_are_off_are_not_checked():
+    d = _data()
+    d["iss"].update(position_crossover_hz=0.0, bias_crossover_hz=0.0)
+    d["amplifier"]["bandwidth_hz"] = 0.0
+    config.from_dict(d)

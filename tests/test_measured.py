@@ -424,3 +424,25 @@ def test_fuzz_damaged_mcap(tmp_path, cut, flip):
         assert str(exc).startswith(str(p)) and "\n" not in str(exc)
         return
     assert np.all(np.isfinite(run.x)) and np.all(np.isfinite(run.u)) and len(run.t) >= MIN_SAMPLES
+
+
+@pytest.mark.parametrize("fmt", ["%.4f", "%.17g"])
+@pytest.mark.parametrize("where", [10, 3000])
+def test_a_repeated_row_is_named_at_its_line(tmp_path, fmt, where):
+    """Issue 25: timestamps printed to the sample time (0.2 ms as 4 decimals) made a repeated row a step
+    within the rounding tolerance; the fit then spread it and the file was refused at row 3."""
+    t, u, x, _ = sine_record()
+    lines = ["t,u,x"] + [f"{fmt % a},{float(b)!r},{float(c)!r}" for a, b, c in zip(t, u, x)]
+    lines.insert(where + 1, lines[where + 1])      # file lines where+2 and where+3 are the same row
+    p = tmp_path / "rep.csv"
+    p.write_text("\n".join(lines) + "\n")
+    refused(p, f"row {where + 3}: non-uniform sampling (step 0 s")
+
+
+def test_a_lost_row_is_named_at_its_line_with_coarse_timestamps(tmp_path):
+    t, u, x, _ = sine_record()
+    lines = ["t,u,x"] + [f"{a:.4f},{float(b)!r},{float(c)!r}" for a, b, c in zip(t, u, x)]
+    del lines[12]                                  # file line 13 (t = 0.0022 s) lost
+    p = tmp_path / "lost.csv"
+    p.write_text("\n".join(lines) + "\n")
+    refused(p, "row 13: non-uniform sampling (step 0.0004 s")

@@ -150,6 +150,22 @@ def printed_resolution(v: np.ndarray) -> np.ndarray:
     return res
 
 
+def _broken_step(t: np.ndarray, T: float, res: float) -> int | None:
+    """Index k of the first largest step t_k - t_(k-1) that is half a sample or more off T (a repeated,
+    lost or inserted row), when the timestamps are printed to T or finer (coarser ones repeat by
+    rounding: no step can then be told from rounding); None if there is none."""
+    if res > T * (1 + 1e-6):
+        return None
+    best, where = 0.5 * T, None
+    for s in range(1, len(t), _BLOCK):
+        e = min(len(t), s + _BLOCK)
+        err = np.abs(np.diff(t[s - 1:e]) - T)
+        j = int(np.argmax(err))
+        if err[j] >= best and (where is None or err[j] > best):
+            best, where = float(err[j]), s + j
+    return where
+
+
 def uniform_time(cols: RecordColumns) -> tuple[np.ndarray, float, list[str]]:
     """(uniform grid [s], step T [s], notes) of the record's timestamps; MeasuredError if not uniform.
     The grid is written over ``cols.t``.
@@ -185,6 +201,16 @@ def uniform_time(cols: RecordColumns) -> tuple[np.ndarray, float, list[str]]:
         off = np.nonzero(dev > tol)[0]
         if len(badstep) or len(off):
             k = lo + (int(badstep[0]) + 1 if len(badstep) else int(off[0]))
+            if not len(badstep):
+                # off the grid but no step out of tolerance: with timestamps printed to about T a repeated
+                # or lost row is a step within the rounding tolerance, and the fit spreads its offset over
+                # the whole record (the first row is then off): name the step that broke the grid
+                k = _broken_step(t, T, float(np.median(res))) or k
+            lo = max(0, k - 1)
+            tb = t[lo:k + 1]
+            res = printed_resolution(tb)
+            tol = 0.5 * res * (1 + 1e-6) + JITTER * T + ulp
+            dev = np.abs(tb - (a + T * np.arange(lo, k + 1)))
             j = k - lo
             step = float(t[k] - t[k - 1]) if k > 0 else float(t[1] - t[0])
             printed = f"printed to {res[j]:.3g} s" if res[j] > 1e-13 else "printed in full"

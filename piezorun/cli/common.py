@@ -16,14 +16,20 @@ SAFE_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]*")
 
 
 def fail(message: str, code: int = 2) -> NoReturn:
-    """One line on stderr, then exit with ``code`` (2: bad input). Usage errors look the same."""
-    typer.echo(f"error: {message}", err=True)
+    """``error: `` and the message on stderr (every line of a multi-line message prefixed, one
+    problem per line), then exit with ``code`` (2: bad input). Usage errors look the same."""
+    typer.echo(prefixed("error", message), err=True)
     raise typer.Exit(code)
 
 
+def prefixed(kind: str, message: str) -> str:
+    """``message`` with ``kind: `` before each of its lines."""
+    return "\n".join(f"{kind}: {line}" for line in str(message).splitlines() or [""])
+
+
 def warn(message: str) -> None:
-    """A warning: one line on stderr."""
-    typer.echo(f"warning: {message}", err=True)
+    """A warning on stderr (each line prefixed ``warning: ``)."""
+    typer.echo(prefixed("warning", message), err=True)
 
 
 def loaded(*modules: str) -> None:
