@@ -446,3 +446,22 @@ def test_a_lost_row_is_named_at_its_line_with_coarse_timestamps(tmp_path):
     p = tmp_path / "lost.csv"
     p.write_text("\n".join(lines) + "\n")
     refused(p, "row 13: non-uniform sampling (step 0.0004 s")
+
+
+def test_a_non_utf8_byte_is_named_with_its_line(tmp_path):
+    """Issue 25: one Latin-1 byte in a comment refused the file without saying where."""
+    t, u, x, _ = sine_record()
+    p = write(tmp_path / "latin.csv", {"t": t, "u": u, "x": x}, comments=["stage A", "operator: J. M\xfcller"])
+    p.write_bytes(p.read_bytes().replace("M\xfcller".encode(), b"M\xfcller"))
+    refused(p, "row 2: byte 0xfc at column 17 is not UTF-8")
+    g = tmp_path / "latin.csv.gz"
+    g.write_bytes(gzip.compress(p.read_bytes()))
+    refused(g, "row 2: byte 0xfc at column 17 is not UTF-8")
+
+
+@pytest.mark.parametrize("header, dup", [("t,u,x,x", "'x'"), ("t [s],u [V],x [m],u (V)", "'u'")])
+def test_repeated_column_names_are_refused(tmp_path, header, dup):
+    """Issue 25: a header t,u,x,x was read with the second x (the current) silently dropped."""
+    t, u, x, i = sine_record()
+    p = write(tmp_path / "dup.csv", {"t": t, "u": u, "x": x, "i": i}, header=header)
+    refused(p, f"row 1: column name(s) {dup} repeated in the header")

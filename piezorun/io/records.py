@@ -180,7 +180,7 @@ def read_csv_columns(path: str | Path) -> RecordColumns:
     try:
         head = pd.read_csv(path, nrows=5, dtype=str, **common)
     except UnicodeDecodeError:
-        raise _err(path, "not a text (CSV) file (not UTF-8)") from None
+        raise _not_utf8(path, gz) from None
     except (OSError, EOFError, zlib.error) as exc:
         raise _err(path, f"corrupt gzip data ({exc})") from None
     except pd.errors.EmptyDataError:
@@ -188,6 +188,13 @@ def read_csv_columns(path: str | Path) -> RecordColumns:
     except pd.errors.ParserError as exc:
         raise _err(path, _parser_message(exc)) from None
     names = {_clean(c): c for c in head.columns}
+    hl, cells = _header_cells(path, gz)
+    clean = [_clean(c) for c in cells]
+    dup = sorted({c for c in clean if clean.count(c) > 1})
+    if dup:
+        # pandas would rename the second 'x' to 'x.1' and read the first: a column silently lost
+        raise _err(path, f"row {hl}: column name(s) {', '.join(repr(c) for c in dup)} repeated in the header "
+                         f"({', '.join(cells)}): each column needs its own name")
     missing = [c for c in REQUIRED if c not in names]
     if missing:
         hl = _header_line(path, gz)
@@ -211,7 +218,7 @@ def read_csv_columns(path: str | Path) -> RecordColumns:
                 cols[c].append(_numeric(path, chunk[names[c]], c, n, lines))
             n += len(chunk)
     except UnicodeDecodeError:
-        raise _err(path, "not a text (CSV) file (not UTF-8)") from None
+        raise _not_utf8(path, gz) from None
     except (OSError, EOFError, zlib.error) as exc:
         raise _err(path, f"corrupt gzip data ({exc})") from None
     except pd.errors.ParserError as exc:
@@ -227,6 +234,35 @@ def read_csv_columns(path: str | Path) -> RecordColumns:
             t, origin = _relative_time(path, names["t"], common, lines)
     return RecordColumns(path, t, data["u"], data["x"], data.get("i"), t_origin=origin,
                          row_word="row", _line_of=lines)
+
+
+def _bad_utf8_line(path: Path, gz: bool) -> str:
+    """'row N: byte 0xNN at column C is not UTF-8' for the first line that does not decode ('' if all do)."""
+    opener = gzip.open if gz else open
+    with opener(path, "rb") as fh:
+        for lineno, raw in enumerate(fh, start=1):
+            try:
+                raw.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                return f"row {lineno}: byte 0x{raw[exc.start]:02x} at column {exc.start + 1} is not UTF-8"
+    return ""
+
+
+def _not_utf8(path: Path, gz: bool) -> RecordFileError:
+    where = _bad_utf8_line(path, gz)
+    return _err(path, f"{where}: not a text (CSV) file (UTF-8, comments too)" if where
+                else "not a text (CSV) file (not UTF-8)")
+
+
+def _header_cells(path: Path, gz: bool) -> tuple[int, list[str]]:
+    """(line, cells) of the header row: the first line that is neither blank nor a comment."""
+    import csv
+
+    for lineno, line in enumerate(_text_lines(path, gz), start=1):
+        s = line.strip()
+        if s and not s.startswith("#"):
+            return lineno, next(csv.reader([s], skipinitialspace=True))
+    return 1, []
 
 
 def _header_line(path: Path, gz: bool) -> int:
