@@ -40,6 +40,16 @@ class ConfigError(ValueError):
         super().__init__("\n".join(self.lines))
 
 
+class DesignError(ValueError):
+    """A design computed from a valid config failed (a Riccati equation without a stabilising
+    solution, a filter that cannot be discretised): ``key`` names the config field to change;
+    ``str()`` is one line ``<key>: <what failed>``. The CLI prints it after the config's path, exit 2."""
+
+    def __init__(self, key: str, message: str):
+        self.key = key
+        super().__init__(f"{key}: {message}")
+
+
 class _Problems(ValueError):
     """Raised by a cross-field validator: (key relative to the model or None, constraint) pairs,
     each reported as its own line by :func:`from_dict`."""

@@ -157,3 +157,36 @@ def test_a_folder_the_os_calls_unwritable_is_refused_first(tmp_path, monkeypatch
     real = os.access
     monkeypatch.setattr(common.os, "access", lambda p, mode: False if os.fspath(p) == str(ro) else real(p, mode))
     _one_line_exit_2(CliRunner().invoke(app, _commands(tmp_path, ro / "o")[name]), str(ro), "is not writable")
+
+
+# ---- designs that fail on a config `check` accepts (issue 25 item 1) ------------------------------
+
+def _tiny(tmp_path, section, key, literal):
+    from .test_config import set_value
+
+    text = SHORT.read_text()
+    text = set_value(text, "reference", "duration", "0.2")
+    text = set_value(text, "experiment", "warmup", "0.1")
+    p = tmp_path / "tiny.toml"
+    p.write_text(set_value(text, section, key, literal))
+    assert CliRunner().invoke(app, ["check", str(p)]).exit_code == 0
+    return p
+
+
+@pytest.mark.parametrize("literal", ["1e10", "1e30", "1e300"])
+def test_an_observer_design_that_fails_names_its_key(tmp_path, literal):
+    """observer.q_x2 = 1e30 raised LinAlgError (or ran on a non-finite observer) through `run`."""
+    p = _tiny(tmp_path, "observer", "q_x2", literal)
+    r = CliRunner().invoke(app, ["run", str(p), "--out", str(tmp_path / "o"), "--no-record", "--no-study",
+                                 "-s", "iss"])
+    _one_line_exit_2(r, f"error: {p}: observer.q_x2: the observer's Kalman design (section 3) failed",
+                     f"q_x2 {float(literal):.3g}")
+    assert not (tmp_path / "o" / "summary.csv").exists()
+
+
+def test_a_numerical_design_failure_is_one_line(tmp_path):
+    """A filter cut-off of 8e-297 Hz (valid to check) made a singular matrix in the filter design."""
+    p = _tiny(tmp_path, "daq.anti_aliasing", "cutoff_hz", "8e-297")
+    r = CliRunner().invoke(app, ["run", str(p), "--out", str(tmp_path / "o"), "--no-record", "--no-study",
+                                 "-s", "ff"])
+    _one_line_exit_2(r, f"error: {p}: the run's designs failed on this config (LinAlgError")

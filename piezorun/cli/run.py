@@ -27,6 +27,21 @@ def with_seed(cfg: configmod.Config, seed: int | None, source: Path) -> configmo
         fail(str(exc))
 
 
+def design_failure(source: Path, exc: BaseException) -> str:
+    """The one line of a design that failed on a valid config: a :class:`~piezorun.config.DesignError`
+    names its key; a numerical failure elsewhere (a filter or an exponential of absurd values) names
+    what failed and that a value is far outside its physical range."""
+    if isinstance(exc, configmod.DesignError):
+        return f"{source}: {exc}"
+    msg = (str(exc).strip().splitlines() or [""])[0]
+    return (f"{source}: the run's designs failed on this config ({type(exc).__name__}: {msg}): a value far "
+            "outside its physical range? (`piezorun check` lists the resolved parameters)")
+
+
+# what a design (Riccati, filter discretisation, exponentials) raises on a config no stage has
+DESIGN_FAILURES = (configmod.DesignError, ArithmeticError, ValueError)
+
+
 def out_folder(cfg: configmod.Config, out: Path | None) -> Path:
     """--out, else results/<config name>/; checked writable before anything runs."""
     return writable_dir(out if out is not None else Path("results") / safe_name(cfg.name, "config name"))
@@ -78,13 +93,19 @@ def run(
     if plant_effect is not None or cfg.plant_effect is not None:
         loaded(".experiments.plant_effect", *recorder)
         name = plant_effect.value if plant_effect is not None else cfg.plant_effect.name
-        _run_plant_effect(cfg, chosen, out_dir, name, diagnosis, record, record_every)
+        _run_plant_effect(cfg, chosen, out_dir, name, diagnosis, record, record_every, config)
         return
     loaded(".experiments.table4", ".io.figures", *recorder)
-    _run_table4(cfg, chosen, out_dir, study and not scenario, record, record_every, strict)
+    _run_table4(cfg, chosen, out_dir, study and not scenario, record, record_every, strict, config)
 
 
-def _run_table4(cfg, chosen, out_dir: Path, do_study: bool, record: bool, record_every: int, strict: bool) -> None:
+def interrupted_files(out_dir: Path) -> list[str]:
+    """The ``*.interrupted.*`` files an interrupted run left in ``out_dir`` (paths as printed)."""
+    return sorted(str(p) for p in out_dir.glob("*.interrupted.*")) if out_dir.is_dir() else []
+
+
+def _run_table4(cfg, chosen, out_dir: Path, do_study: bool, record: bool, record_every: int, strict: bool,
+                source: Path) -> None:
     from ..experiments.table4 import run_table4
     from ..io import RecordingWriteError
 
@@ -98,13 +119,18 @@ def _run_table4(cfg, chosen, out_dir: Path, do_study: bool, record: bool, record
             result = run_table4(cfg, out_dir, chosen, do_study, step, record=record, record_every=record_every)
         except KeyboardInterrupt:
             bar.stop()
-            typer.echo(f"interrupted: recordings so far kept as {out_dir}/<scenario>.interrupted.*; "
-                       "no summary table written", err=True)
+            kept = interrupted_files(out_dir)
+            typer.echo("interrupted: " + (f"recordings so far kept as {', '.join(kept)}" if kept else
+                                          "no partial recording left") + "; no summary table written", err=True)
             raise typer.Exit(130)
+        except DESIGN_FAILURES as exc:
+            bar.stop()
+            fail(design_failure(source, exc))
         except RecordingWriteError as exc:
             bar.stop()
-            typer.echo(f"error: {exc}; kept as {out_dir}/<scenario>.interrupted.*; no summary table written",
-                       err=True)
+            kept = interrupted_files(out_dir)
+            typer.echo(f"error: {exc}; " + (f"kept {', '.join(kept)}; " if kept else "")
+                       + "no summary table written", err=True)
             raise typer.Exit(1)
     for r in result.results:
         rms = f"{r.rms * 1e9:.4g} nm" if r.status == "ok" else r.status
@@ -120,7 +146,7 @@ def _run_table4(cfg, chosen, out_dir: Path, do_study: bool, record: bool, record
 
 
 def _run_plant_effect(cfg, chosen, out_dir: Path, name: str, diagnosis: Path | None, record: bool,
-                      record_every: int) -> None:
+                      record_every: int, source_path: Path) -> None:
     from ..experiments import plant_effect as pe
 
     effect = pe.effect_config(cfg, name)
@@ -147,6 +173,9 @@ def _run_plant_effect(cfg, chosen, out_dir: Path, name: str, diagnosis: Path | N
             bar.stop()
             typer.echo("interrupted: no plant-effect table written", err=True)
             raise typer.Exit(130)
+        except DESIGN_FAILURES as exc:
+            bar.stop()
+            fail(design_failure(source_path, exc))
     typer.echo(f"plant effect: {pe.describe(effect)}")
     typer.echo(f"augmented model from {source}")
     for b0, b, a in zip(run.base, run.before, run.after):

@@ -26,9 +26,14 @@ import numpy as np
 from numba import njit
 from scipy.linalg import expm, solve_continuous_are
 
+from ..config import DesignError
 from ..layout import declare
 
 N_STATE = 6
+Q_KEYS = tuple(f"observer.q_{n}" for n in ("x1", "x2", "qh", "x1b", "qb", "ib"))
+"""The config keys of Q's diagonal, in the order of the state."""
+R_KEYS = ("sensors.interferometer", "sensors.current")
+"""What sets R's diagonal (measured over the quiet segment: noise density, bias walk, gain, ADC LSB)."""
 C_OUT = np.array([[1.0, 0, 0, 1, 0, 0], [0, 0, 1, 0, 1, 0]])
 
 
@@ -90,19 +95,47 @@ def design(
     Cs = C_OUT * (1 / sy)[:, None] * s[None, :]
     Qs = Q / np.outer(s, s)
     Rs = R / np.outer(sy, sy)
-    Ps = solve_continuous_are(As.T, Cs.T, Qs, Rs)
-    Ks = Ps @ Cs.T @ np.linalg.inv(Rs)
-    K = Ks * s[:, None] / sy[None, :]
-    A_star = A - K @ C_OUT
-    n = 6
-    M = np.zeros((2 * n, 2 * n))
-    M[:n, :n] = A_star * T
-    M[:n, n:] = np.eye(n) * T
-    E = expm(M)
+    try:
+        with np.errstate(all="ignore"):
+            Ps = solve_continuous_are(As.T, Cs.T, Qs, Rs)
+            Ks = Ps @ Cs.T @ np.linalg.inv(Rs)
+            K = Ks * s[:, None] / sy[None, :]
+            A_star = A - K @ C_OUT
+            n = 6
+            M = np.zeros((2 * n, 2 * n))
+            M[:n, :n] = A_star * T
+            M[:n, n:] = np.eye(n) * T
+            E = expm(M)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise _design_error(f"no stabilising solution of the Riccati equation ({_first_line(exc)})", Q, R, Qs) from None
+    if not (np.isfinite(K).all() and np.isfinite(E).all()):
+        raise _design_error("the Kalman gain or exp(A* T) is not finite", Q, R, Qs)
+    # A* = A_check - K C must be stable (section 3) and resolved by the sample period: a pole far
+    # beyond 1/T makes exp(A* T) round to garbage
+    poles = np.linalg.eigvals(A_star)
+    if not (poles.real < 0).all():
+        raise _design_error(f"A* = A_check - K C is unstable (pole {poles[np.argmax(poles.real)]:.3g} 1/s)", Q, R, Qs)
     return ObserverDesign(
         K=K, A_star=A_star, Phi=E[:n, :n].copy(), Gam=E[:n, n:].copy(), a0bar=a0bar, a1=a1,
         b0bar_chk=b0bar, a_chk=a, du_chk=du_nominal, T=T,
     )
+
+
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).strip().splitlines() or [type(exc).__name__])[0].rstrip(".")
+
+
+def _design_error(what: str, Q: np.ndarray, R: np.ndarray, Qs: np.ndarray) -> DesignError:
+    """The design failure with the values it used; named by the observer.q_* key whose scaled
+    intensity (``design``'s state scales) stands 1000x above every other one, else by [observer]."""
+    q, qs = np.diag(Q), np.diag(Qs)
+    k = int(np.argmax(qs))
+    others = np.delete(qs, k)
+    key = Q_KEYS[k] if qs[k] > 1e3 * max(float(others.max()), 1e-300) else "observer"
+    shown = ", ".join(f"{n.split('.')[1]} {v:.3g}" for n, v in zip(Q_KEYS, q))
+    return DesignError(key, f"the observer's Kalman design (section 3) failed: {what}; Q = ({shown}) [SI], "
+                            f"R measured over the quiet segment = ({R[0, 0]:.3g} m^2 s, {R[1, 1]:.3g} C^2 s) "
+                            f"(set by {' and '.join(R_KEYS)})")
 
 
 # the estimate's fields, in the order of the state x above
