@@ -190,3 +190,55 @@ def test_a_numerical_design_failure_is_one_line(tmp_path):
     r = CliRunner().invoke(app, ["run", str(p), "--out", str(tmp_path / "o"), "--no-record", "--no-study",
                                  "-s", "ff"])
     _one_line_exit_2(r, f"error: {p}: the run's designs failed on this config (LinAlgError")
+
+
+def test_a_server_that_is_not_a_scheduler_is_named_so(tmp_path):
+    """Issue 25: a web server at --scheduler read as 'MemoryError: Unable to allocate 3.07 EiB'."""
+    import threading
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(4)
+    srv.settimeout(20)
+    port = srv.getsockname()[1]
+    stop = threading.Event()
+
+    def answer():
+        while not stop.is_set():
+            try:
+                conn, _ = srv.accept()
+            except OSError:
+                return
+            try:
+                conn.sendall(b"HTTP/1.0 400 Bad Request\r\nContent-Length: 0\r\n\r\n" * 4)
+                time.sleep(0.2)
+            except OSError:
+                pass
+            conn.close()
+
+    th = threading.Thread(target=answer, daemon=True)
+    th.start()
+    try:
+        r = CliRunner().invoke(app, ["sweep", str(_sweep_file(tmp_path)), "--out", str(tmp_path / "o"),
+                                     "--scheduler", f"tcp://127.0.0.1:{port}"])
+    finally:
+        stop.set()
+        srv.close()
+    assert r.exit_code == 2 and "Traceback" not in r.output, r.output
+    err = [line for line in r.stderr.splitlines() if line.startswith("error: ")]
+    assert len(err) == 1 and "no Dask scheduler reachable" in err[0], r.stderr
+    assert "EiB" not in r.stderr and "MemoryError" not in r.stderr, r.stderr
+
+
+def test_a_sweep_with_invalid_cases_exits_1_after_writing_them(tmp_path):
+    """Issue 25: a sweep whose cases are invalid (a nan axis value, a frequency above Nyquist) exited 0."""
+    p = tmp_path / "sw.toml"
+    p.write_text(f'base = "{SHORT}"\nscenarios = ["ff"]\n[axes]\n"iss.position_crossover_hz" = [40000.0, nan]\n')
+    r = CliRunner().invoke(app, ["sweep", str(p), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 1 and "Traceback" not in r.output, r.output
+    assert (tmp_path / "o" / "cases.parquet").exists()
+    err = [line for line in r.stderr.splitlines() if line.startswith("error: case ")]
+    assert len(err) == 2, r.stderr
+    assert any("position_crossover_hz = 40000.0, seed = 20260101) ff: invalid:" in e and "must be below Nyquist" in e for e in err)
+    assert any("position_crossover_hz = nan, seed = 20260101) ff: invalid:" in e for e in err), err
+    assert "FAIL: 2 case(s) failed or were invalid" in r.stderr

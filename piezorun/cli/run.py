@@ -68,8 +68,8 @@ def run(
                                      "of `piezorun diagnose` instead of the truth plant's parameters")
     ] = None,
     strict: Annotated[
-        bool, typer.Option(help="exit 1 if a Table 4 claim FAILs (checked when all four scenarios run); "
-                           "--no-strict reports FAIL and exits 0")
+        bool, typer.Option(help="exit 1 if a scenario diverges or a Table 4 claim FAILs (checked when all four "
+                           "scenarios run); --no-strict reports them and exits 0")
     ] = True,
 ) -> None:
     """Run the Table 4 scenarios of CONFIG and write summary tables.
@@ -139,6 +139,11 @@ def _run_table4(cfg, chosen, out_dir: Path, do_study: bool, record: bool, record
         typer.echo(f"  {'PASS' if ok else 'FAIL'}  {name}: {detail}")
     typer.echo(f"wrote {out_dir / 'summary.csv'} and summary.md" + (" and parameter_error.*" if do_study else ""))
     failed = [name for name, ok, _ in result.checks if not ok]
+    bad = [f"{r.scenario.name} {r.status}" for r in result.results if r.status != "ok"]
+    if bad and strict:
+        typer.echo(f"FAIL: {len(bad)} of {len(result.results)} scenarios did not run to a result "
+                   f"({', '.join(bad)}); exit 1 (--no-strict to exit 0)", err=True)
+        raise typer.Exit(1)
     if failed and strict:
         typer.echo(f"FAIL: {len(failed)} of {len(result.checks)} Table 4 claims; exit 1 "
                    "(--no-strict to exit 0)", err=True)

@@ -50,6 +50,7 @@ def sweep(
             typer.echo("interrupted: finished cases are in cases.parquet; rerun to resume", err=True)
             raise typer.Exit(130)
     typer.echo(f"{ran} cases run, {skipped} already done; wrote {out_dir / 'cases.parquet'} and summary.csv/.md")
+    failed = failed_cases(out_dir / "cases.parquet")
     if (out_dir / "claims.csv").exists():
         import pandas as pd
 
@@ -58,3 +59,29 @@ def sweep(
         typer.echo("the paper's claims per swept point (measured position, mean over seeds; claims.md):")
         for line in claim_lines(pd.read_csv(out_dir / "claims.csv")):
             typer.echo(f"  {line}")
+    if failed:
+        for line in failed:
+            typer.echo(f"error: {line}", err=True)
+        typer.echo(f"FAIL: {len(failed)} case(s) failed or were invalid (listed above; their rows are in "
+                   "cases.parquet); exit 1", err=True)
+        raise typer.Exit(1)
+
+
+def failed_cases(table: Path) -> list[str]:
+    """One line per case and scenario of ``table`` (cases.parquet) whose status is ``error`` or
+    ``invalid``: its key, axis values, scenario and why."""
+    import pandas as pd
+
+    if not table.exists():
+        return []
+    df = pd.read_parquet(table)
+    if "status" not in df:
+        return []
+    bad = df[df["status"].isin(["error", "invalid"])]
+    axes = [c for c in df.columns if c.startswith("axis:") or c == "seed"]
+    out = []
+    for _, r in bad.iterrows():
+        where = ", ".join(f"{c.removeprefix('axis:')} = {r[c]!r}" for c in axes)
+        why = " ".join(str(r.get("error", "")).split())
+        out.append(f"case {r['case']} ({where}) {r['scenario']}: {r['status']}: {why}")
+    return out

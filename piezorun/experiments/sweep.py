@@ -336,9 +336,12 @@ def connect(scheduler: str, timeout: float = SCHEDULER_TIMEOUT):
         raise refuse(str(exc).splitlines()[0] if str(exc) else type(exc).__name__) from None
     try:
         return Client(scheduler, timeout=timeout)
-    except Exception as exc:  # noqa: BLE001 - whatever answers there, it is not a scheduler we can use
+    except (TimeoutError, OSError) as exc:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise refuse(f"{type(exc).__name__}: {msg[:200]}") from None
+        raise refuse(f"no answer as a scheduler: {msg[:200]}") from None
+    except Exception:  # noqa: BLE001 - whatever answers there, it is not a scheduler we can use
+        # e.g. a web server: its reply read as Dask's length prefix asked for exabytes (MemoryError)
+        raise refuse("something answers at that address, but not in Dask's protocol") from None
 
 
 def run_sweep(
