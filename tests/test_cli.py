@@ -241,3 +241,20 @@ def test_view_takes_repeatable_scenarios(tmp_path, monkeypatch):
     assert r.exit_code == 0 and f"rerun {tmp_path / 'ff.rrd'} {tmp_path / 'iss.rrd'}" in r.stdout
     r = CliRunner().invoke(app, ["view", str(tmp_path), "-s", "ff_hc"])
     assert r.exit_code == 2 and len(r.output.splitlines()) == 1 and "no recording ff_hc.rrd" in r.output
+
+
+@pytest.mark.parametrize("command", ["check", "run", "simulate", "diagnose", "sweep", "export", "inspect", "view",
+                                     "compare"])
+def test_usage_lines_are_plain(command):
+    """Issue 25: usage lines rendered {CONFIG} and FILE... <list[Path]>; simulate's --csv was not marked required."""
+    from typer.testing import CliRunner
+
+    from piezorun.cli.main import app
+
+    r = CliRunner().invoke(app, [command, "-h"], prog_name="piezorun")
+    assert r.exit_code == 0, r.output
+    usage = r.output.splitlines()[0]
+    assert usage.startswith(f"Usage: piezorun {command} [OPTIONS] ") and "{" not in usage, usage
+    assert "list[" not in r.output and "<list" not in r.output, r.output
+    if command == "simulate":
+        assert any(line.strip().startswith("--csv") and "[required]" in line for line in r.output.splitlines())

@@ -94,6 +94,39 @@ def _busy_errors() -> tuple[type[BaseException], ...]:
     return (OutputBusyError,)
 
 
+def _plain_usage() -> None:
+    """Usage lines as Unix tools write them: a required argument as NAME (this typer writes
+    ``{NAME}``, read as a brace choice), an optional one as [NAME], and a list argument's type as
+    its element's (``FILE... <path>``, not ``<list[Path]>``). Patched on typer's argument class,
+    guarded: a typer without these hooks keeps its own rendering."""
+    from typer.core import TyperArgument
+
+    if hasattr(TyperArgument, "_usage_display_name"):
+        def usage(self) -> str:
+            name = self.display_name_raw if self.required else f"[{self.display_name_raw}]"
+            return name + ("..." if self.nargs != 1 and not self.display_name_raw.endswith("...") else "")
+
+        TyperArgument._usage_display_name = usage
+    from typer.core import TyperOption
+
+    def element_type(shown):
+        def display(self, ctx) -> str | None:
+            text = shown(self, ctx)
+            m = re.fullmatch(r"<list\[(.+)\]>", text or "")
+            inner = m.group(1) if m else ""
+            return (f"<{inner.lower()}>" if inner.isidentifier() else f"<{inner}>") if m else text
+
+        return display
+
+    for cls in (TyperArgument, TyperOption):
+        shown = getattr(cls, "display_type_rich", None)
+        if shown is not None:
+            cls.display_type_rich = element_type(shown)
+
+
+_plain_usage()
+
+
 def _version(value: bool) -> None:
     if value:
         typer.echo(f"piezorun {__version__}")

@@ -133,7 +133,8 @@ def _run_table4(cfg, chosen, out_dir: Path, do_study: bool, record: bool, record
                        + "no summary table written", err=True)
             raise typer.Exit(1)
     for r in result.results:
-        rms = f"{r.rms * 1e9:.4g} nm" if r.status == "ok" else r.status
+        rms = (f"{r.rms * 1e9:.4g} nm" + ("" if r.status == "ok" else f" ({r.status})")
+               if r.status in ("ok", "saturated") else r.status)
         typer.echo(f"  {r.scenario.name:8s} RMS {rms}")
     for name, ok, detail in result.checks:
         typer.echo(f"  {'PASS' if ok else 'FAIL'}  {name}: {detail}")
@@ -184,6 +185,7 @@ def _run_plant_effect(cfg, chosen, out_dir: Path, name: str, diagnosis: Path | N
     typer.echo(f"plant effect: {pe.describe(effect)}")
     typer.echo(f"augmented model from {source}")
     for b0, b, a in zip(run.base, run.before, run.after):
-        fmt = lambda r: f"{r.rms * 1e9:.4g}" if r.status == "ok" else r.status  # noqa: E731
+        fmt = lambda r: (f"{r.rms * 1e9:.4g}" + ("" if r.status == "ok" else f" ({r.status})")  # noqa: E731
+                         if r.status in ("ok", "saturated") else r.status)
         typer.echo(f"  {b.scenario.name:8s} RMS [nm]  no effect {fmt(b0)}  nominal {fmt(b)}  augmented {fmt(a)}")
     typer.echo(f"wrote {out_dir / f'plant_effect_{name}.csv'} and .md")

@@ -17,7 +17,7 @@ app = typer.Typer()
 @app.command()
 def simulate(
     config: Annotated[Path, typer.Argument(metavar="CONFIG", help="config with a [measurement] section")],
-    csv: Annotated[Optional[Path], typer.Option(help="measured-run CSV to write (.csv or .csv.gz)")] = None,
+    csv: Annotated[Optional[Path], typer.Option(help="measured-run CSV to write (.csv or .csv.gz)  [required]")] = None,
     seed: Annotated[Optional[int], typer.Option(help="noise and excitation seed, instead of the config's seed")] = None,
     out: Annotated[Optional[Path], typer.Option(hidden=True, help="old name of --csv")] = None,
 ) -> None:

@@ -31,7 +31,7 @@ from ..plant.stage import stage_substep
 from ..plant.truth_effects import FX, TruthEffects, effects_substep, rate_width
 from ..signals import CHAIN
 from .amplifier import drive
-from .converter import converter_steps, quantize_steps
+from .converter import clipped, converter_steps, quantize_steps
 from .sensors import disturbance
 
 # the per-sample truth/DAQ record chain_sample writes (the schema: piezorun/signals.py)
@@ -49,6 +49,8 @@ CH = declare(
     "CH", a=1, b=1, c=1, h=1, T=1, gx=1, gi=1, S=1, o_drive=1, o_aax=1, o_aai=1, o_fx=1,
     adc_min=1, adc_lsb=1, adc_top=1, dac_min=1, dac_lsb=1, dac_top=1,
     qh=1, u=1, q=1, vx=1, vi=1, mech=FOH2.size, rec=REC.size,
+    # samples a converter saturated (its input outside its range): DAC, interferometer ADC, current ADC
+    n_dac_clip=1, n_adcx_clip=1, n_adci_clip=1,
 )
 # what the DAQ hands the board each sample: the measured displacement [m], current [A] and
 # charge (running integral of the current) [C]
@@ -223,6 +225,8 @@ def chain_sample(k, v_dac, F, ex, ei, ed):
     yi = sampled_output(F, Li, vi)
     adc_x = quantize_steps(yx, F[CH.adc_min], F[CH.adc_lsb], F[CH.adc_top])
     adc_i = quantize_steps(yi, F[CH.adc_min], F[CH.adc_lsb], F[CH.adc_top])
+    F[CH.n_adcx_clip] += clipped(yx, F[CH.adc_min], F[CH.adc_lsb], F[CH.adc_top])
+    F[CH.n_adci_clip] += clipped(yi, F[CH.adc_min], F[CH.adc_lsb], F[CH.adc_top])
     F[CH.qh], F[CH.u], F[CH.q], F[CH.vx], F[CH.vi] = qh, u, q, vx, vi
     r = CH.rec
     F[r + REC.x1] = F[CH.mech + FOH2.x1]
@@ -249,7 +253,8 @@ def diverged(F) -> bool:
 
 @njit(cache=True, inline="always")
 def dac_output(F, v: float) -> float:
-    """The DAC's output [V] for the board's command v [V] (quantised, clipped)."""
+    """The DAC's output [V] for the board's command v [V] (quantised, clipped; a clipped sample counted)."""
+    F[CH.n_dac_clip] += clipped(v, F[CH.dac_min], F[CH.dac_lsb], F[CH.dac_top])
     return quantize_steps(v, F[CH.dac_min], F[CH.dac_lsb], F[CH.dac_top])
 
 
@@ -305,6 +310,15 @@ def open_loop(model: ChainModel, F: np.ndarray, v_dac: np.ndarray, errors: Senso
     out["i_meas"] = model.gain_i * out["adc_current"]
     out["q_meas"] = qmeas
     return out
+
+
+CLIP_COUNTERS = {"DAC": CH.n_dac_clip, "interferometer ADC": CH.n_adcx_clip, "current ADC": CH.n_adci_clip}
+"""Converter -> index in the chain array of its count of saturated samples."""
+
+
+def clip_counts(F: np.ndarray) -> dict[str, int]:
+    """Samples each converter has saturated so far in the chain array ``F``."""
+    return {name: int(F[k]) for name, k in CLIP_COUNTERS.items()}
 
 
 def readings(x: float, i: float, q: float) -> np.ndarray:

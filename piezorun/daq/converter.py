@@ -32,6 +32,13 @@ def quantize_steps(v: float, v_min: float, lsb: float, top: float) -> float:
     return v_min + code * lsb
 
 
+@njit(cache=True, inline="always")
+def clipped(v: float, v_min: float, lsb: float, top: float) -> float:
+    """1.0 if ``v`` [V] lies outside the converter's range (its code saturates), else 0.0."""
+    code = math.floor((v - v_min) / lsb + 0.5)
+    return 1.0 if (code < 0.0 or code > top or not math.isfinite(code)) else 0.0
+
+
 @njit(cache=True)
 def quantize_array(v: np.ndarray, v_min: float, v_max: float, bits: int) -> np.ndarray:
     out = np.empty_like(v)

@@ -24,7 +24,8 @@ from ..control.iss import varsigma_of
 from ..control.observer import ObserverDesign, design
 from ..control.reference import scan
 from ..daq.amplifier import drive
-from ..daq.chain import ChainModel, SensorErrors, chain_state_indices, open_loop, readings, readings_state_indices
+from ..daq.chain import (ChainModel, SensorErrors, chain_state_indices, clip_counts, open_loop, readings,
+                         readings_state_indices)
 from ..lti import butterworth, series
 from ..plant.hysteresis import loop_qh_extremes
 from ..plant.parameters import StageParams, operating_kq
@@ -45,8 +46,9 @@ class ScenarioResult:
     t: np.ndarray                 # [s], time since the reference started
     log: np.ndarray               # (n, N_LOG) [SI], columns of piezorun/signals.LOG (or ``columns``)
     window: np.ndarray            # bool mask of the evaluation window
-    status: str                   # "ok" or "diverged"
+    status: str                   # "ok", "saturated" (a converter clipped: ``saturation``) or "diverged"
     message: str = ""
+    saturation: dict = field(default_factory=dict)   # converter -> share of the scan's samples it clipped [-]
     truth: dict = field(default_factory=dict)   # true values of the estimates [SI], by log column name
     observer: ObserverDesign | None = None
     columns: dict[str, int] | None = None   # after ``compact``: the kept signals' columns in log
@@ -70,7 +72,7 @@ class ScenarioResult:
                        finals={**(self.finals or {}), **last})
 
     def _window_rms(self, name: str) -> float:
-        if self.status != "ok":
+        if self.status not in ("ok", "saturated"):
             return math.nan
         e = self.signal(name)[self.window]
         return float(np.sqrt(np.mean(e**2)))
@@ -87,7 +89,7 @@ class ScenarioResult:
 
     def final(self, name: str) -> float:
         """Last value of a signal [its SI unit] (nan if diverged)."""
-        if self.status != "ok":
+        if self.status not in ("ok", "saturated"):
             return math.nan
         if self.finals is not None and name in self.finals:
             return self.finals[name]
@@ -360,6 +362,7 @@ def run_scenario(cfg: Config, scenario: Scenario, sink=None, chunk: float = 0.1,
         last = {}
     k = 0
     k_fail = -1
+    clips0 = clip_counts(loop.args["CH"])   # the quiet segment's are not the loop's
     while k < n:
         m = min(step, n - k)
         if buf is not None:
@@ -386,5 +389,13 @@ def run_scenario(cfg: Config, scenario: Scenario, sink=None, chunk: float = 0.1,
         return ScenarioResult(scenario=scenario, t=t[:k_fail], log=log[:k_fail], window=window[:k_fail],
                               status="diverged", message=msg, truth=loop.truth, observer=loop.observer,
                               columns=columns, finals=last)
-    return ScenarioResult(scenario=scenario, t=t, log=log, window=window, status="ok", truth=loop.truth,
-                          observer=loop.observer, columns=columns, finals=last)
+    # a converter that clipped: the loop ran, but not on the hardware the paper assumes
+    share = {c: (v - clips0[c]) / max(n, 1) for c, v in clip_counts(loop.args["CH"]).items() if v > clips0[c]}
+    status, msg = "ok", ""
+    if share:
+        status = "saturated"
+        msg = (f"scenario '{scenario.name}' saturated: " + ", ".join(f"{c} clipped {100 * v:.3g} % of the samples"
+                                                                    for c, v in share.items())
+               + " (daq.dac / daq.adc ranges, amplifier.gain, sensor gains)")
+    return ScenarioResult(scenario=scenario, t=t, log=log, window=window, status=status, message=msg,
+                          saturation=share, truth=loop.truth, observer=loop.observer, columns=columns, finals=last)
