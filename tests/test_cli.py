@@ -258,3 +258,12 @@ def test_usage_lines_are_plain(command):
     assert "list[" not in r.output and "<list" not in r.output, r.output
     if command == "simulate":
         assert any(line.strip().startswith("--csv") and "[required]" in line for line in r.output.splitlines())
+
+
+def test_export_of_a_csv_names_the_path_once(tmp_path):
+    """Issue 25: `export run.csv` printed 'error: run.csv: run.csv: unknown recording type'."""
+    p = tmp_path / "run.csv"
+    p.write_text("t,u,x\n0,1,2\n")
+    r = CliRunner().invoke(app, ["export", str(p), "--to", "parquet"])
+    assert r.exit_code == 2 and r.output.count(str(p)) == 1, r.output
+    assert r.output.startswith(f"error: {p}: unknown recording type")

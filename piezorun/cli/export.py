@@ -27,5 +27,7 @@ def export(
     try:
         written = export_table(file, to.value, target)
     except (OSError, ValueError) as exc:
-        fail(f"{file}: {exc}")
+        # the loader's errors name the file already (LoadError: "<file>: ..."); an OSError may not
+        msg = str(exc)
+        fail(msg if msg.startswith(f"{file}: ") else f"{file}: {msg}")
     typer.echo(f"wrote {written or target}")

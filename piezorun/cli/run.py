@@ -142,7 +142,7 @@ def _run_table4(cfg, chosen, out_dir: Path, do_study: bool, record: bool, record
     failed = [name for name, ok, _ in result.checks if not ok]
     bad = [f"{r.scenario.name} {r.status}" for r in result.results if r.status != "ok"]
     if bad and strict:
-        typer.echo(f"FAIL: {len(bad)} of {len(result.results)} scenarios did not run to a result "
+        typer.echo(f"FAIL: {len(bad)} of {len(result.results)} scenarios saturated or diverged "
                    f"({', '.join(bad)}); exit 1 (--no-strict to exit 0)", err=True)
         raise typer.Exit(1)
     if failed and strict:
