@@ -242,3 +242,38 @@ def test_a_sweep_with_invalid_cases_exits_1_after_writing_them(tmp_path):
     assert any("position_crossover_hz = 40000.0, seed = 20260101) ff: invalid:" in e and "must be below Nyquist" in e for e in err)
     assert any("position_crossover_hz = nan, seed = 20260101) ff: invalid:" in e for e in err), err
     assert "FAIL: 2 case(s) failed or were invalid" in r.stderr
+
+
+def test_saturation_is_counted_warned_and_fails_strict(tmp_path):
+    """Issue 25: amplifier.gain = 2 (the loop needs ~8-50 V at the stack: 4-25 V from a +-10 V DAC) ran
+    'ok' at hundreds of nm. Now: status saturated with the DAC's clipped share, a warning, exit 1."""
+    import csv
+
+    p = _tiny(tmp_path, "amplifier", "gain", "2.0")
+    out = tmp_path / "o"
+    r = CliRunner().invoke(app, ["run", str(p), "--out", str(out), "--no-record", "--no-study", "-s", "ff"])
+    assert r.exit_code == 1 and "Traceback" not in r.output, r.output
+    warn = [line for line in r.stderr.splitlines() if line.startswith("warning: scenario 'ff' saturated: DAC clipped ")]
+    assert len(warn) == 1, r.stderr
+    share = float(warn[0].split("DAC clipped ")[1].split(" %")[0])
+    assert 10 < share <= 100, warn
+    assert "FAIL: 1 of 1 scenarios saturated or diverged (ff saturated)" in r.stderr
+    rows = list(csv.DictReader((out / "summary.csv").open()))
+    assert [row["status"] for row in rows] == ["saturated"]
+    r = CliRunner().invoke(app, ["run", str(p), "--out", str(out), "--no-record", "--no-study", "-s", "ff",
+                                 "--no-strict"])
+    assert r.exit_code == 0, r.output
+
+
+def test_a_loop_within_range_counts_no_saturation():
+    """The counters read zero when no converter clips (the nominal short config)."""
+    from piezorun import config
+    from piezorun.experiments.runner import run_scenario
+    from piezorun.experiments.scenarios import by_name
+
+    from .test_config import set_value
+
+    text = set_value(set_value(SHORT.read_text(), "reference", "duration", "0.2"), "experiment", "warmup", "0.1")
+    cfg = config.from_dict({**__import__("tomllib").loads(text), "name": "t"})
+    r = run_scenario(cfg, by_name("ff"), log_all=False, keep=("error", "error_measured"))
+    assert r.status == "ok" and r.saturation == {}
