@@ -131,9 +131,10 @@ def test_progress_off_a_terminal_is_a_line_per_step(capsys):
     assert out == ""
     lines = err.splitlines()
     assert len(lines) == 4
-    assert lines[0].startswith("run 1/3: ff: ok (") and ", eta " in lines[0]
+    # no ETA from the first step alone: it includes compiling the kernels (issue 25)
+    assert lines[0].startswith("run 1/3: ff: ok (") and "eta" not in lines[0]
     assert lines[1] == "warning: something odd"
-    assert lines[2].startswith("run 2/3: iss: diverged (")
+    assert lines[2].startswith("run 2/3: iss: diverged (") and ", eta " in lines[2]
     assert lines[3].startswith("run 3/3: done (") and "eta" not in lines[3]
 
 
@@ -267,3 +268,20 @@ def test_export_of_a_csv_names_the_path_once(tmp_path):
     r = CliRunner().invoke(app, ["export", str(p), "--to", "parquet"])
     assert r.exit_code == 2 and r.output.count(str(p)) == 1, r.output
     assert r.output.startswith(f"error: {p}: unknown recording type")
+
+
+def test_progress_off_a_terminal_prints_the_phase_while_a_step_runs(capsys):
+    """Issue 25: `run` printed nothing for 157 s (the first step compiles), then a wrong ETA."""
+    import time
+
+    with Progress("run", 2, heartbeat=0.3) as p:
+        p.phase("compiling the kernels and simulating ff")
+        time.sleep(1.2)
+        p.step("ff: ok")
+        p.phase("writing tables")
+        time.sleep(0.8)
+    _, err = capsys.readouterr()
+    beats = [line for line in err.splitlines() if line.endswith(" s)") and " ... (" in line]
+    assert any(b.startswith("run 0/2: compiling the kernels and simulating ff ... (") for b in beats), err
+    assert any(b.startswith("run 1/2: writing tables ... (") for b in beats), err
+    assert "eta" not in err

@@ -46,6 +46,7 @@ def diagnose(
             result = run_diagnosis(*runs, progress=lambda done, total, what: bar.update(done, total, what))
         except MeasuredError as exc:
             fail(str(exc))
+        bar.phase("writing diagnosis.json, report.md, plots" + (" and diagnosis.rrd" if record else ""))
         write_outputs(result, out, record=record, full_rate=full_rate)
     nm = 1e9
     typer.echo(f"effect: {result.effect}")

@@ -109,11 +109,15 @@ def _run_table4(cfg, chosen, out_dir: Path, do_study: bool, record: bool, record
     from ..experiments.table4 import run_table4
     from ..io import RecordingWriteError
 
-    with Progress("run", len(chosen) + (4 if do_study else 0)) as bar:
+    steps = [f"simulating {s.name}" for s in chosen] + [f"section 9 study, run {k + 1} of 4" for k in range(4 if do_study else 0)]
+    with Progress("run", len(steps)) as bar:
+        bar.phase(f"compiling the kernels (cached after the first run) and {steps[0]}" if steps else "starting")
+
         def step(name, res):
             bar.step(f"{name}: {res.status}")
             if res.status != "ok":
                 bar.warn(res.message)
+            bar.phase(steps[bar.done] if bar.done < len(steps) else "writing tables, figures and the manifest")
 
         try:
             result = run_table4(cfg, out_dir, chosen, do_study, step, record=record, record_every=record_every)
@@ -168,10 +172,13 @@ def _run_plant_effect(cfg, chosen, out_dir: Path, name: str, diagnosis: Path | N
             fail(str(exc))
         source = f"the diagnosis {diagnosis}"
     with Progress("run", 3 * len(chosen)) as bar:
+        bar.phase("compiling the kernels (cached after the first run) and simulating")
+
         def step(label, res):
             bar.step(f"{label}: {res.status}")
             if res.status != "ok":
                 bar.warn(res.message)
+            bar.phase("simulating" if bar.done < bar.total else "writing the plant-effect table")
 
         try:
             run = pe.run_plant_effect(cfg, effect, out_dir, model, source, chosen, step, record, record_every)

@@ -43,6 +43,7 @@ def simulate(
             cols, _ = simulate_run(cfg, progress=lambda done, total, what: bar.update(done, total, what))
         except ConfigError as exc:   # the measured run's recording DAQ derived from the config
             fail(str(exc))
+        bar.phase(f"writing {csv}")
         write_csv(csv, cols, comment=f"piezorun simulate {config.name}: t [s], u [V], x [m]" +
                   (", i [A]" if "i" in cols else ""))
     typer.echo(f"wrote {csv}: {len(cols['t'])} samples at {cfg.measurement.sample_rate_hz:g} Hz")
