@@ -285,3 +285,26 @@ def test_progress_off_a_terminal_prints_the_phase_while_a_step_runs(capsys):
     assert any(b.startswith("run 0/2: compiling the kernels and simulating ff ... (") for b in beats), err
     assert any(b.startswith("run 1/2: writing tables ... (") for b in beats), err
     assert "eta" not in err
+
+
+@pytest.mark.parametrize("with_manifest", [False, True])
+def test_view_of_a_plant_effect_folder_finds_the_recordings_one_level_down(tmp_path, monkeypatch, with_manifest):
+    """Issue 25: `view` of a --plant-effect output folder said 'no .rrd recordings'."""
+    from piezorun.io.outdir import MANIFEST, Manifest
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    sub = tmp_path / "plant_effect_creep"
+    sub.mkdir()
+    names = ["ff_nominal.rrd", "ff_augmented.rrd", "iss_nominal.rrd"]
+    for n in names:
+        (sub / n).write_bytes(b"")
+    if with_manifest:
+        m = Manifest(config_hash="0" * 16, status="complete",
+                     files={f"plant_effect_creep/{n}": {"bytes": 0} for n in names})
+        (tmp_path / MANIFEST).write_text(m.to_json())
+    r = CliRunner().invoke(app, ["view", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    assert all(str(sub / n) in r.stdout for n in names), r.stdout
+    r = CliRunner().invoke(app, ["view", str(tmp_path), "-s", "ff"])
+    assert r.exit_code == 0 and str(sub / "ff_nominal.rrd") in r.stdout and "iss_nominal" not in r.stdout, r.output

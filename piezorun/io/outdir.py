@@ -262,11 +262,26 @@ def listing(folder: str | Path, suffix: str = ".rrd", scenario: str | None = Non
     older piezorun), every ``*suffix`` file not hidden, with a note saying so."""
     folder = Path(folder)
     m = read_manifest(folder)
-    want = (lambda n: n == f"{scenario}{suffix}") if scenario else (lambda n: n.endswith(suffix))
+    # a plant-effect run keeps its recordings one level down, plant_effect_<name>/<scenario>_<variant>.rrd:
+    # listed when the folder holds none of its own
+    top = (lambda n: n == f"{scenario}{suffix}") if scenario else (lambda n: n.endswith(suffix))
+    nested = (lambda n: n.startswith(f"{scenario}_") and n.endswith(suffix)) if scenario else top
+
+    def want(rel: str) -> bool:
+        parts = rel.split("/")
+        return top(rel) if len(parts) == 1 else (len(parts) == 2 and parts[0].startswith("plant_effect_")
+                                                  and nested(parts[1]))
+
+    def own_first(rels: list[str]) -> list[str]:
+        flat = [r for r in rels if "/" not in r]
+        return flat or rels
+
     if m is None:
-        files = sorted(p for p in folder.glob(f"*{suffix}") if not p.name.startswith(".") and want(p.name))
+        rels = [p.relative_to(folder).as_posix() for p in [*folder.glob(f"*{suffix}"), *folder.glob(f"plant_effect_*/*{suffix}")]
+                if not p.name.startswith(".")]
+        files = sorted(folder / r for r in own_first([r for r in rels if want(r)]))
         return files, ([f"{folder}: no {MANIFEST}; listing every {suffix} file"] if files else [])
-    files = sorted(folder / rel for rel in m.files if "/" not in rel and want(rel) and (folder / rel).is_file())
+    files = sorted(folder / rel for rel in own_first([r for r in m.files if want(r)]) if (folder / rel).is_file())
     notes = []
     if m.status != "complete":
         notes.append(f"{folder}: the run that wrote this folder is {m.status}")
