@@ -465,3 +465,14 @@ def test_repeated_column_names_are_refused(tmp_path, header, dup):
     t, u, x, i = sine_record()
     p = write(tmp_path / "dup.csv", {"t": t, "u": u, "x": x, "i": i}, header=header)
     refused(p, f"row 1: column name(s) {dup} repeated in the header")
+
+
+def test_write_csv_uses_the_one_atomic_write(tmp_path, monkeypatch):
+    """Issue 25: io/records.py had its own mkstemp + replace beside io/atomic.py."""
+    from piezorun.io import atomic
+    from piezorun.io.records import write_csv
+
+    seen = []
+    monkeypatch.setattr(atomic, "AFTER_WRITE", [seen.append])
+    write_csv(tmp_path / "r.csv", {"t": np.arange(3.0), "u": np.ones(3), "x": np.zeros(3)})
+    assert seen == [tmp_path / "r.csv"]
