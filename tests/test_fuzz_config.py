@@ -186,3 +186,33 @@ def test_run_is_finite_or_refuses_with_one_line(leaf, factor):
         for line in res.output.splitlines():
             if " RMS " in line and line.strip().endswith(" um"):
                 assert math.isfinite(float(line.split("RMS")[1].split()[0])), line
+
+
+# ---- what `check` accepts runs to a result or one line (issue 25 item 1) --------------------------
+
+DESIGN_NUMBERS = [(s, k, v) for s, k, v in SHORT_LEAVES if _is_number(v) and v != 0
+                  and s.split(".")[0] in ("observer", "plant", "sensors", "amplifier", "daq", "iss")]
+magnitudes = st.sampled_from([1e-300, 1e-30, 1e-10, 1e10, 1e30, 1e280])
+
+
+@settings(max_examples=8, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(leaf=st.sampled_from(DESIGN_NUMBERS), factor=magnitudes)
+def test_what_check_accepts_runs_or_is_one_line(leaf, factor):
+    """A value scaled by decades that `check` accepts: `run` (a tiny one, the observer-based scenario)
+    ends with a result (exit 0 or 1: saturated, diverged, a claim) or one error line naming the file
+    (exit 2), never a traceback (observer.q_x2 = 1e30 raised LinAlgError through run)."""
+    section, key, value = leaf
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "fuzz.toml"
+        path.write_text(set_value(_short_text(), section, key, _scaled(value, factor)))
+        if CliRunner().invoke(app, ["check", str(path)]).exit_code != 0:
+            event("refused by check")
+            return
+        res = CliRunner().invoke(app, ["run", str(path), "--no-record", "--no-study", "-s", "iss_hc",
+                                       "--out", str(Path(tmp) / "out")])
+        _no_traceback(res)
+        event(f"run exit {res.exit_code}")
+        assert res.exit_code in (0, 1, 2), res.output
+        if res.exit_code == 2:
+            assert len(_refused_lines(res, path)) == 1, res.output
