@@ -510,3 +510,30 @@ def test_config_log_start_sets_the_mcap_log_time(tmp_path):
     with open(tmp_path / "ff.mcap", "rb") as f:
         first = next(iter(make_reader(f).iter_messages()))[2]
     assert first.log_time == 1765000000000000000
+
+
+def test_inspect_of_a_partial_rrd_prints_no_raw_sdk_warning(tmp_path, monkeypatch, capfd):
+    """Issue 25: `inspect` of a killed run's .rrd.partial printed the SDK's RerunWarning ('RRD file has no
+    footer/manifest ... legacy format'); the incompleteness is the inspect note's to say."""
+    import rerun.chunk as rchunk
+
+    from piezorun.io import inspect as insp
+
+    class Reader:
+        def __init__(self, path):
+            warnings.warn("RRD file has no footer/manifest: legacy format", UserWarning, stacklevel=2)
+
+        def stream(self):
+            return self
+
+        def to_chunks(self):
+            return iter(())
+
+    monkeypatch.setattr(rchunk, "RrdReader", Reader)
+    p = tmp_path / "ff.rrd.123.partial"
+    p.write_bytes(b"")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        info = insp.inspect(p)
+    assert not info.complete and "a .partial file" in info.notes[0]
+    assert "footer" not in capfd.readouterr().err

@@ -61,14 +61,21 @@ def inspect_mcap(path: Path) -> RecordingInfo:
 def inspect_rrd(path: Path) -> RecordingInfo:
     import pyarrow as pa
 
+    cut = ""
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
+        # the SDK warns (RerunWarning) that a file without its footer is "a legacy format": a .partial
+        # has none by construction; what it lacks is said in the notes below, not as a raw warning
+        warnings.simplefilter("ignore")
         from rerun.chunk import RrdReader
 
+        chunks = []
         try:
-            chunks = list(RrdReader(str(path)).stream().to_chunks())
+            for c in RrdReader(str(path)).stream().to_chunks():
+                chunks.append(c)
         except Exception as exc:  # noqa: BLE001
-            raise RecordingError(f"{path}: not a readable Rerun recording ({exc})") from None
+            if not chunks or not path.name.endswith(".partial"):
+                raise RecordingError(f"{path}: not a readable Rerun recording ({exc})") from None
+            cut = f"; the last chunk is cut off ({str(exc).splitlines()[0]})"
     names: dict[str, list[str]] = {}
     rows: dict[str, int] = {}
     times: list[int] = []
@@ -91,7 +98,8 @@ def inspect_rrd(path: Path) -> RecordingInfo:
     dur = (max(times) - min(times)) * 1e-9 if times else 0.0
     if path.name.endswith(".partial"):
         return RecordingInfo(path, "rrd", sig, samples, dur, False,
-                             ["incomplete: a .partial file (the run did not finish); read up to its last chunk"])
+                             ["incomplete: a .partial file (the run did not finish); read up to its last "
+                              f"complete chunk ({len(chunks)} chunks){cut}"])
     return RecordingInfo(path, "rrd", sig, samples, dur)
 
 
