@@ -537,3 +537,29 @@ def test_inspect_of_a_partial_rrd_prints_no_raw_sdk_warning(tmp_path, monkeypatc
         info = insp.inspect(p)
     assert not info.complete and "a .partial file" in info.notes[0]
     assert "footer" not in capfd.readouterr().err
+
+
+def test_inspect_says_what_the_manifest_says_of_the_file(tmp_path, monkeypatch):
+    """Issue 25: README promised it; inspect printed nothing of the manifest when all was well."""
+    import rerun.chunk as rchunk
+
+    from piezorun.io import inspect as insp
+    from piezorun.io.outdir import MANIFEST, Manifest
+
+    class Reader:
+        def __init__(self, path):
+            pass
+
+        def stream(self):
+            return self
+
+        def to_chunks(self):
+            return iter(())
+
+    monkeypatch.setattr(rchunk, "RrdReader", Reader)
+    p = tmp_path / "ff.rrd"
+    p.write_bytes(b"12345")
+    m = Manifest(config_hash="abcd" * 4, config_name="ci_short", status="complete", files={"ff.rrd": {"bytes": 5}})
+    (tmp_path / MANIFEST).write_text(m.to_json())
+    notes = insp.inspect(p).notes
+    assert f"{MANIFEST}: ff.rrd listed, 5 bytes (matching the file); run complete, config ci_short (abcdabcdabcdabcd)" in notes

@@ -115,7 +115,7 @@ def _kind(path: Path) -> str | None:
 
 def inspect(path: str | Path) -> RecordingInfo:
     """What ``path`` holds; notes say when it is incomplete or its folder's manifest disowns it."""
-    from .outdir import file_note
+    from .outdir import file_note, manifest_line
 
     path = Path(path)
     if not path.is_file():
@@ -126,4 +126,6 @@ def inspect(path: str | Path) -> RecordingInfo:
     info = inspect_mcap(path) if kind == "mcap" else inspect_rrd(path)
     if not path.name.endswith(".partial") and (note := file_note(path)) is not None:
         info.notes.append(note)
+    if (said := manifest_line(path)) is not None:
+        info.notes.append(said)
     return info

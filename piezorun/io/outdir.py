@@ -305,3 +305,21 @@ def file_note(path: str | Path) -> str | None:
     if m.files[rel].get("bytes") != path.stat().st_size:
         return f"{rel} has {path.stat().st_size} bytes, {MANIFEST} says {m.files[rel].get('bytes')}"
     return None
+
+
+def manifest_line(path: str | Path) -> str | None:
+    """What the folder's manifest says of one file, always (None without a manifest): listed or not,
+    its recorded size against the file's, the run's status and config."""
+    path = Path(path)
+    found = _manifest_of(path)
+    if found is None:
+        return None
+    m, rel = found
+    run = f"run {m.status}, config {m.config_name or '?'} ({m.config_hash})"
+    if rel in m.stale:
+        return f"{MANIFEST}: {rel} is stale (from another run); {run}"
+    if rel not in m.files:
+        return f"{MANIFEST}: {rel} is not listed; {run}"
+    size, listed = path.stat().st_size, m.files[rel].get("bytes")
+    same = "matching the file" if size == listed else f"the file has {size}"
+    return f"{MANIFEST}: {rel} listed, {listed} bytes ({same}); {run}"
