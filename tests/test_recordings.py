@@ -333,10 +333,11 @@ def test_mcap_file_holds_what_mcaps_own_writer_holds(tmp_path):
     slow = tmp_path / "slow.mcap"
     with open(slow, "wb") as fh:
         ref = Writer(fh, compression=CompressionType.ZSTD)
-        ref.start(profile="", library="piezorun")
+        ref.start(profile=mw.PROFILE, library="piezorun")
         sid = ref.register_schema(name=mw.SCHEMA_NAME, encoding="protobuf",
                                   data=mw.file_descriptor_set().SerializeToString())
-        cid = ref.register_channel(topic=mw.TOPIC, message_encoding="protobuf", schema_id=sid)
+        cid = ref.register_channel(topic=mw.TOPIC, message_encoding="protobuf", schema_id=sid,
+                                   metadata=mw.channel_metadata())
         for name, record in meta.items():
             ref.add_metadata(name, record)
         ns = sig.time_ns(t) + 1_700_000_000 * 10**9
@@ -563,3 +564,24 @@ def test_inspect_says_what_the_manifest_says_of_the_file(tmp_path, monkeypatch):
     (tmp_path / MANIFEST).write_text(m.to_json())
     notes = insp.inspect(p).notes
     assert f"{MANIFEST}: ff.rrd listed, 5 bytes (matching the file); run complete, config ci_short (abcdabcdabcdabcd)" in notes
+
+
+def test_mcap_channel_carries_units_and_descriptions_and_a_profile(tmp_path):
+    """Issue 25: the channel metadata was empty (units only in a file-level record), the header profile ''."""
+    from mcap.reader import make_reader
+
+    from piezorun.io import mcap_writer as mw
+
+    p = tmp_path / "m.mcap"
+    w = mw.McapWriter(p, metadata={"units": {}})
+    w.write(np.arange(3) * 2e-5, np.zeros((3, len(sig.SPECS))))
+    w.close()
+    with open(p, "rb") as fh:
+        r = make_reader(fh, validate_crcs=True)
+        header = r.get_header()
+        (channel,) = r.get_summary().channels.values()
+    assert header.profile == "piezorun"
+    for spec in sig.SPECS:
+        assert channel.metadata[f"unit.{spec.name}"] == spec.unit
+        assert channel.metadata[f"description.{spec.name}"].startswith(f"{spec.name} [{spec.unit}]: ")
+    assert channel.metadata["unit.t"] == "s"

@@ -44,6 +44,21 @@ SCHEMA_NAME = "piezorun.Sample"
 FIELDS = ("t",) + sig.NAMES
 
 
+PROFILE = "piezorun"
+"""The header's profile: one protobuf piezorun.Sample per sample, SI units in the channel metadata."""
+
+
+def channel_metadata() -> dict[str, str]:
+    """The channel's metadata: ``unit.<field>`` (SI unit) and ``description.<field>`` (what it is:
+    the subsystem entity it belongs to) of every field of the message."""
+    meta = {"unit.t": "s", "description.t": "simulation time since the reference started"}
+    for spec in sig.SPECS:
+        meta[f"unit.{spec.name}"] = spec.unit
+        what = "true value" if spec.column < 0 else "logged signal"
+        meta[f"description.{spec.name}"] = f"{spec.name} [{spec.unit}]: {what} of {spec.entity}"
+    return meta
+
+
 def file_descriptor_set(fields=FIELDS) -> descriptor_pb2.FileDescriptorSet:
     fdp = descriptor_pb2.FileDescriptorProto(name="piezorun_sample.proto", package="piezorun", syntax="proto3")
     msg = fdp.message_type.add(name="Sample")
@@ -123,7 +138,8 @@ class McapWriter:
         self._n_pending = 0
         self.schema = Schema(id=1, name=SCHEMA_NAME, encoding="protobuf",
                              data=file_descriptor_set().SerializeToString())
-        self.channel = Channel(id=1, topic=TOPIC, message_encoding="protobuf", schema_id=1, metadata={})
+        self.channel = Channel(id=1, topic=TOPIC, message_encoding="protobuf", schema_id=1,
+                               metadata=channel_metadata())
         self.cid = self.channel.id
         self.seq = 0
         self._chunk_indexes: list[ChunkIndex] = []
@@ -132,7 +148,8 @@ class McapWriter:
         self._t_first: int | None = None
         self._t_last = 0
         b = RecordBuilder()
-        Header(profile="", library="piezorun").write(b)
+        # a custom profile (the MCAP spec's "ros1"/"ros2" do not apply): a reader knows the conventions below
+        Header(profile=PROFILE, library="piezorun").write(b)
         self.schema.write(b)
         self.channel.write(b)
         for name, record in metadata.items():
