@@ -62,3 +62,13 @@ def test_old_and_new_format_compare_in_nm(tmp_path):
     far = tmp_path / "far.csv"
     far.write_text(old.read_text().replace("0.02452", "0.02552"))
     assert CliRunner().invoke(app, ["compare", str(far), str(new), "--rtol", "1e-3"]).exit_code == 1
+
+
+def test_compare_columns_are_aligned_and_headers_apart(tmp_path):
+    """Issue 25: compare's hand-padded headers ran together ('rms_nm Brel diff')."""
+    r = CliRunner().invoke(app, ["compare", str(COMMITTED), str(COMMITTED)])
+    lines = r.output.splitlines()
+    header = lines[0]
+    assert "Brel" not in header and "rms_nm A" in header and "rms_measured_nm rel diff" in header
+    rows = [line for line in lines[1:] if not line.startswith(("same", "DIFFERENT", "note"))]
+    assert rows and all(len(line) == len(header) for line in rows), r.output

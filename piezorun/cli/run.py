@@ -136,10 +136,11 @@ def _run_table4(cfg, chosen, out_dir: Path, do_study: bool, record: bool, record
             typer.echo(f"error: {exc}; " + (f"kept {', '.join(kept)}; " if kept else "")
                        + "no summary table written", err=True)
             raise typer.Exit(1)
+    width = max((len(r.scenario.name) for r in result.results), default=8)
     for r in result.results:
         rms = (f"{r.rms * 1e9:.4g} nm" + ("" if r.status == "ok" else f" ({r.status})")
                if r.status in ("ok", "saturated") else r.status)
-        typer.echo(f"  {r.scenario.name:8s} RMS {rms}")
+        typer.echo(f"  {r.scenario.name:{width}s} RMS {rms}")   # aligned on the longest name (ff_hc_preview)
     for name, ok, detail in result.checks:
         typer.echo(f"  {'PASS' if ok else 'FAIL'}  {name}: {detail}")
     typer.echo(f"wrote {out_dir / 'summary.csv'} and summary.md" + (" and parameter_error.*" if do_study else ""))
@@ -191,8 +192,9 @@ def _run_plant_effect(cfg, chosen, out_dir: Path, name: str, diagnosis: Path | N
             fail(design_failure(source_path, exc))
     typer.echo(f"plant effect: {pe.describe(effect)}")
     typer.echo(f"augmented model from {source}")
+    width = max((len(b.scenario.name) for b in run.before), default=8)
     for b0, b, a in zip(run.base, run.before, run.after):
         fmt = lambda r: (f"{r.rms * 1e9:.4g}" + ("" if r.status == "ok" else f" ({r.status})")  # noqa: E731
                          if r.status in ("ok", "saturated") else r.status)
-        typer.echo(f"  {b.scenario.name:8s} RMS [nm]  no effect {fmt(b0)}  nominal {fmt(b)}  augmented {fmt(a)}")
+        typer.echo(f"  {b.scenario.name:{width}s} RMS [nm]  no effect {fmt(b0)}  nominal {fmt(b)}  augmented {fmt(a)}")
     typer.echo(f"wrote {out_dir / f'plant_effect_{name}.csv'} and .md")

@@ -46,14 +46,17 @@ def compare_tables(a: str | Path, b: str | Path, rtol: float) -> tuple[list[str]
     """Printable lines and whether every RMS agrees within rtol and the scenario sets match."""
     a, b = Path(a), Path(b)
     (ta, wa), (tb, wb) = _load(a), _load(b)
-    lines = [f"{'scenario':<14}" + "".join(f"{c + ' A':>18}{c + ' B':>18}{'rel diff':>10}" for c in RMS_COLUMNS)]
+    import pandas as pd
+
+    rows = []
     same = True
     for sc in sorted(set(ta) | set(tb), key=lambda s: (s not in ta, s)):
+        row: dict[str, object] = {"scenario": sc}
         if sc not in ta or sc not in tb:
             same = False
-            lines.append(f"{sc:<14} only in {'A' if sc in ta else 'B'}")
+            row["note"] = f"only in {'A' if sc in ta else 'B'}"
+            rows.append(row)
             continue
-        line = f"{sc:<14}"
         for c in RMS_COLUMNS:
             va = _num(a, sc, wa[c][0], ta[sc][wa[c][0]]) * wa[c][1]
             vb = _num(b, sc, wb[c][0], tb[sc][wb[c][0]]) * wb[c][1]
@@ -65,8 +68,14 @@ def compare_tables(a: str | Path, b: str | Path, rtol: float) -> tuple[list[str]
                 rel = abs(vb - va) / max(abs(va), 1e-300)
                 ok = rel <= rtol
             same &= ok
-            line += f"{va:>18.6g}{vb:>18.6g}{rel:>9.2%}{'' if ok else '!'}"
-        lines.append(line)
+            row[f"{c} A"], row[f"{c} B"] = f"{va:.6g}", f"{vb:.6g}"
+            row[f"{c} rel diff"] = f"{rel:.2%}" + ("" if ok else " !")
+        rows.append(row)
+    # pandas pads every column to its widest cell, header included (the hand-padded header ran together)
+    cols = ["scenario"] + [f"{c} {k}" for c in RMS_COLUMNS for k in ("A", "B", "rel diff")]
+    if any("note" in r for r in rows):
+        cols.append("note")
+    lines = pd.DataFrame(rows, columns=cols).fillna("").to_string(index=False).splitlines()
     from .outdir import file_note
 
     lines += [f"note: {label}: {n}" for label, p in (("A", a), ("B", b)) if (n := file_note(p)) is not None]
