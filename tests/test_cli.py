@@ -308,3 +308,21 @@ def test_view_of_a_plant_effect_folder_finds_the_recordings_one_level_down(tmp_p
     assert all(str(sub / n) in r.stdout for n in names), r.stdout
     r = CliRunner().invoke(app, ["view", str(tmp_path), "-s", "ff"])
     assert r.exit_code == 0 and str(sub / "ff_nominal.rrd") in r.stdout and "iss_nominal" not in r.stdout, r.output
+
+
+def test_run_with_every_scenario_diverged_exits_1(tmp_path, monkeypatch):
+    """Issue 25: every scenario 'diverged' still exited 0 without --no-strict."""
+    from types import SimpleNamespace
+
+    from piezorun.experiments import table4
+
+    def result(name):
+        return SimpleNamespace(scenario=SimpleNamespace(name=name), status="diverged", rms=float("nan"),
+                               message=f"scenario '{name}' diverged at t = 0.1 s")
+
+    monkeypatch.setattr(table4, "run_table4", lambda *a, **k: table4.Table4Run([result("ff"), result("iss")], [], []))
+    args = ["run", str(SHORT), "--out", str(tmp_path), "--no-record", "-s", "ff", "-s", "iss"]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 1, r.output
+    assert "FAIL: 2 of 2 scenarios saturated or diverged (ff diverged, iss diverged)" in r.stderr
+    assert CliRunner().invoke(app, [*args, "--no-strict"]).exit_code == 0
