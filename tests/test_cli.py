@@ -326,3 +326,20 @@ def test_run_with_every_scenario_diverged_exits_1(tmp_path, monkeypatch):
     assert r.exit_code == 1, r.output
     assert "FAIL: 2 of 2 scenarios saturated or diverged (ff diverged, iss diverged)" in r.stderr
     assert CliRunner().invoke(app, [*args, "--no-strict"]).exit_code == 0
+
+
+def test_an_interrupt_names_the_files_that_exist(tmp_path, monkeypatch):
+    """Issue 25: SIGINT during the section 9 study named '<scenario>.interrupted.*', files that did not exist."""
+    from piezorun.experiments import table4
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(table4, "run_table4", interrupted)
+    args = ["run", str(SHORT), "--out", str(tmp_path), "--no-record"]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 130 and "<scenario>" not in r.stderr
+    assert "interrupted: no partial recording left; no summary table written" in r.stderr
+    (tmp_path / "ff.interrupted.mcap").write_bytes(b"")
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 130 and f"recordings so far kept as {tmp_path / 'ff.interrupted.mcap'}" in r.stderr
