@@ -131,9 +131,10 @@ def test_progress_off_a_terminal_is_a_line_per_step(capsys):
     assert out == ""
     lines = err.splitlines()
     assert len(lines) == 4
-    assert lines[0].startswith("run 1/3: ff: ok (") and ", eta " in lines[0]
+    # no ETA from the first step alone: it includes compiling the kernels (issue 25)
+    assert lines[0].startswith("run 1/3: ff: ok (") and "eta" not in lines[0]
     assert lines[1] == "warning: something odd"
-    assert lines[2].startswith("run 2/3: iss: diverged (")
+    assert lines[2].startswith("run 2/3: iss: diverged (") and ", eta " in lines[2]
     assert lines[3].startswith("run 3/3: done (") and "eta" not in lines[3]
 
 
@@ -241,3 +242,104 @@ def test_view_takes_repeatable_scenarios(tmp_path, monkeypatch):
     assert r.exit_code == 0 and f"rerun {tmp_path / 'ff.rrd'} {tmp_path / 'iss.rrd'}" in r.stdout
     r = CliRunner().invoke(app, ["view", str(tmp_path), "-s", "ff_hc"])
     assert r.exit_code == 2 and len(r.output.splitlines()) == 1 and "no recording ff_hc.rrd" in r.output
+
+
+@pytest.mark.parametrize("command", ["check", "run", "simulate", "diagnose", "sweep", "export", "inspect", "view",
+                                     "compare"])
+def test_usage_lines_are_plain(command):
+    """Issue 25: usage lines rendered {CONFIG} and FILE... <list[Path]>; simulate's --csv was not marked required."""
+    from typer.testing import CliRunner
+
+    from piezorun.cli.main import app
+
+    r = CliRunner().invoke(app, [command, "-h"], prog_name="piezorun")
+    assert r.exit_code == 0, r.output
+    usage = r.output.splitlines()[0]
+    assert usage.startswith(f"Usage: piezorun {command} [OPTIONS] ") and "{" not in usage, usage
+    assert "list[" not in r.output and "<list" not in r.output, r.output
+    if command == "simulate":
+        assert any(line.strip().startswith("--csv") and "[required]" in line for line in r.output.splitlines())
+
+
+def test_export_of_a_csv_names_the_path_once(tmp_path):
+    """Issue 25: `export run.csv` printed 'error: run.csv: run.csv: unknown recording type'."""
+    p = tmp_path / "run.csv"
+    p.write_text("t,u,x\n0,1,2\n")
+    r = CliRunner().invoke(app, ["export", str(p), "--to", "parquet"])
+    assert r.exit_code == 2 and r.output.count(str(p)) == 1, r.output
+    assert r.output.startswith(f"error: {p}: unknown recording type")
+
+
+def test_progress_off_a_terminal_prints_the_phase_while_a_step_runs(capsys):
+    """Issue 25: `run` printed nothing for 157 s (the first step compiles), then a wrong ETA."""
+    import time
+
+    with Progress("run", 2, heartbeat=0.3) as p:
+        p.phase("compiling the kernels and simulating ff")
+        time.sleep(1.2)
+        p.step("ff: ok")
+        p.phase("writing tables")
+        time.sleep(0.8)
+    _, err = capsys.readouterr()
+    beats = [line for line in err.splitlines() if line.endswith(" s)") and " ... (" in line]
+    assert any(b.startswith("run 0/2: compiling the kernels and simulating ff ... (") for b in beats), err
+    assert any(b.startswith("run 1/2: writing tables ... (") for b in beats), err
+    assert "eta" not in err
+
+
+@pytest.mark.parametrize("with_manifest", [False, True])
+def test_view_of_a_plant_effect_folder_finds_the_recordings_one_level_down(tmp_path, monkeypatch, with_manifest):
+    """Issue 25: `view` of a --plant-effect output folder said 'no .rrd recordings'."""
+    from piezorun.io.outdir import MANIFEST, Manifest
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    sub = tmp_path / "plant_effect_creep"
+    sub.mkdir()
+    names = ["ff_nominal.rrd", "ff_augmented.rrd", "iss_nominal.rrd"]
+    for n in names:
+        (sub / n).write_bytes(b"")
+    if with_manifest:
+        m = Manifest(config_hash="0" * 16, status="complete",
+                     files={f"plant_effect_creep/{n}": {"bytes": 0} for n in names})
+        (tmp_path / MANIFEST).write_text(m.to_json())
+    r = CliRunner().invoke(app, ["view", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    assert all(str(sub / n) in r.stdout for n in names), r.stdout
+    r = CliRunner().invoke(app, ["view", str(tmp_path), "-s", "ff"])
+    assert r.exit_code == 0 and str(sub / "ff_nominal.rrd") in r.stdout and "iss_nominal" not in r.stdout, r.output
+
+
+def test_run_with_every_scenario_diverged_exits_1(tmp_path, monkeypatch):
+    """Issue 25: every scenario 'diverged' still exited 0 without --no-strict."""
+    from types import SimpleNamespace
+
+    from piezorun.experiments import table4
+
+    def result(name):
+        return SimpleNamespace(scenario=SimpleNamespace(name=name), status="diverged", rms=float("nan"),
+                               message=f"scenario '{name}' diverged at t = 0.1 s")
+
+    monkeypatch.setattr(table4, "run_table4", lambda *a, **k: table4.Table4Run([result("ff"), result("iss")], [], []))
+    args = ["run", str(SHORT), "--out", str(tmp_path), "--no-record", "-s", "ff", "-s", "iss"]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 1, r.output
+    assert "FAIL: 2 of 2 scenarios saturated or diverged (ff diverged, iss diverged)" in r.stderr
+    assert CliRunner().invoke(app, [*args, "--no-strict"]).exit_code == 0
+
+
+def test_an_interrupt_names_the_files_that_exist(tmp_path, monkeypatch):
+    """Issue 25: SIGINT during the section 9 study named '<scenario>.interrupted.*', files that did not exist."""
+    from piezorun.experiments import table4
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(table4, "run_table4", interrupted)
+    args = ["run", str(SHORT), "--out", str(tmp_path), "--no-record"]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 130 and "<scenario>" not in r.stderr
+    assert "interrupted: no partial recording left; no summary table written" in r.stderr
+    (tmp_path / "ff.interrupted.mcap").write_bytes(b"")
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 130 and f"recordings so far kept as {tmp_path / 'ff.interrupted.mcap'}" in r.stderr

@@ -157,3 +157,123 @@ def test_a_folder_the_os_calls_unwritable_is_refused_first(tmp_path, monkeypatch
     real = os.access
     monkeypatch.setattr(common.os, "access", lambda p, mode: False if os.fspath(p) == str(ro) else real(p, mode))
     _one_line_exit_2(CliRunner().invoke(app, _commands(tmp_path, ro / "o")[name]), str(ro), "is not writable")
+
+
+# ---- designs that fail on a config `check` accepts (issue 25 item 1) ------------------------------
+
+def _tiny(tmp_path, section, key, literal):
+    from .test_config import set_value
+
+    text = SHORT.read_text()
+    text = set_value(text, "reference", "duration", "0.2")
+    text = set_value(text, "experiment", "warmup", "0.1")
+    p = tmp_path / "tiny.toml"
+    p.write_text(set_value(text, section, key, literal))
+    assert CliRunner().invoke(app, ["check", str(p)]).exit_code == 0
+    return p
+
+
+@pytest.mark.parametrize("literal", ["1e10", "1e30", "1e300"])
+def test_an_observer_design_that_fails_names_its_key(tmp_path, literal):
+    """observer.q_x2 = 1e30 raised LinAlgError (or ran on a non-finite observer) through `run`."""
+    p = _tiny(tmp_path, "observer", "q_x2", literal)
+    r = CliRunner().invoke(app, ["run", str(p), "--out", str(tmp_path / "o"), "--no-record", "--no-study",
+                                 "-s", "iss"])
+    _one_line_exit_2(r, f"error: {p}: observer.q_x2: the observer's Kalman design (section 3) failed",
+                     f"q_x2 {float(literal):.3g}")
+    assert not (tmp_path / "o" / "summary.csv").exists()
+
+
+def test_a_numerical_design_failure_is_one_line(tmp_path):
+    """A filter cut-off of 8e-297 Hz (valid to check) made a singular matrix in the filter design."""
+    p = _tiny(tmp_path, "daq.anti_aliasing", "cutoff_hz", "8e-297")
+    r = CliRunner().invoke(app, ["run", str(p), "--out", str(tmp_path / "o"), "--no-record", "--no-study",
+                                 "-s", "ff"])
+    _one_line_exit_2(r, f"error: {p}: the run's designs failed on this config (LinAlgError")
+
+
+def test_a_server_that_is_not_a_scheduler_is_named_so(tmp_path):
+    """Issue 25: a web server at --scheduler read as 'MemoryError: Unable to allocate 3.07 EiB'."""
+    import threading
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(4)
+    srv.settimeout(20)
+    port = srv.getsockname()[1]
+    stop = threading.Event()
+
+    def answer():
+        while not stop.is_set():
+            try:
+                conn, _ = srv.accept()
+            except OSError:
+                return
+            try:
+                conn.sendall(b"HTTP/1.0 400 Bad Request\r\nContent-Length: 0\r\n\r\n" * 4)
+                time.sleep(0.2)
+            except OSError:
+                pass
+            conn.close()
+
+    th = threading.Thread(target=answer, daemon=True)
+    th.start()
+    try:
+        r = CliRunner().invoke(app, ["sweep", str(_sweep_file(tmp_path)), "--out", str(tmp_path / "o"),
+                                     "--scheduler", f"tcp://127.0.0.1:{port}"])
+    finally:
+        stop.set()
+        srv.close()
+    assert r.exit_code == 2 and "Traceback" not in r.output, r.output
+    err = [line for line in r.stderr.splitlines() if line.startswith("error: ")]
+    assert len(err) == 1 and "no Dask scheduler reachable" in err[0], r.stderr
+    assert "EiB" not in r.stderr and "MemoryError" not in r.stderr, r.stderr
+
+
+def test_a_sweep_with_invalid_cases_exits_1_after_writing_them(tmp_path):
+    """Issue 25: a sweep whose cases are invalid (a nan axis value, a frequency above Nyquist) exited 0."""
+    p = tmp_path / "sw.toml"
+    p.write_text(f'base = "{SHORT}"\nscenarios = ["ff"]\n[axes]\n"iss.position_crossover_hz" = [40000.0, nan]\n')
+    r = CliRunner().invoke(app, ["sweep", str(p), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 1 and "Traceback" not in r.output, r.output
+    assert (tmp_path / "o" / "cases.parquet").exists()
+    err = [line for line in r.stderr.splitlines() if line.startswith("error: case ")]
+    assert len(err) == 2, r.stderr
+    assert any("position_crossover_hz = 40000.0, seed = 20260101) ff: invalid:" in e and "must be below Nyquist" in e for e in err)
+    assert any("position_crossover_hz = nan, seed = 20260101) ff: invalid:" in e for e in err), err
+    assert "FAIL: 2 case(s) failed or were invalid" in r.stderr
+
+
+def test_saturation_is_counted_warned_and_fails_strict(tmp_path):
+    """Issue 25: amplifier.gain = 2 (the loop needs ~8-50 V at the stack: 4-25 V from a +-10 V DAC) ran
+    'ok' at hundreds of nm. Now: status saturated with the DAC's clipped share, a warning, exit 1."""
+    import csv
+
+    p = _tiny(tmp_path, "amplifier", "gain", "2.0")
+    out = tmp_path / "o"
+    r = CliRunner().invoke(app, ["run", str(p), "--out", str(out), "--no-record", "--no-study", "-s", "ff"])
+    assert r.exit_code == 1 and "Traceback" not in r.output, r.output
+    warn = [line for line in r.stderr.splitlines() if line.startswith("warning: scenario 'ff' saturated: DAC clipped ")]
+    assert len(warn) == 1, r.stderr
+    share = float(warn[0].split("DAC clipped ")[1].split(" %")[0])
+    assert 10 < share <= 100, warn
+    assert "FAIL: 1 of 1 scenarios saturated or diverged (ff saturated)" in r.stderr
+    rows = list(csv.DictReader((out / "summary.csv").open()))
+    assert [row["status"] for row in rows] == ["saturated"]
+    r = CliRunner().invoke(app, ["run", str(p), "--out", str(out), "--no-record", "--no-study", "-s", "ff",
+                                 "--no-strict"])
+    assert r.exit_code == 0, r.output
+
+
+def test_a_loop_within_range_counts_no_saturation():
+    """The counters read zero when no converter clips (the nominal short config)."""
+    from piezorun import config
+    from piezorun.experiments.runner import run_scenario
+    from piezorun.experiments.scenarios import by_name
+
+    from .test_config import set_value
+
+    text = set_value(set_value(SHORT.read_text(), "reference", "duration", "0.2"), "experiment", "warmup", "0.1")
+    cfg = config.from_dict({**__import__("tomllib").loads(text), "name": "t"})
+    r = run_scenario(cfg, by_name("ff"), log_all=False, keep=("error", "error_measured"))
+    assert r.status == "ok" and r.saturation == {}

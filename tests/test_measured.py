@@ -425,3 +425,56 @@ def test_fuzz_damaged_mcap(tmp_path, cut, flip):
         assert str(exc).startswith(str(p)) and "\n" not in str(exc)
         return
     assert np.all(np.isfinite(run.x)) and np.all(np.isfinite(run.u)) and len(run.t) >= MIN_SAMPLES
+
+
+@pytest.mark.parametrize("fmt", ["%.4f", "%.17g"])
+@pytest.mark.parametrize("where", [10, 3000])
+def test_a_repeated_row_is_named_at_its_line(tmp_path, fmt, where):
+    """Issue 25: timestamps printed to the sample time (0.2 ms as 4 decimals) made a repeated row a step
+    within the rounding tolerance; the fit then spread it and the file was refused at row 3."""
+    t, u, x, _ = sine_record()
+    lines = ["t,u,x"] + [f"{fmt % a},{float(b)!r},{float(c)!r}" for a, b, c in zip(t, u, x)]
+    lines.insert(where + 1, lines[where + 1])      # file lines where+2 and where+3 are the same row
+    p = tmp_path / "rep.csv"
+    p.write_text("\n".join(lines) + "\n")
+    refused(p, f"row {where + 3}: non-uniform sampling (step 0 s")
+
+
+def test_a_lost_row_is_named_at_its_line_with_coarse_timestamps(tmp_path):
+    t, u, x, _ = sine_record()
+    lines = ["t,u,x"] + [f"{a:.4f},{float(b)!r},{float(c)!r}" for a, b, c in zip(t, u, x)]
+    del lines[12]                                  # file line 13 (t = 0.0022 s) lost
+    p = tmp_path / "lost.csv"
+    p.write_text("\n".join(lines) + "\n")
+    refused(p, "row 13: non-uniform sampling (step 0.0004 s")
+
+
+def test_a_non_utf8_byte_is_named_with_its_line(tmp_path):
+    """Issue 25: one Latin-1 byte in a comment refused the file without saying where."""
+    t, u, x, _ = sine_record()
+    p = write(tmp_path / "latin.csv", {"t": t, "u": u, "x": x}, comments=["stage A", "operator: J. M\xfcller"])
+    p.write_bytes(p.read_bytes().replace("M\xfcller".encode(), b"M\xfcller"))
+    refused(p, "row 2: byte 0xfc at column 17 is not UTF-8")
+    g = tmp_path / "latin.csv.gz"
+    g.write_bytes(gzip.compress(p.read_bytes()))
+    refused(g, "row 2: byte 0xfc at column 17 is not UTF-8")
+
+
+@pytest.mark.parametrize("header, dup", [("t,u,x,x", "x appears twice in the header (cells 3 and 4)"),
+                                         ("t [s],u [V],x [m],u (V)", "u appears twice in the header (cells 2 and 4)")])
+def test_repeated_column_names_are_refused(tmp_path, header, dup):
+    """Issue 25: a header t,u,x,x was read with the second x (the current) silently dropped."""
+    t, u, x, i = sine_record()
+    p = write(tmp_path / "dup.csv", {"t": t, "u": u, "x": x, "i": i}, header=header)
+    refused(p, f"row 1: column {dup}")
+
+
+def test_write_csv_uses_the_one_atomic_write(tmp_path, monkeypatch):
+    """Issue 25: io/records.py had its own mkstemp + replace beside io/atomic.py."""
+    from piezorun.io import atomic
+    from piezorun.io.records import write_csv
+
+    seen = []
+    monkeypatch.setattr(atomic, "AFTER_WRITE", [seen.append])
+    write_csv(tmp_path / "r.csv", {"t": np.arange(3.0), "u": np.ones(3), "x": np.zeros(3)})
+    assert seen == [tmp_path / "r.csv"]

@@ -375,10 +375,11 @@ def test_mcap_file_holds_what_mcaps_own_writer_holds(tmp_path):
     slow = tmp_path / "slow.mcap"
     with open(slow, "wb") as fh:
         ref = Writer(fh, compression=CompressionType.ZSTD)
-        ref.start(profile="", library="piezorun")
+        ref.start(profile=mw.PROFILE, library="piezorun")
         sid = ref.register_schema(name=mw.SCHEMA_NAME, encoding="protobuf",
                                   data=mw.file_descriptor_set().SerializeToString())
-        cid = ref.register_channel(topic=mw.TOPIC, message_encoding="protobuf", schema_id=sid)
+        cid = ref.register_channel(topic=mw.TOPIC, message_encoding="protobuf", schema_id=sid,
+                                   metadata=mw.channel_metadata())
         for name, record in meta.items():
             ref.add_metadata(name, record)
         ns = sig.time_ns(t) + 1_700_000_000 * 10**9
@@ -552,3 +553,77 @@ def test_config_log_start_sets_the_mcap_log_time(tmp_path):
     with open(tmp_path / "ff.mcap", "rb") as f:
         first = next(iter(make_reader(f).iter_messages()))[2]
     assert first.log_time == 1765000000000000000
+
+
+def test_inspect_of_a_partial_rrd_prints_no_raw_sdk_warning(tmp_path, monkeypatch, capfd):
+    """Issue 25: `inspect` of a killed run's .rrd.partial printed the SDK's RerunWarning ('RRD file has no
+    footer/manifest ... legacy format'); the incompleteness is the inspect note's to say."""
+    import rerun.chunk as rchunk
+
+    from piezorun.io import inspect as insp
+
+    class Reader:
+        def __init__(self, path):
+            warnings.warn("RRD file has no footer/manifest: legacy format", UserWarning, stacklevel=2)
+
+        def stream(self):
+            return self
+
+        def to_chunks(self):
+            return iter(())
+
+    monkeypatch.setattr(rchunk, "RrdReader", Reader)
+    p = tmp_path / "ff.rrd.123.partial"
+    p.write_bytes(b"")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        info = insp.inspect(p)
+    assert not info.complete and "a .partial file" in info.notes[0]
+    assert "footer" not in capfd.readouterr().err
+
+
+def test_inspect_says_what_the_manifest_says_of_the_file(tmp_path, monkeypatch):
+    """Issue 25: README promised it; inspect printed nothing of the manifest when all was well."""
+    import rerun.chunk as rchunk
+
+    from piezorun.io import inspect as insp
+    from piezorun.io.outdir import MANIFEST, Manifest
+
+    class Reader:
+        def __init__(self, path):
+            pass
+
+        def stream(self):
+            return self
+
+        def to_chunks(self):
+            return iter(())
+
+    monkeypatch.setattr(rchunk, "RrdReader", Reader)
+    p = tmp_path / "ff.rrd"
+    p.write_bytes(b"12345")
+    m = Manifest(config_hash="abcd" * 4, config_name="ci_short", status="complete", files={"ff.rrd": {"bytes": 5}})
+    (tmp_path / MANIFEST).write_text(m.to_json())
+    notes = insp.inspect(p).notes
+    assert f"{MANIFEST}: ff.rrd listed, 5 bytes (matching the file); run complete, config ci_short (abcdabcdabcdabcd)" in notes
+
+
+def test_mcap_channel_carries_units_and_descriptions_and_a_profile(tmp_path):
+    """Issue 25: the channel metadata was empty (units only in a file-level record), the header profile ''."""
+    from mcap.reader import make_reader
+
+    from piezorun.io import mcap_writer as mw
+
+    p = tmp_path / "m.mcap"
+    w = mw.McapWriter(p, metadata={"units": {}})
+    w.write(np.arange(3) * 2e-5, np.zeros((3, len(sig.SPECS))))
+    w.close()
+    with open(p, "rb") as fh:
+        r = make_reader(fh, validate_crcs=True)
+        header = r.get_header()
+        (channel,) = r.get_summary().channels.values()
+    assert header.profile == "piezorun"
+    for spec in sig.SPECS:
+        assert channel.metadata[f"unit.{spec.name}"] == spec.unit
+        assert channel.metadata[f"description.{spec.name}"].startswith(f"{spec.name} [{spec.unit}]: ")
+    assert channel.metadata["unit.t"] == "s"

@@ -27,6 +27,21 @@ def with_seed(cfg: configmod.Config, seed: int | None, source: Path) -> configmo
         fail(str(exc))
 
 
+def design_failure(source: Path, exc: BaseException) -> str:
+    """The one line of a design that failed on a valid config: a :class:`~piezorun.config.DesignError`
+    names its key; a numerical failure elsewhere (a filter or an exponential of absurd values) names
+    what failed and that a value is far outside its physical range."""
+    if isinstance(exc, configmod.DesignError):
+        return f"{source}: {exc}"
+    msg = (str(exc).strip().splitlines() or [""])[0]
+    return (f"{source}: the run's designs failed on this config ({type(exc).__name__}: {msg}): a value far "
+            "outside its physical range? (`piezorun check` lists the resolved parameters)")
+
+
+# what a design (Riccati, filter discretisation, exponentials) raises on a config no stage has
+DESIGN_FAILURES = (configmod.DesignError, ArithmeticError, ValueError)
+
+
 def out_folder(cfg: configmod.Config, out: Path | None) -> Path:
     """--out, else results/<config name>/; checked writable before anything runs."""
     return writable_dir(out if out is not None else Path("results") / safe_name(cfg.name, "config name"))
@@ -55,8 +70,8 @@ def run(
                                      "--plant-effect or a [plant_effect]: the truth plant carries the diagnosed effects)")
     ] = None,
     strict: Annotated[
-        bool, typer.Option(help="exit 1 if a Table 4 claim FAILs (checked when all four scenarios run); "
-                           "--no-strict reports FAIL and exits 0")
+        bool, typer.Option(help="exit 1 if a scenario diverges or a Table 4 claim FAILs (checked when all four "
+                           "scenarios run); --no-strict reports them and exits 0")
     ] = True,
 ) -> None:
     """Run the Table 4 scenarios of CONFIG and write summary tables.
@@ -79,41 +94,63 @@ def run(
     if plant_effect or cfg.truth_effects or diagnosis is not None:
         loaded(".experiments.plant_effect", *recorder)
         names = list(dict.fromkeys(e.value for e in plant_effect)) if plant_effect else [e.name for e in cfg.truth_effects]
-        _run_plant_effect(cfg, chosen, out_dir, names, diagnosis, record, record_every)
+        _run_plant_effect(cfg, chosen, out_dir, names, diagnosis, record, record_every, config)
         return
     loaded(".experiments.table4", ".io.figures", *recorder)
-    _run_table4(cfg, chosen, out_dir, study and not scenario, record, record_every, strict)
+    _run_table4(cfg, chosen, out_dir, study and not scenario, record, record_every, strict, config)
 
 
-def _run_table4(cfg, chosen, out_dir: Path, do_study: bool, record: bool, record_every: int, strict: bool) -> None:
+def interrupted_files(out_dir: Path) -> list[str]:
+    """The ``*.interrupted.*`` files an interrupted run left in ``out_dir`` (paths as printed)."""
+    return sorted(str(p) for p in out_dir.glob("*.interrupted.*")) if out_dir.is_dir() else []
+
+
+def _run_table4(cfg, chosen, out_dir: Path, do_study: bool, record: bool, record_every: int, strict: bool,
+                source: Path) -> None:
     from ..experiments.table4 import run_table4
     from ..io import RecordingWriteError
 
-    with Progress("run", len(chosen) + (4 if do_study else 0)) as bar:
+    steps = [f"simulating {s.name}" for s in chosen] + [f"section 9 study, run {k + 1} of 4" for k in range(4 if do_study else 0)]
+    with Progress("run", len(steps)) as bar:
+        bar.phase(f"compiling the kernels (cached after the first run) and {steps[0]}" if steps else "starting")
+
         def step(name, res):
             bar.step(f"{name}: {res.status}")
             if res.status != "ok":
                 bar.warn(res.message)
+            bar.phase(steps[bar.done] if bar.done < len(steps) else "writing tables, figures and the manifest")
 
         try:
             result = run_table4(cfg, out_dir, chosen, do_study, step, record=record, record_every=record_every)
         except KeyboardInterrupt:
             bar.stop()
-            typer.echo(f"interrupted: recordings so far kept as {out_dir}/<scenario>.interrupted.*; "
-                       "no summary table written", err=True)
+            kept = interrupted_files(out_dir)
+            typer.echo("interrupted: " + (f"recordings so far kept as {', '.join(kept)}" if kept else
+                                          "no partial recording left") + "; no summary table written", err=True)
             raise typer.Exit(130)
+        except DESIGN_FAILURES as exc:
+            bar.stop()
+            fail(design_failure(source, exc))
         except RecordingWriteError as exc:
             bar.stop()
-            typer.echo(f"error: {exc}; kept as {out_dir}/<scenario>.interrupted.*; no summary table written",
-                       err=True)
+            kept = interrupted_files(out_dir)
+            typer.echo(f"error: {exc}; " + (f"kept {', '.join(kept)}; " if kept else "")
+                       + "no summary table written", err=True)
             raise typer.Exit(1)
+    width = max((len(r.scenario.name) for r in result.results), default=8)
     for r in result.results:
-        rms = f"{r.rms * 1e9:.4g} nm" if r.status == "ok" else r.status
-        typer.echo(f"  {r.scenario.name:8s} RMS {rms}")
+        rms = (f"{r.rms * 1e9:.4g} nm" + ("" if r.status == "ok" else f" ({r.status})")
+               if r.status in ("ok", "saturated") else r.status)
+        typer.echo(f"  {r.scenario.name:{width}s} RMS {rms}")   # aligned on the longest name (ff_hc_preview)
     for name, ok, detail in result.checks:
         typer.echo(f"  {'PASS' if ok else 'FAIL'}  {name}: {detail}")
     typer.echo(f"wrote {out_dir / 'summary.csv'} and summary.md" + (" and parameter_error.*" if do_study else ""))
     failed = [name for name, ok, _ in result.checks if not ok]
+    bad = [f"{r.scenario.name} {r.status}" for r in result.results if r.status != "ok"]
+    if bad and strict:
+        typer.echo(f"FAIL: {len(bad)} of {len(result.results)} scenarios saturated or diverged "
+                   f"({', '.join(bad)}); exit 1 (--no-strict to exit 0)", err=True)
+        raise typer.Exit(1)
     if failed and strict:
         typer.echo(f"FAIL: {len(failed)} of {len(result.checks)} Table 4 claims; exit 1 "
                    "(--no-strict to exit 0)", err=True)
@@ -121,7 +158,7 @@ def _run_table4(cfg, chosen, out_dir: Path, do_study: bool, record: bool, record
 
 
 def _run_plant_effect(cfg, chosen, out_dir: Path, names: list[str], diagnosis: Path | None, record: bool,
-                      record_every: int) -> None:
+                      record_every: int, source_path: Path) -> None:
     from ..experiments import plant_effect as pe
 
     if not names:   # --diagnosis alone: the truth plant carries the diagnosed effects
@@ -140,10 +177,13 @@ def _run_plant_effect(cfg, chosen, out_dir: Path, names: list[str], diagnosis: P
         source = f"the diagnosis {diagnosis}"
     n_runs = len(chosen) * (1 + 2 * (len(effects) + 1 if len(effects) > 1 else 1))
     with Progress("run", n_runs) as bar:
+        bar.phase("compiling the kernels (cached after the first run) and simulating")
+
         def step(label, res):
             bar.step(f"{label}: {res.status}")
             if res.status != "ok":
                 bar.warn(res.message)
+            bar.phase("simulating" if bar.done < bar.total else "writing the plant-effect table")
 
         try:
             run = pe.run_plant_effect(cfg, effects, out_dir, model, source, chosen, step, record, record_every)
@@ -151,15 +191,20 @@ def _run_plant_effect(cfg, chosen, out_dir: Path, names: list[str], diagnosis: P
             bar.stop()
             typer.echo("interrupted: no plant-effect table written", err=True)
             raise typer.Exit(130)
+        except DESIGN_FAILURES as exc:
+            bar.stop()
+            fail(design_failure(source_path, exc))
     typer.echo(f"plant effect: {pe.describe(effects)}")
     typer.echo(f"augmented model from {source}")
-    fmt = lambda r: f"{r.rms * 1e9:.4g}" if r.status == "ok" else r.status  # noqa: E731
+    fmt = lambda r: (f"{r.rms * 1e9:.4g}" + ("" if r.status == "ok" else f" ({r.status})")  # noqa: E731
+                     if r.status in ("ok", "saturated") else r.status)
+    width = max((len(b.scenario.name) for b in run.base), default=8)
     for v in run.variants:
         head = f"  [{v.label}]" if len(run.variants) > 1 else ""
         if head:
             typer.echo(head)
         for b0, b, a in zip(run.base, v.before, v.after):
-            typer.echo(f"  {b.scenario.name:8s} RMS [nm]  no effect {fmt(b0)}  nominal {fmt(b)}  augmented {fmt(a)}")
+            typer.echo(f"  {b.scenario.name:{width}s} RMS [nm]  no effect {fmt(b0)}  nominal {fmt(b)}  augmented {fmt(a)}")
     typer.echo(f"wrote {out_dir / f'plant_effect_{pe.label(effects)}.csv'} and .md")
 
 

@@ -17,7 +17,7 @@ app = typer.Typer()
 @app.command()
 def simulate(
     config: Annotated[Path, typer.Argument(metavar="CONFIG", help="config with a [measurement] section")],
-    csv: Annotated[Optional[Path], typer.Option(help="measured-run CSV to write (.csv or .csv.gz)")] = None,
+    csv: Annotated[Optional[Path], typer.Option(help="measured-run CSV to write (.csv or .csv.gz)  [required]")] = None,
     seed: Annotated[Optional[int], typer.Option(help="noise and excitation seed, instead of the config's seed")] = None,
     out: Annotated[Optional[Path], typer.Option(hidden=True, help="old name of --csv")] = None,
 ) -> None:
@@ -43,6 +43,7 @@ def simulate(
             cols, _ = simulate_run(cfg, progress=lambda done, total, what: bar.update(done, total, what))
         except ConfigError as exc:   # the measured run's recording DAQ derived from the config
             fail(str(exc))
+        bar.phase(f"writing {csv}")
         write_csv(csv, cols, comment=f"piezorun simulate {config.name}: t [s], u [V], x [m]" +
                   (", i [A]" if "i" in cols else ""))
     typer.echo(f"wrote {csv}: {len(cols['t'])} samples at {cfg.measurement.sample_rate_hz:g} Hz")

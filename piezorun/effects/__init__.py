@@ -113,6 +113,13 @@ def checks(e, **ctx) -> list[tuple[str, str]]:
     return f(e, **ctx) if f is not None else []
 
 
+def frequencies(e) -> list[tuple[str, float, str]]:
+    """(key, value [Hz], kind) of each frequency field ``e`` uses, for config's one Nyquist rule: kind
+    "board" (the controller realises or samples it) or "grid" (an analog frequency of the truth plant)."""
+    f = getattr(get(e.name).module, "frequencies", None)
+    return f(e) if f is not None else []
+
+
 def closed_loop(e, controller_per_record: float):
     """A measured run's effect as the closed loop runs it (e.g. a delay in controller samples)."""
     f = getattr(e, "closed_loop", None)
@@ -163,5 +170,5 @@ def augmented_from_json(d: dict) -> tuple[list[str], dict, float]:
 
 
 __all__ = ["augmented_from_json", "REGISTRY", "EffectSpec", "EffectConfig", "MeasurementEffectConfig", "NoEffect", "TruthPart", "BoardPart",
-           "BoardContext", "names", "get", "parse", "ordered", "truth_parts", "board_parts", "checks", "typical",
+           "BoardContext", "names", "get", "parse", "ordered", "truth_parts", "board_parts", "checks", "frequencies", "typical",
            "describe", "compensator_text", "result_types", "random_params", "params_from_result", "SIDES"]

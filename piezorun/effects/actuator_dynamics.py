@@ -58,6 +58,11 @@ def truth(p: Params, *, stage, gain: float, h: float) -> TruthPart:
                      delay=p.actuator_delay)
 
 
+def frequencies(p: Params) -> list[tuple[str, float, str]]:
+    """The amplifier's bandwidth is an analog frequency of the truth plant (0 = ideal, not checked)."""
+    return [("actuator_bandwidth_hz", p.actuator_bandwidth_hz, "grid")]
+
+
 def check(p: Params, *, computation_delay: int | None, **_) -> list[tuple[str, str]]:
     """The board's delay line (closed loop only: computation_delay None for a recording)."""
     if computation_delay is not None and computation_delay + p.actuator_delay > MAX_LOOP_DELAY:

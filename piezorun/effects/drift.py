@@ -63,6 +63,11 @@ def compensator(p: Params, ctx: BoardContext) -> BoardPart:
     return BoardPart(DE=ctx.ec.pack_drift(p.drift_bandwidth_hz, lead))
 
 
+def frequencies(p: Params) -> list[tuple[str, float, str]]:
+    """The drift estimator's bandwidth, realised by the board."""
+    return [("drift_bandwidth_hz", p.drift_bandwidth_hz, "board")]
+
+
 def from_result(r: Drift, *, static_gain: float, rate_hz: float) -> dict:
     """The estimator needs no parameter from the fit."""
     return {}

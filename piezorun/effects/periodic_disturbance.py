@@ -69,6 +69,13 @@ def compensator(p: Params, ctx: BoardContext) -> BoardPart:
     return BoardPart(DE=ctx.ec.pack_pickup(p.pickup_hz, p.pickup_harmonics, p.pickup_bandwidth_hz, ctx.T, lead))
 
 
+def frequencies(p: Params) -> list[tuple[str, float, str]]:
+    """The pickup and the estimator's bandwidth and highest harmonic (pickup_hz x pickup_harmonics),
+    all realised by the board."""
+    return [("pickup_hz", p.pickup_hz, "board"), ("pickup_bandwidth_hz", p.pickup_bandwidth_hz, "board"),
+            ("pickup_harmonics", p.pickup_hz * p.pickup_harmonics, "board")]
+
+
 def from_result(r: PeriodicDisturbance, *, static_gain: float, rate_hz: float) -> dict:
     """The estimator's frequency is the fitted one."""
     return {"pickup_hz": r.pickup_hz}

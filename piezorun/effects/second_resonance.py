@@ -51,10 +51,9 @@ def truth(p: Params, *, stage, gain: float, h: float) -> TruthPart:
     return TruthPart(mode2=foh(A2, B2, h))
 
 
-def check(p: Params, *, nyquist_hz: float, **_) -> list[tuple[str, str]]:
-    if not p.resonance_hz < nyquist_hz:
-        return [("resonance_hz", f"{p.resonance_hz:g} Hz must be below Nyquist (daq.sample_rate_hz / 2 = {nyquist_hz:g} Hz)")]
-    return []
+def frequencies(p: Params) -> list[tuple[str, float, str]]:
+    """The mode is sampled by the board (its notch) and resolved by the record: below Nyquist."""
+    return [("resonance_hz", p.resonance_hz, "board")]
 
 
 def compensator(p: Params, ctx: BoardContext) -> BoardPart:

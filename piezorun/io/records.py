@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import gzip
 import io
-import os
-import tempfile
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -217,7 +215,7 @@ def read_csv_columns(path: str | Path) -> RecordColumns:
     try:
         head = pd.read_csv(path, nrows=5, dtype=str, **common)
     except UnicodeDecodeError:
-        raise _err(path, "not a text (CSV) file (not UTF-8)") from None
+        raise _not_utf8(path, gz) from None
     except (OSError, EOFError, zlib.error) as exc:
         raise _err(path, f"corrupt gzip data ({exc})") from None
     except pd.errors.EmptyDataError:
@@ -251,7 +249,7 @@ def read_csv_columns(path: str | Path) -> RecordColumns:
                 cols[c].append(_numeric(path, chunk[names[c]], c, n, lines))
             n += len(chunk)
     except UnicodeDecodeError:
-        raise _err(path, "not a text (CSV) file (not UTF-8)") from None
+        raise _not_utf8(path, gz) from None
     except (OSError, EOFError, zlib.error) as exc:
         raise _err(path, f"corrupt gzip data ({exc})") from None
     except pd.errors.ParserError as exc:
@@ -283,6 +281,24 @@ def _refuse_duplicates(path: Path, gz: bool, common: dict) -> None:
                 raise _err(path, f"row {_header_line(path, gz)}: column {c} appears twice in the header "
                                  f"(cells {seen[c]} and {k}): which one is the record is ambiguous")
             seen[c] = k
+
+
+def _bad_utf8_line(path: Path, gz: bool) -> str:
+    """'row N: byte 0xNN at column C is not UTF-8' for the first line that does not decode ('' if all do)."""
+    opener = gzip.open if gz else open
+    with opener(path, "rb") as fh:
+        for lineno, raw in enumerate(fh, start=1):
+            try:
+                raw.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                return f"row {lineno}: byte 0x{raw[exc.start]:02x} at column {exc.start + 1} is not UTF-8"
+    return ""
+
+
+def _not_utf8(path: Path, gz: bool) -> RecordFileError:
+    where = _bad_utf8_line(path, gz)
+    return _err(path, f"{where}: not a text (CSV) file (UTF-8, comments too)" if where
+                else "not a text (CSV) file (not UTF-8)")
 
 
 def _header_line(path: Path, gz: bool) -> int:
@@ -606,14 +622,6 @@ def write_csv(path: str | Path, cols: dict[str, np.ndarray], comment: str = "") 
     if path.name.endswith(".gz"):
         data = gzip.compress(data, mtime=0)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)     # mkstemp's 0600 would make the record private to its writer
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    from .atomic import write_bytes
+
+    write_bytes(path, data)   # the one atomic write (io/atomic.py): mode 0666 minus the umask
