@@ -220,7 +220,8 @@ def test_cancelling_second_mode_on_a_slow_drive_is_refused(tmp_path):
     f_hi = dgn.F_MAX_FS / run.T
     nl = np.r_[nominal.nl, np.log([f_hi, 0.094])]
     _, lo, hi = dgn._bounds_nominal(pb)
-    fake = pb.fit("second_resonance", nl, np.r_[lo, np.log([1e3, 1e-3])], np.r_[hi, np.log([f_hi, 0.5])], max_nfev=0)
+    fake = pb.fit((dgn.by_name("second_resonance"),), nl, np.r_[lo, np.log([1e3, 1e-3])], np.r_[hi, np.log([f_hi, 0.5])],
+                  max_nfev=0)
     p1 = nominal.coef["b0bar*c"]
     a0bar = nominal.params["a0bar"]
     fake.coef.update({"b0bar*c": 170 * p1, "mode2_u": -169 * p1 / a0bar})

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from piezorun.analysis.diagnose import Problem, diagnose
+from piezorun.analysis.diagnose import Problem, by_name, diagnose
 from piezorun.analysis.frequency_response import first_look
 from piezorun.analysis.measured import MeasuredRun, read_run, write_csv
 from piezorun.analysis.validation import settle_samples
@@ -81,14 +81,15 @@ def test_drift_knots_are_a_drive_period_apart_on_a_short_record():
     x = 2e-8 * u
     run = MeasuredRun(Path("short.csv"), t, u, x, None, sample_time=1 / fs)
     pb = Problem([run], look=first_look(u, x, fs), quasi_static=True)
-    spacing = (t[-1] - t[0]) / pb.drift_degrees[0]
+    degrees = pb.data(by_name("drift"))["degrees"]
+    spacing = (t[-1] - t[0]) / degrees[0]
     # a 2 s record of a 2 Hz drive: at most four straight pieces (was: at least four whatever the
     # record), each at least one drive period long
-    assert pb.drift_degrees[0] <= 4 and spacing >= 0.5 * (1 - 1e-3)
+    assert degrees[0] <= 4 and spacing >= 0.5 * (1 - 1e-3)
     t1 = t[: int(0.9 * fs)]
     run = MeasuredRun(Path("shorter.csv"), t1, u[:len(t1)], x[:len(t1)], None, sample_time=1 / fs)
     pb = Problem([run], look=first_look(run.u, run.x, fs), quasi_static=True)
-    assert pb.drift_degrees[0] <= 2
+    assert pb.data(by_name("drift"))["degrees"][0] <= 2
 
 
 def test_drift_is_named_when_the_nominal_fit_bent_the_hysteresis_rate(tmp_path):

@@ -26,8 +26,12 @@ def record():
 def _nl(pb, effect):
     a = math.log(pb.a_scale)
     nl = [a, math.log(1500.0), math.log(0.03)]
-    return np.array(nl + {"creep": [math.log(0.05), math.log(2.0)], "second_resonance": [math.log(3200.0),
-                          math.log(0.02)], "periodic_disturbance": [50.0]}.get(effect, []))
+    return np.array(nl + {"second_resonance": [math.log(3200.0), math.log(0.02)],
+                          "periodic_disturbance": [50.0]}.get(effect, []))
+
+
+def _spec(effect):
+    return () if effect == "nominal" else (dgn.by_name(effect),)
 
 
 def test_one_segment_subset_is_the_whole_record(record):
@@ -38,10 +42,11 @@ def test_one_segment_subset_is_the_whole_record(record):
     sub = dgn.Subset(record, np.array([0]), np.array([n]), np.array([0]), plain.blocks[0])
     pb = dgn.Problem([sub.run()], subsets=[sub])
     assert np.array_equal(pb.ident, plain.ident) and np.array_equal(pb.valid, plain.valid)
-    assert pb.drift_degrees == plain.drift_degrees
+    drift = dgn.by_name("drift")
+    assert pb.data(drift)["degrees"] == plain.data(drift)["degrees"]
     for effect in EFFECTS:
-        X0, S0, n0 = plain.columns(effect, _nl(plain, effect), {})
-        X1, S1, n1 = pb.columns(effect, _nl(pb, effect), {})
+        X0, S0, n0 = plain.columns(_spec(effect), _nl(plain, effect), {})
+        X1, S1, n1 = pb.columns(_spec(effect), _nl(pb, effect), {})
         assert n0 == n1
         np.testing.assert_allclose(X1, X0, rtol=1e-12, atol=1e-12 * np.abs(X0).max())
         if S0 is not None:
@@ -52,15 +57,15 @@ def test_one_segment_subset_is_the_whole_record(record):
 def test_whole_record_in_chunks_matches_the_model(record, monkeypatch, effect):
     """The chunked evaluation (warm-ups; the hysteretic charge, the creep's and the amplifier's
     states carried from chunk to chunk) reproduces the model of the record fitted whole."""
-    monkeypatch.setattr(dgn, "EVAL_CHUNK", 15000)
+    monkeypatch.setattr(dgn.long, "EVAL_CHUNK", 15000)
     plain = dgn.Problem([record])
     n = len(record.u)
     sub = dgn.Subset(record, np.array([0]), np.array([n]), np.array([0]), plain.blocks[0])
     pb = dgn.Problem([sub.run()], subsets=[sub])
     nl, extra = _nl(pb, effect), {}
     if effect == "actuator_dynamics":
-        nl, extra = np.r_[nl, math.log(1e-4)], {"delay": 1}
-    f = pb.fit(effect, nl, nl - 1.0, nl + 1.0, extra=extra, max_nfev=0)
+        nl, extra = np.r_[nl, math.log(1e-4)], {"actuator_dynamics": {"delay": 1}}
+    f = pb.fit(_spec(effect), nl, nl - 1.0, nl + 1.0, extra=extra, max_nfev=0)
     (rss, nv), = dgn.whole_record(pb, f)[0]
     model = dgn.whole_record(pb, f, keep=True)[1][0]
     assert nv == int(pb.valid.sum())
@@ -73,7 +78,7 @@ def test_short_records_are_fitted_whole(record, monkeypatch):
     """At or below LONG_SAMPLES a record is fitted whole, as before (no subset is taken)."""
     def refuse(*a, **k):
         raise AssertionError("a short record must not be split")
-    monkeypatch.setattr(dgn, "long_subset", refuse)
+    monkeypatch.setattr(dgn.long, "long_subset", refuse)
     res = dgn.diagnose(record)
     pb = res.fits["problem"]
     assert pb.subsets == [None] and "record" not in res.fits and "fit_subset" not in res.segments
@@ -86,7 +91,7 @@ import json, resource, sys, time
 sys.path.insert(0, {root!r})
 from piezorun.analysis import diagnose as dgn
 from tests.synthetic_stages import long_record
-dgn.FIT_SAMPLES, dgn.SEGMENTS = 1 << 15, 4      # a small fit: the test is about the whole-record part
+dgn.long.FIT_SAMPLES, dgn.long.SEGMENTS = 1 << 15, 4      # a small fit: the test is about the whole-record part
 run = long_record({seconds})
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 t0 = time.perf_counter()

@@ -121,10 +121,12 @@ EFFECT_TYPES: dict[str, type] = {c.name: c for c in (Creep, SecondResonance, Act
 
 @dataclass(frozen=True, kw_only=True)
 class AugmentedModel:
-    """The stage model plus the effect found (None for ``none`` / ``unexplained``)."""
+    """The stage model plus the effects found, in the order chosen (``effect``: the first, None for
+    ``none`` / ``unexplained``, for readers of one effect)."""
 
     stage: StageModel
     effect: Effect | None = None
+    effects: list = field(default_factory=list)
 
     @property
     def effect_name(self) -> str:
@@ -140,6 +142,19 @@ class Candidate:
     bic_gain: float = _u("-")
     params: dict[str, float] = _u("SI, see the effect type", default_factory=dict)
     rejected: str = ""                     # why the candidate is refused ("" = admissible)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ChosenEffect:
+    """One step of the forward selection: the effect added, its parameters (fitted jointly with the
+    effects of the final model) and the validation residual before / after its step."""
+
+    name: str
+    params: Any = None                       # the effect's typed result (see the effect type)
+    residual_rms_before: float = _u("m")
+    residual_rms_after: float = _u("m")
+    bic_gain: float = _u("-")
+    excess_share: float = _u("-")            # share of the excess power over the noise floor it removed
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -184,6 +199,13 @@ class Diagnosis:
     warnings: list[str] = field(default_factory=list)
     # for ``unexplained``: where the residual lives (residual.describe_residual, strict-JSON data)
     residual_description: dict[str, Any] = field(default_factory=dict)
+    # the forward selection (issue 22): the verdict (none / the chosen names joined by " + " /
+    # unexplained), the chosen effects in order, each round's candidates, fitted values flagged as
+    # outside physics
+    verdict: str = ""
+    effects: list[ChosenEffect] = field(default_factory=list)
+    selection: list[dict[str, Any]] = field(default_factory=list)
+    flags: list[str] = field(default_factory=list)
     # not serialised: the fits for plots and recordings
     fits: Any = field(default=None, compare=False, repr=False)
 
@@ -196,7 +218,9 @@ class Diagnosis:
         d = {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self) if f.name != "fits"}
         d["file"] = self.file
         d["augmented"] = {"effect": self.augmented.effect_name, "stage": _plain(self.augmented.stage),
-                          "params": _plain(self.augmented.effect) if self.augmented.effect else {}}
+                          "params": _plain(self.augmented.effect) if self.augmented.effect else {},
+                          "effects": [{"effect": e.name, "params": _plain(e)} for e in self.augmented.effects]}
+        d["effects"] = [dict(_plain(e), params=_plain(e.params) if e.params is not None else {}) for e in self.effects]
         d["units"] = _units(type(self))
         return d
 
@@ -214,9 +238,13 @@ class Diagnosis:
         stage = StageModel(**aug["stage"])
         eff_t = EFFECT_TYPES.get(aug["effect"])
         effect = eff_t(**aug["params"]) if eff_t is not None else None
+        typed = lambda name, p: EFFECT_TYPES[name](**p) if name in EFFECT_TYPES else None  # noqa: E731
+        more = [typed(e["effect"], e["params"]) for e in aug.get("effects", [])]
+        chosen = [ChosenEffect(**dict(e, params=typed(e["name"], e["params"]))) for e in d.get("effects", [])]
         kw = {f.name: d[f.name] for f in dataclasses.fields(cls)
-              if f.name in d and f.name not in ("nominal", "augmented", "candidates", "records", "fits")}
-        return cls(**kw, nominal=StageModel(**d["nominal"]), augmented=AugmentedModel(stage=stage, effect=effect),
+              if f.name in d and f.name not in ("nominal", "augmented", "candidates", "records", "fits", "effects")}
+        return cls(**kw, nominal=StageModel(**d["nominal"]), effects=chosen,
+                   augmented=AugmentedModel(stage=stage, effect=effect, effects=[e for e in more if e is not None]),
                    candidates=[Candidate(**c) for c in d.get("candidates", [])],
                    records=[RecordResidual(**r) for r in d.get("records", [])])
 
@@ -236,6 +264,10 @@ class Diagnosis:
         # compatibility with the dict the CLI and analysis/report.py read (issue 13 moves them to attributes)
         return self.as_report_dict()[key]
 
+    def selection_lines(self) -> list[str]:
+        """report.md's selection path: each round's candidates, their BIC gain and share of the excess."""
+        return _selection_lines(self.selection)
+
     def report_lines(self) -> list[str]:
         """Lines report.md must print beyond today's: model, bounds, identifiability, refusals, records."""
         out = [f"- model: `{self.model}` ({self.model_reason})"]
@@ -252,11 +284,34 @@ class Diagnosis:
             out.append("- not identified by this record: " + "; ".join(f"{k} ({v})" for k, v in self.not_identified.items()))
         for k, v in self.rejected.items():
             out.append(f"- rejected `{k}`: {v}")
+        for v in self.flags:
+            out.append(f"- flagged: {v}")
+        out += self.selection_lines()
         if len(self.records) > 1:
             out += ["", "| record | samples | residual before [nm] | after [nm] |", "|---|---|---|---|"]
             out += [f"| {r.file} | {r.samples} | {r.residual_rms_before * 1e9:.4g} | {r.residual_rms_after * 1e9:.4g} |"
                     for r in self.records]
         return out
+
+
+def _selection_lines(rounds: list[dict]) -> list[str]:
+    if not rounds:
+        return []
+    out = ["", "### Selection path (each round: every remaining effect fitted jointly with those chosen)", ""]
+    for j, rnd in enumerate(rounds, 1):
+        parent = " + ".join(rnd["parent"]) or "nominal"
+        out.append(f"Round {j}, from `{parent}` ({rnd['parent_residual_rms'] * 1e9:.4g} nm): "
+                   + (f"**added `{rnd['chosen']}`**" if rnd["chosen"] else "stop") + f": {rnd['reason']}.")
+        if rnd["candidates"]:
+            out += ["", "| candidate | residual [nm] | BIC gain | share of the excess | rejected |", "|---|---|---|---|---|"]
+            for c in rnd["candidates"]:
+                res = f"{c['residual_rms'] * 1e9:.4g}" if c["residual_rms"] is not None else "-"
+                g = f"{c['bic_gain']:.1f}" if c["bic_gain"] is not None and math.isfinite(c["bic_gain"]) else "-"
+                sh = (f"{100 * c['excess_share']:.1f} %" if c["excess_share"] is not None
+                      and math.isfinite(c["excess_share"]) else "-")
+                out.append(f"| {c['effect']} | {res} | {g} | {sh} | {c['rejected'][:90] or '-'} |")
+        out.append("")
+    return out
 
 
 def _fmt(v) -> str:
@@ -295,7 +350,7 @@ def _finite(v, path: str, nulls: dict[str, str]):
 
 def _units(cls) -> dict[str, str]:
     out = {}
-    for c in (cls, StageModel, Candidate, RecordResidual, *EFFECT_TYPES.values()):
+    for c in (cls, StageModel, Candidate, RecordResidual, ChosenEffect, *EFFECT_TYPES.values()):
         prefix = "" if c is cls else f"{getattr(c, 'name', c.__name__)}."
         for f in dataclasses.fields(c):
             if "unit" in f.metadata:

@@ -385,15 +385,18 @@ def _description_lines(result: dict) -> list[str]:
 def _decision_rule(result: dict) -> list[str]:
     if "decision_rule" in result:
         return ["", "## Decision rule", "", str(result["decision_rule"])]
-    from . import diagnose as dg
+    from .diagnose import decision as dc
 
-    k = [getattr(dg, n, None) for n in ("BIC_MIN_GAIN", "NOISE_FACTOR_OK", "MIN_REDUCTION", "NOISE_FACTOR_NONE")]
-    if None in k:
-        return []
     return ["", "## Decision rule", "",
-            f"An effect is named when its validation BIC gain is at least {k[0]:g} and its residual is within "
-            f"{k[1]:g} x the noise floor or at least {k[2]:g} x smaller than the nominal one; `none` when no effect "
-            f"is significant and the nominal residual is within {k[3]:g} x the noise floor; `unexplained` otherwise."]
+            f"Forward selection from the nominal fit: each round fits every admissible remaining effect jointly with "
+            f"those chosen and adds the one with the largest validation BIC gain (N ln(RSS/N) + k ln N), if that gain "
+            f"is at least {dc.BIC_MIN_GAIN:g} and it removes at least {100 * dc.MIN_EXCESS_SHARE:.0f} % of the excess "
+            f"residual power over the noise floor; it stops when the residual is within {dc.NOISE_FACTOR_NONE:g} x the "
+            f"noise floor, after {dc.MAX_EFFECTS} effects, or when two candidates meet the rule within "
+            f"{dc.BIC_MIN_GAIN:g} of each other (a specific effect is preferred to the creep bank). `none` when nothing "
+            f"is named and the nominal residual is within {dc.NOISE_FACTOR_NONE:g} x the noise floor; a static function "
+            f"of x is the answer (`unexplained`) only when nothing is named and it removes at least "
+            f"{100 * dc.STATIC_MIN_SHARE:.0f} % of the excess; `unexplained` otherwise."]
 
 
 def decimation_lines(n: int, record: bool, full_rate: bool) -> list[str]:

@@ -182,8 +182,37 @@ def _bands(f: np.ndarray, mask: np.ndarray) -> list[tuple[int, int]]:
     return out
 
 
+def periodic_share(r: np.ndarray, u: np.ndarray, period: int | None = None) -> dict:
+    """How much of r repeats with the period of u [samples] (found from u as in analysis/noise.py when
+    not given): the share of r's variance in its mean period, less what noise leaves in a mean of M
+    periods. A lead-in that does not repeat (a ramp, a step before the periodic drive) is skipped: the
+    period is looked for in the record from 0, 1/8, 1/4 and 1/2 of its length on."""
+    from .noise import input_period
+
+    n = len(r)
+    out: dict = {"period_samples": None, "periods": 0, "share": None, "start": 0}
+    P, s0 = period, 0
+    if P is None:
+        for frac in (0.0, 0.125, 0.25, 0.5):
+            s0 = int(frac * n)
+            P = input_period(u[s0:])
+            if P is not None:
+                break
+    if P is None or (n - s0) // P < 2:
+        return out
+    M = (n - s0) // P
+    R = np.asarray(r[s0:s0 + M * P], dtype=np.float64).reshape(M, P)
+    mean = R.mean(axis=0)
+    between = float(np.sum((R - mean) ** 2) / ((M - 1) * P))
+    total = float(np.var(R))
+    share = (float(np.var(mean)) - between / M) / total if total > 0 else 0.0
+    return {"period_samples": int(P), "periods": int(M), "share": float(min(1.0, max(0.0, share))), "start": s0,
+            "variance": total, "samples": M * P}
+
+
 def describe_residual(r: np.ndarray, u: np.ndarray, t: np.ndarray, fs: float, periods: int | None = None, *,
-                      x: np.ndarray | None = None, alpha: float = 1e-3) -> dict:
+                      x: np.ndarray | None = None, alpha: float = 1e-3,
+                      records: list[tuple[int, int]] | None = None) -> dict:
     """Where the residual r [m] (model - measured) lives, as strict-JSON data (floats, lists, None).
 
     - ``coherent_bands``: frequency bands where r is coherent with u beyond what independent signals
@@ -193,14 +222,13 @@ def describe_residual(r: np.ndarray, u: np.ndarray, t: np.ndarray, fs: float, pe
       given), with p-values for the
       autocorrelation-reduced sample count (Bretherton et al. 1999).
     - ``periodic``: whether r repeats with the drive period (``periods`` [samples], else found from u
-      as in analysis/noise.py): the share of r's variance in its mean period, less what noise leaves
-      in a mean of M periods.
+      as in analysis/noise.py, per record when ``records`` gives their [start, stop) in r, a lead-in
+      skipped: :func:`periodic_share`): the share of r's variance in its mean period, less what noise
+      leaves in a mean of M periods; several records: weighted by each one's variance.
     - ``power_by_octave``: the share of r's power per octave band.
     - ``explained_share``: 1 - sum r^2 / sum (x - mean x)^2, when x [m] is given.
     - ``summary``: one sentence saying the above.
     """
-    from .noise import input_period
-
     r = np.asarray(r, dtype=np.float64)
     n = len(r)
     # 8 segments: twice the frequency resolution of the record checks, the bands are the answer here
@@ -233,16 +261,16 @@ def describe_residual(r: np.ndarray, u: np.ndarray, t: np.ndarray, fs: float, pe
         c, neff, p = correlation_test(v, rd)
         corr[name] = {"r": c, "p": p, "effective_samples": neff}
 
-    P = periods if periods is not None else input_period(u)
     periodic: dict = {"period_s": None, "periods": 0, "share": None}
-    if P is not None and n // P >= 2:
-        M = n // P
-        R = r[: M * P].reshape(M, P)
-        mean = R.mean(axis=0)
-        between = float(np.sum((R - mean) ** 2) / ((M - 1) * P))
-        total = float(np.var(r[: M * P]))
-        share = (float(np.var(mean)) - between / M) / total if total > 0 else 0.0
-        periodic = {"period_s": P / fs, "periods": M, "share": float(min(1.0, max(0.0, share)))}
+    per = [periodic_share(r[a:b], u[a:b], periods) for a, b in (records or [(0, n)])]
+    found = [p for p in per if p["share"] is not None]
+    if found:
+        w = np.array([p["variance"] * p["samples"] for p in found])
+        share = float(np.dot(w, [p["share"] for p in found]) / w.sum()) if w.sum() > 0 else 0.0
+        periodic = {"period_s": found[0]["period_samples"] / fs, "periods": int(sum(p["periods"] for p in found)),
+                    "share": share, "per_record": [{"period_s": p["period_samples"] / fs if p["period_samples"] else None,
+                                                    "periods": p["periods"], "share": p["share"],
+                                                    "from_sample": p["start"]} for p in per]}
 
     octaves = []
     f_lo = sp.f[1]

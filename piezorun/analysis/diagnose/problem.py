@@ -1,0 +1,794 @@
+"""The fit problem of the diagnosis: data, segmentation, design matrices and the least-squares fit of a
+model made of the paper's model (6) + (15) + sensor offset and any list of effects (each an
+:class:`~piezorun.analysis.diagnose.effects.EffectFit`: how it changes the model is its own business:
+an input transform, a charge width, extra linear columns, a sparse block).
+
+The nominal model is fitted by variable projection: the hysteresis rate a, the first resonance f1
+and its damping zeta searched (least squares; a0bar = (2 pi f1)^2, a1 = 2 zeta 2 pi f1), the
+products b0bar c, b0bar b, b0bar q_h0 and the offset solved linearly (analysis/model.py). Several
+records of one unit share every parameter except their offsets and initial hysteretic charge.
+A model is scored by its validation BIC, N ln(RSS/N) + k ln N (k: parameters added to the nominal).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+from scipy.optimize import least_squares
+from scipy.sparse import diags as sparse_diag
+from scipy.sparse import hstack as sparse_hstack
+
+from ... import lti
+from .. import bases
+from ..diagnosis import StageModel
+from ..frequency_response import F_MIN_HZ, QUASI_STATIC_RATIO, FirstLook
+from ..measured import MeasuredRun
+from ..model import Drive, charge_basis, charge_columns, drive_path, mechanics
+from ..validation import choose_block, phase_mismatch
+from .decision import BIC_MIN_GAIN, bic
+
+NM = 1e9
+NOMINAL = "nominal"
+DYNAMIC, QUASI_STATIC = "dynamic", "quasi_static"
+# physical search bounds
+F_MAX_FS = 0.45           # first resonance below this fraction of the sample rate
+ZETA_BOUNDS = (1e-3, 2.0)
+A_DECADES = 2.0           # hysteresis rate a within 10^+-A_DECADES of 1.5 / ptp(u)
+LAG_BOUNDS = (1e-7, 0.05)  # quasi-static: the first mode's low-frequency lag a1 / a0bar [s]
+AT_BOUND_REL = 0.01       # within 1 % of a bound
+IDENTIFIED_REL = 5e-3     # relative standard error above which a parameter is "not identified"
+# degenerate candidates
+CANCEL_MAX = 20.0         # largest column contribution / model norm
+CANCEL_OVER_NOMINAL = 3.0  # ... and this many times the parent fit's own ratio
+OUTSIDE_MIN = 0.05        # share of an effect's term outside the parent model's tangent space
+UNDETERMINED_REL = 1.0    # relative standard error of an effect parameter: not determined
+CACHE_BYTES = 256e6       # long records: bound of the design cache
+
+Spec = tuple   # the effects of a model, in order (EffectFit objects); () is the nominal model
+
+
+@dataclass
+class Fit:
+    """One fitted model: the nominal model plus the effects of ``spec``; ``nl`` holds the nominal
+    search vector, then each effect's in the order of ``spec``."""
+
+    effect: str                  # label: the effect this fit added (NOMINAL for the nominal model)
+    params: dict[str, float]
+    coef: dict[str, float]
+    model: np.ndarray            # model displacement over the whole record(s) [m]
+    rss_val: float
+    rms_val: float
+    n_val: int
+    k_added: int
+    bic: float = 0.0
+    nl: np.ndarray | None = None
+    lo: np.ndarray | None = None
+    hi: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+    jac: np.ndarray | None = None          # d(ident residual [nm]) / d(searched nl), at the optimum
+    searched: slice = field(default_factory=lambda: slice(0))  # which nl entries the last search varied
+    notes: list[str] = field(default_factory=list)
+    spec: Spec = ()
+    rss_fit: float = 0.0         # validation RSS [m^2] and samples on the fit's own samples (a long
+    n_fit: int = 0               # record's rss_val / n_val are rescored on all of them)
+
+    @property
+    def bic_fit(self) -> float:
+        return bic(self.rss_fit, self.n_fit, self.k_added)
+
+    @property
+    def effects(self) -> list[str]:
+        return [e.name for e in self.spec]
+
+
+def _nbytes(v) -> int:
+    """Bytes held by a cached design entry (arrays, or tuples of them)."""
+    if isinstance(v, tuple):
+        return sum(_nbytes(e) for e in v)
+    return int(getattr(v, "nbytes", 0))
+
+
+def _concat_runs(runs: list[MeasuredRun]) -> MeasuredRun:
+    """One record of several, time continued (for plots and recordings of a multi-record diagnosis)."""
+    if len(runs) == 1:
+        return runs[0]
+    ts, t0 = [], 0.0
+    for r in runs:
+        ts.append(r.t - r.t[0] + t0)
+        t0 = ts[-1][-1] + r.T
+    i = np.concatenate([r.i for r in runs]) if all(r.i is not None for r in runs) else None
+    return MeasuredRun(Path(" + ".join(str(r.path) for r in runs)), np.concatenate(ts),
+                       np.concatenate([r.u for r in runs]), np.concatenate([r.x for r in runs]), i,
+                       [w for r in runs for w in r.warnings])
+
+
+@dataclass
+class Subset:
+    """The samples of a long record the fit sees: segments [starts[j], stops[j]) of ``source``; the
+    first ``warmup[j]`` samples of each are seen by neither set (the mechanics start there at rest),
+    the identification / validation blocks of ``block`` samples are those of the whole record."""
+
+    source: MeasuredRun
+    starts: np.ndarray
+    stops: np.ndarray
+    warmup: np.ndarray
+    block: int
+
+    def index(self) -> np.ndarray:
+        """Indices into the source of the subset's samples."""
+        return np.concatenate([np.arange(a, b) for a, b in zip(self.starts, self.stops)])
+
+    def run(self) -> MeasuredRun:
+        """The subset as a record: its samples (copied) with their times in the whole record."""
+        s, k = self.source, self.index()
+        t = s.t[0] + s.T * k.astype(np.float64)
+        return MeasuredRun(s.path, t, s.u[k], s.x[k], None if s.i is None else s.i[k], list(s.warnings),
+                           sample_time=s.T, t_origin=s.t_origin, t_resolution=s.t_resolution)
+
+    def used(self) -> np.ndarray:
+        """Per subset sample: not in a warm-up."""
+        return np.concatenate([np.arange(b - a) >= w for a, b, w in zip(self.starts, self.stops, self.warmup)])
+
+
+class Problem:
+    """The data, the segmentation and the design matrices of every candidate model (one or more records).
+
+    ``subsets`` (one per record, or None for a record used whole): a record given as the samples of
+    a :class:`Subset` (``runs[k]`` is then ``subsets[k].run()``). Its recursions run over the
+    concatenated segments (the jumps between them die out in the warm-ups), each segment after the
+    first gets its own initial hysteretic charge (the h0 column from its start: exact for fixed a),
+    the offset, drift and pickup are the record's, and the creep's low-pass runs over the whole
+    source record."""
+
+    def __init__(self, runs, *, fine: int = 4, block: float | None = None, look: FirstLook | None = None,
+                 quasi_static: bool = False, settle: list[int] | None = None,
+                 subsets: list[Subset | None] | None = None, cache_bytes: float = math.inf):
+        self.runs: list[MeasuredRun] = list(runs) if isinstance(runs, (list, tuple)) else [runs]
+        self.subsets: list[Subset | None] = list(subsets) if subsets is not None else [None] * len(self.runs)
+        self.cache_bytes = cache_bytes
+        self.lowpass_state: dict = {}
+        self.run = _concat_runs(self.runs)
+        self.fine = fine
+        self.T = self.runs[0].T
+        self.quasi_static = quasi_static
+        self.look = look
+        lens = [len(r.t) for r in self.runs]
+        self.offsets = np.r_[0, np.cumsum(lens)]
+        self.slices = [slice(int(a), int(b)) for a, b in zip(self.offsets[:-1], self.offsets[1:])]
+        periods = look.drive_periods_s if look else []
+        ident, self.blocks, used = [], [], []
+        for r, sub in zip(self.runs, self.subsets):
+            n = len(r.t)
+            if sub is not None:
+                # the whole record's blocks, seen through the segments; warm-ups in neither set
+                L = int(sub.block)
+                self.blocks.append(L)
+                u_ = sub.used()
+                used.append(u_)
+                ident.append(((sub.index() // L) % 2 == 0) & u_)
+                continue
+            dur = r.t[-1] - r.t[0]
+            b = block or min(0.25, dur / 20)
+            L_max = max(int(round(b / r.T)), 50)
+            L_min = max(50, L_max // 8)
+            L = choose_block(r.t, periods, min_block=L_min, max_block=L_max) if not block else L_max
+            self.blocks.append(L)
+            ident.append((np.arange(n) // L) % 2 == 0)
+            used.append(np.ones(n, bool))
+        self.ident = np.concatenate(ident)
+        self.valid = ~self.ident
+        if any(sub is not None for sub in self.subsets):
+            self.valid &= np.concatenate(used)
+        # the start-up transient (validation.settle_samples) is in neither set
+        self.settle = list(settle) if settle else [0] * len(self.runs)
+        for off, s in zip(self.offsets[:-1], self.settle):
+            self.ident[off:off + s] = False
+            self.valid[off:off + s] = False
+        self.phase_mismatch = max((phase_mismatch(r.t[s:], m[s:], periods) for r, m, s in
+                                   zip(self.runs, np.split(self.ident, self.offsets[1:-1]), self.settle)),
+                                  default=0.0) if periods else float("nan")
+        self.x = self.run.x
+        du = np.ptp(np.concatenate([r.u for r in self.runs]))
+        self.a_scale = 1.5 / max(du, 1e-12)
+        fs = 1.0 / self.T
+        self.f_bounds = (F_MIN_HZ, F_MAX_FS * fs)
+        self._cache: dict = {}
+        self.effect_data: dict = {}     # per effect: what it derives from the records once (EffectFit.setup)
+
+    # ----- parameters
+    def nl_names(self) -> list[str]:
+        return ["a", "lag"] if self.quasi_static else ["a", "resonance_hz", "zeta"]
+
+    def mech(self, nl: np.ndarray) -> tuple[float, float, float]:
+        """(a [1/V], a0bar [1/s^2], a1 [1/s]) from the search vector; quasi-static: (a, 1, lag [s])."""
+        a = float(np.exp(nl[0]))
+        if self.quasi_static:
+            return a, 1.0, float(np.exp(nl[1]))
+        w = 2 * math.pi * float(np.exp(nl[1]))
+        return a, w * w, 2 * float(np.exp(nl[2])) * w
+
+    @property
+    def k_nominal(self) -> int:
+        return len(self.nl_names())
+
+    # ----- design
+    def _cached(self, key, make):
+        # a least-squares step varies one parameter at a time: the drive path depends on the
+        # drive only, the charge basis on a too, the mechanics on a0bar, a1, a mode on its own
+        # parameters. Least recently used first out (a fine-grid basis is tens of MB).
+        v = self._cache.pop(key, None)
+        if v is None:
+            v = make()
+            while self._cache and (len(self._cache) >= 16 * len(self.runs) or
+                                   _nbytes(v) + sum(map(_nbytes, self._cache.values())) > self.cache_bytes):
+                self._cache.pop(next(iter(self._cache)))
+        self._cache[key] = v
+        return v
+
+    def lowpass_u(self, rec: int, tau: float) -> np.ndarray:
+        """First-order low-pass (time constant tau [s]) of record ``rec``'s u at its samples; of a
+        subset: over the whole source record (a slow creep element sees all of it)."""
+        r, sub = self.runs[rec], self.subsets[rec]
+        if sub is None:
+            return lti.lowpass(r.u, r.T, tau)
+        k0, y0 = self.lowpass_state.get((rec, tau), (0, float(sub.source.u[0])))
+        if k0 > sub.starts[0]:
+            k0, y0 = 0, float(sub.source.u[0])
+        out, k, y = lti.lowpass_ranges(sub.source.u, sub.source.T, tau, np.asarray(sub.starts, np.int64),
+                                       np.asarray(sub.stops, np.int64), k0, y0)
+        self.lowpass_state[(rec, tau)] = (k, y)
+        return out
+
+    def segment_h0(self, rec: int, a: float, a0bar: float, a1: float, drive: Drive) -> np.ndarray:
+        """(n_rec, segments - 1) columns W h0_j of a subset record: the decay exp(-a sum|du|) of the
+        hysteretic charge of segment j >= 1 from its start, through the mechanics (zero elsewhere)."""
+        sub = self.subsets[rec]
+        n = len(self.runs[rec].t)
+        lens = np.asarray(sub.stops) - np.asarray(sub.starts)
+        offs = np.r_[0, np.cumsum(lens)]
+
+        def make():
+            _, V = self._cached(("drive", rec, drive), lambda: drive_path(self.runs[rec].u, self.runs[rec].T,
+                                                                          self.fine, drive))
+            h = self.runs[rec].T / self.fine
+            out = np.zeros((n, len(lens) - 1))
+            # the segments side by side (equal lengths: one pass of the mechanics for all of them)
+            m = int(lens[1:].max())
+            U = np.ones(((m - 1) * self.fine + 1, len(lens) - 1))
+            for j in range(1, len(lens)):
+                f0, f1 = offs[j] * self.fine, (offs[j + 1] - 1) * self.fine + 1
+                np.exp(-a * (V[f0:f1] - V[f0]), out=U[:f1 - f0, j - 1])
+                U[f1 - f0:, j - 1] = U[f1 - f0 - 1, j - 1]
+            if self.quasi_static:
+                Y = np.stack([lti.lowpass(np.ascontiguousarray(U[:, j]), h, a1)[::self.fine]
+                              for j in range(U.shape[1])], axis=1)
+            else:
+                Y = mechanics(U, h, a0bar, a1, self.fine)
+            for j in range(1, len(lens)):
+                out[offs[j]:offs[j + 1], j - 1] = Y[:lens[j], j - 1]
+            return out
+        return self._cached(("segh0", rec, self.quasi_static, a, a0bar, a1, drive), make)
+
+    def charge(self, a: float, drive: Drive = Drive(), rec: int = 0, width: float = 0.0) -> np.ndarray:
+        """Fine-grid charge columns [u_act, h1, h0] of record ``rec`` (analysis/model.py), cached;
+        width > 0 [s/V]: of rate-dependent hysteresis (b (1 + width |du/dt|), analysis/bases.py)."""
+        r = self.runs[rec]
+        path = self._cached(("drive", rec, drive), lambda: drive_path(r.u, r.T, self.fine, drive))
+        if width > 0:
+            return self._cached(("rate", rec, a, drive, width),
+                                lambda: bases.rate_charge_columns(path[0], r.T / self.fine, width, a))
+        return self._cached(("charge", rec, a, drive), lambda: charge_columns(*path, a))
+
+    def _stage(self, rec: int, a: float, a0bar: float, a1: float, drive: Drive, width: float = 0.0) -> np.ndarray:
+        """(n_rec, 3) columns W u, W h1, W h0 (quasi-static: u, h1, h0 at the samples)."""
+        r = self.runs[rec]
+        if self.quasi_static:
+            # W(s) ~ (1 - s a1/a0bar) / a0bar below the resonance: the static gains behind the first
+            # mode's low-frequency lag a1 / a0bar (the one mechanical quantity a slow record shows)
+            def make():
+                C = self.charge(a, drive, rec, width)
+                h = r.T / self.fine
+                return np.stack([lti.lowpass(np.ascontiguousarray(C[:, j]), h, a1)[::self.fine] for j in range(3)], axis=1)
+            return self._cached(("qs", rec, a, a1, drive, width), make)
+        h = r.T / self.fine
+        return self._cached(("mech", rec, a, a0bar, a1, drive, width),
+                            lambda: mechanics(self.charge(a, drive, rec, width), h, a0bar, a1, self.fine))
+
+    # ----- effects
+    def data(self, eff) -> dict:
+        """What effect ``eff`` derives from the records once (EffectFit.setup), cached."""
+        d = self.effect_data.get(eff.name)
+        if d is None:
+            d = self.effect_data[eff.name] = eff.setup(self)
+        return d
+
+    def split(self, spec: Spec, nl: np.ndarray) -> list[np.ndarray]:
+        """Each effect's part of the search vector (the nominal part first excluded)."""
+        out, k = [], self.k_nominal
+        for e in spec:
+            m = len(e.nl_params(self))
+            out.append(np.asarray(nl[k:k + m], dtype=float))
+            k += m
+        return out
+
+    def labels(self, spec: Spec) -> list[str]:
+        """Names of the search vector's entries: the nominal ones, then each effect's."""
+        return self.nl_names() + [p.label for e in spec for p in e.nl_params(self)]
+
+    def is_log(self, spec: Spec) -> list[bool]:
+        return [True] * self.k_nominal + [p.log for e in spec for p in e.nl_params(self)]
+
+    def shared_names(self, spec: Spec) -> list[str]:
+        """Linear coefficients shared by all records (the rest is per record, or a sparse block)."""
+        return ["b0bar*c", "b0bar*b"] + [n for e in spec for n in e.shared_names(self)]
+
+    # ----- design
+    def columns(self, spec: Spec, nl: np.ndarray, extra: dict):
+        """(dense design (n, k), sparse design block or None, column names) over all records of the
+        nominal model plus the effects of ``spec`` (``extra``: per effect name, its discrete settings)."""
+        a, a0bar, a1 = self.mech(nl)
+        drive, width = Drive(), 0.0
+        parts = self.split(spec, nl)
+        for e, v in zip(spec, parts):
+            # how an effect changes the model: the drive path (actuator side) or the charge's width
+            drive = e.drive(self, v, extra.get(e.name, {})) or drive
+            width = e.width(self, v) or width
+        R = len(self.runs)
+        shared, own = [], []
+        own_names_rec = []
+        for rec, r in enumerate(self.runs):
+            X = self._stage(rec, a, a0bar, a1, drive, width)
+            sh = [X[:, :2]]
+            ow = [X[:, 2:3], np.ones((len(r.t), 1))]
+            seg_names = []
+            if self.subsets[rec] is not None and len(self.subsets[rec].starts) > 1:
+                H = self.segment_h0(rec, a, a0bar, a1, drive)
+                ow.insert(1, H)
+                seg_names = [f"b0bar*qh0@{j}" for j in range(1, H.shape[1] + 1)]
+            ctx = {"a": a, "drive": drive, "width": width, "extra": extra}
+            for e, v in zip(spec, parts):
+                c = e.shared_columns(self, rec, v, ctx)
+                if c is not None:
+                    sh.append(c)
+                c = e.own_columns(self, rec, v, ctx)
+                if c is not None:
+                    ow.append(c)
+            shared.append(np.concatenate(sh, axis=1))
+            own.append(np.concatenate(ow, axis=1))
+            own_names_rec.append(seg_names)
+        names = self.shared_names(spec)
+        own_names = ["b0bar*qh0", "x_offset"] + [n for e in spec for n in e.own_names(self)]
+        if R == 1:
+            X = np.concatenate([shared[0], own[0]], axis=1)
+            names = names + own_names[:1] + own_names_rec[0] + own_names[1:]
+        else:
+            widths = [o.shape[1] for o in own]
+            O = np.zeros((len(self.x), sum(widths)))
+            cols = np.r_[0, np.cumsum(widths)]
+            for rec, (sl, o) in enumerate(zip(self.slices, own)):
+                O[sl, cols[rec]:cols[rec + 1]] = o
+            X = np.concatenate([np.concatenate(shared, axis=0), O], axis=1)
+            names = names + [f"{n}#{rec}" for rec in range(R)
+                             for n in own_names[:1] + own_names_rec[rec] + own_names[1:]]
+        blocks = [b for b in (e.sparse(self) for e in spec) if b is not None]
+        sparse_block = None
+        if blocks:
+            sparse_block = blocks[0][0] if len(blocks) == 1 else sparse_hstack([b for b, _ in blocks], format="csr")
+            names += [n for _, ns in blocks for n in ns]
+        return np.ascontiguousarray(X), sparse_block, names
+
+    def solve(self, spec: Spec, nl: np.ndarray, extra: dict):
+        """(linear coefficients, model over the whole record [m], names) by least squares on the
+        identification segment: normal equations of the column-scaled problem (Cholesky), fast for
+        tall matrices (the squared condition number, < 1e10 here, leaves ~1e-6 relative accuracy).
+        A sparse block (the drift's hat functions) enters the normal equations blockwise."""
+        X, S, names = self.columns(spec, nl, extra)
+        Xs = X[self.ident]
+        scale = np.maximum(np.abs(Xs).max(axis=0), 1e-30 / NM)
+        Xs /= scale                      # in place
+        y = self.x[self.ident] * NM
+        G = Xs.T @ Xs
+        rhs = Xs.T @ y
+        if S is not None:
+            Ss = S[self.ident]
+            s_scale = np.maximum(np.asarray(abs(Ss).max(axis=0).todense()).ravel(), 1e-30 / NM)
+            Ss = Ss @ sparse_diag(1.0 / s_scale)
+            C = np.asarray((Ss.T @ Xs))
+            G = np.block([[G, C.T], [C, (Ss.T @ Ss).toarray()]])
+            rhs = np.r_[rhs, Ss.T @ y]
+            scale = np.r_[scale, s_scale]
+        scale *= NM                      # the solve is in nanometres
+        try:
+            c, low = cho_factor(G)
+            coef = cho_solve((c, low), rhs)
+        except np.linalg.LinAlgError:   # numerically singular: least squares on the design itself
+            A = Xs if S is None else np.c_[Xs, Ss.toarray()]
+            coef = np.linalg.lstsq(A, y, rcond=None)[0]
+        coef = coef / scale
+        k = X.shape[1]
+        model = X @ coef[:k]
+        if S is not None:
+            model += S @ coef[k:]
+        return coef, model, names
+
+    def residual_ident(self, spec: Spec, nl, extra):
+        _, model, _ = self.solve(spec, nl, extra)
+        return (model - self.x)[self.ident] * NM
+
+    def sse_ident(self, f: Fit) -> float:
+        """Sum of squares of a fit on the identification blocks [m^2]."""
+        return float(np.sum(((f.model - self.x)[self.ident]) ** 2))
+
+    # ----- fitting -----
+    def fit(self, spec: Spec, nl0: np.ndarray, lo: np.ndarray, hi: np.ndarray, extra=None, k_added=0,
+            max_nfev: int = 40, stage_first: bool = False, hold_rate: bool = False, label: str | None = None,
+            own_from: int | None = None) -> Fit:
+        """Least squares over the nonlinear parameters (the linear ones projected out).
+
+        stage_first: first fit the new effect's own parameters (from index ``own_from``, default the
+        last effect's) with the others held (cheap: the parent's basis is cached), then refine all of
+        them jointly. hold_rate: the joint refinement keeps the hysteresis rate a of nl0 (every change
+        of a re-integrates q_h). max_nfev 0: the linear parameters only.
+        """
+        extra = extra or {}
+        label = label or (spec[-1].name if spec else NOMINAL)
+        nl0 = np.clip(np.asarray(nl0, dtype=float), lo + 1e-9, hi - 1e-9)
+        if max_nfev == 0:
+            return self._finish(spec, label, nl0, extra, k_added, lo, hi, None, slice(0))
+        scale = np.maximum(hi - lo, 1e-3) / 10
+        k0 = own_from if own_from is not None else len(nl0) - (len(spec[-1].nl_params(self)) if spec else 0)
+        if stage_first and len(nl0) > k0:
+            head = nl0[:k0]
+            r1 = least_squares(lambda v: self.residual_ident(spec, np.r_[head, v], extra), nl0[k0:],
+                               bounds=(lo[k0:], hi[k0:]), x_scale=scale[k0:], diff_step=1e-5, max_nfev=max_nfev)
+            nl0 = np.r_[head, r1.x]
+            max_nfev = 8
+        k = 1 if hold_rate else 0
+        if k >= len(nl0):
+            return self._finish(spec, label, nl0, extra, k_added, lo, hi, None, slice(0))
+        res = least_squares(lambda v: self.residual_ident(spec, np.r_[nl0[:k], v], extra), nl0[k:],
+                            bounds=(lo[k:], hi[k:]), x_scale=scale[k:], diff_step=1e-5, max_nfev=max_nfev)
+        return self._finish(spec, label, np.r_[nl0[:k], res.x], extra, k_added, lo, hi, res.jac, slice(k, len(nl0)))
+
+    def _finish(self, spec: Spec, label: str, x: np.ndarray, extra: dict, k_added: int, lo, hi, jac, searched) -> Fit:
+        coef, model, names = self.solve(spec, x, extra)
+        r = (model - self.x)[self.valid]
+        rss = float(np.sum(r**2))
+        a, a0bar, a1 = self.mech(x)
+        params = {"a": a}
+        if self.quasi_static:
+            params["lag"] = a1
+        else:
+            params.update(a0bar=a0bar, a1=a1, resonance_hz=float(np.exp(x[1])), zeta=float(np.exp(x[2])))
+        for e, v in zip(spec, self.split(spec, x)):
+            params.update(e.params(self, v, extra.get(e.name, {})))
+        n = int(self.valid.sum())
+        f = Fit(label, params, dict(zip(names, map(float, coef))), model, rss, math.sqrt(rss / n), n, k_added,
+                nl=np.asarray(x, dtype=float), lo=lo, hi=hi, extra=dict(extra), jac=jac, searched=searched,
+                spec=tuple(spec))
+        f.bic = bic(rss, n, k_added)
+        f.rss_fit, f.n_fit = rss, n
+        return f
+
+    # ----- diagnostics of a fit
+    def nl_labels(self, f: Fit) -> list[str]:
+        return self.labels(f.spec)
+
+    def at_bounds(self, f: Fit, *, only: set[str] | None = None) -> dict[str, str]:
+        """Searched parameters that ended within 1 % of a bound (log parameters: of the bound's
+        value; a parameter searched linearly: of its window); ``only``: these labels."""
+        out = {}
+        labels, logs = self.labels(f.spec), self.is_log(f.spec)
+        owner = [None] * self.k_nominal + [e for e in f.spec for _ in e.nl_params(self)]
+        for j in range(len(f.nl)):
+            if only is not None and labels[j] not in only:
+                continue
+            lo, hi, v = f.lo[j], f.hi[j], f.nl[j]
+            tol = math.log1p(AT_BOUND_REL) if logs[j] else AT_BOUND_REL * (hi - lo)
+            val = (lambda z: float(np.exp(z))) if logs[j] else float
+            side = "lower" if v - lo <= tol else "upper" if hi - v <= tol else None
+            if side is None:
+                continue
+            e = owner[j]
+            if e is not None and e.bound_is_value(labels[j], side, f.extra.get(e.name, {})):
+                continue   # e.g. an ideal amplifier behind a whole-sample delay: the bound is the value 0
+            out[labels[j]] = f"{val(v):.4g} at the {side} bound {val(lo if side == 'lower' else hi):.4g}"
+        return out
+
+    def std_errors(self, f: Fit, marginal: bool = False) -> dict[str, float]:
+        """Relative standard errors [-] of the searched parameters (variable projection: the
+        projected Jacobian gives their marginal covariance, Golub & Pereyra 2003) and of the
+        linear coefficients (at the nonlinear optimum; ``marginal``: with the searched parameters
+        free too, from the full Jacobian [X, dX/dnl coef], which is what "identified" means for a
+        gain that trades against the hysteresis rate or the mode)."""
+        out: dict[str, float] = {}
+        X, S, names = self.columns(f.spec, f.nl, f.extra)
+        Xi = X[self.ident]
+        if S is not None:
+            Xi = np.c_[Xi, S[self.ident].toarray()]
+        coef = np.array([f.coef[n] for n in names])
+        r = (f.model - self.x)[self.ident]
+        m = len(r)
+        p = Xi.shape[1] + (f.jac.shape[1] if f.jac is not None else 0)
+        s2 = float(np.sum(r**2)) / max(m - p, 1)
+        sc = np.maximum(np.abs(Xi).max(axis=0), 1e-300)
+        G = (Xi / sc).T @ (Xi / sc)
+        try:
+            cov = np.linalg.pinv(G, rcond=1e-13) * s2 / np.outer(sc, sc)
+            se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+            for n_, c, e in zip(names, coef, se):
+                out[n_] = float(e / abs(c)) if c else math.inf
+        except np.linalg.LinAlgError:
+            pass
+        if f.jac is not None and f.jac.size:
+            J = np.asarray(f.jac) / NM          # residual in m
+            labels = self.labels(f.spec)[f.searched]
+            logs = self.is_log(f.spec)[f.searched]
+            try:
+                cov = np.linalg.pinv(J.T @ J, rcond=1e-13) * s2
+                for j, (lab, lg) in enumerate(zip(labels, logs)):
+                    e = math.sqrt(max(cov[j, j], 0.0))
+                    # log parameters: the error of the log is the relative error
+                    out[lab] = e if lg else e / max(abs(f.nl[f.searched][j]), 1e-300)
+                if np.linalg.matrix_rank(J, tol=1e-10 * np.linalg.norm(J, 2)) < J.shape[1]:
+                    out["_rank_deficient"] = 1.0
+            except np.linalg.LinAlgError:
+                out["_rank_deficient"] = 1.0
+            if marginal:
+                k = X.shape[1]
+                D = []
+                for j in range(f.searched.start, f.searched.stop):
+                    d = np.zeros(len(f.nl))
+                    d[j] = 1e-4
+                    Xp, _, _ = self.columns(f.spec, f.nl + d, f.extra)
+                    D.append(((Xp - X)[self.ident] @ coef[:k]) / 1e-4)
+                Jf = np.c_[Xi, np.stack(D, axis=1)]
+                scf = np.maximum(np.abs(Jf).max(axis=0), 1e-300)
+                try:
+                    cov = np.linalg.pinv((Jf / scf).T @ (Jf / scf), rcond=1e-13) * s2 / np.outer(scf, scf)
+                    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+                    for n_, c, e in zip(names, coef, se[:len(names)]):
+                        out[n_] = float(e / abs(c)) if c else math.inf
+                except np.linalg.LinAlgError:
+                    pass
+        return out
+
+    def effect_term(self, f: Fit, eff=None) -> np.ndarray:
+        """The contribution of effect ``eff`` (default: the last of the fit's spec) to the fit's model
+        [m] (whole record): its own columns times their coefficients, or, for an effect that changes
+        the model itself (drive path, charge width), the model less that of the spec without it."""
+        eff = eff if eff is not None else f.spec[-1]
+        X, S, names = self.columns(f.spec, f.nl, f.extra)
+        coef = np.array([f.coef[n] for n in names])
+        mine = set(eff.shared_names(self)) | set(eff.own_names(self)) | set(eff.sparse_names(self))
+        idx = [j for j, n in enumerate(names) if n.split("#")[0] in mine]
+        if not idx:
+            rest = tuple(e for e in f.spec if e is not eff)
+            keep = np.concatenate([np.r_[f.nl[:self.k_nominal]]] + [v for e, v in zip(f.spec, self.split(f.spec, f.nl))
+                                                                   if e is not eff])
+            X0, S0, n0 = self.columns(rest, keep, f.extra)
+            m0 = X0 @ np.array([f.coef[n] for n in n0[:X0.shape[1]]])
+            if S0 is not None:
+                m0 += S0 @ np.array([f.coef[n] for n in n0[X0.shape[1]:]])
+            return f.model - m0
+        k = X.shape[1]
+        dense = [j for j in idx if j < k]
+        sp = [j - k for j in idx if j >= k]
+        out = X[:, dense] @ coef[dense] if dense else np.zeros(len(self.x))
+        if sp:
+            out = out + S[:, sp] @ coef[[k + j for j in sp]]
+        return out
+
+    def tangent(self, parent: Fit) -> np.ndarray:
+        """Orthonormal basis (ident rows) of the parent model's tangent space: its linear columns
+        and the derivatives of its model with respect to the searched parameters."""
+        X, S, names = self.columns(parent.spec, parent.nl, parent.extra)
+        if S is not None:
+            X = np.c_[X, S.toarray()]
+        cols = [X]
+        coef = np.array([parent.coef[n] for n in names])
+        for j in range(len(parent.nl)):
+            d = np.zeros(len(parent.nl))
+            d[j] = 1e-4
+            Xp, Sp, _ = self.columns(parent.spec, parent.nl + d, parent.extra)
+            if Sp is not None:
+                Xp = np.c_[Xp, Sp.toarray()]
+            cols.append(((Xp - X) @ coef / 1e-4)[:, None])
+        A = np.concatenate(cols, axis=1)[self.ident]
+        A = A / np.maximum(np.abs(A).max(axis=0), 1e-300)
+        Q, R = np.linalg.qr(A)
+        keep = np.abs(np.diag(R)) > 1e-10 * np.abs(np.diag(R)).max()
+        return Q[:, keep]
+
+
+def _cancellation(pb: Problem, f: Fit) -> tuple[float, str, str]:
+    """(largest column contribution / norm of the model without offsets, that column, the column
+    that most opposes it) on the identification rows."""
+    X, _, names = pb.columns(f.spec, f.nl, f.extra)
+    keep = [j for j, n in enumerate(names[:X.shape[1]]) if not n.startswith(("x_offset", "b0bar*qh0"))]
+    contrib = X[pb.ident][:, keep] * np.array([f.coef[names[j]] for j in keep])
+    total = np.linalg.norm(contrib.sum(axis=1))
+    norms = np.linalg.norm(contrib, axis=0)
+    j = int(np.argmax(norms))
+    dots = contrib.T @ contrib[:, j]
+    dots[j] = 0.0
+    i = int(np.argmin(dots))
+    return float(norms[j] / max(total, 1e-300)), names[keep[j]], names[keep[i]]
+
+
+def degenerate(pb: Problem, cand: Fit, parent: Fit, basis: np.ndarray, r_nom: float) -> str:
+    """Why ``cand`` (``parent`` plus one effect, the last of its spec) cannot be told from its parent
+    (or is no model at all); "" if admissible. ``basis``: the parent's tangent space
+    (Problem.tangent), ``r_nom``: the parent's own cancellation ratio."""
+    # a parameter the parent fit already ends at is the record's limit (listed in at_bound), not the candidate's
+    held = pb.at_bounds(parent)
+    bound = {k: v for k, v in pb.at_bounds(cand).items() if k not in held}
+    if bound:
+        k, v = next(iter(bound.items()))
+        return f"parameter {k} {v}"
+    ratio, big, opp = _cancellation(pb, cand)
+    if ratio > CANCEL_MAX and ratio > CANCEL_OVER_NOMINAL * r_nom:
+        return (f"linear coefficients nearly cancel: column {big} is {ratio:.3g} times the model it sums to "
+                f"(parent fit {r_nom:.3g}x), opposed by {opp}")
+    se = pb.std_errors(cand)
+    # the effect's searched parameters must each be determined; of its gains, at least one
+    eff = cand.spec[-1]
+    own = [p.label for p in eff.nl_params(pb) if p.label in se]
+    bad = [(k, se[k]) for k in own if not se[k] <= UNDETERMINED_REL]
+    gains = [(n, se[n]) for n in eff.determined_gains(pb) if n in se]
+    if gains and all(not v <= UNDETERMINED_REL for _, v in gains):
+        bad += gains
+    if se.get("_rank_deficient") or bad:
+        what = ", ".join(f"{k} (relative standard error {v:.3g})" for k, v in bad) or "the searched parameters"
+        return f"Jacobian rank-deficient at the optimum: {what} not determined by the data"
+    # what the candidate changes in the model; a move along the parent family lies in its tangent space
+    d = (cand.model - parent.model)[pb.ident]
+    nd = np.linalg.norm(d)
+    if nd > 0:
+        outside = np.linalg.norm(d - basis @ (basis.T @ d)) / nd
+        if outside < OUTSIDE_MIN:
+            return (f"indistinguishable from a change of the parent model's parameters: {outside * 100:.2g} % of its "
+                    f"change to the model lies outside that model's tangent space (need {OUTSIDE_MIN * 100:g} %)")
+    return ""
+
+
+# ----------------------------------------------------------------------------- start values and bounds
+
+def _bounds_nominal(pb: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Start and physical bounds of the search vector, from the first look (not from Table 1)."""
+    la = math.log(pb.a_scale)
+    lo = [la - A_DECADES * math.log(10)]
+    hi = [la + A_DECADES * math.log(10)]
+    nl0 = [la]
+    if pb.quasi_static:
+        # lag 2 zeta / w1 of the physical bounds' extremes
+        nl0 += [math.log(1e-5)]
+        lo += [math.log(LAG_BOUNDS[0])]
+        hi += [math.log(LAG_BOUNDS[1])]
+    else:
+        look = pb.look
+        f1 = look.resonance_hz if look and math.isfinite(look.resonance_hz) else math.sqrt(pb.f_bounds[0] * pb.f_bounds[1])
+        z = look.zeta if look and math.isfinite(look.zeta) else 0.05
+        nl0 += [math.log(f1), math.log(z)]
+        lo += [math.log(pb.f_bounds[0]), math.log(ZETA_BOUNDS[0])]
+        hi += [math.log(pb.f_bounds[1]), math.log(ZETA_BOUNDS[1])]
+    return np.array(nl0), np.array(lo), np.array(hi)
+
+
+def _start_rate(pb: Problem, nl0: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The hysteresis rate's start: the best of a coarse log grid (linear solves only)."""
+    grid = np.linspace(lo[0] + 0.5, hi[0] - 0.5, 9)
+    sse = [float(np.sum(pb.residual_ident((), np.r_[g, nl0[1:]], {}) ** 2)) for g in grid]
+    out = nl0.copy()
+    out[0] = grid[int(np.argmin(sse))]
+    return out
+
+
+def fit_nominal(pb: Problem) -> Fit:
+    """The nominal fit from the first look's start(s); the best on the identification blocks."""
+    nl0, lo, hi = _bounds_nominal(pb)
+    nl0 = _start_rate(pb, nl0, lo, hi)
+    starts = [nl0]
+    if not pb.quasi_static and pb.look is not None:
+        for f1, z in pb.look.starts[1:]:
+            starts.append(np.r_[nl0[0], math.log(f1), math.log(z)])
+    fits = [pb.fit((), s, lo, hi) for s in starts]
+    return min(fits, key=pb.sse_ident)
+
+
+
+
+def try_mechanics(pb: Problem, quasi: Fit) -> tuple[Fit | None, str]:
+    """The dynamic model on a record whose first look shows no resonance: start from the best
+    of a coarse f1 grid (linear solves), refine; (fit, "") if the record determines f1, else
+    (None, why not)."""
+    pb.quasi_static = False
+    try:
+        nl0, lo, hi = _bounds_nominal(pb)
+        f_top = min(pb.f_bounds[1], 1.0 / (QUASI_STATIC_RATIO * pb.T))
+        grid = np.geomspace(pb.f_bounds[0] * 2, f_top, 10)
+        if pb.look is not None and math.isfinite(pb.look.resonance_hz) and pb.look.resonance_hz < f_top:
+            grid = np.r_[grid, pb.look.resonance_hz]      # the ARX poles, if any
+        sse = [float(np.sum(pb.residual_ident((), np.r_[quasi.nl[0], math.log(f), math.log(0.05)], {}) ** 2))
+               for f in grid]
+        start = np.r_[quasi.nl[0], math.log(grid[int(np.argmin(sse))]), math.log(0.05)]
+        dyn = pb.fit((), start, lo, np.r_[hi[0], math.log(f_top), hi[2]])
+        se = pb.std_errors(dyn)
+        bound = pb.at_bounds(dyn)
+        e = se.get("resonance_hz", math.inf)
+        f1 = dyn.params["resonance_hz"]
+        gain = quasi.bic - dyn.bic
+        if "resonance_hz" in bound:
+            why = f"the time-domain fit ends at a bound of f1 ({bound['resonance_hz']})"
+        elif not e <= IDENTIFIED_REL:
+            why = f"the time-domain fit leaves f1 = {f1:.4g} Hz undetermined (relative standard error {e:.2g})"
+        elif gain < BIC_MIN_GAIN:
+            why = f"the mechanics (f1 = {f1:.4g} Hz) improve the validation BIC by only {gain:.1f}"
+        else:
+            return dyn, (f"mechanics identified by the time-domain fit: f1 = {f1:.4g} Hz (relative standard error "
+                         f"{e:.2g}), validation BIC {gain:.1f} better than quasi-static")
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        why = f"the dynamic fit failed ({exc})"
+    pb.quasi_static = True
+    return None, why
+
+
+
+
+def current_fit(run: MeasuredRun, a: float, fine: int) -> dict[str, float] | None:
+    """c, b, q_h0 and the current bias from the measured current, at the displacement fit's a."""
+    if run.i is None:
+        return None
+    cols, _ = charge_basis(run.u, run.T, fine, a)
+    q = cols[::fine]
+    dq = np.diff(q, axis=0, prepend=q[:1]) / run.T
+    X = np.c_[dq, np.ones(len(run.t))]
+    scale = np.abs(X).max(axis=0)
+    scale[scale == 0] = 1.0
+    coef, *_ = np.linalg.lstsq(X[1:] / scale, run.i[1:], rcond=None)
+    coef = coef / scale
+    return {"c": float(coef[0]), "b": float(coef[1]), "qh0": float(coef[2]), "i_bias": float(coef[3])}
+
+
+# ----------------------------------------------------------------------------- typed results
+
+def stage_model(pb: Problem, f: Fit) -> StageModel:
+    a, a0bar, a1 = pb.mech(f.nl)
+    R = len(pb.runs)
+    own = (lambda n: [f.coef[n] / a0bar]) if R == 1 else (lambda n: [f.coef[f"{n}#{r}"] / a0bar for r in range(R)])
+    x_off = [f.coef["x_offset"]] if R == 1 else [f.coef[f"x_offset#{r}"] for r in range(R)]
+    return StageModel(model=QUASI_STATIC if pb.quasi_static else DYNAMIC, a=a,
+                      a0bar=None if pb.quasi_static else a0bar, a1=None if pb.quasi_static else a1,
+                      lag=a1 if pb.quasi_static else a1 / a0bar,
+                      gain_c=f.coef["b0bar*c"] / a0bar, gain_b=f.coef["b0bar*b"] / a0bar,
+                      gain_qh0=own("b0bar*qh0"), x_offset=x_off)
+
+
+def _not_identified(pb: Problem, rel_se: dict[str, float], at_bound: dict[str, str],
+                    model_reason: str) -> dict[str, str]:
+    """Stage parameters the record does not identify, with why."""
+    out = {}
+    if pb.quasi_static:
+        out["resonance_hz"] = out["zeta"] = f"quasi-static record: {model_reason}"
+    for k, v in at_bound.items():
+        out[k] = f"at a bound ({v})"
+    for k, e in rel_se.items():
+        if k not in out and not e <= IDENTIFIED_REL:
+            out[k] = f"relative standard error {e:.3g} (> {IDENTIFIED_REL:g})"
+    return out
+
+
+def _model_choice(look: FirstLook, fs: float) -> tuple[bool, str]:
+    """(quasi-static?, why) from the first look."""
+    if not look.mechanics_identifiable:
+        return True, look.reason
+    if fs < QUASI_STATIC_RATIO * look.resonance_hz:
+        return True, (f"sample rate {fs:.4g} Hz is below {QUASI_STATIC_RATIO:g}x the first resonance "
+                      f"{look.resonance_hz:.4g} Hz: the mechanics are not resolved")
+    return False, f"mechanics identified: {look.reason}"
+
+

@@ -1,0 +1,160 @@
+"""The decision of the diagnosis as a pure function (analysis/diagnose/decision.py): plain numbers in,
+verdict out; and the forward selection's nesting (a candidate starts from its parent's optimum)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from piezorun.analysis.diagnose import decision as dc
+from piezorun.analysis.diagnose.decision import Score
+
+N = 100_000
+NOISE = 1e-9       # [m]
+
+
+def _s(name, rms, k=0, **kw):
+    return Score(name, rms * rms * N, N, k, **kw)
+
+
+def test_bic_is_n_log_rss_plus_k_log_n():
+    """Schwarz (1978): N ln(RSS/N) + k ln N, by hand for N = 100, RSS = 2, k = 3."""
+    assert dc.bic(2.0, 100, 3) == pytest.approx(100 * math.log(0.02) + 3 * math.log(100), rel=1e-12)
+
+
+def test_the_parameter_penalty_decides_a_small_cut():
+    """A 12-parameter bank that lowers the RSS by 0.1 % over 1e5 samples: N ln(1/0.999) = 100.05 of
+    fit against 12 ln(1e5) = 138.2 of penalty: a gain of -38, not added. Without k ln N the gain
+    would be +100 and the bank would be named (the mutation issue 21 says survived)."""
+    parent = _s("nominal", 3e-9)
+    bank = Score("creep", parent.rss * 0.999, N, 12, flexible=True)
+    assert dc.gain(parent, bank) == pytest.approx(N * math.log(1 / 0.999) - 12 * math.log(N), rel=1e-9)
+    assert dc.gain(parent, bank) < 0
+    # the same cut with a big enough share of the excess: only the penalty stops it
+    step = dc.choose(parent, [bank], NOISE, min_share=0.0)
+    assert step.chosen is None
+    # one parameter: 100.05 - 11.5 = 88.5 >= 25: added
+    one = Score("drift", parent.rss * 0.999, N, 1)
+    assert dc.choose(parent, [one], NOISE, min_share=0.0).chosen == "drift"
+
+
+def test_excess_share_of_the_parent_over_the_noise_floor():
+    # 2.39 -> 1.40 nm over a 0.81 nm floor (issue 22's slow amplifier): 74 % of the excess, named
+    assert dc.excess_share(2.39, 1.40, 0.81) == pytest.approx((2.39**2 - 1.40**2) / (2.39**2 - 0.81**2))
+    assert dc.excess_share(2.39, 1.40, 0.81) > dc.MIN_EXCESS_SHARE
+    assert dc.excess_share(1.0, 0.9, 1.2) == 0.0      # no excess: nothing to remove
+
+
+def test_a_significant_cut_at_the_floor_names_nothing():
+    """Issue 22's clean 300 s record: 1.111 nm against 1.108 nm; a probe gaining 40 BIC over 3 M
+    samples is a change in the fifth digit. Within 1.15x the floor: nothing added, verdict none."""
+    n = 3_000_000
+    parent = Score("nominal", (1.111e-9) ** 2 * n, n, 0)
+    cand = Score("creep", parent.rss * math.exp(-(40 + 12 * math.log(n)) / n), n, 12, flexible=True)
+    assert dc.gain(parent, cand) == pytest.approx(40.0, abs=1e-3)
+    step = dc.choose(parent, [cand], 1.108e-9)
+    assert step.chosen is None and "within 1.15" in step.reason
+    assert dc.verdict([], parent.rms, 1.108e-9) == "none"
+    # above the floor but a 0.5 % cut of the excess: significant, still not named
+    parent = _s("nominal", 2e-9)
+    small = _s("creep", math.sqrt(4e-18 - 0.005 * 3e-18), k=1)
+    assert dc.gain(parent, small) > dc.BIC_MIN_GAIN
+    assert dc.choose(parent, [small], NOISE).chosen is None
+    assert dc.verdict([], parent.rms, NOISE) == "unexplained"
+
+
+def test_largest_gain_is_added_and_rejected_ones_never():
+    parent = _s("nominal", 4e-9)
+    a, b = _s("drift", 2e-9, k=5), _s("second_resonance", 1.2e-9, k=4)
+    bad = _s("actuator_dynamics", 1.0e-9, k=2, rejected="parameter at a bound")
+    step = dc.choose(parent, [a, b, bad], NOISE)
+    assert step.chosen == "second_resonance"
+    assert step.gains["actuator_dynamics"] > step.gains["second_resonance"]   # the best score, but refused
+
+
+def test_flexible_bank_yields_to_a_specific_effect_within_the_margin():
+    parent = _s("nominal", 4e-9)
+    bank = Score("creep", (1.2e-9) ** 2 * N, N, 12, flexible=True)
+    # the specific effect fits a bit worse: within BIC_MIN_GAIN of the bank's gain
+    g_bank = dc.gain(parent, bank)
+    spec_rss = parent.rss * math.exp(-(g_bank - 10 + 5 * math.log(N)) / N)
+    drift = Score("drift", spec_rss, N, 5)
+    assert 0 < g_bank - dc.gain(parent, drift) < dc.BIC_MIN_GAIN
+    assert dc.choose(parent, [bank, drift], NOISE).chosen == "drift"
+    # two specific ones that close: the record cannot tell them apart
+    mode = Score("second_resonance", spec_rss, N, 5)
+    step = dc.choose(parent, [mode, drift], NOISE)
+    assert step.chosen is None and step.ambiguous is not None
+    assert dc.verdict([], parent.rms, NOISE, ambiguous=True) == "unexplained"
+    # far better than the specific one: the bank is named
+    far = Score("drift", (2.5e-9) ** 2 * N, N, 5)
+    assert dc.choose(parent, [bank, far], NOISE).chosen == "creep"
+
+
+def test_static_probe_needs_most_of_the_excess_and_never_overrides_a_named_effect():
+    nominal = _s("nominal", 225.8e-9)
+    noise = 51.4e-9
+    # issue 22's stack: the probe removes 16 % of the excess (BIC gain thousands): not the answer
+    probe = _s("static", math.sqrt(225.8e-9 ** 2 - 0.16 * (225.8e-9 ** 2 - noise ** 2)), k=2)
+    assert dc.gain(nominal, probe) > 1000
+    assert not dc.static_wins(nominal, probe, noise, best_effect_gain=None, named=False)
+    # most of the excess and more than every effect: the answer, unless an effect was named
+    probe = _s("static", 60e-9, k=2)
+    g = dc.gain(nominal, probe)
+    assert dc.static_wins(nominal, probe, noise, best_effect_gain=g - 1, named=False)
+    assert not dc.static_wins(nominal, probe, noise, best_effect_gain=g + 1, named=False)
+    assert not dc.static_wins(nominal, probe, noise, best_effect_gain=None, named=True)
+    assert dc.verdict(["creep"], nominal.rms, noise) == "creep"
+    assert dc.verdict(["creep", "drift"], nominal.rms, noise) == "creep + drift"
+    assert dc.verdict([], nominal.rms, noise, static=True) == "unexplained"
+
+
+# ---------------------------------------------------------------- the selection's nesting, on a record
+
+@pytest.fixture(scope="module")
+def compound(tmp_path_factory):
+    """The README's measured run (creep), shortened, plus a 1 nm 50 Hz pickup added to x: two effects."""
+    from piezorun.analysis.diagnose import diagnose
+    from piezorun.analysis.measured import read_run, write_csv
+    from piezorun.experiments.simulate import random_effect, simulate_run, with_effect
+
+    from .test_diagnose import short_config
+
+    cfg = with_effect(short_config(), random_effect("creep", np.random.default_rng(11)), 11)
+    cols, _ = simulate_run(cfg)
+    t = cols["t"]
+    cols = dict(cols, x=cols["x"] + 1.5e-9 * np.sin(2 * np.pi * 50.3 * t + 0.4))
+    path = tmp_path_factory.mktemp("compound") / "run.csv"
+    write_csv(path, cols)
+    return diagnose(read_run(path))
+
+
+def test_every_candidate_starts_from_its_parent_and_never_fits_worse(compound):
+    """Each round's candidates are the parent plus one effect, fitted from the parent's optimum: on
+    the identification blocks none ends above its parent (the issue's rate-dependent and drift
+    candidates scored 26 % and 21 % worse than the nominal model they extend)."""
+    sel = compound.fits["selection"]
+    pb = compound.fits["problem"]
+    checked = 0
+    for rnd in sel.rounds:
+        parent_sse = pb.sse_ident(rnd.parent)
+        for f in rnd.fits:
+            assert f.spec[:-1] == rnd.parent.spec
+            assert pb.sse_ident(f) <= parent_sse * (1 + 1e-6), (f.effect, pb.sse_ident(f) / parent_sse)
+            # and on the validation blocks no worse than 1 %
+            assert f.rms_val <= 1.01 * rnd.parent.rms_val, (f.effect, f.rms_val / rnd.parent.rms_val)
+            checked += 1
+    assert checked >= 8
+
+
+def test_two_effects_are_named_in_order(compound):
+    d = compound
+    assert [e.name for e in d.effects] == ["creep", "periodic_disturbance"], d.reason
+    assert d.verdict == "creep + periodic_disturbance" and d.effect == "creep"
+    assert d.effects[0].residual_rms_after == pytest.approx(d.effects[1].residual_rms_before)
+    assert d.residual_rms_after <= dc.NOISE_FACTOR_OK * d.noise_rms
+    pick = d.effects[1].params
+    assert pick.pickup_hz == pytest.approx(50.3, abs=0.05) and pick.amplitudes[0] == pytest.approx(1.5e-9, rel=0.1)
+    j = d.to_dict()
+    assert [e["name"] for e in j["effects"]] == ["creep", "periodic_disturbance"]
+    assert j["augmented"]["effect"] == "creep" and len(j["augmented"]["effects"]) == 2
