@@ -1,6 +1,6 @@
 """Many-seed check of `piezorun diagnose` on measured runs with undeclared effects: confusion matrices.
 
-    python benchmarks/bench_diagnose.py [--seeds 10] [--short] [--stages N] [--null-seeds 10] [--fsm] [--write]
+    python benchmarks/bench_diagnose.py [--seeds 10] [--short] [--stages N] [--null-seeds 10] [--compound N] [--fsm] [--write]
     python benchmarks/bench_diagnose.py --long 3600 [--long-steps 4]    # time and memory against length
 
 1. The paper's stage (configs/measured_run.toml): for every effect of the library, plus null runs
@@ -11,10 +11,16 @@
    triangle, the mixed design; with and without current): a confusion matrix over the same
    truths (second mode and drive lag only where the drive resolves the mechanics), the nominal
    fit's worst error over the parameters it calls identified, and null runs over --null-seeds.
-3. --fsm: the real fine-steering-mirror record (/work/shared/data/fsm, or $PIEZORUN_FSM): each
+3. --compound N (issue 22 item 5): N synthetic stages per pair of a plant-side effect (creep, second
+   mode, drive lag, rate-dependent hysteresis) and a sensor-side one (drift, mains pickup), on units
+   unlike the paper's; the sensor-side effect is added to the simulated x as the chain adds it
+   (plant/effects.displacement_disturbance at the samples: the interferometer reads x1 + d). Every
+   run of every section is tallied per effect: recall (the truth's effects among those named, in
+   diagnosis.json's ``effects``) and false positives (named, not in the truth).
+4. --fsm: the real fine-steering-mirror record (/work/shared/data/fsm, or $PIEZORUN_FSM): each
    diagonal input/output pair of realisation 0 diagnosed; the fitted first resonance beside the
    data's own frequency-response peak, and the noise estimator used (the periods).
-4. --long SECONDS (issue 14 item 10): diagnose at 10 kHz on records of SECONDS / 4^k, k = steps-1 .. 0
+5. --long SECONDS (issue 14 item 10): diagnose at 10 kHz on records of SECONDS / 4^k, k = steps-1 .. 0
    (each in its own process): wall time and peak resident memory (ru_maxrss) of ``diagnose`` per length,
    to show time linear in the length and bounded memory: per length the time per sample, the
    ratio (time ratio / length ratio, 1 when linear) and the marginal time per added sample against
@@ -57,6 +63,80 @@ EXPECTED = {"sensor_quadratic": "unexplained"}
 FSM = Path(os.environ.get("PIEZORUN_FSM", "/work/shared/data/fsm"))
 
 
+LIBRARY = ["creep", "second_resonance", "actuator_dynamics", "drift", "periodic_disturbance", "rate_dependent_hysteresis"]
+PLANT_SIDE = ["creep", "second_resonance", "actuator_dynamics", "rate_dependent_hysteresis"]
+SENSOR_SIDE = ["drift", "periodic_disturbance"]
+TALLY: list[tuple[set, list]] = []      # (truth effects, named effects) of every run
+
+
+def named_effects(res) -> list[str]:
+    """The effects a diagnosis named, in order (an older diagnosis without ``effects``: its one effect)."""
+    got = [e.name for e in getattr(res, "effects", None) or []]
+    if not got and res.effect in LIBRARY:
+        got = [res.effect]
+    return got
+
+
+def _tally(truth: set, res) -> None:
+    TALLY.append(({t for t in truth if t in LIBRARY}, named_effects(res)))
+
+
+def tally_lines() -> list[str]:
+    """Per-effect recall and false positives over every run of this benchmark."""
+    if not TALLY:
+        return []
+    lines = ["", "### Per effect, over every run above (recall: named when present; false positive: named when absent)",
+             "", "| effect | runs with it | named (recall) | runs without it | named (false positives) |",
+             "|---|---|---|---|---|"]
+    for e in LIBRARY:
+        with_e = [named for truth, named in TALLY if e in truth]
+        without = [named for truth, named in TALLY if e not in truth]
+        hit = sum(e in n for n in with_e)
+        fp = sum(e in n for n in without)
+        lines.append(f"| {e} | {len(with_e)} | {hit} ({100 * hit / max(len(with_e), 1):.0f} %) | {len(without)} | {fp} |")
+    exact = sum(set(n) == t for t, n in TALLY)
+    lines.append(f"\nRuns whose named set equals the truth's library effects exactly: {exact}/{len(TALLY)}")
+    return lines
+
+
+def compound_stages(args, tmp) -> list[str]:
+    """Each plant-side effect with each sensor-side one on synthetic stages (module docstring, item 3)."""
+    from types import SimpleNamespace
+
+    from piezorun.plant.effects import displacement_disturbance
+
+    lines = ["", f"### Compound stages ({args.compound} per pair; synthetic units unlike the paper's, mixed design)", "",
+             "| stage | plant-side | sensor-side | fs [Hz] | named (in order) | verdict | both named |", "|---|---|---|---|---|---|---|"]
+    both = total = 0
+    for k in range(args.compound):
+        for p in PLANT_SIDE:
+            for sname in SENSOR_SIDE:
+                rng = np.random.default_rng(40_000 + 97 * k + 7 * PLANT_SIDE.index(p) + SENSOR_SIDE.index(sname))
+                stage = random_stage(rng)
+                fs = RATES[(k + PLANT_SIDE.index(p)) % 3]
+                eff = synthetic_effect(p, stage, fs, rng)
+                if eff is None:
+                    continue
+                cfg = stage_config(stage, fs=fs, drive="mixed", current=bool(k % 2), scale=0.5 if args.short else 1.0,
+                                   effect=eff, seed=800 + k)
+                cols, _ = simulate_run(cfg)
+                sens = SimpleNamespace(**random_effect(sname, rng))
+                cols = dict(cols, x=cols["x"] + displacement_disturbance(sens, len(cols["x"]), 1.0 / fs, rng))
+                path = Path(tmp) / "compound.csv"
+                write_csv(path, cols)
+                res = diagnose(read_run(path))
+                _tally({p, sname}, res)
+                got = named_effects(res)
+                ok = p in got and sname in got
+                both += ok
+                total += 1
+                lines.append(f"| {k} | {p} | {sname} | {fs:.0f} | {', '.join(got) or '-'} | "
+                             f"{getattr(res, 'verdict', '') or res.effect} | {'yes' if ok else 'no'} |")
+                print(f"compound {k} {p:26s} + {sname:20s} {fs:6.0f} Hz: {', '.join(got) or res.effect}", flush=True)
+    lines.append(f"\nBoth effects named in {both}/{total} compound runs.")
+    return lines
+
+
 def _table(title: str, counts, cuts, n_of) -> list[str]:
     lines = [f"### {title}", "", "| truth \\ answer | " + " | ".join(ANSWERS) + " | correct | median cut |",
              "|---|" + "---|" * (len(ANSWERS) + 2)]
@@ -89,6 +169,7 @@ def paper_stage(args, tmp) -> list[str]:
             rng = np.random.default_rng(10_000 + seed)
             res, _ = _diagnose_cfg(with_effect(base, random_effect(truth, rng), 500 + seed), tmp)
             counts[truth][res.effect] += 1
+            _tally({truth}, res)
             cuts[truth].append(res.residual_rms_before / res.residual_rms_after)
             print(f"paper {truth:22s} seed {seed}: {res.effect:22s} cut {cuts[truth][-1]:6.2f}x", flush=True)
     return _table("The paper's stage (configs/measured_run.toml)", counts, cuts, {t: args.seeds for t in TRUTHS})
@@ -124,6 +205,7 @@ def synthetic_stages(args, tmp) -> list[str]:
                                effect=eff, seed=700 + k)
             res, tr = _diagnose_cfg(cfg, tmp)
             counts[truth][res.effect] += 1
+            _tally({truth}, res)
             n_of[truth] += 1
             cuts[truth].append(res.residual_rms_before / res.residual_rms_after)
             models[res.model] += 1
@@ -159,6 +241,7 @@ def synthetic_nulls(args, tmp) -> list[str]:
                            seed=900 + seed)
         res, tr = _diagnose_cfg(cfg, tmp)
         answers[res.effect] = answers.get(res.effect, 0) + 1
+        _tally(set(), res)
         worst.append(_worst_identified(res, tr, unidentified))
         print(f"null seed {seed} {fs:6.0f} Hz {drive:13s} f1 {stage['f1']:6.0f} Hz: {res.effect} ({res.model}); "
               f"worst identified parameter {worst[-1] * 100:.3g} %", flush=True)
@@ -249,6 +332,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=10, help="seeds per truth on the paper's stage (0: skip)")
     ap.add_argument("--stages", type=int, default=3, help="synthetic stages per truth (0: skip)")
     ap.add_argument("--null-seeds", type=int, default=10, help="null runs of synthetic stages (0: skip)")
+    ap.add_argument("--compound", type=int, default=0, help="synthetic stages per plant-side x sensor-side pair (0: skip)")
     ap.add_argument("--fsm", action="store_true", help="also the real fine-steering-mirror record")
     ap.add_argument("--short", action="store_true", help="halve every excitation segment")
     ap.add_argument("--long", type=float, default=0.0, help="long-record case: longest record [s] at 10 kHz")
@@ -265,7 +349,7 @@ def main() -> None:
     t0 = time.perf_counter()
     lines = ["# Diagnosis on runs with undeclared effects", "",
              f"Command: `python benchmarks/bench_diagnose.py --seeds {args.seeds} --stages {args.stages} "
-             f"--null-seeds {args.null_seeds}{' --fsm' if args.fsm else ''}{' --short' if args.short else ''} --write`. "
+             f"--null-seeds {args.null_seeds}{f' --compound {args.compound}' if args.compound else ''}{' --fsm' if args.fsm else ''}{' --short' if args.short else ''} --write`. "
              "Rows: the truth plant's effect (random plausible parameters); columns: what `diagnose` answered from "
              "the file alone. 'cut' is residual RMS before / after on the validation blocks.", ""]
     n = 0
@@ -279,9 +363,13 @@ def main() -> None:
         if args.null_seeds:
             lines += synthetic_nulls(args, tmp)
             n += args.null_seeds
+        if args.compound:
+            lines += compound_stages(args, tmp)
+            n += args.compound * len(PLANT_SIDE) * len(SENSOR_SIDE)
         if args.fsm and (FSM / "u_300mV_train.npy").exists():
             lines += fsm(tmp)
             n += 3
+    lines += tally_lines()
     dt = time.perf_counter() - t0
     lines.append(f"\n{n} diagnoses in {dt:.0f} s ({dt / max(n, 1):.1f} s each, machine shared)")
     print("\n".join(lines))

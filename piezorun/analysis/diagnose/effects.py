@@ -9,7 +9,7 @@ fitted jointly (problem.Problem); any number of effects compose, each in its pla
   one set per record, or a sparse block over all records: creep bank, mode, pickup, drift knots).
 
 Each object also says when it can be fitted (``admissible``), its searched parameters with a search
-bound and a wider physical one (``bounds``; a fit that ends at a search bound is refitted once with
+bound and a wider physical one (``bounds``; a fit that ends at a search bound is refitted once within
 the physical bound before it is rejected), start values read from the data (``guess``, as lmfit's
 models have), how many parameters it adds (``k_added``, each linear gain of the creep bank counted)
 and its typed result (``result``). The pipeline names no effect: the candidates are ``CANDIDATES``.
@@ -26,8 +26,7 @@ from scipy.sparse import block_diag as sparse_block_diag
 
 from .. import bases
 from ..diagnosis import ActuatorDynamics, Creep, Drift, PeriodicDisturbance, RateDependentHysteresis, SecondResonance
-from ..model import Drive
-from .problem import F_MAX_FS, Fit, Problem
+from .problem import Fit, Problem
 
 
 @dataclass(frozen=True)
@@ -92,7 +91,8 @@ class EffectFit:
         return len(self.nl_params(pb))
 
     # how the effect changes the model
-    def drive(self, pb: Problem, v: np.ndarray, extra: dict) -> Drive | None:
+    def drive(self, pb: Problem, v: np.ndarray, extra: dict) -> tuple[int, float] | None:
+        """(whole-sample delay, amplifier bandwidth [Hz]) of the drive path, or None (unchanged)."""
         return None
 
     def width(self, pb: Problem, v: np.ndarray) -> float:
@@ -259,7 +259,7 @@ class SecondResonanceFit(EffectFit):
     def bounds(self, pb, parent):
         fs = 1.0 / pb.T
         f1 = parent.params.get("resonance_hz", pb.f_bounds[0])
-        f_lo, f_hi = MODE2_MIN_RATIO * f1, max(F_MAX_FS * fs, 1.01 * MODE2_MIN_RATIO * f1)
+        f_lo, f_hi = MODE2_MIN_RATIO * f1, max(pb.F_MAX_FS * fs, 1.01 * MODE2_MIN_RATIO * f1)
         return _b(np.log([f_lo, 1e-3]), np.log([f_hi, 0.5]), np.log([f_lo, 1e-4]),
                   np.log([max(MODE2_PHYSICAL_FS * fs, f_hi), 1.0]))
 
@@ -323,11 +323,9 @@ class ActuatorDynamicsFit(EffectFit):
         return _b([math.log(TAU_IDEAL)], [math.log(TAU_MAX)], [math.log(TAU_IDEAL)], [math.log(TAU_PHYSICAL)])
 
     def guess(self, pb, parent, b):
-        from .problem import _bounds_nominal
-
         spec = parent.spec + (self,)
         look = parent.nl.copy()
-        nl_t, _, _ = _bounds_nominal(pb)
+        nl_t, _, _ = pb.nominal_bounds()
         look[1:pb.k_nominal] = nl_t[1:]
         best_of: dict[int, tuple[float, np.ndarray]] = {}
         for mech in (look, parent.nl):
@@ -342,7 +340,7 @@ class ActuatorDynamicsFit(EffectFit):
         return [(best_of[d][1], {"delay": d}) for d in order]
 
     def drive(self, pb, v, extra):
-        return Drive(int(extra.get("delay", 0)), 1.0 / (2 * math.pi * float(np.exp(v[0]))))
+        return int(extra.get("delay", 0)), 1.0 / (2 * math.pi * float(np.exp(v[0])))
 
     def bound_is_value(self, label, side, extra):
         # an ideal amplifier behind a whole-sample delay: the lower bound is the value 0
@@ -396,7 +394,7 @@ class DriftFit(EffectFit):
 
     def guess(self, pb, parent, b):
         spec = parent.spec + (self,)
-        _, lo, hi = _nominal_bounds(pb)
+        _, lo, hi = pb.nominal_bounds()
         grid = []
         for g in np.r_[parent.nl[0], np.linspace(lo[0] + 0.5, hi[0] - 0.5, 9)]:
             s = parent.nl.copy()
@@ -430,12 +428,6 @@ class DriftFit(EffectFit):
         for r, d in zip(pb.runs, pb.data(self)["degrees"]):
             times += list(r.t[0] + (r.t[-1] - r.t[0]) * np.arange(1, d + 1) / d)
         return Drift(knot_times=[float(v) for v in times], knot_values=[f.coef[k] for k in names])
-
-
-def _nominal_bounds(pb):
-    from .problem import _bounds_nominal
-
-    return _bounds_nominal(pb)
 
 
 # ----------------------------------------------------------------------------- periodic disturbance

@@ -298,6 +298,12 @@ class Problem:
         return self._cached(("mech", rec, a, a0bar, a1, drive, width),
                             lambda: mechanics(self.charge(a, drive, rec, width), h, a0bar, a1, self.fine))
 
+    F_MAX_FS = F_MAX_FS
+
+    def nominal_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Start and physical bounds of the nominal search vector (from the first look)."""
+        return _bounds_nominal(self)
+
     # ----- effects
     def data(self, eff) -> dict:
         """What effect ``eff`` derives from the records once (EffectFit.setup), cached."""
@@ -335,7 +341,8 @@ class Problem:
         parts = self.split(spec, nl)
         for e, v in zip(spec, parts):
             # how an effect changes the model: the drive path (actuator side) or the charge's width
-            drive = e.drive(self, v, extra.get(e.name, {})) or drive
+            d = e.drive(self, v, extra.get(e.name, {}))
+            drive = Drive(*d) if d is not None else drive
             width = e.width(self, v) or width
         R = len(self.runs)
         shared, own = [], []

@@ -137,7 +137,9 @@ def select(pb: Problem, nominal: Fit, noise: float, *, candidates: tuple[EffectF
     remaining = list(candidates)
     while len(sel.path) <= max_effects and remaining:
         parent = sel.path[-1]
-        if parent.rms_val <= decision.NOISE_FACTOR_NONE * noise:
+        # the first round is always fitted (the report lists what each effect would buy); a later one only
+        # when something is left over the noise floor
+        if len(sel.path) > 1 and parent.rms_val <= decision.NOISE_FACTOR_NONE * noise:
             sel.rounds.append(Round(parent, [], {}, decision.choose(score(parent), [], noise)))
             break
         rejected: dict[str, str] = {}
