@@ -71,7 +71,7 @@ TALLY: list[tuple[set, list]] = []      # (truth effects, named effects) of ever
 
 def named_effects(res) -> list[str]:
     """The effects a diagnosis named, in order (an older diagnosis without ``effects``: its one effect)."""
-    got = [e.name for e in getattr(res, "effects", None) or []]
+    got = [e.effect for e in getattr(res, "effects", None) or []]
     if not got and res.effect in LIBRARY:
         got = [res.effect]
     return got

@@ -149,12 +149,15 @@ def test_every_candidate_starts_from_its_parent_and_never_fits_worse(compound):
 
 def test_two_effects_are_named_in_order(compound):
     d = compound
-    assert [e.name for e in d.effects] == ["creep", "periodic_disturbance"], d.reason
+    assert [e.effect for e in d.effects] == ["creep", "periodic_disturbance"], d.reason
     assert d.verdict == "creep + periodic_disturbance" and d.effect == "creep"
     assert d.effects[0].residual_rms_after == pytest.approx(d.effects[1].residual_rms_before)
     assert d.residual_rms_after <= dc.NOISE_FACTOR_OK * d.noise_rms
     pick = d.effects[1].params
     assert pick.pickup_hz == pytest.approx(50.3, abs=0.05) and pick.amplitudes[0] == pytest.approx(1.5e-9, rel=0.1)
     j = d.to_dict()
-    assert [e["name"] for e in j["effects"]] == ["creep", "periodic_disturbance"]
+    assert [e["effect"] for e in j["effects"]] == ["creep", "periodic_disturbance"]
     assert j["augmented"]["effect"] == "creep" and len(j["augmented"]["effects"]) == 2
+    back = type(d).from_json(d.to_json())
+    assert [e.effect for e in back.effects] == ["creep", "periodic_disturbance"]
+    assert back.effects[1].params == pick and back.augmented.effects[0] == d.augmented.effects[0]

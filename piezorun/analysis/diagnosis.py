@@ -149,7 +149,7 @@ class ChosenEffect:
     """One step of the forward selection: the effect added, its parameters (fitted jointly with the
     effects of the final model) and the validation residual before / after its step."""
 
-    name: str
+    effect: str
     params: Any = None                       # the effect's typed result (see the effect type)
     residual_rms_before: float = _u("m")
     residual_rms_after: float = _u("m")
@@ -240,7 +240,7 @@ class Diagnosis:
         effect = eff_t(**aug["params"]) if eff_t is not None else None
         typed = lambda name, p: EFFECT_TYPES[name](**p) if name in EFFECT_TYPES else None  # noqa: E731
         more = [typed(e["effect"], e["params"]) for e in aug.get("effects", [])]
-        chosen = [ChosenEffect(**dict(e, params=typed(e["name"], e["params"]))) for e in d.get("effects", [])]
+        chosen = [ChosenEffect(**dict(e, params=typed(e["effect"], e["params"]))) for e in d.get("effects", [])]
         kw = {f.name: d[f.name] for f in dataclasses.fields(cls)
               if f.name in d and f.name not in ("nominal", "augmented", "candidates", "records", "fits", "effects")}
         return cls(**kw, nominal=StageModel(**d["nominal"]), effects=chosen,

@@ -50,7 +50,7 @@ def diagnose(
     nm = 1e9
     typer.echo(f"effect: {result.effect}")
     if len(result.effects) > 1:
-        typer.echo(f"effects (in the order chosen): {', '.join(e.name for e in result.effects)}")
+        typer.echo(f"effects (in the order chosen): {', '.join(e.effect for e in result.effects)}")
     typer.echo(f"  {result.reason}")
     typer.echo(f"  residual RMS before {result.residual_rms_before * nm:.4g} nm, after "
                f"{result.residual_rms_after * nm:.4g} nm, noise floor {result.noise_rms * nm:.4g} nm "

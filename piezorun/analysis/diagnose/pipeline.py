@@ -207,7 +207,7 @@ def _chosen_effects(pb: Problem, sel: Selection, noise: float) -> list[ChosenEff
     out = []
     for parent, f, rnd in zip(sel.path[:-1], sel.path[1:], [r for r in sel.rounds if r.step.chosen]):
         eff = f.spec[-1]
-        out.append(ChosenEffect(name=eff.name, params=eff.result(pb, sel.final),
+        out.append(ChosenEffect(effect=eff.name, params=eff.result(pb, sel.final),
                                 residual_rms_before=parent.rms_val, residual_rms_after=f.rms_val,
                                 bic_gain=rnd.step.gains[eff.name], excess_share=rnd.step.shares[eff.name]))
     return out
