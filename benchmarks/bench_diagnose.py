@@ -99,12 +99,21 @@ def tally_lines() -> list[str]:
     return lines
 
 
+def sensor_signal(effect: dict, n: int, h: float, rng) -> np.ndarray:
+    """The displacement a sensor-side effect adds to x at n samples of step h [m] (the chain's own)."""
+    try:
+        from piezorun import effects as fx
+        spec = fx.get(effect["name"])
+        return spec.module.displacement(spec.Params(**effect), n, h, rng)
+    except (ImportError, AttributeError):      # before the effects registry (a checkout of the old layout)
+        from types import SimpleNamespace
+
+        from piezorun.plant.effects import displacement_disturbance
+        return displacement_disturbance(SimpleNamespace(**effect), n, h, rng)
+
+
 def compound_stages(args, tmp) -> list[str]:
     """Each plant-side effect with each sensor-side one on synthetic stages (module docstring, item 3)."""
-    from types import SimpleNamespace
-
-    from piezorun.plant.effects import displacement_disturbance
-
     lines = ["", f"### Compound stages ({args.compound} per pair; synthetic units unlike the paper's, mixed design)", "",
              "| stage | plant-side | sensor-side | fs [Hz] | named (in order) | verdict | both named |", "|---|---|---|---|---|---|---|"]
     both = total = 0
@@ -120,8 +129,8 @@ def compound_stages(args, tmp) -> list[str]:
                 cfg = stage_config(stage, fs=fs, drive="mixed", current=bool(k % 2), scale=0.5 if args.short else 1.0,
                                    effect=eff, seed=800 + k)
                 cols, _ = simulate_run(cfg)
-                sens = SimpleNamespace(**random_effect(sname, rng))
-                cols = dict(cols, x=cols["x"] + displacement_disturbance(sens, len(cols["x"]), 1.0 / fs, rng))
+                sens = random_effect(sname, rng)
+                cols = dict(cols, x=cols["x"] + sensor_signal(sens, len(cols["x"]), 1.0 / fs, rng))
                 path = Path(tmp) / "compound.csv"
                 write_csv(path, cols)
                 res = diagnose(read_run(path))
