@@ -49,10 +49,18 @@ def test_pickup_is_the_harmonics_with_the_generators_phases():
     np.testing.assert_allclose(d, ref, rtol=0, atol=1e-23)
 
 
-def test_fit_bases_live_in_analysis_only():
-    """plant/ keeps what the truth plant runs; the fit's bases are analysis/'s alone."""
+def test_fit_bases_live_with_their_effects_not_in_the_plant():
+    """plant/ keeps what the truth plant runs; each effect's fit side (basis, bounds, guess) is in its
+    module of piezorun/effects/ (issue 21 item 1), the diagnosis' registry of candidates."""
+    from piezorun import effects
+    from piezorun.effects._fit import EffectFit
+
+    for name in effects.names():
+        fit = effects.get(name).module.FIT
+        assert isinstance(fit, EffectFit) and fit.name == name
+    assert [f.name for f in effects.fit_candidates()] == list(effects.names())
     for name in ("mode", "drift_basis", "periodic_basis"):
-        assert callable(getattr(bases, name)) and not hasattr(fx, name)
+        assert not hasattr(fx, name)
 
 
 def test_drift_hat_functions():

@@ -162,6 +162,11 @@ def augmented_from_json(d: dict) -> tuple[list[str], dict, float]:
     return named, results, gain
 
 
-__all__ = ["augmented_from_json", "REGISTRY", "EffectSpec", "EffectConfig", "MeasurementEffectConfig", "NoEffect", "TruthPart", "BoardPart",
+def fit_candidates() -> tuple:
+    """The fit sides (each module's ``FIT``, effects/_fit.EffectFit) of the diagnosis library, in registry order."""
+    return tuple(s.module.FIT for s in REGISTRY.values() if s.library and hasattr(s.module, "FIT"))
+
+
+__all__ = ["fit_candidates", "augmented_from_json", "REGISTRY", "EffectSpec", "EffectConfig", "MeasurementEffectConfig", "NoEffect", "TruthPart", "BoardPart",
            "BoardContext", "names", "get", "parse", "ordered", "truth_parts", "board_parts", "checks", "typical",
            "describe", "compensator_text", "result_types", "random_params", "params_from_result", "SIDES"]

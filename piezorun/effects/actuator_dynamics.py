@@ -7,12 +7,15 @@ nominal one), the delay aimed ahead on the scan and known to the regressors.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
+import numpy as np
 from pydantic import Field
 
 from ._base import BoardContext, BoardPart, Int, Strict, TruthPart, unit
+from ._fit import QUASI_STATIC_REASON, EffectFit, NLParam, bounds, grid_best  # noqa: F401  (the fit side, below)
 
 NAME = "actuator_dynamics"
 side = "actuator"
@@ -83,3 +86,71 @@ def describe(p: Params) -> str:
 
 def random(rng) -> dict:
     return {"actuator_bandwidth_hz": float(rng.uniform(300, 2000)), "actuator_delay": int(rng.integers(0, 3))}
+
+
+# ----------------------------------------------------------------------------- fit side (analysis/diagnose)
+
+TAU_IDEAL = 1e-7   # [s] the amplifier's time constant at which it counts as ideal (a pure delay remains)
+TAU_MAX = 3e-3     # [s] search bound of the amplifier's time constant
+TAU_PHYSICAL = 3e-2  # [s] physical bound (a 5 Hz amplifier)
+DELAYS = range(4)  # whole samples of delay screened
+
+
+class Fit(EffectFit):
+    """The drive path: a delay of 0-3 whole samples and a first-order amplifier (time constant
+    TAU_IDEAL .. TAU_MAX, log) before the actuator. The (delay, time constant) grid is screened with
+    the mechanics both at the parent's optimum and at the first look's (a nominal fit may have bent
+    the mechanics to mimic the lag); the best points of the two best delays are refined."""
+
+    name = NAME
+    refine = 2
+    max_nfev = 30
+
+    def admissible(self, pb):
+        return QUASI_STATIC_REASON if pb.quasi_static else None
+
+    def nl_params(self, pb):
+        return [NLParam("actuator_time_constant")]
+
+    def k_added(self, pb):
+        return 2
+
+    def bounds(self, pb, parent):
+        return bounds([math.log(TAU_IDEAL)], [math.log(TAU_MAX)], [math.log(TAU_IDEAL)], [math.log(TAU_PHYSICAL)])
+
+    def guess(self, pb, parent, b):
+        spec = parent.spec + (self,)
+        look = parent.nl.copy()
+        nl_t, _, _ = pb.nominal_bounds()
+        look[1:pb.k_nominal] = nl_t[1:]
+        best_of: dict[int, tuple[float, np.ndarray]] = {}
+        for mech in (look, parent.nl):
+            for d in DELAYS:
+                for tau in (TAU_IDEAL, 3e-5, 1e-4, 4e-4):
+                    s = np.r_[mech, math.log(tau)]
+                    ex = dict(parent.extra, **{self.name: {"delay": d}})
+                    e = float(np.sum(pb.residual_ident(spec, s, ex) ** 2))
+                    if d not in best_of or e < best_of[d][0]:
+                        best_of[d] = (e, s)
+        order = sorted(best_of, key=lambda d: best_of[d][0])
+        return [(best_of[d][1], {"delay": d}) for d in order]
+
+    def drive(self, pb, v, extra):
+        return int(extra.get("delay", 0)), 1.0 / (2 * math.pi * float(np.exp(v[0])))
+
+    def bound_is_value(self, label, side, extra):
+        # an ideal amplifier behind a whole-sample delay: the lower bound is the value 0
+        return label == "actuator_time_constant" and side == "lower" and extra.get("delay", 0) >= 1
+
+    def params(self, pb, v, extra):
+        return {"actuator_bandwidth_hz": 1.0 / (2 * math.pi * float(np.exp(v[0]))),
+                "actuator_delay": int(extra.get("delay", 0))}
+
+    def result(self, pb, f):
+        v = pb.split(f.spec, f.nl)[f.spec.index(self)]
+        ideal = v[0] - math.log(TAU_IDEAL) <= math.log1p(0.01)
+        return Result(bandwidth_hz=0.0 if ideal else f.params["actuator_bandwidth_hz"],
+                                delay_samples=int(f.params["actuator_delay"]), sample_rate_hz=1.0 / pb.T)
+
+
+FIT = Fit()

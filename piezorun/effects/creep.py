@@ -12,9 +12,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
+import numpy as np
 from pydantic import Field, model_validator
 
 from ._base import BoardContext, BoardPart, Problems, Strict, TruthPart, unit
+from ._fit import QUASI_STATIC_REASON, EffectFit, NLParam, bounds, grid_best  # noqa: F401  (the fit side, below)
 
 NAME = "creep"
 side = "mechanics"
@@ -86,3 +88,64 @@ def random(rng) -> dict:
     """Physically plausible random parameters (undeclared-effect tests, benchmark)."""
     return {"creep_gains": list(rng.uniform(0.01, 0.03, 2)),
             "creep_taus": [float(rng.uniform(0.1, 0.5)), float(rng.uniform(1.5, 5.0))]}
+
+
+# ----------------------------------------------------------------------------- fit side (analysis/diagnose)
+
+def creep_bank(T: float, durations, *, per_decade: int = 1, decades: tuple[int, int] = (-3, 3),
+               min_samples: float = 3.0) -> list[float]:
+    """Time constants [s] of the diagnosis's fixed creep bank: log-spaced, ``per_decade`` per decade
+    from 10^decades[0] to 10^decades[1] s (1 ms .. 1000 s), restricted to those a record of sample
+    period T [s] resolves: at least ``min_samples`` samples and at most the longest record's
+    duration [s]. Fixed, so no two elements can collapse onto one value."""
+    n = (decades[1] - decades[0]) * per_decade + 1
+    taus = np.logspace(decades[0], decades[1], n)
+    longest = max(durations)
+    return [float(t) for t in taus if min_samples * T <= t <= longest]
+
+
+CREEP_MIN_SAMPLES = 3.0   # the creep bank's fastest time constant: this many samples
+CREEP_PER_DECADE = 2      # elements of the creep bank per decade of time constant
+CREEP_JOINT_NFEV = 8      # evaluations of the joint refinement of the parent's parameters with the creep bank
+
+
+class Fit(EffectFit):
+    """Creep: a fixed log-spaced bank of first-order elements on u, CREEP_PER_DECADE per decade from
+    1 ms to 1000 s (those between CREEP_MIN_SAMPLES samples and the longest record: bases.creep_bank),
+    x_c = sum_i g_i u / (1 + s tau_i); gains linear, each counted in k (no two time constants collapse)."""
+
+    name = NAME
+    flexible = True
+    max_nfev = CREEP_JOINT_NFEV
+
+    def setup(self, pb):
+        return {"taus": creep_bank(pb.T, [r.t[-1] - r.t[0] for r in pb.runs],
+                                         min_samples=CREEP_MIN_SAMPLES, per_decade=CREEP_PER_DECADE)}
+
+    def admissible(self, pb):
+        return None if pb.data(self)["taus"] else "no creep time constant between 3 samples and the record's length"
+
+    def guess(self, pb, parent, b):
+        return [(parent.nl.copy(), {})]
+
+    def k_added(self, pb):
+        return len(pb.data(self)["taus"])
+
+    def shared_columns(self, pb, rec, v, ctx):
+        taus = pb.data(self)["taus"]
+        return pb._cached(("creep", rec), lambda: np.stack([pb.lowpass_u(rec, tau) for tau in taus], axis=1))
+
+    def shared_names(self, pb):
+        return [f"creep_gain_{j + 1}" for j in range(len(pb.data(self)["taus"]))]
+
+    determined_gains = shared_names
+
+    def params(self, pb, v, extra):
+        return {f"creep_tau_{j + 1}": tau for j, tau in enumerate(pb.data(self)["taus"])}
+
+    def result(self, pb, f):
+        taus = pb.data(self)["taus"]
+        return Result(gains=[f.coef[f"creep_gain_{j + 1}"] for j in range(len(taus))], taus=list(taus))
+
+
+FIT = Fit()

@@ -12,9 +12,11 @@ from dataclasses import dataclass
 from typing import ClassVar, Literal
 
 import numpy as np
+from scipy.sparse import block_diag as sparse_block_diag
 from pydantic import Field
 
 from ._base import BoardContext, BoardPart, Strict, TruthPart, unit
+from ._fit import QUASI_STATIC_REASON, EffectFit, NLParam, bounds, grid_best  # noqa: F401  (the fit side, below)
 
 NAME = "drift"
 side = "displacement"
@@ -77,3 +79,97 @@ def random(rng) -> dict:
     # thermal drift: smooth (tens of nm over the record) plus a slow random walk
     return {"drift_walk": float(rng.uniform(0.5e-9, 2e-9)),
             "drift_quadratic": float(rng.choice([-1, 1]) * rng.uniform(10e-9, 50e-9))}
+
+
+# ----------------------------------------------------------------------------- fit side (analysis/diagnose)
+
+def drift_basis(t: np.ndarray, knots: int):
+    """Piecewise-linear drift: hat functions on ``knots`` + 1 equally spaced knots, the first dropped
+    (the constant is the sensor bias, fitted separately) [-]; a sparse (n, knots) CSR matrix
+    (each point lies on two hats)."""
+    from scipy import sparse
+
+    s = (t - t[0]) / max(t[-1] - t[0], 1e-12) * knots
+    # hat j is 1 - |s - j| on [j - 1, j + 1]: point i has 1 - frac on hat idx, frac on hat idx + 1
+    idx = np.minimum(np.floor(s).astype(int), knots - 1)
+    frac = s - idx
+    rows = np.arange(len(t))
+    left = idx >= 1
+    r = np.r_[rows[left], rows]
+    c = np.r_[idx[left] - 1, idx]
+    v = np.r_[1.0 - frac[left], frac]
+    return sparse.csr_matrix((v, (r, c)), shape=(len(t), knots))
+
+
+DRIFT_MAX_KNOTS = 48      # over all records: the linear solve grows with their square
+
+
+class Fit(EffectFit):
+    """Sensor drift: piecewise-linear hat functions in time (bases.drift_basis), an additive sensor
+    effect. Knots at least one identification block apart (every hat spans a block) and one drive
+    period apart (a function linear over each period cannot follow what repeats with the drive); a
+    short record gets fewer, down to one straight line. A parent fit of a drifting record bends the
+    hysteresis rate to follow the drift: the rate's start from a coarse grid with the drift in the model."""
+
+    name = NAME
+    max_nfev = 15
+
+    def setup(self, pb):
+        periods = pb.look.drive_periods_s if pb.look else []
+        slowest = max(periods, default=0.0)
+        degrees = []
+        for rec, (r, L, s) in enumerate(zip(pb.runs, pb.blocks, pb.settle)):
+            dur = r.t[-1] - r.t[s]
+            spacing = max(L * r.T, slowest)
+            d = int(min(DRIFT_MAX_KNOTS // len(pb.runs), max(1, round(dur / spacing))))
+            sub = pb.subsets[rec]
+            if sub is not None and len(sub.starts) > 1:      # every hat function's support holds a segment
+                d = min(d, len(sub.starts) - 1)
+            degrees.append(d)
+        return {"degrees": degrees, "knot0": 0}
+
+    def chunk_data(self, data, rec):
+        return {"degrees": [data["degrees"][rec]], "knot0": data["knot0"] + int(sum(data["degrees"][:rec]))}
+
+    def k_added(self, pb):
+        return int(sum(pb.data(self)["degrees"]))
+
+    def guess(self, pb, parent, b):
+        spec = parent.spec + (self,)
+        _, lo, hi = pb.nominal_bounds()
+        grid = []
+        for g in np.r_[parent.nl[0], np.linspace(lo[0] + 0.5, hi[0] - 0.5, 9)]:
+            s = parent.nl.copy()
+            s[0] = g
+            grid.append(s)
+        return [(grid_best(pb, spec, grid, parent.extra), {})]
+
+    def _block(self, pb, rec: int, d: int):
+        r, sub = pb.runs[rec], pb.subsets[rec]
+        if sub is None:
+            return drift_basis(r.t, d)
+        # the hat functions of the whole source record, at the subset's times
+        s = sub.source
+        t_end = s.t[0] + s.T * (len(s.u) - 1)
+        return drift_basis(np.r_[s.t[0], r.t, t_end], d)[1:-1]
+
+    def sparse(self, pb):
+        data = pb.data(self)
+        if "block" not in data:
+            data["block"] = sparse_block_diag([self._block(pb, rec, d) for rec, d in enumerate(data["degrees"])],
+                                              format="csr")
+        return data["block"], self.sparse_names(pb)
+
+    def sparse_names(self, pb):
+        data = pb.data(self)
+        return [f"drift_knot{data['knot0'] + d}" for d in range(1, int(sum(data["degrees"])) + 1)]
+
+    def result(self, pb, f):
+        names = self.sparse_names(pb)
+        times = []
+        for r, d in zip(pb.runs, pb.data(self)["degrees"]):
+            times += list(r.t[0] + (r.t[-1] - r.t[0]) * np.arange(1, d + 1) / d)
+        return Result(knot_times=[float(v) for v in times], knot_values=[f.coef[k] for k in names])
+
+
+FIT = Fit()

@@ -7,6 +7,7 @@ x_meas - b0bar W(s) q_meas (W(s) of (6)); the controllers track y_r minus its pr
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
@@ -14,6 +15,7 @@ import numpy as np
 from pydantic import Field
 
 from ._base import BoardContext, BoardPart, Int, Strict, TruthPart, unit
+from ._fit import QUASI_STATIC_REASON, EffectFit, NLParam, bounds, grid_best  # noqa: F401  (the fit side, below)
 
 NAME = "periodic_disturbance"
 side = "displacement"
@@ -84,3 +86,86 @@ def random(rng) -> dict:
     return {"pickup_hz": float(rng.choice([50.0, 60.0]) + rng.uniform(-0.3, 0.3)),
             "pickup_amplitudes": [float(rng.uniform(1e-9, 4e-9)), float(rng.uniform(0, 1.5e-9)),
                                   float(rng.uniform(0, 1e-9))]}
+
+
+# ----------------------------------------------------------------------------- fit side (analysis/diagnose)
+
+def periodic_basis(t: np.ndarray, f0: float, harmonics: int) -> np.ndarray:
+    """sin/cos of k f0 for k = 1..harmonics [-]."""
+    cols = []
+    for k in range(1, harmonics + 1):
+        cols += [np.sin(2 * np.pi * k * f0 * t), np.cos(2 * np.pi * k * f0 * t)]
+    return np.stack(cols, axis=1)
+
+
+PICKUP_BAND_HZ = (40.0, 70.0)   # mains
+PICKUP_HARMONICS = 3
+
+
+class Fit(EffectFit):
+    """Mains pickup: PICKUP_HARMONICS harmonics of f0 in PICKUP_BAND_HZ, additive, per record; f0
+    from the parent residual's zero-padded periodogram and a fine grid (the cost is periodic in f0
+    with period ~1/duration), searched linearly within a window of 0.05 bins (physical: one bin)."""
+
+    name = NAME
+    stage_first = True
+
+    def nl_params(self, pb):
+        return [NLParam("pickup_hz", log=False)]
+
+    def k_added(self, pb):
+        return 2 * PICKUP_HARMONICS * len(pb.runs) + 1
+
+    def bounds(self, pb, parent):
+        fs = 1.0 / pb.T
+        f0 = _pickup_frequency(pb, parent.model - pb.x, fs)
+        step = 0.05 * fs / len(pb.runs[0].t)
+        wide = fs / len(pb.runs[0].t)
+        return bounds([f0 - step], [f0 + step], [f0 - wide], [f0 + wide])
+
+    def guess(self, pb, parent, b):
+        return [(np.r_[parent.nl, 0.5 * (b.lo[0] + b.hi[0])], {})]
+
+    def own_columns(self, pb, rec, v, ctx):
+        return periodic_basis(pb.runs[rec].t, float(v[0]), PICKUP_HARMONICS)
+
+    def own_names(self, pb):
+        return [f"pickup_{'sin' if j % 2 == 0 else 'cos'}{j // 2 + 1}" for j in range(2 * PICKUP_HARMONICS)]
+
+    def params(self, pb, v, extra):
+        return {"pickup_hz": float(v[0])}
+
+    def result(self, pb, f):
+        sfx = "" if len(pb.runs) == 1 else "#0"
+        amps, phs = [], []
+        for h in range(1, PICKUP_HARMONICS + 1):
+            s, co = f.coef[f"pickup_sin{h}{sfx}"], f.coef[f"pickup_cos{h}{sfx}"]
+            amps.append(math.hypot(s, co))
+            phs.append(math.atan2(co, s))
+        return Result(pickup_hz=f.params["pickup_hz"], amplitudes=amps, phases=phs)
+
+
+def _pickup_frequency(pb: Problem, r: np.ndarray, fs: float) -> float:
+    """Mains frequency from the residual of the first record: zero-padded periodogram peak in the
+    band, then a fine grid scored on the residual (the parent model held)."""
+    sl = pb.slices[0]
+    r = r[sl]
+    n = len(r)
+    nfft = 1 << int(math.ceil(math.log2(8 * n)))
+    spec = np.abs(np.fft.rfft((r - r.mean()) * np.hanning(n), nfft))
+    f = np.fft.rfftfreq(nfft, 1.0 / fs)
+    band = (f >= PICKUP_BAND_HZ[0]) & (f <= PICKUP_BAND_HZ[1])
+    f_peak = float(f[band][np.argmax(spec[band])]) if np.any(band) else 50.0
+    dur = n / fs
+    grid = f_peak + np.linspace(-1.0, 1.0, 41) / dur
+    ident = pb.ident[sl]
+    ri, ti = r[ident], pb.runs[0].t[ident]
+    sse = []
+    for g in grid:
+        P = np.c_[periodic_basis(ti, float(g), PICKUP_HARMONICS), np.ones(len(ti))]
+        c, *_ = np.linalg.lstsq(P, ri, rcond=None)
+        sse.append(float(np.sum((ri - P @ c) ** 2)))
+    return float(grid[int(np.argmin(sse))])
+
+
+FIT = Fit()

@@ -14,12 +14,15 @@ known to the identification of (8).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
+import numpy as np
 from pydantic import Field
 
 from ._base import BoardContext, BoardPart, Strict, TruthPart, unit
+from ._fit import QUASI_STATIC_REASON, EffectFit, NLParam, bounds, grid_best  # noqa: F401  (the fit side, below)
 
 NAME = "rate_dependent_hysteresis"
 side = "charge"
@@ -85,3 +88,48 @@ def describe(p: Params) -> str:
 
 def random(rng) -> dict:
     return {"rate_width": float(rng.uniform(0.3e-4, 1e-4))}
+
+
+# ----------------------------------------------------------------------------- fit side (analysis/diagnose)
+
+RATE_BOUNDS = (1e-3, 3.0)  # w |du/dt| at the records' typical rate within these (search)
+RATE_PHYSICAL = (1e-4, 10.0)  # ... and within these (physical: a widening of the loop by 0.01 % .. 10x)
+RATE_QUANTILE = 0.9       # the typical rate: this quantile of |du/dt| over the samples
+
+
+class Fit(EffectFit):
+    """A rate term in the width of (15): b (1 + w |du/dt|), w searched in log around the records'
+    typical rate (RATE_QUANTILE of |du/dt|), from the best of a coarse grid."""
+
+    name = NAME
+    stage_first = True
+    max_nfev = 25
+
+    def setup(self, pb):
+        v = float(np.quantile(np.abs(np.concatenate([np.diff(r.u) for r in pb.runs])), RATE_QUANTILE)) / pb.T
+        return {"rate": max(v, 1e-12)}
+
+    def nl_params(self, pb):
+        return [NLParam("rate_width")]
+
+    def bounds(self, pb, parent):
+        v = pb.data(self)["rate"]
+        return bounds([math.log(RATE_BOUNDS[0] / v)], [math.log(RATE_BOUNDS[1] / v)],
+                  [math.log(RATE_PHYSICAL[0] / v)], [math.log(RATE_PHYSICAL[1] / v)])
+
+    def guess(self, pb, parent, b):
+        spec = parent.spec + (self,)
+        grid = [np.r_[parent.nl, g] for g in np.linspace(b.lo[0], b.hi[0], 7)]
+        return [(grid_best(pb, spec, grid, parent.extra), {})]
+
+    def width(self, pb, v):
+        return float(np.exp(v[0]))
+
+    def params(self, pb, v, extra):
+        return {"rate_width": float(np.exp(v[0]))}
+
+    def result(self, pb, f):
+        return Result(width=f.params["rate_width"])
+
+
+FIT = Fit()

@@ -10,10 +10,12 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
+import numpy as np
 from pydantic import Field
 
-from ..lti import foh, state_space
+from ..lti import foh, positions, state_space
 from ._base import BoardContext, BoardPart, Strict, TruthPart, unit
+from ._fit import QUASI_STATIC_REASON, EffectFit, NLParam, bounds, grid_best  # noqa: F401  (the fit side, below)
 
 NAME = "second_resonance"
 side = "mechanics"
@@ -74,3 +76,78 @@ def describe(p: Params) -> str:
 def random(rng) -> dict:
     return {"resonance_hz": float(rng.uniform(2500, 4000)), "resonance_zeta": float(rng.uniform(0.01, 0.04)),
             "resonance_gain": float(rng.uniform(0.05, 0.15))}
+
+
+# ----------------------------------------------------------------------------- fit side (analysis/diagnose)
+
+def mode(x_in: np.ndarray, h: float, f_hz: float, zeta: float, every: int = 1) -> np.ndarray:
+    """Unit-DC-gain second-order mode w^2/(s^2 + 2 zeta w s + w^2) applied to a grid signal (FOH, exact),
+    starting at rest on its first value; every ``every``-th grid point. x_in may hold several columns."""
+    w = 2 * math.pi * f_hz
+    A, B = state_space(w * w, 2 * zeta * w, w * w)
+    X = np.asarray(x_in, dtype=float)
+    cols = X if X.ndim == 2 else X[:, None]
+    out = positions(A, B, h, cols, np.array([cols[0], np.zeros(cols.shape[1])]), every)
+    return out if X.ndim == 2 else out[:, 0]
+
+
+MODE2_MIN_RATIO = 1.25    # the second mode at least this many times the first resonance
+MODE2_PHYSICAL_FS = 2.0   # ... and at most this many times the sample rate (the fine grid's Nyquist at fine = 4)
+
+
+class Fit(EffectFit):
+    """A second mode w2^2 / (s^2 + 2 zeta2 w2 s + w2^2) on the charge (its u and h1 columns), above the
+    first; searched below F_MAX_FS fs, physically up to MODE2_PHYSICAL_FS fs (a mode above 0.45 fs
+    still shapes the sampled response); coarse grid in frequency (the cost is multimodal)."""
+
+    name = NAME
+    stage_first = True
+    hold_rate = True
+    max_nfev = 25
+
+    def admissible(self, pb):
+        return QUASI_STATIC_REASON if pb.quasi_static else None
+
+    def nl_params(self, pb):
+        return [NLParam("resonance2_hz"), NLParam("resonance2_zeta")]
+
+    def k_added(self, pb):
+        return 4
+
+    def bounds(self, pb, parent):
+        fs = 1.0 / pb.T
+        f1 = parent.params.get("resonance_hz", pb.f_bounds[0])
+        f_lo, f_hi = MODE2_MIN_RATIO * f1, max(pb.F_MAX_FS * fs, 1.01 * MODE2_MIN_RATIO * f1)
+        return bounds(np.log([f_lo, 1e-3]), np.log([f_hi, 0.5]), np.log([f_lo, 1e-4]),
+                  np.log([max(MODE2_PHYSICAL_FS * fs, f_hi), 1.0]))
+
+    def guess(self, pb, parent, b):
+        spec = parent.spec + (self,)
+        grid = [np.r_[parent.nl, math.log(f), math.log(0.02)] for f in np.geomspace(np.exp(b.lo[0]), np.exp(b.hi[0]), 10)]
+        return [(grid_best(pb, spec, grid, parent.extra), {})]
+
+    def shared_columns(self, pb, rec, v, ctx):
+        f2, z2 = float(np.exp(v[0])), float(np.exp(v[1]))
+        a, drive, width = ctx["a"], ctx["drive"], ctx["width"]
+        C = pb.charge(a, drive, rec, width)
+        h = pb.runs[rec].T / pb.fine
+        return pb._cached(("mode", rec, a, drive, width, f2, z2), lambda: mode(C[:, :2], h, f2, z2, pb.fine))
+
+    def shared_names(self, pb):
+        return ["mode2_u", "mode2_h1"]
+
+    determined_gains = shared_names
+
+    def params(self, pb, v, extra):
+        return {"resonance2_hz": float(np.exp(v[0])), "resonance2_zeta": float(np.exp(v[1]))}
+
+    def result(self, pb, f):
+        c, p = f.coef, f.params
+        _, a0bar, _ = pb.mech(f.nl)
+        return Result(resonance_hz=p["resonance2_hz"], zeta=p["resonance2_zeta"],
+                               # the mode has unit DC gain, W(s) has 1/a0bar: the ratio of static gains
+                               gain=c["mode2_u"] * a0bar / c["b0bar*c"] if c["b0bar*c"] else math.nan,
+                               gain_c=c["mode2_u"], gain_b=c["mode2_h1"])
+
+
+FIT = Fit()

@@ -16,7 +16,8 @@ from ..noise import noise_floor
 from ..validation import settle_samples
 from . import decision
 from . import long as lg
-from .effects import CANDIDATES, STATIC
+from ...effects import fit_candidates
+from .probe import STATIC
 from .problem import (
     CACHE_BYTES, DYNAMIC, NM, NOMINAL, QUASI_STATIC, Fit, Problem, _concat_runs, _model_choice, _not_identified,
     current_fit, fit_nominal, stage_model, try_mechanics,
@@ -66,7 +67,7 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start=None,
         def rescore(f: Fit) -> None:
             lg._rescore(pb, f, lg.whole_record(pb, f)[0])
     # 4. forward selection
-    sel = select(pb, nominal, noise, candidates=CANDIDATES, rescore=rescore)
+    sel = select(pb, nominal, noise, candidates=fit_candidates(), rescore=rescore)
     if progress:
         progress(2, 3, "candidate effects")
     first = sel.rounds[0] if sel.rounds else None
@@ -278,24 +279,13 @@ def _records(pb: Problem, runs, r_before, chosen: Fit, whole: dict, long: bool) 
     return records
 
 
-UNMEASURED_PERIODIC = 0.5   # a residual that mostly repeats with the drive period ...
-UNMEASURED_LINEAR = 0.5     # ... and is mostly not linear in u: an unmeasured input at that period
-
-
 def _describe(pb: Problem, r_before, fs: float, probe: Fit, nominal: Fit, static: bool) -> dict:
     """Where the residual lives (residual.describe_residual), per record for its periodicity."""
     used = pb.ident | pb.valid          # the start-up transient left out
     bounds = [(int(used[:sl.start].sum()), int(used[:sl.stop].sum())) for sl in pb.slices]
+    other = min((len(getattr(getattr(r, "drives", None), "names", ()) or ()) for r in pb.runs), default=0)
     description = rs.describe_residual(r_before[used], pb.run.u[used], pb.run.t[used], fs, x=pb.x[used],
-                                       records=bounds)
-    per, lin = description["periodic"].get("share"), description.get("coherent_share")
-    if per is not None and lin is not None and per >= UNMEASURED_PERIODIC and lin < UNMEASURED_LINEAR:
-        # what repeats with the drive but is not linear in u: an input the record does not hold that runs
-        # with the same period (another axis's drive of a multi-axis stage or mirror)
-        description["unmeasured_input"] = True
-        description["summary"] += (f"; {100 * per:.0f} % repeats with the drive period but only {100 * lin:.0f} % is "
-                                   "linear in u: an unmeasured input at the drive's period is likely (e.g. another "
-                                   "axis's drive: record it as a column u_2, u_3, ...)")
+                                       records=bounds, other_drives=other)
     probe_gain = nominal.bic_fit - probe.bic_fit
     description["static_function_of_x"] = {
         "bic_gain": probe_gain, "residual_rms": probe.rms_val,

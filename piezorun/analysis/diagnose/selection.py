@@ -16,7 +16,8 @@ from typing import Callable
 import numpy as np
 
 from . import decision
-from .effects import CANDIDATES, EffectFit
+from ...effects import fit_candidates
+from ...effects._fit import EffectFit
 from .problem import Fit, Problem, _cancellation, degenerate
 
 
@@ -129,12 +130,12 @@ class Selection:
         return self.rounds[-1].step.ambiguous if self.rounds else None
 
 
-def select(pb: Problem, nominal: Fit, noise: float, *, candidates: tuple[EffectFit, ...] = CANDIDATES,
+def select(pb: Problem, nominal: Fit, noise: float, *, candidates: tuple[EffectFit, ...] | None = None,
            rescore: Callable[[Fit], None] | None = None, max_effects: int = decision.MAX_EFFECTS) -> Selection:
     """Forward selection from ``nominal`` (module docstring); ``rescore(fit)``: the long records'
     validation on every sample, applied to each candidate before it is judged."""
     sel = Selection([nominal])
-    remaining = list(candidates)
+    remaining = list(candidates if candidates is not None else fit_candidates())
     while len(sel.path) <= max_effects and remaining:
         parent = sel.path[-1]
         # the first round is always fitted (the report lists what each effect would buy); a later one only
