@@ -58,7 +58,7 @@ def test_fit_bases_live_with_their_effects_not_in_the_plant():
     for name in effects.names():
         fit = effects.get(name).module.FIT
         assert isinstance(fit, EffectFit) and fit.name == name
-    assert [f.name for f in effects.fit_candidates()] == list(effects.names())
+    assert [f.name for f in effects.fit_candidates()] == list(effects.names()) + ["cross_coupling"]
     for name in ("mode", "drift_basis", "periodic_basis"):
         assert not hasattr(fx, name)
 

@@ -164,7 +164,9 @@ def augmented_from_json(d: dict) -> tuple[list[str], dict, float]:
 
 def fit_candidates() -> tuple:
     """The fit sides (each module's ``FIT``, effects/_fit.EffectFit) of the diagnosis library, in registry order."""
-    return tuple(s.module.FIT for s in REGISTRY.values() if s.library and hasattr(s.module, "FIT"))
+    from . import cross_coupling   # fitted from the record's other drives u_*; not a truth-plant effect of the registry
+
+    return tuple(s.module.FIT for s in REGISTRY.values() if s.library and hasattr(s.module, "FIT")) + (cross_coupling.FIT,)
 
 
 __all__ = ["fit_candidates", "augmented_from_json", "REGISTRY", "EffectSpec", "EffectConfig", "MeasurementEffectConfig", "NoEffect", "TruthPart", "BoardPart",

@@ -133,7 +133,7 @@ class Fit(EffectFit):
 
     def shared_columns(self, pb, rec, v, ctx):
         taus = pb.data(self)["taus"]
-        return pb._cached(("creep", rec), lambda: np.stack([pb.lowpass_u(rec, tau) for tau in taus], axis=1))
+        return pb.cached(("creep", rec), lambda: np.stack([pb.lowpass_u(rec, tau) for tau in taus], axis=1))
 
     def shared_names(self, pb):
         return [f"creep_gain_{j + 1}" for j in range(len(pb.data(self)["taus"]))]

@@ -29,6 +29,8 @@ from typing import ClassVar, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from ._fit import EffectFit
+
 NAME = "cross_coupling"
 side = "displacement"
 
@@ -402,3 +404,84 @@ def _orders(orders, m: int) -> list[int]:
     if len(o) != m or not all(isinstance(v, (int, np.integer)) and v >= 0 for v in o):
         raise CrossCouplingError(f"orders: need {m} integers >= 0 (one per drive), got {orders!r}")
     return [int(v) for v in o]
+
+
+# ----------------------------------------------------------------------------- fit side (analysis/diagnose)
+
+MAX_FIT_ORDER = 4     # basis repetitions the diagnosis' BIC tries per other drive
+
+
+class Fit(EffectFit):
+    """The other drives' paths as linear columns of the model (:func:`columns`), fitted jointly with
+    the rest: the basis on the parent fit's first mode (the discrete poles of its a0bar, a1; on a
+    quasi-static record a real pole at its lag), each drive's order chosen by BIC (:func:`fit`,
+    coordinate-wise up to MAX_FIT_ORDER) against the parent's linear columns on the identification
+    blocks, then held; every coefficient counted in k."""
+
+    name = NAME
+    max_nfev = 8
+
+    def admissible(self, pb):
+        if any(s is not None for s in pb.subsets):
+            return "long records: the other drives are not carried into the fitted segments"
+        names = {tuple(getattr(r.drives, "names", ())) for r in pb.runs}
+        if names == {()}:
+            return "no other drive recorded (CSV columns / MCAP fields u_2, u_3, ...)"
+        if len(names) > 1:
+            return "the records hold different other drives"
+        return None
+
+    def _poles(self, pb, parent):
+        if pb.quasi_static:
+            lag = parent.params["lag"]
+            return [real_pole(1.0 / (2 * math.pi * max(lag, 1e-9)), pb.T)]
+        return mode_poles(parent.params["resonance_hz"], parent.params["zeta"], pb.T)
+
+    def guess(self, pb, parent, b):
+        poles = self._poles(pb, parent)
+        X, S, _ = pb.columns(parent.spec, parent.nl, parent.extra)
+        if S is not None:
+            X = np.c_[X, S.toarray()]
+        drives = np.concatenate([r.drives.values for r in pb.runs])
+        res, _, _ = fit(pb.x, drives, pb.T, poles, names=pb.runs[0].drives.names, base=X, fit_mask=pb.ident,
+                        max_order=MAX_FIT_ORDER)
+        data = pb.data(self)
+        data.update(poles=poles, orders=[p.order for p in res.paths], names=list(pb.runs[0].drives.names))
+        data.pop("cols", None)
+        return [(parent.nl.copy(), {})]
+
+    def k_added(self, pb):
+        return len(self.shared_names(pb))
+
+    def shared_columns(self, pb, rec, v, ctx):
+        d = pb.data(self)
+        key = ("cross", rec, tuple(d["orders"]), tuple(map(tuple, d["poles"])))
+        return pb.cached(key, lambda: columns(pb.runs[rec].drives.values, pb.T, d["orders"], d["poles"])[0])
+
+    def shared_names(self, pb):
+        d = pb.data(self)
+        if "orders" not in d:
+            return []
+        size1 = basis_size(d["poles"], 1)
+        return [f"xc_{n}_{i}" for n, o in zip(d["names"], d["orders"]) for i in range(1 + size1 * o)]
+
+    determined_gains = shared_names
+
+    def params(self, pb, v, extra):
+        d = pb.data(self)
+        return {f"xc_order_{n}": float(o) for n, o in zip(d.get("names", []), d.get("orders", []))}
+
+    def result(self, pb, f):
+        d = pb.data(self)
+        size1 = basis_size(d["poles"], 1)
+        pl = [[float(p[0]), abs(float(p[1]))] for p in d["poles"]]
+        paths = []
+        for n, o in zip(d["names"], d["orders"]):
+            c = np.array([f.coef[f"xc_{n}_{i}"] for i in range(1 + size1 * o)])
+            g1 = basis_frequency_response(pl, o, np.array([0.0]), 1.0)[0].real if o else np.zeros(0)
+            paths.append(Path(drive=n, order=int(o), poles=pl, direct=float(c[0]),
+                              coefficients=[float(x) for x in c[1:]], static_gain=float(c[0] + g1 @ c[1:])))
+        return Result(sample_time=float(pb.T), paths=paths)
+
+
+FIT = Fit()

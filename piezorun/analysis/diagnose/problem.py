@@ -216,7 +216,7 @@ class Problem:
         return len(self.nl_names())
 
     # ----- design
-    def _cached(self, key, make):
+    def cached(self, key, make):
         # a least-squares step varies one parameter at a time: the drive path depends on the
         # drive only, the charge basis on a too, the mechanics on a0bar, a1, a mode on its own
         # parameters. Least recently used first out (a fine-grid basis is tens of MB).
@@ -252,7 +252,7 @@ class Problem:
         offs = np.r_[0, np.cumsum(lens)]
 
         def make():
-            _, V = self._cached(("drive", rec, drive), lambda: drive_path(self.runs[rec].u, self.runs[rec].T,
+            _, V = self.cached(("drive", rec, drive), lambda: drive_path(self.runs[rec].u, self.runs[rec].T,
                                                                           self.fine, drive))
             h = self.runs[rec].T / self.fine
             out = np.zeros((n, len(lens) - 1))
@@ -271,17 +271,17 @@ class Problem:
             for j in range(1, len(lens)):
                 out[offs[j]:offs[j + 1], j - 1] = Y[:lens[j], j - 1]
             return out
-        return self._cached(("segh0", rec, self.quasi_static, a, a0bar, a1, drive), make)
+        return self.cached(("segh0", rec, self.quasi_static, a, a0bar, a1, drive), make)
 
     def charge(self, a: float, drive: Drive = Drive(), rec: int = 0, width: float = 0.0) -> np.ndarray:
         """Fine-grid charge columns [u_act, h1, h0] of record ``rec`` (analysis/model.py), cached;
         width > 0 [s/V]: of rate-dependent hysteresis (b (1 + width |du/dt|), analysis/bases.py)."""
         r = self.runs[rec]
-        path = self._cached(("drive", rec, drive), lambda: drive_path(r.u, r.T, self.fine, drive))
+        path = self.cached(("drive", rec, drive), lambda: drive_path(r.u, r.T, self.fine, drive))
         if width > 0:
-            return self._cached(("rate", rec, a, drive, width),
+            return self.cached(("rate", rec, a, drive, width),
                                 lambda: bases.rate_charge_columns(path[0], r.T / self.fine, width, a))
-        return self._cached(("charge", rec, a, drive), lambda: charge_columns(*path, a))
+        return self.cached(("charge", rec, a, drive), lambda: charge_columns(*path, a))
 
     def _stage(self, rec: int, a: float, a0bar: float, a1: float, drive: Drive, width: float = 0.0) -> np.ndarray:
         """(n_rec, 3) columns W u, W h1, W h0 (quasi-static: u, h1, h0 at the samples)."""
@@ -293,9 +293,9 @@ class Problem:
                 C = self.charge(a, drive, rec, width)
                 h = r.T / self.fine
                 return np.stack([lti.lowpass(np.ascontiguousarray(C[:, j]), h, a1)[::self.fine] for j in range(3)], axis=1)
-            return self._cached(("qs", rec, a, a1, drive, width), make)
+            return self.cached(("qs", rec, a, a1, drive, width), make)
         h = r.T / self.fine
-        return self._cached(("mech", rec, a, a0bar, a1, drive, width),
+        return self.cached(("mech", rec, a, a0bar, a1, drive, width),
                             lambda: mechanics(self.charge(a, drive, rec, width), h, a0bar, a1, self.fine))
 
     F_MAX_FS = F_MAX_FS

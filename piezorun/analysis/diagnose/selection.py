@@ -33,6 +33,7 @@ def fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
     spec = parent.spec + (eff,)
     b = eff.bounds(pb, parent)
     lo, hi = np.r_[parent.lo, b.lo], np.r_[parent.hi, b.hi]
+    starts = eff.guess(pb, parent, b)[:eff.refine]      # first: an effect may size itself from the data
     k_added = parent.k_added + eff.k_added(pb)
     opts = dict(k_added=k_added, max_nfev=eff.max_nfev, stage_first=eff.stage_first, hold_rate=eff.hold_rate,
                 own_from=len(parent.nl))
@@ -40,7 +41,7 @@ def fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
     def extra_of(ex: dict) -> dict:
         return dict(parent.extra, **({eff.name: ex} if ex else {}))
 
-    fits = [pb.fit(spec, s, lo, hi, extra=extra_of(ex), **opts) for s, ex in eff.guess(pb, parent, b)[:eff.refine]]
+    fits = [pb.fit(spec, s, lo, hi, extra=extra_of(ex), **opts) for s, ex in starts]
     f = min(fits, key=pb.sse_ident)
     labels = [p.label for p in eff.nl_params(pb)]
     at = pb.at_bounds(f, only=set(labels))
