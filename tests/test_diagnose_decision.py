@@ -161,3 +161,30 @@ def test_two_effects_are_named_in_order(compound):
     back = type(d).from_json(d.to_json())
     assert [e.effect for e in back.effects] == ["creep", "periodic_disturbance"]
     assert back.effects[1].params == pick and back.augmented.effects[0] == d.augmented.effects[0]
+
+
+def test_other_recorded_drives_are_named_cross_coupling(tmp_path):
+    """A clean paper-like record plus a second drive u_2 (a 5 V RMS multisine, 1-50 Hz) coupled to x through a
+    40 nm/V path on the first mode (effects/cross_coupling.truth): the selection's candidate built
+    from the u_2 column is named, and it takes the residual to the noise floor."""
+    from piezorun.analysis.diagnose import diagnose
+    from piezorun.analysis.measured import read_run, write_csv
+    from piezorun.effects import cross_coupling as cc
+    from piezorun.experiments.simulate import simulate_run, with_effect
+
+    from .test_diagnose import short_config
+
+    cols, truth = simulate_run(with_effect(short_config(), {"name": "none"}, 21))
+    T = float(cols["t"][1] - cols["t"][0])
+    # u_2 within the band u excites (above it, the noise floor's band estimator would count its path as noise)
+    p = cc.Params(name="cross_coupling", gains=[40e-9 / 5.0], mode_hz=math.sqrt(truth.a0bar) / (2 * math.pi),
+                  zeta=truth.a1 / (2 * math.sqrt(truth.a0bar)), drive_band_hz=(1.0, 50.0))
+    d, xc = cc.truth(p, n=len(cols["x"]), T=T, rng=np.random.default_rng(3))
+    path = tmp_path / "xc.csv"
+    write_csv(path, {"t": cols["t"], "u": cols["u"], "u_2": d[:, 0], "x": cols["x"] + xc})
+    res = diagnose(read_run(path))
+    assert [e.effect for e in res.effects][:1] == ["cross_coupling"], res.reason
+    assert res.residual_rms_before > 3 * res.noise_rms
+    assert res.residual_rms_after <= dc.NOISE_FACTOR_OK * res.noise_rms, res.reason
+    gain = res.effects[0].params.paths[0].static_gain
+    assert gain == pytest.approx(40e-9 / 5.0, rel=0.05)
