@@ -164,6 +164,13 @@ class Diagnosis:
                           "params": _plain(self.augmented.effect) if self.augmented.effect else {},
                           "effects": [{"effect": e.name, "params": _plain(e)} for e in self.augmented.effects]}
         d["effects"] = [dict(_plain(e), params=_plain(e.params) if e.params is not None else {}) for e in self.effects]
+        if self.augmented.effect is not None and not self.effects:
+            # a Diagnosis built with the one effect only (older callers): the lists say the same
+            one = {"effect": self.augmented.effect.name, "params": _plain(self.augmented.effect)}
+            d["augmented"]["effects"] = d["augmented"]["effects"] or [one]
+            d["effects"] = [one]
+        elif not self.effects and self.effect not in ("none", "unexplained", ""):
+            d["effects"] = [self.effect]      # named without a fitted model (readers say so)
         d["units"] = _units(type(self))
         return d
 
@@ -183,7 +190,8 @@ class Diagnosis:
         effect = eff_t(**aug["params"]) if eff_t is not None else None
         typed = lambda name, p: EFFECT_TYPES[name](**p) if name in EFFECT_TYPES else None  # noqa: E731
         more = [typed(e["effect"], e["params"]) for e in aug.get("effects", [])]
-        chosen = [ChosenEffect(**dict(e, params=typed(e["effect"], e["params"]))) for e in d.get("effects", [])]
+        chosen = [ChosenEffect(**dict(e, params=typed(e["effect"], e["params"]))) for e in d.get("effects", [])
+                  if isinstance(e, dict) and "residual_rms_before" in e]
         kw = {f.name: d[f.name] for f in dataclasses.fields(cls)
               if f.name in d and f.name not in ("nominal", "augmented", "candidates", "records", "fits", "effects")}
         return cls(**kw, nominal=StageModel(**d["nominal"]), effects=chosen,
