@@ -77,8 +77,14 @@ class ScenarioResult:
         return replace(self, log=log, columns={n: k for k, n in enumerate(keep)},
                        finals={**(self.finals or {}), **last})
 
+    @property
+    def ran(self) -> bool:
+        """The loop ran to the end (``ok``, or ``saturated``: a converter clipped, the numbers are still
+        the run's and the status says so); False if it diverged or failed."""
+        return self.status in ("ok", "saturated")
+
     def _window_rms(self, name: str) -> float:
-        if self.status not in ("ok", "saturated"):
+        if not self.ran:
             return math.nan
         e = self.signal(name)[self.window]
         return float(np.sqrt(np.mean(e**2)))
@@ -97,21 +103,21 @@ class ScenarioResult:
     @property
     def measured_mean(self) -> float:
         """Mean of the lab proxy over the window [m] (nan if diverged)."""
-        if self.status != "ok":
+        if not self.ran:
             return math.nan
         return float(np.mean(self.signal("error_measured")[self.window]))
 
     @property
     def rms_measured_centred(self) -> float:
         """RMS of the lab proxy with the window's mean removed [m] (nan if diverged)."""
-        if self.status != "ok":
+        if not self.ran:
             return math.nan
         e = self.signal("error_measured")[self.window]
         return float(np.sqrt(np.mean((e - np.mean(e)) ** 2)))
 
     def final(self, name: str) -> float:
         """Last value of a signal [its SI unit] (nan if diverged)."""
-        if self.status not in ("ok", "saturated"):
+        if not self.ran:
             return math.nan
         if self.finals is not None and name in self.finals:
             return self.finals[name]

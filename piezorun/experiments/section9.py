@@ -75,7 +75,7 @@ def decompose(e: np.ndarray, yr: np.ndarray, dyr: np.ndarray) -> Decomposition:
 
 def of_result(r, signal: str = "error") -> Decomposition:
     """Decomposition of a ScenarioResult's error signal over its evaluation window."""
-    if r.status != "ok":
+    if not r.ran:
         return _NAN
     w = r.window
     return decompose(r.signal(signal)[w], r.signal("yr")[w], r.signal("dyr")[w])

@@ -205,7 +205,7 @@ def run_case(config_json: str, scenarios: list[str]) -> list[dict]:
             row = {"scenario": name, "status": r.status, "error": r.message,
                    "rms_nm": r.rms * NM, "rms_measured_nm": r.rms_measured * NM}
             for p in ESTIMATES:
-                row[f"{p}_err_pct"] = (r.final(p) / r.truth[p] - 1) * 100 if r.status == "ok" else math.nan
+                row[f"{p}_err_pct"] = (r.final(p) / r.truth[p] - 1) * 100 if r.ran else math.nan
         except Exception as exc:  # noqa: BLE001 - a failed case is recorded, the sweep goes on
             row = {"scenario": name, "status": "error", "error": f"{type(exc).__name__}: {exc}",
                    "rms_nm": math.nan, "rms_measured_nm": math.nan}

@@ -38,7 +38,7 @@ class Table4Run:
 
 
 def _pct(r: ScenarioResult, name: str) -> float:
-    return (r.final(name) / r.truth[name] - 1.0) * 100.0 if r.status == "ok" else math.nan
+    return (r.final(name) / r.truth[name] - 1.0) * 100.0 if r.ran else math.nan
 
 
 def _rms(x: np.ndarray) -> float:
@@ -58,7 +58,7 @@ def lab_columns(r: ScenarioResult) -> dict[str, float]:
            "rms_measured_centred_nm": r.rms_measured_centred * NM, "measured_mean_nm": r.measured_mean * NM,
            "walk_share_nm": math.nan, "other_share_nm": math.nan}
     cols = r.columns
-    if r.status == "ok" and (cols is None or "x1b_true" in cols):
+    if r.ran and (cols is None or "x1b_true" in cols):
         w = r.window
         walk = r.signal("x1b_true")[w] - r.bias_zero
         out["walk_share_nm"] = _rms(walk) * NM
@@ -73,7 +73,7 @@ def clamp_counts(r: ScenarioResult, near: float = 1e-9) -> tuple[int, int, int]:
     estimates of the previous sample and the sign s of the increment of u (map (16)); (0, 0, 0) if the
     signals are not kept or the scenario has no HC."""
     cols = r.columns
-    if r.status != "ok" or not r.scenario.use_hc or (cols is not None and not all(c in cols for c in CLAMP_SIGNALS)):
+    if not r.ran or not r.scenario.use_hc or (cols is not None and not all(c in cols for c in CLAMP_SIGNALS)):
         return 0, 0, 0
     u, qh = r.signal("u"), r.signal("qh_hat")
     al, be, ga = (r.signal(n)[:-1] for n in ("alpha_hat", "beta_hat", "gamma_hat"))
@@ -108,7 +108,7 @@ _SI_UNITS = ("per_V", "C_per_V", "C_per_V2", "C_per_V", "m_per_s2C")   # column 
 
 def _du_sign_mismatch(r: ScenarioResult) -> float:
     """Percentage of window samples where sign(du/dt estimate) disagrees with the increment of u."""
-    if r.status != "ok":
+    if not r.ran:
         return math.nan
     u = r.signal("u")
     du = r.signal("du")
@@ -119,7 +119,7 @@ def _du_sign_mismatch(r: ScenarioResult) -> float:
 
 
 def _velocity_error(r: ScenarioResult) -> float:
-    if r.status != "ok":
+    if not r.ran:
         return math.nan
     e = (r.signal("xh_x2") - r.signal("x2"))[r.window]
     return float(np.sqrt(np.mean(e**2)))
@@ -198,7 +198,7 @@ def lab_causes(results: list[ScenarioResult]) -> list[str]:
     quiet segment, and the rest (noise, anti-aliasing lag, LSB); the window mean the centred proxy drops."""
     out = []
     for r in results:
-        if r.status != "ok":
+        if not r.ran:
             continue
         c = lab_columns(r)
         out.append(f"{r.scenario.name}: lab {c['rms_measured_nm']:.4g} nm = true {c['rms_nm']:.4g} + bias walk since "
@@ -211,7 +211,7 @@ def iss_hc_budget(cfg: Config, results: Iterable[ScenarioResult]) -> list[str]:
     """ISS+HC / FF+HC against the paper's sign, with the latency budget that explains it (latency.py)."""
     by = {r.scenario.name: r for r in results}
     a, b = by.get("ff_hc"), by.get("iss_hc")
-    if a is None or b is None or a.status != "ok" or b.status != "ok":
+    if a is None or b is None or not a.ran or not b.ran:
         return []
     v = scan_speed(cfg)
     bf, bi = budget(cfg, False), budget(cfg, True)
@@ -264,7 +264,7 @@ def mechanism_notes(cfg: Config, study: list[ScenarioResult]) -> list[str]:
     out = []
     for key in ("ff_hc", "iss_hc"):
         a, b = by.get(f"{key}_exact"), by.get(f"{key}_err")
-        if a is None or b is None or a.status != "ok" or b.status != "ok":
+        if a is None or b is None or not a.ran or not b.ran:
             continue
         da, db = of_result(a), of_result(b)
         names = ("offset", "gain", "lag", "residual")
@@ -301,7 +301,7 @@ def run_recorded(cfg: Config, scenario: Scenario, out: Path | None, name: str, e
     try:
         r = run_scenario(cfg, scenario, sink=rec, augmented=augmented, errors=errors, keep=keep, finals=finals)
         if rec is not None:
-            rec.finish(voltage_charge_loop(r, cfg.reference.frequency_hz) if r.status == "ok" else None)
+            rec.finish(voltage_charge_loop(r, cfg.reference.frequency_hz) if r.ran else None)
     except BaseException:
         if rec is not None:
             rec.abort()
@@ -354,7 +354,7 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
 
         time_series(results, out / "fig_time_series.png", frequency_hz=cfg.reference.frequency_hz)
         ff = next((r for r in results if r.scenario.name == "ff"), results[0] if results else None)
-        if ff is not None and ff.status == "ok":
+        if ff is not None and ff.ran:
             hysteresis_loop(*voltage_charge_loop(ff, cfg.reference.frequency_hz), out / "fig3_loop.png",
                             label=ff.scenario.label)
     chk = checks(results, "true")
@@ -388,7 +388,7 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
                          "assumed 2 nm/sqrt(s) of configs: a CALIBRATION):")
             notes += lab_causes(results)
     notes += iss_hc_budget(cfg, results)
-    counts = {r.scenario.name: clamp_counts(r) for r in results if r.scenario.use_hc and r.status == "ok"}
+    counts = {r.scenario.name: clamp_counts(r) for r in results if r.scenario.use_hc and r.ran}
     if counts:
         notes.append("the compensator's guards (hysteresis_compensation.qh_hat_step: snap of q_h_hat to its bound "
                      "when Y0 <= 0, clip of Y0 below 1), samples where they can act (Y0 <= 1e-9 / Y0 > 1 - 1e-12) "

@@ -68,7 +68,7 @@ def time_series(results, path: Path, periods: float = 2.0, frequency_hz: float =
     ``results``: objects with ``status``, ``t`` [s], ``signal(name)`` (``yr``, ``x1``, ``error``
     [m]), ``rms`` [m] and ``scenario.label``. Each line is drawn from its min/max per pixel column
     of the 200 dpi PNG (``envelope``): the picture of every sample, a fraction of the points."""
-    ok = [r for r in results if r.status == "ok"]
+    ok = [r for r in results if r.status in ("ok", "saturated")]
     if not ok:
         return []
     height = 2.3 * len(ok)   # [in]
