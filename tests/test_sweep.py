@@ -34,7 +34,7 @@ def test_tiny_sweep_then_resume(tmp_path):
     assert (df[df["scenario"] == "ff"]["status"] == "ok").all()
     assert calls[-1][0] == 8 and calls[-1][2] == 4
     summary = (out / "summary.csv").read_text().splitlines()
-    assert summary[0].startswith("scenario,identification.initial_error,iss.kappa1,cases,failed,rms_mean_nm")
+    assert summary[0].startswith("scenario,identification.initial_error,iss.kappa1,cases,failed,saturated,rms_mean_nm")
     _, ran, skipped = run_sweep(sw, out, workers=2)
     assert (ran, skipped) == (0, 8)
     assert len(pd.read_parquet(out / "cases.parquet")) == 16

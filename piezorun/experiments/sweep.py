@@ -25,6 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from ..config import Config, ConfigError, config_hash, from_dict, load
 
 NM = 1e9   # metres -> nanometres, the unit of the tables
+RAN = ("ok", "saturated")   # a case's statuses whose numbers count (runner.ScenarioResult.ran)
 
 
 class RangeSpec(BaseModel):
@@ -241,14 +242,16 @@ def summarize(df, out: Path) -> None:
     for keys, g in df.groupby(["scenario", *axes], sort=True, dropna=False):
         keys = keys if isinstance(keys, tuple) else (keys,)
         # sorted: the cases arrive in the order the workers finish them, and a float sum depends on its order
-        ok = np.sort(g[g["status"] == "ok"]["rms_nm"].to_numpy(dtype=float))
+        # a saturated case ran to the end: its numbers count, and the 'saturated' column says how many
+        ran = g["status"].isin(RAN)
+        ok = np.sort(g[ran]["rms_nm"].to_numpy(dtype=float))
         stats = [np.mean(ok), np.std(ok, ddof=1) if len(ok) > 1 else math.nan, np.median(ok),
                  np.percentile(ok, 2.5), np.percentile(ok, 97.5)] if len(ok) else [math.nan] * 5
-        okm = np.sort(g[g["status"] == "ok"]["rms_measured_nm"].to_numpy(dtype=float))
+        okm = np.sort(g[ran]["rms_measured_nm"].to_numpy(dtype=float))
         mstats = [np.mean(okm), np.std(okm, ddof=1) if len(okm) > 1 else math.nan] if len(okm) else [math.nan] * 2
-        rows.append([*(k.item() if hasattr(k, "item") else k for k in keys), len(g), int((g["status"] != "ok").sum()),
-                     *map(float, stats), *map(float, mstats)])
-    cols = ["scenario", *[a[5:] for a in axes], "cases", "failed", "rms_mean_nm", "rms_std_nm", "rms_median_nm",
+        rows.append([*(k.item() if hasattr(k, "item") else k for k in keys), len(g), int((~ran).sum()),
+                     int((g["status"] == "saturated").sum()), *map(float, stats), *map(float, mstats)])
+    cols = ["scenario", *[a[5:] for a in axes], "cases", "failed", "saturated", "rms_mean_nm", "rms_std_nm", "rms_median_nm",
             "rms_p2.5_nm", "rms_p97.5_nm", "rms_measured_mean_nm", "rms_measured_std_nm"]
     table = pd.DataFrame(rows, columns=cols)
     lines = claim_lines(claims_table(table))
@@ -309,7 +312,7 @@ def claim_lines(table) -> list[str]:
     return out
 
 
-_SUMMARY_STATS = ("cases", "failed", "rms_mean_nm", "rms_std_nm", "rms_median_nm", "rms_p2.5_nm", "rms_p97.5_nm",
+_SUMMARY_STATS = ("cases", "failed", "saturated", "rms_mean_nm", "rms_std_nm", "rms_median_nm", "rms_p2.5_nm", "rms_p97.5_nm",
                   "rms_measured_mean_nm", "rms_measured_std_nm")
 
 
@@ -367,7 +370,7 @@ def run_sweep(
 
     def record(case, rows):
         nonlocal failed
-        failed += any(r["status"] != "ok" for r in rows)
+        failed += any(r["status"] not in RAN for r in rows)
         frames.append(pd.DataFrame(_rows_for(case, rows)))
         _write_parquet(pd.concat(frames, ignore_index=True), table)
 
