@@ -102,9 +102,19 @@ def test_check_is_finite_or_refuses_with_one_line_per_error(edits):
             assert where in named or any(n.startswith(where + "[") for n in named), (where, res.output)
         return
     assert not must_refuse, res.output
-    for line in res.output.splitlines()[1:]:
+    for line in _resolved_lines(res.output):
         value = [c for c in line.split("  ") if c.strip()][1]
         assert math.isfinite(float(value)), line
+
+
+def _resolved_lines(output: str) -> list[str]:
+    """check's resolved-parameter rows: after the 'valid' line, up to the list of calibrations."""
+    rows = []
+    for line in output.splitlines()[1:]:
+        if line.startswith("calibrations"):
+            break
+        rows.append(line)
+    return rows
 
 
 NUMBERS = [(s, k, v) for s, k, v in LEAVES if _is_number(v)]
@@ -133,7 +143,7 @@ def test_check_of_finite_extremes_is_finite_or_refused(edits):
     if res.exit_code == 2:
         _refused_lines(res, path)
         return
-    for line in res.output.splitlines()[1:]:
+    for line in _resolved_lines(res.output):
         value = [c for c in line.split("  ") if c.strip()][1]
         assert math.isfinite(float(value)), line
 

@@ -117,7 +117,10 @@ def test_two_concurrent_runs_into_one_folder_end_complete_or_refused(tmp_path):
     assert not [p for p in out.iterdir() if p.name.endswith((".partial", ".tmp"))]
     for name in m.files:
         if name.endswith(".mcap"):
-            assert inspect(out / name).complete and not inspect(out / name).notes
+            info = inspect(out / name)
+            # nothing noted but the manifest's own line (listed, size matching, run complete)
+            assert info.complete and [n for n in info.notes if not n.startswith("manifest.json:")] == [], info.notes
+            assert any("matching the file" in n and "run complete" in n for n in info.notes), info.notes
         if name.endswith(".rrd"):
             v = subprocess.run([RERUN, "rrd", "verify", str(out / name)], capture_output=True, text=True,
                                env={**os.environ, "RERUN_ANALYTICS": "0"})

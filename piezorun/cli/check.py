@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from .common import load_config
+from .common import fail, load_config
 
 app = typer.Typer()
 
@@ -18,8 +18,14 @@ def check(config: Annotated[Path, typer.Argument(metavar="CONFIG", help="experim
     from ..experiments.describe import resolved
 
     cfg = load_config(config)
-    typer.echo(f"{config}: valid (experiment '{cfg.name}', seed {cfg.seed})")
     rows = resolved(cfg)
+    import math
+
+    bad = [f"{config}: derived {name} = {value} {unit} is not finite: a value is far outside its physical range"
+           for name, value, unit in rows if not math.isfinite(value)]
+    if bad:
+        fail("\n".join(bad))
+    typer.echo(f"{config}: valid (experiment '{cfg.name}', seed {cfg.seed})")
     width = max(len(n) for n, _, _ in rows)
     for name, value, unit in rows:
         typer.echo(f"  {name:<{width}}  {value:>14.6g}  {unit}")
