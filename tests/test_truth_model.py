@@ -13,7 +13,7 @@ import pytest
 
 from piezorun import config
 from piezorun.analysis import model as mo
-from piezorun.analysis.bases import mode
+from piezorun.effects.second_resonance import mode
 from piezorun.daq.chain import N_SIG, SIGNALS, ChainModel, _open_loop, dac_command
 from piezorun.experiments.simulate import REST, excitation, recording_config, truth_unit, with_effect
 from piezorun.lti import interpolate, lowpass
