@@ -414,6 +414,13 @@ class Config(_Strict):
             problems.append(("reference.offset", (
                 f"the scan {r.offset - r.amplitude:g} .. {r.offset + r.amplitude:g} m (offset -+ amplitude) must lie "
                 f"inside the interferometer's range {lo:g} .. {hi:g} m (daq.adc range x sensors.interferometer.gain)")))
+        for key, flt in (("daq.reconstruction.cutoff_hz", self.daq.reconstruction),
+                         ("daq.anti_aliasing.cutoff_hz", self.daq.anti_aliasing)):
+            # the filters must pass the scan: below it the board's models of them (charge sampling
+            # gain, W(s)) are singular (8e-297 Hz passed check and failed in the design)
+            if not flt.cutoff_hz > r.frequency_hz:
+                problems.append((key, f"{flt.cutoff_hz:g} Hz must be above the scan's reference.frequency_hz = "
+                                      f"{r.frequency_hz:g} Hz (the filter must pass the scan)"))
         problems += _effect_problems(self, self.daq.sample_rate_hz / 2)
         _raise(problems)
         check_resources(self)

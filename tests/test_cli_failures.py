@@ -5,6 +5,7 @@ import os
 import socket
 import subprocess
 import sys
+import re
 import time
 
 import pytest
@@ -20,7 +21,8 @@ MEASURED = ROOT / "configs" / "measured_run.toml"
 
 def _one_line_exit_2(r, *needles):
     assert r.exit_code == 2, r.output
-    lines = r.output.splitlines()
+    # progress heartbeats ('run 0/1: compiling ... (10.1 s)', every 10 s on a slow machine) are not errors
+    lines = [ln for ln in r.output.splitlines() if not re.match(r"\w+ \d+/\d+: ", ln)]
     assert len(lines) == 1 and lines[0].startswith("error: "), r.output
     assert "Traceback" not in r.output
     for n in needles:
@@ -184,12 +186,19 @@ def test_an_observer_design_that_fails_names_its_key(tmp_path, literal):
     assert not (tmp_path / "o" / "summary.csv").exists()
 
 
-def test_a_numerical_design_failure_is_one_line(tmp_path):
-    """A filter cut-off of 8e-297 Hz (valid to check) made a singular matrix in the filter design."""
-    p = _tiny(tmp_path, "daq.anti_aliasing", "cutoff_hz", "8e-297")
-    r = CliRunner().invoke(app, ["run", str(p), "--out", str(tmp_path / "o"), "--no-record", "--no-study",
-                                 "-s", "ff"])
-    _one_line_exit_2(r, f"error: {p}: the run's designs failed on this config (LinAlgError")
+def test_a_filter_below_the_scan_is_refused_before_any_design(tmp_path):
+    """A filter cut-off of 8e-297 Hz passed check and made a singular matrix in the board's filter
+    model (the charge's sampling gain): check and run now refuse it in one line naming the key."""
+    from .test_config import set_value
+
+    text = set_value(SHORT.read_text(), "daq.anti_aliasing", "cutoff_hz", "8e-297")
+    p = tmp_path / "tiny.toml"
+    p.write_text(text)
+    for cmd in (["check", str(p)], ["run", str(p), "--out", str(tmp_path / "o"), "--no-record", "--no-study"]):
+        r = CliRunner().invoke(app, cmd)
+        _one_line_exit_2(r, f"error: {p}: daq.anti_aliasing.cutoff_hz: 8e-297 Hz must be above the scan's "
+                            "reference.frequency_hz")
+    assert not (tmp_path / "o" / "summary.csv").exists()
 
 
 def test_a_server_that_is_not_a_scheduler_is_named_so(tmp_path):
