@@ -418,7 +418,7 @@ class Config(_Strict):
                          ("daq.anti_aliasing.cutoff_hz", self.daq.anti_aliasing)):
             # the filters must pass the scan: below it the board's models of them (charge sampling
             # gain, W(s)) are singular (8e-297 Hz passed check and failed in the design)
-            if not flt.cutoff_hz > r.frequency_hz:
+            if r.frequency_hz < self.daq.sample_rate_hz / 2 and not flt.cutoff_hz > r.frequency_hz:   # else Nyquist says it
                 problems.append((key, f"{flt.cutoff_hz:g} Hz must be above the scan's reference.frequency_hz = "
                                       f"{r.frequency_hz:g} Hz (the filter must pass the scan)"))
         problems += _effect_problems(self, self.daq.sample_rate_hz / 2)
