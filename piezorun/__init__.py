@@ -38,6 +38,10 @@ def configure_process() -> None:
       ``$XDG_CACHE_HOME/piezorun/numba``): one folder per source state, so a cached kernel never
       runs an edited callee's old code. Kernels decorated before this call keep their cache.
 
+    - At most two malloc arenas (glibc, unless the caller set ``MALLOC_ARENA_MAX``): each recording
+      writer thread otherwise gets an arena of its own, whose freed chunk buffers stay mapped (a 10 s
+      ``run``: 766 MB peak against 662 MB with two).
+
     Both go into ``os.environ`` as well, so worker processes (the sweep's Dask cluster) inherit
     them. Calling it again changes nothing.
     """
@@ -45,6 +49,9 @@ def configure_process() -> None:
     import sys
 
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    if "MALLOC_ARENA_MAX" not in os.environ:
+        os.environ["MALLOC_ARENA_MAX"] = "2"   # read by glibc at a process start: children
+        _malloc_arenas(2)                      # this process: before its writer threads start
     digest = source_hash()
     base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "piezorun", "numba")
@@ -53,6 +60,16 @@ def configure_process() -> None:
     numba = sys.modules.get("numba")
     if numba is not None:   # numba read the environment at its import
         numba.config.CACHE_DIR = path
+
+
+def _malloc_arenas(n: int) -> None:
+    """glibc's mallopt(M_ARENA_MAX, n); nothing where there is no glibc."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").mallopt(-8, int(n))   # M_ARENA_MAX (malloc.h)
+    except (OSError, AttributeError):
+        pass
 
 
 def load(path):

@@ -59,6 +59,20 @@ class ScenarioResult:
     finals: dict[str, float] | None = None  # after ``compact``: signals kept as their last value only [SI]
     x_zero: float = 0.0           # [m] the interferometer's mean over the quiet segment (the proxy's zero)
     bias_zero: float = 0.0        # [m] the interferometer's true bias averaged over the quiet segment
+    # numbers computed from the log (RMS, decompositions, ...: :meth:`memo`), kept when :meth:`slim` drops it
+    derived: dict = field(default_factory=dict)
+
+    def memo(self, key, fn):
+        """``fn()``, computed once per result and kept under ``key`` (also after :meth:`slim`)."""
+        if key not in self.derived:
+            self.derived[key] = fn()
+        return self.derived[key]
+
+    def slim(self) -> "ScenarioResult":
+        """The result without its log: what :meth:`memo` computed before stays readable (the tables
+        read only those), every signal is gone; a long run's results then need not be held until the end."""
+        return replace(self, log=np.empty((len(self.t), 0)), columns={}, finals=dict(self.finals or {}),
+                       derived=dict(self.derived))
 
     def signal(self, name: str) -> np.ndarray:
         """The column of signal ``name`` [its SI unit]."""
@@ -75,7 +89,7 @@ class ScenarioResult:
         last = {n: float(self.signal(n)[-1]) if len(self.t) else math.nan for n in finals}
         log = np.stack([self.signal(n) for n in keep], axis=1) if keep else np.empty((len(self.t), 0))
         return replace(self, log=log, columns={n: k for k, n in enumerate(keep)},
-                       finals={**(self.finals or {}), **last})
+                       finals={**(self.finals or {}), **last}, derived=dict(self.derived))
 
     @property
     def ran(self) -> bool:
@@ -86,8 +100,7 @@ class ScenarioResult:
     def _window_rms(self, name: str) -> float:
         if not self.ran:
             return math.nan
-        e = self.signal(name)[self.window]
-        return float(np.sqrt(np.mean(e**2)))
+        return self.memo(("rms", name), lambda: float(np.sqrt(np.mean(self.signal(name)[self.window] ** 2))))
 
     @property
     def rms(self) -> float:
@@ -105,15 +118,18 @@ class ScenarioResult:
         """Mean of the lab proxy over the window [m] (nan if diverged)."""
         if not self.ran:
             return math.nan
-        return float(np.mean(self.signal("error_measured")[self.window]))
+        return self.memo("measured_mean", lambda: float(np.mean(self.signal("error_measured")[self.window])))
 
     @property
     def rms_measured_centred(self) -> float:
         """RMS of the lab proxy with the window's mean removed [m] (nan if diverged)."""
         if not self.ran:
             return math.nan
-        e = self.signal("error_measured")[self.window]
-        return float(np.sqrt(np.mean((e - np.mean(e)) ** 2)))
+
+        def centred() -> float:
+            e = self.signal("error_measured")[self.window]
+            return float(np.sqrt(np.mean((e - np.mean(e)) ** 2)))
+        return self.memo("rms_measured_centred", centred)
 
     def final(self, name: str) -> float:
         """Last value of a signal [its SI unit] (nan if diverged)."""

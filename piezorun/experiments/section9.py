@@ -78,4 +78,8 @@ def of_result(r, signal: str = "error") -> Decomposition:
     if not r.ran:
         return _NAN
     w = r.window
-    return decompose(r.signal(signal)[w], r.signal("yr")[w], r.signal("dyr")[w])
+
+    def split() -> Decomposition:
+        return decompose(r.signal(signal)[w], r.signal("yr")[w], r.signal("dyr")[w])
+    memo = getattr(r, "memo", None)   # a ScenarioResult keeps it (ScenarioResult.slim)
+    return memo(("of_result", signal), split) if memo else split()

@@ -55,8 +55,18 @@ def lab_columns(r: ScenarioResult) -> dict[str, float]:
     - ``other_share_nm``: RMS of proxy - true error - that bias change (noise, anti-aliasing lag, LSB).
     """
     out = {"rms_nm": r.rms * NM, "rms_measured_nm": r.rms_measured * NM,
-           "rms_measured_centred_nm": r.rms_measured_centred * NM, "measured_mean_nm": r.measured_mean * NM,
-           "walk_share_nm": math.nan, "other_share_nm": math.nan}
+           "rms_measured_centred_nm": r.rms_measured_centred * NM, "measured_mean_nm": r.measured_mean * NM}
+    return {**out, **_memo(r, "walk_shares", lambda: _walk_shares(r))}
+
+
+def _memo(r, key, fn):
+    """``fn()`` kept on a ScenarioResult (ScenarioResult.memo: still there after ``slim``); computed for others."""
+    memo = getattr(r, "memo", None)
+    return memo(key, fn) if memo else fn()
+
+
+def _walk_shares(r: ScenarioResult) -> dict[str, float]:
+    out = {"walk_share_nm": math.nan, "other_share_nm": math.nan}
     cols = r.columns
     if r.ran and (cols is None or "x1b_true" in cols):
         w = r.window
@@ -72,6 +82,10 @@ def clamp_counts(r: ScenarioResult, near: float = 1e-9) -> tuple[int, int, int]:
     Y0 > 1 - 1e-12: the clip of Y0 into W0's domain). Y0 = (s a q_h_hat + b)/c from the logged q_h_hat and
     estimates of the previous sample and the sign s of the increment of u (map (16)); (0, 0, 0) if the
     signals are not kept or the scenario has no HC."""
+    return _memo(r, ("clamp_counts", near), lambda: _clamp_counts(r, near))
+
+
+def _clamp_counts(r: ScenarioResult, near: float) -> tuple[int, int, int]:
     cols = r.columns
     if not r.ran or not r.scenario.use_hc or (cols is not None and not all(c in cols for c in CLAMP_SIGNALS)):
         return 0, 0, 0
@@ -110,19 +124,26 @@ def _du_sign_mismatch(r: ScenarioResult) -> float:
     """Percentage of window samples where sign(du/dt estimate) disagrees with the increment of u."""
     if not r.ran:
         return math.nan
-    u = r.signal("u")
-    du = r.signal("du")
-    inc = np.diff(u)
-    w = r.window[1:]
-    bad = np.sign(du[1:][w]) != np.sign(inc[w])
-    return float(np.mean(bad) * 100.0)
+
+    def share() -> float:
+        u = r.signal("u")
+        du = r.signal("du")
+        inc = np.diff(u)
+        w = r.window[1:]
+        bad = np.sign(du[1:][w]) != np.sign(inc[w])
+        return float(np.mean(bad) * 100.0)
+    return _memo(r, "du_sign_mismatch", share)
 
 
 def _velocity_error(r: ScenarioResult) -> float:
+    """RMS of the observer's velocity error over the window [m/s] (nan if diverged)."""
     if not r.ran:
         return math.nan
-    e = (r.signal("xh_x2") - r.signal("x2"))[r.window]
-    return float(np.sqrt(np.mean(e**2)))
+
+    def rms() -> float:
+        e = (r.signal("xh_x2") - r.signal("x2"))[r.window]
+        return float(np.sqrt(np.mean(e**2)))
+    return _memo(r, "velocity_error", rms)
 
 
 def study_table(results: list[ScenarioResult]) -> pd.DataFrame:
@@ -301,12 +322,65 @@ def run_recorded(cfg: Config, scenario: Scenario, out: Path | None, name: str, e
     try:
         r = run_scenario(cfg, scenario, sink=rec, augmented=augmented, errors=errors, keep=keep, finals=finals)
         if rec is not None:
-            rec.finish(voltage_charge_loop(r, cfg.reference.frequency_hz) if r.ran else None)
+            rec.finish(_loop(r, cfg.reference.frequency_hz) if r.ran else None)
     except BaseException:
         if rec is not None:
             rec.abort()
         raise
     return r
+
+
+def _loop(r: ScenarioResult, frequency_hz: float):
+    """experiments.fig3.voltage_charge_loop of ``r`` (its last period), kept on the result."""
+    return _memo(r, ("loop", frequency_hz), lambda: voltage_charge_loop(r, frequency_hz))
+
+
+FIGURE_PERIODS = 2.0   # the time-series figure shows the last 2 scan periods (io/figures.time_series)
+
+
+@dataclass
+class Shown:
+    """What the time-series figure (io/figures.time_series) reads of a result: the last periods of the
+    reference, the position and the error [m] on their time grid [s], the RMS [m] and the status."""
+
+    scenario: Scenario
+    status: str
+    rms: float
+    t: np.ndarray
+    rows: dict[str, np.ndarray]
+
+    def signal(self, name: str) -> np.ndarray:
+        return self.rows[name]
+
+
+def shown(r: ScenarioResult, frequency_hz: float, periods: float = FIGURE_PERIODS) -> Shown:
+    """The figure's rows of ``r``: one period more than it shows (it selects its window again on these
+    rows, from the same last sample, so it draws the same samples as from the whole result)."""
+    k = int(np.searchsorted(r.t, r.t[-1] - (periods + 1.0) / frequency_hz)) if r.ran and len(r.t) else len(r.t)
+    rows = {n: r.signal(n)[k:].copy() for n in ("yr", "x1", "error")} if r.ran else {}
+    return Shown(r.scenario, r.status, r.rms, r.t[k:].copy(), rows)
+
+
+def digest(cfg: Config, r: ScenarioResult, study: bool = False) -> ScenarioResult:
+    """``r`` without its log (ScenarioResult.slim), after computing every number the tables and figures
+    read of it, with the functions that compute them from the log: the same numbers, and a long run's
+    results are not all held until the end (each Table 4 result kept ~15 signals, 60 MB at a 10 s scan)."""
+    for q in QUANTITIES.values():
+        getattr(r, q[0])
+    r.measured_mean
+    if study:
+        of_result(r)
+        _du_sign_mismatch(r)
+        _velocity_error(r)
+    else:
+        lab_columns(r)
+        clamp_counts(r)
+        of_result(r, "error")
+        of_result(r, "error_measured")
+        if r.ran:
+            _loop(r, cfg.reference.frequency_hz)
+        _memo(r, "shown", lambda: shown(r, cfg.reference.frequency_hz))
+    return r.slim()
 
 
 def run_table4(
@@ -339,24 +413,24 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
     for s in scenarios:
         r = run_recorded(cfg, s, out if record else None, s.name, record_every, errors=errors,
                          keep=TABLE_SIGNALS + CLAMP_SIGNALS, finals=FINALS)
-        results.append(r)
+        results.append(digest(cfg, r))
         if progress:
             progress(s.name, r)
     study_res = []
     if study:
         for s in parameter_error_study(cfg.experiment.parameter_error_study):
             r = run_scenario(cfg, s, errors=errors, keep=STUDY_SIGNALS, finals=FINALS)
-            study_res.append(r)
+            study_res.append(digest(cfg, r, study=True))
             if progress:
                 progress(s.name, r)
     if figures:
         from ..io.figures import hysteresis_loop, time_series
 
-        time_series(results, out / "fig_time_series.png", frequency_hz=cfg.reference.frequency_hz)
+        time_series([r.derived["shown"] for r in results], out / "fig_time_series.png", periods=FIGURE_PERIODS,
+                    frequency_hz=cfg.reference.frequency_hz)
         ff = next((r for r in results if r.scenario.name == "ff"), results[0] if results else None)
         if ff is not None and ff.ran:
-            hysteresis_loop(*voltage_charge_loop(ff, cfg.reference.frequency_hz), out / "fig3_loop.png",
-                            label=ff.scenario.label)
+            hysteresis_loop(*_loop(ff, cfg.reference.frequency_hz), out / "fig3_loop.png", label=ff.scenario.label)
     chk = checks(results, "true")
     md_cols = {"scenario": "scenario", "rms_nm": "RMS true [nm]", "rms_measured_nm": "RMS lab [nm]",
                "rms_measured_centred_nm": "lab centred [nm]", "measured_mean_nm": "lab window mean [nm]",

@@ -251,6 +251,9 @@ class RerunWriter:
                     self._lim[k, m] = np.fmin(lo, v.min()), np.fmax(hi, v.max())
         if self._held:
             self._sent_t.append(t)
+        # to the file now: the SDK queues what it was sent without bound, and a 10 s scenario's batches
+        # (~200 MB) then waited in memory for its encoder
+        self.rec.flush()
 
     def ranges(self) -> list[tuple[float, float] | None]:
         """Each time-series view's y range: the data after the warm-up (the convergence view: the whole
