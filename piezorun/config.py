@@ -545,10 +545,10 @@ noise and bias paths (daq/chain.py SensorErrors.generate), drawn once per config
 every scenario of it; one more with a displacement disturbance effect (drift, pickup)."""
 
 SAMPLE_DOUBLES = 72
-"""float64 values per scan sample at the peak of the heaviest command: 65 measured with
-tracemalloc for ``run`` (the four Table 4 results holding their table signals, the four section 9
-study results, the running scenario's reference arrays), ~10 % margin; one scenario's whole log
-is N_LOG + 6 = 59."""
+"""float64 values per scan sample at the peak of the heaviest command, ~10 % margin: 65 measured with
+tracemalloc for one scenario holding its whole log (N_LOG + 6 = 59) and its reference arrays; ``run``
+now 55 (each finished result is digested, experiments/table4.digest; before, 65 with every result
+holding its table signals)."""
 
 MEASUREMENT_FINE_DOUBLES = 12
 """float64 arrays per fine-grid node of `piezorun simulate` (experiments/simulate.py: charge
@@ -561,7 +561,11 @@ MULTISINE_DOUBLES = 80
 """Transient float64 values per sample of a multisine segment: its 40 sines evaluated at once."""
 
 OVERHEAD_BYTES = 64 * 2**20
-"""What a run allocates whatever its length: observer and filter designs, tables, figures."""
+"""What `simulate` allocates whatever its length (see RUN_OVERHEAD_BYTES for a closed-loop run)."""
+
+RUN_OVERHEAD_BYTES = 48 * 2**20
+"""What a closed-loop run allocates whatever its length: observer and filter designs, tables, figures
+(``run`` of a 1 s ci_short with figures: 50 MB traced in all, 36 MB of it the per-sample terms)."""
 
 MEMORY_CAP = 8 * 2**30
 """A run may use at most this much memory, and at most half of the machine's."""
@@ -590,14 +594,14 @@ def _run_bytes(cfg: Config) -> float:
     n_q, n = _run_counts(cfg)
     nodes = (n_q + n) * cfg.daq.substeps + 1
     g = GRID_DOUBLES + (1 if any(fx.get(e.name).side == "displacement" for e in cfg.truth_effects) else 0)
-    return 8.0 * (g * nodes + SAMPLE_DOUBLES * n) + OVERHEAD_BYTES
+    return 8.0 * (g * nodes + SAMPLE_DOUBLES * n) + RUN_OVERHEAD_BYTES
 
 
 def estimate_memory(cfg: Config) -> int:
     """Peak memory of a closed-loop run (``run``, a ``sweep`` case, a plant-effect run) of ``cfg`` [bytes].
 
     With n_q quiet and n scan samples (:attr:`Config.run_samples`) and S = daq.substeps:
-    ``8 (G ((n_q + n) S + 1) + SAMPLE_DOUBLES n) + OVERHEAD_BYTES``, G = ``GRID_DOUBLES`` (+1 with a
+    ``8 (G ((n_q + n) S + 1) + SAMPLE_DOUBLES n) + RUN_OVERHEAD_BYTES``, G = ``GRID_DOUBLES`` (+1 with a
     drift or pickup [plant_effect]). tests/test_config.py holds it above the measured peak.
     """
     return math.ceil(_run_bytes(cfg))

@@ -28,7 +28,8 @@ def _flat(text: str) -> str:
 
 
 def _env(**extra):
-    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "NUMBA_CACHE_DIR")}
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "NUMBA_CACHE_DIR",
+                                                             "MALLOC_ARENA_MAX")}
     env["PYTHONPATH"] = str(ROOT)
     env.update(extra)
     return env
@@ -83,15 +84,15 @@ def test_shell_completion(tmp_path):
     inst = subprocess.run([*cli, "--install-completion", "bash"], capture_output=True, text=True, env=env)
     assert inst.returncode == 0, inst.stderr
     assert "piezorun.sh" in (tmp_path / ".bashrc").read_text()
-    # the completion itself: commands, then the Enum's scenario names
-    words = subprocess.run([*cli], capture_output=True, text=True,
-                           env={**env, "_PIEZORUN_COMPLETE": "complete_bash", "COMP_WORDS": "piezorun ru",
-                                "COMP_CWORD": "1"})
-    assert words.stdout.split() == ["run"]
-    words = subprocess.run([*cli], capture_output=True, text=True,
-                           env={**env, "_PIEZORUN_COMPLETE": "complete_bash", "COMP_WORDS": "piezorun run c -s ",
-                                "COMP_CWORD": "4"})
-    assert words.stdout.split() == list(NAMES)
+    # the completion itself: commands, then the Enum's scenario names (in this process: the same click
+    # completion of the same app the entry point above runs, without two more CLI start-ups)
+    comp = {"_TYPER_COMPLETE_TEST_DISABLE_SHELL_DETECTION": "1", "_PIEZORUN_COMPLETE": "complete_bash"}
+    words = CliRunner().invoke(app, [], env={**comp, "COMP_WORDS": "piezorun ru", "COMP_CWORD": "1"},
+                               prog_name="piezorun")
+    assert words.exit_code == 0 and words.output.split() == ["run"]
+    words = CliRunner().invoke(app, [], env={**comp, "COMP_WORDS": "piezorun run c -s ", "COMP_CWORD": "4"},
+                               prog_name="piezorun")
+    assert words.exit_code == 0 and words.output.split() == list(NAMES)
 
 
 @pytest.mark.parametrize("args, text", [
@@ -201,36 +202,45 @@ import json, os, sys
 import {module}
 import numba
 print(json.dumps({{"blas": os.environ.get("OPENBLAS_NUM_THREADS"), "env": os.environ.get("NUMBA_CACHE_DIR"),
-                  "numba": numba.config.CACHE_DIR}}))
+                  "numba": numba.config.CACHE_DIR, "arenas": os.environ.get("MALLOC_ARENA_MAX")}}))
 """
 
 
-def _probe(module: str, **env) -> dict:
-    p = subprocess.run([sys.executable, "-c", PROBE.format(module=module)], capture_output=True, text=True,
-                       env=_env(**env), cwd=ROOT)
-    assert p.returncode == 0, p.stderr
-    return json.loads(p.stdout)
+def _probes(*calls: tuple[str, dict]) -> list[dict]:
+    """PROBE of each (module, env) in its own child process, all started at once (each is a cold start
+    of numba and the package: run side by side they take the time of about one per core)."""
+    procs = [subprocess.Popen([sys.executable, "-c", PROBE.format(module=module)], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env=_env(**env), cwd=ROOT) for module, env in calls]
+    out = []
+    for p in procs:
+        stdout, stderr = p.communicate()
+        assert p.returncode == 0, stderr
+        out.append(json.loads(stdout))
+    return out
 
 
 def test_importing_piezorun_leaves_the_process_settings_alone():
-    """A notebook that imports the library (kernels included) keeps its BLAS threads and numba cache."""
-    got = _probe("piezorun, piezorun.experiments.table4, piezorun.analysis.diagnose")
-    assert got == {"blas": None, "env": None, "numba": ""}
-    got = _probe("piezorun.experiments.table4", OPENBLAS_NUM_THREADS="8", NUMBA_CACHE_DIR="/tmp/mine")
-    assert got == {"blas": "8", "env": "/tmp/mine", "numba": "/tmp/mine"}
+    """A notebook that imports the library (kernels included) keeps its BLAS threads, numba cache and malloc."""
+    plain, mine = _probes(("piezorun, piezorun.experiments.table4, piezorun.analysis.diagnose", {}),
+                          ("piezorun.experiments.table4", {"OPENBLAS_NUM_THREADS": "8", "NUMBA_CACHE_DIR": "/tmp/mine"}))
+    assert plain == {"blas": None, "env": None, "numba": "", "arenas": None}
+    assert mine == {"blas": "8", "env": "/tmp/mine", "numba": "/tmp/mine", "arenas": None}
 
 
 def test_the_cli_sets_them_before_the_kernels_load(tmp_path):
     digest = piezorun.source_hash()
-    got = _probe("piezorun.cli.main", XDG_CACHE_HOME=str(tmp_path))
+    fresh, based, again = _probes(
+        ("piezorun.cli.main", {"XDG_CACHE_HOME": str(tmp_path)}),
+        ("piezorun.cli.main", {"OPENBLAS_NUM_THREADS": "4", "NUMBA_CACHE_DIR": str(tmp_path / "c"),
+                               "MALLOC_ARENA_MAX": "8"}),
+        ("piezorun.cli.main", {"NUMBA_CACHE_DIR": str(tmp_path / "c" / digest)}))
     want = str(tmp_path / "piezorun" / "numba" / digest)
-    assert got == {"blas": "1", "env": want, "numba": want}
-    # a caller's choices are the base: its thread count kept, its cache folder keyed by the sources
-    got = _probe("piezorun.cli.main", OPENBLAS_NUM_THREADS="4", NUMBA_CACHE_DIR=str(tmp_path / "c"))
-    assert got == {"blas": "4", "env": str(tmp_path / "c" / digest), "numba": str(tmp_path / "c" / digest)}
+    assert fresh == {"blas": "1", "env": want, "numba": want, "arenas": "2"}
+    # a caller's choices are the base: its thread count and arenas kept, its cache folder keyed by the sources
+    assert based == {"blas": "4", "env": str(tmp_path / "c" / digest), "numba": str(tmp_path / "c" / digest),
+                     "arenas": "8"}
     # idempotent, and worker processes inherit it as it is
-    got = _probe("piezorun.cli.main", NUMBA_CACHE_DIR=str(tmp_path / "c" / digest))
-    assert got["numba"] == str(tmp_path / "c" / digest)
+    assert again["numba"] == str(tmp_path / "c" / digest)
 
 
 def test_view_takes_repeatable_scenarios(tmp_path, monkeypatch):

@@ -321,7 +321,7 @@ def _peak(fn, *args, **kw) -> int:
 
 def test_memory_estimate_bounds_the_measured_peak(tmp_path):
     """estimate_memory is at least the traced peak of the Table 4 command's run (scenarios and
-    study; its figures add ~7 MB at 4 s, inside OVERHEAD_BYTES, and triple the time under the
+    study; its figures add ~7 MB at 4 s, inside RUN_OVERHEAD_BYTES, and triple the time under the
     trace) and of one scenario with its whole log, and within 3x of the larger."""
     from piezorun.experiments.runner import run_scenario
     from piezorun.experiments.scenarios import TABLE4

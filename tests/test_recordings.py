@@ -266,11 +266,12 @@ def test_inspect_and_view_commands(recorded):
 
 
 def _start_long_run(tmp_path):
-    """A 30 s run of one scenario in a child process, slowed so that it is surely still running when stopped."""
+    """A 30 s run of one scenario in a child process: its recordings alone (300 chunks of 0.1 s, ~7 s of the
+    writers' time) keep it running long after the first chunks are on disk. (With 40 substeps its sensor
+    errors were 60 M samples, 1.9 GB drawn before the first chunk: 180 s at a load of 20.)"""
     d = config.load(SHORT).model_dump()
     d["reference"]["duration"] = 30.0
     d["experiment"]["warmup"] = 1.0
-    d["daq"]["substeps"] = 40
     cfg_path = tmp_path / "long.toml"
     cfg_path.write_text(_toml(d))
     out = tmp_path / "out"
@@ -279,7 +280,12 @@ def _start_long_run(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "piezorun.cli", "run", str(cfg_path), "--out", str(out),
                              "--scenario", "ff"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    _wait_for_data(out / f"ff.mcap.{proc.pid}.partial", proc)
+    try:
+        _wait_for_data(out / f"ff.mcap.{proc.pid}.partial", proc)
+    except BaseException:
+        proc.kill()   # a failed wait leaves no 30 s run behind
+        proc.communicate()
+        raise
     return proc, out
 
 

@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -227,3 +228,41 @@ def test_section_9_mechanism_on_its_numbers(table):
         inc = db.rms**2 - da.rms**2
         static = (db.offset_rms**2 - da.offset_rms**2) + (db.gain_rms**2 - da.gain_rms**2)
         assert static > 0.8 * inc, key
+
+
+def test_a_digested_result_gives_the_numbers_of_the_whole_one(short):
+    """table4.digest drops the log (ScenarioResult.slim) after computing what the tables and figures read:
+    every such number equals the one computed from the whole result, and the log is gone (what a 10 s
+    scan's six results no longer hold until the end)."""
+    from dataclasses import replace
+
+    from piezorun.experiments.section9 import of_result
+    from piezorun.experiments.table4 import (CLAMP_SIGNALS, FINALS, TABLE_SIGNALS, _loop, clamp_counts, digest,
+                                             lab_columns, latency_table, summary_table)
+    from piezorun.experiments.fig3 import LOOP_SIGNALS
+
+    d = short.model_dump()
+    d["reference"]["duration"] = 0.3
+    d["experiment"]["warmup"] = 0.1
+    cfg = config.from_dict(d)
+    f = cfg.reference.frequency_hz
+    whole = run_scenario(cfg, by_name("ff_hc"), keep=TABLE_SIGNALS + CLAMP_SIGNALS + LOOP_SIGNALS, finals=FINALS)
+    fresh = lambda: replace(whole, derived={})   # noqa: E731 - nothing memoised: computed from the log
+    slim = digest(cfg, replace(whole, derived={}))
+    assert slim.log.size == 0 and not slim.columns
+    with pytest.raises(KeyError):
+        slim.signal("error")
+    assert clamp_counts(slim) == clamp_counts(fresh()) and clamp_counts(slim)[0] > 0
+    assert lab_columns(slim) == lab_columns(fresh())
+    for s in ("error", "error_measured"):
+        assert of_result(slim, s) == of_result(fresh(), s)
+    assert summary_table(cfg, [slim]).equals(summary_table(cfg, [fresh()]))
+    assert latency_table(cfg, [slim])[0].equals(latency_table(cfg, [fresh()])[0])
+    for a, b in zip(_loop(slim, f), _loop(fresh(), f)):
+        np.testing.assert_array_equal(a, b)
+    figure, full = slim.derived["shown"], fresh()
+    w = full.t >= full.t[-1] - 2.0 / f       # what io/figures.time_series draws of the whole result
+    v = figure.t >= figure.t[-1] - 2.0 / f   # ... and of the digested one's rows
+    np.testing.assert_array_equal(figure.t[v], full.t[w])
+    for n in ("yr", "x1", "error"):
+        np.testing.assert_array_equal(figure.signal(n)[v], full.signal(n)[w])
