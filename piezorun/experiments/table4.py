@@ -411,16 +411,17 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
     results = []
     # results keep what the tables and figures read: a whole log per scenario is ~0.1 GB (3 s)
     for s in scenarios:
-        r = run_recorded(cfg, s, out if record else None, s.name, record_every, errors=errors,
-                         keep=TABLE_SIGNALS + CLAMP_SIGNALS, finals=FINALS)
-        results.append(digest(cfg, r))
+        # digested at once: no name holds the whole result while the next scenario runs
+        r = digest(cfg, run_recorded(cfg, s, out if record else None, s.name, record_every, errors=errors,
+                                     keep=TABLE_SIGNALS + CLAMP_SIGNALS, finals=FINALS))
+        results.append(r)
         if progress:
             progress(s.name, r)
     study_res = []
     if study:
         for s in parameter_error_study(cfg.experiment.parameter_error_study):
-            r = run_scenario(cfg, s, errors=errors, keep=STUDY_SIGNALS, finals=FINALS)
-            study_res.append(digest(cfg, r, study=True))
+            r = digest(cfg, run_scenario(cfg, s, errors=errors, keep=STUDY_SIGNALS, finals=FINALS), study=True)
+            study_res.append(r)
             if progress:
                 progress(s.name, r)
     if figures:
