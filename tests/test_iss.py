@@ -59,3 +59,36 @@ def test_iss_poles_have_margin(poles):
         extra = [p for p in poles[name] if np.min(np.abs(ff - p)) > 2e-3]
         assert extra, "the ISS loop must add poles"
         assert max(abs(p) for p in extra) < 0.97, name
+
+
+def test_varsigma_follows_the_boards_initial_estimate_not_the_truth(cfg):
+    """varsigma = varsigma_ratio x beta_hat(0) = ratio b0bar_hat(0) K_q_hat(0) / a0bar' (issue 23: from the
+    board's own estimate at the time it is set): it moves when only the board's initial estimates move,
+    and not when only the truth plant's hysteresis and b0bar move (a0bar, a1 are the board's fixed nominal
+    constants, section 6.4)."""
+    from piezorun import config
+    from piezorun.control.board import CP, E
+    from piezorun.experiments.runner import prepare
+    from piezorun.experiments.scenarios import by_name
+
+    s = by_name("iss")
+    base = prepare(cfg, s)
+    est = base.board.est[:E.size].copy()
+    vs = base.board.cp[CP.varsigma]
+    a0p = base.board.cp[CP.a0p]
+    assert vs == pytest.approx(cfg.iss.varsigma_ratio * est[E.b0bar] * est[E.kq] / a0p, rel=1e-14)
+    # only the board's initial estimates change: varsigma scales with b0bar_hat(0) K_q_hat(0)
+    moved = est.copy()
+    moved[E.kq] *= 1.1
+    moved[E.b0bar] *= 1.2
+    assert prepare(cfg, s, initial=moved).board.cp[CP.varsigma] == pytest.approx(1.32 * vs, rel=1e-12)
+    # only the truth changes (hysteresis and b0bar of the stage), the board starting from the same estimates
+    d = cfg.model_dump()
+    d["hysteresis"]["beta"] *= 0.9
+    d["hysteresis"]["alpha"] *= 1.1
+    d["plant"]["b0bar"] *= 1.03
+    other = config.from_dict(d, "<truth moved>")
+    loop = prepare(other, s, initial=est)
+    assert loop.truth["beta_iss_hat"] != pytest.approx(base.truth["beta_iss_hat"], rel=1e-3)
+    assert loop.board.cp[CP.varsigma] == vs
+    assert loop.board.cp[CP.a0p] == a0p

@@ -2,6 +2,7 @@
 loop's poles over the scan's range of u, no divergence, and a du/dt consistent with u."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -10,11 +11,14 @@ from scipy.integrate import solve_ivp
 from piezorun.control.iss import exact_pole, iss_law, reduced_loop, zoh_pole
 from piezorun.control.reference import scan
 from piezorun.experiments.rates import at_rate, rate_fields
-from piezorun.experiments.runner import run_scenario, scenario_errors
+from piezorun.experiments.runner import prepare, run_scenario, scenario_errors
 from piezorun.experiments.scenarios import TABLE4, by_name
 from piezorun.experiments.stability import loop_poles
 
 RATES = (50_000.0, 20_000.0, 10_000.0)
+# accuracy of loop_poles' finite differences (rel 1e-6 over the 8-sample map) on a pole's magnitude: FF's
+# pole at 1 comes out at 1 to 1e-9, the ISS loops' at 1 - 1.8e-8 .. 1 + 3.5e-8 (ci_short, 50 and 10 kHz)
+FD_POLE_ERROR = 5e-8
 A0P = math.sqrt(1.17e8)
 BETA = 6.24e6 * 4.48e-7 / A0P
 
@@ -75,18 +79,30 @@ def _operating_times(cfg, fs):
 
 @pytest.mark.parametrize("fs", RATES)
 def test_linearised_loop_is_stable_at_each_rate_over_the_scan(short_cfg, fs):
-    """Poles of the linearised sampled loop (stability.py) at six points of the scan: none outside the
-    unit circle, and the ISS adds none slower than its own designed filters (position crossover f_c,
-    charge deviation): the high-gain loop itself is far inside."""
+    """Poles of the linearised sampled loop (stability.py) at six points of the scan: one pole at 1 that
+    the loop without the ISS has too (FF: a state the loop does not move; the finite differences put it
+    within 5e-8 of 1), every other one inside the unit circle by at least half the distance from 1 of
+    the observer's slowest designed mode (the eigenvalues of its exp(A* T), a closed form of the
+    design: 2.6e-6 at 50 kHz, 1.3e-5 at 10 kHz; the old bound accepted 1 + 1e-6), and the ISS adds none slower than its
+    own designed filters (position crossover f_c, charge deviation): the high-gain loop itself is far
+    inside."""
     cfg = at_rate(short_cfg, fs)
     T = 1.0 / fs
     ff = loop_poles(cfg, by_name("ff"))
     slowest = max(math.exp(-2 * math.pi * f * T) for f in (cfg.iss.position_crossover_hz,
                                                                cfg.iss.disturbance_bandwidth_hz))
+    unit = FD_POLE_ERROR
+    assert np.sum(np.abs(np.abs(ff) - 1) < unit) == 1
     for name in ("iss", "iss_hc"):
         for t_op in _operating_times(cfg, fs):
+            loop = prepare(cfg, replace(by_name(name), parameter_error=0.0))
+            observer = np.max(np.abs(np.linalg.eigvals(loop.observer.Phi)))   # closed form of the design, < 1
             p = loop_poles(cfg, by_name(name), t_op=t_op)
-            assert np.max(np.abs(p)) < 1 + 1e-6, (name, t_op)
+            mag = np.sort(np.abs(p))[::-1]
+            assert abs(mag[0] - 1) < unit, (name, t_op, mag[0])
+            # the ISS couples the observer's slow bias pair to the loop and moves it by ~2e-7 (FF: the
+            # design's to 1e-9): every other pole stays inside by half the design's distance from 1
+            assert mag[1] < 1 - 0.5 * (1 - observer) and observer < 1 - 1e-6, (name, t_op, mag[1], observer)
             extra = [abs(q) for q in p if np.min(np.abs(ff - q)) > 2e-3]
             assert extra and max(extra) <= slowest + 1e-4, (name, t_op, max(extra))
 

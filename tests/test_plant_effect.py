@@ -93,6 +93,34 @@ def test_drift_estimator_follows_a_ramp_without_lag():
     assert pred == pytest.approx(5e-9 + 7e-9 * (t + 1e-4), rel=1e-6)
 
 
+def test_drift_gate_closed_form():
+    """The drift estimate reaches the controllers only beyond `gate` standard deviations of the assumed
+    bias walk: 0 within, 1 from gate + width, linear between; no assumed walk, no gate."""
+    var = (2e-9) ** 2
+    assert ec.drift_gate(2.9 * 2e-9, var, 3.0, 0.5) == 0.0
+    assert ec.drift_gate(-3.25 * 2e-9, var, 3.0, 0.5) == pytest.approx(0.5, rel=1e-12)
+    assert ec.drift_gate(3.5 * 2e-9, var, 3.0, 0.5) == 1.0
+    assert ec.drift_gate(1e-12, 0.0, 3.0, 0.5) == 1.0
+
+
+def test_drift_estimator_passes_on_a_large_ramp_and_not_the_assumed_walk():
+    """With the board's assumed walk q [m^2/s]: a ramp far beyond its 3 sigma reaches the controllers
+    whole; a walk of that intensity whose level stays within 3 sigma (this seed) reaches them not at all."""
+    T, q = 2e-5, 4e-18
+    de = ec.pack_drift(2.0, 1e-4, q, 0.05)
+    for k in range(100000):
+        t = k * T
+        now, pred, rate = ec.effect_estimate(de, 20e-9 * t, 0.0, t, T)
+    assert pred == pytest.approx(20e-9 * (t + 1e-4), rel=1e-5) and rate == pytest.approx(20e-9, rel=1e-4)
+    rng = np.random.default_rng(3)
+    walk = np.cumsum(rng.standard_normal(100000)) * math.sqrt(q * T)
+    sigma = np.sqrt(q * (np.arange(100000) * T + 0.05 / 3))
+    assert np.max(np.abs(walk) / sigma) < 2.8   # the draw stays inside the gate (not every draw does)
+    de = ec.pack_drift(2.0, 1e-4, q, 0.05)
+    passed = [ec.effect_estimate(de, float(w), 0.0, k * T, T)[1] for k, w in enumerate(walk)]
+    assert max(abs(v) for v in passed[5000:]) == 0.0
+
+
 def test_pickup_estimator_locks_onto_the_harmonics_and_predicts_ahead():
     T, f0, lead = 2e-5, 50.2, 1e-4
     de = ec.pack_pickup(f0, 2, 2.0, T, lead)
@@ -177,6 +205,16 @@ def test_augmented_model_cuts_the_tracking_error(short, name, scenario, gain):
         assert after < 1.1 * floor
     else:
         assert after < 2.0 * base
+
+
+@pytest.mark.parametrize("scenario", ["ff_hc", "iss_hc"])
+def test_drift_estimator_does_no_harm_on_a_clean_stage(short, scenario):
+    """No-harm check (issue 23): the drift estimator on the stage without drift within NO_HARM_LIMIT of the
+    nominal board (it was 3.4-4.7x worse: it moved the stage by the interferometer's bias walk)."""
+    e = pe.effect_config(short, "drift")
+    s = by_name(scenario)
+    nominal = run_scenario(short, s).rms
+    assert run_scenario(short, s, augmented=e).rms <= pe.NO_HARM_LIMIT * nominal
 
 
 @pytest.mark.parametrize("name", ["actuator_dynamics", "periodic_disturbance"])
@@ -278,8 +316,14 @@ def test_two_effects_run_alone_and_together(tmp_path):
     out = tmp_path / "two"
     res = CliRunner().invoke(app, ["run", str(SHORT), "--plant-effect", "periodic_disturbance", "--plant-effect", "creep",
                                    "--scenario", "ff_hc", "--out", str(out), "--no-record"])
-    assert res.exit_code == 0, res.output
+    # the inverse creep on a stage without creep moves it by the model's creep: the no-harm check FAILs
+    # (exit 1 after the table), the pickup's estimator passes it
+    assert res.exit_code == 1, res.output
+    assert "no-harm FAIL: creep's augmented compensator" in res.output
+    assert "no-harm FAIL: periodic_disturbance's" not in res.output
     df = pd.read_csv(out / "plant_effect_creep+periodic_disturbance.csv")
+    assert list(df["no_harm"]) == ["FAIL", "pass", "FAIL"]
+    assert df["rms_no_effect_frozen_nm"].nunique() == 1
     assert list(df["plant"]) == ["creep", "periodic_disturbance", "creep+periodic_disturbance"]
     assert df["rms_no_effect_nm"].nunique() == 1
     both, creep, hum = (df.set_index("plant").loc[k] for k in ("creep+periodic_disturbance", "creep", "periodic_disturbance"))

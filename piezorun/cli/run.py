@@ -71,7 +71,8 @@ def run(
     ] = None,
     strict: Annotated[
         bool, typer.Option(help="exit 1 if a scenario diverges or a Table 4 claim FAILs (checked when all four "
-                           "scenarios run); --no-strict reports them and exits 0")
+                           "scenarios run), or with --plant-effect a no-harm check FAILs; --no-strict reports them "
+                           "and exits 0")
     ] = True,
 ) -> None:
     """Run the Table 4 scenarios of CONFIG and write summary tables.
@@ -83,7 +84,8 @@ def run(
     With --plant-effect NAME (repeatable; or [plant_effect] / [[plant_effects]] in CONFIG) the stage
     has those effects: the four scenarios run with the nominal and with the augmented compensators
     and plant_effect_NAME.csv/.md (NAME a+b for several, with rows for each alone and all) show the
-    tracking RMS before and after.
+    tracking RMS before and after, the augmented compensators on the stage without the effect (no harm:
+    exit 1 if worse than the nominal by more than 10 %) and the nominal board with frozen estimates.
     """
     from ..experiments.scenarios import RUN, by_name
 
@@ -94,7 +96,7 @@ def run(
     if plant_effect or cfg.truth_effects or diagnosis is not None:
         loaded(".experiments.plant_effect", *recorder)
         names = list(dict.fromkeys(e.value for e in plant_effect)) if plant_effect else [e.name for e in cfg.truth_effects]
-        _run_plant_effect(cfg, chosen, out_dir, names, diagnosis, record, record_every, config)
+        _run_plant_effect(cfg, chosen, out_dir, names, diagnosis, record, record_every, config, strict)
         return
     loaded(".experiments.table4", ".io.figures", *recorder)
     _run_table4(cfg, chosen, out_dir, study and not scenario, record, record_every, strict, config)
@@ -158,7 +160,7 @@ def _run_table4(cfg, chosen, out_dir: Path, do_study: bool, record: bool, record
 
 
 def _run_plant_effect(cfg, chosen, out_dir: Path, names: list[str], diagnosis: Path | None, record: bool,
-                      record_every: int, source_path: Path) -> None:
+                      record_every: int, source_path: Path, strict: bool = True) -> None:
     from ..experiments import plant_effect as pe
 
     if not names:   # --diagnosis alone: the truth plant carries the diagnosed effects
@@ -175,7 +177,8 @@ def _run_plant_effect(cfg, chosen, out_dir: Path, names: list[str], diagnosis: P
         except pe.DiagnosisError as exc:
             fail(str(exc))
         source = f"the diagnosis {diagnosis}"
-    n_runs = len(chosen) * (1 + 2 * (len(effects) + 1 if len(effects) > 1 else 1))
+    # per scenario: the nominal stage (identified, frozen), then per truth plant nominal, augmented, no harm, frozen
+    n_runs = len(chosen) * (2 + 4 * (len(effects) + 1 if len(effects) > 1 else 1))
     with Progress("run", n_runs) as bar:
         bar.phase("compiling the kernels (cached after the first run) and simulating")
 
@@ -203,9 +206,18 @@ def _run_plant_effect(cfg, chosen, out_dir: Path, names: list[str], diagnosis: P
         head = f"  [{v.label}]" if len(run.variants) > 1 else ""
         if head:
             typer.echo(head)
-        for b0, b, a in zip(run.base, v.before, v.after):
-            typer.echo(f"  {b.scenario.name:{width}s} RMS [nm]  no effect {fmt(b0)}  nominal {fmt(b)}  augmented {fmt(a)}")
+        for b0, b, a, nh, f0, bf in zip(run.base, v.before, v.after, v.no_harm, run.base_frozen, v.before_frozen):
+            typer.echo(f"  {b.scenario.name:{width}s} RMS [nm]  no effect {fmt(b0)}  nominal {fmt(b)}  augmented {fmt(a)}"
+                       f"  no harm {fmt(nh)}  frozen: no effect {fmt(f0)}, nominal {fmt(bf)}")
+    failed = pe.no_harm_failures(run)
+    for line in failed:
+        typer.echo(f"  FAIL  {line}")
     typer.echo(f"wrote {out_dir / f'plant_effect_{pe.label(effects)}.csv'} and .md")
+    if failed and strict:
+        typer.echo(f"FAIL: {len(failed)} no-harm checks (an augmented compensator worse than the nominal board by more "
+                   f"than {100 * (pe.NO_HARM_LIMIT - 1):.0f} % on the stage without its effect); exit 1 "
+                   "(--no-strict to exit 0)", err=True)
+        raise typer.Exit(1)
 
 
 def _diagnosed(pe, diagnosis: Path) -> list[str]:

@@ -38,8 +38,11 @@ PF_BLOCK = declare("PF_BLOCK", mode=1, filter=1)
 PF_RATE_BLOCK = declare("PF_RATE_BLOCK", mode=1, width=1, dus=1)
 # the effect estimator blocks, one per mode, each starting with the mode
 DE_NONE_BLOCK = declare("DE_NONE_BLOCK", mode=1)
-# tracking filter of the drift: bandwidth w [rad/s], prediction lead [s], its level [m] and rate [m/s]
-DE_DRIFT_BLOCK = declare("DE_DRIFT_BLOCK", mode=1, w=1, lead=1, level=1, rate=1)
+# tracking filter of the drift: bandwidth w [rad/s], prediction lead [s], the gate (the assumed bias walk's
+# variance at t = 0 [m^2] and intensity [m^2/s], its start and width in standard deviations [-]), then the
+# filter's level [m] and rate [m/s]
+DE_DRIFT_BLOCK = declare("DE_DRIFT_BLOCK", mode=1, w=1, lead=1, var0=1, walk=1, gate=1, gate_width=1, level=1,
+                         rate=1)
 # harmonic LMS: fundamental w0 [rad/s], step mu [-], lead [s], harmonics H, offset [m], then
 # (sin, cos) amplitudes [m] of each harmonic (2 H values from ``coef``)
 DE_PICKUP_BLOCK = declare("DE_PICKUP_BLOCK", mode=1, w0=1, mu=1, lead=1, harmonics=1, offset=1, coef=1)
@@ -157,9 +160,27 @@ def rate_current(PF: np.ndarray, i: float, du: float, b: float) -> float:
     return i + b * PF[PF_RATE_BLOCK.width] * abs(du) * du
 
 
-def pack_drift(bandwidth_hz: float, lead: float) -> np.ndarray:
-    """DE block of a critically damped tracking estimator of the drift (follows ramps without lag)."""
-    return DE_DRIFT_BLOCK.pack(mode=DE_DRIFT, w=2 * math.pi * bandwidth_hz, lead=lead)
+def pack_drift(bandwidth_hz: float, lead: float, walk: float = 0.0, quiet: float = 0.0, gate: float = 3.0,
+               gate_width: float = 0.5) -> np.ndarray:
+    """DE block of a critically damped tracking estimator of the drift (follows ramps without lag).
+
+    ``walk`` [m^2/s]: the interferometer bias walk the board assumes; its level since the mean over the
+    ``quiet`` [s] segment has variance walk (t + quiet/3) at t [s] after it. The estimate reaches the
+    controllers only where it exceeds ``gate`` standard deviations of that (fully from gate + gate_width):
+    below, stage drift and the sensor's walk cannot be told apart, and moving the stage by the walk is
+    what made a clean stage 3.4-4.7x worse. walk = 0: no gate."""
+    return DE_DRIFT_BLOCK.pack(mode=DE_DRIFT, w=2 * math.pi * bandwidth_hz, lead=lead, var0=walk * quiet / 3.0,
+                               walk=walk, gate=gate, gate_width=gate_width)
+
+
+@njit(cache=True, inline="always")
+def drift_gate(level: float, var: float, gate: float, width: float) -> float:
+    """Share [0, 1] of the drift estimate ``level`` [m] passed on: 0 within ``gate`` standard deviations
+    of the bias walk (variance ``var`` [m^2]), 1 beyond gate + width, linear between; 1 if var = 0."""
+    if var <= 0.0:
+        return 1.0
+    z = abs(level) / math.sqrt(var)
+    return min(max((z - gate) / width, 0.0), 1.0)
 
 
 def pack_pickup(f_hz: float, harmonics: int, bandwidth_hz: float, T: float, lead: float) -> np.ndarray:
@@ -239,7 +260,11 @@ def effect_estimate_at(DE: np.ndarray, o: int, r: float, u_applied: float, t: fl
         e = r - DE[o + B.level]
         DE[o + B.level] += T * (DE[o + B.rate] + 2.0 * w * e)
         DE[o + B.rate] += T * w * w * e
-        return DE[o + B.level], DE[o + B.level] + DE[o + B.rate] * DE[o + B.lead], DE[o + B.rate]
+        # the controllers get the drift only where the residual's slow part exceeds the assumed bias
+        # walk since the quiet segment (drift_gate); the level itself (what the identification of
+        # b0bar leaves out) is the filter's whole estimate: neither walk nor drift is b0bar W(s) q
+        g = drift_gate(DE[o + B.level], DE[o + B.var0] + DE[o + B.walk] * t, DE[o + B.gate], DE[o + B.gate_width])
+        return DE[o + B.level], g * (DE[o + B.level] + DE[o + B.rate] * DE[o + B.lead]), g * DE[o + B.rate]
     if mode == DE_PICKUP:
         P = DE_PICKUP_BLOCK
         w0, mu, lead, H = DE[o + P.w0], DE[o + P.mu], DE[o + P.lead], int(DE[o + P.harmonics])

@@ -71,13 +71,16 @@ class BoardContext:
 
     T [s] controller period; computation_delay [samples]; amplifier_bandwidth_hz the nominal drive's
     [Hz] (0 ideal); lag(f_hz) the board's filters' delay at f [s]; ec the kernels' module
-    (control/effect_compensation.py)."""
+    (control/effect_compensation.py); bias_walk the interferometer bias walk the board assumes (its
+    observer's q_x1b) [m^2/s] and quiet the quiet segment its zero is averaged over [s]."""
 
     T: float
     computation_delay: int
     amplifier_bandwidth_hz: float
     lag: Callable[[float], float]
     ec: Any
+    bias_walk: float = 0.0
+    quiet: float = 0.0
 
 
 @dataclass(frozen=True)

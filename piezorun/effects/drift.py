@@ -29,6 +29,13 @@ class Params(Strict):
     drift_walk: float = Field(0.0, ge=0, description="random-walk drift intensity [m/sqrt(s)]")
     drift_quadratic: float = Field(0.0, description="quadratic thermal drift reached at the end [m]")
     drift_bandwidth_hz: float = Field(2.0, gt=0, description="closed loop: bandwidth of the drift estimator [Hz]")
+    # CALIBRATION: a 3-sigma test of the assumed interferometer bias walk (observer.q_x1b): a walk realisation
+    # stays within it at a given time with probability 99.7 %, a 30 nm thermal drift leaves it ~1.5 s into a 3 s run
+    drift_gate_sigma: float = Field(3.0, ge=0, description="closed loop: the drift estimate acts beyond this many "
+                                    "standard deviations of the assumed bias walk since the quiet segment [-]")
+    # CALIBRATION: half a sigma from no correction to the whole estimate, so the gate opens without a step
+    drift_gate_width: float = Field(0.5, gt=0, description="closed loop: standard deviations from the gate's "
+                                    "start to the whole estimate [-]")
 
 
 TYPICAL = {"drift_walk": 1e-9, "drift_quadratic": 30e-9}
@@ -60,9 +67,13 @@ def truth(p: Params, *, stage, gain: float, h: float) -> TruthPart:
 
 def compensator(p: Params, ctx: BoardContext) -> BoardPart:
     """The command acts (delay + 1/2) samples later and the residual is seen through the board's
-    filters' lag (at 1 Hz): the estimator predicts that far ahead."""
+    filters' lag (at 1 Hz): the estimator predicts that far ahead. The residual holds the
+    interferometer's bias walk as well as stage drift (the two cannot be told apart from x_meas): the
+    estimate is passed on only beyond drift_gate_sigma standard deviations of the walk the board
+    assumes (its observer's q_x1b since the quiet segment), else it would move the stage by the walk."""
     lead = (ctx.computation_delay + 0.5) * ctx.T + ctx.lag(1.0)
-    return BoardPart(DE=ctx.ec.pack_drift(p.drift_bandwidth_hz, lead))
+    return BoardPart(DE=ctx.ec.pack_drift(p.drift_bandwidth_hz, lead, ctx.bias_walk, ctx.quiet,
+                                          p.drift_gate_sigma, p.drift_gate_width))
 
 
 def frequencies(p: Params) -> list[tuple[str, float, str]]:
@@ -77,7 +88,8 @@ def from_result(r: Drift, *, static_gain: float, rate_hz: float) -> dict:
 
 def describe(p: Params) -> str:
     return (f"thermal drift {p.drift_quadratic * 1e9:.3g} nm (quadratic, at the end) plus a random walk "
-            f"{p.drift_walk * 1e9:.3g} nm/sqrt(s); estimator bandwidth {p.drift_bandwidth_hz:g} Hz")
+            f"{p.drift_walk * 1e9:.3g} nm/sqrt(s); estimator bandwidth {p.drift_bandwidth_hz:g} Hz, acting beyond "
+            f"{p.drift_gate_sigma:g} sigma of the assumed bias walk")
 
 
 def random(rng) -> dict:

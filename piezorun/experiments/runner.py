@@ -348,7 +348,8 @@ def augmented_blocks(cfg: Config, m, T: float) -> Augmented:
         return -float(np.angle(bm.response(np.array([f]))[0])) / (2 * math.pi * f)
 
     ctx = fx.BoardContext(T=T, computation_delay=cfg.experiment.computation_delay,
-                          amplifier_bandwidth_hz=cfg.amplifier.bandwidth_hz, lag=lag, ec=ec)
+                          amplifier_bandwidth_hz=cfg.amplifier.bandwidth_hz, lag=lag, ec=ec,
+                          bias_walk=cfg.observer.q_x1b, quiet=scenario_samples(cfg)[0] * T)
     parts = fx.board_parts(models, ctx)
     pfs = [b.PF for b in parts if b.PF is not None]
     des = [b.DE for b in parts if b.DE is not None]
