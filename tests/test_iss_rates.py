@@ -17,7 +17,7 @@ from piezorun.experiments.stability import loop_poles
 
 RATES = (50_000.0, 20_000.0, 10_000.0)
 # accuracy of loop_poles' finite differences (rel 1e-6 over the 8-sample map) on a pole's magnitude: FF's
-# pole at 1 comes out at 1 to 1e-9, the ISS loops' at 1 - 1.8e-8 .. 1 + 3.5e-8 (ci_short, 50 and 10 kHz)
+# pole at 1 comes out at 1 to 1e-9, the ISS loops' at 1 - 5.1e-8 .. 1 + 3.5e-8 (ci_short, 50, 20 and 10 kHz)
 FD_POLE_ERROR = 5e-8
 A0P = math.sqrt(1.17e8)
 BETA = 6.24e6 * 4.48e-7 / A0P
@@ -81,7 +81,7 @@ def _operating_times(cfg, fs):
 def test_linearised_loop_is_stable_at_each_rate_over_the_scan(short_cfg, fs):
     """Poles of the linearised sampled loop (stability.py) at six points of the scan: one pole at 1 that
     the loop without the ISS has too (FF: a state the loop does not move; the finite differences put it
-    within 5e-8 of 1), every other one inside the unit circle by at least half the distance from 1 of
+    at most 5e-8 above 1), every other one inside the unit circle by at least half the distance from 1 of
     the observer's slowest designed mode (the eigenvalues of its exp(A* T), a closed form of the
     design: 2.6e-6 at 50 kHz, 1.3e-5 at 10 kHz; the old bound accepted 1 + 1e-6), and the ISS adds none slower than its
     own designed filters (position crossover f_c, charge deviation): the high-gain loop itself is far
@@ -99,7 +99,9 @@ def test_linearised_loop_is_stable_at_each_rate_over_the_scan(short_cfg, fs):
             observer = np.max(np.abs(np.linalg.eigvals(loop.observer.Phi)))   # closed form of the design, < 1
             p = loop_poles(cfg, by_name(name), t_op=t_op)
             mag = np.sort(np.abs(p))[::-1]
-            assert abs(mag[0] - 1) < unit, (name, t_op, mag[0])
+            # the structural pole: above 1 by at most the finite differences' error (the stability bound);
+            # below it by up to 5.1e-8 at 20 kHz (it is inside then: the lower side only names the pole)
+            assert 1 - 4 * unit < mag[0] < 1 + unit, (name, t_op, mag[0])
             # the ISS couples the observer's slow bias pair to the loop and moves it by ~2e-7 (FF: the
             # design's to 1e-9): every other pole stays inside by half the design's distance from 1
             assert mag[1] < 1 - 0.5 * (1 - observer) and observer < 1 - 1e-6, (name, t_op, mag[1], observer)

@@ -46,7 +46,7 @@ LAYOUTS = [
     (ec.PF_BLOCK, {ec: ["PF_BLOCK"], bd: ["PF_BLOCK"]}, ()),
     (ec.DE_NONE_BLOCK, {ec: ["DE_NONE_BLOCK"], bd: ["DE_NONE_BLOCK"]}, ()),
     # every DE block's mode is read through the common head DE_NONE_BLOCK.mode (offset 0)
-    (ec.DE_DRIFT_BLOCK, {ec: ["B"]}, ("mode",)),
+    (ec.DE_DRIFT_BLOCK, {ec: ["B"], bd: ["DE_DRIFT_BLOCK"]}, ("mode",)),   # board.py reads the gate's share
     (ec.DE_PICKUP_BLOCK, {ec: ["P"]}, ("mode",)),
     (ec.DE_CREEP_BLOCK, {ec: ["DE_CREEP_BLOCK"]}, ("mode",)),
     (ec.CREEP_ELEMENT, {ec: ["E"]}, ()),

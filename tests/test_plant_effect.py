@@ -207,6 +207,12 @@ def test_augmented_model_cuts_the_tracking_error(short, name, scenario, gain):
         assert after < 2.0 * base
 
 
+def test_added_error_in_quadrature():
+    """'effect adds' of the tables: sign(d) sqrt(|d|), d = rms^2 - rms_without^2 (a 3-4-5 triangle)."""
+    assert pe.added(5.0, 3.0) == 4.0 and pe.added(3.0, 5.0) == -4.0 and pe.added(2.0, 2.0) == 0.0
+    assert math.isnan(pe.added(math.nan, 1.0))
+
+
 @pytest.mark.parametrize("scenario", ["ff_hc", "iss_hc"])
 def test_drift_estimator_does_no_harm_on_a_clean_stage(short, scenario):
     """No-harm check (issue 23): the drift estimator on the stage without drift within NO_HARM_LIMIT of the

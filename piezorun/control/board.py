@@ -36,7 +36,7 @@ from ..lti import foh, foh_step2, pack_foh, state_space
 from ..lti import FOH2
 from ..signals import COL
 from . import rls
-from .effect_compensation import (DE_CHAIN, DE_CREEP, DE_NONE_BLOCK, PF_AFTER_HC, PF_BLOCK, PF_RATE_HC, effect_chain, effect_estimate,
+from .effect_compensation import (DE_CHAIN, DE_CREEP, DE_DRIFT, DE_DRIFT_BLOCK, DE_NONE_BLOCK, PF_AFTER_HC, PF_BLOCK, PF_RATE_HC, effect_chain, effect_estimate,
                                   prefilter,
                                   rate_compensate, rate_current)
 from .feedforward import feedforward, static_gain
@@ -388,6 +388,11 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
             x_pos -= x_fx - red[RED.fx_slow]
         if K.de_mode == 0 or K.de_mode == DE_CREEP:
             red[RED.e] = lowpass(x_pos - b0_h * WM[WS.model + FOH2.x1], red[RED.e], red[RED.phi_c])
+        elif K.de_mode == DE_DRIFT:
+            # the drift estimator's gate closed (its estimate within the assumed bias walk, nothing passed
+            # on): the observer's position path as on the nominal board; open: the estimator's alone
+            w_e = 1.0 - b.DE[DE_DRIFT_BLOCK.share]
+            red[RED.e] = lowpass(w_e * (x_pos - b0_h * WM[WS.model + FOH2.x1]), red[RED.e], red[RED.phi_c])
         # reduced model (24) closed by (25), integrated exactly over the sample (next state in x1)
         x_red = red[RED.x1]
         u, du, s1, z1, red[RED.x1] = reduced_loop(

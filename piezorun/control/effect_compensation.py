@@ -40,9 +40,9 @@ PF_RATE_BLOCK = declare("PF_RATE_BLOCK", mode=1, width=1, dus=1)
 DE_NONE_BLOCK = declare("DE_NONE_BLOCK", mode=1)
 # tracking filter of the drift: bandwidth w [rad/s], prediction lead [s], the gate (the assumed bias walk's
 # variance at t = 0 [m^2] and intensity [m^2/s], its start and width in standard deviations [-]), then the
-# filter's level [m] and rate [m/s]
+# filter's level [m] and rate [m/s] and the share of it the gate passed last [-]
 DE_DRIFT_BLOCK = declare("DE_DRIFT_BLOCK", mode=1, w=1, lead=1, var0=1, walk=1, gate=1, gate_width=1, level=1,
-                         rate=1)
+                         rate=1, share=1)
 # harmonic LMS: fundamental w0 [rad/s], step mu [-], lead [s], harmonics H, offset [m], then
 # (sin, cos) amplitudes [m] of each harmonic (2 H values from ``coef``)
 DE_PICKUP_BLOCK = declare("DE_PICKUP_BLOCK", mode=1, w0=1, mu=1, lead=1, harmonics=1, offset=1, coef=1)
@@ -264,6 +264,7 @@ def effect_estimate_at(DE: np.ndarray, o: int, r: float, u_applied: float, t: fl
         # walk since the quiet segment (drift_gate); the level itself (what the identification of
         # b0bar leaves out) is the filter's whole estimate: neither walk nor drift is b0bar W(s) q
         g = drift_gate(DE[o + B.level], DE[o + B.var0] + DE[o + B.walk] * t, DE[o + B.gate], DE[o + B.gate_width])
+        DE[o + B.share] = g
         return DE[o + B.level], g * (DE[o + B.level] + DE[o + B.rate] * DE[o + B.lead]), g * DE[o + B.rate]
     if mode == DE_PICKUP:
         P = DE_PICKUP_BLOCK

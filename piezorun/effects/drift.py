@@ -30,7 +30,8 @@ class Params(Strict):
     drift_quadratic: float = Field(0.0, description="quadratic thermal drift reached at the end [m]")
     drift_bandwidth_hz: float = Field(2.0, gt=0, description="closed loop: bandwidth of the drift estimator [Hz]")
     # CALIBRATION: a 3-sigma test of the assumed interferometer bias walk (observer.q_x1b): a walk realisation
-    # stays within it at a given time with probability 99.7 %, a 30 nm thermal drift leaves it ~1.5 s into a 3 s run
+    # stays within it at a given time with probability 99.7 %; the typical drift (30 nm at the end of table4's
+    # 3 s run) leaves it at ~2 s on table4's seed (the walk there runs against it)
     drift_gate_sigma: float = Field(3.0, ge=0, description="closed loop: the drift estimate acts beyond this many "
                                     "standard deviations of the assumed bias walk since the quiet segment [-]")
     # CALIBRATION: half a sigma from no correction to the whole estimate, so the gate opens without a step

@@ -276,7 +276,7 @@ def write_tables(cfg: Config, run: EffectRun, out: Path) -> None:
                         # no harm: the augmented board on the stage without the effects
                         "rms_no_harm_nm": nh.rms * NM, "rms_no_harm_lab_nm": nh.rms_measured * NM,
                         "no_harm_over_no_effect": q, "no_harm": "pass" if q <= NO_HARM_LIMIT else "FAIL",
-                        # the nominal board with its estimates frozen at their initial values, both stages
+                        # the nominal board with its estimates frozen at the nominal model's true values, both stages
                         "rms_no_effect_frozen_nm": f0.rms * NM, "rms_nominal_frozen_nm": bf.rms * NM,
                         "added_nominal_nm": added(b.rms, b0.rms) * NM,
                         "added_nominal_frozen_nm": added(bf.rms, f0.rms) * NM,
