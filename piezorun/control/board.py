@@ -3,19 +3,23 @@
 :func:`board_step` takes the DAQ's readings of one sample and leaves the command for the DAC in the
 board's memory (:func:`board_command`); it reads nothing of the truth plant. Per sample, in order:
 
-1. the voltage the actuator saw over the last sample (the command rings, after the computation
-   delay), passed through the board's model of the hardware filters (BF),
-2. online identification, section 6: regressors, three normalised least-squares updates
-   (Table 2) with projection, and beta_hat >= varsigma (section 9) (with the rate-aware model, the
-   rate term of (15) moved to the measured current),
-3. the augmented model's effect estimator (DE) and reference prediction,
-4. the controller: feedforward (section 7.2) or ISS (25) on the reduced model (24), with the
-   soft start of the identified charge constant,
-5. hysteresis compensation (27), (29)-(31) (rate-aware with that augmented model), the prefilter
-   of the augmented model (PF),
-6. the charge deviation for the next sample's reduced model and the board's model of the observer's
-   position, the observer (20);
-7. (after the DAQ's next readings, :func:`board_charge`) the board's charge integral.
+1. :func:`applied_voltage`: the voltage the actuator saw over the last sample (the command rings,
+   after the computation delay), passed through the board's model of the hardware filters (BF),
+2. :func:`measured_charge`: the readings corrected by the quiet segment's biases, W(s) q,
+3. :func:`effect_reference`: the augmented model's effect estimator (DE) and reference prediction,
+4. :func:`identification`: online identification, section 6: regressors, three normalised
+   least-squares updates (Table 2) with projection, and beta_hat >= varsigma (section 9) (with the
+   rate-aware model, the rate term of (15) moved to the measured current),
+5. the controller: :func:`feedforward_control` (section 7.2) or :func:`iss_control` (25) on the
+   reduced model (24), with the soft start of the identified charge constant,
+6. :func:`hysteresis_compensation` (27), (29)-(31) (rate-aware with that augmented model), the
+   prefilter of the augmented model (PF),
+7. :func:`iss_charge_model`: the charge deviation for the next sample's reduced model and the
+   board's model of the observer's position; :func:`report`; the observer (20);
+8. (after the DAQ's next readings, :func:`board_charge`) the board's charge integral.
+
+Each step is compiled inline into :func:`board_step` (numba IR inlining): one kernel, no calls or
+allocations per sample; the state stays in the declared blocks.
 
 The blocks are flat float arrays with declared layouts (piezorun/layout.py), collected in one
 :class:`Board` named tuple; :class:`BoardDesign` packs them.
@@ -253,35 +257,18 @@ def board_command(b, K, k: int) -> float:
 
 
 @njit(cache=True, inline="always")
-def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m: float, q_m: float,
-               full: bool) -> bool:
-    """One sample k of the board (module docstring) from the readings x_m [m], i_m [A], q_m [C] and
-    the reference the controllers aim at, yc [m], dyc [m/s]; soft in [0, 1] phases in the charge
-    constant. Reports into b.out (every signal if ``full``). False if
-    u* left the physical range (|u*| >= DIVERGED_VOLTS or not finite): nothing is committed."""
-    cp, ctrl, est, est_nom, O, WM, red, BFb, out = b.cp, b.ctrl, b.est, b.est_nom, b.O, b.WM, b.red, b.BF, b.out
-    Rh, Rk, Rb = b.Rh, b.Rk, b.Rb
-    T = K.T
-    u_prev = ctrl[CT.u_prev]
-    qh_hat = ctrl[CT.qh_hat]
-    us_f_prev = ctrl[CT.us_f_prev]
-    # ---- parameter estimates in use (SI), map (16) ----
-    alpha, beta, gamma = est[E.alpha], est[E.beta], est[E.gamma]
-    a_h = alpha
-    inv_alpha = 1.0 / alpha
-    b_h = (gamma - alpha * beta) * inv_alpha
-    c_h = gamma * inv_alpha
-    kq_h = est[E.kq]
-    b0_h = est[E.b0bar]
-    beta_iss = b0_h * kq_h * K.inv_a0p
-    # ---- what the actuator saw over the last sample (after the computation delay) ----
+def applied_voltage(b, K, k: int) -> tuple[float, float, float, float]:
+    """What the actuator saw over the last sample (after the computation delay and the board's model
+    of an extra delay), through the board's model of the hardware filters (drive + anti-aliasing), so
+    regressors, observer input and charge deviation line up in time with the measurements (section 7.1).
+
+    Returns (u_f [V]: u filtered, the ISS's charge deviation; us_f [V] and dus_f [V/s]: u* filtered
+    and its exact derivative; us_app [V]: u* applied, the next sample's previous value)."""
+    ctrl, BFb = b.ctrl, b.BF
     j = k - 1 - K.delay - K.d_board
     ia = j % RING
     u_app = ctrl[CT.u + ia] if j >= 0 else 0.0
     us_app = ctrl[CT.u_star + ia] if j >= 0 else 0.0
-    # the voltage the actuator and sensors respond to: the board's own output passed
-    # through its model of the hardware filters (drive + anti-aliasing), so regressors,
-    # observer input and charge deviation line up in time with the measurements
     if K.board_filter:
         lti_step(BFb, K.Ls, us_app, us_app)
     u_f = u_app   # u filtered is the ISS's (its charge deviation), the feedforward needs u* only
@@ -295,176 +282,257 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
         dus_f = board_derivative(BFb, K.Ls, K.o_d, us_app)
     else:
         us_f = us_app
-        dus_f = (us_app - us_f_prev) / T
-    us_f_prev = us_app
-    # ---- online identification, section 6 ----
-    # sensor biases for identification: from the quiet segment, extrapolated (the
-    # observer's bias states depend on the very estimates being identified)
+        dus_f = (us_app - ctrl[CT.us_f_prev]) / K.T
+    return u_f, us_f, dus_f, us_app
+
+
+@njit(cache=True, inline="always")
+def measured_charge(b, K, k: int, i_m: float, q_m: float) -> tuple[float, float]:
+    """(i [A], q [C]) corrected by the quiet segment's sensor biases, the charge's extrapolated (the
+    observer's bias states depend on the very estimates being identified); W(s) q of the nominal
+    mechanics (6) by exact FOH: the b0bar regressor (section 6) and the effect estimator's model."""
+    cp, red, WM = b.cp, b.red, b.WM
     i_corr = i_m - cp[CP.ib0]
-    q_corr = q_m - (cp[CP.qb0] + cp[CP.ib0] * k * T)
-    # W(s) q by exact FOH of the nominal mechanics: the b0bar regressor, and the board's
-    # model displacement b0bar W(s) q against which the effect estimator sees the residual
+    q_corr = q_m - (cp[CP.qb0] + cp[CP.ib0] * k * K.T)
     if K.identify or K.de_mode > 0:
         foh_step2(WM, WS.q, red[RED.q_prev], q_corr)
         red[RED.q_prev] = q_corr
-    # the commanded reference: the scan y_r, or with an augmented model y_r through its
-    # reference filter (inverse creep, notch) and ahead by the delays it knows
+    return i_corr, q_corr
+
+
+@njit(cache=True, inline="always")
+def effect_reference(b, K, k: int, yc: float, dyc: float, x_m: float, us_f: float, b0_h: float,
+                     g: float) -> tuple[float, float, float]:
+    """The augmented model's effect estimator (DE, control/effect_compensation.py) on the residual
+    x - b0bar W(s) q (g [m/V]: the static gain of the estimates): (y_r [m], dy_r/dt [m/s]) the
+    controllers aim at (the scan minus the predicted disturbance) and x_fx [m], the creep model's
+    displacement (0 without an augmented model)."""
+    cp, WM = b.cp, b.WM
     yr_k, dyr_k = yc, dyc
     x_fx = 0.0
     if K.de_mode > 0:
+        T = K.T
         r_x = x_m - cp[CP.xb0] - b0_h * WM[WS.q + FOH2.x1]
         if K.de_mode == DE_CHAIN:
             # several effects: creep model and disturbance estimators on one residual
-            x_fx, d_pred, dd_pred = effect_chain(b.DE, r_x, us_f, k * T, T, b0_h * kq_h * K.inv_a0bar)
+            x_fx, d_pred, dd_pred = effect_chain(b.DE, r_x, us_f, k * T, T, g)
             yr_k -= d_pred
             dyr_k -= dd_pred
         elif K.de_mode == DE_CREEP:
             x_fx, d_pred, dd_pred = effect_estimate(b.DE, r_x, us_f, k * T, T)
-            x_fx *= b0_h * kq_h * K.inv_a0bar   # creep model: volts of the static gain -> m
+            x_fx *= g   # creep model: volts of the static gain -> m
         else:
             x_fx, d_pred, dd_pred = effect_estimate(b.DE, r_x, us_f, k * T, T)
             # disturbance: the controllers track y_r minus its prediction at the actuator
             yr_k -= d_pred
             dyr_k -= dd_pred
-    if K.identify:
-        dt = cp[CP.rate] * T
-        # with the rate-aware model the rate term of (15) moves to the measured current
-        i_h = rate_current(b.PF, i_corr, dus_f, b_h) if K.pf_mode == PF_RATE_HC else i_corr
-        adu = abs(dus_f)
-        # regressors of (alpha, beta, gamma), (K_q, q0), (b0bar, offset), each over its scale
-        Rh[RH.phi + HYST.alpha] = -q_corr * adu * est_nom[E.alpha] * K.inv_zs
-        Rh[RH.phi + HYST.beta] = dus_f * est_nom[E.beta] * K.inv_zs
-        Rh[RH.phi + HYST.gamma] = adu * us_f * est_nom[E.gamma] * K.inv_zs
-        eps, m2h = rls_step(Rh, RH, i_h * K.inv_zs, dt, cp[CP.lam], cp[CP.r0])
-        hit = project_box(Rh, RH, 0, 3)
-        hit = project_hysteresis(Rh, RH, cp[CP.margin]) or hit
-        Rk[RK.phi + KQ.kq] = us_f * est_nom[E.kq] * K.inv_zq
-        Rk[RK.phi + KQ.q0] = est_nom[E.q0] * K.inv_zq
-        eps, m2k = rls_step(Rk, RK, q_corr * K.inv_zq, dt, cp[CP.lam], cp[CP.r0])
-        hit = project_box(Rk, RK, 0, 1) or hit
-        # b0bar from x1 = b0bar W(s) q (minus the augmented model's effect displacement)
-        Rb[RB.phi + B0.b0bar] = WM[WS.q + FOH2.x1] * est_nom[E.b0bar] * K.inv_zx
-        Rb[RB.phi + B0.offset] = 1.0  # slow displacement offset (bias walk since the quiet segment)
-        eps, m2b = rls_step(Rb, RB, (x_m - cp[CP.xb0] - x_fx) * K.inv_zx, dt, cp[CP.lam], cp[CP.r0])
-        hit = project_box(Rb, RB, 0, 1) or hit
-        # beta_hat >= varsigma (section 9): b0bar K_q / a0bar' >= varsigma
-        bmin = cp[CP.varsigma] * cp[CP.a0p] / (Rk[RK.theta + KQ.kq] * est_nom[E.kq])
-        if Rb[RB.theta + B0.b0bar] * est_nom[E.b0bar] < bmin:
-            Rb[RB.theta + B0.b0bar] = bmin / est_nom[E.b0bar]
-            hit = True
-        est[E.alpha] = Rh[RH.theta + HYST.alpha] * est_nom[E.alpha]
-        est[E.beta] = Rh[RH.theta + HYST.beta] * est_nom[E.beta]
-        est[E.gamma] = Rh[RH.theta + HYST.gamma] * est_nom[E.gamma]
-        est[E.kq] = Rk[RK.theta + KQ.kq] * est_nom[E.kq]
-        est[E.q0] = Rk[RK.theta + KQ.q0] * est_nom[E.q0]
-        est[E.b0bar] = Rb[RB.theta + B0.b0bar] * est_nom[E.b0bar]
-        if full:
-            out[OUT.projection] = 1.0 if hit else 0.0
-            out[OUT.P_norm_hyst] = p_norm(Rh, RH)
-            out[OUT.P_norm_kq] = p_norm(Rk, RK)
-            out[OUT.P_norm_b0bar] = p_norm(Rb, RB)
-            out[OUT.m2_hyst] = m2h
-            out[OUT.m2_kq] = m2k
-            out[OUT.m2_b0bar] = m2b
-    # ---- controller ----
+    return yr_k, dyr_k, x_fx
+
+
+@njit(cache=True, inline="always")
+def identification(b, K, x_m: float, i_corr: float, q_corr: float, us_f: float, dus_f: float, b_h: float,
+                   x_fx: float, full: bool) -> None:
+    """Online identification, section 6 (Table 2): regressors over their scales, three normalised
+    least-squares updates with projection (alpha, beta, gamma from the current (8); K_q, q0 from the
+    charge (22); b0bar, offset from x1 = b0bar W(s) q), beta_hat >= varsigma (section 9); the new
+    estimates into b.est."""
+    cp, est, est_nom, WM, out = b.cp, b.est, b.est_nom, b.WM, b.out
+    Rh, Rk, Rb = b.Rh, b.Rk, b.Rb
+    dt = cp[CP.rate] * K.T
+    # with the rate-aware model the rate term of (15) moves to the measured current
+    i_h = rate_current(b.PF, i_corr, dus_f, b_h) if K.pf_mode == PF_RATE_HC else i_corr
+    adu = abs(dus_f)
+    # regressors of (alpha, beta, gamma), (K_q, q0), (b0bar, offset), each over its scale
+    Rh[RH.phi + HYST.alpha] = -q_corr * adu * est_nom[E.alpha] * K.inv_zs
+    Rh[RH.phi + HYST.beta] = dus_f * est_nom[E.beta] * K.inv_zs
+    Rh[RH.phi + HYST.gamma] = adu * us_f * est_nom[E.gamma] * K.inv_zs
+    eps, m2h = rls_step(Rh, RH, i_h * K.inv_zs, dt, cp[CP.lam], cp[CP.r0])
+    hit = project_box(Rh, RH, 0, 3)
+    hit = project_hysteresis(Rh, RH, cp[CP.margin]) or hit
+    Rk[RK.phi + KQ.kq] = us_f * est_nom[E.kq] * K.inv_zq
+    Rk[RK.phi + KQ.q0] = est_nom[E.q0] * K.inv_zq
+    eps, m2k = rls_step(Rk, RK, q_corr * K.inv_zq, dt, cp[CP.lam], cp[CP.r0])
+    hit = project_box(Rk, RK, 0, 1) or hit
+    # b0bar from x1 = b0bar W(s) q (minus the augmented model's effect displacement)
+    Rb[RB.phi + B0.b0bar] = WM[WS.q + FOH2.x1] * est_nom[E.b0bar] * K.inv_zx
+    Rb[RB.phi + B0.offset] = 1.0  # slow displacement offset (bias walk since the quiet segment)
+    eps, m2b = rls_step(Rb, RB, (x_m - cp[CP.xb0] - x_fx) * K.inv_zx, dt, cp[CP.lam], cp[CP.r0])
+    hit = project_box(Rb, RB, 0, 1) or hit
+    # beta_hat >= varsigma (section 9): b0bar K_q / a0bar' >= varsigma
+    bmin = cp[CP.varsigma] * cp[CP.a0p] / (Rk[RK.theta + KQ.kq] * est_nom[E.kq])
+    if Rb[RB.theta + B0.b0bar] * est_nom[E.b0bar] < bmin:
+        Rb[RB.theta + B0.b0bar] = bmin / est_nom[E.b0bar]
+        hit = True
+    est[E.alpha] = Rh[RH.theta + HYST.alpha] * est_nom[E.alpha]
+    est[E.beta] = Rh[RH.theta + HYST.beta] * est_nom[E.beta]
+    est[E.gamma] = Rh[RH.theta + HYST.gamma] * est_nom[E.gamma]
+    est[E.kq] = Rk[RK.theta + KQ.kq] * est_nom[E.kq]
+    est[E.q0] = Rk[RK.theta + KQ.q0] * est_nom[E.q0]
+    est[E.b0bar] = Rb[RB.theta + B0.b0bar] * est_nom[E.b0bar]
+    if full:
+        out[OUT.projection] = 1.0 if hit else 0.0
+        out[OUT.P_norm_hyst] = p_norm(Rh, RH)
+        out[OUT.P_norm_kq] = p_norm(Rk, RK)
+        out[OUT.P_norm_b0bar] = p_norm(Rb, RB)
+        out[OUT.m2_hyst] = m2h
+        out[OUT.m2_kq] = m2k
+        out[OUT.m2_b0bar] = m2b
+
+
+@njit(cache=True, inline="always")
+def iss_control(b, K, yr_k: float, dyr_k: float, x_fx: float, b0_h: float, kq_h: float, beta_iss: float,
+                q0: float) -> tuple[float, float, float, float, float]:
+    """ISS on estimated states, section 8 (control/iss.py): the reduced model (24) closed by (25),
+    integrated exactly over the sample, below the crossover f_c on the observer's position (20).
+    Returns (u [V], du/dt [V/s], s1, z1 of (25), the reduced model's x1 [m] at t_k)."""
+    cp, O, WM, red = b.cp, b.O, b.WM, b.red
+    red[RED.b_slow] = lowpass(O[OB.xh + XH.x1b], red[RED.b_slow], red[RED.phi_b])
+    x_pos = position_estimate(O[OB.xh + XH.x1], O[OB.xh + XH.x1b], red[RED.b_slow])
+    # with the augmented model's disturbance estimator (drift, pickup) the estimator aims y_r at the
+    # disturbance instead: its residual is referred to the quiet segment's bias, the observer's
+    # position to the tracked one, and both together would correct the slow part twice
+    # with the creep model, the observer's bias state takes the creep it does not model, and x_pos its
+    # part above f_b; the inverse creep on the reference already answers that part of the creep
+    # model's displacement x_fx, so it leaves e (else it would be corrected twice)
+    if K.de_mode == DE_CREEP:
+        red[RED.fx_slow] = lowpass(x_fx, red[RED.fx_slow], red[RED.phi_b])
+        x_pos -= x_fx - red[RED.fx_slow]
+    if K.de_mode == 0 or K.de_mode == DE_CREEP:
+        red[RED.e] = lowpass(x_pos - b0_h * WM[WS.model + FOH2.x1], red[RED.e], red[RED.phi_c])
+    # reduced model (24) closed by (25), integrated exactly over the sample (next state in x1)
+    x_red = red[RED.x1]
+    u, du, s1, z1, red[RED.x1] = reduced_loop(
+        x_red, yr_k, dyr_k, red[RED.e], b0_h * K.inv_a0bar * red[RED.d_lp], cp[CP.a0p], beta_iss,
+        max(beta_iss, cp[CP.varsigma]), cp[CP.varsigma], cp[CP.c1], cp[CP.kappa1], K.T)
+    u -= q0 / kq_h
+    return u, du, s1, z1, x_red
+
+
+@njit(cache=True, inline="always")
+def feedforward_control(K, yr_k: float, dyr_k: float, b0_h: float, g: float, q0: float) -> tuple[float, float]:
+    """Reference feedforward, section 7.2: (u [V], du/dt [V/s]) = (y_r, dy_r/dt) / g, g the static
+    gain of the estimates; without compensation the charge's constant q0 of (22) taken off y_r."""
+    if K.use_hc:
+        return feedforward(yr_k, dyr_k, g)
+    # charge from integrated current has an unknown constant: q = K_q u + q0
+    return feedforward(yr_k - b0_h * K.inv_a0bar * q0, dyr_k, g)
+
+
+@njit(cache=True, inline="always")
+def hysteresis_compensation(b, K, u: float, du: float, qh_hat: float, u_prev: float, a_h: float, b_h: float,
+                            c_h: float, kq_h: float) -> tuple[float, float, float]:
+    """Hysteresis compensation (27), q_h_hat by the exact step of (15) and u* by (29)-(31)
+    (rate-aware with the augmented model's rate term); without compensation u* = u.
+    Returns (u* [V], du*/dt [V/s], q_h_hat [C])."""
+    if K.use_hc and K.pf_mode == PF_RATE_HC:
+        # the rate-aware model: the width of (15) at the board's own last du*/dt
+        return rate_compensate(b.PF, u, du, qh_hat, u_prev, a_h, b_h, c_h, kq_h)
+    if K.use_hc:
+        if K.compensator_step:
+            qh_hat = qh_hat_step(qh_hat, u_prev, u, du, a_h, b_h, c_h, kq_h)
+        u_star, du_star = compensate(u, du, qh_hat, a_h, b_h, c_h, kq_h)
+        return u_star, du_star, qh_hat
+    return u, du, qh_hat
+
+
+@njit(cache=True, inline="always")
+def iss_charge_model(b, u_f: float, us_f: float, c_h: float, kq_h: float, q0: float) -> None:
+    """The charge deviation for the next sample's reduced model (24), section 8: the observer's
+    deviation of c u + q_h from K_q u (19), low-passed (its high-frequency part is mostly the
+    misalignment of u with the filtered, delayed charge, not hysteresis); and the board's model of
+    the observer's position, that model charge through W(s) on the observer's timeline."""
+    O, WM, red = b.O, b.WM, b.red
+    d_hat = c_h * us_f + O[OB.xh + XH.qh] - (kq_h * u_f + q0)
+    red[RED.d_lp] = lowpass(d_hat, red[RED.d_lp], red[RED.phi_d])
+    q_al = kq_h * u_f + q0 + red[RED.d_lp]
+    foh_step2(WM, WS.model, q_al, q_al)
+
+
+@njit(cache=True, inline="always")
+def report(b, u: float, du: float, u_star: float, du_star: float, qh_hat: float, x_red: float, s1: float,
+           z1: float, x_fx: float, u_cmd: float, beta_iss: float) -> None:
+    """What the board knows at t_k into b.out (OUT)."""
+    O, est, out = b.O, b.est, b.out
+    out[OUT.xh_x1] = O[OB.xh + XH.x1]
+    out[OUT.xh_x2] = O[OB.xh + XH.x2]
+    out[OUT.xh_qh] = O[OB.xh + XH.qh]
+    out[OUT.xh_x1b] = O[OB.xh + XH.x1b]
+    out[OUT.xh_qb] = O[OB.xh + XH.qb]
+    out[OUT.xh_ib] = O[OB.xh + XH.ib]
+    out[OUT.u] = u
+    out[OUT.du] = du
+    out[OUT.u_star] = u_star
+    out[OUT.du_star] = du_star
+    out[OUT.qh_hat] = qh_hat
+    out[OUT.x_reduced] = x_red
+    out[OUT.s1] = s1
+    out[OUT.z1] = z1
+    out[OUT.effect_hat] = x_fx
+    out[OUT.u_cmd] = u_cmd
+    out[OUT.alpha_hat] = est[E.alpha]
+    out[OUT.beta_hat] = est[E.beta]
+    out[OUT.gamma_hat] = est[E.gamma]
+    out[OUT.kq_hat] = est[E.kq]
+    out[OUT.q0_hat] = est[E.q0]
+    out[OUT.b0bar_hat] = est[E.b0bar]
+    out[OUT.beta_iss_hat] = beta_iss
+
+
+@njit(cache=True, inline="always")
+def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m: float, q_m: float,
+               full: bool) -> bool:
+    """One sample k of the board (module docstring) from the readings x_m [m], i_m [A], q_m [C] and
+    the reference the controllers aim at, yc [m], dyc [m/s]; soft in [0, 1] phases in the charge
+    constant. Reports into b.out (every signal if ``full``). False if
+    u* left the physical range (|u*| >= DIVERGED_VOLTS or not finite): nothing is committed."""
+    cp, ctrl, est = b.cp, b.ctrl, b.est
+    # the estimates in use (SI), map (16)
+    alpha, beta, gamma = est[E.alpha], est[E.beta], est[E.gamma]
+    a_h = alpha
+    inv_alpha = 1.0 / alpha
+    b_h = (gamma - alpha * beta) * inv_alpha
+    c_h = gamma * inv_alpha
+    kq_h = est[E.kq]
+    b0_h = est[E.b0bar]
+    beta_iss = b0_h * kq_h * K.inv_a0p
     g = static_gain(b0_h, kq_h, cp[CP.a0bar])
+    u_f, us_f, dus_f, us_app = applied_voltage(b, K, k)
+    i_corr, q_corr = measured_charge(b, K, k, i_m, q_m)
+    yr_k, dyr_k, x_fx = effect_reference(b, K, k, yc, dyc, x_m, us_f, b0_h, g)
+    if K.identify:
+        identification(b, K, x_m, i_corr, q_corr, us_f, dus_f, b_h, x_fx, full)
     # (22) with the identified constant: c u + q_h ~ K_q u + q0. With compensation,
     # (27) makes the charge K_q u through the origin, so q0 is not used there.
     # soft start: the constant is phased in with the reference's ramp from rest, so the
     # first sample does not step the voltage (that current spike would clip the ADC)
     q0 = 0.0 if K.use_hc else est[E.q0] * soft
     if K.use_iss:
-        # ---- ISS on estimated states (control/iss.py): below f_c the observer's position ----
-        red[RED.b_slow] = lowpass(O[OB.xh + XH.x1b], red[RED.b_slow], red[RED.phi_b])
-        x_pos = position_estimate(O[OB.xh + XH.x1], O[OB.xh + XH.x1b], red[RED.b_slow])
-        # with the augmented model's disturbance estimator (drift, pickup) the estimator aims y_r at the
-        # disturbance instead: its residual is referred to the quiet segment's bias, the observer's
-        # position to the tracked one, and both together would correct the slow part twice
-        # with the creep model, the observer's bias state takes the creep it does not model, and x_pos its
-        # part above f_b; the inverse creep on the reference already answers that part of the creep
-        # model's displacement x_fx, so it leaves e (else it would be corrected twice)
-        if K.de_mode == DE_CREEP:
-            red[RED.fx_slow] = lowpass(x_fx, red[RED.fx_slow], red[RED.phi_b])
-            x_pos -= x_fx - red[RED.fx_slow]
-        if K.de_mode == 0 or K.de_mode == DE_CREEP:
-            red[RED.e] = lowpass(x_pos - b0_h * WM[WS.model + FOH2.x1], red[RED.e], red[RED.phi_c])
-        # reduced model (24) closed by (25), integrated exactly over the sample (next state in x1)
-        x_red = red[RED.x1]
-        u, du, s1, z1, red[RED.x1] = reduced_loop(
-            x_red, yr_k, dyr_k, red[RED.e], b0_h * K.inv_a0bar * red[RED.d_lp], cp[CP.a0p], beta_iss,
-            max(beta_iss, cp[CP.varsigma]), cp[CP.varsigma], cp[CP.c1], cp[CP.kappa1], T)
-        u -= q0 / kq_h
+        u, du, s1, z1, x_red = iss_control(b, K, yr_k, dyr_k, x_fx, b0_h, kq_h, beta_iss, q0)
     else:
-        if K.use_hc:
-            u, du = feedforward(yr_k, dyr_k, g)
-        else:
-            # charge from integrated current has an unknown constant: q = K_q u + q0
-            u, du = feedforward(yr_k - b0_h * K.inv_a0bar * q0, dyr_k, g)
+        u, du = feedforward_control(K, yr_k, dyr_k, b0_h, g, q0)
         s1 = 0.0
         z1 = 0.0
         x_red = 0.0
-    # ---- hysteresis compensation (27), (29)-(31) ----
-    if K.use_hc and K.pf_mode == PF_RATE_HC:
-        # the rate-aware model: the width of (15) at the board's own last du*/dt
-        u_star, du_star, qh_hat = rate_compensate(b.PF, u, du, qh_hat, u_prev, a_h, b_h, c_h, kq_h)
-    elif K.use_hc:
-        if K.compensator_step:
-            qh_hat = qh_hat_step(qh_hat, u_prev, u, du, a_h, b_h, c_h, kq_h)
-        u_star, du_star = compensate(u, du, qh_hat, a_h, b_h, c_h, kq_h)
-    else:
-        u_star, du_star = u, du
+    u_prev = ctrl[CT.u_prev]
+    u_star, du_star, qh_hat = hysteresis_compensation(b, K, u, du, ctrl[CT.qh_hat], u_prev, a_h, b_h, c_h, kq_h)
     if not (math.isfinite(u_star) and abs(u_star) < DIVERGED_VOLTS):
-        out[OUT.u_star] = u_star
+        b.out[OUT.u_star] = u_star
         return False
-    # ---- augmented model: actuator lead after the compensator ----
-    u_cmd = u_star
-    if K.pf_mode == PF_AFTER_HC:
-        u_cmd = prefilter(b.PF, u_star)
-    u_prev = u
+    # the augmented model's actuator lead after the compensator
+    u_cmd = prefilter(b.PF, u_star) if K.pf_mode == PF_AFTER_HC else u_star
     ctrl[CT.u + k % RING] = u
     ctrl[CT.u_star + k % RING] = u_star
     ctrl[CT.cmd + k % RING] = u_cmd
-    # ---- charge deviation for the next sample's reduced model ----
     if K.use_iss:
-        # the observer's deviation from K_q u, low-passed: its high-frequency part is mostly
-        # the misalignment of u with the filtered, delayed charge, not hysteresis
-        d_hat = c_h * us_f + O[OB.xh + XH.qh] - (kq_h * u_f + q0)
-        red[RED.d_lp] = lowpass(d_hat, red[RED.d_lp], red[RED.phi_d])
-        # the board's model of the observer's position: the model charge through W(s), on the
-        # observer's timeline (the same filtered, delayed voltage, held over the sample)
-        q_al = kq_h * u_f + q0 + red[RED.d_lp]
-        foh_step2(WM, WS.model, q_al, q_al)
-    # ---- report what is known at t_k ----
+        iss_charge_model(b, u_f, us_f, c_h, kq_h, q0)
     if full:
-        out[OUT.xh_x1] = O[OB.xh + XH.x1]
-        out[OUT.xh_x2] = O[OB.xh + XH.x2]
-        out[OUT.xh_qh] = O[OB.xh + XH.qh]
-        out[OUT.xh_x1b] = O[OB.xh + XH.x1b]
-        out[OUT.xh_qb] = O[OB.xh + XH.qb]
-        out[OUT.xh_ib] = O[OB.xh + XH.ib]
-        out[OUT.u] = u
-        out[OUT.du] = du
-        out[OUT.u_star] = u_star
-        out[OUT.du_star] = du_star
-        out[OUT.qh_hat] = qh_hat
-        out[OUT.x_reduced] = x_red
-        out[OUT.s1] = s1
-        out[OUT.z1] = z1
-        out[OUT.effect_hat] = x_fx
-        out[OUT.u_cmd] = u_cmd
-        out[OUT.alpha_hat] = est[E.alpha]
-        out[OUT.beta_hat] = est[E.beta]
-        out[OUT.gamma_hat] = est[E.gamma]
-        out[OUT.kq_hat] = est[E.kq]
-        out[OUT.q0_hat] = est[E.q0]
-        out[OUT.b0bar_hat] = est[E.b0bar]
-        out[OUT.beta_iss_hat] = beta_iss
-    # ---- observer (20): uses y_k and the voltage applied over the last sample ----
+        report(b, u, du, u_star, du_star, qh_hat, x_red, s1, z1, x_fx, u_cmd, beta_iss)
+    # the observer (20): y_k and the voltage applied over the last sample
     if K.observer:
-        observer_step(O, x_m, q_m, us_f, dus_f, b0_h, a_h, b_h, c_h, cp[CP.b0_chk], cp[CP.a_chk], cp[CP.du_chk])
-    ctrl[CT.u_prev] = u_prev
+        observer_step(b.O, x_m, q_m, us_f, dus_f, b0_h, a_h, b_h, c_h, cp[CP.b0_chk], cp[CP.a_chk], cp[CP.du_chk])
+    ctrl[CT.u_prev] = u
     ctrl[CT.qh_hat] = qh_hat
-    ctrl[CT.us_f_prev] = us_f_prev
+    ctrl[CT.us_f_prev] = us_app
     ctrl[CT.k] = k + 1
     return True
 
