@@ -27,8 +27,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 from . import effects as fx
 from .effects import EffectConfig, MeasurementEffectConfig, NoEffect
 from .effects._base import Int, Problems as _Problems, Strict as _Strict
-from .plant.hysteresis import modified_from_original
-from .plant.parameters import StageParams
+from .closed_forms import modified_from_original, operating_kq, static_gain
 
 
 class ConfigError(ValueError):
@@ -92,6 +91,11 @@ class HysteresisConfig(_Strict):
     def abc(self) -> tuple[float, float, float]:
         """(a [1/V], b [charge_unit/V], c [charge_unit/V]) of (15) via map (16)."""
         return modified_from_original(self.alpha, self.beta, self.gamma)
+
+    @property
+    def coulombs_per_unit(self) -> float:
+        """C per ``charge_unit`` (plant/parameters.StageParams.from_config reads Table 3 in C with it)."""
+        return charge_scale(self.charge_unit)
 
     @model_validator(mode="after")
     def _bounds(self) -> "HysteresisConfig":
@@ -442,6 +446,15 @@ def _excitation_rate(m: MeasurementConfig) -> float:
     return rate
 
 
+def _operating_gain(cfg: Config, y_min: float, y_max: float) -> float:
+    """Static gain b0bar K_q / a0bar [m/V] on the loop of a scan between y_min and y_max [m]
+    (plant/parameters.StageParams.operating_gain, here from the config's fields in SI)."""
+    p, h = cfg.plant, cfg.hysteresis
+    s = h.coulombs_per_unit
+    kq = operating_kq(y_min, y_max, b0bar=p.b0bar, a0bar=p.a0bar, alpha=h.alpha, beta=h.beta * s, gamma=h.gamma * s)[0]
+    return static_gain(p.b0bar, kq, p.a0bar)
+
+
 def _effect_problems(cfg: Config, nyq: float) -> list[tuple[str | None, str]]:
     """Each effect of the closed-loop and the measured truth plant checked against the run (its
     module's ``check``: Nyquist, delay line, passivity), and a list holding an effect at most once."""
@@ -454,7 +467,7 @@ def _effect_problems(cfg: Config, nyq: float) -> list[tuple[str | None, str]]:
     pe = [e for e in (cfg.plant_effect, *cfg.plant_effects) if e is not None]
     if pe:
         r = cfg.reference
-        g = stage_params(cfg).operating_gain(r.offset - r.amplitude, r.offset + r.amplitude)
+        g = _operating_gain(cfg, r.offset - r.amplitude, r.offset + r.amplitude)
         ctx = dict(nyquist_hz=nyq, computation_delay=cfg.experiment.computation_delay, b_over_c=b / c,
                    du_max=4.0 * r.amplitude * r.frequency_hz / g)
         for e in pe:
@@ -664,16 +677,6 @@ _UNIT = {"C": 1.0, "mC": 1e-3, "uC": 1e-6, "nC": 1e-9}
 def charge_scale(unit: str) -> float:
     """Coulombs per ``unit``."""
     return _UNIT[unit]
-
-
-def stage_params(cfg: Config) -> StageParams:
-    """The stage of ``cfg`` in SI (Table 3's charges scaled from ``hysteresis.charge_unit`` to C)."""
-    p, h = cfg.plant, cfg.hysteresis
-    s = charge_scale(h.charge_unit)
-    return StageParams(
-        b0=p.b0, b0bar=p.b0bar, a0=p.a0, a0bar=p.a0bar, a1=p.a1, Ca=p.Ca, Ka=p.Ka,
-        alpha=h.alpha, beta=h.beta * s, gamma=h.gamma * s, qh0=h.qh0 * s,
-    )
 
 
 _EFFECT_TAGS = set(fx.names(library_only=False)) | {"none"}

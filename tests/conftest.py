@@ -9,6 +9,7 @@ piezorun.configure_process()
 import pytest  # noqa: E402
 
 from piezorun import config  # noqa: E402
+from piezorun.plant.parameters import StageParams  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ROOT / "configs" / "table4.toml"
@@ -21,7 +22,7 @@ def cfg():
 
 @pytest.fixture(scope="session")
 def params(cfg):
-    return config.stage_params(cfg)
+    return StageParams.from_config(cfg)
 
 
 def pytest_sessionfinish(session, exitstatus):

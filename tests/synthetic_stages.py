@@ -52,7 +52,7 @@ def stage_config(stage: dict, *, fs: float, drive: str, current: bool = True, sc
     """The shipped measured-run config with the stage's plant/hysteresis sections and the record's
     rate, drive and columns replaced. Duhem factors that break section 2.3 are pulled towards 1."""
     d = config.load(MEASURED).model_dump()
-    base = config.stage_params(config.from_dict(d))
+    base = StageParams.from_config(config.from_dict(d))
     a, b, c = base.abc
     g_base = base.b0bar * (c - b) / base.a0bar
     h = d["hysteresis"]
@@ -68,7 +68,7 @@ def stage_config(stage: dict, *, fs: float, drive: str, current: bool = True, sc
     w = 2 * math.pi * stage["f1"]
     d["plant"]["a0bar"] = w * w
     d["plant"]["a1"] = 2 * stage["zeta"] * w
-    probe = config.stage_params(config.from_dict(d))
+    probe = StageParams.from_config(config.from_dict(d))
     a2, b2, c2 = probe.abc
     d["plant"]["b0bar"] = stage["gain"] * g_base * w * w / (c2 - b2)
     # a lab sizes the interferometer's range to the stroke: the stroke grows with the static gain

@@ -7,6 +7,7 @@ from typer.testing import CliRunner
 
 from piezorun import config
 from piezorun.cli.main import app
+from piezorun.plant.parameters import StageParams
 
 from .conftest import DEFAULT
 
@@ -383,12 +384,15 @@ def test_recording_section_is_optional_and_its_start_time_an_integer_of_ns():
 
 
 def test_stage_params_scale_table3_to_coulombs(cfg, params):
-    """config.stage_params: Table 3's beta, gamma, q_h0 in hysteresis.charge_unit, read in C."""
+    """plant.StageParams.from_config: Table 3's beta, gamma, q_h0 in hysteresis.charge_unit, read in C."""
     s = config.charge_scale(cfg.hysteresis.charge_unit)
     assert s == 1e-6
-    assert params == config.stage_params(cfg)
     assert (params.beta, params.gamma, params.alpha) == (cfg.hysteresis.beta * s, cfg.hysteresis.gamma * s, cfg.hysteresis.alpha)
     assert params.b0bar == cfg.plant.b0bar and params.a0bar == cfg.plant.a0bar
+    # config's effect checks (below plant/) take the scan's static gain from the same closed forms
+    r = cfg.reference
+    lo, hi = r.offset - r.amplitude, r.offset + r.amplitude
+    assert config._operating_gain(cfg, lo, hi) == params.operating_gain(lo, hi) == StageParams.from_config(cfg).operating_gain(lo, hi)
 
 
 # ---- one Nyquist rule for every frequency field (issue 25 item 3, issue 23 item 6) ----------------

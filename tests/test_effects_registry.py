@@ -239,7 +239,7 @@ def test_estimator_chain_is_each_estimator_on_the_residual_left_by_the_ones_befo
 
 def test_effects_sit_below_config():
     """effects/ imports only the standard library, numpy, numba, pydantic and piezorun's bottom layer
-    (signals, layout, lti, jit); higher-layer objects are passed in (BoardContext, the stage)."""
+    (signals, layout, lti, jit, closed_forms); higher-layer objects are passed in (BoardContext, the stage)."""
     import ast
 
     allowed_pkg = {"numpy", "numba", "pydantic", "scipy", "__future__", "dataclasses", "typing", "types", "math"}
@@ -250,7 +250,7 @@ def test_effects_sit_below_config():
                 if node.level == 1:
                     continue   # within effects/
                 if node.level == 2:
-                    assert mod.split(".")[0] in ("lti", "layout", "jit", "signals"), f"{path.name}: from ..{mod}"
+                    assert mod.split(".")[0] in ("lti", "layout", "jit", "signals", "closed_forms"), f"{path.name}: from ..{mod}"
                 else:
                     assert mod.split(".")[0] in allowed_pkg, f"{path.name}: from {mod}"
             elif isinstance(node, ast.Import):

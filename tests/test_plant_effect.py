@@ -123,7 +123,7 @@ def test_chain_creep_is_the_exact_first_order_step_response(short):
     rec, _, model = _open_loop(short, e, np.full(n, 20.0))
     t = np.arange(1, n + 1) * model.T
     u_act = rec[-1, ch.SIG_UACT]
-    p = config.stage_params(short)
+    p = StageParams.from_config(short)
     g = p.b0bar * ch.operating_kq_of(short, p) / p.a0bar
     # the drive (reconstruction filter + amplifier) delays the step by its group delay d: to first
     # order the creep is the step response shifted by d, the rest is O((d / tau)^2) ~ 1e-6
@@ -136,7 +136,7 @@ def test_chain_creep_is_the_exact_first_order_step_response(short):
 def test_chain_second_mode_settles_to_its_static_gain(short):
     e = config.PlantEffectConfig(name="second_resonance", resonance_hz=3000.0, resonance_zeta=0.05, resonance_gain=0.2)
     rec, _, _ = _open_loop(short, e, np.full(5000, 20.0))
-    p = config.stage_params(short)
+    p = StageParams.from_config(short)
     assert rec[-1, ch.SIG_XFX] == pytest.approx(0.2 * p.b0bar / p.a0bar * rec[-1, ch.SIG_Q], rel=1e-6)
 
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from ..config import Config, stage_params
+from ..config import Config
 from ..jit import loop_kernel
 from ..layout import declare
 from ..lti import (FOH2, DiscreteLTI, FohDiscretization, butterworth, discretize, foh, pack_foh, pack_sampled,
@@ -99,7 +99,7 @@ class ChainModel:
         its loop delay is the loop's), a rate term in the width of (15) (charge), creep on the
         actuator voltage and a second mode driven by the charge (mechanics), a displacement
         disturbance (added to x1)."""
-        p = params or stage_params(cfg)
+        p = params or StageParams.from_config(cfg)
         T = 1.0 / cfg.daq.sample_rate_hz
         S = cfg.daq.substeps
         h = T / S
@@ -339,6 +339,6 @@ def run_open_loop(cfg: Config, u_cmd: np.ndarray, errors: SensorErrors | None = 
     model = ChainModel.from_config(cfg)
     n = len(u_cmd)
     errors = errors or SensorErrors.generate(cfg, n)
-    out = open_loop(model, model.pack(stage_params(cfg).qh0), dac_command(model, u_cmd), errors)
+    out = open_loop(model, model.pack(StageParams.from_config(cfg).qh0), dac_command(model, u_cmd), errors)
     out["t"] = np.arange(1, n + 1) * model.T
     return out

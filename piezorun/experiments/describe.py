@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from ..config import Config, stage_params
+from ..config import Config
 from ..plant.mechanics import resonance
 from ..plant.parameters import StageParams, operating_kq
 
 
 def resolved(cfg: Config) -> list[tuple[str, float, str]]:
     """(name, value, unit) rows: SI parameters and the quantities derived from them."""
-    p = stage_params(cfg)
+    p = StageParams.from_config(cfg)
     a, b, c = p.abc
     r = cfg.reference
     kq, um, uM = operating_kq(p, r.offset - r.amplitude, r.offset + r.amplitude)

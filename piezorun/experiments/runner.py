@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .. import effects as fx
-from ..config import AmplifierConfig, Config, stage_params
+from ..config import AmplifierConfig, Config
 from ..control.board import DIVERGED_VOLTS, E, Board, BoardDesign, samples_done, state_indices
 from ..control.charge import sampling_gain
 from ..control.feedforward import static_gain
@@ -223,7 +223,7 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     experiment's declared start, the truth times (1 + initial error). Everything else on the board is
     computed from these, the fixed nominal a0bar, a1 (section 6.4) and the quiet segment's measurements.
     """
-    p = stage_params(cfg)
+    p = StageParams.from_config(cfg)
     model = ChainModel.from_config(cfg, p, cfg.truth_effects)
     T = model.T
     S = model.substeps

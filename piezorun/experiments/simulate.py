@@ -31,7 +31,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..config import Config, ConfigError, ExcitationConfig, MeasurementConfig, from_dict, stage_params
+from ..config import Config, ConfigError, ExcitationConfig, MeasurementConfig, from_dict
 from ..daq.chain import N_SIG, SIGNALS, ChainModel, SensorErrors, _open_loop, dac_command
 from ..lti import interpolate
 from .. import effects as fx
@@ -86,7 +86,7 @@ def truth_unit(cfg: Config, m: MeasurementConfig, rng: np.random.Generator) -> S
     """The simulated unit: Tables 1/3 with each of a, b, c, a0bar, a1, b0bar off by up to
     ``m.spread`` and q_h(0) up to ``m.qh0_fraction`` of b/a (b0, a0, C_a, K_a of (4)/(5) as tabled:
     the stage (15) + (6) does not read them)."""
-    p = stage_params(cfg)
+    p = StageParams.from_config(cfg)
     s = lambda: 1.0 + m.spread * rng.uniform(-1, 1)  # noqa: E731
     a_t, c_t = p.a * s(), p.c * s()
     b_t = min(p.b * s(), 0.45 * c_t)  # keep gamma/alpha < 2 beta (section 2.3)

@@ -16,15 +16,8 @@ import math
 import numpy as np
 from numba import njit
 
-
-def modified_from_original(alpha: float, beta: float, gamma: float) -> tuple[float, float, float]:
-    """Parameter map (16): (alpha, beta, gamma) -> (a [1/V], b [C/V], c [C/V])."""
-    return alpha, (gamma - alpha * beta) / alpha, gamma / alpha
-
-
-def original_from_modified(a: float, b: float, c: float) -> tuple[float, float, float]:
-    """Inverse of (16): (a, b, c) -> (alpha, beta, gamma)."""
-    return a, c - b, a * c
+# map (16) and the periodic loop (19) are plain closed forms that config's checks use too
+from ..closed_forms import kq_cycle, loop_qh_extremes, modified_from_original, original_from_modified  # noqa: F401
 
 
 @njit(cache=True)
@@ -97,16 +90,6 @@ def charge(u: np.ndarray, qh: np.ndarray, c: float) -> np.ndarray:
     return c * np.asarray(u) + np.asarray(qh)
 
 
-def loop_qh_extremes(u_min: float, u_max: float, a: float, b: float) -> tuple[float, float]:
-    """q_h at (u_min, u_max) on the periodic loop between them [C].
-
-    From q_h+(u_M) = q_h-(u_M), q_h+(u_m) = q_h-(u_m) (section 2.3):
-    q_h(u_m) = (b/a) tanh(a(u_M-u_m)/2) = -q_h(u_M).
-    """
-    q = (b / a) * math.tanh(a * (u_max - u_min) / 2.0)
-    return q, -q
-
-
 def work_per_cycle(u_min: float, u_max: float, a: float, b: float) -> float:
     """Energy dissipated in one loop [J]: W = 2 b/a^2 (a(uM-um) - 2 tanh(a(uM-um)/2)).
 
@@ -116,16 +99,6 @@ def work_per_cycle(u_min: float, u_max: float, a: float, b: float) -> float:
     """
     d = u_max - u_min
     return 2.0 * b / a**2 * (a * d - 2.0 * math.tanh(a * d / 2.0))
-
-
-def kq_cycle(u_min: float, u_max: float, a: float, b: float, c: float) -> float:
-    """Linearised sensitivity K_q of (19) on the periodic loop [C/V].
-
-    K_q = c - 2 (b/a) tanh(a(uM-um)/2)/(uM-um); tends to beta = c - b for small loops.
-    """
-    d = u_max - u_min
-    qm, qM = loop_qh_extremes(u_min, u_max, a, b)
-    return (c * u_max + qM - c * u_min - qm) / d
 
 
 def storage(u: np.ndarray, qh: np.ndarray, b: float, c: float) -> np.ndarray:

@@ -1,5 +1,5 @@
-"""Physical parameters of the stage in SI units (built from a validated config by
-``config.stage_params``: plant/ does not import config)."""
+"""Physical parameters of the stage in SI units, built from a validated config
+(:meth:`StageParams.from_config`; config sits below plant/ and does not import it)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from .hysteresis import modified_from_original
+from ..closed_forms import kq_cycle, modified_from_original, operating_kq as _operating_kq, static_gain, vanishing_loop_gain
 
 if TYPE_CHECKING:
     from ..config import Config
@@ -31,11 +31,13 @@ class StageParams:
 
     @classmethod
     def from_config(cls, cfg: Config) -> "StageParams":
-        """``config.stage_params(cfg)``: kept for experiments/runner.py, describe.py and
-        simulate.py until they call it directly (imported here at call time only)."""
-        from ..config import stage_params
-
-        return stage_params(cfg)
+        """The stage of ``cfg`` in SI (Table 3's charges scaled from ``hysteresis.charge_unit`` to C)."""
+        p, h = cfg.plant, cfg.hysteresis
+        s = h.coulombs_per_unit
+        return cls(
+            b0=p.b0, b0bar=p.b0bar, a0=p.a0, a0bar=p.a0bar, a1=p.a1, Ca=p.Ca, Ka=p.Ka,
+            alpha=h.alpha, beta=h.beta * s, gamma=h.gamma * s, qh0=h.qh0 * s,
+        )
 
     @property
     def abc(self) -> tuple[float, float, float]:
@@ -75,32 +77,23 @@ class StageParams:
 
     def static_gain(self, kq: float) -> float:
         """Static gain b0bar K_q / a0bar of (6) + (15) linearised with sensitivity K_q [m/V]."""
-        return self.b0bar * kq / self.a0bar
+        return static_gain(self.b0bar, kq, self.a0bar)
 
     @property
     def small_signal_gain(self) -> float:
         """Static gain for a vanishing loop, b0bar (c - b)/a0bar = b0bar beta/a0bar [m/V]:
         K_q of (19) tends to c - b = beta as the loop shrinks."""
-        return self.static_gain(self.c - self.b)
+        return vanishing_loop_gain(self.static_gain(self.c), self.static_gain(self.b))
 
     def kq(self, u_min: float, u_max: float) -> float:
         """K_q of (19) on the periodic loop between u_min and u_max [V] [C/V]."""
-        from .hysteresis import kq_cycle
-
         return kq_cycle(u_min, u_max, *self.abc)
 
     def operating_kq(self, y_min: float, y_max: float, iterations: int = 50) -> tuple[float, float, float]:
-        """K_q of (19) for the loop a triangle between y_min and y_max [m] drives.
-
-        The voltage range follows from the static gain b0bar K_q / a0bar, which itself depends on
-        K_q: a fixed point, found by iteration. Returns (K_q [C/V], u_min, u_max [V]).
-        """
-        kq = self.beta
-        for _ in range(iterations):
-            g = self.static_gain(kq)
-            um, uM = y_min / g, y_max / g
-            kq = self.kq(um, uM)
-        return kq, um, uM
+        """K_q of (19) for the loop a triangle between y_min and y_max [m] drives (a fixed point,
+        closed_forms.operating_kq). Returns (K_q [C/V], u_min, u_max [V])."""
+        return _operating_kq(y_min, y_max, b0bar=self.b0bar, a0bar=self.a0bar, alpha=self.alpha, beta=self.beta,
+                             gamma=self.gamma, iterations=iterations)
 
     def operating_gain(self, y_min: float, y_max: float) -> float:
         """Static gain b0bar K_q / a0bar on the loop between y_min and y_max [m] [m/V]."""
