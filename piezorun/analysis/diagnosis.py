@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any, Union
 
 from .. import effects as fx
+from ..closed_forms import vanishing_loop_gain
 from ..effects._base import unit as _u
 from ..effects import ActuatorDynamics, Creep, Drift, PeriodicDisturbance, RateDependentHysteresis, SecondResonance  # noqa: F401
 
@@ -53,7 +54,7 @@ class StageModel:
     @property
     def static_gain(self) -> float:
         """Small-loop static gain b0bar (c - b) / a0bar [m/V]."""
-        return self.gain_c - self.gain_b
+        return vanishing_loop_gain(self.gain_c, self.gain_b)
 
 
 # ----------------------------------------------------------------------------- the effects

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 from numba import njit
 
+from .. import closed_forms
 
-@njit(cache=True, inline="always")
-def static_gain(b0bar: float, kq: float, a0bar: float) -> float:
-    """g = b0bar K_q / a0bar [m/V]: DC gain of (6) with q = K_q u."""
-    return b0bar * kq / a0bar
+# g = b0bar K_q / a0bar [m/V], DC gain of (6) with q = K_q u: the one definition (closed_forms.py),
+# compiled for the board, which calls it with its estimates
+static_gain = njit(cache=True, inline="always")(closed_forms.static_gain)
 
 
 @njit(cache=True, inline="always")

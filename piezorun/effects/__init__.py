@@ -22,6 +22,7 @@ from typing import Annotated, Iterable, Literal, Union
 
 from pydantic import Field, TypeAdapter
 
+from ..closed_forms import vanishing_loop_gain
 from . import (actuator_dynamics, creep, drift, periodic_disturbance, rate_dependent_hysteresis, second_resonance,
                sensor_quadratic)
 from ._base import BoardContext, BoardPart, Strict, TruthPart
@@ -162,7 +163,7 @@ def augmented_from_json(d: dict) -> tuple[list[str], dict, float]:
     named = [e if isinstance(e, str) else e["effect"] for e in d["effects"]] if "effects" in d else [d["effect"]]
     aug = d["augmented"]
     st = aug["stage"]
-    gain = float(st["gain_c"]) - float(st["gain_b"])
+    gain = vanishing_loop_gain(float(st["gain_c"]), float(st["gain_b"]))
     entries = aug["effects"] if "effects" in aug else [{"effect": aug["effect"], "params": aug["params"]}]
     types = result_types()
     results = {e["effect"]: types[e["effect"]](**e["params"]) for e in entries if e["effect"] in types}
