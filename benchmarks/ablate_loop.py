@@ -14,7 +14,13 @@ without its observer) is reported as diverged at its sample, never timed: a stop
 
 from __future__ import annotations
 
-import piezorun
+import sys as _sys
+from pathlib import Path as _Path
+
+# this checkout's piezorun, not the installed one (from a worktree the editable install is another tree's)
+_sys.path.insert(0, str(_Path(__file__).resolve().parents[1]))
+
+import piezorun  # noqa: E402
 
 piezorun.configure_process()   # as the command: BLAS threads, numba cache keyed on the sources
 
@@ -38,7 +44,7 @@ from piezorun.experiments.scenarios import TABLE4  # noqa: E402
 from piezorun.jit import _OPTIONS  # noqa: E402
 
 
-def _loop_without_chain(board, F, ex, ei, ed, ref, meas, log, d_plant, log_all):
+def _loop_without_chain(board, F, ex, ei, ed, ref, meas, log, d_plant, log_all, x_zero):
     """experiments/loop.closed_loop with the chain's sample replaced by a reading of the DAC output."""
     K = board_constants(board)
     out = board.out
@@ -54,7 +60,7 @@ def _loop_without_chain(board, F, ex, ei, ed, ref, meas, log, d_plant, log_all):
         if full:
             for j in range(N_BOARD_SIGNALS):
                 log[kk, OUT_COLUMNS[j]] = out[j]
-        log[kk, LC.error_measured] = x_m - ref.yr[kk]   # the lab proxy, unzeroed (the cost is the same)
+        log[kk, LC.error_measured] = x_m - x_zero - ref.yr[kk]   # the lab proxy
         v_dac = dac_output(F, board_command(board, K, k - d_plant))
         measure(F, meas, v_dac * 0.1, v_dac * 0.01)
     return -1

@@ -16,7 +16,13 @@
 
 from __future__ import annotations
 
-import piezorun
+import sys as _sys
+from pathlib import Path as _Path
+
+# this checkout's piezorun, not the installed one (from a worktree the editable install is another tree's)
+_sys.path.insert(0, str(_Path(__file__).resolve().parents[1]))
+
+import piezorun  # noqa: E402
 
 piezorun.configure_process()   # as the command: BLAS threads, numba cache keyed on the sources
 
