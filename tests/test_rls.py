@@ -1,7 +1,8 @@
 """Normalised least squares of Table 2 with forgetting, covariance bound and projection."""
 
-import numpy as np
+import math
 
+import numpy as np
 import pytest
 
 from piezorun.control.rls import layout, pack, p_norm, project_box, project_hysteresis, rls_step
@@ -98,3 +99,52 @@ def test_step_is_table_2_in_matrix_form(n):
         np.testing.assert_allclose(Rc[L.span("theta")], th_new, rtol=1e-12)
         np.testing.assert_allclose(Rc[L.span("P")].reshape(n, n), P_new, rtol=1e-12)
         assert p_norm(Rc, L) == pytest.approx(np.linalg.norm(P_new), rel=1e-12)
+
+
+def _dense_step(R, L, z, dt, lam, r0):
+    """The step as it was written before the upper-triangle update: every entry of P, ||P|| by a
+    square root (plain Python floats, the compiled kernel's operations in the same order)."""
+    n, th, P, phi, pp = int(R[L.n]), L.theta, L.P, L.phi, L.Pphi
+    ns2 = zhat = 0.0
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += R[P + i * n + j] * R[phi + j]
+        R[pp + i] = acc
+        ns2 += R[phi + i] * acc
+        zhat += R[th + i] * R[phi + i]
+    inv_m2 = 1.0 / (1.0 + ns2)
+    eps = (z - zhat) * inv_m2
+    for i in range(n):
+        R[th + i] += dt * R[pp + i] * eps
+    norm = 0.0
+    for i in range(n * n):
+        norm += R[P + i] * R[P + i]
+    if math.sqrt(norm) <= r0:
+        for i in range(n):
+            for j in range(n):
+                R[P + i * n + j] += dt * (lam * R[P + i * n + j] - R[pp + i] * R[pp + j] * inv_m2)
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_upper_triangle_update_is_the_full_update_to_the_bit(n):
+    """From P(0) = P0 I (rls.pack) P stays symmetric to the bit, so updating its upper triangle and
+    mirroring it, with ||P||^2 <= R0^2, gives the full update's every bit over a run of steps
+    (R0 chosen so that the bound engages part way)."""
+    rng = np.random.default_rng(10 + n)
+    L = layout(n)
+    R = pack(np.ones(n), 1.0, np.full(n, -np.inf), np.full(n, np.inf), np.ones(n))
+    G = R.copy()
+    held = 0
+    for _ in range(400):
+        phi = rng.standard_normal(n) * 0.05
+        R[L.span("phi")] = G[L.span("phi")] = phi
+        z = float(rng.standard_normal())
+        before = R[L.span("P")].copy()
+        rls_step(R, L, z, 1e-2, 5.0, 3.0)
+        _dense_step(G, L, z, 1e-2, 5.0, 3.0)
+        held += np.array_equal(before, R[L.span("P")])
+        assert np.array_equal(R, G)
+        P = R[L.span("P")].reshape(n, n)
+        assert np.array_equal(P, P.T)
+    assert 0 < held < 400   # the bound R0 both held P and let it move

@@ -52,10 +52,13 @@ def rls_step(R: np.ndarray, L, z: float, dt: float, lam: float, r0: float) -> tu
     n, th, P, phi, pp = order(R, L), L.theta, L.P, L.phi, L.Pphi
     ns2 = 0.0
     zhat = 0.0
+    norm = 0.0   # ||P||^2 (Frobenius), summed in the same pass and order as P phi
     for i in range(n):
         acc = 0.0
         for j in range(n):
-            acc += R[P + i * n + j] * R[phi + j]
+            pij = R[P + i * n + j]
+            acc += pij * R[phi + j]
+            norm += pij * pij
         R[pp + i] = acc
         ns2 += R[phi + i] * acc
         zhat += R[th + i] * R[phi + i]
@@ -64,14 +67,15 @@ def rls_step(R: np.ndarray, L, z: float, dt: float, lam: float, r0: float) -> tu
     eps = (z - zhat) * inv_m2
     for i in range(n):
         R[th + i] += dt * R[pp + i] * eps
-    # Frobenius norm as ||P||
-    norm = 0.0
-    for i in range(n * n):
-        norm += R[P + i] * R[P + i]
-    if math.sqrt(norm) <= r0:
+    # ||P|| <= R0 compared squared: no square root per sample (R0 > 0, config.py)
+    if norm <= r0 * r0:
+        # P stays symmetric to the bit (P(0) = P0 I, and entry (i, j) of the update is computed as
+        # (j, i) is): the upper triangle, mirrored
         for i in range(n):
-            for j in range(n):
-                R[P + i * n + j] += dt * (lam * R[P + i * n + j] - R[pp + i] * R[pp + j] * inv_m2)
+            for j in range(i, n):
+                v = R[P + i * n + j] + dt * (lam * R[P + i * n + j] - R[pp + i] * R[pp + j] * inv_m2)
+                R[P + i * n + j] = v
+                R[P + j * n + i] = v
     return eps, m2
 
 
