@@ -19,7 +19,7 @@ from piezorun.control.hysteresis_compensation import compensate, qh_hat_step
 from piezorun.control.iss import iss_law
 from piezorun.control.rls import layout
 from piezorun.daq.chain import MEAS
-from piezorun.lti import discretize, lti_layout
+from piezorun.lti import discretize, lti_layout, lti_output, lti_step
 from piezorun.experiments.runner import board_model, prepare
 from piezorun.experiments.scenarios import TABLE4
 from piezorun.lti import FOH2
@@ -217,7 +217,32 @@ def test_board_derivative_is_c_times_ax_plus_bu(cfg):
     L = lti_layout(F, int(F[bd.BF.o_us]))
     x = np.random.default_rng(1).standard_normal(sys.order)
     F[L[5]:L[5] + sys.order] = x
-    assert bd.board_derivative(F, L, int(F[bd.BF.o_d]), 0.3) == pytest.approx(sys.C @ (sys.A @ x + sys.B * 0.3), rel=1e-12)
+    assert bd.board_derivative(F, L, int(F[bd.BF.o_d]), int(F[bd.BF.o_rng]), 0.3) == pytest.approx(
+        sys.C @ (sys.A @ x + sys.B * 0.3), rel=1e-12)
+
+
+@pytest.mark.parametrize("both", [True, False])
+def test_board_filter_step_is_the_dense_step_to_the_bit(cfg, both):
+    """Both board filters in one pass over A's nonzero entries: lti.lti_step's and lti_output's values
+    exactly (the discretised series of filters is block-triangular: the skipped products are 0)."""
+    sys = board_model(cfg)
+    T = 1 / cfg.daq.sample_rate_hz
+    F = bd.pack_board_filter(sys, T)
+    Ls, Lu = lti_layout(F, int(F[bd.BF.o_us])), lti_layout(F, int(F[bd.BF.o_u]))
+    R = int(F[bd.BF.o_rng])
+    n = sys.order
+    assert sum(int(F[R + 2 * i + 1] - F[R + 2 * i]) for i in range(n)) < n * n   # some products are skipped
+    rng = np.random.default_rng(2)
+    F[Ls[5]:Ls[5] + n], F[Lu[5]:Lu[5] + n] = rng.standard_normal(n), rng.standard_normal(n)
+    G = F.copy()
+    for us, u in rng.standard_normal((20, 2)) * 3:
+        bd.board_filter_step(F, Ls, Lu, R, us, u, both)
+        lti_step(G, Ls, us, us)
+        if both:
+            lti_step(G, Lu, u, u)
+        assert np.array_equal(F, G)
+        for L, v in ((Ls, us), (Lu, u)):
+            assert bd.board_output(F, L, R, v) == lti_output(G, L, v)
 
 
 def test_divergence_commits_nothing(cfg):

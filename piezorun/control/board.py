@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ..lti import ContinuousLTI, discretize, lti_layout, lti_output, lti_step, pack_lti
+from ..lti import ContinuousLTI, discretize, lti_layout, pack_lti
 from ..layout import declare
 from ..lti import foh, foh_step2, pack_foh, state_space
 from ..lti import FOH2
@@ -76,8 +76,9 @@ RED = declare("RED", x1=1, q_prev=1, d_lp=1, phi_d=1, e=1, phi_c=1, b_slow=1, ph
 # W(s) blocks (exact FOH, plant/stage.FOH2): W(s) of the measured charge (identification, effect
 # residual), then the board's model of the observer's position (the ISS's model charge through W(s))
 WS = declare("WS", q=FOH2.size, model=FOH2.size)
-# the board's filter model: offsets of the filter for u*, for u, of (C A, C B); the blocks follow
-BF = declare("BF", o_us=1, o_u=1, o_d=1)
+# the board's filter model: offsets of the filter for u*, for u, of (C A, C B), of the column ranges
+# of the nonzero entries (each row of the discretised A, then C, then C A); the blocks follow
+BF = declare("BF", o_us=1, o_u=1, o_d=1, o_rng=1)
 # the estimators of (alpha, beta, gamma), (K_q, q0), (b0bar, displacement offset), and the
 # components of their theta and phi
 RH, RK, RB = rls.layout(3), rls.layout(2), rls.layout(2)
@@ -101,7 +102,7 @@ Board = namedtuple("Board", "flags cp ctrl est est_nom Rh Rk Rb O WM red BF PF D
 # what board_step reads once per call rather than per sample
 BoardConstants = namedtuple(
     "BoardConstants",
-    "T Ls Lu o_d have_filter inv_zs inv_zq inv_zx inv_a0bar inv_a0p inv_amp pf_mode de_mode "
+    "T Ls Lu o_d o_rng have_filter inv_zs inv_zq inv_zx inv_a0bar inv_a0p inv_amp pf_mode de_mode "
     "use_iss use_hc identify delay d_board board_filter compensator_step observer",
 )
 
@@ -176,19 +177,32 @@ class BoardDesign:
         )
 
 
+def _nonzero_range(row: np.ndarray) -> list[int]:
+    """[first, last + 1) of the nonzero entries of ``row`` ([0, 0) if none)."""
+    nz = np.flatnonzero(row)
+    return [int(nz[0]), int(nz[-1]) + 1] if len(nz) else [0, 0]
+
+
 def pack_board_filter(sys: ContinuousLTI, T: float) -> np.ndarray:
     """The board's model of drive + anti-aliasing filters (ZOH at T) as one block.
 
-    ``BF`` then two packed filters (u*, u) and C A, C B, which give the exact derivative of the
-    filtered voltage."""
-    blk = pack_lti(discretize(sys, T, "zoh"))
+    ``BF`` then two packed filters (u*, u: one model, two states) and C A, C B, which give the exact
+    derivative of the filtered voltage, then the column range of the nonzero entries of each row of
+    the discretised A, of C and of C A (the series of filters makes A block-triangular: its exact
+    zeros are skipped, :func:`board_filter_step`)."""
+    d = discretize(sys, T, "zoh")
+    blk = pack_lti(d)
     n = sys.order
     CA = sys.C @ sys.A if n else np.zeros(0)
     CB = float(sys.C @ sys.B) if n else 0.0
+    rng = [c for i in range(n) for c in _nonzero_range(np.asarray(d.Ad)[i])]
+    rng += _nonzero_range(np.asarray(d.C, dtype=float).ravel()) + _nonzero_range(np.asarray(CA, dtype=float).ravel())
     o1 = BF.size
     o2 = o1 + len(blk)
     od = o2 + len(blk)
-    return np.concatenate([BF.pack(o_us=o1, o_u=o2, o_d=od), blk, blk.copy(), CA, [CB]])
+    orng = od + len(CA) + 1
+    return np.concatenate([BF.pack(o_us=o1, o_u=o2, o_d=od, o_rng=orng), blk, blk.copy(), CA, [CB],
+                           np.asarray(rng, dtype=float)])
 
 
 def filter_state_indices(F: np.ndarray, fields=(BF.o_us, BF.o_u)) -> list[int]:
@@ -223,14 +237,55 @@ def samples_done(b) -> int:
 
 
 @njit(cache=True, inline="always")
-def board_derivative(F: np.ndarray, L, od: int, u: float) -> float:
+def board_derivative(F: np.ndarray, L, od: int, R: int, u: float) -> float:
     """Exact time derivative C (A x + B u) of the board filter block of layout L (its D is 0);
-    (C A, C B) at od."""
+    (C A, C B) at od, the range of C A's nonzero entries at R + 2 n + 2."""
     n, xs = L[0], L[5]
     y = F[od + n] * u
-    for i in range(n):
+    for i in range(int(F[R + 2 * n + 2]), int(F[R + 2 * n + 3])):
         y += F[od + i] * F[xs + i]
     return y
+
+
+@njit(cache=True, inline="always")
+def board_output(F: np.ndarray, L, R: int, u: float) -> float:
+    """y = C x + D u of the board filter block of layout L (lti.lti_output over C's nonzero range,
+    at R + 2 n: the same value to the bit)."""
+    n, _, _, _, c, xs, _ = L
+    y = F[c + n] * u
+    for i in range(int(F[R + 2 * n]), int(F[R + 2 * n + 1])):
+        y += F[c + i] * F[xs + i]
+    return y
+
+
+@njit(cache=True, inline="always")
+def board_filter_step(F: np.ndarray, Ls, Lu, R: int, us: float, u: float, both: bool) -> None:
+    """The board's filter model (section 7.1: drive + anti-aliasing, ZOH) one sample on for u* (state
+    of layout Ls) and, if ``both``, for u (Lu: the same model, its own state), in one pass over A.
+
+    Each input is held over the sample, so the step's B1 (u1 - u0) term is 0; the products with A's
+    exact zeros (outside each row's nonzero range at R) are left out: lti.lti_step's values to the bit."""
+    n, a, b0, _, _, xs, ts = Ls
+    xu, tu = Lu[5], Lu[6]
+    for i in range(n):
+        lo, hi = int(F[R + 2 * i]), int(F[R + 2 * i + 1])
+        acc = F[b0 + i] * us
+        if both:
+            acc_u = F[b0 + i] * u
+            for j in range(lo, hi):
+                aij = F[a + i * n + j]
+                acc += aij * F[xs + j]
+                acc_u += aij * F[xu + j]
+            F[tu + i] = acc_u
+        else:
+            for j in range(lo, hi):
+                acc += F[a + i * n + j] * F[xs + j]
+        F[ts + i] = acc
+    for i in range(n):
+        F[xs + i] = F[ts + i]
+    if both:
+        for i in range(n):
+            F[xu + i] = F[tu + i]
 
 
 @njit(cache=True, inline="always")
@@ -239,7 +294,7 @@ def board_constants(b) -> BoardConstants:
     cp, fl, F = b.cp, b.flags, b.BF
     Ls = lti_layout(F, int(F[BF.o_us]))
     return BoardConstants(
-        cp[CP.T], Ls, lti_layout(F, int(F[BF.o_u])), int(F[BF.o_d]), Ls[0] > 0,
+        cp[CP.T], Ls, lti_layout(F, int(F[BF.o_u])), int(F[BF.o_d]), int(F[BF.o_rng]), Ls[0] > 0,
         # constant scales as reciprocals: multiplications in the loop
         1.0 / cp[CP.zs_i], 1.0 / cp[CP.zs_q], 1.0 / cp[CP.zs_x], 1.0 / cp[CP.a0bar], 1.0 / cp[CP.a0p], 1.0 / cp[CP.amp],
         int(b.PF[PF_BLOCK.mode]), int(b.DE[DE_NONE_BLOCK.mode]),
@@ -270,16 +325,14 @@ def applied_voltage(b, K, k: int) -> tuple[float, float, float, float]:
     u_app = ctrl[CT.u + ia] if j >= 0 else 0.0
     us_app = ctrl[CT.u_star + ia] if j >= 0 else 0.0
     if K.board_filter:
-        lti_step(BFb, K.Ls, us_app, us_app)
-    u_f = u_app   # u filtered is the ISS's (its charge deviation), the feedforward needs u* only
-    if K.use_iss:
-        if K.board_filter:
-            lti_step(BFb, K.Lu, u_app, u_app)
-        if K.have_filter:
-            u_f = lti_output(BFb, K.Lu, u_app)
+        # u filtered is the ISS's (its charge deviation), the feedforward needs u* only
+        board_filter_step(BFb, K.Ls, K.Lu, K.o_rng, us_app, u_app, K.use_iss != 0)
+    u_f = u_app
+    if K.use_iss and K.have_filter:
+        u_f = board_output(BFb, K.Lu, K.o_rng, u_app)
     if K.have_filter:
-        us_f = lti_output(BFb, K.Ls, us_app)
-        dus_f = board_derivative(BFb, K.Ls, K.o_d, us_app)
+        us_f = board_output(BFb, K.Ls, K.o_rng, us_app)
+        dus_f = board_derivative(BFb, K.Ls, K.o_d, K.o_rng, us_app)
     else:
         us_f = us_app
         dus_f = (us_app - ctrl[CT.us_f_prev]) / K.T
