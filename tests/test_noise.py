@@ -90,6 +90,24 @@ def test_slow_sine_both_estimators():
     assert noise_floor(x, u, fs, method="band").sigma == pytest.approx(SIGMA, rel=0.2)
 
 
+@pytest.mark.parametrize("f_mains", [50.0, 60.0])
+def test_mains_line_at_the_bands_lower_edge_is_not_noise(f_mains):
+    """Issue 22's blind set: a 2 s record of a 2 Hz sine (band from ~59 Hz at 10 kHz) with a 60 Hz pickup of
+    harmonics 1, 3, 5 at 6x the noise RMS read a floor of 6.6x the noise (the running median's edge
+    windows repeated the edge bin, which held the mains line) and the record was called `none`. Lines
+    are a few bins of the band: its running median must not see them."""
+    rng = np.random.default_rng(6)
+    fs = 10000.0
+    t = np.arange(20200) / fs
+    u = 30 + 20 * np.sin(2 * np.pi * 2.0 * t)
+    f0 = f_mains * 0.998
+    hum = np.sin(2 * np.pi * f0 * t) + 0.6 * np.sin(2 * np.pi * 3 * f0 * t + 1) + 0.4 * np.sin(2 * np.pi * 5 * f0 * t + 2)
+    hum *= 6 * SIGMA / np.std(hum)
+    noise = SIGMA * rng.standard_normal(len(t))
+    est = noise_floor(1e-7 * u + noise + hum, u, fs, residual=noise + hum, method="band")
+    assert est.sigma == pytest.approx(SIGMA, rel=0.2), est.detail
+
+
 def test_residual_sharpens_the_band_estimate():
     """The hysteresis-like distortion of a slow drive leaks above the drive; a model residual does not."""
     rng = np.random.default_rng(5)

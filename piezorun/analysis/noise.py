@@ -126,7 +126,9 @@ def _first_difference(y: np.ndarray) -> float:
 def _running_median(p: np.ndarray, width: int) -> np.ndarray:
     from scipy.ndimage import median_filter
 
-    return median_filter(p, size=width, mode="nearest")
+    # mirrored at the ends: "nearest" repeats the edge bin width/2 times, so a mains line or the drive's
+    # leakage skirt at the band's lower edge became the median of the edge's windows
+    return median_filter(p, size=width, mode="mirror")
 
 
 def _band(y: np.ndarray, u: np.ndarray, fs: float) -> tuple[float, str] | None:
