@@ -91,6 +91,42 @@ def test_flexible_bank_yields_to_a_specific_effect_within_the_margin():
     assert dc.choose(parent, [bank, far], NOISE).chosen == "creep"
 
 
+def _at_gain(parent, g, k, name, **kw):
+    """A score whose validation BIC gain over ``parent`` is ``g`` with k parameters."""
+    return Score(name, parent.rss * math.exp(-(g + k * math.log(N)) / N), N, k, **kw)
+
+
+def test_swap_rule_prefers_a_specific_effect_within_the_banks_own_penalty():
+    """Issue 22's blind set: a rate term of another form leaves a remainder the 12-element bank fits
+    a little better. Within the bank's own penalty 12 ln N (138 at N = 1e5) of it, the specific effect
+    is added; further below, the bank."""
+    parent = _s("nominal", 4e-9)
+    bank = Score("creep", (1.2e-9) ** 2 * N, N, 12, flexible=True)
+    g = dc.gain(parent, bank)
+    assert dc.swap_margin(bank) == pytest.approx(12 * math.log(N))
+    rate = _at_gain(parent, g - 100.0, 2, "rate_dependent_hysteresis")      # beyond BIC_MIN_GAIN, within 138
+    assert dc.meets(parent, rate, NOISE)
+    assert dc.choose(parent, [bank, rate], NOISE).chosen == "rate_dependent_hysteresis"
+    far = _at_gain(parent, g - 150.0, 2, "rate_dependent_hysteresis")
+    assert dc.choose(parent, [bank, far], NOISE).chosen == "creep"
+    # two specific ones within the margin and within BIC_MIN_GAIN of each other: cannot be told apart
+    mode = _at_gain(parent, g - 110.0, 4, "second_resonance")
+    step = dc.choose(parent, [bank, rate, mode], NOISE)
+    assert step.chosen is None and set(step.ambiguous) == {"rate_dependent_hysteresis", "second_resonance"}
+
+
+def test_backward_pass_drops_a_bank_that_only_repeats_the_specific_effects():
+    """After drift was added, the bank must remove >= 30 % of the excess left: 20 % drops it."""
+    noise = NOISE
+    without = _s("drift", 2e-9)
+    excess = without.rms ** 2 - noise ** 2
+    weak = Score("creep", (without.rms ** 2 - 0.2 * excess) * N, N, 12, flexible=True)
+    strong = Score("creep", (without.rms ** 2 - 0.6 * excess) * N, N, 12, flexible=True)
+    assert dc.gain(without, weak) > dc.BIC_MIN_GAIN          # significant, but a small share
+    assert not dc.keeps_flexible(without, weak, noise)
+    assert dc.keeps_flexible(without, strong, noise)
+
+
 def test_static_probe_needs_most_of_the_excess_and_never_overrides_a_named_effect():
     nominal = _s("nominal", 225.8e-9)
     noise = 51.4e-9
@@ -188,3 +224,78 @@ def test_other_recorded_drives_are_named_cross_coupling(tmp_path):
     assert res.residual_rms_after <= dc.NOISE_FACTOR_OK * res.noise_rms, res.reason
     gain = res.effects[0].params.paths[0].static_gain
     assert gain == pytest.approx(40e-9 / 5.0, rel=0.05)
+
+
+# ---------------------------------------------------------------- the backward pass, on a table of fits
+
+class _Eff:
+    def __init__(self, name, k, flexible=False):
+        self.name, self.k, self.flexible = name, k, flexible
+
+    def admissible(self, pb):
+        return None
+
+    def __repr__(self):
+        return self.name
+
+
+class _Fit:
+    """What the selection reads of a fit: its spec, validation RSS over N samples, parameters added."""
+
+    def __init__(self, spec, rms):
+        self.spec, self.effect = tuple(spec), (spec[-1].name if spec else "nominal")
+        self.rss_val, self.n_val, self.k_added = rms * rms * N, N, sum(e.k for e in spec)
+        self.rms_val, self.notes = rms, []
+
+    @property
+    def effects(self):
+        return [e.name for e in self.spec]
+
+
+def _table_selection(monkeypatch, table):
+    """select() on a fake problem whose residual [nm] for each set of effects is ``table``'s."""
+    from piezorun.analysis.diagnose import selection as sl
+
+    def fit_effect(pb, parent, eff):
+        spec = parent.spec + (eff,)
+        return _Fit(spec, table[frozenset(e.name for e in spec)] * 1e-9)
+
+    monkeypatch.setattr(sl, "fit_effect", fit_effect)
+    monkeypatch.setattr(sl, "degenerate", lambda *a: None)
+    monkeypatch.setattr(sl, "_cancellation", lambda pb, f: (None, None, None))
+
+    class PB:
+        def tangent(self, f):
+            return None
+
+    effs = (_Eff("creep", 12, flexible=True), _Eff("drift", 5), _Eff("rate_dependent_hysteresis", 2))
+    return sl.select(PB(), _Fit((), table[frozenset()] * 1e-9), NOISE, candidates=effs)
+
+
+def test_backward_pass_gives_the_specific_effects_the_banks_place(monkeypatch):
+    """Issue 22's blind set, drift + rate named creep + drift: the bank took the slow part first and the
+    rate term's share after it. Run with the specific effects first, drift + rate leave almost nothing,
+    and the bank on top of them removes 20 % of the excess left: it is dropped."""
+    T = {frozenset(): 4.0, frozenset({"creep"}): 2.0, frozenset({"drift"}): 2.6,
+         frozenset({"rate_dependent_hysteresis"}): 3.0, frozenset({"creep", "drift"}): 1.3,
+         frozenset({"creep", "rate_dependent_hysteresis"}): 1.8, frozenset({"drift", "rate_dependent_hysteresis"}): 1.05,
+         frozenset({"creep", "drift", "rate_dependent_hysteresis"}): 1.29}
+    # (creep + drift + rate at 1.29 nm: the rate term buys nothing once the bank has its part: the forward
+    # selection stops at creep + drift)
+    T[frozenset({"creep", "drift", "rate_dependent_hysteresis"})] = math.sqrt(1.3 ** 2 - 0.1 * (1.3 ** 2 - 1))
+    sel = _table_selection(monkeypatch, T)
+    assert [r.step.chosen for r in sel.superseded][:2] == ["creep", "drift"]    # the forward pass
+    assert sel.chosen == ["drift", "rate_dependent_hysteresis"] and sel.dropped == ["creep"]
+    assert "backward pass: creep dropped" in sel.rounds[-1].step.reason
+    assert sel.first_round is sel.superseded[0]
+
+
+def test_backward_pass_keeps_a_bank_that_the_specific_effects_do_not_replace(monkeypatch):
+    """A creep record: drift takes a part of the slow residual, the bank on top still removes most of
+    what is left: the forward answer (creep) stands."""
+    T = {frozenset(): 4.0, frozenset({"creep"}): 1.02, frozenset({"drift"}): 3.0,
+         frozenset({"rate_dependent_hysteresis"}): 3.9, frozenset({"creep", "drift"}): 1.01,
+         frozenset({"creep", "rate_dependent_hysteresis"}): 1.01, frozenset({"drift", "rate_dependent_hysteresis"}): 2.9,
+         frozenset({"creep", "drift", "rate_dependent_hysteresis"}): 1.0}
+    sel = _table_selection(monkeypatch, T)
+    assert sel.chosen == ["creep"] and not sel.dropped and not sel.superseded

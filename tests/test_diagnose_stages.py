@@ -141,3 +141,29 @@ def test_identified_parameters_are_within_2_percent(tmp_path, seed, fs, drive):
         if k not in res.not_identified and k in got:
             assert got[k] == pytest.approx(v, rel=0.02), (k, res.relative_std_error.get(k))
     assert "gain_c" not in res.not_identified
+
+
+# ---------------------------------------------------------------- mains pickup of the odd harmonics on a short record
+
+def test_pickup_of_harmonics_1_3_5_on_a_short_sine_record_is_named(tmp_path):
+    """Issue 22's blind set: 60 Hz -0.2 % pickup, harmonics 1, 3, 5, 6x the noise RMS, on a 2 s record of
+    a 2 Hz sine: answered `none` (the band noise estimator took the 60 Hz line at its lower edge for
+    noise: a floor of 4.96 nm against 0.8 nm), then, once named, a second mode on top (the staged fit
+    had left the nominal parameters biased by the pickup: 1.07 nm against 0.82 nm clean)."""
+    cfg = stage_config(random_stage(np.random.default_rng(5)), fs=10000.0, drive="sine_2hz", scale=0.5, seed=5)
+    cols, _ = simulate_run(cfg)
+    t = cols["t"]
+    f0 = 60.0 * 0.998
+    hum = (np.sin(2 * np.pi * f0 * t + 0.3) + 0.6 * np.sin(2 * np.pi * 3 * f0 * t + 1.1)
+           + 0.4 * np.sin(2 * np.pi * 5 * f0 * t + 2.0))
+    sigma = 0.8e-9                                         # the record's noise RMS (about)
+    amp = 6 * sigma / np.std(hum)
+    write_csv(tmp_path / "run.csv", dict(cols, x=cols["x"] + amp * hum))
+    res = diagnose(read_run(tmp_path / "run.csv"))
+    assert res.verdict == "periodic_disturbance", res.reason
+    assert res.noise_rms < 1.2e-9
+    p = res.effects[0].params
+    assert p.pickup_hz == pytest.approx(f0, abs=0.02)
+    assert p.amplitudes[0] == pytest.approx(amp, rel=0.05) and p.amplitudes[2] == pytest.approx(0.6 * amp, rel=0.05)
+    assert p.amplitudes[4] == pytest.approx(0.4 * amp, rel=0.1)
+    assert res.residual_rms_after <= 1.25 * res.noise_rms

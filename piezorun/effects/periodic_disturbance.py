@@ -105,12 +105,13 @@ def periodic_basis(t: np.ndarray, f0: float, harmonics: int) -> np.ndarray:
     return np.stack(cols, axis=1)
 
 
-PICKUP_BAND_HZ = (40.0, 70.0)   # mains
-PICKUP_HARMONICS = 3
+MAINS_HZ = (50.0, 60.0)         # the two mains frequencies
+MAINS_TOLERANCE = 0.01          # calibration: a grid's frequency stays within +-1 % of nominal (+-0.2 % usual, 0.5 % extreme)
+PICKUP_HARMONICS = 5            # calibration: harmonics 1..5 hold both mains sets seen (1-2-3 and the odd 1-3-5)
 
 
 class Fit(EffectFit):
-    """Mains pickup: PICKUP_HARMONICS harmonics of f0 in PICKUP_BAND_HZ, additive, per record; f0
+    """Mains pickup: PICKUP_HARMONICS harmonics of f0 within MAINS_TOLERANCE of 50 or 60 Hz, additive, per record; f0
     from the parent residual's zero-padded periodogram and a fine grid (the cost is periodic in f0
     with period ~1/duration), searched linearly within a window of 0.05 bins (physical: one bin)."""
 
@@ -153,16 +154,29 @@ class Fit(EffectFit):
 
 
 def _pickup_frequency(pb: Problem, r: np.ndarray, fs: float) -> float:
-    """Mains frequency from the residual of the first record: zero-padded periodogram peak in the
-    band, then a fine grid scored on the residual (the parent model held)."""
+    """Mains frequency from the residual of the first record: the peak of the zero-padded
+    periodogram summed over the harmonics, in the band, then a fine grid scored on the residual (the
+    parent model held)."""
     sl = pb.slices[0]
     r = r[sl]
     n = len(r)
     nfft = 1 << int(math.ceil(math.log2(8 * n)))
     spec = np.abs(np.fft.rfft((r - r.mean()) * np.hanning(n), nfft))
     f = np.fft.rfftfreq(nfft, 1.0 / fs)
-    band = (f >= PICKUP_BAND_HZ[0]) & (f <= PICKUP_BAND_HZ[1])
-    f_peak = float(f[band][np.argmax(spec[band])]) if np.any(band) else 50.0
+    # only the mains bands: a search over 40-70 Hz found drive harmonics (a 5 Hz triangle's 9th at 45 Hz,
+    # with its 27th and 45th as the 3rd and 5th "harmonics") in a rate term's remainder
+    band = np.zeros(len(f), bool)
+    for fm in MAINS_HZ:
+        band |= np.abs(f - fm) <= MAINS_TOLERANCE * fm
+    # harmonic sum: the fundamental's line and those of its harmonics (a hum whose 3rd or 5th line is
+    # the strongest is still found at its fundamental)
+    df = f[1] - f[0]
+    hsum = np.zeros(int(band.sum()))
+    for k in range(1, PICKUP_HARMONICS + 1):
+        idx = np.rint(k * f[band] / df).astype(int)
+        ok = idx < len(spec)
+        hsum[ok] += spec[idx[ok]]
+    f_peak = float(f[band][np.argmax(hsum)]) if np.any(band) else 50.0
     dur = n / fs
     grid = f_peak + np.linspace(-1.0, 1.0, 41) / dur
     ident = pb.ident[sl]

@@ -12,6 +12,10 @@ counts, parameter counts, the noise floor), verdict out. No fit, no record.
   that meet the rule with gains within BIC_MIN_GAIN of each other cannot be told apart: a specific
   effect is preferred to a flexible one (the creep bank fits almost anything slow; the specific one
   has fewer parameters for the same fit), otherwise the round is ambiguous and the selection stops.
+  Swap rule (:func:`swap_margin`): when the best is a flexible bank, a specific effect that meets the
+  rule with a gain within the bank's own parameter penalty k ln N of it is added instead.
+- Backward pass (:func:`keeps_flexible`): a chosen bank stays only if it meets the rule on top of the
+  other chosen effects refitted without it.
 - The static-function probe (:func:`static_wins`) names a static nonlinearity only when nothing was
   named, it meets the BIC margin, it removes at least STATIC_MIN_SHARE (most) of the nominal
   model's excess and it gains more than every admissible effect of the first round.
@@ -112,15 +116,18 @@ def choose(parent: Score, cands: list[Score], noise: float, *, min_gain: float =
                           f"{100 * min_share:.0f} % of the excess over the noise floor); the best, {b.name}, gains "
                           f"{gains[b.name]:.1f} and removes {100 * shares[b.name]:.1f} % of the excess", gains, shares)
     best = ok[0]
-    rivals = [c for c in ok[1:] if gains[best.name] - gains[c.name] < min_gain]
-    if rivals:
-        specific = [c for c in [best] + rivals if not c.flexible]
-        if best.flexible and len(specific) == 1:
+    if best.flexible:
+        # the swap rule: a specific effect within the bank's own parameter penalty of it is preferred
+        margin = swap_margin(best, min_gain)
+        specific = [c for c in ok[1:] if not c.flexible and gains[best.name] - gains[c.name] < margin]
+        if specific:
             best = specific[0]
-        elif not best.flexible and all(c.flexible for c in rivals):
+    rivals = [c for c in ok if c is not best and abs(gains[best.name] - gains[c.name]) < min_gain]
+    if rivals:
+        if not best.flexible and all(c.flexible for c in rivals):
             pass
         else:
-            other = next(c for c in [ok[0]] + rivals if c is not best)
+            other = rivals[0]
             return Step(None, f"the record cannot tell {best.name} from {other.name}: both meet the rule with validation "
                               f"BIC gains within {abs(gains[best.name] - gains[other.name]):.1f} (< {min_gain:g}) of "
                               "each other", gains, shares, ambiguous=(best.name, other.name))
@@ -128,6 +135,20 @@ def choose(parent: Score, cands: list[Score], noise: float, *, min_gain: float =
                            f"{best.rms * nm:.3g} nm (BIC gain {gains[best.name]:.1f}, "
                            f"{100 * shares[best.name]:.0f} % of the excess over the noise floor {noise * nm:.3g} nm)",
                 gains, shares)
+
+
+def swap_margin(flexible: Score, min_gain: float = BIC_MIN_GAIN) -> float:
+    """How far below a flexible bank's gain a specific effect may score and still be preferred to it:
+    the bank's own parameter penalty k ln N (what its extra elements buy in fit), at least min_gain."""
+    return max(min_gain, flexible.k * math.log(flexible.n))
+
+
+def keeps_flexible(without: Score, with_: Score, noise: float, *, min_gain: float = BIC_MIN_GAIN,
+                   min_share: float = MIN_EXCESS_SHARE) -> bool:
+    """The backward pass: a chosen flexible bank stays only if, added to the other chosen effects
+    (``without``: them refitted without it), it still meets the rule (the gain and its share of the
+    excess *left after* the specific effects)."""
+    return meets(without, with_, noise, min_gain=min_gain, min_share=min_share)
 
 
 def static_wins(nominal: Score, probe: Score, noise: float, best_effect_gain: float | None, named: bool, *,

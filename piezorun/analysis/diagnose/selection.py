@@ -5,7 +5,12 @@ effects already chosen, starting from the parent model's optimum (the effect's g
 its transform at its null value, reproduce the parent: the joint fit can only lower the
 identification residual), refuses the degenerate ones (problem.degenerate, against the parent),
 and lets decision.choose add one; at most decision.MAX_EFFECTS. A candidate that ends at a search
-bound is refitted once within its physical bound (EffectFit.bounds) before it is judged.
+bound is refitted once within its physical bound (EffectFit.bounds) before it is judged; a staged
+candidate gets one full joint refinement after its staged fit.
+
+Backward pass (issue 22, the blind set's creep false positives): when the flexible creep bank was
+chosen, the selection is run again with the specific effects alone and the bank tried on top of them;
+it stays only if it meets the rule there (decision.keeps_flexible).
 """
 
 from __future__ import annotations
@@ -43,6 +48,13 @@ def fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
 
     fits = [pb.fit(spec, s, lo, hi, extra=extra_of(ex), **opts) for s, ex in starts]
     f = min(fits, key=pb.sse_ident)
+    if eff.stage_first:
+        # the staged fit refines the parent's parameters jointly for a few evaluations only: a large effect
+        # (a pickup of 6x the noise) had biased them, and the next round's candidates all "gained" by
+        # finishing that refit (issue 22: a second mode named after a pickup). One full joint refinement.
+        f2 = pb.fit(spec, f.nl, lo, hi, extra=f.extra, **dict(opts, stage_first=False))
+        if pb.sse_ident(f2) < pb.sse_ident(f):
+            f = f2
     labels = [p.label for p in eff.nl_params(pb)]
     at = pb.at_bounds(f, only=set(labels))
     if at:
@@ -117,6 +129,14 @@ class Selection:
 
     path: list[Fit]
     rounds: list[Round] = field(default_factory=list)
+    dropped: list[str] = field(default_factory=list)     # flexible banks the backward pass dropped
+    superseded: list[Round] = field(default_factory=list)   # the forward rounds before the backward pass rebuilt the path
+
+    @property
+    def first_round(self) -> Round | None:
+        """The forward selection's first round (every candidate fitted on the nominal model)."""
+        rs = self.superseded or self.rounds
+        return rs[0] if rs else None
 
     @property
     def chosen(self) -> list[str]:
@@ -133,10 +153,19 @@ class Selection:
 
 def select(pb: Problem, nominal: Fit, noise: float, *, candidates: tuple[EffectFit, ...] | None = None,
            rescore: Callable[[Fit], None] | None = None, max_effects: int = decision.MAX_EFFECTS) -> Selection:
-    """Forward selection from ``nominal`` (module docstring); ``rescore(fit)``: the long records'
-    validation on every sample, applied to each candidate before it is judged."""
+    """Forward selection from ``nominal``, then the backward pass on the flexible banks (module
+    docstring); ``rescore(fit)``: the long records' validation on every sample, applied to each
+    candidate before it is judged."""
     sel = Selection([nominal])
     remaining = list(candidates if candidates is not None else fit_candidates())
+    _forward(pb, sel, list(remaining), noise, rescore, max_effects)
+    return _backward(pb, sel, remaining, noise, rescore, max_effects)
+
+
+def _forward(pb: Problem, sel: Selection, remaining: list[EffectFit], noise: float,
+             rescore: Callable[[Fit], None] | None, max_effects: int, reuse: Round | None = None) -> None:
+    """Add effects to ``sel`` (in place) from its last fit, one per round, from ``remaining`` (in place);
+    ``reuse``: a round already fitted on the same parent (its fits of ``remaining`` are taken as they are)."""
     while len(sel.path) <= max_effects and remaining:
         parent = sel.path[-1]
         # the first round is always fitted (the report lists what each effect would buy); a later one only
@@ -146,13 +175,21 @@ def select(pb: Problem, nominal: Fit, noise: float, *, candidates: tuple[EffectF
             break
         rejected: dict[str, str] = {}
         fits: list[Fit] = []
-        basis = pb.tangent(parent)
-        r_par, _, _ = _cancellation(pb, parent)
+        basis = r_par = None
+        names = {e.name for e in remaining}
+        if reuse is not None and reuse.parent is parent:
+            fits = [f for f in reuse.fits if f.effect in names]
+            rejected = {k: v for k, v in reuse.rejected.items() if k in names}
         for eff in remaining:
+            if eff.name in rejected or any(f.effect == eff.name for f in fits):
+                continue
             why = eff.admissible(pb)
             if why:
                 rejected[eff.name] = why
                 continue
+            if basis is None:
+                basis = pb.tangent(parent)
+                r_par, _, _ = _cancellation(pb, parent)
             f = fit_effect(pb, parent, eff)
             why = degenerate(pb, f, parent, basis, r_par)
             if rescore is not None:
@@ -167,5 +204,42 @@ def select(pb: Problem, nominal: Fit, noise: float, *, candidates: tuple[EffectF
             break
         best = next(f for f in fits if f.effect == step.chosen)
         sel.path.append(best)
-        remaining = [e for e in remaining if e.name != step.chosen]
-    return sel
+        remaining[:] = [e for e in remaining if e.name != step.chosen]
+
+
+def _backward(pb: Problem, sel: Selection, candidates: list[EffectFit], noise: float,
+              rescore: Callable[[Fit], None] | None, max_effects: int) -> Selection:
+    """The backward pass on a chosen flexible bank (decision.keeps_flexible): the forward selection is
+    run again with the specific effects alone (its first round reused: the same nominal parent), so a
+    second mode or a rate term is tried jointly with the effects chosen before the bank can take its
+    place; then the bank is tried on top of them. A bank that no longer meets the rule there (>= 30 %
+    of the excess *left after* the specific effects) is dropped, and that selection is the answer;
+    one that still does stays where the forward selection put it."""
+    banks = [e for e in sel.final.spec if e.flexible]
+    if not banks:
+        return sel
+    alt = Selection([sel.path[0]], superseded=list(sel.rounds))
+    _forward(pb, alt, [e for e in candidates if not e.flexible], noise, rescore, max_effects,
+             reuse=sel.rounds[0] if sel.rounds else None)
+    for eff in banks:
+        parent = alt.final
+        f = _refit(pb, parent, eff, rescore)
+        sp, sf = score(parent), score(f)
+        g, sh = decision.gain(sp, sf), decision.excess_share(sp.rms, sf.rms, noise)
+        if decision.keeps_flexible(sp, sf, noise):
+            return sel
+        alt.dropped.append(eff.name)
+        alt.rounds.append(Round(parent, [f], {}, decision.Step(
+            None, f"backward pass: {eff.name} dropped: on top of {' + '.join(alt.chosen) or 'the nominal model'} it gains "
+                  f"{g:.1f} and removes {100 * sh:.1f} % of the excess left (the rule: >= {decision.BIC_MIN_GAIN:g} and "
+                  f">= {100 * decision.MIN_EXCESS_SHARE:.0f} %)", {eff.name: g}, {eff.name: sh})))
+    # every round in order, the forward ones first (rounds[0] stays the nominal model's, diagnosis.json lists all)
+    alt.rounds = alt.superseded + alt.rounds
+    return alt
+
+
+def _refit(pb: Problem, parent: Fit, eff: EffectFit, rescore) -> Fit:
+    f = fit_effect(pb, parent, eff)
+    if rescore is not None:
+        rescore(f)
+    return f
