@@ -8,11 +8,10 @@ plant's hysteresis kernel (effects/ sits below plant).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from ..effects.creep import creep_bank  # noqa: F401  (each effect's basis lives in its module)
 from ..effects.drift import drift_basis  # noqa: F401
-from ..plant.hysteresis import qh_path_rate, qh_step
+from ..plant.hysteresis import qh_path_rate
 
 
 def rate_charge_columns(uf: np.ndarray, h: float, width: float, a: float) -> np.ndarray:
@@ -27,26 +26,3 @@ def rate_charge_columns(uf: np.ndarray, h: float, width: float, a: float) -> np.
     return out
 
 
-
-
-@njit(cache=True)
-def _qh_path_widened(u: np.ndarray, a: float, widen: np.ndarray) -> np.ndarray:
-    """q_h of (15) with b = widen[k - 1] on the interval ending at grid point k, q_h0 = 0 [C]."""
-    out = np.empty(u.shape[0])
-    out[0] = 0.0
-    for k in range(1, u.shape[0]):
-        out[k] = qh_step(out[k - 1], u[k - 1], u[k], a, widen[k - 1])
-    return out
-
-
-def rate_power_charge_columns(uf: np.ndarray, h: float, width: float, power: float, rate_ref: float,
-                              a: float) -> np.ndarray:
-    """:func:`rate_charge_columns` with the loop widened by (1 + width (|du/dt| / rate_ref)^power) on each
-    interval (width [-] at the rate rate_ref [V/s], power [-]; power 1 is b (1 + (width / rate_ref) |du/dt|))."""
-    uf = np.ascontiguousarray(uf, dtype=float)
-    out = np.empty((len(uf), 3))
-    out[:, 0] = uf
-    widen = 1.0 + width * (np.abs(np.diff(uf)) / (h * rate_ref)) ** power
-    out[:, 1] = _qh_path_widened(uf, a, np.ascontiguousarray(widen))
-    np.exp(-a * np.cumsum(np.abs(np.diff(uf, prepend=uf[0]))), out=out[:, 2])
-    return out

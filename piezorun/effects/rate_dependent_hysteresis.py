@@ -47,12 +47,10 @@ COMPENSATOR = ("the hysteresis compensator on the rate-aware model: the width of
 
 @dataclass(frozen=True, kw_only=True)
 class RateDependentHysteresis:
-    """A rate term in the width of (15): b -> b (1 + width |du/dt|) (the fit: a power of the rate, power)."""
+    """A rate term in the width of (15): b -> b (1 + width |du/dt|)."""
 
     name: ClassVar[str] = NAME
-    width: float = unit("s/V")                  # at the typical rate (rate_ref): b (1 + width |du/dt|) there
-    power: float = unit("-", 1.0)               # fitted: b (1 + width rate_ref (|du/dt| / rate_ref)^power)
-    rate_ref: float = unit("V/s", math.nan)     # the records' typical rate (RATE_QUANTILE of |du/dt|)
+    width: float = unit("s/V")
 
 
 
@@ -81,7 +79,6 @@ def compensator(p: Params, ctx: BoardContext) -> BoardPart:
 
 
 def from_result(r: RateDependentHysteresis, *, static_gain: float, rate_hz: float) -> dict:
-    """The truth plant's and the board's linear term: the fitted widening matched at the typical rate."""
     return {"rate_width": r.width}
 
 
@@ -98,17 +95,11 @@ def random(rng) -> dict:
 RATE_BOUNDS = (1e-3, 3.0)  # w |du/dt| at the records' typical rate within these (search)
 RATE_PHYSICAL = (1e-4, 10.0)  # ... and within these (physical: a widening of the loop by 0.01 % .. 10x)
 RATE_QUANTILE = 0.9       # the typical rate: this quantile of |du/dt| over the samples
-POWER_BOUNDS = (1 / 3, 3.0)    # calibration: power of the rate in the widening (search) ...
-POWER_PHYSICAL = (0.2, 5.0)    # ... and its physical bound
 
 
 class Fit(EffectFit):
-    """A rate term in the width of (15): b (1 + w v_r (|du/dt| / v_r)^p), v_r the records' typical rate
-    (RATE_QUANTILE of |du/dt|); w searched in log around 1 / v_r from the best of a coarse grid at p = 1
-    (the linear term b (1 + w |du/dt|) of the truth plant), p in log. A loop's widening need not be
-    linear in the rate (it is often sublinear over decades of rate, as a viscous-like term saturates):
-    a linear term alone on such a stage leaves a remainder at the drive's rate envelope that the creep
-    bank and the drift basis absorb as slow level shifts."""
+    """A rate term in the width of (15): b (1 + w |du/dt|), w searched in log around the records'
+    typical rate (RATE_QUANTILE of |du/dt|), from the best of a coarse grid."""
 
     name = NAME
     stage_first = True
@@ -119,31 +110,26 @@ class Fit(EffectFit):
         return {"rate": max(v, 1e-12)}
 
     def nl_params(self, pb):
-        return [NLParam("rate_width"), NLParam("rate_power")]
+        return [NLParam("rate_width")]
 
     def bounds(self, pb, parent):
         v = pb.data(self)["rate"]
-        return bounds([math.log(RATE_BOUNDS[0] / v), math.log(POWER_BOUNDS[0])],
-                      [math.log(RATE_BOUNDS[1] / v), math.log(POWER_BOUNDS[1])],
-                      [math.log(RATE_PHYSICAL[0] / v), math.log(POWER_PHYSICAL[0])],
-                      [math.log(RATE_PHYSICAL[1] / v), math.log(POWER_PHYSICAL[1])])
+        return bounds([math.log(RATE_BOUNDS[0] / v)], [math.log(RATE_BOUNDS[1] / v)],
+                  [math.log(RATE_PHYSICAL[0] / v)], [math.log(RATE_PHYSICAL[1] / v)])
 
     def guess(self, pb, parent, b):
         spec = parent.spec + (self,)
-        grid = [np.r_[parent.nl, g, 0.0] for g in np.linspace(b.lo[0], b.hi[0], 7)]
+        grid = [np.r_[parent.nl, g] for g in np.linspace(b.lo[0], b.hi[0], 7)]
         return [(grid_best(pb, spec, grid, parent.extra), {})]
 
     def width(self, pb, v):
-        vr = pb.data(self)["rate"]
-        p = float(np.exp(v[1]))
-        w = float(np.exp(v[0]))
-        return w if p == 1.0 else (w * vr, p, vr)
+        return float(np.exp(v[0]))
 
     def params(self, pb, v, extra):
-        return {"rate_width": float(np.exp(v[0])), "rate_power": float(np.exp(v[1]))}
+        return {"rate_width": float(np.exp(v[0]))}
 
     def result(self, pb, f):
-        return Result(width=f.params["rate_width"], power=f.params["rate_power"], rate_ref=pb.data(self)["rate"])
+        return Result(width=f.params["rate_width"])
 
 
 FIT = Fit()

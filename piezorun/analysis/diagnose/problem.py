@@ -278,9 +278,6 @@ class Problem:
         width > 0 [s/V]: of rate-dependent hysteresis (b (1 + width |du/dt|), analysis/bases.py)."""
         r = self.runs[rec]
         path = self.cached(("drive", rec, drive), lambda: drive_path(r.u, r.T, self.fine, drive))
-        if isinstance(width, tuple):    # (width [-], power [-], rate [V/s]): a power of the rate (effects/rate_dependent_hysteresis)
-            return self.cached(("rate", rec, a, drive, width),
-                               lambda: bases.rate_power_charge_columns(path[0], r.T / self.fine, *width, a))
         if width > 0:
             return self.cached(("rate", rec, a, drive, width),
                                 lambda: bases.rate_charge_columns(path[0], r.T / self.fine, width, a))
