@@ -70,3 +70,29 @@ def test_drift_hat_functions():
         s = (t - t[0]) / (t[-1] - t[0]) * knots
         ref = np.stack([np.clip(1.0 - np.abs(s - j), 0.0, None) for j in range(1, knots + 1)], axis=1)
         np.testing.assert_allclose(bases.drift_basis(t, knots).toarray(), ref, rtol=0, atol=1e-15)
+
+
+# ---------------------------------------------------------------- mains pickup: the frequency search
+
+def _pickup_problem(t, r):
+    from types import SimpleNamespace
+    return SimpleNamespace(slices=[slice(0, len(t))], ident=(np.arange(len(t)) // 500) % 2 == 0,
+                           runs=[SimpleNamespace(t=t)]), r
+
+
+@pytest.mark.parametrize("f_mains", [50.0 * 1.002, 60.0 * 0.998])
+def test_pickup_search_takes_the_mains_line_not_a_drive_harmonic(f_mains):
+    """A 2 s record at 10 kHz whose residual holds a rate term's remainder at a 5 Hz triangle's odd
+    harmonics (1/k^2: the 9th, at 45 Hz, 5x the mains line) and a mains line of harmonics 1, 3, 5: the
+    search over 40-70 Hz returned 45 Hz (its 3rd and 5th 'harmonics' the drive's 27th and 45th); within
+    1 % of 50 or 60 Hz it finds the mains frequency to a tenth of a bin (0.05 Hz)."""
+    from piezorun.effects.periodic_disturbance import _pickup_frequency
+    rng = np.random.default_rng(3)
+    fs = 10000.0
+    t = np.arange(20000) / fs
+    r = sum(5.0 * 81 / k ** 2 * np.sin(2 * np.pi * 5.0 * k * t + k) for k in range(9, 60, 2) if k != 9)
+    r = r + 5.0 * np.sin(2 * np.pi * 45.0 * t)
+    r = r + np.sin(2 * np.pi * f_mains * t) + 0.6 * np.sin(2 * np.pi * 3 * f_mains * t + 1) \
+        + 0.4 * np.sin(2 * np.pi * 5 * f_mains * t + 2) + 0.2 * rng.standard_normal(len(t))
+    pb, r = _pickup_problem(t, r)
+    assert _pickup_frequency(pb, r, fs) == pytest.approx(f_mains, abs=0.05)
