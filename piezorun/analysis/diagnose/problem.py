@@ -713,11 +713,18 @@ def try_mechanics(pb: Problem, quasi: Fit) -> tuple[Fit | None, str]:
     """The dynamic model on a record whose first look shows no resonance: start from the best
     of a coarse f1 grid (linear solves), refine; (fit, "") if the record determines f1, else
     (None, why not)."""
+    f_lo = pb.f_bounds[0]
+    f_top = min(pb.f_bounds[1], 1.0 / (QUASI_STATIC_RATIO * pb.T))
+    if f_top <= f_lo:
+        # below 2.5 x 20 Hz sampling no first resonance of the search range is resolved: the bounds
+        # would invert (scipy refuses them); say so instead of trying
+        return None, (f"the sample rate {1.0 / pb.T:.4g} Hz resolves no first resonance: the time-domain fit "
+                      f"would need f1 below {f_top:.3g} Hz (fs / {QUASI_STATIC_RATIO:g}), under the {f_lo:g} Hz floor "
+                      "of the physical search range")
     pb.quasi_static = False
     try:
         nl0, lo, hi = _bounds_nominal(pb)
-        f_top = min(pb.f_bounds[1], 1.0 / (QUASI_STATIC_RATIO * pb.T))
-        grid = np.geomspace(pb.f_bounds[0] * 2, f_top, 10)
+        grid = np.geomspace(min(2 * f_lo, math.sqrt(f_lo * f_top)), f_top, 10)
         if pb.look is not None and math.isfinite(pb.look.resonance_hz) and pb.look.resonance_hz < f_top:
             grid = np.r_[grid, pb.look.resonance_hz]      # the ARX poles, if any
         sse = [float(np.sum(pb.residual_ident((), np.r_[quasi.nl[0], math.log(f), math.log(0.05)], {}) ** 2))
