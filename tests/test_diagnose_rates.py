@@ -41,3 +41,44 @@ def test_record_below_the_resonance_search_is_quasi_static_without_a_library_mes
     assert d.verdict == "none", d.reason              # a unit without any effect
     out, err = capfd.readouterr()
     assert err == "", err
+
+
+def _pair(tmp_path, effect=None, stages=(STAGE, STAGE), rates=(10000.0, 2000.0)):
+    """Records of one unit (the config's own parameters in both: spread 0) at two rates: the shipped
+    mixed drive at rates[0], a 5 Hz triangle at rates[1]."""
+    from piezorun import config
+
+    runs, truths = [], []
+    for k, (st, fs, drive) in enumerate(zip(stages, rates, ("mixed", "triangle_5hz"))):
+        d = stage_config(st, fs=fs, drive=drive, scale=0.5, seed=40 + k, current=False, effect=effect).model_dump()
+        d["measurement"]["spread"] = 0.0
+        cols, truth = simulate_run(config.from_dict(d))
+        write_csv(tmp_path / f"r{k}.csv", cols)
+        runs.append(read_run(tmp_path / f"r{k}.csv"))
+        truths.append(truth)
+    return runs, truths
+
+
+def test_records_at_different_rates_share_the_parameters_of_one_unit(tmp_path):
+    from .synthetic_stages import fitted_values, truth_values
+
+    runs, (truth, _) = _pair(tmp_path)
+    assert runs[0].T != runs[1].T
+    res = diagnose(*runs)        # refused before (one sample rate for all records)
+    assert [r.sample_rate_hz for r in res.records] == [10000.0, 2000.0]
+    assert res.model == "dynamic"                   # the 10 kHz record resolves the 1.5 kHz mode
+    want, got = truth_values(truth), fitted_values(res.nominal)
+    for k, v in want.items():                       # the single-record tolerance (test_diagnose.py)
+        assert got[k] == pytest.approx(v, rel=0.02), k     # measured: all within 0.05 %
+    assert res.verdict == "none", res.reason
+    # the floor pooled over samples as the residual is (0.695 nm against an unweighted 0.552 nm before)
+    assert res.residual_rms_before < 1.15 * res.noise_rms
+
+
+def test_an_effect_in_records_at_different_rates_is_named_once(tmp_path):
+    eff = {"name": "creep", "creep_gains": [0.026, 0.026], "creep_taus": [0.3, 2.5]}
+    runs, _ = _pair(tmp_path, effect=eff)
+    res = diagnose(*runs)
+    assert [e.effect for e in res.effects] == ["creep"], res.reason
+    for r in res.records:       # creep removes the excess of both records (6.5 -> 0.71 nm, 5.1 -> 0.32 nm)
+        assert r.residual_rms_after < 0.2 * r.residual_rms_before

@@ -106,7 +106,8 @@ class Fit(EffectFit):
     max_nfev = 25
 
     def setup(self, pb):
-        v = float(np.quantile(np.abs(np.concatenate([np.diff(r.u) for r in pb.runs])), RATE_QUANTILE)) / pb.T
+        # |du/dt| of each record at its own sample time (records of one unit may differ in rate)
+        v = float(np.quantile(np.abs(np.concatenate([np.diff(r.u) / r.T for r in pb.runs])), RATE_QUANTILE))
         return {"rate": max(v, 1e-12)}
 
     def nl_params(self, pb):

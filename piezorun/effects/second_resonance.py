@@ -114,7 +114,7 @@ class Fit(EffectFit):
         return 4
 
     def bounds(self, pb, parent):
-        fs = 1.0 / pb.T
+        fs = 1.0 / pb.T_min    # the fastest record's rate (records may differ)
         f1 = parent.params.get("resonance_hz", pb.f_bounds[0])
         f_lo, f_hi = MODE2_MIN_RATIO * f1, max(pb.F_MAX_FS * fs, 1.01 * MODE2_MIN_RATIO * f1)
         return bounds(np.log([f_lo, 1e-3]), np.log([f_hi, 0.5]), np.log([f_lo, 1e-4]),

@@ -11,7 +11,7 @@ import numpy as np
 from .. import residual as rs
 from ..diagnosis import AugmentedModel, Candidate, ChosenEffect, Diagnosis, RecordResidual
 from ..frequency_response import FirstLook, first_look
-from ..measured import MeasuredError, MeasuredRun
+from ..measured import MeasuredRun
 from ..noise import noise_floor
 from ..validation import settle_samples
 from . import decision
@@ -35,10 +35,9 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start=None,
         runs = tuple(runs[0])
     if not runs:
         raise ValueError("diagnose needs at least one measured run")
-    fs = 1.0 / runs[0].T
-    for r in runs[1:]:
-        if abs(1.0 / r.T - fs) > 1e-6 * fs:
-            raise MeasuredError(f"{r.path}: sample rate {1 / r.T:.6g} Hz differs from {fs:.6g} Hz of {runs[0].path}")
+    # records of one unit may differ in rate: each is simulated at its own sample time (the mechanics
+    # discretised exactly per record, analysis/model.py), the parameters shared; fs is the fastest
+    fs = max(1.0 / r.T for r in runs)
     # 1. the problem: first look, model choice, start-up transient, segments (long records: a subset)
     pb, settles, long = _problem(runs, fs, fine)
     # 2. the nominal fit (and the mechanics tried on a record whose first look shows no resonance)
@@ -133,20 +132,20 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start=None,
 
 def _problem(runs, fs: float, fine: int) -> tuple[Problem, list, bool]:
     """The Problem of the records: first look, model choice, start-up transient, long-record subsets."""
-    subsets = [lg.long_subset(r, fs) if len(r.u) > lg.LONG_SAMPLES else None for r in runs]
+    subsets = [lg.long_subset(r, 1.0 / r.T) if len(r.u) > lg.LONG_SAMPLES else None for r in runs]
     long = any(sub is not None for sub in subsets)
     if not long:
         u_all = np.concatenate([r.u for r in runs])
         x_all = np.concatenate([r.x for r in runs])
-        look = first_look(u_all, x_all, fs) if len(runs) == 1 else _joint_look(runs, fs)
+        look = first_look(u_all, x_all, fs) if len(runs) == 1 else _joint_look(runs)
         del u_all, x_all
     else:
-        look = _joint_look([p for r, sub in zip(runs, subsets) for p in (lg._segment_runs(sub) if sub else [r])], fs)
+        look = _joint_look([p for r, sub in zip(runs, subsets) for p in (lg._segment_runs(sub) if sub else [r])])
         for r, sub in zip(runs, subsets):
             if sub is not None:
                 sub.block = lg._long_block(r, look.drive_periods_s)
     qs, model_reason = _model_choice(look, fs)
-    settles = [settle_samples(r.x, fs, look.band_hz[1]) for r in runs]
+    settles = [settle_samples(r.x, 1.0 / r.T, look.band_hz[1]) for r in runs]
     # a long record: the start-up transient within the first segment (the subset starts at the record's start)
     settle = [min(s, int(sub.stops[0] - sub.starts[0])) if sub else s for (s, _), sub in zip(settles, subsets)]
     pb = Problem([sub.run() if sub else r for r, sub in zip(runs, subsets)], fine=fine, look=look, quasi_static=qs,
@@ -156,19 +155,23 @@ def _problem(runs, fs: float, fine: int) -> tuple[Problem, list, bool]:
 
 
 def _noise(pb: Problem, r_before: np.ndarray, fs: float) -> tuple[float, str, str]:
-    """Noise floor per record, by the estimator the excitation cannot inflate (analysis/noise.py);
-    RMS over records (a long record: over its segments, each after its warm-up)."""
+    """Noise floor per record (at its own rate), by the estimator the excitation cannot inflate
+    (analysis/noise.py); RMS over records weighted by their samples (a long record: over its segments,
+    each after its warm-up)."""
     parts = []
     for r, sl, sub in zip(pb.runs, pb.slices, pb.subsets):
         if sub is None:
-            parts.append((r.path, r.x, r.u, r_before[sl]))
+            parts.append((r.path, r.x, r.u, r_before[sl], 1.0 / r.T))
             continue
         rb, o = r_before[sl], 0
         for a, b, w in zip(sub.starts, sub.stops, sub.warmup):
             o0, o = o + int(w), o + int(b - a)
-            parts.append((f"{r.path} [{int(a + w)}:{int(b)}]", r.x[o0:o], r.u[o0:o], rb[o0:o]))
-    ests = [noise_floor(x_, u_, fs, residual=rb_) for _, x_, u_, rb_ in parts]
-    noise = float(np.sqrt(np.mean([e.sigma ** 2 for e in ests])))
+            parts.append((f"{r.path} [{int(a + w)}:{int(b)}]", r.x[o0:o], r.u[o0:o], rb[o0:o], 1.0 / r.T))
+    ests = [noise_floor(x_, u_, fs_, residual=rb_) for _, x_, u_, rb_, fs_ in parts]
+    # pooled as the residual's RMS is, over samples: records of other lengths or rates weigh by their
+    # samples (equal parts: the plain RMS over them)
+    w = np.array([len(x_) for _, x_, *_ in parts], dtype=float)
+    noise = float(np.sqrt(np.sum(w * [e.sigma ** 2 for e in ests]) / np.sum(w)))
     methods = sorted({e.method for e in ests})
     method = methods[0] if len(methods) == 1 else "+".join(methods)
     detail = ests[0].detail if len(ests) == 1 else "; ".join(
@@ -282,6 +285,10 @@ def _records(pb: Problem, runs, r_before, chosen: Fit, whole: dict, long: bool) 
 def _describe(pb: Problem, r_before, fs: float, probe: Fit, nominal: Fit, static: bool) -> dict:
     """Where the residual lives (residual.describe_residual), per record for its periodicity."""
     used = pb.ident | pb.valid          # the start-up transient left out
+    # the spectra need one rate: of records at another rate than the fastest, none is described
+    for r, sl in zip(pb.runs, pb.slices):
+        if abs(1.0 / r.T - fs) > 1e-6 * fs:
+            used[sl] = False
     bounds = [(int(used[:sl.start].sum()), int(used[:sl.stop].sum())) for sl in pb.slices]
     other = min((len(getattr(getattr(r, "drives", None), "names", ()) or ()) for r in pb.runs), default=0)
     description = rs.describe_residual(r_before[used], pb.run.u[used], pb.run.t[used], fs, x=pb.x[used],
@@ -319,10 +326,10 @@ def _long_outputs(pb: Problem, runs, whole: dict, augmented: bool, segments: dic
     pb._cache.clear()     # the subset's design (up to CACHE_BYTES) is not needed any more
 
 
-def _joint_look(runs, fs: float) -> FirstLook:
-    """First look of several records: each record's, the one with the clearest resonance first
-    (the drive periods of all of them)."""
-    looks = [first_look(r.u, r.x, fs) for r in runs]
+def _joint_look(runs) -> FirstLook:
+    """First look of several records (each at its own rate): each record's, the one with the clearest
+    resonance first (the drive periods of all of them)."""
+    looks = [first_look(r.u, r.x, 1.0 / r.T) for r in runs]
     ok = [lk for lk in looks if lk.mechanics_identifiable]
     base = min(ok, key=lambda lk: lk.zeta) if ok else looks[0]
     periods = sorted({p for lk in looks for p in lk.drive_periods_s})

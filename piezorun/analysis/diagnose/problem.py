@@ -127,7 +127,8 @@ class Subset:
         s, k = self.source, self.index()
         t = s.t[0] + s.T * k.astype(np.float64)
         return MeasuredRun(s.path, t, s.u[k], s.x[k], None if s.i is None else s.i[k], list(s.warnings),
-                           sample_time=s.T, t_origin=s.t_origin, t_resolution=s.t_resolution)
+                           sample_time=s.T, t_origin=s.t_origin, t_resolution=s.t_resolution,
+                           drives=s.drives.take(k))
 
     def used(self) -> np.ndarray:
         """Per subset sample: not in a warm-up."""
@@ -154,6 +155,7 @@ class Problem:
         self.run = _concat_runs(self.runs)
         self.fine = fine
         self.T = self.runs[0].T
+        self.T_min = min(r.T for r in self.runs)    # the fastest record's: it bounds the modes a fit can see
         self.quasi_static = quasi_static
         self.look = look
         lens = [len(r.t) for r in self.runs]
@@ -194,7 +196,7 @@ class Problem:
         self.x = self.run.x
         du = np.ptp(np.concatenate([r.u for r in self.runs]))
         self.a_scale = 1.5 / max(du, 1e-12)
-        fs = 1.0 / self.T
+        fs = 1.0 / self.T_min
         self.f_bounds = (F_MIN_HZ, F_MAX_FS * fs)
         self._cache: dict = {}
         self.effect_data: dict = {}     # per effect: what it derives from the records once (EffectFit.setup)
@@ -714,7 +716,7 @@ def try_mechanics(pb: Problem, quasi: Fit) -> tuple[Fit | None, str]:
     of a coarse f1 grid (linear solves), refine; (fit, "") if the record determines f1, else
     (None, why not)."""
     f_lo = pb.f_bounds[0]
-    f_top = min(pb.f_bounds[1], 1.0 / (QUASI_STATIC_RATIO * pb.T))
+    f_top = min(pb.f_bounds[1], 1.0 / (QUASI_STATIC_RATIO * pb.T_min))
     if f_top <= f_lo:
         # below 2.5 x 20 Hz sampling no first resonance of the search range is resolved: the bounds
         # would invert (scipy refuses them); say so instead of trying
