@@ -406,24 +406,127 @@ def _orders(orders, m: int) -> list[int]:
     return [int(v) for v in o]
 
 
+# ----- poles from the data -----
+
+def discrete_poles(s_poles, T: float) -> list[list[float]]:
+    """[re, im] (im >= 0 for a conjugate pair) of z = exp(s T) for continuous poles s [1/s] (im >= 0)."""
+    _positive(T, "T [s]")
+    out = []
+    for sp in s_poles:
+        z = np.exp(complex(sp) * T)
+        out.append([float(z.real), 0.0 if complex(sp).imag == 0 else float(abs(z.imag))])
+    return out
+
+
+def mode_s(f_hz: float, zeta: float) -> list[complex]:
+    """Continuous poles (im >= 0) of s^2 + 2 zeta w s + w^2: one of a pair, or two real ones (zeta >= 1)."""
+    w = 2 * math.pi * f_hz
+    if zeta < 1:
+        return [complex(-zeta * w, w * math.sqrt(1 - zeta * zeta))]
+    r = math.sqrt(zeta * zeta - 1)
+    return [complex((-zeta + r) * w, 0.0), complex((-zeta - r) * w, 0.0)]
+
+
+def frequency_responses(r: np.ndarray, inputs: np.ndarray, fs: float, nperseg: int | None = None):
+    """(f [Hz], H (len(f), m) [m/V]): r's multi-input frequency response to the columns of ``inputs``
+    (n, m) [V], from Welch cross-spectra S_uu H = S_uy per line (Bendat & Piersol, ch. 7: correlated
+    inputs conditioned on each other)."""
+    from scipy import signal
+
+    u = _drives(inputs)
+    n, m = u.shape
+    nper = nperseg or int(min(4096, 2 ** math.floor(math.log2(max(n // 4, 64)))))
+    f, _ = signal.welch(u[:, 0], fs=fs, nperseg=nper)
+    Suu = np.empty((len(f), m, m), complex)
+    Suy = np.empty((len(f), m), complex)
+    for i in range(m):
+        for j in range(m):
+            Suu[:, i, j] = signal.csd(u[:, i], u[:, j], fs=fs, nperseg=nper)[1]
+        Suy[:, i] = signal.csd(u[:, i], r, fs=fs, nperseg=nper)[1]
+    H = np.linalg.solve(Suu + 1e-12 * np.trace(Suu, axis1=1, axis2=2).real[:, None, None] * np.eye(m), Suy[..., None])
+    return f, H[..., 0]
+
+
+def _refine_mode(f: np.ndarray, H: np.ndarray, kp: int, f0: float, z0: float) -> tuple[float, float]:
+    """(f [Hz], zeta [-]) of H near line kp: least squares of A / (s^2 + 2 zeta w s + w^2) + B + C s
+    (complex A, B, C solved linearly) over the half-power band widened 3x, from (f0, z0)."""
+    from scipy.optimize import least_squares
+
+    half = max(3 * z0 * f0, 2 * (f[1] - f[0]))
+    sel = np.abs(f - f0) <= 3 * half
+    if sel.sum() < 6:
+        return f0, z0
+    s = 2j * np.pi * f[sel]
+    h = H[sel]
+
+    def res(v):
+        w, z = 2 * np.pi * math.exp(v[0]), math.exp(v[1])
+        A = np.c_[1.0 / (s * s + 2 * z * w * s + w * w), np.ones_like(s), s]
+        c, *_ = np.linalg.lstsq(A, h, rcond=None)
+        e = A @ c - h
+        return np.r_[e.real, e.imag]
+
+    try:
+        out = least_squares(res, [math.log(f0), math.log(z0)], max_nfev=20,
+                            bounds=([math.log(f0 * 0.9), math.log(1e-4)], [math.log(f0 * 1.1), math.log(0.5)]))
+        return float(math.exp(out.x[0])), float(math.exp(out.x[1]))
+    except (ValueError, np.linalg.LinAlgError):
+        return f0, z0
+
+
+def peak_modes(f: np.ndarray, H: np.ndarray, *, band_hz: tuple[float, float], count: int,
+               exclude_hz: tuple[float, ...] = (), exclude_rel: float = 0.03) -> list[tuple[float, float]]:
+    """(f [Hz], zeta [-]) of the ``count`` largest peaks of |H| (one input's response, (len(f),)) in
+    band_hz, largest first: half-power damping, then a local resonance fit (:func:`_refine_mode`).
+    Peaks within exclude_rel of an exclude_hz frequency (a mode already in the basis) are skipped."""
+    from scipy.signal import find_peaks
+
+    mag = np.abs(H)
+    band = (f >= band_hz[0]) & (f <= band_hz[1])
+    if band.sum() < 3:
+        return []
+    idx, _ = find_peaks(np.where(band, mag, 0.0))
+    idx = [k for k in idx if all(abs(f[k] - e) > exclude_rel * e for e in exclude_hz)]
+    out = []
+    df = f[1] - f[0]
+    for kp in sorted(idx, key=lambda k: -mag[k]):
+        if len(out) >= count:
+            break
+        half, lo, hi = mag[kp] / math.sqrt(2), kp, kp
+        while lo > 0 and mag[lo] > half:
+            lo -= 1
+        while hi < len(mag) - 1 and mag[hi] > half:
+            hi += 1
+        z0 = float(min(max((f[hi] - f[lo]) / (2 * f[kp]), df / (2 * f[kp])), 0.5))
+        fm, zm = _refine_mode(f, H, kp, float(f[kp]), z0)
+        if any(abs(fm - g) <= exclude_rel * g for g, _ in out):
+            continue
+        out.append((fm, zm))
+    return out
+
+
 # ----------------------------------------------------------------------------- fit side (analysis/diagnose)
 
-MAX_FIT_ORDER = 4     # basis repetitions the diagnosis' BIC tries per other drive
+MAX_FIT_ORDER = 4     # basis repetitions the diagnosis' BIC tries per other drive (first mode alone)
+MAX_MODES = 16        # modes of the residual's frequency response the BIC may add per drive
+MAX_MODE_ORDER = 2    # basis repetitions tried with extra modes
+MODE_PARAMS = 2       # searched values per extra mode (f, zeta), counted in k
 
 
 class Fit(EffectFit):
     """The other drives' paths as linear columns of the model (:func:`columns`), fitted jointly with
-    the rest: the basis on the parent fit's first mode (the discrete poles of its a0bar, a1; on a
-    quasi-static record a real pole at its lag), each drive's order chosen by BIC (:func:`fit`,
-    coordinate-wise up to MAX_FIT_ORDER) against the parent's linear columns on the identification
-    blocks, then held; every coefficient counted in k."""
+    the rest. Per drive the basis' poles are the parent fit's first mode (the poles of its a0bar, a1;
+    on a quasi-static record a real pole at its lag) plus the K largest peaks of the parent residual's
+    multi-input frequency response to that drive (:func:`frequency_responses`, :func:`peak_modes`;
+    the mirror's other modes); K and the repetitions per drive chosen by BIC, coordinate-wise, against
+    the parent's linear columns on the identification blocks, then held; every coefficient and each
+    extra mode's (f, zeta) counted in k. Each record's columns at its own sample time (records at
+    different rates: one set of coefficients per record, the discrete basis differs with T)."""
 
     name = NAME
     max_nfev = 8
 
     def admissible(self, pb):
-        if any(s is not None for s in pb.subsets):
-            return "long records: the other drives are not carried into the fitted segments"
         names = {tuple(getattr(r.drives, "names", ())) for r in pb.runs}
         if names == {()}:
             return "no other drive recorded (CSV columns / MCAP fields u_2, u_3, ...)"
@@ -431,57 +534,174 @@ class Fit(EffectFit):
             return "the records hold different other drives"
         return None
 
-    def _poles(self, pb, parent):
+    def _first(self, pb, parent) -> list[complex]:
         if pb.quasi_static:
             lag = parent.params["lag"]
-            return [real_pole(1.0 / (2 * math.pi * max(lag, 1e-9)), pb.T)]
-        return mode_poles(parent.params["resonance_hz"], parent.params["zeta"], pb.T)
+            return [complex(-1.0 / max(lag, 1e-9), 0.0)]
+        return mode_s(parent.params["resonance_hz"], parent.params["zeta"])
+
+    def _per_record(self, pb) -> bool:
+        return any(abs(r.T - pb.T) > 1e-9 * pb.T for r in pb.runs)
+
+    def _modes(self, pb, parent, names) -> list[list[tuple[float, float]]]:
+        """Per drive: the residual's modes, largest first (records at the fastest rate)."""
+        if pb.quasi_static:
+            return [[] for _ in names]
+        r = pb.x - parent.model
+        fast = [k for k, run in enumerate(pb.runs) if abs(run.T - pb.T_min) <= 1e-9 * pb.T_min]
+        rr = np.concatenate([r[pb.slices[k]] for k in fast])
+        ins = np.concatenate([np.c_[pb.runs[k].drives.values, pb.runs[k].u] for k in fast])
+        fs = 1.0 / pb.T_min
+        f, H = frequency_responses(rr, ins, fs)
+        f1 = parent.params["resonance_hz"]
+        return [peak_modes(f, H[:, j], band_hz=(pb.f_bounds[0], pb.f_bounds[1]), count=MAX_MODES,
+                           exclude_hz=(f1,)) for j in range(len(names))]
+
+    def _cols(self, pb, rec, s_poles, order):
+        """(n_rec, 1 + basis) of each drive: u_j and its basis at record rec's sample time."""
+        r = pb.runs[rec]
+        key = ("cross", rec, tuple(order), tuple(tuple(map(complex, sp)) for sp in s_poles))
+
+        def make():
+            d = r.drives.values
+            return np.concatenate([np.column_stack([d[:, j], basis(d[:, j], discrete_poles(sp, r.T), o)])
+                                   for j, (sp, o) in enumerate(zip(s_poles, order))], axis=1)
+        return pb.cached(key, make)
 
     def guess(self, pb, parent, b):
-        poles = self._poles(pb, parent)
+        names = list(pb.runs[0].drives.names)
+        m = len(names)
+        first = self._first(pb, parent)
+        modes = self._modes(pb, parent, names)
         X, S, _ = pb.columns(parent.spec, parent.nl, parent.extra)
         if S is not None:
             X = np.c_[X, S.toarray()]
-        drives = np.concatenate([r.drives.values for r in pb.runs])
-        res, _, _ = fit(pb.x, drives, pb.T, poles, names=pb.runs[0].drives.names, base=X, fit_mask=pb.ident,
-                        max_order=MAX_FIT_ORDER)
+        idn = pb.ident
+        Xi = X[idn]
+        Q, _ = np.linalg.qr(Xi / np.maximum(np.abs(Xi).max(axis=0), 1e-300))
+        y = pb.x[idn]
+        y = y - Q @ (Q.T @ y)
+        nfit = int(idn.sum())
+
+        def sp_of(j, K):
+            return first + [p for fz in modes[j][:K] for p in mode_s(*fz)]
+
+        cache: dict = {}
+
+        def block(j, K, o):
+            # drive j's columns over all records (each at its own T), base projected out
+            if (j, K, o) not in cache:
+                C = np.concatenate([_one_drive(pb.runs[rec], j, sp_of(j, K), o) for rec in range(len(pb.runs))])[idn]
+                cache[(j, K, o)] = C - Q @ (Q.T @ C)
+            return cache[(j, K, o)]
+
+        yy = float(y @ y)
+
+        def score(cur):
+            A = np.concatenate([block(j, K, o) for j, (K, o) in enumerate(cur)], axis=1)
+            k = A.shape[1] + MODE_PARAMS * sum(K for K, _ in cur)
+            return bic(_rss_normal(A, y, yy), nfit, k)
+
+        options = [(0, o) for o in range(MAX_FIT_ORDER + 1)]
+        cur = [(0, 0)] * m
+        tried = {tuple(cur): score(cur)}
+        improved = True
+        while improved:
+            improved = False
+            for j in range(m):
+                opts = options + [(K, o) for K in range(1, len(modes[j]) + 1) for o in range(1, MAX_MODE_ORDER + 1)]
+                best, best_b = cur[j], tried[tuple(cur)]
+                for opt in opts:
+                    cand = list(cur)
+                    cand[j] = opt
+                    key = tuple(cand)
+                    if key not in tried:
+                        tried[key] = score(cand)
+                    if tried[key] < best_b - 1e-9:
+                        best, best_b = opt, tried[key]
+                if best != cur[j]:
+                    cur[j] = best
+                    improved = True
+            cache = {k: v for k, v in cache.items() if (k[1], k[2]) == cur[k[0]]}   # memory: the chosen only
         data = pb.data(self)
-        data.update(poles=poles, orders=[p.order for p in res.paths], names=list(pb.runs[0].drives.names))
-        data.pop("cols", None)
+        data.update(s_poles=[sp_of(j, K) for j, (K, _) in enumerate(cur)], orders=[o for _, o in cur],
+                    modes=[[list(fz) for fz in modes[j][:K]] for j, (K, _) in enumerate(cur)], names=names,
+                    per_record=self._per_record(pb))
         return [(parent.nl.copy(), {})]
 
-    def k_added(self, pb):
-        return len(self.shared_names(pb))
-
-    def shared_columns(self, pb, rec, v, ctx):
-        d = pb.data(self)
-        key = ("cross", rec, tuple(d["orders"]), tuple(map(tuple, d["poles"])))
-        return pb.cached(key, lambda: columns(pb.runs[rec].drives.values, pb.T, d["orders"], d["poles"])[0])
-
-    def shared_names(self, pb):
+    def _names(self, pb):
         d = pb.data(self)
         if "orders" not in d:
             return []
-        size1 = basis_size(d["poles"], 1)
-        return [f"xc_{n}_{i}" for n, o in zip(d["names"], d["orders"]) for i in range(1 + size1 * o)]
+        return [f"xc_{n}_{i}" for n, sp, o in zip(d["names"], d["s_poles"], d["orders"])
+                for i in range(1 + basis_size(discrete_poles(sp, pb.T), o))]
 
-    determined_gains = shared_names
+    def k_added(self, pb):
+        d = pb.data(self)
+        R = len(pb.runs) if d.get("per_record") else 1
+        return R * len(self._names(pb)) + MODE_PARAMS * sum(len(m) for m in d.get("modes", []))
+
+    def shared_columns(self, pb, rec, v, ctx):
+        d = pb.data(self)
+        return None if d.get("per_record") else self._cols(pb, rec, d["s_poles"], d["orders"])
+
+    def own_columns(self, pb, rec, v, ctx):
+        d = pb.data(self)
+        return self._cols(pb, rec, d["s_poles"], d["orders"]) if d.get("per_record") else None
+
+    def shared_names(self, pb):
+        return [] if pb.data(self).get("per_record") else self._names(pb)
+
+    def own_names(self, pb):
+        return self._names(pb) if pb.data(self).get("per_record") else []
+
+    def determined_gains(self, pb):
+        return self._names(pb)
 
     def params(self, pb, v, extra):
         d = pb.data(self)
-        return {f"xc_order_{n}": float(o) for n, o in zip(d.get("names", []), d.get("orders", []))}
+        out = {f"xc_order_{n}": float(o) for n, o in zip(d.get("names", []), d.get("orders", []))}
+        out.update({f"xc_modes_{n}": float(len(m)) for n, m in zip(d.get("names", []), d.get("modes", []))})
+        return out
 
     def result(self, pb, f):
+        """The paths at the first record's sample time (records at other rates: its coefficients)."""
         d = pb.data(self)
-        size1 = basis_size(d["poles"], 1)
-        pl = [[float(p[0]), abs(float(p[1]))] for p in d["poles"]]
+        tag = "#0" if d.get("per_record") and len(pb.runs) > 1 else ""
         paths = []
-        for n, o in zip(d["names"], d["orders"]):
-            c = np.array([f.coef[f"xc_{n}_{i}"] for i in range(1 + size1 * o)])
+        for n, sp, o in zip(d["names"], d["s_poles"], d["orders"]):
+            pl = discrete_poles(sp, pb.T)
+            c = np.array([f.coef[f"xc_{n}_{i}{tag}"] for i in range(1 + basis_size(pl, o))])
             g1 = basis_frequency_response(pl, o, np.array([0.0]), 1.0)[0].real if o else np.zeros(0)
             paths.append(Path(drive=n, order=int(o), poles=pl, direct=float(c[0]),
                               coefficients=[float(x) for x in c[1:]], static_gain=float(c[0] + g1 @ c[1:])))
         return Result(sample_time=float(pb.T), paths=paths)
+
+
+def _rss_normal(A: np.ndarray, y: np.ndarray, yy: float) -> float:
+    """RSS of the least squares of y on A by the column-scaled normal equations (Cholesky; the
+    orthonormal basis keeps them well conditioned), the SVD solve where they are singular: many
+    candidate designs of the order search share these rows."""
+    from scipy.linalg import LinAlgError, cho_factor, cho_solve
+
+    sc = np.linalg.norm(A, axis=0)
+    sc[sc == 0] = 1.0
+    As = A / sc
+    G, b = As.T @ As, As.T @ y
+    try:
+        c = cho_solve(cho_factor(G), b)
+        rss = yy - float(b @ c)
+        if rss > 1e-9 * yy:
+            return rss
+    except LinAlgError:
+        pass
+    return _lstsq(A, y)[1]
+
+
+def _one_drive(run, j: int, s_poles, order: int) -> np.ndarray:
+    """(n, 1 + basis) columns of drive j of ``run`` at its own sample time."""
+    d = run.drives.values[:, j]
+    return np.column_stack([d, basis(d, discrete_poles(s_poles, run.T), order)])
 
 
 FIT = Fit()
