@@ -195,6 +195,33 @@ def _fit_stacked(ur, yr, poles, mask, max_order, orders=None):
                   orders=orders)
 
 
+def diagnose_records(levels=(100, 300), outputs=(1,), realisations=(1,)) -> list[dict]:
+    """``piezorun diagnose`` (the library call) on records of output k with all three drives: the residual
+    before / after [um] on the record's validation blocks, the effects and paths chosen, thread CPU [s]."""
+    import tempfile
+    import time
+
+    from piezorun.analysis.diagnose import diagnose
+    from piezorun.analysis.measured import read_run
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for level in levels:
+            for k in outputs:
+                paths = records(Path(tmp) / f"{level}_{k}", level, k - 1)
+                for r in realisations:
+                    t0 = time.thread_time()
+                    d = diagnose(read_run(paths[r - 1]))
+                    cpu = time.thread_time() - t0
+                    cc_eff = [e for e in d.effects if e.effect == "cross_coupling"]
+                    rows.append({"level_mV": level, "output": k, "realisation": r, "verdict": d.verdict,
+                                 "before_um": d.residual_rms_before * 1e6, "after_um": d.residual_rms_after * 1e6,
+                                 "noise_nm": d.noise_rms * 1e9, "cpu_s": cpu,
+                                 "paths": [(p.drive, p.order, len(p.poles)) for p in cc_eff[0].params.paths]
+                                 if cc_eff else []})
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -210,7 +237,18 @@ def main(argv=None) -> int:
     m.add_argument("--both", action="store_true", help="also the own drive alone")
     m.add_argument("--per-amplitude", action="store_true",
                    help="train and test at 100 mV, leaving one realisation out (as the published models per amplitude)")
+    g = sub.add_parser("diagnose", help="diagnose records (all three drives) and print the residual and CPU time")
+    g.add_argument("--level", type=int, choices=(100, 300), action="append")
+    g.add_argument("--output", type=int, choices=(1, 2, 3), action="append")
+    g.add_argument("--realisation", type=int, action="append")
     a = ap.parse_args(argv)
+    if a.cmd == "diagnose":
+        print("| level [mV] | output | realisation | verdict | before [um] | after [um] | noise [nm] | paths (drive, "
+              "order, poles) | CPU [s] |\n|---|---|---|---|---|---|---|---|---|")
+        for w in diagnose_records(a.level or [100, 300], a.output or [1], a.realisation or [1]):
+            print(f"| {w['level_mV']} | {w['output']} | {w['realisation']} | {w['verdict']} | {w['before_um']:.3f} | "
+                  f"{w['after_um']:.3f} | {w['noise_nm']:.2f} | {w['paths']} | {w['cpu_s']:.1f} |", flush=True)
+        return 0
     if a.cmd == "records":
         for p in records(a.out, a.level, a.output - 1):
             print(p)

@@ -130,3 +130,37 @@ def test_params_refuse_bad_values(kw, needle):
     with pytest.raises(ValidationError) as exc:
         cc.Params(name="cross_coupling", **kw)
     assert needle in str(exc.value)
+
+
+def test_a_second_mode_of_a_path_is_found_in_the_residual_and_fits_with_one_repetition():
+    """u_2's path has the main path's mode (300 Hz) and one of its own (1.2 kHz, zeta 0.02): the peak of
+    the residual's multi-input frequency response to u_2 (main path known, as the parent fit gives it)
+    puts the second mode within 0.5 % (f) and 25 % (zeta); a basis on both modes then holds the path
+    with one repetition (within 5 % of its RMS), where the first mode alone leaves most of it (orders by
+    BIC up to 4)."""
+    rng = np.random.default_rng(5)
+    n = 4 * 6400
+    d = cc.excitation(n, T, 2, rng, rms=1.0, band_hz=(1.0, 2500.0))
+    u, u2 = d[:, 0], d[:, 1:]
+    x_main = cc.truth_paths(u[:, None], T, [100e-9], 300.0, 0.05)
+    x_c = cc.truth_paths(u2, T, [20e-9], 300.0, 0.05) + cc.truth_paths(u2, T, [5e-9], 1200.0, 0.02)
+    x = x_main + x_c + 0.2e-9 * rng.standard_normal(n)
+    f, H, P = cc.frequency_responses(x - x_main, np.c_[u2, u], FS)
+    modes = cc.peak_modes(f, H[:, 0], P[:, 0], band_hz=(20.0, 0.45 * FS), count=3, exclude_hz=(300.0,))
+    assert modes[0][0] == pytest.approx(1200.0, rel=5e-3) and modes[0][1] == pytest.approx(0.02, rel=0.25), modes
+    main, _ = cc.columns(u[:, None], T, [1], cc.mode_poles(300.0, 0.05, T))
+    one = cc.mode_poles(300.0, 0.05, T)
+    both = cc.discrete_poles(cc.mode_s(300.0, 0.05) + cc.mode_s(*modes[0]), T)
+    # measured: 2.3 % of the path's RMS with both modes, 59 % with the first alone (orders up to 4)
+    for poles, order_max, share in ((one, 4, None), (both, 1, 0.05)):
+        res, _, _ = cc.fit(x, u2, T, poles, base=main, max_order=order_max)
+        err = np.sqrt(np.mean((res.contribution(u2) - x_c) ** 2)) / np.sqrt(np.mean(x_c ** 2))
+        if share is None:
+            first_only = err
+        else:
+            assert res.paths[0].order == 1 and err < share < first_only, (err, first_only)
+
+
+def test_discrete_poles_of_a_mode_are_mode_poles():
+    assert np.allclose(cc.discrete_poles(cc.mode_s(300.0, 0.05), T), cc.mode_poles(300.0, 0.05, T))
+    assert np.allclose(cc.discrete_poles(cc.mode_s(300.0, 1.5), T), cc.mode_poles(300.0, 1.5, T))

@@ -428,9 +428,9 @@ def mode_s(f_hz: float, zeta: float) -> list[complex]:
 
 
 def frequency_responses(r: np.ndarray, inputs: np.ndarray, fs: float, nperseg: int | None = None):
-    """(f [Hz], H (len(f), m) [m/V]): r's multi-input frequency response to the columns of ``inputs``
-    (n, m) [V], from Welch cross-spectra S_uu H = S_uy per line (Bendat & Piersol, ch. 7: correlated
-    inputs conditioned on each other)."""
+    """(f [Hz], H (len(f), m) [m/V], P (len(f), m) [V^2/Hz]): r's multi-input frequency response to the
+    columns of ``inputs`` (n, m) [V], from Welch cross-spectra S_uu H = S_uy per line (Bendat & Piersol,
+    ch. 7: correlated inputs conditioned on each other), and each input's power spectral density."""
     from scipy import signal
 
     u = _drives(inputs)
@@ -444,7 +444,7 @@ def frequency_responses(r: np.ndarray, inputs: np.ndarray, fs: float, nperseg: i
             Suu[:, i, j] = signal.csd(u[:, i], u[:, j], fs=fs, nperseg=nper)[1]
         Suy[:, i] = signal.csd(u[:, i], r, fs=fs, nperseg=nper)[1]
     H = np.linalg.solve(Suu + 1e-12 * np.trace(Suu, axis1=1, axis2=2).real[:, None, None] * np.eye(m), Suy[..., None])
-    return f, H[..., 0]
+    return f, H[..., 0], np.real(np.diagonal(Suu, axis1=1, axis2=2))
 
 
 def _refine_mode(f: np.ndarray, H: np.ndarray, kp: int, f0: float, z0: float) -> tuple[float, float]:
@@ -474,22 +474,27 @@ def _refine_mode(f: np.ndarray, H: np.ndarray, kp: int, f0: float, z0: float) ->
         return f0, z0
 
 
-def peak_modes(f: np.ndarray, H: np.ndarray, *, band_hz: tuple[float, float], count: int,
+EXCITED_REL = 1e-3     # lines where an input's PSD is below this share of its peak: no response estimate
+
+
+def peak_modes(f: np.ndarray, H: np.ndarray, P: np.ndarray, *, band_hz: tuple[float, float], count: int,
                exclude_hz: tuple[float, ...] = (), exclude_rel: float = 0.03) -> list[tuple[float, float]]:
-    """(f [Hz], zeta [-]) of the ``count`` largest peaks of |H| (one input's response, (len(f),)) in
-    band_hz, largest first: half-power damping, then a local resonance fit (:func:`_refine_mode`).
-    Peaks within exclude_rel of an exclude_hz frequency (a mode already in the basis) are skipped."""
+    """(f [Hz], zeta [-]) of the ``count`` peaks of |H| (one input's response, (len(f),)) in band_hz
+    where the input excites (its PSD P >= EXCITED_REL of its peak: elsewhere H is noise over nothing),
+    those that carry the most residual power |H|^2 P first: half-power damping, then a local resonance
+    fit (:func:`_refine_mode`). Peaks within exclude_rel of an exclude_hz frequency (a mode already in
+    the basis) are skipped."""
     from scipy.signal import find_peaks
 
     mag = np.abs(H)
-    band = (f >= band_hz[0]) & (f <= band_hz[1])
+    band = (f >= band_hz[0]) & (f <= band_hz[1]) & (P >= EXCITED_REL * np.max(P))
     if band.sum() < 3:
         return []
     idx, _ = find_peaks(np.where(band, mag, 0.0))
     idx = [k for k in idx if all(abs(f[k] - e) > exclude_rel * e for e in exclude_hz)]
     out = []
     df = f[1] - f[0]
-    for kp in sorted(idx, key=lambda k: -mag[k]):
+    for kp in sorted(idx, key=lambda k: -mag[k] ** 2 * P[k]):
         if len(out) >= count:
             break
         half, lo, hi = mag[kp] / math.sqrt(2), kp, kp
@@ -552,9 +557,9 @@ class Fit(EffectFit):
         rr = np.concatenate([r[pb.slices[k]] for k in fast])
         ins = np.concatenate([np.c_[pb.runs[k].drives.values, pb.runs[k].u] for k in fast])
         fs = 1.0 / pb.T_min
-        f, H = frequency_responses(rr, ins, fs)
+        f, H, Pw = frequency_responses(rr, ins, fs)
         f1 = parent.params["resonance_hz"]
-        return [peak_modes(f, H[:, j], band_hz=(pb.f_bounds[0], pb.f_bounds[1]), count=MAX_MODES,
+        return [peak_modes(f, H[:, j], Pw[:, j], band_hz=(pb.f_bounds[0], pb.f_bounds[1]), count=MAX_MODES,
                            exclude_hz=(f1,)) for j in range(len(names))]
 
     def _cols(self, pb, rec, s_poles, order):
