@@ -3,7 +3,6 @@ segments, scored on all samples in chunks: analysis/diagnose/long.py) with a sec
 to x through a known path on the first mode (effects/cross_coupling.truth_paths). Before, the effect
 was not admissible on long records (the subset dropped the u_* drives)."""
 
-import math
 import time
 
 import numpy as np
@@ -51,4 +50,4 @@ def test_cross_coupling_is_fitted_and_named_on_a_long_record(coupled):
     assert res.residual_rms_after <= dc.NOISE_FACTOR_OK * res.noise_rms, res.reason
     path = res.effects[0].params.paths[0]
     assert path.drive == "u_2" and path.static_gain == pytest.approx(GAIN, rel=0.05)
-    print(f"diagnose, 60 s at 10 kHz with u_2: {cpu:.1f} s thread CPU")
+    print(f"diagnose, 60 s at 10 kHz with u_2: {cpu:.1f} s process CPU")

@@ -5,7 +5,6 @@ at its own sample time. Seeded simulations of known stages (tests/synthetic_stag
 
 import warnings
 
-import numpy as np
 import pytest
 
 from piezorun.analysis.diagnose import diagnose
