@@ -25,6 +25,16 @@ Measured (2026-12-20, this checkout), test RMSE over the three outputs at 100 mV
 | 20 FRF modes, order 2 | u, u_2, u_3 | 300 mV | 0.463 (train 0.21-0.34) |
 | 20 FRF modes, order 2 | u only / u, u_2, u_3 | 100 mV (leave one out) | 1.116 / 0.131 |
 
+``python benchmarks/fsm_cross_coupling.py diagnose [--level 100|300] [--output K] [--realisation R]`` runs
+the diagnosis on records with all three drives. Measured (2026-12-20, branch drate, load ~15 on 2 cores),
+output 1, realisation 1, residual RMS on the record's validation blocks (a different number from the test
+RMSE below):
+
+| level | nominal [um] | cross_coupling [um] | then | final [um] | paths (repetitions, pole pairs: the first mode + the residual's peaks) | CPU [s] |
+|---|---|---|---|---|---|---|
+| 100 mV | 1.146 | 0.412 (was 0.891 on the first mode alone) | second_resonance 2.13 kHz | 0.339 | u_2: 2, 14; u_3: 2, 15 | 368 |
+| 300 mV | 3.671 | 1.203 | (second_resonance: 29 % of the excess, < 30 %) | 1.203 | u_2: 2, 11; u_3: 2, 17 | 100 |
+
 Published linear MIMO per amplitude: 0.114 um at 100 mV. Trained at 300 mV the resonances sit
 elsewhere (amplitude-dependent, the README): the 300 -> 100 mV numbers are not the published setting.
 """
