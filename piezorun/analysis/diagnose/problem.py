@@ -720,7 +720,7 @@ def try_mechanics(pb: Problem, quasi: Fit) -> tuple[Fit | None, str]:
     if f_top <= f_lo:
         # below 2.5 x 20 Hz sampling no first resonance of the search range is resolved: the bounds
         # would invert (scipy refuses them); say so instead of trying
-        return None, (f"the sample rate {1.0 / pb.T:.4g} Hz resolves no first resonance: the time-domain fit "
+        return None, (f"the sample rate {1.0 / pb.T_min:.4g} Hz resolves no first resonance: the time-domain fit "
                       f"would need f1 below {f_top:.3g} Hz (fs / {QUASI_STATIC_RATIO:g}), under the {f_lo:g} Hz floor "
                       "of the physical search range")
     pb.quasi_static = False
