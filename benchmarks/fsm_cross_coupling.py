@@ -32,8 +32,12 @@ RMSE below):
 
 | level | nominal [um] | cross_coupling [um] | then | final [um] | paths (repetitions, pole pairs: the first mode + the residual's peaks) | CPU [s] |
 |---|---|---|---|---|---|---|
-| 100 mV | 1.146 | 0.412 (was 0.891 on the first mode alone) | second_resonance 2.13 kHz | 0.339 | u_2: 2, 14; u_3: 2, 15 | 368 |
+| 100 mV | 1.146 | 0.410 (was 0.891 on the first mode alone) | second_resonance 2.13 kHz | 0.335 | u_2: 2, 16; u_3: 2, 14 | 403 |
 | 300 mV | 3.671 | 1.203 | (second_resonance: 29 % of the excess, < 30 %) | 1.203 | u_2: 2, 11; u_3: 2, 17 | 100 |
+
+(the 300 mV row at commit 4c03575, before the peaks were restricted to the excited band; 100 mV there:
+0.412 / 0.339 um, 368 s). Most of the CPU time is Problem.solve on the ~140 columns the paths add (1037
+solves of 0.23 s at load ~9 in a profile of the 300 mV record).
 
 Published linear MIMO per amplitude: 0.114 um at 100 mV. Trained at 300 mV the resonances sit
 elsewhere (amplitude-dependent, the README): the 300 -> 100 mV numbers are not the published setting.
