@@ -102,6 +102,34 @@ class Result:
 
 # ----- poles and basis -----
 
+
+def coordinate_search(cur: list, options, score, after_pass=None, tried: dict | None = None) -> list:
+    """Coordinate descent over per-drive choices (orders, modes): each drive in turn takes the option
+    of options(j) with the lowest score (BIC) given the others, until no drive changes; each choice
+    vector is scored once (``tried``: choice -> score, filled in)."""
+    cur = list(cur)
+    tried = {} if tried is None else tried
+    tried[tuple(cur)] = score(cur)
+    improved = True
+    while improved:
+        improved = False
+        for j in range(len(cur)):
+            best, best_b = cur[j], tried[tuple(cur)]
+            for opt in options(j):
+                cand = list(cur)
+                cand[j] = opt
+                key = tuple(cand)
+                if key not in tried:
+                    tried[key] = score(cand)
+                if tried[key] < best_b - 1e-9:
+                    best, best_b = opt, tried[key]
+            if best != cur[j]:
+                cur[j] = best
+                improved = True
+        if after_pass is not None:
+            after_pass(cur)
+    return cur
+
 def mode_poles(mode_hz: float, zeta: float, T: float) -> list[list[float]]:
     """The discrete pole pair z = exp(s T) of a mode s^2 + 2 zeta w s + w^2 (the main path's, (5)-(6)),
     as [[re, im]] with im >= 0; an overdamped or critically damped mode gives two real poles."""
@@ -290,24 +318,7 @@ def fit(y: np.ndarray, drives: np.ndarray, T: float, poles, *, names: tuple[str,
     if orders is not None:
         cur = list(top)
     else:
-        cur = [0] * m
-        tried[tuple(cur)] = score(cur)
-        improved = True
-        while improved:
-            improved = False
-            for j in range(m):
-                best_o, best_b = cur[j], tried[tuple(cur)]
-                for o in range(max_order + 1):
-                    cand = cur.copy()
-                    cand[j] = o
-                    key = tuple(cand)
-                    if key not in tried:
-                        tried[key] = score(cand)
-                    if tried[key] < best_b - 1e-9:
-                        best_o, best_b = o, tried[key]
-                if best_o != cur[j]:
-                    cur[j] = best_o
-                    improved = True
+        cur = coordinate_search([0] * m, lambda j: range(max_order + 1), score, tried=tried)
     A = design(cur)
     coef, rss = _lstsq(A[mask], y[mask])
     pb = base.shape[1]
@@ -608,26 +619,15 @@ class Fit(EffectFit):
             return bic(_rss_normal(A, y, yy), nfit, k)
 
         options = [(0, o) for o in range(MAX_FIT_ORDER + 1)]
-        cur = [(0, 0)] * m
-        tried = {tuple(cur): score(cur)}
-        improved = True
-        while improved:
-            improved = False
-            for j in range(m):
-                opts = options + [(K, o) for K in range(1, len(modes[j]) + 1) for o in range(1, MAX_MODE_ORDER + 1)]
-                best, best_b = cur[j], tried[tuple(cur)]
-                for opt in opts:
-                    cand = list(cur)
-                    cand[j] = opt
-                    key = tuple(cand)
-                    if key not in tried:
-                        tried[key] = score(cand)
-                    if tried[key] < best_b - 1e-9:
-                        best, best_b = opt, tried[key]
-                if best != cur[j]:
-                    cur[j] = best
-                    improved = True
-            cache = {k: v for k, v in cache.items() if (k[1], k[2]) == cur[k[0]]}   # memory: the chosen only
+        def after_pass(cur):
+            # memory: the chosen blocks only
+            for k in [k for k in cache if (k[1], k[2]) != cur[k[0]]]:
+                del cache[k]
+
+        cur = coordinate_search(
+            [(0, 0)] * m,
+            lambda j: options + [(K, o) for K in range(1, len(modes[j]) + 1) for o in range(1, MAX_MODE_ORDER + 1)],
+            score, after_pass)
         data = pb.data(self)
         data.update(s_poles=[sp_of(j, K) for j, (K, _) in enumerate(cur)], orders=[o for _, o in cur],
                     modes=[[list(fz) for fz in modes[j][:K]] for j, (K, _) in enumerate(cur)], names=names,
