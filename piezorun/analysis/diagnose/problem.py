@@ -125,7 +125,9 @@ class Subset:
     def run(self) -> MeasuredRun:
         """The subset as a record: its samples (copied) with their times in the whole record."""
         s, k = self.source, self.index()
-        t = s.t[0] + s.T * k.astype(np.float64)
+        # the source's own times (a lazy uniform grid gives t0 + T k): the subset's periodic columns are
+        # then those of the whole record to the bit (2 pi 5 f0 t at 6 s moves 1e-12 with an ulp of t)
+        t = np.asarray(s.t[k], dtype=np.float64)
         return MeasuredRun(s.path, t, s.u[k], s.x[k], None if s.i is None else s.i[k], list(s.warnings),
                            sample_time=s.T, t_origin=s.t_origin, t_resolution=s.t_resolution,
                            drives=s.drives.take(k))
