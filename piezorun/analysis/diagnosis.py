@@ -41,6 +41,7 @@ class StageModel:
     gain_b: float = _u("m/V")                  # b0bar b / a0bar
     gain_qh0: list[float] = _u("m", default_factory=list)   # b0bar q_h0 / a0bar, per record
     x_offset: list[float] = _u("m", default_factory=list)   # sensor offset, per record
+    delay_s: float = _u("s", 0.0)              # u->x delay of the record (diagnose/delay.py): a nuisance, not an effect
 
     @property
     def resonance_hz(self) -> float | None:
@@ -270,7 +271,7 @@ def _fmt(v) -> str:
 
 
 def _stage_params(s: StageModel) -> dict[str, float]:
-    d = {"a": s.a, "gain_c": s.gain_c, "gain_b": s.gain_b, "lag": s.lag}
+    d = {"a": s.a, "gain_c": s.gain_c, "gain_b": s.gain_b, "lag": s.lag, "delay_s": s.delay_s}
     if s.a0bar is not None:
         d.update(a0bar=s.a0bar, a1=s.a1, resonance_hz=s.resonance_hz, zeta=s.zeta)
     return d

@@ -30,10 +30,13 @@ from ..plant.parameters import StageParams
 
 @dataclass(frozen=True)
 class Drive:
-    """How the commanded voltage reaches the actuator: whole-sample delay and first-order bandwidth."""
+    """How the commanded voltage reaches the actuator: whole-sample delay and first-order bandwidth
+    (actuator_dynamics), and ``shift``: the record's own u->x timing [fine steps T/fine] (the nominal
+    model's delay: a hold DAC is +fine/2, an anti-aliasing filter on x its group delay; negative: x early)."""
 
     delay: int = 0
     bandwidth_hz: float = 0.0
+    shift: int = 0
 
 
 def delay_samples(u: np.ndarray, samples: int) -> np.ndarray:
@@ -57,9 +60,20 @@ def actuator_hold(u: np.ndarray, T: float, bandwidth_hz: float) -> np.ndarray:
 
 def drive_path(u: np.ndarray, T: float, fine: int, drive: Drive = Drive()) -> tuple[np.ndarray, np.ndarray]:
     """(u_act on the fine grid [V], its total variation sum |du| from the start [V]) for commanded u at
-    samples of step T [s]: delayed, through the amplifier (:func:`actuator_hold`), linear between samples."""
+    samples of step T [s]: delayed, through the amplifier (:func:`actuator_hold`), linear between samples,
+    then shifted by ``drive.shift`` fine steps (:func:`shift_fine`)."""
     uf = interpolate(actuator_hold(delay_samples(np.asarray(u, dtype=float), drive.delay), T, drive.bandwidth_hz), fine)
+    uf = shift_fine(uf, drive.shift)
     return uf, total_variation(uf)
+
+
+def shift_fine(uf: np.ndarray, steps: int) -> np.ndarray:
+    """A fine-grid signal delayed by ``steps`` points (negative: advanced), the end value held."""
+    if steps > 0:
+        return np.concatenate([np.full(steps, uf[0]), uf[:-steps]])
+    if steps < 0:
+        return np.concatenate([uf[-steps:], np.full(-steps, uf[-1])])
+    return uf
 
 
 def total_variation(uf: np.ndarray) -> np.ndarray:

@@ -17,6 +17,7 @@ from ..validation import settle_samples
 from . import decision
 from . import long as lg
 from ...effects import fit_candidates
+from .delay import fit_delay
 from .probe import STATIC
 from .problem import (
     CACHE_BYTES, DYNAMIC, NM, NOMINAL, QUASI_STATIC, Fit, Problem, _concat_runs, _model_choice, _not_identified,
@@ -52,6 +53,8 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start=None,
             nominal, model_reason = dyn, why
         else:
             model_reason = f"{model_reason}; {why}"
+    nominal, delay_reason = fit_delay(pb, nominal)      # the record's u->x timing (not an effect)
+    model_reason = f"{model_reason}; {delay_reason}"
     r_before = nominal.model - pb.x
     noise, noise_method, noise_detail = _noise(pb, r_before, fs)
     # 3. the static probe, fitted and scored on the fit's samples (its columns come from the nominal
@@ -221,7 +224,7 @@ def _hysteresis(pb: Problem, runs, chosen: Fit, fine: int) -> dict:
         m = int(sub0.stops[0])
         cur_run = MeasuredRun(runs[0].path, runs[0].t[:m], runs[0].u[:m], runs[0].x[:m],
                               None if runs[0].i is None else runs[0].i[:m], sample_time=runs[0].T)
-    cur = current_fit(cur_run, chosen.params["a"], fine)
+    cur = current_fit(cur_run, chosen.params["a"], fine, pb.shift)
     hyst = {"identified_from": "current and displacement" if cur else "displacement alone (no current column)"}
     if cur:
         hyst.update(cur)

@@ -156,6 +156,7 @@ class Problem:
         self.T = self.runs[0].T
         self.quasi_static = quasi_static
         self.look = look
+        self.shift = 0          # the u->x delay [fine steps]: a nuisance parameter of every model (diagnose/delay.py)
         lens = [len(r.t) for r in self.runs]
         self.offsets = np.r_[0, np.cumsum(lens)]
         self.slices = [slice(int(a), int(b)) for a, b in zip(self.offsets[:-1], self.offsets[1:])]
@@ -337,12 +338,12 @@ class Problem:
         """(dense design (n, k), sparse design block or None, column names) over all records of the
         nominal model plus the effects of ``spec`` (``extra``: per effect name, its discrete settings)."""
         a, a0bar, a1 = self.mech(nl)
-        drive, width = Drive(), 0.0
+        drive, width = Drive(shift=self.shift), 0.0
         parts = self.split(spec, nl)
         for e, v in zip(spec, parts):
             # how an effect changes the model: the drive path (actuator side) or the charge's width
             d = e.drive(self, v, extra.get(e.name, {}))
-            drive = Drive(*d) if d is not None else drive
+            drive = Drive(*d, shift=self.shift) if d is not None else drive
             width = e.width(self, v) or width
         R = len(self.runs)
         shared, own = [], []
@@ -746,11 +747,12 @@ def try_mechanics(pb: Problem, quasi: Fit) -> tuple[Fit | None, str]:
 
 
 
-def current_fit(run: MeasuredRun, a: float, fine: int) -> dict[str, float] | None:
-    """c, b, q_h0 and the current bias from the measured current, at the displacement fit's a."""
+def current_fit(run: MeasuredRun, a: float, fine: int, shift: int = 0) -> dict[str, float] | None:
+    """c, b, q_h0 and the current bias from the measured current, at the displacement fit's a (and
+    its u->x delay, ``shift`` fine steps: the current is sampled like x)."""
     if run.i is None:
         return None
-    cols, _ = charge_basis(run.u, run.T, fine, a)
+    cols, _ = charge_basis(run.u, run.T, fine, a, Drive(shift=shift))
     q = cols[::fine]
     dq = np.diff(q, axis=0, prepend=q[:1]) / run.T
     X = np.c_[dq, np.ones(len(run.t))]
@@ -772,7 +774,7 @@ def stage_model(pb: Problem, f: Fit) -> StageModel:
                       a0bar=None if pb.quasi_static else a0bar, a1=None if pb.quasi_static else a1,
                       lag=a1 if pb.quasi_static else a1 / a0bar,
                       gain_c=f.coef["b0bar*c"] / a0bar, gain_b=f.coef["b0bar*b"] / a0bar,
-                      gain_qh0=own("b0bar*qh0"), x_offset=x_off)
+                      gain_qh0=own("b0bar*qh0"), x_offset=x_off, delay_s=pb.shift * pb.T / pb.fine)
 
 
 def _not_identified(pb: Problem, rel_se: dict[str, float], at_bound: dict[str, str],
