@@ -343,7 +343,7 @@ class Problem:
         for e, v in zip(spec, parts):
             # how an effect changes the model: the drive path (actuator side) or the charge's width
             d = e.drive(self, v, extra.get(e.name, {}))
-            drive = Drive(*d, shift=self.shift) if d is not None else drive
+            drive = (Drive(*d) if len(d) == 3 else Drive(*d, shift=self.shift)) if d is not None else drive
             width = e.width(self, v) or width
         R = len(self.runs)
         shared, own = [], []
@@ -774,7 +774,12 @@ def stage_model(pb: Problem, f: Fit) -> StageModel:
                       a0bar=None if pb.quasi_static else a0bar, a1=None if pb.quasi_static else a1,
                       lag=a1 if pb.quasi_static else a1 / a0bar,
                       gain_c=f.coef["b0bar*c"] / a0bar, gain_b=f.coef["b0bar*b"] / a0bar,
-                      gain_qh0=own("b0bar*qh0"), x_offset=x_off, delay_s=pb.shift * pb.T / pb.fine)
+                      gain_qh0=own("b0bar*qh0"), x_offset=x_off, delay_s=_shift(pb, f) * pb.T / pb.fine)
+
+
+def _shift(pb: Problem, f: Fit) -> int:
+    """The u->x delay [fine steps] of fit ``f``: the record's, or the one an effect's drive path re-chose."""
+    return next((int(x["shift"]) for x in f.extra.values() if isinstance(x, dict) and "shift" in x), pb.shift)
 
 
 def _not_identified(pb: Problem, rel_se: dict[str, float], at_bound: dict[str, str],
