@@ -31,7 +31,7 @@ from ..plant.parameters import StageParams
 @dataclass(frozen=True)
 class Drive:
     """How the commanded voltage reaches the actuator: whole-sample delay and first-order bandwidth
-    (actuator_dynamics), and ``shift``: the record's own u->x timing [fine steps T/fine] (the nominal
+    (an actuator-side effect), and ``shift``: the record's own u->x timing [fine steps T/fine] (the nominal
     model's delay: a hold DAC is +fine/2, an anti-aliasing filter on x its group delay; negative: x early)."""
 
     delay: int = 0
