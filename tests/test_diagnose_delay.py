@@ -1,6 +1,7 @@
-"""The record's u->x delay is a nuisance parameter of the nominal model, not an effect (issue 22):
-a clean record whose only change is the timing of u against x answers `none` with the delay fitted;
-an amplifier's bandwidth is still named actuator_dynamics (a pure delay is not a bandwidth)."""
+"""The record's u->x timing is a nuisance parameter of the nominal model, not an effect (issue 22):
+a clean record whose only change is the timing of u against x (within a sample, or a hold DAC's
+staircase) answers `none` with the timing fitted; a latency beyond a sample and an amplifier's
+bandwidth are the stage's, named actuator_dynamics."""
 
 import numpy as np
 import pytest
@@ -8,7 +9,7 @@ import pytest
 from piezorun import config
 from piezorun.analysis.diagnose import diagnose
 from piezorun.analysis.measured import read_run, write_csv
-from piezorun.analysis.model import Drive, drive_path, shift_fine
+from piezorun.analysis.model import Drive, drive_path, shift_fine, staircase
 from piezorun.experiments import simulate
 from piezorun.experiments.simulate import with_effect
 from piezorun.lti import interpolate
@@ -19,21 +20,23 @@ from .test_diagnose import short_config
 FINE = 4   # chain samples per recorded sample: d on a quarter-sample grid
 
 
-def _diagnose(tmp_path, monkeypatch, effect: dict, seed: int, d_samples: float):
+def _diagnose(tmp_path, monkeypatch, effect: dict, seed: int, d_samples: float, hold: bool = False):
     """Diagnose a simulated record whose actuator voltage lags the logged u by d samples: the chain's
-    DAC path (u linear between samples, FINE updates per sample) delayed by d; u is logged from the
-    same run undelayed (the chain logs the voltage it drives: the same seed gives the same noise)."""
+    DAC path (u linear between samples, or held over [t_k, t_k + T) with ``hold``; FINE updates per
+    sample) delayed by d; u is logged from the same run undelayed (the chain logs the voltage it
+    drives: the same seed gives the same noise)."""
     d = short_config().model_dump()
     d["measurement"]["fine"] = FINE
     cfg = with_effect(config.from_dict(d), effect, seed)
     steps = int(round(d_samples * FINE))
     assert steps == d_samples * FINE
     logged, _ = simulate.simulate_run(cfg)
-    monkeypatch.setattr(simulate, "interpolate", lambda u, R: shift_fine(interpolate(u, R), steps))
+    path_of = staircase if hold else interpolate
+    monkeypatch.setattr(simulate, "interpolate", lambda u, R: shift_fine(path_of(u, R), steps))
     cols, _ = simulate.simulate_run(cfg)
     monkeypatch.undo()
     cols["u"] = logged["u"]
-    path = tmp_path / f"run_{effect['name']}_{d_samples:g}.csv"
+    path = tmp_path / f"run_{effect['name']}_{d_samples:g}_{hold}.csv"
     write_csv(path, cols)
     return diagnose(read_run(path))
 
@@ -47,7 +50,14 @@ def test_shift_moves_the_fine_grid_drive_by_whole_fine_steps():
     assert np.array_equal(early[:-3], base[3:]) and np.all(early[-3:] == u[-1])
 
 
-@pytest.mark.parametrize("d_samples", [0.0, 0.5, 2.0])
+def test_staircase_holds_each_sample_over_the_next_sample_time():
+    u = np.array([0.0, 1.0, 3.0])
+    assert np.array_equal(staircase(u, 4), [0, 0, 0, 0, 0, 1, 1, 1, 1])
+    held, _ = drive_path(u, 1e-4, 4, Drive(hold=True, shift=-1))
+    assert np.array_equal(held, [0, 0, 0, 0, 1, 1, 1, 1, 1])   # u[-1] acts after the record
+
+
+@pytest.mark.parametrize("d_samples", [0.0, 0.5, -0.75])
 def test_a_record_whose_only_change_is_timing_answers_none_with_its_delay(tmp_path, monkeypatch, d_samples):
     res = _diagnose(tmp_path, monkeypatch, {"name": "none"}, 21, d_samples)
     assert res.effect == "none", res.reason
@@ -65,3 +75,21 @@ def test_an_amplifier_bandwidth_is_still_actuator_dynamics(tmp_path, monkeypatch
     assert res.effect == "actuator_dynamics", res.reason
     bw = res.augmented.effect.bandwidth_hz
     assert 0.8 * 500.0 <= bw <= 1.25 * 500.0, bw
+
+
+def test_a_hold_dac_record_answers_none_as_held(tmp_path, monkeypatch):
+    # u[k] held over [t_k, t_k + T): half a sample late and a staircase's spectrum, no effect
+    res = _diagnose(tmp_path, monkeypatch, {"name": "none"}, 21, 0.0, hold=True)
+    assert res.effect == "none", res.reason
+    assert res.residual_rms_before <= 1.15 * res.noise_rms, (res.residual_rms_before, res.noise_rms)
+    assert res.nominal.u_held and abs(res.nominal.delay_s * res.sample_rate_hz) <= 1 / 4, res.nominal
+    assert res.to_dict()["nominal"]["u_held"] is True
+    assert res.as_report_dict()["nominal"]["params"]["u_between_samples"] == "held"
+
+
+def test_a_latency_beyond_a_sample_is_the_stages_actuator_dynamics(tmp_path, monkeypatch):
+    # 2 samples: outside the sampling conventions' ambiguity (delay.DELAY_RANGE_SAMPLES), so named
+    res = _diagnose(tmp_path, monkeypatch, {"name": "none"}, 21, 2.0)
+    assert res.effect == "actuator_dynamics", res.reason
+    total = res.augmented.effect.delay_samples + res.augmented.stage.delay_s * res.sample_rate_hz
+    assert abs(total - 2.0) <= 1 / 4, (res.augmented.effect, res.augmented.stage.delay_s)

@@ -43,6 +43,7 @@ class StageModel:
     gain_qh0: list[float] = _u("m", default_factory=list)   # b0bar q_h0 / a0bar, per record
     x_offset: list[float] = _u("m", default_factory=list)   # sensor offset, per record
     delay_s: float = _u("s", 0.0)              # u->x delay of the record (diagnose/delay.py): a nuisance, not an effect
+    u_held: bool = False                       # u taken as a hold DAC's staircase (else linear between samples): ditto
 
     @property
     def resonance_hz(self) -> float | None:
@@ -271,8 +272,9 @@ def _fmt(v) -> str:
     return f"{v:.4g}" if isinstance(v, (int, float)) and v is not None and math.isfinite(v) else "-"
 
 
-def _stage_params(s: StageModel) -> dict[str, float]:
-    d = {"a": s.a, "gain_c": s.gain_c, "gain_b": s.gain_b, "lag": s.lag, "delay_s": s.delay_s}
+def _stage_params(s: StageModel) -> dict[str, float | str]:
+    d = {"a": s.a, "gain_c": s.gain_c, "gain_b": s.gain_b, "lag": s.lag, "delay_s": s.delay_s,
+         "u_between_samples": "held" if s.u_held else "linear"}
     if s.a0bar is not None:
         d.update(a0bar=s.a0bar, a1=s.a1, resonance_hz=s.resonance_hz, zeta=s.zeta)
     return d

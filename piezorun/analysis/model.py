@@ -32,11 +32,13 @@ from ..plant.parameters import StageParams
 class Drive:
     """How the commanded voltage reaches the actuator: whole-sample delay and first-order bandwidth
     (an actuator-side effect), and ``shift``: the record's own u->x timing [fine steps T/fine] (the nominal
-    model's delay: a hold DAC is +fine/2, an anti-aliasing filter on x its group delay; negative: x early)."""
+    model's delay: an anti-aliasing filter on x its group delay; negative: x early) and ``hold``: u[k] held
+    over [t_k, t_k + T) (a zero-order-hold DAC's staircase) instead of linear between samples."""
 
     delay: int = 0
     bandwidth_hz: float = 0.0
     shift: int = 0
+    hold: bool = False
 
 
 def delay_samples(u: np.ndarray, samples: int) -> np.ndarray:
@@ -60,11 +62,18 @@ def actuator_hold(u: np.ndarray, T: float, bandwidth_hz: float) -> np.ndarray:
 
 def drive_path(u: np.ndarray, T: float, fine: int, drive: Drive = Drive()) -> tuple[np.ndarray, np.ndarray]:
     """(u_act on the fine grid [V], its total variation sum |du| from the start [V]) for commanded u at
-    samples of step T [s]: delayed, through the amplifier (:func:`actuator_hold`), linear between samples,
-    then shifted by ``drive.shift`` fine steps (:func:`shift_fine`)."""
-    uf = interpolate(actuator_hold(delay_samples(np.asarray(u, dtype=float), drive.delay), T, drive.bandwidth_hz), fine)
-    uf = shift_fine(uf, drive.shift)
+    samples of step T [s]: delayed, through the amplifier (:func:`actuator_hold`), linear between samples
+    or held (:func:`staircase`), then shifted by ``drive.shift`` fine steps (:func:`shift_fine`)."""
+    ua = actuator_hold(delay_samples(np.asarray(u, dtype=float), drive.delay), T, drive.bandwidth_hz)
+    uf = shift_fine(staircase(ua, fine) if drive.hold else interpolate(ua, fine), drive.shift)
     return uf, total_variation(uf)
+
+
+def staircase(u: np.ndarray, fine: int) -> np.ndarray:
+    """Samples u held over [t_k, t_k + T) on a grid ``fine`` times finer (sample k at index k*fine); the
+    grid is linear between its points, so each step rises over the fine step after t_k."""
+    u = np.asarray(u, dtype=float)
+    return np.r_[u[:1], np.repeat(u, fine)[:(len(u) - 1) * fine]]
 
 
 def shift_fine(uf: np.ndarray, steps: int) -> np.ndarray:

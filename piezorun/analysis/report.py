@@ -464,7 +464,8 @@ def report_markdown(result: dict, plot_names: list[str], decimation: list[str] |
         "Nominal fit (paper's model; no parameter at a bound)" if not ab else "Nominal fit (paper's model; some "
         f"parameters at a bound, see {'above' if diag is not None else 'below'})")
     lines += ["", f"## {title}", "",
-              *[f"- {k} = {v:.6g}" for k, v in result["nominal"]["params"].items()],
+              *[f"- {k} = {v:.6g}" if isinstance(v, float) else f"- {k} = {v}"
+                for k, v in result["nominal"]["params"].items()],
               *[f"- {k} = {v:.6g}" for k, v in result["nominal"].get("coefficients", {}).items()]]
     if diag is None:
         lines += _at_bound_lines(result)

@@ -95,8 +95,8 @@ class EffectFit:
 
     # how the effect changes the model
     def drive(self, pb: Problem, v: np.ndarray, extra: dict) -> tuple[int, float] | None:
-        """(whole-sample delay, amplifier bandwidth [Hz][, u->x delay [fine steps]: replaces the record's
-        fitted one]) of the drive path, or None (unchanged)."""
+        """(whole-sample delay, amplifier bandwidth [Hz][, u->x delay [fine steps], u held: replace the
+        record's fitted timing]) of the drive path, or None (unchanged)."""
         return None
 
     def width(self, pb: Problem, v: np.ndarray) -> float:

@@ -129,25 +129,25 @@ class Fit(EffectFit):
         nl_t, _, _ = pb.nominal_bounds()
         look[1:pb.k_nominal] = nl_t[1:]
         best_of: dict[int, tuple[float, np.ndarray, dict]] = {}
-        # the record's u->x delay (diagnose/delay.py) may have taken up the amplifier's lag: the
-        # candidate re-chooses it among the record's, none, and its sub-sample part
+        # the record's u->x timing (diagnose/delay.py) may have taken up the amplifier's lag: the
+        # candidate re-chooses it among the record's, linear with none, and the record's sub-sample part
         fine = pb.fine
-        shifts = sorted({pb.shift, 0, pb.shift - fine * round(pb.shift / fine)})
+        timings = {(pb.hold, pb.shift), (False, 0), (pb.hold, pb.shift - fine * round(pb.shift / fine))}
         for mech in (look, parent.nl):
-            for sh in shifts:
+            for hold, sh in sorted(timings):
                 for d in DELAYS:
                     for tau in (TAU_IDEAL, 3e-5, 1e-4, 4e-4):
                         s = np.r_[mech, math.log(tau)]
-                        ex = dict(parent.extra, **{self.name: {"delay": d, "shift": sh}})
-                        e = float(np.sum(pb.residual_ident(spec, s, ex) ** 2))
+                        ch = {"delay": d, "shift": sh, "hold": hold}
+                        e = float(np.sum(pb.residual_ident(spec, s, dict(parent.extra, **{self.name: ch})) ** 2))
                         if d not in best_of or e < best_of[d][0]:
-                            best_of[d] = (e, s, {"delay": d, "shift": sh})
+                            best_of[d] = (e, s, ch)
         order = sorted(best_of, key=lambda d: best_of[d][0])
         return [(best_of[d][1], best_of[d][2]) for d in order]
 
     def drive(self, pb, v, extra):
         return (int(extra.get("delay", 0)), 1.0 / (2 * math.pi * float(np.exp(v[0]))),
-                int(extra.get("shift", pb.shift)))
+                int(extra.get("shift", pb.shift)), bool(extra.get("hold", pb.hold)))
 
     def bound_is_value(self, label, side, extra):
         # an ideal amplifier behind a whole-sample delay: the lower bound is the value 0

@@ -97,7 +97,7 @@ def whole_record(pb: Problem, f: Fit, keep: bool = False) -> tuple[list[tuple[fl
             cp = Problem([ch.run()], fine=pb.fine, quasi_static=pb.quasi_static, subsets=[ch],
                          cache_bytes=pb.cache_bytes)
             cp.lowpass_state = state
-            cp.shift = pb.shift       # the record's fitted u->x delay
+            cp.shift, cp.hold = pb.shift, pb.hold       # the record's fitted u->x timing
             # each effect's data of the record (the creep bank, the drift's knots), not the chunk's own
             cp.effect_data = {e.name: e.chunk_data(pb.data(e), rec) for e in f.spec}
             X, S, names = cp.columns(f.spec, f.nl, f.extra)

@@ -227,7 +227,7 @@ def _hysteresis(pb: Problem, runs, chosen: Fit, fine: int) -> dict:
         m = int(sub0.stops[0])
         cur_run = MeasuredRun(runs[0].path, runs[0].t[:m], runs[0].u[:m], runs[0].x[:m],
                               None if runs[0].i is None else runs[0].i[:m], sample_time=runs[0].T)
-    cur = current_fit(cur_run, chosen.params["a"], fine, pb.shift)
+    cur = current_fit(cur_run, chosen.params["a"], fine, pb.shift, pb.hold)
     hyst = {"identified_from": "current and displacement" if cur else "displacement alone (no current column)"}
     if cur:
         hyst.update(cur)

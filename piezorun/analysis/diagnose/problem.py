@@ -161,6 +161,7 @@ class Problem:
         self.quasi_static = quasi_static
         self.look = look
         self.shift = 0          # the u->x delay [fine steps]: a nuisance parameter of every model (diagnose/delay.py)
+        self.hold = False       # the record's u as a DAC's staircase, not linear between samples (ditto)
         lens = [len(r.t) for r in self.runs]
         self.offsets = np.r_[0, np.cumsum(lens)]
         self.slices = [slice(int(a), int(b)) for a, b in zip(self.offsets[:-1], self.offsets[1:])]
@@ -342,12 +343,13 @@ class Problem:
         """(dense design (n, k), sparse design block or None, column names) over all records of the
         nominal model plus the effects of ``spec`` (``extra``: per effect name, its discrete settings)."""
         a, a0bar, a1 = self.mech(nl)
-        drive, width = Drive(shift=self.shift), 0.0
+        drive, width = Drive(shift=self.shift, hold=self.hold), 0.0
         parts = self.split(spec, nl)
         for e, v in zip(spec, parts):
             # how an effect changes the model: the drive path (actuator side) or the charge's width
             d = e.drive(self, v, extra.get(e.name, {}))
-            drive = (Drive(*d) if len(d) == 3 else Drive(*d, shift=self.shift)) if d is not None else drive
+            if d is not None:
+                drive = Drive(*d) if len(d) == 4 else Drive(*d, shift=self.shift, hold=self.hold)
             width = e.width(self, v) or width
         R = len(self.runs)
         shared, own = [], []
@@ -492,13 +494,21 @@ class Problem:
 
     def at_bounds(self, f: Fit, *, only: set[str] | None = None) -> dict[str, str]:
         """Searched parameters that ended within 1 % of a bound (log parameters: of the bound's
-        value; a parameter searched linearly: of its window); ``only``: these labels."""
-        out = {}
+        value; a parameter searched linearly: of its window); ``only``: these labels. A bound that
+        is the parameter's value (EffectFit.bound_is_value) is not one."""
+        return {lab: text for lab, is_value, text in self._bound_hits(f)
+                if not is_value and (only is None or lab in only)}
+
+    def pinned(self, f: Fit) -> set[str]:
+        """Searched parameters that ended on a bound that is their value (e.g. an ideal amplifier behind
+        a whole-sample delay): fixed there, so not part of the Jacobian's rank."""
+        return {lab for lab, is_value, _ in self._bound_hits(f) if is_value}
+
+    def _bound_hits(self, f: Fit):
+        """(label, the bound is the value, text) of each searched parameter within 1 % of a bound."""
         labels, logs = self.labels(f.spec), self.is_log(f.spec)
         owner = [None] * self.k_nominal + [e for e in f.spec for _ in e.nl_params(self)]
         for j in range(len(f.nl)):
-            if only is not None and labels[j] not in only:
-                continue
             lo, hi, v = f.lo[j], f.hi[j], f.nl[j]
             tol = math.log1p(AT_BOUND_REL) if logs[j] else AT_BOUND_REL * (hi - lo)
             val = (lambda z: float(np.exp(z))) if logs[j] else float
@@ -506,10 +516,8 @@ class Problem:
             if side is None:
                 continue
             e = owner[j]
-            if e is not None and e.bound_is_value(labels[j], side, f.extra.get(e.name, {})):
-                continue   # e.g. an ideal amplifier behind a whole-sample delay: the bound is the value 0
-            out[labels[j]] = f"{val(v):.4g} at the {side} bound {val(lo if side == 'lower' else hi):.4g}"
-        return out
+            is_value = e is not None and e.bound_is_value(labels[j], side, f.extra.get(e.name, {}))
+            yield labels[j], is_value, f"{val(v):.4g} at the {side} bound {val(lo if side == 'lower' else hi):.4g}"
 
     def std_errors(self, f: Fit, marginal: bool = False) -> dict[str, float]:
         """Relative standard errors [-] of the searched parameters (variable projection: the
@@ -540,12 +548,16 @@ class Problem:
             J = np.asarray(f.jac) / NM          # residual in m
             labels = self.labels(f.spec)[f.searched]
             logs = self.is_log(f.spec)[f.searched]
+            free = [j for j, lab in enumerate(labels) if lab not in self.pinned(f)]
+            J, labels, logs = J[:, free], [labels[j] for j in free], [logs[j] for j in free]
+            nl_searched = f.nl[f.searched][free]
+        if f.jac is not None and f.jac.size and J.shape[1]:
             try:
                 cov = np.linalg.pinv(J.T @ J, rcond=1e-13) * s2
                 for j, (lab, lg) in enumerate(zip(labels, logs)):
                     e = math.sqrt(max(cov[j, j], 0.0))
                     # log parameters: the error of the log is the relative error
-                    out[lab] = e if lg else e / max(abs(f.nl[f.searched][j]), 1e-300)
+                    out[lab] = e if lg else e / max(abs(nl_searched[j]), 1e-300)
                 if np.linalg.matrix_rank(J, tol=1e-10 * np.linalg.norm(J, 2)) < J.shape[1]:
                     out["_rank_deficient"] = 1.0
             except np.linalg.LinAlgError:
@@ -758,12 +770,12 @@ def try_mechanics(pb: Problem, quasi: Fit) -> tuple[Fit | None, str]:
 
 
 
-def current_fit(run: MeasuredRun, a: float, fine: int, shift: int = 0) -> dict[str, float] | None:
+def current_fit(run: MeasuredRun, a: float, fine: int, shift: int = 0, hold: bool = False) -> dict[str, float] | None:
     """c, b, q_h0 and the current bias from the measured current, at the displacement fit's a (and
-    its u->x delay, ``shift`` fine steps: the current is sampled like x)."""
+    its u->x timing, ``shift`` fine steps and ``hold``: the current is sampled like x)."""
     if run.i is None:
         return None
-    cols, _ = charge_basis(run.u, run.T, fine, a, Drive(shift=shift))
+    cols, _ = charge_basis(run.u, run.T, fine, a, Drive(shift=shift, hold=hold))
     q = cols[::fine]
     dq = np.diff(q, axis=0, prepend=q[:1]) / run.T
     X = np.c_[dq, np.ones(len(run.t))]
@@ -785,12 +797,15 @@ def stage_model(pb: Problem, f: Fit) -> StageModel:
                       a0bar=None if pb.quasi_static else a0bar, a1=None if pb.quasi_static else a1,
                       lag=a1 if pb.quasi_static else a1 / a0bar,
                       gain_c=f.coef["b0bar*c"] / a0bar, gain_b=f.coef["b0bar*b"] / a0bar,
-                      gain_qh0=own("b0bar*qh0"), x_offset=x_off, delay_s=_shift(pb, f) * pb.T / pb.fine)
+                      gain_qh0=own("b0bar*qh0"), x_offset=x_off, delay_s=_timing(pb, f)[0] * pb.T / pb.fine,
+                      u_held=_timing(pb, f)[1])
 
 
-def _shift(pb: Problem, f: Fit) -> int:
-    """The u->x delay [fine steps] of fit ``f``: the record's, or the one an effect's drive path re-chose."""
-    return next((int(x["shift"]) for x in f.extra.values() if isinstance(x, dict) and "shift" in x), pb.shift)
+def _timing(pb: Problem, f: Fit) -> tuple[int, bool]:
+    """The u->x timing (delay [fine steps], u held) of fit ``f``: the record's, or the one an effect's
+    drive path re-chose."""
+    return next(((int(x["shift"]), bool(x.get("hold", pb.hold))) for x in f.extra.values() if isinstance(x, dict) and "shift" in x),
+                (pb.shift, pb.hold))
 
 
 def _not_identified(pb: Problem, rel_se: dict[str, float], at_bound: dict[str, str],
