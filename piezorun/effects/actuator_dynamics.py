@@ -99,13 +99,14 @@ TAU_IDEAL = 1e-7   # [s] the amplifier's time constant at which it counts as ide
 TAU_MAX = 3e-3     # [s] search bound of the amplifier's time constant
 TAU_PHYSICAL = 3e-2  # [s] physical bound (a 5 Hz amplifier)
 DELAYS = range(4)  # whole samples of delay screened
+TAU_SCREEN = (TAU_IDEAL, 3e-5, 1e-4, 2e-4, 4e-4, 8e-4)   # [s] time constants screened per delay and timing
 
 
 class Fit(EffectFit):
     """The drive path: a delay of 0-3 whole samples and a first-order amplifier (time constant
     TAU_IDEAL .. TAU_MAX, log) before the actuator. The (delay, time constant) grid is screened with
     the mechanics both at the parent's optimum and at the first look's (a nominal fit may have bent
-    the mechanics to mimic the lag); the best points of the two best delays are refined."""
+    the mechanics to mimic the lag); the best points of the two best drive paths are refined."""
 
     name = NAME
     refine = 2
@@ -128,22 +129,26 @@ class Fit(EffectFit):
         look = parent.nl.copy()
         nl_t, _, _ = pb.nominal_bounds()
         look[1:pb.k_nominal] = nl_t[1:]
-        best_of: dict[int, tuple[float, np.ndarray, dict]] = {}
-        # the record's u->x timing (diagnose/delay.py) may have taken up the amplifier's lag: the
-        # candidate re-chooses it among the record's, linear with none, and the record's sub-sample part
+        # per distinct drive path (u held or not, total delay in fine steps): its best screened point;
+        # the record's u->x timing (diagnose/delay.py) may have taken up the amplifier's lag, so the
+        # candidate re-chooses it among the record's, linear with none, and the record's sub-sample part.
+        # One total delay split two ways is one model: the whole samples are the stage's (the smaller shift)
+        best_of: dict[tuple[bool, int], tuple[float, np.ndarray, dict]] = {}
         fine = pb.fine
         timings = {(pb.hold, pb.shift), (False, 0), (pb.hold, pb.shift - fine * round(pb.shift / fine))}
         for mech in (look, parent.nl):
             for hold, sh in sorted(timings):
                 for d in DELAYS:
-                    for tau in (TAU_IDEAL, 3e-5, 1e-4, 4e-4):
+                    for tau in TAU_SCREEN:
                         s = np.r_[mech, math.log(tau)]
                         ch = {"delay": d, "shift": sh, "hold": hold}
                         e = float(np.sum(pb.residual_ident(spec, s, dict(parent.extra, **{self.name: ch})) ** 2))
-                        if d not in best_of or e < best_of[d][0]:
-                            best_of[d] = (e, s, ch)
-        order = sorted(best_of, key=lambda d: best_of[d][0])
-        return [(best_of[d][1], best_of[d][2]) for d in order]
+                        key = (hold, d * fine + sh)
+                        old = best_of.get(key)
+                        if old is None or e < old[0] or (e == old[0] and abs(sh) < abs(old[2]["shift"])):
+                            best_of[key] = (e, s, ch)
+        order = sorted(best_of, key=lambda k: best_of[k][0])
+        return [(best_of[k][1], best_of[k][2]) for k in order]
 
     def drive(self, pb, v, extra):
         return (int(extra.get("delay", 0)), 1.0 / (2 * math.pi * float(np.exp(v[0]))),
