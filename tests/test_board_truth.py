@@ -52,3 +52,24 @@ def test_board_does_not_read_the_truth_plant(scenario):
         assert np.array_equal(v, getattr(lb.board, k), equal_nan=True), f"board.{k}"
     for f in ("K", "Phi", "Gam"):
         assert np.array_equal(getattr(la.observer, f), getattr(lb.observer, f)), f
+
+
+@pytest.mark.parametrize("scenario", [s for s in TABLE4 if s.use_hc], ids=lambda s: s.name)
+def test_creep_estimator_does_not_read_the_truth_creep(scenario):
+    """The creep compensator's estimator block (its model and the online estimate of its scale,
+    control/effect_compensation.pack_creep_model) is the same byte for byte on a stage without creep,
+    on one with the diagnosed creep and on one with twice it (and other identified parameters): it
+    starts from the diagnosis and learns only from the measurements."""
+    from piezorun.experiments import plant_effect as pe
+
+    a = config.load(ROOT / "configs" / "ci_short.toml")
+    diagnosed = pe.effect_config(a, "creep")
+    double = diagnosed.model_copy(update={"creep_gains": [2 * g for g in diagnosed.creep_gains]})
+    stages = [a, pe.with_plant_effect(a, diagnosed), pe.with_plant_effect(_truth_variant(), double)]
+    start = np.array([0.041, 4.5e-7, 2.1e-8, 4.6e-7, -1.0e-6, 6.4e6])
+    loops = [prepare(c, scenario, initial=start, augmented=diagnosed) for c in stages]
+    for other in loops[1:]:
+        for k, v in loops[0].board._asdict().items():
+            assert np.array_equal(v, getattr(other.board, k), equal_nan=True), f"board.{k}"
+        for k in ("yc", "dyc"):
+            assert np.array_equal(loops[0].args[k], other.args[k]), k

@@ -365,20 +365,17 @@ def effect_reference(b, K, k: int, yc: float, dyc: float, x_m: float, us_f: floa
     x_fx = 0.0
     if K.de_mode > 0:
         T = K.T
-        r_x = x_m - cp[CP.xb0] - b0_h * WM[WS.q + FOH2.x1]
+        wq = b0_h * WM[WS.q + FOH2.x1]
+        r_x = x_m - cp[CP.xb0] - wq
         if K.de_mode == DE_CHAIN:
             # several effects: creep model and disturbance estimators on one residual
-            x_fx, d_pred, dd_pred = effect_chain(b.DE, r_x, us_f, k * T, T, g)
-            yr_k -= d_pred
-            dyr_k -= dd_pred
-        elif K.de_mode == DE_CREEP:
-            x_fx, d_pred, dd_pred = effect_estimate(b.DE, r_x, us_f, k * T, T)
-            x_fx *= g   # creep model: volts of the static gain -> m
+            x_fx, d_pred, dd_pred = effect_chain(b.DE, r_x, us_f, k * T, T, g, wq)
         else:
-            x_fx, d_pred, dd_pred = effect_estimate(b.DE, r_x, us_f, k * T, T)
-            # disturbance: the controllers track y_r minus its prediction at the actuator
-            yr_k -= d_pred
-            dyr_k -= dd_pred
+            x_fx, d_pred, dd_pred = effect_estimate(b.DE, r_x, us_f, k * T, T, g, wq)
+        # disturbance: the controllers track y_r minus its prediction at the actuator; creep: minus the
+        # creep of the applied voltage at the estimated scale (the inverse creep operator, online)
+        yr_k -= d_pred
+        dyr_k -= dd_pred
     return yr_k, dyr_k, x_fx
 
 
@@ -445,7 +442,7 @@ def iss_control(b, K, yr_k: float, dyr_k: float, x_fx: float, b0_h: float, kq_h:
     # disturbance instead: its residual is referred to the quiet segment's bias, the observer's
     # position to the tracked one, and both together would correct the slow part twice
     # with the creep model, the observer's bias state takes the creep it does not model, and x_pos its
-    # part above f_b; the inverse creep on the reference already answers that part of the creep
+    # part above f_b; the online inverse creep (y_r minus x_fx) already answers that part of the creep
     # model's displacement x_fx, so it leaves e (else it would be corrected twice)
     if K.de_mode == DE_CREEP:
         red[RED.fx_slow] = lowpass(x_fx, red[RED.fx_slow], red[RED.phi_b])

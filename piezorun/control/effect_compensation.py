@@ -46,8 +46,14 @@ DE_DRIFT_BLOCK = declare("DE_DRIFT_BLOCK", mode=1, w=1, lead=1, var0=1, walk=1, 
 # harmonic LMS: fundamental w0 [rad/s], step mu [-], lead [s], harmonics H, offset [m], then
 # (sin, cos) amplitudes [m] of each harmonic (2 H values from ``coef``)
 DE_PICKUP_BLOCK = declare("DE_PICKUP_BLOCK", mode=1, w0=1, mu=1, lead=1, harmonics=1, offset=1, coef=1)
-# creep model: number of elements, then one CREEP_ELEMENT each from ``elements``
-DE_CREEP_BLOCK = declare("DE_CREEP_BLOCK", mode=1, n=1, elements=1)
+# creep model and the online estimate of its scale: number of elements; the Kalman filter's state x
+# (theta: the diagnosed creep's scale [-], beta: b0bar over the board's estimate [-], offset: the
+# interferometer's bias since the quiet segment over CREEP_SCALE [-]), its covariance P (3 x 3), process
+# noise intensities q [1/s] of each, the white residual's variance r [-] (all over CREEP_SCALE), the bound
+# theta_max [-], the gate (in standard deviations of theta) and its width, then the scale in use [-] and
+# the gate's share [-]; then one CREEP_ELEMENT each from ``elements``
+DE_CREEP_BLOCK = declare("DE_CREEP_BLOCK", mode=1, n=1, x=3, P=9, q=3, r=1, theta_max=1, gate=1, gate_width=1,
+                         used=1, share=1, elements=1)
 CREEP_ELEMENT = declare("CREEP_ELEMENT", kappa=1, decay=1, y=1)
 # several estimators on one residual (several effects): their number, then each block from ``blocks``
 DE_CHAIN_BLOCK = declare("DE_CHAIN_BLOCK", mode=1, n=1, blocks=1)
@@ -190,10 +196,92 @@ def pack_pickup(f_hz: float, harmonics: int, bandwidth_hz: float, T: float, lead
     return np.concatenate([head[:DE_PICKUP_BLOCK.coef], np.zeros(2 * harmonics)])
 
 
-def pack_creep_model(kappas, taus, T: float) -> np.ndarray:
-    """DE block of the board's creep model: sum_i kappa_i LP_tau_i(u) [V] of the applied voltage."""
-    head = DE_CREEP_BLOCK.pack(mode=DE_CREEP, n=len(kappas))[:DE_CREEP_BLOCK.elements]
+# CALIBRATION: the creep estimator's constants (not the paper's): metres of one unit of its state
+CREEP_SCALE = 1e-6
+# CALIBRATION: the creep scale may reach 3x the diagnosed creep (a diagnosis off by more is a wrong one)
+CREEP_THETA_MAX = 3.0
+# CALIBRATION: prior standard deviation of the scale: the diagnosis may be wholly wrong (0) or 2x off
+CREEP_THETA_SD0 = 1.0
+# CALIBRATION: b0bar's ratio to the board's estimate moves while the identification converges: 5 % per
+# second (the declared initial error, 1 s memory), prior 10 %
+CREEP_BETA_RATE, CREEP_BETA_SD0 = 0.05, 0.1
+# CALIBRATION: the residual's white part per sample: 2 nm (the interferometer's floor ~1.6 nm at 50 kHz,
+# plus the model error of x - b0bar W(s) q); larger makes the estimate slower, not biased
+CREEP_RESIDUAL_SD = 2e-9
+
+
+def pack_creep_model(kappas, taus, T: float, walk: float = 0.0, quiet: float = 0.0, gate: float = 3.0,
+                     gate_width: float = 0.5) -> np.ndarray:
+    """DE block of the board's creep model c = g sum_i kappa_i LP_tau_i(u) [m] of the applied voltage
+    (g the static gain of the estimates) and of the online estimate of its scale theta (the creep the
+    stage has, over the diagnosed one): a Kalman filter of
+
+        x_m - x_b0 = theta c + beta b0bar_hat W(s) q + o + v,
+
+    the interferometer against the measured charge (the b0bar regression of section 6 with the creep
+    as a regressor), theta constant, beta (b0bar over the board's estimate) slowly varying, o the
+    interferometer's bias since the quiet segment, a random walk of the intensity ``walk`` [m^2/s] the
+    board assumes (its observer's q_x1b) from variance walk quiet/3 (``quiet`` [s]). The walk and the
+    creep are told apart by their shapes: c is fixed by the board's own voltage through the diagnosed
+    time constants (it rises from 0 after the scan starts and follows its mean), the walk is not
+    correlated with it; what the walk can still mimic is in theta's variance. As in the drift's gate
+    (:func:`drift_gate`), the scale in use is theta clipped to [0, CREEP_THETA_MAX] times the share of
+    theta beyond ``gate`` standard deviations (fully from gate + gate_width): on a stage whose creep
+    the data do not show, the inverse creep is not applied."""
+    B = DE_CREEP_BLOCK
+    s2 = CREEP_SCALE * CREEP_SCALE
+    P0 = np.diag([CREEP_THETA_SD0 ** 2, CREEP_BETA_SD0 ** 2, walk * quiet / 3.0 / s2 + CREEP_RESIDUAL_SD ** 2 / s2])
+    head = B.pack(mode=DE_CREEP, n=len(kappas), x=[1.0, 1.0, 0.0], P=P0.ravel(),
+                  q=[0.0, CREEP_BETA_RATE ** 2, walk / s2], r=CREEP_RESIDUAL_SD ** 2 / s2,
+                  theta_max=CREEP_THETA_MAX, gate=gate, gate_width=gate_width)[:B.elements]
     return np.concatenate([head] + [CREEP_ELEMENT.pack(kappa=k, decay=math.exp(-T / tau)) for k, tau in zip(kappas, taus)])
+
+
+@njit(cache=True, inline="always")
+def creep_estimate(DE: np.ndarray, o: int, r: float, u_applied: float, T: float, g: float,
+                   wq: float) -> tuple[float, float, float]:
+    """One sample of the DE_CREEP block at DE[o:] (:func:`pack_creep_model`): the creep model's
+    elements on the applied voltage u_applied [V], one Kalman step of its scale on the residual
+    r = x_m - x_b0 - wq [m] (wq = b0bar_hat W(s) q [m]), and (creep now [m], the same as the
+    prediction [m], its rate [m/s]) at the scale in use. g [m/V]: the static gain of the estimates."""
+    B, E = DE_CREEP_BLOCK, CREEP_ELEMENT
+    acc = 0.0
+    dacc = 0.0
+    for i in range(int(DE[o + B.n])):
+        p = o + B.elements + CREEP_ELEMENT_SIZE * i
+        d = DE[p + E.decay]
+        DE[p + E.y] = d * DE[p + E.y] + (1.0 - d) * u_applied
+        acc += DE[p + E.kappa] * DE[p + E.y]
+        # dy/dt = (u - y)/tau, 1/tau = -ln(decay)/T
+        dacc += DE[p + E.kappa] * (u_applied - DE[p + E.y]) * (-math.log(d) / T)
+    c = g * acc   # the diagnosed creep [m]
+    # Kalman step in units of CREEP_SCALE: z = theta c + beta wq + o
+    inv_s = 1.0 / CREEP_SCALE
+    h0, h1, h2 = c * inv_s, wq * inv_s, 1.0
+    z = (r + wq) * inv_s
+    x, P, q = o + B.x, o + B.P, o + B.q
+    for i in range(3):
+        DE[P + 4 * i] += DE[q + i] * T
+    ph0 = DE[P] * h0 + DE[P + 1] * h1 + DE[P + 2] * h2
+    ph1 = DE[P + 3] * h0 + DE[P + 4] * h1 + DE[P + 5] * h2
+    ph2 = DE[P + 6] * h0 + DE[P + 7] * h1 + DE[P + 8] * h2
+    S = h0 * ph0 + h1 * ph1 + h2 * ph2 + DE[o + B.r]
+    e = z - (DE[x] * h0 + DE[x + 1] * h1 + DE[x + 2] * h2)
+    DE[x] += ph0 * e / S
+    DE[x + 1] += ph1 * e / S
+    DE[x + 2] += ph2 * e / S
+    ph = (ph0, ph1, ph2)
+    for i in range(3):
+        for j in range(i, 3):
+            v = DE[P + 3 * i + j] - ph[i] * ph[j] / S
+            DE[P + 3 * i + j] = v
+            DE[P + 3 * j + i] = v
+    th = DE[x]
+    share = drift_gate(th, DE[P], DE[o + B.gate], DE[o + B.gate_width])
+    used = share * min(max(th, 0.0), DE[o + B.theta_max])
+    DE[o + B.used] = used
+    DE[o + B.share] = share
+    return used * c, used * c, used * g * dacc
 
 
 def pack_chain(blocks) -> np.ndarray:
@@ -207,14 +295,15 @@ def pack_none() -> np.ndarray:
 
 
 @njit(cache=True, inline="always")
-def effect_estimate(DE: np.ndarray, r: float, u_applied: float, t: float, T: float) -> tuple[float, float, float]:
+def effect_estimate(DE: np.ndarray, r: float, u_applied: float, t: float, T: float, g: float = 1.0,
+                    wq: float = 0.0) -> tuple[float, float, float]:
     """One sample of the DE block: (estimate now, prediction `lead` s ahead, its rate).
 
     Drift and pickup: the estimate of the displacement disturbance from the residual r [m], at
-    time t [s]. Creep: the creep of the applied voltage u_applied in volts of the static gain
-    (prediction = estimate, rate 0).
+    time t [s]. Creep: the creep of the applied voltage u_applied [V] at the estimated scale [m]
+    (prediction = estimate; g [m/V] the static gain, wq [m] b0bar_hat W(s) q: :func:`creep_estimate`).
     """
-    return effect_estimate_at(DE, 0, r, u_applied, t, T)
+    return effect_estimate_at(DE, 0, r, u_applied, t, T, g, wq)
 
 
 @njit(cache=True, inline="always")
@@ -232,27 +321,26 @@ def de_size(DE: np.ndarray, o: int) -> int:
 
 @njit(cache=True, inline="always")
 def effect_chain(DE: np.ndarray, r: float, u_applied: float, t: float, T: float,
-                 creep_gain: float) -> tuple[float, float, float]:
-    """One sample of a DE_CHAIN block: (effects' displacement now [m], the disturbances' prediction
-    [m], its rate [m/s]). Each estimator sees the residual r [m] minus the estimates before it; a
-    creep model's volts become metres with ``creep_gain`` (b0bar K_q / a0bar [m/V])."""
+                 creep_gain: float, wq: float) -> tuple[float, float, float]:
+    """One sample of a DE_CHAIN block: (effects' displacement now [m], the prediction the controllers
+    take off the scan [m], its rate [m/s]). Each estimator sees the residual r [m] minus the estimates
+    before it; a creep model gets ``creep_gain`` (b0bar K_q / a0bar [m/V]) and wq [m]
+    (:func:`creep_estimate`)."""
     now, pred, rate = 0.0, 0.0, 0.0
     o = DE_CHAIN_BLOCK.blocks
     for _ in range(int(DE[DE_CHAIN_BLOCK.n])):
-        e_now, e_pred, e_rate = effect_estimate_at(DE, o, r - now, u_applied, t, T)
-        if int(DE[o]) == DE_CREEP:
-            now += e_now * creep_gain
-        else:
-            now += e_now
-            pred += e_pred
-            rate += e_rate
+        e_now, e_pred, e_rate = effect_estimate_at(DE, o, r - now, u_applied, t, T, creep_gain, wq)
+        now += e_now
+        pred += e_pred
+        rate += e_rate
         o += de_size(DE, o)
     return now, pred, rate
 
 
 @njit(cache=True, inline="always")
-def effect_estimate_at(DE: np.ndarray, o: int, r: float, u_applied: float, t: float, T: float) -> tuple[float, float, float]:
-    """:func:`effect_estimate` of the block at DE[o:]."""
+def effect_estimate_at(DE: np.ndarray, o: int, r: float, u_applied: float, t: float, T: float, g: float,
+                       wq: float) -> tuple[float, float, float]:
+    """:func:`effect_estimate` of the block at DE[o:]; g [m/V], wq [m]: :func:`creep_estimate`'s."""
     mode = int(DE[o + DE_NONE_BLOCK.mode])   # every DE block starts with its mode (offset 0)
     if mode == DE_DRIFT:
         B = DE_DRIFT_BLOCK
@@ -290,11 +378,5 @@ def effect_estimate_at(DE: np.ndarray, o: int, r: float, u_applied: float, t: fl
             rate += wh * (a * cp - b * sp)
         return now, pred, rate
     if mode == DE_CREEP:
-        E = CREEP_ELEMENT
-        acc = 0.0
-        for i in range(int(DE[o + DE_CREEP_BLOCK.n])):
-            p = o + DE_CREEP_BLOCK.elements + CREEP_ELEMENT_SIZE * i
-            DE[p + E.y] = DE[p + E.decay] * DE[p + E.y] + (1.0 - DE[p + E.decay]) * u_applied
-            acc += DE[p + E.kappa] * DE[p + E.y]
-        return acc, acc, 0.0
+        return creep_estimate(DE, o, r, u_applied, T, g, wq)
     return 0.0, 0.0, 0.0

@@ -45,7 +45,8 @@ class Params(Strict):
 
 
 TYPICAL = {"creep_gains": [0.02, 0.015], "creep_taus": [0.3, 3.0]}
-COMPENSATOR = "inverse creep operator on the reference; the creep model subtracted in the b0bar regression"
+COMPENSATOR = ("inverse creep operator online, its scale estimated by the board (Kalman filter of the creep beside "
+               "b0bar W(s) q and the bias walk, gated); the creep model subtracted in the b0bar regression")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -66,10 +67,13 @@ def truth(p: Params, *, stage, gain: float, h: float) -> TruthPart:
 
 
 def compensator(p: Params, ctx: BoardContext) -> BoardPart:
-    """Inverse creep operator on the reference; the creep model in the b0bar regression. Its phase
-    lead is the compensation itself (it cancels the creep's lag): no preview."""
-    inv = ctx.ec.creep_inverse(p.creep_gains, p.creep_taus)
-    return BoardPart(DE=ctx.ec.pack_creep_model(p.creep_gains, p.creep_taus, ctx.T), reference_filter=inv)
+    """The inverse creep operator online: the controllers aim at y_r minus the creep model of the
+    applied voltage at a scale the board estimates from the interferometer and the charge (from the
+    diagnosed 1, bounded to [0, 3], gated against the assumed bias walk: control/effect_compensation
+    pack_creep_model); the creep model in the b0bar regression. Its phase lead is the compensation
+    itself (it cancels the creep's lag): no preview."""
+    return BoardPart(DE=ctx.ec.pack_creep_model(p.creep_gains, p.creep_taus, ctx.T, walk=ctx.bias_walk,
+                                                quiet=ctx.quiet))
 
 
 def from_result(r: Creep, *, static_gain: float, rate_hz: float) -> dict:

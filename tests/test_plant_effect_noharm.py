@@ -1,0 +1,70 @@
+"""No harm (issue 23, item 5): the creep compensator learns the creep the stage has from what the board
+measures (interferometer and charge) and so does not impose the diagnosed creep on a stage without it.
+
+Numbers: seeded closed-loop runs of configs/ci_short.toml (the no-harm limit NO_HARM_LIMIT = 1.1 of
+experiments/plant_effect.py); the creep stage is the module's typical one (2 % and 1.5 % of the static
+gain at 0.3 s and 3 s), its truth scaled to test the estimate of the scale.
+"""
+
+import pytest
+
+from piezorun import config
+from piezorun.control import effect_compensation as ec
+from piezorun.experiments import plant_effect as pe
+from piezorun.experiments.runner import prepare, run_scenario
+from piezorun.experiments.scenarios import by_name
+
+from .conftest import ROOT
+
+SHORT = ROOT / "configs" / "ci_short.toml"
+
+
+@pytest.fixture(scope="module")
+def short():
+    return config.load(SHORT)
+
+
+def _scale_at_end(cfg, diagnosed, truth_scale: float, scenario: str) -> tuple[float, float, float]:
+    """(theta_hat, its standard deviation, the scale in use) at the end of a run of the board with the
+    creep model ``diagnosed`` on a stage whose creep is ``truth_scale`` x it (0: no creep)."""
+    truth = diagnosed.model_copy(update={"creep_gains": [g * truth_scale for g in diagnosed.creep_gains]})
+    c = pe.with_plant_effect(cfg, truth if truth_scale else None)
+    loop = prepare(c, by_name(scenario), augmented=diagnosed)
+    loop.advance(len(loop.t), None)
+    D, B = loop.board.DE, ec.DE_CREEP_BLOCK
+    return float(D[B.x]), float(D[B.P]) ** 0.5, float(D[B.used])
+
+
+@pytest.mark.parametrize("scenario", ["ff_hc", "iss_hc"])
+def test_creep_scale_goes_to_zero_on_a_creep_free_stage(short, scenario):
+    """Started from the diagnosed scale 1, the estimate falls within 2 standard deviations of 0 and the
+    gate keeps the inverse creep off (on main the inverse creep was a fixed filter: no estimate)."""
+    th, sd, used = _scale_at_end(short, pe.effect_config(short, "creep"), 0.0, scenario)
+    assert abs(th) < 2 * sd and sd < 0.2
+    assert used == 0.0
+
+
+@pytest.mark.parametrize("truth_scale", [0.5, 1.0, 2.0])
+def test_creep_scale_converges_to_the_stage_creep(short, truth_scale):
+    """On a stage with 0.5 / 1 / 2 x the diagnosed creep the estimate ends within 0.2 of the truth
+    (the bias walk's share is what theta's standard deviation, ~0.12, allows) and is in use."""
+    th, sd, used = _scale_at_end(short, pe.effect_config(short, "creep"), truth_scale, "ff_hc")
+    assert th == pytest.approx(truth_scale, abs=0.2)
+    assert used == pytest.approx(th)
+
+
+@pytest.mark.parametrize("scenario", ["ff", "ff_hc", "iss", "iss_hc"])
+def test_creep_compensator_does_no_harm_and_still_cuts(short, scenario):
+    """No harm: the creep compensator on the stage without creep within NO_HARM_LIMIT of the nominal
+    board (on main 1.2x / 11.9x / 3.8x / 17.8x); with creep it still cuts the error: FF+HC 14.8 ->
+    1.8 nm, ISS+HC 13.6 -> 1.9 nm (on main 2.85 / 3.19 nm with the fixed inverse)."""
+    e = pe.effect_config(short, "creep")
+    s = by_name(scenario)
+    nominal = run_scenario(short, s).rms
+    assert run_scenario(short, s, augmented=e).rms <= pe.NO_HARM_LIMIT * nominal
+    c = pe.with_plant_effect(short, e)
+    before, after = run_scenario(c, s).rms, run_scenario(c, s, augmented=e).rms
+    if scenario.endswith("hc"):
+        assert before / after >= 5.0 and after < 2.5 * nominal
+    else:
+        assert after < before
