@@ -68,3 +68,14 @@ def test_creep_compensator_does_no_harm_and_still_cuts(short, scenario):
         assert before / after >= 5.0 and after < 2.5 * nominal
     else:
         assert after < before
+
+
+def test_creep_with_pickup_does_no_harm_and_still_cuts(short):
+    """Creep and mains pickup on one stage, both compensators chained (the creep's scale estimated on the
+    residual less the pickup's estimate): no harm within NO_HARM_LIMIT (on main FF+HC 13x by the fixed
+    inverse creep) and FF+HC 15.1 -> 2.7 nm (a cut of 5x or more)."""
+    es = [pe.effect_config(short, "creep"), pe.effect_config(short, "periodic_disturbance")]
+    s = by_name("ff_hc")
+    assert run_scenario(short, s, augmented=es).rms <= pe.NO_HARM_LIMIT * run_scenario(short, s).rms
+    c = pe.with_plant_effect(short, es)
+    assert run_scenario(c, s).rms / run_scenario(c, s, augmented=es).rms >= 5.0

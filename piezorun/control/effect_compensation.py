@@ -51,9 +51,9 @@ DE_PICKUP_BLOCK = declare("DE_PICKUP_BLOCK", mode=1, w0=1, mu=1, lead=1, harmoni
 # interferometer's bias since the quiet segment over CREEP_SCALE [-]), its covariance P (3 x 3), process
 # noise intensities q [1/s] of each, the white residual's variance r [-] (all over CREEP_SCALE), the bound
 # theta_max [-], the gate (in standard deviations of theta) and its width, then the scale in use [-] and
-# the gate's share [-]; then one CREEP_ELEMENT each from ``elements``
+# the gate's share [-] and the creep it gave last [m]; then one CREEP_ELEMENT each from ``elements``
 DE_CREEP_BLOCK = declare("DE_CREEP_BLOCK", mode=1, n=1, x=3, P=9, q=3, r=1, theta_max=1, gate=1, gate_width=1,
-                         used=1, share=1, elements=1)
+                         used=1, share=1, last=1, elements=1)
 CREEP_ELEMENT = declare("CREEP_ELEMENT", kappa=1, decay=1, y=1)
 # several estimators on one residual (several effects): their number, then each block from ``blocks``
 DE_CHAIN_BLOCK = declare("DE_CHAIN_BLOCK", mode=1, n=1, blocks=1)
@@ -281,6 +281,7 @@ def creep_estimate(DE: np.ndarray, o: int, r: float, u_applied: float, T: float,
     used = share * min(max(th, 0.0), DE[o + B.theta_max])
     DE[o + B.used] = used
     DE[o + B.share] = share
+    DE[o + B.last] = used * c
     return used * c, used * c, used * g * dacc
 
 
@@ -325,15 +326,27 @@ def effect_chain(DE: np.ndarray, r: float, u_applied: float, t: float, T: float,
     """One sample of a DE_CHAIN block: (effects' displacement now [m], the prediction the controllers
     take off the scan [m], its rate [m/s]). Each estimator sees the residual r [m] minus the estimates
     before it; a creep model gets ``creep_gain`` (b0bar K_q / a0bar [m/V]) and wq [m]
-    (:func:`creep_estimate`)."""
+    (:func:`creep_estimate`). The disturbance estimators run first, on r minus the creep the creep
+    models gave last sample, and the creep models then on r minus the disturbances: the creep's scale
+    is estimated on a residual whose white part is what its filter assumes (a 50 Hz pickup is not)."""
     now, pred, rate = 0.0, 0.0, 0.0
+    n = int(DE[DE_CHAIN_BLOCK.n])
+    creep_last = 0.0
     o = DE_CHAIN_BLOCK.blocks
-    for _ in range(int(DE[DE_CHAIN_BLOCK.n])):
-        e_now, e_pred, e_rate = effect_estimate_at(DE, o, r - now, u_applied, t, T, creep_gain, wq)
-        now += e_now
-        pred += e_pred
-        rate += e_rate
+    for _ in range(n):
+        if int(DE[o]) == DE_CREEP:
+            creep_last += DE[o + DE_CREEP_BLOCK.last]
         o += de_size(DE, o)
+    for creep_pass in range(2):
+        o = DE_CHAIN_BLOCK.blocks
+        for _ in range(n):
+            if (int(DE[o]) == DE_CREEP) == (creep_pass == 1):
+                off = now if creep_pass == 1 else now + creep_last
+                e_now, e_pred, e_rate = effect_estimate_at(DE, o, r - off, u_applied, t, T, creep_gain, wq)
+                now += e_now
+                pred += e_pred
+                rate += e_rate
+            o += de_size(DE, o)
     return now, pred, rate
 
 
