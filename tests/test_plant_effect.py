@@ -322,13 +322,13 @@ def test_two_effects_run_alone_and_together(tmp_path):
     out = tmp_path / "two"
     res = CliRunner().invoke(app, ["run", str(SHORT), "--plant-effect", "periodic_disturbance", "--plant-effect", "creep",
                                    "--scenario", "ff_hc", "--out", str(out), "--no-record"])
-    # the inverse creep on a stage without creep moves it by the model's creep: the no-harm check FAILs
-    # (exit 1 after the table), the pickup's estimator passes it
-    assert res.exit_code == 1, res.output
-    assert "no-harm FAIL: creep's augmented compensator" in res.output
-    assert "no-harm FAIL: periodic_disturbance's" not in res.output
+    # the inverse creep runs at the scale the board estimates (0 on a stage without creep, the gate
+    # closed) and the pickup's estimator passes too: no no-harm FAIL (on main the fixed inverse creep
+    # FAILed it, exit 1)
+    assert res.exit_code == 0, res.output
+    assert "no-harm FAIL" not in res.output
     df = pd.read_csv(out / "plant_effect_creep+periodic_disturbance.csv")
-    assert list(df["no_harm"]) == ["FAIL", "pass", "FAIL"]
+    assert list(df["no_harm"]) == ["pass", "pass", "pass"]
     assert df["rms_no_effect_frozen_nm"].nunique() == 1
     assert list(df["plant"]) == ["creep", "periodic_disturbance", "creep+periodic_disturbance"]
     assert df["rms_no_effect_nm"].nunique() == 1
