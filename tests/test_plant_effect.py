@@ -226,7 +226,13 @@ def test_drift_estimator_does_no_harm_on_a_clean_stage(short, scenario):
 @pytest.mark.parametrize("name", ["actuator_dynamics", "periodic_disturbance"])
 def test_augmented_model_restores_the_nominal_stage(short, name):
     base, before, after = _three(short, name, "ff_hc")
-    assert after == pytest.approx(base, rel=0.1)
+    if name == "actuator_dynamics":
+        # below the nominal (1.08 against 1.44 nm): the diagnosed delay's aim ahead (40 us) also takes
+        # that much of the nominal board's own 78 us latency (the same 1.08 nm with the delay alone on a
+        # stage without it)
+        assert 0.6 * base < after <= 1.1 * base
+    else:
+        assert after == pytest.approx(base, rel=0.1)
     assert before > 1.3 * base
 
 

@@ -79,3 +79,39 @@ def test_creep_with_pickup_does_no_harm_and_still_cuts(short):
     assert run_scenario(short, s, augmented=es).rms <= pe.NO_HARM_LIMIT * run_scenario(short, s).rms
     c = pe.with_plant_effect(short, es)
     assert run_scenario(c, s).rms / run_scenario(c, s, augmented=es).rms >= 5.0
+
+
+# ---------------------------------------------------------------- actuator dynamics: the slow drive checked online
+
+def _drive_share_at_end(cfg, diagnosed, truth, scenario: str) -> float:
+    """The board's estimate of the share of the diagnosed slow drive at the end of a run on ``truth``."""
+    loop = prepare(pe.with_plant_effect(cfg, truth), by_name(scenario), augmented=diagnosed)
+    loop.advance(len(loop.t), None)
+    return float(loop.board.PF[ec.PF_ACT_BLOCK.x])
+
+
+@pytest.mark.parametrize("scenario", ["ff_hc", "iss_hc"])
+def test_slow_drive_share_is_found_in_the_measured_current(short, scenario):
+    """The share of the diagnosed 800 Hz drive the board finds: ~1 on the slow stage (1.06 / 1.05 on
+    ci_short), well below on the stage with the nominal 10 kHz drive (0.19 / 0.40: the hysteresis model's
+    error at the corners, the estimator's bias)."""
+    e = pe.effect_config(short, "actuator_dynamics")
+    assert _drive_share_at_end(short, e, e, scenario) == pytest.approx(1.0, abs=0.1)
+    assert _drive_share_at_end(short, e, None, scenario) < 0.5
+
+
+@pytest.mark.parametrize("scenario", ["ff", "ff_hc", "iss", "iss_hc"])
+def test_actuator_compensator_does_no_harm_and_still_cuts(short, scenario):
+    """No harm: the actuator compensator on the stage with the nominal drive within NO_HARM_LIMIT of the
+    nominal board and its current ADC clipping at most 1e-4 of the samples (on main the discrete lead's
+    high-frequency gain ~10 made FF+HC 375 nm, ISS+HC 551 nm, the current ADC clipping 27 % / 42 %; what
+    is left, 0.004 % on ISS+HC, comes with the diagnosed 2-sample delay, not the drive). With the slow
+    drive it still cuts: FF+HC 2.48 -> 1.08 nm, ISS+HC 1.06 -> 0.95, ISS 5.45 -> 5.26, FF 28.5 -> 24.6."""
+    e = pe.effect_config(short, "actuator_dynamics")
+    s = by_name(scenario)
+    nominal = run_scenario(short, s).rms
+    nh = run_scenario(short, s, augmented=e)
+    assert nh.rms <= pe.NO_HARM_LIMIT * nominal
+    assert nh.saturation.get("current ADC", 0.0) <= 1e-4
+    c = pe.with_plant_effect(short, e)
+    assert run_scenario(c, s, augmented=e).rms < run_scenario(c, s).rms

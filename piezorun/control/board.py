@@ -40,7 +40,7 @@ from ..lti import foh, foh_step2, pack_foh, state_space
 from ..lti import FOH2
 from ..signals import COL
 from . import rls
-from .effect_compensation import (DE_CHAIN, DE_CREEP, DE_DRIFT, DE_DRIFT_BLOCK, DE_NONE_BLOCK, PF_AFTER_HC, PF_BLOCK, PF_RATE_HC, effect_chain, effect_estimate,
+from .effect_compensation import (DE_CHAIN, DE_CREEP, DE_DRIFT, DE_DRIFT_BLOCK, DE_NONE_BLOCK, PF_ACT_BLOCK, PF_ACTUATOR, PF_AFTER_HC, PF_BLOCK, PF_RATE_HC, actuator_estimate, actuator_voltage, effect_chain, effect_estimate,
                                   prefilter,
                                   rate_compensate, rate_current)
 from .feedforward import feedforward, static_gain
@@ -553,6 +553,18 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
     g = static_gain(b0_h, kq_h, cp[CP.a0bar])
     u_f, us_f, dus_f, us_app = applied_voltage(b, K, k)
     i_corr, q_corr = measured_charge(b, K, k, i_m, q_m)
+    if K.pf_mode == PF_ACTUATOR:
+        # the slow drive and the extra delay at the shares the board has found in the measured current
+        us_f, dus_f, dd_a, dd_d = actuator_voltage(b.PF, us_f, dus_f, K.T)
+        adu = abs(dus_f)
+        i_model = -alpha * q_corr * adu + est[E.beta] * dus_f + gamma * adu * us_f
+        # d i / d du of (8) (the terms in |du| change sign with du at the corners)
+        di_du = est[E.beta] + (gamma * us_f - alpha * q_corr) * (1.0 if dus_f >= 0.0 else -1.0)
+        actuator_estimate(b.PF, i_corr, i_model, di_du * dd_a, di_du * dd_d, K.T)
+        # the feedforward's reference aimed ahead by the slow drive's extra lag in use (the delay's is the
+        # runner's, the diagnosed delay: BoardPart.preview); the ISS closes its loop on the position
+        if not K.use_iss:
+            yc = yc + b.PF[PF_ACT_BLOCK.used_a] * b.PF[PF_ACT_BLOCK.tau_d] * dyc
     yr_k, dyr_k, x_fx = effect_reference(b, K, k, yc, dyc, x_m, us_f, b0_h, g)
     if K.identify:
         identification(b, K, x_m, i_corr, q_corr, us_f, dus_f, b_h, x_fx, full)

@@ -2,10 +2,11 @@
 
 Two board blocks, each one flat array like the other kernels' blocks:
 
-- the prefilter PF, a discrete filter on the voltage after the hysteresis compensator (actuator
-  dynamics): ``PF`` (its mode: PF_NONE, PF_AFTER_HC) then the packed filter; or (PF_RATE_HC,
-  rate-dependent hysteresis) the rate term of the model's width of (15), with which the hysteresis
-  compensator and the identification of (8) run on the rate-aware model.
+- the prefilter PF, a discrete filter on the voltage after the hysteresis compensator: ``PF`` (its
+  mode: PF_NONE, PF_AFTER_HC) then the packed filter; or (PF_RATE_HC, rate-dependent hysteresis) the
+  rate term of the model's width of (15), with which the hysteresis compensator and the identification
+  of (8) run on the rate-aware model; or (PF_ACTUATOR, actuator dynamics) the slow drive's model at the
+  share the board estimates from the measured current (:func:`pack_actuator`).
 - the effect estimator DE, which runs on the residual r = x_meas - x_bias - b0bar W(s) q_meas of
   the board's nominal model (6), driven by the measured charge (DE_DRIFT, DE_PICKUP), or a model of
   the effect's displacement (DE_CREEP) that the identification subtracts. Each mode declares its
@@ -29,13 +30,21 @@ from .hysteresis_compensation import compensate, qh_hat_step
 from ..lti import (ContinuousLTI, DiscreteLTI, controllable_form, discretize, lti_layout, lti_output, lti_simulate,
                    lti_step, pack_lti)
 
-PF_NONE, PF_AFTER_HC, PF_RATE_HC = 0, 2, 3
+PF_NONE, PF_AFTER_HC, PF_RATE_HC, PF_ACTUATOR = 0, 2, 3, 4
 DE_NONE, DE_DRIFT, DE_PICKUP, DE_CREEP, DE_CHAIN = 0, 1, 2, 3, 4
 
 # the prefilter block: its mode, then the packed filter (variable size) at PF_BLOCK.filter
 PF_BLOCK = declare("PF_BLOCK", mode=1, filter=1)
 # the rate-aware hysteresis model: its rate term of the width of (15) [s/V], the board's last du*/dt [V/s]
 PF_RATE_BLOCK = declare("PF_RATE_BLOCK", mode=1, width=1, dus=1)
+# the slow drive's model and the online estimate of how much of it the stage has: the diagnosed extra
+# time constant tau_d = tau_a - tau_n [s], the slow drive's tau_a [s] and exp(-T/tau_a) [-], the diagnosed
+# extra delay [s], the board's low-passed du*/dt [V/s] and its last du*/dt [V/s], the Kalman filter's state x
+# (theta_a, theta_d: the shares of the diagnosed slow drive and delay [-], the current's offset over
+# ACT_SCALE [-]), its covariance P (3 x 3), process noise q [1/s] of each, the white residual's variance r
+# [-], the gate (standard deviations) and its width, the shares in use [-]
+PF_ACT_BLOCK = declare("PF_ACT_BLOCK", mode=1, tau_d=1, tau_a=1, decay=1, delay=1, lp=1, du_prev=1, x=3, P=9, q=3,
+                       r=1, gate=1, gate_width=1, used_a=1, used_d=1)
 # the effect estimator blocks, one per mode, each starting with the mode
 DE_NONE_BLOCK = declare("DE_NONE_BLOCK", mode=1)
 # tracking filter of the drift: bandwidth w [rad/s], prediction lead [s], the gate (the assumed bias walk's
@@ -137,6 +146,98 @@ def prefilter(F: np.ndarray, u: float) -> float:
     y = lti_output(F, L, u)
     lti_step(F, L, u, u)
     return y
+
+
+# CALIBRATION: the actuator estimator's constants (not the paper's): amperes of one unit of its offset
+ACT_SCALE = 1e-4
+# CALIBRATION: prior standard deviation of the slow drive's share: the diagnosis may be wholly wrong
+ACT_THETA_SD0 = 1.0
+# CALIBRATION: the current residual's white part per sample: 1e-6 A (the current sensor's floor is ~1.6e-8 A
+# at 50 kHz; the rest is the hysteresis model's error of (8) while it is identified); larger is slower
+ACT_RESIDUAL_SD = 1e-6
+# CALIBRATION: the current's offset may walk 1e-7 A/sqrt(s) (10x the declared current-sensor walk)
+ACT_OFFSET_WALK = 1e-7
+
+
+def pack_actuator(bandwidth_hz: float, nominal_bandwidth_hz: float, delay: int, T: float, gate: float = 3.0,
+                  gate_width: float = 0.5) -> np.ndarray:
+    """PF block of the slow drive's and extra delay's compensator with an online check of the diagnosis.
+
+    The board's model of the applied voltage us_f (u* through its nominal drive, ``delay`` samples
+    late: the diagnosed delay) becomes, with shares theta_a of the diagnosed slow drive (time constant
+    tau_a, the nominal's tau_n) and theta_d of the delay, to first order in tau_d = tau_a - tau_n and in
+    the delay D = delay T [s]: us_f + (1 - theta_d) D dus_f/dt - theta_a tau_d LP_tau_a(dus_f/dt) (its
+    rate likewise): the identification of (8), the observer and the charge then see the voltage the
+    stage gets. The shares are estimated by a Kalman filter of the measured current against the current
+    (8) predicts of that voltage: a slow drive shows at the scan's corners, where dus_f/dt turns within
+    tau_a; a hysteresis model error does not turn with it. As the drift's gate (:func:`drift_gate`), the
+    share is used beyond ``gate`` standard deviations, clipped to [0, 1]. The delay's share stays at the
+    diagnosed 1 (not estimated: see below).
+    The reference is aimed ahead by theta_d D (and the feedforward by theta_a tau_d: a smooth signal
+    known ahead, no lead on the voltage, whose high-frequency gain ~10 made a stage with the nominal
+    drive clip its current ADC)."""
+    tau_a = 1.0 / (2 * math.pi * bandwidth_hz) if bandwidth_hz > 0 else 0.0
+    tau_n = 1.0 / (2 * math.pi * nominal_bandwidth_hz) if nominal_bandwidth_hz > 0 else 0.0
+    r = (ACT_RESIDUAL_SD / ACT_SCALE) ** 2
+    # the delay's share is not estimated (prior variance 0: the diagnosed delay, as a fixed model): on the
+    # triangle its corner signature and the slow drive's are not told apart (with both free, a stage with
+    # neither gave shares 0.83 / 0.56 on ci_short, and ISS+HC 8.8 nm)
+    P0 = np.diag([ACT_THETA_SD0 ** 2 if tau_a > 0 else 0.0, 0.0, r])
+    return PF_ACT_BLOCK.pack(mode=PF_ACTUATOR, tau_d=max(tau_a - tau_n, 0.0), tau_a=max(tau_a, T),
+                             decay=math.exp(-T / max(tau_a, T)), delay=delay * T,
+                             x=[1.0 if tau_a > 0 else 0.0, 1.0 if delay > 0 else 0.0, 0.0], P=P0.ravel(),
+                             q=[0.0, 0.0, (ACT_OFFSET_WALK / ACT_SCALE) ** 2], r=r, gate=gate,
+                             gate_width=gate_width, used_a=1.0 if tau_a > 0 else 0.0, used_d=1.0 if delay > 0 else 0.0)
+
+
+@njit(cache=True, inline="always")
+def actuator_voltage(PF: np.ndarray, us_f: float, dus_f: float, T: float) -> tuple[float, float, float, float]:
+    """(the applied voltage [V] and its rate [V/s] at the shares in use, the rate's correction per unit
+    share of the slow drive and of the delay [V/s]) from the board's nominal model us_f, dus_f
+    (:func:`pack_actuator`); one step of the low-pass of dus_f."""
+    A = PF_ACT_BLOCK
+    d = PF[A.decay]
+    lp = d * PF[A.lp] + (1.0 - d) * dus_f
+    PF[A.lp] = lp
+    # d/dt LP(dus_f) = (dus_f - LP) / tau_a; d/dt dus_f by the last sample
+    dd_a = -PF[A.tau_d] * (dus_f - lp) / PF[A.tau_a]
+    dd_d = -PF[A.delay] * (dus_f - PF[A.du_prev]) / T
+    PF[A.du_prev] = dus_f
+    ua, ud = PF[A.used_a], PF[A.used_d]
+    u = us_f - ua * PF[A.tau_d] * lp + (1.0 - ud) * PF[A.delay] * dus_f
+    du = dus_f + ua * dd_a - (1.0 - ud) * dd_d
+    return u, du, dd_a, dd_d
+
+
+@njit(cache=True, inline="always")
+def actuator_estimate(PF: np.ndarray, i_meas: float, i_model: float, di_a: float, di_d: float, T: float) -> None:
+    """One Kalman step of the shares (theta_a, theta_d) from the measured current i_meas [A] against
+    i_model [A], the current (8) predicts at the shares in use, and di_a, di_d [A] its change per unit
+    share: z = i_meas - i_model + used_a di_a + used_d di_d = theta_a di_a + theta_d di_d + offset."""
+    A = PF_ACT_BLOCK
+    inv_s = 1.0 / ACT_SCALE
+    h = (di_a * inv_s, di_d * inv_s, 1.0)
+    z = (i_meas - i_model + PF[A.used_a] * di_a + PF[A.used_d] * di_d) * inv_s
+    x, P = A.x, A.P
+    for i in range(3):
+        PF[P + 4 * i] += PF[A.q + i] * T
+    ph0 = PF[P] * h[0] + PF[P + 1] * h[1] + PF[P + 2] * h[2]
+    ph1 = PF[P + 3] * h[0] + PF[P + 4] * h[1] + PF[P + 5] * h[2]
+    ph2 = PF[P + 6] * h[0] + PF[P + 7] * h[1] + PF[P + 8] * h[2]
+    S = h[0] * ph0 + h[1] * ph1 + h[2] * ph2 + PF[A.r]
+    e = z - (PF[x] * h[0] + PF[x + 1] * h[1] + PF[x + 2] * h[2])
+    ph = (ph0, ph1, ph2)
+    for i in range(3):
+        PF[x + i] += ph[i] * e / S
+    for i in range(3):
+        for j in range(i, 3):
+            v = PF[P + 3 * i + j] - ph[i] * ph[j] / S
+            PF[P + 3 * i + j] = v
+            PF[P + 3 * j + i] = v
+    for i, f in ((0, A.used_a), (1, A.used_d)):
+        if PF[P + 4 * i] > 0.0:
+            share = drift_gate(PF[x + i], PF[P + 4 * i], PF[A.gate], PF[A.gate_width])
+            PF[f] = share * min(max(PF[x + i], 0.0), 1.0)
 
 
 def pack_rate_hysteresis(width: float) -> np.ndarray:

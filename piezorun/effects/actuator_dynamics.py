@@ -1,8 +1,12 @@
 """Actuator dynamics: the amplifier's first-order bandwidth with the capacitive load, and a loop delay
 of whole samples between the commanded and the actuator voltage (before (15)).
 
-Compensation: a discrete lead after the hysteresis compensator (the slow drive then samples like the
-nominal one), the delay aimed ahead on the scan and known to the regressors.
+Compensation: the board's model of the applied voltage at the share of the diagnosed slow drive it finds
+in the measured current (online, control/effect_compensation.pack_actuator), the feedforward's reference
+aimed ahead by that share of the extra lag; the delay aimed ahead on the scan and known to the
+regressors. (A discrete lead after the hysteresis compensator, ``actuator_lead``, made the slow drive
+sample like the nominal one, but its high-frequency gain ~10 clipped the current ADC of a stage with the
+nominal drive on 27-42 % of the samples: no harm FAILed by 140-780x.)
 """
 
 from __future__ import annotations
@@ -37,8 +41,9 @@ class Params(Strict):
 
 
 TYPICAL = {"actuator_bandwidth_hz": 800.0, "actuator_delay": 2}
-COMPENSATOR = ("discrete lead after the hysteresis compensator (the slow drive then samples like the "
-               "nominal one); the extra delay aimed ahead on the scan and known to the regressors")
+COMPENSATOR = ("the board's model of the applied voltage at the share of the slow drive it finds in the measured "
+               "current (Kalman filter), the feedforward aimed ahead by that share of its lag; the extra delay "
+               "aimed ahead on the scan and known to the regressors")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -74,9 +79,16 @@ def check(p: Params, *, computation_delay: int | None, **_) -> list[tuple[str, s
 
 
 def compensator(p: Params, ctx: BoardContext) -> BoardPart:
+    """The slow drive and the delay checked online (control/effect_compensation.pack_actuator: the
+    board's model of the applied voltage at the shares of the diagnosed drive and delay it finds in the
+    measured current; the reference aimed ahead by the delay's share, the feedforward's also by the slow
+    drive's share of its extra lag)."""
     ec = ctx.ec
-    pf = (ec.pack_prefilter(ec.actuator_lead(p.actuator_bandwidth_hz, ctx.amplifier_bandwidth_hz, ctx.T), ec.PF_AFTER_HC)
-          if p.actuator_bandwidth_hz > 0 else None)
+    if p.actuator_bandwidth_hz <= 0 and p.actuator_delay == 0:
+        return BoardPart()
+    pf = ec.pack_actuator(p.actuator_bandwidth_hz, ctx.amplifier_bandwidth_hz, p.actuator_delay, ctx.T)
+    # the delay as diagnosed (not checked online: pack_actuator): the board's rings read the command that
+    # many samples late and the reference is aimed ahead by it
     return BoardPart(PF=pf, delay=p.actuator_delay, preview=p.actuator_delay * ctx.T)
 
 
