@@ -12,10 +12,11 @@ Two board blocks, each one flat array like the other kernels' blocks:
   the effect's displacement (DE_CREEP) that the identification subtracts. Each mode declares its
   own block (``DE_DRIFT_BLOCK``, ...); all start with the mode.
 
-Filters of the reference (inverse creep, notch) act on the known scan before every controller,
-outside the ISS loop (which would otherwise undo them): they are applied to the whole scan when a
-run is prepared (:func:`filter_reference`); the notch is aimed ahead by its low-frequency group
-delay (the creep inverse's phase lead is the compensation itself).
+Filters of the reference (the notch) act on the known scan before every controller, outside the ISS
+loop (which would otherwise undo them): they are applied to the whole scan when a run is prepared
+(:func:`filter_reference`); the notch is aimed ahead by its low-frequency group delay. The inverse
+creep runs on the board instead (DE_CREEP: the scan minus the creep model at the scale the board
+estimates, :func:`pack_creep_model`), as does the slow drive's aim ahead (PF_ACTUATOR).
 """
 
 from __future__ import annotations

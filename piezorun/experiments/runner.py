@@ -305,7 +305,7 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     if aug.reference_filters:
         from ..control.effect_compensation import filter_reference
 
-        for rf in aug.reference_filters:   # in registry order (creep inverse, then notch)
+        for rf in aug.reference_filters:   # in registry order (the notch; the inverse creep runs on the board)
             yc, dyc = filter_reference(rf, t, yc, dyc)
     ic = cfg.identification
     bm = board_model(cfg)   # the board's nominal filters (also the sampling gain of its charge integral)
