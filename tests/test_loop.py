@@ -48,7 +48,9 @@ LAYOUTS = [
     # every DE block's mode is read through the common head DE_NONE_BLOCK.mode (offset 0)
     (ec.DE_DRIFT_BLOCK, {ec: ["B"], bd: ["DE_DRIFT_BLOCK"]}, ("mode",)),   # board.py reads the gate's share
     (ec.DE_PICKUP_BLOCK, {ec: ["P"]}, ("mode",)),
-    (ec.DE_CREEP_BLOCK, {ec: ["DE_CREEP_BLOCK"]}, ("mode",)),
+    # the creep's scale in use is read by the tests (tests/test_plant_effect_noharm.py), not a kernel
+    (ec.DE_CREEP_BLOCK, {ec: ["DE_CREEP_BLOCK", "B"]}, ("mode", "used")),
+    (ec.PF_ACT_BLOCK, {ec: ["A", "PF_ACT_BLOCK"], bd: ["PF_ACT_BLOCK"]}, ("mode",)),
     (ec.CREEP_ELEMENT, {ec: ["E"]}, ()),
 ]
 

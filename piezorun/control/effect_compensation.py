@@ -61,9 +61,9 @@ DE_PICKUP_BLOCK = declare("DE_PICKUP_BLOCK", mode=1, w0=1, mu=1, lead=1, harmoni
 # interferometer's bias since the quiet segment over CREEP_SCALE [-]), its covariance P (3 x 3), process
 # noise intensities q [1/s] of each, the white residual's variance r [-] (all over CREEP_SCALE), the bound
 # theta_max [-], the gate (in standard deviations of theta) and its width, then the scale in use [-] and
-# the gate's share [-] and the creep it gave last [m]; then one CREEP_ELEMENT each from ``elements``
+# the creep it gave last [m]; then one CREEP_ELEMENT each from ``elements``
 DE_CREEP_BLOCK = declare("DE_CREEP_BLOCK", mode=1, n=1, x=3, P=9, q=3, r=1, theta_max=1, gate=1, gate_width=1,
-                         used=1, share=1, last=1, elements=1)
+                         used=1, last=1, elements=1)
 CREEP_ELEMENT = declare("CREEP_ELEMENT", kappa=1, decay=1, y=1)
 # several estimators on one residual (several effects): their number, then each block from ``blocks``
 DE_CHAIN_BLOCK = declare("DE_CHAIN_BLOCK", mode=1, n=1, blocks=1)
@@ -382,7 +382,6 @@ def creep_estimate(DE: np.ndarray, o: int, r: float, u_applied: float, T: float,
     share = drift_gate(th, DE[P], DE[o + B.gate], DE[o + B.gate_width])
     used = share * min(max(th, 0.0), DE[o + B.theta_max])
     DE[o + B.used] = used
-    DE[o + B.share] = share
     DE[o + B.last] = used * c
     return used * c, used * c, used * g * dacc
 
