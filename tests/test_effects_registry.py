@@ -221,19 +221,21 @@ def test_passivity_bound_is_b_one_plus_w_rate_below_c_over_two():
 
 # ---------------------------------------------------------------- the board's estimator chain
 
-def test_estimator_chain_is_each_estimator_on_the_residual_left_by_the_ones_before():
-    T, lead, gain = 2e-5, 1e-4, 3e-8
-    creep = ec.pack_creep_model([0.02, 0.01], [0.05, 0.5], T)
+def test_estimator_chain_is_each_estimator_on_the_residual_left_by_the_others():
+    """The disturbance estimators on the residual less the creep the creep model gave last sample, then
+    the creep model on the residual less the disturbances (effect_compensation.effect_chain), to the bit."""
+    T, lead, gain, wq = 2e-5, 1e-4, 3e-8, 7e-7
+    creep = ec.pack_creep_model([0.02, 0.01], [0.05, 0.5], T, walk=4e-18, quiet=0.05)
     pick = ec.pack_pickup(50.0, 3, 2.0, T, lead)
     chain = ec.pack_chain([creep.copy(), pick.copy()])
     a, b = creep.copy(), pick.copy()
     rng = np.random.default_rng(0)
     for k in range(3000):
-        r, u, t = 1e-9 * rng.standard_normal(), 10.0 + math.sin(k * T * 60), k * T
-        now, pred, rate = ec.effect_chain(chain, r, u, t, T, gain)
-        c_now, _, _ = ec.effect_estimate(a, r, u, t, T)
-        p_now, p_pred, p_rate = ec.effect_estimate(b, r - c_now * gain, u, t, T)
-        assert (now, pred, rate) == (c_now * gain + p_now, p_pred, p_rate)
+        r, u, t = 1e-9 * rng.standard_normal() + 0.6e-9 * (k * T), 10.0 + math.sin(k * T * 60), k * T
+        now, pred, rate = ec.effect_chain(chain, r, u, t, T, gain, wq)
+        p_now, p_pred, p_rate = ec.effect_estimate(b, r - a[ec.DE_CREEP_BLOCK.last], u, t, T)
+        c_now, c_pred, c_rate = ec.effect_estimate(a, r - p_now, u, t, T, gain, wq)
+        assert (now, pred, rate) == (p_now + c_now, p_pred + c_pred, p_rate + c_rate)
     np.testing.assert_array_equal(chain[ec.DE_CHAIN_BLOCK.blocks:], np.concatenate([a, b]))
 
 
