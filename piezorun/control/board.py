@@ -40,7 +40,7 @@ from ..lti import foh, foh_step2, pack_foh, state_space
 from ..lti import FOH2
 from ..signals import COL
 from . import rls
-from .effect_compensation import (DE_CHAIN, DE_CREEP, DE_DRIFT, DE_DRIFT_BLOCK, DE_NONE_BLOCK, PF_AFTER_HC, PF_BLOCK, PF_RATE_HC, effect_chain, effect_estimate,
+from .effect_compensation import (DE_CHAIN, DE_CREEP, DE_DRIFT, DE_DRIFT_BLOCK, DE_NONE_BLOCK, PF_ACT_BLOCK, PF_ACTUATOR, PF_AFTER_HC, PF_BLOCK, PF_RATE_HC, actuator_estimate, actuator_voltage, effect_chain, effect_estimate,
                                   prefilter,
                                   rate_compensate, rate_current)
 from .feedforward import feedforward, static_gain
@@ -365,20 +365,17 @@ def effect_reference(b, K, k: int, yc: float, dyc: float, x_m: float, us_f: floa
     x_fx = 0.0
     if K.de_mode > 0:
         T = K.T
-        r_x = x_m - cp[CP.xb0] - b0_h * WM[WS.q + FOH2.x1]
+        wq = b0_h * WM[WS.q + FOH2.x1]
+        r_x = x_m - cp[CP.xb0] - wq
         if K.de_mode == DE_CHAIN:
             # several effects: creep model and disturbance estimators on one residual
-            x_fx, d_pred, dd_pred = effect_chain(b.DE, r_x, us_f, k * T, T, g)
-            yr_k -= d_pred
-            dyr_k -= dd_pred
-        elif K.de_mode == DE_CREEP:
-            x_fx, d_pred, dd_pred = effect_estimate(b.DE, r_x, us_f, k * T, T)
-            x_fx *= g   # creep model: volts of the static gain -> m
+            x_fx, d_pred, dd_pred = effect_chain(b.DE, r_x, us_f, k * T, T, g, wq)
         else:
-            x_fx, d_pred, dd_pred = effect_estimate(b.DE, r_x, us_f, k * T, T)
-            # disturbance: the controllers track y_r minus its prediction at the actuator
-            yr_k -= d_pred
-            dyr_k -= dd_pred
+            x_fx, d_pred, dd_pred = effect_estimate(b.DE, r_x, us_f, k * T, T, g, wq)
+        # disturbance: the controllers track y_r minus its prediction at the actuator; creep: minus the
+        # creep of the applied voltage at the estimated scale (the inverse creep operator, online)
+        yr_k -= d_pred
+        dyr_k -= dd_pred
     return yr_k, dyr_k, x_fx
 
 
@@ -445,7 +442,7 @@ def iss_control(b, K, yr_k: float, dyr_k: float, x_fx: float, b0_h: float, kq_h:
     # disturbance instead: its residual is referred to the quiet segment's bias, the observer's
     # position to the tracked one, and both together would correct the slow part twice
     # with the creep model, the observer's bias state takes the creep it does not model, and x_pos its
-    # part above f_b; the inverse creep on the reference already answers that part of the creep
+    # part above f_b; the online inverse creep (y_r minus x_fx) already answers that part of the creep
     # model's displacement x_fx, so it leaves e (else it would be corrected twice)
     if K.de_mode == DE_CREEP:
         red[RED.fx_slow] = lowpass(x_fx, red[RED.fx_slow], red[RED.phi_b])
@@ -556,6 +553,18 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
     g = static_gain(b0_h, kq_h, cp[CP.a0bar])
     u_f, us_f, dus_f, us_app = applied_voltage(b, K, k)
     i_corr, q_corr = measured_charge(b, K, k, i_m, q_m)
+    if K.pf_mode == PF_ACTUATOR:
+        # the slow drive and the extra delay at the shares the board has found in the measured current
+        us_f, dus_f, dd_a, dd_d = actuator_voltage(b.PF, us_f, dus_f, K.T)
+        adu = abs(dus_f)
+        i_model = -alpha * q_corr * adu + est[E.beta] * dus_f + gamma * adu * us_f
+        # d i / d du of (8) (the terms in |du| change sign with du at the corners)
+        di_du = est[E.beta] + (gamma * us_f - alpha * q_corr) * (1.0 if dus_f >= 0.0 else -1.0)
+        actuator_estimate(b.PF, i_corr, i_model, di_du * dd_a, di_du * dd_d, K.T)
+        # the feedforward's reference aimed ahead by the slow drive's extra lag in use (the delay's is the
+        # runner's, the diagnosed delay: BoardPart.preview); the ISS closes its loop on the position
+        if not K.use_iss:
+            yc = yc + b.PF[PF_ACT_BLOCK.used_a] * b.PF[PF_ACT_BLOCK.tau_d] * dyc
     yr_k, dyr_k, x_fx = effect_reference(b, K, k, yc, dyc, x_m, us_f, b0_h, g)
     if K.identify:
         identification(b, K, x_m, i_corr, q_corr, us_f, dus_f, b_h, x_fx, full)

@@ -2,19 +2,21 @@
 
 Two board blocks, each one flat array like the other kernels' blocks:
 
-- the prefilter PF, a discrete filter on the voltage after the hysteresis compensator (actuator
-  dynamics): ``PF`` (its mode: PF_NONE, PF_AFTER_HC) then the packed filter; or (PF_RATE_HC,
-  rate-dependent hysteresis) the rate term of the model's width of (15), with which the hysteresis
-  compensator and the identification of (8) run on the rate-aware model.
+- the prefilter PF, a discrete filter on the voltage after the hysteresis compensator: ``PF`` (its
+  mode: PF_NONE, PF_AFTER_HC) then the packed filter; or (PF_RATE_HC, rate-dependent hysteresis) the
+  rate term of the model's width of (15), with which the hysteresis compensator and the identification
+  of (8) run on the rate-aware model; or (PF_ACTUATOR, actuator dynamics) the slow drive's model at the
+  share the board estimates from the measured current (:func:`pack_actuator`).
 - the effect estimator DE, which runs on the residual r = x_meas - x_bias - b0bar W(s) q_meas of
   the board's nominal model (6), driven by the measured charge (DE_DRIFT, DE_PICKUP), or a model of
   the effect's displacement (DE_CREEP) that the identification subtracts. Each mode declares its
   own block (``DE_DRIFT_BLOCK``, ...); all start with the mode.
 
-Filters of the reference (inverse creep, notch) act on the known scan before every controller,
-outside the ISS loop (which would otherwise undo them): they are applied to the whole scan when a
-run is prepared (:func:`filter_reference`); the notch is aimed ahead by its low-frequency group
-delay (the creep inverse's phase lead is the compensation itself).
+Filters of the reference (the notch) act on the known scan before every controller, outside the ISS
+loop (which would otherwise undo them): they are applied to the whole scan when a run is prepared
+(:func:`filter_reference`); the notch is aimed ahead by its low-frequency group delay. The inverse
+creep runs on the board instead (DE_CREEP: the scan minus the creep model at the scale the board
+estimates, :func:`pack_creep_model`), as does the slow drive's aim ahead (PF_ACTUATOR).
 """
 
 from __future__ import annotations
@@ -29,13 +31,21 @@ from .hysteresis_compensation import compensate, qh_hat_step
 from ..lti import (ContinuousLTI, DiscreteLTI, controllable_form, discretize, lti_layout, lti_output, lti_simulate,
                    lti_step, pack_lti)
 
-PF_NONE, PF_AFTER_HC, PF_RATE_HC = 0, 2, 3
+PF_NONE, PF_AFTER_HC, PF_RATE_HC, PF_ACTUATOR = 0, 2, 3, 4
 DE_NONE, DE_DRIFT, DE_PICKUP, DE_CREEP, DE_CHAIN = 0, 1, 2, 3, 4
 
 # the prefilter block: its mode, then the packed filter (variable size) at PF_BLOCK.filter
 PF_BLOCK = declare("PF_BLOCK", mode=1, filter=1)
 # the rate-aware hysteresis model: its rate term of the width of (15) [s/V], the board's last du*/dt [V/s]
 PF_RATE_BLOCK = declare("PF_RATE_BLOCK", mode=1, width=1, dus=1)
+# the slow drive's model and the online estimate of how much of it the stage has: the diagnosed extra
+# time constant tau_d = tau_a - tau_n [s], the slow drive's tau_a [s] and exp(-T/tau_a) [-], the diagnosed
+# extra delay [s], the board's low-passed du*/dt [V/s] and its last du*/dt [V/s], the Kalman filter's state x
+# (theta_a, theta_d: the shares of the diagnosed slow drive and delay [-], the current's offset over
+# ACT_SCALE [-]), its covariance P (3 x 3), process noise q [1/s] of each, the white residual's variance r
+# [-], the gate (standard deviations) and its width, the shares in use [-]
+PF_ACT_BLOCK = declare("PF_ACT_BLOCK", mode=1, tau_d=1, tau_a=1, decay=1, delay=1, lp=1, du_prev=1, x=3, P=9, q=3,
+                       r=1, gate=1, gate_width=1, used_a=1, used_d=1)
 # the effect estimator blocks, one per mode, each starting with the mode
 DE_NONE_BLOCK = declare("DE_NONE_BLOCK", mode=1)
 # tracking filter of the drift: bandwidth w [rad/s], prediction lead [s], the gate (the assumed bias walk's
@@ -46,8 +56,14 @@ DE_DRIFT_BLOCK = declare("DE_DRIFT_BLOCK", mode=1, w=1, lead=1, var0=1, walk=1, 
 # harmonic LMS: fundamental w0 [rad/s], step mu [-], lead [s], harmonics H, offset [m], then
 # (sin, cos) amplitudes [m] of each harmonic (2 H values from ``coef``)
 DE_PICKUP_BLOCK = declare("DE_PICKUP_BLOCK", mode=1, w0=1, mu=1, lead=1, harmonics=1, offset=1, coef=1)
-# creep model: number of elements, then one CREEP_ELEMENT each from ``elements``
-DE_CREEP_BLOCK = declare("DE_CREEP_BLOCK", mode=1, n=1, elements=1)
+# creep model and the online estimate of its scale: number of elements; the Kalman filter's state x
+# (theta: the diagnosed creep's scale [-], beta: b0bar over the board's estimate [-], offset: the
+# interferometer's bias since the quiet segment over CREEP_SCALE [-]), its covariance P (3 x 3), process
+# noise intensities q [1/s] of each, the white residual's variance r [-] (all over CREEP_SCALE), the bound
+# theta_max [-], the gate (in standard deviations of theta) and its width, then the scale in use [-] and
+# the creep it gave last [m]; then one CREEP_ELEMENT each from ``elements``
+DE_CREEP_BLOCK = declare("DE_CREEP_BLOCK", mode=1, n=1, x=3, P=9, q=3, r=1, theta_max=1, gate=1, gate_width=1,
+                         used=1, last=1, elements=1)
 CREEP_ELEMENT = declare("CREEP_ELEMENT", kappa=1, decay=1, y=1)
 # several estimators on one residual (several effects): their number, then each block from ``blocks``
 DE_CHAIN_BLOCK = declare("DE_CHAIN_BLOCK", mode=1, n=1, blocks=1)
@@ -133,6 +149,98 @@ def prefilter(F: np.ndarray, u: float) -> float:
     return y
 
 
+# CALIBRATION: the actuator estimator's constants (not the paper's): amperes of one unit of its offset
+ACT_SCALE = 1e-4
+# CALIBRATION: prior standard deviation of the slow drive's share: the diagnosis may be wholly wrong
+ACT_THETA_SD0 = 1.0
+# CALIBRATION: the current residual's white part per sample: 1e-6 A (the current sensor's floor is ~1.6e-8 A
+# at 50 kHz; the rest is the hysteresis model's error of (8) while it is identified); larger is slower
+ACT_RESIDUAL_SD = 1e-6
+# CALIBRATION: the current's offset may walk 1e-7 A/sqrt(s) (10x the declared current-sensor walk)
+ACT_OFFSET_WALK = 1e-7
+
+
+def pack_actuator(bandwidth_hz: float, nominal_bandwidth_hz: float, delay: int, T: float, gate: float = 3.0,
+                  gate_width: float = 0.5) -> np.ndarray:
+    """PF block of the slow drive's and extra delay's compensator with an online check of the diagnosis.
+
+    The board's model of the applied voltage us_f (u* through its nominal drive, ``delay`` samples
+    late: the diagnosed delay) becomes, with shares theta_a of the diagnosed slow drive (time constant
+    tau_a, the nominal's tau_n) and theta_d of the delay, to first order in tau_d = tau_a - tau_n and in
+    the delay D = delay T [s]: us_f + (1 - theta_d) D dus_f/dt - theta_a tau_d LP_tau_a(dus_f/dt) (its
+    rate likewise): the identification of (8), the observer and the charge then see the voltage the
+    stage gets. The shares are estimated by a Kalman filter of the measured current against the current
+    (8) predicts of that voltage: a slow drive shows at the scan's corners, where dus_f/dt turns within
+    tau_a; a hysteresis model error does not turn with it. As the drift's gate (:func:`drift_gate`), the
+    share is used beyond ``gate`` standard deviations, clipped to [0, 1]. The delay's share stays at the
+    diagnosed 1 (not estimated: see below).
+    The reference is aimed ahead by theta_d D (and the feedforward by theta_a tau_d: a smooth signal
+    known ahead, no lead on the voltage, whose high-frequency gain ~10 made a stage with the nominal
+    drive clip its current ADC)."""
+    tau_a = 1.0 / (2 * math.pi * bandwidth_hz) if bandwidth_hz > 0 else 0.0
+    tau_n = 1.0 / (2 * math.pi * nominal_bandwidth_hz) if nominal_bandwidth_hz > 0 else 0.0
+    r = (ACT_RESIDUAL_SD / ACT_SCALE) ** 2
+    # the delay's share is not estimated (prior variance 0: the diagnosed delay, as a fixed model): on the
+    # triangle its corner signature and the slow drive's are not told apart (with both free, a stage with
+    # neither gave shares 0.83 / 0.56 on ci_short, and ISS+HC 8.8 nm)
+    P0 = np.diag([ACT_THETA_SD0 ** 2 if tau_a > 0 else 0.0, 0.0, r])
+    return PF_ACT_BLOCK.pack(mode=PF_ACTUATOR, tau_d=max(tau_a - tau_n, 0.0), tau_a=max(tau_a, T),
+                             decay=math.exp(-T / max(tau_a, T)), delay=delay * T,
+                             x=[1.0 if tau_a > 0 else 0.0, 1.0 if delay > 0 else 0.0, 0.0], P=P0.ravel(),
+                             q=[0.0, 0.0, (ACT_OFFSET_WALK / ACT_SCALE) ** 2], r=r, gate=gate,
+                             gate_width=gate_width, used_a=1.0 if tau_a > 0 else 0.0, used_d=1.0 if delay > 0 else 0.0)
+
+
+@njit(cache=True, inline="always")
+def actuator_voltage(PF: np.ndarray, us_f: float, dus_f: float, T: float) -> tuple[float, float, float, float]:
+    """(the applied voltage [V] and its rate [V/s] at the shares in use, the rate's correction per unit
+    share of the slow drive and of the delay [V/s]) from the board's nominal model us_f, dus_f
+    (:func:`pack_actuator`); one step of the low-pass of dus_f."""
+    A = PF_ACT_BLOCK
+    d = PF[A.decay]
+    lp = d * PF[A.lp] + (1.0 - d) * dus_f
+    PF[A.lp] = lp
+    # d/dt LP(dus_f) = (dus_f - LP) / tau_a; d/dt dus_f by the last sample
+    dd_a = -PF[A.tau_d] * (dus_f - lp) / PF[A.tau_a]
+    dd_d = -PF[A.delay] * (dus_f - PF[A.du_prev]) / T
+    PF[A.du_prev] = dus_f
+    ua, ud = PF[A.used_a], PF[A.used_d]
+    u = us_f - ua * PF[A.tau_d] * lp + (1.0 - ud) * PF[A.delay] * dus_f
+    du = dus_f + ua * dd_a - (1.0 - ud) * dd_d
+    return u, du, dd_a, dd_d
+
+
+@njit(cache=True, inline="always")
+def actuator_estimate(PF: np.ndarray, i_meas: float, i_model: float, di_a: float, di_d: float, T: float) -> None:
+    """One Kalman step of the shares (theta_a, theta_d) from the measured current i_meas [A] against
+    i_model [A], the current (8) predicts at the shares in use, and di_a, di_d [A] its change per unit
+    share: z = i_meas - i_model + used_a di_a + used_d di_d = theta_a di_a + theta_d di_d + offset."""
+    A = PF_ACT_BLOCK
+    inv_s = 1.0 / ACT_SCALE
+    h = (di_a * inv_s, di_d * inv_s, 1.0)
+    z = (i_meas - i_model + PF[A.used_a] * di_a + PF[A.used_d] * di_d) * inv_s
+    x, P = A.x, A.P
+    for i in range(3):
+        PF[P + 4 * i] += PF[A.q + i] * T
+    ph0 = PF[P] * h[0] + PF[P + 1] * h[1] + PF[P + 2] * h[2]
+    ph1 = PF[P + 3] * h[0] + PF[P + 4] * h[1] + PF[P + 5] * h[2]
+    ph2 = PF[P + 6] * h[0] + PF[P + 7] * h[1] + PF[P + 8] * h[2]
+    S = h[0] * ph0 + h[1] * ph1 + h[2] * ph2 + PF[A.r]
+    e = z - (PF[x] * h[0] + PF[x + 1] * h[1] + PF[x + 2] * h[2])
+    ph = (ph0, ph1, ph2)
+    for i in range(3):
+        PF[x + i] += ph[i] * e / S
+    for i in range(3):
+        for j in range(i, 3):
+            v = PF[P + 3 * i + j] - ph[i] * ph[j] / S
+            PF[P + 3 * i + j] = v
+            PF[P + 3 * j + i] = v
+    for i, f in ((0, A.used_a), (1, A.used_d)):
+        if PF[P + 4 * i] > 0.0:
+            share = drift_gate(PF[x + i], PF[P + 4 * i], PF[A.gate], PF[A.gate_width])
+            PF[f] = share * min(max(PF[x + i], 0.0), 1.0)
+
+
 def pack_rate_hysteresis(width: float) -> np.ndarray:
     """PF block of the rate-aware hysteresis compensator: the model's rate term of the width of (15)
     [s/V] (b -> b (1 + width |du*/dt|)), the last du*/dt at rest."""
@@ -190,10 +298,92 @@ def pack_pickup(f_hz: float, harmonics: int, bandwidth_hz: float, T: float, lead
     return np.concatenate([head[:DE_PICKUP_BLOCK.coef], np.zeros(2 * harmonics)])
 
 
-def pack_creep_model(kappas, taus, T: float) -> np.ndarray:
-    """DE block of the board's creep model: sum_i kappa_i LP_tau_i(u) [V] of the applied voltage."""
-    head = DE_CREEP_BLOCK.pack(mode=DE_CREEP, n=len(kappas))[:DE_CREEP_BLOCK.elements]
+# CALIBRATION: the creep estimator's constants (not the paper's): metres of one unit of its state
+CREEP_SCALE = 1e-6
+# CALIBRATION: the creep scale may reach 3x the diagnosed creep (a diagnosis off by more is a wrong one)
+CREEP_THETA_MAX = 3.0
+# CALIBRATION: prior standard deviation of the scale: the diagnosis may be wholly wrong (0) or 2x off
+CREEP_THETA_SD0 = 1.0
+# CALIBRATION: b0bar's ratio to the board's estimate moves while the identification converges: 5 % per
+# second (the declared initial error, 1 s memory), prior 10 %
+CREEP_BETA_RATE, CREEP_BETA_SD0 = 0.05, 0.1
+# CALIBRATION: the residual's white part per sample: 2 nm (the interferometer's floor ~1.6 nm at 50 kHz,
+# plus the model error of x - b0bar W(s) q); larger makes the estimate slower, not biased
+CREEP_RESIDUAL_SD = 2e-9
+
+
+def pack_creep_model(kappas, taus, T: float, walk: float = 0.0, quiet: float = 0.0, gate: float = 3.0,
+                     gate_width: float = 0.5) -> np.ndarray:
+    """DE block of the board's creep model c = g sum_i kappa_i LP_tau_i(u) [m] of the applied voltage
+    (g the static gain of the estimates) and of the online estimate of its scale theta (the creep the
+    stage has, over the diagnosed one): a Kalman filter of
+
+        x_m - x_b0 = theta c + beta b0bar_hat W(s) q + o + v,
+
+    the interferometer against the measured charge (the b0bar regression of section 6 with the creep
+    as a regressor), theta constant, beta (b0bar over the board's estimate) slowly varying, o the
+    interferometer's bias since the quiet segment, a random walk of the intensity ``walk`` [m^2/s] the
+    board assumes (its observer's q_x1b) from variance walk quiet/3 (``quiet`` [s]). The walk and the
+    creep are told apart by their shapes: c is fixed by the board's own voltage through the diagnosed
+    time constants (it rises from 0 after the scan starts and follows its mean), the walk is not
+    correlated with it; what the walk can still mimic is in theta's variance. As in the drift's gate
+    (:func:`drift_gate`), the scale in use is theta clipped to [0, CREEP_THETA_MAX] times the share of
+    theta beyond ``gate`` standard deviations (fully from gate + gate_width): on a stage whose creep
+    the data do not show, the inverse creep is not applied."""
+    B = DE_CREEP_BLOCK
+    s2 = CREEP_SCALE * CREEP_SCALE
+    P0 = np.diag([CREEP_THETA_SD0 ** 2, CREEP_BETA_SD0 ** 2, walk * quiet / 3.0 / s2 + CREEP_RESIDUAL_SD ** 2 / s2])
+    head = B.pack(mode=DE_CREEP, n=len(kappas), x=[1.0, 1.0, 0.0], P=P0.ravel(),
+                  q=[0.0, CREEP_BETA_RATE ** 2, walk / s2], r=CREEP_RESIDUAL_SD ** 2 / s2,
+                  theta_max=CREEP_THETA_MAX, gate=gate, gate_width=gate_width)[:B.elements]
     return np.concatenate([head] + [CREEP_ELEMENT.pack(kappa=k, decay=math.exp(-T / tau)) for k, tau in zip(kappas, taus)])
+
+
+@njit(cache=True, inline="always")
+def creep_estimate(DE: np.ndarray, o: int, r: float, u_applied: float, T: float, g: float,
+                   wq: float) -> tuple[float, float, float]:
+    """One sample of the DE_CREEP block at DE[o:] (:func:`pack_creep_model`): the creep model's
+    elements on the applied voltage u_applied [V], one Kalman step of its scale on the residual
+    r = x_m - x_b0 - wq [m] (wq = b0bar_hat W(s) q [m]), and (creep now [m], the same as the
+    prediction [m], its rate [m/s]) at the scale in use. g [m/V]: the static gain of the estimates."""
+    B, E = DE_CREEP_BLOCK, CREEP_ELEMENT
+    acc = 0.0
+    dacc = 0.0
+    for i in range(int(DE[o + B.n])):
+        p = o + B.elements + CREEP_ELEMENT_SIZE * i
+        d = DE[p + E.decay]
+        DE[p + E.y] = d * DE[p + E.y] + (1.0 - d) * u_applied
+        acc += DE[p + E.kappa] * DE[p + E.y]
+        # dy/dt = (u - y)/tau, 1/tau = -ln(decay)/T
+        dacc += DE[p + E.kappa] * (u_applied - DE[p + E.y]) * (-math.log(d) / T)
+    c = g * acc   # the diagnosed creep [m]
+    # Kalman step in units of CREEP_SCALE: z = theta c + beta wq + o
+    inv_s = 1.0 / CREEP_SCALE
+    h0, h1, h2 = c * inv_s, wq * inv_s, 1.0
+    z = (r + wq) * inv_s
+    x, P, q = o + B.x, o + B.P, o + B.q
+    for i in range(3):
+        DE[P + 4 * i] += DE[q + i] * T
+    ph0 = DE[P] * h0 + DE[P + 1] * h1 + DE[P + 2] * h2
+    ph1 = DE[P + 3] * h0 + DE[P + 4] * h1 + DE[P + 5] * h2
+    ph2 = DE[P + 6] * h0 + DE[P + 7] * h1 + DE[P + 8] * h2
+    S = h0 * ph0 + h1 * ph1 + h2 * ph2 + DE[o + B.r]
+    e = z - (DE[x] * h0 + DE[x + 1] * h1 + DE[x + 2] * h2)
+    DE[x] += ph0 * e / S
+    DE[x + 1] += ph1 * e / S
+    DE[x + 2] += ph2 * e / S
+    ph = (ph0, ph1, ph2)
+    for i in range(3):
+        for j in range(i, 3):
+            v = DE[P + 3 * i + j] - ph[i] * ph[j] / S
+            DE[P + 3 * i + j] = v
+            DE[P + 3 * j + i] = v
+    th = DE[x]
+    share = drift_gate(th, DE[P], DE[o + B.gate], DE[o + B.gate_width])
+    used = share * min(max(th, 0.0), DE[o + B.theta_max])
+    DE[o + B.used] = used
+    DE[o + B.last] = used * c
+    return used * c, used * c, used * g * dacc
 
 
 def pack_chain(blocks) -> np.ndarray:
@@ -207,14 +397,15 @@ def pack_none() -> np.ndarray:
 
 
 @njit(cache=True, inline="always")
-def effect_estimate(DE: np.ndarray, r: float, u_applied: float, t: float, T: float) -> tuple[float, float, float]:
+def effect_estimate(DE: np.ndarray, r: float, u_applied: float, t: float, T: float, g: float = 1.0,
+                    wq: float = 0.0) -> tuple[float, float, float]:
     """One sample of the DE block: (estimate now, prediction `lead` s ahead, its rate).
 
     Drift and pickup: the estimate of the displacement disturbance from the residual r [m], at
-    time t [s]. Creep: the creep of the applied voltage u_applied in volts of the static gain
-    (prediction = estimate, rate 0).
+    time t [s]. Creep: the creep of the applied voltage u_applied [V] at the estimated scale [m]
+    (prediction = estimate; g [m/V] the static gain, wq [m] b0bar_hat W(s) q: :func:`creep_estimate`).
     """
-    return effect_estimate_at(DE, 0, r, u_applied, t, T)
+    return effect_estimate_at(DE, 0, r, u_applied, t, T, g, wq)
 
 
 @njit(cache=True, inline="always")
@@ -232,27 +423,38 @@ def de_size(DE: np.ndarray, o: int) -> int:
 
 @njit(cache=True, inline="always")
 def effect_chain(DE: np.ndarray, r: float, u_applied: float, t: float, T: float,
-                 creep_gain: float) -> tuple[float, float, float]:
-    """One sample of a DE_CHAIN block: (effects' displacement now [m], the disturbances' prediction
-    [m], its rate [m/s]). Each estimator sees the residual r [m] minus the estimates before it; a
-    creep model's volts become metres with ``creep_gain`` (b0bar K_q / a0bar [m/V])."""
+                 creep_gain: float, wq: float) -> tuple[float, float, float]:
+    """One sample of a DE_CHAIN block: (effects' displacement now [m], the prediction the controllers
+    take off the scan [m], its rate [m/s]). Each estimator sees the residual r [m] minus the estimates
+    before it; a creep model gets ``creep_gain`` (b0bar K_q / a0bar [m/V]) and wq [m]
+    (:func:`creep_estimate`). The disturbance estimators run first, on r minus the creep the creep
+    models gave last sample, and the creep models then on r minus the disturbances: the creep's scale
+    is estimated on a residual whose white part is what its filter assumes (a 50 Hz pickup is not)."""
     now, pred, rate = 0.0, 0.0, 0.0
+    n = int(DE[DE_CHAIN_BLOCK.n])
+    creep_last = 0.0
     o = DE_CHAIN_BLOCK.blocks
-    for _ in range(int(DE[DE_CHAIN_BLOCK.n])):
-        e_now, e_pred, e_rate = effect_estimate_at(DE, o, r - now, u_applied, t, T)
+    for _ in range(n):
         if int(DE[o]) == DE_CREEP:
-            now += e_now * creep_gain
-        else:
-            now += e_now
-            pred += e_pred
-            rate += e_rate
+            creep_last += DE[o + DE_CREEP_BLOCK.last]
         o += de_size(DE, o)
+    for creep_pass in range(2):
+        o = DE_CHAIN_BLOCK.blocks
+        for _ in range(n):
+            if (int(DE[o]) == DE_CREEP) == (creep_pass == 1):
+                off = now if creep_pass == 1 else now + creep_last
+                e_now, e_pred, e_rate = effect_estimate_at(DE, o, r - off, u_applied, t, T, creep_gain, wq)
+                now += e_now
+                pred += e_pred
+                rate += e_rate
+            o += de_size(DE, o)
     return now, pred, rate
 
 
 @njit(cache=True, inline="always")
-def effect_estimate_at(DE: np.ndarray, o: int, r: float, u_applied: float, t: float, T: float) -> tuple[float, float, float]:
-    """:func:`effect_estimate` of the block at DE[o:]."""
+def effect_estimate_at(DE: np.ndarray, o: int, r: float, u_applied: float, t: float, T: float, g: float,
+                       wq: float) -> tuple[float, float, float]:
+    """:func:`effect_estimate` of the block at DE[o:]; g [m/V], wq [m]: :func:`creep_estimate`'s."""
     mode = int(DE[o + DE_NONE_BLOCK.mode])   # every DE block starts with its mode (offset 0)
     if mode == DE_DRIFT:
         B = DE_DRIFT_BLOCK
@@ -290,11 +492,5 @@ def effect_estimate_at(DE: np.ndarray, o: int, r: float, u_applied: float, t: fl
             rate += wh * (a * cp - b * sp)
         return now, pred, rate
     if mode == DE_CREEP:
-        E = CREEP_ELEMENT
-        acc = 0.0
-        for i in range(int(DE[o + DE_CREEP_BLOCK.n])):
-            p = o + DE_CREEP_BLOCK.elements + CREEP_ELEMENT_SIZE * i
-            DE[p + E.y] = DE[p + E.decay] * DE[p + E.y] + (1.0 - DE[p + E.decay]) * u_applied
-            acc += DE[p + E.kappa] * DE[p + E.y]
-        return acc, acc, 0.0
+        return creep_estimate(DE, o, r, u_applied, T, g, wq)
     return 0.0, 0.0, 0.0
