@@ -63,6 +63,7 @@ class EffectFit:
 
     name: str = ""
     flexible: bool = False          # a bank that fits almost anything slow (chosen last among equals)
+    signed_gains: bool = False      # its shared columns' gains have the static gain's sign (or are 0)
     stage_first: bool = False       # fit the effect's own parameters first, the parent's held
     hold_rate: bool = False         # the joint refinement keeps the hysteresis rate a
     max_nfev: int = 40

@@ -93,7 +93,7 @@ def random(rng) -> dict:
 # ----------------------------------------------------------------------------- fit side (analysis/diagnose)
 
 def creep_bank(T: float, durations, *, per_decade: int = 1, decades: tuple[int, int] = (-3, 3),
-               min_samples: float = 3.0) -> list[float]:
+               min_samples: float = 3.0, max_records: float = 1.0) -> list[float]:
     """Time constants [s] of the diagnosis's fixed creep bank: log-spaced, ``per_decade`` per decade
     from 10^decades[0] to 10^decades[1] s (1 ms .. 1000 s), restricted to those a record of sample
     period T [s] resolves: at least ``min_samples`` samples and at most the longest record's
@@ -101,26 +101,35 @@ def creep_bank(T: float, durations, *, per_decade: int = 1, decades: tuple[int, 
     n = (decades[1] - decades[0]) * per_decade + 1
     taus = np.logspace(decades[0], decades[1], n)
     longest = max(durations)
-    return [float(t) for t in taus if min_samples * T <= t <= longest]
+    return [float(t) for t in taus if min_samples * T <= t <= max_records * longest]
 
 
 CREEP_MIN_SAMPLES = 3.0   # the creep bank's fastest time constant: this many samples
 CREEP_PER_DECADE = 2      # elements of the creep bank per decade of time constant
+CREEP_MAX_RECORDS = 3.0   # the creep bank's slowest time constant: at most this many times the longest record
 CREEP_JOINT_NFEV = 8      # evaluations of the joint refinement of the parent's parameters with the creep bank
 
 
 class Fit(EffectFit):
     """Creep: a fixed log-spaced bank of first-order elements on u, CREEP_PER_DECADE per decade from
     1 ms to 1000 s (those between CREEP_MIN_SAMPLES samples and the longest record: bases.creep_bank),
-    x_c = sum_i g_i u / (1 + s tau_i); gains linear, each counted in k (no two time constants collapse)."""
+    x_c = sum_i g_i u / (1 + s tau_i); gains linear, of the static gain's sign (or 0: a creeping stage
+    keeps moving the way it was driven, a Kelvin-Voigt chain's elements all relax one way; Croft et al.
+    2001): solved exactly by problem.signed_solve. A free-sign bank is a generic slow filter (it fitted
+    sensor drift, a half-sample timing error and high modes, issue 22's blind sets). Every element is
+    counted in k, also those the constraint holds at 0: which are active is chosen by the data (their
+    count is the constrained fit's degrees of freedom only on average, Meyer & Woodroofe 2000), and a k
+    fixed by the bank keeps a child's BIC comparable with its parent's."""
 
     name = NAME
     flexible = True
+    signed_gains = True
     max_nfev = CREEP_JOINT_NFEV
 
     def setup(self, pb):
         return {"taus": creep_bank(pb.T, [r.t[-1] - r.t[0] for r in pb.runs],
-                                         min_samples=CREEP_MIN_SAMPLES, per_decade=CREEP_PER_DECADE)}
+                                         min_samples=CREEP_MIN_SAMPLES, per_decade=CREEP_PER_DECADE,
+                                         max_records=CREEP_MAX_RECORDS)}
 
     def admissible(self, pb):
         return None if pb.data(self)["taus"] else "no creep time constant between 3 samples and the record's length"

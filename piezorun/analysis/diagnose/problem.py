@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, nnls
 from scipy.sparse import diags as sparse_diag
 from scipy.sparse import hstack as sparse_hstack
 
@@ -201,6 +201,7 @@ class Problem:
         fs = 1.0 / self.T_min
         self.f_bounds = (F_MIN_HZ, F_MAX_FS * fs)
         self._cache: dict = {}
+        self._gain_sign: float | None = None
         self.effect_data: dict = {}     # per effect: what it derives from the records once (EffectFit.setup)
 
     # ----- parameters
@@ -218,6 +219,20 @@ class Problem:
     @property
     def k_nominal(self) -> int:
         return len(self.nl_names())
+
+    @property
+    def gain_sign(self) -> float:
+        """Sign of the stage's static gain [-]: of the slope of x on u over the records (each one's
+        means removed); a signed bank's gains have it (EffectFit.signed_gains)."""
+        if self._gain_sign is None:
+            num = sum(float(np.dot(r.u - r.u.mean(), r.x - r.x.mean())) for r in self.runs)
+            self._gain_sign = -1.0 if num < 0 else 1.0
+        return self._gain_sign
+
+    def signed_columns(self, spec: Spec, names: list[str]) -> np.ndarray:
+        """Indices into ``names`` of the gains constrained to the static gain's sign."""
+        signed = {n for e in spec if e.signed_gains for n in e.shared_names(self)}
+        return np.array([j for j, n in enumerate(names) if n in signed], dtype=np.int64)
 
     # ----- design
     def cached(self, key, make):
@@ -419,6 +434,9 @@ class Problem:
         except np.linalg.LinAlgError:   # numerically singular: least squares on the design itself
             A = Xs if S is None else np.c_[Xs, Ss.toarray()]
             coef = np.linalg.lstsq(A, y, rcond=None)[0]
+        signed = self.signed_columns(spec, names)
+        if signed.size:
+            coef = signed_solve(G, rhs, coef, signed, self.gain_sign)
         coef = coef / scale
         k = X.shape[1]
         model = X @ coef[:k]
@@ -518,10 +536,17 @@ class Problem:
         gain that trades against the hysteresis rate or the mode)."""
         out: dict[str, float] = {}
         X, S, names = self.columns(f.spec, f.nl, f.extra)
+        coef = np.array([f.coef[n] for n in names])
+        # a signed gain held at 0 by its constraint is not a parameter of this fit (nor "not identified")
+        held = [j for j in self.signed_columns(f.spec, names) if coef[j] == 0]    # dense columns
+        dense = np.setdiff1d(np.arange(X.shape[1]), held)
+        if held:
+            X = X[:, dense]
+            names = [names[j] for j in dense] + names[len(dense) + len(held):]
+            coef = np.r_[coef[dense], coef[len(dense) + len(held):]]
         Xi = X[self.ident]
         if S is not None:
             Xi = np.c_[Xi, S[self.ident].toarray()]
-        coef = np.array([f.coef[n] for n in names])
         r = (f.model - self.x)[self.ident]
         m = len(r)
         p = Xi.shape[1] + (f.jac.shape[1] if f.jac is not None else 0)
@@ -555,7 +580,7 @@ class Problem:
                 for j in range(f.searched.start, f.searched.stop):
                     d = np.zeros(len(f.nl))
                     d[j] = 1e-4
-                    Xp, _, _ = self.columns(f.spec, f.nl + d, f.extra)
+                    Xp = self.columns(f.spec, f.nl + d, f.extra)[0][:, dense]
                     D.append(((Xp - X)[self.ident] @ coef[:k]) / 1e-4)
                 Jf = np.c_[Xi, np.stack(D, axis=1)]
                 scf = np.maximum(np.abs(Jf).max(axis=0), 1e-300)
@@ -614,6 +639,34 @@ class Problem:
         Q, R = np.linalg.qr(A)
         keep = np.abs(np.diag(R)) > 1e-10 * np.abs(np.diag(R)).max()
         return Q[:, keep]
+
+
+def signed_solve(G: np.ndarray, rhs: np.ndarray, coef: np.ndarray, idx: np.ndarray, sign: float) -> np.ndarray:
+    """The least-squares coefficients of normal equations G c = rhs with c[idx] of sign ``sign`` (or 0):
+    exact. ``coef``: the unconstrained solution; if it is feasible it is the answer (a convex problem),
+    else the free coefficients are projected out (the Schur complement of G on idx) and the signed ones
+    solved by non-negative least squares (Lawson & Hanson 1974), the free ones then from them."""
+    if np.all(sign * coef[idx] >= 0):
+        return coef
+    free = np.setdiff1d(np.arange(len(coef)), idx)
+    Gfc = G[np.ix_(free, idx)]
+    rhs_f = np.c_[Gfc, rhs[free]]
+    try:
+        Z = cho_solve(cho_factor(G[np.ix_(free, free)]), rhs_f)
+    except np.linalg.LinAlgError:
+        Z = np.linalg.lstsq(G[np.ix_(free, free)], rhs_f, rcond=None)[0]
+    S = G[np.ix_(idx, idx)] - Gfc.T @ Z[:, :-1]
+    b = sign * (rhs[idx] - Gfc.T @ Z[:, -1])
+    # g^T S g - 2 b^T g as || M g - d ||^2 (S's numerically null directions dropped)
+    w, V = np.linalg.eigh(0.5 * (S + S.T))
+    keep = w > 1e-12 * max(float(w.max()), 1e-300)
+    M = np.sqrt(w[keep])[:, None] * V[:, keep].T
+    d = (V[:, keep].T @ b) / np.sqrt(w[keep])
+    g = sign * nnls(M, d)[0]
+    out = np.empty_like(coef)
+    out[idx] = g
+    out[free] = Z[:, -1] - Z[:, :-1] @ g
+    return out
 
 
 def _cancellation(pb: Problem, f: Fit) -> tuple[float, str, str]:
