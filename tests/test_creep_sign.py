@@ -80,3 +80,15 @@ def test_a_relaxation_against_the_drive_is_not_creep(tmp_path):
     if cr is not None:
         g = np.array([v for k, v in cr.coef.items() if k.startswith("creep_gain_")])
         assert np.all(g >= 0), g
+
+
+def test_sensor_drift_is_not_also_named_creep(tmp_path):
+    """A sensor drift (a quadratic ramp plus a random walk) on a stage unlike the paper's, mixed drive:
+    the free-sign bank fitted what the drift knots leave and was named after drift (drift + creep)."""
+    stage = {"f1": 3309.0, "zeta": 0.0164, "gain": 1.611, "duhem": [1.301, 1.349, 0.909]}
+    eff = {"name": "drift", "drift_walk": 1.96e-09, "drift_quadratic": -4.35e-08}
+    cfg = stage_config(stage, fs=10000.0, drive="mixed", current=True, scale=0.5, effect=eff, seed=607)
+    cols, _ = simulate_run(cfg)
+    write_csv(tmp_path / "run.csv", cols)
+    res = diagnose(read_run(tmp_path / "run.csv"))
+    assert [e.effect for e in res.effects] == ["drift"], res.reason
