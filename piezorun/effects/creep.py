@@ -96,8 +96,8 @@ def creep_bank(T: float, durations, *, per_decade: int = 1, decades: tuple[int, 
                min_samples: float = 3.0, max_records: float = 1.0) -> list[float]:
     """Time constants [s] of the diagnosis's fixed creep bank: log-spaced, ``per_decade`` per decade
     from 10^decades[0] to 10^decades[1] s (1 ms .. 1000 s), restricted to those a record of sample
-    period T [s] resolves: at least ``min_samples`` samples and at most the longest record's
-    duration [s]. Fixed, so no two elements can collapse onto one value."""
+    period T [s] resolves: at least ``min_samples`` samples and at most ``max_records`` times the
+    longest record's duration [s]. Fixed, so no two elements can collapse onto one value."""
     n = (decades[1] - decades[0]) * per_decade + 1
     taus = np.logspace(decades[0], decades[1], n)
     longest = max(durations)
@@ -106,13 +106,16 @@ def creep_bank(T: float, durations, *, per_decade: int = 1, decades: tuple[int, 
 
 CREEP_MIN_SAMPLES = 3.0   # the creep bank's fastest time constant: this many samples
 CREEP_PER_DECADE = 2      # elements of the creep bank per decade of time constant
-CREEP_MAX_RECORDS = 3.0   # the creep bank's slowest time constant: at most this many times the longest record
+# calibration: the bank's slowest time constant, at most this many times the longest record. A creep
+# slower than the record still shows the start of its rise (the bank starts at rest on u[0]); at 1x a
+# 3.7 s element on a 2 s record (test_diagnose_stages) was fitted better by drift than by the signed bank
+CREEP_MAX_RECORDS = 3.0
 CREEP_JOINT_NFEV = 8      # evaluations of the joint refinement of the parent's parameters with the creep bank
 
 
 class Fit(EffectFit):
     """Creep: a fixed log-spaced bank of first-order elements on u, CREEP_PER_DECADE per decade from
-    1 ms to 1000 s (those between CREEP_MIN_SAMPLES samples and the longest record: bases.creep_bank),
+    1 ms to 1000 s (those between CREEP_MIN_SAMPLES samples and CREEP_MAX_RECORDS x the longest record: creep_bank),
     x_c = sum_i g_i u / (1 + s tau_i); gains linear, of the static gain's sign (or 0: a creeping stage
     keeps moving the way it was driven, a Kelvin-Voigt chain's elements all relax one way; Croft et al.
     2001): solved exactly by problem.signed_solve. A free-sign bank is a generic slow filter (it fitted
