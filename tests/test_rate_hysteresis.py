@@ -16,6 +16,7 @@ from piezorun.experiments import plant_effect as pe
 from piezorun.experiments.runner import run_scenario
 from piezorun.experiments.scenarios import parameter_error_study
 from piezorun.experiments.simulate import simulate_run, with_effect
+from piezorun.effects.creep import CREEP_MAX_RECORDS
 from piezorun.plant.hysteresis import loop_qh_extremes, qh_path, qh_path_rate, work_per_cycle
 
 from .test_diagnose import MEASURED, short_config
@@ -145,7 +146,8 @@ def test_diagnosis_names_creep_spanning_five_decades(tmp_path):
     assert res.effect == "creep", res.reason
     taus = res.augmented.effect.taus
     assert len(set(taus)) == len(taus) and min(taus) <= 0.005 and max(taus) >= 10.0
-    assert all(t >= 3e-3 for t in taus) and max(taus) <= 56.0     # 3 samples .. the record's length
+    # 3 samples .. the bank's reach past the record (a creep slower than the record: effects/creep.py)
+    assert all(t >= 3e-3 for t in taus) and max(taus) <= CREEP_MAX_RECORDS * 56.0
     cand = next(c for c in res.candidates if c.effect == "creep")
     # the BIC counts one parameter per element: more elements than the two free taus of before
     assert len([k for k in cand.params if k.startswith("creep_tau")]) == len(taus)

@@ -10,7 +10,7 @@ integration grid by whole fine steps (T / fine: a quarter sample by default, exa
 within DELAY_RANGE_SAMPLES. It is counted as one parameter in k of the BIC.
 
 The range is the sampling conventions' ambiguity, not more: a delay beyond a sample is the stage's (an
-amplifier's or converter's latency: the library's actuator_dynamics, whose whole-sample delay and
+amplifier's or converter's latency: the library's actuator effect, whose whole-sample delay and
 bandwidth are fitted on top of this timing), so it is named, not absorbed.
 
 Fit: a scan of every (hold, shift) with the mechanics at the linear shift-0 optimum and at the first
@@ -31,7 +31,7 @@ from .decision import bic
 from .problem import Fit, Problem
 
 # CALIBRATION: the searched delay [samples]: a sample early to a sample late (x's timestamp at the
-# start or the end of a conversion; the DAC's convention); beyond is the stage's latency (actuator_dynamics)
+# start or the end of a conversion; the DAC's convention); beyond is the stage's latency (the actuator effect)
 DELAY_RANGE_SAMPLES = (-1.0, 1.0)
 
 
