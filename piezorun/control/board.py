@@ -533,6 +533,26 @@ def report(b, u: float, du: float, u_star: float, du_star: float, qh_hat: float,
     out[OUT.beta_iss_hat] = beta_iss
 
 
+@njit(cache=True)   # a call, not inlined: the nominal loop never takes it (inlined, it slowed ff ~12 %)
+def actuator_step(b, K, us_f: float, dus_f: float, i_corr: float, q_corr: float, yc: float,
+                  dyc: float) -> tuple[float, float, float]:
+    """(applied voltage [V], its rate [V/s], the feedforward's reference [m]) with the slow drive and the
+    extra delay at the shares the board has found in the measured current (effect_compensation.pack_actuator)."""
+    est = b.est
+    alpha, gamma = est[E.alpha], est[E.gamma]
+    us_f, dus_f, dd_a, dd_d = actuator_voltage(b.PF, us_f, dus_f, K.T)
+    adu = abs(dus_f)
+    i_model = -alpha * q_corr * adu + est[E.beta] * dus_f + gamma * adu * us_f
+    # d i / d du of (8) (the terms in |du| change sign with du at the corners)
+    di_du = est[E.beta] + (gamma * us_f - alpha * q_corr) * (1.0 if dus_f >= 0.0 else -1.0)
+    actuator_estimate(b.PF, i_corr, i_model, di_du * dd_a, di_du * dd_d, K.T)
+    # the feedforward's reference aimed ahead by the slow drive's extra lag in use (the delay's is the
+    # runner's, the diagnosed delay: BoardPart.preview); the ISS closes its loop on the position
+    if not K.use_iss:
+        yc = yc + b.PF[PF_ACT_BLOCK.used_a] * b.PF[PF_ACT_BLOCK.tau_d] * dyc
+    return us_f, dus_f, yc
+
+
 @njit(cache=True, inline="always")
 def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m: float, q_m: float,
                full: bool) -> bool:
@@ -554,17 +574,7 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
     u_f, us_f, dus_f, us_app = applied_voltage(b, K, k)
     i_corr, q_corr = measured_charge(b, K, k, i_m, q_m)
     if K.pf_mode == PF_ACTUATOR:
-        # the slow drive and the extra delay at the shares the board has found in the measured current
-        us_f, dus_f, dd_a, dd_d = actuator_voltage(b.PF, us_f, dus_f, K.T)
-        adu = abs(dus_f)
-        i_model = -alpha * q_corr * adu + est[E.beta] * dus_f + gamma * adu * us_f
-        # d i / d du of (8) (the terms in |du| change sign with du at the corners)
-        di_du = est[E.beta] + (gamma * us_f - alpha * q_corr) * (1.0 if dus_f >= 0.0 else -1.0)
-        actuator_estimate(b.PF, i_corr, i_model, di_du * dd_a, di_du * dd_d, K.T)
-        # the feedforward's reference aimed ahead by the slow drive's extra lag in use (the delay's is the
-        # runner's, the diagnosed delay: BoardPart.preview); the ISS closes its loop on the position
-        if not K.use_iss:
-            yc = yc + b.PF[PF_ACT_BLOCK.used_a] * b.PF[PF_ACT_BLOCK.tau_d] * dyc
+        us_f, dus_f, yc = actuator_step(b, K, us_f, dus_f, i_corr, q_corr, yc, dyc)
     yr_k, dyr_k, x_fx = effect_reference(b, K, k, yc, dyc, x_m, us_f, b0_h, g)
     if K.identify:
         identification(b, K, x_m, i_corr, q_corr, us_f, dus_f, b_h, x_fx, full)
