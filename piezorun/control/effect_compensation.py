@@ -191,7 +191,7 @@ def pack_actuator(bandwidth_hz: float, nominal_bandwidth_hz: float, delay: int, 
                              gate_width=gate_width, used_a=1.0 if tau_a > 0 else 0.0, used_d=1.0 if delay > 0 else 0.0)
 
 
-@njit(cache=True)   # not inlined: only the actuator / creep compensators call it (inlined, the nominal loop slowed 11-25 %)
+@njit(cache=True)   # not inlined: only the actuator compensator calls it (inlined, the nominal loop slowed 11-25 %)
 def actuator_voltage(PF: np.ndarray, us_f: float, dus_f: float, T: float) -> tuple[float, float, float, float]:
     """(the applied voltage [V] and its rate [V/s] at the shares in use, the rate's correction per unit
     share of the slow drive and of the delay [V/s]) from the board's nominal model us_f, dus_f
@@ -210,7 +210,7 @@ def actuator_voltage(PF: np.ndarray, us_f: float, dus_f: float, T: float) -> tup
     return u, du, dd_a, dd_d
 
 
-@njit(cache=True)   # not inlined: only the actuator / creep compensators call it (inlined, the nominal loop slowed 11-25 %)
+@njit(cache=True)   # not inlined: only the actuator compensator calls it (inlined, the nominal loop slowed 11-25 %)
 def actuator_estimate(PF: np.ndarray, i_meas: float, i_model: float, di_a: float, di_d: float, T: float) -> None:
     """One Kalman step of the shares (theta_a, theta_d) from the measured current i_meas [A] against
     i_model [A], the current (8) predicts at the shares in use, and di_a, di_d [A] its change per unit
@@ -339,7 +339,7 @@ def pack_creep_model(kappas, taus, T: float, walk: float = 0.0, quiet: float = 0
     return np.concatenate([head] + [CREEP_ELEMENT.pack(kappa=k, decay=math.exp(-T / tau)) for k, tau in zip(kappas, taus)])
 
 
-@njit(cache=True)   # not inlined: only the actuator / creep compensators call it (inlined, the nominal loop slowed 11-25 %)
+@njit(cache=True, inline="always")   # inlined: as a call its rounding differs from the estimator chain's (1e-13)
 def creep_estimate(DE: np.ndarray, o: int, r: float, u_applied: float, T: float, g: float,
                    wq: float) -> tuple[float, float, float]:
     """One sample of the DE_CREEP block at DE[o:] (:func:`pack_creep_model`): the creep model's
