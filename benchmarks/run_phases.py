@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import collections
 import os
+import re
 import resource
 import sys
 import threading
@@ -27,14 +28,34 @@ ACC: dict[str, list] = collections.defaultdict(lambda: [0.0, 0.0, 0])
 LOCK = threading.Lock()
 CURRENT = ["outside the phases below"]
 PEAKS: dict[str, float] = collections.defaultdict(float)
+TASKS: dict[int, tuple[str, float]] = {}   # thread id -> (name, CPU [s] last seen)
+
+
+def _tasks() -> None:
+    """Every thread's user+sys CPU from /proc (Python's and the libraries' own, e.g. Rerun's encoder)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    named = {t.native_id: t.name for t in threading.enumerate()}   # Python 3.11 leaves the OS name "python"
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            with open(f"/proc/self/task/{tid}/stat") as f:
+                st = f.read()
+        except OSError:
+            continue
+        name = named.get(int(tid)) or TASKS.get(int(tid), (st[st.index("(") + 1:st.rindex(")")],))[0]
+        fields = st[st.rindex(")") + 2:].split()
+        TASKS[int(tid)] = (name, (int(fields[11]) + int(fields[12])) / tick)
 
 
 def _sampler() -> None:
     page = os.sysconf("SC_PAGE_SIZE") / 2**20
+    k = 0
     while True:
         with open("/proc/self/statm") as f:
             rss = int(f.read().split()[1]) * page
         PEAKS[CURRENT[0]] = max(PEAKS[CURRENT[0]], rss)
+        if k % 10 == 0:
+            _tasks()
+        k += 1
         time.sleep(0.01)
 
 
@@ -74,7 +95,7 @@ def main() -> int:
     import piezorun.io.mcap_writer as mw  # noqa: PLC0415
     import piezorun.io.recorder as rec  # noqa: PLC0415
     import piezorun.io.rerun_writer as rw  # noqa: PLC0415
-    ACC["import run's modules (rerun, matplotlib, pandas)"] = [time.thread_time() - c, time.perf_counter() - w, 1]
+    ACC["import run's modules (rerun; matplotlib and pandas only if imported at the top)"] = [time.thread_time() - c, time.perf_counter() - w, 1]
     for owner, name, label in [
         (runner, "prepare", "prepare (quiet segment, designs)"),
         (runner.Loop, "advance", "loop kernel"),
@@ -84,8 +105,11 @@ def main() -> int:
         (rec.ScenarioRecorder, "finish", "recorder.finish (wait for writers, close)"),
         (rw.RerunWriter, "write", "[thread] .rrd writer"),
         (mw.McapWriter, "write", "[thread] .mcap writer"),
+        (mw.McapWriter, "write_rows", "[thread] .mcap writer"),
         (fig, "time_series", "figure: time series (PNG + SVG)"),
         (fig, "hysteresis_loop", "figure: Fig. 3 loop (PNG + SVG)"),
+        (t4, "render_figures", "[thread] figures: import matplotlib, draw both (PNG + SVG)"),
+        (fig, "write", "figures: write the files"),
         (t4, "write_table", "tables"),
     ]:
         if hasattr(owner, name):
@@ -104,6 +128,14 @@ def main() -> int:
         print(f"{k:50s} {c:8.2f} {w:8.2f} {n}", file=err)
     print(f"main thread CPU {cpu:.2f} s, wall {wall:.2f} s, process user+sys {ru.ru_utime + ru.ru_stime:.2f} s, "
           f"peak RSS {ru.ru_maxrss / 1024:.0f} MB, exit {code}", file=err)
+    _tasks()
+    by_name: dict[str, list] = collections.defaultdict(lambda: [0.0, 0])
+    for name, c in TASKS.values():
+        key = re.sub(r"-(ff|iss)\w*$", "-*", name)   # the writer threads of every scenario together
+        by_name[key][0] += c
+        by_name[key][1] += 1
+    print("threads' CPU [s] (from /proc, sampled every 0.1 s: a thread's last 0.1 s can be missed): " + ", ".join(
+        f"{k} {c:.2f} ({n})" for k, (c, n) in sorted(by_name.items(), key=lambda kv: -kv[1][0])), file=err)
     print("peak RSS [MB] by main-thread phase: " + ", ".join(f"{k} {v:.0f}" for k, v in PEAKS.items()), file=err)
     print("load average " + " ".join(f"{v:.1f}" for v in os.getloadavg()), file=err)
     return int(code)

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from typing import ClassVar, Literal
 
 import numpy as np
-from scipy.sparse import block_diag as sparse_block_diag
 from pydantic import Field
 
 from ._base import BoardContext, BoardPart, Strict, TruthPart, unit
@@ -174,6 +173,9 @@ class Fit(EffectFit):
     def sparse(self, pb):
         data = pb.data(self)
         if "block" not in data:
+            # scipy.sparse here, not at the top: every command imports the effects (config), only diagnose fits
+            from scipy.sparse import block_diag as sparse_block_diag
+
             data["block"] = sparse_block_diag([self._block(pb, rec, d) for rec, d in enumerate(data["degrees"])],
                                               format="csr")
         return data["block"], self.sparse_names(pb)

@@ -3,17 +3,17 @@
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable
 
 import numpy as np
-import pandas as pd
 
 from .fig3 import LOOP_FINALS, LOOP_SIGNALS, voltage_charge_loop
 from .. import __version__
 from ..config import Config, config_hash
-from ..io.tables import CSV_DIGITS, write_table
+from ..io.tables import CSV_DIGITS, Records, write_table
 from .runner import ScenarioResult, run_scenario, scenario_errors
 from .latency import budget, preview, scan_speed
 from .scenarios import PREVIEW_OF, RUN, TABLE4, Scenario, parameter_error_study
@@ -98,9 +98,16 @@ def _clamp_counts(r: ScenarioResult, near: float) -> tuple[int, int, int]:
     return int(ok.sum()), int(np.sum(y0[ok] <= near)), int(np.sum(y0[ok] > 1.0 - 1e-12))
 
 
-def summary_table(cfg: Config, results: Iterable[ScenarioResult]) -> pd.DataFrame:
-    """One row per scenario: RMS [nm] of the true position and of the lab proxy (:func:`lab_columns`),
-    Table 4's value, estimate errors [%], final and true estimates [SI]."""
+def summary_table(cfg: Config, results: Iterable[ScenarioResult]):
+    """One row per scenario (a pandas DataFrame): RMS [nm] of the true position and of the lab proxy
+    (:func:`lab_columns`), Table 4's value, estimate errors [%], final and true estimates [SI]."""
+    import pandas as pd
+
+    return pd.DataFrame(summary_rows(cfg, results))
+
+
+def summary_rows(cfg: Config, results: Iterable[ScenarioResult]) -> list[dict]:
+    """The rows of :func:`summary_table`, one dict per scenario (no pandas: what `run` writes)."""
     rows = []
     for r in results:
         s = r.scenario
@@ -114,7 +121,7 @@ def summary_table(cfg: Config, results: Iterable[ScenarioResult]) -> pd.DataFram
         row.update({f"{p.replace('_hat', '_true')}_{u}": r.truth[p] for (p, _), u in zip(PARAMS, _SI_UNITS)})
         row.update({"seed": cfg.seed, "message": r.message})
         rows.append(row)
-    return pd.DataFrame(rows)
+    return rows
 
 
 _SI_UNITS = ("per_V", "C_per_V", "C_per_V2", "C_per_V", "m_per_s2C")   # column suffixes of PARAMS
@@ -146,10 +153,17 @@ def _velocity_error(r: ScenarioResult) -> float:
     return _memo(r, "velocity_error", rms)
 
 
-def study_table(results: list[ScenarioResult]) -> pd.DataFrame:
-    """Section 9: RMS [nm], degradation against exact estimates, du/dt sign mismatch [%], velocity
-    error RMS [µm/s], and the error's orthogonal decomposition (section9.py): offset [nm], gain error
-    [%] and its term's RMS [nm], lag [µs] and its term's RMS [nm], residual [nm]."""
+def study_table(results: list[ScenarioResult]):
+    """Section 9 (a pandas DataFrame): RMS [nm], degradation against exact estimates, du/dt sign mismatch
+    [%], velocity error RMS [µm/s], and the error's orthogonal decomposition (section9.py): offset [nm],
+    gain error [%] and its term's RMS [nm], lag [µs] and its term's RMS [nm], residual [nm]."""
+    import pandas as pd
+
+    return pd.DataFrame(study_rows(results))
+
+
+def study_rows(results: list[ScenarioResult]) -> list[dict]:
+    """The rows of :func:`study_table`, one dict per scenario."""
     exact = {r.scenario.name.replace("_exact", ""): r.rms for r in results if r.scenario.name.endswith("_exact")}
     rows = []
     for r in results:
@@ -161,7 +175,7 @@ def study_table(results: list[ScenarioResult]) -> pd.DataFrame:
                      "du_sign_mismatch_pct": _du_sign_mismatch(r), "velocity_err_rms_um_per_s": _velocity_error(r) * UM,
                      "offset_nm": d.offset * NM, "gain_err_pct": d.gain * 100, "gain_rms_nm": d.gain_rms * NM,
                      "lag_us": d.lag * UM, "lag_rms_nm": d.lag_rms * NM, "residual_nm": d.residual_rms * NM})
-    return pd.DataFrame(rows)
+    return rows
 
 
 # Table 4 of the paper: ISS+HC 1.55 nm, FF+HC 1.53 nm: ISS+HC marginally worse
@@ -249,9 +263,18 @@ def iss_hc_budget(cfg: Config, results: Iterable[ScenarioResult]) -> list[str]:
     return out
 
 
-def latency_table(cfg: Config, results: Iterable[ScenarioResult]) -> tuple[pd.DataFrame, list[str]]:
-    """Per scenario: the latency budget (experiments/latency.py) and the section 9 decomposition of
-    its true and measured error: how much of the RMS the budget's lag and the static-gain error explain."""
+def latency_table(cfg: Config, results: Iterable[ScenarioResult]):
+    """Per scenario (a pandas DataFrame, and notes): the latency budget (experiments/latency.py) and the
+    section 9 decomposition of its true and measured error: how much of the RMS the budget's lag and the
+    static-gain error explain."""
+    import pandas as pd
+
+    rec, notes = latency_records(cfg, results)
+    return pd.DataFrame([list(r) for r in rec.rows], columns=list(rec.columns)), notes
+
+
+def latency_records(cfg: Config, results: Iterable[ScenarioResult]) -> tuple[Records, list[str]]:
+    """The rows of :func:`latency_table` (io.tables.Records) and its notes."""
     v = scan_speed(cfg)
     cols = ["scenario", "delay_us", "hold_us", "reconstruction_us", "amplifier_us", "mechanics_us", "iss_lead_us",
             "preview_us", "budget_true_us", "anti_aliasing_us", "budget_measured_us", "floor_true_nm",
@@ -273,7 +296,7 @@ def latency_table(cfg: Config, results: Iterable[ScenarioResult]) -> tuple[pd.Da
         "error to (-dy_r/dt, y_r, 1) over the window (section9.py)",
         "FF+HC: its RMS is the floor of its budget, plus the static-gain error times y_r's RMS, plus the residual",
     ]
-    return pd.DataFrame(rows, columns=cols), notes
+    return Records.from_rows(rows, cols), notes
 
 
 def mechanism_notes(cfg: Config, study: list[ScenarioResult]) -> list[str]:
@@ -383,6 +406,46 @@ def digest(cfg: Config, r: ScenarioResult, study: bool = False) -> ScenarioResul
     return r.slim()
 
 
+def render_figures(cfg: Config, results: list[ScenarioResult], out: Path) -> dict[Path, bytes]:
+    """The bytes of fig_time_series and fig3_loop (PNG + SVG) of digested ``results`` (io.figures.render):
+    drawn, not written."""
+    from ..io import figures as F
+
+    files: dict[Path, bytes] = {}
+    fig = F.time_series_figure([r.derived["shown"] for r in results], periods=FIGURE_PERIODS,
+                               frequency_hz=cfg.reference.frequency_hz)
+    if fig is not None:
+        files.update(F.render(fig, out / "fig_time_series.png"))
+    ff = next((r for r in results if r.scenario.name == "ff"), results[0] if results else None)
+    if ff is not None and ff.ran:
+        fig = F.hysteresis_loop_figure(*_loop(ff, cfg.reference.frequency_hz), label=ff.scenario.label)
+        files.update(F.render(fig, out / "fig3_loop.png"))
+    return files
+
+
+class InBackground:
+    """``fn()`` in a daemon thread; :meth:`result` waits for it and returns its value or raises its error."""
+
+    def __init__(self, fn: Callable[[], object], name: str):
+        self._fn = fn
+        self._value: object = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            self._value = self._fn()
+        except BaseException as exc:  # noqa: BLE001 - raised in the caller's thread by result()
+            self._error = exc
+
+    def result(self):
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._value
+
+
 def run_table4(
     cfg: Config, out: Path, scenarios: Iterable[Scenario] = RUN, study: bool = True,
     progress: Callable[[str, ScenarioResult], None] | None = None,
@@ -417,21 +480,21 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
         results.append(r)
         if progress:
             progress(s.name, r)
+    # the figures are drawn while the study runs (its loops release the GIL: the drawing gets the other
+    # core) and written after it, where they were written when drawn here
+    drawing = InBackground(lambda: render_figures(cfg, results, out), "piezorun-figures") if figures else None
     study_res = []
     if study:
+        # an interrupted study leaves the drawing thread (daemon) to end on its own: it writes nothing
         for s in parameter_error_study(cfg.experiment.parameter_error_study):
             r = digest(cfg, run_scenario(cfg, s, errors=errors, keep=STUDY_SIGNALS, finals=FINALS), study=True)
             study_res.append(r)
             if progress:
                 progress(s.name, r)
-    if figures:
-        from ..io.figures import hysteresis_loop, time_series
+    if drawing is not None:
+        from ..io.figures import write
 
-        time_series([r.derived["shown"] for r in results], out / "fig_time_series.png", periods=FIGURE_PERIODS,
-                    frequency_hz=cfg.reference.frequency_hz)
-        ff = next((r for r in results if r.scenario.name == "ff"), results[0] if results else None)
-        if ff is not None and ff.ran:
-            hysteresis_loop(*_loop(ff, cfg.reference.frequency_hz), out / "fig3_loop.png", label=ff.scenario.label)
+        write(drawing.result())
     chk = checks(results, "true")
     md_cols = {"scenario": "scenario", "rms_nm": "RMS true [nm]", "rms_measured_nm": "RMS lab [nm]",
                "rms_measured_centred_nm": "lab centred [nm]", "measured_mean_nm": "lab window mean [nm]",
@@ -475,9 +538,9 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
                          f"loop does not anticipate, latency.md) in place of FF+HC and ISS+HC, on {QUANTITIES[q][1]}:")
             notes += [f"{'pass' if ok else 'fail'}: {name} ({detail})" for name, ok, detail in chk_pre]
     notes += [f"{r.scenario.name}: {r.message}" for r in results if r.status != "ok"]
-    write_table(summary_table(cfg, results), out / "summary.csv", out / "summary.md", md_columns=md_cols,
+    write_table(Records.from_dicts(summary_rows(cfg, results)), out / "summary.csv", out / "summary.md", md_columns=md_cols,
                 title="Table 4: RMS tracking error", notes=notes)
-    lat, lat_notes = latency_table(cfg, results)
+    lat, lat_notes = latency_records(cfg, results)
     write_table(lat, out / "latency.csv", out / "latency.md", title="Latency budget and the error it explains",
                 notes=lat_notes)
     if study_res:
@@ -493,6 +556,6 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
                 "(section9.py: the squares of the four RMS terms add up to the total's); offset is the window "
                 "mean, gain err on the centred reference:"]
         note += mechanism_notes(cfg, study_res)
-        write_table(study_table(study_res), out / "parameter_error.csv", out / "parameter_error.md", md_columns=md,
+        write_table(Records.from_dicts(study_rows(study_res)), out / "parameter_error.csv", out / "parameter_error.md", md_columns=md,
                     title="Section 9: parameter error study", notes=note)
     return Table4Run(results, study_res, chk)

@@ -2,42 +2,75 @@
 
 Every figure is saved as a 200 dpi PNG and an SVG beside it, atomically and byte-reproducibly
 (no date or software stamp, fixed SVG ids). Positions and errors in nm, charge in µC.
+matplotlib is imported when a figure is drawn (~0.5 s and ~25 MB that a run without figures,
+or a run before its end, does not need); figures are matplotlib ``Figure`` objects with an Agg
+canvas, not pyplot's, so they can be drawn outside the main thread.
 """
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from .atomic import atomic_path  # noqa: E402
+from .atomic import write_bytes
 
 NM = 1e9   # m -> nm
 UC = 1e6   # C -> µC
 DPI = 200
+PNG_COMPRESSION = 1   # zlib level of the PNGs (pixels do not depend on it)
+
+
+def new_figure(**kw):
+    """A matplotlib Figure on an Agg canvas (``kw`` as for ``Figure``), not registered with pyplot."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(**kw)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def render(fig, path: str | Path, *, dpi: int = DPI, svg: bool = True) -> dict[Path, bytes]:
+    """The bytes of ``fig`` as ``path`` (PNG, ``dpi``) and, with ``svg``, as ``path`` with suffix .svg,
+    without timestamps (what :func:`save_figure` writes); nothing is written, so a figure can be drawn in
+    a background thread and its files written where the caller's order says. Releases a pyplot figure."""
+    import io
+
+    import matplotlib
+
+    path = Path(path)
+    out: dict[Path, bytes] = {}
+    try:
+        # zlib level 1: the same pixels as the default level 6 in about half the encoding time (0.5 s of the
+        # Table 4 figures' 1.6 s), files ~20 % larger
+        targets = [(path.with_suffix(".png"), {"dpi": dpi, "metadata": {"Software": None},
+                                               "pil_kwargs": {"compress_level": PNG_COMPRESSION}})]
+        if svg:
+            targets.append((path.with_suffix(".svg"), {"metadata": {"Date": None, "Creator": None}}))
+        with matplotlib.rc_context({"svg.hashsalt": "piezorun", "svg.fonttype": "none"}):
+            for target, kw in targets:
+                buf = io.BytesIO()
+                fig.savefig(buf, format=target.suffix[1:], **kw)
+                out[target] = buf.getvalue()
+    finally:
+        if "matplotlib.pyplot" in sys.modules:   # a pyplot figure (analysis/report.py) is released; others are not held
+            sys.modules["matplotlib.pyplot"].close(fig)
+    return out
+
+
+def write(files: dict[Path, bytes]) -> list[Path]:
+    """Write rendered figures (:func:`render`) atomically; returns the paths written."""
+    for target, data in files.items():
+        write_bytes(target, data)
+    return list(files)
 
 
 def save_figure(fig, path: str | Path, *, dpi: int = DPI, svg: bool = True) -> list[Path]:
     """Save ``fig`` as ``path`` (PNG, ``dpi``) and, with ``svg``, as ``path`` with suffix .svg;
     each file written atomically, without timestamps. Closes ``fig``; returns the paths written."""
-    path = Path(path)
-    written = []
-    try:
-        targets = [(path.with_suffix(".png"), {"dpi": dpi, "metadata": {"Software": None}})]
-        if svg:
-            targets.append((path.with_suffix(".svg"), {"metadata": {"Date": None, "Creator": None}}))
-        with plt.rc_context({"svg.hashsalt": "piezorun", "svg.fonttype": "none"}):
-            for target, kw in targets:
-                with atomic_path(target) as tmp:
-                    fig.savefig(tmp, format=target.suffix[1:], **kw)
-                written.append(target)
-    finally:
-        plt.close(fig)
-    return written
+    return write(render(fig, path, dpi=dpi, svg=svg))
 
 
 def envelope(t: np.ndarray, y: np.ndarray, columns: int) -> tuple[np.ndarray, np.ndarray]:
@@ -63,16 +96,24 @@ def _columns(fig, ax, dpi: int = DPI) -> int:
 
 
 def time_series(results, path: Path, periods: float = 2.0, frequency_hz: float = 10.0) -> list[Path]:
-    """One row per scenario: reference and position (left), tracking error (right), last periods.
+    """:func:`time_series_figure` saved as ``path`` (PNG) and SVG; nothing if no result ran."""
+    fig = time_series_figure(results, periods, frequency_hz)
+    return [] if fig is None else save_figure(fig, path)
+
+
+def time_series_figure(results, periods: float = 2.0, frequency_hz: float = 10.0):
+    """One row per scenario: reference and position (left), tracking error (right), last periods;
+    None if no result ran.
 
     ``results``: objects with ``status``, ``t`` [s], ``signal(name)`` (``yr``, ``x1``, ``error``
     [m]), ``rms`` [m] and ``scenario.label``. Each line is drawn from its min/max per pixel column
     of the 200 dpi PNG (``envelope``): the picture of every sample, a fraction of the points."""
     ok = [r for r in results if r.status in ("ok", "saturated")]
     if not ok:
-        return []
+        return None
     height = 2.3 * len(ok)   # [in]
-    fig, axes = plt.subplots(len(ok), 2, figsize=(11, height), squeeze=False, sharex=True)
+    fig = new_figure(figsize=(11, height))
+    axes = fig.subplots(len(ok), 2, squeeze=False, sharex=True)
     # fixed margins [in]: tight_layout drew every text twice, about half the figure's time
     fig.subplots_adjust(left=0.08, right=0.985, bottom=0.5 / height, top=1 - 0.25 / height, wspace=0.22,
                         hspace=0.35)
@@ -83,21 +124,27 @@ def time_series(results, path: Path, periods: float = 2.0, frequency_hz: float =
         ax_y.plot(*envelope(t, r.signal("yr")[w] * NM, cols), "k--", lw=1, label="reference")
         ax_y.plot(*envelope(t, r.signal("x1")[w] * NM, cols), lw=1, label="position")
         ax_y.set_ylabel("position [nm]")
-        ax_y.set_title(r.scenario.label, fontsize=9, loc="left")
+        ax_y.set_title(r.scenario.label, fontsize=9, loc="left", y=1.0)
         ax_e.plot(*envelope(t, r.signal("error")[w] * NM, cols), lw=0.8, color="tab:red")
         ax_e.set_ylabel("tracking error [nm]")
-        ax_e.set_title(f"RMS {r.rms * NM:.3g} nm", fontsize=9, loc="right")
+        ax_e.set_title(f"RMS {r.rms * NM:.3g} nm", fontsize=9, loc="right", y=1.0)
     axes[0, 0].legend(fontsize=8, loc="upper right")
     axes[-1, 0].set_xlabel("time t [s]")
     axes[-1, 1].set_xlabel("time t [s]")
-    return save_figure(fig, path)
+    return fig
 
 
 def hysteresis_loop(u: np.ndarray, q_measured: np.ndarray, q_model: np.ndarray, path: Path, *,
                     label: str) -> list[Path]:
+    """:func:`hysteresis_loop_figure` saved as ``path`` (PNG) and SVG."""
+    return save_figure(hysteresis_loop_figure(u, q_measured, q_model, label=label), path)
+
+
+def hysteresis_loop_figure(u: np.ndarray, q_measured: np.ndarray, q_model: np.ndarray, *, label: str):
     """Fig. 3: actuator voltage ``u`` [V] against measured and model charge [C] (the caller
     computes the loop, e.g. experiments.fig3.voltage_charge_loop); ``label`` names the scenario."""
-    fig, ax = plt.subplots(figsize=(5.5, 4.2))
+    fig = new_figure(figsize=(5.5, 4.2))
+    ax = fig.subplots()
     ax.plot(u, q_measured * UC, lw=1.2, label="measured (integrated current)")
     ax.plot(u, q_model * UC, "--", lw=1, label="model (15), identified parameters")
     ax.set_xlabel("actuator voltage u [V]")
@@ -105,5 +152,5 @@ def hysteresis_loop(u: np.ndarray, q_measured: np.ndarray, q_model: np.ndarray, 
     ax.set_title(f"Voltage vs charge ({label})", fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    return save_figure(fig, path)
+    return fig
 

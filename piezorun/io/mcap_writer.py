@@ -134,8 +134,10 @@ class McapWriter:
         self._fields = len(FIELDS)
         self._size = len(_layout(self._fields)[0]) + 31   # bytes of one message record
         self._per_chunk = self._chunk_size // self._size + 1   # mcap closes a chunk once it exceeds chunk_size
-        self._pending: list[np.ndarray] = []                    # message records not yet in a chunk
-        self._n_pending = 0
+        # the next chunk's message records, filled in place (the varying bytes only: sequence, times, values)
+        # and compressed from there: one copy of the values per message, no concatenation, no bytes copy
+        self._buf: np.ndarray | None = None
+        self._n_pending = 0                                      # rows of _buf filled
         self.schema = Schema(id=1, name=SCHEMA_NAME, encoding="protobuf",
                              data=file_descriptor_set().SerializeToString())
         self.channel = Channel(id=1, topic=TOPIC, message_encoding="protobuf", schema_id=1,
@@ -159,40 +161,65 @@ class McapWriter:
         self._fh.write(MAGIC + b.end())
 
     def write(self, t: np.ndarray, tab: np.ndarray) -> None:
-        """Append one message per row; every full chunk is compressed and written at once."""
-        if len(t) == 0:
-            return
-        n = len(t)
-        ns = (sig.time_ns(t) + self._start_ns).astype("<u8")
-        body = self._size - 9
-        rec = np.empty((n, self._size), dtype=np.uint8)
-        encode(np.c_[t, tab], out=rec[:, 31:])
-        rec[:, 0] = int(Opcode.MESSAGE)
-        rec[:, 1:9] = np.frombuffer(np.uint64(body).tobytes(), np.uint8)
-        rec[:, 9:11] = np.frombuffer(np.uint16(self.cid).tobytes(), np.uint8)
-        rec[:, 11:15] = (self.seq + np.arange(n)).astype("<u4").view(np.uint8).reshape(n, 4)
-        rec[:, 15:23] = ns.view(np.uint8).reshape(n, 8)
-        rec[:, 23:31] = rec[:, 15:23]
-        self.seq += n
-        self._pending.append(rec)
-        self._n_pending += n
-        while self._n_pending >= self._per_chunk:
-            self._chunk(self._per_chunk)
+        """Append one message per row of ``tab`` at times ``t`` [s]; every full chunk is compressed and
+        written at once."""
+        self.write_rows(np.c_[t, tab])
 
-    def _take(self, m: int) -> np.ndarray:
-        """The first ``m`` pending message records, as one contiguous array."""
-        rows = np.concatenate(self._pending) if len(self._pending) > 1 else self._pending[0]
-        self._pending = [rows[m:]] if m < len(rows) else []
-        self._n_pending -= m
-        return rows[:m]
+    def write_rows(self, values: np.ndarray) -> None:
+        """Append one message per row of ``values`` ((n, len(FIELDS)) doubles: t [s], then the signal
+        table); every full chunk is compressed and written at once."""
+        n = len(values)
+        if n == 0:
+            return
+        values = np.ascontiguousarray(values, dtype="<f8")
+        if values.shape[1] != self._fields:
+            raise ValueError(f"McapWriter: rows of {values.shape[1]} values, the schema has {self._fields} fields")
+        ns = (sig.time_ns(values[:, 0]) + self._start_ns).astype("<u8")
+        done = 0
+        while done < n:
+            m = min(n - done, self._per_chunk - self._n_pending)
+            self._fill(values[done:done + m], ns[done:done + m])
+            done += m
+            if self._n_pending == self._per_chunk:
+                self._chunk(self._per_chunk)
+
+    def _records(self) -> np.ndarray:
+        """The chunk buffer, its constant bytes (opcode, length, channel, field tags) written once."""
+        if self._buf is None:
+            buf = np.empty((self._per_chunk, self._size), dtype=np.uint8)
+            buf[:, 0] = int(Opcode.MESSAGE)
+            buf[:, 1:9] = np.frombuffer(np.uint64(self._size - 9).tobytes(), np.uint8)
+            buf[:, 9:11] = np.frombuffer(np.uint16(self.cid).tobytes(), np.uint8)
+            buf[:, 31:] = _layout(self._fields)[0]
+            self._buf = buf
+        return self._buf
+
+    def _fill(self, values: np.ndarray, ns: np.ndarray) -> None:
+        """Message records of ``values`` (rows of doubles) at log times ``ns`` into the chunk buffer
+        (the bytes encode() and the record header would give: sequence, log and publish time, payload)."""
+        n, m = values.shape
+        rec = self._records()[self._n_pending:self._n_pending + n]
+        rec[:, 11:15] = (self.seq + np.arange(n)).astype("<u4").view(np.uint8).reshape(n, 4)
+        t8 = ns.view(np.uint8).reshape(n, 8)
+        rec[:, 15:23] = t8
+        rec[:, 23:31] = t8
+        raw = values.view(np.uint8).reshape(n, m, 8)
+        # fields 1-15 have a one-byte tag, 16-2047 a two-byte one: two runs of fixed-stride payloads
+        k = min(m, 15)
+        p = rec[:, 31:]
+        p[:, :9 * k].reshape(n, k, 9)[:, :, 1:] = raw[:, :k]
+        if m > k:
+            p[:, 9 * k:].reshape(n, m - k, 10)[:, :, 2:] = raw[:, k:]
+        self.seq += n
+        self._n_pending += n
 
     def _chunk(self, m: int) -> None:
-        rows = self._take(m)
+        rows = self._buf[:m]
         times = rows[:, 15:23].copy().view("<u8").ravel()
-        data = rows.tobytes()
         t0, t1 = int(times.min()), int(times.max())
-        chunk = Chunk(compression="zstd", data=self._zstd.compress(data), message_start_time=t0,
-                      message_end_time=t1, uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data))
+        chunk = Chunk(compression="zstd", data=self._zstd.compress(rows), message_start_time=t0,
+                      message_end_time=t1, uncompressed_crc=zlib.crc32(rows), uncompressed_size=rows.nbytes)
+        self._n_pending = 0
         b = RecordBuilder()
         chunk.write(b)
         chunk_length = b.count
@@ -209,7 +236,7 @@ class McapWriter:
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=t0, message_end_time=t1, chunk_start_offset=start, chunk_length=chunk_length,
             message_index_offsets={self.cid: start + chunk_length}, message_index_length=b.count - chunk_length,
-            compression="zstd", compressed_size=len(chunk.data), uncompressed_size=len(data)))
+            compression="zstd", compressed_size=len(chunk.data), uncompressed_size=rows.nbytes))
         self._fh.write(b.end())
         self._t_first = t0 if self._t_first is None else min(self._t_first, t0)
         self._t_last = max(self._t_last, t1)

@@ -76,20 +76,20 @@ class ScenarioRecorder:
             "units": {s.name: s.unit for s in sig.SPECS},
         }, log_start_ns=log_start_ns)
         self._final: dict[str, Path] | None = None
-        self._writers = [_WriterThread(self.rerun.write, f"piezorun-rrd-{scenario}"),
-                         _WriterThread(self.mcap.write, f"piezorun-mcap-{scenario}")]
+        self._writers = [_WriterThread(lambda rows: self.rerun.write(rows[:, 0], rows[:, 1:]), f"piezorun-rrd-{scenario}"),
+                         _WriterThread(self.mcap.write_rows, f"piezorun-mcap-{scenario}")]
 
     def write(self, t: np.ndarray, log: np.ndarray, truth: dict) -> None:
-        """Hand a chunk of rows (the signal table is a new array: the loop goes on writing its log)
-        to both writer threads."""
-        idx = np.nonzero((np.arange(self.k, self.k + len(t)) % self.every) == 0)[0]
+        """Hand a chunk of rows (t and the signal table in one new array: the loop goes on writing its
+        log) to both writer threads; the rows of every ``every``-th sample of the run, as slices."""
+        first = (-self.k) % self.every   # the chunk's first row whose run index is a multiple of every
         self.k += len(t)
         self._raise_writer_error()
-        if len(idx) == 0:
+        if first >= len(t):
             return
-        tab = sig.table(log[idx], truth)
+        rows = sig.table(log[first::self.every], truth, t=t[first::self.every])
         for w in self._writers:
-            w.queue.put((t[idx], tab))
+            w.queue.put((rows,))
 
     def _raise_writer_error(self) -> None:
         for w in self._writers:

@@ -207,6 +207,10 @@ class RerunWriter:
     def _send(self) -> None:
         if not self._pending:
             return
+        # the previous batch to the file before this one is sent: the SDK queues what it was sent without
+        # bound (a 10 s scenario's batches, ~200 MB, waited in memory for its encoder), and waiting here,
+        # not right after sending, lets the encoder work while this thread gathers the next batch
+        self.rec.flush()
         t = np.concatenate([p[0] for p in self._pending])
         tab = np.concatenate([p[1] for p in self._pending])
         self._pending.clear()
@@ -251,9 +255,6 @@ class RerunWriter:
                     self._lim[k, m] = np.fmin(lo, v.min()), np.fmax(hi, v.max())
         if self._held:
             self._sent_t.append(t)
-        # to the file now: the SDK queues what it was sent without bound, and a 10 s scenario's batches
-        # (~200 MB) then waited in memory for its encoder
-        self.rec.flush()
 
     def ranges(self) -> list[tuple[float, float] | None]:
         """Each time-series view's y range: the data after the warm-up (the convergence view: the whole

@@ -50,16 +50,20 @@ SPECS = signal_specs()
 NAMES = tuple(s.name for s in SPECS)
 
 
-def table(log: np.ndarray, truth: dict) -> np.ndarray:
-    """(n, len(SPECS)) array: the log's columns followed by constant true-value columns."""
+def table(log: np.ndarray, truth: dict, t: np.ndarray | None = None) -> np.ndarray:
+    """(n, len(SPECS)) array: the log's columns followed by constant true-value columns; with ``t``
+    [s], (n, 1 + len(SPECS)) with t first (an MCAP message's fields, io/mcap_writer.FIELDS)."""
     n = log.shape[0]
-    out = np.empty((n, len(SPECS)))
+    j0 = 0 if t is None else 1
+    out = np.empty((n, j0 + len(SPECS)))
+    if t is not None:
+        out[:, 0] = t
     m = log.shape[1]
-    out[:, :m] = log
+    out[:, j0:j0 + m] = log
     for j, s in enumerate(SPECS[m:], start=m):
         par = s.name[: -len("_true")]
         est = next(k for k, v in ESTIMATES.items() if v == par)
-        out[:, j] = truth.get(est, np.nan)
+        out[:, j0 + j] = truth.get(est, np.nan)
     return out
 
 
