@@ -467,15 +467,15 @@ def test_a_failing_writer_stops_the_run_and_keeps_what_was_written(tmp_path, mon
     from piezorun.io.mcap_writer import McapWriter
 
     calls = {"n": 0}
-    original = McapWriter.write
+    original = McapWriter.write_rows   # what the recorder calls (t and the signal table in one array)
 
-    def failing(self, t, tab):
+    def failing(self, rows):
         calls["n"] += 1
         if calls["n"] == 2:   # the tiny run has two chunks
             raise OSError("disk full")
-        original(self, t, tab)
+        original(self, rows)
 
-    monkeypatch.setattr(McapWriter, "write", failing)
+    monkeypatch.setattr(McapWriter, "write_rows", failing)
     cfg = _tiny()
     with pytest.raises(RuntimeError, match="recordings of 'ff'.*disk full"):
         run_recorded(cfg, by_name("ff"), tmp_path, "ff")
