@@ -72,6 +72,19 @@ def _malloc_arenas(n: int) -> None:
         pass
 
 
+def trim_heap() -> None:
+    """Give the heap's free memory back to the system (glibc ``malloc_trim(0)``; nothing without glibc).
+
+    A long run frees large temporaries (the sensor errors' draw, a finished scenario's log) that glibc
+    keeps mapped for reuse; `run` calls this between scenarios, where nothing is being allocated."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
 def load(path):
     """A recording (.mcap or .rrd) as a pandas DataFrame: ``t`` [s] and every signal in SI units
     (``df.attrs["units"]``). See :func:`piezorun.io.load.load`."""

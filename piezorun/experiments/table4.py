@@ -11,7 +11,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from .fig3 import LOOP_FINALS, LOOP_SIGNALS, voltage_charge_loop
-from .. import __version__
+from .. import __version__, trim_heap
 from ..config import Config, config_hash
 from ..io.tables import CSV_DIGITS, Records, write_table
 from .runner import ScenarioResult, run_scenario, scenario_errors
@@ -471,6 +471,7 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
                 progress: Callable[[str, ScenarioResult], None] | None, record: bool, record_every: int,
                 figures: bool) -> Table4Run:
     errors = scenario_errors(cfg)   # one draw: every scenario sees the same noise
+    trim_heap()   # what the draw's temporaries left mapped (~30 MB at a 10 s scan)
     results = []
     # results keep what the tables and figures read: a whole log per scenario is ~0.1 GB (3 s)
     for s in scenarios:
@@ -478,6 +479,7 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
         r = digest(cfg, run_recorded(cfg, s, out if record else None, s.name, record_every, errors=errors,
                                      keep=TABLE_SIGNALS + CLAMP_SIGNALS, finals=FINALS))
         results.append(r)
+        trim_heap()   # the scenario's log and recording buffers, before the next one allocates its own
         if progress:
             progress(s.name, r)
     # the figures are drawn while the study runs (its loops release the GIL: the drawing gets the other
