@@ -6,7 +6,11 @@ import piezorun
 # edit of an inlined callee in another file would otherwise run the callee's old code)
 piezorun.configure_process()
 
+import time  # noqa: E402
+from collections import defaultdict  # noqa: E402
+
 import pytest  # noqa: E402
+from numba.core import event as _numba_event  # noqa: E402
 
 from piezorun import config  # noqa: E402
 from piezorun.plant.parameters import StageParams  # noqa: E402
@@ -23,6 +27,72 @@ def cfg():
 @pytest.fixture(scope="session")
 def params(cfg):
     return StageParams.from_config(cfg)
+
+
+class _CompileClock(_numba_event.Listener):
+    """Seconds numba spends compiling each kernel (cache misses only: a kernel loaded from the cache
+    sends no event), its callees' own compiles subtracted, and the test that was running."""
+
+    def __init__(self):
+        self.stack = []                   # [dispatcher, start, seconds of nested compiles]
+        self.seconds = defaultdict(float)
+        self.where = {}
+        self.compiles = []                # (kernel, seconds, test, argument types)
+        self.test = "collection"
+
+    def on_start(self, event):
+        self.stack.append([event.data["dispatcher"], time.perf_counter(), 0.0])
+
+    def on_end(self, event):
+        disp, t0, nested = self.stack.pop()
+        took = time.perf_counter() - t0
+        if self.stack:
+            self.stack[-1][2] += took
+        name = f"{disp.py_func.__module__}.{disp.py_func.__qualname__}"
+        self.seconds[name] += took - nested
+        self.where.setdefault(name, self.test)
+        self.compiles.append((name, took - nested, self.test, tuple(map(str, event.data["args"]))))
+
+
+_COMPILES = _CompileClock()
+_numba_event.register("numba:compile", _COMPILES)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    _COMPILES.test = item.nodeid
+    yield
+
+
+def _kernels():
+    """Every numba dispatcher defined in piezorun's loaded modules."""
+    import sys
+
+    from numba.core.dispatcher import Dispatcher
+
+    seen = {}
+    for mod_name, mod in list(sys.modules.items()):
+        if mod_name.startswith("piezorun") and mod is not None:
+            for v in vars(mod).values():
+                if isinstance(v, Dispatcher):
+                    seen[id(v)] = v
+    return list(seen.values())
+
+
+def pytest_terminal_summary(terminalreporter):
+    """One line of numba compile time (the suite's largest fixed cost on a fresh cache), the five
+    largest with the test that compiled them, and any kernel with more than one signature."""
+    if _COMPILES.seconds:
+        top = sorted(_COMPILES.seconds.items(), key=lambda kv: -kv[1])
+        terminalreporter.write_line(
+            f"numba: {len(top)} kernels compiled in {sum(_COMPILES.seconds.values()):.1f} s; largest: "
+            + "; ".join(f"{n.rsplit('.', 1)[-1]} {s:.1f} s ({_COMPILES.where[n]})" for n, s in top[:5]))
+    for k in _kernels():
+        if len(k.signatures) > 1:
+            name = f"{k.py_func.__module__}.{k.py_func.__qualname__}"
+            where = [f"{s:.1f} s in {t}: {', '.join(a)}" for n, s, t, a in _COMPILES.compiles if n == name]
+            terminalreporter.write_line(f"numba: {name} has {len(k.signatures)} signatures"
+                                        + (" (compiled: " + " | ".join(where) + ")" if where else ""))
 
 
 def pytest_sessionfinish(session, exitstatus):

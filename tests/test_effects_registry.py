@@ -233,7 +233,8 @@ def test_estimator_chain_is_each_estimator_on_the_residual_left_by_the_others():
     for k in range(3000):
         r, u, t = 1e-9 * rng.standard_normal() + 0.6e-9 * (k * T), 10.0 + math.sin(k * T * 60), k * T
         now, pred, rate = ec.effect_chain(chain, r, u, t, T, gain, wq)
-        p_now, p_pred, p_rate = ec.effect_estimate(b, r - a[ec.DE_CREEP_BLOCK.last], u, t, T)
+        # g, wq: the defaults, given (an omitted default is numba's slow dispatch and a second signature)
+        p_now, p_pred, p_rate = ec.effect_estimate(b, r - a[ec.DE_CREEP_BLOCK.last], u, t, T, 1.0, 0.0)
         c_now, c_pred, c_rate = ec.effect_estimate(a, r - p_now, u, t, T, gain, wq)
         assert (now, pred, rate) == (p_now + c_now, p_pred + c_pred, p_rate + c_rate)
     np.testing.assert_array_equal(chain[ec.DE_CHAIN_BLOCK.blocks:], np.concatenate([a, b]))

@@ -27,6 +27,10 @@ from piezorun.plant.parameters import StageParams
 from .conftest import ROOT
 
 SHORT = ROOT / "configs" / "ci_short.toml"
+# effect_estimate's defaults g = 1 m/V, wq = 0 m (used by creep only) passed explicitly: a call from Python
+# that omits them takes numba's slow dispatch (~130 us against ~2 us a call, issue 24 item 6) and compiles
+# a second signature beside the one board.py's loop uses
+NO_CREEP = (1.0, 0.0)
 
 
 @pytest.fixture(scope="module")
@@ -86,7 +90,7 @@ def test_drift_estimator_follows_a_ramp_without_lag():
     de = ec.pack_drift(2.0, 1e-4)
     for k in range(200000):
         t = k * T
-        now, pred, rate = ec.effect_estimate(de, 5e-9 + 7e-9 * t, 0.0, t, T)
+        now, pred, rate = ec.effect_estimate(de, 5e-9 + 7e-9 * t, 0.0, t, T, *NO_CREEP)
     t = 199999 * T
     assert now == pytest.approx(5e-9 + 7e-9 * t, rel=1e-6)
     assert rate == pytest.approx(7e-9, rel=1e-4)
@@ -110,14 +114,14 @@ def test_drift_estimator_passes_on_a_large_ramp_and_not_the_assumed_walk():
     de = ec.pack_drift(2.0, 1e-4, q, 0.05)
     for k in range(100000):
         t = k * T
-        now, pred, rate = ec.effect_estimate(de, 20e-9 * t, 0.0, t, T)
+        now, pred, rate = ec.effect_estimate(de, 20e-9 * t, 0.0, t, T, *NO_CREEP)
     assert pred == pytest.approx(20e-9 * (t + 1e-4), rel=1e-5) and rate == pytest.approx(20e-9, rel=1e-4)
     rng = np.random.default_rng(3)
     walk = np.cumsum(rng.standard_normal(100000)) * math.sqrt(q * T)
     sigma = np.sqrt(q * (np.arange(100000) * T + 0.05 / 3))
     assert np.max(np.abs(walk) / sigma) < 2.8   # the draw stays inside the gate (not every draw does)
     de = ec.pack_drift(2.0, 1e-4, q, 0.05)
-    passed = [ec.effect_estimate(de, float(w), 0.0, k * T, T)[1] for k, w in enumerate(walk)]
+    passed = [ec.effect_estimate(de, float(w), 0.0, k * T, T, *NO_CREEP)[1] for k, w in enumerate(walk)]
     assert max(abs(v) for v in passed[5000:]) == 0.0
 
 
@@ -127,7 +131,7 @@ def test_pickup_estimator_locks_onto_the_harmonics_and_predicts_ahead():
     d = lambda t: 3e-9 * np.sin(2 * np.pi * f0 * t + 0.4) + 1e-9 * np.sin(4 * np.pi * f0 * t - 1.0)  # noqa: E731
     for k in range(150000):
         t = k * T
-        now, pred, rate = ec.effect_estimate(de, float(d(t)) + 2e-9, 0.0, t, T)
+        now, pred, rate = ec.effect_estimate(de, float(d(t)) + 2e-9, 0.0, t, T, *NO_CREEP)
     assert abs(now - d(t)) < 0.02e-9
     assert abs(pred - d(t + lead)) < 0.02e-9
 
