@@ -121,3 +121,21 @@ def long_record(seconds: float, fs: float = 10000.0):
     t = UniformTime(0.0, 1 / fs, n) if n > LAZY_TIME_SAMPLES else np.arange(n) / fs
     return MeasuredRun(Path(f"long_{seconds:g}s"), t, u, x, None, sample_time=1 / fs)
 
+
+_DIAGNOSED: dict = {}
+
+
+def diagnosed(cfg: config.Config, folder: Path):
+    """(diagnose of the record ``simulate_run(cfg)`` writes, read back from its CSV in ``folder``: the file
+    only, nothing of the truth; the truth). Once per config in a test session: tests that check
+    different things of one record share its diagnosis (issue 24 item 6)."""
+    from piezorun.analysis.diagnose import diagnose
+    from piezorun.analysis.measured import read_run, write_csv
+    from piezorun.experiments.simulate import simulate_run
+
+    key = cfg.model_dump_json()
+    if key not in _DIAGNOSED:
+        cols, truth = simulate_run(cfg)
+        write_csv(folder / "run.csv", cols)
+        _DIAGNOSED[key] = diagnose(read_run(folder / "run.csv")), truth
+    return _DIAGNOSED[key]

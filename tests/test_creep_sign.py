@@ -11,7 +11,7 @@ from piezorun.analysis.diagnose import diagnose
 from piezorun.analysis.measured import read_run, write_csv
 from piezorun.experiments.simulate import simulate_run
 
-from .synthetic_stages import stage_config
+from .synthetic_stages import diagnosed, stage_config
 
 # the creep stage of test_diagnose_stages (stage 0 / creep of the benchmark)
 STAGE = {"f1": 708.0, "zeta": 0.066, "gain": 2.7, "duhem": [1.0, 1.17, 0.94]}
@@ -40,9 +40,10 @@ def test_signed_solve_is_the_exact_constrained_least_squares(sign):
 
 def _record(tmp_path, effect, post=None, name="run.csv"):
     cfg = stage_config(STAGE, fs=5000.0, drive="sine_2hz", current=False, scale=0.5, effect=effect, seed=700)
+    if post is None:      # the record as simulated: test_diagnose_stages diagnoses the creep one too
+        return diagnosed(cfg, tmp_path)[0]
     cols, _ = simulate_run(cfg)
-    if post is not None:
-        cols = dict(cols, x=post(cols["t"], cols["x"]))
+    cols = dict(cols, x=post(cols["t"], cols["x"]))
     write_csv(tmp_path / name, cols)
     return diagnose(read_run(tmp_path / name))
 

@@ -14,7 +14,7 @@ from piezorun.analysis.measured import MeasuredRun, read_run, write_csv
 from piezorun.analysis.validation import settle_samples
 from piezorun.experiments.simulate import simulate_run
 
-from .synthetic_stages import fitted_values, random_stage, stage_config, truth_values
+from .synthetic_stages import diagnosed, fitted_values, random_stage, stage_config, truth_values
 
 
 def _run(tmp_path, stage, fs, drive, effect=None, seed=1, current=False):
@@ -65,8 +65,9 @@ def test_creep_on_a_slow_sine_is_named_despite_the_start_up_ramp(tmp_path):
     ramp; with the transient left out the creep fit reaches the noise floor (was: unexplained)."""
     stage = {"f1": 708.0, "zeta": 0.066, "gain": 2.7, "duhem": [1.0, 1.17, 0.94]}
     eff = {"name": "creep", "creep_gains": [0.021, 0.029], "creep_taus": [0.37, 3.7]}
-    run, _ = _run(tmp_path, stage, 5000.0, "sine_2hz", eff, seed=700)
-    res = diagnose(run)
+    # the record of test_creep_sign's unflipped creep test: one diagnosis for both
+    res, _ = diagnosed(stage_config(stage, fs=5000.0, drive="sine_2hz", current=False, scale=0.5, effect=eff, seed=700),
+                       tmp_path)
     assert res.segments["settle_samples"][0] > 0, res.segments["settle"]
     assert res.effect == "creep", res.reason
     assert res.residual_rms_after <= 1.25 * res.noise_rms
