@@ -61,7 +61,7 @@ def test_qh_bounded_by_b_over_a(params, path, start):
 
 def _periodic_loop(um, uM, a, b, n=20001, cycles=60):
     up = np.linspace(um, uM, n)
-    down = np.ascontiguousarray(up[::-1])   # one layout of qh_path, as its callers pass (no second compile)
+    down = up[::-1]
     qh = 0.0
     for _ in range(cycles):
         qp = hy.qh_path(up, qh, a, b)
