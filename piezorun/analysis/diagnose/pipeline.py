@@ -72,7 +72,7 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start=None,
     sel = select(pb, nominal, noise, candidates=fit_candidates(), rescore=rescore)
     if progress:
         progress(2, 3, "candidate effects")
-    first = sel.rounds[0] if sel.rounds else None
+    first = sel.first_round
     adm1 = [f for f in (first.fits if first else []) if f.effect not in first.rejected]
     best_fit_gain = max((nominal.bic_fit - f.bic_fit for f in adm1), default=None)
     static = decision.static_wins(decision.Score(NOMINAL, nominal.rss_fit, nominal.n_fit, 0),
@@ -126,7 +126,7 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start=None,
                     "drive_periods_s": pb.look.drive_periods_s, "reason": pb.look.reason},
         hysteresis=hyst, samples=len(pb.x) if not long else sum(len(r.u) for r in runs), sample_rate_hz=fs,
         segments=segments, records=records, warnings=list(pb.run.warnings), fits=fits,
-        verdict=verdict, effects=_chosen_effects(pb, sel, noise), selection=[r.as_dict() for r in sel.rounds],
+        verdict=verdict, effects=_chosen_effects(pb, sel, noise), selection=[r.as_dict() for r in sel.history],
         flags=flags,
     )
 

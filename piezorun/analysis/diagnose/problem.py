@@ -458,13 +458,14 @@ class Problem:
     # ----- fitting -----
     def fit(self, spec: Spec, nl0: np.ndarray, lo: np.ndarray, hi: np.ndarray, extra=None, k_added=0,
             max_nfev: int = 40, stage_first: bool = False, hold_rate: bool = False, label: str | None = None,
-            own_from: int | None = None) -> Fit:
+            own_from: int | None = None, hold_parent: bool = False) -> Fit:
         """Least squares over the nonlinear parameters (the linear ones projected out).
 
         stage_first: first fit the new effect's own parameters (from index ``own_from``, default the
         last effect's) with the others held (cheap: the parent's basis is cached), then refine all of
         them jointly. hold_rate: the joint refinement keeps the hysteresis rate a of nl0 (every change
-        of a re-integrates q_h). max_nfev 0: the linear parameters only.
+        of a re-integrates q_h). hold_parent: only that first stage (the parameters before ``own_from``
+        stay at nl0's values and are not searched). max_nfev 0: the linear parameters only.
         """
         extra = extra or {}
         label = label or (spec[-1].name if spec else NOMINAL)
@@ -473,11 +474,15 @@ class Problem:
             return self._finish(spec, label, nl0, extra, k_added, lo, hi, None, slice(0))
         scale = np.maximum(hi - lo, 1e-3) / 10
         k0 = own_from if own_from is not None else len(nl0) - (len(spec[-1].nl_params(self)) if spec else 0)
-        if stage_first and len(nl0) > k0:
+        if hold_parent and len(nl0) <= k0:
+            return self._finish(spec, label, nl0, extra, k_added, lo, hi, None, slice(0))
+        if (stage_first or hold_parent) and len(nl0) > k0:
             head = nl0[:k0]
             r1 = least_squares(lambda v: self.residual_ident(spec, np.r_[head, v], extra), nl0[k0:],
                                bounds=(lo[k0:], hi[k0:]), x_scale=scale[k0:], diff_step=1e-5, max_nfev=max_nfev)
             nl0 = np.r_[head, r1.x]
+            if hold_parent:
+                return self._finish(spec, label, nl0, extra, k_added, lo, hi, r1.jac, slice(k0, len(nl0)))
             max_nfev = 8
         k = 1 if hold_rate else 0
         if k >= len(nl0):

@@ -6,11 +6,14 @@ its transform at its null value, reproduce the parent: the joint fit can only lo
 identification residual), refuses the degenerate ones (problem.degenerate, against the parent),
 and lets decision.choose add one; at most decision.MAX_EFFECTS. A candidate that ends at a search
 bound is refitted once within its physical bound (EffectFit.bounds) before it is judged; a staged
-candidate gets one full joint refinement after its staged fit.
+candidate gets one full joint refinement after its staged fit. A joint fit that drives one of the
+parent's parameters to a bound the parent was not at is refitted with the parent's parameters held
+(the effect trades with that parameter; the parent's value stands).
 
 Backward pass (issue 22, the blind set's creep false positives): when the flexible creep bank was
 chosen, the selection is run again with the specific effects alone and the bank tried on top of them;
-it stays only if it meets the rule there (decision.keeps_flexible).
+it stays only if it meets the rule there (decision.keeps_flexible). Then backward elimination on
+every chosen effect (:func:`_prune`): each must meet the rule on top of the others refitted without it.
 """
 
 from __future__ import annotations
@@ -74,11 +77,31 @@ def fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
             if pb.sse_ident(f2) <= pb.sse_ident(f):
                 f = f2
             f.notes.append("refitted once: " + "; ".join(widened))
+    f = _held_parent(pb, parent, f, spec, lo, hi, opts)
     if pb.sse_ident(f) > pb.sse_ident(parent) and not _has_columns(pb, eff):
         # an effect that changes the model itself (a drive path, a charge width) reaches its parent only in
         # a limit (no lag, no rate term): there the candidate *is* the parent, at the bound of the effect
         f = _at_null(pb, parent, eff, spec, b, lo, hi, k_added)
     return f
+
+
+def _held_parent(pb: Problem, parent: Fit, f: Fit, spec, lo, hi, opts: dict) -> Fit:
+    """``f`` refitted with the parent's parameters held at the parent's optimum when the joint fit drove
+    one of them to a bound the parent was not at: the effect then trades with that parameter (a creep
+    element as fast as the quasi-static lag pushed the lag to 0), which the data cannot split, so the
+    parent's value stands and the effect is judged on what it adds to it (issue 22: the stack's creep
+    was rejected for the lag at its bound and drift named in its place)."""
+    k = len(parent.nl)
+    own = set(pb.labels(parent.spec)[:k])
+    moved = {lab: v for lab, v in pb.at_bounds(f, only=own).items() if lab not in pb.at_bounds(parent)}
+    if not moved:
+        return f
+    nl0 = np.r_[parent.nl, f.nl[k:]]
+    h = pb.fit(spec, nl0, lo, hi, extra=f.extra, **dict(opts, stage_first=False, hold_parent=True))
+    lab, v = next(iter(moved.items()))
+    h.notes.append(f"the parent's parameters held at its optimum: the joint fit drove {lab} to {v} (it trades "
+                   "with the effect)")
+    return h
 
 
 def _has_columns(pb: Problem, eff: EffectFit) -> bool:
@@ -130,13 +153,18 @@ class Selection:
     path: list[Fit]
     rounds: list[Round] = field(default_factory=list)
     dropped: list[str] = field(default_factory=list)     # flexible banks the backward pass dropped
-    superseded: list[Round] = field(default_factory=list)   # the forward rounds before the backward pass rebuilt the path
+    superseded: list[Round] = field(default_factory=list)   # the rounds before a backward pass rebuilt the path
 
     @property
     def first_round(self) -> Round | None:
         """The forward selection's first round (every candidate fitted on the nominal model)."""
         rs = self.superseded or self.rounds
         return rs[0] if rs else None
+
+    @property
+    def history(self) -> list[Round]:
+        """Every round in order: the superseded forward rounds, then those that built the path."""
+        return self.superseded + self.rounds
 
     @property
     def chosen(self) -> list[str]:
@@ -159,7 +187,8 @@ def select(pb: Problem, nominal: Fit, noise: float, *, candidates: tuple[EffectF
     sel = Selection([nominal])
     remaining = list(candidates if candidates is not None else fit_candidates())
     _forward(pb, sel, list(remaining), noise, rescore, max_effects)
-    return _backward(pb, sel, remaining, noise, rescore, max_effects)
+    sel = _backward(pb, sel, remaining, noise, rescore, max_effects)
+    return _prune(pb, sel, remaining, noise, rescore, max_effects)
 
 
 def _forward(pb: Problem, sel: Selection, remaining: list[EffectFit], noise: float,
@@ -233,8 +262,66 @@ def _backward(pb: Problem, sel: Selection, candidates: list[EffectFit], noise: f
             None, f"backward pass: {eff.name} dropped: on top of {' + '.join(alt.chosen) or 'the nominal model'} it gains "
                   f"{g:.1f} and removes {100 * sh:.1f} % of the excess left (the rule: >= {decision.BIC_MIN_GAIN:g} and "
                   f">= {100 * decision.MIN_EXCESS_SHARE:.0f} %)", {eff.name: g}, {eff.name: sh})))
-    # every round in order, the forward ones first (rounds[0] stays the nominal model's, diagnosis.json lists all)
-    alt.rounds = alt.superseded + alt.rounds
+    return alt
+
+
+def _prune(pb: Problem, sel: Selection, candidates: list[EffectFit], noise: float,
+           rescore: Callable[[Fit], None] | None, max_effects: int) -> Selection:
+    """Backward elimination on every chosen effect: each must meet the rule (decision.meets) on top of
+    the others, refitted in their order without it. A greedy first pick that the later ones make
+    redundant (issue 22's stack: drift first, as neither creep nor the rate term alone took 30 % of
+    the excess, then both) is dropped; the selection goes on forward from the others (without it)
+    and the pass repeats."""
+    for _ in range(max_effects):
+        chosen = [f.spec[-1] for f in sel.path[1:]]
+        if len(chosen) < 2:
+            return sel
+        for eff in chosen:
+            alt = _chain(pb, sel, [o for o in chosen if o is not eff], noise, rescore)
+            if alt is None:
+                continue
+            parent = alt.final
+            f = _refit(pb, parent, eff, rescore)
+            sp, sf = score(parent), score(f)
+            if decision.meets(sp, sf, noise):
+                continue
+            g, sh = decision.gain(sp, sf), decision.excess_share(sp.rms, sf.rms, noise)
+            alt.dropped.append(eff.name)
+            alt.rounds.append(Round(parent, [f], {}, decision.Step(
+                None, f"backward pass: {eff.name} dropped: on top of {' + '.join(alt.chosen)} it gains {g:.1f} and "
+                      f"removes {100 * sh:.1f} % of the excess left (the rule: >= {decision.BIC_MIN_GAIN:g} and "
+                      f">= {100 * decision.MIN_EXCESS_SHARE:.0f} %)", {eff.name: g}, {eff.name: sh})))
+            left = [e for e in candidates if e.name not in alt.chosen and e.name not in alt.dropped + sel.dropped]
+            _forward(pb, alt, left, noise, rescore, max_effects)
+            sel = alt
+            break
+        else:
+            return sel
+    return sel
+
+
+def _chain(pb: Problem, sel: Selection, effects: list[EffectFit], noise: float,
+           rescore: Callable[[Fit], None] | None) -> Selection | None:
+    """A selection of ``effects`` in this order from the nominal fit (the first from the first round's fit
+    when it was admissible there; None when it was not), each step a round of its own."""
+    alt = Selection([sel.path[0]], superseded=sel.history, dropped=list(sel.dropped))
+    first = sel.first_round
+    for eff in effects:
+        parent = alt.final
+        f = None
+        if first is not None and parent is first.parent:
+            if eff.name in first.rejected:
+                return None
+            f = next((c for c in first.fits if c.effect == eff.name), None)
+        if f is None:
+            f = _refit(pb, parent, eff, rescore)
+        sp, sf = score(parent), score(f)
+        g, sh = decision.gain(sp, sf), decision.excess_share(sp.rms, sf.rms, noise)
+        alt.rounds.append(Round(parent, [f], {}, decision.Step(
+            eff.name, f"{eff.name} lowers the validation residual from {sp.rms * 1e9:.3g} to {sf.rms * 1e9:.3g} nm "
+                      f"(BIC gain {g:.1f}, {100 * sh:.0f} % of the excess over the noise floor {noise * 1e9:.3g} nm)",
+            {eff.name: g}, {eff.name: sh})))
+        alt.path.append(f)
     return alt
 
 
