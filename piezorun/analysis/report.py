@@ -51,15 +51,16 @@ def arrays_of(result: dict) -> DiagnosisArrays:
     """The arrays of a diagnosis result (its private ``_fits``: problem, nominal and chosen fits)."""
     f = result["_fits"]
     pb, nom, ch = f["problem"], f["nominal"], f["chosen"]
+    name = " + ".join(getattr(ch, "effects", None) or [ch.effect])   # every chosen effect, not the last only
     if "record" in f:   # a long record: fitted on a subset, evaluated on all of it
         run = f["record"]
-        return DiagnosisArrays(run.t, run.u, run.x, f["model_before"], f["model_after"], f["valid"], ch.effect,
+        return DiagnosisArrays(run.t, run.u, run.x, f["model_before"], f["model_after"], f["valid"], name,
                                1.0 / run.T, str(run.path))
     run = pb.run
     valid = getattr(pb, "valid", None)
     if valid is None:
         valid = np.ones(len(run.t), bool)
-    return DiagnosisArrays(run.t, run.u, pb.x, nom.model, ch.model, valid, ch.effect, 1.0 / run.T, str(run.path))
+    return DiagnosisArrays(run.t, run.u, pb.x, nom.model, ch.model, valid, name, 1.0 / run.T, str(run.path))
 
 
 # ----- strict JSON -----
