@@ -268,6 +268,9 @@ def _table_selection(monkeypatch, table):
         def tangent(self, f):
             return None
 
+        def use(self, f):       # the fits carry no effect data here
+            pass
+
     effs = (_Eff("creep", 12, flexible=True), _Eff("drift", 5), _Eff("rate_dependent_hysteresis", 2))
     return sl.select(PB(), _Fit((), table[frozenset()] * 1e-9), NOISE, candidates=effs)
 
@@ -288,6 +291,32 @@ def test_backward_pass_gives_the_specific_effects_the_banks_place(monkeypatch):
     assert sel.chosen == ["drift", "rate_dependent_hysteresis"] and sel.dropped == ["creep"]
     assert "backward pass: creep dropped" in sel.rounds[-1].step.reason
     assert sel.first_round is sel.superseded[0]
+
+
+def test_backward_elimination_drops_a_first_pick_the_later_effects_make_redundant(monkeypatch):
+    """Issue 22's stack (creep + rate-dependent hysteresis): neither alone takes 30 % of the excess, so
+    drift is picked first, then creep and the rate term; refitted without it, creep + rate reach the floor
+    and drift on top of them buys nothing: it is dropped (and the bank kept: without it, drift + rate stall)."""
+    T = {frozenset(): 4.0, frozenset({"creep"}): 3.6, frozenset({"drift"}): 3.3,
+         frozenset({"rate_dependent_hysteresis"}): 3.8, frozenset({"creep", "drift"}): 2.0,
+         frozenset({"creep", "rate_dependent_hysteresis"}): 1.0, frozenset({"drift", "rate_dependent_hysteresis"}): 3.1,
+         frozenset({"creep", "drift", "rate_dependent_hysteresis"}): 1.0}
+    sel = _table_selection(monkeypatch, T)
+    forward = [r.step.chosen for r in sel.superseded if r.step.chosen]
+    assert forward == ["drift", "creep", "rate_dependent_hysteresis"]
+    assert sel.chosen == ["creep", "rate_dependent_hysteresis"] and sel.dropped == ["drift"]
+    assert any("backward pass: drift dropped" in r.step.reason for r in sel.rounds)
+    assert sel.final.rms_val == 1e-9
+
+
+def test_backward_elimination_keeps_effects_that_each_meet_the_rule_on_top_of_the_others(monkeypatch):
+    """Two effects each needed on top of the other: the forward answer stands, nothing superseded."""
+    T = {frozenset(): 4.0, frozenset({"creep"}): 3.0, frozenset({"drift"}): 2.5,
+         frozenset({"rate_dependent_hysteresis"}): 3.9, frozenset({"creep", "drift"}): 1.0,
+         frozenset({"creep", "rate_dependent_hysteresis"}): 2.9, frozenset({"drift", "rate_dependent_hysteresis"}): 2.4,
+         frozenset({"creep", "drift", "rate_dependent_hysteresis"}): 1.0}
+    sel = _table_selection(monkeypatch, T)
+    assert sel.chosen == ["drift", "creep"] and not sel.dropped and not sel.superseded
 
 
 def test_backward_pass_keeps_a_bank_that_the_specific_effects_do_not_replace(monkeypatch):

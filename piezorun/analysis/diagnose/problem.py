@@ -75,6 +75,7 @@ class Fit:
     spec: Spec = ()
     rss_fit: float = 0.0         # validation RSS [m^2] and samples on the fit's own samples (a long
     n_fit: int = 0               # record's rss_val / n_val are rescored on all of them)
+    data: dict = field(default_factory=dict)   # per effect of spec: its Problem.data when it was fitted
 
     @property
     def bic_fit(self) -> float:
@@ -327,11 +328,22 @@ class Problem:
 
     # ----- effects
     def data(self, eff) -> dict:
-        """What effect ``eff`` derives from the records once (EffectFit.setup), cached."""
+        """What effect ``eff`` derives from the records once (EffectFit.setup), cached; an effect's
+        guess may add the structure it chose for a parent (cross_coupling's orders and modes)."""
         d = self.effect_data.get(eff.name)
         if d is None:
             d = self.effect_data[eff.name] = eff.setup(self)
         return d
+
+    def keep_data(self, f: "Fit") -> None:
+        """Record in ``f`` the data of its effects as they are now (after its fit)."""
+        f.data = {e.name: dict(self.data(e)) for e in f.spec}
+
+    def use(self, f: "Fit") -> None:
+        """Put back the data ``f``'s effects were fitted with: a later fit of one of them (another
+        parent, another structure) may have replaced it, and f's columns are built from it."""
+        for name, d in f.data.items():
+            self.effect_data[name] = dict(d)
 
     def split(self, spec: Spec, nl: np.ndarray) -> list[np.ndarray]:
         """Each effect's part of the search vector (the nominal part first excluded)."""

@@ -38,6 +38,13 @@ def score(f: Fit, rejected: str = "") -> decision.Score:
 def fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
     """``parent`` plus ``eff``, fitted jointly from the parent's optimum (EffectFit.guess); at a
     search bound, refitted once within the physical bound."""
+    pb.use(parent)
+    f = _fit_effect(pb, parent, eff)
+    pb.keep_data(f)
+    return f
+
+
+def _fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
     spec = parent.spec + (eff,)
     b = eff.bounds(pb, parent)
     lo, hi = np.r_[parent.lo, b.lo], np.r_[parent.hi, b.hi]
@@ -188,7 +195,9 @@ def select(pb: Problem, nominal: Fit, noise: float, *, candidates: tuple[EffectF
     remaining = list(candidates if candidates is not None else fit_candidates())
     _forward(pb, sel, list(remaining), noise, rescore, max_effects)
     sel = _backward(pb, sel, remaining, noise, rescore, max_effects)
-    return _prune(pb, sel, remaining, noise, rescore, max_effects)
+    sel = _prune(pb, sel, remaining, noise, rescore, max_effects)
+    pb.use(sel.final)   # the answer's columns (result, report) from the data it was fitted with
+    return sel
 
 
 def _forward(pb: Problem, sel: Selection, remaining: list[EffectFit], noise: float,
@@ -217,6 +226,7 @@ def _forward(pb: Problem, sel: Selection, remaining: list[EffectFit], noise: flo
                 rejected[eff.name] = why
                 continue
             if basis is None:
+                pb.use(parent)
                 basis = pb.tangent(parent)
                 r_par, _, _ = _cancellation(pb, parent)
             f = fit_effect(pb, parent, eff)
@@ -272,16 +282,21 @@ def _prune(pb: Problem, sel: Selection, candidates: list[EffectFit], noise: floa
     redundant (issue 22's stack: drift first, as neither creep nor the rate term alone took 30 % of
     the excess, then both) is dropped; the selection goes on forward from the others (without it)
     and the pass repeats."""
+    memo: dict[tuple, Fit] = {}    # every fit so far by its effects in order (each carries its data)
     for _ in range(max_effects):
+        for rnd in sel.history:
+            for f in rnd.fits:
+                if f.effect not in rnd.rejected:
+                    memo.setdefault(tuple(f.effects), f)
+        for f in sel.path[1:]:
+            memo.setdefault(tuple(f.effects), f)
         chosen = [f.spec[-1] for f in sel.path[1:]]
         if len(chosen) < 2:
             return sel
         for eff in chosen:
-            alt = _chain(pb, sel, [o for o in chosen if o is not eff], noise, rescore)
-            if alt is None:
-                continue
+            alt = _chain(pb, sel, [o for o in chosen if o is not eff], noise, rescore, memo)
             parent = alt.final
-            f = _refit(pb, parent, eff, rescore)
+            f = _memo_fit(pb, memo, parent, eff, rescore)
             sp, sf = score(parent), score(f)
             if decision.meets(sp, sf, noise):
                 continue
@@ -300,21 +315,21 @@ def _prune(pb: Problem, sel: Selection, candidates: list[EffectFit], noise: floa
     return sel
 
 
+def _memo_fit(pb: Problem, memo: dict, parent: Fit, eff: EffectFit, rescore) -> Fit:
+    key = tuple(parent.effects) + (eff.name,)
+    if key not in memo:
+        memo[key] = _refit(pb, parent, eff, rescore)
+    return memo[key]
+
+
 def _chain(pb: Problem, sel: Selection, effects: list[EffectFit], noise: float,
-           rescore: Callable[[Fit], None] | None) -> Selection | None:
-    """A selection of ``effects`` in this order from the nominal fit (the first from the first round's fit
-    when it was admissible there; None when it was not), each step a round of its own."""
+           rescore: Callable[[Fit], None] | None, memo: dict) -> Selection:
+    """A selection of ``effects`` in this order from the nominal fit (fits already made reused), each
+    step a round of its own."""
     alt = Selection([sel.path[0]], superseded=sel.history, dropped=list(sel.dropped))
-    first = sel.first_round
     for eff in effects:
         parent = alt.final
-        f = None
-        if first is not None and parent is first.parent:
-            if eff.name in first.rejected:
-                return None
-            f = next((c for c in first.fits if c.effect == eff.name), None)
-        if f is None:
-            f = _refit(pb, parent, eff, rescore)
+        f = _memo_fit(pb, memo, parent, eff, rescore)
         sp, sf = score(parent), score(f)
         g, sh = decision.gain(sp, sf), decision.excess_share(sp.rms, sf.rms, noise)
         alt.rounds.append(Round(parent, [f], {}, decision.Step(
