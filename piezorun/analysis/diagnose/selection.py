@@ -278,7 +278,7 @@ def _backward(pb: Problem, sel: Selection, candidates: list[EffectFit], noise: f
 def _prune(pb: Problem, sel: Selection, candidates: list[EffectFit], noise: float,
            rescore: Callable[[Fit], None] | None, max_effects: int) -> Selection:
     """Backward elimination on every chosen effect: each must meet the rule (decision.meets) on top of
-    the others, refitted in their order without it. A greedy first pick that the later ones make
+    the others, refitted in their order without it (the answer's fit against theirs). A greedy first pick that the later ones make
     redundant (issue 22's stack: drift first, as neither creep nor the rate term alone took 30 % of
     the excess, then both) is dropped; the selection goes on forward from the others (without it)
     and the pass repeats."""
@@ -296,13 +296,14 @@ def _prune(pb: Problem, sel: Selection, candidates: list[EffectFit], noise: floa
         for eff in chosen:
             alt = _chain(pb, sel, [o for o in chosen if o is not eff], noise, rescore, memo)
             parent = alt.final
-            f = _memo_fit(pb, memo, parent, eff, rescore)
-            sp, sf = score(parent), score(f)
+            # the full model against the model without eff (the same set of effects as the answer, so
+            # the answer's own fit: no refit of eff on top)
+            sp, sf = score(parent), score(sel.final)
             if decision.meets(sp, sf, noise):
                 continue
             g, sh = decision.gain(sp, sf), decision.excess_share(sp.rms, sf.rms, noise)
             alt.dropped.append(eff.name)
-            alt.rounds.append(Round(parent, [f], {}, decision.Step(
+            alt.rounds.append(Round(parent, [], {}, decision.Step(
                 None, f"backward pass: {eff.name} dropped: on top of {' + '.join(alt.chosen)} it gains {g:.1f} and "
                       f"removes {100 * sh:.1f} % of the excess left (the rule: >= {decision.BIC_MIN_GAIN:g} and "
                       f">= {100 * decision.MIN_EXCESS_SHARE:.0f} %)", {eff.name: g}, {eff.name: sh})))
