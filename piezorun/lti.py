@@ -401,10 +401,11 @@ def _sim_loop(F, u, out):
         out[k, 1] = F[FOH2.x2]
 
 
-def positions(A: np.ndarray, B: np.ndarray, h: float, U: np.ndarray, X0: np.ndarray, every: int = 1) -> np.ndarray:
+def positions(A: np.ndarray, B: np.ndarray, h: float, U: np.ndarray, X0: np.ndarray, every: int = 1,
+              hold: bool = False) -> np.ndarray:
     """First state of x' = A x + B u for every column of U (each linear between grid points of
-    step h; x(0) = X0[:, column]), at every ``every``-th grid point: shape ((n - 1) // every + 1, m)
-    (a tail shorter than ``every`` is not integrated).
+    step h, or with ``hold`` constant over [t_i, t_i + h): exact ZOH; x(0) = X0[:, column]), at every
+    ``every``-th grid point: shape ((n - 1) // every + 1, m) (a tail shorter than ``every`` is not integrated).
 
     The columns are independent recurrences stepped side by side, so their latencies overlap.
     """
@@ -412,7 +413,8 @@ def positions(A: np.ndarray, B: np.ndarray, h: float, U: np.ndarray, X0: np.ndar
     if U.ndim == 1:
         U = U[:, None]
     d = foh(A, B, h)
-    coef = np.array([d.Phi[0, 0], d.Phi[0, 1], d.Phi[1, 0], d.Phi[1, 1], d.G0[0, 0], d.G0[1, 0], d.G1[0, 0], d.G1[1, 0]])
+    g1 = (0.0, 0.0) if hold else (d.G1[0, 0], d.G1[1, 0])     # ZOH: no ramp term
+    coef = np.array([d.Phi[0, 0], d.Phi[0, 1], d.Phi[1, 0], d.Phi[1, 1], d.G0[0, 0], d.G0[1, 0], g1[0], g1[1]])
     out = np.empty(((U.shape[0] - 1) // every + 1, U.shape[1]))
     _positions(coef, U, np.array(X0, dtype=float).reshape(2, U.shape[1]).copy(), every, out)
     return out

@@ -51,10 +51,11 @@ def test_shift_moves_the_fine_grid_drive_by_whole_fine_steps():
 
 
 def test_staircase_holds_each_sample_over_the_next_sample_time():
+    # grid point i holds over [t_i, t_i + T/4) (integrated as a zero-order hold): u[k] from index 4k
     u = np.array([0.0, 1.0, 3.0])
-    assert np.array_equal(staircase(u, 4), [0, 0, 0, 0, 0, 1, 1, 1, 1])
+    assert np.array_equal(staircase(u, 4), [0, 0, 0, 0, 1, 1, 1, 1, 3])
     held, _ = drive_path(u, 1e-4, 4, Drive(hold=True, shift=-1))
-    assert np.array_equal(held, [0, 0, 0, 0, 1, 1, 1, 1, 1])   # u[-1] acts after the record
+    assert np.array_equal(held, [0, 0, 0, 1, 1, 1, 1, 3, 3])   # the end value held
 
 
 @pytest.mark.parametrize("d_samples", [0.0, 0.5, -0.75])

@@ -70,10 +70,12 @@ def drive_path(u: np.ndarray, T: float, fine: int, drive: Drive = Drive()) -> tu
 
 
 def staircase(u: np.ndarray, fine: int) -> np.ndarray:
-    """Samples u held over [t_k, t_k + T) on a grid ``fine`` times finer (sample k at index k*fine); the
-    grid is linear between its points, so each step rises over the fine step after t_k."""
+    """Samples u held over [t_k, t_k + T) on a grid ``fine`` times finer (sample k at indices k*fine ..
+    k*fine + fine - 1), for integration as held over each grid step (:func:`mechanics` with ``hold``: the
+    step at t_k exactly; integrated as linear between grid points it rose over the fine step after t_k,
+    T / (2 fine) late: 1 % of a 16 um multisine's response to 2 kHz at 20 kHz, 100x its noise, nullfp)."""
     u = np.asarray(u, dtype=float)
-    return np.r_[u[:1], np.repeat(u, fine)[:(len(u) - 1) * fine]]
+    return np.repeat(u, fine)[:(len(u) - 1) * fine + 1]
 
 
 def shift_fine(uf: np.ndarray, steps: int) -> np.ndarray:
@@ -104,12 +106,13 @@ def charge_basis(u: np.ndarray, T: float, fine: int, a: float, drive: Drive = Dr
     return charge_columns(*drive_path(u, T, fine, drive), a), T / fine
 
 
-def mechanics(cols: np.ndarray, h: float, a0bar: float, a1: float, fine: int) -> np.ndarray:
-    """W(s) applied to each fine-grid column, sampled at the samples (FOH, exact, at rest)."""
+def mechanics(cols: np.ndarray, h: float, a0bar: float, a1: float, fine: int, hold: bool = False) -> np.ndarray:
+    """W(s) applied to each fine-grid column, sampled at the samples (FOH, exact, at rest; ``hold``: each
+    column held over each grid step, ZOH, exact: a :func:`staircase`)."""
     A, B = state_space(a0bar, a1, 1.0)
     # start on the static equilibrium of the first value, so a non-zero start is no step
     X0 = np.array([cols[0] / a0bar, np.zeros(cols.shape[1])])
-    return positions(A, B, h, cols, X0, fine)
+    return positions(A, B, h, cols, X0, fine, hold=hold)
 
 
 def products(p: StageParams) -> np.ndarray:

@@ -288,7 +288,7 @@ class Problem:
                 Y = np.stack([lti.lowpass(np.ascontiguousarray(U[:, j]), h, a1)[::self.fine]
                               for j in range(U.shape[1])], axis=1)
             else:
-                Y = mechanics(U, h, a0bar, a1, self.fine)
+                Y = mechanics(U, h, a0bar, a1, self.fine, hold=drive.hold)
             for j in range(1, len(lens)):
                 out[offs[j]:offs[j + 1], j - 1] = Y[:lens[j], j - 1]
             return out
@@ -317,7 +317,8 @@ class Problem:
             return self.cached(("qs", rec, a, a1, drive, width), make)
         h = r.T / self.fine
         return self.cached(("mech", rec, a, a0bar, a1, drive, width),
-                            lambda: mechanics(self.charge(a, drive, rec, width), h, a0bar, a1, self.fine))
+                            lambda: mechanics(self.charge(a, drive, rec, width), h, a0bar, a1, self.fine,
+                                              hold=drive.hold))
 
     F_MAX_FS = F_MAX_FS
 

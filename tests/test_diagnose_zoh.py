@@ -1,0 +1,73 @@
+"""A hold DAC's staircase is integrated exactly (issue 22, brief nullfp): the model's ``hold`` timing
+is u[k] over [t_k, t_k + T) as a zero-order hold, so a clean record of a stage driven through a ZOH
+DAC (simulated here exactly, at the sample rate, from the paper's (6) and (15)) answers `none`. The
+staircase integrated as linear between grid points rose over the fine step after t_k (T/8 late at
+fine = 4): on a multisine to 2 kHz at 20 kHz that misfit was 100x the noise and was named an effect."""
+
+import math
+
+import numpy as np
+from scipy import signal
+
+from piezorun.analysis.diagnose import diagnose
+from piezorun.analysis.measured import read_run, write_csv
+from piezorun.analysis.model import Drive, charge_basis, mechanics
+
+
+def _hysteresis(u, a, b, c):
+    """q = c u + q_h, dq_h = -b du - a q_h |du| (15), exact for u monotone between samples."""
+    qh, h, prev, ba = np.empty_like(u), 0.0, u[0], b / a
+    for k, v in enumerate(u):
+        d = v - prev
+        if d > 0:
+            h = -ba + (h + ba) * math.exp(-a * d)
+        elif d < 0:
+            h = ba + (h - ba) * math.exp(a * d)
+        qh[k], prev = h, v
+    return c * u + qh
+
+
+def _zoh_record(fs=20000.0, n=20000, f1=1000.0, zeta=0.03, U=150.0, noise=0.5e-9, seed=3):
+    """t, u, x of a clean stage behind a ZOH DAC: q held over each sample, (6) discretised exactly
+    (ZOH), at rest at the first value's equilibrium; a multisine to 2 kHz repeating 4 times."""
+    rng = np.random.default_rng(seed)
+    T = 1 / fs
+    t = np.arange(n) * T
+    f0 = 4 * fs / n
+    ks = np.unique(np.round(np.geomspace(1, 2000 / f0, 20)).astype(int))
+    s = sum(np.sin(2 * np.pi * k * f0 * t + p) for k, p in zip(ks, rng.uniform(0, 2 * np.pi, len(ks))))
+    u = U * (0.5 + 0.5 * s / np.max(np.abs(s)))
+    a, c = 1.5 / U, 1e-6
+    q = _hysteresis(u, a, 0.1 * 1.5 * c, c)
+    gain = 12e-6 / (c * U)                  # [m/C]: a 12 um stroke
+    w = 2 * np.pi * f1
+    A = np.array([[0, 1], [-w * w, -2 * zeta * w]])
+    B = np.array([[0], [gain * w * w]])
+    Ad, Bd, *_ = signal.cont2discrete((A, B, np.eye(2), np.zeros((2, 1))), T, method="zoh")
+    X = np.zeros((n, 2))
+    X[0, 0] = gain * q[0]
+    for k in range(n - 1):
+        X[k + 1] = Ad @ X[k] + Bd[:, 0] * q[k]
+    return t, u, X[:, 0] + noise * rng.standard_normal(n), (a, w * w, 2 * zeta * w)
+
+
+def test_held_mechanics_are_the_exact_zoh_response():
+    t, u, x, (a, a0bar, a1) = _zoh_record(n=4000, noise=0.0)
+    T = t[1] - t[0]
+    cols, h = charge_basis(u, T, 4, a, Drive(hold=True))
+    M = mechanics(cols, h, a0bar, a1, 4, hold=True)
+    X = np.c_[M, np.ones(len(u))]
+    coef = np.linalg.lstsq(X, x, rcond=None)[0]
+    r = X @ coef - x
+    # exact up to round-off (the linear-between-points integration of the staircase left 1 % of x's RMS)
+    assert np.sqrt(np.mean(r ** 2)) <= 1e-6 * np.std(x), np.sqrt(np.mean(r ** 2))
+
+
+def test_a_clean_record_behind_a_zoh_dac_answers_none(tmp_path):
+    t, u, x, _ = _zoh_record()
+    path = tmp_path / "zoh.csv"
+    write_csv(path, {"t": t, "u": u, "x": x})
+    res = diagnose(read_run(path))
+    assert res.effect == "none", res.reason
+    assert res.nominal.u_held, res.nominal
+    assert res.residual_rms_before <= 1.15 * res.noise_rms, (res.residual_rms_before, res.noise_rms)
