@@ -131,10 +131,23 @@ def choose(parent: Score, cands: list[Score], noise: float, *, min_gain: float =
             return Step(None, f"the record cannot tell {best.name} from {other.name}: both meet the rule with validation "
                               f"BIC gains within {abs(gains[best.name] - gains[other.name]):.1f} (< {min_gain:g}) of "
                               "each other", gains, shares, ambiguous=(best.name, other.name))
-    return Step(best.name, f"{best.name} lowers the validation residual from {parent.rms * nm:.3g} to "
-                           f"{best.rms * nm:.3g} nm (BIC gain {gains[best.name]:.1f}, "
-                           f"{100 * shares[best.name]:.0f} % of the excess over the noise floor {noise * nm:.3g} nm)",
+    return Step(best.name, added_reason(best.name, parent.rms, best.rms, gains[best.name], shares[best.name], noise),
                 gains, shares)
+
+
+def added_reason(name: str, parent_rms: float, rms: float, g: float, share: float, noise: float) -> str:
+    """Why ``name`` was added: residuals [m], its gain and share of the excess, the noise floor [m]."""
+    nm = 1e9
+    return (f"{name} lowers the validation residual from {parent_rms * nm:.3g} to {rms * nm:.3g} nm (BIC gain "
+            f"{g:.1f}, {100 * share:.0f} % of the excess over the noise floor {noise * nm:.3g} nm)")
+
+
+def dropped(name: str, on_top_of: str, parent: Score, with_: Score, noise: float) -> Step:
+    """The backward pass's step that drops ``name``: what it gains on top of ``on_top_of`` (the rule)."""
+    g, sh = gain(parent, with_), excess_share(parent.rms, with_.rms, noise)
+    return Step(None, f"backward pass: {name} dropped: on top of {on_top_of} it gains {g:.1f} and removes "
+                      f"{100 * sh:.1f} % of the excess left (the rule: >= {BIC_MIN_GAIN:g} and "
+                      f">= {100 * MIN_EXCESS_SHARE:.0f} %)", {name: g}, {name: sh})
 
 
 def swap_margin(flexible: Score, min_gain: float = BIC_MIN_GAIN) -> float:

@@ -264,14 +264,11 @@ def _backward(pb: Problem, sel: Selection, candidates: list[EffectFit], noise: f
         parent = alt.final
         f = _refit(pb, parent, eff, rescore)
         sp, sf = score(parent), score(f)
-        g, sh = decision.gain(sp, sf), decision.excess_share(sp.rms, sf.rms, noise)
         if decision.keeps_flexible(sp, sf, noise):
             return sel
         alt.dropped.append(eff.name)
-        alt.rounds.append(Round(parent, [f], {}, decision.Step(
-            None, f"backward pass: {eff.name} dropped: on top of {' + '.join(alt.chosen) or 'the nominal model'} it gains "
-                  f"{g:.1f} and removes {100 * sh:.1f} % of the excess left (the rule: >= {decision.BIC_MIN_GAIN:g} and "
-                  f">= {100 * decision.MIN_EXCESS_SHARE:.0f} %)", {eff.name: g}, {eff.name: sh})))
+        alt.rounds.append(Round(parent, [f], {}, decision.dropped(
+            eff.name, ' + '.join(alt.chosen) or 'the nominal model', sp, sf, noise)))
     return alt
 
 
@@ -301,12 +298,8 @@ def _prune(pb: Problem, sel: Selection, candidates: list[EffectFit], noise: floa
             sp, sf = score(parent), score(sel.final)
             if decision.meets(sp, sf, noise):
                 continue
-            g, sh = decision.gain(sp, sf), decision.excess_share(sp.rms, sf.rms, noise)
             alt.dropped.append(eff.name)
-            alt.rounds.append(Round(parent, [], {}, decision.Step(
-                None, f"backward pass: {eff.name} dropped: on top of {' + '.join(alt.chosen)} it gains {g:.1f} and "
-                      f"removes {100 * sh:.1f} % of the excess left (the rule: >= {decision.BIC_MIN_GAIN:g} and "
-                      f">= {100 * decision.MIN_EXCESS_SHARE:.0f} %)", {eff.name: g}, {eff.name: sh})))
+            alt.rounds.append(Round(parent, [], {}, decision.dropped(eff.name, ' + '.join(alt.chosen), sp, sf, noise)))
             left = [e for e in candidates if e.name not in alt.chosen and e.name not in alt.dropped + sel.dropped]
             _forward(pb, alt, left, noise, rescore, max_effects)
             sel = alt
@@ -334,9 +327,7 @@ def _chain(pb: Problem, sel: Selection, effects: list[EffectFit], noise: float,
         sp, sf = score(parent), score(f)
         g, sh = decision.gain(sp, sf), decision.excess_share(sp.rms, sf.rms, noise)
         alt.rounds.append(Round(parent, [f], {}, decision.Step(
-            eff.name, f"{eff.name} lowers the validation residual from {sp.rms * 1e9:.3g} to {sf.rms * 1e9:.3g} nm "
-                      f"(BIC gain {g:.1f}, {100 * sh:.0f} % of the excess over the noise floor {noise * 1e9:.3g} nm)",
-            {eff.name: g}, {eff.name: sh})))
+            eff.name, decision.added_reason(eff.name, sp.rms, sf.rms, g, sh, noise), {eff.name: g}, {eff.name: sh})))
         alt.path.append(f)
     return alt
 
