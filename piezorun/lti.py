@@ -412,7 +412,7 @@ def positions(A: np.ndarray, B: np.ndarray, h: float, U: np.ndarray, X0: np.ndar
     U = np.asarray(U, dtype=float)   # strided columns are read in place
     if U.ndim == 1:
         U = U[:, None]
-    U = np.ascontiguousarray(U, dtype=float)   # one layout: a column slice (second_resonance.mode) compiled a second kernel
+    U = np.ascontiguousarray(U, dtype=float)   # one layout: a column slice of a mode basis compiled a second kernel
     d = foh(A, B, h)
     g1 = (0.0, 0.0) if hold else (d.G1[0, 0], d.G1[1, 0])     # ZOH: no ramp term
     coef = np.array([d.Phi[0, 0], d.Phi[0, 1], d.Phi[1, 0], d.Phi[1, 1], d.G0[0, 0], d.G0[1, 0], g1[0], g1[1]])
