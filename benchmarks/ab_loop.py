@@ -1,17 +1,17 @@
 #!/usr/bin/env python
 # usage: python benchmarks/ab_loop.py CHECKOUT_A CHECKOUT_B   (two git worktrees of piezorun)
-"""A/B of the closed loop: alternate two checkouts in child processes; samples/s relative to the
-machine reference timed in the same child (bench_chain.loop_rates)."""
+"""A/B of the closed loop: alternate two checkouts in child processes; thread-CPU median per sample
+[ns] over the reference kernel timed in the same child (bench_chain.loop_rates); below 1 is faster."""
 import json, os, subprocess, sys
 CHILD = r'''
 import sys, json, importlib.util
 spec = importlib.util.spec_from_file_location("bc", sys.argv[1] + "/benchmarks/bench_chain.py")
-bc = importlib.util.module_from_spec(spec); spec.loader.exec_module(bc)
+bc = importlib.util.module_from_spec(spec); sys.modules["bc"] = bc; spec.loader.exec_module(bc)  # dataclasses look the module up
 from piezorun import config
 from piezorun.experiments.scenarios import TABLE4
 cfg = config.load(sys.argv[1] + "/configs/table4.toml")
 r = bc.loop_rates(cfg, TABLE4, runs=1)
-print(json.dumps({k: v[0] for k, v in r.items()}))
+print(json.dumps({k: v["cpu_median"] for k, v in r.items()}))
 '''
 repos = sys.argv[1:3]
 out = {r: [] for r in repos}
@@ -19,13 +19,15 @@ for it in range(3):
     for r in repos:
         env = dict(os.environ, PYTHONPATH=r)
         p = subprocess.run([sys.executable, "-c", CHILD, r], env=env, capture_output=True, text=True, cwd=r)
+        if p.returncode:
+            raise SystemExit(f"{r}: child failed:\n{p.stderr[-2000:]}")
         d = json.loads(p.stdout.strip().splitlines()[-1])
         out[r].append(d)
-        print(r, {k: round(v / 1e6, 3) for k, v in d.items()}, flush=True)
+        print(r, {k: f"{v:.0f} ns ({v / d['reference']:.2f}x)" for k, v in d.items()}, flush=True)
 import numpy as np
 for s in out[repos[0]][0]:
     if s == "reference":
         continue
     a = np.median([d[s] / d["reference"] for d in out[repos[0]]])
     b = np.median([d[s] / d["reference"] for d in out[repos[1]]])
-    print(f"{s}: {repos[1]} / {repos[0]} (normalised by the machine reference) = {b / a:.3f}")
+    print(f"{s}: x ref {repos[0]} {a:.3f}, {repos[1]} {b:.3f}; B / A = {b / a:.3f}")
