@@ -244,6 +244,12 @@ def chain_sample(k, v_dac, F, ex, ei, ed):
     return adc_x, adc_i
 
 
+# the closed loop calls the chain as a function of its own (the same code, compiled apart rather than
+# inlined): inlined beside the board, the one large function spilled to the stack (perf: a 2.7 KB frame,
+# its reloads among the hottest instructions); apart, each gets its own registers (issue 24 item 2)
+chain_call = loop_kernel(chain_sample.py_func)
+
+
 @njit(cache=True, inline="always")
 def diverged(F) -> bool:
     """True once the truth plant's state is no longer finite."""

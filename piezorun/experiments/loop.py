@@ -12,7 +12,7 @@ from collections import namedtuple
 
 from ..control.board import (N_BOARD_SIGNALS, OUT, OUT_COLUMNS, board_charge, board_command, board_constants,
                              board_step, samples_done)
-from ..daq.chain import CH, MEAS, N_SIG, REC, chain_sample, dac_output, diverged, measure
+from ..daq.chain import CH, MEAS, N_SIG, REC, chain_call, dac_output, diverged, measure
 from ..jit import loop_kernel
 from ..layout import declare
 from ..signals import LOG
@@ -76,7 +76,7 @@ def closed_loop(board, F, ex, ei, ed, ref, meas, log, d_plant, log_all, x_zero):
         v_dac = dac_output(F, board_command(board, K, k - d_plant))
         if full:
             log[kk, LC.v_dac] = v_dac
-        ax_, ai_ = chain_sample(k, v_dac, F, ex, ei, ed)
+        ax_, ai_ = chain_call(k, v_dac, F, ex, ei, ed)
         # the chain's record is the truth at the END of the sample: it belongs to row k+1
         if kk + 1 < n and (every or kk + 2 == n):
             for j in range(N_SIG):
