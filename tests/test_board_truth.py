@@ -78,16 +78,21 @@ def test_creep_estimator_does_not_read_the_truth_creep(scenario):
 @pytest.mark.parametrize("scenario", [s for s in TABLE4 if s.use_hc], ids=lambda s: s.name)
 def test_actuator_estimator_does_not_read_the_truth_drive(scenario):
     """The actuator compensator's block (the slow drive's model and the online estimate of its share,
-    control/effect_compensation.pack_actuator) is the same byte for byte on a stage with the nominal
-    drive and on one with the diagnosed slow drive (and other identified parameters)."""
+    the delay check's window, ring and share: control/effect_compensation.pack_actuator, delay_check) is
+    the same byte for byte on a stage with the nominal drive, on one with the diagnosed slow drive and
+    delay (and other identified parameters) and on one with the slow drive but no delay: the board starts
+    from the diagnosis and learns the shares only from the measured current."""
     from piezorun.experiments import plant_effect as pe
 
     a = config.load(ROOT / "configs" / "ci_short.toml")
     diagnosed = pe.effect_config(a, "actuator_dynamics")
+    assert diagnosed.actuator_delay > 0 and diagnosed.actuator_bandwidth_hz > 0
     start = np.array([0.041, 4.5e-7, 2.1e-8, 4.6e-7, -1.0e-6, 6.4e6])
-    loops = [prepare(c, scenario, initial=start, augmented=diagnosed)
-             for c in (a, pe.with_plant_effect(_truth_variant(), diagnosed))]
-    for k, v in loops[0].board._asdict().items():
-        assert np.array_equal(v, getattr(loops[1].board, k), equal_nan=True), f"board.{k}"
-    for k in ("yc", "dyc"):
-        assert np.array_equal(loops[0].args[k], loops[1].args[k]), k
+    stages = (a, pe.with_plant_effect(_truth_variant(), diagnosed),
+              pe.with_plant_effect(a, diagnosed.model_copy(update={"actuator_delay": 0})))
+    loops = [prepare(c, scenario, initial=start, augmented=diagnosed) for c in stages]
+    for other in loops[1:]:
+        for k, v in loops[0].board._asdict().items():
+            assert np.array_equal(v, getattr(other.board, k), equal_nan=True), f"board.{k}"
+        for k in ("yc", "dyc"):
+            assert np.array_equal(loops[0].args[k], other.args[k]), k

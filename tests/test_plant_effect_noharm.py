@@ -115,3 +115,40 @@ def test_actuator_compensator_does_no_harm_and_still_cuts(short, scenario):
     assert nh.saturation.get("current ADC", 0.0) <= 1e-4
     c = pe.with_plant_effect(short, e)
     assert run_scenario(c, s, augmented=e).rms < run_scenario(c, s).rms
+
+
+# ---------------------------------------------------------------- actuator dynamics: the delay checked online
+
+def _delay_share_at_end(cfg, diagnosed, truth, scenario: str) -> tuple[float, float]:
+    """(the share of the diagnosed delay the board's delay check finds, the slow drive's share) at the end
+    of a run on ``truth`` (None: the nominal drive, no delay)."""
+    loop = prepare(pe.with_plant_effect(cfg, truth), by_name(scenario), augmented=diagnosed)
+    loop.advance(len(loop.t), None)
+    A = ec.PF_ACT_BLOCK
+    return float(loop.board.PF[A.share_d]), float(loop.board.PF[A.x])
+
+
+@pytest.mark.parametrize("scenario", ["ff_hc", "iss_hc"])
+def test_delay_share_is_found_in_the_measured_current(short, scenario):
+    """The share of the diagnosed 2-sample delay the board's check finds from the measured current against
+    its own model of (8) (no truth): ~1 on the stage with the diagnosed delay and slow drive, ~0 on the
+    nominal one and on one with the slow drive alone (the confound: a lag the slow drive explains is not
+    taken for delay), ~1 on one with the delay alone (on main: no check, the diagnosed delay fixed)."""
+    e = pe.effect_config(short, "actuator_dynamics")
+    slow_only = e.model_copy(update={"actuator_delay": 0})
+    delay_only = e.model_copy(update={"actuator_bandwidth_hz": 0.0})
+    assert _delay_share_at_end(short, e, e, scenario)[0] >= 0.75
+    assert _delay_share_at_end(short, e, None, scenario)[0] <= 0.25
+    assert _delay_share_at_end(short, e, slow_only, scenario)[0] <= 0.25
+    assert _delay_share_at_end(short, e, delay_only, scenario)[0] >= 0.75
+
+
+def test_preview_row_does_no_harm_with_the_delay_checked(short):
+    """ff_hc_preview (the reference aimed ahead by the latency budget and the diagnosed delay) with the
+    actuator compensator on the nominal stage within NO_HARM_LIMIT of the nominal board (on main 1.36x on
+    ci_short: the diagnosed delay's 40 us aim ahead on a stage without it); with the effect it still cuts."""
+    e = pe.effect_config(short, "actuator_dynamics")
+    s = by_name("ff_hc_preview")
+    assert run_scenario(short, s, augmented=e).rms <= pe.NO_HARM_LIMIT * run_scenario(short, s).rms
+    c = pe.with_plant_effect(short, e)
+    assert run_scenario(c, s, augmented=e).rms < 0.75 * run_scenario(c, s).rms

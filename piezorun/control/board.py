@@ -40,7 +40,7 @@ from ..lti import foh, foh_step2, pack_foh, state_space
 from ..lti import FOH2
 from ..signals import COL
 from . import rls
-from .effect_compensation import (DE_CHAIN, DE_CREEP, DE_DRIFT, DE_DRIFT_BLOCK, DE_NONE_BLOCK, PF_ACT_BLOCK, PF_ACTUATOR, PF_AFTER_HC, PF_BLOCK, PF_RATE_HC, actuator_estimate, actuator_voltage, effect_chain, effect_estimate,
+from .effect_compensation import (DE_CHAIN, DE_CREEP, DE_DRIFT, DE_DRIFT_BLOCK, DE_NONE_BLOCK, PF_ACT_BLOCK, PF_ACTUATOR, PF_AFTER_HC, PF_BLOCK, PF_RATE_HC, actuator_estimate, actuator_voltage, delay_check, effect_chain, effect_estimate,
                                   prefilter,
                                   rate_compensate, rate_current)
 from .feedforward import feedforward, static_gain
@@ -534,23 +534,30 @@ def report(b, u: float, du: float, u_star: float, du_star: float, qh_hat: float,
 
 
 @njit(cache=True)   # a call, not inlined: the nominal loop never takes it (inlined, it slowed ff ~12 %)
-def actuator_step(b, K, us_f: float, dus_f: float, i_corr: float, q_corr: float, yc: float,
-                  dyc: float) -> tuple[float, float, float]:
-    """(applied voltage [V], its rate [V/s], the feedforward's reference [m]) with the slow drive and the
-    extra delay at the shares the board has found in the measured current (effect_compensation.pack_actuator)."""
+def actuator_step(b, K, u_f: float, us_f: float, dus_f: float, i_corr: float, q_corr: float, yc: float,
+                  dyc: float) -> tuple[float, float, float, float, float]:
+    """(u filtered [V], applied voltage [V], its rate [V/s], the reference [m] and its slope [m/s]) with the extra delay and the
+    slow drive at the shares the board has found in the measured current (effect_compensation.pack_actuator,
+    delay_check) from its model without either (u_f, us_f, dus_f)."""
     est = b.est
-    alpha, gamma = est[E.alpha], est[E.gamma]
+    alpha, beta, gamma = est[E.alpha], est[E.beta], est[E.gamma]
+    sg = 1.0 if dus_f >= 0.0 else -1.0
+    # (8) of the model without the extra delay and its d i / d du (the terms in |du| turn at the corners)
+    i_base = (gamma * us_f - alpha * q_corr) * abs(dus_f) + beta * dus_f
+    u_f, us_f, dus_f, yc, dyc = delay_check(b.PF, u_f, us_f, dus_f, i_corr, i_base,
+                                            beta + (gamma * us_f - alpha * q_corr) * sg, yc, dyc)
     us_f, dus_f, dd_a, dd_d = actuator_voltage(b.PF, us_f, dus_f, K.T)
     adu = abs(dus_f)
-    i_model = -alpha * q_corr * adu + est[E.beta] * dus_f + gamma * adu * us_f
-    # d i / d du of (8) (the terms in |du| change sign with du at the corners)
-    di_du = est[E.beta] + (gamma * us_f - alpha * q_corr) * (1.0 if dus_f >= 0.0 else -1.0)
+    i_model = -alpha * q_corr * adu + beta * dus_f + gamma * adu * us_f
+    di_du = beta + (gamma * us_f - alpha * q_corr) * (1.0 if dus_f >= 0.0 else -1.0)
     actuator_estimate(b.PF, i_corr, i_model, di_du * dd_a, di_du * dd_d, K.T)
-    # the feedforward's reference aimed ahead by the slow drive's extra lag in use (the delay's is the
-    # runner's, the diagnosed delay: BoardPart.preview); the ISS closes its loop on the position
+    # the reference: the runner aims it ahead by the diagnosed delay (BoardPart.preview), delay_check takes
+    # it back by the share the current does not support (the reference of that many samples before: a
+    # first-order step back turned dyc at the corners before yc, ISS+HC 17.5x on ci_short); the
+    # feedforward's aimed ahead by the slow drive's extra lag in use (the ISS closes its loop on the position)
     if not K.use_iss:
         yc = yc + b.PF[PF_ACT_BLOCK.used_a] * b.PF[PF_ACT_BLOCK.tau_d] * dyc
-    return us_f, dus_f, yc
+    return u_f, us_f, dus_f, yc, dyc
 
 
 @njit(cache=True, inline="always")
@@ -574,7 +581,7 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
     u_f, us_f, dus_f, us_app = applied_voltage(b, K, k)
     i_corr, q_corr = measured_charge(b, K, k, i_m, q_m)
     if K.pf_mode == PF_ACTUATOR:
-        us_f, dus_f, yc = actuator_step(b, K, us_f, dus_f, i_corr, q_corr, yc, dyc)
+        u_f, us_f, dus_f, yc, dyc = actuator_step(b, K, u_f, us_f, dus_f, i_corr, q_corr, yc, dyc)
     yr_k, dyr_k, x_fx = effect_reference(b, K, k, yc, dyc, x_m, us_f, b0_h, g)
     if K.identify:
         identification(b, K, x_m, i_corr, q_corr, us_f, dus_f, b_h, x_fx, full)

@@ -38,14 +38,27 @@ DE_NONE, DE_DRIFT, DE_PICKUP, DE_CREEP, DE_CHAIN = 0, 1, 2, 3, 4
 PF_BLOCK = declare("PF_BLOCK", mode=1, filter=1)
 # the rate-aware hysteresis model: its rate term of the width of (15) [s/V], the board's last du*/dt [V/s]
 PF_RATE_BLOCK = declare("PF_RATE_BLOCK", mode=1, width=1, dus=1)
+ACT_RING = 8   # measured currents kept for the delay's check: shifts 0 .. 7 samples (>= MAX_LOOP_DELAY + 1)
 # the slow drive's model and the online estimate of how much of it the stage has: the diagnosed extra
 # time constant tau_d = tau_a - tau_n [s], the slow drive's tau_a [s] and exp(-T/tau_a) [-], the diagnosed
 # extra delay [s], the board's low-passed du*/dt [V/s] and its last du*/dt [V/s], the Kalman filter's state x
 # (theta_a, theta_d: the shares of the diagnosed slow drive and delay [-], the current's offset over
 # ACT_SCALE [-]), its covariance P (3 x 3), process noise q [1/s] of each, the white residual's variance r
-# [-], the gate (standard deviations) and its width, the shares in use [-]
+# [-], the gate (standard deviations) and its width, the shares in use [-]; then the delay's check
+# (:func:`delay_check`): the diagnosed delay in samples [-], the window's forgetting factor per sample [-] and
+# the samples before the check is used [-], the samples seen [-], rings of the board's voltage model without
+# the extra delay (u filtered, u* filtered [V], its rate [V/s]), of the current (8) predicts of it and of the
+# slow drive's regressor (both over ACT_SCALE [-]), of the reference aimed ahead by the diagnosed delay [m]
+# and its slope [m/s], the low-pass of the rate for that regressor [V/s]; the
+# window's weighted sums (over ACT_SCALE^2) per candidate delay m of the regressor squared and alone, of 1,
+# and of the current's residual squared, times the regressor, alone; the delay's share the data support [-]
+# and the delay in use [samples]
 PF_ACT_BLOCK = declare("PF_ACT_BLOCK", mode=1, tau_d=1, tau_a=1, decay=1, delay=1, lp=1, du_prev=1, x=3, P=9, q=3,
-                       r=1, gate=1, gate_width=1, used_a=1, used_d=1)
+                       r=1, gate=1, gate_width=1, used_a=1, used_d=1, n_delay=1, lam=1, warm=1, n=1,
+                       v_u=ACT_RING, v_us=ACT_RING, v_dus=ACT_RING, v_i=ACT_RING, v_a=ACT_RING, v_yc=ACT_RING,
+                       v_dyc=ACT_RING, lp0=1,
+                       s_aa=ACT_RING, s_a=ACT_RING, s_1=1, s_ee=ACT_RING, s_ea=ACT_RING, s_e=ACT_RING,
+                       share_d=1, shift=1)
 # the effect estimator blocks, one per mode, each starting with the mode
 DE_NONE_BLOCK = declare("DE_NONE_BLOCK", mode=1)
 # tracking filter of the drift: bandwidth w [rad/s], prediction lead [s], the gate (the assumed bias walk's
@@ -160,35 +173,61 @@ ACT_RESIDUAL_SD = 1e-6
 ACT_OFFSET_WALK = 1e-7
 
 
+# CALIBRATION: the delay check's window: 0.2 s (four corners of the 10 Hz triangle; a delay shows only where
+# du*/dt turns)
+ACT_DELAY_WINDOW = 0.2
+# CALIBRATION: the diagnosed delay is used for the first 0.25 windows (0.05 s, the first corner). Sensitive on
+# ISS+HC: its model's voltage jumps by the delay it drops while the identification converges; on ci_short
+# ISS+HC without the effect reads 0.934 / 1.119 / 1.072 nm at 0.05 / 0.1 / 0.2 s against the nominal 0.944
+# (configs/table4.toml at 0.2 s: 1.043 against 1.233); the shares it finds and the effect stage's rows did
+# not change
+ACT_DELAY_WARM = 0.25
+# CALIBRATION: the diagnosed delay is kept unless its window residual exceeds the best candidate's by this
+# factor: with the diagnosed slow drive on the stage a delay and more slow drive fit alike (ci_short: 13.97
+# against 13.57 with no delay), without it the diagnosed delay's residual is 3.1-12x the best (the nominal
+# drive, the slow drive alone; with the delay alone the diagnosed delay is the best): any factor in
+# (1.04, 3.1) decides these the same
+ACT_DELAY_REJECT = 1.5
+
+
 def pack_actuator(bandwidth_hz: float, nominal_bandwidth_hz: float, delay: int, T: float, gate: float = 3.0,
                   gate_width: float = 0.5) -> np.ndarray:
     """PF block of the slow drive's and extra delay's compensator with an online check of the diagnosis.
 
-    The board's model of the applied voltage us_f (u* through its nominal drive, ``delay`` samples
-    late: the diagnosed delay) becomes, with shares theta_a of the diagnosed slow drive (time constant
-    tau_a, the nominal's tau_n) and theta_d of the delay, to first order in tau_d = tau_a - tau_n and in
-    the delay D = delay T [s]: us_f + (1 - theta_d) D dus_f/dt - theta_a tau_d LP_tau_a(dus_f/dt) (its
-    rate likewise): the identification of (8), the observer and the charge then see the voltage the
-    stage gets. The shares are estimated by a Kalman filter of the measured current against the current
-    (8) predicts of that voltage: a slow drive shows at the scan's corners, where dus_f/dt turns within
-    tau_a; a hysteresis model error does not turn with it. As the drift's gate (:func:`drift_gate`), the
-    share is used beyond ``gate`` standard deviations, clipped to [0, 1]. The delay's share stays at the
-    diagnosed 1 (not estimated: see below).
-    The reference is aimed ahead by theta_d D (and the feedforward by theta_a tau_d: a smooth signal
-    known ahead, no lead on the voltage, whose high-frequency gain ~10 made a stage with the nominal
-    drive clip its current ADC)."""
+    The board's model of the applied voltage us_f (u* through its nominal drive) is taken s_d D late,
+    s_d the share of the diagnosed delay D = delay T [s] the measured current supports
+    (:func:`delay_check`: the model's current (8) shifted by each whole sample up to D, the slow drive
+    fitted at each), and becomes, with the share theta_a of the diagnosed slow drive (time constant
+    tau_a, the nominal's tau_n), to first order in tau_d = tau_a - tau_n: us_f - theta_a tau_d
+    LP_tau_a(dus_f/dt) (its rate likewise): the identification of (8), the observer and the charge then
+    see the voltage the stage gets. theta_a is estimated by a Kalman filter of the measured current
+    against the current (8) predicts of that voltage: a slow drive shows at the scan's corners, where
+    dus_f/dt turns within tau_a; a hysteresis model error does not turn with it. As the drift's gate
+    (:func:`drift_gate`), it is used beyond ``gate`` standard deviations, clipped to [0, 1].
+    The scan is aimed ahead by D (the runner: BoardPart.preview) and the board steps it back by
+    (1 - s_d) D; the feedforward's is aimed ahead by theta_a tau_d (a smooth signal known ahead, no lead
+    on the voltage, whose high-frequency gain ~10 made a stage with the nominal drive clip its current
+    ADC)."""
+    if delay + 1 > ACT_RING:
+        raise ValueError(f"actuator_delay {delay} beyond the board's delay check ({ACT_RING - 1} samples)")
     tau_a = 1.0 / (2 * math.pi * bandwidth_hz) if bandwidth_hz > 0 else 0.0
     tau_n = 1.0 / (2 * math.pi * nominal_bandwidth_hz) if nominal_bandwidth_hz > 0 else 0.0
     r = (ACT_RESIDUAL_SD / ACT_SCALE) ** 2
-    # the delay's share is not estimated (prior variance 0: the diagnosed delay, as a fixed model): on the
-    # triangle its corner signature and the slow drive's are not told apart (with both free, a stage with
-    # neither gave shares 0.83 / 0.56 on ci_short, and ISS+HC 8.8 nm)
+    # the delay's share is not in the Kalman filter (prior variance 0, used_d 1: its voltage model is already
+    # delay_check's, at the delay the current supports): linearised there, a 2-sample shift of a corner that is
+    # itself ~2 samples wide and the slow drive's corner signature were not told apart (both free, a stage
+    # with neither gave shares 0.83 / 0.56 on ci_short, and ISS+HC 8.8 nm); delay_check shifts exactly
     P0 = np.diag([ACT_THETA_SD0 ** 2 if tau_a > 0 else 0.0, 0.0, r])
     return PF_ACT_BLOCK.pack(mode=PF_ACTUATOR, tau_d=max(tau_a - tau_n, 0.0), tau_a=max(tau_a, T),
                              decay=math.exp(-T / max(tau_a, T)), delay=delay * T,
                              x=[1.0 if tau_a > 0 else 0.0, 1.0 if delay > 0 else 0.0, 0.0], P=P0.ravel(),
                              q=[0.0, 0.0, (ACT_OFFSET_WALK / ACT_SCALE) ** 2], r=r, gate=gate,
-                             gate_width=gate_width, used_a=1.0 if tau_a > 0 else 0.0, used_d=1.0 if delay > 0 else 0.0)
+                             gate_width=gate_width, used_a=1.0 if tau_a > 0 else 0.0, used_d=1.0 if delay > 0 else 0.0,
+                             n_delay=float(delay), lam=math.exp(-T / ACT_DELAY_WINDOW),
+                             warm=ACT_DELAY_WARM * ACT_DELAY_WINDOW / T, n=0.0, v_u=np.zeros(ACT_RING), v_us=np.zeros(ACT_RING),
+                             v_dus=np.zeros(ACT_RING), v_i=np.zeros(ACT_RING), v_a=np.zeros(ACT_RING), v_yc=np.zeros(ACT_RING), v_dyc=np.zeros(ACT_RING), lp0=0.0, s_aa=np.zeros(ACT_RING), s_a=np.zeros(ACT_RING), s_1=0.0,
+                             s_ee=np.zeros(ACT_RING), s_ea=np.zeros(ACT_RING), s_e=np.zeros(ACT_RING), share_d=1.0 if delay > 0 else 0.0,
+                             shift=float(delay))
 
 
 @njit(cache=True)   # not inlined: only the actuator compensator calls it (inlined, the nominal loop slowed 11-25 %)
@@ -239,6 +278,101 @@ def actuator_estimate(PF: np.ndarray, i_meas: float, i_model: float, di_a: float
         if PF[P + 4 * i] > 0.0:
             share = drift_gate(PF[x + i], PF[P + 4 * i], PF[A.gate], PF[A.gate_width])
             PF[f] = share * min(max(PF[x + i], 0.0), 1.0)
+
+
+@njit(cache=True, inline="always")
+def _delay_residual(PF: np.ndarray, m: int) -> float:
+    """The window's residual [-] at candidate delay m after the least-squares slow drive's share and
+    offset: S_ee - [S_ea S_e] M^-1 [S_ea S_e]', M = [[S_aa, S_a], [S_a, S_1]]."""
+    A = PF_ACT_BLOCK
+    saa, sa, s1 = PF[A.s_aa + m], PF[A.s_a + m], PF[A.s_1]
+    see, sea, se = PF[A.s_ee + m], PF[A.s_ea + m], PF[A.s_e + m]
+    det = saa * s1 - sa * sa
+    if det <= 0.0:
+        return see
+    return see - (s1 * sea * sea - 2.0 * sa * sea * se + saa * se * se) / det
+
+
+@njit(cache=True, inline="always")
+def _ring_at(PF: np.ndarray, o: int, n: int, delay: float) -> float:
+    """The ring at offset o ``delay`` samples before sample n (linear between whole samples)."""
+    m0 = int(math.floor(delay))
+    f = delay - m0
+    v = PF[o + (n - m0) % ACT_RING]
+    if f > 0.0:
+        v += f * (PF[o + (n - m0 - 1) % ACT_RING] - v)
+    return v
+
+
+@njit(cache=True)   # not inlined: only the actuator compensator calls it
+def delay_check(PF: np.ndarray, u_f: float, us_f: float, dus_f: float, i_meas: float, i_base: float,
+                di_du: float, yc: float, dyc: float) -> tuple[float, float, float, float, float]:
+    """The board's voltage model (u_f, us_f [V], dus_f [V/s]: the board's filters without the extra delay)
+    at the share of the diagnosed delay n T the measured current supports.
+
+    i_base [A]: the current (8) predicts of that model without the slow drive, di_du [A s/V] its slope in
+    du. For each candidate delay m in 0 .. n whole samples, least squares over the window (forgetting lam)
+    of r_m(k) = i_meas(k) - i_base(k - m) = theta a(k - m) + c, a the slow drive's regressor (the current
+    per unit share of it) and c an offset, both fitted per m: the slow drive (a first-order lag) is told
+    from the delay by shape: its regressor starts at each corner of du*/dt and decays with tau_a, a delay
+    moves the whole corner, its onset included, which no theta mimics, except where both are on the stage
+    (then a delay and more slow drive fit alike: the diagnosis is kept). Unless the diagnosed m = n leaves
+    ACT_DELAY_REJECT x the least residual, s = 1; else the m with the least residual (a parabola through
+    its neighbours for the fraction) gives the share s = m / n in [0, 1]; the diagnosed delay (s = 1)
+    until ``warm`` samples are in. Returns the model s n samples late and the reference yc [m], dyc
+    [m/s] (aimed ahead by n samples) (1 - s) n samples late (linear between whole samples)."""
+    A = PF_ACT_BLOCK
+    nd = int(PF[A.n_delay])
+    if nd <= 0:
+        return u_f, us_f, dus_f, yc, dyc
+    inv_s = 1.0 / ACT_SCALE
+    d = PF[A.decay]
+    lp0 = d * PF[A.lp0] + (1.0 - d) * dus_f
+    PF[A.lp0] = lp0
+    n = int(PF[A.n])
+    o = n % ACT_RING
+    PF[A.v_u + o] = u_f
+    PF[A.v_us + o] = us_f
+    PF[A.v_dus + o] = dus_f
+    PF[A.v_i + o] = i_base * inv_s
+    PF[A.v_a + o] = -di_du * PF[A.tau_d] * (dus_f - lp0) / PF[A.tau_a] * inv_s
+    PF[A.v_yc + o] = yc
+    PF[A.v_dyc + o] = dyc
+    lam = PF[A.lam]
+    z = i_meas * inv_s
+    PF[A.s_1] = lam * PF[A.s_1] + 1.0
+    for m in range(nd + 1):
+        j = (n - m) % ACT_RING   # before the first sample the rings hold 0: the board commanded nothing
+        a = PF[A.v_a + j]
+        e = z - PF[A.v_i + j]
+        PF[A.s_aa + m] = lam * PF[A.s_aa + m] + a * a
+        PF[A.s_a + m] = lam * PF[A.s_a + m] + a
+        PF[A.s_ee + m] = lam * PF[A.s_ee + m] + e * e
+        PF[A.s_ea + m] = lam * PF[A.s_ea + m] + e * a
+        PF[A.s_e + m] = lam * PF[A.s_e + m] + e
+    PF[A.n] = n + 1
+    if n + 1 >= PF[A.warm]:
+        best, jb = 0, 0.0
+        for m in range(nd + 1):
+            j = _delay_residual(PF, m)
+            if m == 0 or j < jb:
+                best, jb = m, j
+        if _delay_residual(PF, nd) <= ACT_DELAY_REJECT * jb:
+            best = nd
+        shift = float(best)
+        if 0 < best < nd:
+            jm, jp = _delay_residual(PF, best - 1), _delay_residual(PF, best + 1)
+            curv = jm - 2.0 * jb + jp
+            if curv > 0.0:
+                shift += 0.5 * (jm - jp) / curv
+        shift = min(max(shift, 0.0), float(nd))
+        PF[A.shift] = shift
+        PF[A.share_d] = shift / nd
+    dl = PF[A.shift]
+    # the reference's ring only reaches back to the run's start: the share is 1 (dl = nd) until warm >= n
+    back = min((1.0 - PF[A.share_d]) * nd, float(n))
+    return (_ring_at(PF, A.v_u, n, dl), _ring_at(PF, A.v_us, n, dl), _ring_at(PF, A.v_dus, n, dl),
+            _ring_at(PF, A.v_yc, n, back), _ring_at(PF, A.v_dyc, n, back))
 
 
 def pack_rate_hysteresis(width: float) -> np.ndarray:

@@ -1,10 +1,10 @@
 """Actuator dynamics: the amplifier's first-order bandwidth with the capacitive load, and a loop delay
 of whole samples between the commanded and the actuator voltage (before (15)).
 
-Compensation: the board's model of the applied voltage at the share of the diagnosed slow drive it finds
-in the measured current (online, control/effect_compensation.pack_actuator), the feedforward's reference
-aimed ahead by that share of the extra lag; the delay aimed ahead on the scan and known to the
-regressors. (A discrete lead after the hysteresis compensator, ``actuator_lead``, made the slow drive
+Compensation: the board's model of the applied voltage at the shares of the diagnosed delay and slow drive
+it finds in the measured current (online, control/effect_compensation.pack_actuator, delay_check), the
+reference aimed ahead by the delay's share and the feedforward's also by the slow drive's share of its
+extra lag. (A discrete lead after the hysteresis compensator, ``actuator_lead``, made the slow drive
 sample like the nominal one, but its high-frequency gain ~10 clipped the current ADC of a stage with the
 nominal drive on 27-42 % of the samples: no harm FAILed by 140-780x.)
 """
@@ -43,7 +43,8 @@ class Params(Strict):
 TYPICAL = {"actuator_bandwidth_hz": 800.0, "actuator_delay": 2}
 COMPENSATOR = ("the board's model of the applied voltage at the share of the slow drive it finds in the measured "
                "current (Kalman filter), the feedforward aimed ahead by that share of its lag; the extra delay "
-               "aimed ahead on the scan and known to the regressors")
+               "at the share the measured current supports (the model's current shifted by each whole sample "
+               "of it, the slow drive fitted at each), the reference aimed ahead by that share")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -87,9 +88,10 @@ def compensator(p: Params, ctx: BoardContext) -> BoardPart:
     if p.actuator_bandwidth_hz <= 0 and p.actuator_delay == 0:
         return BoardPart()
     pf = ec.pack_actuator(p.actuator_bandwidth_hz, ctx.amplifier_bandwidth_hz, p.actuator_delay, ctx.T)
-    # the delay as diagnosed (not checked online: pack_actuator): the board's rings read the command that
-    # many samples late and the reference is aimed ahead by it
-    return BoardPart(PF=pf, delay=p.actuator_delay, preview=p.actuator_delay * ctx.T)
+    # the delay is the PF block's (control/effect_compensation.delay_check: the board's voltage model at the
+    # share of it the measured current supports), not the board's rings; the scan is aimed ahead by the
+    # diagnosed delay and the board steps its reference back by the unsupported share
+    return BoardPart(PF=pf, delay=0, preview=p.actuator_delay * ctx.T)
 
 
 def from_result(r: ActuatorDynamics, *, static_gain: float, rate_hz: float) -> dict:
