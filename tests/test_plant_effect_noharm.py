@@ -93,8 +93,8 @@ def _drive_share_at_end(cfg, diagnosed, truth, scenario: str) -> float:
 @pytest.mark.parametrize("scenario", ["ff_hc", "iss_hc"])
 def test_slow_drive_share_is_found_in_the_measured_current(short, scenario):
     """The share of the diagnosed 800 Hz drive the board finds: ~1 on the slow stage (1.06 / 1.05 on
-    ci_short), well below on the stage with the nominal 10 kHz drive (0.19 / 0.40: the hysteresis model's
-    error at the corners, the estimator's bias)."""
+    ci_short), well below on the stage with the nominal 10 kHz drive (0.19 / 0.40 while the diagnosed delay
+    was a fixed model: the delay's misfit; 0.00 / 0.02 with the delay checked)."""
     e = pe.effect_config(short, "actuator_dynamics")
     assert _drive_share_at_end(short, e, e, scenario) == pytest.approx(1.0, abs=0.1)
     assert _drive_share_at_end(short, e, None, scenario) < 0.5
@@ -103,10 +103,9 @@ def test_slow_drive_share_is_found_in_the_measured_current(short, scenario):
 @pytest.mark.parametrize("scenario", ["ff", "ff_hc", "iss", "iss_hc"])
 def test_actuator_compensator_does_no_harm_and_still_cuts(short, scenario):
     """No harm: the actuator compensator on the stage with the nominal drive within NO_HARM_LIMIT of the
-    nominal board and its current ADC clipping at most 1e-4 of the samples (on main the discrete lead's
-    high-frequency gain ~10 made FF+HC 375 nm, ISS+HC 551 nm, the current ADC clipping 27 % / 42 %; what
-    is left, 0.004 % on ISS+HC, comes with the diagnosed 2-sample delay, not the drive). With the slow
-    drive it still cuts: FF+HC 2.48 -> 1.08 nm, ISS+HC 1.06 -> 0.95, ISS 5.45 -> 5.26, FF 28.5 -> 24.6."""
+    nominal board and its current ADC clipping at most 1e-4 of the samples (the discrete lead's
+    high-frequency gain ~10 made FF+HC 375 nm, ISS+HC 551 nm, the current ADC clipping 27 % / 42 %). With
+    the slow drive it still cuts: FF+HC 2.48 -> 1.08 nm, ISS+HC 1.06 -> 0.95, ISS 5.45 -> 5.26, FF 28.5 -> 24.6."""
     e = pe.effect_config(short, "actuator_dynamics")
     s = by_name(scenario)
     nominal = run_scenario(short, s).rms
@@ -133,7 +132,9 @@ def test_delay_share_is_found_in_the_measured_current(short, scenario):
     """The share of the diagnosed 2-sample delay the board's check finds from the measured current against
     its own model of (8) (no truth): ~1 on the stage with the diagnosed delay and slow drive, ~0 on the
     nominal one and on one with the slow drive alone (the confound: a lag the slow drive explains is not
-    taken for delay), ~1 on one with the delay alone (on main: no check, the diagnosed delay fixed)."""
+    taken for delay), ~1 on one with the delay alone (on main: no check, the diagnosed delay fixed).
+    Measured on ci_short: 1 / 0 / 0 / 1 on both rows, the slow drive's share then 1.06 / 0.00-0.02 /
+    1.05 / 0.00-0.01."""
     e = pe.effect_config(short, "actuator_dynamics")
     slow_only = e.model_copy(update={"actuator_delay": 0})
     delay_only = e.model_copy(update={"actuator_bandwidth_hz": 0.0})
@@ -146,7 +147,8 @@ def test_delay_share_is_found_in_the_measured_current(short, scenario):
 def test_preview_row_does_no_harm_with_the_delay_checked(short):
     """ff_hc_preview (the reference aimed ahead by the latency budget and the diagnosed delay) with the
     actuator compensator on the nominal stage within NO_HARM_LIMIT of the nominal board (on main 1.36x on
-    ci_short: the diagnosed delay's 40 us aim ahead on a stage without it); with the effect it still cuts."""
+    ci_short: the diagnosed delay's 40 us aim ahead on a stage without it; now 0.627 against 0.632 nm,
+    0.99x); with the effect it still cuts (1.76 -> 0.970 nm)."""
     e = pe.effect_config(short, "actuator_dynamics")
     s = by_name("ff_hc_preview")
     assert run_scenario(short, s, augmented=e).rms <= pe.NO_HARM_LIMIT * run_scenario(short, s).rms
