@@ -146,8 +146,8 @@ def test_delay_share_is_found_in_the_measured_current(short, scenario):
 
 def test_preview_row_does_no_harm_with_the_delay_checked(short):
     """ff_hc_preview (the reference aimed ahead by the latency budget and the diagnosed delay) with the
-    actuator compensator on the nominal stage within NO_HARM_LIMIT of the nominal board (on main 1.36x on
-    ci_short: the diagnosed delay's 40 us aim ahead on a stage without it; now 0.627 against 0.632 nm,
+    actuator compensator on the nominal stage within NO_HARM_LIMIT of the nominal board (on main 1.21x on
+    ci_short: the diagnosed delay's 40 us aim ahead on a stage without it; now 0.627 against 0.632 nm (main 0.766),
     0.99x); with the effect it still cuts (1.76 -> 0.970 nm)."""
     e = pe.effect_config(short, "actuator_dynamics")
     s = by_name("ff_hc_preview")

@@ -536,9 +536,9 @@ def report(b, u: float, du: float, u_star: float, du_star: float, qh_hat: float,
 @njit(cache=True)   # a call, not inlined: the nominal loop never takes it (inlined, it slowed ff ~12 %)
 def actuator_step(b, K, u_f: float, us_f: float, dus_f: float, i_corr: float, q_corr: float, yc: float,
                   dyc: float) -> tuple[float, float, float, float, float]:
-    """(u filtered [V], applied voltage [V], its rate [V/s], the reference [m] and its slope [m/s]) with the extra delay and the
-    slow drive at the shares the board has found in the measured current (effect_compensation.pack_actuator,
-    delay_check) from its model without either (u_f, us_f, dus_f)."""
+    """(u filtered [V], applied voltage [V], its rate [V/s], the reference [m] and its slope [m/s]) with the
+    extra delay and the slow drive at the shares the board has found in the measured current
+    (effect_compensation.pack_actuator, delay_check) from its model without either (u_f, us_f, dus_f)."""
     est = b.est
     alpha, beta, gamma = est[E.alpha], est[E.beta], est[E.gamma]
     sg = 1.0 if dus_f >= 0.0 else -1.0

@@ -218,16 +218,16 @@ def pack_actuator(bandwidth_hz: float, nominal_bandwidth_hz: float, delay: int, 
     # itself ~2 samples wide and the slow drive's corner signature were not told apart (both free, a stage
     # with neither gave shares 0.83 / 0.56 on ci_short, and ISS+HC 8.8 nm); delay_check shifts exactly
     P0 = np.diag([ACT_THETA_SD0 ** 2 if tau_a > 0 else 0.0, 0.0, r])
+    z = np.zeros(ACT_RING)   # each ring starts empty (pack copies it)
     return PF_ACT_BLOCK.pack(mode=PF_ACTUATOR, tau_d=max(tau_a - tau_n, 0.0), tau_a=max(tau_a, T),
                              decay=math.exp(-T / max(tau_a, T)), delay=delay * T,
                              x=[1.0 if tau_a > 0 else 0.0, 1.0 if delay > 0 else 0.0, 0.0], P=P0.ravel(),
                              q=[0.0, 0.0, (ACT_OFFSET_WALK / ACT_SCALE) ** 2], r=r, gate=gate,
                              gate_width=gate_width, used_a=1.0 if tau_a > 0 else 0.0, used_d=1.0 if delay > 0 else 0.0,
                              n_delay=float(delay), lam=math.exp(-T / ACT_DELAY_WINDOW),
-                             warm=ACT_DELAY_WARM * ACT_DELAY_WINDOW / T, n=0.0, v_u=np.zeros(ACT_RING), v_us=np.zeros(ACT_RING),
-                             v_dus=np.zeros(ACT_RING), v_i=np.zeros(ACT_RING), v_a=np.zeros(ACT_RING), v_yc=np.zeros(ACT_RING), v_dyc=np.zeros(ACT_RING), lp0=0.0, s_aa=np.zeros(ACT_RING), s_a=np.zeros(ACT_RING), s_1=0.0,
-                             s_ee=np.zeros(ACT_RING), s_ea=np.zeros(ACT_RING), s_e=np.zeros(ACT_RING), share_d=1.0 if delay > 0 else 0.0,
-                             shift=float(delay))
+                             warm=ACT_DELAY_WARM * ACT_DELAY_WINDOW / T, n=0.0, v_u=z, v_us=z, v_dus=z, v_i=z,
+                             v_a=z, v_yc=z, v_dyc=z, lp0=0.0, s_aa=z, s_a=z, s_1=0.0, s_ee=z, s_ea=z, s_e=z,
+                             share_d=1.0 if delay > 0 else 0.0, shift=float(delay))
 
 
 @njit(cache=True)   # not inlined: only the actuator compensator calls it (inlined, the nominal loop slowed 11-25 %)
