@@ -114,6 +114,29 @@ DELAYS = range(4)  # whole samples of delay screened
 TAU_SCREEN = (TAU_IDEAL, 3e-5, 1e-4, 2e-4, 4e-4, 8e-4)   # [s] time constants screened per delay and timing
 
 
+def _lag_traded(pb, nl: np.ndarray, tau: float, dt: float, nl_lo: np.ndarray, nl_hi: np.ndarray) -> np.ndarray | None:
+    """The parent's mechanics with an amplifier of time constant ``tau`` [s] and ``dt`` [s] more pure
+    delay than the parent's taken out of them: a fit without the amplifier bends the first mode (6)
+    to mimic its lag (zeta 0.068 -> 0.78 at a 4.6 kHz amplifier on a 7.7 kHz mode). Below the mode,
+    ln W(s) = -p1 s - (p2 - p1^2 / 2) s^2 + O(s^3) with p1 = 2 zeta / w1, p2 = 1 / w1^2, an amplifier adds
+    -tau s + tau^2 s^2 / 2 and a delay -dt s: (p1, p2) are solved so that the candidate's drive path
+    and mechanics match the parent's to second order. None on a quasi-static record, for an ideal
+    amplifier, or when no damped mode matches (the screen's other mechanics cover it)."""
+    if pb.quasi_static or tau <= TAU_IDEAL:
+        return None
+    _, a0bar, a1 = pb.mech(nl)
+    P1, P2 = a1 / a0bar, 1.0 / a0bar
+    p1 = P1 - tau - dt
+    p2 = P2 - P1 * P1 / 2 + p1 * p1 / 2 + tau * tau / 2
+    if not (p1 > 0 and p2 > 0):
+        return None
+    w1 = 1.0 / math.sqrt(p2)
+    out = np.array(nl, dtype=float)
+    out[1] = min(max(math.log(w1 / (2 * math.pi)), nl_lo[1]), nl_hi[1])
+    out[2] = min(max(math.log(p1 * w1 / 2), nl_lo[2]), nl_hi[2])
+    return out
+
+
 class Fit(EffectFit):
     """The drive path: a delay of 0-3 whole samples and a first-order amplifier (time constant
     TAU_IDEAL .. TAU_MAX, log) before the actuator. The (delay, time constant) grid is screened with
@@ -121,7 +144,7 @@ class Fit(EffectFit):
     the mechanics to mimic the lag); the best points of the two best drive paths are refined."""
 
     name = NAME
-    refine = 2
+    refine = 3   # the two best drive paths as screened, and the best of the traded mechanics
     max_nfev = 30
 
     def admissible(self, pb):
@@ -148,19 +171,39 @@ class Fit(EffectFit):
         best_of: dict[tuple[bool, int], tuple[float, np.ndarray, dict]] = {}
         fine = pb.fine
         timings = {(pb.hold, pb.shift), (False, 0), (pb.hold, pb.shift - fine * round(pb.shift / fine))}
-        for mech in (look, parent.nl):
+        _, nl_lo, nl_hi = pb.nominal_bounds()
+        h = pb.T / fine
+
+        def pure(hold: bool, sh: int, d: int = 0) -> float:
+            # the drive path's pure delay [s]: a held u is half a sample later than a linear one
+            return d * pb.T + sh * h + (pb.T / 2 if hold else 0.0)
+        traded = None
+        for mech in (look, parent.nl, None):
             for hold, sh in sorted(timings):
                 for d in DELAYS:
                     for tau in TAU_SCREEN:
-                        s = np.r_[mech, math.log(tau)]
+                        m = mech if mech is not None else _lag_traded(
+                            pb, parent.nl, tau, pure(hold, sh, d) - pure(pb.hold, pb.shift), nl_lo, nl_hi)
+                        if m is None:
+                            continue
+                        s = np.r_[m, math.log(tau)]
                         ch = {"delay": d, "shift": sh, "hold": hold}
                         e = float(np.sum(pb.residual_ident(spec, s, dict(parent.extra, **{self.name: ch})) ** 2))
+                        if mech is None:
+                            # at the record's own timing (fitted): its share of the lag is not traded
+                            if (hold, sh) == (pb.hold, pb.shift) and (traded is None or e < traded[0]):
+                                traded = (e, s, ch)
+                            continue
                         key = (hold, d * fine + sh)
                         old = best_of.get(key)
                         if old is None or e < old[0] or (e == old[0] and abs(sh) < abs(old[2]["shift"])):
                             best_of[key] = (e, s, ch)
         order = sorted(best_of, key=lambda k: best_of[k][0])
-        return [(best_of[k][1], best_of[k][2]) for k in order]
+        out = [(best_of[k][1], best_of[k][2]) for k in order][:self.refine - 1]
+        # the traded mechanics are refined whatever their screened SSE: with the mechanics held, a start
+        # near the amplifier's optimum screens 100x worse than the bent parent (a narrow valley), and from
+        # it the joint fit reaches it (nullfp-like stage: 0.60 of the parent's SSE, the truth's start's)
+        return out + ([traded[1:]] if traded is not None else [])
 
     def drive(self, pb, v, extra):
         return (int(extra.get("delay", 0)), 1.0 / (2 * math.pi * float(np.exp(v[0]))),
