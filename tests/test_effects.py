@@ -96,3 +96,40 @@ def test_pickup_search_takes_the_mains_line_not_a_drive_harmonic(f_mains):
         + 0.4 * np.sin(2 * np.pi * 5 * f_mains * t + 2) + 0.2 * rng.standard_normal(len(t))
     pb, r = _pickup_problem(t, r)
     assert _pickup_frequency(pb, r, fs) == pytest.approx(f_mains, abs=0.05)
+
+
+class _Mech:
+    """A dynamic problem's mechanics map (analysis/diagnose/problem.Problem.mech) without data."""
+
+    quasi_static = False
+
+    @staticmethod
+    def mech(nl):
+        w = 2 * np.pi * np.exp(nl[1])
+        return np.exp(nl[0]), w * w, 2 * np.exp(nl[2]) * w
+
+
+def test_a_lag_traded_out_of_a_bent_mode_keeps_the_response_below_it():
+    # a parent that bent its mode (zeta 0.78 at 7.3 kHz) to mimic a 5.3 kHz amplifier and 25 us of
+    # delay: the traded mechanics with that amplifier and no delay match it to second order below the
+    # mode, so the mismatch falls 8x per halving of the frequency (third order); the parent itself
+    # with the amplifier added does not (first order: 2x)
+    from piezorun.effects.actuator_dynamics import _lag_traded
+    nl = np.log([0.05, 7312.0, 0.783])
+    lo, hi = np.log([1e-3, 20.0, 1e-3]), np.log([10.0, 9000.0, 2.0])
+    tau, dt = 3e-5, -2.5e-5
+    m = _lag_traded(_Mech, nl, tau, dt, lo, hi)
+    assert m is not None and np.exp(m[2]) < np.exp(nl[2])
+
+    def W(v, f, tau=0.0, d=0.0):
+        _, a0, a1 = _Mech.mech(v)
+        s = 2j * np.pi * f
+        return a0 / (s * s + a1 * s + a0) / (1 + tau * s) * np.exp(-s * d)
+
+    def err(v, f):
+        return abs(np.log(W(v, f, tau, dt) / W(nl, f)))
+    e1, e2 = err(m, 100.0), err(m, 50.0)
+    assert 6.0 < e1 / e2 < 10.0, (e1, e2)
+    assert err(m, 100.0) < 1e-2 * err(nl, 100.0)
+    assert _lag_traded(_Mech, nl, 1e-7, 0.0, lo, hi) is None        # ideal: nothing to trade
+    assert _lag_traded(_Mech, nl, 1e-3, 0.0, lo, hi) is None        # more lag than the parent has

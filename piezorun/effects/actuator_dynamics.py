@@ -141,7 +141,8 @@ class Fit(EffectFit):
     """The drive path: a delay of 0-3 whole samples and a first-order amplifier (time constant
     TAU_IDEAL .. TAU_MAX, log) before the actuator. The (delay, time constant) grid is screened with
     the mechanics both at the parent's optimum and at the first look's (a nominal fit may have bent
-    the mechanics to mimic the lag); the best points of the two best drive paths are refined."""
+    the mechanics to mimic the lag); the best points of the two best drive paths are refined, and the
+    best screened point of the parent's mechanics with the lag traded out of them (:func:`_lag_traded`)."""
 
     name = NAME
     refine = 3   # the two best drive paths as screened, and the best of the traded mechanics
