@@ -135,7 +135,9 @@ class Fit(EffectFit):
         return [(np.r_[parent.nl, 0.5 * (b.lo[0] + b.hi[0])], {})]
 
     def own_columns(self, pb, rec, v, ctx):
-        return periodic_basis(pb.runs[rec].t, float(v[0]), PICKUP_HARMONICS)
+        # cached by f0: a search step that varies another parameter reuses them (10 sin/cos over the record)
+        f0 = float(v[0])
+        return pb.cached(("pickup", rec, f0), lambda: periodic_basis(pb.runs[rec].t, f0, PICKUP_HARMONICS))
 
     def own_names(self, pb):
         return [f"pickup_{'sin' if j % 2 == 0 else 'cos'}{j // 2 + 1}" for j in range(2 * PICKUP_HARMONICS)]

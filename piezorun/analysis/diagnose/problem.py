@@ -21,6 +21,7 @@ from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import least_squares, nnls
 from scipy.sparse import diags as sparse_diag
 from scipy.sparse import hstack as sparse_hstack
+from scipy.sparse import issparse as sp_issparse
 
 from ... import lti
 from .. import bases
@@ -204,6 +205,9 @@ class Problem:
         fs = 1.0 / self.T_min
         self.f_bounds = (F_MIN_HZ, F_MAX_FS * fs)
         self._cache: dict = {}
+        self._ones_cols: dict = {}
+        self._rows: dict = {}           # id of a cached design block -> (block, its identification rows)
+        self._ident_of = self._ident_idx = self._y_ident = None
         self._gain_sign: float | None = None
         self.effect_data: dict = {}     # per effect: what it derives from the records once (EffectFit.setup)
 
@@ -367,13 +371,15 @@ class Problem:
         return ["b0bar*c", "b0bar*b"] + [n for e in spec for n in e.shared_names(self)]
 
     # ----- design
-    def columns(self, spec: Spec, nl: np.ndarray, extra: dict):
+    def columns(self, spec: Spec, nl: np.ndarray, extra: dict, parts: bool = False):
         """(dense design (n, k), sparse design block or None, column names) over all records of the
-        nominal model plus the effects of ``spec`` (``extra``: per effect name, its discrete settings)."""
+        nominal model plus the effects of ``spec`` (``extra``: per effect name, its discrete settings);
+        ``parts`` (one record): the dense design as its blocks in column order, each (array, first
+        column, last column + 1) of an array as cached (not concatenated: :meth:`residual_ident`)."""
         a, a0bar, a1 = self.mech(nl)
         drive, width = Drive(shift=self.shift, hold=self.hold), 0.0
-        parts = self.split(spec, nl)
-        for e, v in zip(spec, parts):
+        split = self.split(spec, nl)
+        for e, v in zip(spec, split):
             # how an effect changes the model: the drive path (actuator side) or the charge's width
             d = e.drive(self, v, extra.get(e.name, {}))
             if d is not None:
@@ -382,30 +388,33 @@ class Problem:
         R = len(self.runs)
         shared, own = [], []
         own_names_rec = []
+        blocks_rec = []
         for rec, r in enumerate(self.runs):
             X = self._stage(rec, a, a0bar, a1, drive, width)
-            sh = [X[:, :2]]
-            ow = [X[:, 2:3], np.ones((len(r.t), 1))]
+            sh = [(X, 0, 2)]
+            ow = [(X, 2, 3), (self._ones(rec), 0, 1)]
             seg_names = []
             if self.subsets[rec] is not None and len(self.subsets[rec].starts) > 1:
                 H = self.segment_h0(rec, a, a0bar, a1, drive)
-                ow.insert(1, H)
+                ow.insert(1, (H, 0, H.shape[1]))
                 seg_names = [f"b0bar*qh0@{j}" for j in range(1, H.shape[1] + 1)]
             ctx = {"a": a, "drive": drive, "width": width, "extra": extra}
-            for e, v in zip(spec, parts):
+            for e, v in zip(spec, split):
                 c = e.shared_columns(self, rec, v, ctx)
                 if c is not None:
-                    sh.append(c)
+                    sh.append((c, 0, c.shape[1]))
                 c = e.own_columns(self, rec, v, ctx)
                 if c is not None:
-                    ow.append(c)
-            shared.append(np.concatenate(sh, axis=1))
-            own.append(np.concatenate(ow, axis=1))
+                    ow.append((c, 0, c.shape[1]))
+            blocks_rec.append(sh + ow)
+            if not (parts and R == 1):
+                shared.append(np.concatenate([c[:, j0:j1] for c, j0, j1 in sh], axis=1))
+                own.append(np.concatenate([c[:, j0:j1] for c, j0, j1 in ow], axis=1))
             own_names_rec.append(seg_names)
         names = self.shared_names(spec)
         own_names = ["b0bar*qh0", "x_offset"] + [n for e in spec for n in e.own_names(self)]
         if R == 1:
-            X = np.concatenate([shared[0], own[0]], axis=1)
+            X = blocks_rec[0] if parts else np.concatenate([shared[0], own[0]], axis=1)
             names = names + own_names[:1] + own_names_rec[0] + own_names[1:]
         else:
             widths = [o.shape[1] for o in own]
@@ -421,13 +430,63 @@ class Problem:
         if blocks:
             sparse_block = blocks[0][0] if len(blocks) == 1 else sparse_hstack([b for b, _ in blocks], format="csr")
             names += [n for _, ns in blocks for n in ns]
-        return np.ascontiguousarray(X), sparse_block, names
+        return X if parts and R == 1 else np.ascontiguousarray(X), sparse_block, names
+
+    def _ones(self, rec: int) -> np.ndarray:
+        """The offset's column of record ``rec`` (one array per record: its identification rows are cached)."""
+        o = self._ones_cols.get(rec)
+        if o is None or len(o) != len(self.runs[rec].t):
+            o = self._ones_cols[rec] = np.ones((len(self.runs[rec].t), 1))
+        return o
+
+    def _ident_index(self) -> np.ndarray:
+        if self._ident_of is not self.ident:
+            self._ident_of, self._ident_idx = self.ident, np.flatnonzero(self.ident)
+            self._y_ident = self.x[self._ident_idx]
+            self._rows.clear()
+        return self._ident_idx
+
+    def _rows_of(self, A):
+        """(identification rows of design block A, the same divided by their column scale, the scale
+        max |.| [column units]): kept while A is in the design cache (a search step that varies one
+        parameter rebuilds only the blocks that depend on it)."""
+        hit = self._rows.get(id(A))
+        if hit is not None and hit[0] is A:
+            return hit[1]
+        idx = self._ident_index()
+        if sp_issparse(A):
+            R = A[idx]
+            sc = np.maximum(np.asarray(abs(R).max(axis=0).todense()).ravel(), 1e-30 / NM)
+            Rs = R @ sparse_diag(1.0 / sc)
+            out = (R, Rs, sc, (Rs.T @ Rs).toarray())
+        else:
+            R = A[idx]
+            # max |R| per column without an |R| temporary (the same number)
+            sc = np.maximum(np.maximum(R.max(axis=0), -R.min(axis=0)), 1e-30 / NM)
+            out = (R, R / sc, sc, None)
+        held = {id(v) for v in self._cache.values()} | {id(v) for v in self._ones_cols.values()}
+        for d in self.effect_data.values():
+            held |= {id(v) for v in d.values()}
+        if id(A) in held:
+            for key in [k for k in self._rows if k not in held]:
+                del self._rows[key]
+            self._rows[id(A)] = (A, out)
+        return out
 
     def solve(self, spec: Spec, nl: np.ndarray, extra: dict):
         """(linear coefficients, model over the whole record [m], names) by least squares on the
         identification segment: normal equations of the column-scaled problem (Cholesky), fast for
         tall matrices (the squared condition number, < 1e10 here, leaves ~1e-6 relative accuracy).
         A sparse block (the drift's hat functions) enters the normal equations blockwise."""
+        if len(self.runs) == 1:
+            blocks, S, names = self.columns(spec, nl, extra, parts=True)
+            coef, _, _ = self._coef_ident(spec, blocks, S, names)
+            X = np.concatenate([A[:, j0:j1] for A, j0, j1 in blocks], axis=1)
+            k = X.shape[1]
+            model = X @ coef[:k]
+            if S is not None:
+                model += S @ coef[k:]
+            return coef, model, names
         X, S, names = self.columns(spec, nl, extra)
         Xs = X[self.ident]
         scale = np.maximum(np.abs(Xs).max(axis=0), 1e-30 / NM)
@@ -461,8 +520,49 @@ class Problem:
         return coef, model, names
 
     def residual_ident(self, spec: Spec, nl, extra):
-        _, model, _ = self.solve(spec, nl, extra)
-        return (model - self.x)[self.ident] * NM
+        """The fit's residual on the identification rows [nm]: :meth:`solve`'s numbers (the same
+        operations on the same rows), from the blocks' cached identification rows only (one record;
+        the least-squares searches call this)."""
+        if len(self.runs) > 1:
+            _, model, _ = self.solve(spec, nl, extra)
+            return (model - self.x)[self.ident] * NM
+        blocks, S, names = self.columns(spec, nl, extra, parts=True)
+        coef, Xu, Su = self._coef_ident(spec, blocks, S, names)
+        k = Xu.shape[1]
+        model = Xu @ coef[:k]
+        if S is not None:
+            model += Su @ coef[k:]
+        return (model - self._y_ident) * NM
+
+    def _coef_ident(self, spec: Spec, blocks, S, names):
+        """(linear coefficients, dense and sparse design on the identification rows) of a one-record
+        design given as blocks (columns(parts=True)): :meth:`solve`'s normal equations, each block's
+        rows and column scale cached (:meth:`_rows_of`)."""
+        rows = [self._rows_of(A) for A, _, _ in blocks]
+        Xu = np.concatenate([r[0][:, j0:j1] for r, (_, j0, j1) in zip(rows, blocks)], axis=1)
+        Xs = np.concatenate([r[1][:, j0:j1] for r, (_, j0, j1) in zip(rows, blocks)], axis=1)
+        scale = np.concatenate([r[2][j0:j1] for r, (_, j0, j1) in zip(rows, blocks)])
+        self._ident_index()
+        y = self._y_ident * NM
+        G = Xs.T @ Xs
+        rhs = Xs.T @ y
+        Su = Ss = None
+        if S is not None:
+            Su, Ss, s_scale, SS = self._rows_of(S)
+            C = np.asarray((Ss.T @ Xs))
+            G = np.block([[G, C.T], [C, SS]])
+            rhs = np.r_[rhs, Ss.T @ y]
+            scale = np.r_[scale, s_scale]
+        try:
+            c, low = cho_factor(G)
+            coef = cho_solve((c, low), rhs)
+        except np.linalg.LinAlgError:   # numerically singular: least squares on the design itself
+            A = Xs if S is None else np.c_[Xs, Ss.toarray()]
+            coef = np.linalg.lstsq(A, y, rcond=None)[0]
+        signed = self.signed_columns(spec, names)
+        if signed.size:
+            coef = signed_solve(G, rhs, coef, signed, self.gain_sign)
+        return coef / (scale * NM), Xu, Su
 
     def sse_ident(self, f: Fit) -> float:
         """Sum of squares of a fit on the identification blocks [m^2]."""
