@@ -461,8 +461,10 @@ class Problem:
             out = (R, Rs, sc, (Rs.T @ Rs).toarray())
         else:
             R = A[idx]
-            # max |R| per column without an |R| temporary (the same number)
-            sc = np.maximum(np.maximum(R.max(axis=0), -R.min(axis=0)), 1e-30 / NM)
+            # max |R| per column, one column at a time: a reduction over axis 0 of a narrow C-order
+            # array steps row by row (10-20x slower); max(max, -min) is the same number
+            sc = np.maximum(np.array([np.maximum(R[:, j].max(), -R[:, j].min()) for j in range(R.shape[1])]),
+                            1e-30 / NM)
             out = (R, R / sc, sc, None)
         held = {id(v) for v in self._cache.values()} | {id(v) for v in self._ones_cols.values()}
         for d in self.effect_data.values():
