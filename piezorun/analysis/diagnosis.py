@@ -44,6 +44,8 @@ class StageModel:
     x_offset: list[float] = _u("m", default_factory=list)   # sensor offset, per record
     delay_s: float = _u("s", 0.0)              # u->x delay of the record (diagnose/delay.py): a nuisance, not an effect
     u_held: bool = False                       # u taken as a hold DAC's staircase (else linear between samples): ditto
+    antialias_cutoff_hz: float = _u("Hz", 0.0)  # x's anti-aliasing low-pass (diagnose/antialias.py; 0: none): ditto
+    antialias_span_samples: int = 0            # ... its span [samples]
 
     @property
     def resonance_hz(self) -> float | None:

@@ -131,7 +131,7 @@ class Fit(EffectFit):
         a, drive, width = ctx["a"], ctx["drive"], ctx["width"]
         C = pb.charge(a, drive, rec, width)
         h = pb.runs[rec].T / pb.fine
-        return pb.cached(("mode", rec, a, drive, width, f2, z2), lambda: mode(C[:, :2], h, f2, z2, pb.fine, drive.hold))
+        return pb.cached(("mode", rec, a, drive, width, f2, z2, pb.aa), lambda: mode(C[:, :2], h, f2, z2, pb.fine, drive.hold))
 
     def shared_names(self, pb):
         return ["mode2_u", "mode2_h1"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from typing import Callable
@@ -17,6 +18,7 @@ from ..validation import settle_samples
 from . import decision
 from . import long as lg
 from ...effects import fit_candidates
+from .antialias import first_difference_factor, fit_antialias
 from .delay import fit_delay
 from .probe import STATIC
 from .problem import (
@@ -53,7 +55,8 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start=None,
         else:
             model_reason = f"{model_reason}; {why}"
     nominal, delay_reason = fit_delay(pb, nominal)      # the record's u->x timing (not an effect)
-    model_reason = f"{model_reason}; {delay_reason}"
+    nominal, aa_reason = fit_antialias(pb, nominal, long)   # x's anti-aliasing low-pass (neither)
+    model_reason = f"{model_reason}; {delay_reason}; {aa_reason}"
     r_before = nominal.model - pb.x
     noise, noise_method, noise_detail = _noise(pb, r_before, fs)
     # 3. the static probe, fitted and scored on the fit's samples (its columns come from the nominal
@@ -171,6 +174,11 @@ def _noise(pb: Problem, r_before: np.ndarray, fs: float) -> tuple[float, str, st
             o0, o = o + int(w), o + int(b - a)
             parts.append((f"{r.path} [{int(a + w)}:{int(b)}]", r.x[o0:o], r.u[o0:o], rb[o0:o], 1.0 / r.T))
     ests = [noise_floor(x_, u_, fs_, residual=rb_) for _, x_, u_, rb_, fs_ in parts]
+    # first differences of noise behind the fitted anti-aliasing low-pass read low (antialias.py)
+    k_aa = first_difference_factor(pb.aa, pb.fine)
+    ests = [dataclasses.replace(e, sigma=e.sigma * k_aa, detail=f"{e.detail}; x {k_aa:.4g} for the noise's "
+                                "correlation behind the fitted anti-aliasing low-pass")
+            if k_aa != 1.0 and e.method == "first_difference" else e for e in ests]
     # pooled as the residual's RMS is, over samples: records of other lengths or rates weigh by their
     # samples (equal parts: the plain RMS over them)
     w = np.array([len(x_) for _, x_, *_ in parts], dtype=float)

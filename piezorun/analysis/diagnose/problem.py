@@ -29,6 +29,7 @@ from ..frequency_response import F_MIN_HZ, QUASI_STATIC_RATIO, FirstLook
 from ..measured import MeasuredRun
 from ..model import Drive, charge_basis, charge_columns, drive_path, mechanics
 from ..validation import choose_block, phase_mismatch
+from .antialias import filtered
 from .decision import BIC_MIN_GAIN, bic
 
 NM = 1e9
@@ -36,6 +37,10 @@ NOMINAL = "nominal"
 DYNAMIC, QUASI_STATIC = "dynamic", "quasi_static"
 # physical search bounds
 F_MAX_FS = 0.45           # first resonance below this fraction of the sample rate
+# CALIBRATION: a doubtful first look (its f1 above ALIAS_DOUBT_FS fs, or the fit at F_MAX_FS) also starts
+# the nominal at the mode's image above 0.45 fs, searched up to F_MAX_PHYSICAL_FS fs (the fine grid resolves it)
+ALIAS_DOUBT_FS = 0.2
+F_MAX_PHYSICAL_FS = 1.5
 ZETA_BOUNDS = (1e-3, 2.0)
 A_DECADES = 2.0           # hysteresis rate a within 10^+-A_DECADES of 1.5 / ptp(u)
 LAG_BOUNDS = (1e-7, 0.05)  # quasi-static: the first mode's low-frequency lag a1 / a0bar [s]
@@ -163,6 +168,7 @@ class Problem:
         self.look = look
         self.shift = 0          # the u->x delay [fine steps]: a nuisance parameter of every model (diagnose/delay.py)
         self.hold = False       # the record's u as a DAC's staircase, not linear between samples (ditto)
+        self.aa = None          # the DAQ's anti-aliasing low-pass (fc [fs], span [samples]) on x, or None (antialias.py)
         lens = [len(r.t) for r in self.runs]
         self.offsets = np.r_[0, np.cumsum(lens)]
         self.slices = [slice(int(a), int(b)) for a, b in zip(self.offsets[:-1], self.offsets[1:])]
@@ -300,10 +306,11 @@ class Problem:
         width > 0 [s/V]: of rate-dependent hysteresis (b (1 + width |du/dt|), analysis/bases.py)."""
         r = self.runs[rec]
         path = self.cached(("drive", rec, drive), lambda: drive_path(r.u, r.T, self.fine, drive))
+        # the anti-aliasing low-pass on x acts on the charge: LP W q = W LP q (antialias.py)
         if width > 0:
-            return self.cached(("rate", rec, a, drive, width),
-                                lambda: bases.rate_charge_columns(path[0], r.T / self.fine, width, a))
-        return self.cached(("charge", rec, a, drive), lambda: charge_columns(*path, a))
+            return self.cached(("rate", rec, a, drive, width, self.aa), lambda: filtered(
+                bases.rate_charge_columns(path[0], r.T / self.fine, width, a), self.aa, self.fine))
+        return self.cached(("charge", rec, a, drive, self.aa), lambda: filtered(charge_columns(*path, a), self.aa, self.fine))
 
     def _stage(self, rec: int, a: float, a0bar: float, a1: float, drive: Drive, width: float = 0.0) -> np.ndarray:
         """(n_rec, 3) columns W u, W h1, W h0 (quasi-static: u, h1, h0 at the samples)."""
@@ -315,9 +322,9 @@ class Problem:
                 C = self.charge(a, drive, rec, width)
                 h = r.T / self.fine
                 return np.stack([lti.lowpass(np.ascontiguousarray(C[:, j]), h, a1)[::self.fine] for j in range(3)], axis=1)
-            return self.cached(("qs", rec, a, a1, drive, width), make)
+            return self.cached(("qs", rec, a, a1, drive, width, self.aa), make)
         h = r.T / self.fine
-        return self.cached(("mech", rec, a, a0bar, a1, drive, width),
+        return self.cached(("mech", rec, a, a0bar, a1, drive, width, self.aa),
                             lambda: mechanics(self.charge(a, drive, rec, width), h, a0bar, a1, self.fine,
                                               hold=drive.hold))
 
@@ -792,7 +799,32 @@ def fit_nominal(pb: Problem) -> Fit:
         for f1, z in pb.look.starts[1:]:
             starts.append(np.r_[nl0[0], math.log(f1), math.log(z)])
     fits = [pb.fit((), s, lo, hi) for s in starts]
-    return min(fits, key=pb.sse_ident)
+    best = min(fits, key=pb.sse_ident)
+    alias = _alias_start(pb, nl0, best)
+    if alias is not None:      # a doubtful first look: also from the mode's image above 0.45 fs
+        hi_w = hi.copy()
+        hi_w[1] = math.log(F_MAX_PHYSICAL_FS / pb.T_min)
+        best = min([best, pb.fit((), alias, lo, hi_w)], key=pb.sse_ident)
+    return best
+
+
+def _alias_start(pb: Problem, nl0: np.ndarray, best: Fit) -> np.ndarray | None:
+    """The nominal's start at the image of the first look's mode above 0.45 fs (fs - f1, fs + f1: a mode
+    up there shows in the sampled response at f1), if the look is doubtful (f1 above ALIAS_DOUBT_FS fs,
+    or the fit ends at the search's upper bound); the image's start with the least residual (linear
+    solves only), None if not doubtful."""
+    if pb.quasi_static or pb.look is None or not math.isfinite(pb.look.resonance_hz):
+        return None
+    fs, f1, z = 1.0 / pb.T_min, pb.look.resonance_hz, pb.look.zeta
+    f_fit = best.params["resonance_hz"]
+    if f1 < ALIAS_DOUBT_FS * fs and f_fit < (1 - AT_BOUND_REL) * pb.f_bounds[1]:
+        return None
+    images = [f for f in (fs - f1, fs + f1, fs - f_fit) if F_MAX_FS * fs < f <= F_MAX_PHYSICAL_FS * fs]
+    if not images:
+        return None
+    cand = [np.r_[best.nl[0], math.log(f), math.log(min(max(z, ZETA_BOUNDS[0] * 2), 0.5))] for f in images]
+    sse = [float(np.sum(pb.residual_ident((), c, {}) ** 2)) for c in cand]
+    return cand[int(np.argmin(sse))]
 
 
 
@@ -869,7 +901,8 @@ def stage_model(pb: Problem, f: Fit) -> StageModel:
                       lag=a1 if pb.quasi_static else a1 / a0bar,
                       gain_c=f.coef["b0bar*c"] / a0bar, gain_b=f.coef["b0bar*b"] / a0bar,
                       gain_qh0=own("b0bar*qh0"), x_offset=x_off, delay_s=_timing(pb, f)[0] * pb.T / pb.fine,
-                      u_held=_timing(pb, f)[1])
+                      u_held=_timing(pb, f)[1], antialias_cutoff_hz=pb.aa[0] / pb.T if pb.aa else 0.0,
+                      antialias_span_samples=int(pb.aa[1]) if pb.aa else 0)
 
 
 def _timing(pb: Problem, f: Fit) -> tuple[int, bool]:

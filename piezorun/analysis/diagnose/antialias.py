@@ -1,0 +1,117 @@
+"""The sensor chain's anti-aliasing low-pass: a nuisance of the nominal model (and so of every candidate),
+not an effect.
+
+A DAQ low-passes x before it samples it (a delay-compensated linear-phase FIR near 0.45 fs on a fine
+grid, then decimation). The paper's model (6) samples the continuous displacement, so on a record whose
+first mode or drive puts content near or above 0.45 fs it leaves the filter's passband roll-off and the
+removed alias in its residual (helper nullfp: 10.2 / 19.4 / 6.3 / 1.36 nm against noise of 2.86 / 12.8 /
+3.49 / 1.02 nm at the TRUE parameters), and that misfit was booked as an effect. The filter and the
+stage are linear and time-invariant from the charge q on (x = b0bar W(s) q + x_off, W's DC gain
+kept), so LP W q = W LP q: the filter is applied to the fine-grid charge columns (Problem.charge), and
+the mechanics, a second mode and every effect's columns built on them see it, with no change to them.
+
+The filter is zero-phase (a compensated linear-phase FIR: no delay, which is the timing's,
+diagnose/delay.py) and a low-pass with unit DC gain: a Hamming-windowed sinc of cut-off fc and span L
+samples on the fine grid (L fine + 1 taps). Two parameters, counted in k of the BIC. It can lower
+the gain only above AA_CUTOFF_RANGE_FS[0] fs and has no phase, so it cannot stand for a second mode
+(a gain that rises), an amplifier's bandwidth (a lag from well below the cut-off) or a delay.
+
+Fit: a scan of (L, fc) with the mechanics at the nominal optimum, fc refined at the best L (bounded
+scalar search), the nominal refitted (variable projection) at that filter; it is kept only if the
+validation BIC gains BIC_MIN_GAIN over the unfiltered model (so a record without one gets none).
+Quasi-static and long records are not scanned (no content near 0.45 fs / the chunked scoring of
+diagnose/long.py does not carry it).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy import signal
+from scipy.optimize import minimize_scalar
+
+from typing import TYPE_CHECKING
+
+from .decision import BIC_MIN_GAIN, bic
+
+if TYPE_CHECKING:
+    from .problem import Fit, Problem
+
+# CALIBRATION: the searched cut-off [fraction of the sample rate]: DAQs put their anti-aliasing corner at
+# 0.4-0.5 fs (sigma-delta converters 0.45 fs); from 0.3 fs (below, a low-pass would reach the band where
+# an amplifier or a mode acts). Sensitivity (nullfp's generator, 16-sample FIR at 0.45 fs, true
+# parameters): the residual is at the noise floor at the true fc and 1.4-4x it 0.05 fs away.
+AA_CUTOFF_RANGE_FS = (0.30, 0.50)
+# CALIBRATION: the searched spans of the FIR [samples]: its transition ~ 3.3 / span fs wide (0.1-0.2 fs: an
+# anti-aliasing filter keeps its passband flat; a softer one would trade against modes near the cut-off)
+AA_SPANS_SAMPLES = (16, 24, 32)
+AA_SCAN = 9                 # cut-offs per span in the scan
+
+
+def taps(fc_fs: float, span: int, fine: int) -> np.ndarray:
+    """Fine-grid taps of the zero-phase low-pass: Hamming-windowed sinc, cut-off fc_fs [fraction of fs],
+    span samples (span fine + 1 taps), unit DC gain."""
+    return signal.firwin(span * fine + 1, fc_fs, fs=fine)
+
+
+def filtered(cols: np.ndarray, aa: tuple[float, int] | None, fine: int) -> np.ndarray:
+    """Fine-grid columns (n, m) through the zero-phase low-pass ``aa`` = (fc [fraction of fs], span
+    [samples]), the ends held (the record starts and ends at rest on them); unchanged for None."""
+    if not aa:
+        return cols
+    h = taps(aa[0], int(aa[1]), fine)
+    d = (len(h) - 1) // 2
+    P = np.concatenate([np.repeat(cols[:1], d, axis=0), cols, np.repeat(cols[-1:], d, axis=0)])
+    return np.ascontiguousarray(signal.oaconvolve(P, h[:, None], mode="valid", axes=0))
+
+
+def _set(pb: Problem, aa) -> None:
+    pb.aa = aa
+
+
+def fit_antialias(pb: Problem, nominal: Fit, long: bool = False) -> tuple[Fit, str]:
+    """(the nominal fit with the best anti-aliasing low-pass, k_added + 2; why) and ``pb.aa`` set to it
+    (None: no low-pass: the nominal unchanged)."""
+    _set(pb, None)
+    if pb.quasi_static or long:
+        return nominal, ("anti-aliasing low-pass not fitted: "
+                         + ("quasi-static record" if pb.quasi_static else "long record"))
+
+    def sse(aa) -> float:
+        _set(pb, aa)
+        return float(np.sum(pb.residual_ident((), nominal.nl, {}) ** 2))
+
+    fcs = np.linspace(*AA_CUTOFF_RANGE_FS, AA_SCAN)
+    scan = {(float(fc), span): sse((float(fc), span)) for span in AA_SPANS_SAMPLES for fc in fcs}
+    fc0, span = min(scan, key=scan.get)
+    step = fcs[1] - fcs[0]
+    lo, hi = max(AA_CUTOFF_RANGE_FS[0], fc0 - step), min(AA_CUTOFF_RANGE_FS[1], fc0 + step)
+    r = minimize_scalar(lambda fc: sse((float(fc), span)), bounds=(lo, hi), method="bounded",
+                        options={"xatol": 2e-3})
+    aa = (float(r.x), span) if r.fun < scan[(fc0, span)] else (fc0, span)
+    _set(pb, aa)
+    f = pb.fit((), nominal.nl, nominal.lo, nominal.hi)
+    f = dataclasses.replace(f, k_added=nominal.k_added + 2)
+    f.bic = bic(f.rss_val, f.n_val, f.k_added)
+    f.rss_fit, f.n_fit = f.rss_val, f.n_val
+    gain = nominal.bic - f.bic
+    if gain < BIC_MIN_GAIN:
+        _set(pb, None)
+        return nominal, (f"no anti-aliasing low-pass: the best (cut-off {aa[0]:.3g} fs, {aa[1]} samples) gains "
+                         f"{gain:.1f} in validation BIC (< {BIC_MIN_GAIN:g})")
+    return f, (f"anti-aliasing low-pass on x fitted (zero-phase windowed sinc, cut-off {aa[0]:.3g} fs = "
+               f"{aa[0] / pb.T:.4g} Hz, {aa[1]} samples; searched {AA_CUTOFF_RANGE_FS[0]:g}-"
+               f"{AA_CUTOFF_RANGE_FS[1]:g} fs): nominal residual {nominal.rms_val * 1e9:.4g} -> "
+               f"{f.rms_val * 1e9:.4g} nm, validation BIC gain {gain:.1f}")
+
+
+def first_difference_factor(aa: tuple[float, int] | None, fine: int) -> float:
+    """Factor [-] on a first-difference noise floor (noise.py: std(diff) / sqrt(2), exact for white noise)
+    of noise that entered before the low-pass ``aa`` (the sensor's: white on the fine grid): 1 / sqrt(1 - rho1),
+    rho1 the filtered noise's correlation at one sample (a 16-sample FIR at 0.45 fs: ~0.3, so the floor
+    reads ~16 % low without it); 1 for None."""
+    if not aa:
+        return 1.0
+    h = taps(aa[0], int(aa[1]), fine)
+    rho1 = float(np.dot(h[:-fine], h[fine:]) / np.dot(h, h))
+    return 1.0 / np.sqrt(max(1.0 - rho1, 1e-3))
