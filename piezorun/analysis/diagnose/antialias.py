@@ -71,7 +71,10 @@ def _set(pb: Problem, aa) -> None:
 
 def fit_antialias(pb: Problem, nominal: Fit, long: bool = False) -> tuple[Fit, str]:
     """(the nominal fit with the best anti-aliasing low-pass, k_added + 2; why) and ``pb.aa`` set to it
-    (None: no low-pass: the nominal unchanged)."""
+    (None: no low-pass: the nominal unchanged); already set (fitted with the mechanics, pipeline): kept."""
+    if pb.aa:
+        return nominal, (f"anti-aliasing low-pass on x fitted with the mechanics (cut-off {pb.aa[0]:.3g} fs = "
+                         f"{pb.aa[0] / pb.T:.4g} Hz, {pb.aa[1]} samples)")
     _set(pb, None)
     if pb.quasi_static or long:
         return nominal, ("anti-aliasing low-pass not fitted: "

@@ -47,6 +47,7 @@ def _set(pb: Problem, timing: tuple[bool, int]) -> None:
 def fit_delay(pb: Problem, nominal: Fit) -> tuple[Fit, str]:
     """(the nominal fit at the best timing, with k_added + 1; why) and ``pb.hold``, ``pb.shift`` set to it.
     Quasi-static problems: (nominal unchanged, why not fitted), linear, shift 0."""
+    entry = (pb.hold, pb.shift)      # the nominal's own timing (fit_nominal may fit a high mode held)
     _set(pb, (False, 0))
     if pb.quasi_static:
         return nominal, "quasi-static record: a delay cannot be told from the first mode's lag"
@@ -63,7 +64,7 @@ def fit_delay(pb: Problem, nominal: Fit) -> tuple[Fit, str]:
             e = float(np.sum(pb.residual_ident((), mech, {}) ** 2))
             if tm not in scan or e < scan[tm][0]:
                 scan[tm] = (e, mech)
-    fits: dict[tuple[bool, int], Fit] = {(False, 0): nominal}
+    fits: dict[tuple[bool, int], Fit] = {entry: nominal}
 
     def refit(tm: tuple[bool, int]) -> None:
         if tm in fits or tm not in scan:

@@ -50,6 +50,9 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start=None,
         progress(1, 3, "nominal fit")
     if pb.quasi_static and not pb.look.mechanics_identifiable:
         dyn, why = try_mechanics(pb, nominal)
+        if dyn is None:   # the mechanics may show only through the DAC's timing and x's anti-aliasing low-pass
+            dyn, why2 = try_mechanics(pb, nominal, refine=lambda f: fit_antialias(pb, fit_delay(pb, f)[0])[0])
+            why = why if dyn is None else why2
         if dyn is not None:
             nominal, model_reason = dyn, why
         else:

@@ -804,15 +804,18 @@ def fit_nominal(pb: Problem) -> Fit:
     if alias is not None:      # a doubtful first look: also from the mode's image above 0.45 fs
         hi_w = hi.copy()
         hi_w[1] = math.log(F_MAX_PHYSICAL_FS / pb.T_min)
-        best = min([best, pb.fit((), alias, lo, hi_w)], key=pb.sse_ident)
+        pb.hold = alias[1]     # at the timing it fits best (a mode up there is seen through the DAC's hold)
+        image = pb.fit((), alias[0], lo, hi_w)
+        # the winner's timing stays set: delay.py starts from it
+        best, pb.hold = (image, alias[1]) if pb.sse_ident(image) < pb.sse_ident(best) else (best, False)
     return best
 
 
-def _alias_start(pb: Problem, nl0: np.ndarray, best: Fit) -> np.ndarray | None:
+def _alias_start(pb: Problem, nl0: np.ndarray, best: Fit) -> tuple[np.ndarray, bool] | None:
     """The nominal's start at the image of the first look's mode above 0.45 fs (fs - f1, fs + f1: a mode
     up there shows in the sampled response at f1), if the look is doubtful (f1 above ALIAS_DOUBT_FS fs,
-    or the fit ends at the search's upper bound); the image's start with the least residual (linear
-    solves only), None if not doubtful."""
+    or the fit ends at the search's upper bound): (the image's start, u held) with the least residual
+    over the images and both DAC conventions (linear solves only); None if not doubtful."""
     if pb.quasi_static or pb.look is None or not math.isfinite(pb.look.resonance_hz):
         return None
     fs, f1, z = 1.0 / pb.T_min, pb.look.resonance_hz, pb.look.zeta
@@ -823,16 +826,22 @@ def _alias_start(pb: Problem, nl0: np.ndarray, best: Fit) -> np.ndarray | None:
     if not images:
         return None
     cand = [np.r_[best.nl[0], math.log(f), math.log(min(max(z, ZETA_BOUNDS[0] * 2), 0.5))] for f in images]
-    sse = [float(np.sum(pb.residual_ident((), c, {}) ** 2)) for c in cand]
-    return cand[int(np.argmin(sse))]
+    sse = {}
+    for hold in (False, True):
+        pb.hold = hold
+        for j, c in enumerate(cand):
+            sse[(j, hold)] = float(np.sum(pb.residual_ident((), c, {}) ** 2))
+    pb.hold = False
+    j, hold = min(sse, key=sse.get)
+    return cand[j], hold
 
 
 
 
-def try_mechanics(pb: Problem, quasi: Fit) -> tuple[Fit | None, str]:
+def try_mechanics(pb: Problem, quasi: Fit, refine=None) -> tuple[Fit | None, str]:
     """The dynamic model on a record whose first look shows no resonance: start from the best
-    of a coarse f1 grid (linear solves), refine; (fit, "") if the record determines f1, else
-    (None, why not)."""
+    of a coarse f1 grid (linear solves), refine (then ``refine(fit)``: the timing and anti-aliasing
+    nuisances); (fit, "") if the record determines f1, else (None, why not)."""
     f_lo = pb.f_bounds[0]
     f_top = min(pb.f_bounds[1], 1.0 / (QUASI_STATIC_RATIO * pb.T_min))
     if f_top <= f_lo:
@@ -851,6 +860,8 @@ def try_mechanics(pb: Problem, quasi: Fit) -> tuple[Fit | None, str]:
                for f in grid]
         start = np.r_[quasi.nl[0], math.log(grid[int(np.argmin(sse))]), math.log(0.05)]
         dyn = pb.fit((), start, lo, np.r_[hi[0], math.log(f_top), hi[2]])
+        if refine is not None:
+            dyn = refine(dyn)
         se = pb.std_errors(dyn)
         bound = pb.at_bounds(dyn)
         e = se.get("resonance_hz", math.inf)
@@ -868,6 +879,7 @@ def try_mechanics(pb: Problem, quasi: Fit) -> tuple[Fit | None, str]:
     except (ValueError, np.linalg.LinAlgError) as exc:
         why = f"the dynamic fit failed ({exc})"
     pb.quasi_static = True
+    pb.shift, pb.hold, pb.aa = 0, False, None     # what a refine chose is the dynamic model's
     return None, why
 
 
