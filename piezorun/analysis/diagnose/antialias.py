@@ -118,3 +118,50 @@ def first_difference_factor(aa: tuple[float, int] | None, fine: int) -> float:
     h = taps(aa[0], int(aa[1]), fine)
     rho1 = float(np.dot(h[:-fine], h[fine:]) / np.dot(h, h))
     return 1.0 / np.sqrt(max(1.0 - rho1, 1e-3))
+
+
+# CALIBRATION: a first look is doubtful when its f1 lies above ALIAS_DOUBT_FS fs (a mode above 0.45 fs shows in
+# the sampled response at its image |fs - f|: 769 Hz at 1 kHz looks like 231-269 Hz) or the nominal ends at the
+# 0.45 fs bound; the image is then searched up to F_MAX_PHYSICAL_FS fs (the fine grid, fine = 4, resolves it)
+ALIAS_DOUBT_FS = 0.2
+F_MAX_PHYSICAL_FS = 1.5
+
+
+def fit_image(pb: Problem, nominal: Fit, refit_timing) -> tuple[Fit, str]:
+    """(the better of ``nominal`` and the model whose first mode is the image above 0.45 fs of the one
+    the record shows; why) with pb's timing and low-pass set to the winner's. A doubtful look only
+    (ALIAS_DOUBT_FS); the image's start over fs - f1, fs + f1 and both DAC conventions by linear solves,
+    one fit without the low-pass (it would hide a mode up there), then ``refit_timing`` (delay.py);
+    kept if its validation BIC is lower."""
+    if pb.quasi_static or pb.look is None or not np.isfinite(pb.look.resonance_hz):
+        return nominal, ""
+    fs, f_look = 1.0 / pb.T_min, float(pb.look.resonance_hz)
+    f_fit = float(nominal.params["resonance_hz"])
+    at_top = f_fit >= 0.99 * pb.f_bounds[1]
+    if f_look < ALIAS_DOUBT_FS * fs and not at_top:
+        return nominal, ""
+    images = [f for f in (fs - f_look, fs + f_look, fs - f_fit) if pb.f_bounds[1] < f <= F_MAX_PHYSICAL_FS * fs]
+    if not images:
+        return nominal, ""
+    state = (pb.aa, pb.hold, pb.shift)
+    pb.aa, pb.shift = None, 0
+    z = float(np.clip(pb.look.zeta if np.isfinite(pb.look.zeta) else 0.05, 2e-3, 0.5))
+    cand = [np.r_[nominal.nl[0], np.log(f), np.log(z)] for f in images]
+    sse = {}
+    for hold in (False, True):
+        pb.hold = hold
+        for j, c in enumerate(cand):
+            sse[(j, hold)] = float(np.sum(pb.residual_ident((), c, {}) ** 2))
+    j, hold = min(sse, key=sse.get)
+    pb.hold = hold
+    hi = nominal.hi.copy()
+    hi[1] = np.log(F_MAX_PHYSICAL_FS * fs)
+    image = pb.fit((), cand[j], nominal.lo, hi)
+    image, _ = refit_timing(pb, image)
+    f_img = float(image.params["resonance_hz"])
+    if image.bic < nominal.bic:
+        return image, (f"first mode above 0.45 fs: the first look's {f_look:.4g} Hz is the image of {f_img:.4g} Hz "
+                       f"(validation BIC {nominal.bic - image.bic:.1f} better; the low-pass would hide it: none fitted)")
+    pb.aa, pb.hold, pb.shift = state
+    return nominal, (f"the image above 0.45 fs of the first look's {f_look:.4g} Hz mode ({f_img:.4g} Hz) fits worse "
+                     f"(validation BIC {image.bic - nominal.bic:.1f})")

@@ -18,7 +18,7 @@ from ..validation import settle_samples
 from . import decision
 from . import long as lg
 from ...effects import fit_candidates
-from .antialias import first_difference_factor, fit_antialias
+from .antialias import first_difference_factor, fit_antialias, fit_image
 from .delay import fit_delay
 from .probe import STATIC
 from .problem import (
@@ -59,7 +59,8 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start=None,
             model_reason = f"{model_reason}; {why}"
     nominal, delay_reason = fit_delay(pb, nominal)      # the record's u->x timing (not an effect)
     nominal, aa_reason = fit_antialias(pb, nominal, long)   # x's anti-aliasing low-pass (neither)
-    model_reason = f"{model_reason}; {delay_reason}; {aa_reason}"
+    nominal, image_reason = fit_image(pb, nominal, fit_delay)   # or a first mode above 0.45 fs
+    model_reason = "; ".join(r for r in (model_reason, delay_reason, aa_reason, image_reason) if r)
     r_before = nominal.model - pb.x
     noise, noise_method, noise_detail = _noise(pb, r_before, fs)
     # 3. the static probe, fitted and scored on the fit's samples (its columns come from the nominal

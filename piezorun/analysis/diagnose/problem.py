@@ -37,10 +37,6 @@ NOMINAL = "nominal"
 DYNAMIC, QUASI_STATIC = "dynamic", "quasi_static"
 # physical search bounds
 F_MAX_FS = 0.45           # first resonance below this fraction of the sample rate
-# CALIBRATION: a doubtful first look (its f1 above ALIAS_DOUBT_FS fs, or the fit at F_MAX_FS) also starts
-# the nominal at the mode's image above 0.45 fs, searched up to F_MAX_PHYSICAL_FS fs (the fine grid resolves it)
-ALIAS_DOUBT_FS = 0.2
-F_MAX_PHYSICAL_FS = 1.5
 ZETA_BOUNDS = (1e-3, 2.0)
 A_DECADES = 2.0           # hysteresis rate a within 10^+-A_DECADES of 1.5 / ptp(u)
 LAG_BOUNDS = (1e-7, 0.05)  # quasi-static: the first mode's low-frequency lag a1 / a0bar [s]
@@ -799,41 +795,7 @@ def fit_nominal(pb: Problem) -> Fit:
         for f1, z in pb.look.starts[1:]:
             starts.append(np.r_[nl0[0], math.log(f1), math.log(z)])
     fits = [pb.fit((), s, lo, hi) for s in starts]
-    best = min(fits, key=pb.sse_ident)
-    alias = _alias_start(pb, nl0, best)
-    if alias is not None:      # a doubtful first look: also from the mode's image above 0.45 fs
-        hi_w = hi.copy()
-        hi_w[1] = math.log(F_MAX_PHYSICAL_FS / pb.T_min)
-        pb.hold = alias[1]     # at the timing it fits best (a mode up there is seen through the DAC's hold)
-        image = pb.fit((), alias[0], lo, hi_w)
-        # the winner's timing stays set: delay.py starts from it
-        best, pb.hold = (image, alias[1]) if pb.sse_ident(image) < pb.sse_ident(best) else (best, False)
-    return best
-
-
-def _alias_start(pb: Problem, nl0: np.ndarray, best: Fit) -> tuple[np.ndarray, bool] | None:
-    """The nominal's start at the image of the first look's mode above 0.45 fs (fs - f1, fs + f1: a mode
-    up there shows in the sampled response at f1), if the look is doubtful (f1 above ALIAS_DOUBT_FS fs,
-    or the fit ends at the search's upper bound): (the image's start, u held) with the least residual
-    over the images and both DAC conventions (linear solves only); None if not doubtful."""
-    if pb.quasi_static or pb.look is None or not math.isfinite(pb.look.resonance_hz):
-        return None
-    fs, f1, z = 1.0 / pb.T_min, pb.look.resonance_hz, pb.look.zeta
-    f_fit = best.params["resonance_hz"]
-    if f1 < ALIAS_DOUBT_FS * fs and f_fit < (1 - AT_BOUND_REL) * pb.f_bounds[1]:
-        return None
-    images = [f for f in (fs - f1, fs + f1, fs - f_fit) if F_MAX_FS * fs < f <= F_MAX_PHYSICAL_FS * fs]
-    if not images:
-        return None
-    cand = [np.r_[best.nl[0], math.log(f), math.log(min(max(z, ZETA_BOUNDS[0] * 2), 0.5))] for f in images]
-    sse = {}
-    for hold in (False, True):
-        pb.hold = hold
-        for j, c in enumerate(cand):
-            sse[(j, hold)] = float(np.sum(pb.residual_ident((), c, {}) ** 2))
-    pb.hold = False
-    j, hold = min(sse, key=sse.get)
-    return cand[j], hold
+    return min(fits, key=pb.sse_ident)
 
 
 

@@ -1,0 +1,83 @@
+"""The DAQ's anti-aliasing low-pass is a nuisance of the nominal model (issue 22, brief aafir,
+diagnose/antialias.py): a clean record low-passed on x by a delay-compensated linear-phase FIR at
+0.45 fs (on a grid 8x finer, before decimation, as a DAQ does) answers `none` with the low-pass
+reported; the low-pass does not absorb an effect behind the same filter. Records simulated here,
+exactly (ZOH DAC, (15) per fine step, (6) discretised exactly), not with the model the fit uses."""
+
+import math
+
+import numpy as np
+from scipy import signal
+
+from piezorun.analysis.diagnose import diagnose
+from piezorun.analysis.measured import read_run, write_csv
+
+R = 8
+
+
+def _hysteresis(u, a, b, c):
+    """q = c u + q_h, dq_h = -b du - a q_h |du| (15), exact for u monotone between points."""
+    qh, h, prev, ba = np.empty_like(u), 0.0, u[0], b / a
+    for k, v in enumerate(u):
+        d = v - prev
+        if d > 0:
+            h = -ba + (h + ba) * math.exp(-a * d)
+        elif d < 0:
+            h = ba + (h - ba) * math.exp(a * d)
+        qh[k], prev = h, v
+    return c * u + qh
+
+
+def _mode(q, dt, f, zeta, gain):
+    """A mode x'' = -w^2 x - 2 zeta w x' + gain w^2 q, q held over each step (exact ZOH), at rest at q[0]'s equilibrium."""
+    w = 2 * np.pi * f
+    A = np.array([[0, 1], [-w * w, -2 * zeta * w]])
+    B = np.array([[0], [gain * w * w]])
+    Ad, Bd, *_ = signal.cont2discrete((A, B, np.eye(2), np.zeros((2, 1))), dt, method="zoh")
+    # a linear recursion: as a filter of q (the state at the equilibrium of q[0])
+    num, den = signal.ss2tf(Ad, Bd, np.array([[1.0, 0.0]]), np.zeros((1, 1)))
+    y = signal.lfilter(num[0], den, q - q[0])
+    return y + gain * q[0]
+
+
+def _record(tmp_path, name, mode2=False, amplifier=False, fs=5000.0, n=10000, f1=720.0, noise=0.5e-9, seed=6,
+            stroke=120e-6):
+    """CSV of steps (a staircase DAC) on a stage with first mode f1 [Hz]; x through the 0.45 fs FIR AA (without
+    the low-pass in the model this clean record was named a second mode: 1.04 nm on a 0.50 nm floor)."""
+    rng = np.random.default_rng(seed)
+    T, dt = 1 / fs, 1 / (fs * R)
+    t = np.arange(n) * T
+    U = 100.0
+    lev = rng.uniform(0.1, 1.0, 8) * U
+    u = lev[np.minimum((t / (n * T) * 8).astype(int), 7)]
+    uf = np.repeat(u, R)
+    if amplifier:     # 1 sample late, first-order at 300 Hz
+        e = math.exp(-2 * math.pi * 300.0 * dt)
+        uf = np.r_[np.full(R, uf[0]), uf[:-R]]
+        uf = signal.lfilter([1 - e], [1, -e], uf, zi=[e * uf[0]])[0]
+    a, c = 1.5 / U, 1e-6
+    q = _hysteresis(uf, a, 0.08 * 1.5 * c, c)
+    gain = stroke / (c * U)
+    x = _mode(q, dt, f1, 0.015, gain)
+    if mode2:
+        x = x + _mode(q, dt, 1800.0, 0.02, 0.12 * gain)
+    x = x + noise * math.sqrt(R / 0.9) * rng.standard_normal(len(x))
+    h = signal.firwin(16 * R + 1, 0.45 * fs, fs=fs * R)
+    d = (len(h) - 1) // 2
+    x = np.convolve(np.r_[np.full(d, x[0]), x, np.full(d, x[-1])], h, mode="valid")[::R]
+    path = tmp_path / f"{name}.csv"
+    write_csv(path, {"t": t, "u": u, "x": x})
+    return read_run(path)
+
+
+def test_a_clean_record_behind_a_fir_anti_aliasing_filter_answers_none(tmp_path):
+    res = diagnose(_record(tmp_path, "clean"))
+    assert res.effect == "none", res.reason
+    # the low-pass found where it is (0.45 fs = 2250 Hz) and said so
+    assert abs(res.nominal.antialias_cutoff_hz - 2250.0) <= 100.0, res.nominal
+    assert "anti-aliasing low-pass on x fitted" in res.model_reason, res.model_reason
+
+
+def test_a_second_mode_behind_the_same_filter_is_still_named(tmp_path):
+    res = diagnose(_record(tmp_path, "mode2", mode2=True))
+    assert res.effect == "second_resonance", res.reason
