@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from typing import Callable
@@ -17,6 +18,7 @@ from ..validation import settle_samples
 from . import decision
 from . import long as lg
 from ...effects import fit_candidates
+from .antialias import first_difference_factor, fit_antialias, fit_image
 from .delay import fit_delay
 from .probe import STATIC
 from .problem import (
@@ -48,12 +50,17 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start=None,
         progress(1, 3, "nominal fit")
     if pb.quasi_static and not pb.look.mechanics_identifiable:
         dyn, why = try_mechanics(pb, nominal)
+        if dyn is None:   # the mechanics may show only through the DAC's timing and x's anti-aliasing low-pass
+            dyn, why2 = try_mechanics(pb, nominal, refine=lambda f: fit_antialias(pb, fit_delay(pb, f)[0])[0])
+            why = why if dyn is None else why2
         if dyn is not None:
             nominal, model_reason = dyn, why
         else:
             model_reason = f"{model_reason}; {why}"
     nominal, delay_reason = fit_delay(pb, nominal)      # the record's u->x timing (not an effect)
-    model_reason = f"{model_reason}; {delay_reason}"
+    nominal, aa_reason = fit_antialias(pb, nominal, long)   # x's anti-aliasing low-pass (neither)
+    nominal, image_reason = fit_image(pb, nominal, fit_delay)   # or a first mode above 0.45 fs
+    model_reason = "; ".join(r for r in (model_reason, delay_reason, aa_reason, image_reason) if r)
     r_before = nominal.model - pb.x
     noise, noise_method, noise_detail = _noise(pb, r_before, fs)
     # 3. the static probe, fitted and scored on the fit's samples (its columns come from the nominal
@@ -171,6 +178,11 @@ def _noise(pb: Problem, r_before: np.ndarray, fs: float) -> tuple[float, str, st
             o0, o = o + int(w), o + int(b - a)
             parts.append((f"{r.path} [{int(a + w)}:{int(b)}]", r.x[o0:o], r.u[o0:o], rb[o0:o], 1.0 / r.T))
     ests = [noise_floor(x_, u_, fs_, residual=rb_) for _, x_, u_, rb_, fs_ in parts]
+    # first differences of noise behind the fitted anti-aliasing low-pass read low (antialias.py)
+    k_aa = first_difference_factor(pb.aa, pb.fine)
+    ests = [dataclasses.replace(e, sigma=e.sigma * k_aa, detail=f"{e.detail}; x {k_aa:.4g} for the noise's "
+                                "correlation behind the fitted anti-aliasing low-pass")
+            if k_aa != 1.0 and e.method == "first_difference" else e for e in ests]
     # pooled as the residual's RMS is, over samples: records of other lengths or rates weigh by their
     # samples (equal parts: the plain RMS over them)
     w = np.array([len(x_) for _, x_, *_ in parts], dtype=float)

@@ -30,6 +30,7 @@ from ..frequency_response import F_MIN_HZ, QUASI_STATIC_RATIO, FirstLook
 from ..measured import MeasuredRun
 from ..model import Drive, charge_basis, charge_columns, drive_path, mechanics
 from ..validation import choose_block, phase_mismatch
+from .antialias import filtered
 from .decision import BIC_MIN_GAIN, bic
 
 NM = 1e9
@@ -164,6 +165,7 @@ class Problem:
         self.look = look
         self.shift = 0          # the u->x delay [fine steps]: a nuisance parameter of every model (diagnose/delay.py)
         self.hold = False       # the record's u as a DAC's staircase, not linear between samples (ditto)
+        self.aa = None          # the DAQ's anti-aliasing low-pass (fc [fs], span [samples]) on x, or None (antialias.py)
         lens = [len(r.t) for r in self.runs]
         self.offsets = np.r_[0, np.cumsum(lens)]
         self.slices = [slice(int(a), int(b)) for a, b in zip(self.offsets[:-1], self.offsets[1:])]
@@ -304,10 +306,11 @@ class Problem:
         width > 0 [s/V]: of rate-dependent hysteresis (b (1 + width |du/dt|), analysis/bases.py)."""
         r = self.runs[rec]
         path = self.cached(("drive", rec, drive), lambda: drive_path(r.u, r.T, self.fine, drive))
+        # the anti-aliasing low-pass on x acts on the charge: LP W q = W LP q (antialias.py)
         if width > 0:
-            return self.cached(("rate", rec, a, drive, width),
-                                lambda: bases.rate_charge_columns(path[0], r.T / self.fine, width, a))
-        return self.cached(("charge", rec, a, drive), lambda: charge_columns(*path, a))
+            return self.cached(("rate", rec, a, drive, width, self.aa), lambda: filtered(
+                bases.rate_charge_columns(path[0], r.T / self.fine, width, a), self.aa, self.fine))
+        return self.cached(("charge", rec, a, drive, self.aa), lambda: filtered(charge_columns(*path, a), self.aa, self.fine))
 
     def _stage(self, rec: int, a: float, a0bar: float, a1: float, drive: Drive, width: float = 0.0) -> np.ndarray:
         """(n_rec, 3) columns W u, W h1, W h0 (quasi-static: u, h1, h0 at the samples)."""
@@ -319,9 +322,9 @@ class Problem:
                 C = self.charge(a, drive, rec, width)
                 h = r.T / self.fine
                 return np.stack([lti.lowpass(np.ascontiguousarray(C[:, j]), h, a1)[::self.fine] for j in range(3)], axis=1)
-            return self.cached(("qs", rec, a, a1, drive, width), make)
+            return self.cached(("qs", rec, a, a1, drive, width, self.aa), make)
         h = r.T / self.fine
-        return self.cached(("mech", rec, a, a0bar, a1, drive, width),
+        return self.cached(("mech", rec, a, a0bar, a1, drive, width, self.aa),
                             lambda: mechanics(self.charge(a, drive, rec, width), h, a0bar, a1, self.fine,
                                               hold=drive.hold))
 
@@ -899,10 +902,10 @@ def fit_nominal(pb: Problem) -> Fit:
 
 
 
-def try_mechanics(pb: Problem, quasi: Fit) -> tuple[Fit | None, str]:
+def try_mechanics(pb: Problem, quasi: Fit, refine=None) -> tuple[Fit | None, str]:
     """The dynamic model on a record whose first look shows no resonance: start from the best
-    of a coarse f1 grid (linear solves), refine; (fit, "") if the record determines f1, else
-    (None, why not)."""
+    of a coarse f1 grid (linear solves), refine (then ``refine(fit)``: the timing and anti-aliasing
+    nuisances); (fit, "") if the record determines f1, else (None, why not)."""
     f_lo = pb.f_bounds[0]
     f_top = min(pb.f_bounds[1], 1.0 / (QUASI_STATIC_RATIO * pb.T_min))
     if f_top <= f_lo:
@@ -921,6 +924,8 @@ def try_mechanics(pb: Problem, quasi: Fit) -> tuple[Fit | None, str]:
                for f in grid]
         start = np.r_[quasi.nl[0], math.log(grid[int(np.argmin(sse))]), math.log(0.05)]
         dyn = pb.fit((), start, lo, np.r_[hi[0], math.log(f_top), hi[2]])
+        if refine is not None:
+            dyn = refine(dyn)
         se = pb.std_errors(dyn)
         bound = pb.at_bounds(dyn)
         e = se.get("resonance_hz", math.inf)
@@ -938,6 +943,7 @@ def try_mechanics(pb: Problem, quasi: Fit) -> tuple[Fit | None, str]:
     except (ValueError, np.linalg.LinAlgError) as exc:
         why = f"the dynamic fit failed ({exc})"
     pb.quasi_static = True
+    pb.shift, pb.hold, pb.aa = 0, False, None     # what a refine chose is the dynamic model's
     return None, why
 
 
@@ -971,7 +977,8 @@ def stage_model(pb: Problem, f: Fit) -> StageModel:
                       lag=a1 if pb.quasi_static else a1 / a0bar,
                       gain_c=f.coef["b0bar*c"] / a0bar, gain_b=f.coef["b0bar*b"] / a0bar,
                       gain_qh0=own("b0bar*qh0"), x_offset=x_off, delay_s=_timing(pb, f)[0] * pb.T / pb.fine,
-                      u_held=_timing(pb, f)[1])
+                      u_held=_timing(pb, f)[1], antialias_cutoff_hz=pb.aa[0] / pb.T if pb.aa else 0.0,
+                      antialias_span_samples=int(pb.aa[1]) if pb.aa else 0)
 
 
 def _timing(pb: Problem, f: Fit) -> tuple[int, bool]:
