@@ -139,3 +139,17 @@ def diagnosed(cfg: config.Config, folder: Path):
         write_csv(folder / "run.csv", cols)
         _DIAGNOSED[key] = diagnose(read_run(folder / "run.csv")), truth
     return _DIAGNOSED[key]
+
+
+def duhem_charge(u, a, b, c):
+    """Charge of the Coleman-Hodgdon hysteresis (15): q = c u + q_h, dq_h = -b du - a q_h |du|, exact for
+    u monotone between points (tests' own generator, not the package's)."""
+    qh, h, prev, ba = np.empty_like(u), 0.0, u[0], b / a
+    for k, v in enumerate(u):
+        d = v - prev
+        if d > 0:
+            h = -ba + (h + ba) * math.exp(-a * d)
+        elif d < 0:
+            h = ba + (h - ba) * math.exp(a * d)
+        qh[k], prev = h, v
+    return c * u + qh

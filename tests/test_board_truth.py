@@ -68,6 +68,11 @@ def test_creep_estimator_does_not_read_the_truth_creep(scenario):
     stages = [a, pe.with_plant_effect(a, diagnosed), pe.with_plant_effect(_truth_variant(), double)]
     start = np.array([0.041, 4.5e-7, 2.1e-8, 4.6e-7, -1.0e-6, 6.4e6])
     loops = [prepare(c, scenario, initial=start, augmented=diagnosed) for c in stages]
+    _same_board(loops)
+
+
+def _same_board(loops) -> None:
+    """Every board block and the board's reference (yc, dyc) of each loop equal the first's byte for byte."""
     for other in loops[1:]:
         for k, v in loops[0].board._asdict().items():
             assert np.array_equal(v, getattr(other.board, k), equal_nan=True), f"board.{k}"
@@ -91,8 +96,4 @@ def test_actuator_estimator_does_not_read_the_truth_drive(scenario):
     stages = (a, pe.with_plant_effect(_truth_variant(), diagnosed),
               pe.with_plant_effect(a, diagnosed.model_copy(update={"actuator_delay": 0})))
     loops = [prepare(c, scenario, initial=start, augmented=diagnosed) for c in stages]
-    for other in loops[1:]:
-        for k, v in loops[0].board._asdict().items():
-            assert np.array_equal(v, getattr(other.board, k), equal_nan=True), f"board.{k}"
-        for k in ("yc", "dyc"):
-            assert np.array_equal(loops[0].args[k], other.args[k]), k
+    _same_board(loops)

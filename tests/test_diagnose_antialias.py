@@ -12,20 +12,9 @@ from scipy import signal
 from piezorun.analysis.diagnose import diagnose
 from piezorun.analysis.measured import read_run, write_csv
 
+from .synthetic_stages import duhem_charge
+
 R = 8
-
-
-def _hysteresis(u, a, b, c):
-    """q = c u + q_h, dq_h = -b du - a q_h |du| (15), exact for u monotone between points."""
-    qh, h, prev, ba = np.empty_like(u), 0.0, u[0], b / a
-    for k, v in enumerate(u):
-        d = v - prev
-        if d > 0:
-            h = -ba + (h + ba) * math.exp(-a * d)
-        elif d < 0:
-            h = ba + (h - ba) * math.exp(a * d)
-        qh[k], prev = h, v
-    return c * u + qh
 
 
 def _mode(q, dt, f, zeta, gain):
@@ -56,7 +45,7 @@ def _record(tmp_path, name, mode2=False, amplifier=False, fs=5000.0, n=10000, f1
         uf = np.r_[np.full(R, uf[0]), uf[:-R]]
         uf = signal.lfilter([1 - e], [1, -e], uf, zi=[e * uf[0]])[0]
     a, c = 1.5 / U, 1e-6
-    q = _hysteresis(uf, a, 0.08 * 1.5 * c, c)
+    q = duhem_charge(uf, a, 0.08 * 1.5 * c, c)
     gain = stroke / (c * U)
     x = _mode(q, dt, f1, 0.015, gain)
     if mode2:

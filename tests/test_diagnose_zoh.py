@@ -4,27 +4,15 @@ DAC (simulated here exactly, at the sample rate, from the paper's (6) and (15)) 
 staircase integrated as linear between grid points rose over the fine step after t_k (T/8 late at
 fine = 4): on a multisine to 2 kHz at 20 kHz that misfit was 100x the noise and was named an effect."""
 
-import math
 
 import numpy as np
 from scipy import signal
 
 from piezorun.analysis.diagnose import diagnose
 from piezorun.analysis.measured import read_run, write_csv
+
+from .synthetic_stages import duhem_charge
 from piezorun.analysis.model import Drive, charge_basis, mechanics
-
-
-def _hysteresis(u, a, b, c):
-    """q = c u + q_h, dq_h = -b du - a q_h |du| (15), exact for u monotone between samples."""
-    qh, h, prev, ba = np.empty_like(u), 0.0, u[0], b / a
-    for k, v in enumerate(u):
-        d = v - prev
-        if d > 0:
-            h = -ba + (h + ba) * math.exp(-a * d)
-        elif d < 0:
-            h = ba + (h - ba) * math.exp(a * d)
-        qh[k], prev = h, v
-    return c * u + qh
 
 
 def _zoh_record(fs=20000.0, n=20000, f1=1000.0, zeta=0.03, U=150.0, noise=0.5e-9, seed=3):
@@ -38,7 +26,7 @@ def _zoh_record(fs=20000.0, n=20000, f1=1000.0, zeta=0.03, U=150.0, noise=0.5e-9
     s = sum(np.sin(2 * np.pi * k * f0 * t + p) for k, p in zip(ks, rng.uniform(0, 2 * np.pi, len(ks))))
     u = U * (0.5 + 0.5 * s / np.max(np.abs(s)))
     a, c = 1.5 / U, 1e-6
-    q = _hysteresis(u, a, 0.1 * 1.5 * c, c)
+    q = duhem_charge(u, a, 0.1 * 1.5 * c, c)
     gain = 12e-6 / (c * U)                  # [m/C]: a 12 um stroke
     w = 2 * np.pi * f1
     A = np.array([[0, 1], [-w * w, -2 * zeta * w]])

@@ -508,16 +508,7 @@ class Problem:
             rhs = np.r_[rhs, Ss.T @ y]
             scale = np.r_[scale, s_scale]
         scale *= NM                      # the solve is in nanometres
-        try:
-            c, low = cho_factor(G)
-            coef = cho_solve((c, low), rhs)
-        except np.linalg.LinAlgError:   # numerically singular: least squares on the design itself
-            A = Xs if S is None else np.c_[Xs, Ss.toarray()]
-            coef = np.linalg.lstsq(A, y, rcond=None)[0]
-        signed = self.signed_columns(spec, names)
-        if signed.size:
-            coef = signed_solve(G, rhs, coef, signed, self.gain_sign)
-        coef = coef / scale
+        coef = self._normal_solve(spec, names, G, rhs, Xs, None if S is None else Ss, y) / scale
         k = X.shape[1]
         model = X @ coef[:k]
         if S is not None:
@@ -558,16 +549,22 @@ class Problem:
             G = np.block([[G, C.T], [C, SS]])
             rhs = np.r_[rhs, Ss.T @ y]
             scale = np.r_[scale, s_scale]
+        return self._normal_solve(spec, names, G, rhs, Xs, Ss, y) / (scale * NM), Xu, Su
+
+    def _normal_solve(self, spec: Spec, names, G, rhs, Xs, Ss, y):
+        """Scaled coefficients of the normal equations G c = rhs (Cholesky), the signed columns' sign
+        constraint applied (:func:`signed_solve`); numerically singular: least squares on the scaled
+        design [Xs, Ss] itself."""
         try:
             c, low = cho_factor(G)
             coef = cho_solve((c, low), rhs)
-        except np.linalg.LinAlgError:   # numerically singular: least squares on the design itself
-            A = Xs if S is None else np.c_[Xs, Ss.toarray()]
+        except np.linalg.LinAlgError:
+            A = Xs if Ss is None else np.c_[Xs, Ss.toarray()]
             coef = np.linalg.lstsq(A, y, rcond=None)[0]
         signed = self.signed_columns(spec, names)
         if signed.size:
             coef = signed_solve(G, rhs, coef, signed, self.gain_sign)
-        return coef / (scale * NM), Xu, Su
+        return coef
 
     def sse_ident(self, f: Fit) -> float:
         """Sum of squares of a fit on the identification blocks [m^2]."""
