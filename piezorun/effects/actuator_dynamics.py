@@ -184,6 +184,8 @@ class Fit(EffectFit):
         for mech in (look, parent.nl, None):
             for hold, sh in sorted(timings):
                 for d in DELAYS:
+                    if mech is None and (hold, sh) != (pb.hold, pb.shift):
+                        continue   # the traded start is kept at the record's own timing only (below)
                     for tau in TAU_SCREEN:
                         m = mech if mech is not None else _lag_traded(
                             pb, parent.nl, tau, pure(hold, sh, d) - pure(pb.hold, pb.shift), nl_lo, nl_hi)
@@ -194,7 +196,7 @@ class Fit(EffectFit):
                         e = float(np.sum(pb.residual_ident(spec, s, dict(parent.extra, **{self.name: ch})) ** 2))
                         if mech is None:
                             # at the record's own timing (fitted): its share of the lag is not traded
-                            if (hold, sh) == (pb.hold, pb.shift) and (traded is None or e < traded[0]):
+                            if traded is None or e < traded[0]:
                                 traded = (e, s, ch)
                             continue
                         key = (hold, d * fine + sh)
