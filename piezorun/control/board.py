@@ -533,6 +533,15 @@ def report(b, u: float, du: float, u_star: float, du_star: float, qh_hat: float,
     out[OUT.beta_iss_hat] = beta_iss
 
 
+@njit(cache=True, inline="always")
+def _current_8(alpha: float, beta: float, gamma: float, q: float, us: float, dus: float) -> tuple[float, float]:
+    """The current (8) [A] of the voltage us [V] at the rate dus [V/s] and charge q [C], and its d i / d du
+    [A s/V] (the terms in |du| change sign with du at the corners)."""
+    adu = abs(dus)
+    return (-alpha * q * adu + beta * dus + gamma * adu * us,
+            beta + (gamma * us - alpha * q) * (1.0 if dus >= 0.0 else -1.0))
+
+
 @njit(cache=True)   # a call, not inlined: the nominal loop never takes it (inlined, it slowed ff ~12 %)
 def actuator_step(b, K, u_f: float, us_f: float, dus_f: float, i_corr: float, q_corr: float, yc: float,
                   dyc: float) -> tuple[float, float, float, float, float]:
@@ -541,15 +550,11 @@ def actuator_step(b, K, u_f: float, us_f: float, dus_f: float, i_corr: float, q_
     (effect_compensation.pack_actuator, delay_check) from its model without either (u_f, us_f, dus_f)."""
     est = b.est
     alpha, beta, gamma = est[E.alpha], est[E.beta], est[E.gamma]
-    sg = 1.0 if dus_f >= 0.0 else -1.0
-    # (8) of the model without the extra delay and its d i / d du (the terms in |du| turn at the corners)
-    i_base = (gamma * us_f - alpha * q_corr) * abs(dus_f) + beta * dus_f
-    u_f, us_f, dus_f, yc, dyc = delay_check(b.PF, u_f, us_f, dus_f, i_corr, i_base,
-                                            beta + (gamma * us_f - alpha * q_corr) * sg, yc, dyc)
+    # (8) of the model without the extra delay
+    i_base, di_base = _current_8(alpha, beta, gamma, q_corr, us_f, dus_f)
+    u_f, us_f, dus_f, yc, dyc = delay_check(b.PF, u_f, us_f, dus_f, i_corr, i_base, di_base, yc, dyc)
     us_f, dus_f, dd_a, dd_d = actuator_voltage(b.PF, us_f, dus_f, K.T)
-    adu = abs(dus_f)
-    i_model = -alpha * q_corr * adu + beta * dus_f + gamma * adu * us_f
-    di_du = beta + (gamma * us_f - alpha * q_corr) * (1.0 if dus_f >= 0.0 else -1.0)
+    i_model, di_du = _current_8(alpha, beta, gamma, q_corr, us_f, dus_f)
     actuator_estimate(b.PF, i_corr, i_model, di_du * dd_a, di_du * dd_d, K.T)
     # the reference: the runner aims it ahead by the diagnosed delay (BoardPart.preview), delay_check takes
     # it back by the share the current does not support (the reference of that many samples before: a
