@@ -70,3 +70,25 @@ def test_a_clean_record_behind_a_fir_anti_aliasing_filter_answers_none(tmp_path)
 def test_a_second_mode_behind_the_same_filter_is_still_named(tmp_path):
     res = diagnose(_record(tmp_path, "mode2", mode2=True))
     assert res.effect == "second_resonance", res.reason
+
+
+def test_the_noise_floor_behind_the_low_pass_reads_where_the_noise_entered():
+    """White noise of unit variance before the filter (the sensor's), after it (the converter's) or both: the
+    first/second-difference estimate reads 1 within 2 %; the plain first difference reads 9-16 % low on noise
+    before the filter, a fixed factor for it as much high on noise after it."""
+    from piezorun.analysis.diagnose.antialias import first_difference_sigma, taps
+
+    rng = np.random.default_rng(3)
+    n, fine = 100_000, 4
+    for aa in ((0.45, 16), (0.35, 32)):
+        pre = signal.oaconvolve(rng.standard_normal(n * fine), taps(aa[0], aa[1], fine), mode="same")[::fine]
+        pre /= pre.std()
+        post = rng.standard_normal(n)
+        plain = np.std(np.diff(pre)) / math.sqrt(2)
+        assert plain < 0.95, plain         # the case the estimate is for
+        for share in (0.0, 0.5, 1.0):
+            y = math.sqrt(share) * pre + math.sqrt(1 - share) * post
+            sigma, detail = first_difference_sigma(y, aa, fine)
+            assert abs(sigma - 1.0) < 0.02, (aa, share, sigma)
+            assert f"{100 * share:.0f} %" in detail or share not in (0.0, 1.0), detail
+    assert first_difference_sigma(post, None, fine) is None

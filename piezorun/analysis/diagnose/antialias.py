@@ -108,16 +108,36 @@ def fit_antialias(pb: Problem, nominal: Fit, long: bool = False) -> tuple[Fit, s
                f"{f.rms_val * 1e9:.4g} nm, validation BIC gain {gain:.1f}")
 
 
-def first_difference_factor(aa: tuple[float, int] | None, fine: int) -> float:
-    """Factor [-] on a first-difference noise floor (noise.py: std(diff) / sqrt(2), exact for white noise)
-    of noise that entered before the low-pass ``aa`` (the sensor's: white on the fine grid): 1 / sqrt(1 - rho1),
-    rho1 the filtered noise's correlation at one sample (a 16-sample FIR at 0.45 fs: ~0.3, so the floor
-    reads ~16 % low without it); 1 for None."""
+def _robust_var(d: np.ndarray) -> float:
+    mad = float(np.median(np.abs(d - np.median(d))))
+    return (1.4826 * mad) ** 2
+
+
+def first_difference_sigma(y: np.ndarray, aa: tuple[float, int] | None, fine: int) -> tuple[float, str] | None:
+    """RMS noise [m] of one sample of the residual ``y`` [m] behind the fitted low-pass ``aa``, and how, or None
+    for None. The noise may enter before the filter (the sensor's: white on the fine grid, then correlated
+    rho_k at k samples) or after it (the converter's: white); which, the record says: with robust variances D1
+    of first and D2 of second differences, D1 = 2 v_a (1 - rho1) + 2 v_b and D2 = v_a (6 - 8 rho1 + 2 rho2)
+    + 6 v_b, so v_a = (3 D1 - D2) / (2 (rho1 - rho2)) (clipped to [0, D1 / (2 (1 - rho1))]) and the noise
+    variance is v_a + v_b. It lies between D1 / 2 (all after: the plain first-difference estimate) and
+    D1 / (2 (1 - rho1)) (all before; a 16-sample FIR at 0.45 fs: rho1 ~ 0.3, ~16 % above)."""
     if not aa:
-        return 1.0
+        return None
     h = taps(aa[0], int(aa[1]), fine)
-    rho1 = float(np.dot(h[:-fine], h[fine:]) / np.dot(h, h))
-    return 1.0 / np.sqrt(max(1.0 - rho1, 1e-3))
+    hh = float(np.dot(h, h))
+    rho1 = float(np.dot(h[:-fine], h[fine:]) / hh)
+    rho2 = float(np.dot(h[:-2 * fine], h[2 * fine:]) / hh) if len(h) > 2 * fine else 0.0
+    y = np.asarray(y, dtype=np.float64)
+    d1 = np.diff(y)
+    D1, D2 = _robust_var(d1), _robust_var(np.diff(d1))
+    top = D1 / (2.0 * max(1.0 - rho1, 1e-3))
+    va = min(max((3.0 * D1 - D2) / (2.0 * max(rho1 - rho2, 1e-3)), 0.0), top)
+    vb = max(D1 / 2.0 - va * (1.0 - rho1), 0.0)
+    share = va / (va + vb) if va + vb > 0 else 0.0
+    return float(np.sqrt(va + vb)), (
+        f"robust first and second differences of the residual behind the fitted anti-aliasing low-pass "
+        f"(correlation {rho1:.3f} at one sample, {rho2:.3f} at two): {100 * share:.0f} % of the noise power entered "
+        "before the filter, the rest after it")
 
 
 # CALIBRATION: a first look is doubtful when its f1 lies above ALIAS_DOUBT_FS fs (a mode above 0.45 fs shows in

@@ -18,7 +18,7 @@ from ..validation import settle_samples
 from . import decision
 from . import long as lg
 from ...effects import fit_candidates
-from .antialias import first_difference_factor, fit_antialias, fit_image
+from .antialias import first_difference_sigma, fit_antialias, fit_image
 from .delay import fit_delay
 from .probe import STATIC
 from .problem import (
@@ -178,11 +178,8 @@ def _noise(pb: Problem, r_before: np.ndarray, fs: float) -> tuple[float, str, st
             o0, o = o + int(w), o + int(b - a)
             parts.append((f"{r.path} [{int(a + w)}:{int(b)}]", r.x[o0:o], r.u[o0:o], rb[o0:o], 1.0 / r.T))
     ests = [noise_floor(x_, u_, fs_, residual=rb_) for _, x_, u_, rb_, fs_ in parts]
-    # first differences of noise behind the fitted anti-aliasing low-pass read low (antialias.py)
-    k_aa = first_difference_factor(pb.aa, pb.fine)
-    ests = [dataclasses.replace(e, sigma=e.sigma * k_aa, detail=f"{e.detail}; x {k_aa:.4g} for the noise's "
-                                "correlation behind the fitted anti-aliasing low-pass")
-            if k_aa != 1.0 and e.method == "first_difference" else e for e in ests]
+    # first differences of noise behind the fitted anti-aliasing low-pass: its correlation (antialias.py)
+    ests = [_behind(e, rb_, pb) if e.method == "first_difference" else e for e, (_, _, _, rb_, _) in zip(ests, parts)]
     # pooled as the residual's RMS is, over samples: records of other lengths or rates weigh by their
     # samples (equal parts: the plain RMS over them)
     w = np.array([len(x_) for _, x_, *_ in parts], dtype=float)
@@ -192,6 +189,11 @@ def _noise(pb: Problem, r_before: np.ndarray, fs: float) -> tuple[float, str, st
     detail = ests[0].detail if len(ests) == 1 else "; ".join(
         f"{p}: {e.method}, {e.sigma * NM:.4g} nm: {e.detail}" for (p, *_), e in zip(parts, ests))
     return noise, method, detail
+
+
+def _behind(e, rb: np.ndarray, pb: Problem):
+    got = first_difference_sigma(rb, pb.aa, pb.fine)
+    return e if got is None else dataclasses.replace(e, sigma=got[0], detail=f"{e.detail}; {got[1]}")
 
 
 def _reason(sel: Selection, verdict: str, nominal: Fit, probe: Fit, noise: float, static: bool,
