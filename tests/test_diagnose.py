@@ -20,11 +20,12 @@ from .synthetic_stages import fitted_values, random_stage, stage_config, truth_v
 MEASURED = ROOT / "configs" / "measured_run.toml"
 
 
-def short_config():
-    """The shipped measured-run config with every excitation segment halved (CI speed)."""
+def short_config(factor: float = 0.5):
+    """The shipped measured-run config with every excitation segment's duration times ``factor``
+    (CI speed; halved: a 7 s record)."""
     d = config.load(MEASURED).model_dump()
     for seg in d["measurement"]["excitation"]:
-        seg["duration"] = seg["duration"] / 2
+        seg["duration"] = seg["duration"] * factor
     return config.from_dict(d)
 
 

@@ -25,7 +25,9 @@ def _diagnose(tmp_path, monkeypatch, effect: dict, seed: int, d_samples: float, 
     DAC path (u linear between samples, or held over [t_k, t_k + T) with ``hold``; FINE updates per
     sample) delayed by d; u is logged from the same run undelayed (the chain logs the voltage it
     drives: the same seed gives the same noise)."""
-    d = short_config().model_dump()
+    # a quarter of the shipped run's segments (3.5 s): the timing and the amplifier's bandwidth are
+    # fitted as closely on it as on the halved record (issue 24 item 6: half the diagnosis time)
+    d = short_config(0.25).model_dump()
     d["measurement"]["fine"] = FINE
     cfg = with_effect(config.from_dict(d), effect, seed)
     steps = int(round(d_samples * FINE))
