@@ -3,7 +3,6 @@ in chunks, in memory that does not grow with the design (analysis/diagnose.py, f
 
 import json
 import math
-import os
 import subprocess
 import sys
 
@@ -108,10 +107,7 @@ def test_long_record_in_bounded_memory():
     below a fixed 350 MB plus 24 bytes per sample (three float64 copies; the design of the whole
     record at the fine grid alone would be 96 bytes per sample, per cached entry)."""
     seconds = 200.0
-    # the suite's numba cache (conftest: keyed on the sources): without it the child compiled the simulation's
-    # and the diagnosis' kernels again into numba's default cache, on a fresh machine
-    env = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "PATH": "/usr/bin:/bin",
-           "NUMBA_CACHE_DIR": os.environ["NUMBA_CACHE_DIR"]}
+    env = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"}
     out = subprocess.run([sys.executable, "-c", CHILD.format(root=str(ROOT), seconds=seconds)], capture_output=True,
                          text=True, env=env, cwd=str(ROOT), timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
