@@ -29,8 +29,8 @@ def short_config(factor: float = 0.5):
     return config.from_dict(d)
 
 
-def _diagnose(tmp_path, effect: dict, seed: int, current: bool = True):
-    cfg = with_effect(short_config(), effect, seed)
+def _diagnose(tmp_path, effect: dict, seed: int, current: bool = True, factor: float = 0.5):
+    cfg = with_effect(short_config(factor), effect, seed)
     if not current:
         d = cfg.model_dump()
         d["measurement"]["record_current"] = False
@@ -47,7 +47,8 @@ CASES = ["creep", "second_resonance", "actuator_dynamics", "drift", "periodic_di
 @pytest.mark.parametrize("name", CASES)
 def test_names_an_undeclared_effect_and_cuts_the_residual(tmp_path, name):
     seed = 11
-    res = _diagnose(tmp_path, random_effect(name, np.random.default_rng(seed)), seed)
+    # a quarter of the shipped run's segments (3.5 s): each effect is still named and cut (half the time)
+    res = _diagnose(tmp_path, random_effect(name, np.random.default_rng(seed)), seed, factor=0.25)
     assert res.effect == name, res.reason
     before, after, noise = res.residual_rms_before, res.residual_rms_after, res.noise_rms
     assert before / after >= 3 or after <= 1.2 * noise, (before, after, noise)
@@ -70,7 +71,7 @@ def test_effect_outside_the_library_is_unexplained(tmp_path):
 
 
 def test_without_current_the_hysteresis_comes_from_displacement(tmp_path):
-    res = _diagnose(tmp_path, random_effect("creep", np.random.default_rng(5)), 5, current=False)
+    res = _diagnose(tmp_path, random_effect("creep", np.random.default_rng(5)), 5, current=False, factor=0.25)
     assert res.effect == "creep"
     assert "displacement alone" in res.hysteresis["identified_from"]
 
