@@ -156,7 +156,8 @@ def compound(tmp_path_factory):
 
     from .test_diagnose import short_config
 
-    cfg = with_effect(short_config(), random_effect("creep", np.random.default_rng(11)), 11)
+    # a quarter of the shipped run's segments (3.5 s; was halved): both effects still named (half the time)
+    cfg = with_effect(short_config(0.25), random_effect("creep", np.random.default_rng(11)), 11)
     cols, _ = simulate_run(cfg)
     t = cols["t"]
     cols = dict(cols, x=cols["x"] + 1.5e-9 * np.sin(2 * np.pi * 50.3 * t + 0.4))
@@ -210,7 +211,7 @@ def test_other_recorded_drives_are_named_cross_coupling(tmp_path):
 
     from .test_diagnose import short_config
 
-    cols, truth = simulate_run(with_effect(short_config(), {"name": "none"}, 21))
+    cols, truth = simulate_run(with_effect(short_config(0.25), {"name": "none"}, 21))   # 3.5 s (was halved)
     T = float(cols["t"][1] - cols["t"][0])
     # u_2 within the band u excites (above it, the noise floor's band estimator would count its path as noise)
     p = cc.Params(name="cross_coupling", gains=[40e-9 / 5.0], mode_hz=math.sqrt(truth.a0bar) / (2 * math.pi),

@@ -49,7 +49,8 @@ def _pair(tmp_path, effect=None, stages=(STAGE, STAGE), rates=(10000.0, 2000.0))
 
     runs, truths = [], []
     for k, (st, fs, drive) in enumerate(zip(stages, rates, ("mixed", "triangle_5hz"))):
-        d = stage_config(st, fs=fs, drive=drive, scale=0.5, seed=40 + k, current=False, effect=effect).model_dump()
+        # scale 0.25 (a 3.5 s mixed record, a 1 s triangle; was 0.5): the same assertions in half the time
+        d = stage_config(st, fs=fs, drive=drive, scale=0.25, seed=40 + k, current=False, effect=effect).model_dump()
         d["measurement"]["spread"] = 0.0
         cols, truth = simulate_run(config.from_dict(d))
         write_csv(tmp_path / f"r{k}.csv", cols)
