@@ -88,7 +88,8 @@ def test_sensor_drift_is_not_also_named_creep(tmp_path):
     the free-sign bank fitted what the drift knots leave and was named after drift (drift + creep)."""
     stage = {"f1": 3309.0, "zeta": 0.0164, "gain": 1.611, "duhem": [1.301, 1.349, 0.909]}
     eff = {"name": "drift", "drift_walk": 1.96e-09, "drift_quadratic": -4.35e-08}
-    cfg = stage_config(stage, fs=10000.0, drive="mixed", current=True, scale=0.5, effect=eff, seed=607)
+    # scale 0.25 (a 3.5 s record; was 0.5): drift alone still named (half the time)
+    cfg = stage_config(stage, fs=10000.0, drive="mixed", current=True, scale=0.25, effect=eff, seed=607)
     cols, _ = simulate_run(cfg)
     write_csv(tmp_path / "run.csv", cols)
     res = diagnose(read_run(tmp_path / "run.csv"))
