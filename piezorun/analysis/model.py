@@ -62,11 +62,32 @@ def actuator_hold(u: np.ndarray, T: float, bandwidth_hz: float) -> np.ndarray:
 
 def drive_path(u: np.ndarray, T: float, fine: int, drive: Drive = Drive()) -> tuple[np.ndarray, np.ndarray]:
     """(u_act on the fine grid [V], its total variation sum |du| from the start [V]) for commanded u at
-    samples of step T [s]: delayed, through the amplifier (:func:`actuator_hold`), linear between samples
-    or held (:func:`staircase`), then shifted by ``drive.shift`` fine steps (:func:`shift_fine`)."""
-    ua = actuator_hold(delay_samples(np.asarray(u, dtype=float), drive.delay), T, drive.bandwidth_hz)
-    uf = shift_fine(staircase(ua, fine) if drive.hold else interpolate(ua, fine), drive.shift)
+    samples of step T [s]: delayed, linear between samples through the amplifier (:func:`actuator_hold`)
+    or held (:func:`staircase`) and then through it on the fine grid (:func:`amplifier_held`), then
+    shifted by ``drive.shift`` fine steps (:func:`shift_fine`)."""
+    ud = delay_samples(np.asarray(u, dtype=float), drive.delay)
+    if drive.hold:
+        uf = amplifier_held(staircase(ud, fine), T / fine, drive.bandwidth_hz)
+    else:
+        uf = interpolate(actuator_hold(ud, T, drive.bandwidth_hz), fine)
+    uf = shift_fine(uf, drive.shift)
     return uf, total_variation(uf)
+
+
+def amplifier_held(s: np.ndarray, h: float, bandwidth_hz: float) -> np.ndarray:
+    """Mean over each grid step [V] of a first-order amplifier's output (bandwidth [Hz]) driven by the
+    grid signal ``s`` held over each step h [s] (a DAC's staircase), exact: y_{n+1} = s_n + (y_n - s_n) e,
+    the step's mean s_n + (y_n - s_n) tau (1 - e) / h, e = exp(-h / tau), from rest at s[0]; held over
+    the step by :func:`mechanics` (``hold``). At the samples (:func:`actuator_hold`) the amplifier saw
+    u[k] a sample early and its output held: a 150 Hz amplifier at 10 kHz fitted 8 % slow, its latency
+    a sample short, 85x the noise floor left (issue 22, brief actdrive)."""
+    s = np.asarray(s, dtype=float)
+    if bandwidth_hz <= 0:
+        return s
+    tau = 1.0 / (2 * math.pi * bandwidth_hz)
+    e = math.exp(-h / tau)
+    y, _ = signal.lfilter([0.0, 1.0 - e], [1.0, -e], s, zi=[s[0]])
+    return s + (y - s) * (tau * (1.0 - e) / h)
 
 
 def staircase(u: np.ndarray, fine: int) -> np.ndarray:

@@ -68,6 +68,8 @@ class EffectFit:
     hold_rate: bool = False         # the joint refinement keeps the hysteresis rate a
     max_nfev: int = 40
     refine: int = 1                 # how many of guess()'s starts are refined
+    reopens_mechanics: bool = False  # a drive path whose lag a dynamic fit without it bends the first mode
+    #                                  into: the mechanics of a quasi-static first look are judged with it
 
     def setup(self, pb: Problem) -> dict:
         return {}

@@ -114,6 +114,9 @@ TAU_MAX = 3e-3     # [s] search bound of the amplifier's time constant
 TAU_PHYSICAL = 3e-2  # [s] physical bound (a 5 Hz amplifier)
 DELAYS = range(4)  # whole samples of delay screened
 TAU_SCREEN = (TAU_IDEAL, 3e-5, 1e-4, 2e-4, 4e-4, 8e-4)   # [s] time constants screened per delay and timing
+# [s] time constants screened on the measured current (linear solves, no mechanics), 1.27x apart
+# (calibration: a start within 13 % of the amplifier's time constant; the joint fit refines it)
+TAU_CURRENT = (TAU_IDEAL,) + tuple(float(t) for t in np.geomspace(1e-5, TAU_MAX, 25))
 
 
 def _lag_traded(pb, nl: np.ndarray, tau: float, dt: float, nl_lo: np.ndarray, nl_hi: np.ndarray) -> np.ndarray | None:
@@ -143,12 +146,15 @@ class Fit(EffectFit):
     """The drive path: a delay of 0-3 whole samples and a first-order amplifier (time constant
     TAU_IDEAL .. TAU_MAX, log) before the actuator. The (delay, time constant) grid is screened with
     the mechanics both at the parent's optimum and at the first look's (a nominal fit may have bent
-    the mechanics to mimic the lag); the best points of the two best drive paths are refined, and the
-    best screened point of the parent's mechanics with the lag traded out of them (:func:`_lag_traded`)."""
+    the mechanics to mimic the lag); the best points of the two best drive paths are refined, the
+    best screened point of the parent's mechanics with the lag traded out of them (:func:`_lag_traded`),
+    and, with a current column, the drive path that best explains the current (8) (TAU_CURRENT, the
+    parent's mechanics with its lag traded out)."""
 
     name = NAME
-    refine = 3   # the two best drive paths as screened, and the best of the traded mechanics
+    refine = 4   # the two best drive paths as screened, the best of the traded mechanics, the current's
     max_nfev = 30
+    reopens_mechanics = True   # a quasi-static first look's mechanics are judged with this drive path (try_mechanics)
 
     def admissible(self, pb):
         return QUASI_STATIC_REASON if pb.quasi_static else None
@@ -204,11 +210,27 @@ class Fit(EffectFit):
                         if old is None or e < old[0] or (e == old[0] and abs(sh) < abs(old[2]["shift"])):
                             best_of[key] = (e, s, ch)
         order = sorted(best_of, key=lambda k: best_of[k][0])
-        out = [(best_of[k][1], best_of[k][2]) for k in order][:self.refine - 1]
+        out = [(best_of[k][1], best_of[k][2]) for k in order][:2]
         # the traded mechanics are refined whatever their screened SSE: with the mechanics held, a start
         # near the amplifier's optimum screens 100x worse than the bent parent (a narrow valley), and from
         # it the joint fit reaches it (nullfp-like stage: 0.60 of the parent's SSE, the truth's start's)
-        return out + ([traded[1:]] if traded is not None else [])
+        out += [traded[1:]] if traded is not None else []
+        # the measured current (8) sees the drive path but not the mechanics: its best (delay, time
+        # constant, timing) is a start independent of how the mechanics bent, the lag traded out of them
+        cur = None
+        for hold, sh in sorted(timings):
+            for d in DELAYS:
+                for tau in TAU_CURRENT:
+                    e = pb.current_sse(self.drive(pb, [math.log(tau)], {"delay": d, "shift": sh, "hold": hold}),
+                                       float(np.exp(parent.nl[0])))
+                    if e is None:
+                        return out
+                    if cur is None or e < cur[0]:
+                        cur = (e, tau, {"delay": d, "shift": sh, "hold": hold})
+        _, tau, ch = cur
+        m = _lag_traded(pb, parent.nl, tau, pure(ch["hold"], ch["shift"], ch["delay"]) - pure(pb.hold, pb.shift),
+                        nl_lo, nl_hi)
+        return out + [(np.r_[parent.nl if m is None else m, math.log(tau)], ch)]
 
     def drive(self, pb, v, extra):
         return (int(extra.get("delay", 0)), 1.0 / (2 * math.pi * float(np.exp(v[0]))),

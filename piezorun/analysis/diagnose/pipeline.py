@@ -50,9 +50,17 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start=None,
         progress(1, 3, "nominal fit")
     if pb.quasi_static and not pb.look.mechanics_identifiable:
         dyn, why = try_mechanics(pb, nominal)
+        timing = lambda f: fit_antialias(pb, fit_delay(pb, f)[0])[0]  # noqa: E731
         if dyn is None:   # the mechanics may show only through the DAC's timing and x's anti-aliasing low-pass
-            dyn, why2 = try_mechanics(pb, nominal, refine=lambda f: fit_antialias(pb, fit_delay(pb, f)[0])[0])
+            dyn, why2 = try_mechanics(pb, nominal, refine=timing)
             why = why if dyn is None else why2
+        paths = [e for e in fit_candidates() if e.reopens_mechanics]
+        if dyn is None and paths:
+            # a slow drive path the dynamic fit lacks bends the first mode into its lag (f1 undetermined):
+            # the mechanics judged as the selection would fit them, with that path
+            dyn, why3 = try_mechanics(pb, nominal, refine=timing, judge=lambda f: min(
+                (fit_effect(pb, f, e) for e in paths), key=pb.sse_ident))
+            why = f"{why}; {why3}" if dyn is None else why3
         if dyn is not None:
             nominal, model_reason = dyn, why
         else:

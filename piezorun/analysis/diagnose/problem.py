@@ -328,6 +328,25 @@ class Problem:
                             lambda: mechanics(self.charge(a, drive, rec, width), h, a0bar, a1, self.fine,
                                               hold=drive.hold))
 
+    def current_sse(self, drive: tuple, a: float) -> float | None:
+        """Sum of squares [A^2] of the measured current (8), i = d/dt (c u_act + q_h), of the records
+        that have one against the charge's columns [u_act, h1, h0] through the drive path ``drive`` (an
+        effect's drive() tuple) differenced per sample, plus a bias (solved linearly, as
+        :func:`current_fit`): it sees the drive path but not the mechanics. None without a current."""
+        out = None
+        for rec, r in enumerate(self.runs):
+            if r.i is None:
+                continue
+            d = Drive(*drive) if len(drive) == 4 else Drive(*drive, shift=self.shift, hold=self.hold)
+            q = charge_columns(*drive_path(r.u, r.T, self.fine, d), a)[::self.fine]   # not cached: a screen
+            X = np.c_[np.diff(q, axis=0) / r.T, np.ones(len(q) - 1)]
+            sc = np.abs(X).max(axis=0)
+            sc[sc == 0] = 1.0
+            y = np.asarray(r.i[1:], dtype=float)
+            coef = np.linalg.lstsq(X / sc, y, rcond=None)[0]
+            out = (out or 0.0) + float(np.sum((X / sc @ coef - y) ** 2))
+        return out
+
     F_MAX_FS = F_MAX_FS
 
     def nominal_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -899,10 +918,13 @@ def fit_nominal(pb: Problem) -> Fit:
 
 
 
-def try_mechanics(pb: Problem, quasi: Fit, refine=None) -> tuple[Fit | None, str]:
+def try_mechanics(pb: Problem, quasi: Fit, refine=None, judge=None) -> tuple[Fit | None, str]:
     """The dynamic model on a record whose first look shows no resonance: start from the best
     of a coarse f1 grid (linear solves), refine (then ``refine(fit)``: the timing and anti-aliasing
-    nuisances); (fit, "") if the record determines f1, else (None, why not)."""
+    nuisances); (fit, "") if the record determines f1, else (None, why not). ``judge(fit)``: the
+    dynamic fit with a drive path (or None): f1's determination, bound and BIC gain are judged on it
+    (an amplifier's lag the dynamic fit lacks bends the mode into it, undetermined), the nominal
+    dynamic fit is returned (the drive path stays a candidate of the selection)."""
     f_lo = pb.f_bounds[0]
     f_top = min(pb.f_bounds[1], 1.0 / (QUASI_STATIC_RATIO * pb.T_min))
     if f_top <= f_lo:
@@ -923,20 +945,22 @@ def try_mechanics(pb: Problem, quasi: Fit, refine=None) -> tuple[Fit | None, str
         dyn = pb.fit((), start, lo, np.r_[hi[0], math.log(f_top), hi[2]])
         if refine is not None:
             dyn = refine(dyn)
-        se = pb.std_errors(dyn)
-        bound = pb.at_bounds(dyn)
+        seen = judge(dyn) if judge is not None else dyn
+        se = pb.std_errors(seen)
+        bound = pb.at_bounds(seen)
         e = se.get("resonance_hz", math.inf)
-        f1 = dyn.params["resonance_hz"]
-        gain = quasi.bic - dyn.bic
+        f1 = seen.params["resonance_hz"]
+        gain = quasi.bic - seen.bic
+        path = f" with the drive path of {seen.effect}" if judge is not None else ""
         if "resonance_hz" in bound:
-            why = f"the time-domain fit ends at a bound of f1 ({bound['resonance_hz']})"
+            why = f"the time-domain fit{path} ends at a bound of f1 ({bound['resonance_hz']})"
         elif not e <= IDENTIFIED_REL:
-            why = f"the time-domain fit leaves f1 = {f1:.4g} Hz undetermined (relative standard error {e:.2g})"
+            why = f"the time-domain fit{path} leaves f1 = {f1:.4g} Hz undetermined (relative standard error {e:.2g})"
         elif gain < BIC_MIN_GAIN:
-            why = f"the mechanics (f1 = {f1:.4g} Hz) improve the validation BIC by only {gain:.1f}"
+            why = f"the mechanics{path} (f1 = {f1:.4g} Hz) improve the validation BIC by only {gain:.1f}"
         else:
-            return dyn, (f"mechanics identified by the time-domain fit: f1 = {f1:.4g} Hz (relative standard error "
-                         f"{e:.2g}), validation BIC {gain:.1f} better than quasi-static")
+            return dyn, (f"mechanics identified by the time-domain fit{path}: f1 = {f1:.4g} Hz (relative standard "
+                         f"error {e:.2g}), validation BIC {gain:.1f} better than quasi-static")
     except (ValueError, np.linalg.LinAlgError) as exc:
         why = f"the dynamic fit failed ({exc})"
     pb.quasi_static = True
