@@ -155,6 +155,27 @@ def duhem_charge(u, a, b, c):
     return c * u + qh
 
 
+def multisine(t: np.ndarray, f_max: float, U: float, rng) -> np.ndarray:
+    """u [V] in [0, U] over the times t [s]: 20 log-spaced sines to f_max [Hz] of random phase, repeating 4 times
+    over the record."""
+    f0 = 4 / (len(t) * (t[1] - t[0]))
+    ks = np.unique(np.round(np.geomspace(1, f_max / f0, 20)).astype(int))
+    s = sum(np.sin(2 * np.pi * k * f0 * t + p) for k, p in zip(ks, rng.uniform(0, 2 * np.pi, len(ks))))
+    return U * (0.5 + 0.5 * s / np.max(np.abs(s)))
+
+
+def zoh_mode(f1: float, zeta: float, gain: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(Ad, Bd) of the mode (6) x'' = -w^2 x - 2 zeta w x' + gain w^2 q (f1 [Hz], gain [m/C]) for q held over
+    steps of dt [s] (exact ZOH); state (x [m], x' [m/s])."""
+    from scipy import signal
+
+    w = 2 * np.pi * f1
+    A = np.array([[0, 1], [-w * w, -2 * zeta * w]])
+    B = np.array([[0], [gain * w * w]])
+    Ad, Bd, *_ = signal.cont2discrete((A, B, np.eye(2), np.zeros((2, 1))), dt, method="zoh")
+    return Ad, Bd[:, 0]
+
+
 def amplified_record(*, fs=10000.0, n=10000, f1=450.0, zeta=0.01, fa=150.0, delay=1, U=100.0, noise=0.5e-9,
                      current=False, seed=5):
     """Columns t, u, x (and i with ``current``) of a stage driven through a ZOH DAC, ``delay`` samples of
@@ -167,25 +188,19 @@ def amplified_record(*, fs=10000.0, n=10000, f1=450.0, zeta=0.01, fa=150.0, dela
     rng = np.random.default_rng(seed)
     R, T = 8, 1 / fs
     t = np.arange(n) * T
-    f0 = 4 * fs / n
-    ks = np.unique(np.round(np.geomspace(1, 0.2 * fs / f0, 20)).astype(int))
-    s = sum(np.sin(2 * np.pi * k * f0 * t + p) for k, p in zip(ks, rng.uniform(0, 2 * np.pi, len(ks))))
-    u = U * (0.5 + 0.5 * s / np.max(np.abs(s)))
+    u = multisine(t, 0.2 * fs, U, rng)
     uf = np.repeat(np.r_[np.full(delay, u[0]), u[:n - delay]], R)
     e = math.exp(-2 * math.pi * fa * T / R)
     v = signal.lfilter([1 - e], [1, -e], uf, zi=[e * uf[0]])[0]
     a, c = 1.5 / U, 1e-6
     q = duhem_charge(v, a, 0.1 * 1.5 * c, c)
     gain = 10e-6 / (c * U)                  # [m/C]: a 10 um stroke
-    w = 2 * np.pi * f1
-    A = np.array([[0, 1], [-w * w, -2 * zeta * w]])
-    B = np.array([[0], [gain * w * w]])
-    Ad, Bd, *_ = signal.cont2discrete((A, B, np.eye(2), np.zeros((2, 1))), T / R, method="zoh")
+    Ad, Bd = zoh_mode(f1, zeta, gain, T / R)
     xs, st = np.empty(n), np.array([gain * q[0], 0.0])
     for k in range(n * R):
         if k % R == 0:
             xs[k // R] = st[0]
-        st = Ad @ st + Bd[:, 0] * q[k]
+        st = Ad @ st + Bd * q[k]
     cols = {"t": t, "u": u, "x": xs + noise * rng.standard_normal(n)}
     if current:
         qs = q[::R]

@@ -6,12 +6,11 @@ fine = 4): on a multisine to 2 kHz at 20 kHz that misfit was 100x the noise and 
 
 
 import numpy as np
-from scipy import signal
 
 from piezorun.analysis.diagnose import diagnose
 from piezorun.analysis.measured import read_run, write_csv
 
-from .synthetic_stages import duhem_charge
+from .synthetic_stages import duhem_charge, multisine, zoh_mode
 from piezorun.analysis.model import Drive, charge_basis, mechanics
 
 
@@ -21,21 +20,16 @@ def _zoh_record(fs=20000.0, n=20000, f1=1000.0, zeta=0.03, U=150.0, noise=0.5e-9
     rng = np.random.default_rng(seed)
     T = 1 / fs
     t = np.arange(n) * T
-    f0 = 4 * fs / n
-    ks = np.unique(np.round(np.geomspace(1, 2000 / f0, 20)).astype(int))
-    s = sum(np.sin(2 * np.pi * k * f0 * t + p) for k, p in zip(ks, rng.uniform(0, 2 * np.pi, len(ks))))
-    u = U * (0.5 + 0.5 * s / np.max(np.abs(s)))
+    u = multisine(t, 2000.0, U, rng)
     a, c = 1.5 / U, 1e-6
     q = duhem_charge(u, a, 0.1 * 1.5 * c, c)
     gain = 12e-6 / (c * U)                  # [m/C]: a 12 um stroke
     w = 2 * np.pi * f1
-    A = np.array([[0, 1], [-w * w, -2 * zeta * w]])
-    B = np.array([[0], [gain * w * w]])
-    Ad, Bd, *_ = signal.cont2discrete((A, B, np.eye(2), np.zeros((2, 1))), T, method="zoh")
+    Ad, Bd = zoh_mode(f1, zeta, gain, T)
     X = np.zeros((n, 2))
     X[0, 0] = gain * q[0]
     for k in range(n - 1):
-        X[k + 1] = Ad @ X[k] + Bd[:, 0] * q[k]
+        X[k + 1] = Ad @ X[k] + Bd * q[k]
     return t, u, X[:, 0] + noise * rng.standard_normal(n), (a, w * w, 2 * zeta * w)
 
 
