@@ -333,19 +333,17 @@ class Problem:
         that have one against the charge's columns [u_act, h1, h0] through the drive path ``drive`` (an
         effect's drive() tuple) differenced per sample, plus a bias (solved linearly, as
         :func:`current_fit`): it sees the drive path but not the mechanics. None without a current."""
-        out = None
-        for rec, r in enumerate(self.runs):
+        out, d = None, self.drive_of(drive)
+        for r in self.runs:
             if r.i is None:
                 continue
-            d = Drive(*drive) if len(drive) == 4 else Drive(*drive, shift=self.shift, hold=self.hold)
             q = charge_columns(*drive_path(r.u, r.T, self.fine, d), a)[::self.fine]   # not cached: a screen
-            X = np.c_[np.diff(q, axis=0) / r.T, np.ones(len(q) - 1)]
-            sc = np.abs(X).max(axis=0)
-            sc[sc == 0] = 1.0
-            y = np.asarray(r.i[1:], dtype=float)
-            coef = np.linalg.lstsq(X / sc, y, rcond=None)[0]
-            out = (out or 0.0) + float(np.sum((X / sc @ coef - y) ** 2))
+            out = (out or 0.0) + _current_solve(q, r.T, r.i)[1]
         return out
+
+    def drive_of(self, d: tuple) -> Drive:
+        """An effect's drive() tuple as a Drive; a 2-tuple (delay, bandwidth) at the record's own timing."""
+        return Drive(*d) if len(d) == 4 else Drive(*d, shift=self.shift, hold=self.hold)
 
     F_MAX_FS = F_MAX_FS
 
@@ -405,7 +403,7 @@ class Problem:
             # how an effect changes the model: the drive path (actuator side) or the charge's width
             d = e.drive(self, v, extra.get(e.name, {}))
             if d is not None:
-                drive = Drive(*d) if len(d) == 4 else Drive(*d, shift=self.shift, hold=self.hold)
+                drive = self.drive_of(d)
             width = e.width(self, v) or width
         R = len(self.runs)
         shared, own = [], []
@@ -970,19 +968,24 @@ def try_mechanics(pb: Problem, quasi: Fit, refine=None, judge=None) -> tuple[Fit
 
 
 
+def _current_solve(q: np.ndarray, T: float, i: np.ndarray) -> tuple[np.ndarray, float]:
+    """(coefficients, residual sum of squares [A^2]) of the current (8) i = dq/dt + bias over the charge
+    columns q at the samples (T [s]), differenced per sample, least squares with scaled columns."""
+    X = np.c_[np.diff(q, axis=0) / T, np.ones(len(q) - 1)]
+    sc = np.abs(X).max(axis=0)
+    sc[sc == 0] = 1.0
+    y = np.asarray(i[1:], dtype=float)
+    coef = np.linalg.lstsq(X / sc, y, rcond=None)[0]
+    return coef / sc, float(np.sum((X / sc @ coef - y) ** 2))
+
+
 def current_fit(run: MeasuredRun, a: float, fine: int, shift: int = 0, hold: bool = False) -> dict[str, float] | None:
     """c, b, q_h0 and the current bias from the measured current, at the displacement fit's a (and
     its u->x timing, ``shift`` fine steps and ``hold``: the current is sampled like x)."""
     if run.i is None:
         return None
     cols, _ = charge_basis(run.u, run.T, fine, a, Drive(shift=shift, hold=hold))
-    q = cols[::fine]
-    dq = np.diff(q, axis=0, prepend=q[:1]) / run.T
-    X = np.c_[dq, np.ones(len(run.t))]
-    scale = np.abs(X).max(axis=0)
-    scale[scale == 0] = 1.0
-    coef, *_ = np.linalg.lstsq(X[1:] / scale, run.i[1:], rcond=None)
-    coef = coef / scale
+    coef, _ = _current_solve(cols[::fine], run.T, run.i)
     return {"c": float(coef[0]), "b": float(coef[1]), "qh0": float(coef[2]), "i_bias": float(coef[3])}
 
 
