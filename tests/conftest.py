@@ -6,6 +6,7 @@ import piezorun
 # edit of an inlined callee in another file would otherwise run the callee's old code)
 piezorun.configure_process()
 
+import os  # noqa: E402
 import time  # noqa: E402
 from collections import defaultdict  # noqa: E402
 
@@ -30,26 +31,30 @@ def params(cfg):
 
 
 class _CompileClock(_numba_event.Listener):
-    """Seconds numba spends compiling each kernel (cache misses only: a kernel loaded from the cache
+    """Seconds (wall and thread CPU) numba spends compiling each kernel (cache misses only: a kernel loaded from the cache
     sends no event), its callees' own compiles subtracted, and the test that was running."""
 
     def __init__(self):
         self.stack = []                   # [dispatcher, start, seconds of nested compiles]
         self.seconds = defaultdict(float)
+        self.cpu = defaultdict(float)     # thread-CPU seconds, the same split
         self.where = {}
         self.compiles = []                # (kernel, seconds, test, argument types)
         self.test = "collection"
 
     def on_start(self, event):
-        self.stack.append([event.data["dispatcher"], time.perf_counter(), 0.0])
+        self.stack.append([event.data["dispatcher"], time.perf_counter(), 0.0, time.thread_time(), 0.0])
 
     def on_end(self, event):
-        disp, t0, nested = self.stack.pop()
+        disp, t0, nested, c0, cnested = self.stack.pop()
         took = time.perf_counter() - t0
+        cpu = time.thread_time() - c0   # numba compiles in the calling thread: its CPU, not the load's
         if self.stack:
             self.stack[-1][2] += took
+            self.stack[-1][4] += cpu
         name = f"{disp.py_func.__module__}.{disp.py_func.__qualname__}"
         self.seconds[name] += took - nested
+        self.cpu[name] += cpu - cnested
         self.where.setdefault(name, self.test)
         self.compiles.append((name, took - nested, self.test, tuple(map(str, event.data["args"]))))
 
@@ -93,6 +98,13 @@ def pytest_terminal_summary(terminalreporter):
             where = [f"{s:.1f} s in {t}: {', '.join(a)}" for n, s, t, a in _COMPILES.compiles if n == name]
             terminalreporter.write_line(f"numba: {name} has {len(k.signatures)} signatures"
                                         + (" (compiled: " + " | ".join(where) + ")" if where else ""))
+    report = os.environ.get("PIEZORUN_COMPILE_REPORT")
+    if report and _COMPILES.seconds:   # every compiled kernel, for benchmarks/README.md's tables
+        with open(report, "w") as f:
+            f.write("kernel\tcompiles\twall_s\tthread_cpu_s\tfirst_test\n")
+            for n, s in sorted(_COMPILES.seconds.items(), key=lambda kv: -kv[1]):
+                count = sum(1 for c in _COMPILES.compiles if c[0] == n)
+                f.write(f"{n}\t{count}\t{s:.2f}\t{_COMPILES.cpu[n]:.2f}\t{_COMPILES.where[n]}\n")
 
 
 def pytest_sessionfinish(session, exitstatus):

@@ -19,7 +19,8 @@ board's memory (:func:`board_command`); it reads nothing of the truth plant. Per
 8. (after the DAQ's next readings, :func:`board_charge`) the board's charge integral.
 
 Each step is compiled inline into :func:`board_step` (numba IR inlining): one kernel, no calls or
-allocations per sample; the state stays in the declared blocks.
+allocations per sample; the state stays in the declared blocks. The closed loop calls it as a kernel
+of its own (:data:`board_call`), as it calls the chain.
 
 The blocks are flat float arrays with declared layouts (piezorun/layout.py), collected in one
 :class:`Board` named tuple; :class:`BoardDesign` packs them.
@@ -34,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..jit import loop_kernel
 from ..lti import ContinuousLTI, discretize, lti_layout, pack_lti
 from ..layout import declare
 from ..lti import foh, foh_step2, pack_foh, state_space
@@ -624,6 +626,13 @@ def board_step(b, K, k: int, yc: float, dyc: float, soft: float, x_m: float, i_m
     ctrl[CT.us_f_prev] = us_app
     ctrl[CT.k] = k + 1
     return True
+
+
+# the closed loop calls the board as a function of its own, with the loop's options (piezorun/jit.py), as it
+# calls the chain: inlined into closed_loop, numba copied board_step's whole inlined IR into the loop
+# (inline_closurecall.copy_ir deep-copies the scope once per block: 54 % of the loop's compile in cProfile),
+# 84 s of thread CPU on a fresh cache against 57 s apart; the loop runs as fast (issue 24 item 6)
+board_call = loop_kernel(board_step.py_func)
 
 
 @njit(cache=True, inline="always")

@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections import namedtuple
 
 from ..control.board import (N_BOARD_SIGNALS, OUT, OUT_COLUMNS, board_charge, board_command, board_constants,
-                             board_step, samples_done)
+                             board_call, samples_done)
 from ..daq.chain import CH, MEAS, N_SIG, REC, chain_call, dac_output, diverged, measure
 from ..jit import loop_kernel
 from ..layout import declare
@@ -54,7 +54,7 @@ def closed_loop(board, F, ex, ei, ed, ref, meas, log, d_plant, log_all, x_zero):
         k = k0 + kk
         full = every or kk == n - 1
         x_m, i_m, q_m = meas[MEAS.x], meas[MEAS.i], meas[MEAS.q]
-        if not board_step(board, K, k, ref.yc[kk], ref.dyc[kk], ref.soft[kk], x_m, i_m, q_m, full):
+        if not board_call(board, K, k, ref.yc[kk], ref.dyc[kk], ref.soft[kk], x_m, i_m, q_m, full):
             log[kk, LC.u_star] = out[OUT.u_star]
             return kk
         # ---- log what is known at t_k ----
