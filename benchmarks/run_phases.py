@@ -101,6 +101,8 @@ def main() -> int:
         (runner.Loop, "advance", "loop kernel"),
         (t4, "run_scenario", "run_scenario (prepare + loop + chunks)"),
         (t4, "digest", "digest (tables' numbers, drop the log)"),
+        (rw, "arrow_without_pandas", "pyarrow's pandas check, pandas hidden"),
+        (rec.ScenarioRecorder, "__init__", "recorder: open both files (the first: pyarrow imports pandas, unless hidden)"),
         (rec.ScenarioRecorder, "write", "recorder.write (signal table)"),
         (rec.ScenarioRecorder, "finish", "recorder.finish (wait for writers, close)"),
         (rw.RerunWriter, "write", "[thread] .rrd writer"),
@@ -109,6 +111,7 @@ def main() -> int:
         (fig, "time_series", "figure: time series (PNG + SVG)"),
         (fig, "hysteresis_loop", "figure: Fig. 3 loop (PNG + SVG)"),
         (t4, "render_figures", "[thread] figures: import matplotlib, draw both (PNG + SVG)"),
+        (fig, "png_bytes", "[thread] figures: PNG (draw and encode)"),
         (fig, "write", "figures: write the files"),
         (t4, "write_table", "tables"),
     ]:
@@ -137,6 +140,7 @@ def main() -> int:
     print("threads' CPU [s] (from /proc, sampled every 0.1 s: a thread's last 0.1 s can be missed): " + ", ".join(
         f"{k} {c:.2f} ({n})" for k, (c, n) in sorted(by_name.items(), key=lambda kv: -kv[1][0])), file=err)
     print("peak RSS [MB] by main-thread phase: " + ", ".join(f"{k} {v:.0f}" for k, v in PEAKS.items()), file=err)
+    print(f"pandas imported: {'pandas' in sys.modules}; matplotlib imported: {'matplotlib' in sys.modules}", file=err)
     print("load average " + " ".join(f"{v:.1f}" for v in os.getloadavg()), file=err)
     return int(code)
 

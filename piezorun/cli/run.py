@@ -112,6 +112,11 @@ def _run_table4(cfg, chosen, out_dir: Path, do_study: bool, record: bool, record
     from ..experiments.table4 import run_table4
     from ..io import RecordingWriteError
 
+    if record:
+        from ..io.rerun_writer import arrow_without_pandas
+
+        arrow_without_pandas()   # this process converts no pandas object: ~0.6 s of importing pandas saved
+
     steps = [f"simulating {s.name}" for s in chosen] + [f"section 9 study, run {k + 1} of 4" for k in range(4 if do_study else 0)]
     with Progress("run", len(steps)) as bar:
         bar.phase(f"compiling the kernels (cached after the first run) and {steps[0]}" if steps else "starting")

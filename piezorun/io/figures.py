@@ -32,10 +32,30 @@ def new_figure(**kw):
     return fig
 
 
+def png_bytes(fig, dpi: int = DPI) -> bytes:
+    """``fig`` as PNG bytes at ``dpi``: the pixels ``savefig(format="png")`` writes, without its
+    Software stamp, stored as RGB when every pixel is opaque (a figure's white background: a quarter
+    less data to filter and compress than RGBA, ~0.1 s of the time-series figure's 2200 x 2760 pixels,
+    a file ~10 % smaller), zlib level PNG_COMPRESSION."""
+    import io
+
+    from PIL import Image, PngImagePlugin
+
+    raw = io.BytesIO()
+    fig.savefig(raw, format="raw", dpi=dpi)   # the RGBA buffer the PNG backend would encode
+    r = fig.canvas.renderer   # the Agg renderer savefig drew with: its size in pixels
+    rgba = np.frombuffer(raw.getbuffer(), np.uint8).reshape(int(r.height), int(r.width), 4)
+    img = Image.fromarray(np.ascontiguousarray(rgba[..., :3]) if np.all(rgba[..., 3] == 255) else rgba)
+    out = io.BytesIO()
+    img.save(out, format="png", dpi=(dpi, dpi), compress_level=PNG_COMPRESSION, pnginfo=PngImagePlugin.PngInfo())
+    return out.getvalue()
+
+
 def render(fig, path: str | Path, *, dpi: int = DPI, svg: bool = True) -> dict[Path, bytes]:
-    """The bytes of ``fig`` as ``path`` (PNG, ``dpi``) and, with ``svg``, as ``path`` with suffix .svg,
-    without timestamps (what :func:`save_figure` writes); nothing is written, so a figure can be drawn in
-    a background thread and its files written where the caller's order says. Releases a pyplot figure."""
+    """The bytes of ``fig`` as ``path`` (PNG, ``dpi``: :func:`png_bytes`) and, with ``svg``, as ``path``
+    with suffix .svg, without timestamps (what :func:`save_figure` writes); nothing is written, so a
+    figure can be drawn in a background thread and its files written where the caller's order says.
+    Releases a pyplot figure."""
     import io
 
     import matplotlib
@@ -43,17 +63,14 @@ def render(fig, path: str | Path, *, dpi: int = DPI, svg: bool = True) -> dict[P
     path = Path(path)
     out: dict[Path, bytes] = {}
     try:
-        # zlib level 1: the same pixels as the default level 6 in about half the encoding time (0.5 s of the
-        # Table 4 figures' 1.6 s), files ~20 % larger
-        targets = [(path.with_suffix(".png"), {"dpi": dpi, "metadata": {"Software": None},
-                                               "pil_kwargs": {"compress_level": PNG_COMPRESSION}})]
-        if svg:
-            targets.append((path.with_suffix(".svg"), {"metadata": {"Date": None, "Creator": None}}))
         with matplotlib.rc_context({"svg.hashsalt": "piezorun", "svg.fonttype": "none"}):
-            for target, kw in targets:
+            # zlib level 1: the same pixels as the default level 6 in about half the encoding time (0.5 s of the
+            # Table 4 figures' 1.6 s), files ~20 % larger
+            out[path.with_suffix(".png")] = png_bytes(fig, dpi)
+            if svg:
                 buf = io.BytesIO()
-                fig.savefig(buf, format=target.suffix[1:], **kw)
-                out[target] = buf.getvalue()
+                fig.savefig(buf, format="svg", metadata={"Date": None, "Creator": None})
+                out[path.with_suffix(".svg")] = buf.getvalue()
     finally:
         if "matplotlib.pyplot" in sys.modules:   # a pyplot figure (analysis/report.py) is released; others are not held
             sys.modules["matplotlib.pyplot"].close(fig)

@@ -34,9 +34,11 @@ from mcap.records import (
 from . import signals as sig
 
 MAGIC = b"\x89MCAP0\r\n"
-# zstd level of the chunks; on the ISS + HC table (89 MB of messages): -5 ratio 1.52 in 0.12 s,
-# -1 1.65 in 0.25 s, the default 3 1.65 in 0.46 s
-LEVEL = -5
+# zstd level of the chunks: compression is most of the writer's CPU. On the ISS + HC table (150 000
+# messages of 626 bytes, 1 MB chunks; thread CPU per chunk, 2026-12-21): -7 compresses to 0.72 in
+# 1.9 ms, -5 to 0.65 in 2.4 ms, -10 to 0.80 in 1.4 ms, 1 to 0.59 in 5.5 ms, the default 3 to 0.59 in
+# 7.4 ms: -7 takes ~0.05 s per scenario off the run for a file 10 % larger than at -5
+LEVEL = -7
 CHUNK_SIZE = 1 << 20   # bytes of messages after which a chunk is closed (mcap's default)
 
 TOPIC = "/piezorun/signals"

@@ -17,6 +17,7 @@ a byte comparison does not (tested).
 
 from __future__ import annotations
 
+import sys
 import uuid
 from pathlib import Path
 
@@ -103,6 +104,42 @@ def blueprint(visible: list[list[bool]] | None = None, ranges: list[tuple[float,
         ),
         collapse_panels=True,
     )
+
+
+class _NoPandas:
+    """A module finder that refuses ``pandas`` (ImportError), for :func:`arrow_without_pandas`."""
+
+    @staticmethod
+    def find_spec(name, path=None, target=None):
+        if name == "pandas" or name.startswith("pandas."):
+            raise ModuleNotFoundError(f"{name} hidden from pyarrow's first check", name=name)
+        return None
+
+
+def arrow_without_pandas() -> None:
+    """Let pyarrow make its checks for pandas with pandas hidden, if pandas is not imported yet: for a
+    process that hands pyarrow no pandas object (``piezorun run``, which writes its tables without pandas).
+
+    The SDK turns every value into a pyarrow array, and pyarrow's first conversions import pandas to
+    recognise pandas objects (~0.6 s of CPU and ~40 MB on the thread that opens the first recording,
+    for a run that hands it only numpy arrays and strings). With pandas hidden (a finder first in
+    ``sys.meta_path`` that raises ImportError) those checks answer "no pandas", once each. The price,
+    for the rest of the process: pyarrow then takes a pandas object it is given as a plain sequence
+    until one of its pandas conversions (``to_pandas``; ``Table.from_pandas`` from its second call)
+    imports pandas for it; a categorical column of the first ``Table.from_pandas`` comes out as strings
+    (tests/test_rerun_pandas.py). Not for a library process: the ``run`` command calls it."""
+    if "pandas" in sys.modules:
+        return
+    import pyarrow as pa
+
+    sys.meta_path.insert(0, _NoPandas)
+    try:
+        # the two places that look for pandas, once each: the numpy path's (Cython) and the Python
+        # sequences' (C++: the SDK's names, properties and scalars)
+        pa.array(np.zeros(1))
+        pa.array([0.0])
+    finally:
+        sys.meta_path.remove(_NoPandas)
 
 
 def _label(j: int) -> tuple[str, float]:
