@@ -36,7 +36,8 @@ def png_bytes(fig, dpi: int = DPI) -> bytes:
     """``fig`` as PNG bytes at ``dpi``: the pixels ``savefig(format="png")`` writes, without its
     Software stamp, stored as RGB when every pixel is opaque (a figure's white background: a quarter
     less data to filter and compress than RGBA, ~0.1 s of the time-series figure's 2200 x 2760 pixels,
-    a file ~10 % smaller), zlib level PNG_COMPRESSION."""
+    a file ~10 % smaller), zlib level PNG_COMPRESSION. ``fig`` on an Agg canvas (:func:`new_figure`'s, or
+    pyplot's with an Agg-based backend): its renderer gives the buffer's size."""
     import io
 
     from PIL import Image, PngImagePlugin
