@@ -104,6 +104,7 @@ class Fit(EffectFit):
     stage_first = True
     hold_rate = True
     max_nfev = 25
+    trades_with_antialias = True   # a mode's / a bandwidth's gain near 0.45 fs is what the low-pass takes
 
     def admissible(self, pb):
         return QUASI_STATIC_REASON if pb.quasi_static else None

@@ -65,24 +65,13 @@ def filtered(cols: np.ndarray, aa: tuple[float, int] | None, fine: int) -> np.nd
     return np.ascontiguousarray(signal.oaconvolve(P, h[:, None], mode="valid", axes=0))
 
 
-def _set(pb: Problem, aa) -> None:
-    pb.aa = aa
-
-
-def fit_antialias(pb: Problem, nominal: Fit, long: bool = False) -> tuple[Fit, str]:
-    """(the nominal fit with the best anti-aliasing low-pass, k_added + 2; why) and ``pb.aa`` set to it
-    (None: no low-pass: the nominal unchanged); already set (fitted with the mechanics, pipeline): kept."""
-    if pb.aa:
-        return nominal, (f"anti-aliasing low-pass on x fitted with the mechanics (cut-off {pb.aa[0]:.3g} fs = "
-                         f"{pb.aa[0] / pb.T:.4g} Hz, {pb.aa[1]} samples)")
-    _set(pb, None)
-    if pb.quasi_static or long:
-        return nominal, ("anti-aliasing low-pass not fitted: "
-                         + ("quasi-static record" if pb.quasi_static else "long record"))
-
+def _scan(pb: Problem, spec, nl: np.ndarray, extra: dict) -> tuple[float, int]:
+    """The low-pass (fc [fs], span [samples]) of least identification residual for the model (spec, nl,
+    extra) held (its linear parameters re-solved): a scan of (span, fc), fc refined at the best span;
+    ``pb.aa`` is left at it."""
     def sse(aa) -> float:
-        _set(pb, aa)
-        return float(np.sum(pb.residual_ident((), nominal.nl, {}) ** 2))
+        pb.aa = aa
+        return float(np.sum(pb.residual_ident(spec, nl, extra) ** 2))
 
     fcs = np.linspace(*AA_CUTOFF_RANGE_FS, AA_SCAN)
     scan = {(float(fc), span): sse((float(fc), span)) for span in AA_SPANS_SAMPLES for fc in fcs}
@@ -91,21 +80,63 @@ def fit_antialias(pb: Problem, nominal: Fit, long: bool = False) -> tuple[Fit, s
     lo, hi = max(AA_CUTOFF_RANGE_FS[0], fc0 - step), min(AA_CUTOFF_RANGE_FS[1], fc0 + step)
     r = minimize_scalar(lambda fc: sse((float(fc), span)), bounds=(lo, hi), method="bounded",
                         options={"xatol": 2e-3})
-    aa = (float(r.x), span) if r.fun < scan[(fc0, span)] else (fc0, span)
-    _set(pb, aa)
+    pb.aa = (float(r.x), span) if r.fun < scan[(fc0, span)] else (fc0, span)
+    return pb.aa
+
+
+def fit_antialias(pb: Problem, nominal: Fit, long: bool = False) -> tuple[Fit, str]:
+    """(the nominal fit with the best anti-aliasing low-pass, k_added + 2; why) and ``pb.aa`` set to it
+    (None: no low-pass: the nominal unchanged); already set (fitted with the mechanics, pipeline): kept."""
+    if pb.aa:
+        return nominal, (f"anti-aliasing low-pass on x fitted with the mechanics (cut-off {pb.aa[0]:.3g} fs = "
+                         f"{pb.aa[0] / pb.T:.4g} Hz, {pb.aa[1]} samples)")
+    pb.aa = None
+    if pb.quasi_static or long:
+        return nominal, ("anti-aliasing low-pass not fitted: "
+                         + ("quasi-static record" if pb.quasi_static else "long record"))
+    aa = _scan(pb, (), nominal.nl, {})
     f = pb.fit((), nominal.nl, nominal.lo, nominal.hi)
     f = dataclasses.replace(f, k_added=nominal.k_added + 2)
     f.bic = bic(f.rss_val, f.n_val, f.k_added)
     f.rss_fit, f.n_fit = f.rss_val, f.n_val
     gain = nominal.bic - f.bic
     if gain < BIC_MIN_GAIN:
-        _set(pb, None)
+        pb.aa = None
         return nominal, (f"no anti-aliasing low-pass: the best (cut-off {aa[0]:.3g} fs, {aa[1]} samples) gains "
                          f"{gain:.1f} in validation BIC (< {BIC_MIN_GAIN:g})")
     return f, (f"anti-aliasing low-pass on x fitted (zero-phase windowed sinc, cut-off {aa[0]:.3g} fs = "
                f"{aa[0] / pb.T:.4g} Hz, {aa[1]} samples; searched {AA_CUTOFF_RANGE_FS[0]:g}-"
                f"{AA_CUTOFF_RANGE_FS[1]:g} fs): nominal residual {nominal.rms_val * 1e9:.4g} -> "
                f"{f.rms_val * 1e9:.4g} nm, validation BIC gain {gain:.1f}")
+
+
+def refit_antialias(pb: Problem, parent: Fit, f: Fit, max_nfev: int) -> Fit:
+    """The candidate ``f`` (``parent`` plus an effect whose columns shape the response near 0.45 fs, where
+    the low-pass acts: EffectFit.trades_with_antialias) with its own low-pass: the best in validation BIC
+    of f (the parent's low-pass held), f refitted without the low-pass (k_added - 2: the effect may
+    explain what the nominal's low-pass took, e.g. a second mode's high-band signature) and f refitted
+    with the low-pass rescanned at the better of those two; ``pb.aa`` left at the winner's. A parent
+    without a low-pass: f unchanged."""
+    if not parent.aa:
+        return f
+    opts = dict(extra=f.extra, max_nfev=max_nfev, own_from=len(parent.nl))
+    pb.aa = None
+    bare = pb.fit(f.spec, f.nl, f.lo, f.hi, k_added=f.k_added - 2, **opts)
+    start = min((f, bare), key=pb.sse_ident)
+    aa = _scan(pb, f.spec, start.nl, f.extra)
+    again = pb.fit(f.spec, start.nl, f.lo, f.hi, k_added=f.k_added, **opts)
+    best = min((f, bare, again), key=lambda g: g.bic)
+    if best is bare:
+        best.notes.append(f"fitted without the anti-aliasing low-pass: validation BIC {f.bic - bare.bic:.1f} better "
+                          f"than with the parent's (cut-off {parent.aa[0]:.3g} fs, {parent.aa[1]} samples)")
+    elif best is again:
+        best.notes.append(f"the anti-aliasing low-pass refitted with it: cut-off {aa[0]:.3g} fs, {aa[1]} samples "
+                          f"(the parent's {parent.aa[0]:.3g} fs, {parent.aa[1]}), validation BIC "
+                          f"{f.bic - again.bic:.1f} better")
+    if best is not f:
+        best.notes[:0] = list(f.notes)
+    pb.aa = best.aa
+    return best
 
 
 def _robust_var(d: np.ndarray) -> float:

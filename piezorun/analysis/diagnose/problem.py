@@ -12,7 +12,9 @@ A model is scored by its validation BIC, N ln(RSS/N) + k ln N (k: parameters add
 
 from __future__ import annotations
 
+import functools
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -78,6 +80,7 @@ class Fit:
     rss_fit: float = 0.0         # validation RSS [m^2] and samples on the fit's own samples (a long
     n_fit: int = 0               # record's rss_val / n_val are rescored on all of them)
     data: dict = field(default_factory=dict)   # per effect of spec: its Problem.data when it was fitted
+    aa: tuple | None = None      # the anti-aliasing low-pass its columns were built with (Problem.aa)
 
     @property
     def bic_fit(self) -> float:
@@ -86,6 +89,15 @@ class Fit:
     @property
     def effects(self) -> list[str]:
         return [e.name for e in self.spec]
+
+
+def _with_filter(method):
+    """A Problem method of a Fit, evaluated with that fit's anti-aliasing low-pass (Problem.filter_of)."""
+    @functools.wraps(method)
+    def run(self, f, *args, **kw):
+        with self.filter_of(f):
+            return method(self, f, *args, **kw)
+    return run
 
 
 def _nbytes(v) -> int:
@@ -365,10 +377,22 @@ class Problem:
         f.data = {e.name: dict(self.data(e)) for e in f.spec}
 
     def use(self, f: "Fit") -> None:
-        """Put back the data ``f``'s effects were fitted with: a later fit of one of them (another
-        parent, another structure) may have replaced it, and f's columns are built from it."""
+        """Put back the data ``f``'s effects were fitted with and its anti-aliasing low-pass: a later fit
+        (another parent, another structure, the low-pass refitted) may have replaced them, and f's
+        columns are built from them."""
         for name, d in f.data.items():
             self.effect_data[name] = dict(d)
+        self.aa = f.aa
+
+    @contextmanager
+    def filter_of(self, f: "Fit"):
+        """Within the block, ``aa`` is the low-pass ``f`` was fitted with (each candidate carries its
+        own: antialias.refit_antialias); restored after."""
+        saved, self.aa = self.aa, f.aa
+        try:
+            yield
+        finally:
+            self.aa = saved
 
     def split(self, spec: Spec, nl: np.ndarray) -> list[np.ndarray]:
         """Each effect's part of the search vector (the nominal part first excluded)."""
@@ -638,7 +662,7 @@ class Problem:
         n = int(self.valid.sum())
         f = Fit(label, params, dict(zip(names, map(float, coef))), model, rss, math.sqrt(rss / n), n, k_added,
                 nl=np.asarray(x, dtype=float), lo=lo, hi=hi, extra=dict(extra), jac=jac, searched=searched,
-                spec=tuple(spec))
+                spec=tuple(spec), aa=self.aa)
         f.bic = bic(rss, n, k_added)
         f.rss_fit, f.n_fit = rss, n
         return f
@@ -674,6 +698,7 @@ class Problem:
             is_value = e is not None and e.bound_is_value(labels[j], side, f.extra.get(e.name, {}))
             yield labels[j], is_value, f"{val(v):.4g} at the {side} bound {val(lo if side == 'lower' else hi):.4g}"
 
+    @_with_filter
     def std_errors(self, f: Fit, marginal: bool = False) -> dict[str, float]:
         """Relative standard errors [-] of the searched parameters (variable projection: the
         projected Jacobian gives their marginal covariance, Golub & Pereyra 2003) and of the
@@ -743,6 +768,7 @@ class Problem:
                     pass
         return out
 
+    @_with_filter
     def effect_term(self, f: Fit, eff=None) -> np.ndarray:
         """The contribution of effect ``eff`` (default: the last of the fit's spec) to the fit's model
         [m] (whole record): its own columns times their coefficients, or, for an effect that changes
@@ -769,6 +795,7 @@ class Problem:
             out = out + S[:, sp] @ coef[[k + j for j in sp]]
         return out
 
+    @_with_filter
     def tangent(self, parent: Fit) -> np.ndarray:
         """Orthonormal basis (ident rows) of the parent model's tangent space: its linear columns
         and the derivatives of its model with respect to the searched parameters."""
@@ -822,7 +849,8 @@ def signed_solve(G: np.ndarray, rhs: np.ndarray, coef: np.ndarray, idx: np.ndarr
 def _cancellation(pb: Problem, f: Fit) -> tuple[float, str, str]:
     """(largest column contribution / norm of the model without offsets, that column, the column
     that most opposes it) on the identification rows."""
-    X, _, names = pb.columns(f.spec, f.nl, f.extra)
+    with pb.filter_of(f):
+        X, _, names = pb.columns(f.spec, f.nl, f.extra)
     keep = [j for j, n in enumerate(names[:X.shape[1]]) if not n.startswith(("x_offset", "b0bar*qh0"))]
     contrib = X[pb.ident][:, keep] * np.array([f.coef[names[j]] for j in keep])
     total = np.linalg.norm(contrib.sum(axis=1))
@@ -1001,8 +1029,8 @@ def stage_model(pb: Problem, f: Fit) -> StageModel:
                       lag=a1 if pb.quasi_static else a1 / a0bar,
                       gain_c=f.coef["b0bar*c"] / a0bar, gain_b=f.coef["b0bar*b"] / a0bar,
                       gain_qh0=own("b0bar*qh0"), x_offset=x_off, delay_s=_timing(pb, f)[0] * pb.T / pb.fine,
-                      u_held=_timing(pb, f)[1], antialias_cutoff_hz=pb.aa[0] / pb.T if pb.aa else 0.0,
-                      antialias_span_samples=int(pb.aa[1]) if pb.aa else 0)
+                      u_held=_timing(pb, f)[1], antialias_cutoff_hz=f.aa[0] / pb.T if f.aa else 0.0,
+                      antialias_span_samples=int(f.aa[1]) if f.aa else 0)
 
 
 def _timing(pb: Problem, f: Fit) -> tuple[int, bool]:
