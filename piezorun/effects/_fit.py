@@ -70,8 +70,8 @@ class EffectFit:
     refine: int = 1                 # how many of guess()'s starts are refined
     reopens_mechanics: bool = False  # a drive path whose lag a dynamic fit without it bends the first mode
     #                                  into: the mechanics of a quasi-static first look are judged with it
-    trades_with_antialias: bool = False   # shapes the response near 0.45 fs, where x's anti-aliasing low-pass
-    #                                  acts: fitted with its own low-pass (diagnose/antialias.refit_antialias)
+    refits_nuisances: bool = False  # shapes the response near 0.45 fs, where the u->x timing and x's low-pass
+    #                                  act: fitted with them refitted (diagnose/nuisance.refit_nuisances)
 
     def setup(self, pb: Problem) -> dict:
         return {}

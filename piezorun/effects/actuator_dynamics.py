@@ -154,7 +154,7 @@ class Fit(EffectFit):
     name = NAME
     refine = 4   # the two best drive paths as screened, the best of the traded mechanics, the current's
     max_nfev = 30
-    trades_with_antialias = True   # a mode's / a bandwidth's gain near 0.45 fs is what the low-pass takes
+    refits_nuisances = True   # its gain and phase near 0.45 fs are what the timing and the low-pass shape
     reopens_mechanics = True   # a quasi-static first look's mechanics are judged with this drive path (try_mechanics)
 
     def admissible(self, pb):

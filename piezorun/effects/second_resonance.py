@@ -104,7 +104,7 @@ class Fit(EffectFit):
     stage_first = True
     hold_rate = True
     max_nfev = 25
-    trades_with_antialias = True   # a mode's / a bandwidth's gain near 0.45 fs is what the low-pass takes
+    refits_nuisances = True   # its gain and phase near 0.45 fs are what the timing and the low-pass shape
 
     def admissible(self, pb):
         return QUASI_STATIC_REASON if pb.quasi_static else None

@@ -1,5 +1,5 @@
-"""The sensor chain's anti-aliasing low-pass: a nuisance of the nominal model (and so of every candidate),
-not an effect.
+"""The sensor chain's anti-aliasing low-pass: a nuisance of the nominal model (and so of every candidate:
+held, or refitted with one that acts where it does, nuisance.py), not an effect.
 
 A DAQ low-passes x before it samples it (a delay-compensated linear-phase FIR near 0.45 fs on a fine
 grid, then decimation). The paper's model (6) samples the continuous displacement, so on a record whose
@@ -65,7 +65,7 @@ def filtered(cols: np.ndarray, aa: tuple[float, int] | None, fine: int) -> np.nd
     return np.ascontiguousarray(signal.oaconvolve(P, h[:, None], mode="valid", axes=0))
 
 
-def _scan(pb: Problem, spec, nl: np.ndarray, extra: dict) -> tuple[float, int]:
+def scan_antialias(pb: Problem, spec, nl: np.ndarray, extra: dict) -> tuple[float, int]:
     """The low-pass (fc [fs], span [samples]) of least identification residual for the model (spec, nl,
     extra) held (its linear parameters re-solved): a scan of (span, fc), fc refined at the best span;
     ``pb.aa`` is left at it."""
@@ -94,7 +94,7 @@ def fit_antialias(pb: Problem, nominal: Fit, long: bool = False) -> tuple[Fit, s
     if pb.quasi_static or long:
         return nominal, ("anti-aliasing low-pass not fitted: "
                          + ("quasi-static record" if pb.quasi_static else "long record"))
-    aa = _scan(pb, (), nominal.nl, {})
+    aa = scan_antialias(pb, (), nominal.nl, {})
     f = pb.fit((), nominal.nl, nominal.lo, nominal.hi)
     f = dataclasses.replace(f, k_added=nominal.k_added + 2)
     f.bic = bic(f.rss_val, f.n_val, f.k_added)
@@ -108,35 +108,6 @@ def fit_antialias(pb: Problem, nominal: Fit, long: bool = False) -> tuple[Fit, s
                f"{aa[0] / pb.T:.4g} Hz, {aa[1]} samples; searched {AA_CUTOFF_RANGE_FS[0]:g}-"
                f"{AA_CUTOFF_RANGE_FS[1]:g} fs): nominal residual {nominal.rms_val * 1e9:.4g} -> "
                f"{f.rms_val * 1e9:.4g} nm, validation BIC gain {gain:.1f}")
-
-
-def refit_antialias(pb: Problem, parent: Fit, f: Fit, max_nfev: int) -> Fit:
-    """The candidate ``f`` (``parent`` plus an effect whose columns shape the response near 0.45 fs, where
-    the low-pass acts: EffectFit.trades_with_antialias) with its own low-pass: the best in validation BIC
-    of f (the parent's low-pass held), f refitted without the low-pass (k_added - 2: the effect may
-    explain what the nominal's low-pass took, e.g. a second mode's high-band signature) and f refitted
-    with the low-pass rescanned at the better of those two; ``pb.aa`` left at the winner's. A parent
-    without a low-pass: f unchanged."""
-    if not parent.aa:
-        return f
-    opts = dict(extra=f.extra, max_nfev=max_nfev, own_from=len(parent.nl))
-    pb.aa = None
-    bare = pb.fit(f.spec, f.nl, f.lo, f.hi, k_added=f.k_added - 2, **opts)
-    start = min((f, bare), key=pb.sse_ident)
-    aa = _scan(pb, f.spec, start.nl, f.extra)
-    again = pb.fit(f.spec, start.nl, f.lo, f.hi, k_added=f.k_added, **opts)
-    best = min((f, bare, again), key=lambda g: g.bic)
-    if best is bare:
-        best.notes.append(f"fitted without the anti-aliasing low-pass: validation BIC {f.bic - bare.bic:.1f} better "
-                          f"than with the parent's (cut-off {parent.aa[0]:.3g} fs, {parent.aa[1]} samples)")
-    elif best is again:
-        best.notes.append(f"the anti-aliasing low-pass refitted with it: cut-off {aa[0]:.3g} fs, {aa[1]} samples "
-                          f"(the parent's {parent.aa[0]:.3g} fs, {parent.aa[1]}), validation BIC "
-                          f"{f.bic - again.bic:.1f} better")
-    if best is not f:
-        best.notes[:0] = list(f.notes)
-    pb.aa = best.aa
-    return best
 
 
 def _robust_var(d: np.ndarray) -> float:

@@ -1,5 +1,5 @@
-"""The record's u->x timing: a nuisance parameter of the nominal model (and so of every candidate),
-not an effect.
+"""The record's u->x timing: a nuisance parameter of the nominal model (and so of every candidate:
+held, or refitted with one that acts where it does, nuisance.py), not an effect.
 
 A lab's u and x are logged with a timing the paper's model does not know: a zero-order-hold DAC holds
 u[k] over [t_k, t_k + T) (a staircase, half a sample later than the model's u linear between samples,
@@ -44,6 +44,28 @@ def _set(pb: Problem, timing: tuple[bool, int]) -> None:
     pb.hold, pb.shift = timing
 
 
+def _timings(pb: Problem) -> list[tuple[bool, int]]:
+    """Every (u held, shift [fine steps]) of the searched range."""
+    lo_s = int(math.ceil(DELAY_RANGE_SAMPLES[0] * pb.fine))
+    hi_s = int(math.floor(DELAY_RANGE_SAMPLES[1] * pb.fine))
+    return [(hold, s) for hold in (False, True) for s in range(lo_s, hi_s + 1)]
+
+
+def scan_timing(pb: Problem, spec, nl: np.ndarray, extra: dict, hold: bool | None = None) -> tuple[bool, int]:
+    """The timing (u held, shift) of least identification residual for the model (spec, nl, extra) held
+    (its linear parameters re-solved), the low-pass as it is; ``hold``: that convention only;
+    ``pb.hold``, ``pb.shift`` left at it."""
+    sse = {}
+    for tm in _timings(pb):
+        if hold is not None and tm[0] != hold:
+            continue
+        _set(pb, tm)
+        sse[tm] = float(np.sum(pb.residual_ident(spec, nl, extra) ** 2))
+    best = min(sse, key=sse.get)
+    _set(pb, best)
+    return best
+
+
 def fit_delay(pb: Problem, nominal: Fit) -> tuple[Fit, str]:
     """(the nominal fit at the best timing, with k_added + 1; why) and ``pb.hold``, ``pb.shift`` set to it.
     Quasi-static problems: (nominal unchanged, why not fitted), linear, shift 0."""
@@ -51,9 +73,7 @@ def fit_delay(pb: Problem, nominal: Fit) -> tuple[Fit, str]:
     _set(pb, (False, 0))
     if pb.quasi_static:
         return nominal, "quasi-static record: a delay cannot be told from the first mode's lag"
-    lo_s = int(math.ceil(DELAY_RANGE_SAMPLES[0] * pb.fine))
-    hi_s = int(math.floor(DELAY_RANGE_SAMPLES[1] * pb.fine))
-    timings = [(hold, s) for hold in (False, True) for s in range(lo_s, hi_s + 1)]
+    timings = _timings(pb)
     look = nominal.nl.copy()
     nl_t, _, _ = pb.nominal_bounds()
     look[1:pb.k_nominal] = nl_t[1:]

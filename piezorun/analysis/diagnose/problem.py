@@ -80,7 +80,7 @@ class Fit:
     rss_fit: float = 0.0         # validation RSS [m^2] and samples on the fit's own samples (a long
     n_fit: int = 0               # record's rss_val / n_val are rescored on all of them)
     data: dict = field(default_factory=dict)   # per effect of spec: its Problem.data when it was fitted
-    aa: tuple | None = None      # the anti-aliasing low-pass its columns were built with (Problem.aa)
+    nuisance: tuple = (False, 0, None)   # the record's nuisances its columns were built with (Problem.nuisance)
 
     @property
     def bic_fit(self) -> float:
@@ -92,10 +92,10 @@ class Fit:
 
 
 def _with_filter(method):
-    """A Problem method of a Fit, evaluated with that fit's anti-aliasing low-pass (Problem.filter_of)."""
+    """A Problem method of a Fit, evaluated with that fit's nuisances (Problem.nuisance_of)."""
     @functools.wraps(method)
     def run(self, f, *args, **kw):
-        with self.filter_of(f):
+        with self.nuisance_of(f):
             return method(self, f, *args, **kw)
     return run
 
@@ -377,22 +377,32 @@ class Problem:
         f.data = {e.name: dict(self.data(e)) for e in f.spec}
 
     def use(self, f: "Fit") -> None:
-        """Put back the data ``f``'s effects were fitted with and its anti-aliasing low-pass: a later fit
-        (another parent, another structure, the low-pass refitted) may have replaced them, and f's
-        columns are built from them."""
+        """Put back the data ``f``'s effects were fitted with and its nuisances: a later fit (another
+        parent, another structure, the nuisances refitted) may have replaced them, and f's columns
+        are built from them."""
         for name, d in f.data.items():
             self.effect_data[name] = dict(d)
-        self.aa = f.aa
+        self.nuisance = f.nuisance
+
+    @property
+    def nuisance(self) -> tuple:
+        """The record's nuisances now (u held, u->x delay [fine steps], anti-aliasing low-pass or None):
+        every model's columns are built with them (delay.py, antialias.py, nuisance.py)."""
+        return (self.hold, self.shift, self.aa)
+
+    @nuisance.setter
+    def nuisance(self, nu: tuple) -> None:
+        self.hold, self.shift, self.aa = nu
 
     @contextmanager
-    def filter_of(self, f: "Fit"):
-        """Within the block, ``aa`` is the low-pass ``f`` was fitted with (each candidate carries its
-        own: antialias.refit_antialias); restored after."""
-        saved, self.aa = self.aa, f.aa
+    def nuisance_of(self, f: "Fit"):
+        """Within the block, the nuisances are those ``f`` was fitted with (a candidate may carry its
+        own: nuisance.refit_nuisances); restored after."""
+        saved, self.nuisance = self.nuisance, f.nuisance
         try:
             yield
         finally:
-            self.aa = saved
+            self.nuisance = saved
 
     def split(self, spec: Spec, nl: np.ndarray) -> list[np.ndarray]:
         """Each effect's part of the search vector (the nominal part first excluded)."""
@@ -662,7 +672,7 @@ class Problem:
         n = int(self.valid.sum())
         f = Fit(label, params, dict(zip(names, map(float, coef))), model, rss, math.sqrt(rss / n), n, k_added,
                 nl=np.asarray(x, dtype=float), lo=lo, hi=hi, extra=dict(extra), jac=jac, searched=searched,
-                spec=tuple(spec), aa=self.aa)
+                spec=tuple(spec), nuisance=self.nuisance)
         f.bic = bic(rss, n, k_added)
         f.rss_fit, f.n_fit = rss, n
         return f
@@ -849,7 +859,7 @@ def signed_solve(G: np.ndarray, rhs: np.ndarray, coef: np.ndarray, idx: np.ndarr
 def _cancellation(pb: Problem, f: Fit) -> tuple[float, str, str]:
     """(largest column contribution / norm of the model without offsets, that column, the column
     that most opposes it) on the identification rows."""
-    with pb.filter_of(f):
+    with pb.nuisance_of(f):
         X, _, names = pb.columns(f.spec, f.nl, f.extra)
     keep = [j for j, n in enumerate(names[:X.shape[1]]) if not n.startswith(("x_offset", "b0bar*qh0"))]
     contrib = X[pb.ident][:, keep] * np.array([f.coef[names[j]] for j in keep])
@@ -1029,15 +1039,15 @@ def stage_model(pb: Problem, f: Fit) -> StageModel:
                       lag=a1 if pb.quasi_static else a1 / a0bar,
                       gain_c=f.coef["b0bar*c"] / a0bar, gain_b=f.coef["b0bar*b"] / a0bar,
                       gain_qh0=own("b0bar*qh0"), x_offset=x_off, delay_s=_timing(pb, f)[0] * pb.T / pb.fine,
-                      u_held=_timing(pb, f)[1], antialias_cutoff_hz=f.aa[0] / pb.T if f.aa else 0.0,
-                      antialias_span_samples=int(f.aa[1]) if f.aa else 0)
+                      u_held=_timing(pb, f)[1], antialias_cutoff_hz=f.nuisance[2][0] / pb.T if f.nuisance[2] else 0.0,
+                      antialias_span_samples=int(f.nuisance[2][1]) if f.nuisance[2] else 0)
 
 
 def _timing(pb: Problem, f: Fit) -> tuple[int, bool]:
     """The u->x timing (delay [fine steps], u held) of fit ``f``: the record's, or the one an effect's
     drive path re-chose."""
-    return next(((int(x["shift"]), bool(x.get("hold", pb.hold))) for x in f.extra.values() if isinstance(x, dict) and "shift" in x),
-                (pb.shift, pb.hold))
+    return next(((int(x["shift"]), bool(x.get("hold", f.nuisance[0]))) for x in f.extra.values() if isinstance(x, dict) and "shift" in x),
+                (int(f.nuisance[1]), bool(f.nuisance[0])))
 
 
 def _not_identified(pb: Problem, rel_se: dict[str, float], at_bound: dict[str, str],

@@ -24,7 +24,7 @@ from typing import Callable
 import numpy as np
 
 from . import decision
-from .antialias import refit_antialias
+from .nuisance import refit_nuisances
 from ...effects import fit_candidates
 from ...effects._fit import EffectFit
 from .problem import Fit, Problem, _cancellation, degenerate
@@ -38,12 +38,12 @@ def score(f: Fit, rejected: str = "") -> decision.Score:
 
 def fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
     """``parent`` plus ``eff``, fitted jointly from the parent's optimum (EffectFit.guess); at a
-    search bound, refitted once within the physical bound; with its own anti-aliasing low-pass where
-    the effect trades with it (antialias.refit_antialias)."""
+    search bound, refitted once within the physical bound; with the record's nuisances refitted where
+    the effect acts where they do (nuisance.refit_nuisances)."""
     pb.use(parent)
     f = _fit_effect(pb, parent, eff)
-    if eff.trades_with_antialias:
-        f = refit_antialias(pb, parent, f, eff.max_nfev)
+    if eff.refits_nuisances:
+        f = refit_nuisances(pb, parent, f, eff.max_nfev)
     pb.keep_data(f)
     return f
 
@@ -124,7 +124,7 @@ def _at_null(pb: Problem, parent: Fit, eff: EffectFit, spec, b, lo, hi, k_added:
     nl = np.r_[parent.nl, b.lo]
     f = Fit(eff.name, dict(parent.params, **eff.params(pb, b.lo, {})), dict(parent.coef), parent.model,
             parent.rss_val, parent.rms_val, parent.n_val, k_added, nl=nl, lo=lo, hi=hi, extra=dict(parent.extra),
-            spec=spec, rss_fit=parent.rss_fit, n_fit=parent.n_fit, aa=parent.aa)
+            spec=spec, rss_fit=parent.rss_fit, n_fit=parent.n_fit, nuisance=parent.nuisance)
     f.bic = decision.bic(f.rss_val, f.n_val, k_added)
     f.notes.append("its fit ended above the parent's residual: the effect at the bound where it vanishes")
     return f
