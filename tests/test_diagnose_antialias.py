@@ -30,9 +30,10 @@ def _mode(q, dt, f, zeta, gain):
 
 
 def _record(tmp_path, name, mode2=False, amplifier=False, fs=5000.0, n=10000, f1=720.0, noise=0.5e-9, seed=6,
-            stroke=120e-6):
+            stroke=120e-6, fir=True):
     """CSV of steps (a staircase DAC) on a stage with first mode f1 [Hz]; x through the 0.45 fs FIR AA (without
-    the low-pass in the model this clean record was named a second mode: 1.04 nm on a 0.50 nm floor)."""
+    the low-pass in the model this clean record was named a second mode: 1.04 nm on a 0.50 nm floor), or
+    (fir False) sampled directly."""
     rng = np.random.default_rng(seed)
     T, dt = 1 / fs, 1 / (fs * R)
     t = np.arange(n) * T
@@ -50,10 +51,13 @@ def _record(tmp_path, name, mode2=False, amplifier=False, fs=5000.0, n=10000, f1
     x = _mode(q, dt, f1, 0.015, gain)
     if mode2:
         x = x + _mode(q, dt, 1800.0, 0.02, 0.12 * gain)
-    x = x + noise * math.sqrt(R / 0.9) * rng.standard_normal(len(x))
-    h = signal.firwin(16 * R + 1, 0.45 * fs, fs=fs * R)
-    d = (len(h) - 1) // 2
-    x = np.convolve(np.r_[np.full(d, x[0]), x, np.full(d, x[-1])], h, mode="valid")[::R]
+    if not fir:
+        x = x[::R] + noise * rng.standard_normal(n)
+    else:
+        x = x + noise * math.sqrt(R / 0.9) * rng.standard_normal(len(x))
+        h = signal.firwin(16 * R + 1, 0.45 * fs, fs=fs * R)
+        d = (len(h) - 1) // 2
+        x = np.convolve(np.r_[np.full(d, x[0]), x, np.full(d, x[-1])], h, mode="valid")[::R]
     path = tmp_path / f"{name}.csv"
     write_csv(path, {"t": t, "u": u, "x": x})
     return read_run(path)
@@ -70,6 +74,20 @@ def test_a_clean_record_behind_a_fir_anti_aliasing_filter_answers_none(tmp_path)
 def test_a_second_mode_behind_the_same_filter_is_still_named(tmp_path):
     res = diagnose(_record(tmp_path, "mode2", mode2=True))
     assert res.effect == "second_resonance", res.reason
+
+
+def test_a_second_mode_is_fitted_with_the_records_nuisances_refitted(tmp_path):
+    """No low-pass on x and a hold DAC: the nominal model, biased by a 1800 Hz mode of 0.12 x the first mode's
+    gain, picks a low-pass at 0.3 fs and u linear between samples half a sample late; the mode fitted with those
+    held left 29.3 nm (0.5 nm noise). Refitted with it (diagnose/nuisance.py): the mode, no low-pass, the
+    true timing, the residual at the noise."""
+    res = diagnose(_record(tmp_path, "mode2_direct", mode2=True, fir=False))
+    assert res.verdict == "second_resonance", res.reason
+    mode = res.effects[0].params
+    assert abs(mode.resonance_hz - 1800.0) < 5.0 and abs(mode.zeta - 0.02) < 0.002, mode
+    assert res.residual_rms_after < 0.6e-9, res.residual_rms_after
+    stage = res.augmented.stage
+    assert stage.u_held and stage.delay_s == 0.0 and stage.antialias_span_samples == 0, stage
 
 
 def test_the_noise_floor_behind_the_low_pass_reads_where_the_noise_entered():
