@@ -119,6 +119,34 @@ def drift_basis(t: np.ndarray, knots: int):
 
 
 DRIFT_MAX_KNOTS = 48      # over all records: the linear solve grows with their square
+# CALIBRATION: an end hat with less than this share of its weight (sum of squares) on the identification blocks is
+# not fitted but continues the slope of the segment before it. The end hat spans the last block alone: its share
+# is ~1 (an identification block) or ~0 (a validation block: its value was free, 789 nm on a drift-only record,
+# 123 nm of validation residual, answered unexplained; issue 22); any value in (0.05, 0.95) ties the same hats
+END_HAT_MIN_IDENT_SHARE = 0.25
+
+
+def _end_hat_unseen(t: np.ndarray, ident: np.ndarray, d: int) -> bool:
+    """Does the last of ``d`` hat functions hold too little of its weight on the identification samples?"""
+    if d < 2:
+        return False
+    last = drift_basis(t, d)[:, d - 1]
+    w = float(last.multiply(last).sum())
+    return float(last[ident].multiply(last[ident]).sum()) < END_HAT_MIN_IDENT_SHARE * w
+
+
+def _tie_end(B, d: int):
+    """The d hats with the last tied to the linear continuation v_d = 2 v_{d-1} - v_{d-2} (v_0 = 0, the
+    sensor bias): d - 1 columns."""
+    from scipy import sparse
+
+    T = sparse.lil_matrix((d, d - 1))
+    for j in range(d - 1):
+        T[j, j] = 1.0
+    T[d - 1, d - 2] = 2.0
+    if d >= 3:
+        T[d - 1, d - 3] = -1.0
+    return (B @ T.tocsr()).tocsr()
 
 
 class Fit(EffectFit):
@@ -126,7 +154,8 @@ class Fit(EffectFit):
     effect. Knots at least one identification block apart (every hat spans a block) and one drive
     period apart (a function linear over each period cannot follow what repeats with the drive); a
     short record gets fewer, down to one straight line. A parent fit of a drifting record bends the
-    hysteresis rate to follow the drift: the rate's start from a coarse grid with the drift in the model."""
+    hysteresis rate to follow the drift: the rate's start from a coarse grid with the drift in the model.
+    An end hat over a validation block (no identification sample to fit it) continues the slope before it."""
 
     name = NAME
     max_nfev = 15
@@ -134,7 +163,7 @@ class Fit(EffectFit):
     def setup(self, pb):
         periods = pb.look.drive_periods_s if pb.look else []
         slowest = max(periods, default=0.0)
-        degrees = []
+        degrees, tied = [], []    # tied: the end hat continues the last segment's slope (_tie_end)
         for rec, (r, L, s) in enumerate(zip(pb.runs, pb.blocks, pb.settle)):
             dur = r.t[-1] - r.t[s]
             spacing = max(L * r.T, slowest)
@@ -143,13 +172,17 @@ class Fit(EffectFit):
             if sub is not None and len(sub.starts) > 1:      # every hat function's support holds a segment
                 d = min(d, len(sub.starts) - 1)
             degrees.append(d)
-        return {"degrees": degrees, "knot0": 0}
+            tied.append(sub is None and _end_hat_unseen(r.t, pb.ident[pb.slices[rec]], d))
+        return {"degrees": degrees, "knot0": 0, "tied": tied}
 
     def chunk_data(self, data, rec):
-        return {"degrees": [data["degrees"][rec]], "knot0": data["knot0"] + int(sum(data["degrees"][:rec]))}
+        cols = [d - t for d, t in zip(data["degrees"], data["tied"])]
+        return {"degrees": [data["degrees"][rec]], "knot0": data["knot0"] + int(sum(cols[:rec])),
+                "tied": [data["tied"][rec]]}
 
     def k_added(self, pb):
-        return int(sum(pb.data(self)["degrees"]))
+        data = pb.data(self)
+        return int(sum(data["degrees"]) - sum(data["tied"]))
 
     def guess(self, pb, parent, b):
         spec = parent.spec + (self,)
@@ -164,7 +197,8 @@ class Fit(EffectFit):
     def _block(self, pb, rec: int, d: int):
         r, sub = pb.runs[rec], pb.subsets[rec]
         if sub is None:
-            return drift_basis(r.t, d)
+            B = drift_basis(r.t, d)
+            return _tie_end(B, d) if pb.data(self)["tied"][rec] else B
         # the hat functions of the whole source record, at the subset's times
         s = sub.source
         t_end = s.t[0] + s.T * (len(s.u) - 1)
@@ -182,14 +216,19 @@ class Fit(EffectFit):
 
     def sparse_names(self, pb):
         data = pb.data(self)
-        return [f"drift_knot{data['knot0'] + d}" for d in range(1, int(sum(data["degrees"])) + 1)]
+        return [f"drift_knot{data['knot0'] + d}" for d in range(1, self.k_added(pb) + 1)]
 
     def result(self, pb, f):
-        names = self.sparse_names(pb)
-        times = []
-        for r, d in zip(pb.runs, pb.data(self)["degrees"]):
+        names = iter(self.sparse_names(pb))
+        data = pb.data(self)
+        times, values = [], []
+        for r, d, tie in zip(pb.runs, data["degrees"], data["tied"]):
             times += list(r.t[0] + (r.t[-1] - r.t[0]) * np.arange(1, d + 1) / d)
-        return Result(knot_times=[float(v) for v in times], knot_values=[f.coef[k] for k in names])
+            v = [f.coef[next(names)] for _ in range(d - tie)]
+            if tie:     # the tied end knot (_tie_end)
+                v.append(2 * v[-1] - (v[-2] if len(v) >= 2 else 0.0))
+            values += v
+        return Result(knot_times=[float(v) for v in times], knot_values=[float(v) for v in values])
 
 
 FIT = Fit()
