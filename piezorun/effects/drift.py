@@ -126,11 +126,11 @@ DRIFT_MAX_KNOTS = 48      # over all records: the linear solve grows with their 
 END_HAT_MIN_IDENT_SHARE = 0.25
 
 
-def _end_hat_unseen(t: np.ndarray, ident: np.ndarray, d: int) -> bool:
-    """Does the last of ``d`` hat functions hold too little of its weight on the identification samples?"""
+def _end_hat_unseen(B, ident: np.ndarray, d: int) -> bool:
+    """Does the last of the ``d`` hat functions B hold too little of its weight on the identification samples?"""
     if d < 2:
         return False
-    last = drift_basis(t, d)[:, d - 1]
+    last = B[:, d - 1]
     w = float(last.multiply(last).sum())
     return float(last[ident].multiply(last[ident]).sum()) < END_HAT_MIN_IDENT_SHARE * w
 
@@ -172,7 +172,7 @@ class Fit(EffectFit):
             if sub is not None and len(sub.starts) > 1:      # every hat function's support holds a segment
                 d = min(d, len(sub.starts) - 1)
             degrees.append(d)
-            tied.append(sub is None and _end_hat_unseen(r.t, pb.ident[pb.slices[rec]], d))
+            tied.append(_end_hat_unseen(self._hats(pb, rec, d), pb.ident[pb.slices[rec]], d))
         return {"degrees": degrees, "knot0": 0, "tied": tied}
 
     def chunk_data(self, data, rec):
@@ -194,15 +194,18 @@ class Fit(EffectFit):
             grid.append(s)
         return [(grid_best(pb, spec, grid, parent.extra), {})]
 
-    def _block(self, pb, rec: int, d: int):
+    def _hats(self, pb, rec: int, d: int):
         r, sub = pb.runs[rec], pb.subsets[rec]
         if sub is None:
-            B = drift_basis(r.t, d)
-            return _tie_end(B, d) if pb.data(self)["tied"][rec] else B
+            return drift_basis(r.t, d)
         # the hat functions of the whole source record, at the subset's times
         s = sub.source
         t_end = s.t[0] + s.T * (len(s.u) - 1)
         return drift_basis(np.r_[s.t[0], r.t, t_end], d)[1:-1]
+
+    def _block(self, pb, rec: int, d: int):
+        B = self._hats(pb, rec, d)
+        return _tie_end(B, d) if pb.data(self)["tied"][rec] else B
 
     def sparse(self, pb):
         data = pb.data(self)
