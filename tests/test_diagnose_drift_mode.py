@@ -12,6 +12,7 @@ there, ended at the wrong frequency and removed none of the excess left.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 from scipy import signal
@@ -50,7 +51,6 @@ def drift_mode_record(*, fs: float, seconds: float, f2: float, zeta2: float, gai
     x = _lti([B0BAR], [1, A1, A0BAR], q, h) + gain2 * B0BAR / A0BAR * _lti([w2 * w2], [1, 2 * zeta2 * w2, w2 * w2], q, h)
     walk_x = np.cumsum(rng.standard_normal(n)) * walk / math.sqrt(n)
     x = x[::fine] + ramp * t / t[-1] + walk_x - walk_x[0] + noise * rng.standard_normal(n) + 0.3e-6
-    from pathlib import Path
 
     return MeasuredRun(Path("drift_mode.csv"), t, u, x, None, sample_time=1 / fs)
 
@@ -66,3 +66,27 @@ def test_drift_and_a_second_mode_are_both_named():
     assert "drift" in names and "second_resonance" in names, res.verdict
     mode = next(e for e in res.effects if e.effect == "second_resonance")
     assert abs(mode.params.resonance_hz / f2 - 1) < 0.02, mode.params
+
+
+def test_every_drift_column_is_seen_by_the_identification_blocks():
+    """The drift's hats are a block apart; the end hat spans the last block alone. When that block is a
+    validation one, main fitted its value free (no identification sample: 789 nm on a 3 s drift record,
+    123 nm of validation residual, answered unexplained); it is now tied to the slope before it, so every
+    drift column holds identification samples (the tied one 1/8 of its weight, closed form of the hats)."""
+    from piezorun.analysis.diagnose import Problem, by_name
+    from piezorun.analysis.frequency_response import first_look
+
+    fs = 5000.0
+    for seconds in np.arange(2.0, 3.0, 0.05):       # a length whose last block is a validation one
+        t = np.arange(int(seconds * fs)) / fs
+        u = 30 + 20 * np.sin(2 * np.pi * 20.0 * t)
+        x = 2e-8 * u
+        run = MeasuredRun(Path("end_block.csv"), t, u, x, None, sample_time=1 / fs)
+        pb = Problem([run], look=first_look(u, x, fs), quasi_static=True)
+        if ((len(t) - 1) // pb.blocks[0]) % 2 == 1:
+            break
+    assert not pb.ident[-1]
+    B, _ = by_name("drift").sparse(pb)
+    B2 = B.multiply(B)
+    share = np.asarray(B2[pb.ident].sum(axis=0)).ravel() / np.asarray(B2.sum(axis=0)).ravel()
+    assert share.min() > 0.05, share
