@@ -1,5 +1,5 @@
-"""The sensor chain's anti-aliasing low-pass: a nuisance of the nominal model (and so of every candidate),
-not an effect.
+"""The sensor chain's anti-aliasing low-pass: a nuisance of the nominal model (and so of every candidate:
+held, or refitted with one that acts where it does, nuisance.py), not an effect.
 
 A DAQ low-passes x before it samples it (a delay-compensated linear-phase FIR near 0.45 fs on a fine
 grid, then decimation). The paper's model (6) samples the continuous displacement, so on a record whose
@@ -65,24 +65,13 @@ def filtered(cols: np.ndarray, aa: tuple[float, int] | None, fine: int) -> np.nd
     return np.ascontiguousarray(signal.oaconvolve(P, h[:, None], mode="valid", axes=0))
 
 
-def _set(pb: Problem, aa) -> None:
-    pb.aa = aa
-
-
-def fit_antialias(pb: Problem, nominal: Fit, long: bool = False) -> tuple[Fit, str]:
-    """(the nominal fit with the best anti-aliasing low-pass, k_added + 2; why) and ``pb.aa`` set to it
-    (None: no low-pass: the nominal unchanged); already set (fitted with the mechanics, pipeline): kept."""
-    if pb.aa:
-        return nominal, (f"anti-aliasing low-pass on x fitted with the mechanics (cut-off {pb.aa[0]:.3g} fs = "
-                         f"{pb.aa[0] / pb.T:.4g} Hz, {pb.aa[1]} samples)")
-    _set(pb, None)
-    if pb.quasi_static or long:
-        return nominal, ("anti-aliasing low-pass not fitted: "
-                         + ("quasi-static record" if pb.quasi_static else "long record"))
-
+def scan_antialias(pb: Problem, spec, nl: np.ndarray, extra: dict) -> tuple[float, int]:
+    """The low-pass (fc [fs], span [samples]) of least identification residual for the model (spec, nl,
+    extra) held (its linear parameters re-solved): a scan of (span, fc), fc refined at the best span;
+    ``pb.aa`` is left at it."""
     def sse(aa) -> float:
-        _set(pb, aa)
-        return float(np.sum(pb.residual_ident((), nominal.nl, {}) ** 2))
+        pb.aa = aa
+        return float(np.sum(pb.residual_ident(spec, nl, extra) ** 2))
 
     fcs = np.linspace(*AA_CUTOFF_RANGE_FS, AA_SCAN)
     scan = {(float(fc), span): sse((float(fc), span)) for span in AA_SPANS_SAMPLES for fc in fcs}
@@ -91,15 +80,28 @@ def fit_antialias(pb: Problem, nominal: Fit, long: bool = False) -> tuple[Fit, s
     lo, hi = max(AA_CUTOFF_RANGE_FS[0], fc0 - step), min(AA_CUTOFF_RANGE_FS[1], fc0 + step)
     r = minimize_scalar(lambda fc: sse((float(fc), span)), bounds=(lo, hi), method="bounded",
                         options={"xatol": 2e-3})
-    aa = (float(r.x), span) if r.fun < scan[(fc0, span)] else (fc0, span)
-    _set(pb, aa)
+    pb.aa = (float(r.x), span) if r.fun < scan[(fc0, span)] else (fc0, span)
+    return pb.aa
+
+
+def fit_antialias(pb: Problem, nominal: Fit, long: bool = False) -> tuple[Fit, str]:
+    """(the nominal fit with the best anti-aliasing low-pass, k_added + 2; why) and ``pb.aa`` set to it
+    (None: no low-pass: the nominal unchanged); already set (fitted with the mechanics, pipeline): kept."""
+    if pb.aa:
+        return nominal, (f"anti-aliasing low-pass on x fitted with the mechanics (cut-off {pb.aa[0]:.3g} fs = "
+                         f"{pb.aa[0] / pb.T:.4g} Hz, {pb.aa[1]} samples)")
+    pb.aa = None
+    if pb.quasi_static or long:
+        return nominal, ("anti-aliasing low-pass not fitted: "
+                         + ("quasi-static record" if pb.quasi_static else "long record"))
+    aa = scan_antialias(pb, (), nominal.nl, {})
     f = pb.fit((), nominal.nl, nominal.lo, nominal.hi)
     f = dataclasses.replace(f, k_added=nominal.k_added + 2)
     f.bic = bic(f.rss_val, f.n_val, f.k_added)
     f.rss_fit, f.n_fit = f.rss_val, f.n_val
     gain = nominal.bic - f.bic
     if gain < BIC_MIN_GAIN:
-        _set(pb, None)
+        pb.aa = None
         return nominal, (f"no anti-aliasing low-pass: the best (cut-off {aa[0]:.3g} fs, {aa[1]} samples) gains "
                          f"{gain:.1f} in validation BIC (< {BIC_MIN_GAIN:g})")
     return f, (f"anti-aliasing low-pass on x fitted (zero-phase windowed sinc, cut-off {aa[0]:.3g} fs = "

@@ -12,7 +12,9 @@ A model is scored by its validation BIC, N ln(RSS/N) + k ln N (k: parameters add
 
 from __future__ import annotations
 
+import functools
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -78,6 +80,7 @@ class Fit:
     rss_fit: float = 0.0         # validation RSS [m^2] and samples on the fit's own samples (a long
     n_fit: int = 0               # record's rss_val / n_val are rescored on all of them)
     data: dict = field(default_factory=dict)   # per effect of spec: its Problem.data when it was fitted
+    nuisance: tuple = (False, 0, None)   # the record's nuisances its columns were built with (Problem.nuisance)
 
     @property
     def bic_fit(self) -> float:
@@ -86,6 +89,15 @@ class Fit:
     @property
     def effects(self) -> list[str]:
         return [e.name for e in self.spec]
+
+
+def _with_filter(method):
+    """A Problem method of a Fit, evaluated with that fit's nuisances (Problem.nuisance_of)."""
+    @functools.wraps(method)
+    def run(self, f, *args, **kw):
+        with self.nuisance_of(f):
+            return method(self, f, *args, **kw)
+    return run
 
 
 def _nbytes(v) -> int:
@@ -365,10 +377,32 @@ class Problem:
         f.data = {e.name: dict(self.data(e)) for e in f.spec}
 
     def use(self, f: "Fit") -> None:
-        """Put back the data ``f``'s effects were fitted with: a later fit of one of them (another
-        parent, another structure) may have replaced it, and f's columns are built from it."""
+        """Put back the data ``f``'s effects were fitted with and its nuisances: a later fit (another
+        parent, another structure, the nuisances refitted) may have replaced them, and f's columns
+        are built from them."""
         for name, d in f.data.items():
             self.effect_data[name] = dict(d)
+        self.nuisance = f.nuisance
+
+    @property
+    def nuisance(self) -> tuple:
+        """The record's nuisances now (u held, u->x delay [fine steps], anti-aliasing low-pass or None):
+        every model's columns are built with them (delay.py, antialias.py, nuisance.py)."""
+        return (self.hold, self.shift, self.aa)
+
+    @nuisance.setter
+    def nuisance(self, nu: tuple) -> None:
+        self.hold, self.shift, self.aa = nu
+
+    @contextmanager
+    def nuisance_of(self, f: "Fit"):
+        """Within the block, the nuisances are those ``f`` was fitted with (a candidate may carry its
+        own: nuisance.refit_nuisances); restored after."""
+        saved, self.nuisance = self.nuisance, f.nuisance
+        try:
+            yield
+        finally:
+            self.nuisance = saved
 
     def split(self, spec: Spec, nl: np.ndarray) -> list[np.ndarray]:
         """Each effect's part of the search vector (the nominal part first excluded)."""
@@ -638,7 +672,7 @@ class Problem:
         n = int(self.valid.sum())
         f = Fit(label, params, dict(zip(names, map(float, coef))), model, rss, math.sqrt(rss / n), n, k_added,
                 nl=np.asarray(x, dtype=float), lo=lo, hi=hi, extra=dict(extra), jac=jac, searched=searched,
-                spec=tuple(spec))
+                spec=tuple(spec), nuisance=self.nuisance)
         f.bic = bic(rss, n, k_added)
         f.rss_fit, f.n_fit = rss, n
         return f
@@ -674,6 +708,7 @@ class Problem:
             is_value = e is not None and e.bound_is_value(labels[j], side, f.extra.get(e.name, {}))
             yield labels[j], is_value, f"{val(v):.4g} at the {side} bound {val(lo if side == 'lower' else hi):.4g}"
 
+    @_with_filter
     def std_errors(self, f: Fit, marginal: bool = False) -> dict[str, float]:
         """Relative standard errors [-] of the searched parameters (variable projection: the
         projected Jacobian gives their marginal covariance, Golub & Pereyra 2003) and of the
@@ -743,6 +778,7 @@ class Problem:
                     pass
         return out
 
+    @_with_filter
     def effect_term(self, f: Fit, eff=None) -> np.ndarray:
         """The contribution of effect ``eff`` (default: the last of the fit's spec) to the fit's model
         [m] (whole record): its own columns times their coefficients, or, for an effect that changes
@@ -769,6 +805,7 @@ class Problem:
             out = out + S[:, sp] @ coef[[k + j for j in sp]]
         return out
 
+    @_with_filter
     def tangent(self, parent: Fit) -> np.ndarray:
         """Orthonormal basis (ident rows) of the parent model's tangent space: its linear columns
         and the derivatives of its model with respect to the searched parameters."""
@@ -822,7 +859,8 @@ def signed_solve(G: np.ndarray, rhs: np.ndarray, coef: np.ndarray, idx: np.ndarr
 def _cancellation(pb: Problem, f: Fit) -> tuple[float, str, str]:
     """(largest column contribution / norm of the model without offsets, that column, the column
     that most opposes it) on the identification rows."""
-    X, _, names = pb.columns(f.spec, f.nl, f.extra)
+    with pb.nuisance_of(f):
+        X, _, names = pb.columns(f.spec, f.nl, f.extra)
     keep = [j for j, n in enumerate(names[:X.shape[1]]) if not n.startswith(("x_offset", "b0bar*qh0"))]
     contrib = X[pb.ident][:, keep] * np.array([f.coef[names[j]] for j in keep])
     total = np.linalg.norm(contrib.sum(axis=1))
@@ -1001,15 +1039,15 @@ def stage_model(pb: Problem, f: Fit) -> StageModel:
                       lag=a1 if pb.quasi_static else a1 / a0bar,
                       gain_c=f.coef["b0bar*c"] / a0bar, gain_b=f.coef["b0bar*b"] / a0bar,
                       gain_qh0=own("b0bar*qh0"), x_offset=x_off, delay_s=_timing(pb, f)[0] * pb.T / pb.fine,
-                      u_held=_timing(pb, f)[1], antialias_cutoff_hz=pb.aa[0] / pb.T if pb.aa else 0.0,
-                      antialias_span_samples=int(pb.aa[1]) if pb.aa else 0)
+                      u_held=_timing(pb, f)[1], antialias_cutoff_hz=f.nuisance[2][0] / pb.T if f.nuisance[2] else 0.0,
+                      antialias_span_samples=int(f.nuisance[2][1]) if f.nuisance[2] else 0)
 
 
 def _timing(pb: Problem, f: Fit) -> tuple[int, bool]:
     """The u->x timing (delay [fine steps], u held) of fit ``f``: the record's, or the one an effect's
     drive path re-chose."""
-    return next(((int(x["shift"]), bool(x.get("hold", pb.hold))) for x in f.extra.values() if isinstance(x, dict) and "shift" in x),
-                (pb.shift, pb.hold))
+    return next(((int(x["shift"]), bool(x.get("hold", f.nuisance[0]))) for x in f.extra.values() if isinstance(x, dict) and "shift" in x),
+                (int(f.nuisance[1]), bool(f.nuisance[0])))
 
 
 def _not_identified(pb: Problem, rel_se: dict[str, float], at_bound: dict[str, str],
