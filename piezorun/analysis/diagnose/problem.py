@@ -91,7 +91,7 @@ class Fit:
         return [e.name for e in self.spec]
 
 
-def _with_filter(method):
+def _at_its_nuisances(method):
     """A Problem method of a Fit, evaluated with that fit's nuisances (Problem.nuisance_of)."""
     @functools.wraps(method)
     def run(self, f, *args, **kw):
@@ -708,7 +708,7 @@ class Problem:
             is_value = e is not None and e.bound_is_value(labels[j], side, f.extra.get(e.name, {}))
             yield labels[j], is_value, f"{val(v):.4g} at the {side} bound {val(lo if side == 'lower' else hi):.4g}"
 
-    @_with_filter
+    @_at_its_nuisances
     def std_errors(self, f: Fit, marginal: bool = False) -> dict[str, float]:
         """Relative standard errors [-] of the searched parameters (variable projection: the
         projected Jacobian gives their marginal covariance, Golub & Pereyra 2003) and of the
@@ -778,7 +778,7 @@ class Problem:
                     pass
         return out
 
-    @_with_filter
+    @_at_its_nuisances
     def effect_term(self, f: Fit, eff=None) -> np.ndarray:
         """The contribution of effect ``eff`` (default: the last of the fit's spec) to the fit's model
         [m] (whole record): its own columns times their coefficients, or, for an effect that changes
@@ -805,7 +805,7 @@ class Problem:
             out = out + S[:, sp] @ coef[[k + j for j in sp]]
         return out
 
-    @_with_filter
+    @_at_its_nuisances
     def tangent(self, parent: Fit) -> np.ndarray:
         """Orthonormal basis (ident rows) of the parent model's tangent space: its linear columns
         and the derivatives of its model with respect to the searched parameters."""
