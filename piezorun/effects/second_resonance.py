@@ -98,14 +98,11 @@ MODE2_PHYSICAL_FS = 2.0   # ... and at most this many times the sample rate (the
 class Fit(EffectFit):
     """A second mode w2^2 / (s^2 + 2 zeta2 w2 s + w2^2) on the charge (its u and h1 columns), above the
     first; searched below F_MAX_FS fs, physically up to MODE2_PHYSICAL_FS fs (a mode above 0.45 fs
-    still shapes the sampled response); coarse grid in frequency (the cost is multimodal) and in the
-    hysteresis rate a of (15), which the joint refinement searches too: a parent fitted without the
-    mode bends a to take part of the mode's signature (issue 22: a drift parent's a 1.7x the true one
-    held the mode at 2.9 kHz instead of 6.9 kHz, 58 % of the excess left unexplained by it)."""
+    still shapes the sampled response); coarse grid in frequency (the cost is multimodal)."""
 
     name = NAME
     stage_first = True
-    hold_rate = False
+    hold_rate = True
     max_nfev = 25
     refits_nuisances = True   # its gain and phase near 0.45 fs are what the timing and the low-pass shape
 
@@ -127,13 +124,7 @@ class Fit(EffectFit):
 
     def guess(self, pb, parent, b):
         spec = parent.spec + (self,)
-        _, lo, hi = pb.nominal_bounds()
-        grid = []
-        for a in np.r_[parent.nl[0], np.linspace(lo[0] + 0.5, hi[0] - 0.5, 9)]:   # the parent's a first
-            for f in np.geomspace(np.exp(b.lo[0]), np.exp(b.hi[0]), 10):
-                s = np.r_[parent.nl, math.log(f), math.log(0.02)]
-                s[0] = a
-                grid.append(s)
+        grid = [np.r_[parent.nl, math.log(f), math.log(0.02)] for f in np.geomspace(np.exp(b.lo[0]), np.exp(b.hi[0]), 10)]
         return [(grid_best(pb, spec, grid, parent.extra), {})]
 
     def shared_columns(self, pb, rec, v, ctx):
