@@ -41,7 +41,7 @@ def refit_nuisances(pb: Problem, parent: Fit, f: Fit, max_nfev: int) -> Fit:
     base = f
     if aa:
         base = min((f, refit((hold, shift, None), f, f.k_added - AA_K)), key=pb.sse_ident)
-    # an effect whose drive path carries its own timing (actuator_dynamics' delay and hold) has none to refit
+    # an effect whose drive path carries its own timing (the amplifier's delay and hold) has none to refit
     own_timing = any(isinstance(x, dict) and "shift" in x for x in f.extra.values())
     for conv in () if own_timing else (False, True):
         # per DAC convention: a fit biased by the parent's timing ranks the other convention's shifts lower
