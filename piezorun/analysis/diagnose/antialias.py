@@ -46,6 +46,7 @@ AA_CUTOFF_RANGE_FS = (0.30, 0.50)
 # anti-aliasing filter keeps its passband flat; a softer one would trade against modes near the cut-off)
 AA_SPANS_SAMPLES = (16, 24, 32)
 AA_SCAN = 9                 # cut-offs per span in the scan
+AA_K = 2                    # the low-pass's parameters (cut-off, span) in k of the BIC
 
 
 def taps(fc_fs: float, span: int, fine: int) -> np.ndarray:
@@ -96,7 +97,7 @@ def fit_antialias(pb: Problem, nominal: Fit, long: bool = False) -> tuple[Fit, s
                          + ("quasi-static record" if pb.quasi_static else "long record"))
     aa = scan_antialias(pb, (), nominal.nl, {})
     f = pb.fit((), nominal.nl, nominal.lo, nominal.hi)
-    f = dataclasses.replace(f, k_added=nominal.k_added + 2)
+    f = dataclasses.replace(f, k_added=nominal.k_added + AA_K)
     f.bic = bic(f.rss_val, f.n_val, f.k_added)
     f.rss_fit, f.n_fit = f.rss_val, f.n_val
     gain = nominal.bic - f.bic
@@ -165,7 +166,7 @@ def fit_image(pb: Problem, nominal: Fit, refit_timing) -> tuple[Fit, str]:
     images = [f for f in (fs - f_look, fs + f_look, fs - f_fit) if pb.f_bounds[1] < f <= F_MAX_PHYSICAL_FS * fs]
     if not images:
         return nominal, ""
-    state = (pb.aa, pb.hold, pb.shift)
+    state = pb.nuisance
     pb.aa, pb.shift = None, 0
     z = float(np.clip(pb.look.zeta if np.isfinite(pb.look.zeta) else 0.05, 2e-3, 0.5))
     cand = [np.r_[nominal.nl[0], np.log(f), np.log(z)] for f in images]
@@ -184,6 +185,6 @@ def fit_image(pb: Problem, nominal: Fit, refit_timing) -> tuple[Fit, str]:
     if image.bic < nominal.bic:
         return image, (f"first mode above 0.45 fs: the first look's {f_look:.4g} Hz is the image of {f_img:.4g} Hz "
                        f"(validation BIC {nominal.bic - image.bic:.1f} better; the low-pass would hide it: none fitted)")
-    pb.aa, pb.hold, pb.shift = state
+    pb.nuisance = state
     return nominal, (f"the image above 0.45 fs of the first look's {f_look:.4g} Hz mode ({f_img:.4g} Hz) fits worse "
                      f"(validation BIC {image.bic - nominal.bic:.1f})")

@@ -12,11 +12,9 @@ timing of least residual and with the low-pass rescanned; the one of lowest vali
 """
 from __future__ import annotations
 
-from .antialias import scan_antialias
+from .antialias import AA_K, scan_antialias
 from .delay import scan_timing
 from .problem import Fit, Problem
-
-AA_K = 2    # parameters of the low-pass in k of the BIC (antialias.fit_antialias)
 
 
 def refit_nuisances(pb: Problem, parent: Fit, f: Fit, max_nfev: int) -> Fit:

@@ -1000,7 +1000,7 @@ def try_mechanics(pb: Problem, quasi: Fit, refine=None, judge=None) -> tuple[Fit
     except (ValueError, np.linalg.LinAlgError) as exc:
         why = f"the dynamic fit failed ({exc})"
     pb.quasi_static = True
-    pb.shift, pb.hold, pb.aa = 0, False, None     # what a refine chose is the dynamic model's
+    pb.nuisance = (False, 0, None)     # what a refine chose is the dynamic model's
     return None, why
 
 
