@@ -266,3 +266,30 @@ def test_a_digested_result_gives_the_numbers_of_the_whole_one(short):
     np.testing.assert_array_equal(figure.t[v], full.t[w])
     for n in ("yr", "x1", "error"):
         np.testing.assert_array_equal(figure.signal(n)[v], full.signal(n)[w])
+
+
+def test_a_claim_failing_on_the_lab_proxy_gives_its_cause_in_numbers():
+    """Issue 23 item 1: where a claim fails on the proxy, summary.md gives the cause in numbers. A stage whose
+    true errors pass FF/(FF+HC) >= 10 (24 / 1.5 nm) under an interferometer bias walk of 5 nm (the proxy reads
+    FF+HC ~5.2 nm): the lab line fails and says the true position PASSes, with FF+HC's walk and true parts."""
+    from piezorun.experiments.runner import ScenarioResult
+    from piezorun.experiments.table4 import claim_lines, lab_causes
+
+    n = 4000
+    t = np.arange(n) * 1e-4
+    sq = np.sign(np.sin(2 * np.pi * 10 * t))             # an error of the scan's shape (a lag on a triangle)
+    walk = 5e-9 * np.sign(np.cos(2 * np.pi * 10 * t))     # RMS 5 nm, mean 0, orthogonal to the error: the bias walk
+    out = []
+    for name, amp in (("ff", 24e-9), ("ff_hc", 1.5e-9), ("iss", 5e-9), ("iss_hc", 1.4e-9)):
+        e = amp * sq
+        log = np.stack([e, e + walk, walk], axis=1)
+        out.append(ScenarioResult(scenario=by_name(name), t=t, log=log, window=np.ones(n, bool), status="ok",
+                                  columns={"error": 0, "error_measured": 1, "x1b_true": 2}))
+    lab = claim_lines(out, "lab")
+    line = [x for x in lab if "FF / (FF+HC)" in x][0]
+    assert line.startswith("fail:") and "on the true position 16: PASS" in line, line
+    assert "ff_hc 5.22 (true 1.5, walk 5, rest " in line, line   # sqrt(1.5^2 + 5^2): the walk is the cause
+    assert [x for x in lab if "ordering" in x][0].startswith("pass:")
+    # the centred proxy: the walk without its window mean (here the same: its mean is 0)
+    cause = [x for x in lab_causes(out, "lab_centred") if x.startswith("ff_hc:")][0]
+    assert "lab centred 5.219 nm: true 1.5, bias walk since the quiet segment 5," in cause, cause

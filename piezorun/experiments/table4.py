@@ -228,17 +228,87 @@ def checks(results: list[ScenarioResult], quantity: str = "true", preview: bool 
     return claims({r.scenario.name: getattr(r, attr) for r in results}, preview)
 
 
-def lab_causes(results: list[ScenarioResult]) -> list[str]:
-    """Per scenario, what the lab proxy carries beside the true error [nm]: the bias walk since the
-    quiet segment, and the rest (noise, anti-aliasing lag, LSB); the window mean the centred proxy drops."""
+def _centred_parts(r: ScenarioResult) -> dict[str, float]:
+    """The lab proxy's parts [nm] each without its window mean (what the centred proxy holds of them): the
+    true error, the interferometer's bias walk since the quiet segment, and the rest (noise, anti-aliasing
+    lag, LSB); nan if ``x1b_true`` is not kept."""
+    def parts() -> dict[str, float]:
+        out = {"true": math.nan, "walk": math.nan, "other": math.nan}
+        if r.ran and (r.columns is None or "x1b_true" in r.columns):
+            w = r.window
+            e = r.signal("error")[w]
+            walk = r.signal("x1b_true")[w] - r.bias_zero
+            other = r.signal("error_measured")[w] - e - walk
+            out = {k: _rms(x - np.mean(x)) * NM for k, x in (("true", e), ("walk", walk), ("other", other))}
+        return out
+    return _memo(r, "centred_parts", parts)
+
+
+def _parts(r: ScenarioResult, quantity: str) -> tuple[float, float, float, float]:
+    """(the proxy's RMS, its true, bias-walk and other parts' RMS) [nm] on ``quantity`` ("lab" or
+    "lab_centred"; the centred proxy's parts each without its window mean)."""
+    c = lab_columns(r)
+    if quantity == "lab":
+        return c["rms_measured_nm"], c["rms_nm"], c["walk_share_nm"], c["other_share_nm"]
+    p = _centred_parts(r)
+    return c["rms_measured_centred_nm"], p["true"], p["walk"], p["other"]
+
+
+def lab_causes(results: list[ScenarioResult], quantity: str = "lab") -> list[str]:
+    """Per scenario, what the lab proxy (``quantity`` "lab", or "lab_centred": each part without its window
+    mean) carries beside the true error [nm]: the bias walk since the quiet segment, and the rest (noise,
+    anti-aliasing lag, LSB). The parts are RMS of each; they add in quadrature only up to their correlation
+    (the ISS's true error holds part of the walk, with the opposite sign), so their root-sum-square is
+    printed beside the proxy's RMS."""
     out = []
     for r in results:
         if not r.ran:
             continue
-        c = lab_columns(r)
-        out.append(f"{r.scenario.name}: lab {c['rms_measured_nm']:.4g} nm = true {c['rms_nm']:.4g} + bias walk since "
-                   f"the quiet segment {c['walk_share_nm']:.3g} + noise/anti-aliasing lag {c['other_share_nm']:.3g} "
-                   f"(RMS of each; window mean {c['measured_mean_nm']:+.3g}, centred {c['rms_measured_centred_nm']:.4g})")
+        tot, tr, wk, ot = _parts(r, quantity)
+        rss = math.sqrt(tr * tr + wk * wk + ot * ot)
+        if quantity == "lab":
+            c = lab_columns(r)
+            out.append(f"{r.scenario.name}: lab {tot:.4g} nm: true {tr:.4g}, bias walk since the quiet segment "
+                       f"{wk:.3g}, noise/anti-aliasing lag {ot:.3g} (RMS of each, not independent: root-sum-square "
+                       f"{rss:.4g}; window mean {c['measured_mean_nm']:+.3g}, centred {c['rms_measured_centred_nm']:.4g})")
+        else:
+            out.append(f"{r.scenario.name}: lab centred {tot:.4g} nm: true {tr:.4g}, bias walk since the quiet "
+                       f"segment {wk:.3g}, noise/anti-aliasing lag {ot:.3g} (RMS of each without its window mean, "
+                       f"not independent: root-sum-square {rss:.4g})")
+    return out
+
+
+def _claim_rows(index: int, preview: bool) -> tuple[str, ...]:
+    """The scenarios claim ``index`` of :func:`claims` compares (its order: ordering, FF/(FF+HC), ISS+HC vs
+    FF+HC, then the factor-2 rows of TABLE4)."""
+    hc = {"ff_hc": "ff_hc", "iss_hc": "iss_hc"}
+    if preview:
+        hc = {PREVIEW_OF[p]: p for p in PREVIEW_OF}
+    names = {"ff": "ff", "iss": "iss", **hc}
+    rows = [("ff", "iss", "ff_hc", "iss_hc"), ("ff", "ff_hc"), ("ff_hc", "iss_hc")] + [(s.name,) for s in TABLE4]
+    return tuple(names[n] for n in rows[index])
+
+
+def claim_lines(results: list[ScenarioResult], quantity: str, preview: bool = False) -> list[str]:
+    """The claims (:func:`checks`) on ``quantity`` as summary.md lines; on a lab proxy a failing line also
+    gives the same claim's verdict on the true position and, per scenario it compares, the proxy's parts
+    [nm] (:func:`lab_causes`): whether the stage or the proxy fails it, and by how much of what."""
+    verdicts = checks(results, quantity, preview)
+    if quantity == "true":
+        return [f"{'PASS' if ok else 'FAIL'}: {name} ({detail})" for name, ok, detail in verdicts]
+    true = checks(results, "true", preview)
+    by = {r.scenario.name: r for r in results}
+    out = []
+    for k, ((name, ok, detail), (_, t_ok, t_detail)) in enumerate(zip(verdicts, true)):
+        if ok:
+            out.append(f"pass: {name} ({detail})")
+            continue
+        parts = []
+        for n in _claim_rows(k, preview):
+            tot, tr, wk, ot = _parts(by[n], quantity)
+            parts.append(f"{n} {tot:.3g} (true {tr:.3g}, walk {wk:.3g}, rest {ot:.3g})")
+        out.append(f"fail: {name} ({detail}; on the true position {t_detail}: {'PASS' if t_ok else 'FAIL'}; "
+                   f"RMS parts [nm]: {'; '.join(parts)})")
     return out
 
 
@@ -517,16 +587,16 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
         f"summary.csv holds every number to {CSV_DIGITS} significant digits (RMS in nm, estimates in SI units; "
         "the digits beyond depend on the CPU); this table rounds to 4",
     ]
+    walk = cfg.sensors.interferometer.bias_random_walk * NM
     for q, (_, what) in QUANTITIES.items():
         verdicts = chk if q == "true" else checks(results, q)
-        upper = q == "true"
-        notes.append(f"the paper's claims on {what}" + (" (these set the exit code):" if upper else ":"))
-        notes += [f"{('PASS' if ok else 'FAIL') if upper else ('pass' if ok else 'fail')}: {name} ({detail})"
-                  for name, ok, detail in verdicts]
-        if q == "lab" and not all(ok for _, ok, _ in verdicts):
-            notes.append("what the lab proxy carries beside the true error, per scenario (the bias walk is the "
-                         "assumed 2 nm/sqrt(s) of configs: a CALIBRATION):")
-            notes += lab_causes(results)
+        notes.append(f"the paper's claims on {what}" + (" (these set the exit code):" if q == "true" else ":"))
+        notes += claim_lines(results, q)
+        if q != "true" and not all(ok for _, ok, _ in verdicts):
+            notes.append(f"what the {'lab proxy' if q == 'lab' else 'centred lab proxy'} carries beside the true "
+                         f"error, per scenario (the bias walk: sensors.interferometer.bias_random_walk = {walk:g} "
+                         "nm/sqrt(s), assumed: a CALIBRATION):")
+            notes += lab_causes(results, q)
     notes += iss_hc_budget(cfg, results)
     counts = {r.scenario.name: clamp_counts(r) for r in results if r.scenario.use_hc and r.ran}
     if counts:
@@ -538,7 +608,8 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
         if chk_pre:
             notes.append("with the preview rows (not in the paper: the reference aimed ahead by the latency the "
                          f"loop does not anticipate, latency.md) in place of FF+HC and ISS+HC, on {QUANTITIES[q][1]}:")
-            notes += [f"{'pass' if ok else 'fail'}: {name} ({detail})" for name, ok, detail in chk_pre]
+            notes += claim_lines(results, q, preview=True) if q != "true" else [
+                f"{'pass' if ok else 'fail'}: {name} ({detail})" for name, ok, detail in chk_pre]
     notes += [f"{r.scenario.name}: {r.message}" for r in results if r.status != "ok"]
     write_table(Records.from_dicts(summary_rows(cfg, results)), out / "summary.csv", out / "summary.md", md_columns=md_cols,
                 title="Table 4: RMS tracking error", notes=notes)
