@@ -204,7 +204,11 @@ def test_check_lists_every_calibration():
                 "sensors.current.bias", "observer.q_x2", "observer.q_x1b", "identification.forgetting",
                 "identification.R0", "identification.initial_error", "experiment.computation_delay",
                 "hysteresis.U_star", "daq.sample_rate_hz", "reference.amplitude", "iss.varsigma_ratio",
-                "iss.bias_crossover_hz", "(code): the projection box"):
+                "iss.bias_crossover_hz", "(code): the projection box",
+                # the project's choices the first list missed (issue 23 audit): the scan's frequency and offset,
+                # the ISS's two bandwidths, the observer's zero Q entries, the quiet segment, the plant grid
+                "reference.offset", "reference.frequency_hz", "iss.disturbance_bandwidth_hz",
+                "iss.position_crossover_hz", "observer.q_x1", "observer.q_qb", "experiment.quiet", "daq.substeps"):
         assert f"  {key}" in listed, key
 
 
