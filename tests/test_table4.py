@@ -297,3 +297,15 @@ def test_a_claim_failing_on_the_lab_proxy_gives_its_cause_in_numbers():
     # the centred proxy: the walk without its window mean (here the same: its mean is 0)
     cause = [x for x in lab_causes(out, "lab_centred") if x.startswith("ff_hc:")][0]
     assert "lab centred 5.219 nm: true 1.5, bias walk since the quiet segment 5," in cause, cause
+
+
+def test_lab_parts_survive_the_digest(table):
+    """run_table4 keeps each result without its log (table4.digest): the proxies' parts summary.md prints,
+    the centred ones included, are computed before the log goes (a 20 kHz rerun of table4.toml printed
+    nan for every centred part before)."""
+    from piezorun.experiments.table4 import lab_causes
+
+    run, _ = table
+    for q in ("lab", "lab_centred"):
+        lines = lab_causes(run.results, q)
+        assert len(lines) == len(run.results) and not any("nan" in x for x in lines), lines

@@ -467,6 +467,7 @@ def digest(cfg: Config, r: ScenarioResult, study: bool = False) -> ScenarioResul
         _velocity_error(r)
     else:
         lab_columns(r)
+        _centred_parts(r)
         clamp_counts(r)
         of_result(r, "error")
         of_result(r, "error_measured")
