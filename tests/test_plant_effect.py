@@ -309,6 +309,8 @@ def test_run_plant_effect_writes_before_and_after_deterministically(tmp_path):
     assert float(row[3]) > 5 * float(row[4])
     md = (tmp_path / "o0" / "plant_effect_drift.md").read_text()
     assert "thermal drift" in md and "augmented model from the truth plant's parameters" in md
+    # the centred lab proxy with the mean it removed (issue 23 item 1)
+    assert "| lab centred: augmented [nm] | lab window mean: augmented [nm] |" in md
     assert (tmp_path / "o0" / "plant_effect_drift" / "ff_hc_augmented.rrd").stat().st_size > 0
     assert (tmp_path / "o0" / "plant_effect_drift" / "ff_hc_nominal.mcap").stat().st_size > 0
 

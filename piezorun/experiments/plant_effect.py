@@ -273,6 +273,8 @@ def write_tables(cfg: Config, run: EffectRun, out: Path) -> None:
                         "rms_augmented_lab_nm": a.rms_measured * NM,
                         "rms_nominal_lab_centred_nm": b.rms_measured_centred * NM,
                         "rms_augmented_lab_centred_nm": a.rms_measured_centred * NM,
+                        # the mean the centred proxy removed (issue 23: reported with that mean)
+                        "augmented_lab_mean_nm": a.measured_mean * NM,
                         # no harm: the augmented board on the stage without the effects
                         "rms_no_harm_nm": nh.rms * NM, "rms_no_harm_lab_nm": nh.rms_measured * NM,
                         "no_harm_over_no_effect": q, "no_harm": "pass" if q <= NO_HARM_LIMIT else "FAIL",
@@ -290,6 +292,7 @@ def write_tables(cfg: Config, run: EffectRun, out: Path) -> None:
                     "nominal_over_augmented": "nominal / augmented", "rms_no_effect_lab_nm": "lab: no effect [nm]",
                     "rms_nominal_lab_nm": "lab: nominal [nm]", "rms_augmented_lab_nm": "lab: augmented [nm]",
                     "rms_augmented_lab_centred_nm": "lab centred: augmented [nm]",
+                    "augmented_lab_mean_nm": "lab window mean: augmented [nm]",
                     "rms_no_harm_nm": "no harm: augmented, no effect [nm]", "no_harm_over_no_effect": "no harm / no effect",
                     "no_harm": "no harm", "rms_no_effect_frozen_nm": "frozen: no effect [nm]",
                     "rms_nominal_frozen_nm": "frozen: nominal [nm]", "added_nominal_nm": "effect adds: identified [nm]",
@@ -317,8 +320,11 @@ def write_tables(cfg: Config, run: EffectRun, out: Path) -> None:
         notes.append("'no effect': the nominal stage; each effect alone (with its own compensator), then all of "
                      "them (with all compensators together)")
     notes += no_harm_failures(run)
-    notes += [f"{r.scenario.name}: {r.message}" for v in run.variants
-              for r in v.before + v.after + v.no_harm + v.before_frozen if r.status != "ok"]
+    # which run a status message is of (the md shows the nominal and augmented runs' status; the csv all four)
+    notes += [f"{v.label}, {kind}: {r.message}" if several else f"{kind}: {r.message}" for v in run.variants
+              for kind, rs in (("nominal model", v.before), ("augmented model", v.after),
+                               ("no harm (augmented, no effect)", v.no_harm), ("frozen, nominal", v.before_frozen))
+              for r in rs if r.status != "ok"]
     title = f"Closing the loop: {name.replace('_', ' ').replace('+', ' + ')} in the truth plant"
     write_table(df, out / f"plant_effect_{name}.csv", out / f"plant_effect_{name}.md", md_columns=md_cols,
                 title=title, notes=notes)
