@@ -120,6 +120,40 @@ def test_residual_sharpens_the_band_estimate():
     assert est.sigma == pytest.approx(SIGMA, rel=0.2) and "of the residual" in est.detail
 
 
+def test_slow_drift_between_periods_is_not_noise():
+    """A sensor drift (a ramp plus a slow sine, 30x the noise over the record) moves each period against
+    the mean period; the drift effect models it, so the floor is the white noise alone (it read the
+    drift: issue 22, 11.7 nm against 0.7 nm)."""
+    rng = np.random.default_rng(7)
+    fs, P = 10000.0, 2000
+    u = np.tile(multisine(P, fs, 2000.0, rng), 8)
+    t = np.arange(len(u)) / fs
+    drift = 30 * SIGMA * (t / t[-1] + 0.5 * np.sin(2 * np.pi * 0.3 * t))
+    x = stage(u, fs) + drift + SIGMA * rng.standard_normal(len(u))
+    est = noise_floor(x, u, fs)
+    assert est.method == "periods"
+    assert est.sigma == pytest.approx(SIGMA, rel=0.1), est.detail
+    # the classical variance over periods holds the drift
+    X = (x - drift.mean())[P:].reshape(-1, P)
+    assert np.sqrt(np.mean(np.var(X, axis=0, ddof=1))) > 3 * SIGMA
+
+
+def test_periods_of_the_residual_see_through_a_drive_that_does_not_repeat():
+    """A measured drive repeats only to its own noise (here 2e-3 of its RMS, a 16-bit DAC's steps and
+    the amplifier's noise): the stage follows that noise, the model of the measured u reproduces it, and
+    what the residual leaves between periods is the sensor noise. x's own variance over periods is not."""
+    rng = np.random.default_rng(8)
+    fs, P = 10000.0, 4096
+    clean_u = np.tile(multisine(P, fs, 3000.0, rng), 4)
+    u = clean_u + 2e-3 * np.std(clean_u) * rng.standard_normal(len(clean_u))
+    model = stage(u, fs, gain=1e-6)
+    x = model + SIGMA * rng.standard_normal(len(u))
+    ok = noise_floor(x, clean_u, fs, residual=model - x)
+    assert ok.method == "periods" and "residual" in ok.detail
+    assert ok.sigma == pytest.approx(SIGMA, rel=0.1), ok.detail
+    assert noise_floor(x, clean_u, fs).sigma > 2 * SIGMA
+
+
 def test_forced_estimator_that_does_not_apply_says_so():
     rng = np.random.default_rng(6)
     u = rng.standard_normal(5000)
@@ -135,7 +169,13 @@ def test_real_mirror_record_from_its_two_periods():
     a = np.load(DATA).astype(np.float64)
     u, y = a[:, 0], a[:, 1]
     fs, P = 6400.0, 8192
-    truth = np.sqrt(np.mean((y[P:] - y[:P]) ** 2) / 2)
+    # the period difference without its slow drift (a quadratic over the period: 44 % of its power,
+    # below ~10 Hz, where its spectrum is 4x its level above 50 Hz)
+    d = (y[P:] - y[:P]) / np.sqrt(2)
+    k = np.linspace(-1.0, 1.0, P)
+    A = np.c_[np.ones(P), k, k * k]
+    e = d - A @ np.linalg.lstsq(A, d, rcond=None)[0]
+    truth = np.sqrt(np.sum(e**2) / (P - 3))
     est = noise_floor(y, u, fs)
     assert est.method == "periods" and input_period(u) == P
     assert est.sigma == pytest.approx(truth, rel=0.2)

@@ -4,9 +4,12 @@
    periods. The sample variance over periods at each point of the period, averaged over the period,
    is the noise variance (Pintelon & Schoukens, System Identification: A Frequency Domain Approach,
    2nd ed. 2012, sec. 2.4: nonparametric noise model from M periods, var = 1/(M-1) sum_m |X_m - X_bar|^2).
-   Slow drift between periods counts as noise here, as in the classical estimate (a model with one
-   offset leaves it in its residual); the detail says how much of it a quadratic per period explains.
-   With M >= 4 the first period (start-up transient) is dropped.
+   Of the model's residual where one is given: the model reproduces what of x follows the part of the
+   measured u that does not repeat and its own slow transients (the hysteretic state converging), which
+   the variance of x over periods counted as noise (issue 22: 0.68 nm against 0.09 nm left by the model).
+   Slow drift between periods (a quadratic per period, fitted to each period's deviation from the mean
+   period) is no noise: the drift effect models it. It is taken out, the degrees of freedom counted
+   ((M-1)(P-3)); the detail says how much it was. With M >= 4 the first period (start-up) is dropped.
 2. ``band``: otherwise, the spectrum of the residual (or of x) in the band above what the input excites
    holds noise only. Its level there (running median over bins: harmonics of the drive and narrow modes
    do not move it) integrated over that band, plus that level extended under the excited band, is the
@@ -112,9 +115,12 @@ def _spread(v: np.ndarray, P: int, drop_first: bool = False) -> tuple[float, flo
 
 
 def _period_variance(x: np.ndarray, P: int) -> tuple[float, float, int]:
-    """(noise variance from M whole periods, the part of it a slow drift explains, M used); with
-    M >= 4 the first period (start-up) is left out."""
-    return _spread(np.asarray(x, dtype=np.float64), P, drop_first=True)
+    """(noise variance from M whole periods without the slow drift between them, the drift's share of
+    the variance over periods, M used); with M >= 4 the first period (start-up) is left out."""
+    ss, drift, M = _spread(np.asarray(x, dtype=np.float64), P, drop_first=True)
+    # ss counts (M-1) P degrees of freedom, the quadratic per period 3 (M-1) of them
+    var = max(ss - drift, 0.0) * P / (P - 3)
+    return var, (drift / ss if ss > 0 else 0.0), M
 
 
 def _first_difference(y: np.ndarray) -> float:
@@ -166,21 +172,23 @@ def noise_floor(x: np.ndarray, u: np.ndarray, fs: float, residual: np.ndarray | 
                 method: str = "auto") -> NoiseEstimate:
     """RMS noise [m] of one sample of x, by the first estimator of the module docstring that applies.
 
-    x [m] and u [V] as measured, fs [Hz]; ``residual`` [m] (model - x) sharpens the band estimate
-    (the model has taken out the drive's harmonics). ``method``: "auto", or force "periods" / "band" /
+    x [m] and u [V] as measured, fs [Hz]; ``residual`` [m] (model - x), where given, is what the periods
+    and band estimates read (the model has taken out the drive's harmonics and its response to what of u
+    does not repeat). ``method``: "auto", or force "periods" / "band" /
     "first_difference" (ValueError when it does not apply).
     """
     if method not in ("auto", "periods", "band", "first_difference"):
         raise ValueError(f"method: unknown noise estimator {method!r}")
     if method in ("auto", "periods"):
         P = input_period(u)
-        if P is not None:
-            var, drift, M = _period_variance(x, P)
+        if P is not None and P > 3:
+            of = "model's residual" if residual is not None else "x"
+            var, drift, M = _period_variance(x if residual is None else residual, P)
             return NoiseEstimate(math.sqrt(var), "periods",
                                  f"sample variance over {M} whole periods of {P} samples ({P / fs:.6g} s) of the "
-                                 f"input (Pintelon & Schoukens, sec. 2.4); {100 * drift / var:.0f} % of it is slow "
-                                 f"drift between periods (a quadratic per period; without it "
-                                 f"{math.sqrt(max(var - drift, 0.0)) * 1e9:.4g} nm)")
+                                 f"input, of the {of} (Pintelon & Schoukens, sec. 2.4), without the slow drift "
+                                 f"between periods (a quadratic per period: {100 * drift:.0f} % of the variance "
+                                 "over periods)")
         if method == "periods":
             raise ValueError("method periods: the input does not repeat over two or more whole periods")
     y = residual if residual is not None else np.asarray(x, dtype=np.float64) - float(np.mean(x))

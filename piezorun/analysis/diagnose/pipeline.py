@@ -172,14 +172,21 @@ def _problem(runs, fs: float, fine: int) -> tuple[Problem, list, bool]:
     return pb, settles, long
 
 
+MIN_NOISE_SAMPLES = 64    # a record shorter than this after its start-up transient: the floor from all of it
+
+
 def _noise(pb: Problem, r_before: np.ndarray, fs: float) -> tuple[float, str, str]:
-    """Noise floor per record (at its own rate), by the estimator the excitation cannot inflate
-    (analysis/noise.py); RMS over records weighted by their samples (a long record: over its segments,
-    each after its warm-up)."""
+    """Noise floor per record (at its own rate) from the nominal residual after the start-up transient,
+    by the estimator the excitation cannot inflate (analysis/noise.py); RMS over records weighted by
+    their samples (a long record: over its segments, each after its warm-up)."""
     parts = []
-    for r, sl, sub in zip(pb.runs, pb.slices, pb.subsets):
+    for r, sl, sub, s in zip(pb.runs, pb.slices, pb.subsets, pb.settle):
         if sub is None:
-            parts.append((r.path, r.x, r.u, r_before[sl], 1.0 / r.T))
+            # from the end of the start-up transient, as the residual is judged: before it the model's
+            # start differs from the stage's by orders of magnitude more than the noise (issue 22: a
+            # 57.6 nm floor from the band over the whole record, 1.29 nm after it, residual 2.1 nm)
+            s = int(s) if len(r.u) - int(s) >= MIN_NOISE_SAMPLES else 0
+            parts.append((r.path, r.x[s:], r.u[s:], r_before[sl][s:], 1.0 / r.T))
             continue
         rb, o = r_before[sl], 0
         for a, b, w in zip(sub.starts, sub.stops, sub.warmup):
