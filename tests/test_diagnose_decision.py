@@ -253,7 +253,7 @@ class _Fit:
         return [e.name for e in self.spec]
 
 
-def _table_selection(monkeypatch, table):
+def _table_selection(monkeypatch, table, floor_of=None):
     """select() on a fake problem whose residual [nm] for each set of effects is ``table``'s."""
     from piezorun.analysis.diagnose import selection as sl
 
@@ -273,7 +273,32 @@ def _table_selection(monkeypatch, table):
             pass
 
     effs = (_Eff("creep", 12, flexible=True), _Eff("drift", 5), _Eff("rate_dependent_hysteresis", 2))
-    return sl.select(PB(), _Fit((), table[frozenset()] * 1e-9), NOISE, candidates=effs)
+    return sl.select(PB(), _Fit((), table[frozenset()] * 1e-9), NOISE, candidates=effs, floor_of=floor_of)
+
+
+def test_the_floor_is_re_estimated_on_the_significant_first_round_fits(monkeypatch):
+    """Issue 22's blind set: the nominal residual at 1.075 x a band floor that the nominal model's misfit
+    had raised (a mode above the excited band), a second mode gaining a BIC of 1620: the round stopped
+    within 1.15 x the floor. On the candidate's residual the floor reads lower, and that is the floor:
+    the effect is named. A fit that is not significant (drift, BIC gain < 25) lends no floor, however
+    low its residual's estimate."""
+    T = {frozenset(): 1.075, frozenset({"creep"}): 1.0749, frozenset({"drift"}): 1.075,
+         frozenset({"rate_dependent_hysteresis"}): 0.95}
+    for k in [("creep", "drift"), ("creep", "rate_dependent_hysteresis"), ("drift", "rate_dependent_hysteresis")]:
+        T[frozenset(k)] = 0.95
+    T[frozenset({"creep", "drift", "rate_dependent_hysteresis"})] = 0.95
+    assert not _table_selection(monkeypatch, T).chosen       # the nominal floor: within 1.15 x it
+    asked = []
+
+    def floor_of(f):
+        asked.append(f.effect)
+        return {"rate_dependent_hysteresis": 0.85e-9, "drift": 0.1e-9, "creep": 0.5e-9}[f.effect]
+
+    sel = _table_selection(monkeypatch, T, floor_of)
+    assert sel.floor.of == "rate_dependent_hysteresis" and sel.floor.sigma == 0.85e-9
+    assert sel.floor.nominal == NOISE
+    assert sel.chosen == ["rate_dependent_hysteresis"]
+    assert asked == ["rate_dependent_hysteresis"]          # creep and drift gain < 25: never asked
 
 
 def test_backward_pass_gives_the_specific_effects_the_banks_place(monkeypatch):

@@ -84,7 +84,16 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start=None,
         def rescore(f: Fit) -> None:
             lg._rescore(pb, f, lg.whole_record(pb, f)[0])
     # 4. forward selection
-    sel = select(pb, nominal, noise, candidates=fit_candidates(), rescore=rescore)
+    def floor_of(f: Fit) -> float:
+        pb.use(f)       # its own nuisances (the low-pass behind which first differences are read)
+        return _noise(pb, f.model - pb.x, fs)[0]
+
+    sel = select(pb, nominal, noise, candidates=fit_candidates(), rescore=rescore, floor_of=floor_of)
+    if sel.floor is not None and sel.floor.of:
+        noise = sel.floor.sigma
+        noise_detail = (f"{noise_detail}; re-estimated on the residual of the first round's {sel.floor.of} fit: "
+                        f"{noise * NM:.4g} nm against the nominal residual's {sel.floor.nominal * NM:.4g} nm (what "
+                        "the nominal model misses had entered the estimate)")
     if progress:
         progress(2, 3, "candidate effects")
     first = sel.first_round

@@ -134,6 +134,16 @@ def _val(eff: EffectFit, j: int, pb: Problem, v: float) -> str:
     return f"{float(np.exp(v)) if eff.nl_params(pb)[j].log else v:.4g}"
 
 
+@dataclass(frozen=True)
+class Floor:
+    """The noise floor the selection judged with [m]; ``of``: the first-round candidate whose residual
+    gave it ("" : the nominal residual's), ``nominal``: the nominal residual's floor [m] then."""
+
+    sigma: float
+    of: str = ""
+    nominal: float = float("nan")
+
+
 @dataclass
 class Round:
     """One round of the selection: the parent, every candidate fitted (and those refused before a
@@ -165,6 +175,7 @@ class Selection:
     rounds: list[Round] = field(default_factory=list)
     dropped: list[str] = field(default_factory=list)     # flexible banks the backward pass dropped
     superseded: list[Round] = field(default_factory=list)   # the rounds before a backward pass rebuilt the path
+    floor: Floor | None = None    # the noise floor the rounds were judged with (select)
 
     @property
     def first_round(self) -> Round | None:
@@ -191,15 +202,35 @@ class Selection:
 
 
 def select(pb: Problem, nominal: Fit, noise: float, *, candidates: tuple[EffectFit, ...] | None = None,
-           rescore: Callable[[Fit], None] | None = None, max_effects: int = decision.MAX_EFFECTS) -> Selection:
+           rescore: Callable[[Fit], None] | None = None, max_effects: int = decision.MAX_EFFECTS,
+           floor_of: Callable[[Fit], float] | None = None) -> Selection:
     """Forward selection from ``nominal``, then the backward pass on the flexible banks (module
     docstring); ``rescore(fit)``: the long records' validation on every sample, applied to each
-    candidate before it is judged."""
-    sel = Selection([nominal])
+    candidate before it is judged.
+
+    ``floor_of(fit)``: the noise floor [m] estimated on a fit's residual. Every estimator reads the
+    noise plus what the model misses where it looks (a mode above the excited band in the band, drift
+    between periods); no model removes x's noise. So after the first round is fitted, the floor is the
+    lowest of ``noise`` (the nominal residual's) and the floors of the first-round candidates that are
+    significant (BIC gain >= decision.BIC_MIN_GAIN), and every decision uses it (Selection.noise)."""
     remaining = list(candidates if candidates is not None else fit_candidates())
-    _forward(pb, sel, list(remaining), noise, rescore, max_effects)
-    sel = _backward(pb, sel, remaining, noise, rescore, max_effects)
-    sel = _prune(pb, sel, remaining, noise, rescore, max_effects)
+    first = None
+    floor = Floor(noise)
+    if floor_of is not None:
+        fits, rejected = _fit_round(pb, nominal, remaining, rescore)
+        first = Round(nominal, fits, rejected, decision.choose(score(nominal), [], noise))
+        sp = score(nominal)
+        for f in fits:
+            if f.effect in rejected or decision.gain(sp, score(f)) < decision.BIC_MIN_GAIN:
+                continue
+            got = floor_of(f)
+            if got < floor.sigma:
+                floor = Floor(got, f.effect, noise)
+    sel = Selection([nominal], floor=floor)
+    _forward(pb, sel, list(remaining), floor.sigma, rescore, max_effects, reuse=first)
+    sel = _backward(pb, sel, remaining, floor.sigma, rescore, max_effects)
+    sel = _prune(pb, sel, remaining, floor.sigma, rescore, max_effects)
+    sel.floor = floor
     pb.use(sel.final)   # the answer's columns (result, report) from the data it was fitted with
     return sel
 
@@ -215,31 +246,8 @@ def _forward(pb: Problem, sel: Selection, remaining: list[EffectFit], noise: flo
         if len(sel.path) > 1 and parent.rms_val <= decision.NOISE_FACTOR_NONE * noise:
             sel.rounds.append(Round(parent, [], {}, decision.choose(score(parent), [], noise)))
             break
-        rejected: dict[str, str] = {}
-        fits: list[Fit] = []
-        basis = r_par = None
-        names = {e.name for e in remaining}
-        if reuse is not None and reuse.parent is parent:
-            fits = [f for f in reuse.fits if f.effect in names]
-            rejected = {k: v for k, v in reuse.rejected.items() if k in names}
-        for eff in remaining:
-            if eff.name in rejected or any(f.effect == eff.name for f in fits):
-                continue
-            why = eff.admissible(pb)
-            if why:
-                rejected[eff.name] = why
-                continue
-            if basis is None:
-                pb.use(parent)
-                basis = pb.tangent(parent)
-                r_par, _, _ = _cancellation(pb, parent)
-            f = fit_effect(pb, parent, eff)
-            why = degenerate(pb, f, parent, basis, r_par)
-            if rescore is not None:
-                rescore(f)
-            if why:
-                rejected[eff.name] = why
-            fits.append(f)
+        fits, rejected = _fit_round(pb, parent, remaining, rescore,
+                                    reuse if reuse is not None and reuse.parent is parent else None)
         scores = [score(f, rejected.get(f.effect, "")) for f in fits]
         step = decision.choose(score(parent), scores, noise)
         sel.rounds.append(Round(parent, fits, rejected, step))
@@ -248,6 +256,38 @@ def _forward(pb: Problem, sel: Selection, remaining: list[EffectFit], noise: flo
         best = next(f for f in fits if f.effect == step.chosen)
         sel.path.append(best)
         remaining[:] = [e for e in remaining if e.name != step.chosen]
+
+
+def _fit_round(pb: Problem, parent: Fit, remaining: list[EffectFit], rescore: Callable[[Fit], None] | None,
+               reuse: Round | None = None) -> tuple[list[Fit], dict[str, str]]:
+    """Every admissible effect of ``remaining`` fitted on ``parent`` (``reuse``: a round on the same
+    parent whose fits are taken as they are) and the refused ones with why."""
+    rejected: dict[str, str] = {}
+    fits: list[Fit] = []
+    basis = r_par = None
+    names = {e.name for e in remaining}
+    if reuse is not None:
+        fits = [f for f in reuse.fits if f.effect in names]
+        rejected = {k: v for k, v in reuse.rejected.items() if k in names}
+    for eff in remaining:
+        if eff.name in rejected or any(f.effect == eff.name for f in fits):
+            continue
+        why = eff.admissible(pb)
+        if why:
+            rejected[eff.name] = why
+            continue
+        if basis is None:
+            pb.use(parent)
+            basis = pb.tangent(parent)
+            r_par, _, _ = _cancellation(pb, parent)
+        f = fit_effect(pb, parent, eff)
+        why = degenerate(pb, f, parent, basis, r_par)
+        if rescore is not None:
+            rescore(f)
+        if why:
+            rejected[eff.name] = why
+        fits.append(f)
+    return fits, rejected
 
 
 def _backward(pb: Problem, sel: Selection, candidates: list[EffectFit], noise: float,
