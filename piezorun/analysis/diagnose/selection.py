@@ -212,7 +212,7 @@ def select(pb: Problem, nominal: Fit, noise: float, *, candidates: tuple[EffectF
     noise plus what the model misses where it looks (a mode above the excited band in the band, drift
     between periods); no model removes x's noise. So after the first round is fitted, the floor is the
     lowest of ``noise`` (the nominal residual's) and the floors of the first-round candidates that are
-    significant (BIC gain >= decision.BIC_MIN_GAIN), and every decision uses it (Selection.noise)."""
+    significant (BIC gain >= decision.BIC_MIN_GAIN), and every decision uses it (Selection.floor)."""
     remaining = list(candidates if candidates is not None else fit_candidates())
     first = None
     floor = Floor(noise)
