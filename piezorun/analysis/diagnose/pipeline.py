@@ -91,9 +91,9 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start=None,
     sel = select(pb, nominal, noise, candidates=fit_candidates(), rescore=rescore, floor_of=floor_of)
     if sel.floor is not None and sel.floor.of:
         noise = sel.floor.sigma
-        noise_detail = (f"{noise_detail}; re-estimated on the residual of the first round's {sel.floor.of} fit: "
-                        f"{noise * NM:.4g} nm against the nominal residual's {sel.floor.nominal * NM:.4g} nm (what "
-                        "the nominal model misses had entered the estimate)")
+        noise_detail = (f"{noise_detail}; the floor is the lowest of the significant first-round fits' residuals, "
+                        f"{sel.floor.of}'s: {noise * NM:.4g} nm against the nominal residual's "
+                        f"{sel.floor.nominal * NM:.4g} nm")
     if progress:
         progress(2, 3, "candidate effects")
     first = sel.first_round
