@@ -184,3 +184,28 @@ def test_real_mirror_record_from_its_two_periods():
         noise_floor(y, u, fs, method="band")
     fd = noise_floor(y[:P], u[:P], fs)              # one period: neither periods nor a free band
     assert fd.method == "first_difference" and "not an estimate of the noise alone" in fd.detail
+
+
+def test_the_diagnosis_floor_starts_after_the_start_up_transient():
+    """Issue 22's blind set: the model's start differs from the stage's by 100 um over the start-up
+    transient; the band estimate over the whole residual read 57.6 nm against 1.29 nm after it. The
+    diagnosis reads the floor where it judges the residual."""
+    from types import SimpleNamespace
+
+    from piezorun.analysis.diagnose.pipeline import _noise
+
+    rng = np.random.default_rng(9)
+    fs, n, settle = 4000.0, 40000, 2400
+    t = np.arange(n) / fs
+    u = 50 + 40 * np.sin(2 * np.pi * 3.0 * t) + 5 * np.sin(2 * np.pi * 17.3 * t)    # repeats in no whole period
+    noise = SIGMA * rng.standard_normal(n)
+    # the misfit of a start-up far from the model's: broadband (a step through the mechanics), decaying
+    transient = np.where(t < settle / fs, 1e-5 * np.exp(-t * 5) * rng.standard_normal(n), 0.0)
+    x = 1e-7 * u + noise
+    run = SimpleNamespace(path="rec.csv", x=x, u=u, T=1 / fs)
+    pb = SimpleNamespace(runs=[run], slices=[slice(0, n)], subsets=[None], settle=[settle], aa=None, fine=4)
+    sigma, method, _ = _noise(pb, transient - noise, fs)
+    assert method == "band"
+    assert sigma == pytest.approx(SIGMA, rel=0.2)
+    whole = noise_floor(x, u, fs, residual=transient - noise)
+    assert whole.sigma > 5 * SIGMA          # the same estimator over the transient
