@@ -41,7 +41,7 @@ from piezorun.daq.chain import MEAS, dac_output, measure  # noqa: E402
 from piezorun.experiments import runner  # noqa: E402
 from piezorun.experiments.loop import LC  # noqa: E402
 from piezorun.experiments.scenarios import TABLE4  # noqa: E402
-from piezorun.jit import _OPTIONS  # noqa: E402
+from piezorun.jit import _OPTIONS, index_as_is  # noqa: E402
 
 
 def _loop_without_chain(board, F, ex, ei, ed, ref, meas, log, d_plant, log_all, x_zero):
@@ -85,7 +85,9 @@ def main() -> None:
     names = args.scenarios.split(",")
     cfg = config.load(ROOT / "configs" / "table4.toml")
     opts = {k: v for k, v in _OPTIONS.items() if k != "cache"}
-    no_chain = njit(**opts)(_loop_without_chain)
+    # as the loop kernels: no negative-index wraparound (piezorun/jit.py), else 'no chain' would time
+    # a slower board than the loop's
+    no_chain = njit(**opts)(index_as_is(_loop_without_chain))
     loops = {}
     for s in TABLE4:
         if s.name not in names:

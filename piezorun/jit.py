@@ -60,10 +60,16 @@ def _index_as_is(context, builder, idxty, idx, size):
 arrayobj.fix_integer_index = _index_as_is
 
 
+def index_as_is(fn):
+    """Mark ``fn`` (a Python function whose array indices are never negative) so that numba lowers it,
+    and what it inlines, without the negative-index wraparound; returns ``fn``."""
+    _LOOP_SYMBOLS.append(symbol_prefix(fn))
+    return fn
+
+
 def loop_kernel(fn):
     """Compile ``fn`` (a per-sample loop over preallocated arrays, indices never negative) with the
     options above."""
-    kernel = njit(**_OPTIONS)(fn)
+    kernel = njit(**_OPTIONS)(index_as_is(fn))
     LOOP_KERNELS.append(kernel)
-    _LOOP_SYMBOLS.append(symbol_prefix(fn))
     return kernel
