@@ -73,7 +73,17 @@ def test_foh2_kernels_equal_the_matrix_recursion():
         np.testing.assert_allclose(got[:, j], ref[:, j], rtol=0, atol=1e-12 * np.max(np.abs(ref[:, j])))
     F = lti.pack_foh(d, ref[0])
     assert len(F) == lti.FOH2_SIZE
-    np.testing.assert_array_equal(lti.positions(A, B, h, u, ref[0].reshape(2, 1), 4)[:, 0], got[::4, 0])
+    # positions takes the 4 grid steps between outputs as one step (Phi^4 and the input's weights): the same
+    # recurrence to rounding, for the ramp input (FOH) and for the held one (ZOH, against its own recursion)
+    np.testing.assert_allclose(lti.positions(A, B, h, u, ref[0].reshape(2, 1), 4)[:, 0], ref[::4, 0],
+                               rtol=0, atol=1e-12 * np.max(np.abs(ref[:, 0])))
+    x, held = ref[0], [ref[0]]
+    for k in range(1, n):
+        x = d.Phi @ x + d.G0[:, 0] * u[k - 1]
+        held.append(x)
+    held = np.array(held)
+    np.testing.assert_allclose(lti.positions(A, B, h, u, ref[0].reshape(2, 1), 4, hold=True)[:, 0], held[::4, 0],
+                               rtol=0, atol=1e-12 * np.max(np.abs(held[:, 0])))
 
 
 def test_lowpass_is_the_foh_first_order_filter():
@@ -100,9 +110,11 @@ def test_batch_positions_equal_the_one_column_simulation():
     X0 = np.array([U[0] / 1.17e8 * 2.0, [0.0, 1e-3, -1e-3]])
     t = np.arange(n) * h
     ref = np.stack([lti.simulate(A, B, t, U[:, j], X0[:, j])[::4, 0] for j in range(3)], axis=1)
-    np.testing.assert_array_equal(lti.positions(A, B, h, U, X0, 4), ref)
-    np.testing.assert_array_equal(lti.positions(A, B, h, U[:, 1:], X0[:, 1:], 1)[:, 0],
-                                  lti.simulate(A, B, t, U[:, 1], X0[:, 1])[:, 0])
+    # to rounding: positions steps the weights (g - r) u_j + r u_{j+1}, simulate g u_j + r (u_{j+1} - u_j)
+    tol = 1e-12 * np.max(np.abs(ref))
+    np.testing.assert_allclose(lti.positions(A, B, h, U, X0, 4), ref, rtol=0, atol=tol)
+    np.testing.assert_allclose(lti.positions(A, B, h, U[:, 1:], X0[:, 1:], 1)[:, 0],
+                               lti.simulate(A, B, t, U[:, 1], X0[:, 1])[:, 0], rtol=0, atol=tol)
 
 
 @pytest.mark.parametrize("order", [1, 2, 3, 4, 5, 6, 8])

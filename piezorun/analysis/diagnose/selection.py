@@ -218,8 +218,9 @@ def select(pb: Problem, nominal: Fit, noise: float, *, candidates: tuple[EffectF
     floor = Floor(noise)
     if floor_of is not None:
         fits, rejected = _fit_round(pb, nominal, remaining, rescore)
-        first = Round(nominal, fits, rejected, decision.choose(score(nominal), [], noise))
         sp = score(nominal)
+        # only its fits are reused: _forward judges the round again on the floor found here
+        first = Round(nominal, fits, rejected, decision.choose(sp, [], noise))
         for f in fits:
             if f.effect in rejected or decision.gain(sp, score(f)) < decision.BIC_MIN_GAIN:
                 continue
