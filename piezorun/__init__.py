@@ -38,6 +38,12 @@ def configure_process() -> None:
       ``$XDG_CACHE_HOME/piezorun/numba``): one folder per source state, so a cached kernel never
       runs an edited callee's old code. Kernels decorated before this call keep their cache.
 
+    - OpenBLAS's Haswell kernels (AVX2 + FMA) unless the caller set ``OPENBLAS_CORETYPE``, on an
+      x86-64 CPU that has them: OpenBLAS picks its kernels per CPU, and on an AVX-512 CPU its SkylakeX
+      kernels round the observer design's products differently; ISS+HC amplifies that to 1e-4
+      relative (ci_short iss_hc 0.94380649 against 0.94370971 nm), so the committed tables would
+      hold only on the CPUs they came from. With the Haswell kernels an AVX-512 machine reproduces
+      them byte for byte (README: Reproducing the tables). No effect once numpy has loaded.
     - At most two malloc arenas (glibc, unless the caller set ``MALLOC_ARENA_MAX``): each recording
       writer thread otherwise gets an arena of its own, whose freed chunk buffers stay mapped (a 10 s
       ``run``: 766 MB peak against 662 MB with two).
@@ -49,6 +55,8 @@ def configure_process() -> None:
     import sys
 
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    if "OPENBLAS_CORETYPE" not in os.environ and _has_cpu_flags("avx2", "fma"):
+        os.environ["OPENBLAS_CORETYPE"] = BLAS_CORETYPE
     if "MALLOC_ARENA_MAX" not in os.environ:
         os.environ["MALLOC_ARENA_MAX"] = "2"   # read by glibc at a process start: children
         _malloc_arenas(2)                      # this process: before its writer threads start
@@ -60,6 +68,27 @@ def configure_process() -> None:
     numba = sys.modules.get("numba")
     if numba is not None:   # numba read the environment at its import
         numba.config.CACHE_DIR = path
+
+
+BLAS_CORETYPE = "Haswell"   # OpenBLAS kernels the committed tables were computed with
+
+
+def _has_cpu_flags(*flags: str) -> bool:
+    """Does this x86-64 Linux CPU list all ``flags`` in /proc/cpuinfo? False elsewhere (another
+    architecture's OpenBLAS has no Haswell kernels)."""
+    import platform
+
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return False
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    have = set(line.split(":", 1)[1].split())
+                    return all(fl in have for fl in flags)
+    except OSError:
+        pass
+    return False
 
 
 def _malloc_arenas(n: int) -> None:
