@@ -387,7 +387,7 @@ def simulate(A: np.ndarray, B: np.ndarray, t: np.ndarray, u: np.ndarray, x0=None
     h = float(t[1] - t[0])
     F = pack_foh(foh(A, B, h), (0.0, 0.0) if x0 is None else x0)
     out = np.empty((t.shape[0], 2))
-    _sim_loop(F, np.asarray(u, dtype=float), out)
+    _sim_loop(F, np.ascontiguousarray(u, dtype=float), out)   # one layout: a column view would compile it again
     return out
 
 

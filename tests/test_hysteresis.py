@@ -61,7 +61,7 @@ def test_qh_bounded_by_b_over_a(params, path, start):
 
 def _periodic_loop(um, uM, a, b, n=20001, cycles=60):
     up = np.linspace(um, uM, n)
-    down = up[::-1]
+    down = up[::-1].copy()   # contiguous: qh_path's one array layout (a reversed view would compile it again)
     qh = 0.0
     for _ in range(cycles):
         qp = hy.qh_path(up, qh, a, b)
