@@ -30,3 +30,17 @@ def test_noiseless_loop_keeps_the_closed_loop_signature(cfg):
 def test_loop_kernels_are_registered():
     names = {k.py_func.__name__ for k in LOOP_KERNELS}
     assert {"closed_loop", "_open_loop"} <= names
+
+
+def test_simulate_compiles_one_layout_for_a_column_view():
+    """lti.simulate hands its kernel a contiguous input: a column of a 2-D array (a strided view) and a
+    plain array give the one signature (the suite also checks every loop kernel at its end)."""
+    from piezorun import lti
+
+    A, B = lti.state_space(1.17e8, 491.0, 2.0)
+    U = np.cumsum(np.random.default_rng(0).standard_normal((50, 2)), axis=0)
+    t = np.arange(50) * 2.5e-5
+    col = lti.simulate(A, B, t, U[:, 1])
+    assert np.array_equal(col, lti.simulate(A, B, t, U[:, 1].copy()))
+    assert [a.layout for a in lti._sim_loop.signatures[0][:2]] == ["C", "C"]
+    assert len(lti._sim_loop.signatures) == 1, lti._sim_loop.signatures
