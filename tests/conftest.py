@@ -145,12 +145,18 @@ def _signatures() -> dict:
     return {_name(k): sorted(map(str, k.signatures)) for k in _kernels() if k.signatures}
 
 
+def _called() -> list:
+    """piezorun's kernels that are called, not inlined into their callers (``inline="always"``): each is
+    machine code of its own per signature, so it is meant to have one."""
+    return sorted(_name(k) for k in _kernels() if k.targetoptions.get("inline", "never") != "always")
+
+
 def _worker(config) -> bool:
     """True in a pytest-xdist worker (the suite runs on two, pyproject's addopts)."""
     return hasattr(config, "workerinput")
 
 
-_FROM_WORKERS = {"compiles": [], "cpu": defaultdict(float), "signatures": defaultdict(set)}
+_FROM_WORKERS = {"compiles": [], "cpu": defaultdict(float), "signatures": defaultdict(set), "called": set()}
 
 
 @pytest.hookimpl(optionalhook=True)   # pytest-xdist's hook: the suite also runs without it (-p no:xdist)
@@ -162,6 +168,7 @@ def pytest_testnodedown(node, error):
         _FROM_WORKERS["cpu"][n] += s
     for n, sigs in out.get("piezorun_signatures", {}).items():
         _FROM_WORKERS["signatures"][n].update(sigs)
+    _FROM_WORKERS["called"].update(out.get("piezorun_called", []))
 
 
 def _all_compiles():
@@ -212,22 +219,29 @@ def pytest_terminal_summary(terminalreporter):
 
 
 def pytest_sessionfinish(session, exitstatus):
-    """Fail the run when a loop kernel was compiled for a second signature (another array layout or
-    dtype): each one costs a full compile of the loop (20-90 s on a fresh cache) and means some caller
-    passes arrays the command never does. Under pytest-xdist each worker sends its signatures and the
-    controller checks their union (each worker could compile the loop for another layout)."""
+    """Fail the run when a kernel that is called rather than inlined (the loop kernels, lti's and the
+    hysteresis paths) was compiled for a second signature (another array layout or dtype): each is
+    a second compile (the loop's 20-90 s on a fresh cache) and means some caller passes arrays the
+    others do not. Inlined kernels (``inline="always"``) are exempt: a caller compiles them into
+    itself, and rls_step / p_norm take one block type per RLS by design. Under pytest-xdist each
+    worker sends its signatures and the controller checks their union (two workers could each
+    compile a kernel for another layout)."""
     if _worker(session.config):
         session.config.workeroutput["piezorun_signatures"] = _signatures()
+        session.config.workeroutput["piezorun_called"] = _called()
         session.config.workeroutput["piezorun_compiles"] = [list(c) for c in _COMPILES.compiles]
         session.config.workeroutput["piezorun_cpu"] = dict(_COMPILES.cpu)
         return
     from piezorun.jit import LOOP_KERNELS
 
     sigs = _all_compiles()[2]
-    extra = {n: sorted(sigs[n]) for n in map(_name, LOOP_KERNELS) if len(sigs.get(n, ())) > 1}
+    called = set(_called()) | _FROM_WORKERS["called"] | set(map(_name, LOOP_KERNELS))
+    extra = {n: sorted(sigs[n]) for n in sorted(called) if len(sigs.get(n, ())) > 1}
     if extra:
         reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+        if reporter:
+            reporter.ensure_newline()
         for name, s in extra.items():
-            msg = f"loop kernel {name} compiled for {len(s)} signatures: " + "; ".join(s)
+            msg = f"kernel {name} compiled for {len(s)} signatures: " + "; ".join(s)
             (reporter.write_line if reporter else print)(f"FAILED signature check: {msg}")
         session.exitstatus = pytest.ExitCode.TESTS_FAILED

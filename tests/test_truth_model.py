@@ -77,7 +77,7 @@ def test_creep_basis_equals_the_chains_creep():
     eff = {"name": "creep", "creep_gains": [0.02, 0.015], "creep_taus": [0.01, 0.05]}
     cfg = _config(eff)
     rec, truth, model, _ = _chain_run(cfg)
-    u = rec[:, COL["u_act"]]
+    u = np.ascontiguousarray(rec[:, COL["u_act"]])   # lowpass's one layout (diagnose passes contiguous columns)
     r = cfg.reference
     g = truth.operating_gain(r.offset - r.amplitude, r.offset + r.amplitude)
     xc = sum(k * g * lowpass(u, model.T, tau) for k, tau in zip(eff["creep_gains"], eff["creep_taus"]))

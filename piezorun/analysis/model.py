@@ -117,7 +117,7 @@ def charge_columns(uf: np.ndarray, variation: np.ndarray, a: float) -> np.ndarra
     """Fine-grid columns [u_act, h1, h0] of the charge for hysteresis rate a [1/V]."""
     out = np.empty((len(uf), 3))
     out[:, 0] = uf
-    out[:, 1] = qh_path(uf, 0.0, a, 1.0)
+    out[:, 1] = qh_path(np.ascontiguousarray(uf), 0.0, a, 1.0)   # one layout (a caller's column view)
     np.exp(-a * variation, out=out[:, 2])
     return out
 

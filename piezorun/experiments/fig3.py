@@ -19,7 +19,7 @@ def voltage_charge_loop(result, frequency_hz: float | None = None) -> tuple[np.n
     with the final estimates (alpha, beta, gamma) via (16), driven by the actuator
     voltage from the start of the run (the stage starts in its virgin state).
     """
-    u = result.signal("u_act")
+    u = np.ascontiguousarray(result.signal("u_act"))   # a column of the log: qh_path takes one layout
     a, b, c = modified_from_original(result.final("alpha_hat"), result.final("beta_hat"), result.final("gamma_hat"))
     model = c * u + qh_path(u, 0.0, a, b)
     measured = result.signal("q_meas") - result.signal("xh_qb")
