@@ -66,15 +66,18 @@ def _one_compiler_per_kernel():
     """One process at a time compiles a given kernel (the suite runs on two pytest-xdist workers).
 
     Both workers start with tests that run the closed loop; without this each compiles the same
-    kernels at once (board_step alone ~60 s of CPU on a fresh cache). With a lock file per kernel
+    kernels at once (board_step alone 29-39 s of thread CPU on a fresh cache, benchmarks/README.md). With a lock file per kernel
     in the cache folder, the second waits for the first and then loads its cache entry.
     It also makes the cache's writes safe: numba saves an entry as read the index, give a new
     signature the first free data file number, replace the index, write the data; two processes
     saving different signatures of one kernel from the same old index could both take data file 1
     (a later process would load one signature's machine code for the other). Locks are taken inside
     numba's own compiler lock (one compiling thread per process) and nest only from a caller to its
-    callee, so they cannot deadlock."""
-    import fcntl
+    callee (no piezorun kernel calls itself), so they cannot deadlock. Without fcntl (not POSIX): no lock."""
+    try:
+        import fcntl
+    except ImportError:
+        return
 
     from numba.core import sigutils
     from numba.core.compiler_lock import global_compiler_lock
@@ -159,7 +162,7 @@ def _worker(config) -> bool:
 _FROM_WORKERS = {"compiles": [], "cpu": defaultdict(float), "signatures": defaultdict(set), "called": set()}
 
 
-@pytest.hookimpl(optionalhook=True)   # pytest-xdist's hook: the suite also runs without it (-p no:xdist)
+@pytest.hookimpl(optionalhook=True)   # pytest-xdist's hook: conftest also loads where it is not installed
 def pytest_testnodedown(node, error):
     """Controller side of pytest-xdist: gather each worker's compiles and kernel signatures."""
     out = getattr(node, "workeroutput", {})

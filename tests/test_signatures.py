@@ -1,4 +1,4 @@
-"""One signature per loop kernel: the callers that swap a loop's arrays keep their numba types
+"""One signature per kernel: the callers that swap a loop's arrays keep their numba types
 (another layout would compile the closed loop a second time; the whole suite is also checked at its
 end, tests/conftest.py)."""
 
@@ -34,7 +34,8 @@ def test_loop_kernels_are_registered():
 
 def test_simulate_compiles_one_layout_for_a_column_view():
     """lti.simulate hands its kernel a contiguous input: a column of a 2-D array (a strided view) and a
-    plain array give the one signature (the suite also checks every loop kernel at its end)."""
+    plain array give the one signature (the suite also checks, at its end, every kernel that is called
+    rather than inlined: tests/conftest.py)."""
     from piezorun import lti
 
     A, B = lti.state_space(1.17e8, 491.0, 2.0)
