@@ -152,6 +152,9 @@ class Subset:
         return np.concatenate([np.arange(b - a) >= w for a, b, w in zip(self.starts, self.stops, self.warmup)])
 
 
+FREE_NAMES = ("x_start_disp", "x_start_vel")   # the first mode's free response from its initial state
+
+
 class Problem:
     """The data, the segmentation and the design matrices of every candidate model (one or more records).
 
@@ -447,6 +450,8 @@ class Problem:
             X = self._stage(rec, a, a0bar, a1, drive, width)
             sh = [(X, 0, 2)]
             ow = [(X, 2, 3), (self._ones(rec), 0, 1)]
+            if self.free_start(rec):
+                ow.append((self.free_response(rec, a0bar, a1), 0, 2))
             seg_names = []
             if self.subsets[rec] is not None and len(self.subsets[rec].starts) > 1:
                 H = self.segment_h0(rec, a, a0bar, a1, drive)
@@ -466,7 +471,10 @@ class Problem:
                 own.append(np.concatenate([c[:, j0:j1] for c, j0, j1 in ow], axis=1))
             own_names_rec.append(seg_names)
         names = self.shared_names(spec)
-        own_names = ["b0bar*qh0", "x_offset"] + [n for e in spec for n in e.own_names(self)]
+        own_names = ["b0bar*qh0", "x_offset"]
+        own_names_rec = [seg + own_names[1:] + (list(FREE_NAMES) if self.free_start(rec) else [])
+                         for rec, seg in enumerate(own_names_rec)]
+        own_names = own_names[:1] + [n for e in spec for n in e.own_names(self)]
         if R == 1:
             X = blocks_rec[0] if parts else np.concatenate([shared[0], own[0]], axis=1)
             names = names + own_names[:1] + own_names_rec[0] + own_names[1:]
@@ -485,6 +493,24 @@ class Problem:
             sparse_block = blocks[0][0] if len(blocks) == 1 else sparse_hstack([b for b, _ in blocks], format="csr")
             names += [n for _, ns in blocks for n in ns]
         return X if parts and R == 1 else np.ascontiguousarray(X), sparse_block, names
+
+    def free_start(self, rec: int) -> bool:
+        """Does record ``rec`` get the first mode's free response from an unknown initial state? A
+        record used whole on the dynamic model (a subset's segments start in warm-ups; the
+        quasi-static model has no mode)."""
+        return not self.quasi_static and self.subsets[rec] is None
+
+    def free_response(self, rec: int, a0bar: float, a1: float) -> np.ndarray:
+        """(n_rec, 2) first mode's free response at record ``rec``'s samples from a unit initial
+        displacement and a unit initial velocity: x'' + a1 x' + a0bar x = 0 (6). A record cut from a
+        running experiment starts mid-motion; a model started on the static equilibrium misses that
+        ringing wherever the start-up transient is not told from the drive's own (a triangle's corners
+        ring as much)."""
+        def make():
+            A, B = lti.state_space(a0bar, a1, 1.0)
+            n = len(self.runs[rec].t)
+            return lti.positions(A, B, self.runs[rec].T, np.zeros((n, 2)), np.eye(2), 1)
+        return self.cached(("free", rec, a0bar, a1), make)
 
     def _ones(self, rec: int) -> np.ndarray:
         """The offset's column of record ``rec`` (one array per record: its identification rows are cached)."""
@@ -861,7 +887,7 @@ def _cancellation(pb: Problem, f: Fit) -> tuple[float, str, str]:
     that most opposes it) on the identification rows."""
     with pb.nuisance_of(f):
         X, _, names = pb.columns(f.spec, f.nl, f.extra)
-    keep = [j for j, n in enumerate(names[:X.shape[1]]) if not n.startswith(("x_offset", "b0bar*qh0"))]
+    keep = [j for j, n in enumerate(names[:X.shape[1]]) if not n.startswith(("x_offset", "b0bar*qh0") + FREE_NAMES)]
     contrib = X[pb.ident][:, keep] * np.array([f.coef[names[j]] for j in keep])
     total = np.linalg.norm(contrib.sum(axis=1))
     norms = np.linalg.norm(contrib, axis=0)
