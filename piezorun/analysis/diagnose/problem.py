@@ -181,6 +181,7 @@ class Problem:
         self.shift = 0          # the u->x delay [fine steps]: a nuisance parameter of every model (diagnose/delay.py)
         self.hold = False       # the record's u as a DAC's staircase, not linear between samples (ditto)
         self.aa = None          # the DAQ's anti-aliasing low-pass (fc [fs], span [samples]) on x, or None (antialias.py)
+        self.free = False       # the first mode's free response from the record's initial state (free_start.py)
         lens = [len(r.t) for r in self.runs]
         self.offsets = np.r_[0, np.cumsum(lens)]
         self.slices = [slice(int(a), int(b)) for a, b in zip(self.offsets[:-1], self.offsets[1:])]
@@ -495,10 +496,10 @@ class Problem:
         return X if parts and R == 1 else np.ascontiguousarray(X), sparse_block, names
 
     def free_start(self, rec: int) -> bool:
-        """Does record ``rec`` get the first mode's free response from an unknown initial state? A
-        record used whole on the dynamic model (a subset's segments start in warm-ups; the
-        quasi-static model has no mode)."""
-        return not self.quasi_static and self.subsets[rec] is None
+        """Does record ``rec`` get the first mode's free response from an unknown initial state
+        (diagnose/free_start.py: when ``free`` is set)? A record used whole on the dynamic model (a
+        subset's segments start in warm-ups; the quasi-static model has no mode)."""
+        return self.free and not self.quasi_static and self.subsets[rec] is None
 
     def free_response(self, rec: int, a0bar: float, a1: float) -> np.ndarray:
         """(n_rec, 2) first mode's free response at record ``rec``'s samples from a unit initial
