@@ -49,3 +49,35 @@ def test_a_record_started_at_rest_keeps_none(tmp_path):
     res = diagnose(read_run(path))
     assert "started on the static equilibrium" in res.model_reason, res.model_reason
     assert res.effect == "none", res.reason
+
+
+def test_a_column_that_vanishes_on_the_identification_rows_gets_no_coefficient(tmp_path):
+    """A decay that dies out before the first identification row (validation rows before it: the start-up
+    transient left out of both sets) is not determined there. Scaled to those rows it fitted their noise
+    with a coefficient that multiplied its far larger values on the earlier validation rows (an
+    independent generator's record: gain_qh0 1.9e107, a nominal residual of 7.9e18 nm)."""
+    from piezorun.analysis.diagnose.pipeline import _problem
+
+    t, u, x = _triangle_record(cut_s=0.0, seconds=0.2)
+    path = tmp_path / "rest.csv"
+    write_csv(path, {"t": t, "u": u, "x": x})
+    run = read_run(path)
+    pb, _, _ = _problem((run,), 1 / run.T, 4)
+    n = len(t)
+    k = np.arange(n)
+    pb.ident = k >= n // 2
+    pb.valid = (k >= n // 4) & ~pb.ident
+    A = np.c_[np.exp(-k / 20.0), np.ones(n), np.sin(k / 7.0)]
+    Ai = A[pb.ident]
+    ident_max = np.abs(Ai).max(axis=0)
+    dead = pb._vanishing(A, ident_max)
+    assert dead.tolist() == [True, False, False]
+    y = np.random.default_rng(1).standard_normal(pb.ident.sum()) + 3.0 * Ai[:, 1] - 2.0 * Ai[:, 2]
+    Xs = Ai / ident_max
+    coef = pb._normal_solve((), ["d", "o", "s"], Xs.T @ Xs, Xs.T @ y, Xs, None, y, dead) / ident_max
+    ref = np.linalg.lstsq(Ai[:, 1:], y, rcond=None)[0]
+    assert coef[0] == 0.0
+    np.testing.assert_allclose(coef[1:], ref, rtol=1e-9)
+    # without the rule the decay takes a coefficient that blows up on the validation rows
+    free = pb._normal_solve((), ["d", "o", "s"], Xs.T @ Xs, Xs.T @ y, Xs, None, y) / ident_max
+    assert abs(free[0] * A[pb.valid, 0]).max() > 1e6 * np.abs(y).max()

@@ -152,6 +152,7 @@ class Subset:
         return np.concatenate([np.arange(b - a) >= w for a, b, w in zip(self.starts, self.stops, self.warmup)])
 
 
+VANISHING = 1e-9   # a column this much smaller on the identification rows than anywhere judged: not determined
 FREE_NAMES = ("x_start_disp", "x_start_vel")   # the first mode's free response from its initial state
 
 
@@ -539,14 +540,14 @@ class Problem:
             R = A[idx]
             sc = np.maximum(np.asarray(abs(R).max(axis=0).todense()).ravel(), 1e-30 / NM)
             Rs = R @ sparse_diag(1.0 / sc)
-            out = (R, Rs, sc, (Rs.T @ Rs).toarray())
+            out = (R, Rs, sc, (Rs.T @ Rs).toarray(), np.zeros(R.shape[1], bool))
         else:
             R = A[idx]
             # max |R| per column, one column at a time: a reduction over axis 0 of a narrow C-order
             # array steps row by row (10-20x slower); max(max, -min) is the same number
             sc = np.maximum(np.array([np.maximum(R[:, j].max(), -R[:, j].min()) for j in range(R.shape[1])]),
                             1e-30 / NM)
-            out = (R, R / sc, sc, None)
+            out = (R, R / sc, sc, None, self._vanishing(A, sc))
         held = {id(v) for v in self._cache.values()} | {id(v) for v in self._ones_cols.values()}
         for d in self.effect_data.values():
             held |= {id(v) for v in d.values()}
@@ -555,6 +556,19 @@ class Problem:
                 del self._rows[key]
             self._rows[id(A)] = (A, out)
         return out
+
+    def _vanishing(self, A: np.ndarray, ident_max: np.ndarray) -> np.ndarray:
+        """Per column of the dense block A: does it vanish on the identification rows, below
+        VANISHING x its largest value on any row judged (identification or validation)? Such a
+        column (a decay that has died out before the first identification row, as the initial
+        hysteretic charge's through the mechanics) is not determined there: scaled to its
+        identification rows it fits their noise, with a coefficient that multiplies its far larger
+        values on earlier validation rows (dev rec21: 1.9e107, a nominal residual of 7.9e18 nm)."""
+        used = self.ident | self.valid
+        if A.shape[0] != used.shape[0]:
+            return np.zeros(A.shape[1], bool)
+        full = np.array([np.abs(A[used, j]).max(initial=0.0) for j in range(A.shape[1])])
+        return ident_max < VANISHING * full
 
     def solve(self, spec: Spec, nl: np.ndarray, extra: dict):
         """(linear coefficients, model over the whole record [m], names) by least squares on the
@@ -573,6 +587,7 @@ class Problem:
         X, S, names = self.columns(spec, nl, extra)
         Xs = X[self.ident]
         scale = np.maximum(np.abs(Xs).max(axis=0), 1e-30 / NM)
+        dead = self._vanishing(X, scale)
         Xs /= scale                      # in place
         y = self.x[self.ident] * NM
         G = Xs.T @ Xs
@@ -585,8 +600,9 @@ class Problem:
             G = np.block([[G, C.T], [C, (Ss.T @ Ss).toarray()]])
             rhs = np.r_[rhs, Ss.T @ y]
             scale = np.r_[scale, s_scale]
+            dead = np.r_[dead, np.zeros(Ss.shape[1], bool)]
         scale *= NM                      # the solve is in nanometres
-        coef = self._normal_solve(spec, names, G, rhs, Xs, None if S is None else Ss, y) / scale
+        coef = self._normal_solve(spec, names, G, rhs, Xs, None if S is None else Ss, y, dead) / scale
         k = X.shape[1]
         model = X @ coef[:k]
         if S is not None:
@@ -616,23 +632,34 @@ class Problem:
         Xu = np.concatenate([r[0][:, j0:j1] for r, (_, j0, j1) in zip(rows, blocks)], axis=1)
         Xs = np.concatenate([r[1][:, j0:j1] for r, (_, j0, j1) in zip(rows, blocks)], axis=1)
         scale = np.concatenate([r[2][j0:j1] for r, (_, j0, j1) in zip(rows, blocks)])
+        dead = np.concatenate([r[4][j0:j1] for r, (_, j0, j1) in zip(rows, blocks)])
         self._ident_index()
         y = self._y_ident * NM
         G = Xs.T @ Xs
         rhs = Xs.T @ y
         Su = Ss = None
         if S is not None:
-            Su, Ss, s_scale, SS = self._rows_of(S)
+            Su, Ss, s_scale, SS, s_dead = self._rows_of(S)
             C = np.asarray((Ss.T @ Xs))
             G = np.block([[G, C.T], [C, SS]])
             rhs = np.r_[rhs, Ss.T @ y]
             scale = np.r_[scale, s_scale]
-        return self._normal_solve(spec, names, G, rhs, Xs, Ss, y) / (scale * NM), Xu, Su
+            dead = np.r_[dead, s_dead]
+        return self._normal_solve(spec, names, G, rhs, Xs, Ss, y, dead) / (scale * NM), Xu, Su
 
-    def _normal_solve(self, spec: Spec, names, G, rhs, Xs, Ss, y):
+    def _normal_solve(self, spec: Spec, names, G, rhs, Xs, Ss, y, dead=None):
         """Scaled coefficients of the normal equations G c = rhs (Cholesky), the signed columns' sign
         constraint applied (:func:`signed_solve`); numerically singular: least squares on the scaled
-        design [Xs, Ss] itself."""
+        design [Xs, Ss] itself. ``dead``: columns that vanish on the identification rows
+        (:meth:`_vanishing`), given coefficient 0."""
+        if dead is not None and dead.any():
+            G, rhs = G.copy(), rhs.copy()
+            G[dead, :] = 0.0
+            G[:, dead] = 0.0
+            G[dead, dead] = 1.0
+            rhs[dead] = 0.0
+            Xs = Xs.copy()
+            Xs[:, dead[:Xs.shape[1]]] = 0.0
         try:
             c, low = cho_factor(G)
             coef = cho_solve((c, low), rhs)
