@@ -545,9 +545,9 @@ class Problem:
             R = A[idx]
             # max |R| per column, one column at a time: a reduction over axis 0 of a narrow C-order
             # array steps row by row (10-20x slower); max(max, -min) is the same number
-            sc = np.maximum(np.array([np.maximum(R[:, j].max(), -R[:, j].min()) for j in range(R.shape[1])]),
-                            1e-30 / NM)
-            out = (R, R / sc, sc, None, self._vanishing(A, sc))
+            peak = np.array([np.maximum(R[:, j].max(), -R[:, j].min()) for j in range(R.shape[1])])
+            sc = np.maximum(peak, 1e-30 / NM)
+            out = (R, R / sc, sc, None, self._vanishing(A, peak))
         held = {id(v) for v in self._cache.values()} | {id(v) for v in self._ones_cols.values()}
         for d in self.effect_data.values():
             held |= {id(v) for v in d.values()}
@@ -586,8 +586,9 @@ class Problem:
             return coef, model, names
         X, S, names = self.columns(spec, nl, extra)
         Xs = X[self.ident]
-        scale = np.maximum(np.abs(Xs).max(axis=0), 1e-30 / NM)
-        dead = self._vanishing(X, scale)
+        peak = np.abs(Xs).max(axis=0)
+        scale = np.maximum(peak, 1e-30 / NM)
+        dead = self._vanishing(X, peak)
         Xs /= scale                      # in place
         y = self.x[self.ident] * NM
         G = Xs.T @ Xs
