@@ -564,11 +564,12 @@ class Problem:
         hysteretic charge's through the mechanics) is not determined there: scaled to its
         identification rows it fits their noise, with a coefficient that multiplies its far larger
         values on earlier validation rows (dev rec21: 1.9e107, a nominal residual of 7.9e18 nm)."""
-        used = self.ident | self.valid
-        if A.shape[0] != used.shape[0]:
+        if A.shape[0] != self.valid.shape[0]:
             return np.zeros(A.shape[1], bool)
-        full = np.array([np.abs(A[used, j]).max(initial=0.0) for j in range(A.shape[1])])
-        return ident_max < VANISHING * full
+        # the validation rows alone: the identification rows' peak is ident_max already
+        V = A[self.valid]
+        v_max = np.array([np.maximum(V[:, j].max(initial=0.0), -V[:, j].min(initial=0.0)) for j in range(V.shape[1])])
+        return ident_max < VANISHING * v_max
 
     def solve(self, spec: Spec, nl: np.ndarray, extra: dict):
         """(linear coefficients, model over the whole record [m], names) by least squares on the
