@@ -47,7 +47,7 @@ def test_stage_substep_is_15_and_6_in_matrix_form(params):
         qh_want = _qh_step(qh, u, u1, a, b)
         q1_want = c * u1 + qh_want
         x = d.Phi @ x + d.G0[:, 0] * q + d.G1[:, 0] * (q1_want - q)
-        qh, q1 = stage_substep(F, 0, qh, u, u1, q, a, b, c)
+        qh, q1 = stage_substep(F, 0, qh, u, u1, q, a, b / a, c)
         assert qh == pytest.approx(qh_want, rel=1e-12, abs=1e-30) and q1 == pytest.approx(q1_want, rel=1e-12)
         np.testing.assert_allclose(F[[FOH2.x1, FOH2.x2]], x, rtol=1e-12, atol=1e-25)
         u, q = u1, q1

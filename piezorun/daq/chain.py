@@ -47,6 +47,9 @@ SIGNALS = tuple((sig.name, sig.unit) for sig in CHAIN)
 # filter and effects blocks (their sizes depend on the config) at the offsets stored in o_*.
 CH = declare(
     "CH", a=1, b=1, c=1, h=1, T=1, gx=1, gi=1, S=1, o_drive=1, o_aax=1, o_aai=1, o_fx=1,
+    # b/a of (15) and the reciprocals of h and of the sensor gains: no division in the kernel's
+    # substeps (each the IEEE quotient the kernel would take, so the same values to the bit)
+    ba=1, inv_h=1, inv_gx=1, inv_gi=1,
     adc_min=1, adc_lsb=1, adc_top=1, dac_min=1, dac_lsb=1, dac_top=1,
     qh=1, u=1, q=1, vx=1, vi=1, mech=FOH2.size, rec=REC.size,
     # samples a converter saturated (its input outside its range): DAC, interferometer ADC, current ADC
@@ -135,6 +138,7 @@ class ChainModel:
         dac_lsb, dac_top = converter_steps(*self.dac)
         head = CH.pack(
             a=self.a, b=self.b, c=self.c, h=self.h, T=self.T, gx=self.gain_x, gi=self.gain_i, S=S,
+            ba=self.b / self.a, inv_h=1.0 / self.h, inv_gx=1.0 / self.gain_x, inv_gi=1.0 / self.gain_i,
             o_drive=o_drive, o_aax=o_aax, o_aai=o_aai, o_fx=o_fx if self.effects.any else 0,
             adc_min=self.adc[0], adc_lsb=adc_lsb, adc_top=adc_top, dac_min=self.dac[0], dac_lsb=dac_lsb,
             dac_top=dac_top, qh=qh0, q=qh0, mech=pack_foh(self.mech),
@@ -186,7 +190,7 @@ def chain_sample(k, v_dac, F, ex, ei, ed):
     and returns the ADC readings (interferometer [V], current sensor [V]). ``ed`` is the truth
     plant's displacement disturbance on the plant grid [m] (read only with such an effect).
     """
-    a, b, c, h, gx, gi = F[CH.a], F[CH.b], F[CH.c], F[CH.h], F[CH.gx], F[CH.gi]
+    a, b, c, h = F[CH.a], F[CH.b], F[CH.c], F[CH.h]
     S = int(F[CH.S])
     od, oax, oai = int(F[CH.o_drive]), int(F[CH.o_aax]), int(F[CH.o_aai])
     ofx = int(F[CH.o_fx])
@@ -194,8 +198,8 @@ def chain_sample(k, v_dac, F, ex, ei, ed):
     base = k * S
     q_start = q
     xe = 0.0
-    # multiplications in the substeps (a division is several times slower)
-    inv_h, inv_gx, inv_gi = 1.0 / h, 1.0 / gx, 1.0 / gi
+    # multiplications in the substeps (a division is several times slower), the quotients packed
+    ba, inv_h, inv_gx, inv_gi = F[CH.ba], F[CH.inv_h], F[CH.inv_gx], F[CH.inv_gi]
     # the filters are linear: each takes its inputs at the substep nodes and advances once per sample
     Ld, Lx, Li = sampled_layout(F, od), sampled_layout(F, oax), sampled_layout(F, oai)
     sampled_begin(F, Lx, vx)
@@ -204,11 +208,11 @@ def chain_sample(k, v_dac, F, ex, ei, ed):
         # ZOH: the DAC output is constant over the sample; the drive's output at node j + 1
         u1 = sampled_node_output(F, Ld, j + 1, v_dac)
         q0 = q
-        b_s = b
+        ba_s = ba
         if ofx > 0 and F[ofx + FX.has_rate] > 0:
             # rate-dependent hysteresis: the width of (15) at this substep's voltage rate
-            b_s = rate_width(F, ofx, b, (u1 - u) * inv_h)
-        qh, q = stage_substep(F, CH.mech, qh, u, u1, q0, a, b_s, c)
+            ba_s = rate_width(F, ofx, b, (u1 - u) * inv_h) / a
+        qh, q = stage_substep(F, CH.mech, qh, u, u1, q0, a, ba_s, c)
         if ofx > 0:
             xe = effects_substep(F, ofx, u, u1, q0, q, ed[base + j + 1] if F[ofx + FX.has_disturbance] > 0 else 0.0)
         u = u1

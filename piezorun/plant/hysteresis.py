@@ -40,9 +40,16 @@ def qh_step(qh0: float, u0: float, u1: float, a: float, b: float) -> float:
     Written relative to the segment start, q_h(u1) = -+b/a + (q_h0 +- b/a) e^{-+a(u1-u0)},
     which is (13)/(14) with C3/C4 eliminated and cannot overflow for large |u|.
     """
+    return qh_step_ba(qh0, u0, u1, a, b / a)
+
+
+@njit(cache=True, inline="always")
+def qh_step_ba(qh0: float, u0: float, u1: float, a: float, ba: float) -> float:
+    """:func:`qh_step` with b/a given (ba [C]): the loop divides once per sample, not per substep;
+    the same value to the bit ((-b)/a is -(b/a) in IEEE arithmetic)."""
     if u1 >= u0:
-        return -b / a + (qh0 + b / a) * math.exp(-a * (u1 - u0))
-    return b / a + (qh0 - b / a) * math.exp(a * (u1 - u0))
+        return -ba + (qh0 + ba) * math.exp(-a * (u1 - u0))
+    return ba + (qh0 - ba) * math.exp(a * (u1 - u0))
 
 
 @njit(cache=True)

@@ -13,14 +13,15 @@ from numba import njit
 import numpy as np
 
 from ..lti import foh_step2
-from .hysteresis import qh_step
+from .hysteresis import qh_step_ba
 
 
 @njit(cache=True, inline="always")
 def stage_substep(F: np.ndarray, om: int, qh: float, u0: float, u1: float, q0: float,
-                  a: float, b: float, c: float) -> tuple[float, float]:
-    """Advance the mechanics block at F[om:] over one substep; return (q_h, q) at its end [C]."""
-    qh1 = qh_step(qh, u0, u1, a, b)
+                  a: float, ba: float, c: float) -> tuple[float, float]:
+    """Advance the mechanics block at F[om:] over one substep; return (q_h, q) at its end [C].
+    ``ba`` = b/a of (15) [C] (hysteresis.qh_step_ba)."""
+    qh1 = qh_step_ba(qh, u0, u1, a, ba)
     q1 = c * u1 + qh1
     foh_step2(F, om, q0, q1)
     return qh1, q1
