@@ -89,8 +89,9 @@ def test_chain_sample_is_the_substep_recursion(cfg):
           "xai": np.zeros(m.aa_i.Ad.shape[0]), "xm": np.zeros(2), "qh": 0.0, "u": 0.0, "q": 0.0, "vx": 0.0, "vi": 0.0}
     v = 0.4 * np.sin(np.arange(n) * 0.05) + 0.1
     got, want = [], []
+    CL = ch.chain_layout(F)
     for k in range(n):
-        adc = ch.chain_sample(k, v[k], F, err.x, err.i, err.d)
+        adc = ch.chain_sample(k, v[k], F, err.x, err.i, err.d, CL)
         want.append(list(_plain_sample(m, st, k, v[k], err.x, err.i).values()))
         got.append(F[ch.CH.span("rec")].copy())
         assert adc == (got[-1][ch.REC.adc_interferometer], got[-1][ch.REC.adc_current])

@@ -14,6 +14,7 @@ reference counting out of the per-sample loop. The truth plant's effects beyond 
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -182,18 +183,31 @@ class SensorErrors:
         return cls(x=x, i=i, x_bias=xb, i_bias=ib, d=np.zeros(1) if d is None else d)
 
 
+# what chain_sample reads of the chain array's layout: the substeps, the effects block's offset (0: none)
+# and the layouts of the drive and anti-aliasing filter blocks (lti.sampled_layout)
+ChainLayout = namedtuple("ChainLayout", "S ofx Ld Lx Li")
+
+
 @njit(cache=True, inline="always")
-def chain_sample(k, v_dac, F, ex, ei, ed):
-    """Advance the hardware (block F of layout ``CH``) over sample k with DAC output v_dac [V].
+def chain_layout(F) -> ChainLayout:
+    """The layout of the chain array F (constant over a run), read once per loop call: inside each
+    sample these integers were float reads of F, converted, then read again for each filter's layout,
+    one dependent chain at the start of every sample (issue 24 item 2)."""
+    return ChainLayout(int(F[CH.S]), int(F[CH.o_fx]), sampled_layout(F, int(F[CH.o_drive])),
+                       sampled_layout(F, int(F[CH.o_aax])), sampled_layout(F, int(F[CH.o_aai])))
+
+
+@njit(cache=True, inline="always")
+def chain_sample(k, v_dac, F, ex, ei, ed, CL):
+    """Advance the hardware (block F of layout ``CH``, ``CL = chain_layout(F)``) over sample k with
+    DAC output v_dac [V].
 
     Fills the record row of F (``REC``: truth and DAQ signals at the end of the sample)
     and returns the ADC readings (interferometer [V], current sensor [V]). ``ed`` is the truth
     plant's displacement disturbance on the plant grid [m] (read only with such an effect).
     """
     a, b, c, h = F[CH.a], F[CH.b], F[CH.c], F[CH.h]
-    S = int(F[CH.S])
-    od, oax, oai = int(F[CH.o_drive]), int(F[CH.o_aax]), int(F[CH.o_aai])
-    ofx = int(F[CH.o_fx])
+    S, ofx = CL.S, CL.ofx
     qh, u, q, vx, vi = F[CH.qh], F[CH.u], F[CH.q], F[CH.vx], F[CH.vi]
     base = k * S
     q_start = q
@@ -201,7 +215,7 @@ def chain_sample(k, v_dac, F, ex, ei, ed):
     # multiplications in the substeps (a division is several times slower), the quotients packed
     ba, inv_h, inv_gx, inv_gi = F[CH.ba], F[CH.inv_h], F[CH.inv_gx], F[CH.inv_gi]
     # the filters are linear: each takes its inputs at the substep nodes and advances once per sample
-    Ld, Lx, Li = sampled_layout(F, od), sampled_layout(F, oax), sampled_layout(F, oai)
+    Ld, Lx, Li = CL.Ld, CL.Lx, CL.Li
     sampled_begin(F, Lx, vx)
     sampled_begin(F, Li, 0.0)
     for j in range(S):
@@ -287,8 +301,9 @@ def _open_loop(v_dac, F, ex, ei, ed, rec, qmeas, T):
     i_prev = 0.0
     q_m = 0.0
     gi = F[CH.gi]
+    CL = chain_layout(F)
     for k in range(v_dac.shape[0]):
-        ax_, ai_ = chain_sample(k, v_dac[k], F, ex, ei, ed)
+        ax_, ai_ = chain_sample(k, v_dac[k], F, ex, ei, ed, CL)
         for j in range(N_SIG):
             rec[k, j] = F[CH.rec + j]
         i_now = gi * ai_

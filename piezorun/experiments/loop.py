@@ -12,7 +12,7 @@ from collections import namedtuple
 
 from ..control.board import (N_BOARD_SIGNALS, OUT, OUT_COLUMNS, board_charge, board_command, board_constants,
                              board_call, samples_done)
-from ..daq.chain import CH, MEAS, N_SIG, REC, chain_call, dac_output, diverged, measure
+from ..daq.chain import CH, MEAS, N_SIG, REC, chain_call, chain_layout, dac_output, diverged, measure
 from ..jit import loop_kernel
 from ..layout import declare
 from ..signals import LOG
@@ -42,6 +42,7 @@ def closed_loop(board, F, ex, ei, ed, ref, meas, log, d_plant, log_all, x_zero):
     call by call (in chunks) logs what a run in one call logs.
     """
     K = board_constants(board)
+    CL = chain_layout(F)
     out = board.out
     every = log_all != 0
     n = ref.yr.shape[0]
@@ -76,7 +77,7 @@ def closed_loop(board, F, ex, ei, ed, ref, meas, log, d_plant, log_all, x_zero):
         v_dac = dac_output(F, board_command(board, K, k - d_plant))
         if full:
             log[kk, LC.v_dac] = v_dac
-        ax_, ai_ = chain_call(k, v_dac, F, ex, ei, ed)
+        ax_, ai_ = chain_call(k, v_dac, F, ex, ei, ed, CL)
         # the chain's record is the truth at the END of the sample: it belongs to row k+1
         if kk + 1 < n and (every or kk + 2 == n):
             for j in range(N_SIG):
