@@ -45,8 +45,8 @@ def qh_step(qh0: float, u0: float, u1: float, a: float, b: float) -> float:
 
 @njit(cache=True, inline="always")
 def qh_step_ba(qh0: float, u0: float, u1: float, a: float, ba: float) -> float:
-    """:func:`qh_step` with b/a given (ba [C]): the loop divides once per sample, not per substep;
-    the same value to the bit ((-b)/a is -(b/a) in IEEE arithmetic)."""
+    """:func:`qh_step` with b/a given (ba [C]): the chain packs it once (daq/chain.CH.ba) rather than
+    dividing in every substep; the same value to the bit ((-b)/a is -(b/a) in IEEE arithmetic)."""
     if u1 >= u0:
         return -ba + (qh0 + ba) * math.exp(-a * (u1 - u0))
     return ba + (qh0 - ba) * math.exp(a * (u1 - u0))
