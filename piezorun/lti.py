@@ -410,8 +410,8 @@ def positions(A: np.ndarray, B: np.ndarray, h: float, U: np.ndarray, X0: np.ndar
     The columns are independent recurrences stepped side by side, so their latencies overlap; the
     ``every`` grid steps between two outputs are one exact step, X_e = Phi^e X_0 + sum_i w_i U_i (the
     input's e + 1 grid values: a quarter of the dependent chain and under half the flops at e = 4),
-    one column at a time (1.8-2.4x the grid-step form for the 1-3 columns the callers pass; slower
-    for many columns, whose rows it reads strided).
+    one column at a time or three side by side (1.8-2.4x the grid-step form for the 1-3 columns the
+    callers pass; slower for many columns, whose rows it reads strided).
     """
     U = np.asarray(U, dtype=float)   # strided columns are read in place
     if U.ndim == 1:
@@ -436,26 +436,76 @@ def positions(A: np.ndarray, B: np.ndarray, h: float, U: np.ndarray, X0: np.ndar
 
 @njit(cache=True)
 def _positions(c, U, X, every, out):
-    p00, p01, p10, p11 = c[0], c[1], c[2], c[3]
     m = U.shape[1]
     for j in range(m):
         out[0, j] = X[0, j]
-    for j in range(m):
-        x0 = X[0, j]
-        x1 = X[1, j]
-        for i in range(1, out.shape[0]):
-            k = (i - 1) * every
-            y0 = p00 * x0 + p01 * x1
-            y1 = p10 * x0 + p11 * x1
-            for q in range(every + 1):
-                u = U[k + q, j]
-                y0 += c[4 + 2 * q] * u
-                y1 += c[5 + 2 * q] * u
-            x0 = y0
-            x1 = y1
-            out[i, j] = y0
-        X[0, j] = x0
-        X[1, j] = x1
+    # three columns stepped together overlap their dependent chains (each column's operations and their
+    # order are those of one column alone: the same numbers, ~2x faster for 2-3 columns)
+    for j in range(0, m, 3):     # a range's index: one int64 signature of the two kernels
+        g = min(3, m - j)
+        if g == 1:
+            _positions_column(c, U, X, every, out, j)
+        else:
+            _positions_three(c, U, X, every, out, j, g)
+
+
+@njit(cache=True)
+def _positions_column(c, U, X, every, out, j):
+    p00, p01, p10, p11 = c[0], c[1], c[2], c[3]
+    x0 = X[0, j]
+    x1 = X[1, j]
+    for i in range(1, out.shape[0]):
+        k = (i - 1) * every
+        y0 = p00 * x0 + p01 * x1
+        y1 = p10 * x0 + p11 * x1
+        for q in range(every + 1):
+            u = U[k + q, j]
+            y0 += c[4 + 2 * q] * u
+            y1 += c[5 + 2 * q] * u
+        x0 = y0
+        x1 = y1
+        out[i, j] = y0
+    X[0, j] = x0
+    X[1, j] = x1
+
+
+@njit(cache=True)
+def _positions_three(c, U, X, every, out, j, g):
+    """Columns j .. j + g - 1 (g 2 or 3; a third of g = 2 is stepped on zeros and not written)."""
+    p00, p01, p10, p11 = c[0], c[1], c[2], c[3]
+    a0, a1 = X[0, j], X[1, j]
+    b0, b1 = X[0, j + 1], X[1, j + 1]
+    d0 = X[0, j + 2] if g > 2 else 0.0
+    d1 = X[1, j + 2] if g > 2 else 0.0
+    for i in range(1, out.shape[0]):
+        k = (i - 1) * every
+        ya0 = p00 * a0 + p01 * a1
+        ya1 = p10 * a0 + p11 * a1
+        yb0 = p00 * b0 + p01 * b1
+        yb1 = p10 * b0 + p11 * b1
+        yd0 = p00 * d0 + p01 * d1
+        yd1 = p10 * d0 + p11 * d1
+        for q in range(every + 1):
+            ua = U[k + q, j]
+            ub = U[k + q, j + 1]
+            ud = U[k + q, j + 2] if g > 2 else 0.0
+            c0 = c[4 + 2 * q]
+            c1 = c[5 + 2 * q]
+            ya0 += c0 * ua
+            ya1 += c1 * ua
+            yb0 += c0 * ub
+            yb1 += c1 * ub
+            yd0 += c0 * ud
+            yd1 += c1 * ud
+        a0, a1, b0, b1, d0, d1 = ya0, ya1, yb0, yb1, yd0, yd1
+        out[i, j] = ya0
+        out[i, j + 1] = yb0
+        if g > 2:
+            out[i, j + 2] = yd0
+    X[0, j], X[1, j] = a0, a1
+    X[0, j + 1], X[1, j + 1] = b0, b1
+    if g > 2:
+        X[0, j + 2], X[1, j + 2] = d0, d1
 
 
 # ----- grid signals -----

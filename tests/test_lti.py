@@ -117,6 +117,21 @@ def test_batch_positions_equal_the_one_column_simulation():
                                lti.simulate(A, B, t, U[:, 1], X0[:, 1])[:, 0], rtol=0, atol=tol)
 
 
+def test_columns_stepped_together_are_each_column_alone_to_the_bit():
+    """positions() steps columns three at a time: every column is bit for bit the one-column result
+    (the same operations in the same order), for 1-7 columns and both holds."""
+    A, B = lti.state_space(1.17e8, 491.0, 2.0)
+    rng = np.random.default_rng(5)
+    U = np.cumsum(rng.standard_normal((2001, 7)), axis=0)
+    X0 = rng.standard_normal((2, 7))
+    for m in range(1, 8):
+        for hold in (False, True):
+            got = lti.positions(A, B, 2.5e-5, U[:, :m], X0[:, :m], 4, hold=hold)
+            one = np.concatenate([lti.positions(A, B, 2.5e-5, U[:, j:j + 1], X0[:, j:j + 1], 4, hold=hold)
+                                  for j in range(m)], axis=1)
+            assert np.array_equal(got, one), (m, hold)
+
+
 @pytest.mark.parametrize("order", [1, 2, 3, 4, 5, 6, 8])
 @pytest.mark.parametrize("cutoff_hz", [7.0, 2000.0, 20_000.0])
 def test_butterworth_equals_scipy(order, cutoff_hz):

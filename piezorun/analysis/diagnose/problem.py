@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import least_squares, nnls
 from scipy.sparse import diags as sparse_diag
@@ -226,7 +227,9 @@ class Problem:
         self._cache: dict = {}
         self._ones_cols: dict = {}
         self._rows: dict = {}           # id of a cached design block -> (block, its identification rows)
+        self._gram: dict = {}           # products of two cached blocks' scaled identification rows (_gram_of)
         self._ident_of = self._ident_idx = self._y_ident = None
+        self._valid_of = self._valid_idx = None
         self._gain_sign: float | None = None
         self.effect_data: dict = {}     # per effect: what it derives from the records once (EffectFit.setup)
 
@@ -526,7 +529,13 @@ class Problem:
             self._ident_of, self._ident_idx = self.ident, np.flatnonzero(self.ident)
             self._y_ident = self.x[self._ident_idx]
             self._rows.clear()
+            self._gram.clear()
         return self._ident_idx
+
+    def _valid_index(self) -> np.ndarray:
+        if self._valid_of is not self.valid:
+            self._valid_of, self._valid_idx = self.valid, np.flatnonzero(self.valid)
+        return self._valid_idx
 
     def _rows_of(self, A):
         """(identification rows of design block A, the same divided by their column scale, the scale
@@ -542,19 +551,43 @@ class Problem:
             Rs = R @ sparse_diag(1.0 / sc)
             out = (R, Rs, sc, (Rs.T @ Rs).toarray(), np.zeros(R.shape[1], bool))
         else:
-            R = A[idx]
-            # max |R| per column, one column at a time: a reduction over axis 0 of a narrow C-order
-            # array steps row by row (10-20x slower); max(max, -min) is the same number
-            peak = np.array([np.maximum(R[:, j].max(), -R[:, j].min()) for j in range(R.shape[1])])
+            # the identification rows and max |.| per column over them and over the validation rows
+            # (the vanishing-column rule, :meth:`_vanishing`) in one pass over A
+            whole = A.shape[0] == self.valid.shape[0]
+            R, peak, v_max = _rows_and_peaks(np.ascontiguousarray(A, dtype=np.float64), idx,
+                                             self._valid_index() if whole else idx[:0])
             sc = np.maximum(peak, 1e-30 / NM)
-            out = (R, R / sc, sc, None, self._vanishing(A, peak))
+            out = (R, R / sc, sc, None, peak < VANISHING * v_max if whole else np.zeros(A.shape[1], bool))
         held = {id(v) for v in self._cache.values()} | {id(v) for v in self._ones_cols.values()}
         for d in self.effect_data.values():
             held |= {id(v) for v in d.values()}
         if id(A) in held:
             for key in [k for k in self._rows if k not in held]:
                 del self._rows[key]
+            for key in [k for k in self._gram if k[0] not in self._rows or (k[3] is not None and k[3] not in self._rows)]:
+                del self._gram[key]
             self._rows[id(A)] = (A, out)
+        return out
+
+    def _gram_of(self, A, ja: tuple[int, int], rows_a, B, jb: tuple[int, int] | None, rows_b, y=None):
+        """Rs_A[:, ja].T @ Rs_B[:, jb] (B None: Rs_A[:, ja].T @ y) of two blocks' scaled identification
+        rows (:meth:`_rows_of`), kept while both blocks' rows are: a search step that varies one parameter
+        changes a few columns, and the normal equations' products of the others are those of the last step."""
+        key = (id(A), ja[0], ja[1], None if B is None else id(B), None if jb is None else jb[0],
+               None if jb is None else jb[1])
+        hit = self._gram.get(key)
+        if hit is not None and hit[0] is A and hit[1] is B:
+            return hit[2]
+        Ra = rows_a[1][:, ja[0]:ja[1]]
+        if B is None:
+            out = Ra.T @ y
+        elif sp_issparse(rows_b[1]):
+            out = np.asarray(rows_b[1].T @ Ra).T
+        else:
+            out = Ra.T @ rows_b[1][:, jb[0]:jb[1]]
+        ra, rb = self._rows.get(id(A)), None if B is None else self._rows.get(id(B))
+        if ra is not None and ra[0] is A and (B is None or (rb is not None and rb[0] is B)):
+            self._gram[key] = (A, B, out)
         return out
 
     def _vanishing(self, A: np.ndarray, ident_max: np.ndarray) -> np.ndarray:
@@ -579,9 +612,7 @@ class Problem:
         if len(self.runs) == 1:
             blocks, S, names = self.columns(spec, nl, extra, parts=True)
             coef, _, _ = self._coef_ident(spec, blocks, S, names)
-            X = np.concatenate([A[:, j0:j1] for A, j0, j1 in blocks], axis=1)
-            k = X.shape[1]
-            model = X @ coef[:k]
+            model, k = _blocks_times(blocks, coef)
             if S is not None:
                 model += S @ coef[k:]
             return coef, model, names
@@ -620,8 +651,7 @@ class Problem:
             return (model - self.x)[self.ident] * NM
         blocks, S, names = self.columns(spec, nl, extra, parts=True)
         coef, Xu, Su = self._coef_ident(spec, blocks, S, names)
-        k = Xu.shape[1]
-        model = Xu @ coef[:k]
+        model, k = _blocks_times(Xu, coef)
         if S is not None:
             model += Su @ coef[k:]
         return (model - self._y_ident) * NM
@@ -629,43 +659,68 @@ class Problem:
     def _coef_ident(self, spec: Spec, blocks, S, names):
         """(linear coefficients, dense and sparse design on the identification rows) of a one-record
         design given as blocks (columns(parts=True)): :meth:`solve`'s normal equations, each block's
-        rows and column scale cached (:meth:`_rows_of`)."""
+        rows and column scale cached (:meth:`_rows_of`), the normal equations assembled from the
+        blocks' products (:meth:`_gram_of`) without a copy of the design; the dense design is returned
+        as its blocks of identification rows, each (rows, first column, last column + 1)."""
         rows = [self._rows_of(A) for A, _, _ in blocks]
-        Xu = np.concatenate([r[0][:, j0:j1] for r, (_, j0, j1) in zip(rows, blocks)], axis=1)
-        Xs = np.concatenate([r[1][:, j0:j1] for r, (_, j0, j1) in zip(rows, blocks)], axis=1)
-        scale = np.concatenate([r[2][j0:j1] for r, (_, j0, j1) in zip(rows, blocks)])
-        dead = np.concatenate([r[4][j0:j1] for r, (_, j0, j1) in zip(rows, blocks)])
+        widths = [j1 - j0 for _, j0, j1 in blocks]
+        offs = np.r_[0, np.cumsum(widths)].astype(int)
+        k = int(offs[-1])
         self._ident_index()
         y = self._y_ident * NM
-        G = Xs.T @ Xs
-        rhs = Xs.T @ y
         Su = Ss = None
+        ks = 0
         if S is not None:
             Su, Ss, s_scale, SS, s_dead = self._rows_of(S)
-            C = np.asarray((Ss.T @ Xs))
-            G = np.block([[G, C.T], [C, SS]])
-            rhs = np.r_[rhs, Ss.T @ y]
+            ks = Ss.shape[1]
+        G = np.empty((k + ks, k + ks))
+        rhs = np.empty(k + ks)
+        for p, ((A, j0, j1), rp) in enumerate(zip(blocks, rows)):
+            a0, a1 = offs[p], offs[p + 1]
+            rhs[a0:a1] = self._gram_of(A, (j0, j1), rp, None, None, None, y)
+            for q in range(p, len(blocks)):
+                B, k0, k1 = blocks[q]
+                M = self._gram_of(A, (j0, j1), rp, B, (k0, k1), rows[q])
+                G[a0:a1, offs[q]:offs[q + 1]] = M
+                if q != p:
+                    G[offs[q]:offs[q + 1], a0:a1] = M.T
+            if S is not None:
+                C = self._gram_of(A, (j0, j1), rp, S, (0, ks), (Su, Ss))     # (width, ks)
+                G[a0:a1, k:] = C
+                G[k:, a0:a1] = C.T
+        scale = np.concatenate([r[2][j0:j1] for r, (_, j0, j1) in zip(rows, blocks)])
+        dead = np.concatenate([r[4][j0:j1] for r, (_, j0, j1) in zip(rows, blocks)])
+        if S is not None:
+            G[k:, k:] = SS
+            rhs[k:] = Ss.T @ y
             scale = np.r_[scale, s_scale]
             dead = np.r_[dead, s_dead]
-        return self._normal_solve(spec, names, G, rhs, Xs, Ss, y, dead) / (scale * NM), Xu, Su
+
+        def design():
+            # the scaled design itself: only a numerically singular system's least squares needs it
+            return np.concatenate([r[1][:, j0:j1] for r, (_, j0, j1) in zip(rows, blocks)], axis=1)
+        coef = self._normal_solve(spec, names, G, rhs, design, Ss, y, dead) / (scale * NM)
+        return coef, [(r[0], j0, j1) for r, (_, j0, j1) in zip(rows, blocks)], Su
 
     def _normal_solve(self, spec: Spec, names, G, rhs, Xs, Ss, y, dead=None):
         """Scaled coefficients of the normal equations G c = rhs (Cholesky), the signed columns' sign
         constraint applied (:func:`signed_solve`); numerically singular: least squares on the scaled
-        design [Xs, Ss] itself. ``dead``: columns that vanish on the identification rows
-        (:meth:`_vanishing`), given coefficient 0."""
+        design [Xs, Ss] itself (``Xs`` an array, or a function that makes it). ``dead``: columns that
+        vanish on the identification rows (:meth:`_vanishing`), given coefficient 0."""
         if dead is not None and dead.any():
             G, rhs = G.copy(), rhs.copy()
             G[dead, :] = 0.0
             G[:, dead] = 0.0
             G[dead, dead] = 1.0
             rhs[dead] = 0.0
-            Xs = Xs.copy()
-            Xs[:, dead[:Xs.shape[1]]] = 0.0
         try:
             c, low = cho_factor(G)
             coef = cho_solve((c, low), rhs)
         except np.linalg.LinAlgError:
+            Xs = Xs() if callable(Xs) else Xs
+            if dead is not None and dead.any():
+                Xs = Xs.copy()
+                Xs[:, dead[:Xs.shape[1]]] = 0.0
             A = Xs if Ss is None else np.c_[Xs, Ss.toarray()]
             coef = np.linalg.lstsq(A, y, rcond=None)[0]
         signed = self.signed_columns(spec, names)
@@ -882,6 +937,58 @@ class Problem:
         Q, R = np.linalg.qr(A)
         keep = np.abs(np.diag(R)) > 1e-10 * np.abs(np.diag(R)).max()
         return Q[:, keep]
+
+
+@njit(cache=True)
+def _rows_and_peaks(A, idx, vidx):
+    """(A[idx], per column max(max, -min) over the rows idx, the same over the rows vidx with 0 included):
+    the numbers of numpy's reductions (NaN propagates), in one pass over the rows."""
+    k = A.shape[1]
+    R = np.empty((idx.shape[0], k))
+    hi = np.full(k, -np.inf)
+    lo = np.full(k, np.inf)
+    bad = np.zeros(k, np.bool_)
+    for r in range(idx.shape[0]):
+        i = idx[r]
+        for j in range(k):
+            v = A[i, j]
+            R[r, j] = v
+            if v > hi[j]:
+                hi[j] = v
+            if v < lo[j]:
+                lo[j] = v
+            if v != v:
+                bad[j] = True
+    vhi = np.zeros(k)
+    vlo = np.zeros(k)
+    vbad = np.zeros(k, np.bool_)
+    for r in range(vidx.shape[0]):
+        i = vidx[r]
+        for j in range(k):
+            v = A[i, j]
+            if v > vhi[j]:
+                vhi[j] = v
+            if v < vlo[j]:
+                vlo[j] = v
+            if v != v:
+                vbad[j] = True
+    peak = np.empty(k)
+    v_max = np.empty(k)
+    for j in range(k):
+        peak[j] = np.nan if bad[j] else max(hi[j], -lo[j])
+        v_max[j] = np.nan if vbad[j] else max(vhi[j], -vlo[j])
+    return R, peak, v_max
+
+
+def _blocks_times(blocks, coef: np.ndarray) -> tuple[np.ndarray, int]:
+    """(sum over the blocks (array, first column, last column + 1) of their columns times their part of
+    ``coef``, columns used): a design given as blocks times its coefficients, with no copy of it."""
+    out, o = None, 0
+    for A, j0, j1 in blocks:
+        t = A[:, j0:j1] @ coef[o:o + j1 - j0]
+        out = t if out is None else np.add(out, t, out=out)
+        o += j1 - j0
+    return out, o
 
 
 def signed_solve(G: np.ndarray, rhs: np.ndarray, coef: np.ndarray, idx: np.ndarray, sign: float) -> np.ndarray:
