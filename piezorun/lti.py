@@ -402,7 +402,7 @@ def _sim_loop(F, u, out):
 
 
 def positions(A: np.ndarray, B: np.ndarray, h: float, U: np.ndarray, X0: np.ndarray, every: int = 1,
-              hold: bool = False) -> np.ndarray:
+              hold: bool = False, columns: int | None = None) -> np.ndarray:
     """First state of x' = A x + B u for every column of U (each linear between grid points of
     step h, or with ``hold`` constant over [t_i, t_i + h): exact ZOH; x(0) = X0[:, column]), at every
     ``every``-th grid point: shape ((n - 1) // every + 1, m) (a tail shorter than ``every`` is not integrated).
@@ -411,7 +411,8 @@ def positions(A: np.ndarray, B: np.ndarray, h: float, U: np.ndarray, X0: np.ndar
     ``every`` grid steps between two outputs are one exact step, X_e = Phi^e X_0 + sum_i w_i U_i (the
     input's e + 1 grid values: a quarter of the dependent chain and under half the flops at e = 4),
     one column at a time or three side by side (1.8-2.4x the grid-step form for the 1-3 columns the
-    callers pass; slower for many columns, whose rows it reads strided).
+    callers pass; slower for many columns, whose rows it reads strided). ``columns``: only the first
+    that many columns of U (read in place, no copy of a column slice).
     """
     U = np.asarray(U, dtype=float)   # strided columns are read in place
     if U.ndim == 1:
@@ -429,14 +430,15 @@ def positions(A: np.ndarray, B: np.ndarray, h: float, U: np.ndarray, X0: np.ndar
         W[j] += P[every - 1 - j] @ (g - r)
         W[j + 1] += P[every - 1 - j] @ r
     coef = np.r_[P[every].ravel(), W.ravel()]
-    out = np.empty(((U.shape[0] - 1) // every + 1, U.shape[1]))
-    _positions(coef, U, np.array(X0, dtype=float).reshape(2, U.shape[1]).copy(), every, out)
+    m = U.shape[1] if columns is None else columns
+    out = np.empty(((U.shape[0] - 1) // every + 1, m))
+    _positions(coef, U, np.array(X0, dtype=float).reshape(2, m).copy(), every, out)
     return out
 
 
 @njit(cache=True)
 def _positions(c, U, X, every, out):
-    m = U.shape[1]
+    m = out.shape[1]     # the first m columns of U
     for j in range(m):
         out[0, j] = X[0, j]
     # three columns stepped together overlap their dependent chains (each column's operations and their

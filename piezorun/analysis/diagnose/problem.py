@@ -226,6 +226,7 @@ class Problem:
         self.f_bounds = (F_MIN_HZ, F_MAX_FS * fs)
         self._cache: dict = {}
         self._ones_cols: dict = {}
+        self._u_filtered: dict = {}     # (record, drive, low-pass) -> u_act through the low-pass (_filtered_charge)
         self._rows: dict = {}           # id of a cached design block -> (block, its identification rows)
         self._gram: dict = {}           # products of two cached blocks' scaled identification rows (_gram_of)
         self._ident_of = self._ident_idx = self._y_ident = None
@@ -328,9 +329,25 @@ class Problem:
         path = self.cached(("drive", rec, drive), lambda: drive_path(r.u, r.T, self.fine, drive))
         # the anti-aliasing low-pass on x acts on the charge: LP W q = W LP q (antialias.py)
         if width > 0:
-            return self.cached(("rate", rec, a, drive, width, self.aa), lambda: filtered(
-                bases.rate_charge_columns(path[0], r.T / self.fine, width, a), self.aa, self.fine))
-        return self.cached(("charge", rec, a, drive, self.aa), lambda: filtered(charge_columns(*path, a), self.aa, self.fine))
+            return self.cached(("rate", rec, a, drive, width, self.aa), lambda: self._filtered_charge(
+                rec, drive, bases.rate_charge_columns(path[0], r.T / self.fine, width, a)))
+        return self.cached(("charge", rec, a, drive, self.aa), lambda: self._filtered_charge(
+            rec, drive, charge_columns(*path, a)))
+
+    def _filtered_charge(self, rec: int, drive: Drive, cols: np.ndarray) -> np.ndarray:
+        """Charge columns [u_act, h1, h0] through the anti-aliasing low-pass (antialias.filtered, column
+        by column: the same numbers); the filtered u_act, which depends on neither a nor the width, is
+        kept for the last few drive paths (a search step that varies a filters h1 and h0 only)."""
+        if not self.aa:
+            return cols
+        key = (rec, drive, self.aa)
+        u_f = self._u_filtered.pop(key, None)
+        if u_f is None:
+            u_f = filtered(np.ascontiguousarray(cols[:, :1]), self.aa, self.fine)
+        self._u_filtered[key] = u_f
+        while len(self._u_filtered) > 4:
+            self._u_filtered.pop(next(iter(self._u_filtered)))
+        return np.concatenate([u_f, filtered(np.ascontiguousarray(cols[:, 1:]), self.aa, self.fine)], axis=1)
 
     def _stage(self, rec: int, a: float, a0bar: float, a1: float, drive: Drive, width: float = 0.0) -> np.ndarray:
         """(n_rec, 3) columns W u, W h1, W h0 (quasi-static: u, h1, h0 at the samples)."""
