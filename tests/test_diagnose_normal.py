@@ -4,7 +4,8 @@ identification rows and column peaks."""
 
 import numpy as np
 
-from piezorun.analysis.diagnose.problem import _rows_and_peaks
+from piezorun.analysis.diagnose.problem import _rows_and_peaks, charge_at_samples
+from piezorun.analysis.model import Drive, charge_columns, drive_path
 from piezorun.analysis.measured import read_run, write_csv
 
 from .test_diagnose_free_start import _triangle_record
@@ -56,3 +57,13 @@ def test_normal_equations_from_cached_blocks_are_the_least_squares_and_never_sta
     assert kept, "the product of a cached block with itself is kept"
     check(pb.cached("test_step2", lambda: np.c_[np.cos(np.arange(n) / 5.0), (np.arange(n) / n) ** 2]))
     assert all(pb._gram[k][2] is v for k, v in kept.items())    # reused, not recomputed
+
+
+def test_charge_at_the_samples_is_the_fine_grid_charge_sampled():
+    """The current's screen reads the charge at the samples: the fine-grid columns sampled, bit for bit
+    (the exp of the decay taken only there), for a linear and a held drive through an amplifier."""
+    rng = np.random.default_rng(4)
+    u = np.cumsum(rng.standard_normal(3001))
+    for drive in (Drive(), Drive(delay=1, bandwidth_hz=700.0, shift=2, hold=True)):
+        uf, var = drive_path(u, 1e-4, 4, drive)
+        assert np.array_equal(charge_at_samples(uf, var, 0.03, 4), charge_columns(uf, var, 0.03)[::4])
