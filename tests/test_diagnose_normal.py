@@ -40,12 +40,13 @@ def test_normal_equations_from_cached_blocks_are_the_least_squares_and_never_sta
     pb, _, _ = _problem((read_run(path),), 1 / (t[1] - t[0]), 4)
     n = len(t)
     rng = np.random.default_rng(3)
-    big = pb.cached("test_big", lambda: rng.standard_normal((n, 12)))
+    big = pb.cached("test_big", lambda: rng.standard_normal((n, 20)))     # wide: its products in one
+    mid = pb.cached("test_mid", lambda: rng.standard_normal((n, 5)))
     ones = pb.cached("test_ones", lambda: np.ones((n, 1)))
-    names = [f"c{j}" for j in range(15)]
+    names = [f"c{j}" for j in range(28)]
 
     def check(step):
-        blocks = [(step, 0, 2), (big, 0, 12), (ones, 0, 1)]
+        blocks = [(step, 0, 2), (big, 0, 20), (mid, 0, 5), (ones, 0, 1)]
         coef, rows, _ = pb._coef_ident((), blocks, None, names)
         X = np.concatenate([A[:, j0:j1] for A, j0, j1 in blocks], axis=1)[pb.ident]
         ref = np.linalg.lstsq(X, pb.x[pb.ident], rcond=None)[0]
@@ -53,11 +54,11 @@ def test_normal_equations_from_cached_blocks_are_the_least_squares_and_never_sta
         assert np.array_equal(np.concatenate([r[:, j0:j1] for r, j0, j1 in rows], axis=1), X)
 
     check(pb.cached("test_step", lambda: np.c_[np.sin(np.arange(n) / 9.0), np.arange(n) / n]))
-    kept = {k: v[2] for k, v in pb._gram.items() if k[0] == id(big) and k[3] == id(big)}
-    assert kept, "the product of a cached block with itself is kept"
+    # the products that do not involve the step: the wide block with itself, the narrow ones pairwise
+    kept = {k: v[1] for k, v in pb._gram.items() if not any(x is pb._cache.get("test_step") for x in v[0])}
+    assert any(k[0][0][0] == id(big) and k[1] is not None and k[1][0][0] == id(big) for k in kept)
     check(pb.cached("test_step2", lambda: np.c_[np.cos(np.arange(n) / 5.0), (np.arange(n) / n) ** 2]))
-    assert all(pb._gram[k][2] is v for k, v in kept.items())    # reused, not recomputed
-
+    assert all(pb._gram[k][1] is v for k, v in kept.items())    # reused, not recomputed
 
 def test_charge_at_the_samples_is_the_fine_grid_charge_sampled():
     """The current's screen reads the charge at the samples: the fine-grid columns sampled, bit for bit
@@ -67,3 +68,19 @@ def test_charge_at_the_samples_is_the_fine_grid_charge_sampled():
     for drive in (Drive(), Drive(delay=1, bandwidth_hz=700.0, shift=2, hold=True)):
         uf, var = drive_path(u, 1e-4, 4, drive)
         assert np.array_equal(charge_at_samples(uf, var, 0.03, 4), charge_columns(uf, var, 0.03)[::4])
+
+
+def test_charge_columns_and_total_variation_are_the_numpy_forms():
+    """charge_columns' one pass (u_act and q_h written together) and total_variation's running sum are
+    the numbers of qh_path and of cumsum(abs(diff(u, prepend=u[0]))), bit for bit."""
+    from piezorun.analysis.model import total_variation
+    from piezorun.plant.hysteresis import qh_path
+
+    rng = np.random.default_rng(6)
+    uf = np.cumsum(rng.standard_normal(20001)) * 3.0
+    var = total_variation(uf)
+    assert np.array_equal(var, np.cumsum(np.abs(np.diff(uf, prepend=uf[0]))))
+    cols = charge_columns(uf[::-1], var, 0.02)      # a strided view
+    assert np.array_equal(cols[:, 0], uf[::-1])
+    assert np.array_equal(cols[:, 1], qh_path(np.ascontiguousarray(uf[::-1]), 0.0, 0.02, 1.0))
+    assert np.array_equal(cols[:, 2], np.exp(-0.02 * var))

@@ -155,7 +155,8 @@ class Subset:
 
 
 VANISHING = 1e-9   # a column this much smaller on the identification rows than anywhere judged: not determined
-FREE_NAMES = ("x_start_disp", "x_start_vel")   # the first mode's free response from its initial state
+FREE_NAMES = ("x_start_disp", "x_start_vel")
+GROUP_WIDTH = 16   # a design block this wide gets its products with the narrow blocks in one (Problem._coef_ident)   # the first mode's free response from its initial state
 
 
 class Problem:
@@ -582,30 +583,30 @@ class Problem:
         if id(A) in held:
             for key in [k for k in self._rows if k not in held]:
                 del self._rows[key]
-            for key in [k for k in self._gram if k[0] not in self._rows or (k[3] is not None and k[3] not in self._rows)]:
+            for key in [k for k, (arrays, _) in self._gram.items() if any(id(x) not in self._rows for x in arrays)]:
                 del self._gram[key]
             self._rows[id(A)] = (A, out)
         return out
 
-    def _gram_of(self, A, ja: tuple[int, int], rows_a, B, jb: tuple[int, int] | None, rows_b, y=None):
-        """Rs_A[:, ja].T @ Rs_B[:, jb] (B None: Rs_A[:, ja].T @ y) of two blocks' scaled identification
-        rows (:meth:`_rows_of`), kept while both blocks' rows are: a search step that varies one parameter
-        changes a few columns, and the normal equations' products of the others are those of the last step."""
-        key = (id(A), ja[0], ja[1], None if B is None else id(B), None if jb is None else jb[0],
-               None if jb is None else jb[1])
+    def _gram_of(self, a_parts, b_parts, y=None):
+        """Rs_a.T @ Rs_b of design blocks' scaled identification rows (:meth:`_rows_of`) side by side, each
+        part (block, (first column, last column + 1), its rows); ``b_parts`` None: Rs_a.T @ y. Kept while
+        every block's rows are: a search step that varies one parameter changes a few columns, and the
+        normal equations' products of the others are those of the last step."""
+        key = (tuple((id(A), j) for A, j, _ in a_parts), None if b_parts is None else tuple((id(B), j) for B, j, _ in b_parts))
+        arrays = tuple(A for A, _, _ in a_parts) + (() if b_parts is None else tuple(B for B, _, _ in b_parts))
         hit = self._gram.get(key)
-        if hit is not None and hit[0] is A and hit[1] is B:
-            return hit[2]
-        Ra = rows_a[1][:, ja[0]:ja[1]]
-        if B is None:
+        if hit is not None and all(h is x for h, x in zip(hit[0], arrays)):
+            return hit[1]
+        Ra = _side_by_side(a_parts)
+        if b_parts is None:
             out = Ra.T @ y
-        elif sp_issparse(rows_b[1]):
-            out = np.asarray(rows_b[1].T @ Ra).T
+        elif len(b_parts) == 1 and sp_issparse(b_parts[0][2][1]):
+            out = np.asarray(b_parts[0][2][1].T @ Ra).T
         else:
-            out = Ra.T @ rows_b[1][:, jb[0]:jb[1]]
-        ra, rb = self._rows.get(id(A)), None if B is None else self._rows.get(id(B))
-        if ra is not None and ra[0] is A and (B is None or (rb is not None and rb[0] is B)):
-            self._gram[key] = (A, B, out)
+            out = Ra.T @ _side_by_side(b_parts)
+        if all(self._rows.get(id(x), (None,))[0] is x for x in arrays):
+            self._gram[key] = (arrays, out)
         return out
 
     def _vanishing(self, A: np.ndarray, ident_max: np.ndarray) -> np.ndarray:
@@ -693,17 +694,31 @@ class Problem:
             ks = Ss.shape[1]
         G = np.empty((k + ks, k + ks))
         rhs = np.empty(k + ks)
-        for p, ((A, j0, j1), rp) in enumerate(zip(blocks, rows)):
+        parts = [(A, (j0, j1), r) for (A, j0, j1), r in zip(blocks, rows)]
+        # a wide block's products with the narrow ones in one product (one pass over its rows, which
+        # dominate the cost: the FSM record's ~140 cross-coupling columns against the stage's and a
+        # mode's few); the other pairs one by one
+        wide = [w >= GROUP_WIDTH for w in widths]
+        narrow = [q for q in range(len(blocks)) if not wide[q]]
+        for p in range(len(blocks)):
             a0, a1 = offs[p], offs[p + 1]
-            rhs[a0:a1] = self._gram_of(A, (j0, j1), rp, None, None, None, y)
+            rhs[a0:a1] = self._gram_of([parts[p]], None, y)
             for q in range(p, len(blocks)):
-                B, k0, k1 = blocks[q]
-                M = self._gram_of(A, (j0, j1), rp, B, (k0, k1), rows[q])
+                if wide[p] != wide[q]:
+                    continue
+                M = self._gram_of([parts[p]], [parts[q]])
                 G[a0:a1, offs[q]:offs[q + 1]] = M
                 if q != p:
                     G[offs[q]:offs[q + 1], a0:a1] = M.T
+            if wide[p] and narrow:
+                M = self._gram_of([parts[p]], [parts[q] for q in narrow])
+                o = 0
+                for q in narrow:
+                    G[a0:a1, offs[q]:offs[q + 1]] = M[:, o:o + widths[q]]
+                    G[offs[q]:offs[q + 1], a0:a1] = M[:, o:o + widths[q]].T
+                    o += widths[q]
             if S is not None:
-                C = self._gram_of(A, (j0, j1), rp, S, (0, ks), (Su, Ss))     # (width, ks)
+                C = self._gram_of([parts[p]], [(S, (0, ks), (Su, Ss))])     # (width, ks)
                 G[a0:a1, k:] = C
                 G[k:, a0:a1] = C.T
         scale = np.concatenate([r[2][j0:j1] for r, (_, j0, j1) in zip(rows, blocks)])
@@ -996,6 +1011,14 @@ def _rows_and_peaks(A, idx, vidx):
         peak[j] = np.nan if bad[j] else max(hi[j], -lo[j])
         v_max[j] = np.nan if vbad[j] else max(vhi[j], -vlo[j])
     return R, peak, v_max
+
+
+def _side_by_side(parts) -> np.ndarray:
+    """The scaled identification rows of design parts (block, (j0, j1), rows) side by side (one part: a view)."""
+    if len(parts) == 1:
+        _, (j0, j1), r = parts[0]
+        return r[1][:, j0:j1]
+    return np.concatenate([r[1][:, j0:j1] for _, (j0, j1), r in parts], axis=1)
 
 
 def _blocks_times(blocks, coef: np.ndarray) -> tuple[np.ndarray, int]:
