@@ -978,39 +978,31 @@ def _rows_and_peaks(A, idx, vidx):
     the numbers of numpy's reductions (NaN propagates), in one pass over the rows."""
     k = A.shape[1]
     R = np.empty((idx.shape[0], k))
-    hi = np.full(k, -np.inf)
-    lo = np.full(k, np.inf)
-    bad = np.zeros(k, np.bool_)
-    for r in range(idx.shape[0]):
-        i = idx[r]
-        for j in range(k):
+    peak = _peaks(A, idx, np.full(k, -np.inf), np.full(k, np.inf), R, True)
+    v_max = _peaks(A, vidx, np.zeros(k), np.zeros(k), R, False)
+    return R, peak, v_max
+
+
+@njit(cache=True)
+def _peaks(A, rows, hi, lo, R, copy):
+    # max(max, -min) per column of A's rows from the starting extremes hi, lo; ``copy``: the rows into R
+    bad = np.zeros(A.shape[1], np.bool_)
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        for j in range(A.shape[1]):
             v = A[i, j]
-            R[r, j] = v
+            if copy:
+                R[r, j] = v
             if v > hi[j]:
                 hi[j] = v
             if v < lo[j]:
                 lo[j] = v
             if v != v:
                 bad[j] = True
-    vhi = np.zeros(k)
-    vlo = np.zeros(k)
-    vbad = np.zeros(k, np.bool_)
-    for r in range(vidx.shape[0]):
-        i = vidx[r]
-        for j in range(k):
-            v = A[i, j]
-            if v > vhi[j]:
-                vhi[j] = v
-            if v < vlo[j]:
-                vlo[j] = v
-            if v != v:
-                vbad[j] = True
-    peak = np.empty(k)
-    v_max = np.empty(k)
-    for j in range(k):
-        peak[j] = np.nan if bad[j] else max(hi[j], -lo[j])
-        v_max[j] = np.nan if vbad[j] else max(vhi[j], -vlo[j])
-    return R, peak, v_max
+    out = np.empty(A.shape[1])
+    for j in range(A.shape[1]):
+        out[j] = np.nan if bad[j] else max(hi[j], -lo[j])
+    return out
 
 
 def _side_by_side(parts) -> np.ndarray:
