@@ -155,8 +155,8 @@ class Subset:
 
 
 VANISHING = 1e-9   # a column this much smaller on the identification rows than anywhere judged: not determined
-FREE_NAMES = ("x_start_disp", "x_start_vel")
-GROUP_WIDTH = 16   # a design block this wide gets its products with the narrow blocks in one (Problem._coef_ident)   # the first mode's free response from its initial state
+FREE_NAMES = ("x_start_disp", "x_start_vel")   # the first mode's free response from its initial state
+GROUP_WIDTH = 16   # a design block this wide gets its products with the narrow blocks in one (Problem._coef_ident)
 
 
 class Problem:
