@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import least_squares, nnls
 from scipy.sparse import diags as sparse_diag
@@ -26,6 +27,7 @@ from scipy.sparse import hstack as sparse_hstack
 from scipy.sparse import issparse as sp_issparse
 
 from ... import lti
+from ...plant.hysteresis import qh_path
 from .. import bases
 from ..diagnosis import StageModel
 from ..frequency_response import F_MIN_HZ, QUASI_STATIC_RATIO, FirstLook
@@ -154,6 +156,7 @@ class Subset:
 
 VANISHING = 1e-9   # a column this much smaller on the identification rows than anywhere judged: not determined
 FREE_NAMES = ("x_start_disp", "x_start_vel")   # the first mode's free response from its initial state
+GROUP_WIDTH = 16   # a design block this wide gets its products with the narrow blocks in one (Problem._coef_ident)
 
 
 class Problem:
@@ -225,8 +228,11 @@ class Problem:
         self.f_bounds = (F_MIN_HZ, F_MAX_FS * fs)
         self._cache: dict = {}
         self._ones_cols: dict = {}
+        self._u_filtered: dict = {}     # (record, drive, low-pass) -> u_act through the low-pass (_filtered_charge)
         self._rows: dict = {}           # id of a cached design block -> (block, its identification rows)
+        self._gram: dict = {}           # products of two cached blocks' scaled identification rows (_gram_of)
         self._ident_of = self._ident_idx = self._y_ident = None
+        self._valid_of = self._valid_idx = None
         self._gain_sign: float | None = None
         self.effect_data: dict = {}     # per effect: what it derives from the records once (EffectFit.setup)
 
@@ -325,9 +331,25 @@ class Problem:
         path = self.cached(("drive", rec, drive), lambda: drive_path(r.u, r.T, self.fine, drive))
         # the anti-aliasing low-pass on x acts on the charge: LP W q = W LP q (antialias.py)
         if width > 0:
-            return self.cached(("rate", rec, a, drive, width, self.aa), lambda: filtered(
-                bases.rate_charge_columns(path[0], r.T / self.fine, width, a), self.aa, self.fine))
-        return self.cached(("charge", rec, a, drive, self.aa), lambda: filtered(charge_columns(*path, a), self.aa, self.fine))
+            return self.cached(("rate", rec, a, drive, width, self.aa), lambda: self._filtered_charge(
+                rec, drive, bases.rate_charge_columns(path[0], r.T / self.fine, width, a)))
+        return self.cached(("charge", rec, a, drive, self.aa), lambda: self._filtered_charge(
+            rec, drive, charge_columns(*path, a)))
+
+    def _filtered_charge(self, rec: int, drive: Drive, cols: np.ndarray) -> np.ndarray:
+        """Charge columns [u_act, h1, h0] through the anti-aliasing low-pass (antialias.filtered, column
+        by column: the same numbers); the filtered u_act, which depends on neither a nor the width, is
+        kept for the last few drive paths (a search step that varies a filters h1 and h0 only)."""
+        if not self.aa:
+            return cols
+        key = (rec, drive, self.aa)
+        u_f = self._u_filtered.pop(key, None)
+        if u_f is None:
+            u_f = filtered(cols[:, :1], self.aa, self.fine)    # column views: filtered pads them into a copy
+        self._u_filtered[key] = u_f
+        while len(self._u_filtered) > 4:
+            self._u_filtered.pop(next(iter(self._u_filtered)))
+        return np.concatenate([u_f, filtered(cols[:, 1:], self.aa, self.fine)], axis=1)
 
     def _stage(self, rec: int, a: float, a0bar: float, a1: float, drive: Drive, width: float = 0.0) -> np.ndarray:
         """(n_rec, 3) columns W u, W h1, W h0 (quasi-static: u, h1, h0 at the samples)."""
@@ -354,7 +376,7 @@ class Problem:
         for r in self.runs:
             if r.i is None:
                 continue
-            q = charge_columns(*drive_path(r.u, r.T, self.fine, d), a)[::self.fine]   # not cached: a screen
+            q = charge_at_samples(*drive_path(r.u, r.T, self.fine, d), a, self.fine)   # not cached: a screen
             out = (out or 0.0) + _current_solve(q, r.T, r.i)[1]
         return out
 
@@ -526,7 +548,13 @@ class Problem:
             self._ident_of, self._ident_idx = self.ident, np.flatnonzero(self.ident)
             self._y_ident = self.x[self._ident_idx]
             self._rows.clear()
+            self._gram.clear()
         return self._ident_idx
+
+    def _valid_index(self) -> np.ndarray:
+        if self._valid_of is not self.valid:
+            self._valid_of, self._valid_idx = self.valid, np.flatnonzero(self.valid)
+        return self._valid_idx
 
     def _rows_of(self, A):
         """(identification rows of design block A, the same divided by their column scale, the scale
@@ -542,19 +570,43 @@ class Problem:
             Rs = R @ sparse_diag(1.0 / sc)
             out = (R, Rs, sc, (Rs.T @ Rs).toarray(), np.zeros(R.shape[1], bool))
         else:
-            R = A[idx]
-            # max |R| per column, one column at a time: a reduction over axis 0 of a narrow C-order
-            # array steps row by row (10-20x slower); max(max, -min) is the same number
-            peak = np.array([np.maximum(R[:, j].max(), -R[:, j].min()) for j in range(R.shape[1])])
+            # the identification rows and max |.| per column over them and over the validation rows
+            # (the vanishing-column rule, :meth:`_vanishing`) in one pass over A
+            whole = A.shape[0] == self.valid.shape[0]
+            R, peak, v_max = _rows_and_peaks(np.ascontiguousarray(A, dtype=np.float64), idx,
+                                             self._valid_index() if whole else idx[:0])
             sc = np.maximum(peak, 1e-30 / NM)
-            out = (R, R / sc, sc, None, self._vanishing(A, peak))
+            out = (R, R / sc, sc, None, peak < VANISHING * v_max if whole else np.zeros(A.shape[1], bool))
         held = {id(v) for v in self._cache.values()} | {id(v) for v in self._ones_cols.values()}
         for d in self.effect_data.values():
             held |= {id(v) for v in d.values()}
         if id(A) in held:
             for key in [k for k in self._rows if k not in held]:
                 del self._rows[key]
+            for key in [k for k, (arrays, _) in self._gram.items() if any(id(x) not in self._rows for x in arrays)]:
+                del self._gram[key]
             self._rows[id(A)] = (A, out)
+        return out
+
+    def _gram_of(self, a_parts, b_parts, y=None):
+        """Rs_a.T @ Rs_b of design blocks' scaled identification rows (:meth:`_rows_of`) side by side, each
+        part (block, (first column, last column + 1), its rows); ``b_parts`` None: Rs_a.T @ y. Kept while
+        every block's rows are: a search step that varies one parameter changes a few columns, and the
+        normal equations' products of the others are those of the last step."""
+        key = (tuple((id(A), j) for A, j, _ in a_parts), None if b_parts is None else tuple((id(B), j) for B, j, _ in b_parts))
+        arrays = tuple(A for A, _, _ in a_parts) + (() if b_parts is None else tuple(B for B, _, _ in b_parts))
+        hit = self._gram.get(key)
+        if hit is not None and all(h is x for h, x in zip(hit[0], arrays)):
+            return hit[1]
+        Ra = _side_by_side(a_parts)
+        if b_parts is None:
+            out = Ra.T @ y
+        elif len(b_parts) == 1 and sp_issparse(b_parts[0][2][1]):
+            out = np.asarray(b_parts[0][2][1].T @ Ra).T
+        else:
+            out = Ra.T @ _side_by_side(b_parts)
+        if all(self._rows.get(id(x), (None,))[0] is x for x in arrays):
+            self._gram[key] = (arrays, out)
         return out
 
     def _vanishing(self, A: np.ndarray, ident_max: np.ndarray) -> np.ndarray:
@@ -579,9 +631,7 @@ class Problem:
         if len(self.runs) == 1:
             blocks, S, names = self.columns(spec, nl, extra, parts=True)
             coef, _, _ = self._coef_ident(spec, blocks, S, names)
-            X = np.concatenate([A[:, j0:j1] for A, j0, j1 in blocks], axis=1)
-            k = X.shape[1]
-            model = X @ coef[:k]
+            model, k = _blocks_times(blocks, coef)
             if S is not None:
                 model += S @ coef[k:]
             return coef, model, names
@@ -620,8 +670,7 @@ class Problem:
             return (model - self.x)[self.ident] * NM
         blocks, S, names = self.columns(spec, nl, extra, parts=True)
         coef, Xu, Su = self._coef_ident(spec, blocks, S, names)
-        k = Xu.shape[1]
-        model = Xu @ coef[:k]
+        model, k = _blocks_times(Xu, coef)
         if S is not None:
             model += Su @ coef[k:]
         return (model - self._y_ident) * NM
@@ -629,43 +678,82 @@ class Problem:
     def _coef_ident(self, spec: Spec, blocks, S, names):
         """(linear coefficients, dense and sparse design on the identification rows) of a one-record
         design given as blocks (columns(parts=True)): :meth:`solve`'s normal equations, each block's
-        rows and column scale cached (:meth:`_rows_of`)."""
+        rows and column scale cached (:meth:`_rows_of`), the normal equations assembled from the
+        blocks' products (:meth:`_gram_of`) without a copy of the design; the dense design is returned
+        as its blocks of identification rows, each (rows, first column, last column + 1)."""
         rows = [self._rows_of(A) for A, _, _ in blocks]
-        Xu = np.concatenate([r[0][:, j0:j1] for r, (_, j0, j1) in zip(rows, blocks)], axis=1)
-        Xs = np.concatenate([r[1][:, j0:j1] for r, (_, j0, j1) in zip(rows, blocks)], axis=1)
-        scale = np.concatenate([r[2][j0:j1] for r, (_, j0, j1) in zip(rows, blocks)])
-        dead = np.concatenate([r[4][j0:j1] for r, (_, j0, j1) in zip(rows, blocks)])
+        widths = [j1 - j0 for _, j0, j1 in blocks]
+        offs = np.r_[0, np.cumsum(widths)].astype(int)
+        k = int(offs[-1])
         self._ident_index()
         y = self._y_ident * NM
-        G = Xs.T @ Xs
-        rhs = Xs.T @ y
         Su = Ss = None
+        ks = 0
         if S is not None:
             Su, Ss, s_scale, SS, s_dead = self._rows_of(S)
-            C = np.asarray((Ss.T @ Xs))
-            G = np.block([[G, C.T], [C, SS]])
-            rhs = np.r_[rhs, Ss.T @ y]
+            ks = Ss.shape[1]
+        G = np.empty((k + ks, k + ks))
+        rhs = np.empty(k + ks)
+        parts = [(A, (j0, j1), r) for (A, j0, j1), r in zip(blocks, rows)]
+        # a wide block's products with the narrow ones in one product (one pass over its rows, which
+        # dominate the cost: the FSM record's ~140 cross-coupling columns against the stage's and a
+        # mode's few); the other pairs one by one
+        wide = [w >= GROUP_WIDTH for w in widths]
+        narrow = [q for q in range(len(blocks)) if not wide[q]]
+        for p in range(len(blocks)):
+            a0, a1 = offs[p], offs[p + 1]
+            rhs[a0:a1] = self._gram_of([parts[p]], None, y)
+            for q in range(p, len(blocks)):
+                if wide[p] != wide[q]:
+                    continue
+                M = self._gram_of([parts[p]], [parts[q]])
+                G[a0:a1, offs[q]:offs[q + 1]] = M
+                if q != p:
+                    G[offs[q]:offs[q + 1], a0:a1] = M.T
+            if wide[p] and narrow:
+                M = self._gram_of([parts[p]], [parts[q] for q in narrow])
+                o = 0
+                for q in narrow:
+                    G[a0:a1, offs[q]:offs[q + 1]] = M[:, o:o + widths[q]]
+                    G[offs[q]:offs[q + 1], a0:a1] = M[:, o:o + widths[q]].T
+                    o += widths[q]
+            if S is not None:
+                C = self._gram_of([parts[p]], [(S, (0, ks), (Su, Ss))])     # (width, ks)
+                G[a0:a1, k:] = C
+                G[k:, a0:a1] = C.T
+        scale = np.concatenate([r[2][j0:j1] for r, (_, j0, j1) in zip(rows, blocks)])
+        dead = np.concatenate([r[4][j0:j1] for r, (_, j0, j1) in zip(rows, blocks)])
+        if S is not None:
+            G[k:, k:] = SS
+            rhs[k:] = Ss.T @ y
             scale = np.r_[scale, s_scale]
             dead = np.r_[dead, s_dead]
-        return self._normal_solve(spec, names, G, rhs, Xs, Ss, y, dead) / (scale * NM), Xu, Su
+
+        def design():
+            # the scaled design itself: only a numerically singular system's least squares needs it
+            return np.concatenate([r[1][:, j0:j1] for r, (_, j0, j1) in zip(rows, blocks)], axis=1)
+        coef = self._normal_solve(spec, names, G, rhs, design, Ss, y, dead) / (scale * NM)
+        return coef, [(r[0], j0, j1) for r, (_, j0, j1) in zip(rows, blocks)], Su
 
     def _normal_solve(self, spec: Spec, names, G, rhs, Xs, Ss, y, dead=None):
         """Scaled coefficients of the normal equations G c = rhs (Cholesky), the signed columns' sign
         constraint applied (:func:`signed_solve`); numerically singular: least squares on the scaled
-        design [Xs, Ss] itself. ``dead``: columns that vanish on the identification rows
-        (:meth:`_vanishing`), given coefficient 0."""
+        design [Xs, Ss] itself (``Xs`` an array, or a function that makes it). ``dead``: columns that
+        vanish on the identification rows (:meth:`_vanishing`), given coefficient 0."""
         if dead is not None and dead.any():
             G, rhs = G.copy(), rhs.copy()
             G[dead, :] = 0.0
             G[:, dead] = 0.0
             G[dead, dead] = 1.0
             rhs[dead] = 0.0
-            Xs = Xs.copy()
-            Xs[:, dead[:Xs.shape[1]]] = 0.0
         try:
             c, low = cho_factor(G)
             coef = cho_solve((c, low), rhs)
         except np.linalg.LinAlgError:
+            Xs = Xs() if callable(Xs) else Xs
+            if dead is not None and dead.any():
+                Xs = Xs.copy()
+                Xs[:, dead[:Xs.shape[1]]] = 0.0
             A = Xs if Ss is None else np.c_[Xs, Ss.toarray()]
             coef = np.linalg.lstsq(A, y, rcond=None)[0]
         signed = self.signed_columns(spec, names)
@@ -884,6 +972,58 @@ class Problem:
         return Q[:, keep]
 
 
+@njit(cache=True)
+def _rows_and_peaks(A, idx, vidx):
+    """(A[idx], per column max(max, -min) over the rows idx, the same over the rows vidx with 0 included):
+    the numbers of numpy's reductions (NaN propagates), in one pass over the rows."""
+    k = A.shape[1]
+    R = np.empty((idx.shape[0], k))
+    peak = _peaks(A, idx, np.full(k, -np.inf), np.full(k, np.inf), R, True)
+    v_max = _peaks(A, vidx, np.zeros(k), np.zeros(k), R, False)
+    return R, peak, v_max
+
+
+@njit(cache=True)
+def _peaks(A, rows, hi, lo, R, copy):
+    # max(max, -min) per column of A's rows from the starting extremes hi, lo; ``copy``: the rows into R
+    bad = np.zeros(A.shape[1], np.bool_)
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        for j in range(A.shape[1]):
+            v = A[i, j]
+            if copy:
+                R[r, j] = v
+            if v > hi[j]:
+                hi[j] = v
+            if v < lo[j]:
+                lo[j] = v
+            if v != v:
+                bad[j] = True
+    out = np.empty(A.shape[1])
+    for j in range(A.shape[1]):
+        out[j] = np.nan if bad[j] else max(hi[j], -lo[j])
+    return out
+
+
+def _side_by_side(parts) -> np.ndarray:
+    """The scaled identification rows of design parts (block, (j0, j1), rows) side by side (one part: a view)."""
+    if len(parts) == 1:
+        _, (j0, j1), r = parts[0]
+        return r[1][:, j0:j1]
+    return np.concatenate([r[1][:, j0:j1] for _, (j0, j1), r in parts], axis=1)
+
+
+def _blocks_times(blocks, coef: np.ndarray) -> tuple[np.ndarray, int]:
+    """(sum over the blocks (array, first column, last column + 1) of their columns times their part of
+    ``coef``, columns used): a design given as blocks times its coefficients, with no copy of it."""
+    out, o = None, 0
+    for A, j0, j1 in blocks:
+        t = A[:, j0:j1] @ coef[o:o + j1 - j0]
+        out = t if out is None else np.add(out, t, out=out)
+        o += j1 - j0
+    return out, o
+
+
 def signed_solve(G: np.ndarray, rhs: np.ndarray, coef: np.ndarray, idx: np.ndarray, sign: float) -> np.ndarray:
     """The least-squares coefficients of normal equations G c = rhs with c[idx] of sign ``sign`` (or 0):
     exact. ``coef``: the unconstrained solution; if it is feasible it is the answer (a convex problem),
@@ -1060,6 +1200,16 @@ def try_mechanics(pb: Problem, quasi: Fit, refine=None, judge=None) -> tuple[Fit
     return None, why
 
 
+
+
+def charge_at_samples(uf: np.ndarray, variation: np.ndarray, a: float, fine: int) -> np.ndarray:
+    """charge_columns(uf, variation, a)[::fine] (analysis/model.py: [u_act, h1, h0] at the samples of a
+    fine grid), the same numbers: q_h integrated on the whole grid, the decay's exp only where it is read."""
+    out = np.empty(((len(uf) - 1) // fine + 1, 3))
+    out[:, 0] = uf[::fine]
+    out[:, 1] = qh_path(np.ascontiguousarray(uf), 0.0, a, 1.0)[::fine]
+    np.exp(-a * variation[::fine], out=out[:, 2])
+    return out
 
 
 def _current_solve(q: np.ndarray, T: float, i: np.ndarray) -> tuple[np.ndarray, float]:
