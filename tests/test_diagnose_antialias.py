@@ -110,3 +110,45 @@ def test_the_noise_floor_behind_the_low_pass_reads_where_the_noise_entered():
             assert abs(sigma - 1.0) < 0.02, (aa, share, sigma)
             assert f"{100 * share:.0f} %" in detail or share not in (0.0, 1.0), detail
     assert first_difference_sigma(post, None, fine) is None
+
+
+def _mode_above_the_band(tmp_path, n=10000, fs=16000.0, f1=3000.0, f2=5600.0, g2=0.42, noise=2.7e-9, seed=8):
+    """CSV of a multisine to 1.05 f1, u linear between samples (FOH on a grid 8x finer), (15) exact per fine
+    step, the first mode (6) at f1 (zeta 0.06) plus a second one at f2 (zeta 0.016) of g2 x its gain on the
+    same charge, both exact; x sampled directly with white noise [m]."""
+    from .synthetic_stages import multisine
+
+    rng = np.random.default_rng(seed)
+    T = 1 / fs
+    t = np.arange(n) * T
+    U = 40.0
+    u = multisine(t, 1.05 * f1, U, rng)
+    uf = np.interp(np.arange(n * R) * T / R, t, u)
+    a, c = 1.8 / U, 1e-6
+    q = duhem_charge(uf, a, 0.1 * c, c)
+    gain = 2.2e-6 / (c * U)
+
+    def mode(f, zeta, g):
+        w = 2 * np.pi * f
+        A, B = np.array([[0, 1], [-w * w, -2 * zeta * w]]), np.array([[0], [g * w * w]])
+        Ad, Bd, *_ = signal.cont2discrete((A, B, np.eye(2), np.zeros((2, 1))), T / R, method="foh")
+        num, den = signal.ss2tf(Ad, Bd, np.array([[1.0, 0.0]]), np.zeros((1, 1)))
+        return signal.lfilter(num[0], den, q - q[0]) + g * q[0]
+
+    x = (mode(f1, 0.06, gain) + mode(f2, 0.016, g2 * gain))[::R] + noise * rng.standard_normal(n)
+    path = tmp_path / "mode_above.csv"
+    write_csv(path, {"t": t, "u": u, "x": x})
+    return read_run(path)
+
+
+def test_a_strong_mode_above_the_drives_band_is_found_from_a_start_without_the_parents_nuisances(tmp_path):
+    """A second mode of 0.42 x the first's gain at 1.87 f1, above the drive's band: the nominal model takes part of
+    it into a timing lead and a low-pass on x; the mode searched from those ended at its lower bound and the
+    record was answered `unexplained` (31.1 nm left on a 2.64 nm floor). Fitted also from its own guess without
+    them (selection._fit_at_null_nuisances): the mode, its damping, the residual at the floor."""
+    res = diagnose(_mode_above_the_band(tmp_path))
+    assert res.verdict == "second_resonance", res.reason
+    mode = res.effects[0].params
+    assert abs(mode.resonance_hz - 5600.0) < 30.0 and abs(mode.zeta - 0.016) < 0.002, mode
+    assert abs(mode.gain - 0.42) < 0.03, mode
+    assert res.residual_rms_after < 1.05 * res.noise_rms, (res.residual_rms_after, res.noise_rms)

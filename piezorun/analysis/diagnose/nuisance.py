@@ -17,12 +17,14 @@ from .delay import scan_timing
 from .problem import Fit, Problem
 
 
-def refit_nuisances(pb: Problem, parent: Fit, f: Fit, max_nfev: int) -> Fit:
+def refit_nuisances(pb: Problem, parent: Fit, f: Fit, max_nfev: int, fresh: Fit | None = None) -> Fit:
     """The candidate ``f`` (``parent`` plus an effect, fitted at the parent's nuisances) with its own: the
     best in validation BIC of f, f refitted without the low-pass (k_added - AA_K; a parent with one),
     the better of those refitted at each DAC convention's shift of least residual (not for an effect
     whose drive path carries its own timing), and the best of all refitted with the low-pass rescanned
-    (a parent with one); ``pb``'s nuisances left at the winner's. Quasi-static records have neither
+    (a parent with one); ``fresh``: the effect fitted from its own guess without the parent's delay and
+    low-pass (selection), the start of the timing scan where it fits better than f; ``pb``'s nuisances left
+    at the winner's. Quasi-static records have neither
     nuisance (f unchanged)."""
     if pb.quasi_static:
         return f
@@ -39,6 +41,11 @@ def refit_nuisances(pb: Problem, parent: Fit, f: Fit, max_nfev: int) -> Fit:
     base = f
     if aa:
         base = min((f, refit((hold, shift, None), f, f.k_added - AA_K)), key=pb.sse_ident)
+    if fresh is not None:
+        # the effect fitted from its own guess without the parent's delay and low-pass: the timing scan
+        # below refits from it where it is the better start
+        if pb.sse_ident(fresh) < pb.sse_ident(base):
+            base = fresh
     # an effect whose drive path carries its own timing (the amplifier's delay and hold) has none to refit
     own_timing = any(isinstance(x, dict) and "shift" in x for x in f.extra.values())
     for conv in () if own_timing else (False, True):

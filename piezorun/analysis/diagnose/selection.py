@@ -18,6 +18,7 @@ every chosen effect (:func:`_prune`): each must meet the rule on top of the othe
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -39,13 +40,33 @@ def score(f: Fit, rejected: str = "") -> decision.Score:
 def fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
     """``parent`` plus ``eff``, fitted jointly from the parent's optimum (EffectFit.guess); at a
     search bound, refitted once within the physical bound; with the record's nuisances refitted where
-    the effect acts where they do (nuisance.refit_nuisances)."""
+    the effect acts where they do (nuisance.refit_nuisances), from the better of that fit and one
+    started without the parent's delay and low-pass (:func:`_fit_at_null_nuisances`)."""
     pb.use(parent)
     f = _fit_effect(pb, parent, eff)
     if eff.refits_nuisances:
-        f = refit_nuisances(pb, parent, f, eff.max_nfev)
+        f = refit_nuisances(pb, parent, f, eff.max_nfev, fresh=_fit_at_null_nuisances(pb, parent, eff))
     pb.keep_data(f)
     return f
+
+
+def _fit_at_null_nuisances(pb: Problem, parent: Fit, eff: EffectFit) -> Fit | None:
+    """``parent`` plus ``eff`` fitted from its own guess at the parent's DAC convention with no delay and no
+    low-pass (None where the parent has those already, or on a quasi-static record). The parent's nuisances
+    were fitted without the effect and took part of it: a strong second mode above the drive's band
+    (blindC dev rec08, 5.6 kHz at 1.9 f1) read as a quarter-sample lead and a low-pass at 0.42 fs, from
+    which the mode's search ended at its lower bound (15.3 nm left on a 2.72 nm floor, and an actuator
+    lag named beside it); started without them it reached the generator's mode and the floor."""
+    hold, shift, aa = parent.nuisance
+    if pb.quasi_static or (shift == 0 and aa is None):
+        return None
+    from .antialias import AA_K
+
+    pb.nuisance = (hold, 0, None)
+    free = dataclasses.replace(parent, k_added=parent.k_added - (AA_K if aa else 0), nuisance=pb.nuisance)
+    g = _fit_effect(pb, free, eff)
+    pb.nuisance = parent.nuisance
+    return g
 
 
 def _fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
