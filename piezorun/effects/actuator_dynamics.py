@@ -112,7 +112,8 @@ def random(rng) -> dict:
 TAU_IDEAL = 1e-7   # [s] the amplifier's time constant at which it counts as ideal (a pure delay remains)
 TAU_MAX = 3e-3     # [s] search bound of the amplifier's time constant
 TAU_PHYSICAL = 3e-2  # [s] physical bound (a 5 Hz amplifier)
-DELAYS = range(4)  # whole samples of delay screened
+DELAYS = range(4)  # whole samples of delay screened first
+DELAY_MAX = 32     # [samples] the screen goes on, DELAYS' length at a time, while a refined start's delay is its largest
 TAU_SCREEN = (TAU_IDEAL, 3e-5, 1e-4, 2e-4, 4e-4, 8e-4)   # [s] time constants screened per delay and timing
 # [s] time constants screened on the measured current (linear solves, no mechanics), 1.27x apart
 # (calibration: a start within 13 % of the amplifier's time constant; the joint fit refines it)
@@ -143,7 +144,8 @@ def _lag_traded(pb, nl: np.ndarray, tau: float, dt: float, nl_lo: np.ndarray, nl
 
 
 class Fit(EffectFit):
-    """The drive path: a delay of 0-3 whole samples and a first-order amplifier (time constant
+    """The drive path: a delay of whole samples (0-3, screened further while one of the two best is the
+    largest, up to DELAY_MAX) and a first-order amplifier (time constant
     TAU_IDEAL .. TAU_MAX, log) before the actuator. The (delay, time constant) grid is screened with
     the mechanics both at the parent's optimum and at the first look's (a nominal fit may have bent
     the mechanics to mimic the lag); the best points of the two best drive paths are refined, the
@@ -188,28 +190,40 @@ class Fit(EffectFit):
             # the drive path's pure delay [s]: a held u is half a sample later than a linear one
             return d * pb.T + sh * h + (pb.T / 2 if hold else 0.0)
         traded = None
-        for mech in (look, parent.nl, None):
-            for hold, sh in sorted(timings):
-                for d in DELAYS:
-                    if mech is None and (hold, sh) != (pb.hold, pb.shift):
-                        continue   # the traded start is kept at the record's own timing only (below)
-                    for tau in TAU_SCREEN:
-                        m = mech if mech is not None else _lag_traded(
-                            pb, parent.nl, tau, pure(hold, sh, d) - pure(pb.hold, pb.shift), nl_lo, nl_hi)
-                        if m is None:
-                            continue
-                        s = np.r_[m, math.log(tau)]
-                        ch = {"delay": d, "shift": sh, "hold": hold}
-                        e = float(np.sum(pb.residual_ident(spec, s, dict(parent.extra, **{self.name: ch})) ** 2))
-                        if mech is None:
-                            # at the record's own timing (fitted): its share of the lag is not traded
-                            if traded is None or e < traded[0]:
-                                traded = (e, s, ch)
-                            continue
-                        key = (hold, d * fine + sh)
-                        old = best_of.get(key)
-                        if old is None or e < old[0] or (e == old[0] and abs(sh) < abs(old[2]["shift"])):
-                            best_of[key] = (e, s, ch)
+
+        def screen(delays) -> None:
+            nonlocal traded
+            for mech in (look, parent.nl, None):
+                for hold, sh in sorted(timings):
+                    for d in delays:
+                        if mech is None and (hold, sh) != (pb.hold, pb.shift):
+                            continue   # the traded start is kept at the record's own timing only (below)
+                        for tau in TAU_SCREEN:
+                            m = mech if mech is not None else _lag_traded(
+                                pb, parent.nl, tau, pure(hold, sh, d) - pure(pb.hold, pb.shift), nl_lo, nl_hi)
+                            if m is None:
+                                continue
+                            s = np.r_[m, math.log(tau)]
+                            ch = {"delay": d, "shift": sh, "hold": hold}
+                            e = float(np.sum(pb.residual_ident(spec, s, dict(parent.extra, **{self.name: ch})) ** 2))
+                            if mech is None:
+                                # at the record's own timing (fitted): its share of the lag is not traded
+                                if traded is None or e < traded[0]:
+                                    traded = (e, s, ch)
+                                continue
+                            key = (hold, d * fine + sh)
+                            old = best_of.get(key)
+                            if old is None or e < old[0] or (e == old[0] and abs(sh) < abs(old[2]["shift"])):
+                                best_of[key] = (e, s, ch)
+        delays = DELAYS
+        screen(delays)
+        # a latency beyond the first screen (a DAQ's and an amplifier's together: blindC dev2 rec05, 3.9 samples
+        # at 39 kHz, read as creep): screened further while a start refined below (the two best) has the
+        # largest delay screened
+        while (any(best_of[k][2]["delay"] == max(delays) for k in sorted(best_of, key=lambda k: best_of[k][0])[:2])
+               and max(delays) + 1 < DELAY_MAX):
+            delays = range(max(delays) + 1, min(max(delays) + 1 + len(DELAYS), DELAY_MAX))
+            screen(delays)
         order = sorted(best_of, key=lambda k: best_of[k][0])
         out = [(best_of[k][1], best_of[k][2]) for k in order][:2]
         # the traded mechanics are refined whatever their screened SSE: with the mechanics held, a start
@@ -220,7 +234,7 @@ class Fit(EffectFit):
         # constant, timing) is a start independent of how the mechanics bent, the lag traded out of them
         cur = None
         for hold, sh in sorted(timings):
-            for d in DELAYS:
+            for d in range(max(delays) + 1):
                 for tau in TAU_CURRENT:
                     e = pb.current_sse(self.drive(pb, [math.log(tau)], {"delay": d, "shift": sh, "hold": hold}),
                                        float(np.exp(parent.nl[0])))

@@ -21,6 +21,7 @@ from ...effects import fit_candidates
 from .antialias import first_difference_sigma, fit_antialias, fit_image
 from .delay import fit_delay
 from .free_start import fit_free_start
+from .restart import restart_rate
 from .probe import STATIC
 from .problem import (
     CACHE_BYTES, DYNAMIC, NM, NOMINAL, QUASI_STATIC, Fit, Problem, _concat_runs, _model_choice, _not_identified,
@@ -70,7 +71,9 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start=None,
     nominal, aa_reason = fit_antialias(pb, nominal, long)   # x's anti-aliasing low-pass (neither)
     nominal, image_reason = fit_image(pb, nominal, fit_delay)   # or a first mode above 0.45 fs
     nominal, free_reason = fit_free_start(pb, nominal)   # the first mode's initial state (neither)
-    model_reason = "; ".join(r for r in (model_reason, delay_reason, aa_reason, image_reason, free_reason) if r)
+    nominal, rate_reason = restart_rate(pb, nominal)     # the hysteresis rate from its scale, at that timing
+    model_reason = "; ".join(r for r in (model_reason, delay_reason, aa_reason, image_reason, free_reason,
+                                         rate_reason) if r)
     r_before = nominal.model - pb.x
     noise, noise_method, noise_detail = _noise(pb, r_before, fs)
     # 3. the static probe, fitted and scored on the fit's samples (its columns come from the nominal

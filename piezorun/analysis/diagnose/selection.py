@@ -46,6 +46,9 @@ def fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
     f = _fit_effect(pb, parent, eff)
     if eff.refits_nuisances:
         f = refit_nuisances(pb, parent, f, eff.max_nfev, fresh=_fit_at_null_nuisances(pb, parent, eff))
+        # refitted within the search bounds at its own nuisances, it may end at one again (blindC dev2 rec02: a
+        # 9.8 kHz mode at 0.5 fs, at the floor but at the 0.45 fs bound, refused): widened there as well
+        f = _widened(pb, parent, eff, f, eff.bounds(pb, parent), _fit_options(pb, parent, eff))
     pb.keep_data(f)
     return f
 
@@ -74,9 +77,8 @@ def _fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
     b = eff.bounds(pb, parent)
     lo, hi = np.r_[parent.lo, b.lo], np.r_[parent.hi, b.hi]
     starts = eff.guess(pb, parent, b)[:eff.refine]      # first: an effect may size itself from the data
-    k_added = parent.k_added + eff.k_added(pb)
-    opts = dict(k_added=k_added, max_nfev=eff.max_nfev, stage_first=eff.stage_first, hold_rate=eff.hold_rate,
-                own_from=len(parent.nl))
+    opts = _fit_options(pb, parent, eff)
+    k_added = opts["k_added"]
 
     def extra_of(ex: dict) -> dict:
         return dict(parent.extra, **({eff.name: ex} if ex else {}))
@@ -90,30 +92,46 @@ def _fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
         f2 = pb.fit(spec, f.nl, lo, hi, extra=f.extra, **dict(opts, stage_first=False))
         if pb.sse_ident(f2) < pb.sse_ident(f):
             f = f2
-    labels = [p.label for p in eff.nl_params(pb)]
-    at = pb.at_bounds(f, only=set(labels))
-    if at:
-        k = len(parent.nl)
-        lo2, hi2, widened = lo.copy(), hi.copy(), []
-        for j, lab in enumerate(labels):
-            if lab not in at:
-                continue
-            if "lower" in at[lab] and b.phys_lo[j] < b.lo[j]:
-                lo2[k + j] = b.phys_lo[j]
-                widened.append(f"{lab} {at[lab]}: lower bound widened to the physical {_val(eff, j, pb, b.phys_lo[j])}")
-            elif "upper" in at[lab] and b.phys_hi[j] > b.hi[j]:
-                hi2[k + j] = b.phys_hi[j]
-                widened.append(f"{lab} {at[lab]}: upper bound widened to the physical {_val(eff, j, pb, b.phys_hi[j])}")
-        if widened:
-            f2 = pb.fit(spec, f.nl, lo2, hi2, extra=f.extra, **opts)
-            if pb.sse_ident(f2) <= pb.sse_ident(f):
-                f = f2
-            f.notes.append("refitted once: " + "; ".join(widened))
+    f = _widened(pb, parent, eff, f, b, opts)
     f = _held_parent(pb, parent, f, spec, lo, hi, opts)
     if pb.sse_ident(f) > pb.sse_ident(parent) and not _has_columns(pb, eff):
         # an effect that changes the model itself (a drive path, a charge width) reaches its parent only in
         # a limit (no lag, no rate term): there the candidate *is* the parent, at the bound of the effect
         f = _at_null(pb, parent, eff, spec, b, lo, hi, k_added)
+    return f
+
+
+def _fit_options(pb: Problem, parent: Fit, eff: EffectFit) -> dict:
+    """Problem.fit's options for ``parent`` plus ``eff``."""
+    return dict(k_added=parent.k_added + eff.k_added(pb), max_nfev=eff.max_nfev, stage_first=eff.stage_first,
+                hold_rate=eff.hold_rate, own_from=len(parent.nl))
+
+
+def _widened(pb: Problem, parent: Fit, eff: EffectFit, f: Fit, b, opts: dict) -> Fit:
+    """``f`` refitted once with the bounds its effect's parameters ended at widened to their physical ones
+    (EffectFit.bounds), where those lie beyond; kept if it fits the identification rows no worse."""
+    labels = [p.label for p in eff.nl_params(pb)]
+    at = pb.at_bounds(f, only=set(labels))
+    if not at:
+        return f
+    k = len(parent.nl)
+    lo2, hi2, widened = f.lo.copy(), f.hi.copy(), []
+    for j, lab in enumerate(labels):
+        if lab not in at:
+            continue
+        if "lower" in at[lab] and b.phys_lo[j] < lo2[k + j]:
+            lo2[k + j] = b.phys_lo[j]
+            widened.append(f"{lab} {at[lab]}: lower bound widened to the physical {_val(eff, j, pb, b.phys_lo[j])}")
+        elif "upper" in at[lab] and b.phys_hi[j] > hi2[k + j]:
+            hi2[k + j] = b.phys_hi[j]
+            widened.append(f"{lab} {at[lab]}: upper bound widened to the physical {_val(eff, j, pb, b.phys_hi[j])}")
+    if not widened:
+        return f
+    f2 = pb.fit(f.spec, f.nl, lo2, hi2, extra=f.extra, **dict(opts, k_added=f.k_added))
+    if pb.sse_ident(f2) <= pb.sse_ident(f):
+        f2.notes[:0] = list(f.notes)
+        f = f2
+    f.notes.append("refitted once: " + "; ".join(widened))
     return f
 
 
