@@ -40,33 +40,66 @@ def score(f: Fit, rejected: str = "") -> decision.Score:
 def fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
     """``parent`` plus ``eff``, fitted jointly from the parent's optimum (EffectFit.guess); at a
     search bound, refitted once within the physical bound; with the record's nuisances refitted where
-    the effect acts where they do (nuisance.refit_nuisances), from the better of that fit and one
-    started without the parent's delay and low-pass (:func:`_fit_at_null_nuisances`)."""
+    the effect acts where they do (nuisance.refit_nuisances), from the better of that fit and a fresh
+    one (:func:`_fit_fresh`); a fresh fit is also made, and the better kept, when the parent looks bent
+    (:func:`_bent`)."""
     pb.use(parent)
     f = _fit_effect(pb, parent, eff)
+    bent = _bent(pb, parent)
     if eff.refits_nuisances:
-        f = refit_nuisances(pb, parent, f, eff.max_nfev, fresh=_fit_at_null_nuisances(pb, parent, eff))
+        f = refit_nuisances(pb, parent, f, eff.max_nfev, fresh=_fit_fresh(pb, parent, eff, bent))
         # refitted within the search bounds at its own nuisances, it may end at one again (blindC dev2 rec02: a
         # 9.8 kHz mode at 0.5 fs, at the floor but at the 0.45 fs bound, refused): widened there as well
         f = _widened(pb, parent, eff, f, eff.bounds(pb, parent), _fit_options(pb, parent, eff))
+    elif bent:
+        g = _fit_fresh(pb, parent, eff, bent)
+        if g is not None and g.bic < f.bic:
+            g.notes.append(f"fitted from the first look's mechanics without the parent's delay and low-pass (the "
+                           f"parent's {bent}): validation BIC {f.bic - g.bic:.1f} better than from the parent's optimum")
+            f = g
+        pb.nuisance = f.nuisance
     pb.keep_data(f)
     return f
 
 
-def _fit_at_null_nuisances(pb: Problem, parent: Fit, eff: EffectFit) -> Fit | None:
+def _bent(pb: Problem, parent: Fit) -> str:
+    """Why the parent's nominal part looks bent by what it lacks ("": it does not): a mechanics parameter
+    (f1, zeta) at a bound of its physical range, or the u->x delay at the end of its range. blindC dev2
+    rec01 (a rate-dependent loop driven at 0.1 f1): the nominal took the rate's lag into zeta = 2 (the
+    bound; truth 0.17) and a delay of -1 sample; the rate term fitted from there left 4.7x the floor, from
+    the first look's mechanics without the delay 1.02x, with f1 and zeta within 1 % of the generator's."""
+    if pb.quasi_static:
+        return ""
+    labels = set(pb.labels(())[1:pb.k_nominal])
+    at = pb.at_bounds(parent, only=labels)
+    if at:
+        return "; ".join(f"{k} {v}" for k, v in at.items())
+    from .delay import DELAY_RANGE_SAMPLES
+
+    shift = parent.nuisance[1] / pb.fine
+    if shift <= DELAY_RANGE_SAMPLES[0] or shift >= DELAY_RANGE_SAMPLES[1]:
+        return f"delay {shift:g} samples at the end of its range"
+    return ""
+
+
+def _fit_fresh(pb: Problem, parent: Fit, eff: EffectFit, bent: str = "") -> Fit | None:
     """``parent`` plus ``eff`` fitted from its own guess at the parent's DAC convention with no delay and no
-    low-pass (None where the parent has those already, or on a quasi-static record). The parent's nuisances
-    were fitted without the effect and took part of it: a strong second mode above the drive's band
+    low-pass, and (``bent``) from the first look's start of the nominal part (hysteresis rate at its scale,
+    the first look's mechanics); None where that is the parent's own start. The parent's nuisances were
+    fitted without the effect and took part of it: a strong second mode above the drive's band
     (blindC dev rec08, 5.6 kHz at 1.9 f1) read as a quarter-sample lead and a low-pass at 0.42 fs, from
     which the mode's search ended at its lower bound (15.3 nm left on a 2.72 nm floor, and an actuator
     lag named beside it); started without them it reached the generator's mode and the floor."""
     hold, shift, aa = parent.nuisance
-    if pb.quasi_static or (shift == 0 and aa is None):
+    if pb.quasi_static or (shift == 0 and aa is None and not bent):
         return None
     from .antialias import AA_K
 
     pb.nuisance = (hold, 0, None)
-    free = dataclasses.replace(parent, k_added=parent.k_added - (AA_K if aa else 0), nuisance=pb.nuisance)
+    nl = parent.nl.copy()
+    if bent:
+        nl[:pb.k_nominal] = pb.nominal_bounds()[0]
+    free = dataclasses.replace(parent, nl=nl, k_added=parent.k_added - (AA_K if aa else 0), nuisance=pb.nuisance)
     g = _fit_effect(pb, free, eff)
     pb.nuisance = parent.nuisance
     return g
