@@ -20,3 +20,49 @@ def test_a_slow_amplifier_behind_a_zoh_dac(tmp_path):
     assert eff.delay_samples == 1, eff
     step = res.effects[0]
     assert step.residual_rms_after <= 0.05 * step.residual_rms_before, step
+
+
+def _latency_triangle(tmp_path, fs=40000.0, seconds=0.5, f1=2900.0, zeta=0.022, fa=3400.0, delay=4, U=11.5,
+                      noise=0.6e-9, seed=5):
+    """CSV of a 63 Hz triangle (1.4 .. 12.9 V) behind a ZOH DAC, ``delay`` samples of latency and a first-order
+    amplifier of bandwidth ``fa`` [Hz] (both at the sample rate, exact for the held input), (15) and (6) exact
+    per sample; a 1 um stroke, white noise [m]."""
+    import math
+
+    import numpy as np
+    from scipy import signal
+
+    from .synthetic_stages import duhem_charge, zoh_mode
+
+    rng = np.random.default_rng(seed)
+    T = 1 / fs
+    n = int(round(seconds * fs))
+    t = np.arange(n) * T
+    u = 1.4 + U * 0.5 * (1 + signal.sawtooth(2 * np.pi * 63.0 * t, 0.5))
+    e = math.exp(-2 * math.pi * fa * T)
+    ud = np.r_[np.full(delay, u[0]), u[:n - delay]]
+    v = signal.lfilter([1 - e], [1, -e], ud, zi=[e * ud[0]])[0]
+    a, c = 0.8 / U, 1e-6
+    q = duhem_charge(v, a, 0.09 * c, c)
+    gain = 1e-6 / (c * U)
+    Ad, Bd = zoh_mode(f1, zeta, gain, T)
+    X = np.zeros((n, 2))
+    X[0, 0] = gain * q[0]
+    for k in range(n - 1):
+        X[k + 1] = Ad @ X[k] + Bd * q[k]
+    path = tmp_path / "latency.csv"
+    write_csv(path, {"t": t, "u": u, "x": X[:, 0] + noise * rng.standard_normal(n)})
+    return read_run(path)
+
+
+def test_an_amplifier_behind_four_samples_of_latency_on_a_triangle(tmp_path):
+    """A latency beyond the record's timing range read as a sharp hysteresis turn in the nominal fit (its rate
+    a = 5.9 /V against the generator's 0.07), and every candidate started there: a pickup, the amplifier (3
+    samples, 818 Hz) and a second mode (zeta 0.74) were named. The nominal restarted from the rate's scale
+    (diagnose/restart.py) and the amplifier's delay screened past 3 samples: the amplifier alone, at the floor."""
+    res = diagnose(_latency_triangle(tmp_path))
+    assert "hysteresis rate refitted from its scale" in res.model_reason, res.model_reason
+    assert res.nominal.a < 0.2, res.nominal
+    assert res.verdict == "actuator_dynamics", res.reason
+    assert res.augmented.effect.delay_samples >= 4, res.augmented.effect
+    assert res.residual_rms_after <= 1.15 * res.noise_rms, (res.residual_rms_after, res.noise_rms)
