@@ -62,3 +62,26 @@ def test_drive_period_is_found_not_its_harmonics(kind, f):
     p = drive_periods(20 * u + 30, fs)
     assert len(p) == 1
     assert p[0] == pytest.approx(1 / f, rel=2e-3)
+
+
+def test_a_lone_measured_bin_is_not_taken_for_the_resonance(monkeypatch):
+    """A broadband record's response with one stray bin at 28 Hz (10x the static gain, no measured neighbour: a
+    drive line spans the window's main lobe) apart from the measured band: the resonance is the band's."""
+    import piezorun.analysis.frequency_response as frm
+
+    rng = np.random.default_rng(3)
+    fs, f1, zeta, gain = 10000.0, 1720.0, 0.023, 4e-8
+    u = rng.standard_normal(int(4 * fs))
+    x = _second_order(f1, zeta, gain, u, fs) + 1e-3 * gain * rng.standard_normal(len(u))
+    fr = frequency_response(u, x, fs)
+    k = int(np.argmin(np.abs(fr.f - 28.0)))
+    measured = fr.measured.copy()
+    measured[k - 3:k + 4] = False
+    measured[k] = True
+    H = fr.H.copy()
+    H[k] = 10 * gain
+    stray = frm.FrequencyResponse(fr.f, H, fr.coherence, fr.Puu, measured)
+    monkeypatch.setattr(frm, "frequency_response", lambda *a, **kw: stray)
+    look = first_look(u, x, fs)
+    assert look.resonance_hz == pytest.approx(f1, rel=0.02), look
+    assert all(abs(p - 28.0) > 5 for p in look.peaks_hz), look.peaks_hz

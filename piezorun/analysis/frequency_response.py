@@ -201,7 +201,12 @@ def first_look(u: np.ndarray, x: np.ndarray, fs: float) -> FirstLook:
         g = float(np.median(mag[low]))
     # peaks on the measured grid (contiguous measured bins; gaps are left out by find_peaks' prominence)
     idx, _ = signal.find_peaks(mag, prominence=0.5 * abs(g))
-    idx = [k for k in idx if mag[k] >= PEAK_MIN * abs(g) and fm[k] >= F_MIN_HZ]
+    # a line the drive excites spans the Hann window's main lobe (4 bins): a measured bin with no measured
+    # neighbour is a stray estimate, not a peak (blindC dev2 rec29: one bin at 28 Hz of 10x the static gain,
+    # below a 160 Hz triangle's fundamental, taken for the first mode of a 1688 Hz stage)
+    full = np.flatnonzero(m)
+    lone = ~(np.isin(full - 1, full) | np.isin(full + 1, full))
+    idx = [k for k in idx if mag[k] >= PEAK_MIN * abs(g) and fm[k] >= F_MIN_HZ and not lone[k]]
     peaks = [float(fm[k]) for k in idx]
     if idx:
         k = max(idx, key=lambda j: mag[j])
