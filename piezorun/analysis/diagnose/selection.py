@@ -18,6 +18,7 @@ every chosen effect (:func:`_prune`): each must meet the rule on top of the othe
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -39,13 +40,69 @@ def score(f: Fit, rejected: str = "") -> decision.Score:
 def fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
     """``parent`` plus ``eff``, fitted jointly from the parent's optimum (EffectFit.guess); at a
     search bound, refitted once within the physical bound; with the record's nuisances refitted where
-    the effect acts where they do (nuisance.refit_nuisances)."""
+    the effect acts where they do (nuisance.refit_nuisances), from the better of that fit and a fresh
+    one (:func:`_fit_fresh`); a fresh fit is also made, and the better kept, when the parent looks bent
+    (:func:`_bent`)."""
     pb.use(parent)
     f = _fit_effect(pb, parent, eff)
+    bent = _bent(pb, parent)
     if eff.refits_nuisances:
-        f = refit_nuisances(pb, parent, f, eff.max_nfev)
+        f = refit_nuisances(pb, parent, f, eff.max_nfev, fresh=_fit_fresh(pb, parent, eff, bent))
+        # refitted within the search bounds at its own nuisances, it may end at one again (blindC dev2 rec02: a
+        # 9.8 kHz mode at 0.5 fs, at the floor but at the 0.45 fs bound, refused): widened there as well
+        f = _widened(pb, parent, eff, f, eff.bounds(pb, parent), _fit_options(pb, parent, eff))
+    elif bent:
+        g = _fit_fresh(pb, parent, eff, bent)
+        if g is not None and g.bic < f.bic:
+            g.notes.append(f"fitted from the first look's mechanics without the parent's delay and low-pass (the "
+                           f"parent's {bent}): validation BIC {f.bic - g.bic:.1f} better than from the parent's optimum")
+            f = g
+        pb.nuisance = f.nuisance
     pb.keep_data(f)
     return f
+
+
+def _bent(pb: Problem, parent: Fit) -> str:
+    """Why the parent's nominal part looks bent by what it lacks ("": it does not): a mechanics parameter
+    (f1, zeta) at a bound of its physical range, or the u->x delay at the end of its range. blindC dev2
+    rec01 (a rate-dependent loop driven at 0.1 f1): the nominal took the rate's lag into zeta = 2 (the
+    bound; truth 0.17) and a delay of -1 sample; the rate term fitted from there left 4.7x the floor, from
+    the first look's mechanics without the delay 1.02x, with f1 and zeta within 1 % of the generator's."""
+    if pb.quasi_static:
+        return ""
+    labels = set(pb.labels(())[1:pb.k_nominal])
+    at = pb.at_bounds(parent, only=labels)
+    if at:
+        return "; ".join(f"{k} {v}" for k, v in at.items())
+    from .delay import DELAY_RANGE_SAMPLES
+
+    shift = parent.nuisance[1] / pb.fine
+    if shift <= DELAY_RANGE_SAMPLES[0] or shift >= DELAY_RANGE_SAMPLES[1]:
+        return f"delay {shift:g} samples at the end of its range"
+    return ""
+
+
+def _fit_fresh(pb: Problem, parent: Fit, eff: EffectFit, bent: str = "") -> Fit | None:
+    """``parent`` plus ``eff`` fitted from its own guess at the parent's DAC convention with no delay and no
+    low-pass, and (``bent``) from the first look's start of the nominal part (hysteresis rate at its scale,
+    the first look's mechanics); None where that is the parent's own start. The parent's nuisances were
+    fitted without the effect and took part of it: a strong second mode above the drive's band
+    (blindC dev rec08, 5.6 kHz at 1.9 f1) read as a quarter-sample lead and a low-pass at 0.42 fs, from
+    which the mode's search ended at its lower bound (15.3 nm left on a 2.72 nm floor, and an actuator
+    lag named beside it); started without them it reached the generator's mode and the floor."""
+    hold, shift, aa = parent.nuisance
+    if pb.quasi_static or (shift == 0 and aa is None and not bent):
+        return None
+    from .antialias import AA_K
+
+    pb.nuisance = (hold, 0, None)
+    nl = parent.nl.copy()
+    if bent:
+        nl[:pb.k_nominal] = pb.nominal_bounds()[0]
+    free = dataclasses.replace(parent, nl=nl, k_added=parent.k_added - (AA_K if aa else 0), nuisance=pb.nuisance)
+    g = _fit_effect(pb, free, eff)
+    pb.nuisance = parent.nuisance
+    return g
 
 
 def _fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
@@ -53,9 +110,8 @@ def _fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
     b = eff.bounds(pb, parent)
     lo, hi = np.r_[parent.lo, b.lo], np.r_[parent.hi, b.hi]
     starts = eff.guess(pb, parent, b)[:eff.refine]      # first: an effect may size itself from the data
-    k_added = parent.k_added + eff.k_added(pb)
-    opts = dict(k_added=k_added, max_nfev=eff.max_nfev, stage_first=eff.stage_first, hold_rate=eff.hold_rate,
-                own_from=len(parent.nl))
+    opts = _fit_options(pb, parent, eff)
+    k_added = opts["k_added"]
 
     def extra_of(ex: dict) -> dict:
         return dict(parent.extra, **({eff.name: ex} if ex else {}))
@@ -69,30 +125,46 @@ def _fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
         f2 = pb.fit(spec, f.nl, lo, hi, extra=f.extra, **dict(opts, stage_first=False))
         if pb.sse_ident(f2) < pb.sse_ident(f):
             f = f2
-    labels = [p.label for p in eff.nl_params(pb)]
-    at = pb.at_bounds(f, only=set(labels))
-    if at:
-        k = len(parent.nl)
-        lo2, hi2, widened = lo.copy(), hi.copy(), []
-        for j, lab in enumerate(labels):
-            if lab not in at:
-                continue
-            if "lower" in at[lab] and b.phys_lo[j] < b.lo[j]:
-                lo2[k + j] = b.phys_lo[j]
-                widened.append(f"{lab} {at[lab]}: lower bound widened to the physical {_val(eff, j, pb, b.phys_lo[j])}")
-            elif "upper" in at[lab] and b.phys_hi[j] > b.hi[j]:
-                hi2[k + j] = b.phys_hi[j]
-                widened.append(f"{lab} {at[lab]}: upper bound widened to the physical {_val(eff, j, pb, b.phys_hi[j])}")
-        if widened:
-            f2 = pb.fit(spec, f.nl, lo2, hi2, extra=f.extra, **opts)
-            if pb.sse_ident(f2) <= pb.sse_ident(f):
-                f = f2
-            f.notes.append("refitted once: " + "; ".join(widened))
+    f = _widened(pb, parent, eff, f, b, opts)
     f = _held_parent(pb, parent, f, spec, lo, hi, opts)
     if pb.sse_ident(f) > pb.sse_ident(parent) and not _has_columns(pb, eff):
         # an effect that changes the model itself (a drive path, a charge width) reaches its parent only in
         # a limit (no lag, no rate term): there the candidate *is* the parent, at the bound of the effect
         f = _at_null(pb, parent, eff, spec, b, lo, hi, k_added)
+    return f
+
+
+def _fit_options(pb: Problem, parent: Fit, eff: EffectFit) -> dict:
+    """Problem.fit's options for ``parent`` plus ``eff``."""
+    return dict(k_added=parent.k_added + eff.k_added(pb), max_nfev=eff.max_nfev, stage_first=eff.stage_first,
+                hold_rate=eff.hold_rate, own_from=len(parent.nl))
+
+
+def _widened(pb: Problem, parent: Fit, eff: EffectFit, f: Fit, b, opts: dict) -> Fit:
+    """``f`` refitted once with the bounds its effect's parameters ended at widened to their physical ones
+    (EffectFit.bounds), where those lie beyond; kept if it fits the identification rows no worse."""
+    labels = [p.label for p in eff.nl_params(pb)]
+    at = pb.at_bounds(f, only=set(labels))
+    if not at:
+        return f
+    k = len(parent.nl)
+    lo2, hi2, widened = f.lo.copy(), f.hi.copy(), []
+    for j, lab in enumerate(labels):
+        if lab not in at:
+            continue
+        if "lower" in at[lab] and b.phys_lo[j] < lo2[k + j]:
+            lo2[k + j] = b.phys_lo[j]
+            widened.append(f"{lab} {at[lab]}: lower bound widened to the physical {_val(eff, j, pb, b.phys_lo[j])}")
+        elif "upper" in at[lab] and b.phys_hi[j] > hi2[k + j]:
+            hi2[k + j] = b.phys_hi[j]
+            widened.append(f"{lab} {at[lab]}: upper bound widened to the physical {_val(eff, j, pb, b.phys_hi[j])}")
+    if not widened:
+        return f
+    f2 = pb.fit(f.spec, f.nl, lo2, hi2, extra=f.extra, **dict(opts, k_added=f.k_added))
+    if pb.sse_ident(f2) <= pb.sse_ident(f):
+        f2.notes[:0] = list(f.notes)
+        f = f2
+    f.notes.append("refitted once: " + "; ".join(widened))
     return f
 
 
