@@ -45,20 +45,23 @@ def fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
     (:func:`_bent`)."""
     pb.use(parent)
     f = _fit_effect(pb, parent, eff)
+    pb.keep_data(f)      # a guess may choose the effect's structure (cross_coupling's orders): each fit keeps its own
     bent = _bent(pb, parent)
     if eff.refits_nuisances:
-        f = refit_nuisances(pb, parent, f, eff.max_nfev, fresh=_fit_fresh(pb, parent, eff, bent))
+        fresh = _fit_fresh(pb, parent, eff, bent)
+        pb.use(f)
+        f = refit_nuisances(pb, parent, f, eff.max_nfev, fresh=fresh)
         # refitted within the search bounds at its own nuisances, it may end at one again (blindC dev2 rec02: a
         # 9.8 kHz mode at 0.5 fs, at the floor but at the 0.45 fs bound, refused): widened there as well
         f = _widened(pb, parent, eff, f, eff.bounds(pb, parent), _fit_options(pb, parent, eff))
+        pb.keep_data(f)
     elif bent:
         g = _fit_fresh(pb, parent, eff, bent)
         if g is not None and g.bic < f.bic:
             g.notes.append(f"fitted from the first look's mechanics without the parent's delay and low-pass (the "
                            f"parent's {bent}): validation BIC {f.bic - g.bic:.1f} better than from the parent's optimum")
             f = g
-        pb.nuisance = f.nuisance
-    pb.keep_data(f)
+    pb.use(f)
     return f
 
 
@@ -101,6 +104,7 @@ def _fit_fresh(pb: Problem, parent: Fit, eff: EffectFit, bent: str = "") -> Fit 
         nl[:pb.k_nominal] = pb.nominal_bounds()[0]
     free = dataclasses.replace(parent, nl=nl, k_added=parent.k_added - (AA_K if aa else 0), nuisance=pb.nuisance)
     g = _fit_effect(pb, free, eff)
+    pb.keep_data(g)
     pb.nuisance = parent.nuisance
     return g
 
