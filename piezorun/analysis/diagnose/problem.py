@@ -978,15 +978,17 @@ def _rows_and_peaks(A, idx, vidx):
     the numbers of numpy's reductions (NaN propagates), in one pass over the rows."""
     k = A.shape[1]
     R = np.empty((idx.shape[0], k))
-    peak = _peaks(A, idx, np.full(k, -np.inf), np.full(k, np.inf), R, True)
-    v_max = _peaks(A, vidx, np.zeros(k), np.zeros(k), R, False)
+    peak = _peaks(A, idx, np.full(k, -np.inf), np.full(k, np.inf), R)
+    # no rows to copy into: a flag argument would be a literal here, and a second signature of the kernel
+    v_max = _peaks(A, vidx, np.zeros(k), np.zeros(k), np.empty((0, k)))
     return R, peak, v_max
 
 
 @njit(cache=True)
-def _peaks(A, rows, hi, lo, R, copy):
-    # max(max, -min) per column of A's rows from the starting extremes hi, lo; ``copy``: the rows into R
+def _peaks(A, rows, hi, lo, R):
+    # max(max, -min) per column of A's rows from the starting extremes hi, lo; the rows copied into R if it has any
     bad = np.zeros(A.shape[1], np.bool_)
+    copy = R.shape[0] > 0
     for r in range(rows.shape[0]):
         i = rows[r]
         for j in range(A.shape[1]):
