@@ -141,12 +141,15 @@ def diagnosed(cfg: config.Config, folder: Path):
     return _DIAGNOSED[key]
 
 
-def duhem_charge(u, a, b, c):
+def duhem_charge(u, a, b, c, widen=None):
     """Charge of the Coleman-Hodgdon hysteresis (15): q = c u + q_h, dq_h = -b du - a q_h |du|, exact for
-    u monotone between points (tests' own generator, not the package's)."""
+    u monotone between points (tests' own generator, not the package's); ``widen``: per point, a factor on
+    b over the step into it (a rate-dependent width)."""
     qh, h, prev, ba = np.empty_like(u), 0.0, u[0], b / a
     for k, v in enumerate(u):
         d = v - prev
+        if widen is not None:
+            ba = b * widen[k] / a
         if d > 0:
             h = -ba + (h + ba) * math.exp(-a * d)
         elif d < 0:

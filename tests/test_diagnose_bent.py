@@ -12,19 +12,7 @@ from scipy import signal
 from piezorun.analysis.diagnose import diagnose
 from piezorun.analysis.measured import read_run, write_csv
 
-
-def _rate_charge(u, dt, a, b, c, w, v90):
-    """Charge of (15) with the width b (1 + w |du/dt| / v90), exact per step of u monotone between points."""
-    qh, h, prev = np.empty_like(u), 0.0, u[0]
-    for k, v in enumerate(u):
-        d = v - prev
-        ba = b * (1 + w * abs(d) / dt / v90) / a
-        if d > 0:
-            h = -ba + (h + ba) * math.exp(-a * d)
-        elif d < 0:
-            h = ba + (h - ba) * math.exp(a * d)
-        qh[k], prev = h, v
-    return c * u + qh
+from .synthetic_stages import duhem_charge
 
 
 def _record(tmp_path, fs=2230.0, n=10000, f1=205.0, zeta=0.17, fd=21.0, w=2.0, noise=0.0037, seed=3):
@@ -38,7 +26,8 @@ def _record(tmp_path, fs=2230.0, n=10000, f1=205.0, zeta=0.17, fd=21.0, w=2.0, n
     dt = T / R
     uf = np.interp(np.arange(n * R) * dt, t, u)
     v90 = np.quantile(np.abs(np.diff(uf)) / dt, 0.9)
-    q = _rate_charge(uf, dt, 0.8 / U, 0.15, 1.0, w, v90)
+    widen = 1 + w * np.abs(np.diff(uf, prepend=uf[0])) / dt / v90     # b (1 + w |du/dt| / v90)
+    q = duhem_charge(uf, 0.8 / U, 0.15, 1.0, widen)
     wn = 2 * np.pi * f1
     A, B = np.array([[0, 1], [-wn * wn, -2 * zeta * wn]]), np.array([[0], [wn * wn]])
     Ad, Bd, *_ = signal.cont2discrete((A, B, np.eye(2), np.zeros((2, 1))), dt, method="foh")
