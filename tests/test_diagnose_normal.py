@@ -4,7 +4,7 @@ identification rows and column peaks."""
 
 import numpy as np
 
-from piezorun.analysis.diagnose.problem import _rows_and_peaks, charge_at_samples
+from piezorun.analysis.diagnose.problem import _rows_and_peaks
 from piezorun.analysis.model import Drive, charge_columns, drive_path
 from piezorun.analysis.measured import read_run, write_csv
 
@@ -60,27 +60,12 @@ def test_normal_equations_from_cached_blocks_are_the_least_squares_and_never_sta
     check(pb.cached("test_step2", lambda: np.c_[np.cos(np.arange(n) / 5.0), (np.arange(n) / n) ** 2]))
     assert all(pb._gram[k][1] is v for k, v in kept.items())    # reused, not recomputed
 
-def test_charge_at_the_samples_is_the_fine_grid_charge_sampled():
-    """The current's screen reads the charge at the samples: the fine-grid columns sampled, bit for bit
-    (the exp of the decay taken only there), for a linear and a held drive through an amplifier."""
+
+def test_the_charge_at_the_samples_is_the_fine_grid_charge_sampled():
+    """The current's screen reads the charge at the samples (charge_columns' ``every``): the fine-grid columns
+    sampled, bit for bit, for a linear and a held drive through an amplifier."""
     rng = np.random.default_rng(4)
     u = np.cumsum(rng.standard_normal(3001))
     for drive in (Drive(), Drive(delay=1, bandwidth_hz=700.0, shift=2, hold=True)):
         uf, var = drive_path(u, 1e-4, 4, drive)
-        assert np.array_equal(charge_at_samples(uf, var, 0.03, 4), charge_columns(uf, var, 0.03)[::4])
-
-
-def test_charge_columns_and_total_variation_are_the_numpy_forms():
-    """charge_columns' one pass (u_act and q_h written together) and total_variation's running sum are
-    the numbers of qh_path and of cumsum(abs(diff(u, prepend=u[0]))), bit for bit."""
-    from piezorun.analysis.model import total_variation
-    from piezorun.plant.hysteresis import qh_path
-
-    rng = np.random.default_rng(6)
-    uf = np.cumsum(rng.standard_normal(20001)) * 3.0
-    var = total_variation(uf)
-    assert np.array_equal(var, np.cumsum(np.abs(np.diff(uf, prepend=uf[0]))))
-    cols = charge_columns(uf[::-1], var, 0.02)      # a strided view
-    assert np.array_equal(cols[:, 0], uf[::-1])
-    assert np.array_equal(cols[:, 1], qh_path(np.ascontiguousarray(uf[::-1]), 0.0, 0.02, 1.0))
-    assert np.array_equal(cols[:, 2], np.exp(-0.02 * var))
+        assert np.array_equal(charge_columns(uf, var, 0.03, every=4), charge_columns(uf, var, 0.03)[::4])

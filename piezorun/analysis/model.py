@@ -20,11 +20,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+
 from scipy import signal
 
 from ..lti import interpolate, positions, state_space
-from ..plant.hysteresis import qh_step
+from ..plant.hysteresis import qh_path
 from ..plant.parameters import StageParams
 
 
@@ -110,43 +110,18 @@ def shift_fine(uf: np.ndarray, steps: int) -> np.ndarray:
 
 def total_variation(uf: np.ndarray) -> np.ndarray:
     """Total variation sum |du| of a grid signal from its start [V]."""
-    return _total_variation(np.ascontiguousarray(uf, dtype=np.float64))
+    return np.cumsum(np.abs(np.diff(uf, prepend=uf[0])))
 
 
-@njit(cache=True)
-def _total_variation(uf):
-    # one pass: the numbers of cumsum(abs(diff(uf, prepend=uf[0]))) (a running sum in the same order)
-    out = np.empty(uf.shape[0])
-    acc = 0.0
-    if uf.shape[0]:
-        out[0] = abs(uf[0] - uf[0])
-        acc = out[0]
-    for k in range(1, uf.shape[0]):
-        acc = acc + abs(uf[k] - uf[k - 1])
-        out[k] = acc
+def charge_columns(uf: np.ndarray, variation: np.ndarray, a: float, every: int = 1) -> np.ndarray:
+    """Fine-grid columns [u_act, h1, h0] of the charge for hysteresis rate a [1/V], at every ``every``-th
+    grid point (q_h integrated on the whole grid; the decay's exp taken only where it is read)."""
+    qh = qh_path(np.ascontiguousarray(uf), 0.0, a, 1.0)   # one layout (a caller's column view)
+    out = np.empty(((len(uf) - 1) // every + 1, 3))
+    out[:, 0] = uf[::every]
+    out[:, 1] = qh[::every]
+    np.exp(-a * variation[::every], out=out[:, 2])
     return out
-
-
-def charge_columns(uf: np.ndarray, variation: np.ndarray, a: float) -> np.ndarray:
-    """Fine-grid columns [u_act, h1, h0] of the charge for hysteresis rate a [1/V]."""
-    out = np.empty((len(uf), 3))
-    _u_and_qh(np.ascontiguousarray(uf, dtype=np.float64), a, out)   # one layout (a caller's column view)
-    np.exp(-a * variation, out=out[:, 2])
-    return out
-
-
-@njit(cache=True)
-def _u_and_qh(uf, a, out):
-    # out[:, 0] = uf and out[:, 1] = qh_path(uf, 0, a, 1) (the same steps (13)/(14)) in one pass
-    if uf.shape[0] == 0:
-        return
-    q = 0.0
-    out[0, 0] = uf[0]
-    out[0, 1] = q
-    for k in range(1, uf.shape[0]):
-        q = qh_step(q, uf[k - 1], uf[k], a, 1.0)
-        out[k, 0] = uf[k]
-        out[k, 1] = q
 
 
 def charge_basis(u: np.ndarray, T: float, fine: int, a: float, drive: Drive = Drive()) -> tuple[np.ndarray, float]:

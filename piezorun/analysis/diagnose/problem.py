@@ -27,7 +27,6 @@ from scipy.sparse import hstack as sparse_hstack
 from scipy.sparse import issparse as sp_issparse
 
 from ... import lti
-from ...plant.hysteresis import qh_path
 from .. import bases
 from ..diagnosis import StageModel
 from ..frequency_response import F_MIN_HZ, QUASI_STATIC_RATIO, FirstLook
@@ -376,7 +375,7 @@ class Problem:
         for r in self.runs:
             if r.i is None:
                 continue
-            q = charge_at_samples(*drive_path(r.u, r.T, self.fine, d), a, self.fine)   # not cached: a screen
+            q = charge_columns(*drive_path(r.u, r.T, self.fine, d), a, every=self.fine)   # not cached: a screen
             out = (out or 0.0) + _current_solve(q, r.T, r.i)[1]
         return out
 
@@ -1202,16 +1201,6 @@ def try_mechanics(pb: Problem, quasi: Fit, refine=None, judge=None) -> tuple[Fit
     return None, why
 
 
-
-
-def charge_at_samples(uf: np.ndarray, variation: np.ndarray, a: float, fine: int) -> np.ndarray:
-    """charge_columns(uf, variation, a)[::fine] (analysis/model.py: [u_act, h1, h0] at the samples of a
-    fine grid), the same numbers: q_h integrated on the whole grid, the decay's exp only where it is read."""
-    out = np.empty(((len(uf) - 1) // fine + 1, 3))
-    out[:, 0] = uf[::fine]
-    out[:, 1] = qh_path(np.ascontiguousarray(uf), 0.0, a, 1.0)[::fine]
-    np.exp(-a * variation[::fine], out=out[:, 2])
-    return out
 
 
 def _current_solve(q: np.ndarray, T: float, i: np.ndarray) -> tuple[np.ndarray, float]:

@@ -25,6 +25,8 @@ from typing import Callable
 import numpy as np
 
 from . import decision
+from .antialias import AA_K
+from .delay import DELAY_RANGE_SAMPLES
 from .nuisance import refit_nuisances
 from ...effects import fit_candidates
 from ...effects._fit import EffectFit
@@ -77,8 +79,6 @@ def _bent(pb: Problem, parent: Fit) -> str:
     at = pb.at_bounds(parent, only=labels)
     if at:
         return "; ".join(f"{k} {v}" for k, v in at.items())
-    from .delay import DELAY_RANGE_SAMPLES
-
     shift = parent.nuisance[1] / pb.fine
     if shift <= DELAY_RANGE_SAMPLES[0] or shift >= DELAY_RANGE_SAMPLES[1]:
         return f"delay {shift:g} samples at the end of its range"
@@ -96,8 +96,6 @@ def _fit_fresh(pb: Problem, parent: Fit, eff: EffectFit, bent: str = "") -> Fit 
     hold, shift, aa = parent.nuisance
     if pb.quasi_static or (shift == 0 and aa is None and not bent):
         return None
-    from .antialias import AA_K
-
     pb.nuisance = (hold, 0, None)
     nl = parent.nl.copy()
     if bent:
