@@ -402,10 +402,12 @@ def _sim_loop(F, u, out):
 
 
 def positions(A: np.ndarray, B: np.ndarray, h: float, U: np.ndarray, X0: np.ndarray, every: int = 1,
-              hold: bool = False, columns: int | None = None) -> np.ndarray:
+              hold: bool = False, columns: int | None = None, lead: float = 0.0) -> np.ndarray:
     """First state of x' = A x + B u for every column of U (each linear between grid points of
     step h, or with ``hold`` constant over [t_i, t_i + h): exact ZOH; x(0) = X0[:, column]), at every
-    ``every``-th grid point: shape ((n - 1) // every + 1, m) (a tail shorter than ``every`` is not integrated).
+    ``every``-th grid point, or ``lead`` of a grid step (0 <= lead < 1) after it (one exact partial step
+    from there; past the last grid point u holds its last value): shape ((n - 1) // every + 1, m) (a tail
+    shorter than ``every`` is not integrated).
 
     The columns are independent recurrences stepped side by side, so their latencies overlap; the
     ``every`` grid steps between two outputs are one exact step, X_e = Phi^e X_0 + sum_i w_i U_i (the
@@ -429,18 +431,34 @@ def positions(A: np.ndarray, B: np.ndarray, h: float, U: np.ndarray, X0: np.ndar
     for j in range(every):
         W[j] += P[every - 1 - j] @ (g - r)
         W[j + 1] += P[every - 1 - j] @ r
-    coef = np.r_[P[every].ravel(), W.ravel()]
+    # the read-out lead * h after the grid point: x = q . X + e0 u_j + e1 u_{j+1} (its first state)
+    q, e = np.array([1.0, 0.0]), np.zeros(2)
+    if lead:
+        if not 0.0 < lead < 1.0:
+            raise ValueError(f"lead {lead} grid steps: not in [0, 1)")
+        p = foh(A, B, lead * h)
+        ramp = 0.0 if hold else lead * p.G1[0, 0]     # the input rises lead * (u_{j+1} - u_j) over the part
+        q, e = p.Phi[0], np.array([p.G0[0, 0] - ramp, ramp])
+    coef = np.r_[P[every].ravel(), W.ravel(), q, e]
     m = U.shape[1] if columns is None else columns
     out = np.empty(((U.shape[0] - 1) // every + 1, m))
     _positions(coef, U, np.array(X0, dtype=float).reshape(2, m).copy(), every, out)
     return out
 
 
+@njit(cache=True, inline="always")
+def _read(c, o, U, k, j, x0, x1):
+    """The first state lead after grid point k (coefficients at c[o:o+4]; u held past U's end)."""
+    k1 = min(k + 1, U.shape[0] - 1)
+    return c[o] * x0 + c[o + 1] * x1 + c[o + 2] * U[k, j] + c[o + 3] * U[k1, j]
+
+
 @njit(cache=True)
 def _positions(c, U, X, every, out):
     m = out.shape[1]     # the first m columns of U
+    o = 4 + 2 * (every + 1)
     for j in range(m):
-        out[0, j] = X[0, j]
+        out[0, j] = _read(c, o, U, 0, j, X[0, j], X[1, j])
     # three columns stepped together overlap their dependent chains (each column's operations and their
     # order are those of one column alone: the same numbers, ~2x faster for 2-3 columns)
     for j in range(0, m, 3):     # a range's index: one int64 signature of the two kernels
@@ -454,6 +472,7 @@ def _positions(c, U, X, every, out):
 @njit(cache=True)
 def _positions_column(c, U, X, every, out, j):
     p00, p01, p10, p11 = c[0], c[1], c[2], c[3]
+    o = 4 + 2 * (every + 1)
     x0 = X[0, j]
     x1 = X[1, j]
     for i in range(1, out.shape[0]):
@@ -466,7 +485,7 @@ def _positions_column(c, U, X, every, out, j):
             y1 += c[5 + 2 * q] * u
         x0 = y0
         x1 = y1
-        out[i, j] = y0
+        out[i, j] = _read(c, o, U, k + every, j, y0, y1)
     X[0, j] = x0
     X[1, j] = x1
 
@@ -475,6 +494,7 @@ def _positions_column(c, U, X, every, out, j):
 def _positions_three(c, U, X, every, out, j, g):
     """Columns j .. j + g - 1 (g 2 or 3; a third of g = 2 is stepped on zeros and not written)."""
     p00, p01, p10, p11 = c[0], c[1], c[2], c[3]
+    o = 4 + 2 * (every + 1)
     a0, a1 = X[0, j], X[1, j]
     b0, b1 = X[0, j + 1], X[1, j + 1]
     d0 = X[0, j + 2] if g > 2 else 0.0
@@ -500,10 +520,10 @@ def _positions_three(c, U, X, every, out, j, g):
             yd0 += c0 * ud
             yd1 += c1 * ud
         a0, a1, b0, b1, d0, d1 = ya0, ya1, yb0, yb1, yd0, yd1
-        out[i, j] = ya0
-        out[i, j + 1] = yb0
+        out[i, j] = _read(c, o, U, k + every, j, ya0, ya1)
+        out[i, j + 1] = _read(c, o, U, k + every, j + 1, yb0, yb1)
         if g > 2:
-            out[i, j + 2] = yd0
+            out[i, j + 2] = _read(c, o, U, k + every, j + 2, yd0, yd1)
     X[0, j], X[1, j] = a0, a1
     X[0, j + 1], X[1, j + 1] = b0, b1
     if g > 2:

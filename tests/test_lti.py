@@ -117,6 +117,29 @@ def test_batch_positions_equal_the_one_column_simulation():
                                lti.simulate(A, B, t, U[:, 1], X0[:, 1])[:, 0], rtol=0, atol=tol)
 
 
+@pytest.mark.parametrize("hold", [False, True])
+@pytest.mark.parametrize("lead", [0.25, 0.625])
+def test_positions_read_a_lead_after_the_grid_point_are_the_finer_grids_points(hold, lead):
+    """positions(lead=) (x read a fraction of a grid step after each output point: a delay between the fine
+    steps, model.Drive) equals positions on a grid 8x finer, the input linear (or held) as on the coarse
+    grid, read at the points that fraction later; and lead 0 is positions without it, bit for bit."""
+    A, B = lti.state_space(1.17e8, 491.0, 2.0)
+    h, n, R = 2.5e-5, 801, 8
+    rng = np.random.default_rng(9)
+    U = np.cumsum(rng.standard_normal((n, 3)), axis=0)
+    X0 = np.array([U[0] / 1.17e8 * 2.0, [0.0, 1e-3, -1e-3]])
+    # the coarse input on the fine grid, one point past the end held (positions holds u there)
+    Ue = np.r_[U, U[-1:]]
+    fine = np.repeat(Ue, R, axis=0)[:n * R + 1] if hold else \
+        np.stack([np.interp(np.arange(n * R + 1) / R, np.arange(n + 1), Ue[:, j]) for j in range(3)], axis=1)
+    ref = lti.positions(A, B, h / R, fine, X0, 1, hold=hold)[int(lead * R)::4 * R][:(n - 1) // 4 + 1]
+    got = lti.positions(A, B, h, U, X0, 4, hold=hold, lead=lead)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.max(np.abs(ref)))
+    assert np.max(np.abs(got - lti.positions(A, B, h, U, X0, 4, hold=hold))) > 1e-3 * np.max(np.abs(ref))
+    assert np.array_equal(lti.positions(A, B, h, U, X0, 4, hold=hold, lead=0.0),
+                          lti.positions(A, B, h, U, X0, 4, hold=hold))
+
+
 def test_columns_stepped_together_are_each_column_alone_to_the_bit():
     """positions() steps columns three at a time: every column is bit for bit the one-column result
     (the same operations in the same order), for 1-7 columns and both holds."""

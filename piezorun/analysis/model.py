@@ -31,14 +31,27 @@ from ..plant.parameters import StageParams
 @dataclass(frozen=True)
 class Drive:
     """How the commanded voltage reaches the actuator: whole-sample delay and first-order bandwidth
-    (an actuator-side effect), and ``shift``: the record's own u->x timing [fine steps T/fine] (the nominal
-    model's delay: an anti-aliasing filter on x its group delay; negative: x early) and ``hold``: u[k] held
-    over [t_k, t_k + T) (a zero-order-hold DAC's staircase) instead of linear between samples."""
+    (an actuator-side effect), and ``shift``: the record's own u->x timing [fine steps T/fine, continuous]
+    (the nominal model's delay: an anti-aliasing filter on x its group delay; negative: x early) and
+    ``hold``: u[k] held over [t_k, t_k + T) (a zero-order-hold DAC's staircase) instead of linear between
+    samples. A shift between fine steps is the drive shifted by the next whole step (``whole``) and x read
+    ``lead`` of a step after each sample's grid point (lti.positions: exact, held or linear; a quarter-sample
+    grid of delays left a DAC 1/16 sample early 17x its noise on a broadband drive, blindC dev rec28)."""
 
     delay: int = 0
     bandwidth_hz: float = 0.0
-    shift: int = 0
+    shift: float = 0.0
     hold: bool = False
+
+    @property
+    def whole(self) -> int:
+        """The drive's shift [whole fine steps]: the record's shift rounded up."""
+        return math.ceil(self.shift)
+
+    @property
+    def lead(self) -> float:
+        """How far after each sample's grid point x is read [fine steps, 0 <= lead < 1]."""
+        return self.whole - self.shift
 
 
 def delay_samples(u: np.ndarray, samples: int) -> np.ndarray:
@@ -64,13 +77,13 @@ def drive_path(u: np.ndarray, T: float, fine: int, drive: Drive = Drive()) -> tu
     """(u_act on the fine grid [V], its total variation sum |du| from the start [V]) for commanded u at
     samples of step T [s]: delayed, linear between samples through the amplifier (:func:`actuator_hold`)
     or held (:func:`staircase`) and then through it on the fine grid (:func:`amplifier_held`), then
-    shifted by ``drive.shift`` fine steps (:func:`shift_fine`)."""
+    shifted by ``drive.whole`` fine steps (:func:`shift_fine`; the rest of a shift is read at x: ``drive.lead``)."""
     ud = delay_samples(np.asarray(u, dtype=float), drive.delay)
     if drive.hold:
         uf = amplifier_held(staircase(ud, fine), T / fine, drive.bandwidth_hz)
     else:
         uf = interpolate(actuator_hold(ud, T, drive.bandwidth_hz), fine)
-    uf = shift_fine(uf, drive.shift)
+    uf = shift_fine(uf, drive.whole)
     return uf, total_variation(uf)
 
 
@@ -113,14 +126,20 @@ def total_variation(uf: np.ndarray) -> np.ndarray:
     return np.cumsum(np.abs(np.diff(uf, prepend=uf[0])))
 
 
-def charge_columns(uf: np.ndarray, variation: np.ndarray, a: float, every: int = 1) -> np.ndarray:
+def charge_columns(uf: np.ndarray, variation: np.ndarray, a: float, every: int = 1, lead: float = 0.0) -> np.ndarray:
     """Fine-grid columns [u_act, h1, h0] of the charge for hysteresis rate a [1/V], at every ``every``-th
-    grid point (q_h integrated on the whole grid; the decay's exp taken only where it is read)."""
+    grid point (q_h integrated on the whole grid; the decay's exp taken only where it is read); ``lead``
+    [grid steps, < 1]: read that much later, linearly between grid points."""
     qh = qh_path(np.ascontiguousarray(uf), 0.0, a, 1.0)   # one layout (a caller's column view)
     out = np.empty(((len(uf) - 1) // every + 1, 3))
     out[:, 0] = uf[::every]
     out[:, 1] = qh[::every]
     np.exp(-a * variation[::every], out=out[:, 2])
+    if lead:
+        nxt = np.minimum(np.arange(out.shape[0]) * every + 1, len(uf) - 1)
+        out[:, 0] += lead * (uf[nxt] - out[:, 0])
+        out[:, 1] += lead * (qh[nxt] - out[:, 1])
+        out[:, 2] += lead * (np.exp(-a * variation[nxt]) - out[:, 2])
     return out
 
 
@@ -129,13 +148,14 @@ def charge_basis(u: np.ndarray, T: float, fine: int, a: float, drive: Drive = Dr
     return charge_columns(*drive_path(u, T, fine, drive), a), T / fine
 
 
-def mechanics(cols: np.ndarray, h: float, a0bar: float, a1: float, fine: int, hold: bool = False) -> np.ndarray:
+def mechanics(cols: np.ndarray, h: float, a0bar: float, a1: float, fine: int, hold: bool = False,
+              lead: float = 0.0) -> np.ndarray:
     """W(s) applied to each fine-grid column, sampled at the samples (FOH, exact, at rest; ``hold``: each
-    column held over each grid step, ZOH, exact: a :func:`staircase`)."""
+    column held over each grid step, ZOH, exact: a :func:`staircase`), ``lead`` [grid steps, < 1] after them."""
     A, B = state_space(a0bar, a1, 1.0)
     # start on the static equilibrium of the first value, so a non-zero start is no step
     X0 = np.array([cols[0] / a0bar, np.zeros(cols.shape[1])])
-    return positions(A, B, h, cols, X0, fine, hold=hold)
+    return positions(A, B, h, cols, X0, fine, hold=hold, lead=lead)
 
 
 def products(p: StageParams) -> np.ndarray:

@@ -180,13 +180,13 @@ class Fit(EffectFit):
         # the record's u->x timing (diagnose/delay.py) may have taken up the amplifier's lag, so the
         # candidate re-chooses it among the record's, linear with none, and the record's sub-sample part.
         # One total delay split two ways is one model: the whole samples are the stage's (the smaller shift)
-        best_of: dict[tuple[bool, int], tuple[float, np.ndarray, dict]] = {}
+        best_of: dict[tuple[bool, float], tuple[float, np.ndarray, dict]] = {}
         fine = pb.fine
         timings = {(pb.hold, pb.shift), (False, 0), (pb.hold, pb.shift - fine * round(pb.shift / fine))}
         _, nl_lo, nl_hi = pb.nominal_bounds()
         h = pb.T / fine
 
-        def pure(hold: bool, sh: int, d: int = 0) -> float:
+        def pure(hold: bool, sh: float, d: int = 0) -> float:
             # the drive path's pure delay [s]: a held u is half a sample later than a linear one
             return d * pb.T + sh * h + (pb.T / 2 if hold else 0.0)
         traded = None
@@ -249,7 +249,7 @@ class Fit(EffectFit):
 
     def drive(self, pb, v, extra):
         return (int(extra.get("delay", 0)), 1.0 / (2 * math.pi * float(np.exp(v[0]))),
-                int(extra.get("shift", pb.shift)), bool(extra.get("hold", pb.hold)))
+                float(extra.get("shift", pb.shift)), bool(extra.get("hold", pb.hold)))
 
     def bound_is_value(self, label, side, extra):
         # an ideal amplifier behind a whole-sample delay: the lower bound is the value 0

@@ -80,16 +80,16 @@ def random(rng) -> dict:
 # ----------------------------------------------------------------------------- fit side (analysis/diagnose)
 
 def mode(x_in: np.ndarray, h: float, f_hz: float, zeta: float, every: int = 1, hold: bool = False,
-         columns: int | None = None) -> np.ndarray:
+         columns: int | None = None, lead: float = 0.0) -> np.ndarray:
     """Unit-DC-gain second-order mode w^2/(s^2 + 2 zeta w s + w^2) applied to a grid signal (FOH, exact;
-    ``hold``: ZOH, a held staircase), starting at rest on its first value; every ``every``-th grid point.
-    x_in may hold several columns (``columns``: its first that many only)."""
+    ``hold``: ZOH, a held staircase), starting at rest on its first value; every ``every``-th grid point,
+    ``lead`` [grid steps, < 1] after it. x_in may hold several columns (``columns``: its first that many only)."""
     w = 2 * math.pi * f_hz
     A, B = state_space(w * w, 2 * zeta * w, w * w)
     X = np.asarray(x_in, dtype=float)
     cols = X if X.ndim == 2 else X[:, None]
     m = cols.shape[1] if columns is None else columns
-    out = positions(A, B, h, cols, np.array([cols[0, :m], np.zeros(m)]), every, hold=hold, columns=m)
+    out = positions(A, B, h, cols, np.array([cols[0, :m], np.zeros(m)]), every, hold=hold, columns=m, lead=lead)
     return out if X.ndim == 2 else out[:, 0]
 
 
@@ -134,7 +134,8 @@ class Fit(EffectFit):
         a, drive, width = ctx["a"], ctx["drive"], ctx["width"]
         C = pb.charge(a, drive, rec, width)
         h = pb.runs[rec].T / pb.fine
-        return pb.cached(("mode", rec, a, drive, width, f2, z2, pb.aa), lambda: mode(C, h, f2, z2, pb.fine, drive.hold, columns=2))
+        return pb.cached(("mode", rec, a, drive, width, f2, z2, pb.aa), lambda: mode(C, h, f2, z2, pb.fine, drive.hold, columns=2,
+                                                                                    lead=drive.lead))
 
     def shared_names(self, pb):
         return ["mode2_u", "mode2_h1"]

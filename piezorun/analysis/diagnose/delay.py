@@ -6,8 +6,8 @@ u[k] over [t_k, t_k + T) (a staircase, half a sample later than the model's u li
 reached at t_k, and with another spectrum: sinc(f T) against sinc^2(f T), 6 % apart at 0.2 fs), x's
 timestamp may be a conversion early or late. The timing is (u held or linear between samples, a delay d [s]:
 x responds d later to the logged u; negative: earlier); d shifts the actuator voltage on the fine
-integration grid by whole fine steps (T / fine: a quarter sample by default, exact, the resolution of d),
-within DELAY_RANGE_SAMPLES. It is counted as one parameter in k of the BIC.
+integration grid (T / fine: a quarter sample by default), by whole fine steps and a fraction read
+between them (model.shift_fine), within DELAY_RANGE_SAMPLES. It is counted as one parameter in k of the BIC.
 
 The range is the sampling conventions' ambiguity, not more: a delay beyond a sample is the stage's (an
 amplifier's or converter's latency: the library's actuator effect, whose whole-sample delay and
@@ -17,7 +17,10 @@ Fit: a scan of every (hold, shift) with the mechanics at the linear shift-0 opti
 look's (the shift-0 fit may have bent the mechanics to mimic the delay); per convention, the scan's best
 shift refitted (variable projection over a, f1, zeta), then its neighbours, moving to the better one while
 it gains (the fixed-mechanics scan only starts the search: it can rank a bent fit's shift first); the
-lowest identification SSE wins. Quasi-static records are not scanned: there a delay is the first mode's
+climb's end is refined between the neighbouring fine steps with the mechanics held (a converter's skew is
+anywhere within a sample: a quarter-sample grid left a held DAC 1/16 sample off 17x its noise on a broadband
+drive, blindC dev rec28) and refitted there, then refitted jointly with the rest (:func:`joint_refine`);
+the lowest identification SSE wins. Quasi-static records are not scanned: there a delay is the first mode's
 low-frequency lag (one parameter), which the quasi-static model already fits.
 """
 from __future__ import annotations
@@ -26,6 +29,7 @@ import dataclasses
 import math
 
 import numpy as np
+from scipy.optimize import minimize_scalar
 
 from .decision import bic
 from .problem import Fit, Problem
@@ -33,6 +37,14 @@ from .problem import Fit, Problem
 # CALIBRATION: the searched delay [samples]: a sample early to a sample late (x's timestamp at the
 # start or the end of a conversion; the DAC's convention); beyond is the stage's latency (the actuator effect)
 DELAY_RANGE_SAMPLES = (-1.0, 1.0)
+# the refined shift's resolution [fine steps]: 1/400 sample at fine 4 (a 10 kHz mode's phase at 20 kHz
+# moves 0.8 mrad over it)
+SHIFT_XATOL = 0.01
+# refits of the nominal at shifts chosen by successive parabolic interpolation (the delay trades with the
+# hysteresis rate: a lag is a loop in x against u; blindC dev rec28, a held DAC 1/16 sample early: the shift
+# searched with the rest held ended at -0.053 samples, a at 0.58x the truth's, 1.67x the noise floor; refitted
+# at each shift, -0.0626 and the floor)
+JOINT_REFITS = 6
 
 
 def delay_s(pb: Problem) -> float:
@@ -44,6 +56,11 @@ def _set(pb: Problem, timing: tuple[bool, int]) -> None:
     pb.hold, pb.shift = timing
 
 
+def _range(pb: Problem) -> tuple[float, float]:
+    """The searched shift range [fine steps]."""
+    return DELAY_RANGE_SAMPLES[0] * pb.fine, DELAY_RANGE_SAMPLES[1] * pb.fine
+
+
 def _timings(pb: Problem) -> list[tuple[bool, int]]:
     """Every (u held, shift [fine steps]) of the searched range."""
     lo_s = int(math.ceil(DELAY_RANGE_SAMPLES[0] * pb.fine))
@@ -51,19 +68,60 @@ def _timings(pb: Problem) -> list[tuple[bool, int]]:
     return [(hold, s) for hold in (False, True) for s in range(lo_s, hi_s + 1)]
 
 
-def scan_timing(pb: Problem, spec, nl: np.ndarray, extra: dict, hold: bool | None = None) -> tuple[bool, int]:
-    """The timing (u held, shift) of least identification residual for the model (spec, nl, extra) held
-    (its linear parameters re-solved), the low-pass as it is; ``hold``: that convention only;
-    ``pb.hold``, ``pb.shift`` left at it."""
-    sse = {}
-    for tm in _timings(pb):
-        if hold is not None and tm[0] != hold:
-            continue
-        _set(pb, tm)
-        sse[tm] = float(np.sum(pb.residual_ident(spec, nl, extra) ** 2))
-    best = min(sse, key=sse.get)
+def _sse_at(pb: Problem, spec, nl: np.ndarray, extra: dict, tm: tuple[bool, float]) -> float:
+    _set(pb, tm)
+    return float(np.sum(pb.residual_ident(spec, nl, extra) ** 2))
+
+
+def refine_shift(pb: Problem, spec, nl: np.ndarray, extra: dict, tm: tuple[bool, float]) -> tuple[bool, float]:
+    """The timing of least identification residual for the model (spec, nl, extra) held, its shift searched
+    continuously within a fine step either side of ``tm``'s (and the range); ``pb``'s timing left at it."""
+    hold, s0 = tm
+    lo, hi = _range(pb)
+    a, b = max(lo, s0 - 1.0), min(hi, s0 + 1.0)
+    e0 = _sse_at(pb, spec, nl, extra, tm)
+    r = minimize_scalar(lambda s: _sse_at(pb, spec, nl, extra, (hold, float(s))), bounds=(a, b),
+                        method="bounded", options={"xatol": SHIFT_XATOL})
+    best = (hold, float(r.x)) if r.fun < e0 else tm
     _set(pb, best)
     return best
+
+
+def joint_refine(fits: dict[float, Fit], sse, refit_at, lo: float, hi: float) -> float:
+    """The shift [fine steps] of least ``sse`` over fits refitted at each shift: successive parabolic
+    interpolation through the best fit and its neighbours in ``fits`` (shift -> fit, one convention; grown in
+    place by ``refit_at(shift, start)``, started from the nearest fit), a golden step where the parabola
+    leaves the bracket; JOINT_REFITS refits at most, to SHIFT_XATOL."""
+    for _ in range(JOINT_REFITS):
+        xs = sorted(fits)
+        i = min(range(len(xs)), key=lambda j: sse(fits[xs[j]]))
+        b = xs[i]
+        a = xs[i - 1] if i > 0 else None
+        c = xs[i + 1] if i + 1 < len(xs) else None
+        if a is None or c is None:    # the best at an end of what was fitted: a step out, within the range
+            x = b - 1.0 if a is None else b + 1.0
+            if not lo <= x <= hi:
+                break
+        else:
+            fa, fb, fc = sse(fits[a]), sse(fits[b]), sse(fits[c])
+            num = (b - a) ** 2 * (fb - fc) - (b - c) ** 2 * (fb - fa)
+            den = (b - a) * (fb - fc) - (b - c) * (fb - fa)
+            x = b - 0.5 * num / den if den != 0 else math.nan
+            if not a < x < c or min(abs(x - p) for p in xs) < SHIFT_XATOL:
+                if max(c - b, b - a) < 2 * SHIFT_XATOL:
+                    break
+                x = b + 0.382 * (c - b) if c - b > b - a else b - 0.382 * (b - a)
+        fits[x] = refit_at(x, fits[min(xs, key=lambda p: abs(p - x))])
+    return min(fits, key=lambda p: sse(fits[p]))
+
+
+def scan_timing(pb: Problem, spec, nl: np.ndarray, extra: dict, hold: bool | None = None) -> tuple[bool, float]:
+    """The timing (u held, shift) of least identification residual for the model (spec, nl, extra) held
+    (its linear parameters re-solved), the low-pass as it is: the fine steps scanned, the best refined
+    between its neighbours (:func:`refine_shift`); ``hold``: that convention only; ``pb.hold``, ``pb.shift``
+    left at it."""
+    sse = {tm: _sse_at(pb, spec, nl, extra, tm) for tm in _timings(pb) if hold is None or tm[0] == hold}
+    return refine_shift(pb, spec, nl, extra, min(sse, key=sse.get))
 
 
 def fit_delay(pb: Problem, nominal: Fit) -> tuple[Fit, str]:
@@ -104,11 +162,24 @@ def fit_delay(pb: Problem, nominal: Fit) -> tuple[Fit, str]:
             if nxt == tm:
                 break
             tm = nxt
+        # then between the fine steps, with the mechanics held (cheap: a start for the joint search)
+        nxt = refine_shift(pb, (), fits[tm].nl, {}, tm)
+        if nxt != tm:
+            fits[nxt] = pb.fit((), fits[tm].nl, nominal.lo, nominal.hi)
+    for hold in (False, True):
+        # each convention's shift refitted jointly with the rest (the held search can rank them wrong:
+        # blindC dev rec22, a held DAC 1/16 sample early, read as linear 0.45 samples late at 1.47x the floor)
+        def refit_at(x: float, start: Fit) -> Fit:
+            _set(pb, (hold, x))
+            return pb.fit((), start.nl, nominal.lo, nominal.hi)
+        own = {tm[1]: f for tm, f in fits.items() if tm[0] == hold}
+        joint_refine(own, pb.sse_ident, refit_at, *_range(pb))
+        fits.update({(hold, p): f for p, f in own.items()})
     best = min(fits, key=sse)
     _set(pb, best)
     f = dataclasses.replace(fits[best], k_added=fits[best].k_added + 1)   # fitted at its own timing
     f.bic = bic(f.rss_val, f.n_val, f.k_added)
     why = (f"u->x timing fitted: u {'held over each sample (a hold DAC)' if pb.hold else 'linear between samples'}, "
-           f"delay on a {pb.T / pb.fine * 1e6:.4g} us grid ({DELAY_RANGE_SAMPLES[0]:g} to "
-           f"{DELAY_RANGE_SAMPLES[1]:g} samples): {delay_s(pb) * 1e6:.4g} us = {pb.shift / pb.fine:g} samples")
+           f"delay ({DELAY_RANGE_SAMPLES[0]:g} to {DELAY_RANGE_SAMPLES[1]:g} samples): "
+           f"{delay_s(pb) * 1e6:.4g} us = {pb.shift / pb.fine:.3g} samples")
     return f, why

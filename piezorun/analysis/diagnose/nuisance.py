@@ -68,4 +68,4 @@ def refit_nuisances(pb: Problem, parent: Fit, f: Fit, max_nfev: int, fresh: Fit 
 def _describe(nu: tuple, fine: int) -> str:
     hold, shift, aa = nu
     lp = f"low-pass at {aa[0]:.3g} fs, {aa[1]} samples" if aa else "no low-pass"
-    return f"u {'held' if hold else 'linear between samples'}, delay {shift / fine:g} samples, {lp}"
+    return f"u {'held' if hold else 'linear between samples'}, delay {shift / fine:.3g} samples, {lp}"

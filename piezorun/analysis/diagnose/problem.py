@@ -181,7 +181,7 @@ class Problem:
         self.T_min = min(r.T for r in self.runs)    # the fastest record's: it bounds the modes a fit can see
         self.quasi_static = quasi_static
         self.look = look
-        self.shift = 0          # the u->x delay [fine steps]: a nuisance parameter of every model (diagnose/delay.py)
+        self.shift = 0.0        # the u->x delay [fine steps]: a nuisance parameter of every model (diagnose/delay.py)
         self.hold = False       # the record's u as a DAC's staircase, not linear between samples (ditto)
         self.aa = None          # the DAQ's anti-aliasing low-pass (fc [fs], span [samples]) on x, or None (antialias.py)
         self.free = False       # the first mode's free response from the record's initial state (free_start.py)
@@ -317,7 +317,7 @@ class Problem:
                 Y = np.stack([lti.lowpass(np.ascontiguousarray(U[:, j]), h, a1)[::self.fine]
                               for j in range(U.shape[1])], axis=1)
             else:
-                Y = mechanics(U, h, a0bar, a1, self.fine, hold=drive.hold)
+                Y = mechanics(U, h, a0bar, a1, self.fine, hold=drive.hold, lead=drive.lead)
             for j in range(1, len(lens)):
                 out[offs[j]:offs[j + 1], j - 1] = Y[:lens[j], j - 1]
             return out
@@ -364,7 +364,7 @@ class Problem:
         h = r.T / self.fine
         return self.cached(("mech", rec, a, a0bar, a1, drive, width, self.aa),
                             lambda: mechanics(self.charge(a, drive, rec, width), h, a0bar, a1, self.fine,
-                                              hold=drive.hold))
+                                              hold=drive.hold, lead=drive.lead))
 
     def current_sse(self, drive: tuple, a: float) -> float | None:
         """Sum of squares [A^2] of the measured current (8), i = d/dt (c u_act + q_h), of the records
@@ -375,7 +375,7 @@ class Problem:
         for r in self.runs:
             if r.i is None:
                 continue
-            q = charge_columns(*drive_path(r.u, r.T, self.fine, d), a, every=self.fine)   # not cached: a screen
+            q = charge_columns(*drive_path(r.u, r.T, self.fine, d), a, every=self.fine, lead=d.lead)   # not cached: a screen
             out = (out or 0.0) + _current_solve(q, r.T, r.i)[1]
         return out
 
@@ -1214,13 +1214,13 @@ def _current_solve(q: np.ndarray, T: float, i: np.ndarray) -> tuple[np.ndarray, 
     return coef / sc, float(np.sum((X / sc @ coef - y) ** 2))
 
 
-def current_fit(run: MeasuredRun, a: float, fine: int, shift: int = 0, hold: bool = False) -> dict[str, float] | None:
+def current_fit(run: MeasuredRun, a: float, fine: int, shift: float = 0.0, hold: bool = False) -> dict[str, float] | None:
     """c, b, q_h0 and the current bias from the measured current, at the displacement fit's a (and
     its u->x timing, ``shift`` fine steps and ``hold``: the current is sampled like x)."""
     if run.i is None:
         return None
-    cols, _ = charge_basis(run.u, run.T, fine, a, Drive(shift=shift, hold=hold))
-    coef, _ = _current_solve(cols[::fine], run.T, run.i)
+    d = Drive(shift=shift, hold=hold)
+    coef, _ = _current_solve(charge_columns(*drive_path(run.u, run.T, fine, d), a, every=fine, lead=d.lead), run.T, run.i)
     return {"c": float(coef[0]), "b": float(coef[1]), "qh0": float(coef[2]), "i_bias": float(coef[3])}
 
 
@@ -1240,11 +1240,11 @@ def stage_model(pb: Problem, f: Fit) -> StageModel:
                       antialias_span_samples=int(f.nuisance[2][1]) if f.nuisance[2] else 0)
 
 
-def _timing(pb: Problem, f: Fit) -> tuple[int, bool]:
+def _timing(pb: Problem, f: Fit) -> tuple[float, bool]:
     """The u->x timing (delay [fine steps], u held) of fit ``f``: the record's, or the one an effect's
     drive path re-chose."""
-    return next(((int(x["shift"]), bool(x.get("hold", f.nuisance[0]))) for x in f.extra.values() if isinstance(x, dict) and "shift" in x),
-                (int(f.nuisance[1]), bool(f.nuisance[0])))
+    return next(((float(x["shift"]), bool(x.get("hold", f.nuisance[0]))) for x in f.extra.values() if isinstance(x, dict) and "shift" in x),
+                (float(f.nuisance[1]), bool(f.nuisance[0])))
 
 
 def _not_identified(pb: Problem, rel_se: dict[str, float], at_bound: dict[str, str],
