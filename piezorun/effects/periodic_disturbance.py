@@ -113,7 +113,8 @@ PICKUP_HARMONICS = 5            # calibration: harmonics 1..5 hold both mains se
 class Fit(EffectFit):
     """Mains pickup: PICKUP_HARMONICS harmonics of f0 within MAINS_TOLERANCE of 50 or 60 Hz, additive, per record; f0
     from the parent residual's zero-padded periodogram and a fine grid (the cost is periodic in f0
-    with period ~1/duration), searched linearly within a window of 0.05 bins (physical: one bin)."""
+    with period ~1/duration), searched linearly within a window of 0.05 bins (physical: one bin); never
+    where a harmonic of f0 meets a periodic drive's fundamental within the frequency resolution (:func:`_drive_lines`)."""
 
     name = NAME
     stage_first = True
@@ -124,12 +125,25 @@ class Fit(EffectFit):
     def k_added(self, pb):
         return 2 * PICKUP_HARMONICS * len(pb.runs) + 1
 
+    def admissible(self, pb):
+        dur = len(pb.runs[0].t) * pb.T
+        if not _mains_band(np.linspace(0.0, 2 * max(MAINS_HZ), int(2 * max(MAINS_HZ) * dur * 8) + 2), pb).any():
+            return ("every mains frequency's harmonics meet the drive's own line within the record's frequency "
+                    "resolution: a pickup cannot be told from the model's error at the drive frequency")
+        return None
+
     def bounds(self, pb, parent):
         fs = 1.0 / pb.T
         f0 = _pickup_frequency(pb, parent.model - pb.x, fs)
         step = 0.05 * fs / len(pb.runs[0].t)
         wide = fs / len(pb.runs[0].t)
-        return bounds([f0 - step], [f0 + step], [f0 - wide], [f0 + wide])
+        lo, hi = f0 - wide, f0 + wide
+        for a, b in _drive_lines(pb):      # the physical window kept off the drive's line
+            if b <= f0:
+                lo = max(lo, b)
+            elif a >= f0:
+                hi = min(hi, a)
+        return bounds([max(f0 - step, lo)], [min(f0 + step, hi)], [lo], [hi])
 
     def guess(self, pb, parent, b):
         return [(np.r_[parent.nl, 0.5 * (b.lo[0] + b.hi[0])], {})]
@@ -155,6 +169,27 @@ class Fit(EffectFit):
         return Result(pickup_hz=f.params["pickup_hz"], amplitudes=amps, phases=phs)
 
 
+def _drive_lines(pb: Problem) -> list[tuple[float, float]]:
+    """Pickup fundamentals [Hz] (intervals) one of whose harmonics 1..PICKUP_HARMONICS lies within the first
+    record's frequency resolution 1/duration of a periodic drive's fundamental (first look): there the model's
+    own error at the drive's strongest line (a gain or phase off, a modulated gain: blindC dev2 rec12, a 60.65 Hz
+    sine read as 60.6 Hz pickup) and a pickup are one column."""
+    dur = len(pb.runs[0].t) * pb.T
+    periods = pb.look.drive_periods_s if pb.look else []
+    return [((1.0 / P - 1.0 / dur) / k, (1.0 / P + 1.0 / dur) / k) for P in periods if P > 0
+            for k in range(1, PICKUP_HARMONICS + 1)]
+
+
+def _mains_band(f: np.ndarray, pb: Problem) -> np.ndarray:
+    """Which of frequencies f [Hz] are mains fundamentals (MAINS_TOLERANCE) off the drive's line (:func:`_drive_lines`)."""
+    band = np.zeros(len(f), bool)
+    for fm in MAINS_HZ:
+        band |= np.abs(f - fm) <= MAINS_TOLERANCE * fm
+    for a, b in _drive_lines(pb):
+        band &= ~((f > a) & (f < b))
+    return band
+
+
 def _pickup_frequency(pb: Problem, r: np.ndarray, fs: float) -> float:
     """Mains frequency from the residual of the first record: the peak of the zero-padded
     periodogram summed over the harmonics, in the band, then a fine grid scored on the residual (the
@@ -167,9 +202,7 @@ def _pickup_frequency(pb: Problem, r: np.ndarray, fs: float) -> float:
     f = np.fft.rfftfreq(nfft, 1.0 / fs)
     # only the mains bands: a search over 40-70 Hz found drive harmonics (a 5 Hz triangle's 9th at 45 Hz,
     # with its 27th and 45th as the 3rd and 5th "harmonics") in a rate term's remainder
-    band = np.zeros(len(f), bool)
-    for fm in MAINS_HZ:
-        band |= np.abs(f - fm) <= MAINS_TOLERANCE * fm
+    band = _mains_band(f, pb)
     # harmonic sum: the fundamental's line and those of its harmonics (a hum whose 3rd or 5th line is
     # the strongest is still found at its fundamental)
     df = f[1] - f[0]
@@ -181,6 +214,7 @@ def _pickup_frequency(pb: Problem, r: np.ndarray, fs: float) -> float:
     f_peak = float(f[band][np.argmax(hsum)]) if np.any(band) else 50.0
     dur = n / fs
     grid = f_peak + np.linspace(-1.0, 1.0, 41) / dur
+    grid = [g for g in grid if not any(a < g < b for a, b in _drive_lines(pb))] or [f_peak]
     ident = pb.ident[sl]
     ri, ti = r[ident], pb.runs[0].t[ident]
     sse = []

@@ -73,16 +73,19 @@ def _sse_at(pb: Problem, spec, nl: np.ndarray, extra: dict, tm: tuple[bool, floa
     return float(np.sum(pb.residual_ident(spec, nl, extra) ** 2))
 
 
+def search_shift(sse_of, s0: float, lo: float, hi: float) -> float:
+    """The shift [fine steps] of least ``sse_of(shift)`` within a fine step either side of s0 (and [lo, hi]),
+    to SHIFT_XATOL; s0 where nothing there is lower."""
+    r = minimize_scalar(sse_of, bounds=(max(lo, s0 - 1.0), min(hi, s0 + 1.0)), method="bounded",
+                        options={"xatol": SHIFT_XATOL})
+    return float(r.x) if r.fun < sse_of(s0) else s0
+
+
 def refine_shift(pb: Problem, spec, nl: np.ndarray, extra: dict, tm: tuple[bool, float]) -> tuple[bool, float]:
     """The timing of least identification residual for the model (spec, nl, extra) held, its shift searched
     continuously within a fine step either side of ``tm``'s (and the range); ``pb``'s timing left at it."""
-    hold, s0 = tm
-    lo, hi = _range(pb)
-    a, b = max(lo, s0 - 1.0), min(hi, s0 + 1.0)
-    e0 = _sse_at(pb, spec, nl, extra, tm)
-    r = minimize_scalar(lambda s: _sse_at(pb, spec, nl, extra, (hold, float(s))), bounds=(a, b),
-                        method="bounded", options={"xatol": SHIFT_XATOL})
-    best = (hold, float(r.x)) if r.fun < e0 else tm
+    hold = tm[0]
+    best = (hold, search_shift(lambda s: _sse_at(pb, spec, nl, extra, (hold, float(s))), tm[1], *_range(pb)))
     _set(pb, best)
     return best
 
@@ -116,12 +119,14 @@ def joint_refine(fits: dict[float, Fit], sse, refit_at, lo: float, hi: float) ->
 
 
 def scan_timing(pb: Problem, spec, nl: np.ndarray, extra: dict, hold: bool | None = None) -> tuple[bool, float]:
-    """The timing (u held, shift) of least identification residual for the model (spec, nl, extra) held
-    (its linear parameters re-solved), the low-pass as it is: the fine steps scanned, the best refined
-    between its neighbours (:func:`refine_shift`); ``hold``: that convention only; ``pb.hold``, ``pb.shift``
-    left at it."""
+    """The timing (u held, shift [whole fine steps]) of least identification residual for the model (spec,
+    nl, extra) held (its linear parameters re-solved), the low-pass as it is; ``hold``: that convention only;
+    ``pb.hold``, ``pb.shift`` left at it. Between the fine steps: :func:`refine_shift`, from a model refitted
+    at the best fine step (held at a biased model, the shift moves off the truth's)."""
     sse = {tm: _sse_at(pb, spec, nl, extra, tm) for tm in _timings(pb) if hold is None or tm[0] == hold}
-    return refine_shift(pb, spec, nl, extra, min(sse, key=sse.get))
+    best = min(sse, key=sse.get)
+    _set(pb, best)
+    return best
 
 
 def fit_delay(pb: Problem, nominal: Fit) -> tuple[Fit, str]:

@@ -12,16 +12,19 @@ timing of least residual and with the low-pass rescanned; the one of lowest vali
 """
 from __future__ import annotations
 
+import numpy as np
+
 from .antialias import AA_K, scan_antialias
-from .delay import scan_timing
+from .delay import refine_shift, search_shift, scan_timing
 from .problem import Fit, Problem
 
 
 def refit_nuisances(pb: Problem, parent: Fit, f: Fit, max_nfev: int, fresh: Fit | None = None) -> Fit:
     """The candidate ``f`` (``parent`` plus an effect, fitted at the parent's nuisances) with its own: the
     best in validation BIC of f, f refitted without the low-pass (k_added - AA_K; a parent with one),
-    the better of those refitted at each DAC convention's shift of least residual (not for an effect
-    whose drive path carries its own timing), and the best of all refitted with the low-pass rescanned
+    the better of those refitted at each DAC convention's shift of least residual and then between the fine
+    steps (an effect whose drive path carries its own timing: that timing's shift between the fine steps),
+    and the best of all refitted with the low-pass rescanned
     (a parent with one); ``fresh``: the effect fitted from its own guess without the parent's delay and
     low-pass (selection), the start of the timing scan where it fits better than f; ``pb``'s nuisances left
     at the winner's. Quasi-static records have neither
@@ -35,7 +38,7 @@ def refit_nuisances(pb: Problem, parent: Fit, f: Fit, max_nfev: int, fresh: Fit 
     def refit(nu: tuple, start: Fit, k_added: int) -> Fit:
         if nu not in tried:
             pb.nuisance = nu
-            tried[nu] = pb.fit(f.spec, start.nl, f.lo, f.hi, k_added=k_added, **opts)
+            tried[nu] = pb.fit(f.spec, start.nl, f.lo, f.hi, k_added=k_added, **dict(opts, extra=start.extra))
         return tried[nu]
 
     base = f
@@ -46,17 +49,34 @@ def refit_nuisances(pb: Problem, parent: Fit, f: Fit, max_nfev: int, fresh: Fit 
         # below refits from it where it is the better start
         if pb.sse_ident(fresh) < pb.sse_ident(base):
             base = fresh
-    # an effect whose drive path carries its own timing (the amplifier's delay and hold) has none to refit
-    own_timing = any(isinstance(x, dict) and "shift" in x for x in f.extra.values())
-    for conv in () if own_timing else (False, True):
+    # an effect whose drive path carries its own timing (the amplifier's delay and hold) has none to refit;
+    # its own shift is refined between the fine steps (the rest held), and refitted there
+    own_timing = next((k for k, x in f.extra.items() if isinstance(x, dict) and "shift" in x), None)
+    if own_timing is not None:
+        pb.nuisance = base.nuisance
+        at = lambda s: dict(base.extra, **{own_timing: dict(base.extra[own_timing], shift=float(s))})  # noqa: E731
+        s0 = float(base.extra[own_timing]["shift"])
+        s1 = search_shift(lambda s: float(np.sum(pb.residual_ident(f.spec, base.nl, at(s)) ** 2)), s0, -np.inf, np.inf)
+        if s1 != s0:
+            g = pb.fit(f.spec, base.nl, f.lo, f.hi, k_added=base.k_added, **dict(opts, extra=at(s1)))
+            if g.bic < base.bic:
+                g.notes.append(f"its drive path's delay refined between the fine steps: {s0 / pb.fine:.3g} -> "
+                               f"{s1 / pb.fine:.3g} samples beyond its whole ones, validation BIC {base.bic - g.bic:.1f} better")
+                base = g
+    for conv in () if own_timing is not None else (False, True):
         # per DAC convention: a fit biased by the parent's timing ranks the other convention's shifts lower
         pb.nuisance = base.nuisance
-        tm = scan_timing(pb, f.spec, base.nl, f.extra, hold=conv)
+        tm = scan_timing(pb, f.spec, base.nl, base.extra, hold=conv)
+        base = min((base, refit((*tm, base.nuisance[2]), base, base.k_added)), key=pb.sse_ident)
+    if own_timing is None:
+        # between the fine steps, from the fit at the best of them (its mechanics no longer the parent's)
+        pb.nuisance = base.nuisance
+        tm = refine_shift(pb, f.spec, base.nl, base.extra, base.nuisance[:2])
         base = min((base, refit((*tm, base.nuisance[2]), base, base.k_added)), key=pb.sse_ident)
     if aa:
         pb.nuisance = (*base.nuisance[:2], aa)
-        refit((*base.nuisance[:2], scan_antialias(pb, f.spec, base.nl, f.extra)), base, f.k_added)
-    best = min(tried.values(), key=lambda g: g.bic)
+        refit((*base.nuisance[:2], scan_antialias(pb, f.spec, base.nl, base.extra)), base, f.k_added)
+    best = min([*tried.values(), base], key=lambda g: g.bic)
     if best is not f:
         best.notes[:0] = list(f.notes)
         best.notes.append(f"the record's nuisances refitted with it: {_describe(best.nuisance, pb.fine)} (the parent's: "
