@@ -163,6 +163,28 @@ def test_forced_estimator_that_does_not_apply_says_so():
         noise_floor(u, u, 1000.0, method="median")
 
 
+@pytest.mark.parametrize("f_mains", [50.0, 60.2])
+def test_a_pickup_that_does_not_repeat_with_the_input_is_not_noise(f_mains):
+    """Mains pickup (three harmonics, 3x the noise's RMS) on a periodic record whose period (1423 samples at
+    10 kHz, 7.03 Hz) holds no whole number of its cycles: the variance over periods counted it as noise
+    (blindC dev2 rec10: a 0.35 nm floor on 0.10 nm of noise, and the pickup could not be named on it); the
+    lines are fitted out first. A white record is unchanged by it."""
+    rng = np.random.default_rng(11)
+    fs, P = 10000.0, 1423
+    u = np.tile(multisine(P, fs, 2000.0, rng), 14)
+    t = np.arange(len(u)) / fs
+    pick = 3 * SIGMA * (np.sin(2 * np.pi * f_mains * t + 0.4) + 0.5 * np.sin(2 * np.pi * 3 * f_mains * t + 1.0)
+                        + 0.3 * np.sin(2 * np.pi * 5 * f_mains * t)) / 0.81
+    clean = stage(u, fs) + SIGMA * rng.standard_normal(len(u))
+    est = noise_floor(clean + pick, u, fs)
+    assert est.method == "periods" and "narrow lines" in est.detail
+    assert est.sigma == pytest.approx(SIGMA, rel=0.1), est.detail
+    assert noise_floor(clean, u, fs).sigma == pytest.approx(SIGMA, rel=0.1)
+    # the variance over periods alone holds the pickup
+    X = (clean + pick)[P:].reshape(-1, P)
+    assert np.sqrt(np.mean(np.var(X, axis=0, ddof=1))) > 2.5 * SIGMA
+
+
 def test_real_mirror_record_from_its_two_periods():
     """CubeSpec FSM (tests/data/README.md): measured input, not exactly periodic (2e-4 V between periods);
     the period difference is the noise; the multisine excites 0-3 kHz of the 3.2 kHz band."""

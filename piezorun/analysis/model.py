@@ -35,8 +35,7 @@ class Drive:
     (the nominal model's delay: an anti-aliasing filter on x its group delay; negative: x early) and
     ``hold``: u[k] held over [t_k, t_k + T) (a zero-order-hold DAC's staircase) instead of linear between
     samples. A shift between fine steps is the drive shifted by the next whole step (``whole``) and x read
-    ``lead`` of a step after each sample's grid point (lti.positions: exact, held or linear; a quarter-sample
-    grid of delays left a DAC 1/16 sample early 17x its noise on a broadband drive, blindC dev rec28)."""
+    ``lead`` of a step after each sample's grid point (lti.positions: exact, held or linear; diagnose/delay.py)."""
 
     delay: int = 0
     bandwidth_hz: float = 0.0

@@ -10,6 +10,10 @@
    Slow drift between periods (a quadratic per period, fitted to each period's deviation from the mean
    period) is no noise: the drift effect models it. It is taken out, the degrees of freedom counted
    ((M-1)(P-3)); the detail says how much it was. With M >= 4 the first period (start-up) is dropped.
+   Narrow lines that do not repeat with the input (mains pickup, another axis's drive at its own period)
+   are no noise either: peaks of the deviations' periodogram LINE_OVER times above its running median
+   are fitted as sinusoids and taken out first (a pickup of 0.31 nm RMS beside 0.10 nm
+   of noise had made a 0.35 nm floor, and the pickup could not be named on it: blindC dev2 rec10).
 2. ``band``: otherwise, the spectrum of the residual (or of x) in the band above what the input excites
    holds noise only. Its level there (running median over bins: harmonics of the drive and narrow modes
    do not move it) integrated over that band, plus that level extended under the excited band, is the
@@ -26,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import stats
+from scipy.optimize import minimize_scalar
 
 from . import residual as rs
 
@@ -33,6 +38,11 @@ PERIOD_MATCH = 1e-3      # rms(u - its mean period) / rms(u) below this: u repea
 #                          drive repeats to its DAC or measurement noise; a 0.1 % slip, passed through the
 #                          stage, adds ~5 % to a noise floor 1e-3 of the signal)
 MIN_NOISE_BINS = 8
+# calibration: a bin of white noise's periodogram is exponential about its level, P(> 30 level) = e^-30 (~1e-13:
+# none in a 1e7-sample record)
+LINE_OVER = 30.0
+LINE_MEDIAN_BINS = 65
+LINE_MAX = 20          # lines taken out at most (mains and its harmonics, another drive's few lines)
 
 
 @dataclass(frozen=True)
@@ -94,33 +104,81 @@ def input_period(u: np.ndarray, min_periods: int = 2) -> int | None:
     return best
 
 
-def _spread(v: np.ndarray, P: int, drop_first: bool = False) -> tuple[float, float, int]:
+def _spread(v: np.ndarray, P: int, drop_first: bool = False, keep: bool = False):
     """(mean square deviation of v from its mean period, the part a quadratic per period explains,
-    periods used), period by period (no copy of the record)."""
+    periods used[, with ``keep`` the deviations without the quadratics, in time order, and the index of
+    their first sample]), period by period."""
     M = len(v) // P
     X = np.asarray(v[:M * P]).reshape(M, P)
+    first = 0
     if drop_first and M >= 4:
         X = X[1:]
         M -= 1
+        first = P
     mean = X.mean(axis=0)
     k = np.linspace(-1.0, 1.0, P)
     Q, _ = np.linalg.qr(np.c_[np.ones(P), k, k * k])
     ss = drift = 0.0
-    for row in X:
+    dev = np.empty((M, P)) if keep else None
+    for j, row in enumerate(X):
         e = row - mean
         ss += float(np.dot(e, e))
         c = e @ Q
         drift += float(np.dot(c, c))
-    return ss / ((M - 1) * P), drift / ((M - 1) * P), M
+        if keep:
+            dev[j] = e - Q @ c
+    out = (ss / ((M - 1) * P), drift / ((M - 1) * P), M)
+    return (*out, dev.ravel(), first) if keep else out
 
 
-def _period_variance(x: np.ndarray, P: int) -> tuple[float, float, int]:
-    """(noise variance from M whole periods without the slow drift between them, the drift's share of
-    the variance over periods, M used); with M >= 4 the first period (start-up) is left out."""
-    ss, drift, M = _spread(np.asarray(x, dtype=np.float64), P, drop_first=True)
+def _lines(d: np.ndarray, fs: float) -> list[float]:
+    """Frequencies [Hz] of the narrow lines in d: local maxima of its Hann-windowed periodogram above
+    LINE_OVER times the running median level (white noise's bins are exponential about it), refined
+    within a bin either side where a sinusoid fits d best (strongest first, each taken out before the
+    next); at most LINE_MAX."""
+    n = len(d)
+    if n < 4 * LINE_MEDIAN_BINS:
+        return []
+    c = np.abs(np.fft.rfft(d * np.hanning(n))) ** 2
+    level = _running_median(c, LINE_MEDIAN_BINS) / math.log(2.0)    # an exponential's median is ln 2 its mean
+    k = np.nonzero((c[1:-1] > LINE_OVER * level[1:-1]) & (c[1:-1] >= c[:-2]) & (c[1:-1] >= c[2:]))[0] + 1
+    k = k[np.argsort(c[k])[::-1]][:LINE_MAX]
+    t = np.arange(n) / fs
+    r = np.asarray(d, dtype=np.float64).copy()
+    out = []
+    for j in k:           # strongest first, each refined where it fits d best and taken out of it
+        def sse(f, fit=False):
+            B = np.c_[np.sin(2 * np.pi * f * t), np.cos(2 * np.pi * f * t)]
+            coef, *_ = np.linalg.lstsq(B, r, rcond=None)
+            return B @ coef if fit else float(np.sum((r - B @ coef) ** 2))
+        f = float(minimize_scalar(sse, bounds=((j - 1) * fs / n, (j + 1) * fs / n), method="bounded",
+                                  options={"xatol": 1e-4 * fs / n}).x)
+        r -= sse(f, fit=True)
+        out.append(f)
+    return out
+
+
+def _period_variance(x: np.ndarray, P: int, fs: float) -> tuple[float, float, int, float]:
+    """(noise variance from M whole periods without the slow drift between them and without narrow lines
+    that do not repeat with the period, the drift's share of the variance over periods, M used, the lines'
+    share); with M >= 4 the first period (start-up) is left out. The lines (:func:`_lines` of the
+    deviations from the mean period) are fitted by least squares (sin, cos each) with the mean period and
+    the quadratics, and taken out of x."""
+    x = np.asarray(x, dtype=np.float64)
+    ss0, _, _, dev, first = _spread(x, P, drop_first=True, keep=True)
+    freqs = _lines(dev, fs)
+    if freqs:
+        # fitted jointly with the mean period and the quadratics (their deviations regressed on the lines'
+        # deviations: a line near a harmonic would otherwise take part of the periodic response)
+        t = np.arange(len(x)) / fs
+        B = np.concatenate([np.c_[np.sin(2 * np.pi * f * t), np.cos(2 * np.pi * f * t)] for f in freqs], axis=1)
+        D = np.stack([_spread(B[:, j], P, drop_first=True, keep=True)[3] for j in range(B.shape[1])], axis=1)
+        coef, *_ = np.linalg.lstsq(D, dev, rcond=None)
+        x = x - B @ coef
+    ss, drift, M = _spread(x, P, drop_first=True)
     # ss counts (M-1) P degrees of freedom, the quadratic per period 3 (M-1) of them
     var = max(ss - drift, 0.0) * P / (P - 3)
-    return var, (drift / ss if ss > 0 else 0.0), M
+    return var, (drift / ss if ss > 0 else 0.0), M, (max(ss0 - ss, 0.0) / ss0 if ss0 > 0 else 0.0)
 
 
 def _first_difference(y: np.ndarray) -> float:
@@ -183,12 +241,12 @@ def noise_floor(x: np.ndarray, u: np.ndarray, fs: float, residual: np.ndarray | 
         P = input_period(u)
         if P is not None and P > 3:
             of = "model's residual" if residual is not None else "x"
-            var, drift, M = _period_variance(x if residual is None else residual, P)
+            var, drift, M, line = _period_variance(x if residual is None else residual, P, fs)
             return NoiseEstimate(math.sqrt(var), "periods",
                                  f"sample variance over {M} whole periods of {P} samples ({P / fs:.6g} s) of the "
                                  f"input, of the {of} (Pintelon & Schoukens, sec. 2.4), without the slow drift "
                                  f"between periods (a quadratic per period: {100 * drift:.0f} % of the variance "
-                                 "over periods)")
+                                 f"over periods) and narrow lines that do not repeat with the input ({100 * line:.0f} %)")
         if method == "periods":
             raise ValueError("method periods: the input does not repeat over two or more whole periods")
     y = residual if residual is not None else np.asarray(x, dtype=np.float64) - float(np.mean(x))

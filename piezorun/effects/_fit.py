@@ -137,6 +137,10 @@ class EffectFit:
     def params(self, pb: Problem, v: np.ndarray, extra: dict) -> dict[str, float]:
         return {}
 
+    def confounded(self, pb: Problem, cand: Fit, parent: Fit) -> str:
+        """Why the fitted effect cannot be told from something else the record shows ("": it can)."""
+        return ""
+
     def result(self, pb: Problem, f: Fit):
         """The effect's typed result (analysis/diagnosis.py) from a fit whose spec holds it."""
         raise NotImplementedError

@@ -6,8 +6,8 @@ u[k] over [t_k, t_k + T) (a staircase, half a sample later than the model's u li
 reached at t_k, and with another spectrum: sinc(f T) against sinc^2(f T), 6 % apart at 0.2 fs), x's
 timestamp may be a conversion early or late. The timing is (u held or linear between samples, a delay d [s]:
 x responds d later to the logged u; negative: earlier); d shifts the actuator voltage on the fine
-integration grid (T / fine: a quarter sample by default), by whole fine steps and a fraction read
-between them (model.shift_fine), within DELAY_RANGE_SAMPLES. It is counted as one parameter in k of the BIC.
+integration grid (T / fine: a quarter sample by default) by whole fine steps, and x is read the rest of
+a step later (model.Drive.lead: exact), within DELAY_RANGE_SAMPLES. It is counted as one parameter in k of the BIC.
 
 The range is the sampling conventions' ambiguity, not more: a delay beyond a sample is the stage's (an
 amplifier's or converter's latency: the library's actuator effect, whose whole-sample delay and
@@ -17,10 +17,10 @@ Fit: a scan of every (hold, shift) with the mechanics at the linear shift-0 opti
 look's (the shift-0 fit may have bent the mechanics to mimic the delay); per convention, the scan's best
 shift refitted (variable projection over a, f1, zeta), then its neighbours, moving to the better one while
 it gains (the fixed-mechanics scan only starts the search: it can rank a bent fit's shift first); the
-climb's end is refined between the neighbouring fine steps with the mechanics held (a converter's skew is
-anywhere within a sample: a quarter-sample grid left a held DAC 1/16 sample off 17x its noise on a broadband
-drive, blindC dev rec28) and refitted there, then refitted jointly with the rest (:func:`joint_refine`);
-the lowest identification SSE wins. Quasi-static records are not scanned: there a delay is the first mode's
+climb's end is refined between the neighbouring fine steps with the mechanics held and refitted there,
+then refitted jointly with the rest (:func:`joint_refine`); the lowest identification SSE wins. A
+converter's skew is anywhere within a sample: on the quarter-sample grid alone a clean record behind a
+DAC 1/16 sample early (blindC dev rec28, filtered noise to 0.22 fs) kept 5.8x the noise floor, and now 1.01x. Quasi-static records are not scanned: there a delay is the first mode's
 low-frequency lag (one parameter), which the quasi-static model already fits.
 """
 from __future__ import annotations

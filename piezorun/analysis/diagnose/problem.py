@@ -1079,6 +1079,9 @@ def degenerate(pb: Problem, cand: Fit, parent: Fit, basis: np.ndarray, r_nom: fl
     if bound:
         k, v = next(iter(bound.items()))
         return f"parameter {k} {v}"
+    why = cand.spec[-1].confounded(pb, cand, parent)
+    if why:
+        return why
     ratio, big, opp = _cancellation(pb, cand)
     if ratio > CANCEL_MAX and ratio > CANCEL_OVER_NOMINAL * r_nom:
         return (f"linear coefficients nearly cancel: column {big} is {ratio:.3g} times the model it sums to "
