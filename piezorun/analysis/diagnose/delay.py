@@ -37,14 +37,15 @@ from .problem import Fit, Problem
 # CALIBRATION: the searched delay [samples]: a sample early to a sample late (x's timestamp at the
 # start or the end of a conversion; the DAC's convention); beyond is the stage's latency (the actuator effect)
 DELAY_RANGE_SAMPLES = (-1.0, 1.0)
-# the refined shift's resolution [fine steps]: 1/400 sample at fine 4 (a 10 kHz mode's phase at 20 kHz
-# moves 0.8 mrad over it)
-SHIFT_XATOL = 0.01
+# the refined shift's resolution [fine steps]: the SSE's valley narrows with the record's signal to noise (a
+# 12 um multisine to 2 kHz on 0.5 nm of noise: 1.2x the floor 0.005 fine steps off the optimum)
+SHIFT_XATOL = 1e-4
+SSE_RTOL = 1e-6      # the joint search stops when a refit lowers the best SSE by less than this share
 # refits of the nominal at shifts chosen by successive parabolic interpolation (the delay trades with the
 # hysteresis rate: a lag is a loop in x against u; blindC dev rec28, a held DAC 1/16 sample early: the shift
 # searched with the rest held ended at -0.053 samples, a at 0.58x the truth's, 1.67x the noise floor; refitted
 # at each shift, -0.0626 and the floor)
-JOINT_REFITS = 6
+JOINT_REFITS = 8
 
 
 def delay_s(pb: Problem) -> float:
@@ -94,8 +95,9 @@ def joint_refine(fits: dict[float, Fit], sse, refit_at, lo: float, hi: float) ->
     """The shift [fine steps] of least ``sse`` over fits refitted at each shift: successive parabolic
     interpolation through the best fit and its neighbours in ``fits`` (shift -> fit, one convention; grown in
     place by ``refit_at(shift, start)``, started from the nearest fit), a golden step where the parabola
-    leaves the bracket; JOINT_REFITS refits at most, to SHIFT_XATOL."""
+    leaves the bracket; JOINT_REFITS refits at most, to SHIFT_XATOL or while the best SSE falls by SSE_RTOL."""
     for _ in range(JOINT_REFITS):
+        e_best = min(sse(g) for g in fits.values())
         xs = sorted(fits)
         i = min(range(len(xs)), key=lambda j: sse(fits[xs[j]]))
         b = xs[i]
@@ -115,6 +117,8 @@ def joint_refine(fits: dict[float, Fit], sse, refit_at, lo: float, hi: float) ->
                     break
                 x = b + 0.382 * (c - b) if c - b > b - a else b - 0.382 * (b - a)
         fits[x] = refit_at(x, fits[min(xs, key=lambda p: abs(p - x))])
+        if 0.0 <= e_best - sse(fits[x]) < SSE_RTOL * e_best:
+            break      # converged: the new best lowers the SSE by less than SSE_RTOL
     return min(fits, key=lambda p: sse(fits[p]))
 
 
