@@ -87,7 +87,8 @@ def test_a_second_mode_is_fitted_with_the_records_nuisances_refitted(tmp_path):
     assert abs(mode.resonance_hz - 1800.0) < 5.0 and abs(mode.zeta - 0.02) < 0.002, mode
     assert res.residual_rms_after < 0.6e-9, res.residual_rms_after
     stage = res.augmented.stage
-    assert stage.u_held and stage.delay_s == 0.0 and stage.antialias_span_samples == 0, stage
+    # the delay is continuous (diagnose/delay.py): the true timing to a thousandth of a sample (5 kHz)
+    assert stage.u_held and abs(stage.delay_s) < 1e-3 / 5000.0 and stage.antialias_span_samples == 0, stage
 
 
 def test_the_noise_floor_behind_the_low_pass_reads_where_the_noise_entered():
