@@ -23,7 +23,7 @@ import numpy as np
 
 from scipy import signal
 
-from ..lti import interpolate, positions, state_space
+from ..lti import interpolate, lowpass, positions, state_space
 from ..plant.hysteresis import qh_path
 from ..plant.parameters import StageParams
 
@@ -60,37 +60,35 @@ def delay_samples(u: np.ndarray, samples: int) -> np.ndarray:
     return np.concatenate([np.full(samples, u[0]), u[:-samples]])
 
 
-def actuator_hold(u: np.ndarray, T: float, bandwidth_hz: float) -> np.ndarray:
-    """Actuator voltage at the samples [V] of an amplifier with first-order bandwidth [Hz] driven by
-    the DAC's held output: u[k] held over the sample that ends at sample k (the chain's DAC), so
-    y[k] = e y[k-1] + (1 - e) u[k], e = exp(-2 pi bandwidth T), from rest at u[0]; u for bandwidth 0."""
-    u = np.asarray(u, dtype=float)
-    if bandwidth_hz <= 0:
-        return u
-    e = math.exp(-2 * math.pi * bandwidth_hz * T)
-    y, _ = signal.lfilter([1.0 - e], [1.0, -e], u, zi=[e * u[0]])
-    return y
-
-
 def drive_path(u: np.ndarray, T: float, fine: int, drive: Drive = Drive()) -> tuple[np.ndarray, np.ndarray]:
     """(u_act on the fine grid [V], its total variation sum |du| from the start [V]) for commanded u at
-    samples of step T [s]: delayed, linear between samples through the amplifier (:func:`actuator_hold`)
-    or held (:func:`staircase`) and then through it on the fine grid (:func:`amplifier_held`), then
+    samples of step T [s]: delayed, linear between samples and through the amplifier on the fine grid
+    (:func:`amplifier_linear`) or held (:func:`staircase`) and then through it (:func:`amplifier_held`), then
     shifted by ``drive.whole`` fine steps (:func:`shift_fine`; the rest of a shift is read at x: ``drive.lead``)."""
     ud = delay_samples(np.asarray(u, dtype=float), drive.delay)
     if drive.hold:
         uf = amplifier_held(staircase(ud, fine), T / fine, drive.bandwidth_hz)
     else:
-        uf = interpolate(actuator_hold(ud, T, drive.bandwidth_hz), fine)
+        uf = amplifier_linear(interpolate(ud, fine), T / fine, drive.bandwidth_hz)
     uf = shift_fine(uf, drive.whole)
     return uf, total_variation(uf)
+
+
+def amplifier_linear(s: np.ndarray, h: float, bandwidth_hz: float) -> np.ndarray:
+    """A first-order amplifier's output [V] (bandwidth [Hz]) at the points of the grid signal ``s`` linear
+    between them (step h [s]), exact (lti.lowpass), from rest at s[0]. Filtered at the samples instead (y[k] =
+    e y[k-1] + (1 - e) u[k]: u[k] held over the sample before it) and joined linearly, a 12 kHz amplifier at
+    31.7 kHz (blindC dev2 rec00) left 6x the noise floor at its true time constant."""
+    if bandwidth_hz <= 0:
+        return np.asarray(s, dtype=float)
+    return lowpass(np.ascontiguousarray(s, dtype=float), h, 1.0 / (2 * math.pi * bandwidth_hz))
 
 
 def amplifier_held(s: np.ndarray, h: float, bandwidth_hz: float) -> np.ndarray:
     """Mean over each grid step [V] of a first-order amplifier's output (bandwidth [Hz]) driven by the
     grid signal ``s`` held over each step h [s] (a DAC's staircase), exact: y_{n+1} = s_n + (y_n - s_n) e,
     the step's mean s_n + (y_n - s_n) tau (1 - e) / h, e = exp(-h / tau), from rest at s[0]; held over
-    the step by :func:`mechanics` (``hold``). At the samples (:func:`actuator_hold`) the amplifier saw
+    the step by :func:`mechanics` (``hold``). Filtered at the samples, the amplifier saw
     u[k] a sample early and its output held: a 150 Hz amplifier at 10 kHz fitted 8 % slow, its latency
     a sample short, 85x the noise floor left (issue 22, brief actdrive)."""
     s = np.asarray(s, dtype=float)
