@@ -77,7 +77,7 @@ def test_drift_hat_functions():
 def _pickup_problem(t, r):
     from types import SimpleNamespace
     return SimpleNamespace(slices=[slice(0, len(t))], ident=(np.arange(len(t)) // 500) % 2 == 0,
-                           runs=[SimpleNamespace(t=t)]), r
+                           runs=[SimpleNamespace(t=t)], look=None, T=t[1] - t[0]), r
 
 
 @pytest.mark.parametrize("f_mains", [50.0 * 1.002, 60.0 * 0.998])

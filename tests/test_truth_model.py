@@ -100,15 +100,31 @@ def test_second_mode_basis_equals_the_chains_second_mode():
     np.testing.assert_allclose(x2, ref, rtol=0, atol=1e-9 * np.max(np.abs(ref)))
 
 
-def test_fit_drive_of_the_amplifier_equals_the_chains_drive():
-    """An amplifier of finite bandwidth (actuator_dynamics): the fit's drive path from the commanded
-    voltage (DAC output x gain) gives the chain's actuator voltage, and with it the chain's displacement."""
+def test_fit_drive_of_the_amplifier_is_the_continuous_amplifier_half_a_sample_after_the_chains():
+    """An amplifier of finite bandwidth (actuator_dynamics). The fit's drive path for u linear between samples is
+    the continuous first-order amplifier's response (scipy.signal.lsim of the linear input: exact) at the fine
+    grid's points. The chain (daq/chain.py) discretises its amplifier at the samples on the command held over
+    the sample before: the continuous amplifier half a sample later, which the record's fitted u->x timing
+    takes (0.26 % of the voltage's range apart at fine 4, 0.72 % without the half sample); the chain's
+    displacement is the model's mechanics on the chain's actuator voltage."""
+    from scipy import signal as sg
+
     eff = {"name": "actuator_dynamics", "actuator_bandwidth_hz": 900.0}
     rec, truth, model, u_cmd = _chain_run(_config(eff))
-    uf, var = mo.drive_path(u_cmd, model.T, 1, mo.Drive(0, eff["actuator_bandwidth_hz"]))
+    fine, T = 4, model.T
+    uf, _ = mo.drive_path(u_cmd, T, fine, mo.Drive(0, eff["actuator_bandwidth_hz"]))
+    tau = 1.0 / (2 * np.pi * eff["actuator_bandwidth_hz"])
+    tf = np.arange(len(uf)) * T / fine
+    _, ref, _ = sg.lsim(([1.0], [tau, 1.0]), interpolate(u_cmd, fine), tf, X0=[u_cmd[0] * tau], interp=True)
+    np.testing.assert_allclose(uf, ref, rtol=0, atol=1e-9 * np.ptp(ref))
     u_act = rec[:, COL["u_act"]]
     assert np.max(np.abs(u_act - u_cmd)) > 1.0          # the bandwidth matters
-    np.testing.assert_allclose(uf, u_act, rtol=0, atol=1e-12 * np.max(np.abs(u_act)))
-    x = mo.mechanics(mo.charge_columns(uf, var, truth.a), model.T, truth.a0bar, truth.a1, 1) @ mo.products(truth)
+    half, _ = mo.drive_path(u_cmd, T, fine, mo.Drive(0, eff["actuator_bandwidth_hz"], shift=-0.5 * fine))
+    assert np.max(np.abs(half[::fine] - u_act)) < 0.003 * np.ptp(u_act)
+    assert np.max(np.abs(uf[::fine] - u_act)) > 0.005 * np.ptp(u_act)
+    x = mo.mechanics(mo.charge_columns(u_act, mo.total_variation(u_act), truth.a), T, truth.a0bar, truth.a1, 1) \
+        @ mo.products(truth)
     ref = rec[:, COL["x1"]]
     np.testing.assert_allclose(x, ref, rtol=0, atol=1e-9 * np.max(np.abs(ref)))
+
+
