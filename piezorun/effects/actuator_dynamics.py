@@ -248,7 +248,10 @@ class Fit(EffectFit):
         return out + [(np.r_[parent.nl if m is None else m, math.log(tau)], ch)]
 
     def drive(self, pb, v, extra):
-        return (int(extra.get("delay", 0)), 1.0 / (2 * math.pi * float(np.exp(v[0]))),
+        # at TAU_IDEAL (its lower bound) the amplifier is ideal: the parent's drive path exactly (the
+        # continuous amplifier, model.amplifier_linear, would still lag it by 0.1 us)
+        tau = float(np.exp(v[0]))
+        return (int(extra.get("delay", 0)), 0.0 if tau <= TAU_IDEAL * (1 + 1e-9) else 1.0 / (2 * math.pi * tau),
                 float(extra.get("shift", pb.shift)), bool(extra.get("hold", pb.hold)))
 
     def bound_is_value(self, label, side, extra):

@@ -109,7 +109,7 @@ MAINS_HZ = (50.0, 60.0)         # the two mains frequencies
 MAINS_TOLERANCE = 0.01          # calibration: a grid's frequency stays within +-1 % of nominal (+-0.2 % usual, 0.5 % extreme)
 PICKUP_HARMONICS = 5            # calibration: harmonics 1..5 hold both mains sets seen (1-2-3 and the odd 1-3-5)
 # calibration: a pickup line on a periodic drive's harmonic (within the frequency resolution) is a pickup only
-# if it stands this many times (amplitude) above the residual's lines at the drive's neighbouring harmonics
+# if its amplitude is this many times the lines the candidate leaves at the drive's neighbouring harmonics
 # (a model error leaves a comb of them; mains is one line). 3x (9.5 dB): chosen, not fitted to a record
 PICKUP_ISOLATION = 3.0
 
@@ -165,30 +165,29 @@ class Fit(EffectFit):
 
     def confounded(self, pb, cand, parent):
         """The pickup's strongest line on a harmonic of a periodic drive (within the first record's
-        frequency resolution) and not PICKUP_ISOLATION above the parent residual's lines at the neighbouring
-        harmonics: the comb of a model error (blindC dev2 rec09: the 7th harmonic of an 8.58 Hz sine's
-        rate-dependent loop, 60.04 Hz, read as pickup)."""
+        frequency resolution) and its amplitude not PICKUP_ISOLATION times the candidate residual's lines at
+        the neighbouring harmonics: the comb of a model error (blindC dev2 rec09: the 7th harmonic of an
+        8.58 Hz sine's rate-dependent loop, 60.04 Hz, read as pickup)."""
         sfx = "" if len(pb.runs) == 1 else "#0"
         f0 = float(cand.params["pickup_hz"])
         amps = [math.hypot(cand.coef[f"pickup_sin{k}{sfx}"], cand.coef[f"pickup_cos{k}{sfx}"])
                 for k in range(1, PICKUP_HARMONICS + 1)]
         k = 1 + int(np.argmax(amps))
-        sl = pb.slices[0]
-        t, r = pb.runs[0].t, (parent.model - pb.x)[sl]
+        t, r = pb.runs[0].t, (cand.model - pb.x)[pb.slices[0]]
         dur = len(t) * pb.T
         w = np.hanning(len(t))
-        line = lambda f: abs(np.dot(w * (r - r.mean()), np.exp(-2j * np.pi * f * (t - t[0]))))  # noqa: E731
+        # a sinusoid's amplitude from the windowed DFT at its frequency: |sum w r e^{-i w t}| = A sum(w) / 2
+        amp = lambda f: 2.0 * abs(np.dot(w * (r - r.mean()), np.exp(-2j * np.pi * f * (t - t[0])))) / w.sum()  # noqa: E731
         for P in (pb.look.drive_periods_s if pb.look else []):
             fd = 1.0 / P
             m = int(round(k * f0 / fd))
             if m < 2 or abs(k * f0 - m * fd) >= 1.0 / dur:
                 continue
-            comb = max(line((m + j) * fd) for j in (-2, -1, 1, 2) if m + j >= 1)
-            a0 = line(k * f0)
-            if a0 < PICKUP_ISOLATION * comb:
-                return (f"pickup line {k * f0:.4g} Hz on the drive's harmonic {m} x {fd:.4g} Hz and only {a0 / comb:.2g}x "
-                        f"the residual's lines at the neighbouring harmonics (need {PICKUP_ISOLATION:g}x): the comb "
-                        "of a model error, not mains")
+            comb = max(amp((m + j) * fd) for j in (-2, -1, 1, 2) if m + j >= 1)
+            if amps[k - 1] < PICKUP_ISOLATION * comb:
+                return (f"pickup line {k * f0:.4g} Hz on the drive's harmonic {m} x {fd:.4g} Hz and only "
+                        f"{amps[k - 1] / comb:.2g}x the residual's lines at the neighbouring harmonics (need "
+                        f"{PICKUP_ISOLATION:g}x): the comb of a model error, not mains")
         return ""
 
     def result(self, pb, f):

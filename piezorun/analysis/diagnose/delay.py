@@ -192,3 +192,35 @@ def fit_delay(pb: Problem, nominal: Fit) -> tuple[Fit, str]:
            f"delay ({DELAY_RANGE_SAMPLES[0]:g} to {DELAY_RANGE_SAMPLES[1]:g} samples): "
            f"{delay_s(pb) * 1e6:.4g} us = {pb.shift / pb.fine:.3g} samples")
     return f, why
+
+
+def refit_delay(pb: Problem, nominal: Fit) -> tuple[Fit, str]:
+    """(the nominal fit with its u->x timing refitted, its k unchanged; why, "" if unchanged): each DAC
+    convention's shift scanned with the rest held, refitted there and searched jointly (:func:`joint_refine`),
+    from ``nominal`` (a fit whose model changed since its timing was fitted: a record started mid-motion, its
+    timing fitted on a residual the start's ringing dominated, 0.484 samples where 0.5 samples fitted the
+    floor: 1.8x it); ``pb``'s timing left at the best."""
+    if pb.quasi_static:
+        return nominal, ""
+    entry = (pb.hold, pb.shift)
+
+    def refit_at(tm: tuple[bool, float], start: Fit) -> Fit:
+        _set(pb, tm)
+        return pb.fit((), start.nl, nominal.lo, nominal.hi, k_added=nominal.k_added)
+    best = nominal
+    for hold in (False, True):
+        tm = scan_timing(pb, (), nominal.nl, {}, hold=hold)
+        own = {entry[1]: nominal} if hold == entry[0] else {}
+        for s in (tm[1] - 1, tm[1], tm[1] + 1):
+            if s not in own and _range(pb)[0] <= s <= _range(pb)[1]:
+                own[s] = refit_at((hold, s), nominal)
+        joint_refine(own, pb.sse_ident, lambda x, start: refit_at((hold, x), start), *_range(pb))
+        f = min(own.values(), key=pb.sse_ident)
+        if pb.sse_ident(f) < pb.sse_ident(best):
+            best = f
+    pb.nuisance = best.nuisance
+    if best is nominal:
+        return nominal, ""
+    return best, (f"u->x timing refitted with it: u {'held' if pb.hold else 'linear between samples'}, "
+               f"{delay_s(pb) * 1e6:.4g} us = {pb.shift / pb.fine:.3g} samples: nominal residual "
+               f"{nominal.rms_val * 1e9:.4g} -> {best.rms_val * 1e9:.4g} nm")

@@ -19,7 +19,7 @@ from . import decision
 from . import long as lg
 from ...effects import fit_candidates
 from .antialias import first_difference_sigma, fit_antialias, fit_image
-from .delay import fit_delay
+from .delay import fit_delay, refit_delay
 from .free_start import fit_free_start
 from .restart import restart_rate
 from .probe import STATIC
@@ -71,6 +71,9 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start=None,
     nominal, aa_reason = fit_antialias(pb, nominal, long)   # x's anti-aliasing low-pass (neither)
     nominal, image_reason = fit_image(pb, nominal, fit_delay)   # or a first mode above 0.45 fs
     nominal, free_reason = fit_free_start(pb, nominal)   # the first mode's initial state (neither)
+    if pb.free:       # the timing was fitted on a residual the start's ringing dominated
+        nominal, why = refit_delay(pb, nominal)
+        free_reason = "; ".join(r for r in (free_reason, why) if r)
     nominal, rate_reason = restart_rate(pb, nominal)     # the hysteresis rate from its scale, at that timing
     model_reason = "; ".join(r for r in (model_reason, delay_reason, aa_reason, image_reason, free_reason,
                                          rate_reason) if r)
