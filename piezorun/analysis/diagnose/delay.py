@@ -123,11 +123,13 @@ def joint_refine(fits: dict[float, Fit], sse, refit_at, lo: float, hi: float) ->
 
 
 def scan_timing(pb: Problem, spec, nl: np.ndarray, extra: dict, hold: bool | None = None) -> tuple[bool, float]:
-    """The timing (u held, shift [whole fine steps]) of least identification residual for the model (spec,
-    nl, extra) held (its linear parameters re-solved), the low-pass as it is; ``hold``: that convention only;
+    """The timing (u held, shift [whole fine steps, or the current one]) of least identification residual for
+    the model (spec, nl, extra) held (its linear parameters re-solved), the low-pass as it is; ``hold``: that
+    convention only;
     ``pb.hold``, ``pb.shift`` left at it. Between the fine steps: :func:`refine_shift`, from a model refitted
     at the best fine step (held at a biased model, the shift moves off the truth's)."""
-    sse = {tm: _sse_at(pb, spec, nl, extra, tm) for tm in _timings(pb) if hold is None or tm[0] == hold}
+    here = (pb.hold, pb.shift)       # the current timing is one of those scanned (a refined one is off the grid)
+    sse = {tm: _sse_at(pb, spec, nl, extra, tm) for tm in [here] + _timings(pb) if hold is None or tm[0] == hold}
     best = min(sse, key=sse.get)
     _set(pb, best)
     return best
