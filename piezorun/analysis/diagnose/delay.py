@@ -20,8 +20,8 @@ it gains (the fixed-mechanics scan only starts the search: it can rank a bent fi
 climb's end is refined between the neighbouring fine steps with the mechanics held and refitted there,
 then refitted jointly with the rest (:func:`joint_refine`); the lowest identification SSE wins. A
 converter's skew is anywhere within a sample: on the quarter-sample grid alone a clean record behind a
-DAC 1/16 sample early (blindC dev rec28, filtered noise to 0.22 fs) kept 5.8x the noise floor, and now 1.01x. Quasi-static records are not scanned: there a delay is the first mode's
-low-frequency lag (one parameter), which the quasi-static model already fits.
+DAC 1/16 sample early (blindC dev rec28, filtered noise to 0.22 fs) kept 5.8x the noise floor; now the
+floor, at -0.0627 samples. Quasi-static records are not scanned: there a delay is the first mode's low-frequency lag (one parameter), which the quasi-static model already fits.
 """
 from __future__ import annotations
 
@@ -125,9 +125,8 @@ def joint_refine(fits: dict[float, Fit], sse, refit_at, lo: float, hi: float) ->
 def scan_timing(pb: Problem, spec, nl: np.ndarray, extra: dict, hold: bool | None = None) -> tuple[bool, float]:
     """The timing (u held, shift [whole fine steps, or the current one]) of least identification residual for
     the model (spec, nl, extra) held (its linear parameters re-solved), the low-pass as it is; ``hold``: that
-    convention only;
-    ``pb.hold``, ``pb.shift`` left at it. Between the fine steps: :func:`refine_shift`, from a model refitted
-    at the best fine step (held at a biased model, the shift moves off the truth's)."""
+    convention only; ``pb.hold``, ``pb.shift`` left at it. Between the fine steps: :func:`refine_shift`, from a
+    model refitted at the best fine step (held at a biased model, the shift moves off the truth's)."""
     here = (pb.hold, pb.shift)       # the current timing is one of those scanned (a refined one is off the grid)
     sse = {tm: _sse_at(pb, spec, nl, extra, tm) for tm in [here] + _timings(pb) if hold is None or tm[0] == hold}
     best = min(sse, key=sse.get)

@@ -31,7 +31,7 @@ from .. import bases
 from ..diagnosis import StageModel
 from ..frequency_response import F_MIN_HZ, QUASI_STATIC_RATIO, FirstLook
 from ..measured import MeasuredRun
-from ..model import Drive, charge_basis, charge_columns, drive_path, mechanics
+from ..model import Drive, charge_columns, drive_path, mechanics
 from ..validation import choose_block, phase_mismatch
 from .antialias import filtered
 from .decision import BIC_MIN_GAIN, bic
