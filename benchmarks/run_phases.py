@@ -110,8 +110,10 @@ def main() -> int:
         (mw.McapWriter, "write_rows", "[thread] .mcap writer"),
         (fig, "time_series", "figure: time series (PNG + SVG)"),
         (fig, "hysteresis_loop", "figure: Fig. 3 loop (PNG + SVG)"),
-        (t4, "render_figures", "[thread] figures: import matplotlib, draw both (PNG + SVG)"),
+        (t4, "render_loop_figure", "[thread] figures: Fig. 3 (import matplotlib, PNG + SVG)"),
+        (t4, "render_time_series", "[thread] figures: time series (PNG + SVG)"),
         (fig, "png_bytes", "[thread] figures: PNG (draw and encode)"),
+        (t4.InBackground, "result", "wait for the figures' threads"),
         (fig, "write", "figures: write the files"),
         (t4, "write_table", "tables"),
     ]:

@@ -69,10 +69,11 @@ class ScenarioResult:
         return self.derived[key]
 
     def slim(self) -> "ScenarioResult":
-        """The result without its log: what :meth:`memo` computed before stays readable (the tables
-        read only those), every signal is gone; a long run's results then need not be held until the end."""
-        return replace(self, log=np.empty((len(self.t), 0)), columns={}, finals=dict(self.finals or {}),
-                       derived=dict(self.derived))
+        """The result without its log, time grid and window: what :meth:`memo` computed before stays
+        readable (the tables read only those), every signal is gone; a long run's results then need not
+        be held until the end (t alone is 4 MB per result of a 10 s scan)."""
+        return replace(self, t=self.t[:0].copy(), log=np.empty((0, 0)), window=self.window[:0].copy(), columns={},
+                       finals=dict(self.finals or {}), derived=dict(self.derived))
 
     def signal(self, name: str) -> np.ndarray:
         """The column of signal ``name`` [its SI unit]."""

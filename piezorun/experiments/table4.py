@@ -477,21 +477,28 @@ def digest(cfg: Config, r: ScenarioResult, study: bool = False) -> ScenarioResul
     return r.slim()
 
 
-def render_figures(cfg: Config, results: list[ScenarioResult], out: Path) -> dict[Path, bytes]:
-    """The bytes of fig_time_series and fig3_loop (PNG + SVG) of digested ``results`` (io.figures.render):
-    drawn, not written."""
+def render_time_series(cfg: Config, results: list[ScenarioResult], out: Path) -> dict[Path, bytes]:
+    """The bytes of fig_time_series (PNG + SVG) of digested ``results``; nothing if none ran."""
     from ..io import figures as F
 
-    files: dict[Path, bytes] = {}
     fig = F.time_series_figure([r.derived["shown"] for r in results], periods=FIGURE_PERIODS,
                                frequency_hz=cfg.reference.frequency_hz)
-    if fig is not None:
-        files.update(F.render(fig, out / "fig_time_series.png"))
-    ff = next((r for r in results if r.scenario.name == "ff"), results[0] if results else None)
-    if ff is not None and ff.ran:
-        fig = F.hysteresis_loop_figure(*_loop(ff, cfg.reference.frequency_hz), label=ff.scenario.label)
-        files.update(F.render(fig, out / "fig3_loop.png"))
-    return files
+    return {} if fig is None else F.render(fig, out / "fig_time_series.png")
+
+
+def loop_result(results: list[ScenarioResult]) -> ScenarioResult | None:
+    """The result Fig. 3 shows: ff's, else the first one."""
+    return next((r for r in results if r.scenario.name == "ff"), results[0] if results else None)
+
+
+def render_loop_figure(cfg: Config, r: ScenarioResult | None, out: Path) -> dict[Path, bytes]:
+    """The bytes of fig3_loop (PNG + SVG) of the digested result ``r``; nothing if it did not run."""
+    from ..io import figures as F
+
+    if r is None or not r.ran:
+        return {}
+    fig = F.hysteresis_loop_figure(*_loop(r, cfg.reference.frequency_hz), label=r.scenario.label)
+    return F.render(fig, out / "fig3_loop.png")
 
 
 class InBackground:
@@ -544,6 +551,7 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
     errors = scenario_errors(cfg)   # one draw: every scenario sees the same noise
     trim_heap()   # what the draw's temporaries left mapped (~30 MB at a 10 s scan)
     results = []
+    looping = None   # Fig. 3, drawn in the background once its result (ff's) is digested
     # results keep what the tables and figures read: a whole log per scenario is ~0.1 GB (3 s)
     for s in scenarios:
         # digested at once: no name holds the whole result while the next scenario runs
@@ -551,11 +559,19 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
                                      keep=TABLE_SIGNALS + CLAMP_SIGNALS, finals=FINALS))
         results.append(r)
         trim_heap()   # the scenario's log and recording buffers, before the next one allocates its own
+        if figures and looping is None and s.name == "ff":
+            # matplotlib's import and Fig. 3 beside the next scenarios, not after them: the time-series
+            # figure alone is left to draw beside the study (after it, the other core had been idle)
+            looping = InBackground(lambda r=r: render_loop_figure(cfg, r, out), "piezorun-fig3")
         if progress:
             progress(s.name, r)
+    if figures and looping is None:
+        looping = InBackground(lambda: render_loop_figure(cfg, loop_result(results), out), "piezorun-fig3")
     # the figures are drawn while the study runs (its loops release the GIL: the drawing gets the other
-    # core) and written after it, where they were written when drawn here
-    drawing = InBackground(lambda: render_figures(cfg, results, out), "piezorun-figures") if figures else None
+    # core) and written after it, where they were written when drawn here; the time series after Fig. 3
+    # (render's rc_context sets and restores global rcParams: two figures at once could mix them)
+    drawing = InBackground(lambda: (looping.result(), render_time_series(cfg, results, out))[1],
+                           "piezorun-figures") if figures else None
     study_res = []
     if study:
         # an interrupted study leaves the drawing thread (daemon) to end on its own: it writes nothing
@@ -568,6 +584,7 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
         from ..io.figures import write
 
         write(drawing.result())
+        write(looping.result())
     chk = checks(results, "true")
     md_cols = {"scenario": "scenario", "rms_nm": "RMS true [nm]", "rms_measured_nm": "RMS lab [nm]",
                "rms_measured_centred_nm": "lab centred [nm]", "measured_mean_nm": "lab window mean [nm]",
