@@ -141,6 +141,30 @@ def test_a_signal_constant_at_first_is_recorded_from_the_start():
     assert len(tt) == n
 
 
+def test_the_rrd_writer_keeps_no_chunk_it_has_sent():
+    """A chunk sent as it came (one pending batch: no concatenated copy) is not held afterwards: the
+    times kept for a late-changing constant's past are a copy, not views of the caller's chunk table."""
+    import gc
+    import tempfile
+    import weakref
+
+    n = 30
+    with tempfile.TemporaryDirectory() as d:
+        w = rw.RerunWriter(os.path.join(d, "a.rrd"), config_hash="h", scenario="s", properties={})
+        w.BATCH = 10
+        refs = []
+        for k in range(0, n, 10):
+            rows = np.ones((10, 1 + len(sig.SPECS)))   # t and the table in one array, as the recorder hands them
+            rows[:, 0] = (k + np.arange(10)) * 1e-3
+            refs.append(weakref.ref(rows))
+            w.write(rows[:, 0], rows[:, 1:])
+            del rows
+        gc.collect()
+        assert w._held   # constant columns wait for close, with the times sent so far
+        assert all(r() is None for r in refs)
+        w.close()
+
+
 def test_blueprint_holds_the_views_it_should():
     bp = rw.blueprint()
     left, right = bp.root_container.contents
