@@ -16,7 +16,7 @@ from piezorun import config
 from piezorun.experiments.fig3 import voltage_charge_loop
 from piezorun.cli.main import app
 from piezorun.experiments.loop import LOG_SIGNALS
-from piezorun.experiments.runner import run_scenario
+from piezorun.experiments.runner import run_scenario, scenario_samples
 from piezorun.experiments.scenarios import by_name
 from piezorun.experiments.table4 import run_table4
 from piezorun.io import rerun_writer as rw
@@ -258,7 +258,7 @@ def test_truncated_mcap_recovers_complete_chunks(recorded, tmp_path):
 def test_record_every_decimates_recordings_not_tables(tmp_path):
     cfg = _tiny()
     run = run_table4(cfg, tmp_path, scenarios=[by_name("ff")], study=False, record_every=7, figures=False)
-    n = len(run.results[0].t)
+    n = scenario_samples(cfg)[1]   # the run's samples (a digested result keeps no time grid)
     info = inspect(tmp_path / "ff.mcap")
     assert info.samples == -(-n // 7)
     assert inspect(tmp_path / "ff.rrd").samples == -(-n // 7)
@@ -305,7 +305,9 @@ def _start_long_run(tmp_path):
                              "--scenario", "ff"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
-        _wait_for_data(out / f"ff.mcap.{proc.pid}.partial", proc)
+        # both files past their first chunks (the .rrd's data chunks are ~1.7 MB, one per 0.1 s chunk)
+        for ext in ("mcap", "rrd"):
+            _wait_for_data(out / f"ff.{ext}.{proc.pid}.partial", proc)
     except BaseException:
         proc.kill()   # a failed wait leaves no 30 s run behind
         proc.communicate()
@@ -335,7 +337,7 @@ def test_killed_run_leaves_recoverable_partial_mcap(tmp_path):
     info = inspect(out / f"ff.mcap.{proc.pid}.partial")
     assert not info.complete and info.samples > 0
     rrd = inspect(out / f"ff.rrd.{proc.pid}.partial")
-    assert not rrd.complete and "incomplete" in rrd.notes[0]
+    assert not rrd.complete and "incomplete" in rrd.notes[0] and rrd.samples > 0
 
 
 def _wait_for_data(path, proc, size=3 << 20, timeout=180):
