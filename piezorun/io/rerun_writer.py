@@ -157,17 +157,14 @@ class RerunWriter:
     """Streams chunks of the signal table (SI) into an .rrd file at ``path``.
 
     Rows are sent in batches of at least ``BATCH``: each send_columns call has a fixed cost, which
-    at chunks of a few hundred rows outweighs the data. The first batch decides which signals are
+    at the run's 0.1 s chunks outweighed the data. The first batch decides which signals are
     constant (candidates for static data); the others are the series of one entity (SIGNALS) on
     one time column, the estimates' convergence on CONVERGENCE. A candidate that changes later is
     sent from the start on its own entity. ``close`` sends the rest and the blueprint with y ranges
     from the data after ``settle_s`` [s] (the warm-up: its start transient would set the range).
     """
 
-    # rows: the run's 0.1 s chunks at 50 kHz are sent as they come. 25 000 (5 chunks gathered) took more
-    # CPU (the concatenation; 0.33 against 0.27 s of process CPU per 150 000 rows) and ~90 MB more memory in
-    # the SDK's encoder (a 450 000-row recording alone: +175 against +83 MB peak)
-    BATCH = 5_000
+    BATCH = 25_000   # rows
 
     def __init__(self, path, *, config_hash: str, scenario: str, properties: dict, settle_s: float = 0.0):
         self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id(config_hash, scenario), send_properties=False)
@@ -251,11 +248,8 @@ class RerunWriter:
         # bound (a 10 s scenario's batches, ~200 MB, waited in memory for its encoder), and waiting here,
         # not right after sending, lets the encoder work while this thread gathers the next batch
         self.rec.flush()
-        if len(self._pending) == 1:   # only read here (and t copied where kept): no concatenated copy
-            t, tab = self._pending[0]
-        else:
-            t = np.concatenate([p[0] for p in self._pending])
-            tab = np.concatenate([p[1] for p in self._pending])
+        t = np.concatenate([p[0] for p in self._pending])
+        tab = np.concatenate([p[1] for p in self._pending])
         self._pending.clear()
         self._n_pending = 0
         if self._cols is None:
@@ -297,7 +291,7 @@ class RerunWriter:
                     lo, hi = self._lim[k, m]
                     self._lim[k, m] = np.fmin(lo, v.min()), np.fmax(hi, v.max())
         if self._held:
-            self._sent_t.append(np.array(t))   # a copy: t may be a view of the recorder's whole chunk table
+            self._sent_t.append(t)
 
     def ranges(self) -> list[tuple[float, float] | None]:
         """Each time-series view's y range: the data after the warm-up (the convergence view: the whole
