@@ -16,7 +16,7 @@ from piezorun import config
 from piezorun.experiments.fig3 import voltage_charge_loop
 from piezorun.cli.main import app
 from piezorun.experiments.loop import LOG_SIGNALS
-from piezorun.experiments.runner import run_scenario
+from piezorun.experiments.runner import run_scenario, scenario_samples
 from piezorun.experiments.scenarios import by_name
 from piezorun.experiments.table4 import run_table4
 from piezorun.io import rerun_writer as rw
@@ -141,6 +141,30 @@ def test_a_signal_constant_at_first_is_recorded_from_the_start():
     assert len(tt) == n
 
 
+def test_the_rrd_writer_keeps_no_chunk_it_has_sent():
+    """A chunk handed to the writer is not held after it was sent: the times kept for a late-changing
+    constant's past are a copy, not views of the caller's chunk table (t and the table in one array)."""
+    import gc
+    import tempfile
+    import weakref
+
+    n = 30
+    with tempfile.TemporaryDirectory() as d:
+        w = rw.RerunWriter(os.path.join(d, "a.rrd"), config_hash="h", scenario="s", properties={})
+        w.BATCH = 10
+        refs = []
+        for k in range(0, n, 10):
+            rows = np.ones((10, 1 + len(sig.SPECS)))   # t and the table in one array, as the recorder hands them
+            rows[:, 0] = (k + np.arange(10)) * 1e-3
+            refs.append(weakref.ref(rows))
+            w.write(rows[:, 0], rows[:, 1:])
+            del rows
+        gc.collect()
+        assert w._held   # constant columns wait for close, with the times sent so far
+        assert all(r() is None for r in refs)
+        w.close()
+
+
 def test_blueprint_holds_the_views_it_should():
     bp = rw.blueprint()
     left, right = bp.root_container.contents
@@ -234,7 +258,7 @@ def test_truncated_mcap_recovers_complete_chunks(recorded, tmp_path):
 def test_record_every_decimates_recordings_not_tables(tmp_path):
     cfg = _tiny()
     run = run_table4(cfg, tmp_path, scenarios=[by_name("ff")], study=False, record_every=7, figures=False)
-    n = len(run.results[0].t)
+    n = scenario_samples(cfg)[1]   # the run's samples (a digested result keeps no time grid)
     info = inspect(tmp_path / "ff.mcap")
     assert info.samples == -(-n // 7)
     assert inspect(tmp_path / "ff.rrd").samples == -(-n // 7)
