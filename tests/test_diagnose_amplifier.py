@@ -66,3 +66,45 @@ def test_an_amplifier_behind_four_samples_of_latency_on_a_triangle(tmp_path):
     assert res.verdict == "actuator_dynamics", res.reason
     assert res.augmented.effect.delay_samples >= 4, res.augmented.effect
     assert res.residual_rms_after <= 1.15 * res.noise_rms, (res.residual_rms_after, res.noise_rms)
+
+
+def _fast_amplifier_record(tmp_path, fs=20000.0, n=20000, f1=3000.0, zeta=0.02, fa=7000.0, U=20.0, noise=0.1e-9,
+                           seed=7):
+    """CSV of a stage whose u is linear between samples (no hold DAC) behind a first-order amplifier of
+    bandwidth ``fa`` [Hz] (0.35 fs), continuous (scipy.signal.lsim of the linear input, exact), q of (15) and
+    the mode (6) on a grid 8x finer (lsim, the charge linear between its points); a multisine to 0.1 fs, a
+    0.1 um stroke, white noise [m] (own generator, not the package's)."""
+    import numpy as np
+    from scipy import signal
+
+    from .synthetic_stages import duhem_charge, multisine
+
+    rng = np.random.default_rng(seed)
+    R, T = 8, 1 / fs
+    t = np.arange(n) * T
+    u = multisine(t, 0.1 * fs, U, rng)
+    tf = np.arange((n - 1) * R + 1) * T / R
+    uf = np.interp(tf, t, u)
+    tau = 1 / (2 * np.pi * fa)
+    _, v, _ = signal.lsim(([1.0], [tau, 1.0]), uf, tf, X0=[u[0] * tau], interp=True)
+    a, c = 1.5 / U, 1e-6
+    q = duhem_charge(v, a, 0.15 * c, c)
+    gain = 0.1e-6 / (c * U)
+    w = 2 * np.pi * f1
+    mode = signal.StateSpace([[0, 1], [-w * w, -2 * zeta * w]], [[0], [gain * w * w]], [[1, 0]], [[0]])
+    _, x, _ = signal.lsim(mode, q, tf, X0=[gain * q[0], 0.0], interp=True)
+    path = tmp_path / "fast_amp.csv"
+    write_csv(path, {"t": t, "u": u, "x": x[::R] + noise * rng.standard_normal(n)})
+    return path
+
+
+def test_a_fast_amplifier_on_u_linear_between_samples_is_named_at_its_bandwidth(tmp_path):
+    """A 7 kHz amplifier at 20 kHz on u linear between samples (blindC dev2 rec00: 12 kHz at 31.7 kHz): the
+    drive path integrates it on the fine grid (analysis/model.amplifier_linear). Filtered at the samples on
+    u[k] held over the sample before and joined linearly (main 0f58893), it was named at 16.2 kHz (dev2 rec00:
+    not at all, the nominal's delay and anti-aliasing low-pass had taken its lag)."""
+    res = diagnose(read_run(_fast_amplifier_record(tmp_path)))
+    assert res.effect == "actuator_dynamics", res.reason
+    eff = res.augmented.effect
+    assert 0.95 * 7000.0 <= eff.bandwidth_hz <= 1.05 * 7000.0, eff
+    assert res.residual_rms_after <= 1.15 * res.noise_rms, (res.residual_rms_after, res.noise_rms)
