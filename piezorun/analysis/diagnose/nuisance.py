@@ -53,16 +53,16 @@ def refit_nuisances(pb: Problem, parent: Fit, f: Fit, max_nfev: int, fresh: Fit 
     # its own shift is refined between the fine steps (the rest held), and refitted there
     own_timing = next((k for k, x in f.extra.items() if isinstance(x, dict) and "shift" in x), None)
     if own_timing is not None:
-        # from f (the parent's nuisances: refined there it never fits worse than the parent)
-        pb.nuisance = f.nuisance
-        at = lambda s: dict(f.extra, **{own_timing: dict(f.extra[own_timing], shift=float(s))})  # noqa: E731
-        s0 = float(f.extra[own_timing]["shift"])
-        s1 = search_shift(lambda s: float(np.sum(pb.residual_ident(f.spec, f.nl, at(s)) ** 2)), s0, -np.inf, np.inf)
+        # from the better start (f or the fresh fit), at its nuisances
+        pb.nuisance = base.nuisance
+        at = lambda s: dict(base.extra, **{own_timing: dict(base.extra[own_timing], shift=float(s))})  # noqa: E731
+        s0 = float(base.extra[own_timing]["shift"])
+        s1 = search_shift(lambda s: float(np.sum(pb.residual_ident(f.spec, base.nl, at(s)) ** 2)), s0, -np.inf, np.inf)
         if s1 != s0:
-            g = pb.fit(f.spec, f.nl, f.lo, f.hi, k_added=f.k_added, **dict(opts, extra=at(s1)))
-            if pb.sse_ident(g) < pb.sse_ident(f):
+            g = pb.fit(f.spec, base.nl, f.lo, f.hi, k_added=base.k_added, **dict(opts, extra=at(s1)))
+            if pb.sse_ident(g) < pb.sse_ident(base):
                 g.notes.append(f"its drive path's delay refined between the fine steps: {s0 / pb.fine:.3g} -> "
-                               f"{s1 / pb.fine:.3g} samples beyond its whole ones, validation BIC {f.bic - g.bic:.1f} better")
+                               f"{s1 / pb.fine:.3g} samples beyond its whole ones, validation BIC {base.bic - g.bic:.1f} better")
                 tried[("own shift", s1)] = g
     for conv in () if own_timing is not None else (False, True):
         # per DAC convention: a fit biased by the parent's timing ranks the other convention's shifts lower
