@@ -165,7 +165,8 @@ def _period_variance(x: np.ndarray, P: int, fs: float) -> tuple[float, float, in
     deviations from the mean period) are fitted by least squares (sin, cos each) with the mean period and
     the quadratics, and taken out of x."""
     x = np.asarray(x, dtype=np.float64)
-    ss0, _, _, dev, first = _spread(x, P, drop_first=True, keep=True)
+    ss0, drift, M, dev, first = _spread(x, P, drop_first=True, keep=True)
+    ss = ss0
     freqs = _lines(dev, fs)
     if freqs:
         # fitted jointly with the mean period and the quadratics (their deviations regressed on the lines'
@@ -175,7 +176,7 @@ def _period_variance(x: np.ndarray, P: int, fs: float) -> tuple[float, float, in
         D = np.stack([_spread(B[:, j], P, drop_first=True, keep=True)[3] for j in range(B.shape[1])], axis=1)
         coef, *_ = np.linalg.lstsq(D, dev, rcond=None)
         x = x - B @ coef
-    ss, drift, M = _spread(x, P, drop_first=True)
+        ss, drift, M = _spread(x, P, drop_first=True)
     # ss counts (M-1) P degrees of freedom, the quadratic per period 3 (M-1) of them
     var = max(ss - drift, 0.0) * P / (P - 3)
     return var, (drift / ss if ss > 0 else 0.0), M, (max(ss0 - ss, 0.0) / ss0 if ss0 > 0 else 0.0)

@@ -131,7 +131,10 @@ class Fit(EffectFit):
 
     def admissible(self, pb):
         dur = len(pb.runs[0].t) * pb.T
-        if not _mains_band(np.linspace(0.0, 2 * max(MAINS_HZ), int(2 * max(MAINS_HZ) * dur * 8) + 2), pb).any():
+        # the mains bands on a grid of an eighth of the frequency resolution
+        f = np.concatenate([np.linspace(fm * (1 - MAINS_TOLERANCE), fm * (1 + MAINS_TOLERANCE),
+                                        int(2 * MAINS_TOLERANCE * fm * dur * 8) + 2) for fm in MAINS_HZ])
+        if not _mains_band(f, pb).any():
             return ("every mains frequency's harmonics meet the drive's own line within the record's frequency "
                     "resolution: a pickup cannot be told from the model's error at the drive frequency")
         return None
