@@ -38,8 +38,8 @@ from .latency import preview as latency_preview
 from .loop import Reference, closed_loop
 from .scenarios import Scenario
 
-__all__ = ["DIVERGED_VOLTS", "ERROR_SIGNALS", "Loop", "ScenarioResult", "prepare", "run_scenario", "scenario_errors",
-           "scenario_samples", "truth_of"]
+__all__ = ["DIVERGED_VOLTS", "ERROR_SIGNALS", "Loop", "ScenarioResult", "prepare", "run_inputs", "run_scenario",
+           "scenario_errors", "scenario_preview", "scenario_samples", "truth_of"]
 
 
 @dataclass(kw_only=True)
@@ -227,6 +227,20 @@ def scenario_errors(cfg: Config) -> SensorErrors:
     return SensorErrors.generate(cfg, n_q + n)
 
 
+def scenario_preview(cfg: Config, scenario: Scenario) -> float:
+    """How far ``scenario``'s own preview aims the board's reference ahead [s] (latency.preview; 0 without one)."""
+    return latency_preview(cfg, scenario.use_iss) if scenario.preview else 0.0
+
+
+def run_inputs(cfg: Config, scenario: Scenario) -> tuple:
+    """What of ``scenario`` enters its run on the nominal board (:func:`prepare`, :func:`run_scenario`
+    with ``augmented`` None): every field but the names, Table 4's value and the preview flag, and the
+    preview's lead [s] in their place. Two scenarios of one config with equal run inputs run bit for
+    bit the same (iss_hc_preview at 50 kHz, whose preview is 0 samples, is iss_hc:
+    tests/test_same_run.py); their names enter only the messages."""
+    return replace(scenario, name="", label="", paper_rms=None, preview=False), scenario_preview(cfg, scenario)
+
+
 def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None, augmented=None,
             log_all: bool = True, log_rows: int | None = None, initial: np.ndarray | None = None) -> Loop:
     """Quiet segment, observer design and initial estimates for ``scenario``: a ready Loop.
@@ -295,7 +309,7 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     # whole samples (the triangle's corners stay on samples: the reduced loop integrates y_r as a ramp
     # over a sample, and a corner inside one makes u turn back for a sample, a minor loop the
     # compensator follows and the filtered plant does not)
-    lead = aug.preview + (latency_preview(cfg, scenario.use_iss) if scenario.preview else 0.0)
+    lead = aug.preview + scenario_preview(cfg, scenario)
     yc = scan(t + lead, r.amplitude, r.offset, r.frequency_hz)[0] if lead else yr
     # the slope the board holds over sample k is that of [t_k, t_k + T], read at its midpoint: at a corner
     # sample t_k + lead lands on either side of the corner by rounding, and the old slope there makes

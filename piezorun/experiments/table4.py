@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -14,7 +14,7 @@ from .fig3 import LOOP_FINALS, LOOP_SIGNALS, voltage_charge_loop
 from .. import __version__, trim_heap
 from ..config import Config, config_hash
 from ..io.tables import CSV_DIGITS, Records, write_table
-from .runner import ScenarioResult, run_scenario, scenario_errors
+from .runner import ScenarioResult, run_inputs, run_scenario, scenario_errors
 from .latency import budget, preview, scan_speed
 from .scenarios import PREVIEW_OF, RUN, TABLE4, Scenario, parameter_error_study
 from .section9 import of_result
@@ -477,6 +477,17 @@ def digest(cfg: Config, r: ScenarioResult, study: bool = False) -> ScenarioResul
     return r.slim()
 
 
+def as_scenario(r: ScenarioResult, s: Scenario) -> ScenarioResult:
+    """The digested result ``r`` reported as that of ``s``, a scenario with the same run inputs
+    (runner.run_inputs): the same numbers, ``s``'s name and label (in the figure's row and the message)."""
+    derived = dict(r.derived)
+    if "shown" in derived:
+        derived["shown"] = replace(derived["shown"], scenario=s)
+    # run_scenario's messages name their scenario as "scenario '<name>' ..."
+    message = r.message.replace(f"scenario '{r.scenario.name}'", f"scenario '{s.name}'", 1)
+    return replace(r, scenario=s, message=message, derived=derived, finals=dict(r.finals or {}))
+
+
 def render_time_series(cfg: Config, results: list[ScenarioResult], out: Path) -> dict[Path, bytes]:
     """The bytes of fig_time_series (PNG + SVG) of digested ``results``; nothing if none ran."""
     from ..io import figures as F
@@ -551,14 +562,26 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
     errors = scenario_errors(cfg)   # one draw: every scenario sees the same noise
     trim_heap()   # what the draw's temporaries left mapped (~30 MB at a 10 s scan)
     results = []
+    ran: dict[tuple, ScenarioResult] = {}   # runner.run_inputs -> the digested result of this run
     looping = None   # Fig. 3, drawn in the background once its result (ff's) is digested
     # results keep what the tables and figures read: a whole log per scenario is ~0.1 GB (3 s)
     for s in scenarios:
-        # digested at once: no name holds the whole result while the next scenario runs
-        r = digest(cfg, run_recorded(cfg, s, out if record else None, s.name, record_every, errors=errors,
-                                     keep=TABLE_SIGNALS + CLAMP_SIGNALS, finals=FINALS))
+        key = run_inputs(cfg, s)
+        if key in ran:
+            # the same inputs, the same run bit for bit (iss_hc_preview where its preview is 0 samples):
+            # run and recorded once, reported under both names; the manifest says which recording holds it
+            r = as_scenario(ran[key], s)
+            if record:
+                from ..io.outdir import note_same_run
+
+                note_same_run(out, s.name, ran[key].scenario.name)
+        else:
+            # digested at once: no name holds the whole result while the next scenario runs
+            r = digest(cfg, run_recorded(cfg, s, out if record else None, s.name, record_every, errors=errors,
+                                         keep=TABLE_SIGNALS + CLAMP_SIGNALS, finals=FINALS))
+            ran[key] = r
+            trim_heap()   # the scenario's log and recording buffers, before the next one allocates its own
         results.append(r)
-        trim_heap()   # the scenario's log and recording buffers, before the next one allocates its own
         if figures and looping is None and s.name == "ff":
             # matplotlib's import and Fig. 3 beside the next scenarios, not after them: the time-series
             # figure alone is left to draw beside the study (after it, the other core had been idle)

@@ -50,12 +50,16 @@ class Manifest:
     stale: list[str] = field(default_factory=list)
     removed: list[str] = field(default_factory=list)
     version: str = ""
+    # scenario -> the scenario whose recordings hold its run (the same run inputs: run and recorded once)
+    same_run: dict[str, str] = field(default_factory=dict)
 
     def to_json(self) -> str:
         d = {"format": FORMAT, "piezorun_version": self.version, "config_hash": self.config_hash,
              "config_name": self.config_name, "status": self.status,
              "files": dict(sorted(self.files.items())), "stale": sorted(self.stale),
              "removed": sorted(self.removed)}
+        if self.same_run:
+            d["same_run"] = dict(sorted(self.same_run.items()))
         return json.dumps(d, indent=2, allow_nan=False) + "\n"
 
     @classmethod
@@ -64,7 +68,8 @@ class Manifest:
         return cls(config_hash=str(d["config_hash"]), config_name=str(d.get("config_name", "")),
                    status=str(d.get("status", "incomplete")), files=dict(d.get("files", {})),
                    stale=list(d.get("stale", [])), removed=list(d.get("removed", [])),
-                   version=str(d.get("piezorun_version", "")))
+                   version=str(d.get("piezorun_version", "")),
+                   same_run={str(k): str(v) for k, v in dict(d.get("same_run", {})).items()})
 
 
 def read_manifest(folder: str | Path) -> Manifest | None:
@@ -122,6 +127,14 @@ def note_written(path: str | Path) -> None:
     f = holder(Path(path).parent)
     if f is not None:
         f.add(path)
+
+
+def note_same_run(folder: str | Path, scenario: str, recorded_as: str) -> None:
+    """Enter into the manifest of the held ``folder`` that ``scenario``'s run is recorded as ``recorded_as``'s
+    (the same run inputs: one run, one pair of recordings); nothing if no run holds the folder."""
+    f = holder(folder)
+    if f is not None:
+        f.same_run(scenario, recorded_as)
 
 
 class RunFolder:
@@ -211,6 +224,7 @@ class RunFolder:
         m = Manifest(config_hash=self.config_hash, config_name=self.config_name, version=self.version)
         if old is not None and old.config_hash == self.config_hash:
             m.files = {k: v for k, v in old.files.items() if (self.path / k).is_file()}
+            m.same_run = dict(old.same_run)
         elif old is not None:
             for rel in old.files:
                 p = self.path / rel
@@ -230,6 +244,14 @@ class RunFolder:
         with target._mutex:
             target.manifest.files[rel] = file_entry(p)
             target.manifest.stale = [s for s in target.manifest.stale if s != rel]
+            target._write()
+
+    def same_run(self, scenario: str, recorded_as: str) -> None:
+        """Enter that ``scenario``'s run is recorded as ``recorded_as``'s (see :func:`note_same_run`)."""
+        target = self._owner or self
+        with target._mutex:
+            target.manifest.same_run[scenario] = recorded_as
+            target.manifest.same_run.pop(recorded_as, None)   # recorded in this run: its own files
             target._write()
 
     def _finish(self, complete: bool) -> None:
@@ -256,10 +278,12 @@ def _manifest_of(path: Path) -> tuple[Manifest, str] | None:
     return None
 
 
-def listing(folder: str | Path, suffix: str = ".rrd", scenario: str | None = None) -> tuple[list[Path], list[str]]:
+def listing(folder: str | Path, suffix: str = ".rrd", scenario: str | None = None,
+            follow: bool = True) -> tuple[list[Path], list[str]]:
     """Recordings (files ending in ``suffix``) of a run folder that its manifest lists, and notes
-    for the reader (run incomplete, stale files beside them). Without a manifest (a folder of an
-    older piezorun), every ``*suffix`` file not hidden, with a note saying so."""
+    for the reader (run incomplete, stale files beside them). A ``scenario`` the manifest lists as the
+    same run as another (``same_run``) gets that one's recordings, with a note. Without a manifest (a
+    folder of an older piezorun), every ``*suffix`` file not hidden, with a note saying so."""
     folder = Path(folder)
     m = read_manifest(folder)
     # a plant-effect run keeps its recordings one level down, plant_effect_<name>/<scenario>_<variant>.rrd:
@@ -282,6 +306,11 @@ def listing(folder: str | Path, suffix: str = ".rrd", scenario: str | None = Non
         files = sorted(folder / r for r in own_first([r for r in rels if want(r)]))
         return files, ([f"{folder}: no {MANIFEST}; listing every {suffix} file"] if files else [])
     files = sorted(folder / rel for rel in own_first([r for r in m.files if want(r)]) if (folder / rel).is_file())
+    twin = m.same_run.get(scenario) if scenario and follow else None
+    if not files and twin:
+        files, notes = listing(folder, suffix, twin, follow=False)
+        return files, [f"{folder}: {scenario} is the same run as {twin} (the same inputs), recorded once as "
+                       f"{twin}{suffix}"] + notes
     notes = []
     if m.status != "complete":
         notes.append(f"{folder}: the run that wrote this folder is {m.status}")
