@@ -163,7 +163,9 @@ def chain_state_indices(F: np.ndarray) -> list[int]:
 
 @dataclass(frozen=True)
 class SensorErrors:
-    """Additive sensor errors on the plant grid, one entry per substep node [m] and [A]."""
+    """Additive sensor errors [m] and [A]: ``x``, ``i`` (bias + white noise) and ``d`` on the plant grid,
+    one entry per substep node; the true biases ``x_bias``, ``i_bias`` on the controller grid, one entry
+    per sample (the plant grid's every ``substeps``-th node: only the log's true-bias columns read them)."""
 
     x: np.ndarray
     i: np.ndarray
@@ -180,7 +182,9 @@ class SensorErrors:
         ib, i = disturbance(cfg.sensors.current, n, h, rng)
         # own stream: the sensor noise of a run with an effect is that of the run without
         d = displacement(cfg.truth_effects, n, h, np.random.default_rng([cfg.seed if seed is None else seed, 7]))
-        return cls(x=x, i=i, x_bias=xb, i_bias=ib, d=np.zeros(1) if d is None else d)
+        # the biases kept at the samples only: at a 10 s scan 2 x 12 MB less for the whole run
+        S = cfg.daq.substeps
+        return cls(x=x, i=i, x_bias=xb[::S].copy(), i_bias=ib[::S].copy(), d=np.zeros(1) if d is None else d)
 
 
 # what chain_sample reads of the chain array's layout: the substeps, the effects block's offset (0: none)

@@ -339,13 +339,14 @@ def prepare(cfg: Config, scenario: Scenario, errors: SensorErrors | None = None,
     args = dict(
         board=board.pack(), yr=yr, dyr=dyr, yc=yc, dyc=dyc, soft=soft,
         ex=errors.x[base:], ei=errors.i[base:], ed=errors.d[base:] if len(errors.d) > 1 else errors.d,
-        # the biases on the controller grid, contiguous: a strided view is another layout than its 1-sample
-        # slice or a zeros_like copy (stability.py), each a second compile of closed_loop
-        xb=np.ascontiguousarray(errors.x_bias[base::S]), ib=np.ascontiguousarray(errors.i_bias[base::S]),
+        # the biases on the controller grid (SensorErrors keeps them there), contiguous: a strided view is
+        # another layout than its 1-sample slice or a zeros_like copy (stability.py), each a second compile
+        # of closed_loop
+        xb=errors.x_bias[n_q:], ib=errors.i_bias[n_q:],
         CH=CH, meas=meas, log=log,
         d_plant=int(d_plant), log_all=int(log_all), x_zero=float(np.mean(x_q)),
         # the true bias over the quiet segment: what the proxy's zero removed of it (for the walk's share)
-        bias_zero=float(np.mean(errors.x_bias[:base:S])),
+        bias_zero=float(np.mean(errors.x_bias[:n_q])),
     )
     window = t >= cfg.experiment.warmup
     return Loop(scenario=scenario, args=args, t=t, window=window, truth=truth, observer=obs)
