@@ -5,8 +5,10 @@ samples both run."""
 import json
 
 import pytest
+from typer.testing import CliRunner
 
 from piezorun import config
+from piezorun.cli.main import app
 from piezorun.experiments import table4
 from piezorun.experiments.latency import preview
 from piezorun.experiments.rates import at_rate
@@ -80,6 +82,10 @@ def test_run_table4_runs_and_records_an_identical_run_once(tmp_path, monkeypatch
     assert m["same_run"] == {"iss_hc_preview": "iss_hc"} and m["status"] == "complete"
     files, notes = listing(tmp_path, ".rrd", "iss_hc_preview")
     assert files == [tmp_path / "iss_hc.rrd"] and "same run as iss_hc" in notes[0]
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    r = CliRunner().invoke(app, ["view", str(tmp_path), "-s", "iss_hc_preview"])
+    assert r.exit_code == 0 and f"rerun {tmp_path / 'iss_hc.rrd'}" in r.stdout, r.output
 
 
 def test_a_preview_of_one_sample_runs_both(tmp_path, monkeypatch):
