@@ -64,7 +64,7 @@ def test_run_table4_runs_and_records_an_identical_run_once(tmp_path, monkeypatch
     calls = _counted(monkeypatch)
     run = table4.run_table4(cfg, tmp_path, scenarios=[by_name("iss_hc"), by_name("iss_hc_preview")], study=False,
                             figures=False)
-    assert calls == ["iss_hc"]
+    assert calls == ["iss_hc"] and run.same_run == {"iss_hc_preview": "iss_hc"}
     a, b = run.results
     assert (a.scenario.name, b.scenario.name) == ("iss_hc", "iss_hc_preview")
     apart = run_scenario(cfg, by_name("iss_hc_preview"), errors=scenario_errors(cfg))
@@ -95,7 +95,7 @@ def test_a_preview_of_one_sample_runs_both(tmp_path, monkeypatch):
     calls = _counted(monkeypatch)
     run = table4.run_table4(cfg, tmp_path, scenarios=[by_name("iss_hc"), by_name("iss_hc_preview")], study=False,
                             figures=False)
-    assert calls == ["iss_hc", "iss_hc_preview"]
+    assert calls == ["iss_hc", "iss_hc_preview"] and run.same_run == {}
     assert run.results[0].rms != run.results[1].rms
     assert "same_run" not in json.loads((tmp_path / "manifest.json").read_text())
     assert {p.name for p in tmp_path.glob("*.mcap")} == {"iss_hc.mcap", "iss_hc_preview.mcap"}

@@ -148,7 +148,10 @@ def _run_table4(cfg, chosen, out_dir: Path, do_study: bool, record: bool, record
     for r in result.results:
         rms = (f"{r.rms * 1e9:.4g} nm" + ("" if r.status == "ok" else f" ({r.status})")
                if r.status in ("ok", "saturated") else r.status)
-        typer.echo(f"  {r.scenario.name:{width}s} RMS {rms}")   # aligned on the longest name (ff_hc_preview)
+        twin = result.same_run.get(r.scenario.name)
+        same = f" (the run of {twin}: the same inputs, run once" + (f", recorded as {twin}.*)" if record else ")") \
+            if twin else ""
+        typer.echo(f"  {r.scenario.name:{width}s} RMS {rms}{same}")   # aligned on the longest name (ff_hc_preview)
     for name, ok, detail in result.checks:
         typer.echo(f"  {'PASS' if ok else 'FAIL'}  {name}: {detail}")
     typer.echo(f"wrote {out_dir / 'summary.csv'} and summary.md" + (" and parameter_error.*" if do_study else ""))

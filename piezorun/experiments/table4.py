@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -35,6 +35,8 @@ class Table4Run:
     results: list[ScenarioResult]
     study: list[ScenarioResult]
     checks: list[tuple[str, bool, str]]
+    # scenario -> the earlier scenario of the run with the same run inputs, whose run (and recordings) it reports
+    same_run: dict[str, str] = field(default_factory=dict)
 
 
 def _pct(r: ScenarioResult, name: str) -> float:
@@ -563,6 +565,7 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
     trim_heap()   # what the draw's temporaries left mapped (~30 MB at a 10 s scan)
     results = []
     ran: dict[tuple, ScenarioResult] = {}   # runner.run_inputs -> the digested result of this run
+    same_run: dict[str, str] = {}
     looping = None   # Fig. 3, drawn in the background once its result (ff's) is digested
     # results keep what the tables and figures read: a whole log per scenario is ~0.1 GB (3 s)
     for s in scenarios:
@@ -571,6 +574,7 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
             # the same inputs, the same run bit for bit (iss_hc_preview where its preview is 0 samples):
             # run and recorded once, reported under both names; the manifest says which recording holds it
             r = as_scenario(ran[key], s)
+            same_run[s.name] = ran[key].scenario.name
             if record:
                 from ..io.outdir import note_same_run
 
@@ -672,4 +676,4 @@ def _run_table4(cfg: Config, out: Path, scenarios: Iterable[Scenario], study: bo
         note += mechanism_notes(cfg, study_res)
         write_table(Records.from_dicts(study_rows(study_res)), out / "parameter_error.csv", out / "parameter_error.md", md_columns=md,
                     title="Section 9: parameter error study", notes=note)
-    return Table4Run(results, study_res, chk)
+    return Table4Run(results, study_res, chk, same_run)
