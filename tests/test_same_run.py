@@ -41,7 +41,7 @@ def test_a_preview_of_0_samples_runs_bit_for_bit_as_without_it():
     assert _same_bits(run["iss_hc"], run["iss_hc_preview"]) and run["iss_hc"].status == "ok"
     assert run_inputs(cfg, by_name("ff_hc")) != run_inputs(cfg, by_name("ff_hc_preview"))
     assert not _same_bits(run["ff_hc"], run["ff_hc_preview"])
-    # every other field of a scenario enters its run inputs
+    # the run inputs tell the scenarios of Table 4 apart
     assert run_inputs(cfg, by_name("iss_hc")) != run_inputs(cfg, by_name("ff_hc"))
     assert run_inputs(cfg, by_name("iss_hc")) != run_inputs(cfg, by_name("iss"))
 
@@ -99,3 +99,15 @@ def test_a_preview_of_one_sample_runs_both(tmp_path, monkeypatch):
     assert run.results[0].rms != run.results[1].rms
     assert "same_run" not in json.loads((tmp_path / "manifest.json").read_text())
     assert {p.name for p in tmp_path.glob("*.mcap")} == {"iss_hc.mcap", "iss_hc_preview.mcap"}
+
+
+def test_a_recording_of_its_own_ends_the_manifests_same_run(tmp_path):
+    """A later run of the same config that records iss_hc_preview itself: the manifest no longer sends it
+    to iss_hc's recordings."""
+    cfg = _tiny()
+    table4.run_table4(cfg, tmp_path, scenarios=[by_name("iss_hc"), by_name("iss_hc_preview")], study=False,
+                      figures=False)
+    table4.run_table4(cfg, tmp_path, scenarios=[by_name("iss_hc_preview")], study=False, figures=False)
+    m = json.loads((tmp_path / "manifest.json").read_text())
+    assert "same_run" not in m and "iss_hc_preview.rrd" in m["files"] and "iss_hc.rrd" in m["files"]
+    assert listing(tmp_path, ".rrd", "iss_hc_preview")[0] == [tmp_path / "iss_hc_preview.rrd"]

@@ -244,6 +244,8 @@ class RunFolder:
         with target._mutex:
             target.manifest.files[rel] = file_entry(p)
             target.manifest.stale = [s for s in target.manifest.stale if s != rel]
+            if "/" not in rel and rel.endswith(_RECORDING):   # <scenario>.<ext>: recorded on its own now
+                target.manifest.same_run.pop(rel.split(".", 1)[0], None)
             target._write()
 
     def same_run(self, scenario: str, recorded_as: str) -> None:
