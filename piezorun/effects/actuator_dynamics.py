@@ -192,13 +192,15 @@ class Fit(EffectFit):
         traded = None
 
         def screen(delays) -> None:
+            # the delay innermost: from the second its columns are the first one's read later (Problem.delays_as_shifts),
+            # and the charge of a (timing, time constant) serves the three mechanics
             nonlocal traded
-            for mech in (look, parent.nl, None):
-                for hold, sh in sorted(timings):
-                    for d in delays:
+            for hold, sh in sorted(timings):
+                for tau in TAU_SCREEN:
+                    for mech in (look, parent.nl, None):
                         if mech is None and (hold, sh) != (pb.hold, pb.shift):
                             continue   # the traded start is kept at the record's own timing only (below)
-                        for tau in TAU_SCREEN:
+                        for d in delays:
                             m = mech if mech is not None else _lag_traded(
                                 pb, parent.nl, tau, pure(hold, sh, d) - pure(pb.hold, pb.shift), nl_lo, nl_hi)
                             if m is None:
@@ -215,33 +217,35 @@ class Fit(EffectFit):
                             old = best_of.get(key)
                             if old is None or e < old[0] or (e == old[0] and abs(sh) < abs(old[2]["shift"])):
                                 best_of[key] = (e, s, ch)
-        delays = DELAYS
-        screen(delays)
-        # a latency beyond the first screen (a DAQ's and an amplifier's together: blindC dev2 rec05, 3.9 samples
-        # at 39 kHz, read as creep): screened further while a start refined below (the two best) has the
-        # largest delay screened
-        while (any(best_of[k][2]["delay"] == max(delays) for k in sorted(best_of, key=lambda k: best_of[k][0])[:2])
-               and max(delays) + 1 < DELAY_MAX):
-            delays = range(max(delays) + 1, min(max(delays) + 1 + len(DELAYS), DELAY_MAX))
+        # the screens take a delay's columns from the second as the first one's read later (Problem.delays_as_shifts)
+        with pb.delays_as_shifts():
+            delays = DELAYS
             screen(delays)
-        order = sorted(best_of, key=lambda k: best_of[k][0])
-        out = [(best_of[k][1], best_of[k][2]) for k in order][:2]
-        # the traded mechanics are refined whatever their screened SSE: with the mechanics held, a start
-        # near the amplifier's optimum screens 100x worse than the bent parent (a narrow valley), and from
-        # it the joint fit reaches it (nullfp-like stage: 0.60 of the parent's SSE, the truth's start's)
-        out += [traded[1:]] if traded is not None else []
-        # the measured current (8) sees the drive path but not the mechanics: its best (delay, time
-        # constant, timing) is a start independent of how the mechanics bent, the lag traded out of them
-        cur = None
-        for hold, sh in sorted(timings):
-            for d in range(max(delays) + 1):
-                for tau in TAU_CURRENT:
-                    e = pb.current_sse(self.drive(pb, [math.log(tau)], {"delay": d, "shift": sh, "hold": hold}),
-                                       float(np.exp(parent.nl[0])))
-                    if e is None:
-                        return out
-                    if cur is None or e < cur[0]:
-                        cur = (e, tau, {"delay": d, "shift": sh, "hold": hold})
+            # a latency beyond the first screen (a DAQ's and an amplifier's together: blindC dev2 rec05, 3.9 samples
+            # at 39 kHz, read as creep): screened further while a start refined below (the two best) has the
+            # largest delay screened
+            while (any(best_of[k][2]["delay"] == max(delays) for k in sorted(best_of, key=lambda k: best_of[k][0])[:2])
+                   and max(delays) + 1 < DELAY_MAX):
+                delays = range(max(delays) + 1, min(max(delays) + 1 + len(DELAYS), DELAY_MAX))
+                screen(delays)
+            order = sorted(best_of, key=lambda k: best_of[k][0])
+            out = [(best_of[k][1], best_of[k][2]) for k in order][:2]
+            # the traded mechanics are refined whatever their screened SSE: with the mechanics held, a start
+            # near the amplifier's optimum screens 100x worse than the bent parent (a narrow valley), and from
+            # it the joint fit reaches it (nullfp-like stage: 0.60 of the parent's SSE, the truth's start's)
+            out += [traded[1:]] if traded is not None else []
+            # the measured current (8) sees the drive path but not the mechanics: its best (delay, time
+            # constant, timing) is a start independent of how the mechanics bent, the lag traded out of them
+            cur = None
+            for hold, sh in sorted(timings):
+                for tau in TAU_CURRENT:   # the delay innermost: two charges per time constant (delays_as_shifts)
+                    for d in range(max(delays) + 1):
+                        e = pb.current_sse(self.drive(pb, [math.log(tau)], {"delay": d, "shift": sh, "hold": hold}),
+                                           float(np.exp(parent.nl[0])))
+                        if e is None:
+                            return out
+                        if cur is None or e < cur[0]:
+                            cur = (e, tau, {"delay": d, "shift": sh, "hold": hold})
         _, tau, ch = cur
         m = _lag_traded(pb, parent.nl, tau, pure(ch["hold"], ch["shift"], ch["delay"]) - pure(pb.hold, pb.shift),
                         nl_lo, nl_hi)

@@ -12,6 +12,7 @@ A model is scored by its validation BIC, N ln(RSS/N) + k ln N (k: parameters add
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from contextlib import contextmanager
@@ -234,6 +235,8 @@ class Problem:
         self._valid_of = self._valid_idx = None
         self._gain_sign: float | None = None
         self.effect_data: dict = {}     # per effect: what it derives from the records once (EffectFit.setup)
+        self._delays_shifted = False    # a delay of >= 2 samples as the path delayed by one read later (delays_as_shifts)
+        self._current_q: tuple | None = None   # (drive delayed by a sample, a, record, its current's charge columns)
 
     # ----- parameters
     def nl_names(self) -> list[str]:
@@ -350,9 +353,33 @@ class Problem:
             self._u_filtered.pop(next(iter(self._u_filtered)))
         return np.concatenate([u_f, filtered(cols[:, 1:], self.aa, self.fine)], axis=1)
 
+    @contextmanager
+    def delays_as_shifts(self):
+        """Within the block, the stage's columns (and :meth:`current_sse`'s charge) of a drive path with a
+        whole-sample delay d >= 2 are those of the path delayed by one sample read d - 1 samples later, the
+        first row held (:func:`delayed_rows`; not cached). The model is time-invariant and both paths start
+        at rest on u's first value held over at least a sample (which a u->x shift of at most a sample early
+        does not reach into; one earlier is integrated as it is), so they are the same numbers but for
+        rounding and the last sample (checked: tests/test_diagnose_delay_shift.py). For a screen over
+        delays (actuator_dynamics' guess): one integration of the charge and the mechanics serves every
+        delay from the second; records given as subsets (whose segments start anew) are integrated at each."""
+        saved, self._delays_shifted = self._delays_shifted, True
+        try:
+            yield
+        finally:
+            self._delays_shifted = saved
+            self._current_q = None
+
+    def _shifted(self, rec: int, drive: Drive) -> bool:
+        """Are record ``rec``'s columns for ``drive`` those of its path delayed by one sample, read later
+        (:meth:`delays_as_shifts`)?"""
+        return self._delays_shifted and drive.delay >= 2 and drive.whole >= -self.fine and self.subsets[rec] is None
+
     def _stage(self, rec: int, a: float, a0bar: float, a1: float, drive: Drive, width: float = 0.0) -> np.ndarray:
         """(n_rec, 3) columns W u, W h1, W h0 (quasi-static: u, h1, h0 at the samples)."""
         r = self.runs[rec]
+        if self._shifted(rec, drive):
+            return delayed_rows(self._stage(rec, a, a0bar, a1, dataclasses.replace(drive, delay=1), width), drive.delay - 1)
         if self.quasi_static:
             # W(s) ~ (1 - s a1/a0bar) / a0bar below the resonance: the static gains behind the first
             # mode's low-frequency lag a1 / a0bar (the one mechanical quantity a slow record shows)
@@ -372,12 +399,23 @@ class Problem:
         effect's drive() tuple) differenced per sample, plus a bias (solved linearly, as
         :func:`current_fit`): it sees the drive path but not the mechanics. None without a current."""
         out, d = None, self.drive_of(drive)
-        for r in self.runs:
+        for rec, r in enumerate(self.runs):
             if r.i is None:
                 continue
-            q = charge_columns(*drive_path(r.u, r.T, self.fine, d), a, every=self.fine, lead=d.lead)   # not cached: a screen
+            if self._shifted(rec, d):
+                # the charge of the path delayed by one sample read later (delays_as_shifts), kept for the next delay
+                d1 = dataclasses.replace(d, delay=1)
+                if self._current_q is None or self._current_q[:3] != (d1, a, rec):
+                    self._current_q = (d1, a, rec, self._current_charge(r, d1, a))
+                q = delayed_rows(self._current_q[3], d.delay - 1)
+            else:
+                q = self._current_charge(r, d, a)
             out = (out or 0.0) + _current_solve(q, r.T, r.i)[1]
         return out
+
+    def _current_charge(self, r: MeasuredRun, d: Drive, a: float) -> np.ndarray:
+        """Charge columns [u_act, h1, h0] of record ``r`` through drive path ``d`` at its samples (not cached: a screen)."""
+        return charge_columns(*drive_path(r.u, r.T, self.fine, d), a, every=self.fine, lead=d.lead)
 
     def drive_of(self, d: tuple) -> Drive:
         """An effect's drive() tuple as a Drive; a 2-tuple (delay, bandwidth) at the record's own timing."""
@@ -1204,6 +1242,12 @@ def try_mechanics(pb: Problem, quasi: Fit, refine=None, judge=None) -> tuple[Fit
     return None, why
 
 
+
+
+def delayed_rows(X: np.ndarray, d: int) -> np.ndarray:
+    """The rows of X (samples x columns) d > 0 samples later: the first row held over the first d."""
+    d = min(d, X.shape[0])
+    return np.concatenate([np.repeat(X[:1], d, axis=0), X[:X.shape[0] - d]])
 
 
 def _current_solve(q: np.ndarray, T: float, i: np.ndarray) -> tuple[np.ndarray, float]:
