@@ -51,3 +51,4 @@ def test_delayed_columns_are_the_integrated_ones_but_for_rounding_and_the_last_s
         pb.current_sse((4, 3000.0, 0.0, False), a)
         assert pb._current_q is not None     # the first sample's delay's charge, kept for the next delay
     assert not pb._delays_shifted and pb._current_q is None
+

@@ -362,7 +362,8 @@ class Problem:
         does not reach into; one earlier is integrated as it is), so they are the same numbers but for
         rounding and the last sample (checked: tests/test_diagnose_delay_shift.py). For a screen over
         delays (actuator_dynamics' guess): one integration of the charge and the mechanics serves every
-        delay from the second; records given as subsets (whose segments start anew) are integrated at each."""
+        delay from the second (the current's charge every delay from the first); records given as subsets
+        (whose segments start anew) are integrated at each."""
         saved, self._delays_shifted = self._delays_shifted, True
         try:
             yield
@@ -370,10 +371,11 @@ class Problem:
             self._delays_shifted = saved
             self._current_q = None
 
-    def _shifted(self, rec: int, drive: Drive) -> bool:
+    def _shifted(self, rec: int, drive: Drive, least: int = 2) -> bool:
         """Are record ``rec``'s columns for ``drive`` those of its path delayed by one sample, read later
-        (:meth:`delays_as_shifts`)?"""
-        return self._delays_shifted and drive.delay >= 2 and drive.whole >= -self.fine and self.subsets[rec] is None
+        (:meth:`delays_as_shifts`; from a delay of ``least`` samples)?"""
+        return (self._delays_shifted and drive.delay >= least and drive.whole >= -self.fine
+                and self.subsets[rec] is None)
 
     def _stage(self, rec: int, a: float, a0bar: float, a1: float, drive: Drive, width: float = 0.0) -> np.ndarray:
         """(n_rec, 3) columns W u, W h1, W h0 (quasi-static: u, h1, h0 at the samples)."""
@@ -402,8 +404,8 @@ class Problem:
         for rec, r in enumerate(self.runs):
             if r.i is None:
                 continue
-            if self._shifted(rec, d):
-                # the charge of the path delayed by one sample read later (delays_as_shifts), kept for the next delay
+            if self._shifted(rec, d, least=1):
+                # the charge of the path delayed by one sample (read later for a longer delay: delays_as_shifts)
                 d1 = dataclasses.replace(d, delay=1)
                 if self._current_q is None or self._current_q[:3] != (d1, a, rec):
                     self._current_q = (d1, a, rec, self._current_charge(r, d1, a))
@@ -1245,7 +1247,9 @@ def try_mechanics(pb: Problem, quasi: Fit, refine=None, judge=None) -> tuple[Fit
 
 
 def delayed_rows(X: np.ndarray, d: int) -> np.ndarray:
-    """The rows of X (samples x columns) d > 0 samples later: the first row held over the first d."""
+    """The rows of X (samples x columns) d >= 0 samples later: the first row held over the first d."""
+    if d <= 0:
+        return X
     d = min(d, X.shape[0])
     return np.concatenate([np.repeat(X[:1], d, axis=0), X[:X.shape[0] - d]])
 
