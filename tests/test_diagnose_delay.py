@@ -96,3 +96,22 @@ def test_a_latency_beyond_a_sample_is_the_stages_actuator_dynamics(tmp_path, mon
     assert res.effect == "actuator_dynamics", res.reason
     total = res.augmented.effect.delay_samples + res.augmented.stage.delay_s * res.sample_rate_hz
     assert abs(total - 2.0) <= 1 / 4, (res.augmented.effect, res.augmented.stage.delay_s)
+
+
+def test_the_joint_search_stops_where_the_parabolas_vertex_is_the_best_shift():
+    """On a parabola the first interpolation lands on its vertex; the next one repeats it, and the search
+    stops there (no golden steps into the far side of the bracket) with the vertex as the answer."""
+    from piezorun.analysis.diagnose.delay import joint_refine
+
+    def sse_at(x):
+        return (x - 1.6) ** 2 + 1.0
+
+    refits = []
+
+    def refit_at(x, start):
+        refits.append(x)
+        return sse_at(x)
+    fits = {p: sse_at(p) for p in (1.0, 1.74, 2.0)}
+    best = joint_refine(fits, lambda e: e, refit_at, -4.0, 4.0)
+    assert len(refits) == 1 and abs(refits[0] - 1.6) < 1e-12
+    assert best == refits[0]

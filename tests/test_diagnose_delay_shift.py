@@ -1,6 +1,6 @@
 """A whole-sample delay screened as the path delayed by one sample read later (Problem.delays_as_shifts,
-actuator_dynamics' guess): the same columns and current residual as integrated, but for rounding and the
-last sample, on a record started mid-motion; outside the block, and where it does not hold, integrated."""
+actuator_dynamics' guess): the same columns (the stage's, and the current's charge) as integrated, but for
+rounding and the last sample, on a record started mid-motion; where it does not hold, integrated."""
 
 import numpy as np
 
@@ -22,6 +22,8 @@ def _problem_mid_motion(tmp_path):
 
 
 def test_delayed_columns_are_the_integrated_ones_but_for_rounding_and_the_last_sample(tmp_path):
+    """Every row but the last within 1e-13 of each column's peak, u held or linear, x a sample early to late,
+    with and without an amplifier; a first sample's delay, x earlier than a sample: integrated as they are."""
     pb = _problem_mid_motion(tmp_path)
     a, a0bar, a1 = 0.015, (2 * np.pi * 1000.0) ** 2, 2 * 0.03 * 2 * np.pi * 1000.0
     for hold in (False, True):

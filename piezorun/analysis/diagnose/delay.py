@@ -95,7 +95,8 @@ def joint_refine(fits: dict[float, Fit], sse, refit_at, lo: float, hi: float) ->
     """The shift [fine steps] of least ``sse`` over fits refitted at each shift: successive parabolic
     interpolation through the best fit and its neighbours in ``fits`` (shift -> fit, one convention; grown in
     place by ``refit_at(shift, start)``, started from the nearest fit), a golden step where the parabola
-    leaves the bracket; JOINT_REFITS refits at most, to SHIFT_XATOL or while the best SSE falls by SSE_RTOL."""
+    leaves the bracket or its vertex repeats a fitted shift other than the best; JOINT_REFITS refits at most,
+    to SHIFT_XATOL (the bracket, or the vertex at the best shift) or while the best SSE falls by SSE_RTOL."""
     for _ in range(JOINT_REFITS):
         e_best = min(sse(g) for g in fits.values())
         xs = sorted(fits)
@@ -113,7 +114,10 @@ def joint_refine(fits: dict[float, Fit], sse, refit_at, lo: float, hi: float) ->
             den = (b - a) * (fb - fc) - (b - c) * (fb - fa)
             x = b - 0.5 * num / den if den != 0 else math.nan
             if not a < x < c or min(abs(x - p) for p in xs) < SHIFT_XATOL:
-                if max(c - b, b - a) < 2 * SHIFT_XATOL:
+                if max(c - b, b - a) < 2 * SHIFT_XATOL or abs(x - b) < SHIFT_XATOL:
+                    # located: the bracket within the tolerance, or the parabola's vertex at the best shift (the
+                    # golden steps that shrank the far side of the bracket from there gained nothing: blindC dev2
+                    # rec00, 10 of the 16 refits, each worse than the best)
                     break
                 x = b + 0.382 * (c - b) if c - b > b - a else b - 0.382 * (b - a)
         fits[x] = refit_at(x, fits[min(xs, key=lambda p: abs(p - x))])

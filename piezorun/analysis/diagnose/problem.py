@@ -361,7 +361,7 @@ class Problem:
         at rest on u's first value held over at least a sample (which a u->x shift of at most a sample early
         does not reach into; one earlier is integrated as it is), so they are the same numbers but for
         rounding and the last sample (checked: tests/test_diagnose_delay_shift.py). For a screen over
-        delays (actuator_dynamics' guess): one integration of the charge and the mechanics serves every
+        delays (the actuator-side effect's guess): one integration of the charge and the mechanics serves every
         delay from the second (the current's charge every delay from the first); records given as subsets
         (whose segments start anew) are integrated at each."""
         saved, self._delays_shifted = self._delays_shifted, True
