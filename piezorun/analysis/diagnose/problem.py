@@ -357,7 +357,7 @@ class Problem:
     def delays_as_shifts(self):
         """Within the block, the stage's columns (and :meth:`current_sse`'s charge) of a drive path with a
         whole-sample delay d >= 2 are those of the path delayed by one sample read d - 1 samples later, the
-        first row held (:func:`delayed_rows`; not cached). The model is time-invariant and both paths start
+        first row held (:func:`delayed_rows`; not cached). The model (6), (15) is time-invariant and both paths start
         at rest on u's first value held over at least a sample (which a u->x shift of at most a sample early
         does not reach into; one earlier is integrated as it is), so they are the same numbers but for
         rounding and the last sample (checked: tests/test_diagnose_delay_shift.py). For a screen over
