@@ -12,11 +12,10 @@ A model is scored by its validation BIC, N ln(RSS/N) + k ln N (k: parameters add
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -381,7 +380,7 @@ class Problem:
         """(n_rec, 3) columns W u, W h1, W h0 (quasi-static: u, h1, h0 at the samples)."""
         r = self.runs[rec]
         if self._shifted(rec, drive):
-            return delayed_rows(self._stage(rec, a, a0bar, a1, dataclasses.replace(drive, delay=1), width), drive.delay - 1)
+            return delayed_rows(self._stage(rec, a, a0bar, a1, replace(drive, delay=1), width), drive.delay - 1)
         if self.quasi_static:
             # W(s) ~ (1 - s a1/a0bar) / a0bar below the resonance: the static gains behind the first
             # mode's low-frequency lag a1 / a0bar (the one mechanical quantity a slow record shows)
@@ -406,7 +405,7 @@ class Problem:
                 continue
             if self._shifted(rec, d, least=1):
                 # the charge of the path delayed by one sample (read later for a longer delay: delays_as_shifts)
-                d1 = dataclasses.replace(d, delay=1)
+                d1 = replace(d, delay=1)
                 if self._current_q is None or self._current_q[:3] != (d1, a, rec):
                     self._current_q = (d1, a, rec, self._current_charge(r, d1, a))
                 q = delayed_rows(self._current_q[3], d.delay - 1)
