@@ -52,6 +52,10 @@ CANCEL_OVER_NOMINAL = 3.0  # ... and this many times the parent fit's own ratio
 OUTSIDE_MIN = 0.05        # share of an effect's term outside the parent model's tangent space
 UNDETERMINED_REL = 1.0    # relative standard error of an effect parameter: not determined
 CACHE_BYTES = 256e6       # long records: bound of the design cache
+# CALIBRATION: a column contributing more than this many times the record's span is checked for directions the
+# record does not determine (Problem._bounded). Fitted models on blindC dev2 reach 2.8x (c u against the offset);
+# the run-away fits seen, 5.7x (rec27's pickup) to 1200x (rec14's drift). The check itself has no constant
+CONTRIB_CHECK = 5.0
 
 Spec = tuple   # the effects of a model, in order (EffectFit objects); () is the nominal model
 
@@ -232,6 +236,8 @@ class Problem:
         self._gram: dict = {}           # products of two cached blocks' scaled identification rows (_gram_of)
         self._ident_of = self._ident_idx = self._y_ident = None
         self._valid_of = self._valid_idx = None
+        self._span_of, self._span = None, 0.0
+        self.anchors: dict[tuple, dict] = {}    # model (its effects' names) -> its parent's coefficients (anchor)
         self._gain_sign: float | None = None
         self.effect_data: dict = {}     # per effect: what it derives from the records once (EffectFit.setup)
         self._delays_shifted = False    # a delay of >= 2 samples as the path delayed by one read later (delays_as_shifts)
@@ -692,7 +698,7 @@ class Problem:
             scale = np.r_[scale, s_scale]
             dead = np.r_[dead, np.zeros(Ss.shape[1], bool)]
         scale *= NM                      # the solve is in nanometres
-        coef = self._normal_solve(spec, names, G, rhs, Xs, None if S is None else Ss, y, dead) / scale
+        coef = self._normal_solve(spec, names, G, rhs, Xs, None if S is None else Ss, y, dead, scale) / scale
         k = X.shape[1]
         model = X @ coef[:k]
         if S is not None:
@@ -770,14 +776,15 @@ class Problem:
         def design():
             # the scaled design itself: only a numerically singular system's least squares needs it
             return np.concatenate([r[1][:, j0:j1] for r, (_, j0, j1) in zip(rows, blocks)], axis=1)
-        coef = self._normal_solve(spec, names, G, rhs, design, Ss, y, dead) / (scale * NM)
+        coef = self._normal_solve(spec, names, G, rhs, design, Ss, y, dead, scale * NM) / (scale * NM)
         return coef, [(r[0], j0, j1) for r, (_, j0, j1) in zip(rows, blocks)], Su
 
-    def _normal_solve(self, spec: Spec, names, G, rhs, Xs, Ss, y, dead=None):
+    def _normal_solve(self, spec: Spec, names, G, rhs, Xs, Ss, y, dead=None, scale=None):
         """Scaled coefficients of the normal equations G c = rhs (Cholesky), the signed columns' sign
         constraint applied (:func:`signed_solve`); numerically singular: least squares on the scaled
         design [Xs, Ss] itself (``Xs`` an array, or a function that makes it). ``dead``: columns that
-        vanish on the identification rows (:meth:`_vanishing`), given coefficient 0."""
+        vanish on the identification rows (:meth:`_vanishing`), given coefficient 0. ``scale``: the
+        coefficients' scale (scaled = SI x scale), for the directions the rows do not determine (:meth:`_bounded`)."""
         if dead is not None and dead.any():
             G, rhs = G.copy(), rhs.copy()
             G[dead, :] = 0.0
@@ -794,10 +801,72 @@ class Problem:
                 Xs[:, dead[:Xs.shape[1]]] = 0.0
             A = Xs if Ss is None else np.c_[Xs, Ss.toarray()]
             coef = np.linalg.lstsq(A, y, rcond=None)[0]
+        if scale is not None:
+            coef, G, rhs = self._bounded(spec, names, G, rhs, coef, scale)
         signed = self.signed_columns(spec, names)
         if signed.size:
             coef = signed_solve(G, rhs, coef, signed, self.gain_sign)
         return coef
+
+    def _span_nm(self) -> tuple[float, float]:
+        """(largest |x - its record's mean| [nm], sum of (x - its record's mean)^2 [nm^2]) on the
+        identification rows."""
+        self._ident_index()
+        if self._span_of is not self._ident_of:
+            span, ss = 0.0, 0.0
+            for sl in self.slices:
+                y = self.x[sl][self.ident[sl]] * NM
+                if y.size:
+                    d = y - y.mean()
+                    span, ss = max(span, float(np.abs(d).max())), ss + float(d @ d)
+            self._span_of, self._span = self._ident_of, (span, ss)
+        return self._span
+
+    def anchor(self, parent: "Fit", eff) -> None:
+        """Record ``parent``'s coefficients as the values that ``parent`` plus ``eff`` keeps along the
+        directions its identification rows do not determine (:meth:`_bounded`); the first parent of a
+        model stands, so every solve of that model uses the same."""
+        self.anchors.setdefault(tuple(e.name for e in parent.spec) + (eff.name,), dict(parent.coef))
+
+    def _bounded(self, spec: Spec, names, G, rhs, coef, scale):
+        """(coefficients, normal matrix) without the linear directions the identification rows do not
+        determine within the record's span: a direction whose standard error (the residual's sigma over
+        the square root of its eigenvalue of the normal matrix, the offsets projected out) exceeds the
+        largest |x - mean x| is not fitted (truncated SVD). Along such a direction columns cancel each
+        other on the identification rows and the model between them runs away: blindC dev2 rec14's drift
+        hats and x offset at +-0.99 mm against the initial charge's column, on a 1.6 um stroke (the
+        validation residual 1000x the parent's). Checked only when a coefficient exceeds the span (the
+        scaled coefficients are each column's peak contribution [nm]) beyond CONTRIB_CHECK x the span: a
+        legitimate fit's weakly determined directions are left as least squares put them. Along the
+        dropped directions the model keeps its parent's coefficients (:meth:`anchor`; the nominal model:
+        0), so it can always fit as its parent does; the offsets stay free. Returns (coefficients, G, rhs)
+        with the dropped directions stiffened to those values, for the sign constraint."""
+        span, ss = self._span_nm()
+        off = np.array([n.startswith("x_offset") for n in names], bool)
+        if not np.abs(coef[~off]).max(initial=0.0) > CONTRIB_CHECK * span:
+            return coef, G, rhs
+        P, F = np.flatnonzero(~off), np.flatnonzero(off)
+        Z = np.linalg.solve(G[np.ix_(F, F)], np.c_[G[np.ix_(F, P)], rhs[F]]) if F.size else np.zeros((0, P.size + 1))
+        Gpp = G[np.ix_(P, P)] - G[np.ix_(P, F)] @ Z[:, :-1]
+        rp = rhs[P] - G[np.ix_(P, F)] @ Z[:, -1]
+        # the least-squares residual's variance: the centred sum of squares less what the columns explain
+        sigma2 = max(ss - float(rp @ coef[P]), 0.0) / max(len(self._y_ident) - len(coef), 1)
+        w, V = np.linalg.eigh(0.5 * (Gpp + Gpp.T))
+        drop = w * span ** 2 < sigma2        # standard error sqrt(sigma2 / w) above the span
+        if not drop.any():
+            return coef, G, rhs
+        prior = self.anchors.get(tuple(e.name for e in spec), {})
+        c0 = np.array([prior.get(names[j], 0.0) for j in P]) * np.asarray(scale)[P]
+        keep, Vd = ~drop, V[:, drop]
+        cp = Vd @ (Vd.T @ c0) + V[:, keep] @ ((V[:, keep].T @ rp) / w[keep])
+        out = coef.copy()
+        out[P] = cp
+        out[F] = Z[:, -1] - Z[:, :-1] @ cp
+        mu = max(float(w.max()), 1.0)
+        Gs, rs = G.copy(), rhs.copy()
+        Gs[np.ix_(P, P)] += (Vd * mu) @ Vd.T
+        rs[P] += mu * (Vd @ (Vd.T @ c0))
+        return out, Gs, rs
 
     def sse_ident(self, f: Fit) -> float:
         """Sum of squares of a fit on the identification blocks [m^2]."""

@@ -46,6 +46,7 @@ def fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
     one (:func:`_fit_fresh`); a fresh fit is also made, and the better kept, when the parent looks bent
     (:func:`_bent`)."""
     pb.use(parent)
+    pb.anchor(parent, eff)
     f = _fit_effect(pb, parent, eff)
     pb.keep_data(f)      # a guess may choose the effect's structure (cross_coupling's orders): each fit keeps its own
     bent = _bent(pb, parent)
