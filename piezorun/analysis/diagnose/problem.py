@@ -829,44 +829,21 @@ class Problem:
         self.anchors.setdefault(tuple(e.name for e in parent.spec) + (eff.name,), dict(parent.coef))
 
     def _bounded(self, spec: Spec, names, G, rhs, coef, scale):
-        """(coefficients, normal matrix) without the linear directions the identification rows do not
-        determine within the record's span: a direction whose standard error (the residual's sigma over
-        the square root of its eigenvalue of the normal matrix, the offsets projected out) exceeds the
-        largest |x - mean x| is not fitted (truncated SVD). Along such a direction columns cancel each
-        other on the identification rows and the model between them runs away: blindC dev2 rec14's drift
-        hats and x offset at +-0.99 mm against the initial charge's column, on a 1.6 um stroke (the
-        validation residual 1000x the parent's). Checked only when a coefficient exceeds the span (the
-        scaled coefficients are each column's peak contribution [nm]) beyond CONTRIB_CHECK x the span: a
-        legitimate fit's weakly determined directions are left as least squares put them. Along the
-        dropped directions the model keeps its parent's coefficients (:meth:`anchor`; the nominal model:
-        0), so it can always fit as its parent does; the offsets stay free. Returns (coefficients, G, rhs)
-        with the dropped directions stiffened to those values, for the sign constraint."""
+        """(coefficients, G, rhs) of a solve whose coefficients run beyond CONTRIB_CHECK x the record's
+        span (the scaled coefficients are each column's peak contribution [nm]): the directions the
+        identification rows do not determine within the span keep the parent's coefficients
+        (:func:`determined_solve`, :meth:`anchor`; the nominal model: 0), so a model can always fit as
+        its parent does. Along such a direction columns cancel each other on the identification rows and
+        the model between them runs away: blindC dev2 rec14's drift hats and x offset at +-0.99 mm against
+        the initial charge's column, on a 1.6 um stroke (the validation residual 1000x the parent's). Below
+        the check a fit's weakly determined directions stay as least squares put them."""
         span, ss = self._span_nm()
         off = np.array([n.startswith("x_offset") for n in names], bool)
         if not np.abs(coef[~off]).max(initial=0.0) > CONTRIB_CHECK * span:
             return coef, G, rhs
-        P, F = np.flatnonzero(~off), np.flatnonzero(off)
-        Z = np.linalg.solve(G[np.ix_(F, F)], np.c_[G[np.ix_(F, P)], rhs[F]]) if F.size else np.zeros((0, P.size + 1))
-        Gpp = G[np.ix_(P, P)] - G[np.ix_(P, F)] @ Z[:, :-1]
-        rp = rhs[P] - G[np.ix_(P, F)] @ Z[:, -1]
-        # the least-squares residual's variance: the centred sum of squares less what the columns explain
-        sigma2 = max(ss - float(rp @ coef[P]), 0.0) / max(len(self._y_ident) - len(coef), 1)
-        w, V = np.linalg.eigh(0.5 * (Gpp + Gpp.T))
-        drop = w * span ** 2 < sigma2        # standard error sqrt(sigma2 / w) above the span
-        if not drop.any():
-            return coef, G, rhs
         prior = self.anchors.get(tuple(e.name for e in spec), {})
-        c0 = np.array([prior.get(names[j], 0.0) for j in P]) * np.asarray(scale)[P]
-        keep, Vd = ~drop, V[:, drop]
-        cp = Vd @ (Vd.T @ c0) + V[:, keep] @ ((V[:, keep].T @ rp) / w[keep])
-        out = coef.copy()
-        out[P] = cp
-        out[F] = Z[:, -1] - Z[:, :-1] @ cp
-        mu = max(float(w.max()), 1.0)
-        Gs, rs = G.copy(), rhs.copy()
-        Gs[np.ix_(P, P)] += (Vd * mu) @ Vd.T
-        rs[P] += mu * (Vd @ (Vd.T @ c0))
-        return out, Gs, rs
+        c0 = np.array([prior.get(n, 0.0) for n in names]) * np.asarray(scale)
+        return determined_solve(G, rhs, coef, off, span, ss, len(self._y_ident), c0)
 
     def sse_ident(self, f: Fit) -> float:
         """Sum of squares of a fit on the identification blocks [m^2]."""
@@ -1159,6 +1136,38 @@ def signed_solve(G: np.ndarray, rhs: np.ndarray, coef: np.ndarray, idx: np.ndarr
     out[idx] = g
     out[free] = Z[:, -1] - Z[:, :-1] @ g
     return out
+
+
+def determined_solve(G: np.ndarray, rhs: np.ndarray, coef: np.ndarray, free: np.ndarray, span: float, ss: float,
+                     n: int, c0: np.ndarray):
+    """(coefficients, G, rhs) of the normal equations G c = rhs of a column-scaled least-squares problem
+    (``coef``: their solution) with the directions the rows do not determine within ``span`` held at
+    ``c0``'s values: with the ``free`` coefficients (the offsets) projected out, an eigenvector of the
+    Schur complement whose standard error sqrt(sigma^2 / eigenvalue) exceeds ``span`` (sigma^2: the
+    residual variance, from ``ss``, the data's sum of squares about the free columns' fit, over ``n``
+    rows) takes c0's component; the others are least squares. G and rhs come back with those directions
+    stiffened to c0 (a sign-constrained solve then keeps them)."""
+    P, F = np.flatnonzero(~free), np.flatnonzero(free)
+    Z = np.linalg.solve(G[np.ix_(F, F)], np.c_[G[np.ix_(F, P)], rhs[F]]) if F.size else np.zeros((0, P.size + 1))
+    Gpp = G[np.ix_(P, P)] - G[np.ix_(P, F)] @ Z[:, :-1]
+    rp = rhs[P] - G[np.ix_(P, F)] @ Z[:, -1]
+    # the least-squares residual's variance: the sum of squares about the free fit less what the others explain
+    sigma2 = max(ss - float(rp @ coef[P]), 0.0) / max(n - len(coef), 1)
+    w, V = np.linalg.eigh(0.5 * (Gpp + Gpp.T))
+    drop = w * span ** 2 < sigma2
+    if not drop.any():
+        return coef, G, rhs
+    keep, Vd = ~drop, V[:, drop]
+    held = Vd @ (Vd.T @ c0[P])
+    cp = held + V[:, keep] @ ((V[:, keep].T @ rp) / w[keep])
+    out = coef.copy()
+    out[P] = cp
+    out[F] = Z[:, -1] - Z[:, :-1] @ cp
+    mu = max(float(w.max()), 1.0)
+    Gs, rs = G.copy(), rhs.copy()
+    Gs[np.ix_(P, P)] += (Vd * mu) @ Vd.T
+    rs[P] += mu * held
+    return out, Gs, rs
 
 
 def _cancellation(pb: Problem, f: Fit) -> tuple[float, str, str]:
