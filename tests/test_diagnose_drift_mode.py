@@ -12,6 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from piezorun.analysis.measured import MeasuredRun
 
@@ -38,3 +39,23 @@ def test_every_drift_column_is_seen_by_the_identification_blocks():
     B2 = B.multiply(B)
     share = np.asarray(B2[pb.ident].sum(axis=0)).ravel() / np.asarray(B2.sum(axis=0)).ravel()
     assert share.min() > 0.05, share
+
+
+def test_the_drifts_leftover_is_the_random_walks_brownian_bridge_between_its_knots():
+    """A random walk between knots on it departs from the straight line through them by a Brownian
+    bridge (mean square sigma^2 dt / 6); the estimate from the knots' second differences matches the
+    interpolation's actual RMS (400 knots: ~5 % sampling error); a quadratic thermal drift leaves 0."""
+    from piezorun.effects.drift import FIT, Drift
+
+    rng = np.random.default_rng(3)
+    knots, per = 400, 200                       # fine points per knot interval
+    walk = np.r_[0.0, np.cumsum(rng.standard_normal(knots * per))] * 1e-10
+    t = np.arange(len(walk)) / per
+    kt = np.arange(1, knots + 1)
+    kv = walk[kt * per]
+    actual = np.sqrt(np.mean((walk - np.interp(t, np.r_[0, kt], np.r_[0.0, kv])) ** 2))
+    est, what = FIT.leftover(Drift(knot_times=list(kt * 1.0), knot_values=list(kv)))
+    assert est == pytest.approx(actual, rel=0.1) and "random walk" in what
+    assert est == pytest.approx(1e-10 * np.sqrt(per / 6), rel=0.1)     # sigma^2 dt / 6, dt = per steps
+    quad = 3e-8 * (kt / knots) ** 2
+    assert FIT.leftover(Drift(knot_times=list(kt * 1.0), knot_values=list(quad)))[0] < 1e-15

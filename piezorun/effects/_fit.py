@@ -145,6 +145,11 @@ class EffectFit:
         """The effect's typed result (analysis/diagnosis.py) from a fit whose spec holds it."""
         raise NotImplementedError
 
+    def leftover(self, result) -> tuple[float, str]:
+        """(RMS [m] the fitted effect leaves by construction, what it is): 0 for an effect whose model
+        is the whole effect."""
+        return 0.0, ""
+
     def __repr__(self) -> str:
         return f"<fit of {self.name}>"
 

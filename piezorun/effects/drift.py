@@ -221,6 +221,17 @@ class Fit(EffectFit):
         data = pb.data(self)
         return [f"drift_knot{data['knot0'] + d}" for d in range(1, self.k_added(pb) + 1)]
 
+    def leftover(self, r: Drift) -> tuple[float, str]:
+        """A random walk between the knots departs from the straight line through them by a Brownian
+        bridge, mean square sigma^2 dt / 6, and its knots' second differences have variance
+        2 sigma^2 dt: the leftover's RMS is sqrt(var(second differences) / 12) [m] (a smooth drift's
+        second differences are constant: 0). The first knot is the sensor bias (0)."""
+        v = np.r_[0.0, np.asarray(r.knot_values, float)]
+        if len(v) < 4:
+            return 0.0, ""
+        rms = float(np.sqrt(np.var(np.diff(v, 2)) / 12.0))
+        return rms, "the drift's random walk between its knots (from their second differences):"
+
     def result(self, pb, f):
         names = iter(self.sparse_names(pb))
         data = pb.data(self)

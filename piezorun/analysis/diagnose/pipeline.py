@@ -114,7 +114,7 @@ def diagnose(*runs: MeasuredRun, fine: int = 4, start=None,
     amb = sel.ambiguous if not sel.chosen else None
     verdict = decision.verdict(sel.chosen, nominal.rms_val, noise, static=static, ambiguous=amb is not None)
     chosen = sel.final
-    reason = _reason(sel, verdict, nominal, probe, noise, static, best_fit_gain)
+    reason = _reason(pb, sel, verdict, nominal, probe, noise, static, best_fit_gain)
     effect = sel.chosen[0] if sel.chosen else verdict
     # 6. what the stage is, what is identified, per record
     rv_before = r_before[pb.valid]
@@ -228,7 +228,18 @@ def _behind(e, rb: np.ndarray, pb: Problem):
     return e if got is None else dataclasses.replace(e, sigma=got[0], detail=f"{e.detail}; {got[1]}")
 
 
-def _reason(sel: Selection, verdict: str, nominal: Fit, probe: Fit, noise: float, static: bool,
+def _leftover(pb: Problem, sel: Selection, noise: float) -> tuple[float, str] | None:
+    """(the noise floor and what the chosen effects leave by construction together [m], what that is)
+    (EffectFit.leftover), or None when they leave nothing."""
+    parts = [e.leftover(e.result(pb, sel.final)) for e in sel.final.spec]
+    parts = [(rms, what) for rms, what in parts if rms > 0]
+    if not parts:
+        return None
+    expect = float(np.sqrt(noise ** 2 + sum(rms ** 2 for rms, _ in parts)))
+    return expect, "; ".join(f"{what} {rms * NM:.3g} nm" for rms, what in parts)
+
+
+def _reason(pb: Problem, sel: Selection, verdict: str, nominal: Fit, probe: Fit, noise: float, static: bool,
             best_fit_gain: float | None) -> str:
     before = nominal.rms_val
     if static:
@@ -244,10 +255,17 @@ def _reason(sel: Selection, verdict: str, nominal: Fit, probe: Fit, noise: float
     if sel.chosen:
         final = sel.final.rms_val
         why = last.reason if last and not last.chosen else f"at most {decision.MAX_EFFECTS} effects"
-        tail = (f"; final residual {final * NM:.3g} nm, within {decision.NOISE_FACTOR_OK:g} x the noise floor"
-                if final <= decision.NOISE_FACTOR_OK * noise else
-                f"; final residual {final * NM:.3g} nm is {final / noise:.2f} x the noise floor {noise * NM:.3g} nm: "
-                f"part of it stays unexplained ({why})")
+        left = _leftover(pb, sel, noise) if final > decision.NOISE_FACTOR_OK * noise else None
+        head = f"; final residual {final * NM:.3g} nm"
+        if final <= decision.NOISE_FACTOR_OK * noise:
+            tail = f"{head}, within {decision.NOISE_FACTOR_OK:g} x the noise floor"
+        elif left and final <= decision.NOISE_FACTOR_OK * left[0]:
+            tail = (f"{head} is {final / noise:.2f} x the noise floor {noise * NM:.3g} nm, within "
+                    f"{decision.NOISE_FACTOR_OK:g} x the noise and what the model cannot follow by construction "
+                    f"together ({left[0] * NM:.3g} nm; {left[1]}): nothing else is needed to explain it")
+        else:
+            tail = (f"{head} is {final / noise:.2f} x the noise floor {noise * NM:.3g} nm: part of it stays "
+                    f"unexplained ({why})" + (f"; the model cannot follow by construction {left[1]}" if left else ""))
         return "; then ".join(steps) + tail
     if verdict == "none":
         return (f"nominal residual {before * NM:.3g} nm is within {decision.NOISE_FACTOR_NONE} x the noise floor "
