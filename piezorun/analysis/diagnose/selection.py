@@ -398,7 +398,8 @@ def _prune(pb: Problem, sel: Selection, candidates: list[EffectFit], noise: floa
     the others, refitted in their order without it (the answer's fit against theirs). A greedy first pick that the later ones make
     redundant (issue 22's stack: drift first, as neither creep nor the rate term alone took 30 % of
     the excess, then both) is dropped; the selection goes on forward from the others (without it)
-    and the pass repeats."""
+    and the pass repeats. An effect stays when one of the others, refitted without it, is not admissible
+    (:func:`_chain`): the answer never holds a fit a round would have rejected."""
     memo: dict[tuple, Fit] = {}    # every fit so far by its effects in order (each carries its data)
     for _ in range(max_effects):
         for rnd in sel.history:
@@ -412,6 +413,11 @@ def _prune(pb: Problem, sel: Selection, candidates: list[EffectFit], noise: floa
             return sel
         for eff in chosen:
             alt = _chain(pb, sel, [o for o in chosen if o is not eff], noise, rescore, memo)
+            if alt is None:
+                # without eff another chosen effect is not admissible (blindC dev3 rec10: a second mode
+                # at its search bound once the amplifier beside it was dropped became the answer alone):
+                # eff stays
+                continue
             parent = alt.final
             # the full model against the model without eff (the same set of effects as the answer, so
             # the answer's own fit: no refit of eff on top)
@@ -437,13 +443,19 @@ def _memo_fit(pb: Problem, memo: dict, parent: Fit, eff: EffectFit, rescore) -> 
 
 
 def _chain(pb: Problem, sel: Selection, effects: list[EffectFit], noise: float,
-           rescore: Callable[[Fit], None] | None, memo: dict) -> Selection:
+           rescore: Callable[[Fit], None] | None, memo: dict) -> Selection | None:
     """A selection of ``effects`` in this order from the nominal fit (fits already made reused), each
-    step a round of its own."""
+    step a round of its own; None when a step is not admissible on its parent (the rules of a round:
+    problem.degenerate)."""
     alt = Selection([sel.path[0]], superseded=sel.history, dropped=list(sel.dropped))
     for eff in effects:
         parent = alt.final
         f = _memo_fit(pb, memo, parent, eff, rescore)
+        pb.use(parent)
+        basis, r_par = pb.tangent(parent), _cancellation(pb, parent)[0]
+        pb.use(f)
+        if degenerate(pb, f, parent, basis, r_par):
+            return None
         sp, sf = score(parent), score(f)
         g, sh = decision.gain(sp, sf), decision.excess_share(sp.rms, sf.rms, noise)
         alt.rounds.append(Round(parent, [f], {}, decision.Step(
