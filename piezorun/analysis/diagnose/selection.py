@@ -97,15 +97,23 @@ def _fit_fresh(pb: Problem, parent: Fit, eff: EffectFit, bent: str = "") -> Fit 
     hold, shift, aa = parent.nuisance
     if pb.quasi_static or (shift == 0 and aa is None and not bent):
         return None
-    pb.nuisance = (hold, 0, None)
     nl = parent.nl.copy()
     if bent:
         nl[:pb.k_nominal] = pb.nominal_bounds()[0]
-    free = dataclasses.replace(parent, nl=nl, k_added=parent.k_added - (AA_K if aa else 0), nuisance=pb.nuisance)
-    g = _fit_effect(pb, free, eff)
-    pb.keep_data(g)
+    # a delay at the end of its range: the latency is more than the timing's, and the DAC convention
+    # (a hold is half a sample later) may have been chosen for the half sample it adds: both are started
+    # (blindC dev3 rec10: u linear behind a 1.2-sample amplifier delay, read as held with a delay of 1)
+    at_end = not DELAY_RANGE_SAMPLES[0] < shift / pb.fine < DELAY_RANGE_SAMPLES[1]
+    best = None
+    for h in ((hold, not hold) if at_end else (hold,)):
+        pb.nuisance = (h, 0, None)
+        free = dataclasses.replace(parent, nl=nl, k_added=parent.k_added - (AA_K if aa else 0), nuisance=pb.nuisance)
+        g = _fit_effect(pb, free, eff)
+        pb.keep_data(g)
+        if best is None or g.bic < best.bic:
+            best = g
     pb.nuisance = parent.nuisance
-    return g
+    return best
 
 
 def _fit_effect(pb: Problem, parent: Fit, eff: EffectFit) -> Fit:
