@@ -115,3 +115,35 @@ def test_the_joint_search_stops_where_the_parabolas_vertex_is_the_best_shift():
     best = joint_refine(fits, lambda e: e, refit_at, -4.0, 4.0)
     assert len(refits) == 1 and abs(refits[0] - 1.6) < 1e-12
     assert best == refits[0]
+
+
+
+@pytest.mark.parametrize("shift_samples, tried", [(1.0, [True, False]), (-1.0, [True, False]), (0.5, [True])])
+def test_a_fresh_start_tries_both_dac_conventions_when_the_delay_is_at_the_end_of_its_range(
+        monkeypatch, shift_samples, tried):
+    """The nominal timing may take a hold (half a sample later) for the half sample it adds when the
+    latency is beyond the delay's range (blindC dev3 rec10: u linear behind a 1.2-sample amplifier
+    delay, read as held with a delay of 1; the amplifier fitted from there at the hold lost to a second
+    mode). A candidate's fresh start then tries both conventions and keeps the better; within the range
+    only the parent's."""
+    from piezorun.analysis.diagnose import selection
+    from piezorun.analysis.diagnose.problem import Fit
+
+    class Pb:
+        quasi_static, fine, k_nominal, nuisance = False, 4, 3, None
+
+        def keep_data(self, f):
+            pass
+
+    seen = []
+
+    def fit_effect(pb, free, eff):
+        seen.append(pb.nuisance)
+        return Fit("e", {}, {}, None, 0.0, 0.0, 1, 0, bic=0.0 if pb.nuisance[0] else -1.0)
+    monkeypatch.setattr(selection, "_fit_effect", fit_effect)
+    parent = Fit("nominal", {}, {}, None, 0.0, 0.0, 1, 0, nl=np.zeros(3), nuisance=(True, shift_samples * 4, None))
+    pb = Pb()
+    got = selection._fit_fresh(pb, parent, None)
+    assert [h for h, _, _ in seen] == tried and all(s == 0 and a is None for _, s, a in seen)
+    assert got.bic == (-1.0 if len(tried) == 2 else 0.0)     # the better of the two
+    assert pb.nuisance == parent.nuisance                    # the parent's put back
