@@ -353,3 +353,17 @@ def test_an_interrupt_names_the_files_that_exist(tmp_path, monkeypatch):
     (tmp_path / "ff.interrupted.mcap").write_bytes(b"")
     r = CliRunner().invoke(app, args)
     assert r.exit_code == 130 and f"recordings so far kept as {tmp_path / 'ff.interrupted.mcap'}" in r.stderr
+
+
+def test_run_without_recordings_imports_no_rerun(tmp_path):
+    """`run --no-record` imports neither Rerun's SDK nor pyarrow (~60 MB, ~1 s of CPU); with recordings
+    they are the recorder process's (io/recorder_process), not the run's."""
+    code = ("import sys\nfrom piezorun.cli.main import main\n"
+            f"sys.argv = ['piezorun', 'run', {str(SHORT)!r}, '--no-record', '--no-study', '--scenario', 'ff', "
+            f"'--no-strict', '--out', {str(tmp_path / 'out')!r}]\n"
+            "try:\n    main()\nexcept SystemExit as exc:\n    assert not exc.code, exc.code\n"
+            "print('loaded:', sorted(m for m in ('rerun', 'pyarrow', 'mcap') if m in sys.modules))\n")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "loaded: []", r.stdout

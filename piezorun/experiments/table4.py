@@ -407,10 +407,12 @@ def run_recorded(cfg: Config, scenario: Scenario, out: Path | None, name: str, e
     """:func:`run_scenario` recording ``<name>.rrd`` and ``.mcap`` into ``out`` (None: no recording);
     an exception on the way (Ctrl-C included) leaves them as ``<name>.interrupted.*``. The result
     keeps ``keep`` and ``finals`` (see run_scenario), the recordings every signal."""
-    from ..io.recorder import ScenarioRecorder
+    rec = None
+    if out is not None:
+        # only a recording run imports the writers (Rerun's SDK and pyarrow: ~60 MB, ~1 s of CPU)
+        from ..io.recorder import ScenarioRecorder
 
-    rec = (ScenarioRecorder(out, cfg, name, every=every, log_start_ns=cfg.recording.log_start_ns)
-           if out is not None else None)
+        rec = ScenarioRecorder(out, cfg, name, every=every, log_start_ns=cfg.recording.log_start_ns)
     if rec is not None and keep is not None:
         # the recording closes with the Fig. 3 loop of the result
         keep, finals = tuple(keep) + LOOP_SIGNALS, tuple(finals) + LOOP_FINALS
