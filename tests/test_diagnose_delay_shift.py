@@ -7,7 +7,7 @@ import numpy as np
 from piezorun.analysis.diagnose.pipeline import _problem
 from piezorun.analysis.diagnose.problem import delayed_rows
 from piezorun.analysis.measured import read_run, write_csv
-from piezorun.analysis.model import Drive
+from piezorun.analysis.model import Drive, charge_columns, drive_path
 
 from .test_diagnose_free_start import _triangle_record
 
@@ -54,3 +54,32 @@ def test_delayed_columns_are_the_integrated_ones_but_for_rounding_and_the_last_s
         assert pb._current_q is not None     # the first sample's delay's charge, kept for the next delay
     assert not pb._delays_shifted and pb._current_q is None
 
+
+
+def test_charge_keyed_by_whole_fine_steps_and_the_same_numbers(tmp_path):
+    """A shift's charge on the grid is that of its whole fine steps (one cached array for 1.3 and 1.7), the
+    numbers of drive_path and charge_columns; the stage's columns and current_sse (remembered per drive path
+    and a, inside and outside delays_as_shifts) bit for bit those of a problem that made them first."""
+    pb, other = _problem_mid_motion(tmp_path), _problem_mid_motion(tmp_path)
+    r = pb.runs[0]
+    a, a0bar, a1 = 0.015, (2 * np.pi * 1000.0) ** 2, 2 * 0.03 * 2 * np.pi * 1000.0
+    for hold in (False, True):
+        for bw in (0.0, 3000.0):
+            C = pb.charge(a, Drive(0, bw, 1.3, hold))
+            assert pb.charge(a, Drive(0, bw, 1.7, hold)) is C
+            assert pb.charge(a, Drive(0, bw, 1.0, hold)) is not C
+            assert np.array_equal(C, charge_columns(*drive_path(r.u, r.T, pb.fine, Drive(0, bw, 2.0, hold)), a))
+            for d in (0, 3):
+                X = pb._stage(0, a, a0bar, a1, Drive(d, bw, 1.7, hold))
+                Y = pb._stage(0, a, a0bar, a1, Drive(d, bw, 1.3, hold))
+                assert np.array_equal(Y, other._stage(0, a, a0bar, a1, Drive(d, bw, 1.3, hold)))
+                assert np.array_equal(X, other._stage(0, a, a0bar, a1, Drive(d, bw, 1.7, hold)))
+    nus = [(d, bw, sh, hold) for d in (0, 1, 3) for bw in (0.0, 3000.0) for sh in (0.0, 1.3) for hold in (False, True)]
+    got = [pb.current_sse(nu, a) for nu in nus]
+    with pb.delays_as_shifts():
+        shifted = [pb.current_sse(nu, a) for nu in nus]
+    assert [pb.current_sse(nu, a) for nu in nus] == got     # remembered
+    assert [other.current_sse(nu, a) for nu in reversed(nus)] == got[::-1]
+    with other.delays_as_shifts():
+        assert [other.current_sse(nu, a) for nu in nus] == shifted
+    assert pb.current_sse(nus[0], 0.02) != got[0]

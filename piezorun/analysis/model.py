@@ -16,6 +16,7 @@ leave model error that looks like an effect.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -53,6 +54,12 @@ class Drive:
         return self.whole - self.shift
 
 
+def on_grid(drive: Drive) -> Drive:
+    """``drive`` with its shift rounded up to whole fine steps (lead 0): what :func:`drive_path` and the charge
+    on the grid depend on (the rest of a shift is read at x, :func:`mechanics`)."""
+    return drive if drive.shift == drive.whole else dataclasses.replace(drive, shift=float(drive.whole))
+
+
 def delay_samples(u: np.ndarray, samples: int) -> np.ndarray:
     """u delayed by whole samples, holding the first value."""
     if samples <= 0:
@@ -60,16 +67,26 @@ def delay_samples(u: np.ndarray, samples: int) -> np.ndarray:
     return np.concatenate([np.full(samples, u[0]), u[:-samples]])
 
 
-def drive_path(u: np.ndarray, T: float, fine: int, drive: Drive = Drive()) -> tuple[np.ndarray, np.ndarray]:
+def fine_grid(u: np.ndarray, fine: int, delay: int = 0, hold: bool = False) -> np.ndarray:
+    """Commanded u at samples delayed by ``delay`` samples on a grid ``fine`` times finer [V]: held over each
+    sample (:func:`staircase`) or linear between samples (lti.interpolate); the amplifier's input."""
+    ud = delay_samples(np.asarray(u, dtype=float), delay)
+    return staircase(ud, fine) if hold else interpolate(ud, fine)
+
+
+def drive_path(u: np.ndarray, T: float, fine: int, drive: Drive = Drive(),
+               grid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(u_act on the fine grid [V], its total variation sum |du| from the start [V]) for commanded u at
     samples of step T [s]: delayed, linear between samples and through the amplifier on the fine grid
     (:func:`amplifier_linear`) or held (:func:`staircase`) and then through it (:func:`amplifier_held`), then
-    shifted by ``drive.whole`` fine steps (:func:`shift_fine`; the rest of a shift is read at x: ``drive.lead``)."""
-    ud = delay_samples(np.asarray(u, dtype=float), drive.delay)
+    shifted by ``drive.whole`` fine steps (:func:`shift_fine`; the rest of a shift is read at x: ``drive.lead``).
+    ``grid``: :func:`fine_grid` of (u, fine, drive.delay, drive.hold) if the caller has it (not modified)."""
+    if grid is None:
+        grid = fine_grid(u, fine, drive.delay, drive.hold)
     if drive.hold:
-        uf = amplifier_held(staircase(ud, fine), T / fine, drive.bandwidth_hz)
+        uf = amplifier_held(grid, T / fine, drive.bandwidth_hz)
     else:
-        uf = amplifier_linear(interpolate(ud, fine), T / fine, drive.bandwidth_hz)
+        uf = amplifier_linear(grid, T / fine, drive.bandwidth_hz)
     uf = shift_fine(uf, drive.whole)
     return uf, total_variation(uf)
 

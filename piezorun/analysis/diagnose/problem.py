@@ -31,7 +31,7 @@ from .. import bases
 from ..diagnosis import StageModel
 from ..frequency_response import F_MIN_HZ, QUASI_STATIC_RATIO, FirstLook
 from ..measured import MeasuredRun
-from ..model import Drive, charge_columns, drive_path, mechanics
+from ..model import Drive, charge_columns, drive_path, fine_grid, mechanics, on_grid
 from ..validation import choose_block, phase_mismatch
 from .antialias import filtered
 from .decision import BIC_MIN_GAIN, bic
@@ -228,6 +228,7 @@ class Problem:
         self._cache: dict = {}
         self._ones_cols: dict = {}
         self._u_filtered: dict = {}     # (record, drive, low-pass) -> u_act through the low-pass (_filtered_charge)
+        self._grids: dict = {}          # (record, delay, hold) -> the amplifier's input on the fine grid (_drive_path)
         self._rows: dict = {}           # id of a cached design block -> (block, its identification rows)
         self._gram: dict = {}           # products of two cached blocks' scaled identification rows (_gram_of)
         self._ident_of = self._ident_idx = self._y_ident = None
@@ -236,6 +237,7 @@ class Problem:
         self.effect_data: dict = {}     # per effect: what it derives from the records once (EffectFit.setup)
         self._delays_shifted = False    # a delay of >= 2 samples as the path delayed by one read later (delays_as_shifts)
         self._current_q: tuple | None = None   # (drive delayed by a sample, a, record, its current's charge columns)
+        self._current_sse: dict = {}    # (drive path, a, read as shifted per record) -> current_sse's value
 
     # ----- parameters
     def nl_names(self) -> list[str]:
@@ -304,8 +306,8 @@ class Problem:
         offs = np.r_[0, np.cumsum(lens)]
 
         def make():
-            _, V = self.cached(("drive", rec, drive), lambda: drive_path(self.runs[rec].u, self.runs[rec].T,
-                                                                          self.fine, drive))
+            dg = on_grid(drive)
+            _, V = self.cached(("drive", rec, dg), lambda: self._drive_path(rec, dg))
             h = self.runs[rec].T / self.fine
             out = np.zeros((n, len(lens) - 1))
             # the segments side by side (equal lengths: one pass of the mechanics for all of them)
@@ -329,13 +331,29 @@ class Problem:
         """Fine-grid charge columns [u_act, h1, h0] of record ``rec`` (analysis/model.py), cached;
         width > 0 [s/V]: of rate-dependent hysteresis (b (1 + width |du/dt|), analysis/bases.py)."""
         r = self.runs[rec]
-        path = self.cached(("drive", rec, drive), lambda: drive_path(r.u, r.T, self.fine, drive))
+        # the path and the charge on the grid depend on the shift's whole fine steps only (the rest is read at
+        # x, in the mechanics): keyed by those, a continuous shift search re-integrates only the mechanics
+        drive = on_grid(drive)
+        path = self.cached(("drive", rec, drive), lambda: self._drive_path(rec, drive))
         # the anti-aliasing low-pass on x acts on the charge: LP W q = W LP q (antialias.py)
         if width > 0:
             return self.cached(("rate", rec, a, drive, width, self.aa), lambda: self._filtered_charge(
                 rec, drive, bases.rate_charge_columns(path[0], r.T / self.fine, width, a)))
         return self.cached(("charge", rec, a, drive, self.aa), lambda: self._filtered_charge(
             rec, drive, charge_columns(*path, a)))
+
+    def _drive_path(self, rec: int, drive: Drive) -> tuple[np.ndarray, np.ndarray]:
+        """model.drive_path of record ``rec``, its amplifier's input on the fine grid (model.fine_grid) kept for
+        the last few (delay, hold): a screen over the amplifier's bandwidth re-interpolates nothing."""
+        r = self.runs[rec]
+        key = (rec, drive.delay, drive.hold)
+        g = self._grids.pop(key, None)
+        if g is None:
+            g = fine_grid(r.u, self.fine, drive.delay, drive.hold)
+        self._grids[key] = g
+        while len(self._grids) > 4:
+            self._grids.pop(next(iter(self._grids)))
+        return drive_path(r.u, r.T, self.fine, drive, grid=g)
 
     def _filtered_charge(self, rec: int, drive: Drive, cols: np.ndarray) -> np.ndarray:
         """Charge columns [u_act, h1, h0] through the anti-aliasing low-pass (antialias.filtered, column
@@ -400,6 +418,11 @@ class Problem:
         effect's drive() tuple) differenced per sample, plus a bias (solved linearly, as
         :func:`current_fit`): it sees the drive path but not the mechanics. None without a current."""
         out, d = None, self.drive_of(drive)
+        # a screen repeats (drive path, a) pairs: the candidate's guess from the parent's nuisances and again from
+        # none (selection's fresh fit), each round; the numbers depend on those and on how the charge is read
+        key = (d, a, tuple(self._shifted(rec, d, least=1) for rec in range(len(self.runs))))
+        if key in self._current_sse:
+            return self._current_sse[key]
         for rec, r in enumerate(self.runs):
             if r.i is None:
                 continue
@@ -412,11 +435,13 @@ class Problem:
             else:
                 q = self._current_charge(r, d, a)
             out = (out or 0.0) + _current_solve(q, r.T, r.i)[1]
+        self._current_sse[key] = out
         return out
 
     def _current_charge(self, r: MeasuredRun, d: Drive, a: float) -> np.ndarray:
         """Charge columns [u_act, h1, h0] of record ``r`` through drive path ``d`` at its samples (not cached: a screen)."""
-        return charge_columns(*drive_path(r.u, r.T, self.fine, d), a, every=self.fine, lead=d.lead)
+        rec = next(k for k, x in enumerate(self.runs) if x is r)
+        return charge_columns(*self._drive_path(rec, d), a, every=self.fine, lead=d.lead)
 
     def drive_of(self, d: tuple) -> Drive:
         """An effect's drive() tuple as a Drive; a 2-tuple (delay, bandwidth) at the record's own timing."""
@@ -1256,12 +1281,17 @@ def delayed_rows(X: np.ndarray, d: int) -> np.ndarray:
 def _current_solve(q: np.ndarray, T: float, i: np.ndarray) -> tuple[np.ndarray, float]:
     """(coefficients, residual sum of squares [A^2]) of the current (8) i = dq/dt + bias over the charge
     columns q at the samples (T [s]), differenced per sample, least squares with scaled columns."""
-    X = np.c_[np.diff(q, axis=0) / T, np.ones(len(q) - 1)]
-    sc = np.abs(X).max(axis=0)
+    X = np.empty((len(q) - 1, q.shape[1] + 1))
+    np.subtract(q[1:], q[:-1], out=X[:, :-1])
+    X[:, :-1] /= T
+    X[:, -1] = 1.0
+    # per column: an axis-0 max of a narrow C-order array is ~10x slower (the same numbers)
+    sc = np.array([np.abs(X[:, j]).max() for j in range(X.shape[1])])
     sc[sc == 0] = 1.0
     y = np.asarray(i[1:], dtype=float)
-    coef = np.linalg.lstsq(X / sc, y, rcond=None)[0]
-    return coef / sc, float(np.sum((X / sc @ coef - y) ** 2))
+    X /= sc
+    coef = np.linalg.lstsq(X, y, rcond=None)[0]
+    return coef / sc, float(np.sum((X @ coef - y) ** 2))
 
 
 def current_fit(run: MeasuredRun, a: float, fine: int, shift: float = 0.0, hold: bool = False) -> dict[str, float] | None:
