@@ -55,7 +55,6 @@ def test_delayed_columns_are_the_integrated_ones_but_for_rounding_and_the_last_s
     assert not pb._delays_shifted and pb._current_q is None
 
 
-
 def test_charge_keyed_by_whole_fine_steps_and_the_same_numbers(tmp_path):
     """A shift's charge on the grid is that of its whole fine steps (one cached array for 1.3 and 1.7), the
     numbers of drive_path and charge_columns; the stage's columns and current_sse (remembered per drive path
